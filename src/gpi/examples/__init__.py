@@ -1,0 +1,1 @@
+"""Worked examples that need no environment (the paper's 2D example)."""

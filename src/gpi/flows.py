@@ -1,0 +1,132 @@
+"""Flows and their composition: λ schedules and the softmax over demos.
+
+The local policy of demo i at query x is
+
+    π_i(x) = λ1(d_i)·u_i(κ)  +  λ2(d_i)·a_i(κ),     a_i(κ) = x'_κ − x'
+
+with u_i(κ) the demo's tangent action at its nearest point κ (progression)
+and a_i(κ) the pull onto the curve in the actuated coordinates (attraction).
+a = x'_κ − x' is −∇(½ d_rob²) = d·(−∇d): the paper's unit-gradient
+attraction −∇d scaled by the distance, so that in discrete time λ2 is the
+fraction of the gap closed per step and `x ← x + π(x)` is stable for
+0 < λ2 < 2. The paper's continuous-time λ2 equals this λ2 times d.
+
+The global policy is π(x) = Σ_{i∈top-K} w_i π_i(x), w = softmax(−β d).
+
+λ1 and λ2 are schedules of the per-demo distance d_i (in the policy's
+distance unit). They are named types with plain parameters, so a policy
+saves them as JSON and never needs pickle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["Constant", "Exponential", "Schedule", "as_schedule", "softmax_weights"]
+
+
+class Schedule:
+    """λ(d): a non-negative weight as a function of the demo's distance."""
+
+    kind = ""
+
+    def __call__(self, d: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def to_dict(self) -> dict:
+        raise NotImplementedError
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Schedule) and self.to_dict() == other.to_dict()
+
+    def __hash__(self) -> int:
+        return hash(repr(self.to_dict()))
+
+
+def _check_weight(value, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a number >= 0, got {value!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
+    return v
+
+
+class Constant(Schedule):
+    """λ(d) = value."""
+
+    kind = "constant"
+
+    def __init__(self, value: float, name: str = "value"):
+        self.value = _check_weight(value, name)
+
+    def __call__(self, d):
+        return np.full(np.shape(d), self.value)
+
+    def to_dict(self):
+        return {"type": self.kind, "value": self.value}
+
+    def __repr__(self):
+        return f"Constant({self.value:g})"
+
+
+class Exponential(Schedule):
+    """λ(d) = far + (near − far)·exp(−d / scale).
+
+    `near` at the demo, `far` far from it. Progression usually goes
+    near=1 → far=0, attraction near=small → far=1: attraction dominates
+    far away and progression near, as the paper asks.
+    """
+
+    kind = "exponential"
+
+    def __init__(self, near: float, far: float, scale: float, name: str = "schedule"):
+        self.near = _check_weight(near, f"{name}.near")
+        self.far = _check_weight(far, f"{name}.far")
+        s = _check_weight(scale, f"{name}.scale")
+        if s == 0:
+            raise ValueError(f"{name}.scale: expected > 0, got {scale!r}")
+        self.scale = s
+
+    def __call__(self, d):
+        return self.far + (self.near - self.far) * np.exp(-np.asarray(d, float) / self.scale)
+
+    def to_dict(self):
+        return {"type": self.kind, "near": self.near, "far": self.far, "scale": self.scale}
+
+    def __repr__(self):
+        return f"Exponential(near={self.near:g}, far={self.far:g}, scale={self.scale:g})"
+
+
+_SCHEDULES = {"constant": Constant, "exponential": Exponential}
+
+
+def as_schedule(value, name: str) -> Schedule:
+    """A number, a Schedule, or a schedule's `to_dict()` → Schedule (errors name `name`)."""
+    if isinstance(value, Schedule):
+        return value
+    if isinstance(value, dict):
+        params = dict(value)
+        kind = params.pop("type", None)
+        if kind not in _SCHEDULES:
+            raise ValueError(f"{name}: unknown schedule type {kind!r}; known: {sorted(_SCHEDULES)}")
+        try:
+            return _SCHEDULES[kind](**params, name=name)
+        except TypeError as exc:
+            raise ValueError(f"{name}: bad parameters for a {kind} schedule ({exc})") from None
+    if isinstance(value, bool):
+        raise ValueError(f"{name}: expected a number >= 0 or a Schedule, got {value!r}")
+    return Constant(value, name=name)
+
+
+def softmax_weights(distance: np.ndarray, beta: float) -> np.ndarray:
+    """w = softmax(−β d) along the last axis; +inf distances get weight 0."""
+    d = np.asarray(distance, float)
+    finite = np.isfinite(d)
+    shift = np.min(np.where(finite, d, np.inf), axis=-1, keepdims=True)
+    shift = np.where(np.isfinite(shift), shift, 0.0)
+    e = np.where(finite, np.exp(-beta * (d - shift)), 0.0)
+    return e / np.sum(e, axis=-1, keepdims=True)

@@ -1,0 +1,67 @@
+"""Safe, atomic files: npz arrays plus a JSON header; loading never unpickles."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["atomic_write_bytes", "read_npz", "write_json", "write_npz"]
+
+_META_KEY = "__meta_json__"
+
+
+def atomic_write_bytes(path: str | os.PathLike, write) -> Path:
+    """Call `write(file)` on a temp file beside `path`, then rename it into place.
+
+    An interruption leaves either the old file or none, never half of a new one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: dict) -> Path:
+    """Arrays and a JSON-serialisable `meta` dict in one .npz, written atomically."""
+    if _META_KEY in arrays:
+        raise ValueError(f"arrays: the name {_META_KEY!r} is reserved")
+    header = np.frombuffer(json.dumps(meta, sort_keys=True).encode("utf-8"), dtype=np.uint8)
+    payload = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+    payload[_META_KEY] = header
+    return atomic_write_bytes(path, lambda f: np.savez(f, **payload))
+
+
+def read_npz(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    """(arrays, meta) from `write_npz`; refuses object arrays (no pickle)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as exc:  # pickled content, zipfile.BadZipFile, OSError, ...
+        raise ValueError(f"{path}: not a readable npz file without pickle ({exc})") from None
+    if _META_KEY not in arrays:
+        raise ValueError(f"{path}: not a gpi file (no {_META_KEY} header)")
+    meta = json.loads(arrays.pop(_META_KEY).tobytes().decode("utf-8"))
+    return arrays, meta
+
+
+def write_json(path: str | os.PathLike, obj) -> Path:
+    """JSON, indented, written atomically."""
+    data = (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode("utf-8")
+    return atomic_write_bytes(path, lambda f: f.write(data))

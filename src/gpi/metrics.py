@@ -1,0 +1,423 @@
+"""How states are compared: distances, their gradients, and the pull toward a point.
+
+Two layers, as the paper's "Choice of Distance Metric" has them:
+
+* base metrics on a vector of coordinates: `Euclidean`, `Quaternion`
+  (geodesic 2·arccos|<q1,q2>|, so q and -q are the same rotation), `Angle`
+  (SO(2), wrapped), `AxialAngle` (mod pi), `Cosine` (latent vectors);
+* `StateMetric`, a weighted sum of base metrics over named slices of the
+  state, each tagged `robot` (d_rob: ranks demos *and* shapes the attraction)
+  or `env` (d_env: only ranks and weights demos).
+
+Every function broadcasts over leading axes, so one call gives the distances
+from a query to all demo states.
+
+`pull(a, b)` is the displacement from a toward b in a's coordinates: the
+negative Riemannian gradient of ½·d(a, b)² of the unweighted metric (for
+Euclidean simply b - a). The attraction flow is λ2 times the pull of the
+robot terms, so λ2 is the fraction of the gap closed per step whatever the
+weights are; the weights only rank demos.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "Angle",
+    "AxialAngle",
+    "Cosine",
+    "Euclidean",
+    "Metric",
+    "Quaternion",
+    "StateMetric",
+    "Term",
+    "as_state_metric",
+    "metric_from_dict",
+]
+
+_EPS = 1e-12
+
+
+class Metric:
+    """A distance on vectors of `dim` coordinates (None: any length).
+
+    Subclasses implement `distance`, `gradient`, `pull`, `interpolate`, all
+    broadcasting over leading axes of `a` (..., k) and `b` (..., k).
+    `geodesic` is True when `interpolate` moves at constant speed along a
+    shortest path, d(a, interp(a, b, s)) = s·d(a, b), and the triangle
+    inequality holds: the exact curve projection uses it to prune segments.
+    """
+
+    kind: str = ""
+    dim: int | None = None
+    geodesic: bool = True
+    has_pull: bool = True
+
+    def distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def gradient(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """∂d(a, b)/∂a, shape of the broadcast (..., k)."""
+        raise NotImplementedError
+
+    def pull(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        raise NotImplementedError(f"{self.kind} metric has no pull: it cannot be a robot term")
+
+    def interpolate(self, a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s)[..., None]
+        return a + s * (b - a)
+
+    def to_dict(self) -> dict:
+        return {"type": self.kind}
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+    def __eq__(self, other) -> bool:
+        return type(self) is type(other) and self.to_dict() == other.to_dict()
+
+    def __hash__(self) -> int:
+        return hash(repr(self.to_dict()))
+
+
+class Euclidean(Metric):
+    """‖a − b‖₂, for positions, joint angles without wrap, latent vectors."""
+
+    kind = "euclidean"
+
+    def distance(self, a, b):
+        return np.sqrt(np.sum((a - b) ** 2, axis=-1))
+
+    def gradient(self, a, b):
+        diff = a - b
+        n = np.sqrt(np.sum(diff**2, axis=-1, keepdims=True))
+        return np.divide(diff, n, out=np.zeros_like(diff, dtype=float), where=n > _EPS)
+
+    def pull(self, a, b):
+        return b - a
+
+
+class Quaternion(Metric):
+    """Rotation geodesic 2·arccos|⟨q1, q2⟩| for unit quaternions; q ≡ −q."""
+
+    kind = "quaternion"
+    dim = 4
+
+    def _cos(self, a, b):
+        dot = np.sum(a * b, axis=-1)
+        return dot, np.clip(np.abs(dot), 0.0, 1.0)
+
+    def distance(self, a, b):
+        _, c = self._cos(a, b)
+        return 2.0 * np.arccos(c)
+
+    def gradient(self, a, b):
+        # d = 2 arccos(|a·b|) as a function on R^4 (the ambient partial derivative).
+        dot, c = self._cos(a, b)
+        sign = np.where(dot < 0, -1.0, 1.0)
+        root = np.sqrt(np.maximum(1.0 - c**2, 0.0))
+        scale = np.divide(-2.0 * sign, root, out=np.zeros_like(root), where=root > 1e-9)
+        return scale[..., None] * np.broadcast_to(b, np.broadcast_shapes(a.shape, b.shape))
+
+    def pull(self, a, b):
+        # Log map on S^3 toward the sign-aligned b: the tangent step whose length is the
+        # arc from a to b, so a + λ·pull moves a fraction λ of the way (to first order).
+        dot, c = self._cos(a, b)
+        sign = np.where(dot < 0, -1.0, 1.0)[..., None]
+        bb = sign * b
+        v = bb - c[..., None] * a
+        nv = np.sqrt(np.sum(v**2, axis=-1, keepdims=True))
+        theta = np.arccos(c)[..., None]
+        return np.divide(theta * v, nv, out=np.zeros_like(v, dtype=float), where=nv > 1e-12)
+
+    def interpolate(self, a, b, s):
+        dot, c = self._cos(a, b)
+        sign = np.where(dot < 0, -1.0, 1.0)[..., None]
+        bb = sign * b
+        theta = np.arccos(c)[..., None]
+        s = np.asarray(s, dtype=float)[..., None]
+        sin_t = np.sin(theta)
+        small = sin_t < 1e-9
+        safe = np.where(small, 1.0, sin_t)
+        wa = np.where(small, 1.0 - s, np.sin((1.0 - s) * theta) / safe)
+        wb = np.where(small, s, np.sin(s * theta) / safe)
+        return wa * a + wb * bb
+
+
+class Angle(Metric):
+    """Angles on a circle of the given period (2π: SO(2)); differences wrap.
+
+    For several angle coordinates the distance is Euclidean on the torus.
+    """
+
+    kind = "angle"
+
+    def __init__(self, period: float = 2.0 * np.pi):
+        if not period > 0:
+            raise ValueError(f"period: expected > 0, got {period!r}")
+        self.period = float(period)
+
+    def wrap(self, delta):
+        """Wrap a difference into [−period/2, period/2)."""
+        half = 0.5 * self.period
+        return np.mod(delta + half, self.period) - half
+
+    def distance(self, a, b):
+        return np.sqrt(np.sum(self.wrap(a - b) ** 2, axis=-1))
+
+    def gradient(self, a, b):
+        diff = self.wrap(a - b)
+        n = np.sqrt(np.sum(diff**2, axis=-1, keepdims=True))
+        return np.divide(diff, n, out=np.zeros_like(diff, dtype=float), where=n > _EPS)
+
+    def pull(self, a, b):
+        return -self.wrap(a - b)
+
+    def interpolate(self, a, b, s):
+        s = np.asarray(s)[..., None]
+        return a - s * self.wrap(a - b)
+
+    def to_dict(self):
+        return {"type": self.kind, "period": self.period}
+
+    def __repr__(self):
+        return f"Angle(period={self.period!r})"
+
+
+class AxialAngle(Angle):
+    """Axial angle: directions without sign (mod π), e.g. a symmetric bar."""
+
+    kind = "axial_angle"
+
+    def __init__(self):
+        super().__init__(period=np.pi)
+
+    def to_dict(self):
+        return {"type": self.kind}
+
+    def __repr__(self):
+        return "AxialAngle()"
+
+
+class Cosine(Metric):
+    """1 − cos(a, b), for latent embeddings; ranks demos only (no pull)."""
+
+    kind = "cosine"
+    geodesic = False
+    has_pull = False
+
+    def distance(self, a, b):
+        na = np.sqrt(np.sum(a**2, axis=-1))
+        nb = np.sqrt(np.sum(b**2, axis=-1))
+        return 1.0 - np.sum(a * b, axis=-1) / np.maximum(na * nb, _EPS)
+
+    def gradient(self, a, b):
+        na = np.sqrt(np.sum(a**2, axis=-1, keepdims=True))
+        nb = np.sqrt(np.sum(b**2, axis=-1, keepdims=True))
+        dot = np.sum(a * b, axis=-1, keepdims=True)
+        denom = np.maximum(na * nb, _EPS)
+        return -(b / denom - dot * a / np.maximum(na**3 * nb, _EPS))
+
+
+_BASE = {cls.kind: cls for cls in (Euclidean, Quaternion, Angle, AxialAngle, Cosine)}
+_ROLES = ("robot", "env")
+
+
+@dataclass(frozen=True)
+class Term:
+    """One weighted part of a state metric: `weight · metric(x[index], y[index])`.
+
+    role "robot" terms form d_rob (they shape the attraction and must cover
+    actuated coordinates); role "env" terms form d_env (ranking only).
+    """
+
+    name: str
+    index: tuple[int, ...]
+    metric: Metric
+    weight: float = 1.0
+    role: str = "robot"
+
+    def __post_init__(self):
+        idx = self.index
+        if isinstance(idx, slice):
+            raise ValueError(f"term {self.name!r}: index must be a list of ints, not a slice")
+        object.__setattr__(self, "index", tuple(int(i) for i in np.atleast_1d(idx)))
+        if len(self.index) == 0:
+            raise ValueError(f"term {self.name!r}: index selects no coordinate")
+        if not isinstance(self.metric, Metric):
+            raise ValueError(
+                f"term {self.name!r}: metric must be a gpi Metric, got {self.metric!r}"
+            )
+        if self.metric.dim is not None and len(self.index) != self.metric.dim:
+            raise ValueError(
+                f"term {self.name!r}: {self.metric.kind} needs {self.metric.dim} coordinates, "
+                f"index has {len(self.index)}"
+            )
+        if not (np.isfinite(self.weight) and self.weight > 0):
+            raise ValueError(
+                f"term {self.name!r}: weight must be finite and > 0, got {self.weight!r}"
+            )
+        if self.role not in _ROLES:
+            raise ValueError(
+                f"term {self.name!r}: role must be 'robot' or 'env', got {self.role!r}"
+            )
+        if self.role == "robot" and not self.metric.has_pull:
+            raise ValueError(
+                f"term {self.name!r}: a {self.metric.kind} metric cannot be a robot term "
+                "(it defines no pull); use role='env'"
+            )
+
+    def to_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "index": list(self.index),
+            "metric": self.metric.to_dict(),
+            "weight": float(self.weight),
+            "role": self.role,
+        }
+
+
+class StateMetric:
+    """d(x, y) = Σ_j w_j d_j(x[I_j], y[I_j]) = d_rob + d_env over named state slices.
+
+    Args:
+        terms: the weighted parts; robot terms may not share coordinates.
+        dim: the state dimension n, checked against every index.
+    """
+
+    def __init__(self, terms: list[Term], dim: int):
+        if len(terms) == 0:
+            raise ValueError("terms: a state metric needs at least one term")
+        names = [t.name for t in terms]
+        if len(set(names)) != len(names):
+            raise ValueError(f"terms: names must be unique, got {names}")
+        for t in terms:
+            if min(t.index) < 0 or max(t.index) >= dim:
+                raise ValueError(
+                    f"term {t.name!r}: index {list(t.index)} out of range for a {dim}-dim state"
+                )
+        robot_cov: list[int] = [i for t in terms if t.role == "robot" for i in t.index]
+        if len(set(robot_cov)) != len(robot_cov):
+            raise ValueError("terms: robot terms may not share coordinates")
+        self.terms = list(terms)
+        self.dim = int(dim)
+        self._idx = [np.asarray(t.index) for t in terms]
+        # Interpolation is per coordinate; overlapping terms of different kinds would disagree.
+        owner: dict[int, str] = {}
+        consistent = True
+        for t in terms:
+            for i in t.index:
+                if owner.setdefault(i, repr(t.metric.to_dict())) != repr(t.metric.to_dict()):
+                    consistent = False
+        self.geodesic = consistent and all(t.metric.geodesic for t in terms)
+
+    # -- distances ---------------------------------------------------------------------
+    def _sum(self, a, b, roles) -> np.ndarray:
+        out = None
+        for t, idx in zip(self.terms, self._idx):
+            if t.role in roles:
+                d = t.weight * t.metric.distance(a[..., idx], b[..., idx])
+                out = d if out is None else out + d
+        if out is None:
+            shape = np.broadcast_shapes(np.shape(a)[:-1], np.shape(b)[:-1])
+            out = np.zeros(shape)
+        return out
+
+    def distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """d(a, b) over the broadcast of the leading axes."""
+        return self._sum(a, b, _ROLES)
+
+    def robot_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return self._sum(a, b, ("robot",))
+
+    def env_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return self._sum(a, b, ("env",))
+
+    def pairwise(self, X: np.ndarray, Y: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
+        """(B, N) distances between rows of X (B, n) and Y (N, n)."""
+        B, N = X.shape[0], Y.shape[0]
+        out = np.empty((B, N))
+        rows = max(1, chunk // max(1, N * self.dim))
+        for s in range(0, B, rows):
+            out[s : s + rows] = self.distance(X[s : s + rows, None, :], Y[None, :, :])
+        return out
+
+    # -- the attraction ----------------------------------------------------------------
+    def robot_gradient(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """∂d_rob(a, b)/∂a over all n state coordinates (zero outside robot terms)."""
+        shape = np.broadcast_shapes(np.shape(a), np.shape(b))
+        g = np.zeros(shape)
+        for t, idx in zip(self.terms, self._idx):
+            if t.role == "robot":
+                g[..., idx] += t.weight * t.metric.gradient(a[..., idx], b[..., idx])
+        return g
+
+    def pull(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Displacement from a toward b in the robot coordinates (zero elsewhere)."""
+        shape = np.broadcast_shapes(np.shape(a), np.shape(b))
+        p = np.zeros(shape)
+        for t, idx in zip(self.terms, self._idx):
+            if t.role == "robot":
+                p[..., idx] = t.metric.pull(a[..., idx], b[..., idx])
+        return p
+
+    def interpolate(self, a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Point at fraction s from a to b, along each term's geodesic."""
+        s = np.asarray(s, dtype=float)
+        out = a + s[..., None] * (b - a)
+        for t, idx in zip(self.terms, self._idx):
+            if not isinstance(t.metric, Euclidean):
+                out[..., idx] = t.metric.interpolate(a[..., idx], b[..., idx], s)
+        return out
+
+    @property
+    def robot_index(self) -> np.ndarray:
+        return np.array(sorted(i for t in self.terms if t.role == "robot" for i in t.index), int)
+
+    # -- saving ------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {"type": "state", "dim": self.dim, "terms": [t.to_dict() for t in self.terms]}
+
+    def __repr__(self) -> str:
+        parts = ", ".join(
+            f"{t.name}:{t.role}:{t.weight:g}·{t.metric!r}{list(t.index)}" for t in self.terms
+        )
+        return f"StateMetric([{parts}])"
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, StateMetric) and self.to_dict() == other.to_dict()
+
+
+def as_state_metric(metric: Metric | StateMetric, dim: int) -> StateMetric:
+    """A base metric applies to the whole state as one robot term."""
+    if isinstance(metric, StateMetric):
+        if metric.dim != dim:
+            raise ValueError(f"metric: built for {metric.dim}-dim states, demos have {dim}")
+        return metric
+    if isinstance(metric, Metric):
+        return StateMetric([Term("state", tuple(range(dim)), metric, 1.0, "robot")], dim)
+    raise ValueError(f"metric: expected a gpi Metric or StateMetric, got {metric!r}")
+
+
+def metric_from_dict(d: dict) -> Metric | StateMetric:
+    """Rebuild a metric from `to_dict()` output (no code is executed)."""
+    kind = d.get("type")
+    if kind == "state":
+        terms = [
+            Term(
+                name=t["name"],
+                index=tuple(t["index"]),
+                metric=metric_from_dict(t["metric"]),
+                weight=float(t["weight"]),
+                role=t["role"],
+            )
+            for t in d["terms"]
+        ]
+        return StateMetric(terms, int(d["dim"]))
+    if kind not in _BASE:
+        raise ValueError(f"metric: unknown type {kind!r}; known: {sorted(_BASE) + ['state']}")
+    params = {k: v for k, v in d.items() if k != "type"}
+    return _BASE[kind](**params)

@@ -1,0 +1,444 @@
+"""GPIPolicy: Algorithm 1 of the paper, as a pure function of the query and the demos.
+
+For a query x:
+  1. distances from x to every demo state under the metric;
+  2. per demo, the nearest point κ and d(x | Γ_i) = min over *its* states (or,
+     with `projection="curve"`, over the piecewise-linear curve through them);
+  3. the K demos with the smallest d(x | Γ_i);
+  4. local policies λ1(d)·u_κ + λ2(d)·a_κ (see `gpi.flows`);
+  5. their sum weighted by w = softmax(−β d).
+
+Everything that changes over time (noise, smoothing, suppression, horizon)
+lives in `gpi.runtime`; `act`, `act_batch` and `explain` depend only on the
+query and the fitted demos.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gpi.demos import DemoError, Demos
+from gpi.flows import Schedule, as_schedule, softmax_weights
+from gpi.io import read_npz, write_npz
+from gpi.metrics import Euclidean, Metric, StateMetric, as_state_metric, metric_from_dict
+
+__all__ = ["GPIPolicy", "NotFittedError", "Query"]
+
+_FORMAT = "gpi-policy/1"
+_PROJECTIONS = ("sample", "curve")
+_GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+
+
+class NotFittedError(ValueError):
+    """The policy was used before `fit`."""
+
+
+@dataclass
+class Query:
+    """What one batch of policy calls computed; rows are queries, columns the K demos.
+
+    demo (B, K) int, index (B, K) float (within-episode, fractional on a
+    segment), distance (B, K), weight (B, K), point (B, K, n) the nearest
+    point on each demo, progression and attraction (B, K, m) with λ applied,
+    action (B, m) = Σ_k weight·(progression + attraction).
+    """
+
+    demo: np.ndarray
+    index: np.ndarray
+    distance: np.ndarray
+    weight: np.ndarray
+    point: np.ndarray
+    progression: np.ndarray
+    attraction: np.ndarray
+    action: np.ndarray
+
+
+class GPIPolicy:
+    """Geometry-aware Policy Imitation: a policy made of demos, with no training.
+
+    Args:
+        k: number of nearest *demonstrations* composed (clipped to the number of demos).
+        beta: softmax temperature, in 1 / `distance_unit`.
+        lambda1: progression weight: a number or a `gpi.flows.Schedule` of d.
+        lambda2: attraction weight, the fraction of the gap to the curve closed per
+            step (stable for 0 < λ2 < 2): a number or a Schedule of d.
+        metric: a `gpi.metrics.Metric` (whole state, robot part) or `StateMetric`;
+            default Euclidean over the whole state.
+        actuated: which state coordinates the actions drive (default: all).
+        projection: "sample" — κ is the nearest demo state (Algorithm 1);
+            "curve" — the exact nearest point on the piecewise-linear curve through
+            the demo's states, with the tangent interpolated, which is what the
+            convergence proof (appendix A) needs.
+        distance_unit: "step" — distances for β and λ schedules are divided by
+            the median distance between consecutive demo states under the metric,
+            measured at `fit` (so β = 1 means weights change by a factor e per one
+            demo step of distance difference); or a positive number used as is.
+        stop_at_end: the progression at each demo's last state is zero (the demo
+            ends there), so rollouts settle at its end.
+
+    Fitted attributes end in `_`: `demos_`, `metric_`, `distance_unit_`.
+    """
+
+    def __init__(
+        self,
+        *,
+        k: int = 3,
+        beta: float = 1.0,
+        lambda1: float | Schedule = 1.0,
+        lambda2: float | Schedule = 0.5,
+        metric: Metric | StateMetric | None = None,
+        actuated=None,
+        projection: str = "curve",
+        distance_unit: str | float = "step",
+        stop_at_end: bool = True,
+    ):
+        self.k = k
+        self.beta = beta
+        self.lambda1 = lambda1
+        self.lambda2 = lambda2
+        self.metric = metric
+        self.actuated = actuated
+        self.projection = projection
+        self.distance_unit = distance_unit
+        self.stop_at_end = stop_at_end
+        self._check_params()
+
+    # -- parameters --------------------------------------------------------------------
+    def _check_params(self) -> None:
+        if isinstance(self.k, bool) or not isinstance(self.k, (int, np.integer)) or self.k < 1:
+            raise ValueError(f"k: expected an integer >= 1, got {self.k!r}")
+        try:
+            beta = float(self.beta)
+        except (TypeError, ValueError):
+            raise ValueError(f"beta: expected a number > 0, got {self.beta!r}") from None
+        if not (np.isfinite(beta) and beta > 0):
+            raise ValueError(f"beta: expected a finite number > 0, got {self.beta!r}")
+        self._lambda1 = as_schedule(self.lambda1, "lambda1")
+        self._lambda2 = as_schedule(self.lambda2, "lambda2")
+        if self.projection not in _PROJECTIONS:
+            raise ValueError(f"projection: expected one of {_PROJECTIONS}, got {self.projection!r}")
+        if self.distance_unit != "step":
+            try:
+                unit = float(self.distance_unit)
+            except (TypeError, ValueError):
+                unit = float("nan")
+            if not (np.isfinite(unit) and unit > 0):
+                raise ValueError(
+                    f"distance_unit: expected 'step' or a number > 0, got {self.distance_unit!r}"
+                )
+        if self.metric is not None and not isinstance(self.metric, (Metric, StateMetric)):
+            raise ValueError(f"metric: expected a gpi Metric or StateMetric, got {self.metric!r}")
+
+    def get_params(self) -> dict[str, Any]:
+        """The constructor arguments, as JSON-ready values (metric and schedules as dicts)."""
+        metric = self.metric.to_dict() if self.metric is not None else None
+        actuated = self.actuated
+        if isinstance(actuated, slice):
+            actuated = None if self.demos_ is None else self.demos_.actuated.tolist()
+        elif actuated is not None:
+            actuated = [int(i) for i in np.atleast_1d(actuated)]
+        return {
+            "k": int(self.k),
+            "beta": float(self.beta),
+            "lambda1": self._lambda1.to_dict(),
+            "lambda2": self._lambda2.to_dict(),
+            "metric": metric,
+            "actuated": actuated,
+            "projection": self.projection,
+            "distance_unit": self.distance_unit,
+            "stop_at_end": bool(self.stop_at_end),
+        }
+
+    def __repr__(self) -> str:
+        return (
+            f"GPIPolicy(k={self.k}, beta={self.beta:g}, lambda1={self._lambda1!r}, "
+            f"lambda2={self._lambda2!r}, projection={self.projection!r}, "
+            f"metric={self.metric!r})"
+        )
+
+    demos_: Demos | None = None
+
+    # -- fitting -----------------------------------------------------------------------
+    def fit(self, states, actions=None) -> GPIPolicy:
+        """Keep the demonstrations: `states` a list of (T_i, n) arrays (or a `Demos`).
+
+        `actions` (list of (T_i, m), velocity per sample step in the actuated
+        coordinates) are optional: without them the tangents are forward
+        differences of the actuated coordinates.
+        """
+        self._check_params()
+        demos = self._as_demos(states, actions)
+        self.metric_ = as_state_metric(
+            self.metric if self.metric is not None else Euclidean(), demos.state_dim
+        )
+        self.demos_ = demos
+        self._index_demos()
+        if self.distance_unit == "step":
+            steps = self.segment_length_[self.segment_valid_]
+            steps = steps[np.isfinite(steps) & (steps > 0)]
+            self.distance_unit_ = float(np.median(steps)) if steps.size else 1.0
+        else:
+            self.distance_unit_ = float(self.distance_unit)
+        return self
+
+    def add(self, states, actions=None) -> GPIPolicy:
+        """Append demonstrations without refitting the rest.
+
+        The distance unit measured at `fit` is kept, so actions at queries
+        whose K nearest demos are unchanged stay exactly the same.
+        """
+        self._check_fitted()
+        new = self._as_demos(states, actions)
+        if new.derived_actions != self.demos_.derived_actions:
+            have = "derived tangents" if self.demos_.derived_actions else "given actions"
+            raise DemoError(
+                f"actions: the fitted demos use {have}; new demos must do the same "
+                "(mixing them would mix action units)"
+            )
+        self.demos_ = self.demos_.concat(new)
+        self._index_demos()
+        return self
+
+    def _as_demos(self, states, actions) -> Demos:
+        if isinstance(states, Demos):
+            if actions is not None:
+                raise ValueError("actions: pass them inside the Demos object, not beside it")
+            return states
+        return Demos.from_episodes(states, actions, actuated=self.actuated)
+
+    def _index_demos(self) -> None:
+        """Derived arrays for queries: tangents, segment lengths, episode of each state."""
+        d = self.demos_
+        self.episode_of_ = d.episode_of
+        tangents = d.actions.copy()
+        if self.stop_at_end:
+            tangents[d.ends - 1] = 0.0
+        self.tangents_ = tangents
+        valid = np.ones(d.n_states - 1, dtype=bool)
+        valid[(d.ends - 1)[:-1]] = False  # no segment joins one episode to the next
+        self.segment_valid_ = valid
+        if self.metric_.geodesic:
+            lengths = self.metric_.distance(d.states[:-1], d.states[1:])
+        else:  # no triangle inequality along segments: nothing can be pruned
+            lengths = np.full(d.n_states - 1, np.inf)
+        self.segment_length_ = np.where(valid, lengths, np.inf)
+
+    def _check_fitted(self) -> None:
+        if self.demos_ is None:
+            raise NotFittedError("policy: not fitted; call fit(states, actions) first")
+
+    # -- queries -----------------------------------------------------------------------
+    def _check_queries(self, X, name: str, ndim: int) -> np.ndarray:
+        self._check_fitted()
+        try:
+            X = np.asarray(X, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected a numeric array") from None
+        n = self.demos_.state_dim
+        want = f"({n},)" if ndim == 1 else f"(B, {n})"
+        if X.ndim != ndim or X.shape[-1] != n:
+            raise ValueError(f"{name}: expected shape {want}, got {X.shape}")
+        if not np.all(np.isfinite(X)):
+            raise ValueError(f"{name}: contains NaN or inf")
+        return X
+
+    def act(self, x) -> np.ndarray:
+        """The action at one state x (n,) → (m,), in the units of the demos' actions."""
+        x = self._check_queries(x, "x", 1)
+        return self.query(x[None]).action[0]
+
+    def act_batch(self, X) -> np.ndarray:
+        """Actions at B states (B, n) → (B, m); row b equals `act(X[b])`."""
+        X = self._check_queries(X, "X", 2)
+        return self.query(X).action
+
+    def explain(self, x) -> dict[str, np.ndarray]:
+        """The terms `act(x)` summed: act(x) == Σ_k weight[k]·(progression[k] + attraction[k]).
+
+        Keys: demo (K,), index (K,) float κ within each demo, distance (K,)
+        d(x | Γ_i), weight (K,), progression (K, m), attraction (K, m),
+        point (K, n) the nearest point on each demo, action (m,).
+        """
+        x = self._check_queries(x, "x", 1)
+        q = self.query(x[None])
+        return {name: getattr(q, name)[0] for name in Query.__dataclass_fields__}
+
+    def query(self, X: np.ndarray, state_mask: np.ndarray | None = None) -> Query:
+        """The full computation for B queries (B, n).
+
+        `state_mask` (B, N) bool, True where a demo state may be used: the
+        runtime's subsampling and suppression pass it; None uses every state.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        d = self.demos_
+        D = self.metric_.pairwise(X, d.states)
+        if state_mask is not None:
+            D = np.where(state_mask, D, np.inf)
+        demo, flat, dist = self._nearest_demos(X, D)
+        return self._compose(X, demo, flat, dist)
+
+    def _nearest_demos(self, X, D):
+        """Top-K demos per row: (demo (B, K), flat fractional index, distance)."""
+        d = self.demos_
+        B = X.shape[0]
+        dmin = np.minimum.reduceat(D, d.starts, axis=1)  # (B, E): min over each demo's states
+        n_ok = np.isfinite(dmin).sum(axis=1)
+        if np.any(n_ok == 0):
+            raise ValueError("state_mask: excludes every demo state for some query")
+        K = int(min(self.k, n_ok.min()))
+        demo = np.empty((B, K), dtype=np.int64)
+        flat = np.empty((B, K))
+        dist = np.empty((B, K))
+        ep = self.episode_of_
+        for b in range(B):
+            row, rmin = D[b], dmin[b]
+            hits = np.flatnonzero(row == rmin[ep])  # first hit per demo is its argmin
+            hit_ep = ep[hits]
+            first = np.ones(hits.size, dtype=bool)
+            first[1:] = hit_ep[1:] != hit_ep[:-1]
+            argmin = np.zeros(d.n_episodes, dtype=np.int64)
+            argmin[hit_ep[first]] = hits[first]
+            best_d = rmin.copy()
+            best_i = argmin.astype(float)
+            if self.projection == "curve":
+                self._refine_on_segments(X[b], row, rmin, K, best_d, best_i)
+            order = np.lexsort((np.arange(d.n_episodes), best_d))[:K]
+            demo[b], flat[b], dist[b] = order, best_i[order], best_d[order]
+        return demo, flat, dist
+
+    def _refine_on_segments(self, x, row, rmin, K, best_d, best_i) -> None:
+        """Exact nearest point on each candidate demo's polyline (updates best_d/best_i).
+
+        A point at fraction s of segment j is at least max(D_j − s·L_j,
+        D_{j+1} − (1−s)·L_j) ≥ (D_j + D_{j+1} − L_j)/2 away (triangle
+        inequality, geodesic interpolation), so only segments whose bound
+        beats their demo's nearest state, in demos that can still enter the
+        top K, are solved.
+        """
+        ep = self.episode_of_
+        usable = self.segment_valid_ & np.isfinite(row[:-1]) & np.isfinite(row[1:])
+        with np.errstate(invalid="ignore"):  # inf − inf on masked states; not usable anyway
+            bound = np.where(usable, 0.5 * (row[:-1] + row[1:] - self.segment_length_), np.inf)
+        kth = np.partition(rmin, K - 1)[K - 1]
+        seg_ep = ep[:-1]
+        cand = np.flatnonzero((bound < rmin[seg_ep]) & (bound <= kth))
+        if cand.size == 0:
+            return
+        s, dseg = self._solve_segments(x, cand)
+        better = dseg < best_d[seg_ep[cand]]
+        if not np.any(better):
+            return
+        cand, s, dseg = cand[better], s[better], dseg[better]
+        cep = seg_ep[cand]
+        order = np.lexsort((dseg, cep))
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = cep[order][1:] != cep[order][:-1]
+        pick = order[first]
+        best_d[cep[pick]] = dseg[pick]
+        best_i[cep[pick]] = cand[pick] + s[pick]
+
+    def _solve_segments(self, x, seg) -> tuple[np.ndarray, np.ndarray]:
+        """argmin over s ∈ [0, 1] of d(x, interp(y_j, y_{j+1}, s)) for segments j."""
+        S = self.demos_.states
+        a, b = S[seg], S[seg + 1]
+        m = self.metric_
+        if len(m.terms) == 1 and isinstance(m.terms[0].metric, Euclidean):
+            t = m.terms[0]
+            idx = np.asarray(t.index)
+            v = b[:, idx] - a[:, idx]
+            vv = np.sum(v * v, axis=1)
+            w = x[idx] - a[:, idx]
+            s = np.clip(
+                np.divide(np.sum(w * v, axis=1), vv, out=np.zeros_like(vv), where=vv > 0), 0, 1
+            )
+            return s, m.distance(x, m.interpolate(a, b, s))
+        # Golden-section search: d along a segment is convex for sums of norms
+        # (and for wrapped angles away from the antipode).
+        f = lambda s: m.distance(x, m.interpolate(a, b, s))
+        lo, hi = np.zeros(len(seg)), np.ones(len(seg))
+        for _ in range(40):  # the bracket shrinks by 0.618 per pass: 4e-9 after 40
+            c, e = hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo)
+            left = f(c) < f(e)
+            hi = np.where(left, e, hi)
+            lo = np.where(left, lo, c)
+        s = 0.5 * (lo + hi)
+        cands = np.stack([s, np.zeros_like(s), np.ones_like(s)])
+        vals = np.stack([f(s), f(cands[1]), f(cands[2])])
+        pick = np.argmin(vals, axis=0)
+        cols = np.arange(len(seg))
+        return cands[pick, cols], vals[pick, cols]
+
+    # -- flows -------------------------------------------------------------------------
+    def _compose(self, X, demo, flat, dist) -> Query:
+        point, progression, attraction = self.flows(X, flat, dist)
+        weight = softmax_weights(dist / self.distance_unit_, float(self.beta))
+        action = np.einsum("bk,bkm->bm", weight, progression + attraction)
+        index = flat - self.demos_.starts[demo]
+        return Query(demo, index, dist, weight, point, progression, attraction, action)
+
+    def flows(self, X: np.ndarray, flat: np.ndarray, dist: np.ndarray | None = None):
+        """Local flows at queries X (B, n) for demo points at flat indices (B, K).
+
+        `flat` indexes the concatenated demo states and may be fractional (a
+        point on a segment). `dist` is d(x | Γ) for the λ schedules; None
+        measures it to those points. Returns the demo points (B, K, n), the
+        progression λ1(d)·u and the attraction λ2(d)·pull (B, K, m).
+        """
+        d = self.demos_
+        j0 = np.floor(flat).astype(np.int64)
+        s = flat - j0
+        j1 = np.where(s > 0, np.minimum(j0 + 1, d.n_states - 1), j0)
+        point = self.metric_.interpolate(d.states[j0], d.states[j1], s)
+        if dist is None:
+            dist = self.metric_.distance(X[:, None, :], point)
+        tangent = (1.0 - s)[..., None] * self.tangents_[j0] + s[..., None] * self.tangents_[j1]
+        pull = self.metric_.pull(X[:, None, :], point)[..., d.actuated]
+        du = dist / self.distance_unit_
+        progression = self._lambda1(du)[..., None] * tangent
+        attraction = self._lambda2(du)[..., None] * pull
+        return point, progression, attraction
+
+    # -- saving ------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> None:
+        """Everything needed to act, as .npz arrays + a JSON header (no pickle)."""
+        self._check_fitted()
+        d = self.demos_
+        meta = {
+            "format": _FORMAT,
+            "params": self.get_params(),
+            "fitted_metric": self.metric_.to_dict(),
+            "actuated": d.actuated.tolist(),
+            "derived_actions": bool(d.derived_actions),
+            "distance_unit_": self.distance_unit_,
+        }
+        arrays = {"states": d.states, "actions": d.actions, "ends": d.ends}
+        write_npz(path, arrays, meta)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> GPIPolicy:
+        """A policy saved by `save`, acting exactly as it did."""
+        arrays, meta = read_npz(path)
+        if meta.get("format") != _FORMAT:
+            raise ValueError(f"{path}: format {meta.get('format')!r}, expected {_FORMAT!r}")
+        p = dict(meta["params"])
+        p["metric"] = metric_from_dict(p["metric"]) if p["metric"] is not None else None
+        policy = cls(**p)
+        ends = arrays["ends"].astype(np.int64)
+        starts = np.concatenate([[0], ends[:-1]])
+        demos = Demos(
+            states=arrays["states"],
+            actions=arrays["actions"],
+            starts=starts,
+            ends=ends,
+            actuated=np.asarray(meta["actuated"], dtype=np.int64),
+            derived_actions=bool(meta["derived_actions"]),
+        )
+        policy.metric_ = as_state_metric(metric_from_dict(meta["fitted_metric"]), demos.state_dim)
+        policy.demos_ = demos
+        policy._index_demos()
+        policy.distance_unit_ = float(meta["distance_unit_"])
+        return policy

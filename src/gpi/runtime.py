@@ -1,0 +1,221 @@
+"""What happens over time: the paper's execution options (appendix C), around a pure policy.
+
+`GPIRuntime` wraps a fitted `GPIPolicy` for `n_envs` environments stepped
+together and adds, each optional and off by default:
+
+* query noise: Gaussian noise on the actuated coordinates of the query, σ
+  annealed geometrically from `noise_start` to `noise_end` over
+  `noise_steps` policy steps, then held (the paper: 0.1 → 0.001 in
+  normalised units; `noise_scale` converts to state units, e.g. 512 px);
+* subsampling: each query sees a random subset of the demos (a mask; the
+  policy is not rebuilt);
+* smoothing: u ← α·u + (1 − α)·u_prev (α = 1: off);
+* suppression: the (demo, index) pairs used in the last M queries are
+  excluded from the search, so their next-nearest states take their place;
+* action horizon H: after a query, H − 1 more steps follow the same demos'
+  flows with κ advanced one sample per step (weights kept, attraction
+  evaluated at the current observation), then the next query.
+
+The same seed gives the same actions. Env b's random stream depends only on
+its own seed, so results do not change with the number of environments.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from gpi.policy import GPIPolicy, Query
+
+__all__ = ["GPIRuntime", "RuntimeOptions"]
+
+
+@dataclass(frozen=True)
+class RuntimeOptions:
+    """Execution options; the defaults do nothing beyond `policy.act`."""
+
+    horizon: int = 1
+    smoothing: float = 1.0
+    noise_start: float = 0.0
+    noise_end: float = 0.0
+    noise_steps: int = 100
+    noise_scale: float = 1.0
+    subsample: float | int | None = None
+    suppress_steps: int = 0
+
+    def __post_init__(self):
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
+            raise ValueError(f"horizon: expected an integer >= 1, got {self.horizon!r}")
+        if not 0.0 < self.smoothing <= 1.0:
+            raise ValueError(f"smoothing: expected 0 < alpha <= 1, got {self.smoothing!r}")
+        for name in ("noise_start", "noise_end"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: expected a finite sigma >= 0, got {v!r}")
+        if self.noise_start > 0 and self.noise_end <= 0:
+            raise ValueError("noise_end: must be > 0 when noise_start > 0 (geometric annealing)")
+        if not isinstance(self.noise_steps, int) or self.noise_steps < 1:
+            raise ValueError(f"noise_steps: expected an integer >= 1, got {self.noise_steps!r}")
+        if not (np.all(np.isfinite(self.noise_scale)) and np.all(np.asarray(self.noise_scale) > 0)):
+            raise ValueError(f"noise_scale: expected > 0, got {self.noise_scale!r}")
+        s = self.subsample
+        if s is not None:
+            if isinstance(s, bool) or not isinstance(s, (int, float)):
+                raise ValueError(
+                    f"subsample: expected a fraction in (0, 1] or a count >= 1, got {s!r}"
+                )
+            if isinstance(s, float) and not 0.0 < s <= 1.0:
+                raise ValueError(f"subsample: a fraction must be in (0, 1], got {s!r}")
+            if isinstance(s, int) and s < 1:
+                raise ValueError(f"subsample: a count must be >= 1, got {s!r}")
+        if not isinstance(self.suppress_steps, int) or self.suppress_steps < 0:
+            raise ValueError(
+                f"suppress_steps: expected an integer >= 0, got {self.suppress_steps!r}"
+            )
+
+    def sigma(self, step: int) -> float:
+        """Noise σ (before `noise_scale`) at policy step `step` (0-based)."""
+        if self.noise_start == 0:
+            return 0.0
+        frac = min(step, self.noise_steps) / self.noise_steps
+        return float(self.noise_start * (self.noise_end / self.noise_start) ** frac)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["noise_scale"] = np.asarray(self.noise_scale, float).tolist()
+        return d
+
+
+class GPIRuntime:
+    """A stateful controller for `n_envs` environments around a pure `GPIPolicy`.
+
+    Usage::
+
+        rt = GPIRuntime(policy, RuntimeOptions(horizon=8), n_envs=4)
+        rt.reset(seed=0)
+        actions = rt.step(observations)   # (4, n) -> (4, m)
+    """
+
+    def __init__(self, policy: GPIPolicy, options: RuntimeOptions | None = None, n_envs: int = 1):
+        policy._check_fitted()
+        if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
+            raise ValueError(f"n_envs: expected an integer >= 1, got {n_envs!r}")
+        self.policy = policy
+        self.options = options if options is not None else RuntimeOptions()
+        self.n_envs = n_envs
+        self.last_query: Query | None = None  # the last search, for explanations
+        self.last_input: np.ndarray | None = None  # the (noisy) states it searched from
+        self.reset()
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        """Start new episodes for all envs, or for `env_ids`.
+
+        `seed`: None (fresh entropy), an int (env b gets the b-th spawn of
+        SeedSequence(seed)), or one int per reset env (env b gets
+        `default_rng(seed[b])`, the same stream a single-env runtime with
+        that seed would use).
+        """
+        ids = list(range(self.n_envs)) if env_ids is None else [int(i) for i in env_ids]
+        if any(not 0 <= i < self.n_envs for i in ids):
+            raise ValueError(f"env_ids: expected indices in [0, {self.n_envs}), got {ids}")
+        if seed is None or np.isscalar(seed):
+            seqs = np.random.SeedSequence(seed).spawn(len(ids))
+            rngs = [np.random.default_rng(s) for s in seqs]
+        else:
+            seeds = list(seed)
+            if len(seeds) != len(ids):
+                raise ValueError(f"seed: {len(seeds)} seeds for {len(ids)} environments")
+            rngs = [np.random.default_rng(int(s)) for s in seeds]
+        if not hasattr(self, "_rng"):
+            n, m, K = self.n_envs, self.policy.demos_.action_dim, self.policy.k
+            self._rng = [None] * n
+            self._t = np.zeros(n, dtype=np.int64)
+            self._prev = np.zeros((n, m))
+            self._has_prev = np.zeros(n, dtype=bool)
+            self._memory = [deque() for _ in range(n)]
+            self._plan_flat = [np.zeros(K) for _ in range(n)]
+            self._plan_weight = [np.zeros(K) for _ in range(n)]
+            self._plan_demo = [np.zeros(K, dtype=np.int64) for _ in range(n)]
+        for i, r in zip(ids, rngs):
+            self._rng[i] = r
+            self._t[i] = 0
+            self._has_prev[i] = False
+            self._memory[i] = deque(maxlen=max(1, self.options.suppress_steps))
+            self._memory[i].clear()
+
+    def step(self, obs) -> np.ndarray:
+        """Actions for the current observations (n_envs, n) (or (n,) with one env)."""
+        single = np.ndim(obs) == 1
+        X = self.policy._check_queries(np.atleast_2d(obs), "obs", 2)
+        if X.shape[0] != self.n_envs:
+            raise ValueError(f"obs: {X.shape[0]} observations for {self.n_envs} environments")
+        opt = self.options
+        query_envs = np.flatnonzero(self._t % opt.horizon == 0)
+        follow_envs = np.flatnonzero(self._t % opt.horizon != 0)
+        m = self.policy.demos_.action_dim
+        u = np.zeros((self.n_envs, m))
+        if query_envs.size:
+            u[query_envs] = self._query(X, query_envs)
+        if follow_envs.size:
+            u[follow_envs] = self._follow(X, follow_envs)
+        a = opt.smoothing
+        if a < 1.0:
+            u = np.where(self._has_prev[:, None], a * u + (1.0 - a) * self._prev, u)
+        self._prev = u.copy()
+        self._has_prev[:] = True
+        self._t += 1
+        return u[0] if single else u
+
+    # -- internals ---------------------------------------------------------------------
+    def _query(self, X, envs) -> np.ndarray:
+        opt, pol = self.options, self.policy
+        d = pol.demos_
+        Xq = X[envs].copy()
+        for row, b in enumerate(envs):
+            sigma = opt.sigma(int(self._t[b] // opt.horizon))
+            if sigma > 0:
+                scale = np.broadcast_to(np.asarray(opt.noise_scale, float), d.actuated.shape)
+                Xq[row, d.actuated] += (
+                    self._rng[b].normal(0.0, 1.0, d.actuated.size) * sigma * scale
+                )
+        mask = None
+        if opt.subsample is not None or opt.suppress_steps > 0:
+            mask = np.ones((envs.size, d.n_states), dtype=bool)
+            for row, b in enumerate(envs):
+                if opt.subsample is not None:
+                    E = d.n_episodes
+                    count = opt.subsample if isinstance(opt.subsample, int) else opt.subsample * E
+                    count = int(min(E, max(1, round(count))))
+                    keep = np.zeros(E, dtype=bool)
+                    keep[self._rng[b].choice(E, size=count, replace=False)] = True
+                    mask[row] &= keep[pol.episode_of_]
+                for used in self._memory[b]:
+                    mask[row, used] = False
+                if not mask[row].any():  # everything excluded: fall back to every state
+                    mask[row] = True
+        q = pol.query(Xq, mask)
+        self.last_query, self.last_input = q, Xq
+        for row, b in enumerate(envs):
+            flat = q.index[row] + d.starts[q.demo[row]]
+            if opt.suppress_steps > 0:
+                self._memory[b].append(np.rint(flat).astype(np.int64))
+            self._plan_flat[b] = flat
+            self._plan_weight[b] = q.weight[row]
+            self._plan_demo[b] = q.demo[row]
+        return q.action
+
+    def _follow(self, X, envs) -> np.ndarray:
+        """Advance κ by one sample per step along the planned demos (no new search)."""
+        pol = self.policy
+        d = pol.demos_
+        out = np.zeros((envs.size, d.action_dim))
+        for row, b in enumerate(envs):
+            h = int(self._t[b] % self.options.horizon)
+            demo = self._plan_demo[b]
+            flat = np.minimum(self._plan_flat[b] + h, d.ends[demo] - 1.0)
+            _, prog, attr = pol.flows(X[b : b + 1], flat[None])
+            w = self._plan_weight[b]
+            out[row] = np.einsum("k,km->m", w, (prog + attr)[0])
+        return out

@@ -1,0 +1,175 @@
+import numpy as np
+import pytest
+
+from conftest import arc_demo
+from gpi import GPIPolicy, GPIRuntime, RuntimeOptions
+from gpi.examples.y2d import y_demos
+
+
+def demos(n=6):
+    return [arc_demo(40) + [0.0, 0.3 * i] for i in range(n)]
+
+
+@pytest.fixture
+def policy():
+    return GPIPolicy(k=3).fit(demos())
+
+
+def run(rt, X0, steps=15, seed=0):
+    """Closed loop x ← x + u over `steps` with the runtime; returns the actions."""
+    rt.reset(seed=seed)
+    X = np.array(X0, dtype=float)
+    out = []
+    for _ in range(steps):
+        u = rt.step(X)
+        out.append(u)
+        X = X + u
+    return np.array(out)
+
+
+def test_defaults_are_the_pure_policy(policy):
+    rt = GPIRuntime(policy)
+    x = np.array([1.0, 0.7])
+    assert np.array_equal(rt.step(x), policy.act(x))
+
+
+STOCHASTIC = RuntimeOptions(noise_start=0.1, noise_end=0.001, noise_steps=10, subsample=0.5)
+
+
+def test_same_seed_same_actions_and_other_seed_other_actions(policy):
+    rt = GPIRuntime(policy, STOCHASTIC)
+    a, b = run(rt, [1.0, 0.7], seed=7), run(rt, [1.0, 0.7], seed=7)
+    assert np.array_equal(a, b)
+    assert not np.allclose(a, run(rt, [1.0, 0.7], seed=8))
+
+
+def test_envs_are_independent_of_batch_size(policy):
+    X0 = np.array([[1.0, 0.7], [0.5, 0.2], [2.0, 1.5]])
+    batched = GPIRuntime(policy, STOCHASTIC, n_envs=3)
+    batched.reset(seed=[11, 12, 13])
+    X, acts = X0.copy(), []
+    for _ in range(10):
+        u = batched.step(X)
+        acts.append(u)
+        X = X + u
+    acts = np.array(acts)
+    for b in range(3):
+        single = GPIRuntime(policy, STOCHASTIC, n_envs=1)
+        single.reset(seed=[11 + b])
+        X1, got = X0[b : b + 1].copy(), []
+        for _ in range(10):
+            u = single.step(X1)
+            got.append(u[0])
+            X1 = X1 + u
+        assert np.array_equal(np.array(got), acts[:, b])
+
+
+def test_smoothing_is_first_order(policy):
+    alpha = 0.3
+    rt = GPIRuntime(policy, RuntimeOptions(smoothing=alpha))
+    xs = [np.array([1.0, 0.7]), np.array([1.2, 0.9]), np.array([1.5, 1.0])]
+    prev = None
+    for x in xs:
+        u = rt.step(x)
+        raw = policy.act(x)
+        want = raw if prev is None else alpha * raw + (1 - alpha) * prev
+        assert np.allclose(u, want)
+        prev = u
+
+
+def test_suppression_excludes_recent_pairs(policy):
+    M = 3
+    rt = GPIRuntime(policy, RuntimeOptions(suppress_steps=M))
+    rt.reset(seed=0)
+    x = np.array([1.0, 0.65])
+    recent = []
+    for _ in range(6):  # the same query repeatedly: each step must pick other states
+        rt.step(x)
+        q = rt.last_query
+        used = set(np.rint(q.index[0] + policy.demos_.starts[q.demo[0]]).astype(int).tolist())
+        for earlier in recent[-M:]:
+            assert not used & earlier
+        recent.append(used)
+    # without suppression the same query gives the same pairs
+    plain = GPIRuntime(policy)
+    plain.step(x)
+    first = plain.last_query.index.copy()
+    plain.step(x)
+    assert np.array_equal(plain.last_query.index, first)
+
+
+def test_subsampling_masks_demos(policy):
+    rt = GPIRuntime(policy, RuntimeOptions(subsample=2))
+    seen = set()
+    for seed in range(12):
+        rt.reset(seed=seed)
+        rt.step(np.array([1.0, 0.7]))
+        demo = rt.last_query.demo[0]
+        assert len(demo) == 2  # only two demos were visible
+        seen |= set(demo.tolist())
+    assert len(seen) > 3  # different subsets with different seeds
+
+
+def test_horizon_follows_the_chosen_demos_without_searching():
+    p = GPIPolicy(k=1).fit(y_demos())
+    H = 5
+    rt = GPIRuntime(p, RuntimeOptions(horizon=H))
+    rt.reset(seed=0)
+    x = p.demos_.episode(1)[0][3] + [0.05, 0.0]
+    assert np.allclose(rt.step(x), p.act(x))
+    q = rt.last_query
+    flat0 = q.index[0, 0] + p.demos_.starts[q.demo[0, 0]]
+    for h in range(1, H):  # the state stays put: the plan still advances along the demo
+        u = rt.step(x)
+        assert rt.last_query is q  # no new search
+        _, prog, attr = p.flows(x[None], np.array([[flat0 + h]]))
+        assert np.allclose(u, (prog + attr)[0, 0])
+    rt.step(x)
+    assert rt.last_query is not q  # step H searches again
+
+
+def test_noise_is_annealed_geometrically():
+    o = RuntimeOptions(noise_start=0.1, noise_end=0.001, noise_steps=100)
+    assert o.sigma(0) == pytest.approx(0.1)
+    assert o.sigma(50) == pytest.approx(0.01)
+    assert o.sigma(100) == pytest.approx(0.001) and o.sigma(500) == pytest.approx(0.001)
+    assert RuntimeOptions().sigma(3) == 0.0
+
+
+def test_noise_perturbs_only_the_actuated_query():
+    p = GPIPolicy(k=1, actuated=[0, 1]).fit([np.c_[arc_demo(40), np.linspace(0, 1, 40)]])
+    rt = GPIRuntime(p, RuntimeOptions(noise_start=0.5, noise_end=0.5, noise_steps=1))
+    rt.reset(seed=0)
+    x = np.array([1.0, 0.5, 0.3])
+    u = rt.step(x)
+    assert not np.allclose(u, p.act(x))
+    noisy = rt.last_input[0]
+    assert noisy[2] == x[2] and np.all(noisy[:2] != x[:2])
+    assert np.allclose(u, p.act(noisy))
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"horizon": 0}, "horizon"),
+        ({"smoothing": 0.0}, "smoothing"),
+        ({"noise_start": -1.0}, "noise_start"),
+        ({"noise_start": 0.1, "noise_end": 0.0}, "noise_end"),
+        ({"subsample": 1.5}, "subsample"),
+        ({"subsample": 0}, "subsample"),
+        ({"suppress_steps": -1}, "suppress_steps"),
+    ],
+)
+def test_bad_options_raise(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        RuntimeOptions(**kwargs)
+
+
+def test_runtime_checks_inputs(policy):
+    rt = GPIRuntime(policy, n_envs=2)
+    with pytest.raises(ValueError, match="obs: 1 observations for 2 environments"):
+        rt.step(np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="obs: contains NaN"):
+        rt.step(np.full((2, 2), np.nan))
+    with pytest.raises(ValueError, match="not fitted"):
+        GPIRuntime(GPIPolicy())
