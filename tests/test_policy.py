@@ -52,6 +52,9 @@ def test_distance_is_min_over_each_demo_and_topk_is_over_demos(rng):
     i, t = int(e["demo"][0]), int(e["index"][0])
     assert np.allclose(e["progression"][0], demos[i][t + 1] - demos[i][t])
     assert np.allclose(e["attraction"][0], 0.5 * (demos[i][t] - x))
+    # ... which is the paper's unit gradient scaled by the distance: a = −λ2·d·∇d
+    assert np.allclose(e["attraction"], -0.5 * e["distance"][:, None] * e["gradient"])
+    assert np.allclose(np.linalg.norm(e["gradient"], axis=1), 1.0)
 
 
 def test_act_batch_equals_calls_of_act(rng):

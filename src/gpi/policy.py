@@ -54,6 +54,7 @@ class Query:
     point: np.ndarray
     progression: np.ndarray
     attraction: np.ndarray
+    gradient: np.ndarray
     action: np.ndarray
 
 
@@ -261,7 +262,8 @@ class GPIPolicy:
 
         Keys: demo (K,), index (K,) float κ within each demo, distance (K,)
         d(x | Γ_i), weight (K,), progression (K, m), attraction (K, m),
-        point (K, n) the nearest point on each demo, action (m,).
+        point (K, n) the nearest point on each demo, gradient (K, m)
+        ∇_{x'} d_rob at x toward that point, action (m,).
         """
         x = self._check_queries(x, "x", 1)
         q = self.query(x[None])
@@ -378,7 +380,8 @@ class GPIPolicy:
         weight = softmax_weights(dist / self.distance_unit_, float(self.beta))
         action = np.einsum("bk,bkm->bm", weight, progression + attraction)
         index = flat - self.demos_.starts[demo]
-        return Query(demo, index, dist, weight, point, progression, attraction, action)
+        gradient = self.metric_.robot_gradient(X[:, None, :], point)[..., self.demos_.actuated]
+        return Query(demo, index, dist, weight, point, progression, attraction, gradient, action)
 
     def flows(self, X: np.ndarray, flat: np.ndarray, dist: np.ndarray | None = None):
         """Local flows at queries X (B, n) for demo points at flat indices (B, K).
