@@ -346,23 +346,22 @@ class StateMetric:
         return out
 
     # -- the attraction ----------------------------------------------------------------
-    def robot_gradient(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """∂d_rob(a, b)/∂a over all n state coordinates (zero outside robot terms)."""
-        shape = np.broadcast_shapes(np.shape(a), np.shape(b))
-        g = np.zeros(shape)
+    def _per_robot_term(self, a, b, fn) -> np.ndarray:
+        """fn(term, a_slice, b_slice) placed in each robot term's coordinates, zero elsewhere
+        (robot terms do not share coordinates)."""
+        out = np.zeros(np.broadcast_shapes(np.shape(a), np.shape(b)))
         for t, idx in zip(self.terms, self._idx):
             if t.role == "robot":
-                g[..., idx] += t.weight * t.metric.gradient(a[..., idx], b[..., idx])
-        return g
+                out[..., idx] = fn(t, a[..., idx], b[..., idx])
+        return out
+
+    def robot_gradient(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """∂d_rob(a, b)/∂a over all n state coordinates (zero outside robot terms)."""
+        return self._per_robot_term(a, b, lambda t, x, y: t.weight * t.metric.gradient(x, y))
 
     def pull(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Displacement from a toward b in the robot coordinates (zero elsewhere)."""
-        shape = np.broadcast_shapes(np.shape(a), np.shape(b))
-        p = np.zeros(shape)
-        for t, idx in zip(self.terms, self._idx):
-            if t.role == "robot":
-                p[..., idx] = t.metric.pull(a[..., idx], b[..., idx])
-        return p
+        return self._per_robot_term(a, b, lambda t, x, y: t.metric.pull(x, y))
 
     def interpolate(self, a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Point at fraction s from a to b, along each term's geodesic."""
