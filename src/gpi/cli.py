@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 
@@ -31,6 +32,143 @@ def _cmd_version(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_download(args: argparse.Namespace) -> int:
+    from gpi.data.pusht import download_pusht
+
+    path = download_pusht(dest=args.dest, source=args.source, quiet=args.quiet)
+    print(path)
+    return 0
+
+
+# -- PushT policy options -------------------------------------------------------------
+def _bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+_POLICY_OPTS = [
+    # (flag, PushTConfig field, type, help)
+    ("--frame", "frame", str, "relative (block frame, appendix C.1) or absolute"),
+    ("--k", "k", int, "nearest demos composed"),
+    ("--beta", "beta", float, "softmax temperature (per demo step of distance)"),
+    ("--lambda1", "lambda1", float, "progression weight"),
+    ("--lambda2", "lambda2", float, "attraction weight (fraction of the gap per step)"),
+    ("--projection", "projection", str, "curve (exact polyline projection) or sample"),
+    ("--stop-at-end", "stop_at_end", _bool, "zero progression at a demo's last state (true/false)"),
+    ("--w-agent", "w_agent", float, "weight of the agent distance (/512)"),
+    ("--w-block", "w_block", float, "weight of the block distance (/512)"),
+    ("--w-angle", "w_angle", float, "weight of the block angle distance (/pi)"),
+    ("--horizon", "horizon", int, "action horizon H (1: reactive)"),
+    ("--smoothing", "smoothing", float, "first-order smoothing alpha (1: off)"),
+    ("--noise-start", "noise_start", float, "query noise sigma at the start (normalised units)"),
+    ("--noise-end", "noise_end", float, "query noise sigma after annealing"),
+    ("--noise-steps", "noise_steps", int, "steps over which sigma is annealed"),
+    ("--subsample", "subsample", float, "fraction of demos visible per query (<= 1)"),
+    ("--suppress-steps", "suppress_steps", int, "exclude pairs used in the last M queries"),
+]
+
+
+def _add_policy_options(p: argparse.ArgumentParser) -> None:
+    from gpi.tasks.pusht import PUSHT_PRESETS
+
+    g = p.add_argument_group("policy options (override the preset)")
+    g.add_argument(
+        "--preset",
+        default="tuned",
+        choices=sorted(PUSHT_PRESETS),
+        help="starting configuration (default: tuned, chosen by the tune sweep)",
+    )
+    for flag, _, typ, help_ in _POLICY_OPTS:
+        g.add_argument(flag, type=typ, default=None, help=help_)
+
+
+def _pusht_config(args: argparse.Namespace):
+    from gpi.tasks.pusht import PUSHT_PRESETS
+
+    changes = {field: getattr(args, field) for _, field, _, _ in _POLICY_OPTS}
+    changes = {k: v for k, v in changes.items() if v is not None}
+    return PUSHT_PRESETS[args.preset].replace(**changes)
+
+
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from gpi.data.pusht import load_pusht_lowdim
+    from gpi.tasks.pusht import build_pusht_policy, save_policy_file
+
+    config = _pusht_config(args)
+    states, targets = load_pusht_lowdim(_data_path(args.data))
+    policy = build_pusht_policy(config, states, targets)
+    save_policy_file(args.out, policy, config)
+    print(f"{policy.demos_.n_episodes} demos, {policy.demos_.n_states} states")
+    print(args.out)
+    return 0
+
+
+def _data_path(data: str | None):
+    """None/'embedded': the demos shipped in gpi; 'cache': the downloaded copy; else a path."""
+    if data in (None, "embedded"):
+        return None
+    if data == "cache":
+        from gpi.data.pusht import pusht_zarr_path
+
+        return str(pusht_zarr_path())
+    return data
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from gpi.eval.harness import evaluate, format_summary
+    from gpi.eval.protocols import DEMO_SEEDS, resolve_seeds
+    from gpi.io import write_json
+
+    if args.obs != "state":
+        raise ValueError(f"--obs: only 'state' is available for pusht so far, got {args.obs!r}")
+    protocol, seeds, policy_seeds, max_steps = resolve_seeds(
+        args.protocol, args.seeds, args.seed, args.episodes, args.policy_seeds
+    )
+    if seeds[0] < DEMO_SEEDS.stop and seeds[1] > DEMO_SEEDS.start:
+        print("warning: seeds 0..205 are the demos' own initial states", file=sys.stderr)
+    if args.policy_file:
+        spec = {"policy_file": args.policy_file}
+    else:
+        spec = {"config": _pusht_config(args).to_dict(), "data": _data_path(args.data)}
+    result = evaluate(
+        "pusht",
+        spec,
+        seeds,
+        policy_seeds=policy_seeds,
+        max_steps=args.max_steps or max_steps,
+        protocol=protocol,
+        workers=args.workers,
+        video_dir=args.video,
+        progress=not args.quiet,
+    )
+    if args.out:
+        write_json(args.out, result)
+    print(format_summary(result))
+    if args.out:
+        print(args.out)
+    return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from gpi.eval.sweep import sweep_pusht
+
+    result = sweep_pusht(args.out, workers=args.workers)
+    print(json.dumps(result["chosen"], indent=2))
+    print(args.out)
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from gpi.eval.report import write_report
+
+    text = write_report(args.results, out=args.out, readme=args.readme)
+    print(text)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gpi",
@@ -46,12 +184,77 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--steps", type=int, default=120, help="rollout steps (default 120)")
     p.add_argument("--k", type=int, default=3, help="nearest demos composed (default 3)")
-    p.add_argument(
-        "--beta", type=float, default=1.0, help="softmax temperature (default 1, per demo step)"
-    )
+    p.add_argument("--beta", type=float, default=1.0, help="softmax temperature (default 1)")
     p.add_argument("--lambda1", type=float, default=1.0, help="progression weight (default 1)")
     p.add_argument("--lambda2", type=float, default=0.5, help="attraction weight (default 0.5)")
     p.set_defaults(func=_cmd_example2d)
+
+    p = sub.add_parser("data", help="fetch and verify datasets (PushT demonstrations)")
+    dsub = p.add_subparsers(dest="data_command", metavar="DATASET", required=True)
+    d = dsub.add_parser("download", help="download, verify and install a dataset")
+    d.add_argument("dataset", choices=["pusht"], help="which dataset")
+    d.add_argument(
+        "--dest", default=None, help="data folder (default: $GPI_DATA_DIR or ~/.cache/gpi)"
+    )
+    d.add_argument(
+        "--source",
+        default=None,
+        help="URL, pusht.zip, a folder holding the .zarr, or the .zarr itself "
+        "(default: Diffusion Policy's published pusht.zip)",
+    )
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
+    d.set_defaults(func=_cmd_download)
+
+    p = sub.add_parser("eval", help="evaluate a policy on a benchmark protocol → results.json")
+    esub = p.add_subparsers(dest="task", metavar="TASK", required=True)
+    e = esub.add_parser("pusht", help="PushT (gym-pusht), Diffusion Policy's initial states")
+    e.add_argument("--obs", default="state", help="observation type (state)")
+    e.add_argument(
+        "--protocol",
+        default=None,
+        choices=["dp", "paper", "tune", "heldout"],
+        help="named protocol (default dp)",
+    )
+    e.add_argument("--seeds", default=None, help="A:B, env seeds A..B-1")
+    e.add_argument("--seed", type=int, default=None, help="first env seed (with --episodes)")
+    e.add_argument("--episodes", type=int, default=None, help="number of episodes (with --seed)")
+    e.add_argument("--policy-seeds", type=int, default=None, help="policy seeds per env seed")
+    e.add_argument("--max-steps", type=int, default=None, help="override the step limit")
+    e.add_argument("--policy-file", default=None, help="evaluate a policy saved by `gpi fit`")
+    e.add_argument(
+        "--data",
+        default=None,
+        help="demos: embedded (default), cache (downloaded copy) or a .zarr path",
+    )
+    e.add_argument("--out", default=None, help="write results.json here")
+    e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
+    e.add_argument("--workers", type=int, default=None, help="parallel episodes (default: cores)")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_policy_options(e)
+    e.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser(
+        "fit", help="build a policy from demonstrations and save it (npz, no pickle)"
+    )
+    fsub = p.add_subparsers(dest="task", metavar="TASK", required=True)
+    f = fsub.add_parser("pusht", help="PushT state-based GPI policy")
+    f.add_argument("--out", required=True, help="policy file (.npz)")
+    f.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
+    _add_policy_options(f)
+    f.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser("sweep", help="tune a task's options on its tune seeds (coordinate descent)")
+    ssub = p.add_subparsers(dest="task", metavar="TASK", required=True)
+    s = ssub.add_parser("pusht", help="PushT sweep over frame, K, beta, lambdas, H, weights, ...")
+    s.add_argument("--out", required=True, help="sweep record (JSON)")
+    s.add_argument("--workers", type=int, default=None, help="parallel episodes")
+    s.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("report", help="results.json files → markdown table (docs/results.md)")
+    p.add_argument("results", nargs="+", help="results.json files")
+    p.add_argument("--out", default=None, help="write the markdown here")
+    p.add_argument("--readme", default=None, help="also update the results block of this README")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("version", help="print the gpi version")
     p.set_defaults(func=_cmd_version)
@@ -66,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return args.func(args)
-    except ValueError as exc:
+    except (ValueError, FileNotFoundError, ConnectionError) as exc:
         print(f"gpi {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

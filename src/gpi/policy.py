@@ -406,11 +406,34 @@ class GPIPolicy:
         return point, progression, attraction
 
     # -- saving ------------------------------------------------------------------------
-    def save(self, path: str | os.PathLike) -> None:
-        """Everything needed to act, as .npz arrays + a JSON header (no pickle)."""
+    @property
+    def nbytes(self) -> int:
+        """Bytes of every array the fitted policy keeps to act."""
+        self._check_fitted()
+        d = self.demos_
+        arrays = (
+            d.states,
+            d.actions,
+            d.starts,
+            d.ends,
+            d.actuated,
+            self.episode_of_,
+            self.tangents_,
+            self.segment_valid_,
+            self.segment_length_,
+        )
+        return int(sum(a.nbytes for a in arrays))
+
+    def save(self, path: str | os.PathLike, metadata: dict | None = None) -> None:
+        """Everything needed to act, as .npz arrays + a JSON header (no pickle).
+
+        `metadata` (JSON-serialisable) is stored beside it, e.g. a task adapter's
+        configuration; `load` returns it as `policy.metadata_`.
+        """
         self._check_fitted()
         d = self.demos_
         meta = {
+            "metadata": metadata or {},
             "format": _FORMAT,
             "params": self.get_params(),
             "fitted_metric": self.metric_.to_dict(),
@@ -444,4 +467,5 @@ class GPIPolicy:
         policy.demos_ = demos
         policy._index_demos()
         policy.distance_unit_ = float(meta["distance_unit_"])
+        policy.metadata_ = meta.get("metadata", {})
         return policy

@@ -107,6 +107,7 @@ class GPIRuntime:
         self.n_envs = n_envs
         self.last_query: Query | None = None  # the last search, for explanations
         self.last_input: np.ndarray | None = None  # the (noisy) states it searched from
+        self.queried = np.zeros(n_envs, dtype=bool)  # which envs searched in the last step
         self.reset()
 
     def reset(self, seed=None, env_ids=None) -> None:
@@ -152,8 +153,9 @@ class GPIRuntime:
         if X.shape[0] != self.n_envs:
             raise ValueError(f"obs: {X.shape[0]} observations for {self.n_envs} environments")
         opt = self.options
-        query_envs = np.flatnonzero(self._t % opt.horizon == 0)
-        follow_envs = np.flatnonzero(self._t % opt.horizon != 0)
+        self.queried = self._t % opt.horizon == 0
+        query_envs = np.flatnonzero(self.queried)
+        follow_envs = np.flatnonzero(~self.queried)
         m = self.policy.demos_.action_dim
         u = np.zeros((self.n_envs, m))
         if query_envs.size:

@@ -1,0 +1,1 @@
+"""Datasets: readers for the Diffusion Policy replay buffer, downloads, embedded demos."""

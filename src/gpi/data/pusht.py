@@ -1,0 +1,186 @@
+"""The PushT human demonstrations (Chi et al., 2023): download, verify, load.
+
+`download_pusht` fetches Diffusion Policy's published `pusht.zip` (or takes a
+local zip / folder / `.zarr`), verifies the content and installs it as
+`DEST/pusht/pusht_cchi_v7_replay.zarr`, atomically. The low-dimensional part
+(state, action, episode_ends) also ships inside the package
+(`pusht_lowdim.npz`, MIT license beside it), so nothing needs a download
+unless images are wanted.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import urllib.request
+import zipfile
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from gpi.data.replay import ReplayBufferError, lowdim_sha256, read_replay_buffer
+
+__all__ = [
+    "PUSHT_URL",
+    "ZARR_NAME",
+    "default_data_dir",
+    "pusht_zarr_path",
+    "download_pusht",
+    "verify_pusht",
+    "load_pusht_lowdim",
+    "PushTDataMissing",
+]
+
+PUSHT_URL = "https://diffusion-policy.cs.columbia.edu/data/training/pusht.zip"
+ZARR_NAME = "pusht_cchi_v7_replay.zarr"
+N_EPISODES = 206
+N_STEPS = 25650
+# SHA-256 of data/state then data/action as little-endian float32 (computed once
+# from the published file, unchanged copy in ../shared/data/pusht).
+LOWDIM_SHA256 = "089ab2f3cc91895a047e2d6a6f046715f13595944df4ed41a438550df71c7f77"
+
+
+class PushTDataMissing(FileNotFoundError):
+    """The dataset is not where it was looked for; the message says how to fetch it."""
+
+
+def default_data_dir() -> Path:
+    """`$GPI_DATA_DIR`, else the user cache dir (`$XDG_CACHE_HOME/gpi` or `~/.cache/gpi`)."""
+    env = os.environ.get("GPI_DATA_DIR")
+    if env:
+        return Path(env).expanduser()
+    cache = os.environ.get("XDG_CACHE_HOME")
+    return (Path(cache).expanduser() if cache else Path.home() / ".cache") / "gpi"
+
+
+def pusht_zarr_path(data_dir: str | Path | None = None) -> Path:
+    """Where the full dataset lives; raises `PushTDataMissing` naming the fetch command."""
+    root = Path(data_dir) if data_dir is not None else default_data_dir()
+    path = root / "pusht" / ZARR_NAME
+    if not path.exists():
+        raise PushTDataMissing(
+            f"{path}: PushT dataset not found; fetch it with "
+            f"`gpi data download pusht --dest {root}`"
+        )
+    return path
+
+
+def verify_pusht(path: str | Path) -> None:
+    """Check episode count, step count and the state/action checksum; raise if wrong."""
+    buf = read_replay_buffer(path, keys=("state", "action"))
+    if buf.n_episodes != N_EPISODES:
+        raise ReplayBufferError(f"{path}: {buf.n_episodes} episodes, expected {N_EPISODES}")
+    if buf.n_steps != N_STEPS:
+        raise ReplayBufferError(f"{path}: {buf.n_steps} steps, expected {N_STEPS}")
+    sha = lowdim_sha256(buf.data["state"], buf.data["action"])
+    if sha != LOWDIM_SHA256:
+        raise ReplayBufferError(
+            f"{path}: content checksum {sha[:16]}… does not match the published "
+            f"dataset ({LOWDIM_SHA256[:16]}…); the copy is corrupted or a different file"
+        )
+
+
+def _find_zarr(root: Path) -> Path:
+    """The replay-buffer folder inside an extracted zip or a given folder."""
+    if (root / ".zgroup").is_file() and (root / "meta").is_dir():
+        return root
+    hits = sorted(p for p in root.rglob(ZARR_NAME) if p.is_dir())
+    if not hits:
+        hits = sorted(p.parent for p in root.rglob("episode_ends") if p.parent.name == "meta")
+        hits = [h.parent for h in hits]
+    if not hits:
+        raise ReplayBufferError(f"{root}: no {ZARR_NAME} (or replay buffer) found inside")
+    return hits[0]
+
+
+def _fetch(url: str, into: Path, quiet: bool) -> Path:
+    target = into / "download.zip"
+    try:
+        with urllib.request.urlopen(url, timeout=60) as resp, open(target, "wb") as out:
+            total = int(resp.headers.get("Content-Length") or 0)
+            bar = None
+            if not quiet:
+                from tqdm import tqdm
+
+                bar = tqdm(total=total or None, unit="B", unit_scale=True, desc="pusht.zip")
+            while chunk := resp.read(1 << 20):
+                out.write(chunk)
+                if bar is not None:
+                    bar.update(len(chunk))
+            if bar is not None:
+                bar.close()
+    except OSError as exc:
+        raise ConnectionError(
+            f"{url}: download failed ({exc}); pass --source with a local pusht.zip, "
+            f"a folder holding {ZARR_NAME}, or the .zarr itself"
+        ) from None
+    return target
+
+
+def _stage(source: str, work: Path, quiet: bool) -> Path:
+    """Copy or extract `source` under `work`; return the staged replay-buffer folder."""
+    if source.startswith(("http://", "https://")):
+        source = str(_fetch(source, work, quiet))
+    src = Path(source).expanduser()
+    if not src.exists():
+        raise FileNotFoundError(f"{src}: source not found")
+    staged = work / "staged"
+    if src.is_file():
+        if not zipfile.is_zipfile(src):
+            raise ReplayBufferError(f"{src}: not a zip file nor a folder")
+        with zipfile.ZipFile(src) as z:
+            names = z.namelist()
+            if ".zgroup" in names:  # a .zarr.zip store: keys at the root
+                z.extractall(staged / ZARR_NAME)
+            else:
+                z.extractall(staged)
+        return _find_zarr(staged)
+    found = _find_zarr(src)
+    shutil.copytree(found, staged / ZARR_NAME)
+    return staged / ZARR_NAME
+
+
+def download_pusht(
+    dest: str | Path | None = None, source: str | None = None, quiet: bool = False
+) -> Path:
+    """Fetch, verify and install the dataset; return `DEST/pusht/pusht_cchi_v7_replay.zarr`.
+
+    Everything is staged in a temp folder inside DEST and verified before a
+    rename puts it in place: an interrupted or corrupted download leaves
+    nothing half-written, and an existing good copy stays untouched.
+    """
+    root = Path(dest).expanduser() if dest is not None else default_data_dir()
+    final = root / "pusht" / ZARR_NAME
+    final.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=".gpi-download-", dir=final.parent))
+    try:
+        staged = _stage(source or PUSHT_URL, work, quiet)
+        verify_pusht(staged)
+        if final.exists():
+            old = work / "previous"
+            os.replace(final, old)
+        os.replace(staged, final)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return final
+
+
+def load_pusht_lowdim(path: str | Path | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """(states, actions) per episode, float64; the embedded copy unless `path` is given.
+
+    States are [agent_x, agent_y, block_x, block_y, block_angle] in pixels of
+    the 512² workspace; actions the commanded agent target positions.
+    """
+    if path is None:
+        with resources.files("gpi.data").joinpath("pusht_lowdim.npz").open("rb") as f:
+            with np.load(f, allow_pickle=False) as z:
+                state, action, ends = z["state"], z["action"], z["episode_ends"]
+    else:
+        buf = read_replay_buffer(path, keys=("state", "action"))
+        state, action, ends = buf.data["state"], buf.data["action"], buf.episode_ends
+    starts = np.concatenate([[0], ends[:-1]])
+    states = [state[s:e].astype(np.float64) for s, e in zip(starts, ends)]
+    actions = [action[s:e].astype(np.float64) for s, e in zip(starts, ends)]
+    return states, actions

@@ -1,0 +1,102 @@
+"""Reader for Diffusion Policy's replay-buffer format (zarr format 2).
+
+Layout: `data/<key>` arrays of equal length N (state, action, img, ...),
+`meta/episode_ends` (E,) exclusive end index of each episode. Both a
+directory store (`*.zarr`) and a zip store (`*.zarr.zip`) are read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["ReplayBuffer", "ReplayBufferError", "read_replay_buffer", "lowdim_sha256"]
+
+
+class ReplayBufferError(ValueError):
+    """The store is not a valid replay buffer; the message says what is wrong."""
+
+
+@dataclass(frozen=True)
+class ReplayBuffer:
+    """Flat arrays plus episode boundaries, as stored."""
+
+    data: dict[str, np.ndarray]
+    episode_ends: np.ndarray
+    path: str
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.episode_ends.size)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.episode_ends[-1])
+
+    def episodes(self, key: str) -> list[np.ndarray]:
+        """The array `key` split into episodes."""
+        starts = np.concatenate([[0], self.episode_ends[:-1]])
+        return [self.data[key][s:e] for s, e in zip(starts, self.episode_ends)]
+
+
+def _open_group(path: Path):
+    import zarr
+
+    if not path.exists():
+        raise ReplayBufferError(f"{path}: no such file or folder")
+    try:
+        if path.is_file():
+            store = zarr.storage.ZipStore(str(path), mode="r")
+            return zarr.open_group(store=store, mode="r")
+        return zarr.open_group(str(path), mode="r")
+    except Exception as exc:  # zarr raises several types for a non-store
+        raise ReplayBufferError(f"{path}: not a zarr store ({exc})") from None
+
+
+def read_replay_buffer(
+    path: str | Path, keys: tuple[str, ...] = ("state", "action")
+) -> ReplayBuffer:
+    """Read `data/<key>` for each key and `meta/episode_ends`, with checks.
+
+    Errors name the missing key, the mismatched lengths, or the bad
+    episode boundary.
+    """
+    path = Path(path)
+    group = _open_group(path)
+    try:
+        ends = np.asarray(group["meta/episode_ends"][:], dtype=np.int64)
+    except KeyError:
+        raise ReplayBufferError(f"{path}: missing key meta/episode_ends") from None
+    data = {}
+    for key in keys:
+        try:
+            data[key] = np.asarray(group[f"data/{key}"][:])
+        except KeyError:
+            raise ReplayBufferError(f"{path}: missing key data/{key}") from None
+    if ends.ndim != 1 or ends.size == 0:
+        raise ReplayBufferError(f"{path}: meta/episode_ends must be a non-empty 1-D array")
+    steps = np.diff(np.concatenate([[0], ends]))
+    if np.any(steps <= 0):
+        i = int(np.flatnonzero(steps <= 0)[0])
+        raise ReplayBufferError(
+            f"{path}: meta/episode_ends is not increasing at episode {i} "
+            f"({int(ends[i - 1]) if i else 0} -> {int(ends[i])})"
+        )
+    for key, arr in data.items():
+        if arr.shape[0] != ends[-1]:
+            raise ReplayBufferError(
+                f"{path}: data/{key} has {arr.shape[0]} steps, "
+                f"meta/episode_ends says {int(ends[-1])}"
+            )
+    return ReplayBuffer(data=data, episode_ends=ends, path=str(path))
+
+
+def lowdim_sha256(state: np.ndarray, action: np.ndarray) -> str:
+    """SHA-256 of state then action as little-endian float32 bytes (the content check)."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(state, dtype="<f4").tobytes())
+    h.update(np.ascontiguousarray(action, dtype="<f4").tobytes())
+    return h.hexdigest()

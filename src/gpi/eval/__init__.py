@@ -1,0 +1,1 @@
+"""Evaluation: protocols, the episode harness, statistics, videos."""

@@ -1,0 +1,124 @@
+"""Coordinate-descent sweep of PushT options on the `tune` seeds only.
+
+From a start config, each axis (frame, projection, K, β, λ1, λ2, H,
+weights, smoothing, noise, ...) is tried over its values with the others
+held; the best value (pc_success, then avg_max_reward) is kept before the
+next axis. Every run is recorded, so the choice can be audited.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from gpi.eval.harness import evaluate
+from gpi.eval.protocols import PROTOCOLS
+from gpi.io import write_json
+from gpi.tasks.pusht import PushTConfig
+
+__all__ = ["PUSHT_AXES", "sweep_pusht", "score"]
+
+# (axis name, values); a value is a dict of PushTConfig fields (runtime fields flat).
+PUSHT_AXES: list[tuple[str, list[dict]]] = [
+    ("frame", [{"frame": "relative"}, {"frame": "absolute"}]),
+    ("projection", [{"projection": "curve"}, {"projection": "sample"}]),
+    ("stop_at_end", [{"stop_at_end": True}, {"stop_at_end": False}]),
+    ("k", [{"k": v} for v in (1, 2, 3, 5, 10)]),
+    ("beta", [{"beta": v} for v in (0.3, 1.0, 3.0, 10.0)]),
+    ("lambda2", [{"lambda2": v} for v in (0.0, 0.25, 0.5, 1.0)]),
+    ("lambda1", [{"lambda1": v} for v in (0.5, 1.0, 1.5)]),
+    ("horizon", [{"horizon": v} for v in (1, 2, 4, 8)]),
+    ("w_angle", [{"w_angle": v} for v in (0.5, 1.0, 2.0)]),
+    ("w_block", [{"w_block": v} for v in (0.5, 1.0, 2.0)]),
+    ("w_agent", [{"w_agent": v} for v in (0.5, 1.0, 2.0)]),
+    ("smoothing", [{"smoothing": v} for v in (1.0, 0.7, 0.4)]),
+    (
+        "noise",
+        [
+            {"noise_start": 0.0, "noise_end": 0.0},
+            {"noise_start": 0.1, "noise_end": 0.001, "noise_steps": 100},
+            {"noise_start": 0.02, "noise_end": 0.001, "noise_steps": 100},
+        ],
+    ),
+    ("suppress_steps", [{"suppress_steps": v} for v in (0, 2, 5)]),
+    ("subsample", [{"subsample": v} for v in (None, 0.5)]),
+]
+
+
+def score(result: dict) -> tuple[float, float]:
+    return (result["pc_success"], result["avg_max_reward"])
+
+
+def _key(cfg: PushTConfig) -> str:
+    return json.dumps(cfg.to_dict(), sort_keys=True)
+
+
+def sweep_pusht(
+    out: str | Path,
+    start: PushTConfig | None = None,
+    axes: list[tuple[str, list[dict]]] | None = None,
+    seeds: tuple[int, int] | None = None,
+    workers: int | None = None,
+    log=print,
+) -> dict:
+    """Run the sweep; write `out` (JSON: every run and the chosen config) after each run."""
+    seeds = seeds or PROTOCOLS["tune"].seeds
+    if seeds[0] < 206:
+        raise ValueError("seeds: never tune on seeds 0..205 (the demos' initial states)")
+    best = start or PushTConfig()
+    runs: list[dict] = []
+    done: dict[str, dict] = {}
+
+    def run(cfg: PushTConfig, axis: str) -> dict:
+        k = _key(cfg)
+        if k not in done:
+            r = evaluate(
+                "pusht",
+                {"config": cfg.to_dict()},
+                seeds,
+                protocol="tune",
+                workers=workers,
+                progress=False,
+            )
+            done[k] = {
+                "axis": axis,
+                "config": cfg.to_dict(),
+                "avg_max_reward": r["avg_max_reward"],
+                "avg_max_reward_ci95": r["avg_max_reward_ci95"],
+                "pc_success": r["pc_success"],
+                "pc_success_ci95": r["pc_success_ci95"],
+                "latency_p50_us": r["latency_us"]["p50"],
+                "wall_s": r["wall_s"],
+            }
+            runs.append(done[k])
+            log(
+                f"{axis:>14} {json.dumps(_changes(cfg))}: success {r['pc_success']:.0f}% "
+                f"reward {r['avg_max_reward']:.3f} ({r['wall_s']:.0f} s)"
+            )
+        return done[k]
+
+    for axis, values in axes or PUSHT_AXES:
+        scored = []
+        for v in values:
+            cfg = best.replace(**v)
+            scored.append((score(run(cfg, axis)), cfg))
+        best = max(scored, key=lambda t: t[0])[1]
+        write_json(
+            out,
+            {
+                "seeds": list(seeds),
+                "protocol": "tune",
+                "runs": runs,
+                "chosen": best.to_dict(),
+                "criterion": "pc_success, then avg_max_reward",
+            },
+        )
+    return {"runs": runs, "chosen": best.to_dict()}
+
+
+def _changes(cfg: PushTConfig) -> dict:
+    base = PushTConfig().to_dict()
+    d = cfg.to_dict()
+    out = {k: v for k, v in d.items() if k != "runtime" and base[k] != v}
+    out.update({k: v for k, v in d["runtime"].items() if base["runtime"][k] != v})
+    return out

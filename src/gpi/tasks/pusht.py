@@ -1,0 +1,360 @@
+"""PushT task adapter: features, frames and action units between gym-pusht and the core.
+
+The env (`gym_pusht/PushT-v0`, obs_type "state") observes
+[agent_x, agent_y, block_x, block_y, block_angle] in pixels of a 512²
+workspace and takes a *target position* for the agent's PD controller. GPI
+works in velocity (displacement) space, so this module converts both ways,
+in one place:
+
+* demos: u = target − agent position (the commanded offset, ~19 px median;
+  the per-step motion is ~8 px because the PD controller lags);
+* env:   target = agent position + u.
+
+Frames (appendix C.1):
+* "absolute": features are the state itself;
+* "relative" (object-centric): the agent position in the block frame,
+  p̃ = R(−θ)(p_a − p_b); displacements rotate, ũ = R(−θ)u. Positions map
+  back as R(θ)p̃ + p_b, displacements (progression, attraction) only rotate:
+  u = R(θ)ũ.
+The block pose stays in world coordinates (it ranks demos against the goal).
+
+The distance is the paper's weighted sum: w_agent·‖Δp_a‖/512 +
+w_block·‖Δp_b‖/512 + w_angle·|wrap(Δθ)|/π, with the full SO(2) angle (the T
+has no symmetry). The agent term is the robot part d_rob (it shapes the
+attraction), block and angle are the environment part d_env.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+
+from gpi.metrics import Angle, Euclidean, StateMetric, Term
+from gpi.policy import GPIPolicy
+from gpi.runtime import GPIRuntime, RuntimeOptions
+
+__all__ = [
+    "WORKSPACE",
+    "FRAMES",
+    "PushTConfig",
+    "PushTAdapter",
+    "PushTController",
+    "pusht_metric",
+    "dp_initial_state",
+    "make_env",
+    "build_pusht_policy",
+]
+
+WORKSPACE = 512.0
+FRAMES = ("relative", "absolute")
+ENV_ID = "gym_pusht/PushT-v0"
+
+
+def rotation(theta: np.ndarray) -> np.ndarray:
+    """R(θ) for an array of angles (...,) → (..., 2, 2)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def rotate(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(θ)·v for v (..., 2)."""
+    return np.einsum("...ij,...j->...i", rotation(theta), v)
+
+
+def pusht_metric(w_agent: float = 1.0, w_block: float = 1.0, w_angle: float = 1.0) -> StateMetric:
+    """The paper's PushT distance on features [agent(2), block(2), angle]."""
+    return StateMetric(
+        [
+            Term("agent", (0, 1), Euclidean(), w_agent / WORKSPACE, "robot"),
+            Term("block", (2, 3), Euclidean(), w_block / WORKSPACE, "env"),
+            Term("angle", (4,), Angle(), w_angle / np.pi, "env"),
+        ],
+        dim=5,
+    )
+
+
+class PushTAdapter:
+    """Converts env states and actions to GPI features and velocities, and back."""
+
+    def __init__(self, frame: str = "relative"):
+        if frame not in FRAMES:
+            raise ValueError(f"frame: expected one of {FRAMES}, got {frame!r}")
+        self.frame = frame
+
+    def features(self, state: np.ndarray) -> np.ndarray:
+        """Env states (..., 5) → GPI features (..., 5)."""
+        state = np.asarray(state, dtype=np.float64)
+        if self.frame == "absolute":
+            return state.copy()
+        out = state.copy()
+        out[..., 0:2] = rotate(-state[..., 4], state[..., 0:2] - state[..., 2:4])
+        return out
+
+    def velocity_from_env(self, state: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """Env target positions → GPI velocities in the feature frame."""
+        state = np.asarray(state, dtype=np.float64)
+        u = np.asarray(target, dtype=np.float64) - state[..., 0:2]
+        return u if self.frame == "absolute" else rotate(-state[..., 4], u)
+
+    def velocity_to_world(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """A GPI velocity (feature frame) → a world displacement (only rotates)."""
+        u = np.asarray(u, dtype=np.float64)
+        return u if self.frame == "absolute" else rotate(np.asarray(state)[..., 4], u)
+
+    def position_to_world(self, state: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """An agent position in features → world pixels: R(θ)p̃ + p_b (relative)."""
+        p = np.asarray(p, dtype=np.float64)
+        if self.frame == "absolute":
+            return p
+        state = np.asarray(state)
+        return rotate(state[..., 4], p) + state[..., 2:4]
+
+    def env_action(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Target position for the env: agent position + world displacement, in [0, 512]."""
+        state = np.asarray(state, dtype=np.float64)
+        target = state[..., 0:2] + self.velocity_to_world(state, u)
+        return np.clip(target, 0.0, WORKSPACE)
+
+    def demos(self, states: list[np.ndarray], targets: list[np.ndarray]):
+        """Demo episodes (states, env actions) → (features, velocities) per episode."""
+        feats = [self.features(s) for s in states]
+        vels = [self.velocity_from_env(s, a) for s, a in zip(states, targets)]
+        return feats, vels
+
+
+@dataclass(frozen=True)
+class PushTConfig:
+    """One PushT GPI policy: adapter frame, metric weights, policy and runtime options."""
+
+    frame: str = "relative"
+    w_agent: float = 1.0
+    w_block: float = 1.0
+    w_angle: float = 1.0
+    k: int = 3
+    beta: float = 1.0
+    lambda1: float = 1.0
+    lambda2: float = 0.5
+    projection: str = "curve"
+    # True: progression is zero at a demo's last state. The PushT demos end on
+    # success, mid-push; False keeps their last commanded offset.
+    stop_at_end: bool = True
+    # noise σ is given in normalised units (the paper's 0.1 → 0.001): 1 unit = 512 px
+    runtime: RuntimeOptions = field(default_factory=lambda: RuntimeOptions(noise_scale=WORKSPACE))
+
+    def __post_init__(self):
+        if self.frame not in FRAMES:
+            raise ValueError(f"frame: expected one of {FRAMES}, got {self.frame!r}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["runtime"] = self.runtime.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PushTConfig:
+        d = dict(d)
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"pusht config: unknown keys {sorted(unknown)}")
+        rt = d.pop("runtime", {}) or {}
+        return cls(**d, runtime=RuntimeOptions(**rt))
+
+    def replace(self, **changes) -> PushTConfig:
+        """A copy with some fields changed; runtime fields may be given flat."""
+        rt_names = {f.name for f in fields(RuntimeOptions)}
+        rt = {k: changes.pop(k) for k in list(changes) if k in rt_names}
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d.update(changes)
+        if rt:
+            d["runtime"] = RuntimeOptions(**{**asdict(self.runtime), **rt})
+        return PushTConfig(**d)
+
+
+def build_pusht_policy(
+    config: PushTConfig, states: list[np.ndarray], targets: list[np.ndarray]
+) -> GPIPolicy:
+    """Fit the GPI policy for `config` on PushT demos (env states and target actions)."""
+    adapter = PushTAdapter(config.frame)
+    feats, vels = adapter.demos(states, targets)
+    policy = GPIPolicy(
+        k=config.k,
+        beta=config.beta,
+        lambda1=config.lambda1,
+        lambda2=config.lambda2,
+        metric=pusht_metric(config.w_agent, config.w_block, config.w_angle),
+        actuated=[0, 1],
+        projection=config.projection,
+        stop_at_end=config.stop_at_end,
+    )
+    return policy.fit(feats, vels)
+
+
+class PushTController:
+    """Env observations in, env target positions out, for `n_envs` envs.
+
+    Runs the GPI runtime on features, then maps the velocity back to the
+    world. `last_query` / `last_input` explain the last search (for videos).
+    """
+
+    def __init__(self, policy: GPIPolicy, config: PushTConfig, n_envs: int = 1):
+        self.policy = policy
+        self.config = config
+        self.adapter = PushTAdapter(config.frame)
+        self.runtime = GPIRuntime(policy, config.runtime, n_envs=n_envs)
+
+    def reset(self, seed=None) -> None:
+        self.runtime.reset(seed=seed)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float64)
+        u = self.runtime.step(self.adapter.features(obs))
+        return self.adapter.env_action(obs, u)
+
+    def chosen_agent_point(self, obs: np.ndarray) -> np.ndarray | None:
+        """World position of the nearest demo's agent point (the top demo), for drawing."""
+        q = self.runtime.last_query
+        if q is None:
+            return None
+        p = q.point[0, 0, 0:2]
+        return self.adapter.position_to_world(
+            np.asarray(obs, dtype=np.float64).reshape(-1, 5)[0], p
+        )
+
+
+def dp_initial_state(seed: int) -> np.ndarray:
+    """Diffusion Policy's reset rule for env seed `seed` (protocols.md)."""
+    rs = np.random.RandomState(seed=seed)
+    return np.array(
+        [
+            rs.randint(50, 450),
+            rs.randint(50, 450),
+            rs.randint(100, 400),
+            rs.randint(100, 400),
+            rs.randn() * 2 * np.pi - np.pi,
+        ],
+        dtype=np.float64,
+    )
+
+
+def make_env():
+    """The real gym-pusht env with state observations (max 300 steps)."""
+    import gym_pusht  # noqa: F401  (registers gym_pusht/PushT-v0)
+    import gymnasium as gym
+
+    return gym.make(ENV_ID, obs_type="state", render_mode="rgb_array")
+
+
+def load_policy_file(path) -> tuple[GPIPolicy, PushTConfig]:
+    """A policy saved by `gpi fit pusht` (GPI policy + its PushT config)."""
+    policy = GPIPolicy.load(path)
+    meta = policy.metadata_
+    if meta.get("task") != "pusht" or "config" not in meta:
+        raise ValueError(f"{path}: not a PushT policy file (no pusht config inside)")
+    return policy, PushTConfig.from_dict(meta["config"])
+
+
+def save_policy_file(path, policy: GPIPolicy, config: PushTConfig) -> None:
+    policy.save(path, metadata={"task": "pusht", "config": config.to_dict()})
+
+
+class PushTEpisodeRunner:
+    """One worker's env + controller for the evaluation harness.
+
+    spec: {"config": PushTConfig dict} or {"policy_file": path}, and
+    optionally {"data": zarr path} (default: the demos embedded in gpi).
+    """
+
+    def __init__(self, spec: dict):
+        from gpi.data.pusht import load_pusht_lowdim
+
+        if spec.get("policy_file"):
+            self.policy, self.config = load_policy_file(spec["policy_file"])
+        else:
+            self.config = PushTConfig.from_dict(spec["config"])
+            states, targets = load_pusht_lowdim(spec.get("data"))
+            self.policy = build_pusht_policy(self.config, states, targets)
+        self.spec = spec
+        self.controller = PushTController(self.policy, self.config)
+        self.env = make_env()
+
+    def describe(self) -> dict:
+        return {
+            "policy": {
+                "name": "gpi",
+                "obs": "state",
+                "config": self.config.to_dict(),
+                "params": self.policy.get_params(),
+                "policy_file": self.spec.get("policy_file"),
+                "data": self.spec.get("data") or "embedded",
+                "n_demos": self.policy.demos_.n_episodes,
+            },
+            "n_demo_states": self.policy.demos_.n_states,
+            "policy_bytes": self.policy.nbytes,
+        }
+
+    def run(self, seed: int, policy_seed: int, max_steps: int, video_path=None) -> dict:
+        import time
+
+        from gpi.eval.harness import episode_stream_seed
+
+        env, ctl = self.env, self.controller
+        obs, _ = env.reset(seed=seed, options={"reset_to_state": dp_initial_state(seed)})
+        ctl.reset(seed=[episode_stream_seed(policy_seed, seed)])
+        frames = [] if video_path else None
+        max_reward, success, steps = 0.0, False, 0
+        call_us, step_us = [], []
+        for _ in range(max_steps):
+            t0 = time.perf_counter()
+            action = ctl(obs)
+            dt = (time.perf_counter() - t0) * 1e6
+            step_us.append(dt)
+            if ctl.runtime.queried[0]:
+                call_us.append(dt)
+            if frames is not None:
+                frames.append(_frame(env, ctl, obs, action))
+            obs, reward, terminated, truncated, info = env.step(action)
+            steps += 1
+            max_reward = max(max_reward, float(reward))
+            if info.get("is_success", terminated):
+                success = True
+                break
+            if truncated:
+                break
+        if frames is not None:
+            from gpi.eval.video import write_mp4
+
+            frames.append(_frame(env, ctl, obs, None))
+            write_mp4(video_path, frames)
+        return {
+            "max_reward": max_reward,
+            "success": success,
+            "steps": steps,
+            "call_us": call_us,
+            "step_us": step_us,
+        }
+
+
+def _frame(env, ctl: PushTController, obs, action) -> np.ndarray:
+    """The env frame with the chosen demo agent point (orange ring) and the target (red cross)."""
+    import cv2
+
+    img = np.ascontiguousarray(env.render())
+    scale = img.shape[0] / WORKSPACE
+    demo_pt = ctl.chosen_agent_point(obs)
+    if demo_pt is not None:
+        c = tuple(int(v) for v in np.round(demo_pt * scale))
+        cv2.circle(img, c, 9, (255, 140, 0), 2)
+    if action is not None:
+        c = tuple(int(v) for v in np.round(np.asarray(action) * scale))
+        cv2.drawMarker(img, c, (220, 40, 40), cv2.MARKER_CROSS, 14, 2)
+    return img
+
+
+# Presets. "default": the core defaults in the block frame. "tuned": chosen by
+# `gpi sweep pusht` on the tune seeds (docs/sweeps/pusht_tune.json).
+PUSHT_PRESETS: dict[str, PushTConfig] = {
+    "default": PushTConfig(),
+    "tuned": PushTConfig(),
+}

@@ -1,0 +1,167 @@
+import json
+
+import numpy as np
+import pytest
+
+from gpi.cli import main
+from gpi.eval.harness import evaluate
+from gpi.eval.protocols import PROTOCOLS, resolve_seeds
+from gpi.eval.report import README_BEGIN, README_END, write_report
+from gpi.eval.stats import bootstrap_mean_ci, wilson_ci
+from gpi.tasks.pusht import PushTConfig
+
+SCHEMA = {
+    "task",
+    "protocol",
+    "seeds",
+    "policy",
+    "n_episodes",
+    "avg_max_reward",
+    "avg_max_reward_ci95",
+    "pc_success",
+    "pc_success_ci95",
+    "per_episode",
+    "latency_us",
+    "policy_bytes",
+    "wall_s",
+    "versions",
+}
+
+
+def strip_timing(r):
+    r = dict(r)
+    r.pop("latency_us")
+    r.pop("wall_s")
+    return r
+
+
+@pytest.fixture(scope="module")
+def short_eval(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "results.json"
+    args = [
+        "eval",
+        "pusht",
+        "--obs",
+        "state",
+        "--seed",
+        "100000",
+        "--episodes",
+        "3",
+        "--max-steps",
+        "50",
+        "--out",
+        str(out),
+        "--quiet",
+        "--workers",
+        "1",
+        "--projection",
+        "sample",
+    ]
+    assert main(args) == 0
+    return out, args
+
+
+def test_short_eval_writes_a_valid_results_file(short_eval):
+    out, _ = short_eval
+    r = json.loads(out.read_text())
+    assert SCHEMA <= set(r)
+    assert r["task"] == "pusht" and r["protocol"] == "custom" and r["seeds"] == [100000, 100003]
+    assert r["n_episodes"] == 3 and len(r["per_episode"]) == 3
+    for e in r["per_episode"]:
+        assert set(e) == {"seed", "policy_seed", "max_reward", "success", "steps"}
+        assert 0 <= e["max_reward"] <= 1 and 1 <= e["steps"] <= 50
+    assert 0 <= r["pc_success"] <= 100
+    lo, hi = r["avg_max_reward_ci95"]
+    assert lo <= r["avg_max_reward"] <= hi
+    assert r["latency_us"]["p50"] > 0 and r["latency_us"]["n_demo_states"] == 25650
+    assert r["policy"]["config"]["projection"] == "sample"
+    assert r["policy_bytes"] > 25650 * 5 * 8
+    assert r["versions"]["gym_pusht"]
+
+
+def test_same_arguments_give_the_same_file_but_timings(short_eval, tmp_path):
+    out, args = short_eval
+    again = tmp_path / "again.json"
+    args = [a if a != str(out) else str(again) for a in args]
+    assert main(args) == 0
+    assert strip_timing(json.loads(out.read_text())) == strip_timing(json.loads(again.read_text()))
+
+
+def test_results_do_not_depend_on_the_number_of_workers():
+    cfg = PushTConfig(projection="sample").replace(noise_start=0.1, noise_end=0.001, subsample=0.5)
+    spec = {"config": cfg.to_dict()}
+    one = evaluate("pusht", spec, (300000, 300003), max_steps=30, workers=1, progress=False)
+    two = evaluate("pusht", spec, (300000, 300003), max_steps=30, workers=2, progress=False)
+    assert one["per_episode"] == two["per_episode"]
+
+
+def test_policy_file_round_trip(tmp_path):
+    pf = tmp_path / "policy.npz"
+    assert main(["fit", "pusht", "--out", str(pf), "--projection", "sample", "--k", "2"]) == 0
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    common = [
+        "eval",
+        "pusht",
+        "--seed",
+        "300000",
+        "--episodes",
+        "2",
+        "--max-steps",
+        "20",
+        "--quiet",
+        "--workers",
+        "1",
+    ]
+    assert main(common + ["--policy-file", str(pf), "--out", str(a)]) == 0
+    assert main(common + ["--projection", "sample", "--k", "2", "--out", str(b)]) == 0
+    ra, rb = json.loads(a.read_text()), json.loads(b.read_text())
+    assert ra["per_episode"] == rb["per_episode"]
+    assert ra["policy"]["config"] == rb["policy"]["config"]
+
+
+def test_video_is_written(tmp_path):
+    spec = {"config": PushTConfig(projection="sample").to_dict()}
+    evaluate(
+        "pusht", spec, (300000, 300001), max_steps=5, workers=1, progress=False, video_dir=tmp_path
+    )
+    video = tmp_path / "seed300000_policy0.mp4"
+    import av
+
+    with av.open(str(video)) as c:
+        frames = sum(1 for _ in c.decode(video=0))
+    assert frames == 6
+
+
+def test_protocol_seed_rules():
+    assert resolve_seeds("dp") == ("dp", (100000, 100050), 1, 300)
+    assert resolve_seeds("paper") == ("paper", (500, 511), 3, 300)
+    assert resolve_seeds("heldout")[1] == (200000, 200500)
+    assert resolve_seeds("tune", seeds="300000:300010")[0] == "custom"
+    assert resolve_seeds(None, seed=5, episodes=3)[1] == (5, 8)
+    assert resolve_seeds("dp", policy_seeds=4)[2] == 4
+    for bad in (dict(seeds="5:5"), dict(seeds="x"), dict(seed=3), dict(seeds="1:2", seed=1)):
+        with pytest.raises(ValueError):
+            resolve_seeds("dp", **bad)
+    assert PROTOCOLS["tune"].seeds == (300000, 300100)
+
+
+def test_intervals():
+    lo, hi = wilson_ci(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-3) and hi == pytest.approx(0.9433, abs=1e-3)
+    assert wilson_ci(0, 5)[0] == pytest.approx(0.0, abs=1e-12)
+    assert wilson_ci(5, 5)[1] == pytest.approx(1.0)
+    x = np.random.default_rng(0).uniform(size=40)
+    ci = bootstrap_mean_ci(x)
+    assert ci == bootstrap_mean_ci(x)  # seeded
+    assert ci[0] < x.mean() < ci[1]
+
+
+def test_report_writes_markdown_and_readme_block(short_eval, tmp_path):
+    out, _ = short_eval
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n{README_BEGIN}\nold\n{README_END}\nrest\n")
+    md = tmp_path / "results.md"
+    table = write_report([out], out=md, readme=readme)
+    assert "| pusht (state) | custom | 100000:100003 ×1 | 3 |" in table
+    assert table in md.read_text() and table in readme.read_text()
+    assert "old" not in readme.read_text() and readme.read_text().endswith("rest\n")
