@@ -4,9 +4,9 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 # Every extra that the demo and the tests use.
-EXTRAS := dev
+EXTRAS := dev,pusht
 
-.PHONY: install demo test clean
+.PHONY: install demo test results-pusht clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,8 +16,18 @@ $(STAMP): pyproject.toml Makefile
 
 install: $(STAMP)
 
+# The main job: GPI on PushT (state), Diffusion Policy's protocol, on the embedded demos.
 demo: $(STAMP)
 	$(VENV)/bin/gpi example2d --out out/example2d
+	$(VENV)/bin/gpi eval pusht --obs state --protocol dp --out out/pusht_dp/results.json
+
+# The numbers in README and docs/results.md (about 15 minutes on 2 cores).
+results-pusht: $(STAMP)
+	$(VENV)/bin/gpi eval pusht --protocol dp --out results/pusht_state_dp.json --quiet
+	$(VENV)/bin/gpi eval pusht --protocol heldout --out results/pusht_state_heldout.json --quiet
+	$(VENV)/bin/gpi eval pusht --protocol paper --out results/pusht_state_paper.json --quiet
+	$(VENV)/bin/gpi report results/pusht_state_dp.json results/pusht_state_heldout.json \
+	  results/pusht_state_paper.json --out docs/results.md --readme README.md
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -139,3 +139,9 @@ def test_default_data_dir_and_missing_data_message(tmp_path, monkeypatch):
     monkeypatch.delenv("GPI_DATA_DIR")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     assert default_data_dir() == tmp_path / "cache" / "gpi"
+
+
+def test_commands_that_need_the_download_say_how_to_get_it(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("GPI_DATA_DIR", str(tmp_path / "empty"))
+    assert main(["fit", "pusht", "--out", str(tmp_path / "p.npz"), "--data", "cache"]) == 2
+    assert "gpi data download pusht" in capsys.readouterr().err

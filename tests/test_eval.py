@@ -165,3 +165,20 @@ def test_report_writes_markdown_and_readme_block(short_eval, tmp_path):
     assert "| pusht (state) | custom | 100000:100003 ×1 | 3 |" in table
     assert table in md.read_text() and table in readme.read_text()
     assert "old" not in readme.read_text() and readme.read_text().endswith("rest\n")
+
+
+def test_sweep_keeps_the_best_value_per_axis_and_records_every_run(tmp_path):
+    from gpi.eval.sweep import sweep_pusht
+
+    out = tmp_path / "sweep.json"
+    axes = [("k", [{"k": 1}, {"k": 2}]), ("lambda2", [{"lambda2": 0.0}, {"lambda2": 1.0}])]
+    start = PushTConfig(projection="sample")
+    res = sweep_pusht(out, start=start, axes=axes, seeds=(300000, 300002), workers=1,
+                      max_steps=15, log=lambda *_: None)
+    record = json.loads(out.read_text())
+    assert len(record["runs"]) == 4 and record["seeds"] == [300000, 300002]
+    first = max(record["runs"][:2], key=lambda r: (r["pc_success"], r["avg_max_reward"]))
+    assert record["chosen"]["k"] == first["config"]["k"] == res["chosen"]["k"]
+    assert "| 0 | k |" in out.with_suffix(".md").read_text()
+    with pytest.raises(ValueError, match="never tune on seeds 0..205"):
+        sweep_pusht(out, axes=axes, seeds=(0, 10), workers=1)

@@ -61,7 +61,12 @@ def read_npz(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     return arrays, meta
 
 
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """UTF-8 text, written atomically."""
+    data = text.encode("utf-8")
+    return atomic_write_bytes(path, lambda f: f.write(data))
+
+
 def write_json(path: str | os.PathLike, obj) -> Path:
     """JSON, indented, written atomically."""
-    data = (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode("utf-8")
-    return atomic_write_bytes(path, lambda f: f.write(data))
+    return write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")

@@ -6,7 +6,7 @@ import json
 import re
 from pathlib import Path
 
-from gpi.io import atomic_write_bytes
+from gpi.io import write_text
 
 __all__ = ["results_table", "write_report", "README_BEGIN", "README_END"]
 
@@ -75,7 +75,7 @@ def write_report(paths: list[str | Path], out=None, readme=None) -> str:
             "the evaluation workers (2 on this machine, sharing 2 cores), so it is indicative.\n\n"
             f"{table}\n"
         )
-        atomic_write_bytes(out, lambda f: f.write(text.encode("utf-8")))
+        write_text(out, text)
     if readme is not None:
         path = Path(readme)
         body = path.read_text()
@@ -84,5 +84,5 @@ def write_report(paths: list[str | Path], out=None, readme=None) -> str:
         if not pattern.search(body):
             raise ValueError(f"{readme}: no results block ({README_BEGIN} … {README_END})")
         new = pattern.sub(lambda _: block, body)
-        atomic_write_bytes(path, lambda f: f.write(new.encode("utf-8")))
+        write_text(path, new)
     return table

@@ -13,10 +13,10 @@ from pathlib import Path
 
 from gpi.eval.harness import evaluate
 from gpi.eval.protocols import PROTOCOLS
-from gpi.io import write_json
+from gpi.io import write_json, write_text
 from gpi.tasks.pusht import PushTConfig
 
-__all__ = ["PUSHT_AXES", "sweep_pusht", "score"]
+__all__ = ["PUSHT_AXES", "sweep_pusht", "score", "sweep_markdown"]
 
 # (axis name, values); a value is a dict of PushTConfig fields (runtime fields flat).
 PUSHT_AXES: list[tuple[str, list[dict]]] = [
@@ -59,6 +59,7 @@ def sweep_pusht(
     axes: list[tuple[str, list[dict]]] | None = None,
     seeds: tuple[int, int] | None = None,
     workers: int | None = None,
+    max_steps: int = 300,
     log=print,
 ) -> dict:
     """Run the sweep; write `out` (JSON: every run and the chosen config) after each run."""
@@ -77,6 +78,7 @@ def sweep_pusht(
                 {"config": cfg.to_dict()},
                 seeds,
                 protocol="tune",
+                max_steps=max_steps,
                 workers=workers,
                 progress=False,
             )
@@ -103,17 +105,43 @@ def sweep_pusht(
             cfg = best.replace(**v)
             scored.append((score(run(cfg, axis)), cfg))
         best = max(scored, key=lambda t: t[0])[1]
-        write_json(
-            out,
-            {
-                "seeds": list(seeds),
-                "protocol": "tune",
-                "runs": runs,
-                "chosen": best.to_dict(),
-                "criterion": "pc_success, then avg_max_reward",
-            },
-        )
+        record = {
+            "seeds": list(seeds),
+            "protocol": "tune",
+            "runs": runs,
+            "chosen": best.to_dict(),
+            "criterion": "pc_success, then avg_max_reward",
+        }
+        write_json(out, record)
+        write_text(Path(out).with_suffix(".md"), sweep_markdown(record))
     return {"runs": runs, "chosen": best.to_dict()}
+
+
+def sweep_markdown(record: dict) -> str:
+    """The sweep as a table: one row per run, in order, with what it changed."""
+    a, b = record["seeds"]
+    lines = [
+        f"# PushT sweep on the tune seeds {a}–{b - 1}",
+        "",
+        "Coordinate descent (`gpi sweep pusht`): each axis is tried with the others held at the",
+        f"best so far; criterion: {record['criterion']}. Changes are relative to the",
+        "`default` preset. 95% intervals: Wilson (success), bootstrap (reward).",
+        "",
+        "| # | axis | change vs default | pc_success | avg_max_reward | latency p50 (µs) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for i, r in enumerate(record["runs"]):
+        cfg = PushTConfig.from_dict(r["config"])
+        slo, shi = r["pc_success_ci95"]
+        lo, hi = r["avg_max_reward_ci95"]
+        lines.append(
+            f"| {i} | {r['axis']} | `{json.dumps(_changes(cfg))}` "
+            f"| {r['pc_success']:.0f} [{slo:.0f}, {shi:.0f}] "
+            f"| {r['avg_max_reward']:.3f} [{lo:.3f}, {hi:.3f}] | {r['latency_p50_us']:.0f} |"
+        )
+    chosen = json.dumps(_changes(PushTConfig.from_dict(record["chosen"])))
+    lines += ["", f"Chosen: `{chosen}`", ""]
+    return "\n".join(lines)
 
 
 def _changes(cfg: PushTConfig) -> dict:

@@ -305,13 +305,14 @@ class PushTEpisodeRunner:
         frames = [] if video_path else None
         max_reward, success, steps = 0.0, False, 0
         call_us, step_us = [], []
-        for _ in range(max_steps):
+        for t in range(max_steps):
             t0 = time.perf_counter()
             action = ctl(obs)
             dt = (time.perf_counter() - t0) * 1e6
-            step_us.append(dt)
-            if ctl.runtime.queried[0]:
-                call_us.append(dt)
+            if t > 0:  # the first call of an episode is the warm-up
+                step_us.append(dt)
+                if ctl.runtime.queried[0]:
+                    call_us.append(dt)
             if frames is not None:
                 frames.append(_frame(env, ctl, obs, action))
             obs, reward, terminated, truncated, info = env.step(action)
