@@ -182,3 +182,17 @@ def test_sweep_keeps_the_best_value_per_axis_and_records_every_run(tmp_path):
     assert "| 0 | k |" in out.with_suffix(".md").read_text()
     with pytest.raises(ValueError, match="never tune on seeds 0..205"):
         sweep_pusht(out, axes=axes, seeds=(0, 10), workers=1)
+
+
+def test_sweep_resume_reuses_recorded_runs(tmp_path):
+    from gpi.eval.sweep import sweep_pusht
+
+    out = tmp_path / "sweep.json"
+    kw = dict(seeds=(300000, 300002), workers=1, max_steps=10, log=lambda *_: None)
+    start = PushTConfig(projection="sample")
+    sweep_pusht(out, start=start, axes=[("k", [{"k": 1}, {"k": 2}])], **kw)
+    ran = []
+    sweep_pusht(out, axes=[("k", [{"k": 1}, {"k": 2}]), ("lambda2", [{"lambda2": 1.0}])],
+                resume=True, **{**kw, "log": ran.append})
+    assert len(ran) == 1  # only the new value was run
+    assert len(json.loads(out.read_text())["runs"]) == 3

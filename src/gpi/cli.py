@@ -153,9 +153,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from gpi.eval.sweep import sweep_pusht
+    from gpi.eval.sweep import PUSHT_PASSES, sweep_pusht
 
-    result = sweep_pusht(args.out, workers=args.workers)
+    axes = [axis for p in args.passes for axis in PUSHT_PASSES[p]]
+    result = sweep_pusht(args.out, axes=axes, workers=args.workers, resume=args.resume)
     print(json.dumps(result["chosen"], indent=2))
     print(args.out)
     return 0
@@ -248,6 +249,19 @@ def build_parser() -> argparse.ArgumentParser:
     s = ssub.add_parser("pusht", help="PushT sweep over frame, K, beta, lambdas, H, weights, ...")
     s.add_argument("--out", required=True, help="sweep record (JSON)")
     s.add_argument("--workers", type=int, default=None, help="parallel episodes")
+    s.add_argument(
+        "--passes",
+        type=int,
+        nargs="+",
+        default=[1, 2],
+        choices=[1, 2],
+        help="coordinate passes to run, in order (default: 1 2)",
+    )
+    s.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the runs already in --out and continue from its choice",
+    )
     s.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("report", help="results.json files → markdown table (docs/results.md)")

@@ -16,7 +16,14 @@ from gpi.eval.protocols import PROTOCOLS
 from gpi.io import write_json, write_text
 from gpi.tasks.pusht import PushTConfig
 
-__all__ = ["PUSHT_AXES", "sweep_pusht", "score", "sweep_markdown"]
+__all__ = [
+    "PUSHT_AXES",
+    "PUSHT_AXES_PASS2",
+    "PUSHT_PASSES",
+    "sweep_pusht",
+    "score",
+    "sweep_markdown",
+]
 
 # (axis name, values); a value is a dict of PushTConfig fields (runtime fields flat).
 PUSHT_AXES: list[tuple[str, list[dict]]] = [
@@ -45,6 +52,21 @@ PUSHT_AXES: list[tuple[str, list[dict]]] = [
 ]
 
 
+# A second coordinate pass from the first pass's choice: values beyond the first
+# grid where it chose an edge (λ1, λ2), and soft composition (K > 1 with sharper β).
+PUSHT_AXES_PASS2: list[tuple[str, list[dict]]] = [
+    ("lambda2", [{"lambda2": v} for v in (1.0, 1.5, 1.9)]),
+    ("lambda1", [{"lambda1": v} for v in (1.5, 2.0)]),
+    (
+        "k,beta",
+        [{"k": 1}, {"k": 2, "beta": 3.0}, {"k": 2, "beta": 10.0}, {"k": 3, "beta": 10.0}],
+    ),
+    ("horizon", [{"horizon": v} for v in (1, 4)]),
+]
+
+PUSHT_PASSES = {1: PUSHT_AXES, 2: PUSHT_AXES_PASS2}
+
+
 def score(result: dict) -> tuple[float, float]:
     return (result["pc_success"], result["avg_max_reward"])
 
@@ -60,15 +82,27 @@ def sweep_pusht(
     seeds: tuple[int, int] | None = None,
     workers: int | None = None,
     max_steps: int = 300,
+    resume: bool = False,
     log=print,
 ) -> dict:
-    """Run the sweep; write `out` (JSON: every run and the chosen config) after each run."""
+    """Run the sweep; write `out` (JSON: every run and the chosen config) after each axis.
+
+    `resume`: reuse the runs already in `out` (not run again) and start from
+    its chosen config (unless `start` is given).
+    """
     seeds = seeds or PROTOCOLS["tune"].seeds
     if seeds[0] < 206:
         raise ValueError("seeds: never tune on seeds 0..205 (the demos' initial states)")
-    best = start or PushTConfig()
     runs: list[dict] = []
     done: dict[str, dict] = {}
+    if resume and Path(out).is_file():
+        old = json.loads(Path(out).read_text())
+        if tuple(old["seeds"]) != tuple(seeds):
+            raise ValueError(f"{out}: recorded on seeds {old['seeds']}, not {list(seeds)}")
+        runs = old["runs"]
+        done = {_key(PushTConfig.from_dict(r["config"])): r for r in runs}
+        start = start or PushTConfig.from_dict(old["chosen"])
+    best = start or PushTConfig()
 
     def run(cfg: PushTConfig, axis: str) -> dict:
         k = _key(cfg)
@@ -103,7 +137,8 @@ def sweep_pusht(
         scored = []
         for v in values:
             cfg = best.replace(**v)
-            scored.append((score(run(cfg, axis)), cfg))
+            # on a tie the incumbent stays: a value that changes nothing is not chosen
+            scored.append(((*score(run(cfg, axis)), cfg == best), cfg))
         best = max(scored, key=lambda t: t[0])[1]
         record = {
             "seeds": list(seeds),
