@@ -106,3 +106,15 @@ def test_dp_initial_state_rule_and_the_real_env():
     obs, _ = env.reset(seed=100000, options={"reset_to_state": s})
     assert np.allclose(obs[:2], s[:2])  # the agent is placed exactly
     env.close()
+
+
+def test_the_tuned_preset_is_the_sweeps_choice():
+    import json
+    from pathlib import Path
+
+    from gpi.tasks.pusht import PUSHT_PRESETS
+
+    record = Path(__file__).resolve().parents[1] / "docs" / "sweeps" / "pusht_tune.json"
+    chosen = json.loads(record.read_text())["chosen"]
+    assert PUSHT_PRESETS["tuned"] == PushTConfig.from_dict(chosen)
+    assert json.loads(record.read_text())["seeds"] == [300000, 300100]  # tune seeds only

@@ -62,6 +62,7 @@ PUSHT_AXES_PASS2: list[tuple[str, list[dict]]] = [
         [{"k": 1}, {"k": 2, "beta": 3.0}, {"k": 2, "beta": 10.0}, {"k": 3, "beta": 10.0}],
     ),
     ("horizon", [{"horizon": v} for v in (1, 4)]),
+    ("suppress_steps", [{"suppress_steps": v} for v in (2, 10)]),
 ]
 
 PUSHT_PASSES = {1: PUSHT_AXES, 2: PUSHT_AXES_PASS2}

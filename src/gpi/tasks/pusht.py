@@ -26,6 +26,7 @@ attraction), block and angle are the environment part d_env.
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
@@ -353,9 +354,17 @@ def _frame(env, ctl: PushTController, obs, action) -> np.ndarray:
     return img
 
 
-# Presets. "default": the core defaults in the block frame. "tuned": chosen by
-# `gpi sweep pusht` on the tune seeds (docs/sweeps/pusht_tune.json).
+# Presets. "default": the core defaults in the block frame. "tuned": the choice
+# of `gpi sweep pusht` on the tune seeds, copied verbatim from its record
+# (docs/sweeps/pusht_tune.json → pusht_tuned.json beside this file).
+def _tuned_preset() -> PushTConfig:
+    from importlib import resources
+
+    text = resources.files("gpi.tasks").joinpath("pusht_tuned.json").read_text()
+    return PushTConfig.from_dict(json.loads(text)["chosen"])
+
+
 PUSHT_PRESETS: dict[str, PushTConfig] = {
     "default": PushTConfig(),
-    "tuned": PushTConfig(),
+    "tuned": _tuned_preset(),
 }
