@@ -173,8 +173,15 @@ def test_sweep_keeps_the_best_value_per_axis_and_records_every_run(tmp_path):
     out = tmp_path / "sweep.json"
     axes = [("k", [{"k": 1}, {"k": 2}]), ("lambda2", [{"lambda2": 0.0}, {"lambda2": 1.0}])]
     start = PushTConfig(projection="sample")
-    res = sweep_pusht(out, start=start, axes=axes, seeds=(300000, 300002), workers=1,
-                      max_steps=15, log=lambda *_: None)
+    res = sweep_pusht(
+        out,
+        start=start,
+        axes=axes,
+        seeds=(300000, 300002),
+        workers=1,
+        max_steps=15,
+        log=lambda *_: None,
+    )
     record = json.loads(out.read_text())
     assert len(record["runs"]) == 4 and record["seeds"] == [300000, 300002]
     first = max(record["runs"][:2], key=lambda r: (r["pc_success"], r["avg_max_reward"]))
@@ -192,7 +199,11 @@ def test_sweep_resume_reuses_recorded_runs(tmp_path):
     start = PushTConfig(projection="sample")
     sweep_pusht(out, start=start, axes=[("k", [{"k": 1}, {"k": 2}])], **kw)
     ran = []
-    sweep_pusht(out, axes=[("k", [{"k": 1}, {"k": 2}]), ("lambda2", [{"lambda2": 1.0}])],
-                resume=True, **{**kw, "log": ran.append})
+    sweep_pusht(
+        out,
+        axes=[("k", [{"k": 1}, {"k": 2}]), ("lambda2", [{"lambda2": 1.0}])],
+        resume=True,
+        **{**kw, "log": ran.append},
+    )
     assert len(ran) == 1  # only the new value was run
     assert len(json.loads(out.read_text())["runs"]) == 3

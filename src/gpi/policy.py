@@ -378,7 +378,9 @@ class GPIPolicy:
     def _compose(self, X, demo, flat, dist) -> Query:
         point, progression, attraction = self.flows(X, flat, dist)
         weight = softmax_weights(dist / self.distance_unit_, float(self.beta))
-        action = np.einsum("bk,bkm->bm", weight, progression + attraction)
+        # an explicit sum over K (not einsum, whose kernels pick their summation
+        # order by shape): one query gives the same bits alone or in a batch
+        action = np.sum(weight[..., None] * (progression + attraction), axis=1)
         index = flat - self.demos_.starts[demo]
         gradient = self.metric_.robot_gradient(X[:, None, :], point)[..., self.demos_.actuated]
         return Query(demo, index, dist, weight, point, progression, attraction, gradient, action)

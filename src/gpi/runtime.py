@@ -219,5 +219,5 @@ class GPIRuntime:
             flat = np.minimum(self._plan_flat[b] + h, d.ends[demo] - 1.0)
             _, prog, attr = pol.flows(X[b : b + 1], flat[None])
             w = self._plan_weight[b]
-            out[row] = np.einsum("k,km->m", w, (prog + attr)[0])
+            out[row] = np.sum(w[:, None] * (prog + attr)[0], axis=0)
         return out

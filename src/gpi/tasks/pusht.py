@@ -52,15 +52,13 @@ FRAMES = ("relative", "absolute")
 ENV_ID = "gym_pusht/PushT-v0"
 
 
-def rotation(theta: np.ndarray) -> np.ndarray:
-    """R(θ) for an array of angles (...,) → (..., 2, 2)."""
-    c, s = np.cos(theta), np.sin(theta)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-
-
 def rotate(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R(θ)·v for v (..., 2)."""
-    return np.einsum("...ij,...j->...i", rotation(theta), v)
+    """R(θ)·v for v (..., 2), written out elementwise (the same bits for any batch shape)."""
+    theta = np.asarray(theta, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    c, s = np.cos(theta), np.sin(theta)
+    x, y = v[..., 0], v[..., 1]
+    return np.stack([c * x - s * y, s * x + c * y], axis=-1)
 
 
 def pusht_metric(w_agent: float = 1.0, w_block: float = 1.0, w_angle: float = 1.0) -> StateMetric:
@@ -330,7 +328,9 @@ class PushTEpisodeRunner:
             frames.append(_frame(env, ctl, obs, None))
             write_mp4(video_path, frames)
         return {
-            "max_reward": max_reward,
+            # gym-pusht's coverage (shapely) can differ in the last bit between env
+            # instances for the same block pose; 12 decimals keep result files identical
+            "max_reward": round(max_reward, 12),
             "success": success,
             "steps": steps,
             "call_us": call_us,
