@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 # Every extra that the demo and the tests use.
-EXTRAS := dev,pusht
+EXTRAS := dev,pusht,fast
 
 .PHONY: install demo test results-pusht clean
 

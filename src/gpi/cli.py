@@ -58,6 +58,7 @@ _POLICY_OPTS = [
     ("--lambda2", "lambda2", float, "attraction weight (fraction of the gap per step)"),
     ("--projection", "projection", str, "curve (exact polyline projection) or sample"),
     ("--stop-at-end", "stop_at_end", _bool, "zero progression at a demo's last state (true/false)"),
+    ("--backend", "backend", str, "nearest-demo search: numpy, brute (numba) or auto"),
     ("--w-agent", "w_agent", float, "weight of the agent distance (/512)"),
     ("--w-block", "w_block", float, "weight of the block distance (/512)"),
     ("--w-angle", "w_angle", float, "weight of the block angle distance (/pi)"),
@@ -159,6 +160,17 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     result = sweep_pusht(args.out, axes=axes, workers=args.workers, resume=args.resume)
     print(json.dumps(result["chosen"], indent=2))
     print(args.out)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from gpi.bench.latency import run_latency_bench
+    from gpi.io import write_json
+
+    result = run_latency_bench(large=args.large, calls=args.calls)
+    if args.json:
+        write_json(args.json, result)
+        print(args.json)
     return 0
 
 
@@ -269,6 +281,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="write the markdown here")
     p.add_argument("--readme", default=None, help="also update the results block of this README")
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("bench", help="benchmarks: policy latency and memory per search backend")
+    bsub = p.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    b = bsub.add_parser("latency", help="per-step latency p50/p99, batch sizes, demo-set sizes")
+    b.add_argument("--json", default=None, help="write the rows here")
+    b.add_argument("--large", action="store_true", help="add a 10M-state demo set")
+    b.add_argument("--calls", type=int, default=200, help="timed calls per row (default 200)")
+    b.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("version", help="print the gpi version")
     p.set_defaults(func=_cmd_version)

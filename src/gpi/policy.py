@@ -25,6 +25,7 @@ from gpi.demos import DemoError, Demos
 from gpi.flows import Schedule, as_schedule, softmax_weights
 from gpi.io import read_npz, write_npz
 from gpi.metrics import Euclidean, Metric, StateMetric, as_state_metric, metric_from_dict
+from gpi.search import BACKENDS, MetricProgram, resolve_backend
 
 __all__ = ["GPIPolicy", "NotFittedError", "Query"]
 
@@ -80,6 +81,8 @@ class GPIPolicy:
             demo step of distance difference); or a positive number used as is.
         stop_at_end: the progression at each demo's last state is zero (the demo
             ends there), so rollouts settle at its end.
+        backend: nearest-demo search, see `gpi.search`: "numpy" (reference),
+            "brute" (compiled, needs numba), "auto" (brute when numba is there).
 
     Fitted attributes end in `_`: `demos_`, `metric_`, `distance_unit_`.
     """
@@ -96,6 +99,7 @@ class GPIPolicy:
         projection: str = "curve",
         distance_unit: str | float = "step",
         stop_at_end: bool = True,
+        backend: str = "auto",
     ):
         self.k = k
         self.beta = beta
@@ -106,6 +110,7 @@ class GPIPolicy:
         self.projection = projection
         self.distance_unit = distance_unit
         self.stop_at_end = stop_at_end
+        self.backend = backend
         self._check_params()
 
     # -- parameters --------------------------------------------------------------------
@@ -131,6 +136,8 @@ class GPIPolicy:
                 raise ValueError(
                     f"distance_unit: expected 'step' or a number > 0, got {self.distance_unit!r}"
                 )
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
         if self.metric is not None and not isinstance(self.metric, (Metric, StateMetric)):
             raise ValueError(f"metric: expected a gpi Metric or StateMetric, got {self.metric!r}")
 
@@ -152,6 +159,7 @@ class GPIPolicy:
             "projection": self.projection,
             "distance_unit": self.distance_unit,
             "stop_at_end": bool(self.stop_at_end),
+            "backend": self.backend,
         }
 
     def __repr__(self) -> str:
@@ -227,6 +235,10 @@ class GPIPolicy:
         else:  # no triangle inequality along segments: nothing can be pruned
             lengths = np.full(d.n_states - 1, np.inf)
         self.segment_length_ = np.where(valid, lengths, np.inf)
+        self.backend_ = resolve_backend(self.backend)
+        if self.backend_ == "brute":
+            self._program = MetricProgram(self.metric_)
+            self._features = np.ascontiguousarray(d.states.T)  # feature-major (n, N)
 
     def _check_fitted(self) -> None:
         if self.demos_ is None:
@@ -276,18 +288,52 @@ class GPIPolicy:
         runtime's subsampling and suppression pass it; None uses every state.
         """
         X = np.asarray(X, dtype=np.float64)
-        d = self.demos_
-        D = self.metric_.pairwise(X, d.states)
-        if state_mask is not None:
-            D = np.where(state_mask, D, np.inf)
-        demo, flat, dist = self._nearest_demos(X, D)
+        demo, flat, dist = self.search(X, state_mask)
         return self._compose(X, demo, flat, dist)
 
-    def _nearest_demos(self, X, D):
+    def search(self, X: np.ndarray, state_mask: np.ndarray | None = None):
+        """The nearest-demo search alone: (demo (B, K), flat fractional index, distance).
+
+        Distances to every state, per-demo min and argmin, the curve projection
+        if asked, top-K demos.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        d = self.demos_
+        if self.backend_ == "brute":
+            from gpi.search import kernels
+
+            B, N, E = X.shape[0], d.n_states, d.n_episodes
+            D, dmin = np.empty((B, N)), np.empty((B, E))
+            amin = np.empty((B, E), dtype=np.int64)
+            mask = np.zeros((0, 0), bool) if state_mask is None else np.asarray(state_mask, bool)
+            pr = self._program
+            kernels()["nearest_per_demo"](
+                np.ascontiguousarray(X),
+                self._features,
+                d.starts,
+                d.ends,
+                mask,
+                pr.kinds,
+                pr.weights,
+                pr.periods,
+                pr.ptr,
+                pr.idx,
+                D,
+                dmin,
+                amin,
+            )
+        else:
+            D = self.metric_.pairwise(X, d.states)
+            if state_mask is not None:
+                D = np.where(state_mask, D, np.inf)
+            dmin = np.minimum.reduceat(D, d.starts, axis=1)  # (B, E): min over each demo
+            amin = None
+        return self._nearest_demos(X, D, dmin, amin)
+
+    def _nearest_demos(self, X, D, dmin, amin):
         """Top-K demos per row: (demo (B, K), flat fractional index, distance)."""
         d = self.demos_
         B = X.shape[0]
-        dmin = np.minimum.reduceat(D, d.starts, axis=1)  # (B, E): min over each demo's states
         n_ok = np.isfinite(dmin).sum(axis=1)
         if np.any(n_ok == 0):
             raise ValueError("state_mask: excludes every demo state for some query")
@@ -298,12 +344,15 @@ class GPIPolicy:
         ep = self.episode_of_
         for b in range(B):
             row, rmin = D[b], dmin[b]
-            hits = np.flatnonzero(row == rmin[ep])  # first hit per demo is its argmin
-            hit_ep = ep[hits]
-            first = np.ones(hits.size, dtype=bool)
-            first[1:] = hit_ep[1:] != hit_ep[:-1]
-            argmin = np.zeros(d.n_episodes, dtype=np.int64)
-            argmin[hit_ep[first]] = hits[first]
+            if amin is not None:
+                argmin = amin[b]
+            else:
+                hits = np.flatnonzero(row == rmin[ep])  # first hit per demo is its argmin
+                hit_ep = ep[hits]
+                first = np.ones(hits.size, dtype=bool)
+                first[1:] = hit_ep[1:] != hit_ep[:-1]
+                argmin = np.zeros(d.n_episodes, dtype=np.int64)
+                argmin[hit_ep[first]] = hits[first]
             best_d = rmin.copy()
             best_i = argmin.astype(float)
             if self.projection == "curve":
@@ -345,6 +394,24 @@ class GPIPolicy:
 
     def _solve_segments(self, x, seg) -> tuple[np.ndarray, np.ndarray]:
         """argmin over s ∈ [0, 1] of d(x, interp(y_j, y_{j+1}, s)) for segments j."""
+        if self.backend_ == "brute":
+            from gpi.search import kernels
+
+            s, dseg = np.empty(seg.size), np.empty(seg.size)
+            pr = self._program
+            kernels()["solve_segments"](
+                x,
+                self._features,
+                seg,
+                pr.kinds,
+                pr.weights,
+                pr.periods,
+                pr.ptr,
+                pr.idx,
+                s,
+                dseg,
+            )
+            return s, dseg
         S = self.demos_.states
         a, b = S[seg], S[seg + 1]
         m = self.metric_
@@ -413,7 +480,9 @@ class GPIPolicy:
         """Bytes of every array the fitted policy keeps to act."""
         self._check_fitted()
         d = self.demos_
+        extra = (self._features,) if self.backend_ == "brute" else ()
         arrays = (
+            *extra,
             d.states,
             d.actions,
             d.starts,

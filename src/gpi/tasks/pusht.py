@@ -138,6 +138,7 @@ class PushTConfig:
     # True: progression is zero at a demo's last state. The PushT demos end on
     # success, mid-push; False keeps their last commanded offset.
     stop_at_end: bool = True
+    backend: str = "auto"  # nearest-demo search (gpi.search); same actions, other speed
     # noise σ is given in normalised units (the paper's 0.1 → 0.001): 1 unit = 512 px
     runtime: RuntimeOptions = field(default_factory=lambda: RuntimeOptions(noise_scale=WORKSPACE))
 
@@ -186,6 +187,7 @@ def build_pusht_policy(
         actuated=[0, 1],
         projection=config.projection,
         stop_at_end=config.stop_at_end,
+        backend=config.backend,
     )
     return policy.fit(feats, vels)
 

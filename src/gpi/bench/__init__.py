@@ -1,0 +1,1 @@
+"""Benchmarks (not unit tests): `gpi bench latency`."""

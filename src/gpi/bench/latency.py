@@ -1,0 +1,161 @@
+"""Latency and memory benchmark (protocols.md "Latency and memory"): a table and JSON.
+
+Rows: for each backend, the full PushT step (observation in, env action out,
+through the adapter), the core `act`, and the search alone, on the real
+demos (25,650 states) at batch 1; `act_batch` per query at batch 1/64/1024;
+synthetic demo sets of 250k and 1M states (10M with --large); the memory the
+policy holds and its build time. Timings are wall time per call after a
+warm-up, p50/p99 in µs; compare ratios within one run.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+
+import numpy as np
+
+from gpi.data.pusht import load_pusht_lowdim
+from gpi.search import numba_available
+from gpi.tasks.pusht import PUSHT_PRESETS, PushTAdapter, PushTController, build_pusht_policy
+
+__all__ = ["run_latency_bench", "format_rows"]
+
+
+def _timeit(fn, calls: list, warmup: int = 5) -> dict:
+    for args in calls[:warmup]:
+        fn(*args)
+    times = np.empty(len(calls))
+    for i, args in enumerate(calls):
+        t0 = time.perf_counter()
+        fn(*args)
+        times[i] = time.perf_counter() - t0
+    us = times * 1e6
+    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99))}
+
+
+def _synthetic(n_states: int, T: int = 125, seed: int = 0):
+    """PushT-like random-walk demos: n_states / T episodes of 5-D states."""
+    rng = np.random.default_rng(seed)
+    E = max(1, n_states // T)
+    states, targets = [], []
+    for _ in range(E):
+        s = np.empty((T, 5))
+        s[0] = np.r_[rng.uniform(50, 450, 4), rng.uniform(0, 2 * np.pi)]
+        steps = np.c_[
+            rng.normal(0, 6, (T - 1, 2)), rng.normal(0, 1.5, (T - 1, 2)), rng.normal(0, 0.03, T - 1)
+        ]
+        s[1:] = s[0] + np.cumsum(steps, axis=0)
+        s[:, :4] = np.clip(s[:, :4], 0, 512)
+        s[:, 4] = np.mod(s[:, 4], 2 * np.pi)
+        states.append(s)
+        targets.append(s[:, :2] + rng.normal(0, 15, (T, 2)))
+    return states, targets
+
+
+def _queries(states: list[np.ndarray], n: int, seed: int = 1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    flat = np.concatenate(states)
+    q = flat[rng.integers(0, len(flat), n)].copy()
+    q[:, :4] += rng.normal(0, 5, (n, 4))
+    return q
+
+
+def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
+    """Measure every row; returns {"rows": [...], "machine": {...}}."""
+    backends = ["numpy"] + (["brute"] if numba_available() else [])
+    cfg = PUSHT_PRESETS["tuned"]
+    ad = PushTAdapter(cfg.frame)
+    rows = []
+
+    def add(backend, n_states, batch, what, lat, policy, build_s):
+        row = {
+            "backend": backend,
+            "n_states": n_states,
+            "batch": batch,
+            "what": what,
+            "projection": cfg.projection,
+            "latency_us": lat,
+            "policy_bytes": policy.nbytes,
+            "build_s": build_s,
+            "recall": 1.0,  # exact backends
+        }
+        rows.append(row)
+        log(format_rows([row], header=False))
+
+    log(format_rows([], header=True))
+    demo_sets = [("pusht", *load_pusht_lowdim())]
+    sizes = [250_000, 1_000_000] + ([10_000_000] if large else [])
+    for n in sizes:
+        demo_sets.append((f"synthetic-{n}", *_synthetic(n)))
+    for name, states, targets in demo_sets:
+        obs = _queries(states, calls)
+        feats = ad.features(obs)
+        n_states = int(sum(len(s) for s in states))
+        for backend in backends:
+            t0 = time.perf_counter()
+            policy = build_pusht_policy(cfg.replace(backend=backend), states, targets)
+            build_s = time.perf_counter() - t0
+            few = calls if n_states <= 300_000 or backend != "numpy" else max(10, calls // 20)
+            if name == "pusht":
+                ctl = PushTController(policy, cfg)
+                ctl.reset(seed=0)
+                add(
+                    backend,
+                    n_states,
+                    1,
+                    "step",
+                    _timeit(ctl, [(o,) for o in obs[:few]]),
+                    policy,
+                    build_s,
+                )
+            add(
+                backend,
+                n_states,
+                1,
+                "act",
+                _timeit(policy.act, [(f,) for f in feats[:few]]),
+                policy,
+                build_s,
+            )
+            add(
+                backend,
+                n_states,
+                1,
+                "search",
+                _timeit(policy.search, [(f[None],) for f in feats[:few]]),
+                policy,
+                build_s,
+            )
+            if name == "pusht":
+                for batch in (64, 1024):
+                    X = ad.features(_queries(states, batch, seed=batch))
+                    reps = max(3, 2048 // batch)
+                    lat = _timeit(policy.act_batch, [(X,)] * reps, warmup=1)
+                    per_query = {k: v / batch for k, v in lat.items()}
+                    add(backend, n_states, batch, "act", per_query, policy, build_s)
+    machine = {
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+    }
+    return {"rows": rows, "machine": machine}
+
+
+def format_rows(rows: list[dict], header: bool = True) -> str:
+    lines = []
+    if header:
+        lines.append(
+            f"{'backend':<8} {'states':>10} {'batch':>6} {'what':<7} "
+            f"{'p50 µs':>10} {'p99 µs':>10} {'bytes':>12} {'build s':>8}"
+        )
+    for r in rows:
+        lat = r["latency_us"]
+        lines.append(
+            f"{r['backend']:<8} {r['n_states']:>10} {r['batch']:>6} {r['what']:<7} "
+            f"{lat['p50']:>10.1f} {lat['p99']:>10.1f} {r['policy_bytes']:>12,} {r['build_s']:>8.2f}"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,281 @@
+"""Nearest-demo search backends: distances to every demo state, per-demo min and argmin.
+
+The hot path of every policy call. Two exact backends share one interface:
+
+* "numpy": broadcasting over all states, then segment reductions
+  (`np.minimum.reduceat`); the reference, no extra dependency;
+* "brute": a compiled (numba) loop over the states of a feature-major copy,
+  computing the metric inline with the per-demo min and argmin in the same
+  pass, into preallocated buffers; and the exact curve projection's
+  per-segment minimisation in compiled code too. Needs the `fast` extra.
+
+Both return the same distances up to floating-point rounding of the sums
+(tested); "auto" picks "brute" when numba is installed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gpi.metrics import Angle, AxialAngle, Cosine, Euclidean, Quaternion, StateMetric
+
+__all__ = ["BACKENDS", "resolve_backend", "MetricProgram", "numba_available"]
+
+BACKENDS = ("auto", "numpy", "brute")
+
+# Term kinds understood by the compiled kernels.
+_EUCLID, _ANGLE, _QUAT, _COSINE = 0, 1, 2, 3
+
+
+def numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def resolve_backend(name: str) -> str:
+    """'auto' → 'brute' with numba, else 'numpy'; unknown names raise."""
+    if name not in BACKENDS:
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {name!r}")
+    if name == "auto":
+        return "brute" if numba_available() else "numpy"
+    if name == "brute" and not numba_available():
+        raise ValueError("backend: 'brute' needs numba; pip install 'gpi-imitation[fast]'")
+    return name
+
+
+class MetricProgram:
+    """A StateMetric flattened into arrays the compiled kernels read."""
+
+    def __init__(self, metric: StateMetric):
+        kinds, weights, periods, ptr, idx = [], [], [], [0], []
+        for t in metric.terms:
+            m = t.metric
+            if isinstance(m, Quaternion):
+                kinds.append(_QUAT)
+                periods.append(0.0)
+            elif isinstance(m, (Angle, AxialAngle)):
+                kinds.append(_ANGLE)
+                periods.append(m.period)
+            elif isinstance(m, Cosine):
+                kinds.append(_COSINE)
+                periods.append(0.0)
+            elif isinstance(m, Euclidean):
+                kinds.append(_EUCLID)
+                periods.append(0.0)
+            else:
+                raise ValueError(f"backend 'brute': no compiled kernel for metric {m!r}")
+            weights.append(t.weight)
+            idx.extend(t.index)
+            ptr.append(len(idx))
+        self.kinds = np.asarray(kinds, np.int64)
+        self.weights = np.asarray(weights, np.float64)
+        self.periods = np.asarray(periods, np.float64)
+        self.ptr = np.asarray(ptr, np.int64)
+        self.idx = np.asarray(idx, np.int64)
+
+
+_kernels = None
+
+
+def kernels():
+    """Compile (once, cached on disk) and return the numba kernels."""
+    global _kernels
+    if _kernels is not None:
+        return _kernels
+    import numba
+
+    njit = numba.njit(cache=True, nogil=True, fastmath=False)
+
+    @njit
+    def term_distance(kind, period, x, F, j, idx, lo, hi):
+        # distance of one term between query x (n,) and state j of F (n, N)
+        if kind == 0:
+            acc = 0.0
+            for c in range(lo, hi):
+                d = x[idx[c]] - F[idx[c], j]
+                acc += d * d
+            return np.sqrt(acc)
+        if kind == 1:
+            acc = 0.0
+            half = 0.5 * period
+            for c in range(lo, hi):
+                d = x[idx[c]] - F[idx[c], j]
+                d = (d + half) % period - half
+                acc += d * d
+            return np.sqrt(acc)
+        if kind == 2:
+            dot = 0.0
+            for c in range(lo, hi):
+                dot += x[idx[c]] * F[idx[c], j]
+            c_ = min(abs(dot), 1.0)
+            return 2.0 * np.arccos(c_)
+        dot = 0.0
+        na = 0.0
+        nb = 0.0
+        for c in range(lo, hi):
+            dot += x[idx[c]] * F[idx[c], j]
+            na += x[idx[c]] * x[idx[c]]
+            nb += F[idx[c], j] * F[idx[c], j]
+        return 1.0 - dot / max(np.sqrt(na) * np.sqrt(nb), 1e-12)
+
+    @njit
+    def distance(x, F, j, kinds, weights, periods, ptr, idx):
+        total = 0.0
+        for t in range(kinds.size):
+            total += weights[t] * term_distance(
+                kinds[t], periods[t], x, F, j, idx, ptr[t], ptr[t + 1]
+            )
+        return total
+
+    @njit
+    def nearest_per_demo(
+        X, F, starts, ends, mask, kinds, weights, periods, ptr, idx, D, dmin, amin
+    ):
+        # X (B, n); F (n, N) feature-major; mask (B, N) or (0, 0) for none.
+        # Writes D (B, N), dmin (B, E), amin (B, E) in place. Term by term over
+        # contiguous feature rows, so the inner loops over states vectorise.
+        B = X.shape[0]
+        N = F.shape[1]
+        E = starts.size
+        use_mask = mask.shape[0] > 0
+        acc = np.empty(N)
+        for b in range(B):
+            x = X[b]
+            Db = D[b]
+            for j in range(N):
+                Db[j] = 0.0
+            for t in range(kinds.size):
+                kind, w, lo, hi = kinds[t], weights[t], ptr[t], ptr[t + 1]
+                for j in range(N):
+                    acc[j] = 0.0
+                if kind == 0:
+                    for c in range(lo, hi):
+                        xc = x[idx[c]]
+                        row = F[idx[c]]
+                        for j in range(N):
+                            d = xc - row[j]
+                            acc[j] += d * d
+                    for j in range(N):
+                        Db[j] += w * np.sqrt(acc[j])
+                elif kind == 1:
+                    period = periods[t]
+                    half = 0.5 * period
+                    for c in range(lo, hi):
+                        xc = x[idx[c]]
+                        row = F[idx[c]]
+                        for j in range(N):
+                            d = xc - row[j] + half
+                            d = d - period * np.floor(d / period) - half
+                            acc[j] += d * d
+                    for j in range(N):
+                        Db[j] += w * np.sqrt(acc[j])
+                else:
+                    for j in range(N):
+                        Db[j] += w * term_distance(kind, 0.0, x, F, j, idx, lo, hi)
+            if use_mask:
+                for j in range(N):
+                    if not mask[b, j]:
+                        Db[j] = np.inf
+            for e in range(E):
+                best = np.inf
+                arg = starts[e]
+                for j in range(starts[e], ends[e]):
+                    if Db[j] < best:
+                        best = Db[j]
+                        arg = j
+                dmin[b, e] = best
+                amin[b, e] = arg
+
+    @njit
+    def interp_distance(x, F, j, s, kinds, weights, periods, ptr, idx, buf):
+        # distance from x to the point at fraction s of segment (j, j + 1), each term
+        # interpolated along its own geodesic (as StateMetric.interpolate)
+        total = 0.0
+        for t in range(kinds.size):
+            lo, hi = ptr[t], ptr[t + 1]
+            kind = kinds[t]
+            if kind == 2:  # slerp with sign alignment
+                dot = 0.0
+                for c in range(lo, hi):
+                    dot += F[idx[c], j] * F[idx[c], j + 1]
+                sign = -1.0 if dot < 0 else 1.0
+                cth = min(abs(dot), 1.0)
+                th = np.arccos(cth)
+                st = np.sin(th)
+                if st < 1e-9:
+                    wa, wb = 1.0 - s, s
+                else:
+                    wa, wb = np.sin((1.0 - s) * th) / st, np.sin(s * th) / st
+                for c in range(lo, hi):
+                    buf[c - lo] = wa * F[idx[c], j] + wb * sign * F[idx[c], j + 1]
+            else:
+                for c in range(lo, hi):
+                    a = F[idx[c], j]
+                    bb = F[idx[c], j + 1]
+                    if kind == 1:
+                        half = 0.5 * periods[t]
+                        dd = (a - bb + half) % periods[t] - half
+                        buf[c - lo] = a - s * dd
+                    else:
+                        buf[c - lo] = a + s * (bb - a)
+            # term distance between x and buf
+            if kind == 0 or kind == 1:
+                acc = 0.0
+                for c in range(lo, hi):
+                    d = x[idx[c]] - buf[c - lo]
+                    if kind == 1:
+                        half = 0.5 * periods[t]
+                        d = (d + half) % periods[t] - half
+                    acc += d * d
+                total += weights[t] * np.sqrt(acc)
+            elif kind == 2:
+                dot = 0.0
+                for c in range(lo, hi):
+                    dot += x[idx[c]] * buf[c - lo]
+                total += weights[t] * 2.0 * np.arccos(min(abs(dot), 1.0))
+            else:
+                dot = 0.0
+                na = 0.0
+                nb = 0.0
+                for c in range(lo, hi):
+                    dot += x[idx[c]] * buf[c - lo]
+                    na += x[idx[c]] * x[idx[c]]
+                    nb += buf[c - lo] * buf[c - lo]
+                total += weights[t] * (1.0 - dot / max(np.sqrt(na) * np.sqrt(nb), 1e-12))
+        return total
+
+    @njit
+    def solve_segments(x, F, seg, kinds, weights, periods, ptr, idx, s_out, d_out):
+        # golden-section search of s in [0, 1] on each segment (convex for sums of
+        # norms), then the better of it and the two ends, as the numpy path does
+        g = (np.sqrt(5.0) - 1.0) / 2.0
+        buf = np.empty(idx.size)
+        for m in range(seg.size):
+            j = seg[m]
+            lo, hi = 0.0, 1.0
+            for _ in range(40):
+                c = hi - g * (hi - lo)
+                e = lo + g * (hi - lo)
+                fc = interp_distance(x, F, j, c, kinds, weights, periods, ptr, idx, buf)
+                fe = interp_distance(x, F, j, e, kinds, weights, periods, ptr, idx, buf)
+                if fc < fe:
+                    hi = e
+                else:
+                    lo = c
+            s = 0.5 * (lo + hi)
+            best_s = s
+            best = interp_distance(x, F, j, s, kinds, weights, periods, ptr, idx, buf)
+            d0 = interp_distance(x, F, j, 0.0, kinds, weights, periods, ptr, idx, buf)
+            if d0 < best:
+                best, best_s = d0, 0.0
+            d1 = interp_distance(x, F, j, 1.0, kinds, weights, periods, ptr, idx, buf)
+            if d1 < best:
+                best, best_s = d1, 1.0
+            s_out[m] = best_s
+            d_out[m] = best
+
+    _kernels = {"nearest_per_demo": nearest_per_demo, "solve_segments": solve_segments}
+    return _kernels

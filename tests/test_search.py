@@ -1,0 +1,104 @@
+"""Backends agree with the numpy reference: actions and explain() output."""
+
+import numpy as np
+import pytest
+
+from gpi import Angle, AxialAngle, Cosine, Euclidean, GPIPolicy, Quaternion, StateMetric, Term
+from gpi.search import numba_available, resolve_backend
+
+needs_numba = pytest.mark.skipif(not numba_available(), reason="numba not installed")
+
+
+def metrics():
+    yield "euclidean", Euclidean(), 3
+    yield (
+        "pusht-like",
+        StateMetric(
+            [
+                Term("a", (0, 1), Euclidean(), 2.0, "robot"),
+                Term("b", (2, 3), Euclidean(), 0.5, "env"),
+                Term("t", (4,), Angle(), 0.3, "env"),
+            ],
+            5,
+        ),
+        5,
+    )
+    yield (
+        "axial+cosine",
+        StateMetric(
+            [
+                Term("a", (0, 1), Euclidean(), 1.0, "robot"),
+                Term("ax", (2,), AxialAngle(), 0.7, "env"),
+                Term("z", (3, 4, 5), Cosine(), 0.4, "env"),
+            ],
+            6,
+        ),
+        6,
+    )
+    yield (
+        "quaternion",
+        StateMetric(
+            [
+                Term("p", (0, 1, 2), Euclidean(), 1.0, "robot"),
+                Term("q", (3, 4, 5, 6), Quaternion(), 0.5, "env"),
+            ],
+            7,
+        ),
+        7,
+    )
+
+
+def random_demos(rng, n, E=7, T=25):
+    out = []
+    for _ in range(E):
+        d = np.cumsum(rng.normal(0, 0.2, (T, n)), axis=0) + rng.normal(0, 2, n)
+        if n == 7:  # unit quaternions
+            d[:, 3:] /= np.linalg.norm(d[:, 3:], axis=1, keepdims=True)
+        out.append(d)
+    return out
+
+
+@needs_numba
+@pytest.mark.parametrize("name, metric, n", list(metrics()), ids=[m[0] for m in metrics()])
+@pytest.mark.parametrize("projection", ["sample", "curve"])
+def test_brute_agrees_with_numpy(rng, name, metric, n, projection):
+    demos = random_demos(rng, n)
+    kw = dict(k=3, metric=metric, actuated=[0, 1], projection=projection)
+    ref = GPIPolicy(backend="numpy", **kw).fit(demos)
+    fast = GPIPolicy(backend="brute", **kw).fit(demos)
+    X = np.concatenate(demos)[::7] + rng.normal(0, 0.3, (len(np.concatenate(demos)[::7]), n))
+    if n == 7:
+        X[:, 3:] /= np.linalg.norm(X[:, 3:], axis=1, keepdims=True)
+    assert np.allclose(fast.act_batch(X), ref.act_batch(X), atol=1e-9)
+    for x in X[:10]:
+        a, b = ref.explain(x), fast.explain(x)
+        assert np.array_equal(a["demo"], b["demo"])
+        for key in ("index", "distance", "weight", "progression", "attraction"):
+            assert np.allclose(a[key], b[key], atol=1e-7), key
+
+
+@needs_numba
+def test_brute_respects_masks(rng):
+    demos = random_demos(rng, 3)
+    ref = GPIPolicy(backend="numpy").fit(demos)
+    fast = GPIPolicy(backend="brute").fit(demos)
+    X = rng.normal(0, 2, (4, 3))
+    mask = rng.uniform(size=(4, ref.demos_.n_states)) < 0.5
+    assert np.allclose(ref.query(X, mask).action, fast.query(X, mask).action, atol=1e-9)
+
+
+def test_backend_names():
+    with pytest.raises(ValueError, match="backend: expected one of"):
+        GPIPolicy(backend="gpu")
+    assert resolve_backend("numpy") == "numpy"
+    assert resolve_backend("auto") in ("numpy", "brute")
+
+
+@needs_numba
+def test_backend_survives_save_load(tmp_path, rng):
+    p = GPIPolicy(backend="brute").fit(random_demos(rng, 3))
+    p.save(tmp_path / "p.npz")
+    q = GPIPolicy.load(tmp_path / "p.npz")
+    assert q.backend_ == "brute"
+    X = rng.normal(0, 2, (5, 3))
+    assert np.array_equal(p.act_batch(X), q.act_batch(X))
