@@ -370,6 +370,29 @@ class GPIPolicy:
         beats their demo's nearest state, in demos that can still enter the
         top K, are solved.
         """
+        if self.backend_ == "brute":
+            from gpi.search import kernels
+
+            pr, d = self._program, self.demos_
+            kernels()["refine_curve"](
+                x,
+                self._features,
+                row,
+                rmin,
+                self.segment_length_,
+                self.segment_valid_,
+                d.starts,
+                d.ends,
+                K,
+                pr.kinds,
+                pr.weights,
+                pr.periods,
+                pr.ptr,
+                pr.idx,
+                best_d,
+                best_i,
+            )
+            return
         ep = self.episode_of_
         usable = self.segment_valid_ & np.isfinite(row[:-1]) & np.isfinite(row[1:])
         with np.errstate(invalid="ignore"):  # inf − inf on masked states; not usable anyway
