@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # Every extra that the demo and the tests use.
 EXTRAS := dev,pusht,fast
 
-.PHONY: install demo test results-pusht clean
+.PHONY: install demo test results-pusht bench report clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,8 +26,17 @@ results-pusht: $(STAMP)
 	$(VENV)/bin/gpi eval pusht --protocol dp --out results/pusht_state_dp.json --quiet
 	$(VENV)/bin/gpi eval pusht --protocol heldout --out results/pusht_state_heldout.json --quiet
 	$(VENV)/bin/gpi eval pusht --protocol paper --out results/pusht_state_paper.json --quiet
+	$(MAKE) report
+
+# Latency and memory per search backend (about 1 minute).
+bench: $(STAMP)
+	$(VENV)/bin/gpi bench latency --json results/bench_latency.json --calls 100
+	$(MAKE) report
+
+report: $(STAMP)
 	$(VENV)/bin/gpi report results/pusht_state_dp.json results/pusht_state_heldout.json \
-	  results/pusht_state_paper.json --out docs/results.md --readme README.md
+	  results/pusht_state_paper.json --bench results/bench_latency.json \
+	  --out docs/results.md --readme README.md
 
 test: $(STAMP)
 	$(PY) -m pytest -q

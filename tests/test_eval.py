@@ -207,3 +207,27 @@ def test_sweep_resume_reuses_recorded_runs(tmp_path):
     )
     assert len(ran) == 1  # only the new value was run
     assert len(json.loads(out.read_text())["runs"]) == 3
+
+
+def test_report_includes_the_latency_benchmark_against_its_targets(short_eval, tmp_path):
+    from gpi.eval.report import bench_section
+
+    row = {
+        "backend": "brute",
+        "n_states": 25650,
+        "batch": 1,
+        "what": "act",
+        "latency_us": {"p50": 40.0, "p99": 60.0},
+        "policy_bytes": 10,
+        "build_s": 0.1,
+        "recall": 1.0,
+    }
+    bench = tmp_path / "bench.json"
+    bench.write_text(json.dumps({"rows": [row], "machine": {"platform": "x", "cpu_count": 2}}))
+    text = bench_section(bench)
+    assert "| PushT act, batch 1 (p50) | 20 | 40.0 | brute | no (2× over) |" in text
+    assert "| 1M states act, batch 1 (p50) | 100 | not measured | | no |" in text
+    out, _ = short_eval
+    md = tmp_path / "r.md"
+    write_report([out], out=md, bench=bench)
+    assert "## Latency and memory" in md.read_text()

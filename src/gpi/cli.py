@@ -177,7 +177,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from gpi.eval.report import write_report
 
-    text = write_report(args.results, out=args.out, readme=args.readme)
+    text = write_report(args.results, out=args.out, readme=args.readme, bench=args.bench)
     print(text)
     return 0
 
@@ -280,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("results", nargs="+", help="results.json files")
     p.add_argument("--out", default=None, help="write the markdown here")
     p.add_argument("--readme", default=None, help="also update the results block of this README")
+    p.add_argument("--bench", default=None, help="a `gpi bench latency --json` file to include")
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("bench", help="benchmarks: policy latency and memory per search backend")

@@ -61,7 +61,54 @@ def results_table(paths: list[str | Path]) -> str:
     return "\n".join(rows)
 
 
-def write_report(paths: list[str | Path], out=None, readme=None) -> str:
+# Issue targets for the latency benchmark (this CPU, one core).
+LATENCY_TARGETS = [
+    ("PushT act, batch 1 (p50)", "act", 25650, 1, 20.0),
+    ("PushT search alone, batch 1 (p50)", "search", 25650, 1, 10.0),
+    ("PushT act, batch 1024, per query (p50)", "act", 25650, 1024, 5.0),
+    ("1M states act, batch 1 (p50)", "act", 1_000_000, 1, 100.0),
+]
+
+
+def bench_section(path: str | Path) -> str:
+    """The latency benchmark rows and how they compare with the targets."""
+    bench = json.loads(Path(path).read_text())
+    rows = bench["rows"]
+    lines = [
+        "## Latency and memory",
+        "",
+        f"`gpi bench latency --json {path}` (protocol: latency and memory, protocols.md); "
+        f"machine: {bench['machine'].get('platform')}, {bench['machine'].get('cpu_count')} "
+        "cores, one process. Projection: the tuned preset's (curve). p50/p99 in µs per call "
+        "(per query for batches).",
+        "",
+        "| backend | demo states | batch | what | p50 µs | p99 µs | policy bytes | build s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lat = r["latency_us"]
+        lines.append(
+            f"| {r['backend']} | {r['n_states']:,} | {r['batch']} | {r['what']} "
+            f"| {lat['p50']:.1f} | {lat['p99']:.1f} | {r['policy_bytes']:,} | {r['build_s']:.2f} |"
+        )
+    lines += [
+        "",
+        "| target | goal p50 µs | best measured | backend | met |",
+        "|---|---|---|---|---|",
+    ]
+    for name, what, n, batch, goal in LATENCY_TARGETS:
+        cand = [r for r in rows if r["what"] == what and r["n_states"] == n and r["batch"] == batch]
+        if not cand:
+            lines.append(f"| {name} | {goal:g} | not measured | | no |")
+            continue
+        best = min(cand, key=lambda r: r["latency_us"]["p50"])
+        p50 = best["latency_us"]["p50"]
+        met = "yes" if p50 <= goal else f"no ({p50 / goal:.0f}× over)"
+        lines.append(f"| {name} | {goal:g} | {p50:.1f} | {best['backend']} | {met} |")
+    return "\n".join(lines)
+
+
+def write_report(paths: list[str | Path], out=None, readme=None, bench=None) -> str:
     """Write the table to `out` and into the README block; return the table."""
     table = results_table(paths)
     if out is not None:
@@ -75,6 +122,8 @@ def write_report(paths: list[str | Path], out=None, readme=None) -> str:
             "the evaluation workers (2 on this machine, sharing 2 cores), so it is indicative.\n\n"
             f"{table}\n"
         )
+        if bench is not None:
+            text += "\n" + bench_section(bench) + "\n"
         write_text(out, text)
     if readme is not None:
         path = Path(readme)
