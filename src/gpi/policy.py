@@ -25,7 +25,13 @@ from gpi.demos import DemoError, Demos
 from gpi.flows import Schedule, as_schedule, softmax_weights
 from gpi.io import read_npz, write_npz
 from gpi.metrics import Euclidean, Metric, StateMetric, as_state_metric, metric_from_dict
-from gpi.search import BACKENDS, MetricProgram, resolve_backend
+from gpi.search import (
+    BACKENDS,
+    MetricProgram,
+    fused_nearest_kernel,
+    fused_refine_kernel,
+    resolve_backend,
+)
 
 __all__ = ["GPIPolicy", "NotFittedError", "Query"]
 
@@ -55,7 +61,6 @@ class Query:
     point: np.ndarray
     progression: np.ndarray
     attraction: np.ndarray
-    gradient: np.ndarray
     action: np.ndarray
 
 
@@ -238,6 +243,8 @@ class GPIPolicy:
         self.backend_ = resolve_backend(self.backend)
         if self.backend_ == "brute":
             self._program = MetricProgram(self.metric_)
+            self._fused = fused_nearest_kernel(self._program)
+            self._fused_refine = fused_refine_kernel(self._program)
             self._features = np.ascontiguousarray(d.states.T)  # feature-major (n, N)
 
     def _check_fitted(self) -> None:
@@ -279,7 +286,12 @@ class GPIPolicy:
         """
         x = self._check_queries(x, "x", 1)
         q = self.query(x[None])
-        return {name: getattr(q, name)[0] for name in Query.__dataclass_fields__}
+        out = {name: getattr(q, name)[0] for name in Query.__dataclass_fields__}
+        # the paper's unit-gradient attraction direction (for a unit-weight Euclidean
+        # d_rob, attraction = −λ2·d·gradient); only explanations need it
+        grad = self.metric_.robot_gradient(x[None, :], q.point[0])
+        out["gradient"] = grad[..., self.demos_.actuated]
+        return out
 
     def query(self, X: np.ndarray, state_mask: np.ndarray | None = None) -> Query:
         """The full computation for B queries (B, n).
@@ -306,22 +318,26 @@ class GPIPolicy:
             D, dmin = np.empty((B, N)), np.empty((B, E))
             amin = np.empty((B, E), dtype=np.int64)
             mask = np.zeros((0, 0), bool) if state_mask is None else np.asarray(state_mask, bool)
-            pr = self._program
-            kernels()["nearest_per_demo"](
-                np.ascontiguousarray(X),
-                self._features,
-                d.starts,
-                d.ends,
-                mask,
-                pr.kinds,
-                pr.weights,
-                pr.periods,
-                pr.ptr,
-                pr.idx,
-                D,
-                dmin,
-                amin,
-            )
+            X = np.ascontiguousarray(X)
+            if self._fused is not None:  # generated for this metric: one fused pass
+                self._fused(X, self._features, d.starts, d.ends, mask, D, dmin, amin)
+            else:
+                pr = self._program
+                kernels()["nearest_per_demo"](
+                    X,
+                    self._features,
+                    d.starts,
+                    d.ends,
+                    mask,
+                    pr.kinds,
+                    pr.weights,
+                    pr.periods,
+                    pr.ptr,
+                    pr.idx,
+                    D,
+                    dmin,
+                    amin,
+                )
         else:
             D = self.metric_.pairwise(X, d.states)
             if state_mask is not None:
@@ -370,6 +386,22 @@ class GPIPolicy:
         beats their demo's nearest state, in demos that can still enter the
         top K, are solved.
         """
+        if self.backend_ == "brute" and self._fused_refine is not None:
+            d = self.demos_
+            self._fused_refine(
+                x,
+                self._features,
+                row,
+                rmin,
+                self.segment_length_,
+                self.segment_valid_,
+                d.starts,
+                d.ends,
+                K,
+                best_d,
+                best_i,
+            )
+            return
         if self.backend_ == "brute":
             from gpi.search import kernels
 
@@ -472,8 +504,7 @@ class GPIPolicy:
         # order by shape): one query gives the same bits alone or in a batch
         action = np.sum(weight[..., None] * (progression + attraction), axis=1)
         index = flat - self.demos_.starts[demo]
-        gradient = self.metric_.robot_gradient(X[:, None, :], point)[..., self.demos_.actuated]
-        return Query(demo, index, dist, weight, point, progression, attraction, gradient, action)
+        return Query(demo, index, dist, weight, point, progression, attraction, action)
 
     def flows(self, X: np.ndarray, flat: np.ndarray, dist: np.ndarray | None = None):
         """Local flows at queries X (B, n) for demo points at flat indices (B, K).

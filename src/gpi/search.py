@@ -325,3 +325,206 @@ def kernels():
         "refine_curve": refine_curve,
     }
     return _kernels
+
+
+_fused_cache: dict = {}
+
+
+def fused_nearest_kernel(program: MetricProgram):
+    """A kernel generated for this metric: one pass over the states computes every
+    term inline (unrolled), the total and each demo's min/argmin.
+
+    Same operations in the same order as the numpy path, so the same bits:
+    norms as sequential sums of squares, angles wrapped like np.mod (fmod, then
+    + period when negative), terms summed in order. Only Euclidean and angle
+    terms are fused; other metrics use `kernels()["nearest_per_demo"]`.
+    """
+    key = (
+        tuple(program.kinds),
+        tuple(program.weights),
+        tuple(program.periods),
+        tuple(program.ptr),
+        tuple(program.idx),
+    )
+    if key in _fused_cache:
+        return _fused_cache[key]
+    if any(k not in (_EUCLID, _ANGLE) for k in program.kinds):
+        _fused_cache[key] = None
+        return None
+    import math
+
+    import numba
+
+    body = []
+    for t, kind in enumerate(program.kinds):
+        lo, hi = program.ptr[t], program.ptr[t + 1]
+        parts = []
+        for c in range(lo, hi):
+            f = int(program.idx[c])
+            if kind == _EUCLID:
+                body.append(f"            e{c} = x{f} - F[{f}, j]")
+            else:
+                half = 0.5 * program.periods[t]
+                per = program.periods[t]
+                # np.mod(v, p) bit for bit: fmod is exact, and for v in [-p, 2p) it is
+                # v, v - p (exact by Sterbenz) or v (then + p), without calling fmod
+                body.append(f"            e{c} = x{f} - F[{f}, j] + {half!r}")
+                body.append(f"            if e{c} >= {per!r}:")
+                body.append(f"                if e{c} < {2 * per!r}:")
+                body.append(f"                    e{c} = e{c} - {per!r}")
+                body.append("                else:")
+                body.append(f"                    e{c} = np.fmod(e{c}, {per!r})")
+                body.append(f"            elif e{c} < 0.0:")
+                body.append(f"                if e{c} < {-per!r}:")
+                body.append(f"                    e{c} = np.fmod(e{c}, {per!r})")
+                body.append(f"                if e{c} < 0.0:")
+                body.append(f"                    e{c} = e{c} + {per!r}")
+                body.append(f"            e{c} = e{c} - {half!r}")
+            parts.append(f"e{c} * e{c}")
+        acc = parts[0]
+        for p in parts[1:]:
+            acc = f"({acc}) + {p}"
+        body.append(f"            t{t} = {program.weights[t]!r} * math.sqrt({acc})")
+    total = "t0"
+    for t in range(1, program.kinds.size):
+        total = f"({total}) + t{t}"
+    body.append(f"            d = {total}")
+    feats = sorted({int(i) for i in program.idx})
+    loads = "\n".join(f"        x{f} = X[b, {f}]" for f in feats)
+    src = f"""
+def fused(X, F, starts, ends, mask, D, dmin, amin):
+    use_mask = mask.shape[0] > 0
+    for b in range(X.shape[0]):
+{loads}
+        for e in range(starts.size):
+          best = np.inf
+          arg = starts[e]
+          for j in range(starts[e], ends[e]):
+{chr(10).join(body)}
+            if use_mask and not mask[b, j]:
+                d = np.inf
+            D[b, j] = d
+            if d < best:
+                best = d
+                arg = j
+          dmin[b, e] = best
+          amin[b, e] = arg
+"""
+    scope = {"np": np, "math": math}
+    exec(compile(src, f"<gpi fused kernel {key[:1]}>", "exec"), scope)
+    fn = numba.njit(nogil=True)(scope["fused"])
+    _fused_cache[key] = fn
+    return fn
+
+
+def _wrap_lines(var: str, expr: str, per: float, indent: str) -> list[str]:
+    """Lines setting `var` = np.mod(expr + p/2, p) − p/2, bit for bit (see above)."""
+    half = 0.5 * per
+    return [
+        f"{indent}{var} = {expr} + {half!r}",
+        f"{indent}if {var} >= {per!r}:",
+        f"{indent}    {var} = {var} - {per!r} if {var} < {2 * per!r} else np.fmod({var}, {per!r})",
+        f"{indent}elif {var} < 0.0:",
+        f"{indent}    if {var} < {-per!r}:",
+        f"{indent}        {var} = np.fmod({var}, {per!r})",
+        f"{indent}    if {var} < 0.0:",
+        f"{indent}        {var} = {var} + {per!r}",
+        f"{indent}{var} = {var} - {half!r}",
+    ]
+
+
+def fused_refine_kernel(program: MetricProgram):
+    """The curve refinement (bound pruning + golden section on each candidate segment)
+    generated for this metric, with the interpolated distance written out inline.
+
+    Mirrors the numpy path: points a + s·(b − a) on Euclidean coordinates and
+    a − s·wrap(a − b) on angles, then the metric's distance.
+    """
+    key = (
+        "refine",
+        tuple(program.kinds),
+        tuple(program.weights),
+        tuple(program.periods),
+        tuple(program.ptr),
+        tuple(program.idx),
+    )
+    if key in _fused_cache:
+        return _fused_cache[key]
+    if any(k not in (_EUCLID, _ANGLE) for k in program.kinds):
+        _fused_cache[key] = None
+        return None
+    import numba
+
+    ind = "    "
+    lines = ["def segdist(x, F, j, s):"]
+    for t, kind in enumerate(program.kinds):
+        lo, hi = program.ptr[t], program.ptr[t + 1]
+        parts = []
+        for c in range(lo, hi):
+            f = int(program.idx[c])
+            if kind == _EUCLID:
+                lines.append(f"{ind}p{c} = F[{f}, j] + s * (F[{f}, j + 1] - F[{f}, j])")
+                lines.append(f"{ind}e{c} = x[{f}] - p{c}")
+            else:
+                per = float(program.periods[t])
+                lines += _wrap_lines(f"w{c}", f"F[{f}, j] - F[{f}, j + 1]", per, ind)
+                lines.append(f"{ind}p{c} = F[{f}, j] - s * w{c}")
+                lines += _wrap_lines(f"e{c}", f"x[{f}] - p{c}", per, ind)
+            parts.append(f"e{c} * e{c}")
+        acc = parts[0]
+        for p in parts[1:]:
+            acc = f"({acc}) + {p}"
+        lines.append(f"{ind}t{t} = {program.weights[t]!r} * np.sqrt({acc})")
+    total = "t0"
+    for t in range(1, program.kinds.size):
+        total = f"({total}) + t{t}"
+    lines.append(f"{ind}return {total}")
+    src = (
+        "\n".join(lines)
+        + """
+
+def refine(x, F, row, rmin, seg_len, seg_valid, starts, ends, K, best_d, best_i):
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    kth = np.sort(rmin)[K - 1]
+    for e in range(starts.size):
+        for j in range(starts[e], ends[e] - 1):
+            if not seg_valid[j]:
+                continue
+            a = row[j]
+            b = row[j + 1]
+            if not (np.isfinite(a) and np.isfinite(b)):
+                continue
+            bound = 0.5 * (a + b - seg_len[j])
+            if not (bound < rmin[e] and bound <= kth):
+                continue
+            lo = 0.0
+            hi = 1.0
+            for _ in range(40):
+                c = hi - g * (hi - lo)
+                f = lo + g * (hi - lo)
+                if segdist(x, F, j, c) < segdist(x, F, j, f):
+                    hi = f
+                else:
+                    lo = c
+            s = 0.5 * (lo + hi)
+            best_s = s
+            best = segdist(x, F, j, s)
+            d0 = segdist(x, F, j, 0.0)
+            if d0 < best:
+                best = d0
+                best_s = 0.0
+            d1 = segdist(x, F, j, 1.0)
+            if d1 < best:
+                best = d1
+                best_s = 1.0
+            if best < best_d[e]:
+                best_d[e] = best
+                best_i[e] = j + best_s
+"""
+    )
+    scope = {"np": np}
+    exec(compile(src, "<gpi fused refine kernel>", "exec"), scope)
+    scope["segdist"] = numba.njit(inline="always")(scope["segdist"])
+    fn = numba.njit(nogil=True)(scope["refine"])
+    _fused_cache[key] = fn
+    return fn
