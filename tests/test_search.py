@@ -77,6 +77,34 @@ def test_brute_agrees_with_numpy(rng, name, metric, n, projection):
             assert np.allclose(a[key], b[key], atol=1e-7), key
 
 
+TREE_METRICS = [m for m in metrics() if m[0] in ("euclidean", "pusht-like")]
+
+
+@pytest.mark.parametrize("name, metric, n", TREE_METRICS, ids=[m[0] for m in TREE_METRICS])
+@pytest.mark.parametrize("projection", ["sample", "curve"])
+def test_tree_agrees_with_numpy(rng, name, metric, n, projection):
+    demos = random_demos(rng, n, E=12, T=40)
+    kw = dict(k=3, metric=metric, actuated=[0, 1], projection=projection)
+    ref = GPIPolicy(backend="numpy", **kw).fit(demos)
+    tree = GPIPolicy(backend="tree", **kw).fit(demos)
+    flat = np.concatenate(demos)
+    X = np.concatenate(
+        [flat[::5] + rng.normal(0, 0.3, flat[::5].shape), rng.normal(0, 6, (20, n))]
+    )  # near the demos and far from all
+    a, b = ref.query(X), tree.query(X)
+    assert np.array_equal(a.demo, b.demo)
+    assert np.allclose(a.index, b.index) and np.allclose(a.distance, b.distance)
+    assert np.allclose(a.action, b.action, atol=1e-12)
+    mask = rng.uniform(size=(len(X), ref.demos_.n_states)) < 0.3  # sparse masks force refetches
+    assert np.allclose(ref.query(X, mask).action, tree.query(X, mask).action, atol=1e-12)
+
+
+def test_tree_refuses_metrics_it_cannot_bound(rng):
+    name, metric, n = next(m for m in metrics() if m[0] == "quaternion")
+    with pytest.raises(ValueError, match="backend 'tree': metric term 'q'"):
+        GPIPolicy(backend="tree", metric=metric, actuated=[0, 1]).fit(random_demos(rng, n))
+
+
 @needs_numba
 def test_brute_respects_masks(rng):
     demos = random_demos(rng, 3)

@@ -28,6 +28,7 @@ from gpi.metrics import Euclidean, Metric, StateMetric, as_state_metric, metric_
 from gpi.search import (
     BACKENDS,
     MetricProgram,
+    TreeIndex,
     fused_nearest_kernel,
     fused_refine_kernel,
     resolve_backend,
@@ -246,6 +247,12 @@ class GPIPolicy:
             self._fused = fused_nearest_kernel(self._program)
             self._fused_refine = fused_refine_kernel(self._program)
             self._features = np.ascontiguousarray(d.states.T)  # feature-major (n, N)
+        if self.backend_ == "tree":
+            if not self.metric_.geodesic:
+                raise ValueError("backend 'tree': needs a geodesic metric (triangle inequality)")
+            self._tree = TreeIndex(self.metric_, d.states)
+            finite = self.segment_length_[np.isfinite(self.segment_length_)]
+            self._max_segment = float(finite.max()) if finite.size else 0.0
 
     def _check_fitted(self) -> None:
         if self.demos_ is None:
@@ -338,6 +345,8 @@ class GPIPolicy:
                     dmin,
                     amin,
                 )
+        elif self.backend_ == "tree":
+            return self._tree_search(X, state_mask)
         else:
             D = self.metric_.pairwise(X, d.states)
             if state_mask is not None:
@@ -345,6 +354,94 @@ class GPIPolicy:
             dmin = np.minimum.reduceat(D, d.starts, axis=1)  # (B, E): min over each demo
             amin = None
         return self._nearest_demos(X, D, dmin, amin)
+
+    def _tree_search(self, X, state_mask):
+        """Exact top-K demos from a k-d tree on a lower-bounding embedding.
+
+        Fetch the k nearest states in the embedding (k grows ×4 as needed).
+        Every unfetched state is at least e_max (the k-th embedding distance)
+        away under the metric, so once e_max exceeds τ, the K-th best per-demo
+        distance among the fetched states (plus half the longest segment for the
+        curve projection), the K best demos, their nearest states and every
+        segment that could beat them are among the fetched states.
+        """
+        d = self.demos_
+        N, E = d.n_states, d.n_episodes
+        ep_of, S, metric = self.episode_of_, d.states, self.metric_
+        slack = 0.5 * self._max_segment if self.projection == "curve" else 0.0
+        U = self._tree.embed(X)
+        B = X.shape[0]
+        demos, flats, dists = [], [], []
+        k = min(N, max(32, 8 * self.k))
+        first_e, first_j = self._tree.tree.query(U, k)
+        first_e, first_j = np.atleast_2d(first_e), np.atleast_2d(first_j)
+        for b in range(B):
+            x = X[b]
+            mask = None if state_mask is None else np.asarray(state_mask[b], bool)
+            n_avail = E if mask is None else int(np.logical_or.reduceat(mask, d.starts).sum())
+            if n_avail == 0:
+                raise ValueError("state_mask: excludes every demo state for some query")
+            K = min(self.k, n_avail)
+            kk, e, j = k, first_e[b], first_j[b]
+            while True:
+                if mask is not None:
+                    keep = mask[j]
+                    jj = j[keep]
+                else:
+                    jj = j
+                dt = metric.distance(x, S[jj])
+                ep = ep_of[jj]
+                order = np.lexsort((jj, dt, ep))  # per demo: nearest, then lowest index
+                firsts = order[np.r_[True, ep[order][1:] != ep[order][:-1]]] if jj.size else order
+                exhaustive = kk >= N
+                if firsts.size >= K or exhaustive:
+                    tau = np.partition(dt[firsts], K - 1)[K - 1] if firsts.size >= K else np.inf
+                    if exhaustive or e[-1] - slack > tau:
+                        break
+                kk = min(N, 4 * kk)
+                e, j = self._tree.tree.query(U[b], kk)
+            best_d = np.full(E, np.inf)
+            best_i = np.zeros(E)
+            best_d[ep[firsts]] = dt[firsts]
+            best_i[ep[firsts]] = jj[firsts]
+            if self.projection == "curve":
+                self._tree_refine(x, jj, mask, best_d.copy(), K, best_d, best_i)
+            top = np.lexsort((np.arange(E), best_d))[:K]
+            demos.append(top)
+            flats.append(best_i[top])
+            dists.append(best_d[top])
+        return np.array(demos), np.array(flats), np.array(dists)
+
+    def _tree_refine(self, x, fetched, mask, rmin, K, best_d, best_i) -> None:
+        """The curve projection on the segments that touch a fetched state."""
+        d = self.demos_
+        seg = np.concatenate([fetched - 1, fetched])
+        seg = np.unique(seg[(seg >= 0) & (seg < d.n_states - 1)])
+        seg = seg[self.segment_valid_[seg]]
+        if seg.size == 0:
+            return
+        ends = np.concatenate([seg, seg + 1])
+        Dend = self.metric_.distance(x, d.states[ends])
+        if mask is not None:
+            Dend = np.where(mask[ends], Dend, np.inf)
+        Da, Db = Dend[: seg.size], Dend[seg.size :]
+        ok = np.isfinite(Da) & np.isfinite(Db)
+        with np.errstate(invalid="ignore"):
+            bound = np.where(ok, 0.5 * (Da + Db - self.segment_length_[seg]), np.inf)
+        kth = np.partition(rmin, K - 1)[K - 1]
+        seg_ep = self.episode_of_[seg]
+        cand = seg[(bound < rmin[seg_ep]) & (bound <= kth)]
+        if cand.size == 0:
+            return
+        s, dseg = self._solve_segments(x, cand)
+        cep = self.episode_of_[cand]
+        better = dseg < best_d[cep]
+        cand, s, dseg, cep = cand[better], s[better], dseg[better], cep[better]
+        order = np.lexsort((dseg, cep))
+        first = np.r_[True, cep[order][1:] != cep[order][:-1]] if order.size else order
+        pick = order[first]
+        best_d[cep[pick]] = dseg[pick]
+        best_i[cep[pick]] = cand[pick] + s[pick]
 
     def _nearest_demos(self, X, D, dmin, amin):
         """Top-K demos per row: (demo (B, K), flat fractional index, distance)."""
@@ -535,6 +632,7 @@ class GPIPolicy:
         self._check_fitted()
         d = self.demos_
         extra = (self._features,) if self.backend_ == "brute" else ()
+        tree_bytes = self._tree.nbytes if self.backend_ == "tree" else 0
         arrays = (
             *extra,
             d.states,
@@ -547,7 +645,7 @@ class GPIPolicy:
             self.segment_valid_,
             self.segment_length_,
         )
-        return int(sum(a.nbytes for a in arrays))
+        return int(sum(a.nbytes for a in arrays)) + tree_bytes
 
     def save(self, path: str | os.PathLike, metadata: dict | None = None) -> None:
         """Everything needed to act, as .npz arrays + a JSON header (no pickle).

@@ -4,6 +4,10 @@ The hot path of every policy call. Two exact backends share one interface:
 
 * "numpy": broadcasting over all states, then segment reductions
   (`np.minimum.reduceat`); the reference, no extra dependency;
+* "tree": a k-d tree on a Euclidean embedding that bounds the metric from
+  below; fetches nearest states until the bound proves the answer exact
+  (per-demo minima of the K best demos, and the segments the curve
+  projection needs), for large demo sets;
 * "brute": a compiled (numba) loop over the states of a feature-major copy,
   computing the metric inline with the per-demo min and argmin in the same
   pass, into preallocated buffers; and the exact curve projection's
@@ -19,9 +23,9 @@ import numpy as np
 
 from gpi.metrics import Angle, AxialAngle, Cosine, Euclidean, Quaternion, StateMetric
 
-__all__ = ["BACKENDS", "resolve_backend", "MetricProgram", "numba_available"]
+__all__ = ["BACKENDS", "resolve_backend", "MetricProgram", "numba_available", "TreeIndex"]
 
-BACKENDS = ("auto", "numpy", "brute")
+BACKENDS = ("auto", "numpy", "brute", "tree")
 
 # Term kinds understood by the compiled kernels.
 _EUCLID, _ANGLE, _QUAT, _COSINE = 0, 1, 2, 3
@@ -528,3 +532,42 @@ def refine(x, F, row, rmin, seg_len, seg_valid, starts, ends, K, best_d, best_i)
     fn = numba.njit(nogil=True)(scope["refine"])
     _fused_cache[key] = fn
     return fn
+
+
+class TreeIndex:
+    """A k-d tree (scipy cKDTree) on a Euclidean embedding u with ‖u(x) − u(y)‖ ≤ d(x, y).
+
+    Euclidean terms embed as w·x; angle coordinates as w·r·(cos(x/r), sin(x/r)),
+    r = period/2π, whose chord 2r·sin(|Δ|/2r) ≤ |Δ|. Then
+    d = Σ_t w_t d_t ≥ Σ_t ‖Δu_t‖ ≥ ‖Δu‖: every state farther than e in the
+    embedding is farther than e under the metric, which is what makes the
+    search exact (see `GPIPolicy._tree_search`).
+    """
+
+    def __init__(self, metric: StateMetric, states: np.ndarray):
+        from scipy.spatial import cKDTree
+
+        for t in metric.terms:
+            if not isinstance(t.metric, (Euclidean, Angle)):
+                raise ValueError(
+                    f"backend 'tree': metric term {t.name!r} ({t.metric.kind}) has no "
+                    "distance-bounding Euclidean embedding; use backend 'brute' or 'numpy'"
+                )
+        self.metric = metric
+        self.tree = cKDTree(self.embed(states))
+
+    def embed(self, X: np.ndarray) -> np.ndarray:
+        parts = []
+        for t, idx in zip(self.metric.terms, self.metric._idx):
+            v = X[..., idx]
+            if isinstance(t.metric, Angle):
+                r = t.metric.period / (2.0 * np.pi)
+                parts += [t.weight * r * np.cos(v / r), t.weight * r * np.sin(v / r)]
+            else:
+                parts.append(t.weight * v)
+        return np.ascontiguousarray(np.concatenate(parts, axis=-1))
+
+    @property
+    def nbytes(self) -> int:
+        t = self.tree
+        return int(t.data.nbytes + t.indices.nbytes)

@@ -64,7 +64,7 @@ def _queries(states: list[np.ndarray], n: int, seed: int = 1) -> np.ndarray:
 
 def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
     """Measure every row; returns {"rows": [...], "machine": {...}}."""
-    backends = ["numpy"] + (["brute"] if numba_available() else [])
+    backends = ["numpy", "tree"] + (["brute"] if numba_available() else [])
     cfg = PUSHT_PRESETS["tuned"]
     ad = PushTAdapter(cfg.frame)
     rows = []
