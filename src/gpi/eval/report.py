@@ -105,6 +105,12 @@ def bench_section(path: str | Path) -> str:
         p50 = best["latency_us"]["p50"]
         met = "yes" if p50 <= goal else f"no ({p50 / goal:.0f}× over)"
         lines.append(f"| {name} | {goal:g} | {p50:.1f} | {best['backend']} | {met} |")
+    pusht = [r for r in rows if r["n_states"] == 25650]
+    if pusht:
+        best = min(pusht, key=lambda r: r["policy_bytes"])
+        nb = best["policy_bytes"]
+        met = "yes" if nb <= 1_000_000 else f"no ({nb / 1e6:.1f} MB)"
+        lines.append(f"| PushT policy memory (bytes) | 1,000,000 | {nb:,} | {best['backend']} | {met} |")
     return "\n".join(lines)
 
 
