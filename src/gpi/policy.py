@@ -245,7 +245,7 @@ class GPIPolicy:
         if self.backend_ == "brute":
             self._program = MetricProgram(self.metric_)
             self._fused = fused_nearest_kernel(self._program)
-            self._fused_refine = fused_refine_kernel(self._program)
+            self._fused_rows = fused_refine_kernel(self._program)
             self._features = np.ascontiguousarray(d.states.T)  # feature-major (n, N)
         if self.backend_ == "tree":
             if not self.metric_.geodesic:
@@ -451,6 +451,26 @@ class GPIPolicy:
         if np.any(n_ok == 0):
             raise ValueError("state_mask: excludes every demo state for some query")
         K = int(min(self.k, n_ok.min()))
+        if self.backend_ == "brute" and self._fused_rows is not None:
+            demo = np.empty((B, K), dtype=np.int64)
+            flat, dist = np.empty((B, K)), np.empty((B, K))
+            self._fused_rows(
+                X,
+                self._features,
+                D,
+                dmin,
+                amin,
+                self.segment_length_,
+                self.segment_valid_,
+                d.starts,
+                d.ends,
+                K,
+                self.projection == "curve",
+                demo,
+                flat,
+                dist,
+            )
+            return demo, flat, dist
         demo = np.empty((B, K), dtype=np.int64)
         flat = np.empty((B, K))
         dist = np.empty((B, K))
@@ -483,22 +503,6 @@ class GPIPolicy:
         beats their demo's nearest state, in demos that can still enter the
         top K, are solved.
         """
-        if self.backend_ == "brute" and self._fused_refine is not None:
-            d = self.demos_
-            self._fused_refine(
-                x,
-                self._features,
-                row,
-                rmin,
-                self.segment_length_,
-                self.segment_valid_,
-                d.starts,
-                d.ends,
-                K,
-                best_d,
-                best_i,
-            )
-            return
         if self.backend_ == "brute":
             from gpi.search import kernels
 

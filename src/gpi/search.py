@@ -438,8 +438,9 @@ def _wrap_lines(var: str, expr: str, per: float, indent: str) -> list[str]:
 
 
 def fused_refine_kernel(program: MetricProgram):
-    """The curve refinement (bound pruning + golden section on each candidate segment)
-    generated for this metric, with the interpolated distance written out inline.
+    """Per-row top-K for a batch, with the curve refinement (bound pruning + golden
+    section on each candidate segment) generated for this metric, the
+    interpolated distance written out inline.
 
     Mirrors the numpy path: points a + s·(b − a) on Euclidean coordinates and
     a − s·wrap(a − b) on angles, then the metric's distance.
@@ -526,10 +527,38 @@ def refine(x, F, row, rmin, seg_len, seg_valid, starts, ends, K, best_d, best_i)
                 best_i[e] = j + best_s
 """
     )
+    src += """
+
+def rows(X, F, D, dmin, amin, seg_len, seg_valid, starts, ends, K, curve,
+         out_demo, out_flat, out_dist):
+    # every row of a batch: refine (if curve), then the K best demos, ties to the
+    # lower demo index (as np.lexsort in the numpy path); no Python loop over B
+    E = starts.size
+    for b in range(X.shape[0]):
+        best_d = dmin[b].copy()
+        best_i = np.empty(E)
+        for e in range(E):
+            best_i[e] = amin[b, e]
+        if curve:
+            refine(X[b], F, D[b], dmin[b], seg_len, seg_valid, starts, ends, K, best_d, best_i)
+        taken = np.zeros(E, np.bool_)
+        for k in range(K):
+            arg = -1
+            for e in range(E):
+                if taken[e]:
+                    continue
+                if arg < 0 or best_d[e] < best_d[arg]:
+                    arg = e
+            taken[arg] = True
+            out_demo[b, k] = arg
+            out_flat[b, k] = best_i[arg]
+            out_dist[b, k] = best_d[arg]
+"""
     scope = {"np": np}
     exec(compile(src, "<gpi fused refine kernel>", "exec"), scope)
     scope["segdist"] = numba.njit(inline="always")(scope["segdist"])
-    fn = numba.njit(nogil=True)(scope["refine"])
+    scope["refine"] = numba.njit(nogil=True)(scope["refine"])
+    fn = numba.njit(nogil=True)(scope["rows"])
     _fused_cache[key] = fn
     return fn
 

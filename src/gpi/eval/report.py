@@ -110,7 +110,9 @@ def bench_section(path: str | Path) -> str:
         best = min(pusht, key=lambda r: r["policy_bytes"])
         nb = best["policy_bytes"]
         met = "yes" if nb <= 1_000_000 else f"no ({nb / 1e6:.1f} MB)"
-        lines.append(f"| PushT policy memory (bytes) | 1,000,000 | {nb:,} | {best['backend']} | {met} |")
+        lines.append(
+            f"| PushT policy memory (bytes) | 1,000,000 | {nb:,} | {best['backend']} | {met} |"
+        )
     return "\n".join(lines)
 
 
