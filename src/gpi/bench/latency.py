@@ -69,6 +69,11 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
     ad = PushTAdapter(cfg.frame)
     rows = []
 
+    def recall(policy, reference, feats) -> float:
+        """Mean fraction of the reference's top-K demos found (measured, not assumed)."""
+        got, want = policy.search(feats)[0], reference.search(feats)[0]
+        return float(np.mean([len(set(g) & set(w)) / len(w) for g, w in zip(got, want)]))
+
     def add(backend, n_states, batch, what, lat, policy, build_s):
         row = {
             "backend": backend,
@@ -79,7 +84,7 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
             "latency_us": lat,
             "policy_bytes": policy.nbytes,
             "build_s": build_s,
-            "recall": 1.0,  # exact backends
+            "recall": recalls[backend],
         }
         rows.append(row)
         log(format_rows([row], header=False))
@@ -93,10 +98,15 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
         obs = _queries(states, calls)
         feats = ad.features(obs)
         n_states = int(sum(len(s) for s in states))
+        recalls = {}
+        reference = None
         for backend in backends:
             t0 = time.perf_counter()
             policy = build_pusht_policy(cfg.replace(backend=backend), states, targets)
             build_s = time.perf_counter() - t0
+            if reference is None:
+                reference = policy  # numpy, the first backend
+            recalls[backend] = recall(policy, reference, feats[:20])
             few = calls if n_states <= 300_000 or backend != "numpy" else max(10, calls // 20)
             if name == "pusht":
                 ctl = PushTController(policy, cfg)
@@ -157,5 +167,6 @@ def format_rows(rows: list[dict], header: bool = True) -> str:
         lines.append(
             f"{r['backend']:<8} {r['n_states']:>10} {r['batch']:>6} {r['what']:<7} "
             f"{lat['p50']:>10.1f} {lat['p99']:>10.1f} {r['policy_bytes']:>12,} {r['build_s']:>8.2f}"
+            f" {r['recall']:.3f}"
         )
     return "\n".join(lines)

@@ -80,16 +80,19 @@ def bench_section(path: str | Path) -> str:
         f"`gpi bench latency --json {path}` (protocol: latency and memory, protocols.md); "
         f"machine: {bench['machine'].get('platform')}, {bench['machine'].get('cpu_count')} "
         "cores, one process. Projection: the tuned preset's (curve). p50/p99 in µs per call "
-        "(per query for batches).",
+        "(per query for batches). Recall: fraction of the numpy reference's top-K demos "
+        "found, measured on 20 queries.",
         "",
-        "| backend | demo states | batch | what | p50 µs | p99 µs | policy bytes | build s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| backend | demo states | batch | what | p50 µs | p99 µs | policy bytes | build s "
+        "| recall |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lat = r["latency_us"]
         lines.append(
             f"| {r['backend']} | {r['n_states']:,} | {r['batch']} | {r['what']} "
-            f"| {lat['p50']:.1f} | {lat['p99']:.1f} | {r['policy_bytes']:,} | {r['build_s']:.2f} |"
+            f"| {lat['p50']:.1f} | {lat['p99']:.1f} | {r['policy_bytes']:,} | {r['build_s']:.2f} "
+            f"| {r.get('recall', float('nan')):.3f} |"
         )
     lines += [
         "",
