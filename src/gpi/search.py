@@ -80,6 +80,22 @@ class MetricProgram:
         self.ptr = np.asarray(ptr, np.int64)
         self.idx = np.asarray(idx, np.int64)
 
+    @property
+    def key(self) -> tuple:
+        """Identifies the generated kernels (same metric → same compiled code)."""
+        return (
+            tuple(self.kinds),
+            tuple(self.weights),
+            tuple(self.periods),
+            tuple(self.ptr),
+            tuple(self.idx),
+        )
+
+    @property
+    def fusable(self) -> bool:
+        """Generated kernels cover Euclidean and angle terms."""
+        return all(k in (_EUCLID, _ANGLE) for k in self.kinds)
+
 
 _kernels = None
 
@@ -343,20 +359,12 @@ def fused_nearest_kernel(program: MetricProgram):
     + period when negative), terms summed in order. Only Euclidean and angle
     terms are fused; other metrics use `kernels()["nearest_per_demo"]`.
     """
-    key = (
-        tuple(program.kinds),
-        tuple(program.weights),
-        tuple(program.periods),
-        tuple(program.ptr),
-        tuple(program.idx),
-    )
+    key = ("nearest", program.key)
     if key in _fused_cache:
         return _fused_cache[key]
-    if any(k not in (_EUCLID, _ANGLE) for k in program.kinds):
+    if not program.fusable:
         _fused_cache[key] = None
         return None
-    import math
-
     import numba
 
     body = []
@@ -368,27 +376,13 @@ def fused_nearest_kernel(program: MetricProgram):
             if kind == _EUCLID:
                 body.append(f"            e{c} = x{f} - F[{f}, j]")
             else:
-                half = 0.5 * program.periods[t]
-                per = program.periods[t]
-                # np.mod(v, p) bit for bit: fmod is exact, and for v in [-p, 2p) it is
-                # v, v - p (exact by Sterbenz) or v (then + p), without calling fmod
-                body.append(f"            e{c} = x{f} - F[{f}, j] + {half!r}")
-                body.append(f"            if e{c} >= {per!r}:")
-                body.append(f"                if e{c} < {2 * per!r}:")
-                body.append(f"                    e{c} = e{c} - {per!r}")
-                body.append("                else:")
-                body.append(f"                    e{c} = np.fmod(e{c}, {per!r})")
-                body.append(f"            elif e{c} < 0.0:")
-                body.append(f"                if e{c} < {-per!r}:")
-                body.append(f"                    e{c} = np.fmod(e{c}, {per!r})")
-                body.append(f"                if e{c} < 0.0:")
-                body.append(f"                    e{c} = e{c} + {per!r}")
-                body.append(f"            e{c} = e{c} - {half!r}")
+                per = float(program.periods[t])
+                body += _wrap_lines(f"e{c}", f"x{f} - F[{f}, j]", per, " " * 12)
             parts.append(f"e{c} * e{c}")
         acc = parts[0]
         for p in parts[1:]:
             acc = f"({acc}) + {p}"
-        body.append(f"            t{t} = {program.weights[t]!r} * math.sqrt({acc})")
+        body.append(f"            t{t} = {program.weights[t]!r} * np.sqrt({acc})")
     total = "t0"
     for t in range(1, program.kinds.size):
         total = f"({total}) + t{t}"
@@ -414,8 +408,8 @@ def fused(X, F, starts, ends, mask, D, dmin, amin):
           dmin[b, e] = best
           amin[b, e] = arg
 """
-    scope = {"np": np, "math": math}
-    exec(compile(src, f"<gpi fused kernel {key[:1]}>", "exec"), scope)
+    scope = {"np": np}
+    exec(compile(src, "<gpi fused nearest kernel>", "exec"), scope)
     fn = numba.njit(nogil=True)(scope["fused"])
     _fused_cache[key] = fn
     return fn
@@ -445,17 +439,10 @@ def fused_refine_kernel(program: MetricProgram):
     Mirrors the numpy path: points a + s·(b − a) on Euclidean coordinates and
     a − s·wrap(a − b) on angles, then the metric's distance.
     """
-    key = (
-        "refine",
-        tuple(program.kinds),
-        tuple(program.weights),
-        tuple(program.periods),
-        tuple(program.ptr),
-        tuple(program.idx),
-    )
+    key = ("rows", program.key)
     if key in _fused_cache:
         return _fused_cache[key]
-    if any(k not in (_EUCLID, _ANGLE) for k in program.kinds):
+    if not program.fusable:
         _fused_cache[key] = None
         return None
     import numba
