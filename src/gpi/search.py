@@ -367,25 +367,14 @@ def fused_nearest_kernel(program: MetricProgram):
         return None
     import numba
 
-    body = []
-    for t, kind in enumerate(program.kinds):
-        lo, hi = program.ptr[t], program.ptr[t + 1]
-        parts = []
-        for c in range(lo, hi):
-            f = int(program.idx[c])
-            if kind == _EUCLID:
-                body.append(f"            e{c} = x{f} - F[{f}, j]")
-            else:
-                per = float(program.periods[t])
-                body += _wrap_lines(f"e{c}", f"x{f} - F[{f}, j]", per, " " * 12)
-            parts.append(f"e{c} * e{c}")
-        acc = parts[0]
-        for p in parts[1:]:
-            acc = f"({acc}) + {p}"
-        body.append(f"            t{t} = {program.weights[t]!r} * np.sqrt({acc})")
-    total = "t0"
-    for t in range(1, program.kinds.size):
-        total = f"({total}) + t{t}"
+    ind = " " * 12
+
+    def coord(c, f, kind, per):
+        if kind == _EUCLID:
+            return [f"{ind}e{c} = x{f} - F[{f}, j]"]
+        return _wrap_lines(f"e{c}", f"x{f} - F[{f}, j]", per, ind)
+
+    body, total = _distance_lines(program, coord, ind)
     body.append(f"            d = {total}")
     feats = sorted({int(i) for i in program.idx})
     loads = "\n".join(f"        x{f} = X[b, {f}]" for f in feats)
@@ -431,6 +420,25 @@ def _wrap_lines(var: str, expr: str, per: float, indent: str) -> list[str]:
     ]
 
 
+def _distance_lines(program: MetricProgram, coord, indent: str) -> tuple[list[str], str]:
+    """Source lines computing each term t{t} = w·sqrt(Σ e_c²) (e_c from `coord`), in the
+    numpy path's order, and the expression summing the terms in order."""
+    lines = []
+    for t, kind in enumerate(program.kinds):
+        parts = []
+        for c in range(program.ptr[t], program.ptr[t + 1]):
+            lines += coord(c, int(program.idx[c]), kind, float(program.periods[t]))
+            parts.append(f"e{c} * e{c}")
+        acc = parts[0]
+        for p in parts[1:]:
+            acc = f"({acc}) + {p}"
+        lines.append(f"{indent}t{t} = {program.weights[t]!r} * np.sqrt({acc})")
+    total = "t0"
+    for t in range(1, program.kinds.size):
+        total = f"({total}) + t{t}"
+    return lines, total
+
+
 def fused_refine_kernel(program: MetricProgram):
     """Per-row top-K for a batch, with the curve refinement (bound pruning + golden
     section on each candidate segment) generated for this metric, the
@@ -448,28 +456,21 @@ def fused_refine_kernel(program: MetricProgram):
     import numba
 
     ind = "    "
-    lines = ["def segdist(x, F, j, s):"]
-    for t, kind in enumerate(program.kinds):
-        lo, hi = program.ptr[t], program.ptr[t + 1]
-        parts = []
-        for c in range(lo, hi):
-            f = int(program.idx[c])
-            if kind == _EUCLID:
-                lines.append(f"{ind}p{c} = F[{f}, j] + s * (F[{f}, j + 1] - F[{f}, j])")
-                lines.append(f"{ind}e{c} = x[{f}] - p{c}")
-            else:
-                per = float(program.periods[t])
-                lines += _wrap_lines(f"w{c}", f"F[{f}, j] - F[{f}, j + 1]", per, ind)
-                lines.append(f"{ind}p{c} = F[{f}, j] - s * w{c}")
-                lines += _wrap_lines(f"e{c}", f"x[{f}] - p{c}", per, ind)
-            parts.append(f"e{c} * e{c}")
-        acc = parts[0]
-        for p in parts[1:]:
-            acc = f"({acc}) + {p}"
-        lines.append(f"{ind}t{t} = {program.weights[t]!r} * np.sqrt({acc})")
-    total = "t0"
-    for t in range(1, program.kinds.size):
-        total = f"({total}) + t{t}"
+
+    def coord(c, f, kind, per):
+        if kind == _EUCLID:
+            return [
+                f"{ind}p{c} = F[{f}, j] + s * (F[{f}, j + 1] - F[{f}, j])",
+                f"{ind}e{c} = x[{f}] - p{c}",
+            ]
+        return (
+            _wrap_lines(f"w{c}", f"F[{f}, j] - F[{f}, j + 1]", per, ind)
+            + [f"{ind}p{c} = F[{f}, j] - s * w{c}"]
+            + _wrap_lines(f"e{c}", f"x[{f}] - p{c}", per, ind)
+        )
+
+    lines, total = _distance_lines(program, coord, ind)
+    lines.insert(0, "def segdist(x, F, j, s):")
     lines.append(f"{ind}return {total}")
     src = (
         "\n".join(lines)
