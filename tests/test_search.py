@@ -99,6 +99,26 @@ def test_tree_agrees_with_numpy(rng, name, metric, n, projection):
     assert np.allclose(ref.query(X, mask).action, tree.query(X, mask).action, atol=1e-12)
 
 
+def test_ann_recall_is_high_and_its_answers_are_real_demo_points(rng):
+    pytest.importorskip("hnswlib")
+    name, metric, n = next(m for m in metrics() if m[0] == "pusht-like")
+    demos = random_demos(rng, n, E=30, T=60)
+    kw = dict(k=3, metric=metric, actuated=[0, 1], projection="curve")
+    ref = GPIPolicy(backend="numpy", **kw).fit(demos)
+    ann = GPIPolicy(backend="ann", **kw).fit(demos)
+    flat = np.concatenate(demos)
+    X = flat[::9] + rng.normal(0, 0.3, flat[::9].shape)
+    a, b = ref.query(X), ann.query(X)
+    recall = np.mean([len(set(u) & set(v)) / 3 for u, v in zip(a.demo, b.demo)])
+    assert recall >= 0.95  # measured here; the benchmark reports it per demo-set size
+    same = np.all(a.demo == b.demo, axis=1)
+    assert np.allclose(a.action[same], b.action[same], atol=1e-12)
+    # whatever it returns is an exact distance to a real point of that demo
+    assert np.all(b.distance >= a.distance[:, :1] - 1e-12)
+    again = GPIPolicy(backend="ann", **kw).fit(demos)  # fixed seed, one thread
+    assert np.array_equal(again.query(X).action, b.action)
+
+
 def test_tree_refuses_metrics_it_cannot_bound(rng):
     name, metric, n = next(m for m in metrics() if m[0] == "quaternion")
     with pytest.raises(ValueError, match="backend 'tree': metric term 'q'"):

@@ -27,6 +27,7 @@ from gpi.io import read_npz, write_npz
 from gpi.metrics import Euclidean, Metric, StateMetric, as_state_metric, metric_from_dict
 from gpi.search import (
     BACKENDS,
+    AnnIndex,
     MetricProgram,
     TreeIndex,
     fused_nearest_kernel,
@@ -88,7 +89,8 @@ class GPIPolicy:
         stop_at_end: the progression at each demo's last state is zero (the demo
             ends there), so rollouts settle at its end.
         backend: nearest-demo search, see `gpi.search`: "numpy" (reference),
-            "brute" (compiled, needs numba), "auto" (brute when numba is there).
+            "brute" (compiled, needs numba), "tree" (exact k-d tree), "ann"
+            (approximate HNSW, needs hnswlib), "auto" (brute when numba is there).
 
     Fitted attributes end in `_`: `demos_`, `metric_`, `distance_unit_`.
     """
@@ -247,6 +249,8 @@ class GPIPolicy:
             self._fused = fused_nearest_kernel(self._program)
             self._fused_rows = fused_refine_kernel(self._program)
             self._features = np.ascontiguousarray(d.states.T)  # feature-major (n, N)
+        if self.backend_ == "ann":
+            self._ann = AnnIndex(self.metric_, d.states)
         if self.backend_ == "tree":
             if not self.metric_.geodesic:
                 raise ValueError("backend 'tree': needs a geodesic metric (triangle inequality)")
@@ -347,6 +351,8 @@ class GPIPolicy:
                 )
         elif self.backend_ == "tree":
             return self._tree_search(X, state_mask)
+        elif self.backend_ == "ann":
+            return self._ann_search(X, state_mask)
         else:
             D = self.metric_.pairwise(X, d.states)
             if state_mask is not None:
@@ -411,6 +417,45 @@ class GPIPolicy:
             flats.append(best_i[top])
             dists.append(best_d[top])
         return np.array(demos), np.array(flats), np.array(dists)
+
+    def _ann_search(self, X, state_mask):
+        """Approximate top-K demos: the ANN index's neighbours, grouped by demo.
+
+        Rows where they hold fewer than K demos fall back to the exact numpy path.
+        """
+        d = self.demos_
+        E, S, ep_of = d.n_episodes, d.states, self.episode_of_
+        labels = self._ann.query(X)
+        out_demo, out_flat, out_dist = [], [], []
+        for b in range(X.shape[0]):
+            x, jj = X[b], labels[b]
+            mask = None if state_mask is None else np.asarray(state_mask[b], bool)
+            if mask is not None:
+                jj = jj[mask[jj]]
+            dt = self.metric_.distance(x, S[jj])
+            ep = ep_of[jj]
+            order = np.lexsort((jj, dt, ep))
+            firsts = order[np.r_[True, ep[order][1:] != ep[order][:-1]]] if jj.size else order
+            if firsts.size < self.k:  # too few demos among the neighbours: exact instead
+                D = self.metric_.pairwise(x[None], S)
+                if mask is not None:
+                    D = np.where(mask, D, np.inf)
+                dm = np.minimum.reduceat(D, d.starts, axis=1)
+                demo, flat, dist = self._nearest_demos(x[None], D, dm, None)
+            else:
+                K = self.k
+                best_d = np.full(E, np.inf)
+                best_i = np.zeros(E)
+                best_d[ep[firsts]] = dt[firsts]
+                best_i[ep[firsts]] = jj[firsts]
+                if self.projection == "curve":
+                    self._tree_refine(x, jj, mask, best_d.copy(), K, best_d, best_i)
+                top = np.lexsort((np.arange(E), best_d))[:K]
+                demo, flat, dist = top[None], best_i[top][None], best_d[top][None]
+            out_demo.append(demo[0])
+            out_flat.append(flat[0])
+            out_dist.append(dist[0])
+        return np.array(out_demo), np.array(out_flat), np.array(out_dist)
 
     def _tree_refine(self, x, fetched, mask, rmin, K, best_d, best_i) -> None:
         """The curve projection on the segments that touch a fetched state."""
@@ -636,7 +681,8 @@ class GPIPolicy:
         self._check_fitted()
         d = self.demos_
         extra = (self._features,) if self.backend_ == "brute" else ()
-        tree_bytes = self._tree.nbytes if self.backend_ == "tree" else 0
+        index = {"tree": "_tree", "ann": "_ann"}.get(self.backend_)
+        tree_bytes = getattr(self, index).nbytes if index else 0
         arrays = (
             *extra,
             d.states,

@@ -8,6 +8,9 @@ The hot path of every policy call. Two exact backends share one interface:
   below; fetches nearest states until the bound proves the answer exact
   (per-demo minima of the K best demos, and the segments the curve
   projection needs), for large demo sets;
+* "ann": approximate (hnswlib HNSW, one thread, fixed seed) on the same
+  embedding: a fixed number of neighbours per query, grouped by demo; for
+  millions of states; its recall is measured by `gpi bench latency`;
 * "brute": a compiled (numba) loop over the states of a feature-major copy,
   computing the metric inline with the per-demo min and argmin in the same
   pass, into preallocated buffers; and the exact curve projection's
@@ -23,9 +26,17 @@ import numpy as np
 
 from gpi.metrics import Angle, AxialAngle, Cosine, Euclidean, Quaternion, StateMetric
 
-__all__ = ["BACKENDS", "resolve_backend", "MetricProgram", "numba_available", "TreeIndex"]
+__all__ = [
+    "BACKENDS",
+    "resolve_backend",
+    "MetricProgram",
+    "numba_available",
+    "TreeIndex",
+    "AnnIndex",
+    "lower_bound_embedding",
+]
 
-BACKENDS = ("auto", "numpy", "brute", "tree")
+BACKENDS = ("auto", "numpy", "brute", "tree", "ann")
 
 # Term kinds understood by the compiled kernels.
 _EUCLID, _ANGLE, _QUAT, _COSINE = 0, 1, 2, 3
@@ -47,6 +58,13 @@ def resolve_backend(name: str) -> str:
         return "brute" if numba_available() else "numpy"
     if name == "brute" and not numba_available():
         raise ValueError("backend: 'brute' needs numba; pip install 'gpi-imitation[fast]'")
+    if name == "ann":
+        try:
+            import hnswlib  # noqa: F401
+        except ImportError:
+            raise ValueError(
+                "backend: 'ann' needs hnswlib; pip install 'gpi-imitation[fast]'"
+            ) from None
     return name
 
 
@@ -551,40 +569,88 @@ def rows(X, F, D, dmin, amin, seg_len, seg_valid, starts, ends, K, curve,
     return fn
 
 
-class TreeIndex:
-    """A k-d tree (scipy cKDTree) on a Euclidean embedding u with ‖u(x) − u(y)‖ ≤ d(x, y).
+def lower_bound_embedding(metric: StateMetric, X: np.ndarray) -> np.ndarray:
+    """u(x) with ‖u(x) − u(y)‖ ≤ d(x, y): Euclidean terms as w·x, angles as chords.
 
-    Euclidean terms embed as w·x; angle coordinates as w·r·(cos(x/r), sin(x/r)),
-    r = period/2π, whose chord 2r·sin(|Δ|/2r) ≤ |Δ|. Then
-    d = Σ_t w_t d_t ≥ Σ_t ‖Δu_t‖ ≥ ‖Δu‖: every state farther than e in the
-    embedding is farther than e under the metric, which is what makes the
-    search exact (see `GPIPolicy._tree_search`).
+    Angle coordinates embed as w·r·(cos(x/r), sin(x/r)), r = period/2π, whose
+    chord 2r·sin(|Δ|/2r) ≤ |Δ|; then d = Σ_t w_t d_t ≥ Σ_t ‖Δu_t‖ ≥ ‖Δu‖.
     """
+    parts = []
+    for t, idx in zip(metric.terms, metric._idx):
+        if not isinstance(t.metric, (Euclidean, Angle)):
+            raise ValueError(
+                f"metric term {t.name!r} ({t.metric.kind}) has no distance-bounding "
+                "Euclidean embedding; use backend 'brute' or 'numpy'"
+            )
+        v = X[..., idx]
+        if isinstance(t.metric, Angle):
+            r = t.metric.period / (2.0 * np.pi)
+            parts += [t.weight * r * np.cos(v / r), t.weight * r * np.sin(v / r)]
+        else:
+            parts.append(t.weight * v)
+    return np.ascontiguousarray(np.concatenate(parts, axis=-1))
+
+
+class TreeIndex:
+    """A k-d tree (scipy cKDTree) on `lower_bound_embedding`: every state farther
+    than e in the embedding is farther than e under the metric, which is what
+    makes the search exact (see `GPIPolicy._tree_search`)."""
 
     def __init__(self, metric: StateMetric, states: np.ndarray):
         from scipy.spatial import cKDTree
 
-        for t in metric.terms:
-            if not isinstance(t.metric, (Euclidean, Angle)):
-                raise ValueError(
-                    f"backend 'tree': metric term {t.name!r} ({t.metric.kind}) has no "
-                    "distance-bounding Euclidean embedding; use backend 'brute' or 'numpy'"
-                )
         self.metric = metric
-        self.tree = cKDTree(self.embed(states))
+        try:
+            self.tree = cKDTree(self.embed(states))
+        except ValueError as exc:
+            raise ValueError(f"backend 'tree': {exc}") from None
 
     def embed(self, X: np.ndarray) -> np.ndarray:
-        parts = []
-        for t, idx in zip(self.metric.terms, self.metric._idx):
-            v = X[..., idx]
-            if isinstance(t.metric, Angle):
-                r = t.metric.period / (2.0 * np.pi)
-                parts += [t.weight * r * np.cos(v / r), t.weight * r * np.sin(v / r)]
-            else:
-                parts.append(t.weight * v)
-        return np.ascontiguousarray(np.concatenate(parts, axis=-1))
+        return lower_bound_embedding(self.metric, X)
 
     @property
     def nbytes(self) -> int:
         t = self.tree
         return int(t.data.nbytes + t.indices.nbytes)
+
+
+class AnnIndex:
+    """HNSW (hnswlib) on `lower_bound_embedding`; one thread and a fixed seed, so
+    the same demos give the same index and the same answers."""
+
+    def __init__(
+        self,
+        metric: StateMetric,
+        states: np.ndarray,
+        neighbours: int = 256,
+        M: int = 16,
+        ef_construction: int = 100,
+    ):
+        import hnswlib
+
+        self.metric = metric
+        try:
+            U = self.embed(states)
+        except ValueError as exc:
+            raise ValueError(f"backend 'ann': {exc}") from None
+        self.neighbours = int(min(neighbours, len(U)))
+        self.index = hnswlib.Index(space="l2", dim=U.shape[1])
+        self.index.init_index(
+            max_elements=len(U), M=M, ef_construction=ef_construction, random_seed=0
+        )
+        self.index.add_items(U, np.arange(len(U)), num_threads=1)
+        self.index.set_ef(max(self.neighbours, 64))
+        self.index.set_num_threads(1)
+        self._bytes = int(U.nbytes + len(U) * M * 2 * 4)  # vectors + level-0 links
+
+    def embed(self, X: np.ndarray) -> np.ndarray:
+        return lower_bound_embedding(self.metric, X)
+
+    def query(self, X: np.ndarray) -> np.ndarray:
+        """(B, neighbours) state indices, nearest first."""
+        labels, _ = self.index.knn_query(self.embed(X), k=self.neighbours, num_threads=1)
+        return labels.astype(np.int64)
+
+    @property
+    def nbytes(self) -> int:
+        return self._bytes

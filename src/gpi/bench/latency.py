@@ -64,7 +64,14 @@ def _queries(states: list[np.ndarray], n: int, seed: int = 1) -> np.ndarray:
 
 def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
     """Measure every row; returns {"rows": [...], "machine": {...}}."""
-    backends = ["numpy", "tree"] + (["brute"] if numba_available() else [])
+    try:
+        import hnswlib  # noqa: F401
+
+        has_ann = True
+    except ImportError:
+        has_ann = False
+    backends = ["numpy", "tree"] + (["ann"] if has_ann else [])
+    backends += ["brute"] if numba_available() else []
     cfg = PUSHT_PRESETS["tuned"]
     ad = PushTAdapter(cfg.frame)
     rows = []
@@ -107,6 +114,8 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
             if reference is None:
                 reference = policy  # numpy, the first backend
             recalls[backend] = recall(policy, reference, feats[:20])
+            if n_states > 2_000_000 and backend != "ann":
+                continue  # at 10M only the approximate index is timed (numpy: recall only)
             few = calls if n_states <= 300_000 or backend != "numpy" else max(10, calls // 20)
             if name == "pusht":
                 ctl = PushTController(policy, cfg)
