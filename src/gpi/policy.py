@@ -373,7 +373,6 @@ class GPIPolicy:
         """
         d = self.demos_
         N, E = d.n_states, d.n_episodes
-        ep_of, S, metric = self.episode_of_, d.states, self.metric_
         slack = 0.5 * self._max_segment if self.projection == "curve" else 0.0
         U = self._tree.embed(X)
         B = X.shape[0]
@@ -395,10 +394,7 @@ class GPIPolicy:
                     jj = j[keep]
                 else:
                     jj = j
-                dt = metric.distance(x, S[jj])
-                ep = ep_of[jj]
-                order = np.lexsort((jj, dt, ep))  # per demo: nearest, then lowest index
-                firsts = order[np.r_[True, ep[order][1:] != ep[order][:-1]]] if jj.size else order
+                dt, ep, firsts = self._group_fetched(x, jj)
                 exhaustive = kk >= N
                 if firsts.size >= K or exhaustive:
                     tau = np.partition(dt[firsts], K - 1)[K - 1] if firsts.size >= K else np.inf
@@ -406,17 +402,33 @@ class GPIPolicy:
                         break
                 kk = min(N, 4 * kk)
                 e, j = self._tree.tree.query(U[b], kk)
-            best_d = np.full(E, np.inf)
-            best_i = np.zeros(E)
-            best_d[ep[firsts]] = dt[firsts]
-            best_i[ep[firsts]] = jj[firsts]
-            if self.projection == "curve":
-                self._tree_refine(x, jj, mask, best_d.copy(), K, best_d, best_i)
-            top = np.lexsort((np.arange(E), best_d))[:K]
+            top, flat, dist = self._top_from_fetched(x, jj, dt, ep, firsts, mask, K)
             demos.append(top)
-            flats.append(best_i[top])
-            dists.append(best_d[top])
+            flats.append(flat)
+            dists.append(dist)
         return np.array(demos), np.array(flats), np.array(dists)
+
+    def _group_fetched(self, x, jj):
+        """True distances to fetched states jj; `firsts` picks each demo's nearest
+        (ties to the lowest index, as the exhaustive paths)."""
+        dt = self.metric_.distance(x, self.demos_.states[jj])
+        ep = self.episode_of_[jj]
+        order = np.lexsort((jj, dt, ep))
+        firsts = order[np.r_[True, ep[order][1:] != ep[order][:-1]]] if jj.size else order
+        return dt, ep, firsts
+
+    def _top_from_fetched(self, x, jj, dt, ep, firsts, mask, K):
+        """The K best demos from fetched states (with the curve projection on the
+        segments touching them)."""
+        E = self.demos_.n_episodes
+        best_d = np.full(E, np.inf)
+        best_i = np.zeros(E)
+        best_d[ep[firsts]] = dt[firsts]
+        best_i[ep[firsts]] = jj[firsts]
+        if self.projection == "curve":
+            self._tree_refine(x, jj, mask, best_d.copy(), K, best_d, best_i)
+        top = np.lexsort((np.arange(E), best_d))[:K]
+        return top, best_i[top], best_d[top]
 
     def _ann_search(self, X, state_mask):
         """Approximate top-K demos: the ANN index's neighbours, grouped by demo.
@@ -424,7 +436,7 @@ class GPIPolicy:
         Rows where they hold fewer than K demos fall back to the exact numpy path.
         """
         d = self.demos_
-        E, S, ep_of = d.n_episodes, d.states, self.episode_of_
+        S = d.states
         labels = self._ann.query(X)
         out_demo, out_flat, out_dist = [], [], []
         for b in range(X.shape[0]):
@@ -432,29 +444,19 @@ class GPIPolicy:
             mask = None if state_mask is None else np.asarray(state_mask[b], bool)
             if mask is not None:
                 jj = jj[mask[jj]]
-            dt = self.metric_.distance(x, S[jj])
-            ep = ep_of[jj]
-            order = np.lexsort((jj, dt, ep))
-            firsts = order[np.r_[True, ep[order][1:] != ep[order][:-1]]] if jj.size else order
+            dt, ep, firsts = self._group_fetched(x, jj)
             if firsts.size < self.k:  # too few demos among the neighbours: exact instead
                 D = self.metric_.pairwise(x[None], S)
                 if mask is not None:
                     D = np.where(mask, D, np.inf)
                 dm = np.minimum.reduceat(D, d.starts, axis=1)
                 demo, flat, dist = self._nearest_demos(x[None], D, dm, None)
+                demo, flat, dist = demo[0], flat[0], dist[0]
             else:
-                K = self.k
-                best_d = np.full(E, np.inf)
-                best_i = np.zeros(E)
-                best_d[ep[firsts]] = dt[firsts]
-                best_i[ep[firsts]] = jj[firsts]
-                if self.projection == "curve":
-                    self._tree_refine(x, jj, mask, best_d.copy(), K, best_d, best_i)
-                top = np.lexsort((np.arange(E), best_d))[:K]
-                demo, flat, dist = top[None], best_i[top][None], best_d[top][None]
-            out_demo.append(demo[0])
-            out_flat.append(flat[0])
-            out_dist.append(dist[0])
+                demo, flat, dist = self._top_from_fetched(x, jj, dt, ep, firsts, mask, self.k)
+            out_demo.append(demo)
+            out_flat.append(flat)
+            out_dist.append(dist)
         return np.array(out_demo), np.array(out_flat), np.array(out_dist)
 
     def _tree_refine(self, x, fetched, mask, rmin, K, best_d, best_i) -> None:
@@ -462,31 +464,13 @@ class GPIPolicy:
         d = self.demos_
         seg = np.concatenate([fetched - 1, fetched])
         seg = np.unique(seg[(seg >= 0) & (seg < d.n_states - 1)])
-        seg = seg[self.segment_valid_[seg]]
         if seg.size == 0:
             return
         ends = np.concatenate([seg, seg + 1])
         Dend = self.metric_.distance(x, d.states[ends])
         if mask is not None:
             Dend = np.where(mask[ends], Dend, np.inf)
-        Da, Db = Dend[: seg.size], Dend[seg.size :]
-        ok = np.isfinite(Da) & np.isfinite(Db)
-        with np.errstate(invalid="ignore"):
-            bound = np.where(ok, 0.5 * (Da + Db - self.segment_length_[seg]), np.inf)
-        kth = np.partition(rmin, K - 1)[K - 1]
-        seg_ep = self.episode_of_[seg]
-        cand = seg[(bound < rmin[seg_ep]) & (bound <= kth)]
-        if cand.size == 0:
-            return
-        s, dseg = self._solve_segments(x, cand)
-        cep = self.episode_of_[cand]
-        better = dseg < best_d[cep]
-        cand, s, dseg, cep = cand[better], s[better], dseg[better], cep[better]
-        order = np.lexsort((dseg, cep))
-        first = np.r_[True, cep[order][1:] != cep[order][:-1]] if order.size else order
-        pick = order[first]
-        best_d[cep[pick]] = dseg[pick]
-        best_i[cep[pick]] = cand[pick] + s[pick]
+        self._refine_segments(x, seg, Dend[: seg.size], Dend[seg.size :], rmin, K, best_d, best_i)
 
     def _nearest_demos(self, X, D, dmin, amin):
         """Top-K demos per row: (demo (B, K), flat fractional index, distance)."""
@@ -571,21 +555,26 @@ class GPIPolicy:
                 best_i,
             )
             return
-        ep = self.episode_of_
-        usable = self.segment_valid_ & np.isfinite(row[:-1]) & np.isfinite(row[1:])
+        seg = np.arange(self.demos_.n_states - 1)
+        self._refine_segments(x, seg, row[:-1], row[1:], rmin, K, best_d, best_i)
+
+    def _refine_segments(self, x, seg, Da, Db, rmin, K, best_d, best_i) -> None:
+        """Solve the segments `seg` (endpoint distances Da, Db) whose bound can beat
+        their demo's nearest state within the top K; keep each demo's best point."""
+        usable = self.segment_valid_[seg] & np.isfinite(Da) & np.isfinite(Db)
         with np.errstate(invalid="ignore"):  # inf − inf on masked states; not usable anyway
-            bound = np.where(usable, 0.5 * (row[:-1] + row[1:] - self.segment_length_), np.inf)
+            bound = np.where(usable, 0.5 * (Da + Db - self.segment_length_[seg]), np.inf)
         kth = np.partition(rmin, K - 1)[K - 1]
-        seg_ep = ep[:-1]
-        cand = np.flatnonzero((bound < rmin[seg_ep]) & (bound <= kth))
+        seg_ep = self.episode_of_[seg]
+        cand = seg[(bound < rmin[seg_ep]) & (bound <= kth)]
         if cand.size == 0:
             return
         s, dseg = self._solve_segments(x, cand)
-        better = dseg < best_d[seg_ep[cand]]
+        cep = self.episode_of_[cand]
+        better = dseg < best_d[cep]
         if not np.any(better):
             return
-        cand, s, dseg = cand[better], s[better], dseg[better]
-        cep = seg_ep[cand]
+        cand, s, dseg, cep = cand[better], s[better], dseg[better], cep[better]
         order = np.lexsort((dseg, cep))
         first = np.ones(order.size, dtype=bool)
         first[1:] = cep[order][1:] != cep[order][:-1]
