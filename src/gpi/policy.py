@@ -354,12 +354,16 @@ class GPIPolicy:
         elif self.backend_ == "ann":
             return self._ann_search(X, state_mask)
         else:
-            D = self.metric_.pairwise(X, d.states)
-            if state_mask is not None:
-                D = np.where(state_mask, D, np.inf)
-            dmin = np.minimum.reduceat(D, d.starts, axis=1)  # (B, E): min over each demo
+            D, dmin = self._numpy_distances(X, state_mask)
             amin = None
         return self._nearest_demos(X, D, dmin, amin)
+
+    def _numpy_distances(self, X, state_mask):
+        """Exhaustive: (D (B, N) to every state, masked to inf; per-demo minima (B, E))."""
+        D = self.metric_.pairwise(X, self.demos_.states)
+        if state_mask is not None:
+            D = np.where(state_mask, D, np.inf)
+        return D, np.minimum.reduceat(D, self.demos_.starts, axis=1)
 
     def _tree_search(self, X, state_mask):
         """Exact top-K demos from a k-d tree on a lower-bounding embedding.
@@ -435,8 +439,6 @@ class GPIPolicy:
 
         Rows where they hold fewer than K demos fall back to the exact numpy path.
         """
-        d = self.demos_
-        S = d.states
         labels = self._ann.query(X)
         out_demo, out_flat, out_dist = [], [], []
         for b in range(X.shape[0]):
@@ -446,10 +448,7 @@ class GPIPolicy:
                 jj = jj[mask[jj]]
             dt, ep, firsts = self._group_fetched(x, jj)
             if firsts.size < self.k:  # too few demos among the neighbours: exact instead
-                D = self.metric_.pairwise(x[None], S)
-                if mask is not None:
-                    D = np.where(mask, D, np.inf)
-                dm = np.minimum.reduceat(D, d.starts, axis=1)
+                D, dm = self._numpy_distances(x[None], None if mask is None else mask[None])
                 demo, flat, dist = self._nearest_demos(x[None], D, dm, None)
                 demo, flat, dist = demo[0], flat[0], dist[0]
             else:
@@ -532,29 +531,6 @@ class GPIPolicy:
         beats their demo's nearest state, in demos that can still enter the
         top K, are solved.
         """
-        if self.backend_ == "brute":
-            from gpi.search import kernels
-
-            pr, d = self._program, self.demos_
-            kernels()["refine_curve"](
-                x,
-                self._features,
-                row,
-                rmin,
-                self.segment_length_,
-                self.segment_valid_,
-                d.starts,
-                d.ends,
-                K,
-                pr.kinds,
-                pr.weights,
-                pr.periods,
-                pr.ptr,
-                pr.idx,
-                best_d,
-                best_i,
-            )
-            return
         seg = np.arange(self.demos_.n_states - 1)
         self._refine_segments(x, seg, row[:-1], row[1:], rmin, K, best_d, best_i)
 

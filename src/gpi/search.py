@@ -315,52 +315,9 @@ def kernels():
             s_out[m] = best_s
             d_out[m] = best
 
-    @njit
-    def refine_curve(
-        x,
-        F,
-        row,
-        rmin,
-        seg_len,
-        seg_valid,
-        starts,
-        ends,
-        K,
-        kinds,
-        weights,
-        periods,
-        ptr,
-        idx,
-        best_d,
-        best_i,
-    ):
-        # The numpy path's _refine_on_segments, compiled: prune segments by the
-        # triangle-inequality bound, solve the rest, keep each demo's best point.
-        tmp = np.sort(rmin)
-        kth = tmp[K - 1]
-        seg = np.empty(1, np.int64)
-        s_out = np.empty(1)
-        d_out = np.empty(1)
-        for e in range(starts.size):
-            for j in range(starts[e], ends[e] - 1):
-                if not seg_valid[j]:
-                    continue
-                a, b = row[j], row[j + 1]
-                if not (np.isfinite(a) and np.isfinite(b)):
-                    continue
-                bound = 0.5 * (a + b - seg_len[j])
-                if not (bound < rmin[e] and bound <= kth):
-                    continue
-                seg[0] = j
-                solve_segments(x, F, seg, kinds, weights, periods, ptr, idx, s_out, d_out)
-                if d_out[0] < best_d[e]:
-                    best_d[e] = d_out[0]
-                    best_i[e] = j + s_out[0]
-
     _kernels = {
         "nearest_per_demo": nearest_per_demo,
         "solve_segments": solve_segments,
-        "refine_curve": refine_curve,
     }
     return _kernels
 

@@ -55,10 +55,11 @@ def _versions(task: str) -> dict:
     names = {"pusht": ("gym-pusht", "gymnasium", "pymunk")}.get(task, ())
     out = {}
     for dist in ("gpi-imitation", "numpy", *names):
+        key = dist.replace("-", "_").replace("gpi_imitation", "gpi")
         try:
-            out[dist.replace("-", "_").replace("gpi_imitation", "gpi")] = metadata.version(dist)
+            out[key] = metadata.version(dist)
         except metadata.PackageNotFoundError:
-            out[dist] = None
+            out[key] = None
     return out
 
 
