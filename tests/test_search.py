@@ -139,7 +139,7 @@ def test_backend_names():
     with pytest.raises(ValueError, match="backend: expected one of"):
         GPIPolicy(backend="gpu")
     assert resolve_backend("numpy") == "numpy"
-    assert resolve_backend("auto") in ("numpy", "brute")
+    assert resolve_backend("auto") in ("numpy", "brute", "blocks")
 
 
 @needs_numba
@@ -150,3 +150,118 @@ def test_backend_survives_save_load(tmp_path, rng):
     assert q.backend_ == "brute"
     X = rng.normal(0, 2, (5, 3))
     assert np.array_equal(p.act_batch(X), q.act_batch(X))
+
+
+BLOCK_METRICS = [m for m in metrics() if m[0] in ("euclidean", "pusht-like")]
+
+
+def wrapping_demos(rng, E=10, T=40):
+    """pusht-like 5-D demos whose angle crosses ±π often (the boxes must unwrap)."""
+    out = []
+    for _ in range(E):
+        d = np.cumsum(rng.normal(0, 0.2, (T, 5)), axis=0) + rng.normal(0, 2, 5)
+        d[:, 4] = np.mod(np.pi + np.cumsum(rng.normal(0, 0.4, T)), 2 * np.pi) - np.pi
+        out.append(d)
+    return out
+
+
+@needs_numba
+@pytest.mark.parametrize("name, metric, n", BLOCK_METRICS, ids=[m[0] for m in BLOCK_METRICS])
+@pytest.mark.parametrize("projection", ["sample", "curve"])
+def test_blocks_agree_with_numpy_bit_for_bit_on_the_search(rng, name, metric, n, projection):
+    demos = wrapping_demos(rng) if n == 5 else random_demos(rng, n, E=12, T=40)
+    kw = dict(k=3, metric=metric, actuated=[0, 1], projection=projection)
+    ref = GPIPolicy(backend="numpy", **kw).fit(demos)
+    fast = GPIPolicy(backend="blocks", **kw).fit(demos)
+    flat = np.concatenate(demos)
+    X = np.concatenate(
+        [flat[::3] + rng.normal(0, 0.3, flat[::3].shape), rng.normal(0, 6, (20, n))]
+    )  # near the demos and far from all
+    a, b = ref.query(X), fast.query(X)
+    # the same demos, points and distances: the same code for the distances
+    assert np.array_equal(a.demo, b.demo)
+    assert np.array_equal(a.index, b.index) and np.array_equal(a.distance, b.distance)
+    assert np.allclose(a.action, b.action, atol=1e-12)
+    for x in X[:8]:
+        ea, eb = ref.explain(x), fast.explain(x)
+        for key in ea:
+            assert np.allclose(ea[key], eb[key], atol=1e-12), key
+    # batched equals single
+    single = np.array([fast.act(x) for x in X[:10]])
+    assert np.array_equal(single, fast.act_batch(X[:10]))
+
+
+@needs_numba
+def test_blocks_respect_every_kind_of_restriction(rng):
+    name, metric, n = BLOCK_METRICS[1]
+    demos = wrapping_demos(rng, E=8, T=30)
+    kw = dict(k=3, metric=metric, actuated=[0, 1], projection="curve")
+    ref = GPIPolicy(backend="numpy", **kw).fit(demos)
+    fast = GPIPolicy(backend="blocks", **kw).fit(demos)
+    X = np.concatenate(demos)[::11] + rng.normal(0, 0.2, (len(np.concatenate(demos)[::11]), n))
+    B, N, E = len(X), ref.demos_.n_states, ref.demos_.n_episodes
+    state_mask = rng.uniform(size=(B, N)) < 0.4
+    demo_mask = rng.uniform(size=(B, E)) < 0.5
+    demo_mask[:, 0] = True
+    nearest = ref.query(X).index + ref.demos_.starts[ref.query(X).demo]
+    exclude = np.c_[np.rint(nearest).astype(np.int64), np.full((B, 2), -1)]
+    for kw in (
+        dict(state_mask=state_mask),
+        dict(demo_mask=demo_mask),
+        dict(exclude=exclude),
+        dict(state_mask=state_mask, demo_mask=demo_mask, exclude=exclude),
+    ):
+        mask = kw.pop("state_mask", None)
+        a, b = ref.query(X, mask, **kw), fast.query(X, mask, **kw)
+        assert np.array_equal(a.demo, b.demo) and np.array_equal(a.index, b.index)
+        assert np.allclose(a.action, b.action, atol=1e-12)
+    # a restriction leaving one demo: K shrinks to 1 for the batch, as numpy does
+    one = np.zeros((B, E), bool)
+    one[:, 2] = True
+    assert fast.query(X, demo_mask=one).demo.shape == (B, 1)
+    assert np.all(fast.query(X, demo_mask=one).demo == 2)
+    with pytest.raises(ValueError, match="excludes every demo state"):
+        fast.query(X, demo_mask=np.zeros((B, E), bool))
+    with pytest.raises(ValueError, match="demo_mask: expected shape"):
+        fast.query(X, demo_mask=np.ones((B, E + 1), bool))
+
+
+@needs_numba
+def test_block_boxes_hold_their_states_and_segments(rng):
+    from gpi.bounds import BlockIndex
+    from gpi.search import MetricProgram
+
+    name, metric, n = BLOCK_METRICS[1]
+    policy = GPIPolicy(backend="numpy", metric=metric, actuated=[0, 1]).fit(wrapping_demos(rng))
+    d = policy.demos_
+    index = BlockIndex(MetricProgram(policy.metric_), d.states.T.copy(), d.starts, d.ends, block=5)
+    # every leaf's box, and every box above it, is at distance 0 from each of its
+    # block's states and from points along the segments leaving them
+    parent = {}
+    for i, c in enumerate(index.node_child):
+        if c >= 0:
+            parent[c] = parent[c + 1] = i
+    lo, hi = index.node_box[:, :n].astype(float), index.node_box[:, n:].astype(float)
+    for leaf in np.flatnonzero(index.node_child < 0):
+        blk = -1 - index.node_child[leaf]
+        s, e = index.block_start[blk], index.block_end[blk]
+        end = d.ends[index.block_demo[blk]]
+        pts = [d.states[j] for j in range(s, e)]
+        for j in range(s, min(e, end - 1)):
+            for t in (0.25, 0.5, 0.75, 1.0):
+                pts.append(policy.metric_.interpolate(d.states[j], d.states[j + 1], t))
+        node = leaf
+        while True:
+            for p in pts:
+                inside = np.all(p[:4] >= lo[node, :4] - 1e-9) and np.all(p[:4] <= hi[node, :4] + 1e-9)
+                arc = np.mod(p[4] - lo[node, 4], 2 * np.pi) <= hi[node, 4] - lo[node, 4] + 1e-9
+                assert inside and arc
+            if node == 0:
+                break
+            node = parent[node]
+
+
+def test_blocks_refuses_metrics_without_box_bounds(rng):
+    name, metric, n = next(m for m in metrics() if m[0] == "quaternion")
+    with pytest.raises(ValueError, match="backend 'blocks': needs Euclidean and angle terms"):
+        GPIPolicy(backend="blocks", metric=metric, actuated=[0, 1]).fit(random_demos(rng, n))

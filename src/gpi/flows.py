@@ -130,3 +130,131 @@ def softmax_weights(distance: np.ndarray, beta: float) -> np.ndarray:
     shift = np.where(np.isfinite(shift), shift, 0.0)
     e = np.where(finite, np.exp(-beta * (d - shift)), 0.0)
     return e / np.sum(e, axis=-1, keepdims=True)
+
+
+def schedule_params(schedule: Schedule) -> np.ndarray:
+    """[kind, a, b, c] for the compiled composition: constant (value) or
+    exponential (near, far, scale)."""
+    if isinstance(schedule, Exponential):
+        return np.array([1.0, schedule.near, schedule.far, schedule.scale])
+    if isinstance(schedule, Constant):
+        return np.array([0.0, schedule.value, 0.0, 1.0])
+    raise ValueError(f"no compiled form for schedule {schedule!r}")
+
+
+_compose_cache: dict = {}
+
+
+def compose_kernel(metric, actuated: np.ndarray):
+    """The local flows and their composition for B queries, generated for this
+    metric (numba): the compiled twin of `GPIPolicy.flows` + `_compose`.
+
+    kernel(X (B, n), demo, flat, dist (B, K), F (n, N), A (N, m) actions, ends,
+    stop_at_end, unit, beta, l1, l2 (schedule_params), weight (B, K), point
+    (B, K, n), progression, attraction (B, K, m), action (B, m)). Points
+    interpolate each coordinate along its term's geodesic (linear, or
+    a − s·wrap(a − b) on angles), the pull is p − x (−wrap(x − p) on angles) on
+    robot coordinates, zero elsewhere. None when a term is neither Euclidean
+    nor an angle.
+    """
+    from gpi.metrics import Angle, Euclidean
+    from gpi.search import _wrap_lines
+
+    key = (repr(metric.to_dict()), tuple(int(a) for a in actuated))
+    if key in _compose_cache:
+        return _compose_cache[key]
+    angle: dict[int, float] = {}
+    robot: dict[int, str] = {}
+    for t in metric.terms:
+        if not isinstance(t.metric, (Euclidean, Angle)):
+            _compose_cache[key] = None
+            return None
+        for i in t.index:
+            if isinstance(t.metric, Angle):
+                angle[i] = t.metric.period
+            if t.role == "robot":
+                robot[i] = "angle" if isinstance(t.metric, Angle) else "euclidean"
+    import numba
+
+    ind = " " * 12
+    lines = []
+    for f in range(metric.dim):
+        a, b = f"np.float64(F[{f}, j0])", f"np.float64(F[{f}, j1])"
+        if f in angle:
+            lines += _wrap_lines(f"w{f}", f"{a} - {b}", angle[f], ind)
+            lines.append(f"{ind}p{f} = {a} - s * w{f}")
+        else:
+            lines.append(f"{ind}p{f} = {a} + s * ({b} - {a})")
+        lines.append(f"{ind}point[b, k, {f}] = p{f}")
+    pulls = []
+    for a_i, f in enumerate(int(v) for v in actuated):
+        kind = robot.get(f)
+        if kind == "euclidean":
+            pulls.append(f"{ind}pull{a_i} = p{f} - X[b, {f}]")
+        elif kind == "angle":
+            pulls += _wrap_lines(f"v{a_i}", f"X[b, {f}] - p{f}", angle[f], ind)
+            pulls.append(f"{ind}pull{a_i} = -v{a_i}")
+        else:
+            pulls.append(f"{ind}pull{a_i} = 0.0")
+    prog_attr = []
+    for a_i in range(len(actuated)):
+        prog_attr += [
+            f"{ind}prog[b, k, {a_i}] = lam1 * ((1.0 - s) * t0 * A[j0, {a_i}] + s * t1 * A[j1, {a_i}])",
+            f"{ind}attr[b, k, {a_i}] = lam2 * pull{a_i}",
+        ]
+    src = f"""
+def sched(p, du):
+    if p[0] == 0.0:
+        return p[1]
+    return p[2] + (p[1] - p[2]) * np.exp(-du / p[3])
+
+
+def compose(X, demo, flat, dist, F, A, ends, stop_at_end, unit, beta, l1, l2,
+            weight, point, prog, attr, action):
+    B, K = demo.shape
+    N = F.shape[1]
+    m = A.shape[1]
+    for b in range(B):
+        # w = softmax(−β d/unit); +inf distances get weight 0
+        shift = np.inf
+        for k in range(K):
+            du = dist[b, k] / unit
+            if np.isfinite(du) and du < shift:
+                shift = du
+        if not np.isfinite(shift):
+            shift = 0.0
+        total = 0.0
+        for k in range(K):
+            du = dist[b, k] / unit
+            w = np.exp(-beta * (du - shift)) if np.isfinite(du) else 0.0
+            weight[b, k] = w
+            total += w
+        for k in range(K):
+            weight[b, k] = weight[b, k] / total
+        for k in range(K):
+            fl = flat[b, k]
+            j0 = int(np.floor(fl))
+            s = fl - j0
+            j1 = min(j0 + 1, N - 1) if s > 0 else j0
+            e = demo[b, k]
+            # the demo's tangent is zero at its last state when it stops there
+            t0 = 0.0 if stop_at_end and j0 == ends[e] - 1 else 1.0
+            t1 = 0.0 if stop_at_end and j1 == ends[e] - 1 else 1.0
+{chr(10).join(lines)}
+            du = dist[b, k] / unit
+            lam1 = sched(l1, du)
+            lam2 = sched(l2, du)
+{chr(10).join(pulls)}
+{chr(10).join(prog_attr)}
+        for a in range(m):
+            acc = 0.0
+            for k in range(K):
+                acc += weight[b, k] * (prog[b, k, a] + attr[b, k, a])
+            action[b, a] = acc
+"""
+    scope = {"np": np}
+    exec(compile(src, "<gpi compose kernel>", "exec"), scope)
+    scope["sched"] = numba.njit(inline="always")(scope["sched"])
+    fn = numba.njit(nogil=True)(scope["compose"])
+    _compose_cache[key] = fn
+    return fn

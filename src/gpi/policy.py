@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 
 from gpi.demos import DemoError, Demos
-from gpi.flows import Schedule, as_schedule, softmax_weights
+from gpi.flows import Schedule, as_schedule, compose_kernel, schedule_params, softmax_weights
 from gpi.io import read_npz, write_npz
 from gpi.metrics import Euclidean, Metric, StateMetric, as_state_metric, metric_from_dict
+from gpi.bounds import BlockIndex, block_search_kernel
 from gpi.search import (
     BACKENDS,
     AnnIndex,
@@ -89,8 +90,10 @@ class GPIPolicy:
         stop_at_end: the progression at each demo's last state is zero (the demo
             ends there), so rollouts settle at its end.
         backend: nearest-demo search, see `gpi.search`: "numpy" (reference),
-            "brute" (compiled, needs numba), "tree" (exact k-d tree), "ann"
-            (approximate HNSW, needs hnswlib), "auto" (brute when numba is there).
+            "brute" (compiled, needs numba), "blocks" (exact branch and bound on
+            boxes of demo segments, compiled), "tree" (exact k-d tree), "ann"
+            (approximate HNSW, needs hnswlib), "auto" (blocks when numba is there
+            and the metric allows, else brute, else numpy).
 
     Fitted attributes end in `_`: `demos_`, `metric_`, `distance_unit_`.
     """
@@ -243,12 +246,19 @@ class GPIPolicy:
         else:  # no triangle inequality along segments: nothing can be pruned
             lengths = np.full(d.n_states - 1, np.inf)
         self.segment_length_ = np.where(valid, lengths, np.inf)
-        self.backend_ = resolve_backend(self.backend)
-        if self.backend_ == "brute":
+        self.backend_ = resolve_backend(self.backend, self.metric_)
+        self._compose_fn = None
+        if self.backend_ in ("brute", "blocks"):
             self._program = MetricProgram(self.metric_)
+            self._features = np.ascontiguousarray(d.states.T)  # feature-major (n, N)
+            self._compose_fn = compose_kernel(self.metric_, d.actuated)
+            self._lambdas = (schedule_params(self._lambda1), schedule_params(self._lambda2))
+        if self.backend_ == "brute":
             self._fused = fused_nearest_kernel(self._program)
             self._fused_rows = fused_refine_kernel(self._program)
-            self._features = np.ascontiguousarray(d.states.T)  # feature-major (n, N)
+        if self.backend_ == "blocks":
+            self._blocks = BlockIndex(self._program, self._features, d.starts, d.ends)
+            self._block_search = block_search_kernel(self._program)
         if self.backend_ == "ann":
             self._ann = AnnIndex(self.metric_, d.states)
         if self.backend_ == "tree":
@@ -304,23 +314,45 @@ class GPIPolicy:
         out["gradient"] = grad[..., self.demos_.actuated]
         return out
 
-    def query(self, X: np.ndarray, state_mask: np.ndarray | None = None) -> Query:
+    def query(
+        self,
+        X: np.ndarray,
+        state_mask: np.ndarray | None = None,
+        *,
+        demo_mask: np.ndarray | None = None,
+        exclude: np.ndarray | None = None,
+    ) -> Query:
         """The full computation for B queries (B, n).
 
-        `state_mask` (B, N) bool, True where a demo state may be used: the
-        runtime's subsampling and suppression pass it; None uses every state.
+        Which demo states a query may use (all by default): `state_mask` (B, N)
+        bool, True where allowed; `demo_mask` (B, E) bool, True for allowed
+        demos; `exclude` (B, L) int, flat state indices left out (−1: none).
+        The runtime's subsampling passes `demo_mask` and its suppression
+        `exclude`, which the "blocks" backend uses as they are (no (B, N) mask).
         """
         X = np.asarray(X, dtype=np.float64)
-        demo, flat, dist = self.search(X, state_mask)
+        demo, flat, dist = self.search(X, state_mask, demo_mask=demo_mask, exclude=exclude)
         return self._compose(X, demo, flat, dist)
 
-    def search(self, X: np.ndarray, state_mask: np.ndarray | None = None):
+    def search(
+        self,
+        X: np.ndarray,
+        state_mask: np.ndarray | None = None,
+        *,
+        demo_mask: np.ndarray | None = None,
+        exclude: np.ndarray | None = None,
+    ):
         """The nearest-demo search alone: (demo (B, K), flat fractional index, distance).
 
         Distances to every state, per-demo min and argmin, the curve projection
-        if asked, top-K demos.
+        if asked, top-K demos. Masks as `query`.
         """
         X = np.asarray(X, dtype=np.float64)
+        self._check_restrictions(X.shape[0], state_mask, demo_mask, exclude)
+        if self.backend_ == "blocks":
+            return self._blocks_search(X, state_mask, demo_mask, exclude)
+        if demo_mask is not None or exclude is not None:
+            state_mask = self._dense_mask(X.shape[0], state_mask, demo_mask, exclude)
         d = self.demos_
         if self.backend_ == "brute":
             from gpi.search import kernels
@@ -357,6 +389,71 @@ class GPIPolicy:
             D, dmin = self._numpy_distances(X, state_mask)
             amin = None
         return self._nearest_demos(X, D, dmin, amin)
+
+    def _check_restrictions(self, B, state_mask, demo_mask, exclude) -> None:
+        d = self.demos_
+        for name, arr, cols in (
+            ("state_mask", state_mask, d.n_states),
+            ("demo_mask", demo_mask, d.n_episodes),
+        ):
+            if arr is not None and np.shape(arr) != (B, cols):
+                raise ValueError(f"{name}: expected shape ({B}, {cols}), got {np.shape(arr)}")
+        if exclude is not None:
+            ex = np.asarray(exclude)
+            if ex.ndim != 2 or ex.shape[0] != B or not np.issubdtype(ex.dtype, np.integer):
+                raise ValueError(f"exclude: expected ({B}, L) integers, got {ex.dtype} {ex.shape}")
+            if ex.size and (ex.max() >= d.n_states or ex.min() < -1):
+                raise ValueError(f"exclude: state indices must be in [-1, {d.n_states})")
+
+    def _dense_mask(self, B, state_mask, demo_mask, exclude) -> np.ndarray:
+        """One (B, N) mask from the three ways of restricting the demo states."""
+        d = self.demos_
+        mask = np.ones((B, d.n_states), bool) if state_mask is None else np.array(state_mask, bool)
+        if demo_mask is not None:
+            mask &= np.repeat(np.asarray(demo_mask, bool), d.lengths, axis=1)
+        if exclude is not None:
+            ex = np.asarray(exclude, np.int64)
+            rows, cols = np.nonzero(ex >= 0)
+            mask[rows, ex[rows, cols]] = False
+        return mask
+
+    def _blocks_search(self, X, state_mask, demo_mask=None, exclude=None):
+        """Exact top-K demos by branch and bound on the demo blocks' boxes (`gpi.bounds`)."""
+        d = self.demos_
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        none = np.zeros((0, 0), bool)
+        smask = none if state_mask is None else np.ascontiguousarray(state_mask, bool)
+        dmask = none if demo_mask is None else np.ascontiguousarray(demo_mask, bool)
+        excl = (
+            np.zeros((0, 0), np.int64)
+            if exclude is None
+            else np.ascontiguousarray(exclude, np.int64)
+        )
+        B, K = X.shape[0], int(min(self.k, d.n_episodes))
+        while True:
+            demo = np.empty((B, K), dtype=np.int64)
+            flat, dist = np.empty((B, K)), np.empty((B, K))
+            found = self._block_search(
+                X,
+                self._features,
+                *self._blocks.arrays,
+                d.starts,
+                d.ends,
+                smask,
+                dmask,
+                excl,
+                K,
+                self.projection == "curve",
+                demo,
+                flat,
+                dist,
+            )
+            least = int(found.min()) if B else K
+            if least >= K:
+                return demo, flat, dist
+            if least == 0:
+                raise ValueError("state_mask: excludes every demo state for some query")
+            K = least  # fewer demos allowed for some row: the same K for the batch
 
     def _numpy_distances(self, X, state_mask):
         """Exhaustive: (D (B, N) to every state, masked to inf; per-demo minima (B, E))."""
@@ -595,11 +692,16 @@ class GPIPolicy:
         # (and for wrapped angles away from the antipode).
         f = lambda s: m.distance(x, m.interpolate(a, b, s))
         lo, hi = np.zeros(len(seg)), np.ones(len(seg))
+        c, e = hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo)
+        fc, fe = f(c), f(e)
         for _ in range(40):  # the bracket shrinks by 0.618 per pass: 4e-9 after 40
-            c, e = hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo)
-            left = f(c) < f(e)
-            hi = np.where(left, e, hi)
-            lo = np.where(left, lo, c)
+            left = fc < fe
+            # left: [lo, e] keeps c as its upper point; right: [c, hi] keeps e as its lower
+            hi, lo = np.where(left, e, hi), np.where(left, lo, c)
+            c, e = np.where(left, hi - _GOLDEN * (hi - lo), e), np.where(left, c, lo + _GOLDEN * (hi - lo))
+            # one new point per segment: f at c (left) or at e (right)
+            new = f(np.where(left, c, e))
+            fc, fe = np.where(left, new, fe), np.where(left, fc, new)
         s = 0.5 * (lo + hi)
         cands = np.stack([s, np.zeros_like(s), np.ones_like(s)])
         vals = np.stack([f(s), f(cands[1]), f(cands[2])])
@@ -609,6 +711,33 @@ class GPIPolicy:
 
     # -- flows -------------------------------------------------------------------------
     def _compose(self, X, demo, flat, dist) -> Query:
+        if self._compose_fn is not None:  # compiled twin of the lines below
+            d = self.demos_
+            B, K = demo.shape
+            n, m = d.state_dim, d.action_dim
+            weight, point = np.empty((B, K)), np.empty((B, K, n))
+            progression, attraction = np.empty((B, K, m)), np.empty((B, K, m))
+            action = np.empty((B, m))
+            self._compose_fn(
+                np.ascontiguousarray(X, dtype=np.float64),
+                demo,
+                flat,
+                dist,
+                self._features,
+                d.actions,
+                d.ends,
+                bool(self.stop_at_end),
+                self.distance_unit_,
+                float(self.beta),
+                *self._lambdas,
+                weight,
+                point,
+                progression,
+                attraction,
+                action,
+            )
+            index = flat - d.starts[demo]
+            return Query(demo, index, dist, weight, point, progression, attraction, action)
         point, progression, attraction = self.flows(X, flat, dist)
         weight = softmax_weights(dist / self.distance_unit_, float(self.beta))
         # an explicit sum over K (not einsum, whose kernels pick their summation
@@ -645,8 +774,8 @@ class GPIPolicy:
         """Bytes of every array the fitted policy keeps to act."""
         self._check_fitted()
         d = self.demos_
-        extra = (self._features,) if self.backend_ == "brute" else ()
-        index = {"tree": "_tree", "ann": "_ann"}.get(self.backend_)
+        extra = (self._features,) if self.backend_ in ("brute", "blocks") else ()
+        index = {"tree": "_tree", "ann": "_ann", "blocks": "_blocks"}.get(self.backend_)
         tree_bytes = getattr(self, index).nbytes if index else 0
         arrays = (
             *extra,

@@ -182,22 +182,34 @@ class GPIRuntime:
                 Xq[row, d.actuated] += (
                     self._rng[b].normal(0.0, 1.0, d.actuated.size) * sigma * scale
                 )
-        mask = None
-        if opt.subsample is not None or opt.suppress_steps > 0:
-            mask = np.ones((envs.size, d.n_states), dtype=bool)
+        # subsampling keeps a random subset of demos, suppression leaves out the
+        # states used in the last M queries: both as compact lists the search
+        # takes as they are (no (B, N) mask per query)
+        demo_mask = exclude = None
+        if opt.subsample is not None:
+            E = d.n_episodes
+            count = opt.subsample if isinstance(opt.subsample, int) else opt.subsample * E
+            count = int(min(E, max(1, round(count))))
+            demo_mask = np.zeros((envs.size, E), dtype=bool)
             for row, b in enumerate(envs):
-                if opt.subsample is not None:
-                    E = d.n_episodes
-                    count = opt.subsample if isinstance(opt.subsample, int) else opt.subsample * E
-                    count = int(min(E, max(1, round(count))))
-                    keep = np.zeros(E, dtype=bool)
-                    keep[self._rng[b].choice(E, size=count, replace=False)] = True
-                    mask[row] &= keep[pol.episode_of_]
-                for used in self._memory[b]:
-                    mask[row, used] = False
-                if not mask[row].any():  # everything excluded: fall back to every state
-                    mask[row] = True
-        q = pol.query(Xq, mask)
+                demo_mask[row, self._rng[b].choice(E, size=count, replace=False)] = True
+        if opt.suppress_steps > 0:
+            width = opt.suppress_steps * pol.k
+            exclude = np.full((envs.size, width), -1, dtype=np.int64)
+            for row, b in enumerate(envs):
+                used = np.concatenate(list(self._memory[b])) if self._memory[b] else []
+                exclude[row, : len(used)] = used
+            allowed = (
+                np.full(envs.size, d.n_states) if demo_mask is None else demo_mask @ d.lengths
+            )
+            for row in np.flatnonzero(allowed <= width):
+                # a tiny demo set may be excluded whole: then every state is allowed
+                dm = None if demo_mask is None else demo_mask[row : row + 1]
+                if not pol._dense_mask(1, None, dm, exclude[row : row + 1]).any():
+                    exclude[row] = -1
+                    if demo_mask is not None:
+                        demo_mask[row] = True
+        q = pol.query(Xq, demo_mask=demo_mask, exclude=exclude)
         self.last_query, self.last_input = q, Xq
         for row, b in enumerate(envs):
             flat = q.index[row] + d.starts[q.demo[row]]

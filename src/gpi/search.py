@@ -1,6 +1,6 @@
 """Nearest-demo search backends: distances to every demo state, per-demo min and argmin.
 
-The hot path of every policy call. Two exact backends share one interface:
+The hot path of every policy call. Every backend shares one interface:
 
 * "numpy": broadcasting over all states, then segment reductions
   (`np.minimum.reduceat`); the reference, no extra dependency;
@@ -11,13 +11,18 @@ The hot path of every policy call. Two exact backends share one interface:
 * "ann": approximate (hnswlib HNSW, one thread, fixed seed) on the same
   embedding: a fixed number of neighbours per query, grouped by demo; for
   millions of states; its recall is measured by `gpi bench latency`;
+* "blocks": exact branch and bound on bounding boxes of consecutive demo
+  states (`gpi.bounds`), compiled; visits only the boxes that can hold
+  one of the K best demos; the default with numba for Euclidean and angle
+  metrics;
 * "brute": a compiled (numba) loop over the states of a feature-major copy,
   computing the metric inline with the per-demo min and argmin in the same
   pass, into preallocated buffers; and the exact curve projection's
   per-segment minimisation in compiled code too. Needs the `fast` extra.
 
-Both return the same distances up to floating-point rounding of the sums
-(tested); "auto" picks "brute" when numba is installed.
+The exact backends return the same demos, points and distances (tested);
+"auto" picks "blocks" (or "brute" for metrics without box bounds) when
+numba is installed, else "numpy".
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ __all__ = [
     "lower_bound_embedding",
 ]
 
-BACKENDS = ("auto", "numpy", "brute", "tree", "ann")
+BACKENDS = ("auto", "numpy", "brute", "blocks", "tree", "ann")
 
 # Term kinds understood by the compiled kernels.
 _EUCLID, _ANGLE, _QUAT, _COSINE = 0, 1, 2, 3
@@ -50,14 +55,25 @@ def numba_available() -> bool:
     return True
 
 
-def resolve_backend(name: str) -> str:
-    """'auto' → 'brute' with numba, else 'numpy'; unknown names raise."""
+def resolve_backend(name: str, metric: StateMetric | None = None) -> str:
+    """'auto' → 'blocks' with numba when the metric has box bounds (Euclidean and
+    angle terms), else 'brute' with numba, else 'numpy'; unknown names raise."""
     if name not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {name!r}")
     if name == "auto":
-        return "brute" if numba_available() else "numpy"
-    if name == "brute" and not numba_available():
-        raise ValueError("backend: 'brute' needs numba; pip install 'gpi-imitation[fast]'")
+        if not numba_available():
+            return "numpy"
+        if metric is not None and _fusable_metric(metric):
+            return "blocks"
+        return "brute"
+    if name in ("brute", "blocks") and not numba_available():
+        raise ValueError(f"backend: {name!r} needs numba; pip install 'gpi-imitation[fast]'")
+    if name == "blocks" and metric is not None and not _fusable_metric(metric):
+        kinds = sorted({t.metric.kind for t in metric.terms})
+        raise ValueError(
+            f"backend 'blocks': needs Euclidean and angle terms only (box bounds), the "
+            f"metric has {kinds}; use 'brute' or 'numpy'"
+        )
     if name == "ann":
         try:
             import hnswlib  # noqa: F401
@@ -66,6 +82,10 @@ def resolve_backend(name: str) -> str:
                 "backend: 'ann' needs hnswlib; pip install 'gpi-imitation[fast]'"
             ) from None
     return name
+
+
+def _fusable_metric(metric: StateMetric) -> bool:
+    return all(type(t.metric) in (Euclidean, Angle, AxialAngle) for t in metric.terms)
 
 
 class MetricProgram:
@@ -294,15 +314,23 @@ def kernels():
         for m in range(seg.size):
             j = seg[m]
             lo, hi = 0.0, 1.0
-            for _ in range(40):
-                c = hi - g * (hi - lo)
-                e = lo + g * (hi - lo)
-                fc = interp_distance(x, F, j, c, kinds, weights, periods, ptr, idx, buf)
-                fe = interp_distance(x, F, j, e, kinds, weights, periods, ptr, idx, buf)
+            c = hi - g * (hi - lo)
+            e = lo + g * (hi - lo)
+            fc = interp_distance(x, F, j, c, kinds, weights, periods, ptr, idx, buf)
+            fe = interp_distance(x, F, j, e, kinds, weights, periods, ptr, idx, buf)
+            for _ in range(40):  # golden section, one new point per pass
                 if fc < fe:
                     hi = e
+                    e = c
+                    fe = fc
+                    c = hi - g * (hi - lo)
+                    fc = interp_distance(x, F, j, c, kinds, weights, periods, ptr, idx, buf)
                 else:
                     lo = c
+                    c = e
+                    fc = fe
+                    e = lo + g * (hi - lo)
+                    fe = interp_distance(x, F, j, e, kinds, weights, periods, ptr, idx, buf)
             s = 0.5 * (lo + hi)
             best_s = s
             best = interp_distance(x, F, j, s, kinds, weights, periods, ptr, idx, buf)
@@ -430,29 +458,11 @@ def fused_refine_kernel(program: MetricProgram):
         return None
     import numba
 
-    ind = "    "
-
-    def coord(c, f, kind, per):
-        if kind == _EUCLID:
-            return [
-                f"{ind}p{c} = F[{f}, j] + s * (F[{f}, j + 1] - F[{f}, j])",
-                f"{ind}e{c} = x[{f}] - p{c}",
-            ]
-        return (
-            _wrap_lines(f"w{c}", f"F[{f}, j] - F[{f}, j + 1]", per, ind)
-            + [f"{ind}p{c} = F[{f}, j] - s * w{c}"]
-            + _wrap_lines(f"e{c}", f"x[{f}] - p{c}", per, ind)
-        )
-
-    lines, total = _distance_lines(program, coord, ind)
-    lines.insert(0, "def segdist(x, F, j, s):")
-    lines.append(f"{ind}return {total}")
     src = (
-        "\n".join(lines)
+        segment_solver_source(program)
         + """
 
 def refine(x, F, row, rmin, seg_len, seg_valid, starts, ends, K, best_d, best_i):
-    g = (np.sqrt(5.0) - 1.0) / 2.0
     kth = np.sort(rmin)[K - 1]
     for e in range(starts.size):
         for j in range(starts[e], ends[e] - 1):
@@ -465,26 +475,7 @@ def refine(x, F, row, rmin, seg_len, seg_valid, starts, ends, K, best_d, best_i)
             bound = 0.5 * (a + b - seg_len[j])
             if not (bound < rmin[e] and bound <= kth):
                 continue
-            lo = 0.0
-            hi = 1.0
-            for _ in range(40):
-                c = hi - g * (hi - lo)
-                f = lo + g * (hi - lo)
-                if segdist(x, F, j, c) < segdist(x, F, j, f):
-                    hi = f
-                else:
-                    lo = c
-            s = 0.5 * (lo + hi)
-            best_s = s
-            best = segdist(x, F, j, s)
-            d0 = segdist(x, F, j, 0.0)
-            if d0 < best:
-                best = d0
-                best_s = 0.0
-            d1 = segdist(x, F, j, 1.0)
-            if d1 < best:
-                best = d1
-                best_s = 1.0
+            best, best_s = solve(x, F, j)
             if best < best_d[e]:
                 best_d[e] = best
                 best_i[e] = j + best_s
@@ -519,11 +510,91 @@ def rows(X, F, D, dmin, amin, seg_len, seg_valid, starts, ends, K, curve,
 """
     scope = {"np": np}
     exec(compile(src, "<gpi fused refine kernel>", "exec"), scope)
-    scope["segdist"] = numba.njit(inline="always")(scope["segdist"])
+    for name in ("segdist", "solve"):
+        scope[name] = numba.njit(inline="always")(scope[name])
     scope["refine"] = numba.njit(nogil=True)(scope["refine"])
     fn = numba.njit(nogil=True)(scope["rows"])
     _fused_cache[key] = fn
     return fn
+
+
+def segment_solver_source(program: MetricProgram) -> str:
+    """Source of `segdist(x, F, j, s)`, the distance from x to the point at fraction s
+    of segment (j, j + 1), and `solve(x, F, j)` → (distance, s) its minimum over
+    s ∈ [0, 1], as `GPIPolicy._solve_segments` computes them: closed form for one
+    Euclidean term, else golden section (d is convex along a segment for sums
+    of norms) and the better of it and the two ends.
+
+    Points are a + s·(b − a) on Euclidean coordinates and a − s·wrap(a − b) on
+    angles (the metric's interpolation); states are read as float64.
+    """
+    ind = "    "
+
+    def a_(f):
+        return f"np.float64(F[{f}, j])"
+
+    def b_(f):
+        return f"np.float64(F[{f}, j + 1])"
+
+    def coord(c, f, kind, per):
+        if kind == _EUCLID:
+            return [f"{ind}p{c} = {a_(f)} + s * ({b_(f)} - {a_(f)})", f"{ind}e{c} = x[{f}] - p{c}"]
+        return (
+            _wrap_lines(f"w{c}", f"{a_(f)} - {b_(f)}", per, ind)
+            + [f"{ind}p{c} = {a_(f)} - s * w{c}"]
+            + _wrap_lines(f"e{c}", f"x[{f}] - p{c}", per, ind)
+        )
+
+    lines, total = _distance_lines(program, coord, ind)
+    src = ["def segdist(x, F, j, s):", *lines, f"{ind}return {total}", "", "def solve(x, F, j):"]
+    if program.kinds.size == 1 and program.kinds[0] == _EUCLID:
+        feats = [int(f) for f in program.idx]
+        vv = " + ".join(f"({b_(f)} - {a_(f)}) * ({b_(f)} - {a_(f)})" for f in feats)
+        wv = " + ".join(f"(x[{f}] - {a_(f)}) * ({b_(f)} - {a_(f)})" for f in feats)
+        src += [
+            f"{ind}vv = 0.0 + {vv}",
+            f"{ind}s = 0.0",
+            f"{ind}if vv > 0:",
+            f"{ind}    s = min(max((0.0 + {wv}) / vv, 0.0), 1.0)",
+            f"{ind}return segdist(x, F, j, s), s",
+        ]
+        return "\n".join(src) + "\n"
+    src.append(
+        """    g = (np.sqrt(5.0) - 1.0) / 2.0
+    lo = 0.0
+    hi = 1.0
+    c = hi - g * (hi - lo)
+    f = lo + g * (hi - lo)
+    fc = segdist(x, F, j, c)
+    ff = segdist(x, F, j, f)
+    for _ in range(40):  # one new point per pass
+        if fc < ff:
+            hi = f
+            f = c
+            ff = fc
+            c = hi - g * (hi - lo)
+            fc = segdist(x, F, j, c)
+        else:
+            lo = c
+            c = f
+            fc = ff
+            f = lo + g * (hi - lo)
+            ff = segdist(x, F, j, f)
+    s = 0.5 * (lo + hi)
+    best_s = s
+    best = segdist(x, F, j, s)
+    d0 = segdist(x, F, j, 0.0)
+    if d0 < best:
+        best = d0
+        best_s = 0.0
+    d1 = segdist(x, F, j, 1.0)
+    if d1 < best:
+        best = d1
+        best_s = 1.0
+    return best, best_s
+"""
+    )
+    return "\n".join(src)
 
 
 def lower_bound_embedding(metric: StateMetric, X: np.ndarray) -> np.ndarray:
