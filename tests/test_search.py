@@ -253,7 +253,8 @@ def test_block_boxes_hold_their_states_and_segments(rng):
         node = leaf
         while True:
             for p in pts:
-                inside = np.all(p[:4] >= lo[node, :4] - 1e-9) and np.all(p[:4] <= hi[node, :4] + 1e-9)
+                inside = np.all(p[:4] >= lo[node, :4] - 1e-9)
+                inside &= np.all(p[:4] <= hi[node, :4] + 1e-9)
                 arc = np.mod(p[4] - lo[node, 4], 2 * np.pi) <= hi[node, 4] - lo[node, 4] + 1e-9
                 assert inside and arc
             if node == 0:

@@ -204,9 +204,7 @@ def _kernel_source(program: MetricProgram) -> str:
     def pair_coord(c, f, kind, per):
         if kind == _EUCLID:
             return [f"{ind}e{c} = np.float64(F[{f}, j]) - np.float64(F[{f}, j + 1])"]
-        return _wrap_lines(
-            f"e{c}", f"np.float64(F[{f}, j]) - np.float64(F[{f}, j + 1])", per, ind
-        )
+        return _wrap_lines(f"e{c}", f"np.float64(F[{f}, j]) - np.float64(F[{f}, j + 1])", per, ind)
 
     src = []
     for name, args, coord in (

@@ -199,7 +199,8 @@ def compose_kernel(metric, actuated: np.ndarray):
     prog_attr = []
     for a_i in range(len(actuated)):
         prog_attr += [
-            f"{ind}prog[b, k, {a_i}] = lam1 * ((1.0 - s) * t0 * A[j0, {a_i}] + s * t1 * A[j1, {a_i}])",
+            f"{ind}prog[b, k, {a_i}] = lam1 * ((1.0 - s) * t0 * A[j0, {a_i}]"
+            f" + s * t1 * A[j1, {a_i}])",
             f"{ind}attr[b, k, {a_i}] = lam2 * pull{a_i}",
         ]
     src = f"""

@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
+from gpi.bounds import BlockIndex, block_search_kernel
 from gpi.demos import DemoError, Demos
 from gpi.flows import Schedule, as_schedule, compose_kernel, schedule_params, softmax_weights
 from gpi.io import read_npz, write_npz
 from gpi.metrics import Euclidean, Metric, StateMetric, as_state_metric, metric_from_dict
-from gpi.bounds import BlockIndex, block_search_kernel
 from gpi.search import (
     BACKENDS,
     AnnIndex,
@@ -698,7 +698,10 @@ class GPIPolicy:
             left = fc < fe
             # left: [lo, e] keeps c as its upper point; right: [c, hi] keeps e as its lower
             hi, lo = np.where(left, e, hi), np.where(left, lo, c)
-            c, e = np.where(left, hi - _GOLDEN * (hi - lo), e), np.where(left, c, lo + _GOLDEN * (hi - lo))
+            c, e = (
+                np.where(left, hi - _GOLDEN * (hi - lo), e),
+                np.where(left, c, lo + _GOLDEN * (hi - lo)),
+            )
             # one new point per segment: f at c (left) or at e (right)
             new = f(np.where(left, c, e))
             fc, fe = np.where(left, new, fe), np.where(left, fc, new)

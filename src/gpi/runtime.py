@@ -199,9 +199,7 @@ class GPIRuntime:
             for row, b in enumerate(envs):
                 used = np.concatenate(list(self._memory[b])) if self._memory[b] else []
                 exclude[row, : len(used)] = used
-            allowed = (
-                np.full(envs.size, d.n_states) if demo_mask is None else demo_mask @ d.lengths
-            )
+            allowed = np.full(envs.size, d.n_states) if demo_mask is None else demo_mask @ d.lengths
             for row in np.flatnonzero(allowed <= width):
                 # a tiny demo set may be excluded whole: then every state is allowed
                 dm = None if demo_mask is None else demo_mask[row : row + 1]
