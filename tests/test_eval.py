@@ -75,7 +75,7 @@ def test_short_eval_writes_a_valid_results_file(short_eval):
     assert lo <= r["avg_max_reward"] <= hi
     assert r["latency_us"]["p50"] > 0 and r["latency_us"]["n_demo_states"] == 25650
     assert r["policy"]["config"]["projection"] == "sample"
-    assert r["policy_bytes"] > 25650 * 5 * 8
+    assert r["policy_bytes"] >= 25650 * 5 * 4  # the demo states, float32
     assert r["versions"]["gym_pusht"]
 
 

@@ -65,7 +65,7 @@ def test_act_batch_equals_calls_of_act(rng):
 
 def test_curve_projection_is_the_nearest_point_on_the_polyline(rng):
     demo = rng.normal(0, 1, (12, 2)).cumsum(axis=0)  # a coarse, kinked polyline
-    p = GPIPolicy(k=1, projection="curve").fit([demo])
+    p = GPIPolicy(k=1, projection="curve", precision="float64").fit([demo])
     dense = np.concatenate(
         [demo[j] + np.linspace(0, 1, 2001)[:, None] * (demo[j + 1] - demo[j]) for j in range(11)]
     )
@@ -81,7 +81,7 @@ def test_curve_projection_is_the_nearest_point_on_the_polyline(rng):
 
 def test_curve_projection_makes_the_gap_orthogonal_to_the_segment(rng):
     demo = arc_demo(40)
-    p = GPIPolicy(k=1, projection="curve").fit([demo])
+    p = GPIPolicy(k=1, projection="curve", precision="float64").fit([demo])
     for x in demo[5:30] + rng.normal(0, 0.3, (25, 2)):
         e = p.explain(x)
         j, s = int(np.floor(e["index"][0])), e["index"][0] % 1

@@ -246,10 +246,11 @@ def test_block_boxes_hold_their_states_and_segments(rng):
         blk = -1 - index.node_child[leaf]
         s, e = index.block_start[blk], index.block_end[blk]
         end = d.ends[index.block_demo[blk]]
-        pts = [d.states[j] for j in range(s, e)]
+        S = d.states.astype(np.float64)  # as the kernels read them
+        pts = [S[j] for j in range(s, e)]
         for j in range(s, min(e, end - 1)):
             for t in (0.25, 0.5, 0.75, 1.0):
-                pts.append(policy.metric_.interpolate(d.states[j], d.states[j + 1], t))
+                pts.append(policy.metric_.interpolate(S[j], S[j + 1], t))
         node = leaf
         while True:
             for p in pts:

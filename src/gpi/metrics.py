@@ -338,6 +338,7 @@ class StateMetric:
 
     def pairwise(self, X: np.ndarray, Y: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
         """(B, N) distances between rows of X (B, n) and Y (N, n)."""
+        Y = np.asarray(Y, dtype=np.float64)  # float32 demos: the arithmetic stays float64
         B, N = X.shape[0], Y.shape[0]
         out = np.empty((B, N))
         rows = max(1, chunk // max(1, N * self.dim))

@@ -16,7 +16,7 @@ query and the fitted demos.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -40,6 +40,7 @@ __all__ = ["GPIPolicy", "NotFittedError", "Query"]
 
 _FORMAT = "gpi-policy/1"
 _PROJECTIONS = ("sample", "curve")
+_PRECISIONS = ("float32", "float64")
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 
 
@@ -94,6 +95,9 @@ class GPIPolicy:
             boxes of demo segments, compiled), "tree" (exact k-d tree), "ann"
             (approximate HNSW, needs hnswlib), "auto" (blocks when numba is there
             and the metric allows, else brute, else numpy).
+        precision: "float32" (default) or "float64": how the one copy of the demo
+            states and actions is stored (feature-major). Queries and all
+            arithmetic are float64 either way; float32 halves the memory.
 
     Fitted attributes end in `_`: `demos_`, `metric_`, `distance_unit_`.
     """
@@ -111,6 +115,7 @@ class GPIPolicy:
         distance_unit: str | float = "step",
         stop_at_end: bool = True,
         backend: str = "auto",
+        precision: str = "float32",
     ):
         self.k = k
         self.beta = beta
@@ -122,6 +127,7 @@ class GPIPolicy:
         self.distance_unit = distance_unit
         self.stop_at_end = stop_at_end
         self.backend = backend
+        self.precision = precision
         self._check_params()
 
     # -- parameters --------------------------------------------------------------------
@@ -149,6 +155,8 @@ class GPIPolicy:
                 )
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
+        if self.precision not in _PRECISIONS:
+            raise ValueError(f"precision: expected one of {_PRECISIONS}, got {self.precision!r}")
         if self.metric is not None and not isinstance(self.metric, (Metric, StateMetric)):
             raise ValueError(f"metric: expected a gpi Metric or StateMetric, got {self.metric!r}")
 
@@ -171,6 +179,7 @@ class GPIPolicy:
             "distance_unit": self.distance_unit,
             "stop_at_end": bool(self.stop_at_end),
             "backend": self.backend,
+            "precision": self.precision,
         }
 
     def __repr__(self) -> str:
@@ -231,26 +240,29 @@ class GPIPolicy:
         return Demos.from_episodes(states, actions, actuated=self.actuated)
 
     def _index_demos(self) -> None:
-        """Derived arrays for queries: tangents, segment lengths, episode of each state."""
+        """One copy of the demo states, feature-major in `precision`, and what the
+        backend needs to search them."""
         d = self.demos_
-        self.episode_of_ = d.episode_of
-        tangents = d.actions.copy()
-        if self.stop_at_end:
-            tangents[d.ends - 1] = 0.0
-        self.tangents_ = tangents
-        valid = np.ones(d.n_states - 1, dtype=bool)
-        valid[(d.ends - 1)[:-1]] = False  # no segment joins one episode to the next
-        self.segment_valid_ = valid
-        if self.metric_.geodesic:
-            lengths = self.metric_.distance(d.states[:-1], d.states[1:])
-        else:  # no triangle inequality along segments: nothing can be pruned
-            lengths = np.full(d.n_states - 1, np.inf)
-        self.segment_length_ = np.where(valid, lengths, np.inf)
+        dtype = np.dtype(self.precision)
+        self._features = np.ascontiguousarray(d.states.T, dtype=dtype)  # (n, N)
+        # demos_.states is a view of that copy (row-major indexing, no second copy)
+        self.demos_ = d = replace(
+            d, states=self._features.T, actions=np.ascontiguousarray(d.actions, dtype=dtype)
+        )
+        self._ends_mask = np.zeros(d.n_states, bool)  # last state of each demo
+        self._ends_mask[d.ends - 1] = True
         self.backend_ = resolve_backend(self.backend, self.metric_)
         self._compose_fn = None
+        # the exhaustive backends' per-state arrays ("blocks" needs none of them)
+        self._per_state = {}
+        if self.backend_ != "blocks":
+            self._per_state = {
+                "episode_of": d.episode_of,
+                "segment_valid": self._segment_valid(),
+                "segment_length": self._segment_lengths(),
+            }
         if self.backend_ in ("brute", "blocks"):
             self._program = MetricProgram(self.metric_)
-            self._features = np.ascontiguousarray(d.states.T)  # feature-major (n, N)
             self._compose_fn = compose_kernel(self.metric_, d.actuated)
             self._lambdas = (schedule_params(self._lambda1), schedule_params(self._lambda2))
         if self.backend_ == "brute":
@@ -260,13 +272,62 @@ class GPIPolicy:
             self._blocks = BlockIndex(self._program, self._features, d.starts, d.ends)
             self._block_search = block_search_kernel(self._program)
         if self.backend_ == "ann":
-            self._ann = AnnIndex(self.metric_, d.states)
+            self._ann = AnnIndex(self.metric_, d.states.astype(np.float64))
         if self.backend_ == "tree":
             if not self.metric_.geodesic:
                 raise ValueError("backend 'tree': needs a geodesic metric (triangle inequality)")
-            self._tree = TreeIndex(self.metric_, d.states)
+            self._tree = TreeIndex(self.metric_, d.states.astype(np.float64))
             finite = self.segment_length_[np.isfinite(self.segment_length_)]
             self._max_segment = float(finite.max()) if finite.size else 0.0
+
+    def _segment_valid(self) -> np.ndarray:
+        valid = np.ones(self.demos_.n_states - 1, dtype=bool)
+        valid[(self.demos_.ends - 1)[:-1]] = False  # no segment joins one episode to the next
+        return valid
+
+    def _segment_lengths(self) -> np.ndarray:
+        """d(y_j, y_{j+1}) per segment (inf between episodes), in float64."""
+        d = self.demos_
+        if self.metric_.geodesic:
+            S = d.states.astype(np.float64)
+            lengths = self.metric_.distance(S[:-1], S[1:])
+        else:  # no triangle inequality along segments: nothing can be pruned
+            lengths = np.full(d.n_states - 1, np.inf)
+        return np.where(self._segment_valid(), lengths, np.inf)
+
+    def _derived(self, name: str) -> np.ndarray:
+        arr = self._per_state.get(name)
+        if arr is None:  # not kept by this backend: computed when asked
+            arr = {
+                "episode_of": lambda: self.demos_.episode_of,
+                "segment_valid": self._segment_valid,
+                "segment_length": self._segment_lengths,
+            }[name]()
+        return arr
+
+    @property
+    def episode_of_(self) -> np.ndarray:
+        """(N,) the demo of every flat state."""
+        return self._derived("episode_of")
+
+    @property
+    def segment_valid_(self) -> np.ndarray:
+        """(N − 1,) True where states j and j + 1 are in the same demo."""
+        return self._derived("segment_valid")
+
+    @property
+    def segment_length_(self) -> np.ndarray:
+        """(N − 1,) metric length of each segment, inf between demos."""
+        return self._derived("segment_length")
+
+    @property
+    def tangents_(self) -> np.ndarray:
+        """(N, m) the progression's tangent at every state: the demo actions, zero
+        at each demo's last state when `stop_at_end`."""
+        t = self.demos_.actions.astype(np.float64)
+        if self.stop_at_end:
+            t[self._ends_mask] = 0.0
+        return t
 
     def _check_fitted(self) -> None:
         if self.demos_ is None:
@@ -676,7 +737,7 @@ class GPIPolicy:
             )
             return s, dseg
         S = self.demos_.states
-        a, b = S[seg], S[seg + 1]
+        a, b = S[seg].astype(np.float64), S[seg + 1].astype(np.float64)
         m = self.metric_
         if len(m.terms) == 1 and isinstance(m.terms[0].metric, Euclidean):
             t = m.terms[0]
@@ -761,10 +822,16 @@ class GPIPolicy:
         j0 = np.floor(flat).astype(np.int64)
         s = flat - j0
         j1 = np.where(s > 0, np.minimum(j0 + 1, d.n_states - 1), j0)
-        point = self.metric_.interpolate(d.states[j0], d.states[j1], s)
+        point = self.metric_.interpolate(
+            d.states[j0].astype(np.float64), d.states[j1].astype(np.float64), s
+        )
         if dist is None:
             dist = self.metric_.distance(X[:, None, :], point)
-        tangent = (1.0 - s)[..., None] * self.tangents_[j0] + s[..., None] * self.tangents_[j1]
+        t0, t1 = d.actions[j0].astype(np.float64), d.actions[j1].astype(np.float64)
+        if self.stop_at_end:  # the demo ends there: no progression
+            t0[self._ends_mask[j0]] = 0.0
+            t1[self._ends_mask[j1]] = 0.0
+        tangent = (1.0 - s)[..., None] * t0 + s[..., None] * t1
         pull = self.metric_.pull(X[:, None, :], point)[..., d.actuated]
         du = dist / self.distance_unit_
         progression = self._lambda1(du)[..., None] * tangent
@@ -777,22 +844,18 @@ class GPIPolicy:
         """Bytes of every array the fitted policy keeps to act."""
         self._check_fitted()
         d = self.demos_
-        extra = (self._features,) if self.backend_ in ("brute", "blocks") else ()
         index = {"tree": "_tree", "ann": "_ann", "blocks": "_blocks"}.get(self.backend_)
-        tree_bytes = getattr(self, index).nbytes if index else 0
+        index_bytes = getattr(self, index).nbytes if index else 0
         arrays = (
-            *extra,
-            d.states,
+            self._features,  # demos_.states is a view of it
             d.actions,
             d.starts,
             d.ends,
             d.actuated,
-            self.episode_of_,
-            self.tangents_,
-            self.segment_valid_,
-            self.segment_length_,
+            self._ends_mask,
+            *self._per_state.values(),
         )
-        return int(sum(a.nbytes for a in arrays)) + tree_bytes
+        return int(sum(a.nbytes for a in arrays)) + index_bytes
 
     def save(self, path: str | os.PathLike, metadata: dict | None = None) -> None:
         """Everything needed to act, as .npz arrays + a JSON header (no pickle).
@@ -821,6 +884,7 @@ class GPIPolicy:
         if meta.get("format") != _FORMAT:
             raise ValueError(f"{path}: format {meta.get('format')!r}, expected {_FORMAT!r}")
         p = dict(meta["params"])
+        p.setdefault("precision", "float64")  # files from before the option kept float64
         p["metric"] = metric_from_dict(p["metric"]) if p["metric"] is not None else None
         policy = cls(**p)
         ends = arrays["ends"].astype(np.int64)

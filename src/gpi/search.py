@@ -153,30 +153,30 @@ def kernels():
         if kind == 0:
             acc = 0.0
             for c in range(lo, hi):
-                d = x[idx[c]] - F[idx[c], j]
+                d = x[idx[c]] - np.float64(F[idx[c], j])
                 acc += d * d
             return np.sqrt(acc)
         if kind == 1:
             acc = 0.0
             half = 0.5 * period
             for c in range(lo, hi):
-                d = x[idx[c]] - F[idx[c], j]
+                d = x[idx[c]] - np.float64(F[idx[c], j])
                 d = (d + half) % period - half
                 acc += d * d
             return np.sqrt(acc)
         if kind == 2:
             dot = 0.0
             for c in range(lo, hi):
-                dot += x[idx[c]] * F[idx[c], j]
+                dot += x[idx[c]] * np.float64(F[idx[c], j])
             c_ = min(abs(dot), 1.0)
             return 2.0 * np.arccos(c_)
         dot = 0.0
         na = 0.0
         nb = 0.0
         for c in range(lo, hi):
-            dot += x[idx[c]] * F[idx[c], j]
+            dot += x[idx[c]] * np.float64(F[idx[c], j])
             na += x[idx[c]] * x[idx[c]]
-            nb += F[idx[c], j] * F[idx[c], j]
+            nb += np.float64(F[idx[c], j]) * np.float64(F[idx[c], j])
         return 1.0 - dot / max(np.sqrt(na) * np.sqrt(nb), 1e-12)
 
     @njit
@@ -258,7 +258,7 @@ def kernels():
             if kind == 2:  # slerp with sign alignment
                 dot = 0.0
                 for c in range(lo, hi):
-                    dot += F[idx[c], j] * F[idx[c], j + 1]
+                    dot += np.float64(F[idx[c], j]) * np.float64(F[idx[c], j + 1])
                 sign = -1.0 if dot < 0 else 1.0
                 cth = min(abs(dot), 1.0)
                 th = np.arccos(cth)
@@ -268,11 +268,11 @@ def kernels():
                 else:
                     wa, wb = np.sin((1.0 - s) * th) / st, np.sin(s * th) / st
                 for c in range(lo, hi):
-                    buf[c - lo] = wa * F[idx[c], j] + wb * sign * F[idx[c], j + 1]
+                    buf[c - lo] = wa * np.float64(F[idx[c], j]) + wb * sign * np.float64(F[idx[c], j + 1])
             else:
                 for c in range(lo, hi):
-                    a = F[idx[c], j]
-                    bb = F[idx[c], j + 1]
+                    a = np.float64(F[idx[c], j])
+                    bb = np.float64(F[idx[c], j + 1])
                     if kind == 1:
                         half = 0.5 * periods[t]
                         dd = (a - bb + half) % periods[t] - half
