@@ -152,6 +152,13 @@ def _build_tree(lo, hi, weights):
     return np.ascontiguousarray(np.concatenate([low, high], axis=1)), np.array(child, np.int64)
 
 
+def _norm(weight: float, squares: list[str]) -> str:
+    """w·sqrt(Σ g²) as source; one coordinate needs no root (the gaps are ≥ 0)."""
+    if len(squares) == 1:
+        return f"{weight!r} * {squares[0].split(' * ')[0]}"
+    return f"{weight!r} * np.sqrt({' + '.join(squares)})"
+
+
 def _coordinate_weights(program: MetricProgram, n: int) -> np.ndarray:
     w = np.zeros(n)
     for t in range(program.kinds.size):
@@ -227,15 +234,16 @@ def _kernel_source(program: MetricProgram) -> str:
                 src.append(f"{ind}g{c} = max(lo - x[{f}], 0.0) + max(x[{f}] - hi, 0.0)")
             else:
                 # r ∈ [0, P): where x sits past lo on the circle; the arc is
-                # [0, hi − lo] (all of it when hi − lo ≥ P, then the gap is ≤ 0)
+                # [0, hi − lo] (all of it when hi − lo ≥ P, then the gap is ≤ 0;
+                # rounding that leaves r just outside [0, P) also gives ≤ 0)
                 per = float(program.periods[t])
                 src += [
                     f"{ind}r = x[{f}] - lo",
-                    f"{ind}r = r - {per!r} * np.floor(r / {per!r})",
+                    f"{ind}r = r - {per!r} * np.floor(r * {1.0 / per!r})",
                     f"{ind}g{c} = max(min(r - (hi - lo), {per!r} - r), 0.0)",
                 ]
             parts.append(f"g{c} * g{c}")
-        total.append(f"{program.weights[t]!r} * np.sqrt({' + '.join(parts)})")
+        total.append(_norm(program.weights[t], parts))
     src += [f"{ind}return {' + '.join(total)}", ""]
     # the same bound for one segment's box (its two ends, angles unwrapped)
     src.append("def segbound(x, F, j):")
@@ -255,11 +263,11 @@ def _kernel_source(program: MetricProgram) -> str:
                 src += [
                     f"{ind}lo = min(a, a - w)",
                     f"{ind}r = x[{f}] - lo",
-                    f"{ind}r = r - {per!r} * np.floor(r / {per!r})",
+                    f"{ind}r = r - {per!r} * np.floor(r * {1.0 / per!r})",
                     f"{ind}g{c} = max(min(r - abs(w), {per!r} - r), 0.0)",
                 ]
             parts.append(f"g{c} * g{c}")
-        total.append(f"{program.weights[t]!r} * np.sqrt({' + '.join(parts)})")
+        total.append(_norm(program.weights[t], parts))
     src += [f"{ind}return {' + '.join(total)}", ""]
     src.append(segment_solver_source(program))
     src.append(_SEARCH_TEMPLATE.replace("SLACK", repr(1.0 - _SLACK)))

@@ -41,6 +41,8 @@ __all__ = ["GPIPolicy", "NotFittedError", "Query"]
 _FORMAT = "gpi-policy/1"
 _PROJECTIONS = ("sample", "curve")
 _PRECISIONS = ("float32", "float64")
+_NO_MASK = np.zeros((0, 0), bool)  # "no restriction", as the compiled kernels take it
+_NO_EXCLUDE = np.zeros((0, 0), np.int64)
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 
 
@@ -482,14 +484,9 @@ class GPIPolicy:
         """Exact top-K demos by branch and bound on the demo blocks' boxes (`gpi.bounds`)."""
         d = self.demos_
         X = np.ascontiguousarray(X, dtype=np.float64)
-        none = np.zeros((0, 0), bool)
-        smask = none if state_mask is None else np.ascontiguousarray(state_mask, bool)
-        dmask = none if demo_mask is None else np.ascontiguousarray(demo_mask, bool)
-        excl = (
-            np.zeros((0, 0), np.int64)
-            if exclude is None
-            else np.ascontiguousarray(exclude, np.int64)
-        )
+        smask = _NO_MASK if state_mask is None else np.ascontiguousarray(state_mask, bool)
+        dmask = _NO_MASK if demo_mask is None else np.ascontiguousarray(demo_mask, bool)
+        excl = _NO_EXCLUDE if exclude is None else np.ascontiguousarray(exclude, np.int64)
         B, K = X.shape[0], int(min(self.k, d.n_episodes))
         while True:
             demo = np.empty((B, K), dtype=np.int64)
@@ -509,7 +506,7 @@ class GPIPolicy:
                 flat,
                 dist,
             )
-            least = int(found.min()) if B else K
+            least = int(found[0]) if B == 1 else int(found.min()) if B else K
             if least >= K:
                 return demo, flat, dist
             if least == 0:

@@ -268,7 +268,8 @@ def kernels():
                 else:
                     wa, wb = np.sin((1.0 - s) * th) / st, np.sin(s * th) / st
                 for c in range(lo, hi):
-                    buf[c - lo] = wa * np.float64(F[idx[c], j]) + wb * sign * np.float64(F[idx[c], j + 1])
+                    a = np.float64(F[idx[c], j])
+                    buf[c - lo] = wa * a + wb * sign * np.float64(F[idx[c], j + 1])
             else:
                 for c in range(lo, hi):
                     a = np.float64(F[idx[c], j])
