@@ -87,12 +87,20 @@ def test_same_arguments_give_the_same_file_but_timings(short_eval, tmp_path):
     assert strip_timing(json.loads(out.read_text())) == strip_timing(json.loads(again.read_text()))
 
 
-def test_results_do_not_depend_on_the_number_of_workers():
-    cfg = PushTConfig(projection="sample").replace(noise_start=0.1, noise_end=0.001, subsample=0.5)
+def test_results_do_not_depend_on_the_number_of_workers_or_envs():
+    cfg = PushTConfig(projection="sample").replace(
+        noise_start=0.1, noise_end=0.001, subsample=0.5, suppress_steps=2
+    )
     spec = {"config": cfg.to_dict()}
-    one = evaluate("pusht", spec, (300000, 300003), max_steps=30, workers=1, progress=False)
-    two = evaluate("pusht", spec, (300000, 300003), max_steps=30, workers=2, progress=False)
+    seeds = (300000, 300005)
+    one = evaluate("pusht", spec, seeds, max_steps=30, workers=1, progress=False)
+    two = evaluate("pusht", spec, seeds, max_steps=30, workers=2, progress=False)
     assert one["per_episode"] == two["per_episode"]
+    # a vector env of 3 (one batched call per step): five episodes, two of them
+    # start in envs that finished, one env idles at the end; the same episodes
+    vec = evaluate("pusht", spec, seeds, max_steps=30, workers=1, envs=3, progress=False)
+    assert vec["per_episode"] == one["per_episode"]
+    assert vec["latency_us"]["batch_size"] == 3 and vec["latency_us"]["per_query_p50"] > 0
 
 
 def test_policy_file_round_trip(tmp_path):

@@ -144,6 +144,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         workers=args.workers,
         video_dir=args.video,
         progress=not args.quiet,
+        envs=args.envs,
     )
     if args.out:
         write_json(args.out, result)
@@ -242,6 +243,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default=None, help="write results.json here")
     e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
     e.add_argument("--workers", type=int, default=None, help="parallel episodes (default: cores)")
+    e.add_argument(
+        "--envs",
+        type=int,
+        default=1,
+        help="envs per worker stepped together, one batched policy call per step (default 1)",
+    )
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_policy_options(e)
     e.set_defaults(func=_cmd_eval)

@@ -107,6 +107,7 @@ class GPIRuntime:
         self.n_envs = n_envs
         self.last_query: Query | None = None  # the last search, for explanations
         self.last_input: np.ndarray | None = None  # the (noisy) states it searched from
+        self.last_envs = np.zeros(0, dtype=np.int64)  # the env of each of its rows
         self.queried = np.zeros(n_envs, dtype=bool)  # which envs searched in the last step
         self.reset()
 
@@ -208,7 +209,7 @@ class GPIRuntime:
                     if demo_mask is not None:
                         demo_mask[row] = True
         q = pol.query(Xq, demo_mask=demo_mask, exclude=exclude)
-        self.last_query, self.last_input = q, Xq
+        self.last_query, self.last_input, self.last_envs = q, Xq, envs
         for row, b in enumerate(envs):
             flat = q.index[row] + d.starts[q.demo[row]]
             if opt.suppress_steps > 0:

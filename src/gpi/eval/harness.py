@@ -1,11 +1,14 @@
 """The evaluation harness every task reuses: episodes in parallel, results.json.
 
 A task provides an *episode runner*: a class built from a JSON-ready `spec`
-in each worker process, with `run(seed, policy_seed, max_steps, video_path)`
-returning {max_reward, success, steps, call_us, step_us} and `describe()`
-returning the policy's full configuration. Episodes are independent (the
-env is reset from its seed, the policy's stream from (policy_seed, seed)),
-so results do not depend on the number of workers or their scheduling.
+in each worker process, with `run_batch(jobs, max_steps)` playing episodes
+[(seed, policy_seed, video_path), …] on its vector env (`spec["envs"]` envs
+stepped together, one batched policy call per step) and returning
+{"episodes": [{max_reward, success, steps}, …], "call_us", "per_query_us",
+"step_us"}, and `describe()` returning the policy's full configuration.
+Episodes are independent (the env is reset from its seed, the policy's
+stream from (policy_seed, seed)), so results do not depend on the number of
+workers, of envs per worker, or their scheduling.
 """
 
 from __future__ import annotations
@@ -45,10 +48,13 @@ def _init_worker(task: str, spec: dict) -> None:
     _worker_runner = _runner_class(task)(spec)
 
 
-def _run_one(job: tuple[int, int, int, str | None]) -> dict:
-    seed, policy_seed, max_steps, video = job
-    out = _worker_runner.run(seed, policy_seed, max_steps, video)
-    return {"seed": seed, "policy_seed": policy_seed, **out}
+def _run_chunk(chunk: tuple[list, int]) -> dict:
+    jobs, max_steps = chunk
+    out = _worker_runner.run_batch([(s, p, v) for s, p, v in jobs], max_steps)
+    out["episodes"] = [
+        {"seed": s, "policy_seed": p, **e} for (s, p, _), e in zip(jobs, out["episodes"])
+    ]
+    return out
 
 
 def _versions(task: str) -> dict:
@@ -88,8 +94,14 @@ def evaluate(
     workers: int | None = None,
     video_dir: str | Path | None = None,
     progress: bool = True,
+    envs: int = 1,
 ) -> dict:
-    """Run every (env seed, policy seed) episode and return the results dict (protocols.md)."""
+    """Run every (env seed, policy seed) episode and return the results dict (protocols.md).
+
+    `envs`: environments per worker stepped together (a vector env, one
+    batched policy call per step); the latency is then per batched call, with
+    `batch_size` and `per_query_p50` beside it.
+    """
     t0 = time.perf_counter()
     a, b = seeds
     jobs = []
@@ -98,33 +110,44 @@ def evaluate(
             video = None
             if video_dir is not None:
                 video = str(Path(video_dir) / f"seed{s}_policy{p}.mp4")
-            jobs.append((s, p, max_steps, video))
-    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+            jobs.append((s, p, video))
+    if envs < 1:
+        raise ValueError(f"envs: expected >= 1 environments per worker, got {envs}")
+    workers = max(1, min(workers or os.cpu_count() or 1, -(-len(jobs) // envs)))
+    spec = {**spec, "envs": envs}
+    # chunks of a few episodes per env, so that workers stay busy to the end
+    size = envs * 2
+    chunks = [(jobs[i : i + size], max_steps) for i in range(0, len(jobs), size)]
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), desc=f"{task} {protocol}", unit="ep", leave=False)
-    results = []
+    parts = []
     if workers == 1:
         _init_worker(task, spec)
         describe = _worker_runner.describe()
-        for job in jobs:
-            results.append(_run_one(job))
+        for chunk in chunks:
+            parts.append(_run_chunk(chunk))
             if bar is not None:
-                bar.update(1)
+                bar.update(len(chunk[0]))
     else:
         describe = _runner_class(task)(spec).describe()
         with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(task, spec)) as ex:
-            for r in ex.map(_run_one, jobs, chunksize=1):
-                results.append(r)
+            for part in ex.map(_run_chunk, chunks, chunksize=1):
+                parts.append(part)
                 if bar is not None:
-                    bar.update(1)
+                    bar.update(len(part["episodes"]))
     if bar is not None:
         bar.close()
-    results.sort(key=lambda e: (e["seed"], e["policy_seed"]))
-    calls = np.concatenate([np.asarray(e.pop("call_us"), float) for e in results] or [[]])
-    steps = np.concatenate([np.asarray(e.pop("step_us"), float) for e in results] or [[]])
+    results = sorted(
+        (e for part in parts for e in part["episodes"]), key=lambda e: (e["seed"], e["policy_seed"])
+    )
+
+    def timings(key):
+        return np.concatenate([np.asarray(part[key], float) for part in parts] or [[]])
+
+    calls, per_query, steps = timings("call_us"), timings("per_query_us"), timings("step_us")
     out = {
         "task": task,
         "protocol": protocol,
@@ -138,8 +161,9 @@ def evaluate(
             "p50": float(np.percentile(calls, 50)) if calls.size else None,
             "p99": float(np.percentile(calls, 99)) if calls.size else None,
             "per_step_p50": float(np.percentile(steps, 50)) if steps.size else None,
+            "per_query_p50": float(np.percentile(per_query, 50)) if per_query.size else None,
             "n_demo_states": describe["n_demo_states"],
-            "batch_size": 1,
+            "batch_size": envs,
             "workers": workers,
         },
         "policy_bytes": describe["policy_bytes"],

@@ -205,22 +205,27 @@ class PushTController:
         self.adapter = PushTAdapter(config.frame)
         self.runtime = GPIRuntime(policy, config.runtime, n_envs=n_envs)
 
-    def reset(self, seed=None) -> None:
-        self.runtime.reset(seed=seed)
+    def reset(self, seed=None, env_ids=None) -> None:
+        """New episodes for all envs or for `env_ids` (see `GPIRuntime.reset`)."""
+        self.runtime.reset(seed=seed, env_ids=env_ids)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
         u = self.runtime.step(self.adapter.features(obs))
         return self.adapter.env_action(obs, u)
 
-    def chosen_agent_point(self, obs: np.ndarray) -> np.ndarray | None:
-        """World position of the nearest demo's agent point (the top demo), for drawing."""
+    def chosen_agent_point(self, obs: np.ndarray, env: int = 0) -> np.ndarray | None:
+        """World position of env `env`'s nearest demo agent point (its top demo) in
+        its last search, for drawing."""
         q = self.runtime.last_query
         if q is None:
             return None
-        p = q.point[0, 0, 0:2]
+        rows = np.flatnonzero(self.runtime.last_envs == env)
+        if rows.size == 0:
+            return None
+        p = q.point[rows[0], 0, 0:2]
         return self.adapter.position_to_world(
-            np.asarray(obs, dtype=np.float64).reshape(-1, 5)[0], p
+            np.asarray(obs, dtype=np.float64).reshape(-1, 5)[env], p
         )
 
 
@@ -261,10 +266,17 @@ def save_policy_file(path, policy: GPIPolicy, config: PushTConfig) -> None:
 
 
 class PushTEpisodeRunner:
-    """One worker's env + controller for the evaluation harness.
+    """One worker's vector env + batched controller for the evaluation harness.
 
     spec: {"config": PushTConfig dict} or {"policy_file": path}, and
-    optionally {"data": zarr path} (default: the demos embedded in gpi).
+    optionally {"data": zarr path} (default: the demos embedded in gpi),
+    {"envs": B} (episodes stepped together, default 1).
+
+    `run_batch` plays a list of episodes on a gymnasium `SyncVectorEnv` of B
+    PushT envs: each step is one `act_batch`-style call for all running
+    envs; an env that finishes takes the next episode. Every episode's env
+    and random stream depend only on its own seeds, so results do not depend
+    on B (tested).
     """
 
     def __init__(self, spec: dict):
@@ -277,8 +289,10 @@ class PushTEpisodeRunner:
             states, targets = load_pusht_lowdim(spec.get("data"))
             self.policy = build_pusht_policy(self.config, states, targets)
         self.spec = spec
-        self.controller = PushTController(self.policy, self.config)
-        self.env = make_env()
+        self.n_envs = int(spec.get("envs", 1))
+        if self.n_envs < 1:
+            raise ValueError(f"envs: expected >= 1 environments, got {self.n_envs}")
+        self._vec = None
 
     def describe(self) -> dict:
         return {
@@ -295,63 +309,122 @@ class PushTEpisodeRunner:
             "policy_bytes": self.policy.nbytes,
         }
 
-    def run(self, seed: int, policy_seed: int, max_steps: int, video_path=None) -> dict:
+    def _vector(self):
+        if self._vec is None:
+            import gymnasium as gym
+            from gymnasium.vector import AutoresetMode
+
+            self._vec = gym.vector.SyncVectorEnv(
+                [make_env] * self.n_envs, autoreset_mode=AutoresetMode.DISABLED
+            )
+            self._vec.reset(seed=0)  # every env once, so single envs can be reset alone
+            self.controller = PushTController(self.policy, self.config, n_envs=self.n_envs)
+        return self._vec, self.controller
+
+    def run_batch(self, jobs: list, max_steps: int) -> dict:
+        """Play `jobs` [(env seed, policy seed, video path or None), …].
+
+        Returns {"episodes": [{max_reward, success, steps}, …] in job order,
+        "call_us": wall time of each batched policy call after the first,
+        "per_query_us": the same divided by the envs it served, "step_us"}.
+        """
         import time
 
         from gpi.eval.harness import episode_stream_seed
 
-        env, ctl = self.env, self.controller
-        obs, _ = env.reset(seed=seed, options={"reset_to_state": dp_initial_state(seed)})
-        ctl.reset(seed=[episode_stream_seed(policy_seed, seed)])
-        frames = [] if video_path else None
-        max_reward, success, steps = 0.0, False, 0
-        call_us, step_us = [], []
-        for t in range(max_steps):
+        vec, ctl = self._vector()
+        B = self.n_envs
+        pending = list(range(len(jobs)))[::-1]
+        episodes: list = [None] * len(jobs)
+        job_of = np.full(B, -1)
+        reward = np.zeros(B)
+        count = np.zeros(B, dtype=np.int64)
+        frames: list = [None] * B
+        obs = np.zeros((B, 5))
+
+        def start(i: int) -> None:
+            # the next episode in env i (or a stand-in reset when none is left, so
+            # the idle env can keep stepping unseen)
+            k = pending.pop() if pending else -1
+            seed, policy_seed, video = jobs[k] if k >= 0 else (jobs[0][0], 0, None)
+            mask = np.zeros(B, dtype=bool)
+            mask[i] = True
+            o, _ = vec.reset(
+                seed=[seed if j == i else None for j in range(B)],
+                options={"reset_mask": mask, "reset_to_state": dp_initial_state(seed)},
+            )
+            obs[i] = o[i]
+            ctl.reset(seed=[episode_stream_seed(policy_seed, seed)], env_ids=[i])
+            job_of[i], reward[i], count[i] = k, 0.0, 0
+            frames[i] = [] if video else None
+
+        for i in range(B):
+            start(i)
+        call_us, per_query_us, step_us = [], [], []
+        first = True
+        while np.any(job_of >= 0):
             t0 = time.perf_counter()
             action = ctl(obs)
             dt = (time.perf_counter() - t0) * 1e6
-            if t > 0:  # the first call of an episode is the warm-up
+            active = job_of >= 0
+            if not first:  # the first call is the warm-up
                 step_us.append(dt)
-                if ctl.runtime.queried[0]:
+                if np.any(ctl.runtime.queried & active):
                     call_us.append(dt)
-            if frames is not None:
-                frames.append(_frame(env, ctl, obs, action))
-            obs, reward, terminated, truncated, info = env.step(action)
-            steps += 1
-            max_reward = max(max_reward, float(reward))
-            if info.get("is_success", terminated):
-                success = True
-                break
-            if truncated:
-                break
-        if frames is not None:
-            from gpi.eval.video import write_mp4
+                    per_query_us.append(dt / active.sum())
+            first = False
+            for i in np.flatnonzero(active & np.array([f is not None for f in frames])):
+                frames[i].append(_frame(vec.envs[i], ctl, obs, action, i))
+            obs_next, r, terminated, truncated, info = vec.step(action)
+            success = info.get("is_success", terminated)
+            obs = np.array(obs_next, dtype=np.float64)
+            for i in np.flatnonzero(active):
+                count[i] += 1
+                reward[i] = max(reward[i], float(r[i]))
+                done = bool(success[i]) or bool(truncated[i]) or count[i] >= max_steps
+                if not done:
+                    continue
+                k = int(job_of[i])
+                if frames[i] is not None:
+                    from gpi.eval.video import write_mp4
 
-            frames.append(_frame(env, ctl, obs, None))
-            write_mp4(video_path, frames)
+                    frames[i].append(_frame(vec.envs[i], ctl, obs, None, i))
+                    write_mp4(jobs[k][2], frames[i])
+                episodes[k] = {
+                    # gym-pusht's coverage (shapely) can differ in the last bit between
+                    # env instances for the same block pose; 12 decimals keep result
+                    # files identical
+                    "max_reward": round(float(reward[i]), 12),
+                    "success": bool(success[i]),
+                    "steps": int(count[i]),
+                }
+                start(i)
+            # idle envs that ended stay reset (a disabled-autoreset vector env
+            # refuses to step a finished env)
+            for i in np.flatnonzero(~active & (np.asarray(terminated) | np.asarray(truncated))):
+                start(i)
         return {
-            # gym-pusht's coverage (shapely) can differ in the last bit between env
-            # instances for the same block pose; 12 decimals keep result files identical
-            "max_reward": round(max_reward, 12),
-            "success": success,
-            "steps": steps,
+            "episodes": episodes,
             "call_us": call_us,
+            "per_query_us": per_query_us,
             "step_us": step_us,
         }
 
 
-def _frame(env, ctl: PushTController, obs, action) -> np.ndarray:
-    """The env frame with the chosen demo agent point (orange ring) and the target (red cross)."""
+def _frame(env, ctl: PushTController, obs, action, i: int = 0) -> np.ndarray:
+    """Env i's frame with the chosen demo agent point (orange ring) and the target
+    (red cross)."""
     import cv2
 
     img = np.ascontiguousarray(env.render())
     scale = img.shape[0] / WORKSPACE
-    demo_pt = ctl.chosen_agent_point(obs)
+    demo_pt = ctl.chosen_agent_point(obs, i)
     if demo_pt is not None:
         c = tuple(int(v) for v in np.round(demo_pt * scale))
         cv2.circle(img, c, 9, (255, 140, 0), 2)
     if action is not None:
-        c = tuple(int(v) for v in np.round(np.asarray(action) * scale))
+        a = np.asarray(action).reshape(-1, 2)[i]
+        c = tuple(int(v) for v in np.round(a * scale))
         cv2.drawMarker(img, c, (220, 40, 40), cv2.MARKER_CROSS, 14, 2)
     return img
 
