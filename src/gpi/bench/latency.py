@@ -1,6 +1,7 @@
 """Latency and memory benchmark (protocols.md "Latency and memory"): a table and JSON.
 
-Rows: for each backend, the full PushT step (observation in, env action out,
+Backends: numpy (reference), tree, ann (with hnswlib), brute and blocks
+(with numba). Rows: for each backend, the full PushT step (observation in, env action out,
 through the adapter), the core `act`, and the search alone, on the real
 demos (25,650 states) at batch 1; `act_batch` per query at batch 1/64/1024;
 synthetic demo sets of 250k and 1M states (10M with --large); the memory the
@@ -71,7 +72,7 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
     except ImportError:
         has_ann = False
     backends = ["numpy", "tree"] + (["ann"] if has_ann else [])
-    backends += ["brute"] if numba_available() else []
+    backends += ["brute", "blocks"] if numba_available() else []
     cfg = PUSHT_PRESETS["tuned"]
     ad = PushTAdapter(cfg.frame)
     rows = []
@@ -108,14 +109,18 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
         recalls = {}
         reference = None
         for backend in backends:
+            # compile the generated kernels first (numba, once per metric): build_s
+            # is the index alone
+            small = cfg.replace(backend=backend)
+            build_pusht_policy(small, states[:4], targets[:4]).query(feats[:2])
             t0 = time.perf_counter()
             policy = build_pusht_policy(cfg.replace(backend=backend), states, targets)
             build_s = time.perf_counter() - t0
             if reference is None:
                 reference = policy  # numpy, the first backend
             recalls[backend] = recall(policy, reference, feats[:20])
-            if n_states > 2_000_000 and backend != "ann":
-                continue  # at 10M only the approximate index is timed (numpy: recall only)
+            if n_states > 2_000_000 and backend not in ("ann", "blocks"):
+                continue  # at 10M: the approximate index and blocks (numpy: recall only)
             few = calls if n_states <= 300_000 or backend != "numpy" else max(10, calls // 20)
             if name == "pusht":
                 ctl = PushTController(policy, cfg)

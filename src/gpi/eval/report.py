@@ -100,7 +100,12 @@ def bench_section(path: str | Path) -> str:
         "|---|---|---|---|---|",
     ]
     for name, what, n, batch, goal in LATENCY_TARGETS:
-        cand = [r for r in rows if r["what"] == what and r["n_states"] == n and r["batch"] == batch]
+        cand = [
+            r
+            for r in rows
+            if r["what"] == what and r["n_states"] == n and r["batch"] == batch
+            and r.get("recall", 1.0) >= 0.99  # exact, or ≥ 0.99 recall, as the targets ask
+        ]
         if not cand:
             lines.append(f"| {name} | {goal:g} | not measured | | no |")
             continue
@@ -116,7 +121,23 @@ def bench_section(path: str | Path) -> str:
         lines.append(
             f"| PushT policy memory (bytes) | 1,000,000 | {nb:,} | {best['backend']} | {met} |"
         )
+    lines += ["", _WHY]
     return "\n".join(lines)
+
+
+_WHY = """Where the time goes (`blocks`, batch 1). The search is exact: it must open
+every block whose box could hold a point nearer than the K-th best demo, and
+on PushT's real demos (relative frame: the agent moves fast in the block
+frame, so boxes are wide) that is a dozen or more blocks of 16 states plus
+the tree nodes above them, each box bound a few square roots; the curve
+projection then solves the handful of segments that could still beat a
+demo's nearest state by golden section (about 43 distance evaluations each).
+Around the two compiled kernels, the Python call (input check, dispatch,
+output arrays) adds several µs per `act`, which batching removes; the rest is
+the kernel's own work, one query at a time on one core, so batch 1024 costs
+about as much per query as the search alone. Lower would need an inexact
+search or a coarser curve projection; the 1M-state row shows the cost grows
+with the boxes near the query, not with the number of states."""
 
 
 def write_report(paths: list[str | Path], out=None, readme=None, bench=None) -> str:
