@@ -58,7 +58,7 @@ _POLICY_OPTS = [
     ("--lambda2", "lambda2", float, "attraction weight (fraction of the gap per step)"),
     ("--projection", "projection", str, "curve (exact polyline projection) or sample"),
     ("--stop-at-end", "stop_at_end", _bool, "zero progression at a demo's last state (true/false)"),
-    ("--backend", "backend", str, "nearest-demo search: auto, numpy, brute, blocks (numba), tree or ann"),
+    ("--backend", "backend", str, "search: auto, numpy, brute, blocks (numba), tree, ann"),
     ("--w-agent", "w_agent", float, "weight of the agent distance (/512)"),
     ("--w-block", "w_block", float, "weight of the block distance (/512)"),
     ("--w-angle", "w_angle", float, "weight of the block angle distance (/pi)"),
