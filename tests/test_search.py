@@ -186,9 +186,12 @@ def test_blocks_agree_with_numpy_bit_for_bit_on_the_search(rng, name, metric, n,
         ea, eb = ref.explain(x), fast.explain(x)
         for key in ea:
             assert np.allclose(ea[key], eb[key], atol=1e-12), key
-    # batched equals single
+    # batched equals single, and the one-call act path equals the general one
     single = np.array([fast.act(x) for x in X[:10]])
     assert np.array_equal(single, fast.act_batch(X[:10]))
+    assert np.array_equal(fast.act_batch(X), fast.query(X).action)
+    with pytest.raises(ValueError, match="x: contains NaN"):
+        fast.act(np.full(n, np.nan))
 
 
 @needs_numba
@@ -244,7 +247,7 @@ def test_block_boxes_hold_their_states_and_segments(rng):
     lo, hi = index.node_box[:, :n].astype(float), index.node_box[:, n:].astype(float)
     for leaf in np.flatnonzero(index.node_child < 0):
         blk = -1 - index.node_child[leaf]
-        s, e = index.block_start[blk], index.block_end[blk]
+        s, e = index.block_start[blk], index.block_end(blk, d.ends)
         end = d.ends[index.block_demo[blk]]
         S = d.states.astype(np.float64)  # as the kernels read them
         pts = [S[j] for j in range(s, e)]

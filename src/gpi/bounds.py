@@ -36,7 +36,7 @@ from gpi.search import (
     segment_solver_source,
 )
 
-__all__ = ["BlockIndex", "block_search_kernel"]
+__all__ = ["BlockIndex", "block_search_kernel", "block_act_kernel"]
 
 # A bound is trusted to this relative precision (rounding in the boxes' unwrapped
 # angles and in the distance sums): a block is skipped only if bound·(1 − slack) > τ.
@@ -46,8 +46,8 @@ _SLACK = 1e-9
 class BlockIndex:
     """A tree of boxes over blocks of consecutive demo states in F (n, N).
 
-    Blocks: `block_start`, `block_end` (states [start, end), within one demo),
-    `block_demo`. Tree: a binary split of the blocks by place (median of the
+    Blocks: `block_start` and `block_demo` (int32): block i holds states
+    [start, min(start + block, end of its demo)). Tree: a binary split of the blocks by place (median of the
     box centres along the widest metric-weighted coordinate), node 0 the root;
     `node_box` (n_nodes, 2n) float32 [lo, hi] rounded outward, `node_child`
     (n_nodes,): the left child (the right one follows it), or −1 − block for
@@ -60,7 +60,7 @@ class BlockIndex:
         F: np.ndarray,
         starts: np.ndarray,
         ends: np.ndarray,
-        block: int = 16,
+        block: int = 10,
     ):
         if not program.fusable:
             raise ValueError(
@@ -77,15 +77,21 @@ class BlockIndex:
         bstart = starts[demo] + (np.arange(demo.size) - first) * block
         bend = np.minimum(bstart + block, ends[demo])
         lo, hi = _block_boxes(program, F, bstart, bend, ends[demo])
-        self.block_start = bstart.astype(np.int64)
-        self.block_end = bend.astype(np.int64)
-        self.block_demo = demo.astype(np.int64)
+        if F.shape[1] >= 2**31:
+            raise ValueError("backend 'blocks': at most 2**31 - 1 demo states")
+        self.block = int(block)
+        self.block_start = bstart.astype(np.int32)
+        self.block_demo = demo.astype(np.int32)
         self.node_box, self.node_child = _build_tree(lo, hi, _coordinate_weights(program, n))
 
     @property
     def arrays(self) -> tuple[np.ndarray, ...]:
         """In the order `block_search_kernel` takes them."""
-        return (self.block_start, self.block_end, self.block_demo, self.node_box, self.node_child)
+        return (self.block_start, self.block_demo, self.node_box, self.node_child)
+
+    def block_end(self, i: int, ends: np.ndarray) -> int:
+        """One past the last state of block i."""
+        return int(min(self.block_start[i] + self.block, ends[self.block_demo[i]]))
 
     @property
     def nbytes(self) -> int:
@@ -149,7 +155,7 @@ def _build_tree(lo, hi, weights):
     low, high = box32[:, :n], box32[:, n:]
     low = np.where(low > box[:, :n], np.nextafter(low, np.float32(-np.inf)), low)
     high = np.where(high < box[:, n:], np.nextafter(high, np.float32(np.inf)), high)
-    return np.ascontiguousarray(np.concatenate([low, high], axis=1)), np.array(child, np.int64)
+    return np.ascontiguousarray(np.concatenate([low, high], axis=1)), np.array(child, np.int32)
 
 
 def _norm(weight: float, squares: list[str]) -> str:
@@ -191,11 +197,50 @@ def block_search_kernel(program: MetricProgram):
 
     scope = {"np": np}
     exec(compile(_kernel_source(program), "<gpi blocks kernel>", "exec"), scope)
-    for name in ("dist", "seglen", "segdist", "solve", "bound", "segbound", "push"):
+    for name in ("dist", "seglen", "segdist", "solve", "bound", "segbound", "push", "bdemo_of"):
         scope[name] = numba.njit(inline="always")(scope[name])
     fn = numba.njit(nogil=True)(scope["search"])
     _cache[key] = fn
     return fn
+
+
+def block_act_kernel(search, compose):
+    """`act` in one compiled call: the blocks search then the composition, for
+    unrestricted queries. kernel(X, F, *BlockIndex.arrays, starts, ends, block,
+    K, curve, A, stop_at_end, unit, beta, l1, l2) → (action (B, m), status):
+    0 done, 1 some row found fewer than K demos (the caller then goes the
+    general way), 2 X holds NaN or inf."""
+    key = ("act", search, compose)
+    if key in _cache:
+        return _cache[key]
+    import numba
+
+    @numba.njit(nogil=True)
+    def act(X, F, bstart, bdemo, NB, child, starts, ends, block, K, curve, A, stop_at_end,
+            unit, beta, l1, l2):  # fmt: skip
+        B, n = X.shape
+        m = A.shape[1]
+        action = np.empty((B, m))
+        for b in range(B):
+            for c in range(n):
+                if not np.isfinite(X[b, c]):
+                    return action, 2
+        demo = np.empty((B, K), np.int64)
+        flat = np.empty((B, K))
+        dist = np.empty((B, K))
+        none = np.zeros((0, 0), np.bool_)
+        found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, none, none,
+                       np.zeros((0, 0), np.int64), K, curve, demo, flat, dist)  # fmt: skip
+        for b in range(B):
+            if found[b] < K:
+                return action, 1
+        compose(X, demo, flat, dist, F, A, ends, stop_at_end, unit, beta, l1, l2,
+                np.empty((B, K)), np.empty((B, K, n)), np.empty((B, K, m)),
+                np.empty((B, K, m)), action)  # fmt: skip
+        return action, 0
+
+    _cache[key] = act
+    return act
 
 
 def _kernel_source(program: MetricProgram) -> str:
@@ -275,6 +320,19 @@ def _kernel_source(program: MetricProgram) -> str:
 
 
 _SEARCH_TEMPLATE = """
+def bdemo_of(j, starts):
+    # the demo holding flat state j (binary search in the demo starts)
+    lo = 0
+    hi = starts.size - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if starts[mid] <= j:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
 def push(topd, tope, ntop, K, e, d):
     # keep the K best (distance, demo) pairs sorted; demo e's distance became d
     pos = -1
@@ -300,7 +358,7 @@ def push(topd, tope, ntop, K, e, d):
     return ntop
 
 
-def search(X, F, bstart, bend, bdemo, NB, child, starts, ends,
+def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
            smask, dmask, excl, K, curve, out_demo, out_flat, out_dist):
     B = X.shape[0]
     E = starts.size
@@ -320,6 +378,8 @@ def search(X, F, bstart, bend, bdemo, NB, child, starts, ends,
     topd = np.empty(K)
     tope = np.empty(K, np.int64)
     found = np.empty(B, np.int64)
+    cand_j = np.empty(64, np.int64)
+    cand_b = np.empty(64)
     for b in range(B):
         x = X[b]
         nt = 0
@@ -361,14 +421,16 @@ def search(X, F, bstart, bend, bdemo, NB, child, starts, ends,
             e = bdemo[i]
             if use_d and not dmask[b, e]:
                 continue
+            bs = bstart[i]
+            be = min(bs + block, ends[e])
             seen_i[n_seen] = i
             seen_d[n_seen] = lb
             n_seen += 1
             ex = False
             for r in range(n_ex):
-                if excl[b, r] >= bstart[i] and excl[b, r] < bend[i]:
+                if excl[b, r] >= bs and excl[b, r] < be:
                     ex = True
-            for j in range(bstart[i], bend[i]):
+            for j in range(bs, be):
                 if use_s and not smask[b, j]:
                     continue
                 if ex:
@@ -395,14 +457,17 @@ def search(X, F, bstart, bend, bdemo, NB, child, starts, ends,
             ci[e] = vj[e]
         # 2. the curve projection: segments whose bound can beat their demo's
         # nearest state and the K-th best (as the exhaustive refinement), in the
-        # blocks visited (every block whose bound is below τ was)
+        # blocks visited (every block whose bound is below τ was); then solved
+        # nearest bound first, until the bound exceeds the K-th best distance on
+        # the curves so far (no later segment can enter the K best or move them)
         if curve:
+            nc = 0
             for r0 in range(n_seen):
                 if seen_d[r0] * SLACK > tau:
                     continue
                 i = seen_i[r0]
                 e = bdemo[i]
-                for j in range(bstart[i], min(bend[i], ends[e] - 1)):
+                for j in range(bstart[i], min(bstart[i] + block, ends[e] - 1)):
                     ok = True
                     if use_s and not (smask[b, j] and smask[b, j + 1]):
                         ok = False
@@ -414,17 +479,36 @@ def search(X, F, bstart, bend, bdemo, NB, child, starts, ends,
                     bnd = 0.5 * (dist(x, F, j) + dist(x, F, j + 1) - seglen(F, j))
                     if not (bnd < vd[e] and bnd <= tau):
                         continue
-                    bnd = segbound(x, F, j)  # the segment's own box: tighter when long
-                    if not (bnd * SLACK < vd[e] and bnd * SLACK <= tau):
+                    box = segbound(x, F, j)  # the segment's own box: tighter when long
+                    if not (box * SLACK < vd[e] and box * SLACK <= tau):
                         continue
-                    best, best_s = solve(x, F, j)
-                    # strictly better, or an equal segment earlier in the demo
-                    # (the exhaustive pass visits segments in order)
-                    if best < cd[e] or (
-                        best == cd[e] and cd[e] < vd[e] and j + best_s < ci[e]
-                    ):
-                        cd[e] = best
-                        ci[e] = j + best_s
+                    if nc == cand_j.size:
+                        cand_j = np.concatenate((cand_j, np.empty(nc, np.int64)))
+                        cand_b = np.concatenate((cand_b, np.empty(nc)))
+                    # insertion by bound (a handful of candidates)
+                    key = max(bnd, box) * SLACK
+                    pos = nc
+                    while pos > 0 and cand_b[pos - 1] > key:
+                        cand_b[pos] = cand_b[pos - 1]
+                        cand_j[pos] = cand_j[pos - 1]
+                        pos -= 1
+                    cand_b[pos] = key
+                    cand_j[pos] = j
+                    nc += 1
+            nk = ntop  # topd/tope hold the K best per-demo nearest states
+            for r in range(nc):
+                if nk == K and cand_b[r] > topd[K - 1]:
+                    break
+                j = cand_j[r]
+                e = bdemo_of(j, starts)
+                best, best_s = solve(x, F, j)
+                # strictly better, or an equal segment earlier in the demo
+                # (the exhaustive pass visits segments in order)
+                if best < cd[e] or (best == cd[e] and cd[e] < vd[e] and j + best_s < ci[e]):
+                    if best < cd[e]:
+                        nk = push(topd, tope, nk, K, e, best)
+                    cd[e] = best
+                    ci[e] = j + best_s
         # 3. the K best demos (ties to the lower demo index)
         ntop = 0
         for r in range(nt):

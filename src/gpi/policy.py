@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from gpi.bounds import BlockIndex, block_search_kernel
+from gpi.bounds import BlockIndex, block_act_kernel, block_search_kernel
 from gpi.demos import DemoError, Demos
 from gpi.flows import Schedule, as_schedule, compose_kernel, schedule_params, softmax_weights
 from gpi.io import read_npz, write_npz
@@ -251,10 +251,8 @@ class GPIPolicy:
         self.demos_ = d = replace(
             d, states=self._features.T, actions=np.ascontiguousarray(d.actions, dtype=dtype)
         )
-        self._ends_mask = np.zeros(d.n_states, bool)  # last state of each demo
-        self._ends_mask[d.ends - 1] = True
         self.backend_ = resolve_backend(self.backend, self.metric_)
-        self._compose_fn = None
+        self._compose_fn = self._block_act = None
         # the exhaustive backends' per-state arrays ("blocks" needs none of them)
         self._per_state = {}
         if self.backend_ != "blocks":
@@ -273,6 +271,8 @@ class GPIPolicy:
         if self.backend_ == "blocks":
             self._blocks = BlockIndex(self._program, self._features, d.starts, d.ends)
             self._block_search = block_search_kernel(self._program)
+            if self._compose_fn is not None:
+                self._block_act = block_act_kernel(self._block_search, self._compose_fn)
         if self.backend_ == "ann":
             self._ann = AnnIndex(self.metric_, d.states.astype(np.float64))
         if self.backend_ == "tree":
@@ -296,6 +296,11 @@ class GPIPolicy:
         else:  # no triangle inequality along segments: nothing can be pruned
             lengths = np.full(d.n_states - 1, np.inf)
         return np.where(self._segment_valid(), lengths, np.inf)
+
+    def _is_last(self, j: np.ndarray) -> np.ndarray:
+        """True where flat index j is the last state of its demo."""
+        ends = self.demos_.ends
+        return ends[np.minimum(np.searchsorted(ends, j, side="right"), ends.size - 1)] - 1 == j
 
     def _derived(self, name: str) -> np.ndarray:
         arr = self._per_state.get(name)
@@ -328,7 +333,7 @@ class GPIPolicy:
         at each demo's last state when `stop_at_end`."""
         t = self.demos_.actions.astype(np.float64)
         if self.stop_at_end:
-            t[self._ends_mask] = 0.0
+            t[self.demos_.ends - 1] = 0.0
         return t
 
     def _check_fitted(self) -> None:
@@ -352,13 +357,46 @@ class GPIPolicy:
 
     def act(self, x) -> np.ndarray:
         """The action at one state x (n,) → (m,), in the units of the demos' actions."""
-        x = self._check_queries(x, "x", 1)
-        return self.query(x[None]).action[0]
+        return self._actions(x, "x", 1)[0]
 
     def act_batch(self, X) -> np.ndarray:
         """Actions at B states (B, n) → (B, m); row b equals `act(X[b])`."""
-        X = self._check_queries(X, "X", 2)
-        return self.query(X).action
+        return self._actions(X, "X", 2)
+
+    def _actions(self, X, name: str, ndim: int) -> np.ndarray:
+        if getattr(self, "_block_act", None) is None:  # (also: not fitted yet)
+            X = self._check_queries(X, name, ndim)
+            return self.query(X if ndim == 2 else X[None]).action
+        # search and composition in one compiled call, which checks for NaN too
+        raw = X
+        try:
+            X = np.asarray(X, dtype=np.float64)
+        except (TypeError, ValueError):
+            X = None
+        if X is None or X.ndim != ndim or X.shape[-1] != self.demos_.state_dim:
+            self._check_queries(raw, name, ndim)  # raises, naming the problem
+        rows = np.ascontiguousarray(X if ndim == 2 else X[None])
+        d = self.demos_
+        action, status = self._block_act(
+            rows,
+            self._features,
+            *self._blocks.arrays,
+            d.starts,
+            d.ends,
+            self._blocks.block,
+            int(min(self.k, d.n_episodes)),
+            self.projection == "curve",
+            d.actions,
+            bool(self.stop_at_end),
+            self.distance_unit_,
+            float(self.beta),
+            *self._lambdas,
+        )
+        if status == 0:
+            return action
+        if status == 2:
+            raise ValueError(f"{name}: contains NaN or inf")
+        return self.query(rows).action
 
     def explain(self, x) -> dict[str, np.ndarray]:
         """The terms `act(x)` summed: act(x) == Σ_k weight[k]·(progression[k] + attraction[k]).
@@ -497,6 +535,7 @@ class GPIPolicy:
                 *self._blocks.arrays,
                 d.starts,
                 d.ends,
+                self._blocks.block,
                 smask,
                 dmask,
                 excl,
@@ -826,8 +865,8 @@ class GPIPolicy:
             dist = self.metric_.distance(X[:, None, :], point)
         t0, t1 = d.actions[j0].astype(np.float64), d.actions[j1].astype(np.float64)
         if self.stop_at_end:  # the demo ends there: no progression
-            t0[self._ends_mask[j0]] = 0.0
-            t1[self._ends_mask[j1]] = 0.0
+            t0[self._is_last(j0)] = 0.0
+            t1[self._is_last(j1)] = 0.0
         tangent = (1.0 - s)[..., None] * t0 + s[..., None] * t1
         pull = self.metric_.pull(X[:, None, :], point)[..., d.actuated]
         du = dist / self.distance_unit_
@@ -849,7 +888,6 @@ class GPIPolicy:
             d.starts,
             d.ends,
             d.actuated,
-            self._ends_mask,
             *self._per_state.values(),
         )
         return int(sum(a.nbytes for a in arrays)) + index_bytes
