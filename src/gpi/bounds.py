@@ -47,8 +47,9 @@ class BlockIndex:
     """A tree of boxes over blocks of consecutive demo states in F (n, N).
 
     Blocks: `block_start` and `block_demo` (int32): block i holds states
-    [start, min(start + block, end of its demo)). Tree: a binary split of the blocks by place (median of the
-    box centres along the widest metric-weighted coordinate), node 0 the root;
+    [start, min(start + block, end of its demo)). Tree: a binary split of the
+    blocks by place (median of the box centres along the widest
+    metric-weighted coordinate), node 0 the root;
     `node_box` (n_nodes, 2n) float32 [lo, hi] rounded outward, `node_child`
     (n_nodes,): the left child (the right one follows it), or −1 − block for
     a leaf, which holds one block.

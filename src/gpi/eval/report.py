@@ -103,7 +103,9 @@ def bench_section(path: str | Path) -> str:
         cand = [
             r
             for r in rows
-            if r["what"] == what and r["n_states"] == n and r["batch"] == batch
+            if r["what"] == what
+            and r["n_states"] == n
+            and r["batch"] == batch
             and r.get("recall", 1.0) >= 0.99  # exact, or ≥ 0.99 recall, as the targets ask
         ]
         if not cand:
