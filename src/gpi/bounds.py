@@ -48,8 +48,8 @@ class BlockIndex:
 
     Blocks: `block_start` and `block_demo` (int32): block i holds states
     [start, min(start + block, end of its demo)). Tree: a binary split of the
-    blocks by place (median of the box centres along the widest
-    metric-weighted coordinate), node 0 the root;
+    blocks by place (at the median of the box centres, along the coordinate
+    whose split leaves the smallest metric-weighted boxes), node 0 the root;
     `node_box` (n_nodes, 2n) float32 [lo, hi] rounded outward, `node_child`
     (n_nodes,): the left child (the right one follows it), or −1 − block for
     a leaf, which holds one block.
@@ -145,10 +145,20 @@ def _build_tree(lo, hi, weights):
             child.append(-1 - int(ids[0]))
             continue
         c = centres[:, ids]
-        f = int(np.argmax((c.max(axis=1) - c.min(axis=1)) * weights))
-        ids = ids[np.argsort(c[f], kind="stable")]
-        child.append(len(queue))
         mid = ids.size // 2
+        best, best_ids = np.inf, None
+        for f in range(n):  # the median split whose two boxes are smallest
+            if weights[f] == 0:
+                continue
+            o = ids[np.argsort(c[f], kind="stable")]
+            a, z = o[:mid], o[mid:]
+            cost = np.sum(weights * (hi[:, a].max(axis=1) - lo[:, a].min(axis=1))) + np.sum(
+                weights * (hi[:, z].max(axis=1) - lo[:, z].min(axis=1))
+            )
+            if cost < best:
+                best, best_ids = cost, o
+        ids = best_ids
+        child.append(len(queue))
         queue += [ids[:mid], ids[mid:]]
     box = np.array(boxes)
     box32 = box.astype(np.float32)
