@@ -36,7 +36,7 @@ from gpi.search import (
     segment_solver_source,
 )
 
-__all__ = ["BlockIndex", "block_search_kernel", "block_act_kernel"]
+__all__ = ["BlockIndex", "block_search_kernel", "block_rows_kernel", "block_act_kernel"]
 
 # A bound is trusted to this relative precision (rounding in the boxes' unwrapped
 # angles and in the distance sums): a block is skipped only if bound·(1 − slack) > τ.
@@ -215,6 +215,30 @@ def block_search_kernel(program: MetricProgram):
     return fn
 
 
+def block_rows_kernel(search):
+    """The search with its outputs made inside the compiled call: kernel(X, F,
+    *BlockIndex.arrays, starts, ends, block, smask, dmask, excl, K, curve) →
+    (demo, flat, dist (B, K), found (B,))."""
+    key = ("rows", search)
+    if key in _cache:
+        return _cache[key]
+    import numba
+
+    @numba.njit(nogil=True)
+    def rows(X, F, bstart, bdemo, NB, child, starts, ends, block, smask, dmask, excl, K,
+             curve):  # fmt: skip
+        B = X.shape[0]
+        demo = np.empty((B, K), np.int64)
+        flat = np.empty((B, K))
+        dist = np.empty((B, K))
+        found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, smask, dmask,
+                       excl, K, curve, demo, flat, dist)  # fmt: skip
+        return demo, flat, dist, found
+
+    _cache[key] = rows
+    return rows
+
+
 def block_act_kernel(search, compose):
     """`act` in one compiled call: the blocks search then the composition, for
     unrestricted queries. kernel(X, F, *BlockIndex.arrays, starts, ends, block,
@@ -276,55 +300,45 @@ def _kernel_source(program: MetricProgram) -> str:
     ):
         lines, total = _distance_lines(program, coord, ind)
         src += [f"def {name}({args}):", *lines, f"{ind}return {total}", ""]
-    # the box bound: per coordinate the gap to [lo, hi] (on a circle, to the arc)
-    src.append("def bound(x, NB, i):")
-    src.append(f"{ind}h = NB.shape[1] // 2")
-    total = []
-    for t, kind in enumerate(program.kinds):
-        parts = []
-        for c in range(program.ptr[t], program.ptr[t + 1]):
-            f = int(program.idx[c])
-            src.append(f"{ind}lo = np.float64(NB[i, {f}])")
-            src.append(f"{ind}hi = np.float64(NB[i, h + {f}])")
-            if kind == _EUCLID:  # branch-free: one of the two gaps is 0
-                src.append(f"{ind}g{c} = max(lo - x[{f}], 0.0) + max(x[{f}] - hi, 0.0)")
-            else:
-                # r ∈ [0, P): where x sits past lo on the circle; the arc is
-                # [0, hi − lo] (all of it when hi − lo ≥ P, then the gap is ≤ 0;
-                # rounding that leaves r just outside [0, P) also gives ≤ 0)
-                per = float(program.periods[t])
-                src += [
-                    f"{ind}r = x[{f}] - lo",
-                    f"{ind}r = r - {per!r} * np.floor(r * {1.0 / per!r})",
-                    f"{ind}g{c} = max(min(r - (hi - lo), {per!r} - r), 0.0)",
-                ]
-            parts.append(f"g{c} * g{c}")
-        total.append(_norm(program.weights[t], parts))
-    src += [f"{ind}return {' + '.join(total)}", ""]
-    # the same bound for one segment's box (its two ends, angles unwrapped)
-    src.append("def segbound(x, F, j):")
-    total = []
-    for t, kind in enumerate(program.kinds):
-        parts = []
-        for c in range(program.ptr[t], program.ptr[t + 1]):
-            f = int(program.idx[c])
-            src += [f"{ind}a = np.float64(F[{f}, j])", f"{ind}z = np.float64(F[{f}, j + 1])"]
-            if kind == _EUCLID:
-                src.append(
-                    f"{ind}g{c} = max(min(a, z) - x[{f}], 0.0) + max(x[{f}] - max(a, z), 0.0)"
-                )
-            else:
-                per = float(program.periods[t])
-                src += _wrap_lines("w", "a - z", per, ind)
-                src += [
-                    f"{ind}lo = min(a, a - w)",
-                    f"{ind}r = x[{f}] - lo",
-                    f"{ind}r = r - {per!r} * np.floor(r * {1.0 / per!r})",
-                    f"{ind}g{c} = max(min(r - abs(w), {per!r} - r), 0.0)",
-                ]
-            parts.append(f"g{c} * g{c}")
-        total.append(_norm(program.weights[t], parts))
-    src += [f"{ind}return {' + '.join(total)}", ""]
+
+    # the box bound: per coordinate the gap to [lo, hi] (on a circle, to the arc),
+    # for a tree node's box and for one segment's (its two ends, angles unwrapped)
+    def node_box(c, f, kind, per):
+        return [f"{ind}lo = np.float64(NB[i, {f}])", f"{ind}hi = np.float64(NB[i, h + {f}])"]
+
+    def segment_box(c, f, kind, per):
+        lines = [f"{ind}a = np.float64(F[{f}, j])", f"{ind}z = np.float64(F[{f}, j + 1])"]
+        if kind == _EUCLID:
+            return lines + [f"{ind}lo = min(a, z)", f"{ind}hi = max(a, z)"]
+        lines += _wrap_lines("w", "a - z", per, ind)
+        return lines + [f"{ind}lo = min(a, a - w)", f"{ind}hi = max(a, a - w)"]
+
+    for head, box in (
+        (["def bound(x, NB, i):", f"{ind}h = NB.shape[1] // 2"], node_box),
+        (["def segbound(x, F, j):"], segment_box),
+    ):
+        src += head
+        total = []
+        for t, kind in enumerate(program.kinds):
+            parts = []
+            per = float(program.periods[t])
+            for c in range(program.ptr[t], program.ptr[t + 1]):
+                f = int(program.idx[c])
+                src += box(c, f, kind, per)
+                if kind == _EUCLID:  # branch-free: one of the two gaps is 0
+                    src.append(f"{ind}g{c} = max(lo - x[{f}], 0.0) + max(x[{f}] - hi, 0.0)")
+                else:
+                    # r ∈ [0, P): where x sits past lo on the circle; the arc is
+                    # [0, hi − lo] (all of it when hi − lo ≥ P, then the gap is ≤ 0;
+                    # rounding that leaves r just outside [0, P) also gives ≤ 0)
+                    src += [
+                        f"{ind}r = x[{f}] - lo",
+                        f"{ind}r = r - {per!r} * np.floor(r * {1.0 / per!r})",
+                        f"{ind}g{c} = max(min(r - (hi - lo), {per!r} - r), 0.0)",
+                    ]
+                parts.append(f"g{c} * g{c}")
+            total.append(_norm(program.weights[t], parts))
+        src += [f"{ind}return {' + '.join(total)}", ""]
     src.append(segment_solver_source(program))
     src.append(_SEARCH_TEMPLATE.replace("SLACK", repr(1.0 - _SLACK)))
     return "\n".join(src)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from gpi.bounds import BlockIndex, block_act_kernel, block_search_kernel
+from gpi.bounds import BlockIndex, block_act_kernel, block_rows_kernel, block_search_kernel
 from gpi.demos import DemoError, Demos
 from gpi.flows import Schedule, as_schedule, compose_kernel, schedule_params, softmax_weights
 from gpi.io import read_npz, write_npz
@@ -270,9 +270,19 @@ class GPIPolicy:
             self._fused_rows = fused_refine_kernel(self._program)
         if self.backend_ == "blocks":
             self._blocks = BlockIndex(self._program, self._features, d.starts, d.ends)
-            self._block_search = block_search_kernel(self._program)
+            # what every call passes: the states, the index, the demo bounds
+            self._block_index = (
+                self._features,
+                *self._blocks.arrays,
+                d.starts,
+                d.ends,
+                self._blocks.block,
+            )
+            self._k_max = int(min(self.k, d.n_episodes))
+            self._block_search = block_rows_kernel(block_search_kernel(self._program))
             if self._compose_fn is not None:
-                self._block_act = block_act_kernel(self._block_search, self._compose_fn)
+                search = block_search_kernel(self._program)
+                self._block_act = block_act_kernel(search, self._compose_fn)
         if self.backend_ == "ann":
             self._ann = AnnIndex(self.metric_, d.states.astype(np.float64))
         if self.backend_ == "tree":
@@ -379,12 +389,8 @@ class GPIPolicy:
         d = self.demos_
         action, status = self._block_act(
             rows,
-            self._features,
-            *self._blocks.arrays,
-            d.starts,
-            d.ends,
-            self._blocks.block,
-            int(min(self.k, d.n_episodes)),
+            *self._block_index,
+            self._k_max,
             self.projection == "curve",
             d.actions,
             bool(self.stop_at_end),
@@ -520,30 +526,15 @@ class GPIPolicy:
 
     def _blocks_search(self, X, state_mask, demo_mask=None, exclude=None):
         """Exact top-K demos by branch and bound on the demo blocks' boxes (`gpi.bounds`)."""
-        d = self.demos_
         X = np.ascontiguousarray(X, dtype=np.float64)
         smask = _NO_MASK if state_mask is None else np.ascontiguousarray(state_mask, bool)
         dmask = _NO_MASK if demo_mask is None else np.ascontiguousarray(demo_mask, bool)
         excl = _NO_EXCLUDE if exclude is None else np.ascontiguousarray(exclude, np.int64)
-        B, K = X.shape[0], int(min(self.k, d.n_episodes))
+        B, K = X.shape[0], self._k_max
+        curve = self.projection == "curve"
         while True:
-            demo = np.empty((B, K), dtype=np.int64)
-            flat, dist = np.empty((B, K)), np.empty((B, K))
-            found = self._block_search(
-                X,
-                self._features,
-                *self._blocks.arrays,
-                d.starts,
-                d.ends,
-                self._blocks.block,
-                smask,
-                dmask,
-                excl,
-                K,
-                self.projection == "curve",
-                demo,
-                flat,
-                dist,
+            demo, flat, dist, found = self._block_search(
+                X, *self._block_index, smask, dmask, excl, K, curve
             )
             least = int(found[0]) if B == 1 else int(found.min()) if B else K
             if least >= K:

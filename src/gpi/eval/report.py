@@ -130,16 +130,16 @@ def bench_section(path: str | Path) -> str:
 _WHY = """Where the time goes (`blocks`, batch 1). The search is exact: it must open
 every block whose box could hold a point nearer than the K-th best demo, and
 on PushT's real demos (relative frame: the agent moves fast in the block
-frame, so boxes are wide) that is a dozen or more blocks of 16 states plus
-the tree nodes above them, each box bound a few square roots; the curve
-projection then solves the handful of segments that could still beat a
-demo's nearest state by golden section (about 43 distance evaluations each).
-Around the two compiled kernels, the Python call (input check, dispatch,
-output arrays) adds several µs per `act`, which batching removes; the rest is
-the kernel's own work, one query at a time on one core, so batch 1024 costs
-about as much per query as the search alone. Lower would need an inexact
-search or a coarser curve projection; the 1M-state row shows the cost grows
-with the boxes near the query, not with the number of states."""
+frame, so boxes are wide) that is tens of blocks of 10 states and a few
+hundred box bounds in the tree above them, each bound a few square roots;
+the curve projection then checks the segments of those blocks and solves
+the handful that could still beat a demo's nearest state by golden section
+(about 43 distance evaluations each). Around the compiled call, Python (input
+conversion, dispatch, output arrays) adds a few µs per `act`, which batching
+removes; the rest is the kernel's own work, one query at a time on one core,
+so batch 1024 costs about as much per query as the search alone. Lower would
+need an inexact search or a coarser curve projection; the 1M-state row shows
+the cost grows with the boxes near the query, not with the number of states."""
 
 
 def write_report(paths: list[str | Path], out=None, readme=None, bench=None) -> str:
