@@ -507,9 +507,9 @@ class GPIPolicy:
                 raise ValueError(f"{name}: expected shape ({B}, {cols}), got {np.shape(arr)}")
         if exclude is not None:
             ex = np.asarray(exclude)
-            if ex.ndim != 2 or ex.shape[0] != B or not np.issubdtype(ex.dtype, np.integer):
+            if ex.ndim != 2 or ex.shape[0] != B or ex.dtype.kind not in "iu":
                 raise ValueError(f"exclude: expected ({B}, L) integers, got {ex.dtype} {ex.shape}")
-            if ex.size and (ex.max() >= d.n_states or ex.min() < -1):
+            if ex.size and not (-1 <= ex.min() and ex.max() < d.n_states):
                 raise ValueError(f"exclude: state indices must be in [-1, {d.n_states})")
 
     def _dense_mask(self, B, state_mask, demo_mask, exclude) -> np.ndarray:

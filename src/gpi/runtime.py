@@ -109,6 +109,8 @@ class GPIRuntime:
         self.last_input: np.ndarray | None = None  # the (noisy) states it searched from
         self.last_envs = np.zeros(0, dtype=np.int64)  # the env of each of its rows
         self.queried = np.zeros(n_envs, dtype=bool)  # which envs searched in the last step
+        self._all_envs = np.arange(n_envs)
+        self._all_envs_query = np.ones(n_envs, dtype=bool)
         self.reset()
 
     def reset(self, seed=None, env_ids=None) -> None:
@@ -154,20 +156,23 @@ class GPIRuntime:
         if X.shape[0] != self.n_envs:
             raise ValueError(f"obs: {X.shape[0]} observations for {self.n_envs} environments")
         opt = self.options
-        self.queried = self._t % opt.horizon == 0
-        query_envs = np.flatnonzero(self.queried)
-        follow_envs = np.flatnonzero(~self.queried)
-        m = self.policy.demos_.action_dim
-        u = np.zeros((self.n_envs, m))
-        if query_envs.size:
-            u[query_envs] = self._query(X, query_envs)
-        if follow_envs.size:
-            u[follow_envs] = self._follow(X, follow_envs)
+        if opt.horizon == 1:  # every env searches every step
+            self.queried = self._all_envs_query
+            u = self._query(X, self._all_envs).copy()
+        else:
+            self.queried = self._t % opt.horizon == 0
+            query_envs = np.flatnonzero(self.queried)
+            follow_envs = np.flatnonzero(~self.queried)
+            u = np.zeros((self.n_envs, self.policy.demos_.action_dim))
+            if query_envs.size:
+                u[query_envs] = self._query(X, query_envs)
+            if follow_envs.size:
+                u[follow_envs] = self._follow(X, follow_envs)
         a = opt.smoothing
         if a < 1.0:
             u = np.where(self._has_prev[:, None], a * u + (1.0 - a) * self._prev, u)
-        self._prev = u.copy()
-        self._has_prev[:] = True
+            self._prev = u.copy()
+            self._has_prev[:] = True
         self._t += 1
         return u[0] if single else u
 
@@ -198,10 +203,15 @@ class GPIRuntime:
             width = opt.suppress_steps * pol.k
             exclude = np.full((envs.size, width), -1, dtype=np.int64)
             for row, b in enumerate(envs):
-                used = np.concatenate(list(self._memory[b])) if self._memory[b] else []
-                exclude[row, : len(used)] = used
-            allowed = np.full(envs.size, d.n_states) if demo_mask is None else demo_mask @ d.lengths
-            for row in np.flatnonzero(allowed <= width):
+                at = 0
+                for used in self._memory[b]:
+                    exclude[row, at : at + used.size] = used
+                    at += used.size
+            if demo_mask is None:
+                tight = [] if d.n_states > width else range(envs.size)
+            else:
+                tight = np.flatnonzero(demo_mask @ d.lengths <= width)
+            for row in tight:
                 # a tiny demo set may be excluded whole: then every state is allowed
                 dm = None if demo_mask is None else demo_mask[row : row + 1]
                 if not pol._dense_mask(1, None, dm, exclude[row : row + 1]).any():
@@ -210,11 +220,12 @@ class GPIRuntime:
                         demo_mask[row] = True
         q = pol.query(Xq, demo_mask=demo_mask, exclude=exclude)
         self.last_query, self.last_input, self.last_envs = q, Xq, envs
+        flats = q.index + d.starts[q.demo]
+        nearest = np.rint(flats).astype(np.int64) if opt.suppress_steps > 0 else None
         for row, b in enumerate(envs):
-            flat = q.index[row] + d.starts[q.demo[row]]
-            if opt.suppress_steps > 0:
-                self._memory[b].append(np.rint(flat).astype(np.int64))
-            self._plan_flat[b] = flat
+            if nearest is not None:
+                self._memory[b].append(nearest[row])
+            self._plan_flat[b] = flats[row]
             self._plan_weight[b] = q.weight[row]
             self._plan_demo[b] = q.demo[row]
         return q.action

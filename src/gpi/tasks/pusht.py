@@ -58,7 +58,10 @@ def rotate(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     c, s = np.cos(theta), np.sin(theta)
     x, y = v[..., 0], v[..., 1]
-    return np.stack([c * x - s * y, s * x + c * y], axis=-1)
+    out = np.empty(np.broadcast_shapes(np.shape(x), np.shape(c)) + (2,))
+    out[..., 0] = c * x - s * y
+    out[..., 1] = s * x + c * y
+    return out
 
 
 def pusht_metric(w_agent: float = 1.0, w_block: float = 1.0, w_angle: float = 1.0) -> StateMetric:
