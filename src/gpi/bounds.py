@@ -4,23 +4,22 @@ A demo is a curve, so consecutive states are close: cut each demo into
 blocks of `block` consecutive states and keep, per block, the box holding
 its states *and the segments* leaving them (the next block's first state
 included; angle coordinates unwrapped along the block, so a segment that
-crosses ±π stays inside its box). Blocks are grouped into superblocks by
-place (recursive median splits of the box centres, about √(blocks) per
-group), each with the union box.
+crosses ±π stays inside its box). A binary tree over the blocks, split by
+place, holds at each node the union of its blocks' boxes.
 
 For a sum of weighted norms, the distance from the query to a box, term by
 term (per coordinate: the gap to the interval; on a circle, to the arc), is
-a lower bound of the distance to anything in it. The search visits
-superblocks in order of that bound and, inside each, the blocks whose bound
-is below τ, the K-th best per-demo distance so far; it stops when the next
-bound exceeds τ. Every state or segment point left out is then farther than
-the K-th best demo, so the K best demos, their nearest states and every
-segment the curve projection must solve are exactly those of the exhaustive
-search (same code for the distances, so the same bits; tested against
-"numpy" and "brute").
+a lower bound of the distance to anything in it. The search walks the tree
+depth first, nearer child first, and skips every node whose bound exceeds
+τ, the K-th best per-demo distance so far. Every state or segment point left
+out is then farther than the K-th best demo, so the K best demos, their
+nearest states and every segment the curve projection must solve are
+exactly those of the exhaustive search (same code for the distances, so the
+same bits; tested against "numpy" and "brute"). The curve projection then
+solves those segments nearest bound first and stops at the first bound past
+the K-th best distance on the curves.
 
-Cost grows with the number of boxes near the query, not with N: a few
-thousand distance evaluations at 25,650 states instead of 25,650.
+Cost grows with the number of boxes near the query, not with N.
 """
 
 from __future__ import annotations

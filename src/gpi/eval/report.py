@@ -137,9 +137,13 @@ the handful that could still beat a demo's nearest state by golden section
 (about 43 distance evaluations each). Around the compiled call, Python (input
 conversion, dispatch, output arrays) adds a few µs per `act`, which batching
 removes; the rest is the kernel's own work, one query at a time on one core,
-so batch 1024 costs about as much per query as the search alone. Lower would
+so batch 1024 costs about as much per query as the search alone (which is
+about as dear as `act`: `act` is one compiled call, search, composition and
+input check, while `search` hands its arrays back through Python). Lower would
 need an inexact search or a coarser curve projection; the 1M-state row shows
-the cost grows with the boxes near the query, not with the number of states."""
+the cost grows with the boxes near the query, not with the number of states.
+Timings on this shared 2-core VM vary between runs (the PushT `act` row at the
+20 µs edge); compare ratios within one run."""
 
 
 def write_report(paths: list[str | Path], out=None, readme=None, bench=None) -> str:
