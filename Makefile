@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # Every extra that the demo and the tests use.
 EXTRAS := dev,pusht,fast
 
-.PHONY: install demo test results-pusht bench report clean
+.PHONY: install demo test results-pusht results-pusht-pixels bench report clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,14 @@ results-pusht: $(STAMP)
 	$(VENV)/bin/gpi eval pusht --protocol paper --out results/pusht_state_paper.json --quiet
 	$(MAKE) report
 
+# PushT from pixels through the segmentation encoder (about 15 minutes).
+results-pusht-pixels: $(STAMP)
+	$(VENV)/bin/gpi eval pusht --obs pixels --encoder segment --protocol dp \
+	  --out results/pusht_pixels_segment_dp.json --quiet
+	$(VENV)/bin/gpi eval pusht --obs pixels --encoder segment --protocol heldout \
+	  --out results/pusht_pixels_segment_heldout.json --quiet
+	$(MAKE) report
+
 # Latency and memory per search backend (about 1 minute).
 bench: $(STAMP)
 	$(VENV)/bin/gpi bench latency --json results/bench_latency.json --calls 100
@@ -35,7 +43,8 @@ bench: $(STAMP)
 
 report: $(STAMP)
 	$(VENV)/bin/gpi report results/pusht_state_dp.json results/pusht_state_heldout.json \
-	  results/pusht_state_paper.json --bench results/bench_latency.json \
+	  results/pusht_state_paper.json results/pusht_pixels_segment_dp.json \
+	  results/pusht_pixels_segment_heldout.json --bench results/bench_latency.json \
 	  --out docs/results.md --readme README.md
 
 test: $(STAMP)

@@ -239,3 +239,13 @@ def test_report_includes_the_latency_benchmark_against_its_targets(short_eval, t
     md = tmp_path / "r.md"
     write_report([out], out=md, bench=bench)
     assert "## Latency and memory" in md.read_text()
+
+
+def test_pixel_observations_go_through_the_segment_encoder():
+    spec = {"config": PushTConfig(projection="sample").to_dict(), "obs": "pixels"}
+    r = evaluate("pusht", spec, (100000, 100002), max_steps=15, workers=1, envs=2, progress=False)
+    assert r["policy"]["obs"] == "pixels" and r["policy"]["encoder"]["kind"] == "segment"
+    assert r["n_episodes"] == 2 and all(e["steps"] == 15 for e in r["per_episode"])
+    assert r["latency_us"]["p50"] > 0  # the encoder is inside the timed policy step
+    with pytest.raises(ValueError, match="obs: expected one of"):
+        evaluate("pusht", {**spec, "obs": "rgb"}, (100000, 100001), max_steps=2, progress=False)

@@ -123,8 +123,6 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from gpi.eval.protocols import DEMO_SEEDS, resolve_seeds
     from gpi.io import write_json
 
-    if args.obs != "state":
-        raise ValueError(f"--obs: only 'state' is available for pusht so far, got {args.obs!r}")
     protocol, seeds, policy_seeds, max_steps = resolve_seeds(
         args.protocol, args.seeds, args.seed, args.episodes, args.policy_seeds
     )
@@ -134,6 +132,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         spec = {"policy_file": args.policy_file}
     else:
         spec = {"config": _pusht_config(args).to_dict(), "data": _data_path(args.data)}
+    spec["obs"] = args.obs
+    if args.obs == "pixels":
+        spec["encoder"] = args.encoder
     result = evaluate(
         "pusht",
         spec,
@@ -222,7 +223,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="evaluate a policy on a benchmark protocol → results.json")
     esub = p.add_subparsers(dest="task", metavar="TASK", required=True)
     e = esub.add_parser("pusht", help="PushT (gym-pusht), Diffusion Policy's initial states")
-    e.add_argument("--obs", default="state", help="observation type (state)")
+    e.add_argument(
+        "--obs",
+        default="state",
+        choices=["state", "pixels"],
+        help="state, or pixels (96x96 image + agent position, through --encoder)",
+    )
+    e.add_argument(
+        "--encoder",
+        default="segment",
+        choices=["segment"],
+        help="pixels → block pose: segment (colour mask + moments, calibrated on env renders)",
+    )
     e.add_argument(
         "--protocol",
         default=None,

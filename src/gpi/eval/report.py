@@ -35,6 +35,8 @@ def _config_summary(policy: dict) -> str:
         parts.append(f"sub={rt['subsample']:g}")
     if rt.get("suppress_steps", 0):
         parts.append(f"M={rt['suppress_steps']}")
+    if policy.get("encoder"):
+        parts.append(f"encoder={policy['encoder'].get('kind')}")
     return " ".join(parts)
 
 

@@ -247,12 +247,51 @@ def dp_initial_state(seed: int) -> np.ndarray:
     )
 
 
-def make_env():
-    """The real gym-pusht env with state observations (max 300 steps)."""
+OBS_TYPES = {"state": "state", "pixels": "pixels_agent_pos"}
+ENCODERS = ("segment",)
+
+
+def make_env(obs: str = "state"):
+    """The real gym-pusht env (max 300 steps): state observations, or "pixels"
+    (obs_type pixels_agent_pos: a 96×96 RGB image and the agent position)."""
     import gym_pusht  # noqa: F401  (registers gym_pusht/PushT-v0)
     import gymnasium as gym
 
-    return gym.make(ENV_ID, obs_type="state", render_mode="rgb_array")
+    if obs not in OBS_TYPES:
+        raise ValueError(f"obs: expected one of {sorted(OBS_TYPES)}, got {obs!r}")
+    return gym.make(ENV_ID, obs_type=OBS_TYPES[obs], render_mode="rgb_array")
+
+
+def calibrate_segment_encoder(n_images: int = 300, seed: int = 0):
+    """A `SegmentPoseEstimator` calibrated on `n_images` env renders of random
+    states, labelled with the block pose the env reports (about 1 s)."""
+    from gpi.encoders.segment import SegmentPoseEstimator
+
+    env = make_env("pixels")
+    rng = np.random.default_rng(seed)
+    images, poses = [], []
+    for _ in range(n_images):
+        state = np.r_[rng.uniform(50, 450, 2), rng.uniform(100, 400, 2), rng.uniform(-np.pi, np.pi)]
+        obs, info = env.reset(seed=0, options={"reset_to_state": state})
+        images.append(obs["pixels"])
+        poses.append(info["block_pose"])
+    env.close()
+    return SegmentPoseEstimator(WORKSPACE).fit(np.array(images), np.array(poses))
+
+
+class PixelStateEncoder:
+    """Pixel observations {pixels (B, H, W, 3), agent_pos (B, 2)} → estimated env
+    states (B, 5) [agent_x, agent_y, block_x, block_y, θ] for the state policy."""
+
+    def __init__(self, estimator):
+        self.estimator = estimator
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        pixels = np.asarray(obs["pixels"])
+        agent = np.asarray(obs["agent_pos"], dtype=np.float64)
+        if pixels.ndim == 3:
+            return np.r_[agent, self.estimator.predict(pixels)]
+        return np.concatenate([agent, self.estimator.predict(pixels)], axis=1)
 
 
 def load_policy_file(path) -> tuple[GPIPolicy, PushTConfig]:
@@ -295,13 +334,27 @@ class PushTEpisodeRunner:
         self.n_envs = int(spec.get("envs", 1))
         if self.n_envs < 1:
             raise ValueError(f"envs: expected >= 1 environments, got {self.n_envs}")
+        self.obs = spec.get("obs", "state")
+        if self.obs not in OBS_TYPES:
+            raise ValueError(f"obs: expected one of {sorted(OBS_TYPES)}, got {self.obs!r}")
+        self.encoder = None
+        if self.obs == "pixels":
+            kind = spec.get("encoder", "segment")
+            if kind not in ENCODERS:
+                raise ValueError(f"encoder: expected one of {ENCODERS}, got {kind!r}")
+            self.encoder = PixelStateEncoder(calibrate_segment_encoder())
         self._vec = None
 
     def describe(self) -> dict:
+        encoder = None
+        if self.encoder is not None:
+            encoder = self.encoder.estimator.to_dict()
+            encoder["calibration"] = "calibrate_segment_encoder(n_images=300, seed=0)"
         return {
             "policy": {
                 "name": "gpi",
-                "obs": "state",
+                "obs": self.obs,
+                "encoder": encoder,
                 "config": self.config.to_dict(),
                 "params": self.policy.get_params(),
                 "policy_file": self.spec.get("policy_file"),
@@ -309,7 +362,8 @@ class PushTEpisodeRunner:
                 "n_demos": self.policy.demos_.n_episodes,
             },
             "n_demo_states": self.policy.demos_.n_states,
-            "policy_bytes": self.policy.nbytes,
+            "policy_bytes": self.policy.nbytes
+            + (self.encoder.estimator.nbytes if self.encoder is not None else 0),
         }
 
     def _vector(self):
@@ -318,7 +372,7 @@ class PushTEpisodeRunner:
             from gymnasium.vector import AutoresetMode
 
             self._vec = gym.vector.SyncVectorEnv(
-                [make_env] * self.n_envs, autoreset_mode=AutoresetMode.DISABLED
+                [lambda: make_env(self.obs)] * self.n_envs, autoreset_mode=AutoresetMode.DISABLED
             )
             self._vec.reset(seed=0)  # every env once, so single envs can be reset alone
             self.controller = PushTController(self.policy, self.config, n_envs=self.n_envs)
@@ -328,8 +382,9 @@ class PushTEpisodeRunner:
         """Play `jobs` [(env seed, policy seed, video path or None), …].
 
         Returns {"episodes": [{max_reward, success, steps}, …] in job order,
-        "call_us": wall time of each batched policy call after the first,
-        "per_query_us": the same divided by the envs it served, "step_us"}.
+        "call_us": wall time of each batched policy call after the first (with
+        pixels: the encoder included), "per_query_us": the same divided by the
+        envs it served, "step_us"}.
         """
         import time
 
@@ -343,7 +398,16 @@ class PushTEpisodeRunner:
         reward = np.zeros(B)
         count = np.zeros(B, dtype=np.int64)
         frames: list = [None] * B
-        obs = np.zeros((B, 5))
+        raw: dict = {}  # the envs' last observations, by key (state: one key)
+
+        def keep(o, i=None) -> None:
+            # store the env observation o (all envs, or env i's row)
+            items = o.items() if isinstance(o, dict) else [("state", o)]
+            for k, v in items:
+                if i is None or k not in raw:
+                    raw[k] = np.array(v)
+                else:
+                    raw[k][i] = v[i]
 
         def start(i: int) -> None:
             # the next episode in env i (or a stand-in reset when none is left, so
@@ -356,7 +420,7 @@ class PushTEpisodeRunner:
                 seed=[seed if j == i else None for j in range(B)],
                 options={"reset_mask": mask, "reset_to_state": dp_initial_state(seed)},
             )
-            obs[i] = o[i]
+            keep(o, i)
             ctl.reset(seed=[episode_stream_seed(policy_seed, seed)], env_ids=[i])
             job_of[i], reward[i], count[i] = k, 0.0, 0
             frames[i] = [] if video else None
@@ -367,6 +431,8 @@ class PushTEpisodeRunner:
         first = True
         while np.any(job_of >= 0):
             t0 = time.perf_counter()
+            # the encoder is part of the policy step
+            obs = raw["state"].astype(np.float64) if self.encoder is None else self.encoder(raw)
             action = ctl(obs)
             dt = (time.perf_counter() - t0) * 1e6
             active = job_of >= 0
@@ -380,7 +446,7 @@ class PushTEpisodeRunner:
                 frames[i].append(_frame(vec.envs[i], ctl, obs, action, i))
             obs_next, r, terminated, truncated, info = vec.step(action)
             success = info.get("is_success", terminated)
-            obs = np.array(obs_next, dtype=np.float64)
+            keep(obs_next)
             for i in np.flatnonzero(active):
                 count[i] += 1
                 reward[i] = max(reward[i], float(r[i]))

@@ -1,0 +1,90 @@
+"""Pixel encoders: the segmentation-based block pose (appendix C.5)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpi.encoders.segment import SegmentPoseEstimator, colour_mask
+
+pytest.importorskip("gym_pusht")
+
+from gpi.tasks.pusht import calibrate_segment_encoder, make_env  # noqa: E402
+
+ZARR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pusht"
+ZARR = ZARR / "pusht_cchi_v7_replay.zarr"
+
+
+@pytest.fixture(scope="module")
+def estimator():
+    return calibrate_segment_encoder(n_images=200, seed=0)
+
+
+def renders(n, seed):
+    env = make_env("pixels")
+    rng = np.random.default_rng(seed)
+    images, poses = [], []
+    for _ in range(n):
+        s = np.r_[rng.uniform(50, 450, 2), rng.uniform(100, 400, 2), rng.uniform(-np.pi, np.pi)]
+        obs, info = env.reset(seed=0, options={"reset_to_state": s})
+        images.append(obs["pixels"])
+        poses.append(info["block_pose"])
+    return np.array(images), np.array(poses)
+
+
+def errors(pred, poses):
+    pos = np.linalg.norm(pred[:, :2] - poses[:, :2], axis=1)
+    ang = np.abs(np.mod(pred[:, 2] - poses[:, 2] + np.pi, 2 * np.pi) - np.pi)
+    return pos, np.degrees(ang)
+
+
+def test_calibration_finds_the_stem_offset_and_the_axis(estimator):
+    # the mask centroid sits along the stem, about 41 px from the body origin
+    # (the T's two boxes: 120×30 bar, 30×90 stem); the stem is the major axis
+    assert abs(estimator.offset_[0]) < 2 and 38 < estimator.offset_[1] < 44
+    assert estimator.symmetry_is_major_
+
+
+def test_pose_from_unseen_renders_is_accurate_with_no_half_turn_flips(estimator):
+    images, poses = renders(120, seed=1)
+    pos, ang = errors(estimator.predict(images), poses)
+    # one image pixel is 5.3 workspace px
+    assert np.median(pos) < 3 and np.percentile(pos, 95) < 8
+    assert np.median(ang) < 2.5 and ang.max() < 20  # the mod-π ambiguity is resolved
+
+
+@pytest.mark.skipif(not ZARR.exists(), reason="needs ../shared/data/pusht")
+def test_pose_on_the_demonstrations_own_images(estimator):
+    import zarr
+
+    z = zarr.open(str(ZARR), mode="r")
+    idx = np.arange(0, 25650, 211)
+    images = np.stack([z["data/img"][i] for i in idx])
+    states = z["data/state"][:][idx]
+    pos, ang = errors(estimator.predict(images), states[:, 2:5])
+    assert np.median(pos) < 4 and np.median(ang) < 3
+
+
+def test_a_user_segmenter_plugs_in_and_the_estimator_saves_as_json(estimator):
+    images, poses = renders(40, seed=2)
+    calls = []
+
+    def segmenter(img):
+        calls.append(1)
+        return colour_mask(img) > 0.5
+
+    est = SegmentPoseEstimator(segmenter=segmenter).fit(images, poses)
+    assert len(calls) == 40
+    again = SegmentPoseEstimator.from_dict(estimator.to_dict())
+    assert np.array_equal(again.predict(images[:5]), estimator.predict(images[:5]))
+    assert est.predict(images[0]).shape == (3,)
+
+
+def test_bad_input_is_named():
+    with pytest.raises(ValueError, match="fit: expected images"):
+        SegmentPoseEstimator().fit(np.zeros((3, 96, 96)), np.zeros((3, 3)))
+    blank = np.full((12, 96, 96, 3), 255, np.uint8)
+    with pytest.raises(ValueError, match="usable block mask"):
+        SegmentPoseEstimator().fit(blank, np.zeros((12, 3)))
+    with pytest.raises(ValueError, match="expected kind 'segment'"):
+        SegmentPoseEstimator.from_dict({"kind": "vae"})
