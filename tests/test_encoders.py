@@ -9,7 +9,7 @@ from gpi.encoders.segment import SegmentPoseEstimator, colour_mask
 
 pytest.importorskip("gym_pusht")
 
-from gpi.tasks.pusht import calibrate_segment_encoder, make_env  # noqa: E402
+from gpi.tasks.pusht import calibrate_segment_encoder, pusht_renders  # noqa: E402
 
 ZARR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pusht"
 ZARR = ZARR / "pusht_cchi_v7_replay.zarr"
@@ -18,18 +18,6 @@ ZARR = ZARR / "pusht_cchi_v7_replay.zarr"
 @pytest.fixture(scope="module")
 def estimator():
     return calibrate_segment_encoder(n_images=200, seed=0)
-
-
-def renders(n, seed):
-    env = make_env("pixels")
-    rng = np.random.default_rng(seed)
-    images, poses = [], []
-    for _ in range(n):
-        s = np.r_[rng.uniform(50, 450, 2), rng.uniform(100, 400, 2), rng.uniform(-np.pi, np.pi)]
-        obs, info = env.reset(seed=0, options={"reset_to_state": s})
-        images.append(obs["pixels"])
-        poses.append(info["block_pose"])
-    return np.array(images), np.array(poses)
 
 
 def errors(pred, poses):
@@ -46,7 +34,7 @@ def test_calibration_finds_the_stem_offset_and_the_axis(estimator):
 
 
 def test_pose_from_unseen_renders_is_accurate_with_no_half_turn_flips(estimator):
-    images, poses = renders(120, seed=1)
+    images, poses = pusht_renders(120, seed=1)
     pos, ang = errors(estimator.predict(images), poses)
     # one image pixel is 5.3 workspace px
     assert np.median(pos) < 3 and np.percentile(pos, 95) < 8
@@ -66,7 +54,7 @@ def test_pose_on_the_demonstrations_own_images(estimator):
 
 
 def test_a_user_segmenter_plugs_in_and_the_estimator_saves_as_json(estimator):
-    images, poses = renders(40, seed=2)
+    images, poses = pusht_renders(40, seed=2)
     calls = []
 
     def segmenter(img):

@@ -262,11 +262,10 @@ def make_env(obs: str = "state"):
     return gym.make(ENV_ID, obs_type=OBS_TYPES[obs], render_mode="rgb_array")
 
 
-def calibrate_segment_encoder(n_images: int = 300, seed: int = 0):
-    """A `SegmentPoseEstimator` calibrated on `n_images` env renders of random
-    states, labelled with the block pose the env reports (about 1 s)."""
-    from gpi.encoders.segment import SegmentPoseEstimator
-
+def pusht_renders(n_images: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Env pixel observations (n, 96, 96, 3) of random states and the block poses
+    (n, 3) the env reports for them (it moves the block on reset, so the request
+    is not the label)."""
     env = make_env("pixels")
     rng = np.random.default_rng(seed)
     images, poses = [], []
@@ -276,7 +275,15 @@ def calibrate_segment_encoder(n_images: int = 300, seed: int = 0):
         images.append(obs["pixels"])
         poses.append(info["block_pose"])
     env.close()
-    return SegmentPoseEstimator(WORKSPACE).fit(np.array(images), np.array(poses))
+    return np.array(images), np.array(poses, dtype=np.float64)
+
+
+def calibrate_segment_encoder(n_images: int = 300, seed: int = 0):
+    """A `SegmentPoseEstimator` calibrated on `n_images` env renders of random
+    states (`pusht_renders`; about 1 s)."""
+    from gpi.encoders.segment import SegmentPoseEstimator
+
+    return SegmentPoseEstimator(WORKSPACE).fit(*pusht_renders(n_images, seed))
 
 
 class PixelStateEncoder:
