@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # Every extra that the demo and the tests use.
 EXTRAS := dev,pusht,fast
 
-.PHONY: install demo test results-pusht results-pusht-pixels bench report clean
+.PHONY: install demo test results-pusht results-pusht-pixels pose-encoder bench report clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,13 +28,22 @@ results-pusht: $(STAMP)
 	$(VENV)/bin/gpi eval pusht --protocol paper --out results/pusht_state_paper.json --quiet
 	$(MAKE) report
 
-# PushT from pixels through the segmentation encoder (about 15 minutes).
+# PushT from pixels through the two encoders (about 20 minutes; the pose head needs
+# torch: `$(VENV)/bin/pip install torch==2.13.0 safetensors`).
 results-pusht-pixels: $(STAMP)
-	$(VENV)/bin/gpi eval pusht --obs pixels --encoder segment --protocol dp \
-	  --out results/pusht_pixels_segment_dp.json --quiet
-	$(VENV)/bin/gpi eval pusht --obs pixels --encoder segment --protocol heldout \
-	  --out results/pusht_pixels_segment_heldout.json --quiet
+	for enc in segment pose; do \
+	  for proto in dp heldout; do \
+	    $(VENV)/bin/gpi eval pusht --obs pixels --encoder $$enc --protocol $$proto \
+	      --out results/pusht_pixels_$${enc}_$$proto.json --quiet || exit 1; \
+	  done; \
+	done
 	$(MAKE) report
+
+# Train the shipped pose head again (about 5 minutes on this CPU).
+pose-encoder: $(STAMP)
+	$(VENV)/bin/gpi train encoder pusht --kind pose --epochs 8 \
+	  --out src/gpi/encoders/checkpoints/pusht_pose_light \
+	  --data ../shared/data/pusht/pusht_cchi_v7_replay.zarr
 
 # Latency and memory per search backend (about 1 minute).
 bench: $(STAMP)
@@ -44,7 +53,8 @@ bench: $(STAMP)
 report: $(STAMP)
 	$(VENV)/bin/gpi report results/pusht_state_dp.json results/pusht_state_heldout.json \
 	  results/pusht_state_paper.json results/pusht_pixels_segment_dp.json \
-	  results/pusht_pixels_segment_heldout.json --bench results/bench_latency.json \
+	  results/pusht_pixels_segment_heldout.json results/pusht_pixels_pose_dp.json \
+	  results/pusht_pixels_pose_heldout.json --bench results/bench_latency.json \
 	  --out docs/results.md --readme README.md
 
 test: $(STAMP)

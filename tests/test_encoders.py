@@ -76,3 +76,54 @@ def test_bad_input_is_named():
         SegmentPoseEstimator().fit(blank, np.zeros((12, 3)))
     with pytest.raises(ValueError, match="expected kind 'segment'"):
         SegmentPoseEstimator.from_dict({"kind": "vae"})
+
+
+def tiny_replay(tmp_path, n=96, episodes=8):
+    """A small PushT-like replay buffer of env renders (images, states, episode ends)."""
+    import zarr
+
+    images, poses = pusht_renders(n, seed=3)
+    path = tmp_path / "tiny.zarr"
+    g = zarr.open_group(str(path), mode="w", zarr_format=2)
+    data, meta = g.create_group("data"), g.create_group("meta")
+    data.create_array("img", data=images.astype(np.float32))
+    data.create_array("state", data=np.c_[np.zeros((n, 2)), poses].astype(np.float32))
+    ends = np.linspace(n // episodes, n, episodes).astype(np.int64)
+    meta.create_array("episode_ends", data=ends)
+    return path
+
+
+def test_pose_training_writes_safe_checkpoints_resumes_and_loads(tmp_path):
+    pytest.importorskip("torch")
+    pytest.importorskip("safetensors")
+    from gpi.encoders.pose_cnn import PoseConfig, PoseEncoder, train_pose_encoder
+
+    data = tiny_replay(tmp_path)
+    cfg = PoseConfig(channels=(8, 8, 8, 8), hidden=(16,), epochs=1, batch_size=16)
+    out = tmp_path / "ckpt"
+    meta = train_pose_encoder(data, out, cfg, progress=False)
+    assert meta["epoch"] == 1 and len(meta["history"]) == 1
+    for name in ("model.safetensors", "optimizer.safetensors", "config.json", "loss.png"):
+        assert (out / name).exists(), name
+    # resume to 3 epochs: the history continues, the loss goes down on this tiny set
+    more = PoseConfig(**{**cfg.__dict__, "epochs": 3})
+    meta = train_pose_encoder(data, out, more, resume=True, progress=False)
+    assert [h["epoch"] for h in meta["history"]] == [1, 2, 3]
+    assert meta["history"][-1]["train_loss"] < meta["history"][0]["train_loss"]
+    enc = PoseEncoder.load(out)
+    images, _ = pusht_renders(3, seed=4)
+    assert enc.predict(images).shape == (3, 3) and enc.predict(images[0]).shape == (3,)
+    with pytest.raises(ValueError, match="no config.json"):
+        PoseEncoder.load(tmp_path)
+    with pytest.raises(ValueError, match="no checkpoint to resume"):
+        train_pose_encoder(data, tmp_path / "none", cfg, resume=True, progress=False)
+
+
+def test_the_shipped_pose_head_is_accurate_on_env_renders():
+    pytest.importorskip("torch")
+    from gpi.tasks.pusht import load_encoder
+
+    enc = load_encoder("pose")
+    images, poses = pusht_renders(100, seed=5)
+    pos, ang = errors(enc.predict(images), poses)
+    assert np.median(pos) < 8 and np.median(ang) < 5

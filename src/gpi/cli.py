@@ -118,6 +118,50 @@ def _data_path(data: str | None):
     return data
 
 
+def _cmd_train_encoder(args: argparse.Namespace) -> int:
+    try:
+        from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
+    except ImportError:
+        raise ValueError(
+            "train encoder: needs torch; pip install 'gpi-imitation[vision]'"
+        ) from None
+    data = args.data
+    if data is None:
+        from gpi.data.pusht import pusht_zarr_path
+
+        data = str(pusht_zarr_path())
+    config = None
+    if not args.resume or args.epochs is not None:
+        base = PoseConfig.paper() if args.arch == "resnet18" else PoseConfig()
+        config = (
+            base if args.epochs is None else PoseConfig(**{**base.__dict__, "epochs": args.epochs})
+        )
+    extra, source = None, ""
+    if args.env_renders:
+        from gpi.tasks.pusht import pusht_renders
+
+        # the demos never show most start states: labelled renders of random ones
+        extra = pusht_renders(args.env_renders, seed=1)
+        source = f"pusht_renders({args.env_renders}, seed=1): gym-pusht renders of random states"
+    meta = train_pose_encoder(
+        data,
+        args.out,
+        config,
+        resume=args.resume,
+        progress=not args.quiet,
+        extra=extra,
+        extra_source=source,
+    )
+    last = meta["history"][-1]
+    print(
+        f"epoch {meta['epoch']}: validation position error "
+        f"{last['val_position_error_px_median']:.2f} px, angle "
+        f"{last['val_angle_error_deg_median']:.2f} deg (median, held-out episodes)"
+    )
+    print(args.out)
+    return 0
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
     from gpi.eval.harness import evaluate, format_summary
     from gpi.eval.protocols import DEMO_SEEDS, resolve_seeds
@@ -135,6 +179,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     spec["obs"] = args.obs
     if args.obs == "pixels":
         spec["encoder"] = args.encoder
+        spec["checkpoint"] = args.checkpoint
     result = evaluate(
         "pusht",
         spec,
@@ -232,8 +277,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--encoder",
         default="segment",
-        choices=["segment"],
-        help="pixels → block pose: segment (colour mask + moments, calibrated on env renders)",
+        choices=["segment", "pose"],
+        help="pixels → block pose: segment (colour mask + moments, calibrated on env renders) "
+        "or pose (learned CNN head; extra vision)",
+    )
+    e.add_argument(
+        "--checkpoint", default=None, help="pose encoder folder (default: the one shipped)"
     )
     e.add_argument(
         "--protocol",
@@ -274,6 +323,29 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
     _add_policy_options(f)
     f.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser("train", help="train an encoder for pixel observations (extra vision)")
+    tsub = p.add_subparsers(dest="what", required=True)
+    t = tsub.add_parser("encoder", help="an image encoder, on a task's demonstrations")
+    t.add_argument("task", choices=["pusht"], help="which task's demos")
+    t.add_argument("--kind", choices=["pose"], default="pose", help="pose: image → block pose")
+    t.add_argument(
+        "--arch", choices=["light", "resnet18"], default="light", help="light CNN or the paper's"
+    )
+    t.add_argument("--epochs", type=int, default=None, help="epochs in all (default 8)")
+    t.add_argument("--out", required=True, help="checkpoint folder")
+    t.add_argument(
+        "--data", default=None, help="PushT zarr with images (default: the downloaded copy)"
+    )
+    t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    t.add_argument(
+        "--env-renders",
+        type=int,
+        default=25650,
+        help="also train on this many env renders of random states (default 25650; 0: none)",
+    )
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_train_encoder)
 
     p = sub.add_parser("sweep", help="tune a task's options on its tune seeds (coordinate descent)")
     ssub = p.add_subparsers(dest="task", metavar="TASK", required=True)

@@ -248,7 +248,9 @@ def dp_initial_state(seed: int) -> np.ndarray:
 
 
 OBS_TYPES = {"state": "state", "pixels": "pixels_agent_pos"}
-ENCODERS = ("segment",)
+ENCODERS = ("segment", "pose")
+# the pose head this project trained (`gpi train encoder pusht --kind pose`), shipped
+DEFAULT_POSE_CHECKPOINT = "checkpoints/pusht_pose_light"
 
 
 def make_env(obs: str = "state"):
@@ -284,6 +286,28 @@ def calibrate_segment_encoder(n_images: int = 300, seed: int = 0):
     from gpi.encoders.segment import SegmentPoseEstimator
 
     return SegmentPoseEstimator(WORKSPACE).fit(*pusht_renders(n_images, seed))
+
+
+def load_encoder(kind: str, checkpoint: str | None = None):
+    """An image → block pose estimator: "segment" (calibrated now) or "pose" (the
+    learned head in `checkpoint`, default the one shipped with gpi; needs torch)."""
+    if kind not in ENCODERS:
+        raise ValueError(f"encoder: expected one of {ENCODERS}, got {kind!r}")
+    if kind == "segment":
+        if checkpoint:
+            raise ValueError("checkpoint: the segment encoder has none (it calibrates itself)")
+        return calibrate_segment_encoder()
+    try:
+        from gpi.encoders.pose_cnn import PoseEncoder
+    except ImportError:
+        raise ValueError(
+            "encoder 'pose': needs torch; pip install 'gpi-imitation[vision]'"
+        ) from None
+    if checkpoint is None:
+        from importlib import resources
+
+        checkpoint = str(resources.files("gpi.encoders").joinpath(DEFAULT_POSE_CHECKPOINT))
+    return PoseEncoder.load(checkpoint)
 
 
 class PixelStateEncoder:
@@ -346,17 +370,19 @@ class PushTEpisodeRunner:
             raise ValueError(f"obs: expected one of {sorted(OBS_TYPES)}, got {self.obs!r}")
         self.encoder = None
         if self.obs == "pixels":
-            kind = spec.get("encoder", "segment")
-            if kind not in ENCODERS:
-                raise ValueError(f"encoder: expected one of {ENCODERS}, got {kind!r}")
-            self.encoder = PixelStateEncoder(calibrate_segment_encoder())
+            self.encoder = PixelStateEncoder(
+                load_encoder(spec.get("encoder", "segment"), spec.get("checkpoint"))
+            )
         self._vec = None
 
     def describe(self) -> dict:
         encoder = None
         if self.encoder is not None:
             encoder = self.encoder.estimator.to_dict()
-            encoder["calibration"] = "calibrate_segment_encoder(n_images=300, seed=0)"
+            if encoder["kind"] == "segment":
+                encoder["calibration"] = "calibrate_segment_encoder(n_images=300, seed=0)"
+            else:
+                encoder["checkpoint"] = self.spec.get("checkpoint") or "shipped"
         return {
             "policy": {
                 "name": "gpi",
