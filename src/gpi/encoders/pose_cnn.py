@@ -335,7 +335,7 @@ def _save(out: Path, model, opt, meta: dict, save_file) -> None:
     os.replace(tmp, out / "model.safetensors")
     state = {}
     for i, s in enumerate(opt.state_dict()["state"].values()):
-        state[f"{i}.step"] = torch_tensor(s["step"])
+        state[f"{i}.step"] = _step_tensor(s["step"])
         state[f"{i}.exp_avg"] = s["exp_avg"].contiguous()
         state[f"{i}.exp_avg_sq"] = s["exp_avg_sq"].contiguous()
     tmp = out / "optimizer.safetensors.tmp"
@@ -345,7 +345,8 @@ def _save(out: Path, model, opt, meta: dict, save_file) -> None:
     _plot(out / "loss.png", meta["history"])
 
 
-def torch_tensor(v):
+def _step_tensor(v):
+    """Adam's step count as a 1-element tensor (safetensors stores tensors only)."""
     import torch
 
     return v.detach().clone().reshape(1) if torch.is_tensor(v) else torch.tensor([float(v)])
