@@ -58,6 +58,14 @@ def random_demos(rng, n, E=7, T=25):
     return out
 
 
+def near_demos(rng, demos, every, sigma=0.3, far=0):
+    """Queries: every `every`-th demo state plus N(0, σ) noise, then `far` queries
+    N(0, 6) (far from all demos)."""
+    flat = np.concatenate(demos)[::every]
+    near = flat + rng.normal(0, sigma, flat.shape)
+    return np.concatenate([near, rng.normal(0, 6, (far, flat.shape[1]))]) if far else near
+
+
 @needs_numba
 @pytest.mark.parametrize("name, metric, n", list(metrics()), ids=[m[0] for m in metrics()])
 @pytest.mark.parametrize("projection", ["sample", "curve"])
@@ -66,7 +74,7 @@ def test_brute_agrees_with_numpy(rng, name, metric, n, projection):
     kw = dict(k=3, metric=metric, actuated=[0, 1], projection=projection)
     ref = GPIPolicy(backend="numpy", **kw).fit(demos)
     fast = GPIPolicy(backend="brute", **kw).fit(demos)
-    X = np.concatenate(demos)[::7] + rng.normal(0, 0.3, (len(np.concatenate(demos)[::7]), n))
+    X = near_demos(rng, demos, 7)
     if n == 7:
         X[:, 3:] /= np.linalg.norm(X[:, 3:], axis=1, keepdims=True)
     assert np.allclose(fast.act_batch(X), ref.act_batch(X), atol=1e-9)
@@ -87,10 +95,7 @@ def test_tree_agrees_with_numpy(rng, name, metric, n, projection):
     kw = dict(k=3, metric=metric, actuated=[0, 1], projection=projection)
     ref = GPIPolicy(backend="numpy", **kw).fit(demos)
     tree = GPIPolicy(backend="tree", **kw).fit(demos)
-    flat = np.concatenate(demos)
-    X = np.concatenate(
-        [flat[::5] + rng.normal(0, 0.3, flat[::5].shape), rng.normal(0, 6, (20, n))]
-    )  # near the demos and far from all
+    X = near_demos(rng, demos, 5, far=20)
     a, b = ref.query(X), tree.query(X)
     assert np.array_equal(a.demo, b.demo)
     assert np.allclose(a.index, b.index) and np.allclose(a.distance, b.distance)
@@ -106,8 +111,7 @@ def test_ann_recall_is_high_and_its_answers_are_real_demo_points(rng):
     kw = dict(k=3, metric=metric, actuated=[0, 1], projection="curve")
     ref = GPIPolicy(backend="numpy", **kw).fit(demos)
     ann = GPIPolicy(backend="ann", **kw).fit(demos)
-    flat = np.concatenate(demos)
-    X = flat[::9] + rng.normal(0, 0.3, flat[::9].shape)
+    X = near_demos(rng, demos, 9)
     a, b = ref.query(X), ann.query(X)
     recall = np.mean([len(set(u) & set(v)) / 3 for u, v in zip(a.demo, b.demo)])
     assert recall >= 0.95  # measured here; the benchmark reports it per demo-set size
@@ -173,10 +177,7 @@ def test_blocks_agree_with_numpy_bit_for_bit_on_the_search(rng, name, metric, n,
     kw = dict(k=3, metric=metric, actuated=[0, 1], projection=projection)
     ref = GPIPolicy(backend="numpy", **kw).fit(demos)
     fast = GPIPolicy(backend="blocks", **kw).fit(demos)
-    flat = np.concatenate(demos)
-    X = np.concatenate(
-        [flat[::3] + rng.normal(0, 0.3, flat[::3].shape), rng.normal(0, 6, (20, n))]
-    )  # near the demos and far from all
+    X = near_demos(rng, demos, 3, far=20)
     a, b = ref.query(X), fast.query(X)
     # the same demos, points and distances: the same code for the distances
     assert np.array_equal(a.demo, b.demo)
@@ -201,7 +202,7 @@ def test_blocks_respect_every_kind_of_restriction(rng):
     kw = dict(k=3, metric=metric, actuated=[0, 1], projection="curve")
     ref = GPIPolicy(backend="numpy", **kw).fit(demos)
     fast = GPIPolicy(backend="blocks", **kw).fit(demos)
-    X = np.concatenate(demos)[::11] + rng.normal(0, 0.2, (len(np.concatenate(demos)[::11]), n))
+    X = near_demos(rng, demos, 11, sigma=0.2)
     B, N, E = len(X), ref.demos_.n_states, ref.demos_.n_episodes
     state_mask = rng.uniform(size=(B, N)) < 0.4
     demo_mask = rng.uniform(size=(B, E)) < 0.5
