@@ -4,13 +4,17 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 # Every extra that the demo and the tests use.
-EXTRAS := dev,pusht,fast
+EXTRAS := dev,pusht,fast,vision
+# torch first, pinned: its local CPU build (a looser pin pulls a multi-GB CUDA build)
+TORCH := torch==2.13.0
 
-.PHONY: install demo test results-pusht results-pusht-pixels pose-encoder bench report clean
+.PHONY: install demo test results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
+	bench report clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet $(TORCH)
 	$(PY) -m pip install --quiet -e '.[$(EXTRAS)]'
 	touch $(STAMP)
 
@@ -28,10 +32,9 @@ results-pusht: $(STAMP)
 	$(VENV)/bin/gpi eval pusht --protocol paper --out results/pusht_state_paper.json --quiet
 	$(MAKE) report
 
-# PushT from pixels through the two encoders (about 20 minutes; the pose head needs
-# torch: `$(VENV)/bin/pip install torch==2.13.0 safetensors`).
+# PushT from pixels through the four encoders (about 30 minutes).
 results-pusht-pixels: $(STAMP)
-	for enc in segment pose; do \
+	for enc in segment pose vae pca; do \
 	  for proto in dp heldout; do \
 	    $(VENV)/bin/gpi eval pusht --obs pixels --encoder $$enc --protocol $$proto \
 	      --out results/pusht_pixels_$${enc}_$$proto.json --quiet || exit 1; \
@@ -45,6 +48,18 @@ pose-encoder: $(STAMP)
 	  --out src/gpi/encoders/checkpoints/pusht_pose_light \
 	  --data ../shared/data/pusht/pusht_cchi_v7_replay.zarr
 
+# Train the shipped VAE again (25 epochs, about 15 minutes on this CPU), and fit the
+# PCA over the shipped pose backbone (a few minutes); each writes the demos' latents.
+vae-encoder: $(STAMP)
+	$(VENV)/bin/gpi train encoder pusht --kind vae \
+	  --out src/gpi/encoders/checkpoints/pusht_vae \
+	  --data ../shared/data/pusht/pusht_cchi_v7_replay.zarr
+
+pca-encoder: $(STAMP)
+	$(VENV)/bin/gpi train encoder pusht --kind pca \
+	  --out src/gpi/encoders/checkpoints/pusht_pca \
+	  --data ../shared/data/pusht/pusht_cchi_v7_replay.zarr
+
 # Latency and memory per search backend (about 1 minute).
 bench: $(STAMP)
 	$(VENV)/bin/gpi bench latency --json results/bench_latency.json --calls 100
@@ -54,7 +69,9 @@ report: $(STAMP)
 	$(VENV)/bin/gpi report results/pusht_state_dp.json results/pusht_state_heldout.json \
 	  results/pusht_state_paper.json results/pusht_pixels_segment_dp.json \
 	  results/pusht_pixels_segment_heldout.json results/pusht_pixels_pose_dp.json \
-	  results/pusht_pixels_pose_heldout.json --bench results/bench_latency.json \
+	  results/pusht_pixels_pose_heldout.json results/pusht_pixels_vae_dp.json \
+	  results/pusht_pixels_vae_heldout.json results/pusht_pixels_pca_dp.json \
+	  results/pusht_pixels_pca_heldout.json --bench results/bench_latency.json \
 	  --out docs/results.md --readme README.md
 
 test: $(STAMP)

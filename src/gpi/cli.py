@@ -62,6 +62,7 @@ _POLICY_OPTS = [
     ("--w-agent", "w_agent", float, "weight of the agent distance (/512)"),
     ("--w-block", "w_block", float, "weight of the block distance (/512)"),
     ("--w-angle", "w_angle", float, "weight of the block angle distance (/pi)"),
+    ("--w-latent", "w_latent", float, "weight of the latent cosine distance (vae, pca)"),
     ("--horizon", "horizon", int, "action horizon H (1: reactive)"),
     ("--smoothing", "smoothing", float, "first-order smoothing alpha (1: off)"),
     ("--noise-start", "noise_start", float, "query noise sigma at the start (normalised units)"),
@@ -78,9 +79,10 @@ def _add_policy_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("policy options (override the preset)")
     g.add_argument(
         "--preset",
-        default="tuned",
+        default=None,
         choices=sorted(PUSHT_PRESETS),
-        help="starting configuration (default: tuned, chosen by the tune sweep)",
+        help="starting configuration (default: tuned, chosen by the tune sweep; with a latent "
+        "encoder: latent, the paper's settings)",
     )
     for flag, _, typ, help_ in _POLICY_OPTS:
         g.add_argument(flag, type=typ, default=None, help=help_)
@@ -91,7 +93,11 @@ def _pusht_config(args: argparse.Namespace):
 
     changes = {field: getattr(args, field) for _, field, _, _ in _POLICY_OPTS}
     changes = {k: v for k, v in changes.items() if v is not None}
-    return PUSHT_PRESETS[args.preset].replace(**changes)
+    preset = args.preset
+    if preset is None:
+        latent = getattr(args, "obs", "state") == "pixels" and args.encoder in ("vae", "pca")
+        preset = "latent" if latent else "tuned"
+    return PUSHT_PRESETS[preset].replace(**changes)
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
@@ -120,7 +126,7 @@ def _data_path(data: str | None):
 
 def _cmd_train_encoder(args: argparse.Namespace) -> int:
     try:
-        from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
+        import torch  # noqa: F401
     except ImportError:
         raise ValueError(
             "train encoder: needs torch; pip install 'gpi-imitation[vision]'"
@@ -130,9 +136,42 @@ def _cmd_train_encoder(args: argparse.Namespace) -> int:
         from gpi.data.pusht import pusht_zarr_path
 
         data = str(pusht_zarr_path())
+    if args.kind == "vae":
+        from gpi.encoders.vae import VAEConfig, train_vae
+
+        config = None
+        if not args.resume or args.epochs is not None:
+            base = VAEConfig()
+            config = (
+                base
+                if args.epochs is None
+                else VAEConfig(**{**base.__dict__, "epochs": args.epochs})
+            )
+        meta = train_vae(data, args.out, config, resume=args.resume, progress=not args.quiet)
+        from gpi.encoders.vae import VAEEncoder
+        from gpi.tasks.pusht_latent import latent_database
+
+        latent_database(VAEEncoder.load(args.out), args.out, data, rebuild=True)  # the demos'
+        last = meta["history"][-1]
+        print(
+            f"epoch {meta['epoch']}: validation negative ELBO {last['val_loss']:.1f} per image "
+            f"(reconstruction {last['val_reconstruction']:.1f}, KL {last['val_kl']:.1f})"
+        )
+        print(args.out)
+        return 0
+    if args.kind == "pca":
+        from gpi.tasks.pusht_latent import fit_pca_encoder
+
+        enc = fit_pca_encoder(data, args.out, backbone=args.backbone)
+        print(f"PCA of {enc.window}-frame backbone features to {enc.dim} components: {args.out}")
+        return 0
+    from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
+
     config = None
     if not args.resume or args.epochs is not None:
-        base = PoseConfig.paper() if args.arch == "resnet18" else PoseConfig()
+        base = {"resnet18": PoseConfig.paper, "keypoints": PoseConfig.keypoints}.get(
+            args.arch, PoseConfig
+        )()
         config = (
             base if args.epochs is None else PoseConfig(**{**base.__dict__, "epochs": args.epochs})
         )
@@ -277,13 +316,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--encoder",
         default="segment",
-        choices=["segment", "pose"],
+        choices=["segment", "pose", "vae", "pca"],
         help="pixels → block pose: segment (colour mask + moments, calibrated on env renders) "
-        "or pose (learned CNN head; extra vision)",
+        "or pose (learned CNN head); pixels → latent: vae or pca (frozen pose backbone, "
+        "2 frames); the last three need extra vision",
     )
-    e.add_argument(
-        "--checkpoint", default=None, help="pose encoder folder (default: the one shipped)"
-    )
+    e.add_argument("--checkpoint", default=None, help="encoder folder (default: the one shipped)")
     e.add_argument(
         "--protocol",
         default=None,
@@ -328,11 +366,27 @@ def build_parser() -> argparse.ArgumentParser:
     tsub = p.add_subparsers(dest="what", required=True)
     t = tsub.add_parser("encoder", help="an image encoder, on a task's demonstrations")
     t.add_argument("task", choices=["pusht"], help="which task's demos")
-    t.add_argument("--kind", choices=["pose"], default="pose", help="pose: image → block pose")
     t.add_argument(
-        "--arch", choices=["light", "resnet18"], default="light", help="light CNN or the paper's"
+        "--kind",
+        choices=["pose", "vae", "pca"],
+        default="pose",
+        help="pose: image → block pose (MSE); vae: convolutional VAE (its mean is the latent); "
+        "pca: PCA of a frozen pose backbone's 2-frame features",
     )
-    t.add_argument("--epochs", type=int, default=None, help="epochs in all (default 8)")
+    t.add_argument(
+        "--arch",
+        choices=["light", "keypoints", "resnet18"],
+        default="light",
+        help="pose: light CNN, keypoints (spatial soft-argmax), or the paper's ResNet-18",
+    )
+    t.add_argument(
+        "--epochs", type=int, default=None, help="epochs in all (default: pose 8, vae 25)"
+    )
+    t.add_argument(
+        "--backbone",
+        default=None,
+        help="pca: the pose checkpoint giving the backbone (default: the shipped one)",
+    )
     t.add_argument("--out", required=True, help="checkpoint folder")
     t.add_argument(
         "--data", default=None, help="PushT zarr with images (default: the downloaded copy)"

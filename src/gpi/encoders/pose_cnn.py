@@ -12,26 +12,31 @@ unpickles. Needs the `vision` extra (torch, safetensors).
 
 from __future__ import annotations
 
-import json
-import math
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from gpi.io import write_json
+from gpi.encoders.training import (
+    check_images,
+    episode_split,
+    load_pusht_images,
+    read_checkpoint,
+    resumed_checkpoint,
+    run_training,
+)
 
-__all__ = ["PoseConfig", "PoseEncoder", "train_pose_encoder", "load_pusht_images"]
+__all__ = ["PoseConfig", "PoseEncoder", "train_pose_encoder"]
 
 WORKSPACE = 512.0
+ARCHS = ("light", "keypoints", "resnet18")
 
 
 @dataclass(frozen=True)
 class PoseConfig:
     """One pose encoder: architecture and training options."""
 
-    arch: str = "light"  # "light" | "resnet18"
+    arch: str = "light"  # "light" | "keypoints" | "resnet18"
     channels: tuple[int, ...] = (32, 64, 128, 128)  # light: stride-2 conv widths
     hidden: tuple[int, ...] = (256, 128)  # the MLP head (the paper: 512, 256, 128)
     epochs: int = 8
@@ -41,10 +46,16 @@ class PoseConfig:
     seed: int = 0
 
     def __post_init__(self):
-        if self.arch not in ("light", "resnet18"):
-            raise ValueError(f"arch: expected 'light' or 'resnet18', got {self.arch!r}")
+        if self.arch not in ARCHS:
+            raise ValueError(f"arch: expected one of {ARCHS}, got {self.arch!r}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"val_fraction: expected in (0, 1), got {self.val_fraction!r}")
+
+    @classmethod
+    def keypoints(cls) -> PoseConfig:
+        """Spatial soft-argmax head: 3 convs at 48×48 give 16 heatmaps whose expected
+        positions (32 numbers) an MLP maps to the pose."""
+        return cls(arch="keypoints", channels=(32, 32, 16), hidden=(128, 128))
 
     @classmethod
     def paper(cls) -> PoseConfig:
@@ -71,7 +82,37 @@ def _build(cfg: PoseConfig):
     def norm(c):
         return nn.GroupNorm(min(8, c), c)
 
-    if cfg.arch == "light":
+    if cfg.arch == "keypoints":
+
+        class SpatialSoftArgmax(nn.Module):
+            """Each channel's heatmap → its expected (x, y) in [−1, 1]: positions
+            come out as coordinates, not as weights on a flattened map."""
+
+            def __init__(self, side: int):
+                super().__init__()
+                g = torch.linspace(-1.0, 1.0, side)
+                self.register_buffer("gx", g.repeat(side))
+                self.register_buffer("gy", g.repeat_interleave(side))
+                self.log_temp = nn.Parameter(torch.zeros(1))
+
+            def forward(self, h):
+                b, c = h.shape[:2]
+                p = torch.softmax(h.reshape(b, c, -1) * self.log_temp.exp(), dim=-1)
+                return torch.cat([p @ self.gx, p @ self.gy], dim=1)
+
+        c1, c2, k = cfg.channels[0], cfg.channels[1], cfg.channels[-1]
+        features = nn.Sequential(
+            nn.Conv2d(3, c1, 5, stride=2, padding=2),  # 96 → 48
+            norm(c1),
+            nn.ReLU(),
+            nn.Conv2d(c1, c2, 3, padding=1),
+            norm(c2),
+            nn.ReLU(),
+            nn.Conv2d(c2, k, 3, padding=1),  # k heatmaps, 48 × 48
+            SpatialSoftArgmax(48),
+        )
+        width = 2 * k
+    elif cfg.arch == "light":
         layers, c_in = [], 3
         for c in cfg.channels:
             layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), norm(c), nn.ReLU()]
@@ -147,7 +188,7 @@ class PoseEncoder:
     def predict(self, images: np.ndarray) -> np.ndarray:
         import torch
 
-        images = np.asarray(images)
+        images = check_images(images)
         single = images.ndim == 3
         with torch.no_grad():
             out = self.model(_normalise(images[None] if single else images)).numpy()
@@ -160,6 +201,16 @@ class PoseEncoder:
             axis=1,
         ).astype(np.float64)
         return pose[0] if single else pose
+
+    def backbone_features(self, images: np.ndarray) -> np.ndarray:
+        """The backbone's output (B, F) float32, before the MLP head: the frozen
+        features of the PCA encoder (appendix C.3)."""
+        import torch
+
+        images = check_images(images)
+        images = images[None] if images.ndim == 3 else images
+        with torch.no_grad():
+            return self.model[0](_normalise(images)).numpy()
 
     @property
     def nbytes(self) -> int:
@@ -175,38 +226,12 @@ class PoseEncoder:
         from safetensors.torch import load_file
 
         folder = Path(folder)
-        meta_path = folder / "config.json"
-        if not meta_path.exists():
-            raise ValueError(f"{folder}: no config.json (not a pose encoder checkpoint)")
-        meta = json.loads(meta_path.read_text())
-        if meta.get("kind") != "pose":
-            raise ValueError(f"{folder}: checkpoint kind {meta.get('kind')!r}, expected 'pose'")
+        meta = read_checkpoint(folder, "pose")
         cfg = PoseConfig.from_dict(meta["config"])
         model = _build(cfg)
         model.load_state_dict(load_file(str(folder / "model.safetensors")))
         torch.set_num_threads(1)  # one policy step at a time: no thread start-up per call
         return cls(cfg, model)
-
-
-def load_pusht_images(path: str | Path):
-    """(images uint8 (N, 96, 96, 3), block poses (N, 3), episode_ends) of the PushT
-    replay buffer at `path` (the download, or ../shared/data/pusht)."""
-    from gpi.data.replay import read_replay_buffer
-
-    buf = read_replay_buffer(path, keys=("img", "state"))
-    images = np.clip(np.rint(buf.data["img"]), 0, 255).astype(np.uint8)
-    return images, buf.data["state"][:, 2:5].astype(np.float64), buf.episode_ends
-
-
-def _split(ends: np.ndarray, cfg: PoseConfig):
-    """Train / validation state indices, split by episode (seeded)."""
-    starts = np.concatenate([[0], ends[:-1]])
-    rng = np.random.default_rng(cfg.seed)
-    n_val = max(1, int(round(cfg.val_fraction * ends.size)))
-    val_eps = np.zeros(ends.size, bool)
-    val_eps[rng.choice(ends.size, n_val, replace=False)] = True
-    of = np.repeat(np.arange(ends.size), ends - starts)
-    return np.flatnonzero(~val_eps[of]), np.flatnonzero(val_eps[of])
 
 
 def train_pose_encoder(
@@ -227,14 +252,10 @@ def train_pose_encoder(
     continues from `out` (same config, same extra images) to `epochs`.
     """
     import torch
-    from safetensors.torch import load_file, save_file
 
     out = Path(out)
-    meta_path = out / "config.json"
     if resume:
-        if not meta_path.exists():
-            raise ValueError(f"--resume: {out} has no checkpoint to resume from")
-        meta = json.loads(meta_path.read_text())
+        meta = resumed_checkpoint(out, "pose")
         saved = PoseConfig.from_dict(meta["config"])
         config = (
             saved if config is None else PoseConfig(**{**asdict(saved), "epochs": config.epochs})
@@ -243,8 +264,8 @@ def train_pose_encoder(
         config = config or PoseConfig()
         meta = {"kind": "pose", "config": config.to_dict(), "epoch": 0, "history": []}
     torch.manual_seed(config.seed)
-    images, poses, ends = load_pusht_images(data)
-    train_idx, val_idx = _split(ends, config)
+    images, poses, _, ends = load_pusht_images(data)
+    train_idx, val_idx = episode_split(ends, config.val_fraction, config.seed)
     if extra is not None:  # appended after the demos, training only
         ex_images, ex_poses = extra
         if ex_images.shape[1:] != images.shape[1:] or ex_poses.shape != (ex_images.shape[0], 3):
@@ -259,62 +280,31 @@ def train_pose_encoder(
     targets = _targets(poses)
     model = _build(config)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
-    if resume:
-        model.load_state_dict(load_file(str(out / "model.safetensors")))
-        state = load_file(str(out / "optimizer.safetensors"))
-        opt_state = opt.state_dict()
-        for i, p in enumerate(opt_state["param_groups"][0]["params"]):
-            opt_state["state"][p] = {
-                "step": state[f"{i}.step"],
-                "exp_avg": state[f"{i}.exp_avg"],
-                "exp_avg_sq": state[f"{i}.exp_avg_sq"],
-            }
-        opt.load_state_dict(opt_state)
-    rng = np.random.default_rng(config.seed + int(meta["epoch"]))
-    out.mkdir(parents=True, exist_ok=True)
-    bar = None
-    if progress:
-        from tqdm import tqdm
 
-        n_batches = math.ceil(train_idx.size / config.batch_size)
-        bar = tqdm(total=(config.epochs - meta["epoch"]) * n_batches, desc="pose", unit="batch")
-    t0 = time.perf_counter()
-    for epoch in range(int(meta["epoch"]), config.epochs):
-        model.train()
-        order = rng.permutation(train_idx)
-        total, seen = 0.0, 0
-        for s in range(0, order.size, config.batch_size):
-            idx = np.sort(order[s : s + config.batch_size])
-            x, y = _normalise(images[idx]), torch.as_tensor(targets[idx])
-            loss = torch.nn.functional.mse_loss(model(x), y)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += float(loss.detach()) * idx.size
-            seen += idx.size
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(loss=f"{total / seen:.4f}")
-        val = _validate(model, images, poses, targets, val_idx)
-        meta["history"].append({"epoch": epoch + 1, "train_loss": total / seen, **val})
-        meta["epoch"] = epoch + 1
-        meta["train_seconds"] = meta.get("train_seconds", 0.0) + time.perf_counter() - t0
-        t0 = time.perf_counter()
-        _save(out, model, opt, meta, save_file)
-    if bar is not None:
-        bar.close()
-    return meta
+    def batch_loss(idx):
+        x, y = _normalise(images[idx]), torch.as_tensor(targets[idx])
+        return torch.nn.functional.mse_loss(model(x), y)
+
+    return run_training(
+        model,
+        opt,
+        out,
+        meta,
+        train_idx,
+        batch_loss,
+        lambda: _validate(model, images, poses, targets, val_idx),
+        epochs=config.epochs,
+        batch_size=config.batch_size,
+        seed=config.seed,
+        resume=resume,
+        progress=progress,
+        desc="pose",
+        ylabel="MSE (x, y, cos θ, sin θ)",
+    )
 
 
 def _validate(model, images, poses, targets, idx) -> dict:
-    import torch
-
-    model.eval()
-    preds = []
-    with torch.no_grad():
-        for s in range(0, idx.size, 256):
-            preds.append(model(_normalise(images[idx[s : s + 256]])).numpy())
-    model.train()
+    preds = [model(_normalise(images[idx[s : s + 256]])).numpy() for s in range(0, idx.size, 256)]
     p = np.concatenate(preds)
     loss = float(np.mean((p - targets[idx]) ** 2))
     pos = np.linalg.norm((p[:, :2] + 1.0) * 256.0 - poses[idx, :2], axis=1)
@@ -324,50 +314,3 @@ def _validate(model, images, poses, targets, idx) -> dict:
         "val_position_error_px_median": float(np.median(pos)),
         "val_angle_error_deg_median": float(np.degrees(np.median(ang))),
     }
-
-
-def _save(out: Path, model, opt, meta: dict, save_file) -> None:
-    """Weights, optimizer moments and the JSON record, each written then renamed."""
-    import os
-
-    tmp = out / "model.safetensors.tmp"
-    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(tmp))
-    os.replace(tmp, out / "model.safetensors")
-    state = {}
-    for i, s in enumerate(opt.state_dict()["state"].values()):
-        state[f"{i}.step"] = _step_tensor(s["step"])
-        state[f"{i}.exp_avg"] = s["exp_avg"].contiguous()
-        state[f"{i}.exp_avg_sq"] = s["exp_avg_sq"].contiguous()
-    tmp = out / "optimizer.safetensors.tmp"
-    save_file(state, str(tmp))
-    os.replace(tmp, out / "optimizer.safetensors")
-    write_json(out / "config.json", meta)
-    _plot(out / "loss.png", meta["history"])
-
-
-def _step_tensor(v):
-    """Adam's step count as a 1-element tensor (safetensors stores tensors only)."""
-    import torch
-
-    return v.detach().clone().reshape(1) if torch.is_tensor(v) else torch.tensor([float(v)])
-
-
-def _plot(path: Path, history: list[dict]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ep = [h["epoch"] for h in history]
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.plot(ep, [h["train_loss"] for h in history], "o-", label="train")
-    ax.plot(ep, [h["val_loss"] for h in history], "s-", label="validation (held-out episodes)")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("MSE (x, y, cos θ, sin θ)")
-    ax.set_yscale("log")
-    ax.legend()
-    fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(path)

@@ -27,6 +27,8 @@ def _config_summary(policy: dict) -> str:
         f"w={cfg.get('w_agent'):g}/{cfg.get('w_block'):g}/{cfg.get('w_angle'):g}",
         f"H={rt.get('horizon')}",
     ]
+    if (policy.get("encoder") or {}).get("kind") in LATENT_KINDS:  # agent/latent weights
+        parts[6] = f"w={cfg.get('w_agent'):g}/{cfg.get('w_latent', 1.0):g}"
     if rt.get("smoothing", 1.0) != 1.0:
         parts.append(f"α={rt['smoothing']:g}")
     if rt.get("noise_start", 0.0) > 0:
@@ -38,6 +40,46 @@ def _config_summary(policy: dict) -> str:
     if policy.get("encoder"):
         parts.append(f"encoder={policy['encoder'].get('kind')}")
     return " ".join(parts)
+
+
+LATENT_KINDS = ("vae", "pca")
+_ENCODER_ROWS = {
+    "segment": "colour mask → centroid, moments, stem offset (C.5; no training)",
+    "pose": "CNN → block (x, y, θ), then the state policy (C.2)",
+    "vae": "VAE posterior mean, cosine (C.4)",
+    "pca": "frozen pose backbone, 2 frames, PCA 16, cosine (C.3)",
+}
+
+
+def encoders_table(paths: list[str | Path]) -> str:
+    """The encoders side by side on the dp protocol: PushT pixels results files
+    (one per encoder) and the state-based file as the anchor."""
+    rows = [
+        "| encoder | what | avg_max_reward [95% CI] | pc_success [95% CI] "
+        "| latency p50 (ms/step) | policy memory (MB) | training (s) | file |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    found = []
+    for p in paths:
+        r = json.loads(Path(p).read_text())
+        if r.get("protocol") != "dp" or r.get("task") != "pusht":
+            continue
+        enc = r["policy"].get("encoder") or {}
+        kind = enc.get("kind", "none (true state)")
+        found.append((list(_ENCODER_ROWS).index(kind) if kind in _ENCODER_ROWS else -1, kind, r, p))
+    for _, kind, r, p in sorted(found, key=lambda f: f[0]):
+        enc = r["policy"].get("encoder") or {}
+        lo, hi = r["avg_max_reward_ci95"]
+        slo, shi = r["pc_success_ci95"]
+        train = enc.get("train_seconds")
+        what = _ENCODER_ROWS.get(kind, "the env's state (no image)")
+        rows.append(
+            f"| {kind} | {what} | {r['avg_max_reward']:.3f} [{lo:.3f}, {hi:.3f}] "
+            f"| {r['pc_success']:.1f} [{slo:.1f}, {shi:.1f}] "
+            f"| {r['latency_us']['p50'] / 1000:.2f} | {r['policy_bytes'] / 1e6:.1f} "
+            f"| {'–' if train is None else f'{train:.0f}'} | `{p}` |"
+        )
+    return "\n".join(rows) if len(rows) > 3 else ""
 
 
 def results_table(paths: list[str | Path]) -> str:
@@ -148,6 +190,24 @@ Timings on this shared 2-core VM vary between runs (the PushT `act` row at the
 20 µs edge); compare ratios within one run."""
 
 
+_ENCODERS_HEAD = """## PushT from pixels: the four encoders
+
+Protocol dp (seeds 100000–100049, 300 steps), `pixels_agent_pos` observations,
+the encoder timed inside each policy step (batch 1); policy memory is the
+encoder's weights plus what the policy keeps of the demos (states or latents).
+Training: seconds on this 2-core CPU, from the checkpoint's record (pca: the
+pose backbone's training plus the PCA fit). Anchors: Diffusion Policy from
+images 0.84 avg max reward, the paper's GPI from images 83.3 (its own
+protocol); the first row is GPI on the true state.
+
+"""
+
+_ENCODERS_NOTE = """The pose-based rows use the state policy's tuned preset;
+the latent rows (vae, pca) the `latent` preset: the paper's settings for them
+(closest demo by cosine, K=1, λ1 = λ2 = 1, the pair used left out at the next
+step), absolute frame (a latent gives no block frame), not tuned."""
+
+
 def write_report(paths: list[str | Path], out=None, readme=None, bench=None) -> str:
     """Write the table to `out` and into the README block; return the table."""
     table = results_table(paths)
@@ -162,6 +222,9 @@ def write_report(paths: list[str | Path], out=None, readme=None, bench=None) -> 
             "the evaluation workers (2 on this machine, sharing 2 cores), so it is indicative.\n\n"
             f"{table}\n"
         )
+        encoders = encoders_table(paths)
+        if encoders:
+            text += "\n" + _ENCODERS_HEAD + encoders + "\n\n" + _ENCODERS_NOTE + "\n"
         if bench is not None:
             text += "\n" + bench_section(bench) + "\n"
         write_text(out, text)

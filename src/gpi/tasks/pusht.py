@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
 
 import numpy as np
 
@@ -133,6 +134,8 @@ class PushTConfig:
     w_agent: float = 1.0
     w_block: float = 1.0
     w_angle: float = 1.0
+    # pixels through a latent encoder (gpi.tasks.pusht_latent): the cosine term's weight
+    w_latent: float = 1.0
     k: int = 3
     beta: float = 1.0
     lambda1: float = 1.0
@@ -248,7 +251,9 @@ def dp_initial_state(seed: int) -> np.ndarray:
 
 
 OBS_TYPES = {"state": "state", "pixels": "pixels_agent_pos"}
-ENCODERS = ("segment", "pose")
+# image → block pose (then the state policy), and image → latent (gpi.tasks.pusht_latent)
+POSE_ENCODERS = ("segment", "pose")
+ENCODERS = POSE_ENCODERS + ("vae", "pca")
 # the pose head this project trained (`gpi train encoder pusht --kind pose`), shipped
 DEFAULT_POSE_CHECKPOINT = "checkpoints/pusht_pose_light"
 
@@ -280,6 +285,49 @@ def pusht_renders(n_images: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]
     return np.array(images), np.array(poses, dtype=np.float64)
 
 
+def render_states(states: np.ndarray, env=None) -> np.ndarray:
+    """gym-pusht's 96×96 pixel observations of env states (n, 5), drawn exactly at
+    those states: the bodies are placed and drawn without a physics step
+    (`reset_to_state` steps the physics, and the block moves when the agent
+    overlaps it). The demos' `img` frames are these renders (`frame_check`)."""
+    states = np.asarray(states, dtype=np.float64).reshape(-1, 5)
+    own = env is None
+    env = make_env("pixels") if own else env
+    env.reset(seed=0)
+    u = env.unwrapped
+    images = np.empty((states.shape[0], 96, 96, 3), dtype=np.uint8)
+    for n, s in enumerate(states):
+        u.agent.position = (float(s[0]), float(s[1]))
+        u.block.angle = float(s[4])
+        u.block.position = (float(s[2]), float(s[3]))
+        for shape in u.space.shapes:  # pymunk draws from cached world vertices
+            shape.cache_bb()
+        images[n] = u.get_obs()["pixels"]
+    if own:
+        env.close()
+    return images
+
+
+def frame_check(data=None, n_frames: int = 300, seed: int = 0) -> dict:
+    """How far the env's renders are from the demos' stored `img` frames, at the
+    demos' own states (`data`: the PushT zarr, default the downloaded copy):
+    mean |difference| per pixel channel (0..255), the fraction of channels off
+    by more than 8 (anti-aliased edges), and the worst frame's mean."""
+    from gpi.data.pusht import pusht_zarr_path
+    from gpi.data.replay import read_replay_buffer
+
+    buf = read_replay_buffer(data or pusht_zarr_path(), keys=("img", "state"))
+    states = buf.data["state"]
+    idx = np.sort(np.random.default_rng(seed).choice(states.shape[0], n_frames, replace=False))
+    diff = np.abs(render_states(states[idx]).astype(np.float64) - buf.data["img"][idx])
+    return {
+        "frames": int(n_frames),
+        "mean_abs_diff": float(diff.mean()),
+        "frac_channels_off_by_more_than_8": float((diff > 8).mean()),
+        "worst_frame_mean_abs_diff": float(diff.mean(axis=(1, 2, 3)).max()),
+    }
+
+
 def calibrate_segment_encoder(n_images: int = 300, seed: int = 0):
     """A `SegmentPoseEstimator` calibrated on `n_images` env renders of random
     states (`pusht_renders`; about 1 s)."""
@@ -291,8 +339,8 @@ def calibrate_segment_encoder(n_images: int = 300, seed: int = 0):
 def load_encoder(kind: str, checkpoint: str | None = None):
     """An image → block pose estimator: "segment" (calibrated now) or "pose" (the
     learned head in `checkpoint`, default the one shipped with gpi; needs torch)."""
-    if kind not in ENCODERS:
-        raise ValueError(f"encoder: expected one of {ENCODERS}, got {kind!r}")
+    if kind not in POSE_ENCODERS:
+        raise ValueError(f"encoder: expected one of {POSE_ENCODERS}, got {kind!r}")
     if kind == "segment":
         if checkpoint:
             raise ValueError("checkpoint: the segment encoder has none (it calibrates itself)")
@@ -316,6 +364,9 @@ class PixelStateEncoder:
 
     def __init__(self, estimator):
         self.estimator = estimator
+
+    def reset(self, env_ids=None) -> None:
+        """Nothing to forget: each frame is estimated on its own."""
 
     def __call__(self, obs: dict) -> np.ndarray:
         pixels = np.asarray(obs["pixels"])
@@ -355,12 +406,6 @@ class PushTEpisodeRunner:
     def __init__(self, spec: dict):
         from gpi.data.pusht import load_pusht_lowdim
 
-        if spec.get("policy_file"):
-            self.policy, self.config = load_policy_file(spec["policy_file"])
-        else:
-            self.config = PushTConfig.from_dict(spec["config"])
-            states, targets = load_pusht_lowdim(spec.get("data"))
-            self.policy = build_pusht_policy(self.config, states, targets)
         self.spec = spec
         self.n_envs = int(spec.get("envs", 1))
         if self.n_envs < 1:
@@ -368,11 +413,35 @@ class PushTEpisodeRunner:
         self.obs = spec.get("obs", "state")
         if self.obs not in OBS_TYPES:
             raise ValueError(f"obs: expected one of {sorted(OBS_TYPES)}, got {self.obs!r}")
+        kind = spec.get("encoder", "segment") if self.obs == "pixels" else None
+        if kind is not None and kind not in ENCODERS:
+            raise ValueError(f"encoder: expected one of {ENCODERS}, got {kind!r}")
+        latent = kind in ENCODERS and kind not in POSE_ENCODERS
+        if spec.get("policy_file"):
+            if latent:
+                raise ValueError(f"policy_file: a latent encoder ({kind}) builds its own policy")
+            self.policy, self.config = load_policy_file(spec["policy_file"])
+        else:
+            self.config = PushTConfig.from_dict(spec["config"])
+            states, targets = load_pusht_lowdim(spec.get("data"))
         self.encoder = None
-        if self.obs == "pixels":
-            self.encoder = PixelStateEncoder(
-                load_encoder(spec.get("encoder", "segment"), spec.get("checkpoint"))
+        if latent:
+            from gpi.tasks.pusht_latent import (
+                LatentObservationEncoder,
+                build_latent_policy,
+                latent_database,
+                load_latent_encoder,
             )
+
+            estimator, folder = load_latent_encoder(kind, spec.get("checkpoint"))
+            latents = latent_database(estimator, folder, spec.get("data"))
+            self.policy = build_latent_policy(self.config, latents, states, targets)
+            self.encoder = LatentObservationEncoder(estimator, self.n_envs)
+        else:
+            if not spec.get("policy_file"):
+                self.policy = build_pusht_policy(self.config, states, targets)
+            if kind is not None:
+                self.encoder = PixelStateEncoder(load_encoder(kind, spec.get("checkpoint")))
         self._vec = None
 
     def describe(self) -> dict:
@@ -383,6 +452,9 @@ class PushTEpisodeRunner:
                 encoder["calibration"] = "calibrate_segment_encoder(n_images=300, seed=0)"
             else:
                 encoder["checkpoint"] = self.spec.get("checkpoint") or "shipped"
+                encoder["train_seconds"] = _train_seconds(
+                    encoder["kind"], self.spec.get("checkpoint")
+                )
         return {
             "policy": {
                 "name": "gpi",
@@ -455,6 +527,8 @@ class PushTEpisodeRunner:
             )
             keep(o, i)
             ctl.reset(seed=[episode_stream_seed(policy_seed, seed)], env_ids=[i])
+            if self.encoder is not None:
+                self.encoder.reset([i])
             job_of[i], reward[i], count[i] = k, 0.0, 0
             frames[i] = [] if video else None
 
@@ -513,6 +587,22 @@ class PushTEpisodeRunner:
         }
 
 
+def _train_seconds(kind: str, checkpoint: str | None) -> float | None:
+    """Training time recorded in an encoder checkpoint's config.json (for PCA: its
+    backbone's, which it reuses, plus nothing: fitting the PCA takes seconds)."""
+    from importlib import resources
+
+    from gpi.tasks.pusht_latent import DEFAULT_CHECKPOINTS
+
+    shipped = {"pose": DEFAULT_POSE_CHECKPOINT, **DEFAULT_CHECKPOINTS}
+    folder = checkpoint or str(resources.files("gpi.encoders").joinpath(shipped[kind]))
+    try:
+        meta = json.loads((Path(folder) / "config.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return meta.get("train_seconds")
+
+
 def _frame(env, ctl: PushTController, obs, action, i: int = 0) -> np.ndarray:
     """Env i's frame with the chosen demo agent point (orange ring) and the target
     (red cross)."""
@@ -544,4 +634,15 @@ def _tuned_preset() -> PushTConfig:
 PUSHT_PRESETS: dict[str, PushTConfig] = {
     "default": PushTConfig(),
     "tuned": _tuned_preset(),
+    # latent encoders (appendices C.3, C.4): the closest demo by cosine, λ1 = λ2 = 1,
+    # the pair just used left out at the next step; not tuned
+    "latent": PushTConfig(
+        frame="absolute",
+        k=1,
+        lambda1=1.0,
+        lambda2=1.0,
+        projection="sample",
+        stop_at_end=False,
+        runtime=RuntimeOptions(noise_scale=WORKSPACE, suppress_steps=1),
+    ),
 }

@@ -1,0 +1,253 @@
+"""PushT from pixels through a latent embedding (VAE, frozen features + PCA).
+
+The state is [agent_x, agent_y, z] with z the encoder's latent of the last
+frames. The distance is w_agent·‖Δp_a‖/512 (robot: it shapes the
+attraction) + w_latent·(1 − cos(z, z')) (env: it only ranks demos), so the
+flows are the state policy's, in the absolute frame (the latent gives no
+block frame). Metric learning stays in the encoder; policy synthesis is
+`GPIPolicy` unchanged.
+
+The demos' latents are computed once and stored beside the encoder, in
+`latents.npz` (latents, episode_ends, the encoder's sha256): a policy needs
+the encoder and those latents, not the images.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+from gpi.metrics import Cosine, Euclidean, StateMetric, Term
+from gpi.policy import GPIPolicy
+from gpi.tasks.pusht import WORKSPACE, PushTAdapter, PushTConfig
+
+__all__ = [
+    "LATENT_ENCODERS",
+    "DEFAULT_CHECKPOINTS",
+    "LatentObservationEncoder",
+    "build_latent_policy",
+    "fit_pca_encoder",
+    "latent_database",
+    "load_latent_encoder",
+    "pusht_latent_metric",
+]
+
+LATENT_ENCODERS = ("vae", "pca")
+# what this project trained and ships (gpi/encoders/checkpoints/)
+DEFAULT_CHECKPOINTS = {"vae": "checkpoints/pusht_vae", "pca": "checkpoints/pusht_pca"}
+
+
+def _shipped(name: str) -> str:
+    from importlib import resources
+
+    return str(resources.files("gpi.encoders").joinpath(name))
+
+
+def _encoder_sha256(kind: str, folder: Path) -> str:
+    """Fingerprint of the weights that make the latents."""
+    from gpi.encoders.pca import file_sha256
+
+    if kind == "vae":
+        return file_sha256(folder / "model.safetensors")
+    import json
+
+    backbone = json.loads((folder / "config.json").read_text()).get("backbone_sha256", "")
+    return hashlib.sha256((file_sha256(folder / "pca.npz") + backbone).encode()).hexdigest()
+
+
+def _backbone_folder(ref: str | None) -> tuple[str, str]:
+    """(folder, reference to record) of a pose checkpoint; None: the shipped one."""
+    from gpi.tasks.pusht import DEFAULT_POSE_CHECKPOINT
+
+    if ref in (None, "", "shipped"):
+        return _shipped(DEFAULT_POSE_CHECKPOINT), "shipped:" + DEFAULT_POSE_CHECKPOINT
+    return str(ref), str(ref)
+
+
+def load_latent_encoder(kind: str, checkpoint: str | None = None):
+    """(encoder, checkpoint folder): a trained VAE or a fitted PCA over a frozen
+    pose backbone (default: the ones shipped with gpi). Needs torch."""
+    if kind not in LATENT_ENCODERS:
+        raise ValueError(f"encoder: expected one of {LATENT_ENCODERS}, got {kind!r}")
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        raise ValueError(
+            f"encoder {kind!r}: needs torch; pip install 'gpi-imitation[vision]'"
+        ) from None
+    folder = Path(checkpoint or _shipped(DEFAULT_CHECKPOINTS[kind]))
+    if kind == "vae":
+        from gpi.encoders.vae import VAEEncoder
+
+        return VAEEncoder.load(folder), folder
+    from gpi.encoders.pca import FeaturePCAEncoder, file_sha256
+    from gpi.encoders.pose_cnn import PoseEncoder
+    from gpi.encoders.training import read_checkpoint
+
+    ref = read_checkpoint(folder, "pca").get("backbone", "")
+    backbone_dir = (
+        _backbone_folder(None)[0] if ref.startswith("shipped:") else _backbone_folder(ref)[0]
+    )
+    backbone = PoseEncoder.load(backbone_dir)
+    sha = file_sha256(Path(backbone_dir) / "model.safetensors")
+    return FeaturePCAEncoder.load(folder, backbone, sha), folder
+
+
+def fit_pca_encoder(
+    data, out, backbone: str | None = None, window: int = 2, n_components: int = 16
+):
+    """Fit the PCA encoder on the demos at `data` (PushT zarr with images) over the
+    backbone of pose checkpoint `backbone` (default: the shipped one); write `out`
+    (pca.npz, config.json) and the demos' latent database. Returns the encoder."""
+    import json
+    import time
+
+    from gpi.encoders.pca import FeaturePCAEncoder, file_sha256
+    from gpi.encoders.pose_cnn import PoseEncoder
+    from gpi.encoders.training import load_pusht_images
+
+    t0 = time.perf_counter()
+    folder, ref = _backbone_folder(backbone)
+    images, _, _, ends = load_pusht_images(data)
+    enc = FeaturePCAEncoder(PoseEncoder.load(folder), window, n_components, ref).fit(images, ends)
+    fit_s = time.perf_counter() - t0
+    backbone_s = json.loads((Path(folder) / "config.json").read_text()).get("train_seconds", 0.0)
+    record = {
+        "fit_seconds": fit_s,
+        "backbone_train_seconds": backbone_s,
+        # what it costs to make from nothing: the backbone's training, then the fit
+        "train_seconds": fit_s + backbone_s,
+    }
+    out = Path(out)
+    enc.save(out, file_sha256(Path(folder) / "model.safetensors"), record)
+    _write_database(out, enc.demo_latents(), ends, _encoder_sha256("pca", out))
+    return enc
+
+
+def _write_database(folder: Path, latents: np.ndarray, ends: np.ndarray, sha: str) -> None:
+    tmp = folder / "latents.tmp.npz"
+    np.savez(
+        tmp,
+        latents=np.asarray(latents, np.float32),
+        episode_ends=np.asarray(ends, np.int64),
+        encoder_sha256=np.array(sha),
+    )
+    tmp.replace(folder / "latents.npz")
+
+
+def latent_database(encoder, folder: str | Path, data=None, rebuild: bool = False) -> np.ndarray:
+    """The demos' latents (N, d) float32: `folder`/latents.npz when it was made by
+    this encoder, else computed from the images at `data` (the PushT zarr; default
+    the downloaded copy) and written there."""
+    folder = Path(folder)
+    path = folder / "latents.npz"
+    sha = _encoder_sha256(encoder.kind, folder)
+    if path.exists() and not rebuild:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["encoder_sha256"]) == sha:
+                latents = z["latents"]
+                if latents.shape[1] != encoder.dim:
+                    raise ValueError(
+                        f"{path}: latents of dim {latents.shape[1]}, encoder {encoder.dim}"
+                    )
+                return latents
+    from gpi.data.pusht import pusht_zarr_path
+    from gpi.encoders.pca import frame_windows
+    from gpi.encoders.training import load_pusht_images
+
+    images, _, _, ends = load_pusht_images(data or pusht_zarr_path())
+    feats = np.concatenate(
+        [encoder.frame_features(images[s : s + 512]) for s in range(0, images.shape[0], 512)]
+    )
+    windows = frame_windows(images.shape[0], ends, encoder.window)
+    latents = np.concatenate(
+        [encoder.latent(feats[w]) for w in np.array_split(windows, max(1, windows.shape[0] // 512))]
+    )
+    _write_database(folder, latents, ends, sha)
+    return latents
+
+
+def pusht_latent_metric(dim: int, w_agent: float = 1.0, w_latent: float = 1.0) -> StateMetric:
+    """[agent(2), latent(dim)]: agent Euclidean / 512 (robot) + cosine on the latent (env)."""
+    return StateMetric(
+        [
+            Term("agent", (0, 1), Euclidean(), w_agent / WORKSPACE, "robot"),
+            Term("latent", tuple(range(2, 2 + dim)), Cosine(), w_latent, "env"),
+        ],
+        dim=2 + dim,
+    )
+
+
+def build_latent_policy(
+    config: PushTConfig,
+    latents: np.ndarray,
+    states: list[np.ndarray],
+    targets: list[np.ndarray],
+) -> GPIPolicy:
+    """GPI on [agent position, latent] per demo state; velocities in the world frame."""
+    if config.frame != "absolute":
+        raise ValueError(
+            f"frame: a latent encoder gives no block frame; expected 'absolute', "
+            f"got {config.frame!r}"
+        )
+    lengths = [s.shape[0] for s in states]
+    if sum(lengths) != latents.shape[0]:
+        raise ValueError(
+            f"latents: {latents.shape[0]} rows for {sum(lengths)} demo states (another dataset?)"
+        )
+    adapter = PushTAdapter("absolute")
+    parts = np.split(np.asarray(latents, np.float64), np.cumsum(lengths)[:-1])
+    feats = [np.concatenate([s[:, 0:2], z], axis=1) for s, z in zip(states, parts)]
+    vels = [adapter.velocity_from_env(s, a) for s, a in zip(states, targets)]
+    policy = GPIPolicy(
+        k=config.k,
+        beta=config.beta,
+        lambda1=config.lambda1,
+        lambda2=config.lambda2,
+        metric=pusht_latent_metric(latents.shape[1], config.w_agent, config.w_latent),
+        actuated=[0, 1],
+        projection=config.projection,
+        stop_at_end=config.stop_at_end,
+        backend=config.backend,
+    )
+    return policy.fit(feats, vels)
+
+
+class LatentObservationEncoder:
+    """Pixel observations {pixels (B, 96, 96, 3), agent_pos (B, 2)} → policy states
+    (B, 2 + d) [agent_x, agent_y, z]. Keeps each env's descriptors of its last
+    `window` frames, so every frame goes through the network once; `reset(env_ids)`
+    at an episode's start (the window then repeats its first frame)."""
+
+    def __init__(self, encoder, n_envs: int = 1):
+        self.estimator = encoder
+        self.window = encoder.window
+        self._feats = None
+        self._fresh = np.ones(n_envs, dtype=bool)
+
+    def reset(self, env_ids=None) -> None:
+        if env_ids is None:
+            self._fresh[:] = True
+        else:
+            self._fresh[np.asarray(env_ids)] = True
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        pixels = np.asarray(obs["pixels"])
+        agent = np.asarray(obs["agent_pos"], dtype=np.float64)
+        single = pixels.ndim == 3
+        pixels = pixels[None] if single else pixels
+        agent = agent.reshape(-1, 2)
+        f = self.estimator.frame_features(pixels)
+        if self._feats is None or self._feats.shape[0] != f.shape[0]:
+            self._feats = np.repeat(f[:, None], self.window, axis=1)
+            self._fresh = np.zeros(f.shape[0], dtype=bool)
+        else:
+            self._feats[:, :-1] = self._feats[:, 1:].copy()
+            self._feats[:, -1] = f
+            fresh = np.flatnonzero(self._fresh)
+            self._feats[fresh] = f[fresh, None]
+            self._fresh[:] = False
+        out = np.concatenate([agent, self.estimator.latent(self._feats)], axis=1)
+        return out[0] if single else out
