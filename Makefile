@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 # Every extra that the demo and the tests use.
-EXTRAS := dev,pusht,fast,vision
+EXTRAS := dev,pusht,fast,vision,baselines
 # torch first, pinned: its local CPU build (a looser pin pulls a multi-GB CUDA build)
 TORCH := torch==2.13.0
 
@@ -32,20 +32,23 @@ results-pusht: $(STAMP)
 	$(VENV)/bin/gpi eval pusht --protocol paper --out results/pusht_state_paper.json --quiet
 	$(MAKE) report
 
-# PushT from pixels through the four encoders (about 30 minutes).
+# PushT from pixels through the four encoders: the pose-based ones on dp and heldout,
+# the latent ones on dp (about 30 minutes).
 results-pusht-pixels: $(STAMP)
 	for enc in segment pose vae pca; do \
 	  for proto in dp heldout; do \
+	    if [ $$proto = heldout ] && [ $$enc = vae -o $$enc = pca ]; then continue; fi; \
 	    $(VENV)/bin/gpi eval pusht --obs pixels --encoder $$enc --protocol $$proto \
 	      --out results/pusht_pixels_$${enc}_$$proto.json --quiet || exit 1; \
 	  done; \
 	done
 	$(MAKE) report
 
-# Train the shipped pose head again (about 5 minutes on this CPU).
+# Train the shipped pose head again (keypoints: spatial soft-argmax; 8 epochs, about
+# 15 minutes on this CPU).
 pose-encoder: $(STAMP)
-	$(VENV)/bin/gpi train encoder pusht --kind pose --epochs 8 \
-	  --out src/gpi/encoders/checkpoints/pusht_pose_light \
+	$(VENV)/bin/gpi train encoder pusht --kind pose --arch keypoints --epochs 8 \
+	  --out src/gpi/encoders/checkpoints/pusht_pose_keypoints \
 	  --data ../shared/data/pusht/pusht_cchi_v7_replay.zarr
 
 # Train the shipped VAE again (25 epochs, about 15 minutes on this CPU), and fit the
@@ -70,8 +73,7 @@ report: $(STAMP)
 	  results/pusht_state_paper.json results/pusht_pixels_segment_dp.json \
 	  results/pusht_pixels_segment_heldout.json results/pusht_pixels_pose_dp.json \
 	  results/pusht_pixels_pose_heldout.json results/pusht_pixels_vae_dp.json \
-	  results/pusht_pixels_vae_heldout.json results/pusht_pixels_pca_dp.json \
-	  results/pusht_pixels_pca_heldout.json --bench results/bench_latency.json \
+	  results/pusht_pixels_pca_dp.json --bench results/bench_latency.json \
 	  --out docs/results.md --readme README.md
 
 test: $(STAMP)

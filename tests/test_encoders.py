@@ -126,4 +126,25 @@ def test_the_shipped_pose_head_is_accurate_on_env_renders():
     enc = load_encoder("pose")
     images, poses = pusht_renders(100, seed=5)
     pos, ang = errors(enc.predict(images), poses)
-    assert np.median(pos) < 8 and np.median(ang) < 5
+    # the keypoints head: about 3 px and 1.2 degrees at the dp start states
+    assert enc.config.arch == "keypoints"
+    assert np.median(pos) < 5 and np.median(ang) < 3
+    with pytest.raises(ValueError, match="uint8"):
+        enc.predict(images.astype(np.float32))
+    with pytest.raises(ValueError, match=r"\(B, 96, 96, 3\)"):
+        enc.predict(images[:, :48])
+
+
+def test_the_keypoints_head_gives_coordinates_and_trains(tmp_path):
+    pytest.importorskip("torch")
+    import torch
+
+    from gpi.encoders.pose_cnn import PoseConfig, PoseEncoder, _build, train_pose_encoder
+
+    cfg = PoseConfig(arch="keypoints", channels=(8, 8, 4), hidden=(16,), epochs=1, batch_size=16)
+    feats = _build(cfg)[0](torch.zeros(2, 3, 96, 96))
+    # 4 heatmaps → 4 expected (x, y) positions, inside the image's [-1, 1] square
+    assert feats.shape == (2, 8) and float(feats.abs().max()) <= 1.0
+    meta = train_pose_encoder(tiny_replay(tmp_path), tmp_path / "kp", cfg, progress=False)
+    assert meta["history"][0]["val_loss"] < meta["initial"]["val_loss"]
+    assert PoseEncoder.load(tmp_path / "kp").predict(np.zeros((96, 96, 3), np.uint8)).shape == (3,)

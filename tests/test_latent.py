@@ -72,8 +72,9 @@ def test_vae_shapes_training_save_load_and_bad_input(tmp_path):
     np.testing.assert_array_equal(VAEEncoder.load(out).encode(images), z)
     np.testing.assert_array_equal(enc.embed(images[:, None]), z)
     # resume continues the record
-    meta = train_vae(data, out, VAEConfig(**{**cfg.__dict__, "epochs": 2}), resume=True,
-                     progress=False)
+    meta = train_vae(
+        data, out, VAEConfig(**{**cfg.__dict__, "epochs": 2}), resume=True, progress=False
+    )
     assert [h["epoch"] for h in meta["history"]] == [1, 2]
     with pytest.raises(ValueError, match="uint8"):
         enc.encode(images.astype(np.float32))
@@ -138,8 +139,7 @@ def test_latent_database_is_computed_once_and_follows_the_encoder(tmp_path):
     np.testing.assert_array_equal(latent_database(enc, out, data="/nonexistent.zarr"), z)
     assert (out / "latents.npz").stat().st_mtime_ns == stamp
     # new weights: the stored latents no longer match and are rebuilt
-    train_vae(data, out, VAEConfig(**{**cfg.__dict__, "epochs": 2}), resume=True,
-              progress=False)
+    train_vae(data, out, VAEConfig(**{**cfg.__dict__, "epochs": 2}), resume=True, progress=False)
     z2 = latent_database(VAEEncoder.load(out), out, data)
     assert not np.array_equal(z2, z)
 

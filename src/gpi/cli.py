@@ -216,6 +216,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     else:
         spec = {"config": _pusht_config(args).to_dict(), "data": _data_path(args.data)}
     spec["obs"] = args.obs
+    spec["policy"] = args.policy
+    if args.policy == "dp":
+        spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
     if args.obs == "pixels":
         spec["encoder"] = args.encoder
         spec["checkpoint"] = args.checkpoint
@@ -245,6 +248,33 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     axes = [axis for p in args.passes for axis in PUSHT_PASSES[p]]
     result = sweep_pusht(args.out, axes=axes, workers=args.workers, resume=args.resume)
     print(json.dumps(result["chosen"], indent=2))
+    print(args.out)
+    return 0
+
+
+def _cmd_baseline_train(args: argparse.Namespace) -> int:
+    try:
+        import diffusers  # noqa: F401
+        import torch  # noqa: F401
+    except ImportError:
+        raise ValueError(
+            "baseline train dp: needs torch and diffusers; pip install 'gpi-imitation[baselines]'"
+        ) from None
+    from gpi.baselines.diffusion import DPConfig, train_diffusion_policy
+    from gpi.data.pusht import load_pusht_lowdim
+
+    config = None
+    if not args.resume or args.epochs is not None:
+        base = DPConfig.paper() if args.size == "paper" else DPConfig()
+        config = (
+            base if args.epochs is None else DPConfig(**{**base.__dict__, "epochs": args.epochs})
+        )
+    states, targets = load_pusht_lowdim(_data_path(args.data))
+    meta = train_diffusion_policy(
+        states, targets, args.out, config, resume=args.resume, progress=not args.quiet
+    )
+    last = meta["history"][-1]
+    print(f"epoch {meta['epoch']}: validation noise MSE {last['val_loss']:.4f} (held-out episodes)")
     print(args.out)
     return 0
 
@@ -323,6 +353,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--checkpoint", default=None, help="encoder folder (default: the one shipped)")
     e.add_argument(
+        "--policy",
+        default="gpi",
+        choices=["gpi", "knn", "dp"],
+        help="gpi; knn (softmax-weighted k nearest states' actions: GPI's ablation); "
+        "dp (Diffusion Policy checkpoint from `gpi baseline train dp`, with --checkpoint)",
+    )
+    e.add_argument(
+        "--sampler", default="ddim10", choices=["ddim10", "ddpm100"], help="dp: the sampler"
+    )
+    e.add_argument(
         "--protocol",
         default=None,
         choices=["dp", "paper", "tune", "heldout"],
@@ -400,6 +440,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_cmd_train_encoder)
+
+    p = sub.add_parser("baseline", help="train a baseline on the demos (extra baselines)")
+    bsub = p.add_subparsers(dest="what", required=True)
+    t = bsub.add_parser("train", help="train a baseline policy")
+    t.add_argument("policy", choices=["dp"], help="dp: Diffusion Policy (CNN, state-based PushT)")
+    t.add_argument(
+        "--size",
+        choices=["small", "paper"],
+        default="small",
+        help="small (down dims 64/128/256, trains here) or paper (256/512/1024)",
+    )
+    t.add_argument("--epochs", type=int, default=None, help="epochs in all (default 100)")
+    t.add_argument("--out", required=True, help="checkpoint folder")
+    t.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
+    t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_baseline_train)
 
     p = sub.add_parser("sweep", help="tune a task's options on its tune seeds (coordinate descent)")
     ssub = p.add_subparsers(dest="task", metavar="TASK", required=True)

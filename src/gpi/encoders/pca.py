@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.encoders.training import check_images, read_checkpoint
+from gpi.encoders.training import check_images
 from gpi.io import write_json
+from gpi.training import read_checkpoint
 
 __all__ = ["FeaturePCAEncoder", "file_sha256", "frame_windows"]
 

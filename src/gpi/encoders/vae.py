@@ -17,14 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.encoders.training import (
-    check_images,
-    episode_split,
-    load_pusht_images,
-    read_checkpoint,
-    resumed_checkpoint,
-    run_training,
-)
+from gpi.encoders.training import check_images, load_pusht_images
+from gpi.training import episode_split, read_checkpoint, resumed_checkpoint, run_training
 
 __all__ = ["VAEConfig", "VAEEncoder", "train_vae"]
 

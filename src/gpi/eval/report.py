@@ -45,7 +45,7 @@ def _config_summary(policy: dict) -> str:
 LATENT_KINDS = ("vae", "pca")
 _ENCODER_ROWS = {
     "segment": "colour mask → centroid, moments, stem offset (C.5; no training)",
-    "pose": "CNN → block (x, y, θ), then the state policy (C.2)",
+    "pose": "keypoints CNN → block (x, y, θ), then the state policy (C.2)",
     "vae": "VAE posterior mean, cosine (C.4)",
     "pca": "frozen pose backbone, 2 frames, PCA 16, cosine (C.3)",
 }
@@ -204,8 +204,11 @@ protocol); the first row is GPI on the true state.
 
 _ENCODERS_NOTE = """The pose-based rows use the state policy's tuned preset;
 the latent rows (vae, pca) the `latent` preset: the paper's settings for them
-(closest demo by cosine, K=1, λ1 = λ2 = 1, the pair used left out at the next
-step), absolute frame (a latent gives no block frame), not tuned."""
+(closest demo, K=1, λ1 = λ2 = 1, the pair used left out at the next step),
+absolute frame (a latent gives no block frame), and the weight of the latent's
+cosine against the agent's distance (0.1 against 1) chosen on tune seeds
+300000–300029 (`docs/sweeps/pusht_latent_tune.json`). Training times are as
+recorded, on a CPU shared with other jobs (the VAE: about 17 minutes alone)."""
 
 
 def write_report(paths: list[str | Path], out=None, readme=None, bench=None) -> str:

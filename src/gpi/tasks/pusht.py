@@ -220,6 +220,11 @@ class PushTController:
         u = self.runtime.step(self.adapter.features(obs))
         return self.adapter.env_action(obs, u)
 
+    @property
+    def queried(self) -> np.ndarray:
+        """Which envs ran a search at the last step (others replayed a chunk)."""
+        return self.runtime.queried
+
     def chosen_agent_point(self, obs: np.ndarray, env: int = 0) -> np.ndarray | None:
         """World position of env `env`'s nearest demo agent point (its top demo) in
         its last search, for drawing."""
@@ -254,8 +259,9 @@ OBS_TYPES = {"state": "state", "pixels": "pixels_agent_pos"}
 # image → block pose (then the state policy), and image → latent (gpi.tasks.pusht_latent)
 POSE_ENCODERS = ("segment", "pose")
 ENCODERS = POSE_ENCODERS + ("vae", "pca")
-# the pose head this project trained (`gpi train encoder pusht --kind pose`), shipped
-DEFAULT_POSE_CHECKPOINT = "checkpoints/pusht_pose_light"
+# the pose head this project trained (`gpi train encoder pusht --kind pose --arch
+# keypoints`), shipped; the first light CNN stays shipped as the PCA encoder's backbone
+DEFAULT_POSE_CHECKPOINT = "checkpoints/pusht_pose_keypoints"
 
 
 def make_env(obs: str = "state"):
@@ -417,6 +423,15 @@ class PushTEpisodeRunner:
         if kind is not None and kind not in ENCODERS:
             raise ValueError(f"encoder: expected one of {ENCODERS}, got {kind!r}")
         latent = kind in ENCODERS and kind not in POSE_ENCODERS
+        self.kind = spec.get("policy", "gpi")  # gpi, or a baseline (gpi.tasks.pusht_baselines)
+        if self.kind not in ("gpi", "knn", "dp"):
+            raise ValueError(f"policy: expected one of ('gpi', 'knn', 'dp'), got {self.kind!r}")
+        if self.kind != "gpi" and (latent or spec.get("policy_file")):
+            raise ValueError(
+                f"policy {self.kind!r}: runs on states or pose encoders, no policy file"
+            )
+        if self.kind == "dp" and self.obs != "state":
+            raise ValueError("policy 'dp': the state-based Diffusion Policy needs obs 'state'")
         if spec.get("policy_file"):
             if latent:
                 raise ValueError(f"policy_file: a latent encoder ({kind}) builds its own policy")
@@ -437,11 +452,23 @@ class PushTEpisodeRunner:
             latents = latent_database(estimator, folder, spec.get("data"))
             self.policy = build_latent_policy(self.config, latents, states, targets)
             self.encoder = LatentObservationEncoder(estimator, self.n_envs)
+        elif self.kind == "knn":
+            from gpi.tasks.pusht_baselines import build_knn_policy
+
+            self.policy = build_knn_policy(self.config, states, targets)
+            self.n_demos = len(states)
+        elif self.kind == "dp":
+            from gpi.baselines.diffusion import DiffusionPolicy
+
+            if not spec.get("checkpoint"):
+                raise ValueError("policy 'dp': --checkpoint DIR (from `gpi baseline train dp`)")
+            self.policy = DiffusionPolicy.load(spec["checkpoint"], spec.get("sampler", "ddim10"))
+            self.n_demos = len(states)
         else:
             if not spec.get("policy_file"):
                 self.policy = build_pusht_policy(self.config, states, targets)
-            if kind is not None:
-                self.encoder = PixelStateEncoder(load_encoder(kind, spec.get("checkpoint")))
+        if kind is not None and not latent:
+            self.encoder = PixelStateEncoder(load_encoder(kind, spec.get("checkpoint")))
         self._vec = None
 
     def describe(self) -> dict:
@@ -455,6 +482,8 @@ class PushTEpisodeRunner:
                 encoder["train_seconds"] = _train_seconds(
                     encoder["kind"], self.spec.get("checkpoint")
                 )
+        if self.kind != "gpi":
+            return self._describe_baseline(encoder)
         return {
             "policy": {
                 "name": "gpi",
@@ -471,6 +500,41 @@ class PushTEpisodeRunner:
             + (self.encoder.estimator.nbytes if self.encoder is not None else 0),
         }
 
+    def _describe_baseline(self, encoder) -> dict:
+        p = self.policy
+        if self.kind == "knn":
+            name, params = "knn", {"k": p.k, "beta": p.beta, "distance_unit": p.unit_}
+            n_states, parameters = int(p.states_.shape[0]), 0
+        else:
+            name = f"dp-{p.sampler}-{p.config.size}"
+            params = {**p.config.to_dict(), "sampler": p.sampler}
+            n_states, parameters = None, p.parameters
+        return {
+            "policy": {
+                "name": name,
+                "obs": self.obs,
+                "encoder": encoder,
+                "config": self.config.to_dict(),
+                "params": params,
+                "checkpoint": self.spec.get("checkpoint") if self.kind == "dp" else None,
+                "data": self.spec.get("data") or "embedded",
+                "n_demos": self.n_demos,
+                "parameters": parameters,
+            },
+            "n_demo_states": n_states,
+            "policy_bytes": p.nbytes
+            + (self.encoder.estimator.nbytes if self.encoder is not None else 0),
+        }
+
+    def _controller(self):
+        from gpi.tasks.pusht_baselines import DPController, KNNController
+
+        if self.kind == "knn":
+            return KNNController(self.policy, self.config, n_envs=self.n_envs)
+        if self.kind == "dp":
+            return DPController(self.policy, n_envs=self.n_envs)
+        return PushTController(self.policy, self.config, n_envs=self.n_envs)
+
     def _vector(self):
         if self._vec is None:
             import gymnasium as gym
@@ -480,7 +544,7 @@ class PushTEpisodeRunner:
                 [lambda: make_env(self.obs)] * self.n_envs, autoreset_mode=AutoresetMode.DISABLED
             )
             self._vec.reset(seed=0)  # every env once, so single envs can be reset alone
-            self.controller = PushTController(self.policy, self.config, n_envs=self.n_envs)
+            self.controller = self._controller()
         return self._vec, self.controller
 
     def run_batch(self, jobs: list, max_steps: int) -> dict:
@@ -545,7 +609,7 @@ class PushTEpisodeRunner:
             active = job_of >= 0
             if not first:  # the first call is the warm-up
                 step_us.append(dt)
-                if np.any(ctl.runtime.queried & active):
+                if np.any(ctl.queried & active):
                     call_us.append(dt)
                     per_query_us.append(dt / active.sum())
             first = False
@@ -634,10 +698,12 @@ def _tuned_preset() -> PushTConfig:
 PUSHT_PRESETS: dict[str, PushTConfig] = {
     "default": PushTConfig(),
     "tuned": _tuned_preset(),
-    # latent encoders (appendices C.3, C.4): the closest demo by cosine, λ1 = λ2 = 1,
-    # the pair just used left out at the next step; not tuned
+    # latent encoders (appendices C.3, C.4): the closest demo, λ1 = λ2 = 1, the pair
+    # just used left out at the next step (the paper's), and the latent's weight
+    # against the agent's chosen on tune seeds (docs/sweeps/pusht_latent_tune.json)
     "latent": PushTConfig(
         frame="absolute",
+        w_latent=0.1,
         k=1,
         lambda1=1.0,
         lambda2=1.0,

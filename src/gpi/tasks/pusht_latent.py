@@ -57,12 +57,18 @@ def _encoder_sha256(kind: str, folder: Path) -> str:
     return hashlib.sha256((file_sha256(folder / "pca.npz") + backbone).encode()).hexdigest()
 
 
-def _backbone_folder(ref: str | None) -> tuple[str, str]:
-    """(folder, reference to record) of a pose checkpoint; None: the shipped one."""
-    from gpi.tasks.pusht import DEFAULT_POSE_CHECKPOINT
+# the frozen backbone of the shipped PCA encoder: the shipped light CNN pose head
+# (its 4 conv layers keep where things are in a 4,608-number descriptor)
+PCA_BACKBONE = "checkpoints/pusht_pose_light"
 
+
+def _backbone_folder(ref: str | None) -> tuple[str, str]:
+    """(folder, reference to record) of a pose checkpoint: a path, "shipped:NAME"
+    (inside gpi), or None for PCA_BACKBONE."""
     if ref in (None, "", "shipped"):
-        return _shipped(DEFAULT_POSE_CHECKPOINT), "shipped:" + DEFAULT_POSE_CHECKPOINT
+        ref = "shipped:" + PCA_BACKBONE
+    if ref.startswith("shipped:"):
+        return _shipped(ref[len("shipped:") :]), ref
     return str(ref), str(ref)
 
 
@@ -84,12 +90,9 @@ def load_latent_encoder(kind: str, checkpoint: str | None = None):
         return VAEEncoder.load(folder), folder
     from gpi.encoders.pca import FeaturePCAEncoder, file_sha256
     from gpi.encoders.pose_cnn import PoseEncoder
-    from gpi.encoders.training import read_checkpoint
+    from gpi.training import read_checkpoint
 
-    ref = read_checkpoint(folder, "pca").get("backbone", "")
-    backbone_dir = (
-        _backbone_folder(None)[0] if ref.startswith("shipped:") else _backbone_folder(ref)[0]
-    )
+    backbone_dir = _backbone_folder(read_checkpoint(folder, "pca").get("backbone"))[0]
     backbone = PoseEncoder.load(backbone_dir)
     sha = file_sha256(Path(backbone_dir) / "model.safetensors")
     return FeaturePCAEncoder.load(folder, backbone, sha), folder

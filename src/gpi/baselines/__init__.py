@@ -1,0 +1,1 @@
+"""Baselines run in gpi's own harness: Diffusion Policy (extra `baselines`) and kNN."""
