@@ -9,7 +9,7 @@ EXTRAS := dev,pusht,fast,vision,baselines
 TORCH := torch==2.13.0
 
 .PHONY: install demo test results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
-	bench report clean
+	dp-baseline results-baselines compare bench report clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -63,17 +63,41 @@ pca-encoder: $(STAMP)
 	  --out src/gpi/encoders/checkpoints/pusht_pca \
 	  --data ../shared/data/pusht/pusht_cchi_v7_replay.zarr
 
+# Diffusion Policy, small size, trained on this CPU (30 epochs, about 30 minutes; the
+# checkpoint, 36 MB with its EMA copy, stays out of the repository).
+DP_CHECKPOINT ?= out/dp_small
+dp-baseline: $(STAMP)
+	$(VENV)/bin/gpi baseline train dp --size small --epochs 30 --out $(DP_CHECKPOINT)
+
+# The baselines scored on dp (kNN, the small DP with both samplers; DDPM-100 takes
+# about 20 minutes) and GPI beside them (gpi bench compare).
+results-baselines: $(STAMP)
+	$(VENV)/bin/gpi eval pusht --policy knn --protocol dp --out results/pusht_knn_dp.json --quiet
+	$(VENV)/bin/gpi eval pusht --policy dp --checkpoint $(DP_CHECKPOINT) --sampler ddim10 \
+	  --protocol dp --out results/pusht_dp_small_ddim10_dp.json --quiet
+	$(VENV)/bin/gpi eval pusht --policy dp --checkpoint $(DP_CHECKPOINT) --sampler ddpm100 \
+	  --protocol dp --out results/pusht_dp_small_ddpm100_dp.json --quiet
+	$(MAKE) compare
+
+compare: $(STAMP)
+	$(VENV)/bin/gpi bench compare --dp-checkpoint $(DP_CHECKPOINT) --json results/compare.json
+	$(MAKE) report
+
 # Latency and memory per search backend (about 1 minute).
 bench: $(STAMP)
 	$(VENV)/bin/gpi bench latency --json results/bench_latency.json --calls 100
 	$(MAKE) report
 
+# Every results file there is, in this order (a missing one is left out).
+REPORT_FILES := $(wildcard results/pusht_state_dp.json results/pusht_state_heldout.json \
+  results/pusht_state_paper.json results/pusht_pixels_segment_dp.json \
+  results/pusht_pixels_segment_heldout.json results/pusht_pixels_pose_dp.json \
+  results/pusht_pixels_pose_heldout.json results/pusht_pixels_vae_dp.json \
+  results/pusht_pixels_pca_dp.json results/pusht_knn_dp.json \
+  results/pusht_dp_small_ddim10_dp.json results/pusht_dp_small_ddpm100_dp.json)
 report: $(STAMP)
-	$(VENV)/bin/gpi report results/pusht_state_dp.json results/pusht_state_heldout.json \
-	  results/pusht_state_paper.json results/pusht_pixels_segment_dp.json \
-	  results/pusht_pixels_segment_heldout.json results/pusht_pixels_pose_dp.json \
-	  results/pusht_pixels_pose_heldout.json results/pusht_pixels_vae_dp.json \
-	  results/pusht_pixels_pca_dp.json --bench results/bench_latency.json \
+	$(VENV)/bin/gpi report $(REPORT_FILES) --bench results/bench_latency.json \
+	  $(if $(wildcard results/compare.json),--compare results/compare.json) \
 	  --out docs/results.md --readme README.md
 
 test: $(STAMP)

@@ -137,3 +137,76 @@ def test_a_two_episode_eval_of_a_one_epoch_checkpoint_writes_results(tiny_checkp
     assert r["policy"]["parameters"] > 4e6
     # one planning call per 8 steps: the latency counts planning calls only
     assert r["latency_us"]["p50"] > 1000
+
+
+def test_bench_compare_rows_ratios_and_report(tiny_checkpoint, tmp_path):
+    from gpi.bench.compare import run_compare
+    from gpi.eval.report import COMPARE_BEGIN, COMPARE_END, write_report
+    from gpi.io import write_json
+
+    out, _ = tiny_checkpoint
+    r = run_compare(
+        dp_checkpoint=str(out), calls=5, dp_calls=2, log=lambda *_: None, sizes=("small",)
+    )
+    names = [row["policy"] for row in r["rows"]]
+    assert names == ["gpi", "knn", "dp-ddim10-small", "dp-ddpm100-small"]
+    for row in r["rows"]:
+        assert {"p50", "p99", "per_step_p50"} <= set(row["latency_us"])
+        assert {
+            "policy_bytes",
+            "parameters",
+            "avg_max_reward",
+            "pc_success",
+            "train_seconds",
+        } <= set(row)
+    dp = r["rows"][2]
+    # one DP call plans 8 steps; the ratio is DP over GPI from this run
+    assert dp["latency_us"]["per_step_p50"] == pytest.approx(dp["latency_us"]["p50"] / 8)
+    ratio = r["ratios"]["dp-ddim10-small/gpi"]
+    assert ratio["latency_p50"] == pytest.approx(
+        dp["latency_us"]["p50"] / r["rows"][0]["latency_us"]["p50"]
+    )
+    assert dp["parameters"] > 4e6 and dp["train_seconds"] is not None
+    path = tmp_path / "compare.json"
+    write_json(path, r)
+    readme = tmp_path / "README.md"
+    from gpi.eval.report import README_BEGIN, README_END
+
+    readme.write_text(f"{README_BEGIN}\n{README_END}\n{COMPARE_BEGIN}\nold\n{COMPARE_END}\n")
+    res = tmp_path / "res.json"
+    write_json(res, json.loads((tmp_path / "compare.json").read_text()) and _tiny_result())
+    write_report([res], out=tmp_path / "r.md", readme=readme, compare=path)
+    text = readme.read_text()
+    assert "dp-ddim10-small/gpi" in text and "old" not in text
+    assert "GPI beside Diffusion Policy" in (tmp_path / "r.md").read_text()
+
+
+def _tiny_result():
+    return {
+        "task": "pusht",
+        "protocol": "custom",
+        "seeds": [0, 1],
+        "policy_seeds": 1,
+        "n_episodes": 1,
+        "avg_max_reward": 0.5,
+        "avg_max_reward_ci95": [0.5, 0.5],
+        "pc_success": 0.0,
+        "pc_success_ci95": [0.0, 0.0],
+        "latency_us": {"p50": 10.0},
+        "policy_bytes": 1,
+        "policy": {
+            "obs": "state",
+            "config": {
+                "frame": "relative",
+                "k": 3,
+                "beta": 1.0,
+                "lambda1": 1.0,
+                "lambda2": 1.0,
+                "projection": "curve",
+                "w_agent": 1.0,
+                "w_block": 1.0,
+                "w_angle": 1.0,
+                "runtime": {"horizon": 1},
+            },
+        },
+    }

@@ -124,13 +124,19 @@ def _data_path(data: str | None):
     return data
 
 
-def _cmd_train_encoder(args: argparse.Namespace) -> int:
-    try:
-        import torch  # noqa: F401
-    except ImportError:
+def _require(command: str, modules: tuple[str, ...], extra: str) -> None:
+    """A clear error when an optional dependency of `command` is missing."""
+    import importlib.util
+
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
         raise ValueError(
-            "train encoder: needs torch; pip install 'gpi-imitation[vision]'"
-        ) from None
+            f"{command}: needs {' and '.join(missing)}; pip install 'gpi-imitation[{extra}]'"
+        )
+
+
+def _cmd_train_encoder(args: argparse.Namespace) -> int:
+    _require("train encoder", ("torch",), "vision")
     data = args.data
     if data is None:
         from gpi.data.pusht import pusht_zarr_path
@@ -253,13 +259,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_baseline_train(args: argparse.Namespace) -> int:
-    try:
-        import diffusers  # noqa: F401
-        import torch  # noqa: F401
-    except ImportError:
-        raise ValueError(
-            "baseline train dp: needs torch and diffusers; pip install 'gpi-imitation[baselines]'"
-        ) from None
+    _require("baseline train dp", ("torch", "diffusers"), "baselines")
     from gpi.baselines.diffusion import DPConfig, train_diffusion_policy
     from gpi.data.pusht import load_pusht_lowdim
 
@@ -290,10 +290,30 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_compare(args: argparse.Namespace) -> int:
+    _require("bench compare", ("torch", "diffusers"), "baselines")
+    from gpi.bench.compare import format_compare, run_compare
+    from gpi.io import write_json
+
+    result = run_compare(
+        episodes=args.episodes,
+        dp_checkpoint=args.dp_checkpoint,
+        calls=args.calls,
+        dp_calls=args.dp_calls,
+    )
+    print(format_compare(result))
+    if args.json:
+        write_json(args.json, result)
+        print(args.json)
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from gpi.eval.report import write_report
 
-    text = write_report(args.results, out=args.out, readme=args.readme, bench=args.bench)
+    text = write_report(
+        args.results, out=args.out, readme=args.readme, bench=args.bench, compare=args.compare
+    )
     print(text)
     return 0
 
@@ -483,6 +503,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="write the markdown here")
     p.add_argument("--readme", default=None, help="also update the results block of this README")
     p.add_argument("--bench", default=None, help="a `gpi bench latency --json` file to include")
+    p.add_argument(
+        "--compare", default=None, help="a `gpi bench compare --json` file (docs and README)"
+    )
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("bench", help="benchmarks: policy latency and memory per search backend")
@@ -492,6 +515,17 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--large", action="store_true", help="add a 10M-state demo set")
     b.add_argument("--calls", type=int, default=200, help="timed calls per row (default 200)")
     b.set_defaults(func=_cmd_bench)
+    c = bsub.add_parser(
+        "compare", help="GPI, kNN and Diffusion Policy side by side (latency, memory, score)"
+    )
+    c.add_argument("--json", default=None, help="write the rows and ratios here")
+    c.add_argument(
+        "--episodes", type=int, default=None, help="score on the first N dp seeds (else: files)"
+    )
+    c.add_argument("--dp-checkpoint", default=None, help="the small DP (`gpi baseline train dp`)")
+    c.add_argument("--calls", type=int, default=200, help="timed GPI / kNN calls (default 200)")
+    c.add_argument("--dp-calls", type=int, default=10, help="timed DDIM-10 plans (DDPM: a quarter)")
+    c.set_defaults(func=_cmd_bench_compare)
 
     p = sub.add_parser("version", help="print the gpi version")
     p.set_defaults(func=_cmd_version)

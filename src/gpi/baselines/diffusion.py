@@ -285,6 +285,7 @@ class DiffusionPolicy:
         self.scheduler = ddpm if sampler == "ddpm100" else ddim
         self.scheduler.set_timesteps(config.train_steps if sampler == "ddpm100" else 10)
         self.generator = torch.Generator().manual_seed(seed)
+        self.trained_epochs, self.train_seconds = 0, None
 
     def reseed(self, seed: int) -> None:
         self.generator.manual_seed(int(seed))
@@ -330,7 +331,7 @@ class DiffusionPolicy:
         pair = _Trainee(cfg)
         pair.load_state_dict(load_file(str(Path(folder) / "model.safetensors")))
         torch.set_num_threads(1)
-        return cls(
+        dp = cls(
             cfg,
             pair.ema,
             MinMax.from_dict(meta["obs_norm"]),
@@ -338,6 +339,8 @@ class DiffusionPolicy:
             sampler,
             seed,
         )
+        dp.trained_epochs, dp.train_seconds = int(meta["epoch"]), meta.get("train_seconds")
+        return dp
 
     @classmethod
     def untrained(cls, config: DPConfig, sampler: str = "ddim10") -> DiffusionPolicy:

@@ -520,6 +520,8 @@ class PushTEpisodeRunner:
                 "data": self.spec.get("data") or "embedded",
                 "n_demos": self.n_demos,
                 "parameters": parameters,
+                "epochs": getattr(p, "trained_epochs", None),
+                "train_seconds": getattr(p, "train_seconds", None),
             },
             "n_demo_states": n_states,
             "policy_bytes": p.nbytes
