@@ -40,6 +40,65 @@ def _cmd_download(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_generate_maze(args: argparse.Namespace) -> int:
+    _require("data generate maze", ("gymnasium_robotics", "mujoco"), "maze")
+    from gpi.tasks.maze import generate_maze_demos
+
+    demos = generate_maze_demos(
+        args.maze,
+        n_episodes=args.episodes,
+        n_steps=args.steps,
+        seed=args.seed,
+        action_noise=args.action_noise,
+        progress=not args.quiet,
+    )
+    demos.save(args.out)
+    print(f"{len(demos.states)} demos, {demos.n_steps} steps: {args.out}")
+    return 0
+
+
+def _cmd_eval_maze(args: argparse.Namespace) -> int:
+    _require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
+    from gpi.eval.protocols import parse_seed_range
+    from gpi.io import write_json
+    from gpi.tasks.maze import MazeDemos, default_maze_demos, evaluate_maze
+
+    if args.seeds is not None and (args.seed is not None or args.episodes is not None):
+        raise ValueError("--seeds: give either --seeds A:B or --seed S --episodes N, not both")
+    if args.seeds is not None:
+        seeds = parse_seed_range(args.seeds)
+    else:
+        seeds = (args.seed or 0, (args.seed or 0) + (args.episodes or 100))
+    if args.demos:
+        demos = MazeDemos.load(args.demos)
+        if demos.maze != args.maze:
+            raise ValueError(f"--demos: {args.demos} holds {demos.maze!r} demos, not {args.maze!r}")
+    else:
+        demos = default_maze_demos(args.maze, paper_scale=args.paper_scale, progress=not args.quiet)
+    figure = None if args.video is None else f"{args.video}/maze_{args.maze}.png"
+    r = evaluate_maze(
+        args.maze,
+        seeds,
+        demos,
+        perturb=args.perturb,
+        follow=args.follow,
+        progress=not args.quiet,
+        figure=figure,
+    )
+    if args.out:
+        write_json(args.out, r)
+    lo, hi = r["pc_success_ci95"]
+    print(
+        f"maze {args.maze}: {r['pc_success']:.1f}% success [{lo:.1f}, {hi:.1f}] over "
+        f"{r['n_episodes']} pairs; plan p50 {r['plan_ms']['p50']:.2f} ms; control p50 "
+        f"{r['latency_us']['p50']:.0f} µs/step"
+    )
+    for path in (args.out, figure):
+        if path:
+            print(path)
+    return 0
+
+
 # -- PushT policy options -------------------------------------------------------------
 def _bool(text: str) -> bool:
     if text.lower() in ("1", "true", "yes", "on"):
@@ -353,6 +412,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_download)
+    g = dsub.add_parser("generate", help="generate demonstrations (maze: D4RL's demonstrator)")
+    g.add_argument("dataset", choices=["maze"], help="which task")
+    g.add_argument("--maze", required=True, choices=["umaze", "medium", "large"])
+    g.add_argument("--episodes", type=int, default=None, help="number of demonstration legs")
+    g.add_argument("--steps", type=int, default=None, help="or: total steps (D4RL: 1000000)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--action-noise", type=float, default=0.0, help="σ of Gaussian action noise")
+    g.add_argument("--out", required=True, help="demonstration file (.npz)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_generate_maze)
 
     p = sub.add_parser("eval", help="evaluate a policy on a benchmark protocol → results.json")
     esub = p.add_subparsers(dest="task", metavar="TASK", required=True)
@@ -460,6 +529,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_cmd_train_encoder)
+
+    m = esub.add_parser("maze", help="2D PointMaze: plan a demo suffix, follow it with GPI")
+    m.add_argument("--maze", required=True, choices=["umaze", "medium", "large"])
+    m.add_argument("--seeds", default=None, help="A:B, pair seeds A..B-1")
+    m.add_argument("--seed", type=int, default=None, help="first pair seed (with --episodes)")
+    m.add_argument("--episodes", type=int, default=None, help="pairs (default 100)")
+    m.add_argument("--demos", default=None, help="from `gpi data generate maze` (default: cached)")
+    m.add_argument("--paper-scale", action="store_true", help="default demos of 1M steps")
+    m.add_argument("--perturb", action="store_true", help="kick the agent a third of the way")
+    m.add_argument(
+        "--follow", default="gpi", choices=["gpi", "replay"], help="closed loop or open-loop replay"
+    )
+    m.add_argument("--out", default=None, help="results.json")
+    m.add_argument("--video", default=None, help="folder for the figure of a few pairs")
+    m.add_argument("--quiet", action="store_true", help="no progress bar")
+    m.set_defaults(func=_cmd_eval_maze)
 
     p = sub.add_parser("baseline", help="train a baseline on the demos (extra baselines)")
     bsub = p.add_subparsers(dest="what", required=True)
