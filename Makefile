@@ -9,7 +9,7 @@ EXTRAS := dev,pusht,fast,vision,baselines,maze
 TORCH := torch==2.13.0
 
 .PHONY: install demo test results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
-	dp-baseline results-baselines compare bench report clean
+	dp-baseline results-baselines compare results-maze bench report clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -83,6 +83,19 @@ compare: $(STAMP)
 	$(VENV)/bin/gpi bench compare --dp-checkpoint $(DP_CHECKPOINT) --json results/compare.json
 	$(MAKE) report
 
+# The 2D mazes: 100 start/goal pairs each, plain and perturbed, and open-loop replay on
+# umaze (about 10 minutes with the default demonstrations, cached after the first run).
+results-maze: $(STAMP)
+	for mz in umaze medium large; do \
+	  $(VENV)/bin/gpi eval maze --maze $$mz --seeds 0:100 --out results/maze_$$mz.json \
+	    --video docs/figures --quiet || exit 1; \
+	  $(VENV)/bin/gpi eval maze --maze $$mz --seeds 0:100 --perturb \
+	    --out results/maze_$${mz}_perturb.json --quiet || exit 1; \
+	done
+	$(VENV)/bin/gpi eval maze --maze umaze --seeds 0:100 --follow replay \
+	  --out results/maze_umaze_replay.json --quiet
+	$(MAKE) report
+
 # Latency and memory per search backend (about 1 minute).
 bench: $(STAMP)
 	$(VENV)/bin/gpi bench latency --json results/bench_latency.json --calls 100
@@ -94,7 +107,10 @@ REPORT_FILES := $(wildcard results/pusht_state_dp.json results/pusht_state_heldo
   results/pusht_pixels_segment_heldout.json results/pusht_pixels_pose_dp.json \
   results/pusht_pixels_pose_heldout.json results/pusht_pixels_vae_dp.json \
   results/pusht_pixels_pca_dp.json results/pusht_knn_dp.json \
-  results/pusht_dp_small_ddim10_dp.json results/pusht_dp_small_ddpm100_dp.json)
+  results/pusht_dp_small_ddim10_dp.json results/pusht_dp_small_ddpm100_dp.json \
+  results/maze_umaze.json results/maze_umaze_perturb.json results/maze_medium.json \
+  results/maze_medium_perturb.json results/maze_large.json results/maze_large_perturb.json \
+  results/maze_umaze_replay.json)
 report: $(STAMP)
 	$(VENV)/bin/gpi report $(REPORT_FILES) --bench results/bench_latency.json \
 	  $(if $(wildcard results/compare.json),--compare results/compare.json) \

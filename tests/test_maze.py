@@ -31,7 +31,7 @@ def _hand_made():
 def test_selection_is_the_exact_minimiser_of_the_papers_cost():
     demos = _hand_made()
     w = SuffixWeights(start=10, goal=5, length=0.1)
-    planner = SuffixPlanner(w, batch=1).fit(demos)
+    planner = SuffixPlanner(w, batch=1, prefer_reaching=False).fit(demos)
     rng = np.random.default_rng(0)
     for _ in range(50):
         x0, xg = rng.uniform(-0.5, 1.5, 2), rng.uniform(-0.5, 1.5, 2)
@@ -55,8 +55,12 @@ def test_selection_is_the_exact_minimiser_of_the_papers_cost():
     path = planner.suffix(plan, [1.2, 1.0])
     np.testing.assert_allclose(path[0], [0.3, 1.0])
     np.testing.assert_allclose(path[-1], [1.2, 1.0])
+    # preferring demos that reach the goal: from near demo 0's start to demo 1's goal
+    reaching = SuffixPlanner(w, prefer_reaching=True).fit(demos)
+    assert planner.plan([0.0, 0.1], [1.0, 0.9])["demo"] == 0  # the cost alone: stay close
+    assert reaching.plan([0.0, 0.1], [1.0, 0.9])["demo"] == 1
     # a goal no demo reaches is reported, not hidden
-    far = planner.plan([0.0, 0.0], [5.0, 5.0])
+    far = reaching.plan([0.0, 0.0], [5.0, 5.0])
     assert not far["reaches_goal"] and far["goal_gap"] > 4
 
 

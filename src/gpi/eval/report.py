@@ -232,6 +232,36 @@ cosine against the agent's distance (0.1 against 1) chosen on tune seeds
 recorded, on a CPU shared with other jobs (the VAE: about 17 minutes alone)."""
 
 
+def maze_section(paths: list[str | Path]) -> str:
+    """The maze results (`gpi eval maze --out`), one row per file."""
+    rows = [
+        "## 2D maze (PointMaze): a demonstration suffix, followed by GPI",
+        "",
+        "`gpi eval maze --maze M --seeds 0:100 [--perturb]`: start/goal pairs from each "
+        "seed over free cells, the plan chosen by the paper's cost over every demo state, "
+        'followed closed loop; success is the env\'s `info["success"]` within its step '
+        "limit (Wilson 95% interval). Demonstrations: the cached default set of the D4RL-style "
+        "demonstrator (umaze 3,000 legs, medium 1,500, large 3,000; seed 0).",
+        "",
+        "| maze | follow | perturb | pairs | success % [95% CI] | steps to goal (mean) "
+        "| plan p50 (ms) | control p50 (µs/step) | demo steps | file |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for p in paths:
+        r = json.loads(Path(p).read_text())
+        lo, hi = r["pc_success_ci95"]
+        pol = r["policy"]
+        steps = r["steps_to_goal_mean"]
+        perturb = "yes" if pol["perturb"] else "no"
+        rows.append(
+            f"| {r['task'].removeprefix('maze-')} | {pol['follow']} | {perturb} "
+            f"| {r['n_episodes']} | {r['pc_success']:.1f} [{lo:.1f}, {hi:.1f}] "
+            f"| {'–' if steps is None else f'{steps:.0f}'} | {r['plan_ms']['p50']:.2f} "
+            f"| {r['latency_us']['p50']:.0f} | {pol['n_demo_states']:,} | `{p}` |"
+        )
+    return "\n".join(rows)
+
+
 def compare_section(path: str | Path) -> str:
     """GPI beside Diffusion Policy and kNN, from a `gpi bench compare --json` file."""
     from gpi.bench.compare import format_compare
@@ -259,6 +289,8 @@ def _replace_block(path: Path, begin: str, end: str, table: str) -> None:
 
 def write_report(paths: list[str | Path], out=None, readme=None, bench=None, compare=None) -> str:
     """Write the table to `out` and into the README block; return the table."""
+    maze = [p for p in paths if json.loads(Path(p).read_text()).get("task", "").startswith("maze")]
+    paths = [p for p in paths if p not in maze]
     table = results_table(paths)
     if out is not None:
         text = (
@@ -276,6 +308,8 @@ def write_report(paths: list[str | Path], out=None, readme=None, bench=None, com
             text += "\n" + _ENCODERS_HEAD + encoders + "\n\n" + _ENCODERS_NOTE + "\n"
         if compare is not None:
             text += "\n" + compare_section(compare) + "\n"
+        if maze:
+            text += "\n" + maze_section(maze) + "\n"
         if bench is not None:
             text += "\n" + bench_section(bench) + "\n"
         write_text(out, text)

@@ -41,8 +41,13 @@ def make_maze_env(maze: str, **kwargs):
     """The real PointMaze env for `maze` in MAZES (MuJoCo; headless)."""
     if maze not in MAZES:
         raise ValueError(f"maze: expected one of {sorted(MAZES)}, got {maze!r}")
+    import warnings
+
     import gymnasium as gym
-    import gymnasium_robotics
+
+    with warnings.catch_warnings():  # its import warns about Adroit reward versions
+        warnings.simplefilter("ignore")
+        import gymnasium_robotics
 
     gym.register_envs(gymnasium_robotics)
     return gym.make(MAZES[maze], **kwargs)
@@ -291,15 +296,23 @@ class SuffixWeights:
 class SuffixPlanner:
     """Choose (demo i, step k) minimising D(i, k) over every demo state, exactly.
 
-    Demos are indexed by goal: the goal term is a lower bound of D for all of
-    a demo's steps, so demos are visited in order of it, in batches, and the
-    search stops when the next batch's goal term alone exceeds the best D so
-    far; each batch is one vectorised pass over its demos' states.
+    When some demos end within `goal_tolerance` of the task's goal, only they
+    are candidates (`prefer_reaching`). Demos are indexed by goal and by the
+    box around their positions: the goal
+    term plus start·(distance from x0 to the box) bounds D from below for all
+    of a demo's steps, so demos are visited in order of that bound, in
+    batches, and the search stops when the next batch's bound exceeds the
+    best D so far; each batch is one vectorised pass over its demos' states.
     """
 
-    def __init__(self, weights: SuffixWeights | None = None, batch: int = 32):
+    def __init__(
+        self, weights: SuffixWeights | None = None, batch: int = 32, prefer_reaching: bool = True
+    ):
         self.weights = weights or SuffixWeights()
         self.batch = int(batch)
+        # minimise D over the demos whose goal is within goal_tolerance of the task's
+        # when there are any (False: over all demos, the paper's selection as written)
+        self.prefer_reaching = bool(prefer_reaching)
 
     def fit(self, demos: MazeDemos) -> SuffixPlanner:
         if not demos.states:
@@ -312,6 +325,8 @@ class SuffixPlanner:
         self.step_ = np.concatenate([np.arange(n) for n in lengths])
         self.remaining_ = np.concatenate([n - 1 - np.arange(n) for n in lengths])  # H_i − k
         self.goals_ = np.asarray(demos.goals, dtype=np.float64)
+        self.box_lo_ = np.array([s[:, :2].min(axis=0) for s in demos.states])
+        self.box_hi_ = np.array([s[:, :2].max(axis=0) for s in demos.states])
         return self
 
     def plan(self, start, goal) -> dict:
@@ -320,15 +335,28 @@ class SuffixPlanner:
         xg = np.asarray(goal, dtype=np.float64)[:2]
         w = self.weights
         goal_term = w.goal * np.linalg.norm(self.goals_ - xg, axis=1)
-        order = np.argsort(goal_term, kind="stable")
+        gap = np.maximum(np.maximum(self.box_lo_ - x0, x0 - self.box_hi_), 0.0)
+        bound = goal_term + w.start * np.linalg.norm(gap, axis=1)
+        # demos that end at the goal first: the paper's cost alone can prefer a
+        # demo that ends near the start (a short suffix), then a line through walls
+        reach = np.flatnonzero(np.linalg.norm(self.goals_ - xg, axis=1) <= w.goal_tolerance)
+        if reach.size and self.prefer_reaching:
+            bound = np.full_like(bound, np.inf)
+            bound[reach] = goal_term[reach] + w.start * np.linalg.norm(gap[reach], axis=1)
+        order = np.argsort(bound, kind="stable")
+        order = order[np.isfinite(bound[order])]
         best = (np.inf, -1, -1)
         visited = 0
         for s in range(0, order.size, self.batch):
             ids = order[s : s + self.batch]
-            if goal_term[ids[0]] >= best[0]:
+            if bound[ids[0]] >= best[0]:
                 break
-            idx = np.concatenate([np.arange(self.starts_[i], self.ends_[i]) for i in ids])
-            owner = np.repeat(ids, self.ends_[ids] - self.starts_[ids])
+            lengths = self.ends_[ids] - self.starts_[ids]
+            # the batch's state indices, without a Python loop: each demo's start,
+            # repeated over its length, plus the position within it
+            first = np.cumsum(lengths) - lengths
+            idx = np.repeat(self.starts_[ids] - first, lengths) + np.arange(lengths.sum())
+            owner = np.repeat(ids, lengths)
             D = (
                 w.start * np.linalg.norm(self.positions_[idx] - x0, axis=1)
                 + goal_term[owner]
@@ -409,7 +437,7 @@ class SuffixFollower:
 
 def default_maze_demos(maze: str, paper_scale: bool = False, cache_dir=None, progress=True):
     """The cached default demonstrations of `maze` (generated on first use): about a
-    minute to build (umaze 3,000 legs, medium 1,500, large 1,000; seed 0), or 1M
+    minute or two to build (umaze 3,000 legs, medium 1,500, large 3,000; seed 0), or 1M
     steps with `paper_scale` (D4RL's size)."""
     import os
     from pathlib import Path
@@ -430,7 +458,7 @@ def default_maze_demos(maze: str, paper_scale: bool = False, cache_dir=None, pro
     return demos
 
 
-DEFAULT_LEGS = {"umaze": 3000, "medium": 1500, "large": 1000}
+DEFAULT_LEGS = {"umaze": 3000, "medium": 1500, "large": 3000}
 
 
 def evaluate_maze(
