@@ -170,3 +170,16 @@ def test_start_at_the_goal_and_a_start_in_a_wall():
 
     with pytest.raises(ValueError, match="wall"):
         WaypointController(grid).set_goal(grid.cell_to_xy((2, 1)), grid.cell_to_xy((1, 1)))
+
+
+def test_demos_write_a_minari_dataset(tmp_path, monkeypatch):
+    minari = pytest.importorskip("minari")
+    pytest.importorskip("h5py")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    demos = generate_maze_demos("umaze", 3, seed=2, progress=False)
+    demos.to_minari("pointmaze/umaze-gpi-test-v0")
+    ds = minari.load_dataset("pointmaze/umaze-gpi-test-v0")
+    assert ds.total_episodes == 3 and ds.total_steps == demos.n_steps - 3
+    ep = next(ds.iterate_episodes())
+    np.testing.assert_allclose(ep.observations["observation"], demos.states[0])
+    assert ep.terminations[-1] and ep.rewards[-1] == 1.0

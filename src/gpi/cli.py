@@ -54,6 +54,9 @@ def _cmd_generate_maze(args: argparse.Namespace) -> int:
     )
     demos.save(args.out)
     print(f"{len(demos.states)} demos, {demos.n_steps} steps: {args.out}")
+    if args.minari:
+        dataset = demos.to_minari(args.minari)
+        print(f"minari dataset {args.minari}: {dataset.total_episodes} episodes")
     return 0
 
 
@@ -420,6 +423,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--action-noise", type=float, default=0.0, help="σ of Gaussian action noise")
     g.add_argument("--out", required=True, help="demonstration file (.npz)")
+    g.add_argument(
+        "--minari", default=None, help="also write a Minari dataset with this id (needs minari)"
+    )
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate_maze)
 

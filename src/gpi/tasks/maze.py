@@ -195,6 +195,44 @@ class MazeDemos:
             {"task": "maze", "maze": self.maze},
         )
 
+    def to_minari(self, dataset_id: str, success_radius: float = 0.45):
+        """Write the legs as a Minari dataset (needs `minari`): Dict observations
+        (observation, achieved_goal, desired_goal) as PointMaze's, sparse reward 1
+        within `success_radius` of the leg's goal, each leg terminated on arrival."""
+        try:
+            import minari
+            from minari.data_collector.episode_buffer import EpisodeBuffer
+        except ImportError:
+            raise ValueError("minari: not installed; pip install minari") from None
+        env = make_maze_env(self.maze, continuing_task=False)
+        buffers = []
+        for i, (S, A, g) in enumerate(zip(self.states, self.actions, self.goals)):
+            S = np.asarray(S, dtype=np.float64)
+            goal = np.repeat(np.asarray(g, dtype=np.float64)[None], len(S), axis=0)
+            reached = np.linalg.norm(S[1:, :2] - goal[1:], axis=1) <= success_radius
+            buffers.append(
+                EpisodeBuffer(
+                    id=i,
+                    observations={
+                        "observation": S,
+                        "achieved_goal": S[:, :2].copy(),
+                        "desired_goal": goal,
+                    },
+                    actions=np.asarray(A[:-1], dtype=np.float32),
+                    rewards=reached.astype(np.float64).tolist(),
+                    terminations=[False] * (len(S) - 2) + [True],
+                    truncations=[False] * (len(S) - 1),
+                )
+            )
+        dataset = minari.create_dataset_from_buffers(
+            dataset_id,
+            buffers,
+            env=env,
+            algorithm_name="gpi: D4RL-style waypoint controller (shortest cell path, PD)",
+        )
+        env.close()
+        return dataset
+
     @classmethod
     def load(cls, path) -> MazeDemos:
         from gpi.io import read_npz
