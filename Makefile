@@ -94,6 +94,8 @@ results-maze: $(STAMP)
 	done
 	$(VENV)/bin/gpi eval maze --maze umaze --seeds 0:100 --follow replay \
 	  --out results/maze_umaze_replay.json --quiet
+	$(VENV)/bin/gpi eval maze --maze large --seeds 0:100 --paper-scale \
+	  --out results/maze_large_1M.json --quiet
 	$(MAKE) report
 
 # Latency and memory per search backend (about 1 minute).
@@ -110,7 +112,7 @@ REPORT_FILES := $(wildcard results/pusht_state_dp.json results/pusht_state_heldo
   results/pusht_dp_small_ddim10_dp.json results/pusht_dp_small_ddpm100_dp.json \
   results/maze_umaze.json results/maze_umaze_perturb.json results/maze_medium.json \
   results/maze_medium_perturb.json results/maze_large.json results/maze_large_perturb.json \
-  results/maze_umaze_replay.json)
+  results/maze_umaze_replay.json results/maze_large_1M.json)
 report: $(STAMP)
 	$(VENV)/bin/gpi report $(REPORT_FILES) --bench results/bench_latency.json \
 	  $(if $(wildcard results/compare.json),--compare results/compare.json) \

@@ -241,7 +241,8 @@ def maze_section(paths: list[str | Path]) -> str:
         "seed over free cells, the plan chosen by the paper's cost over every demo state, "
         'followed closed loop; success is the env\'s `info["success"]` within its step '
         "limit (Wilson 95% interval). Demonstrations: the cached default set of the D4RL-style "
-        "demonstrator (umaze 3,000 legs, medium 1,500, large 3,000; seed 0).",
+        "demonstrator (umaze 3,000 legs, medium 1,500, large 3,000; seed 0), and D4RL's size "
+        "(1M steps, `--paper-scale`) where the demo steps say so.",
         "",
         "| maze | follow | perturb | pairs | success % [95% CI] | steps to goal (mean) "
         "| plan p50 (ms) | control p50 (µs/step) | demo steps | file |",

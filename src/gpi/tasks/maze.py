@@ -372,17 +372,17 @@ class SuffixPlanner:
         x0 = np.asarray(start, dtype=np.float64)[:2]
         xg = np.asarray(goal, dtype=np.float64)[:2]
         w = self.weights
-        goal_term = w.goal * np.linalg.norm(self.goals_ - xg, axis=1)
-        gap = np.maximum(np.maximum(self.box_lo_ - x0, x0 - self.box_hi_), 0.0)
-        bound = goal_term + w.start * np.linalg.norm(gap, axis=1)
+        goal_dist = np.linalg.norm(self.goals_ - xg, axis=1)
+        goal_term = w.goal * goal_dist
         # demos that end at the goal first: the paper's cost alone can prefer a
         # demo that ends near the start (a short suffix), then a line through walls
-        reach = np.flatnonzero(np.linalg.norm(self.goals_ - xg, axis=1) <= w.goal_tolerance)
-        if reach.size and self.prefer_reaching:
-            bound = np.full_like(bound, np.inf)
-            bound[reach] = goal_term[reach] + w.start * np.linalg.norm(gap[reach], axis=1)
-        order = np.argsort(bound, kind="stable")
-        order = order[np.isfinite(bound[order])]
+        cand = np.flatnonzero(goal_dist <= w.goal_tolerance) if self.prefer_reaching else None
+        if cand is None or cand.size == 0:
+            cand = np.arange(goal_dist.size)
+        gap = np.maximum(np.maximum(self.box_lo_[cand] - x0, x0 - self.box_hi_[cand]), 0.0)
+        bound = np.full(goal_dist.size, np.inf)
+        bound[cand] = goal_term[cand] + w.start * np.linalg.norm(gap, axis=1)
+        order = cand[np.argsort(bound[cand], kind="stable")]
         best = (np.inf, -1, -1)
         visited = 0
         for s in range(0, order.size, self.batch):
