@@ -21,7 +21,13 @@ import numpy as np
 
 from gpi.io import write_json
 
-__all__ = ["episode_split", "read_checkpoint", "resumed_checkpoint", "run_training"]
+__all__ = [
+    "episode_split",
+    "read_checkpoint",
+    "resumed_checkpoint",
+    "run_training",
+    "start_record",
+]
 
 
 def episode_split(ends: np.ndarray, val_fraction: float, seed: int):
@@ -54,6 +60,22 @@ def resumed_checkpoint(out: Path, kind: str) -> dict:
     return read_checkpoint(out, kind)
 
 
+def start_record(out: Path, kind: str, config, config_type, resume: bool):
+    """(config, record) to train with: a fresh record for `config` (default
+    `config_type()`), or with `resume` the one in `out`, its config kept but for
+    the number of epochs `config` asks for."""
+    from dataclasses import asdict
+
+    if resume:
+        meta = resumed_checkpoint(out, kind)
+        saved = config_type.from_dict(meta["config"])
+        if config is not None:
+            saved = config_type(**{**asdict(saved), "epochs": config.epochs})
+        return saved, meta
+    config = config or config_type()
+    return config, {"kind": kind, "config": config.to_dict(), "epoch": 0, "history": []}
+
+
 def run_training(
     model,
     opt,
@@ -63,16 +85,15 @@ def run_training(
     batch_loss: Callable[[np.ndarray], object],
     validate: Callable[[], dict],
     *,
-    epochs: int,
-    batch_size: int,
-    seed: int,
+    config,
     resume: bool,
     progress: bool,
     desc: str,
     ylabel: str,
     after_step: Callable[[], None] | None = None,
 ) -> dict:
-    """Train `model` with `opt` from epoch meta["epoch"] to `epochs`.
+    """Train `model` with `opt` from epoch meta["epoch"] to `config.epochs`, in
+    batches of `config.batch_size`, shuffled from `config.seed`.
 
     `batch_loss(idx)` returns the loss tensor of the sorted batch `idx` (of
     train_idx); `validate()` returns the epoch's validation numbers;
@@ -89,7 +110,8 @@ def run_training(
         model.eval()
         with torch.no_grad():
             meta["initial"] = validate()
-    rng = np.random.default_rng(seed + int(meta["epoch"]))
+    epochs, batch_size = config.epochs, config.batch_size
+    rng = np.random.default_rng(config.seed + int(meta["epoch"]))
     out.mkdir(parents=True, exist_ok=True)
     bar = None
     if progress:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.training import episode_split, read_checkpoint, resumed_checkpoint, run_training
+from gpi.training import episode_split, read_checkpoint, run_training, start_record
 
 __all__ = ["DPConfig", "DiffusionPolicy", "train_diffusion_policy", "dp_observation"]
 
@@ -365,25 +365,14 @@ def train_diffusion_policy(
     import torch
 
     out = Path(out)
-    if resume:
-        meta = resumed_checkpoint(out, "dp")
-        saved = DPConfig.from_dict(meta["config"])
-        config = saved if config is None else DPConfig(**{**asdict(saved), "epochs": config.epochs})
-    else:
-        config = config or DPConfig()
+    config, meta = start_record(out, "dp", config, DPConfig, resume)
     S = np.concatenate([dp_observation(s) for s in states])
     A = np.concatenate([np.asarray(a, dtype=np.float64) for a in actions])
     ends = np.cumsum([len(s) for s in states])
-    if not resume:
-        meta = {
-            "kind": "dp",
-            "config": config.to_dict(),
-            "epoch": 0,
-            "history": [],
-            "obs_norm": MinMax.fit(S).to_dict(),
-            "action_norm": MinMax.fit(A).to_dict(),
-            "n_demos": len(states),
-        }
+    if not resume:  # the normalisers are fitted once, on the demos, and kept
+        meta["obs_norm"] = MinMax.fit(S).to_dict()
+        meta["action_norm"] = MinMax.fit(A).to_dict()
+        meta["n_demos"] = len(states)
     obs_norm, act_norm = MinMax.from_dict(meta["obs_norm"]), MinMax.from_dict(meta["action_norm"])
     torch.manual_seed(config.seed)
     S_n = torch.as_tensor(obs_norm.forward(S), dtype=torch.float32)
@@ -439,9 +428,7 @@ def train_diffusion_policy(
         train_rows,
         lambda rows: loss_of(rows),
         validate,
-        epochs=config.epochs,
-        batch_size=config.batch_size,
-        seed=config.seed,
+        config=config,
         resume=resume,
         progress=progress,
         desc="dp",

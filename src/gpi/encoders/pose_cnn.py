@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from gpi.encoders.training import check_images, load_pusht_images
-from gpi.training import episode_split, read_checkpoint, resumed_checkpoint, run_training
+from gpi.training import episode_split, read_checkpoint, run_training, start_record
 
 __all__ = ["PoseConfig", "PoseEncoder", "train_pose_encoder"]
 
@@ -248,15 +248,7 @@ def train_pose_encoder(
     import torch
 
     out = Path(out)
-    if resume:
-        meta = resumed_checkpoint(out, "pose")
-        saved = PoseConfig.from_dict(meta["config"])
-        config = (
-            saved if config is None else PoseConfig(**{**asdict(saved), "epochs": config.epochs})
-        )
-    else:
-        config = config or PoseConfig()
-        meta = {"kind": "pose", "config": config.to_dict(), "epoch": 0, "history": []}
+    config, meta = start_record(out, "pose", config, PoseConfig, resume)
     torch.manual_seed(config.seed)
     images, poses, _, ends = load_pusht_images(data)
     train_idx, val_idx = episode_split(ends, config.val_fraction, config.seed)
@@ -287,9 +279,7 @@ def train_pose_encoder(
         train_idx,
         batch_loss,
         lambda: _validate(model, images, poses, targets, val_idx),
-        epochs=config.epochs,
-        batch_size=config.batch_size,
-        seed=config.seed,
+        config=config,
         resume=resume,
         progress=progress,
         desc="pose",

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from gpi.encoders.training import check_images, load_pusht_images
-from gpi.training import episode_split, read_checkpoint, resumed_checkpoint, run_training
+from gpi.training import episode_split, read_checkpoint, run_training, start_record
 
 __all__ = ["VAEConfig", "VAEEncoder", "train_vae"]
 
@@ -178,15 +178,7 @@ def train_vae(
     import torch
 
     out = Path(out)
-    if resume:
-        meta = resumed_checkpoint(out, "vae")
-        saved = VAEConfig.from_dict(meta["config"])
-        config = (
-            saved if config is None else VAEConfig(**{**asdict(saved), "epochs": config.epochs})
-        )
-    else:
-        config = config or VAEConfig()
-        meta = {"kind": "vae", "config": config.to_dict(), "epoch": 0, "history": []}
+    config, meta = start_record(out, "vae", config, VAEConfig, resume)
     torch.manual_seed(config.seed)
     images, _, _, ends = load_pusht_images(data)
     train_idx, val_idx = episode_split(ends, config.val_fraction, config.seed)
@@ -213,9 +205,7 @@ def train_vae(
         train_idx,
         batch_loss,
         validate,
-        epochs=config.epochs,
-        batch_size=config.batch_size,
-        seed=config.seed,
+        config=config,
         resume=resume,
         progress=progress,
         desc="vae",

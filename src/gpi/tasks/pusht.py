@@ -184,18 +184,23 @@ def build_pusht_policy(
     """Fit the GPI policy for `config` on PushT demos (env states and target actions)."""
     adapter = PushTAdapter(config.frame)
     feats, vels = adapter.demos(states, targets)
-    policy = GPIPolicy(
+    metric = pusht_metric(config.w_agent, config.w_block, config.w_angle)
+    return gpi_policy(config, metric).fit(feats, vels)
+
+
+def gpi_policy(config: PushTConfig, metric: StateMetric) -> GPIPolicy:
+    """The (unfitted) GPI policy of `config` over `metric`, the agent actuated."""
+    return GPIPolicy(
         k=config.k,
         beta=config.beta,
         lambda1=config.lambda1,
         lambda2=config.lambda2,
-        metric=pusht_metric(config.w_agent, config.w_block, config.w_angle),
+        metric=metric,
         actuated=[0, 1],
         projection=config.projection,
         stop_at_end=config.stop_at_end,
         backend=config.backend,
     )
-    return policy.fit(feats, vels)
 
 
 class PushTController:

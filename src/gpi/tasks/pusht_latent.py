@@ -21,7 +21,7 @@ import numpy as np
 
 from gpi.metrics import Cosine, Euclidean, StateMetric, Term
 from gpi.policy import GPIPolicy
-from gpi.tasks.pusht import WORKSPACE, PushTAdapter, PushTConfig
+from gpi.tasks.pusht import WORKSPACE, PushTAdapter, PushTConfig, gpi_policy
 
 __all__ = [
     "LATENT_ENCODERS",
@@ -204,18 +204,8 @@ def build_latent_policy(
     parts = np.split(np.asarray(latents, np.float64), np.cumsum(lengths)[:-1])
     feats = [np.concatenate([s[:, 0:2], z], axis=1) for s, z in zip(states, parts)]
     vels = [adapter.velocity_from_env(s, a) for s, a in zip(states, targets)]
-    policy = GPIPolicy(
-        k=config.k,
-        beta=config.beta,
-        lambda1=config.lambda1,
-        lambda2=config.lambda2,
-        metric=pusht_latent_metric(latents.shape[1], config.w_agent, config.w_latent),
-        actuated=[0, 1],
-        projection=config.projection,
-        stop_at_end=config.stop_at_end,
-        backend=config.backend,
-    )
-    return policy.fit(feats, vels)
+    metric = pusht_latent_metric(latents.shape[1], config.w_agent, config.w_latent)
+    return gpi_policy(config, metric).fit(feats, vels)
 
 
 class LatentObservationEncoder:
