@@ -60,6 +60,26 @@ def _cmd_generate_maze(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_generate_adroit(args: argparse.Namespace) -> int:
+    _require("data generate adroit", ("gymnasium_robotics", "mujoco"), "adroit")
+    from gpi.tasks.adroit import generate_adroit_demos
+
+    demos = generate_adroit_demos(
+        args.task,
+        args.episodes,
+        seed=args.seed,
+        noise=args.noise,
+        keep_failed=args.keep_failed,
+        progress=not args.quiet,
+    )
+    demos.save(args.out)
+    print(
+        f"{len(demos.observations)} episodes ({int(demos.success.sum())} successful, "
+        f"{demos.meta['attempts']} run), {demos.n_steps} steps: {args.out}"
+    )
+    return 0
+
+
 def _cmd_eval_maze(args: argparse.Namespace) -> int:
     _require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
     from gpi.eval.protocols import parse_seed_range
@@ -415,8 +435,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_download)
-    g = dsub.add_parser("generate", help="generate demonstrations (maze: D4RL's demonstrator)")
-    g.add_argument("dataset", choices=["maze"], help="which task")
+    gen = dsub.add_parser(
+        "generate", help="generate demonstrations with a scripted or expert policy"
+    )
+    gsub = gen.add_subparsers(dest="dataset", metavar="DATASET", required=True)
+    g = gsub.add_parser("maze", help="PointMaze legs from D4RL's waypoint demonstrator")
     g.add_argument("--maze", required=True, choices=["umaze", "medium", "large"])
     g.add_argument("--episodes", type=int, default=None, help="number of demonstration legs")
     g.add_argument("--steps", type=int, default=None, help="or: total steps (D4RL: 1000000)")
@@ -428,6 +451,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate_maze)
+    g = gsub.add_parser("adroit", help="Adroit hand episodes from the DAPG expert policies")
+    g.add_argument("--task", required=True, choices=["door", "hammer", "pen", "relocate"])
+    g.add_argument("--episodes", type=int, required=True, help="episodes to keep")
+    g.add_argument("--seed", type=int, default=0, help="first env seed (and the noise seed)")
+    g.add_argument(
+        "--noise",
+        default="sampled",
+        choices=["sampled", "mean"],
+        help="sampled (D4RL: the expert's Gaussian) or its mean",
+    )
+    g.add_argument("--keep-failed", action="store_true", help="keep unsuccessful episodes too")
+    g.add_argument("--out", required=True, help="demonstration file (.npz)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_generate_adroit)
 
     p = sub.add_parser("eval", help="evaluate a policy on a benchmark protocol → results.json")
     esub = p.add_subparsers(dest="task", metavar="TASK", required=True)
