@@ -23,6 +23,7 @@ from gpi.io import write_json
 
 __all__ = [
     "episode_split",
+    "load_checkpoint",
     "read_checkpoint",
     "resumed_checkpoint",
     "run_training",
@@ -51,6 +52,22 @@ def read_checkpoint(folder: str | Path, kind: str) -> dict:
     if meta.get("kind") != kind:
         raise ValueError(f"{folder}: checkpoint kind {meta.get('kind')!r}, expected {kind!r}")
     return meta
+
+
+def load_checkpoint(folder: str | Path, kind: str, config_type, build):
+    """(config, model, record) of a checkpoint folder of `kind`: the config read
+    back as `config_type`, `build(config)` given the saved weights (safetensors,
+    no pickle), in eval mode; torch then runs on one thread, as a policy steps
+    one query at a time (no thread start-up per call)."""
+    import torch
+    from safetensors.torch import load_file
+
+    meta = read_checkpoint(folder, kind)
+    config = config_type.from_dict(meta["config"])
+    model = build(config)
+    model.load_state_dict(load_file(str(Path(folder) / "model.safetensors")))
+    torch.set_num_threads(1)
+    return config, model.eval(), meta
 
 
 def resumed_checkpoint(out: Path, kind: str) -> dict:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.training import episode_split, read_checkpoint, run_training, start_record
+from gpi.training import episode_split, load_checkpoint, run_training, start_record
 
 __all__ = ["DPConfig", "DiffusionPolicy", "train_diffusion_policy", "dp_observation"]
 
@@ -323,14 +323,7 @@ class DiffusionPolicy:
     @classmethod
     def load(cls, folder: str | Path, sampler: str = "ddim10", seed: int = 0) -> DiffusionPolicy:
         """The EMA network of a checkpoint written by `train_diffusion_policy`."""
-        import torch
-        from safetensors.torch import load_file
-
-        meta = read_checkpoint(folder, "dp")
-        cfg = DPConfig.from_dict(meta["config"])
-        pair = _Trainee(cfg)
-        pair.load_state_dict(load_file(str(Path(folder) / "model.safetensors")))
-        torch.set_num_threads(1)
+        cfg, pair, meta = load_checkpoint(folder, "dp", DPConfig, _Trainee)
         dp = cls(
             cfg,
             pair.ema,

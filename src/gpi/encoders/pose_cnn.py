@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from gpi.encoders.training import check_images, load_pusht_images
-from gpi.training import episode_split, read_checkpoint, run_training, start_record
+from gpi.training import episode_split, load_checkpoint, run_training, start_record
 
 __all__ = ["PoseConfig", "PoseEncoder", "train_pose_encoder"]
 
@@ -216,15 +216,7 @@ class PoseEncoder:
     @classmethod
     def load(cls, folder: str | Path) -> PoseEncoder:
         """From a folder written by `train_pose_encoder` (safetensors + JSON)."""
-        import torch
-        from safetensors.torch import load_file
-
-        folder = Path(folder)
-        meta = read_checkpoint(folder, "pose")
-        cfg = PoseConfig.from_dict(meta["config"])
-        model = _build(cfg)
-        model.load_state_dict(load_file(str(folder / "model.safetensors")))
-        torch.set_num_threads(1)  # one policy step at a time: no thread start-up per call
+        cfg, model, _ = load_checkpoint(folder, "pose", PoseConfig, _build)
         return cls(cfg, model)
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from gpi.encoders.training import check_images, load_pusht_images
-from gpi.training import episode_split, read_checkpoint, run_training, start_record
+from gpi.training import episode_split, load_checkpoint, run_training, start_record
 
 __all__ = ["VAEConfig", "VAEEncoder", "train_vae"]
 
@@ -155,14 +155,7 @@ class VAEEncoder:
     @classmethod
     def load(cls, folder: str | Path) -> VAEEncoder:
         """From a folder written by `train_vae` (safetensors + JSON)."""
-        import torch
-        from safetensors.torch import load_file
-
-        meta = read_checkpoint(folder, "vae")
-        cfg = VAEConfig.from_dict(meta["config"])
-        model = _build(cfg)
-        model.load_state_dict(load_file(str(Path(folder) / "model.safetensors")))
-        torch.set_num_threads(1)
+        cfg, model, _ = load_checkpoint(folder, "vae", VAEConfig, _build)
         return cls(cfg, model)
 
 

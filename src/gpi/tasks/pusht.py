@@ -339,6 +339,13 @@ def frame_check(data=None, n_frames: int = 300, seed: int = 0) -> dict:
     }
 
 
+def shipped_checkpoint(name: str) -> str:
+    """The folder of an encoder checkpoint shipped inside gpi (`gpi/encoders/NAME`)."""
+    from importlib import resources
+
+    return str(resources.files("gpi.encoders").joinpath(name))
+
+
 def calibrate_segment_encoder(n_images: int = 300, seed: int = 0):
     """A `SegmentPoseEstimator` calibrated on `n_images` env renders of random
     states (`pusht_renders`; about 1 s)."""
@@ -363,9 +370,7 @@ def load_encoder(kind: str, checkpoint: str | None = None):
             "encoder 'pose': needs torch; pip install 'gpi-imitation[vision]'"
         ) from None
     if checkpoint is None:
-        from importlib import resources
-
-        checkpoint = str(resources.files("gpi.encoders").joinpath(DEFAULT_POSE_CHECKPOINT))
+        checkpoint = shipped_checkpoint(DEFAULT_POSE_CHECKPOINT)
     return PoseEncoder.load(checkpoint)
 
 
@@ -660,13 +665,11 @@ class PushTEpisodeRunner:
 
 def _train_seconds(kind: str, checkpoint: str | None) -> float | None:
     """Training time recorded in an encoder checkpoint's config.json (for PCA: its
-    backbone's, which it reuses, plus nothing: fitting the PCA takes seconds)."""
-    from importlib import resources
-
+    backbone's training plus the fit)."""
     from gpi.tasks.pusht_latent import DEFAULT_CHECKPOINTS
 
     shipped = {"pose": DEFAULT_POSE_CHECKPOINT, **DEFAULT_CHECKPOINTS}
-    folder = checkpoint or str(resources.files("gpi.encoders").joinpath(shipped[kind]))
+    folder = checkpoint or shipped_checkpoint(shipped[kind])
     try:
         meta = json.loads((Path(folder) / "config.json").read_text())
     except (OSError, ValueError):

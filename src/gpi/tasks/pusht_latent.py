@@ -21,7 +21,7 @@ import numpy as np
 
 from gpi.metrics import Cosine, Euclidean, StateMetric, Term
 from gpi.policy import GPIPolicy
-from gpi.tasks.pusht import WORKSPACE, PushTAdapter, PushTConfig, gpi_policy
+from gpi.tasks.pusht import WORKSPACE, PushTAdapter, PushTConfig, gpi_policy, shipped_checkpoint
 
 __all__ = [
     "LATENT_ENCODERS",
@@ -37,12 +37,6 @@ __all__ = [
 LATENT_ENCODERS = ("vae", "pca")
 # what this project trained and ships (gpi/encoders/checkpoints/)
 DEFAULT_CHECKPOINTS = {"vae": "checkpoints/pusht_vae", "pca": "checkpoints/pusht_pca"}
-
-
-def _shipped(name: str) -> str:
-    from importlib import resources
-
-    return str(resources.files("gpi.encoders").joinpath(name))
 
 
 def _encoder_sha256(kind: str, folder: Path) -> str:
@@ -68,7 +62,7 @@ def _backbone_folder(ref: str | None) -> tuple[str, str]:
     if ref in (None, "", "shipped"):
         ref = "shipped:" + PCA_BACKBONE
     if ref.startswith("shipped:"):
-        return _shipped(ref[len("shipped:") :]), ref
+        return shipped_checkpoint(ref[len("shipped:") :]), ref
     return str(ref), str(ref)
 
 
@@ -83,7 +77,7 @@ def load_latent_encoder(kind: str, checkpoint: str | None = None):
         raise ValueError(
             f"encoder {kind!r}: needs torch; pip install 'gpi-imitation[vision]'"
         ) from None
-    folder = Path(checkpoint or _shipped(DEFAULT_CHECKPOINTS[kind]))
+    folder = Path(checkpoint or shipped_checkpoint(DEFAULT_CHECKPOINTS[kind]))
     if kind == "vae":
         from gpi.encoders.vae import VAEEncoder
 
