@@ -548,8 +548,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--arch",
         choices=["light", "keypoints", "resnet18"],
-        default="light",
-        help="pose: light CNN, keypoints (spatial soft-argmax), or the paper's ResNet-18",
+        default="keypoints",
+        help="pose: keypoints (spatial soft-argmax; the shipped default), the first light "
+        "CNN, or the paper's ResNet-18",
     )
     t.add_argument(
         "--epochs", type=int, default=None, help="epochs in all (default: pose 8, vae 25)"
