@@ -84,3 +84,122 @@ def test_door_human_demonstrations_load():
     demos = load_door_human_demos(SHARED / "door_human_demos.npz")
     assert len(demos.observations) == 25 and demos.n_steps == 6729
     assert all(o.shape[1] == 39 for o in demos.observations)
+
+
+def _write_bad(path, arrays):
+    np.savez(path, **arrays)
+    return path
+
+
+def test_corrupted_expert_files_give_clear_errors(tmp_path):
+    z = dict(np.load(SHARED / "door_policy.npz")) if SHARED.exists() else None
+    if z is None:
+        z = dict(ExpertPolicy.load("door").a)
+    ok = ExpertPolicy.from_file(_write_bad(tmp_path / "ok.npz", z))
+    np.testing.assert_allclose(
+        ok.mean_action(np.zeros(39)), ExpertPolicy.load("door").mean_action(np.zeros(39))
+    )
+    (tmp_path / "trunc.npz").write_bytes((tmp_path / "ok.npz").read_bytes()[:500])
+    with pytest.raises(ValueError, match="not a readable .npz expert policy"):
+        ExpertPolicy.from_file(tmp_path / "trunc.npz")
+    with pytest.raises(ValueError, match="no such expert policy file"):
+        ExpertPolicy.from_file(tmp_path / "missing.npz")
+    with pytest.raises(ValueError, match=r"missing arrays \['W2'\]"):
+        ExpertPolicy.from_file(
+            _write_bad(tmp_path / "a.npz", {k: v for k, v in z.items() if k != "W2"})
+        )
+    with pytest.raises(ValueError, match=r"b1 has shape \(31,\), expected \(32,\)"):
+        ExpertPolicy.from_file(_write_bad(tmp_path / "b.npz", {**z, "b1": z["b1"][:31]}))
+    nan = z["W0"].copy()
+    nan[0, 0] = np.nan
+    with pytest.raises(ValueError, match=r"\['W0'\] contain NaN or inf"):
+        ExpertPolicy.from_file(_write_bad(tmp_path / "c.npz", {**z, "W0": nan}))
+
+
+@pytest.mark.parametrize("task", sorted(ADROIT_TASKS))
+def test_named_joint_indices_are_the_actuated_joints_in_the_observation(task):
+    """Each actuator's joint value appears in the observation at the named index
+    (random joint values, forward kinematics, the env's own _get_obs)."""
+    import mujoco
+
+    from gpi.tasks.adroit import ADROIT_JOINTS, make_adroit_env
+
+    env = make_adroit_env(task)
+    u = env.unwrapped
+    env.reset(seed=0)
+    m, d = u.model, u.data
+    d.qpos[:] = np.random.default_rng(1).uniform(-0.3, 0.3, m.nq)
+    mujoco.mj_forward(m, d)
+    obs = u._get_obs()
+    adr = m.jnt_qposadr[m.actuator_trnid[:, 0]]
+    joints = ADROIT_JOINTS[task]
+    assert len(joints) == m.nu == env.action_space.shape[0]
+    for a, j in enumerate(joints):
+        if j is None:  # not observed anywhere
+            assert not np.any(np.isclose(obs, d.qpos[adr[a]], atol=1e-12))
+        else:
+            assert obs[j] == d.qpos[adr[a]]
+    env.close()
+
+
+def test_cached_default_demos_are_a_prefix_of_a_larger_generation(tmp_path):
+    from gpi.tasks.adroit import default_adroit_demos
+
+    four = generate_adroit_demos("pen", 4, seed=0, progress=False)
+    two = generate_adroit_demos("pen", 2, seed=0, progress=False)
+    for a, b in zip(two.actions, four.actions[:2]):
+        np.testing.assert_array_equal(a, b)
+    four.save(tmp_path / "adroit" / "pen_expert_seed0_4.npz")
+    cut = default_adroit_demos("pen", 2, seed=0, cache_dir=tmp_path, progress=False)
+    assert len(cut.observations) == 2
+    np.testing.assert_array_equal(cut.observations[1], two.observations[1])
+
+
+def test_gpi_attraction_acts_on_joints_in_action_units(tmp_path):
+    from gpi.tasks.adroit import ADROIT_JOINTS, AdroitConfig, AdroitGPI, action_ranges
+
+    demos = generate_adroit_demos("door", 3, seed=0, progress=False)
+    cfg = AdroitConfig(k=2, lambda2=0.5, backend="numpy")
+    pol = AdroitGPI("door", cfg).fit(demos)
+    _, half = action_ranges("door")
+    obs = demos.observations[1][60] + np.random.default_rng(0).normal(0, 0.02, 39)
+    e = pol.explain(obs)
+    q = obs[:27]
+    point_q = e["point"][:, :27] * pol.scale_[:27] + pol.mean_[:27]  # back to radians
+    expected = 0.5 * (point_q - q) / half[1:]
+    np.testing.assert_allclose(e["attraction"][:, 1:], expected, atol=1e-9)
+    np.testing.assert_allclose(e["attraction"][:, 0], 0.0)  # the unobserved arm slide
+    assert ADROIT_JOINTS["door"][0] is None
+    total = np.sum(e["weight"][:, None] * (e["progression"] + e["attraction"]), axis=0)
+    np.testing.assert_allclose(pol.act(obs), np.clip(total, -1, 1))
+    # standardisation is on the demos; the progression is the demos' clipped command
+    np.testing.assert_allclose(e["progression"].max(), min(1.0, e["progression"].max()))
+    pol.save(tmp_path / "door_gpi.npz")
+    again = AdroitGPI.load(tmp_path / "door_gpi.npz")
+    np.testing.assert_array_equal(again.act(obs), pol.act(obs))
+
+
+def test_eval_adroit_door_writes_a_valid_results_json(tmp_path, capsys):
+    from gpi.cli import main
+
+    demos = generate_adroit_demos("door", 5, seed=0, progress=False)
+    demos.save(tmp_path / "door.npz")
+    out = tmp_path / "results.json"
+    argv = ["eval", "adroit", "--task", "door", "--demos", str(tmp_path / "door.npz")]
+    argv += ["--seed", "1000000", "--episodes", "3", "--backend", "numpy", "--out", str(out)]
+    assert main([*argv, "--quiet"]) == 0
+    r = json.loads(out.read_text())
+    assert r["task"] == "adroit" and r["adroit_task"] == "door" and r["protocol"] == "custom"
+    assert r["seeds"] == [1000000, 1000003] and r["n_episodes"] == 3
+    assert [e["seed"] for e in r["per_episode"]] == [1000000, 1000001, 1000002]
+    for key in ("pc_success", "pc_success_ci95", "pc_success_strict", "latency_us", "policy_bytes"):
+        assert key in r
+    assert 0 <= r["pc_success_ci95"][0] <= r["pc_success"] <= r["pc_success_ci95"][1] <= 100
+    assert r["pc_success_strict"] <= r["pc_success"]
+    assert r["policy"]["n_demos"] == 5 and r["policy"]["demo_seeds"] == [0, 5]
+    assert all(e["steps"] == 200 for e in r["per_episode"])
+    assert r["latency_us"]["p50"] > 0 and r["policy_bytes"] > 5 * 200 * 39 * 4
+    # evaluation seeds may not overlap the demos' generation seeds
+    bad = [a if a != "1000000" else "3" for a in argv]
+    assert main([*bad, "--quiet"]) == 2
+    assert "overlap the seeds the demos were generated from (0:5)" in capsys.readouterr().err

@@ -259,3 +259,35 @@ def test_bad_queries_raise():
         p.act_batch(np.zeros(2))
     with pytest.raises(ValueError, match=r"metric: built for"):
         GPIPolicy(metric=StateMetric([Term("a", (0,), Euclidean())], 1)).fit([arc_demo(10)])
+
+
+def test_unobserved_action_coordinates_get_no_attraction_and_gains_convert_units(rng, tmp_path):
+    """Actions of 3 coordinates over a 2-D state: action 0 drives nothing observed
+    (None), actions 1, 2 drive states 1, 0 with gains 2 and 0.5 (state → action units)."""
+    pytest.importorskip("numba")
+    states = random_demos(rng, n_demos=4, T=20, n=2)
+    actions = [rng.normal(size=(len(s), 3)) for s in states]
+    kw = dict(k=2, lambda2=0.7, actuated=[None, 1, 0], attraction_gain=[5.0, 2.0, 0.5])
+    p = GPIPolicy(backend="numpy", **kw).fit(states, actions)
+    X = rng.normal(0, 2, (10, 2))
+    for x in X:
+        e = p.explain(x)
+        pull = e["point"] - x  # Euclidean robot pull, state units
+        np.testing.assert_allclose(e["attraction"][:, 0], 0.0)
+        np.testing.assert_allclose(e["attraction"][:, 1], 0.7 * 2.0 * pull[:, 1], atol=1e-12)
+        np.testing.assert_allclose(e["attraction"][:, 2], 0.7 * 0.5 * pull[:, 0], atol=1e-12)
+        assert e["gradient"][:, 0].tolist() == [0.0, 0.0]
+    compiled = GPIPolicy(backend="blocks", **kw).fit(states, actions)
+    np.testing.assert_allclose(compiled.act_batch(X), p.act_batch(X), atol=1e-9)
+    p.save(tmp_path / "p.npz")
+    again = GPIPolicy.load(tmp_path / "p.npz")
+    assert again.get_params()["actuated"] == [None, 1, 0]
+    np.testing.assert_array_equal(again.act_batch(X), p.act_batch(X))
+    with pytest.raises(DemoError, match="cannot be derived"):
+        GPIPolicy(actuated=[None, 1]).fit(states)
+    with pytest.raises(ValueError, match="attraction_gain: 2 values for 3"):
+        GPIPolicy(actuated=[None, 1, 0], attraction_gain=[1.0, 1.0]).fit(states, actions)
+    with pytest.raises(ValueError, match="attraction_gain: expected"):
+        GPIPolicy(attraction_gain=[-1.0])
+    with pytest.raises(ValueError, match="every entry is None"):
+        GPIPolicy(actuated=[None, None]).fit(states, [a[:, :2] for a in actions])

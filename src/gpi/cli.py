@@ -80,18 +80,99 @@ def _cmd_generate_adroit(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_eval_maze(args: argparse.Namespace) -> int:
-    _require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
+def _seed_options(args: argparse.Namespace, first: int, episodes: int) -> tuple[int, int]:
+    """--seeds A:B, or --seed S --episodes N (either may be left to its default)."""
     from gpi.eval.protocols import parse_seed_range
-    from gpi.io import write_json
-    from gpi.tasks.maze import MazeDemos, default_maze_demos, evaluate_maze
 
     if args.seeds is not None and (args.seed is not None or args.episodes is not None):
         raise ValueError("--seeds: give either --seeds A:B or --seed S --episodes N, not both")
     if args.seeds is not None:
-        seeds = parse_seed_range(args.seeds)
+        return parse_seed_range(args.seeds)
+    start = first if args.seed is None else args.seed
+    return start, start + (episodes if args.episodes is None else args.episodes)
+
+
+# Adroit evaluation seeds start far above any generation seed (generation uses
+# 0, 1, … by default: 5,000 episodes take about 6,000 seeds).
+ADROIT_EVAL_SEED = 1_000_000
+
+
+def _cmd_eval_adroit(args: argparse.Namespace) -> int:
+    _require("eval adroit", ("gymnasium_robotics", "mujoco"), "adroit")
+    import numpy as np
+
+    from gpi.io import write_json
+    from gpi.tasks.adroit import (
+        AdroitConfig,
+        AdroitDemos,
+        AdroitGPI,
+        ExpertController,
+        default_adroit_demos,
+        demo_seed_range,
+        evaluate_adroit,
+        load_door_human_demos,
+    )
+
+    seeds = _seed_options(args, first=ADROIT_EVAL_SEED, episodes=100)
+    extra = {}
+    if args.policy == "expert":
+        policy, demo_seeds = ExpertController(args.task), None
     else:
-        seeds = (args.seed or 0, (args.seed or 0) + (args.episodes or 100))
+        if args.demos is not None:
+            with np.load(args.demos, allow_pickle=False) as z:
+                human = any(k.startswith("demo0/") for k in z.files)
+            demos = load_door_human_demos(args.demos) if human else AdroitDemos.load(args.demos)
+            if demos.task != args.task:
+                raise ValueError(
+                    f"--demos: {args.demos} holds {demos.task!r} demos, not {args.task!r}"
+                )
+            extra["demos"] = str(args.demos)
+        else:
+            n = args.n_demos or 1000
+            demos = default_adroit_demos(args.task, n, progress=not args.quiet)
+            extra["demos"] = f"default: {n} expert episodes (sampled actions), env seeds from 0"
+        if args.n_demos is not None and args.demos is not None:
+            demos = demos.head(min(args.n_demos, len(demos.observations)))
+        demo_seeds = demo_seed_range(demos)
+        fields = {k: getattr(args, k) for k in AdroitConfig.__dataclass_fields__}
+        config = AdroitConfig(**{k: v for k, v in fields.items() if v is not None})
+        policy = AdroitGPI(args.task, config).fit(demos)
+        extra.update(
+            n_demos=len(demos.observations),
+            n_demo_states=demos.n_steps,
+            demo_seeds=None if demo_seeds is None else list(demo_seeds),
+        )
+    r = evaluate_adroit(
+        args.task,
+        policy,
+        seeds,
+        demo_seeds=demo_seeds,
+        video_dir=args.video,
+        progress=not args.quiet,
+        extra_policy=extra,
+    )
+    if args.out:
+        write_json(args.out, r)
+    lo, hi = r["pc_success_ci95"]
+    lat = r["latency_us"]
+    print(
+        f"adroit {args.task} ({r['policy']['name']}): {r['pc_success']:.1f}% success "
+        f"[{lo:.1f}, {hi:.1f}] over {r['n_episodes']} episodes (any step); strict rule "
+        f"{r['pc_success_strict']:.1f}%; act p50 {lat['p50']:.0f} µs, p99 {lat['p99']:.0f} µs; "
+        f"policy {r['policy_bytes'] / 1e6:.1f} MB"
+    )
+    for path in (args.out, *r["videos"]):
+        if path:
+            print(path)
+    return 0
+
+
+def _cmd_eval_maze(args: argparse.Namespace) -> int:
+    _require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
+    from gpi.io import write_json
+    from gpi.tasks.maze import MazeDemos, default_maze_demos, evaluate_maze
+
+    seeds = _seed_options(args, first=0, episodes=100)
     if args.demos:
         demos = MazeDemos.load(args.demos)
         if demos.maze != args.maze:
@@ -589,6 +670,48 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--video", default=None, help="folder for the figure of a few pairs")
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.set_defaults(func=_cmd_eval_maze)
+
+    a = esub.add_parser(
+        "adroit", help="Adroit hand (Door, Pen, Hammer, Relocate) from expert demos"
+    )
+    a.add_argument("--task", required=True, choices=["door", "hammer", "pen", "relocate"])
+    a.add_argument(
+        "--seeds", default=None, help=f"A:B, env seeds A..B-1 (default {ADROIT_EVAL_SEED}:+100)"
+    )
+    a.add_argument("--seed", type=int, default=None, help="first env seed (with --episodes)")
+    a.add_argument("--episodes", type=int, default=None, help="episodes (default 100)")
+    a.add_argument(
+        "--demos",
+        default=None,
+        help="demonstrations (gpi data generate adroit, or door_human_demos.npz); "
+        "default: cached expert episodes, generated on first use",
+    )
+    a.add_argument(
+        "--n-demos",
+        type=int,
+        default=None,
+        help="expert episodes (default 1000; the paper: 5000); with --demos, the first N",
+    )
+    a.add_argument(
+        "--policy", default="gpi", choices=["gpi", "expert"], help="expert: the DAPG mean"
+    )
+    a.add_argument("--k", type=int, default=None, help="nearest demos composed")
+    a.add_argument("--beta", type=float, default=None, help="softmax temperature")
+    a.add_argument("--lambda1", type=float, default=None, help="progression weight")
+    a.add_argument("--lambda2", type=float, default=None, help="attraction weight")
+    a.add_argument(
+        "--object-weight",
+        dest="object_weight",
+        type=float,
+        default=None,
+        help="weight of the non-joint coordinates in the metric",
+    )
+    a.add_argument("--projection", default=None, choices=["sample", "curve"])
+    a.add_argument("--backend", default=None, help="search: auto, numpy, brute, blocks, tree, ann")
+    a.add_argument("--out", default=None, help="results.json")
+    a.add_argument("--video", default=None, help="folder for mp4s of the first two episodes")
+    a.add_argument("--quiet", action="store_true", help="no progress bar")
+    a.set_defaults(func=_cmd_eval_adroit)
 
     p = sub.add_parser("baseline", help="train a baseline on the demos (extra baselines)")
     bsub = p.add_subparsers(dest="what", required=True)

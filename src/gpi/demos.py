@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["DemoError", "Demos", "parse_actuated"]
+__all__ = ["DemoError", "Demos", "actuated_to_list", "parse_actuated"]
 
 
 class DemoError(ValueError):
@@ -24,32 +24,67 @@ class DemoError(ValueError):
 
 
 def parse_actuated(actuated, n: int) -> np.ndarray:
-    """Indices of the actuated coordinates x' = P(x) among the n state coordinates.
+    """Indices of the actuated coordinates x' = P(x) among the n state coordinates,
+    one per action coordinate.
 
     `None` means every coordinate is actuated; a slice or a sequence of ints
-    selects some. Returns a sorted-as-given int64 array without repeats.
+    selects some. A `None` entry in a sequence marks an action coordinate that
+    drives no observed state coordinate (e.g. a joint the observation leaves
+    out): it gets no attraction. Returns an int64 array, as given, without
+    repeats, with −1 for those entries.
     """
     if actuated is None:
         idx = np.arange(n)
     elif isinstance(actuated, slice):
         idx = np.arange(n)[actuated]
     else:
-        idx = np.asarray(actuated)
+        items = list(actuated) if np.ndim(actuated) == 1 else None
+        unobserved = np.array([i is None for i in items]) if items is not None else None
+        if items is not None and unobserved.any():
+            if unobserved.all():
+                raise ValueError(
+                    f"actuated: every entry is None; at least one action coordinate "
+                    f"must drive a state coordinate, got {actuated!r}"
+                )
+            items = [0 if i is None else i for i in items]
+        idx = np.asarray(items if items is not None else actuated)
         if idx.ndim != 1 or idx.size == 0 or not np.issubdtype(idx.dtype, np.integer):
             raise ValueError(
-                f"actuated: expected None, a slice or a non-empty list of ints, got {actuated!r}"
+                f"actuated: expected None, a slice or a non-empty list of ints "
+                f"(None entries allowed), got {actuated!r}"
             )
         idx = idx.astype(np.int64)
+        if unobserved is not None and unobserved.any():
+            seen = idx[~unobserved]
+            _check_range(seen, n)
+            idx[~unobserved] = np.where(seen < 0, seen + n, seen)
+            idx[unobserved] = -1
+            _check_unique(idx[~unobserved])
+            return idx
     if idx.size == 0:
         raise ValueError(f"actuated: selects no coordinate of a {n}-dimensional state")
+    _check_range(idx, n)
+    idx = np.where(idx < 0, idx + n, idx)
+    _check_unique(idx)
+    return idx
+
+
+def _check_range(idx: np.ndarray, n: int) -> None:
     if idx.min() < -n or idx.max() >= n:
         raise ValueError(
             f"actuated: index out of range for a {n}-dimensional state: {idx.tolist()}"
         )
-    idx = np.where(idx < 0, idx + n, idx)
+
+
+def _check_unique(idx: np.ndarray) -> None:
     if len(set(idx.tolist())) != idx.size:
         raise ValueError(f"actuated: repeated index in {idx.tolist()}")
-    return idx
+
+
+def actuated_to_list(actuated: np.ndarray) -> list:
+    """A fitted `actuated` array as JSON (−1, "no observed coordinate", as None),
+    the form `parse_actuated` reads back."""
+    return [None if int(i) < 0 else int(i) for i in actuated]
 
 
 def _as_episode_array(a, i: int, what: str) -> np.ndarray:
@@ -80,7 +115,8 @@ class Demos:
         states: (N, n) all states, episode after episode.
         actions: (N, m) velocity actions in the actuated subspace, per step.
         starts, ends: (E,) offsets of each episode in the flat arrays (end exclusive).
-        actuated: (m,) indices of the actuated coordinates in a state.
+        actuated: (m,) index of the state coordinate each action coordinate
+            drives, −1 where none is observed.
         derived_actions: True when actions were finite differences of the states.
     """
 
@@ -124,6 +160,11 @@ class Demos:
                 raise DemoError(f"episode {i}: needs at least 2 states, got {s.shape[0]}")
         act_idx = parse_actuated(actuated, n)
         m = act_idx.size
+        if actions is None and (act_idx < 0).any():
+            raise DemoError(
+                "actions: some action coordinates drive no state coordinate (None in "
+                "actuated), so they cannot be derived from the states; pass actions"
+            )
         if actions is None:
             acts = []
             for s in eps:
@@ -182,9 +223,18 @@ class Demos:
         """(N,) episode index of every flat state."""
         return np.repeat(np.arange(self.n_episodes), self.lengths)
 
+    @property
+    def observed(self) -> np.ndarray:
+        """(m,) True for action coordinates that drive an observed state coordinate."""
+        return self.actuated >= 0
+
     def project(self, x: np.ndarray) -> np.ndarray:
-        """x' = P(x): the actuated coordinates of one state or a batch (..., n)."""
-        return np.asarray(x)[..., self.actuated]
+        """x' = P(x): the actuated coordinates of one state or a batch (..., n);
+        NaN for action coordinates with no observed state coordinate."""
+        x = np.asarray(x, dtype=np.float64)
+        out = x[..., np.maximum(self.actuated, 0)]
+        out[..., ~self.observed] = np.nan
+        return out
 
     def episode(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """(states, actions) of episode i."""
@@ -203,8 +253,8 @@ class Demos:
             )
         if not np.array_equal(other.actuated, self.actuated):
             raise DemoError(
-                f"actuated: new demos drive {other.actuated.tolist()}, "
-                f"fitted ones {self.actuated.tolist()}"
+                f"actuated: new demos drive {actuated_to_list(other.actuated)}, "
+                f"fitted ones {actuated_to_list(self.actuated)}"
             )
         off = self.n_states
         return Demos(

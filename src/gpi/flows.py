@@ -145,7 +145,7 @@ def schedule_params(schedule: Schedule) -> np.ndarray:
 _compose_cache: dict = {}
 
 
-def compose_kernel(metric, actuated: np.ndarray):
+def compose_kernel(metric, actuated: np.ndarray, gain: np.ndarray | None = None):
     """The local flows and their composition for B queries, generated for this
     metric (numba): the compiled twin of `GPIPolicy.flows` + `_compose`.
 
@@ -153,14 +153,16 @@ def compose_kernel(metric, actuated: np.ndarray):
     stop_at_end, unit, beta, l1, l2 (schedule_params), weight (B, K), point
     (B, K, n), progression, attraction (B, K, m), action (B, m)). Points
     interpolate each coordinate along its term's geodesic (linear, or
-    a − s·wrap(a − b) on angles), the pull is p − x (−wrap(x − p) on angles) on
-    robot coordinates, zero elsewhere. None when a term is neither Euclidean
+    a − s·wrap(a − b) on angles), the pull is gain·(p − x) (−gain·wrap(x − p) on
+    angles) on robot coordinates, zero elsewhere and where an action coordinate
+    drives no observed one (index −1). None when a term is neither Euclidean
     nor an angle.
     """
     from gpi.metrics import Angle, Euclidean
     from gpi.search import _wrap_lines
 
-    key = (repr(metric.to_dict()), tuple(int(a) for a in actuated))
+    gain = np.ones(len(actuated)) if gain is None else np.asarray(gain, dtype=np.float64)
+    key = (repr(metric.to_dict()), tuple(int(a) for a in actuated), tuple(gain.tolist()))
     if key in _compose_cache:
         return _compose_cache[key]
     angle: dict[int, float] = {}
@@ -188,12 +190,13 @@ def compose_kernel(metric, actuated: np.ndarray):
         lines.append(f"{ind}point[b, k, {f}] = p{f}")
     pulls = []
     for a_i, f in enumerate(int(v) for v in actuated):
-        kind = robot.get(f)
+        kind = robot.get(f) if f >= 0 and gain[a_i] != 0 else None
+        g = repr(float(gain[a_i]))  # pull in state units -> action units
         if kind == "euclidean":
-            pulls.append(f"{ind}pull{a_i} = p{f} - X[b, {f}]")
+            pulls.append(f"{ind}pull{a_i} = {g} * (p{f} - X[b, {f}])")
         elif kind == "angle":
             pulls += _wrap_lines(f"v{a_i}", f"X[b, {f}] - p{f}", angle[f], ind)
-            pulls.append(f"{ind}pull{a_i} = -v{a_i}")
+            pulls.append(f"{ind}pull{a_i} = -{g} * v{a_i}")
         else:
             pulls.append(f"{ind}pull{a_i} = 0.0")
     prog_attr = []

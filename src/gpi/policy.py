@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from gpi.bounds import BlockIndex, block_act_kernel, block_rows_kernel, block_search_kernel
-from gpi.demos import DemoError, Demos
+from gpi.demos import DemoError, Demos, actuated_to_list
 from gpi.flows import Schedule, as_schedule, compose_kernel, schedule_params, softmax_weights
 from gpi.io import read_npz, write_npz
 from gpi.metrics import Euclidean, Metric, StateMetric, as_state_metric, metric_from_dict
@@ -81,7 +81,12 @@ class GPIPolicy:
             step (stable for 0 < λ2 < 2): a number or a Schedule of d.
         metric: a `gpi.metrics.Metric` (whole state, robot part) or `StateMetric`;
             default Euclidean over the whole state.
-        actuated: which state coordinates the actions drive (default: all).
+        actuated: which state coordinate each action coordinate drives (default:
+            all, in order); a None entry: that action coordinate drives no observed
+            coordinate and gets no attraction (see `gpi.demos.parse_actuated`).
+        attraction_gain: per action coordinate, the factor that turns a pull in
+            state units into action units (e.g. 1 / joint range when actions are
+            normalised joint targets); None: 1 everywhere. 0 turns it off there.
         projection: "sample" — κ is the nearest demo state (Algorithm 1);
             "curve" — the exact nearest point on the piecewise-linear curve through
             the demo's states, with the tangent interpolated, which is what the
@@ -113,6 +118,7 @@ class GPIPolicy:
         lambda2: float | Schedule = 0.5,
         metric: Metric | StateMetric | None = None,
         actuated=None,
+        attraction_gain=None,
         projection: str = "curve",
         distance_unit: str | float = "step",
         stop_at_end: bool = True,
@@ -125,6 +131,7 @@ class GPIPolicy:
         self.lambda2 = lambda2
         self.metric = metric
         self.actuated = actuated
+        self.attraction_gain = attraction_gain
         self.projection = projection
         self.distance_unit = distance_unit
         self.stop_at_end = stop_at_end
@@ -161,6 +168,13 @@ class GPIPolicy:
             raise ValueError(f"precision: expected one of {_PRECISIONS}, got {self.precision!r}")
         if self.metric is not None and not isinstance(self.metric, (Metric, StateMetric)):
             raise ValueError(f"metric: expected a gpi Metric or StateMetric, got {self.metric!r}")
+        if self.attraction_gain is not None:
+            gain = np.asarray(self.attraction_gain, dtype=np.float64)
+            if gain.ndim != 1 or gain.size == 0 or not np.all(np.isfinite(gain) & (gain >= 0)):
+                raise ValueError(
+                    "attraction_gain: expected None or a list of finite numbers >= 0, "
+                    f"got {self.attraction_gain!r}"
+                )
 
     def get_params(self) -> dict[str, Any]:
         """The constructor arguments, as JSON-ready values (metric and schedules as dicts)."""
@@ -169,7 +183,8 @@ class GPIPolicy:
         if isinstance(actuated, slice):
             actuated = None if self.demos_ is None else self.demos_.actuated.tolist()
         elif actuated is not None:
-            actuated = [int(i) for i in np.atleast_1d(actuated)]
+            actuated = [None if i is None else int(i) for i in list(np.atleast_1d(actuated))]
+        gain = self.attraction_gain
         return {
             "k": int(self.k),
             "beta": float(self.beta),
@@ -177,6 +192,7 @@ class GPIPolicy:
             "lambda2": self._lambda2.to_dict(),
             "metric": metric,
             "actuated": actuated,
+            "attraction_gain": None if gain is None else [float(g) for g in gain],
             "projection": self.projection,
             "distance_unit": self.distance_unit,
             "stop_at_end": bool(self.stop_at_end),
@@ -251,6 +267,7 @@ class GPIPolicy:
         self.demos_ = d = replace(
             d, states=self._features.T, actions=np.ascontiguousarray(d.actions, dtype=dtype)
         )
+        self.attraction_gain_ = self._gain(d)
         self.backend_ = resolve_backend(self.backend, self.metric_)
         self._compose_fn = self._block_act = None
         # the exhaustive backends' per-state arrays ("blocks" needs none of them)
@@ -263,7 +280,7 @@ class GPIPolicy:
             }
         if self.backend_ in ("brute", "blocks"):
             self._program = MetricProgram(self.metric_)
-            self._compose_fn = compose_kernel(self.metric_, d.actuated)
+            self._compose_fn = compose_kernel(self.metric_, d.actuated, self.attraction_gain_)
             self._lambdas = (schedule_params(self._lambda1), schedule_params(self._lambda2))
         if self.backend_ == "brute":
             self._fused = fused_nearest_kernel(self._program)
@@ -291,6 +308,17 @@ class GPIPolicy:
             self._tree = TreeIndex(self.metric_, d.states.astype(np.float64))
             finite = self.segment_length_[np.isfinite(self.segment_length_)]
             self._max_segment = float(finite.max()) if finite.size else 0.0
+
+    def _gain(self, d: Demos) -> np.ndarray:
+        """(m,) pull-to-action factors: the given gains, 0 where nothing is observed."""
+        m = d.action_dim
+        if self.attraction_gain is None:
+            gain = np.ones(m)
+        else:
+            gain = np.asarray(self.attraction_gain, dtype=np.float64)
+            if gain.shape != (m,):
+                raise ValueError(f"attraction_gain: {gain.size} values for {m} action coordinates")
+        return np.where(d.observed, gain, 0.0)
 
     def _segment_valid(self) -> np.ndarray:
         valid = np.ones(self.demos_.n_states - 1, dtype=bool)
@@ -418,7 +446,8 @@ class GPIPolicy:
         # the paper's unit-gradient attraction direction (for a unit-weight Euclidean
         # d_rob, attraction = −λ2·d·gradient); only explanations need it
         grad = self.metric_.robot_gradient(x[None, :], q.point[0])
-        out["gradient"] = grad[..., self.demos_.actuated]
+        d = self.demos_
+        out["gradient"] = np.where(d.observed, grad[..., np.maximum(d.actuated, 0)], 0.0)
         return out
 
     def query(
@@ -859,7 +888,8 @@ class GPIPolicy:
             t0[self._is_last(j0)] = 0.0
             t1[self._is_last(j1)] = 0.0
         tangent = (1.0 - s)[..., None] * t0 + s[..., None] * t1
-        pull = self.metric_.pull(X[:, None, :], point)[..., d.actuated]
+        pull = self.metric_.pull(X[:, None, :], point)[..., np.maximum(d.actuated, 0)]
+        pull = pull * self.attraction_gain_  # action units; 0 where nothing is observed
         du = dist / self.distance_unit_
         progression = self._lambda1(du)[..., None] * tangent
         attraction = self._lambda2(du)[..., None] * pull
@@ -896,7 +926,7 @@ class GPIPolicy:
             "format": _FORMAT,
             "params": self.get_params(),
             "fitted_metric": self.metric_.to_dict(),
-            "actuated": d.actuated.tolist(),
+            "actuated": actuated_to_list(d.actuated),
             "derived_actions": bool(d.derived_actions),
             "distance_unit_": self.distance_unit_,
         }
@@ -920,7 +950,7 @@ class GPIPolicy:
             actions=arrays["actions"],
             starts=starts,
             ends=ends,
-            actuated=np.asarray(meta["actuated"], dtype=np.int64),
+            actuated=np.array([-1 if i is None else i for i in meta["actuated"]], np.int64),
             derived_actions=bool(meta["derived_actions"]),
         )
         policy.metric_ = as_state_metric(metric_from_dict(meta["fitted_metric"]), demos.state_dim)

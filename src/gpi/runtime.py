@@ -185,9 +185,8 @@ class GPIRuntime:
             sigma = opt.sigma(int(self._t[b] // opt.horizon))
             if sigma > 0:
                 scale = np.broadcast_to(np.asarray(opt.noise_scale, float), d.actuated.shape)
-                Xq[row, d.actuated] += (
-                    self._rng[b].normal(0.0, 1.0, d.actuated.size) * sigma * scale
-                )
+                noise = self._rng[b].normal(0.0, 1.0, d.actuated.size) * sigma * scale
+                Xq[row, d.actuated[d.observed]] += noise[d.observed]
         # subsampling keeps a random subset of demos, suppression leaves out the
         # states used in the last M queries: both as compact lists the search
         # takes as they are (no (B, N) mask per query)

@@ -58,7 +58,10 @@ def _run_chunk(chunk: tuple[list, int]) -> dict:
 
 
 def _versions(task: str) -> dict:
-    names = {"pusht": ("gym-pusht", "gymnasium", "pymunk")}.get(task, ())
+    names = {
+        "pusht": ("gym-pusht", "gymnasium", "pymunk"),
+        "adroit": ("gymnasium-robotics", "mujoco", "gymnasium"),
+    }.get(task, ())
     out = {}
     for dist in ("gpi-imitation", "numpy", *names):
         key = dist.replace("-", "_").replace("gpi_imitation", "gpi")

@@ -18,10 +18,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = [
+    "ADROIT_JOINTS",
     "ADROIT_TASKS",
+    "AdroitConfig",
     "AdroitDemos",
+    "AdroitGPI",
+    "ExpertController",
     "ExpertPolicy",
+    "default_adroit_demos",
+    "demo_seed_range",
+    "evaluate_adroit",
     "generate_adroit_demos",
+    "load_door_human_demos",
     "make_adroit_env",
 ]
 
@@ -73,10 +81,61 @@ class ExpertPolicy:
         missing = [k for k in need if k not in arrays]
         if missing:
             raise ValueError(f"expert policy: missing arrays {missing}")
-        self.a = {k: np.asarray(arrays[k], dtype=np.float32) for k in need}
+        try:
+            self.a = {k: np.asarray(arrays[k], dtype=np.float32) for k in need}
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"expert policy: arrays are not numeric ({exc})") from None
+        bad = [k for k, v in self.a.items() if not np.all(np.isfinite(v))]
+        if bad:
+            raise ValueError(f"expert policy: arrays {bad} contain NaN or inf")
+        self._check_shapes()
         self.meta = meta or {}
         self.obs_dim = int(self.a["W0"].shape[1])
         self.act_dim = int(self.a["W2"].shape[0])
+
+    def _check_shapes(self) -> None:
+        """The layers must chain: W0 (h0, n), W1 (h1, h0), W2 (m, h1), biases and
+        affine maps of the matching sizes; the message names the first mismatch."""
+        a = self.a
+        for k in ("W0", "W1", "W2"):
+            if a[k].ndim != 2:
+                raise ValueError(f"expert policy: {k} must be 2-D [out, in], got {a[k].shape}")
+        n, m = a["W0"].shape[1], a["W2"].shape[0]
+        want = {
+            "W1": (a["W1"].shape[0], a["W0"].shape[0]),
+            "W2": (m, a["W1"].shape[0]),
+            "b0": (a["W0"].shape[0],),
+            "b1": (a["W1"].shape[0],),
+            "b2": (m,),
+            "in_shift": (n,),
+            "in_scale": (n,),
+            "out_shift": (m,),
+            "out_scale": (m,),
+            "log_std_val": (m,),
+        }
+        for k, shape in want.items():
+            if a[k].shape != shape:
+                raise ValueError(
+                    f"expert policy: {k} has shape {a[k].shape}, expected {shape} "
+                    f"(W0 {a['W0'].shape}, W1 {a['W1'].shape}, W2 {a['W2'].shape})"
+                )
+
+    @classmethod
+    def from_file(cls, path) -> ExpertPolicy:
+        """An expert from a plain `.npz` (the arrays of the README; no pickle)."""
+        import zipfile
+
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise ValueError(f"{path}: no such expert policy file") from None
+        except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+            raise ValueError(f"{path}: not a readable .npz expert policy ({exc})") from None
+        try:
+            return cls(arrays)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
 
     @classmethod
     def load(cls, task: str) -> ExpertPolicy:
@@ -125,6 +184,20 @@ class AdroitDemos:
     @property
     def n_steps(self) -> int:
         return int(sum(len(o) for o in self.observations))
+
+    def head(self, n: int) -> AdroitDemos:
+        """The first `n` episodes. The recorded seed range stays that of the whole
+        generation (a superset of the seeds these came from)."""
+        if not 1 <= n <= len(self.observations):
+            raise ValueError(f"n: expected 1..{len(self.observations)}, got {n}")
+        return AdroitDemos(
+            self.task,
+            self.observations[:n],
+            self.actions[:n],
+            self.rewards[:n],
+            self.success[:n],
+            dict(self.meta),
+        )
 
     def save(self, path) -> None:
         from gpi.io import write_npz
@@ -226,3 +299,343 @@ def load_door_human_demos(path) -> AdroitDemos:
         if o.shape[1] != 39 or a.shape[1] != 28 or len(o) != len(a):
             raise ValueError(f"{path}: demo{ids[i]} has {o.shape} observations, {a.shape} actions")
     return AdroitDemos("door", obs, act, rew, np.zeros(len(ids), bool), {"source": "human"})
+
+
+# -- GPI on the hand ----------------------------------------------------------------------
+# The observation coordinate of each actuator's joint, actuator by actuator, read off the
+# envs' `_get_obs` (gymnasium-robotics 1.4, adroit_*.py) and the models' actuator → joint
+# → qpos address (tests check them against the MuJoCo model):
+#   door:     obs = [qpos[1:-2], latch, door hinge, palm, handle, palm − handle, open];
+#             actuator 0 (A_ARTz, the arm's slide, qpos[0]) is not observed: None.
+#   hammer:   obs = [qp[:-6], ...]; the 26 actuated joints are obs 0..25 (obs 26 is the
+#             nail's slide, not actuated).
+#   pen:      obs = [qpos[:-6], ...]; 24 actuated joints, obs 0..23.
+#   relocate: obs = [qpos[:-6], ...]; 30 actuated joints, obs 0..29.
+ADROIT_JOINTS: dict[str, list[int | None]] = {
+    "door": [None, *range(27)],
+    "hammer": list(range(26)),
+    "pen": list(range(24)),
+    "relocate": list(range(30)),
+}
+# the original environments' stricter rule: success on more than this many steps
+STRICT_SUCCESS_STEPS = {"door": 25, "hammer": 25, "pen": 20, "relocate": 25}
+
+_RANGES: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def action_ranges(task: str) -> tuple[np.ndarray, np.ndarray]:
+    """(mid, half-range) of each actuator's control range: the env maps an action
+    a ∈ [−1, 1] to the joint target mid + a · half-range."""
+    if task not in _RANGES:
+        env = make_adroit_env(task)
+        u = env.unwrapped
+        _RANGES[task] = (np.array(u.act_mean, np.float64), np.array(u.act_rng, np.float64))
+        env.close()
+    return _RANGES[task]
+
+
+@dataclass
+class AdroitConfig:
+    """GPI on the full observation, standardised on the demos.
+
+    d(x, y) = ‖z_J(x) − z_J(y)‖ + object_weight · ‖z_O(x) − z_O(y)‖ with z the
+    standardised observation, J the actuated joints (robot term: attraction acts
+    there) and O the rest (object, target, palm: it only ranks demos). The action is
+    λ1 · (the demo's joint-target command at κ) + λ2 · (q_κ − q) / half-range, the
+    attraction toward the nearest demo state's joints in action units, summed
+    over the K nearest demos with w = softmax(−β d), then clipped to [−1, 1].
+    """
+
+    k: int = 1
+    beta: float = 1.0
+    lambda1: float = 1.0
+    lambda2: float = 0.5
+    object_weight: float = 1.0
+    projection: str = "sample"
+    backend: str = "auto"
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+class AdroitGPI:
+    """GPI for one Adroit task: `fit(AdroitDemos)`, then `act(obs)` → action in [−1, 1]."""
+
+    def __init__(self, task: str, config: AdroitConfig | None = None):
+        _check_task(task)
+        self.task = task
+        self.config = config or AdroitConfig()
+
+    def _policy(self, n: int, scale: np.ndarray):
+        from gpi.metrics import Euclidean, StateMetric, Term
+        from gpi.policy import GPIPolicy
+
+        cfg, joints = self.config, ADROIT_JOINTS[self.task]
+        observed = [j for j in joints if j is not None]
+        rest = [i for i in range(n) if i not in set(observed)]
+        metric = StateMetric(
+            [
+                Term("joints", tuple(observed), Euclidean()),
+                Term("object", tuple(rest), Euclidean(), weight=cfg.object_weight, role="env"),
+            ],
+            n,
+        )
+        _, half = action_ranges(self.task)
+        # a pull Δz on joint j is Δq = σ_j Δz in radians, Δq / half-range in action units
+        gain = [0.0 if j is None else float(scale[j] / half[a]) for a, j in enumerate(joints)]
+        return GPIPolicy(
+            k=cfg.k,
+            beta=cfg.beta,
+            lambda1=cfg.lambda1,
+            lambda2=cfg.lambda2,
+            metric=metric,
+            actuated=joints,
+            attraction_gain=gain,
+            projection=cfg.projection,
+            # actions are absolute joint targets: at a demo's end, hold its last command
+            stop_at_end=False,
+            backend=cfg.backend,
+        )
+
+    def fit(self, demos: AdroitDemos) -> AdroitGPI:
+        if demos.task != self.task:
+            raise ValueError(f"demos: {demos.task!r} demonstrations for a {self.task!r} policy")
+        obs = np.concatenate(demos.observations)
+        n, m = obs.shape[1], len(ADROIT_JOINTS[self.task])
+        if demos.actions[0].shape[1] != m:
+            raise ValueError(f"demos: actions have {demos.actions[0].shape[1]} dims, {m} expected")
+        self.mean_ = obs.mean(axis=0)
+        std = obs.std(axis=0)
+        # constant coordinates (a fixed target) carry no information: leave them unscaled
+        self.scale_ = np.where(std > 1e-6, std, 1.0)
+        self.policy_ = self._policy(n, self.scale_).fit(
+            [(o - self.mean_) / self.scale_ for o in demos.observations],
+            # the env clips actions to [−1, 1]: the clipped command is what it executed
+            [np.clip(a, -1.0, 1.0) for a in demos.actions],
+        )
+        self.n_demos_ = len(demos.observations)
+        return self
+
+    def standardise(self, obs: np.ndarray) -> np.ndarray:
+        return (np.asarray(obs, dtype=np.float64) - self.mean_) / self.scale_
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip(self.policy_.act(self.standardise(obs)), -1.0, 1.0)
+
+    def explain(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """What `act` composed (demos, time indices, distances, weights, terms)."""
+        return self.policy_.explain(self.standardise(obs))
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.policy_.nbytes + self.mean_.nbytes + self.scale_.nbytes)
+
+    def to_dict(self) -> dict:
+        return {"name": "gpi", "adroit_task": self.task, **self.config.to_dict()}
+
+    def save(self, path) -> None:
+        """One .npz (no pickle): the GPI policy, with the standardisation as metadata."""
+        meta = {
+            "adroit": {
+                "task": self.task,
+                "config": self.config.to_dict(),
+                "mean": self.mean_.tolist(),
+                "scale": self.scale_.tolist(),
+                "n_demos": self.n_demos_,
+            }
+        }
+        self.policy_.save(path, metadata=meta)
+
+    @classmethod
+    def load(cls, path) -> AdroitGPI:
+        from gpi.policy import GPIPolicy
+
+        policy = GPIPolicy.load(path)
+        meta = policy.metadata_.get("adroit")
+        if meta is None:
+            raise ValueError(f"{path}: a GPI policy, but not an Adroit one (no 'adroit' metadata)")
+        self = cls(meta["task"], AdroitConfig(**meta["config"]))
+        self.mean_ = np.asarray(meta["mean"], np.float64)
+        self.scale_ = np.asarray(meta["scale"], np.float64)
+        self.n_demos_ = int(meta["n_demos"])
+        self.policy_ = policy
+        return self
+
+
+class ExpertController:
+    """The DAPG expert as a policy under the same harness (its mean action)."""
+
+    def __init__(self, task: str):
+        self.task = task
+        self.expert = ExpertPolicy.load(task)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip(self.expert.mean_action(obs).astype(np.float64), -1.0, 1.0)
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(v.nbytes for v in self.expert.a.values()))
+
+    def to_dict(self) -> dict:
+        return {"name": "expert", "adroit_task": self.task, "noise": "mean"}
+
+
+def demo_seed_range(demos: AdroitDemos) -> tuple[int, int] | None:
+    """The env seeds the demos were generated from, [seed, seed + attempts), or None."""
+    if "seed" not in demos.meta or "attempts" not in demos.meta:
+        return None
+    a = int(demos.meta["seed"])
+    return a, a + int(demos.meta["attempts"])
+
+
+def default_adroit_demos(
+    task: str, n_episodes: int = 1000, seed: int = 0, cache_dir=None, progress: bool = True
+) -> AdroitDemos:
+    """`n_episodes` expert episodes of `task` from env seeds `seed`, … (sampled
+    actions, successes kept), generated on first use and cached under
+    $GPI_DATA_DIR (or ~/.cache/gpi)/adroit. Generation is sequential, so a cached
+    larger set from the same seed holds these as its first `n_episodes`: it is
+    used, cut, instead of generating again."""
+    import os
+    import re
+    from pathlib import Path
+
+    _check_task(task)
+    root = Path(cache_dir or os.environ.get("GPI_DATA_DIR") or Path.home() / ".cache" / "gpi")
+    root = root / "adroit"
+    found = []
+    for f in root.glob(f"{task}_expert_seed{seed}_*.npz") if root.exists() else ():
+        m = re.fullmatch(rf"{task}_expert_seed{seed}_(\d+)\.npz", f.name)
+        if m and int(m.group(1)) >= n_episodes:
+            found.append((int(m.group(1)), f))
+    if found:
+        demos = AdroitDemos.load(min(found)[1])
+        return demos.head(n_episodes)
+    demos = generate_adroit_demos(task, n_episodes, seed=seed, progress=progress)
+    demos.save(root / f"{task}_expert_seed{seed}_{n_episodes}.npz")
+    return demos
+
+
+def evaluate_adroit(
+    task: str,
+    policy,
+    seeds: tuple[int, int],
+    demo_seeds: tuple[int, int] | None = None,
+    video_dir=None,
+    n_videos: int = 2,
+    progress: bool = True,
+    extra_policy: dict | None = None,
+) -> dict:
+    """Episodes on env seeds [a, b), each run to the env's step limit (200).
+
+    `pc_success`: the env's `info["success"]` at any step (the rule D4RL-era
+    papers report); `pc_success_strict`: success on more than 25 steps (20 for
+    Pen), the original environments' rule. Both with Wilson intervals. Latency is
+    the policy call alone (observation in, action out). `demo_seeds`, when given,
+    must not overlap the evaluation seeds.
+    """
+    import time
+
+    from gpi.eval.harness import _versions
+    from gpi.eval.stats import wilson_ci
+
+    _check_task(task)
+    a, b = seeds
+    if b <= a:
+        raise ValueError(f"seeds: empty range {a}:{b}")
+    if demo_seeds is not None and a < demo_seeds[1] and demo_seeds[0] < b:
+        raise ValueError(
+            f"seeds: evaluation seeds {a}:{b} overlap the seeds the demos were generated "
+            f"from ({demo_seeds[0]}:{demo_seeds[1]}); evaluate on seeds >= {demo_seeds[1]}"
+        )
+    if video_dir is not None:
+        import os
+
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless software rendering
+    env = make_adroit_env(task, render_mode="rgb_array" if video_dir is not None else None)
+    strict = STRICT_SUCCESS_STEPS[task]
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed=a)
+    for _ in range(3):  # warm-up (compiled kernels), not timed
+        policy.act(obs)
+    per_episode, call_us, videos = [], [], []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=b - a, desc=f"adroit {task}", unit="ep")
+    for seed in range(a, b):
+        obs, _ = env.reset(seed=seed)
+        frames = [] if video_dir is not None and len(videos) < n_videos else None
+        ok_steps, first, steps, done = 0, None, 0, False
+        while not done:
+            t = time.perf_counter()
+            action = policy.act(obs)
+            call_us.append((time.perf_counter() - t) * 1e6)
+            obs, _, terminated, truncated, info = env.step(action)
+            steps += 1
+            if info.get("success", False):
+                ok_steps += 1
+                first = steps if first is None else first
+            if frames is not None:
+                frames.append(env.render())
+            done = terminated or truncated
+        per_episode.append(
+            {
+                "seed": seed,
+                "policy_seed": 0,
+                "max_reward": None,
+                "success": ok_steps > 0,
+                "success_strict": ok_steps > strict,
+                "success_steps": ok_steps,
+                "first_success_step": first,
+                "steps": steps,
+            }
+        )
+        if frames is not None:
+            from pathlib import Path
+
+            from gpi.eval.video import write_mp4
+
+            tag = "success" if ok_steps > 0 else "fail"
+            videos.append(
+                str(write_mp4(Path(video_dir) / f"adroit_{task}_seed{seed}_{tag}.mp4", frames, 25))
+            )
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    env.close()
+    n = len(per_episode)
+    wins = sum(e["success"] for e in per_episode)
+    wins_strict = sum(e["success_strict"] for e in per_episode)
+    lo, hi = wilson_ci(wins, n)
+    slo, shi = wilson_ci(wins_strict, n)
+    policy_dict = {**policy.to_dict(), **(extra_policy or {})}
+    return {
+        "task": "adroit",
+        "adroit_task": task,
+        "env_id": ADROIT_TASKS[task],
+        "protocol": "custom",
+        "seeds": [a, b],
+        "policy": policy_dict,
+        "n_episodes": n,
+        "avg_max_reward": None,
+        "avg_max_reward_ci95": None,
+        "pc_success": 100.0 * wins / n,
+        "pc_success_ci95": [100.0 * lo, 100.0 * hi],
+        "success_rule": "info['success'] at any step within the env's 200 steps",
+        "pc_success_strict": 100.0 * wins_strict / n,
+        "pc_success_strict_ci95": [100.0 * slo, 100.0 * shi],
+        "strict_rule": f"info['success'] on more than {strict} of the 200 steps",
+        "per_episode": per_episode,
+        "latency_us": {
+            "p50": float(np.percentile(call_us, 50)),
+            "p99": float(np.percentile(call_us, 99)),
+            "per_step_p50": float(np.percentile(call_us, 50)),
+        },
+        "policy_bytes": int(policy.nbytes),
+        "videos": videos,
+        "wall_s": time.perf_counter() - t0,
+        "versions": _versions("adroit"),
+    }
