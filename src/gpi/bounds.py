@@ -40,6 +40,8 @@ __all__ = ["BlockIndex", "block_search_kernel", "block_rows_kernel", "block_act_
 # A bound is trusted to this relative precision (rounding in the boxes' unwrapped
 # angles and in the distance sums): a block is skipped only if bound·(1 − slack) > τ.
 _SLACK = 1e-9
+# coordinates tried per tree split (all of them up to this many)
+_SPLIT_CANDIDATES = 8
 
 
 class BlockIndex:
@@ -146,9 +148,13 @@ def _build_tree(lo, hi, weights):
         c = centres[:, ids]
         mid = ids.size // 2
         best, best_ids = np.inf, None
-        for f in range(n):  # the median split whose two boxes are smallest
-            if weights[f] == 0:
-                continue
+        candidates = np.flatnonzero(weights)
+        if candidates.size > _SPLIT_CANDIDATES:
+            # high-dimensional states: try only the coordinates along which the
+            # centres spread most (the split is a heuristic; search stays exact)
+            spread = weights[candidates] * (c[candidates].max(axis=1) - c[candidates].min(axis=1))
+            candidates = candidates[np.argsort(-spread, kind="stable")[:_SPLIT_CANDIDATES]]
+        for f in candidates:  # the median split whose two boxes are smallest
             o = ids[np.argsort(c[f], kind="stable")]
             a, z = o[:mid], o[mid:]
             cost = np.sum(weights * (hi[:, a].max(axis=1) - lo[:, a].min(axis=1))) + np.sum(
