@@ -9,7 +9,7 @@ EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit
 TORCH := torch==2.13.0
 
 .PHONY: install demo test results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
-	dp-baseline results-baselines compare results-maze bench report clean
+	dp-baseline results-baselines compare results-maze results-adroit bench report clean
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -85,6 +85,21 @@ compare: $(STAMP)
 
 # The 2D mazes: 100 start/goal pairs each, plain and perturbed, and open-loop replay on
 # umaze (about 10 minutes with the default demonstrations, cached after the first run).
+# Adroit: GPI at 5000, 1000, 100 demos (largest first: the smaller sets are cut from
+# the cached generation), the DAPG expert on the same seeds, the Door human demos
+ADROIT_SEEDS := 1000000:1000100
+results-adroit: $(STAMP)
+	for t in door pen hammer relocate; do \
+	  for n in 5000 1000 100; do \
+	    $(VENV)/bin/gpi eval adroit --task $$t --n-demos $$n --seeds $(ADROIT_SEEDS) \
+	      --out results/adroit_$${t}_$${n}.json --quiet || exit 1; \
+	  done; \
+	  $(VENV)/bin/gpi eval adroit --task $$t --policy expert --seeds $(ADROIT_SEEDS) \
+	    --out results/adroit_$${t}_expert.json --quiet || exit 1; \
+	done
+	$(VENV)/bin/gpi eval adroit --task door --demos ../shared/data/adroit/door_human_demos.npz \
+	  --seeds $(ADROIT_SEEDS) --out results/adroit_door_human.json --quiet
+
 results-maze: $(STAMP)
 	for mz in umaze medium large; do \
 	  $(VENV)/bin/gpi eval maze --maze $$mz --seeds 0:100 --out results/maze_$$mz.json \
@@ -112,7 +127,9 @@ REPORT_FILES := $(wildcard results/pusht_state_dp.json results/pusht_state_heldo
   results/pusht_dp_small_ddim10_dp.json results/pusht_dp_small_ddpm100_dp.json \
   results/maze_umaze.json results/maze_umaze_perturb.json results/maze_medium.json \
   results/maze_medium_perturb.json results/maze_large.json results/maze_large_perturb.json \
-  results/maze_umaze_replay.json results/maze_large_1M.json)
+  results/maze_umaze_replay.json results/maze_large_1M.json \
+  $(foreach t,door pen hammer relocate,$(foreach n,5000 1000 100 expert,results/adroit_$(t)_$(n).json)) \
+  results/adroit_door_human.json)
 report: $(STAMP)
 	$(VENV)/bin/gpi report $(REPORT_FILES) --bench results/bench_latency.json \
 	  $(if $(wildcard results/compare.json),--compare results/compare.json) \

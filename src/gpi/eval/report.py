@@ -263,6 +263,53 @@ def maze_section(paths: list[str | Path]) -> str:
     return "\n".join(rows)
 
 
+# The paper's Table 2 (5,000 demonstrations per task), success rates.
+_ADROIT_PAPER = {
+    "door": (1.00, 1.00),
+    "pen": (0.89, 0.95),
+    "hammer": (0.83, 0.88),
+    "relocate": (0.91, 0.91),
+}
+
+
+def adroit_section(paths: list[str | Path]) -> str:
+    """The Adroit results (`gpi eval adroit --out`), one row per file."""
+    rows = [
+        "## Adroit hand: GPI from expert demonstrations",
+        "",
+        "`gpi eval adroit --task T --n-demos N --seeds 1000000:1000100`: gymnasium-robotics "
+        "`AdroitHand{Door,Pen,Hammer,Relocate}-v1`, 200 steps per episode, env seeds "
+        "1000000–1000099 (the demonstrations come from env seeds 0, 1, …: no overlap). "
+        'Success: the env\'s `info["success"]` at any step (Wilson 95% interval); strict: '
+        "on more than 25 steps (20 for Pen), the original environments' rule. Demonstrations: "
+        "the shipped DAPG expert run with D4RL's sampled actions, successful episodes kept "
+        "(`gpi data generate adroit`); the N-demo sets are the first N of one generation. "
+        "Latency: one `act` call (observation in, action out), batch 1. Paper (Table 2, 5,000 "
+        "demos): DP / GPI success.",
+        "",
+        "| task | policy | demos | demo states | episodes | success % [95% CI] | strict % "
+        "| act p50 / p99 (µs) | policy MB | paper DP / GPI | file |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for p in paths:
+        r = json.loads(Path(p).read_text())
+        pol = r["policy"]
+        lo, hi = r["pc_success_ci95"]
+        lat = r["latency_us"]
+        dp, gpi = _ADROIT_PAPER[r["adroit_task"]]
+        name = pol["name"]
+        if name == "gpi":
+            name = f"gpi (K={pol['k']}, λ2={pol['lambda2']:g})"
+        rows.append(
+            f"| {r['adroit_task']} | {name} | {pol.get('n_demos', '–')} "
+            f"| {pol.get('n_demo_states', 0):,} | {r['n_episodes']} "
+            f"| {r['pc_success']:.0f} [{lo:.0f}, {hi:.0f}] | {r['pc_success_strict']:.0f} "
+            f"| {lat['p50']:.0f} / {lat['p99']:.0f} | {r['policy_bytes'] / 1e6:.1f} "
+            f"| {dp:.2f} / {gpi:.2f} | `{p}` |"
+        )
+    return "\n".join(rows)
+
+
 def compare_section(path: str | Path) -> str:
     """GPI beside Diffusion Policy and kNN, from a `gpi bench compare --json` file."""
     from gpi.bench.compare import format_compare
@@ -290,8 +337,10 @@ def _replace_block(path: Path, begin: str, end: str, table: str) -> None:
 
 def write_report(paths: list[str | Path], out=None, readme=None, bench=None, compare=None) -> str:
     """Write the table to `out` and into the README block; return the table."""
-    maze = [p for p in paths if json.loads(Path(p).read_text()).get("task", "").startswith("maze")]
-    paths = [p for p in paths if p not in maze]
+    tasks = {p: json.loads(Path(p).read_text()).get("task", "") for p in paths}
+    maze = [p for p in paths if tasks[p].startswith("maze")]
+    adroit = [p for p in paths if tasks[p] == "adroit"]
+    paths = [p for p in paths if p not in maze and p not in adroit]
     table = results_table(paths)
     if out is not None:
         text = (
@@ -311,6 +360,8 @@ def write_report(paths: list[str | Path], out=None, readme=None, bench=None, com
             text += "\n" + compare_section(compare) + "\n"
         if maze:
             text += "\n" + maze_section(maze) + "\n"
+        if adroit:
+            text += "\n" + adroit_section(adroit) + "\n"
         if bench is not None:
             text += "\n" + bench_section(bench) + "\n"
         write_text(out, text)
