@@ -97,8 +97,14 @@ results-adroit: $(STAMP)
 	  $(VENV)/bin/gpi eval adroit --task $$t --policy expert --seeds $(ADROIT_SEEDS) \
 	    --out results/adroit_$${t}_expert.json --quiet || exit 1; \
 	done
+	for n in 5000 1000 100; do \
+	  $(VENV)/bin/gpi eval adroit --task door --n-demos $$n --k 1 --beta 1 --lambda2 0.5 \
+	    --seeds $(ADROIT_SEEDS) --out results/adroit_door_k1_$$n.json --quiet || exit 1; \
+	done
 	$(VENV)/bin/gpi eval adroit --task door --demos ../shared/data/adroit/door_human_demos.npz \
 	  --seeds $(ADROIT_SEEDS) --out results/adroit_door_human.json --quiet
+	$(VENV)/bin/gpi eval adroit --task door --seeds 1000000:1000002 --video docs/figures --quiet
+	$(MAKE) report
 
 results-maze: $(STAMP)
 	for mz in umaze medium large; do \
@@ -129,7 +135,8 @@ REPORT_FILES := $(wildcard results/pusht_state_dp.json results/pusht_state_heldo
   results/maze_medium_perturb.json results/maze_large.json results/maze_large_perturb.json \
   results/maze_umaze_replay.json results/maze_large_1M.json \
   $(foreach t,door pen hammer relocate,$(foreach n,5000 1000 100 expert,results/adroit_$(t)_$(n).json)) \
-  results/adroit_door_human.json)
+  results/adroit_door_k1_5000.json results/adroit_door_k1_1000.json \
+  results/adroit_door_k1_100.json results/adroit_door_human.json)
 report: $(STAMP)
 	$(VENV)/bin/gpi report $(REPORT_FILES) --bench results/bench_latency.json \
 	  $(if $(wildcard results/compare.json),--compare results/compare.json) \

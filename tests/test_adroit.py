@@ -203,3 +203,17 @@ def test_eval_adroit_door_writes_a_valid_results_json(tmp_path, capsys):
     bad = [a if a != "1000000" else "3" for a in argv]
     assert main([*bad, "--quiet"]) == 2
     assert "overlap the seeds the demos were generated from (0:5)" in capsys.readouterr().err
+
+
+def test_suppression_moves_a_stalled_query_on_and_resets_per_episode():
+    from gpi.tasks.adroit import AdroitConfig, AdroitGPI
+
+    demos = generate_adroit_demos("door", 2, seed=0, progress=False)
+    pol = AdroitGPI("door", AdroitConfig(suppress_steps=1, backend="numpy")).fit(demos)
+    obs = demos.observations[0][50]
+    first = pol.act(obs)
+    # κ = the state itself (float32 storage: equal to rounding)
+    np.testing.assert_allclose(first, np.clip(demos.actions[0][50], -1, 1), atol=1e-5)
+    assert not np.allclose(pol.act(obs), first)  # that state is suppressed now
+    pol.reset(seed=0)
+    np.testing.assert_array_equal(pol.act(obs), first)

@@ -99,10 +99,13 @@ ADROIT_EVAL_SEED = 1_000_000
 
 def _cmd_eval_adroit(args: argparse.Namespace) -> int:
     _require("eval adroit", ("gymnasium_robotics", "mujoco"), "adroit")
+    from dataclasses import replace
+
     import numpy as np
 
     from gpi.io import write_json
     from gpi.tasks.adroit import (
+        ADROIT_PRESETS,
         AdroitConfig,
         AdroitDemos,
         AdroitGPI,
@@ -135,7 +138,9 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
             demos = demos.head(min(args.n_demos, len(demos.observations)))
         demo_seeds = demo_seed_range(demos)
         fields = {k: getattr(args, k) for k in AdroitConfig.__dataclass_fields__}
-        config = AdroitConfig(**{k: v for k, v in fields.items() if v is not None})
+        config = replace(
+            ADROIT_PRESETS[args.task], **{k: v for k, v in fields.items() if v is not None}
+        )
         policy = AdroitGPI(args.task, config).fit(demos)
         extra.update(
             n_demos=len(demos.observations),
@@ -695,7 +700,9 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument(
         "--policy", default="gpi", choices=["gpi", "expert"], help="expert: the DAPG mean"
     )
-    a.add_argument("--k", type=int, default=None, help="nearest demos composed")
+    a.add_argument(
+        "--k", type=int, default=None, help="nearest demos composed (default: the task's preset)"
+    )
     a.add_argument("--beta", type=float, default=None, help="softmax temperature")
     a.add_argument("--lambda1", type=float, default=None, help="progression weight")
     a.add_argument("--lambda2", type=float, default=None, help="attraction weight")
@@ -707,6 +714,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="weight of the non-joint coordinates in the metric",
     )
     a.add_argument("--projection", default=None, choices=["sample", "curve"])
+    a.add_argument(
+        "--suppress-steps",
+        dest="suppress_steps",
+        type=int,
+        default=None,
+        help="leave out the demo states used in the last M queries (0: off)",
+    )
     a.add_argument("--backend", default=None, help="search: auto, numpy, brute, blocks, tree, ann")
     a.add_argument("--out", default=None, help="results.json")
     a.add_argument("--video", default=None, help="folder for mp4s of the first two episodes")

@@ -301,7 +301,8 @@ def adroit_section(paths: list[str | Path]) -> str:
         if name == "gpi":
             name = f"gpi (K={pol['k']}, λ2={pol['lambda2']:g})"
         rows.append(
-            f"| {r['adroit_task']} | {name} | {pol.get('n_demos', '–')} "
+            f"| {r['adroit_task']} | {name} | {pol.get('n_demos', '–')}"
+            f"{' human' if 'human' in str(pol.get('demos', '')) else ''} "
             f"| {pol.get('n_demo_states', 0):,} | {r['n_episodes']} "
             f"| {r['pc_success']:.0f} [{lo:.0f}, {hi:.0f}] | {r['pc_success_strict']:.0f} "
             f"| {lat['p50']:.0f} / {lat['p99']:.0f} | {r['policy_bytes'] / 1e6:.1f} "

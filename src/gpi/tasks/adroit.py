@@ -19,6 +19,7 @@ import numpy as np
 
 __all__ = [
     "ADROIT_JOINTS",
+    "ADROIT_PRESETS",
     "ADROIT_TASKS",
     "AdroitConfig",
     "AdroitDemos",
@@ -353,9 +354,27 @@ class AdroitConfig:
     object_weight: float = 1.0
     projection: str = "sample"
     backend: str = "auto"
+    # the paper's suppression (appendix C): the demo states used in the last M
+    # queries are left out, so a stalled κ must move on (0: off, a pure policy)
+    suppress_steps: int = 0
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
+
+
+# Per-task settings, chosen on tune seeds 2000000+ with 1,000 demos (never on
+# evaluation seeds); docs/sweeps/adroit_tune.md lists what was tried. Hammer and
+# Pen: the defaults (K = 1 reached 100 / 96%; K = 5 lost Pen episodes, 90%).
+# Relocate: K = 1 reached 70–80%, K = 5 with a soft β = 0.3 and λ2 = 0.2 reached
+# 100%. Door: the same K = 5 setting, 0 failures in 550 tune episodes against 3
+# for K = 1.
+_SOFT_K5 = AdroitConfig(k=5, beta=0.3, lambda2=0.2)
+ADROIT_PRESETS: dict[str, AdroitConfig] = {
+    "door": _SOFT_K5,
+    "hammer": AdroitConfig(),
+    "pen": AdroitConfig(),
+    "relocate": _SOFT_K5,
+}
 
 
 class AdroitGPI:
@@ -364,7 +383,7 @@ class AdroitGPI:
     def __init__(self, task: str, config: AdroitConfig | None = None):
         _check_task(task)
         self.task = task
-        self.config = config or AdroitConfig()
+        self.config = config or ADROIT_PRESETS[task]
 
     def _policy(self, n: int, scale: np.ndarray):
         from gpi.metrics import Euclidean, StateMetric, Term
@@ -414,13 +433,26 @@ class AdroitGPI:
             [np.clip(a, -1.0, 1.0) for a in demos.actions],
         )
         self.n_demos_ = len(demos.observations)
+        self.reset()
         return self
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode (clears what suppression remembers)."""
+        self._runtime = None
+        if self.config.suppress_steps > 0:
+            from gpi.runtime import GPIRuntime, RuntimeOptions
+
+            options = RuntimeOptions(suppress_steps=self.config.suppress_steps)
+            self._runtime = GPIRuntime(self.policy_, options)
+            self._runtime.reset(seed=seed)
 
     def standardise(self, obs: np.ndarray) -> np.ndarray:
         return (np.asarray(obs, dtype=np.float64) - self.mean_) / self.scale_
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        return np.clip(self.policy_.act(self.standardise(obs)), -1.0, 1.0)
+        z = self.standardise(obs)
+        u = self.policy_.act(z) if self._runtime is None else self._runtime.step(z)
+        return np.clip(u, -1.0, 1.0)
 
     def explain(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         """What `act` composed (demos, time indices, distances, weights, terms)."""
@@ -459,6 +491,7 @@ class AdroitGPI:
         self.scale_ = np.asarray(meta["scale"], np.float64)
         self.n_demos_ = int(meta["n_demos"])
         self.policy_ = policy
+        self.reset()
         return self
 
 
@@ -566,6 +599,8 @@ def evaluate_adroit(
         bar = tqdm(total=b - a, desc=f"adroit {task}", unit="ep")
     for seed in range(a, b):
         obs, _ = env.reset(seed=seed)
+        if hasattr(policy, "reset"):
+            policy.reset(seed=seed)
         frames = [] if video_dir is not None and len(videos) < n_videos else None
         ok_steps, first, steps, done = 0, None, 0, False
         while not done:
