@@ -203,6 +203,10 @@ def test_eval_adroit_door_writes_a_valid_results_json(tmp_path, capsys):
     bad = [a if a != "1000000" else "3" for a in argv]
     assert main([*bad, "--quiet"]) == 2
     assert "overlap the seeds the demos were generated from (0:5)" in capsys.readouterr().err
+    (tmp_path / "junk.npz").write_text("not a zip")
+    for missing in ("junk.npz", "none.npz"):
+        assert main(["eval", "adroit", "--task", "door", "--demos", str(tmp_path / missing)]) == 2
+        assert "--demos: " in capsys.readouterr().err
 
 
 def test_suppression_moves_a_stalled_query_on_and_resets_per_episode():

@@ -99,6 +99,7 @@ ADROIT_EVAL_SEED = 1_000_000
 
 def _cmd_eval_adroit(args: argparse.Namespace) -> int:
     _require("eval adroit", ("gymnasium_robotics", "mujoco"), "adroit")
+    import zipfile
     from dataclasses import replace
 
     import numpy as np
@@ -122,8 +123,11 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
         policy, demo_seeds = ExpertController(args.task), None
     else:
         if args.demos is not None:
-            with np.load(args.demos, allow_pickle=False) as z:
-                human = any(k.startswith("demo0/") for k in z.files)
+            try:
+                with np.load(args.demos, allow_pickle=False) as z:
+                    human = any(k.startswith("demo0/") for k in z.files)
+            except (OSError, ValueError, zipfile.BadZipFile) as exc:
+                raise ValueError(f"--demos: {args.demos}: not a readable .npz ({exc})") from None
             demos = load_door_human_demos(args.demos) if human else AdroitDemos.load(args.demos)
             if demos.task != args.task:
                 raise ValueError(
