@@ -92,6 +92,14 @@ def _seed_options(args: argparse.Namespace, first: int, episodes: int) -> tuple[
     return start, start + (episodes if args.episodes is None else args.episodes)
 
 
+def _add_seed_arguments(p: argparse.ArgumentParser, seeds: str, episodes: str) -> None:
+    """--seeds A:B | --seed S --episodes N, read back by `_seed_options` (or, for
+    PushT, `resolve_seeds`)."""
+    p.add_argument("--seeds", default=None, help=seeds)
+    p.add_argument("--seed", type=int, default=None, help="first seed (with --episodes)")
+    p.add_argument("--episodes", type=int, default=None, help=episodes)
+
+
 # Adroit evaluation seeds start far above any generation seed (generation uses
 # 0, 1, … by default: 5,000 episodes take about 6,000 seeds).
 ADROIT_EVAL_SEED = 1_000_000
@@ -590,9 +598,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["dp", "paper", "tune", "heldout"],
         help="named protocol (default dp)",
     )
-    e.add_argument("--seeds", default=None, help="A:B, env seeds A..B-1")
-    e.add_argument("--seed", type=int, default=None, help="first env seed (with --episodes)")
-    e.add_argument("--episodes", type=int, default=None, help="number of episodes (with --seed)")
+    _add_seed_arguments(e, "A:B, env seeds A..B-1", "number of episodes (with --seed)")
     e.add_argument("--policy-seeds", type=int, default=None, help="policy seeds per env seed")
     e.add_argument("--max-steps", type=int, default=None, help="override the step limit")
     e.add_argument("--policy-file", default=None, help="evaluate a policy saved by `gpi fit`")
@@ -666,9 +672,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = esub.add_parser("maze", help="2D PointMaze: plan a demo suffix, follow it with GPI")
     m.add_argument("--maze", required=True, choices=["umaze", "medium", "large"])
-    m.add_argument("--seeds", default=None, help="A:B, pair seeds A..B-1")
-    m.add_argument("--seed", type=int, default=None, help="first pair seed (with --episodes)")
-    m.add_argument("--episodes", type=int, default=None, help="pairs (default 100)")
+    _add_seed_arguments(m, "A:B, pair seeds A..B-1", "pairs (default 100)")
     m.add_argument("--demos", default=None, help="from `gpi data generate maze` (default: cached)")
     m.add_argument("--paper-scale", action="store_true", help="default demos of 1M steps")
     m.add_argument("--perturb", action="store_true", help="kick the agent a third of the way")
@@ -684,11 +688,9 @@ def build_parser() -> argparse.ArgumentParser:
         "adroit", help="Adroit hand (Door, Pen, Hammer, Relocate) from expert demos"
     )
     a.add_argument("--task", required=True, choices=["door", "hammer", "pen", "relocate"])
-    a.add_argument(
-        "--seeds", default=None, help=f"A:B, env seeds A..B-1 (default {ADROIT_EVAL_SEED}:+100)"
+    _add_seed_arguments(
+        a, f"A:B, env seeds A..B-1 (default {ADROIT_EVAL_SEED}:+100)", "episodes (default 100)"
     )
-    a.add_argument("--seed", type=int, default=None, help="first env seed (with --episodes)")
-    a.add_argument("--episodes", type=int, default=None, help="episodes (default 100)")
     a.add_argument(
         "--demos",
         default=None,

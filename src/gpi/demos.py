@@ -38,33 +38,28 @@ def parse_actuated(actuated, n: int) -> np.ndarray:
     elif isinstance(actuated, slice):
         idx = np.arange(n)[actuated]
     else:
-        items = list(actuated) if np.ndim(actuated) == 1 else None
-        unobserved = np.array([i is None for i in items]) if items is not None else None
-        if items is not None and unobserved.any():
-            if unobserved.all():
-                raise ValueError(
-                    f"actuated: every entry is None; at least one action coordinate "
-                    f"must drive a state coordinate, got {actuated!r}"
-                )
-            items = [0 if i is None else i for i in items]
-        idx = np.asarray(items if items is not None else actuated)
+        items = list(actuated) if np.ndim(actuated) == 1 else actuated
+        idx = np.asarray([0 if i is None else i for i in items] if np.ndim(items) == 1 else items)
         if idx.ndim != 1 or idx.size == 0 or not np.issubdtype(idx.dtype, np.integer):
             raise ValueError(
                 f"actuated: expected None, a slice or a non-empty list of ints "
                 f"(None entries allowed), got {actuated!r}"
             )
+        unobserved = np.array([i is None for i in items])
+        if unobserved.all():
+            raise ValueError(
+                f"actuated: every entry is None; at least one action coordinate "
+                f"must drive a state coordinate, got {actuated!r}"
+            )
         idx = idx.astype(np.int64)
-        if unobserved is not None and unobserved.any():
-            seen = idx[~unobserved]
-            _check_range(seen, n)
-            idx[~unobserved] = np.where(seen < 0, seen + n, seen)
-            idx[unobserved] = -1
-            _check_unique(idx[~unobserved])
-            return idx
+        seen = idx[~unobserved]
+        _check_range(seen, n)
+        idx[~unobserved] = np.where(seen < 0, seen + n, seen)
+        idx[unobserved] = -1
+        _check_unique(idx[~unobserved])
+        return idx
     if idx.size == 0:
         raise ValueError(f"actuated: selects no coordinate of a {n}-dimensional state")
-    _check_range(idx, n)
-    idx = np.where(idx < 0, idx + n, idx)
     _check_unique(idx)
     return idx
 

@@ -122,8 +122,9 @@ class ExpertPolicy:
                 )
 
     @classmethod
-    def from_file(cls, path) -> ExpertPolicy:
-        """An expert from a plain `.npz` (the arrays of the README; no pickle)."""
+    def from_file(cls, path, meta: dict | None = None) -> ExpertPolicy:
+        """An expert from a plain `.npz` (the arrays of the README; no pickle):
+        a path or an open binary file."""
         import zipfile
 
         try:
@@ -134,7 +135,7 @@ class ExpertPolicy:
         except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
             raise ValueError(f"{path}: not a readable .npz expert policy ({exc})") from None
         try:
-            return cls(arrays)
+            return cls(arrays, meta)
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from None
 
@@ -145,11 +146,9 @@ class ExpertPolicy:
 
         _check_task(task)
         root = resources.files("gpi.data").joinpath("adroit")
-        with root.joinpath(f"{task}_policy.npz").open("rb") as f:
-            with np.load(f, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
         meta = json.loads(root.joinpath(f"{task}_policy.json").read_text())
-        return cls(arrays, meta)
+        with root.joinpath(f"{task}_policy.npz").open("rb") as f:
+            return cls.from_file(f, meta)
 
     def mean_action(self, obs: np.ndarray) -> np.ndarray:
         a = self.a
