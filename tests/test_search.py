@@ -181,7 +181,9 @@ def test_blocks_agree_with_numpy_bit_for_bit_on_the_search(rng, name, metric, n,
     a, b = ref.query(X), fast.query(X)
     # the same demos, points and distances: the same code for the distances
     assert np.array_equal(a.demo, b.demo)
-    assert np.array_equal(a.index, b.index) and np.array_equal(a.distance, b.distance)
+    assert np.array_equal(a.index, b.index, equal_nan=True) and np.array_equal(
+        a.distance, b.distance
+    )
     assert np.allclose(a.action, b.action, atol=1e-12)
     for x in X[:8]:
         ea, eb = ref.explain(x), fast.explain(x)
@@ -217,7 +219,7 @@ def test_blocks_respect_every_kind_of_restriction(rng):
     ):
         mask = kw.pop("state_mask", None)
         a, b = ref.query(X, mask, **kw), fast.query(X, mask, **kw)
-        assert np.array_equal(a.demo, b.demo) and np.array_equal(a.index, b.index)
+        assert np.array_equal(a.demo, b.demo) and np.array_equal(a.index, b.index, equal_nan=True)
         assert np.allclose(a.action, b.action, atol=1e-12)
     # a restriction leaving one demo: K shrinks to 1 for the batch, as numpy does
     one = np.zeros((B, E), bool)
@@ -232,8 +234,7 @@ def test_blocks_respect_every_kind_of_restriction(rng):
 
 @needs_numba
 def test_block_boxes_hold_their_states_and_segments(rng):
-    from gpi.bounds import BlockIndex
-    from gpi.search import MetricProgram
+    from gpi.search import BlockIndex, MetricProgram
 
     name, metric, n = BLOCK_METRICS[1]
     policy = GPIPolicy(backend="numpy", metric=metric, actuated=[0, 1]).fit(wrapping_demos(rng))

@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from gpi.policy import GPIPolicy, Query
+from gpi.search import Restriction
 
 __all__ = ["GPIRuntime", "RuntimeOptions"]
 
@@ -99,7 +100,7 @@ class GPIRuntime:
     """
 
     def __init__(self, policy: GPIPolicy, options: RuntimeOptions | None = None, n_envs: int = 1):
-        policy._check_fitted()
+        policy.check_fitted()
         if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
             raise ValueError(f"n_envs: expected an integer >= 1, got {n_envs!r}")
         self.policy = policy
@@ -152,7 +153,7 @@ class GPIRuntime:
     def step(self, obs) -> np.ndarray:
         """Actions for the current observations (n_envs, n) (or (n,) with one env)."""
         single = np.ndim(obs) == 1
-        X = self.policy._check_queries(np.atleast_2d(obs), "obs", 2)
+        X = self.policy.validate_queries(np.atleast_2d(obs), "obs")
         if X.shape[0] != self.n_envs:
             raise ValueError(f"obs: {X.shape[0]} observations for {self.n_envs} environments")
         opt = self.options
@@ -213,20 +214,22 @@ class GPIRuntime:
             for row in tight:
                 # a tiny demo set may be excluded whole: then every state is allowed
                 dm = None if demo_mask is None else demo_mask[row : row + 1]
-                if not pol._dense_mask(1, None, dm, exclude[row : row + 1]).any():
+                allowed = Restriction(None, dm, exclude[row : row + 1]).dense(d)
+                if not allowed.any():
                     exclude[row] = -1
                     if demo_mask is not None:
                         demo_mask[row] = True
         q = pol.query(Xq, demo_mask=demo_mask, exclude=exclude)
         self.last_query, self.last_input, self.last_envs = q, Xq, envs
-        flats = q.index + d.starts[q.demo]
-        nearest = np.rint(flats).astype(np.int64) if opt.suppress_steps > 0 else None
+        flats = q.index + d.starts[np.maximum(q.demo, 0)]
+        nearest = np.rint(np.nan_to_num(flats)).astype(np.int64) if opt.suppress_steps > 0 else None
         for row, b in enumerate(envs):
+            used = q.demo[row] >= 0  # a row may compose fewer than k demos
             if nearest is not None:
-                self._memory[b].append(nearest[row])
-            self._plan_flat[b] = flats[row]
-            self._plan_weight[b] = q.weight[row]
-            self._plan_demo[b] = q.demo[row]
+                self._memory[b].append(nearest[row][used])
+            self._plan_flat[b] = flats[row][used]
+            self._plan_weight[b] = q.weight[row][used]
+            self._plan_demo[b] = q.demo[row][used]
         return q.action
 
     def _follow(self, X, envs) -> np.ndarray:

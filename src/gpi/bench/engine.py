@@ -1,0 +1,148 @@
+"""The search engine's benchmark (issue 14): compilation on first use, steady state, batches.
+
+Rows, on the PushT demos (25,650 states), the tuned preset's metric, K = 3, curve
+projection, no restriction, one thread:
+
+* `first_act_s`: wall time of the first `act` in a fresh Python process (the
+  policy already fitted), after an earlier process has run once (so numba's
+  on-disk cache, where the code can use it, is warm); and the first-ever
+  time, with an empty cache folder;
+* `act_us` / `search_us`: p50 of single calls after warm-up;
+* `batch1024_us_per_query`: `act_batch` on 1024 queries, per query;
+* `kdtree_us_per_query`: scipy's cKDTree answering a plain 1024-point 3-NN batch
+  on the same features (a scale, not a like-for-like search).
+
+`gpi bench engine [--src DIR ...]` measures the installed code, or each source
+tree given (e.g. a checkout of an older commit), in one run, side by side.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+__all__ = ["measure_here", "run_engine_bench", "format_engine_rows"]
+
+_SETUP = """
+import time, numpy as np
+from gpi.data.pusht import load_pusht_lowdim
+from gpi.tasks.pusht import PUSHT_PRESETS, PushTAdapter, build_pusht_policy
+cfg = PUSHT_PRESETS["tuned"].replace(backend="blocks")
+states, targets = load_pusht_lowdim()
+policy = build_pusht_policy(cfg, states, targets)
+feats, _ = PushTAdapter(cfg.frame).demos(states[:2], targets[:2])
+x = feats[0][3] + 1.0
+"""
+
+_FIRST = (
+    _SETUP
+    + """
+t0 = time.perf_counter()
+policy.act(x)
+print("FIRST", time.perf_counter() - t0)
+"""
+)
+
+
+def _first_act_seconds(src: str | None, cache_dir: str) -> float:
+    env = dict(os.environ)
+    env["NUMBA_CACHE_DIR"] = cache_dir
+    env["GPI_KERNEL_DIR"] = os.path.join(cache_dir, "gpi-kernels")
+    env["NUMBA_NUM_THREADS"] = "1"
+    if src is not None:
+        env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    out = subprocess.run(
+        [sys.executable, "-c", _FIRST], env=env, capture_output=True, text=True, check=True
+    ).stdout
+    return float(next(line.split()[1] for line in out.splitlines() if line.startswith("FIRST")))
+
+
+def measure_here(calls: int = 2000) -> dict:
+    """Steady-state figures of the code importable in this process."""
+    from scipy.spatial import cKDTree
+
+    scope: dict = {}
+    exec(_SETUP, scope)  # the same set-up text the fresh processes run
+    policy, cfg = scope["policy"], scope["cfg"]
+    from gpi.tasks.pusht import PushTAdapter
+
+    rng = np.random.default_rng(1)
+    flat = np.concatenate(scope["states"])
+    obs = flat[rng.integers(0, len(flat), calls)].copy()
+    obs[:, :4] += rng.normal(0, 5, (calls, 4))
+    feats = PushTAdapter(cfg.frame).features(obs)
+
+    def p50(fn, args) -> float:
+        for a in args[:20]:
+            fn(*a)
+        t = np.empty(len(args))
+        for i, a in enumerate(args):
+            t0 = time.perf_counter()
+            fn(*a)
+            t[i] = time.perf_counter() - t0
+        return float(np.median(t) * 1e6)
+
+    act = p50(policy.act, [(f,) for f in feats])
+    search = p50(policy.search, [(f[None],) for f in feats])
+    X = np.ascontiguousarray(feats[:1024])
+    batch = p50(policy.act_batch, [(X,)] * 20) / len(X)
+    tree = cKDTree(policy.demos_.states.astype(np.float64))
+    kd = p50(lambda q: tree.query(q, 3, workers=1), [(X,)] * 20) / len(X)
+    return {
+        "act_us": act,
+        "search_us": search,
+        "batch1024_us_per_query": batch,
+        "kdtree_us_per_query": kd,
+    }
+
+
+def run_engine_bench(sources: list[str | None], log=print) -> dict:
+    """One row per source tree (None: the installed code): first act, steady state."""
+    rows = []
+    for src in sources:
+        with tempfile.TemporaryDirectory() as cache:
+            first_ever = _first_act_seconds(src, cache)
+            warm = [_first_act_seconds(src, cache) for _ in range(3)]
+        env = dict(os.environ, NUMBA_NUM_THREADS="1")
+        if src is not None:
+            env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+        # this file's copy of the measurement (an older tree may not have it)
+        code = (
+            f"import json, runpy; m = runpy.run_path({__file__!r}); "
+            "print('ROW', json.dumps(m['measure_here']()))"
+        )
+        out = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+        ).stdout
+        steady = json.loads(next(x[4:] for x in out.splitlines() if x.startswith("ROW ")))
+        row = {
+            "code": src or "installed",
+            "first_act_ever_s": first_ever,
+            "first_act_s": float(np.median(warm)),
+            **steady,
+        }
+        rows.append(row)
+        log(format_engine_rows([row], header=not rows[:-1]))
+    return {"rows": rows, "threads": 1, "cpu_count": os.cpu_count()}
+
+
+def format_engine_rows(rows: list[dict], header: bool = True) -> str:
+    lines = []
+    if header:
+        lines.append(
+            f"{'code':<28} {'first ever s':>12} {'first s':>8} {'act µs':>8} {'search µs':>10} "
+            f"{'1024 µs/q':>10} {'kd-tree µs/q':>12}"
+        )
+    for r in rows:
+        lines.append(
+            f"{r['code'][-28:]:<28} {r['first_act_ever_s']:>12.2f} {r['first_act_s']:>8.2f} "
+            f"{r['act_us']:>8.1f} {r['search_us']:>10.1f} {r['batch1024_us_per_query']:>10.2f} "
+            f"{r['kdtree_us_per_query']:>12.2f}"
+        )
+    return "\n".join(lines)

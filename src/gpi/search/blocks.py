@@ -1,0 +1,222 @@
+"""The "blocks" backend: exact nearest-demo search by branch and bound on bounding boxes.
+
+A demo is a curve, so consecutive states are close: cut each demo into
+blocks of `block` consecutive states and keep, per block, the box holding
+its states *and the segments* leaving them (the next block's first state
+included; angle coordinates unwrapped along the block, so a segment that
+crosses ±π stays inside its box). A binary tree over the blocks, split by
+place, holds at each node the union of its blocks' boxes.
+
+For a sum of weighted norms, the distance from the query to a box, term by
+term (per coordinate: the gap to the interval; on a circle, to the arc), is
+a lower bound of the distance to anything in it. The search walks the tree
+depth first, nearer child first, and skips every node whose bound exceeds
+τ, the K-th best per-demo distance so far. Every state or segment point left
+out is then farther than the K-th best demo, so the K best demos, their
+nearest states and every segment the curve projection must solve are
+exactly those of the exhaustive search (same code for the distances, so the
+same bits; tested against "numpy" and "brute"). The curve projection then
+solves those segments nearest bound first and stops at the first bound past
+the K-th best distance on the curves.
+
+Cost grows with the number of boxes near the query, not with N.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gpi.search.base import SearchIndex
+from gpi.search.program import ANGLE, MetricProgram
+
+__all__ = ["BlockIndex", "BlocksIndex"]
+
+# coordinates tried per tree split (all of them up to this many)
+_SPLIT_CANDIDATES = 8
+
+
+class BlocksIndex(SearchIndex):
+    """The "blocks" backend: `BlockIndex` and the compiled branch and bound."""
+
+    name = "blocks"
+
+    def __init__(self, metric, demos, F, projection, kernels, program: MetricProgram):
+        super().__init__(metric, demos, F, projection)
+        self.kernels = kernels
+        self.tree = BlockIndex(program, F, demos.starts, demos.ends)
+        d = demos
+        # what every call passes: the states, the index, the demo bounds
+        self._args = (F, *self.tree.arrays, d.starts, d.ends, self.tree.block)
+
+    @property
+    def nbytes(self) -> int:
+        return self.tree.nbytes
+
+    def _search(self, X, K, restriction):
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        r = restriction
+        smask = _NO_MASK if r is None or r.state_mask is None else r.state_mask
+        dmask = _NO_MASK if r is None or r.demo_mask is None else r.demo_mask
+        excl = _NO_EXCLUDE if r is None or r.exclude is None else r.exclude
+        demo, flat, dist, _ = self.kernels.block_rows(X, *self._args, smask, dmask, excl, K,
+                                                      self.curve)  # fmt: skip
+        return demo, flat, dist
+
+    def act(self, X, k, flows):
+        if not hasattr(self.kernels, "act") or flows is None:
+            return None
+        K = int(min(k, self.demos.n_episodes))
+        action, status = self.kernels.act(
+            np.ascontiguousarray(X, dtype=np.float64), *self._args, K, self.curve, *flows
+        )
+        if status == 2:
+            raise ValueError("X: contains NaN or inf")
+        return action if status == 0 else None
+
+
+_NO_MASK = np.zeros((0, 0), bool)  # "no restriction", as the compiled kernels take it
+_NO_EXCLUDE = np.zeros((0, 0), np.int64)
+
+
+class BlockIndex:
+    """A tree of boxes over blocks of consecutive demo states in F (n, N).
+
+    Blocks: `block_start` and `block_demo` (int32): block i holds states
+    [start, min(start + block, end of its demo)). Tree: a binary split of the
+    blocks by place (at the median of the box centres, along the coordinate
+    whose split leaves the smallest metric-weighted boxes), node 0 the root;
+    `node_box` (n_nodes, 2n) float32 [lo, hi] rounded outward, `node_child`
+    (n_nodes,): the left child (the right one follows it), or −1 − block for
+    a leaf, which holds one block.
+    """
+
+    def __init__(
+        self,
+        program: MetricProgram,
+        F: np.ndarray,
+        starts: np.ndarray,
+        ends: np.ndarray,
+        block: int = 10,
+    ):
+        if not program.fusable:
+            raise ValueError(
+                "backend 'blocks': needs a metric of Euclidean and angle terms "
+                "(box bounds); use 'brute' or 'numpy' for this metric"
+            )
+        if block < 1:
+            raise ValueError(f"block: expected >= 1 states per block, got {block!r}")
+        n = F.shape[0]
+        lens = ends - starts
+        nb = (lens + block - 1) // block
+        demo = np.repeat(np.arange(starts.size), nb)
+        first = np.repeat(np.cumsum(nb) - nb, nb)
+        bstart = starts[demo] + (np.arange(demo.size) - first) * block
+        bend = np.minimum(bstart + block, ends[demo])
+        lo, hi = _block_boxes(program, F, bstart, bend, ends[demo])
+        if F.shape[1] >= 2**31:
+            raise ValueError("backend 'blocks': at most 2**31 - 1 demo states")
+        self.block = int(block)
+        self.block_start = bstart.astype(np.int32)
+        self.block_demo = demo.astype(np.int32)
+        self.node_box, self.node_child = _build_tree(lo, hi, _coordinate_weights(program, n))
+
+    @property
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """In the order `block_search_kernel` takes them."""
+        return (self.block_start, self.block_demo, self.node_box, self.node_child)
+
+    def block_end(self, i: int, ends: np.ndarray) -> int:
+        """One past the last state of block i."""
+        return int(min(self.block_start[i] + self.block, ends[self.block_demo[i]]))
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(a.nbytes for a in self.arrays))
+
+
+def _block_boxes(program, F, bstart, bend, demo_end):
+    """Per block (n, n_blocks) lo and hi over its states and the next one (the
+    segments leaving the block); angles unwrapped along the block."""
+    n = F.shape[0]
+    last = np.minimum(bend, demo_end - 1)  # inclusive
+    count = last - bstart + 1
+    take = _ranges(bstart, last + 1)
+    offs = np.concatenate([[0], np.cumsum(count)[:-1]])
+    periods = {}
+    for t, kind in enumerate(program.kinds):
+        if kind == ANGLE:
+            for c in range(program.ptr[t], program.ptr[t + 1]):
+                periods[int(program.idx[c])] = float(program.periods[t])
+    lo = np.empty((n, bstart.size))
+    hi = np.empty((n, bstart.size))
+    for f in range(n):
+        row = F[f].astype(np.float64)
+        if f in periods:
+            # u_{j+1} = u_j − wrap(F_j − F_{j+1}): the geodesic interpolation
+            # a − s·wrap(a − b) stays inside [min u, max u] (mod the period)
+            p = periods[f]
+            step = -(np.mod(row[:-1] - row[1:] + 0.5 * p, p) - 0.5 * p)
+            cum = np.concatenate([[0.0], np.cumsum(step)])
+            vals = row[bstart].repeat(count) + (cum[take] - cum[bstart].repeat(count))
+        else:
+            vals = row[take]
+        lo[f] = np.minimum.reduceat(vals, offs)
+        hi[f] = np.maximum.reduceat(vals, offs)
+    return lo, hi
+
+
+def _build_tree(lo, hi, weights):
+    """Binary tree over blocks: boxes (n_nodes, 2n) float32 rounded outward, children."""
+    n, nb = lo.shape
+    centres = 0.5 * (lo + hi)
+    boxes, child = [], []
+    queue = [np.arange(nb)]
+    head = 0
+    while head < len(queue):
+        ids = queue[head]
+        head += 1
+        boxes.append(np.concatenate([lo[:, ids].min(axis=1), hi[:, ids].max(axis=1)]))
+        if ids.size == 1:
+            child.append(-1 - int(ids[0]))
+            continue
+        c = centres[:, ids]
+        mid = ids.size // 2
+        best, best_ids = np.inf, None
+        candidates = np.flatnonzero(weights)
+        if candidates.size > _SPLIT_CANDIDATES:
+            # high-dimensional states: try only the coordinates along which the
+            # centres spread most (the split is a heuristic; search stays exact)
+            spread = weights[candidates] * (c[candidates].max(axis=1) - c[candidates].min(axis=1))
+            candidates = candidates[np.argsort(-spread, kind="stable")[:_SPLIT_CANDIDATES]]
+        for f in candidates:  # the median split whose two boxes are smallest
+            o = ids[np.argsort(c[f], kind="stable")]
+            a, z = o[:mid], o[mid:]
+            cost = np.sum(weights * (hi[:, a].max(axis=1) - lo[:, a].min(axis=1))) + np.sum(
+                weights * (hi[:, z].max(axis=1) - lo[:, z].min(axis=1))
+            )
+            if cost < best:
+                best, best_ids = cost, o
+        ids = best_ids
+        child.append(len(queue))
+        queue += [ids[:mid], ids[mid:]]
+    box = np.array(boxes)
+    box32 = box.astype(np.float32)
+    # float32 boxes that still hold every point: lo rounded down, hi up
+    low, high = box32[:, :n], box32[:, n:]
+    low = np.where(low > box[:, :n], np.nextafter(low, np.float32(-np.inf)), low)
+    high = np.where(high < box[:, n:], np.nextafter(high, np.float32(np.inf)), high)
+    return np.ascontiguousarray(np.concatenate([low, high], axis=1)), np.array(child, np.int32)
+
+
+def _coordinate_weights(program: MetricProgram, n: int) -> np.ndarray:
+    w = np.zeros(n)
+    for t in range(program.kinds.size):
+        w[program.idx[program.ptr[t] : program.ptr[t + 1]]] = program.weights[t]
+    return w
+
+
+def _ranges(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Concatenation of arange(a_i, b_i)."""
+    lens = b - a
+    offs = np.repeat(a - (np.cumsum(lens) - lens), lens)
+    return np.arange(lens.sum()) + offs

@@ -1,0 +1,266 @@
+"""The search engine: one interface, per-row K, an exact curve projection, cached kernels.
+
+The reference here shares no code with the solvers: distances are written out
+below from their definitions, each segment is sampled densely, and the
+nearest demo is found by brute force over those samples.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from gpi import Angle, Euclidean, GPIPolicy, Quaternion, StateMetric, Term
+from gpi.search import numba_available
+
+EXACT = ["numpy", "tree"] + (["brute", "blocks"] if numba_available() else [])
+try:
+    import hnswlib  # noqa: F401
+
+    ALL = EXACT + ["ann"]
+except ImportError:
+    ALL = EXACT
+
+
+# -- an independent reference ----------------------------------------------------------
+def _wrap(d):
+    return (d + np.pi) % (2 * np.pi) - np.pi
+
+
+def reference_distance(spec, x, P):
+    """d(x, P[i]) for points P (M, n), from the definitions: spec is a list of
+    (kind, coordinates, weight)."""
+    total = np.zeros(len(P))
+    for kind, idx, w in spec:
+        idx = list(idx)
+        if kind == "euclidean":
+            total += w * np.sqrt(((P[:, idx] - x[idx]) ** 2).sum(axis=1))
+        elif kind == "angle":
+            total += w * np.sqrt((_wrap(P[:, idx] - x[idx]) ** 2).sum(axis=1))
+        elif kind == "quaternion":
+            total += w * 2 * np.arccos(np.minimum(np.abs(P[:, idx] @ x[idx]), 1.0))
+    return total
+
+
+def reference_points(spec, a, b, s):
+    """Points at fractions s along the segment a → b, each term along its geodesic."""
+    out = a + s[:, None] * (b - a)
+    for kind, idx, _ in spec:
+        idx = list(idx)
+        if kind == "angle":
+            out[:, idx] = a[idx] - s[:, None] * _wrap(a[idx] - b[idx])
+        elif kind == "quaternion":
+            qa, qb = a[idx], b[idx]
+            if qa @ qb < 0:
+                qb = -qb
+            th = np.arccos(min(qa @ qb, 1.0))
+            if np.sin(th) < 1e-9:
+                out[:, idx] = qa + s[:, None] * (qb - qa)
+            else:
+                out[:, idx] = (
+                    np.sin((1 - s) * th)[:, None] * qa + np.sin(s * th)[:, None] * qb
+                ) / np.sin(th)
+    return out
+
+
+def reference_nearest(spec, x, demos, samples=20001):
+    """Per demo, the smallest distance to its curve by dense sampling."""
+    s = np.linspace(0.0, 1.0, samples)
+    best = []
+    for d in demos:
+        dmin = reference_distance(spec, x, d).min()
+        for j in range(len(d) - 1):
+            dmin = min(
+                dmin, reference_distance(spec, x, reference_points(spec, d[j], d[j + 1], s)).min()
+            )
+        best.append(dmin)
+    return np.array(best)
+
+
+def metric_of(spec, n):
+    kinds = {"euclidean": Euclidean, "angle": Angle, "quaternion": Quaternion}
+    terms = [
+        Term(f"t{i}", tuple(idx), kinds[k](), w, "robot" if i == 0 else "env")
+        for i, (k, idx, w) in enumerate(spec)
+    ]
+    return StateMetric(terms, n)
+
+
+# -- 1. the solver is exact ------------------------------------------------------------
+# Found by random search: golden-section search alone (no cut at the angle's
+# antipode, which lies inside the segment) stops 0.087 above the true minimum.
+BIMODAL = dict(
+    spec=[("euclidean", (0, 1), 1.0), ("euclidean", (2,), 2.09281318), ("angle", (3,), 1.42575917)],
+    x=np.array([1.70586125, 1.20934288, -1.12972424, 0.79627158]),
+    a=np.array([1.47497495, 0.67749449, -0.62550446, -1.69621142]),
+    b=np.array([2.01400278, 1.50636926, -1.22729822, -2.58213758]),
+)
+
+
+@pytest.mark.parametrize("backend", EXACT)
+def test_curve_projection_is_exact_where_the_distance_has_two_minima_on_a_segment(backend):
+    spec, x = BIMODAL["spec"], BIMODAL["x"]
+    demo = np.stack([BIMODAL["a"], BIMODAL["b"]])
+    far = demo + 50.0  # a second demo, far away
+    want = reference_nearest(spec, x, [demo])[0]
+    policy = GPIPolicy(
+        k=1, metric=metric_of(spec, 4), actuated=[0, 1], backend=backend, precision="float64"
+    ).fit([demo, far])
+    got = policy.explain(x)["distance"][0]
+    # dense sampling overestimates by at most the slope (< 5) times the step (5e-5)
+    assert want - 2.5e-4 <= got <= want + 1e-9
+
+
+SPECS = {
+    "wide-euclidean+angle": [("euclidean", (0, 1, 2, 3), 1.0), ("angle", (4,), 0.7)],
+    "two-angles": [("euclidean", (0, 1), 1.0), ("angle", (2, 3), 1.3)],
+    "quaternion": [("euclidean", (0, 1, 2), 1.0), ("quaternion", (3, 4, 5, 6), 0.8)],
+}
+
+
+def curve_demos(rng, spec, n, E=4, T=6):
+    demos = []
+    for _ in range(E):
+        d = np.cumsum(rng.normal(0, 0.6, (T, n)), axis=0) + rng.normal(0, 1, n)
+        for kind, idx, _ in spec:
+            idx = list(idx)
+            if kind == "angle":  # large steps around ±π: antipodes inside segments
+                d[:, idx] = _wrap(np.pi + np.cumsum(rng.normal(0, 0.9, (T, len(idx))), axis=0))
+            if kind == "quaternion":
+                q = rng.normal(0, 1, 4) + np.cumsum(rng.normal(0, 0.5, (T, 4)), axis=0)
+                d[:, idx] = q / np.linalg.norm(q, axis=1, keepdims=True)
+        demos.append(d)
+    return demos
+
+
+@pytest.mark.parametrize("name", list(SPECS))
+@pytest.mark.parametrize("backend", EXACT)
+def test_every_exact_backend_matches_dense_sampling(rng, name, backend):
+    spec = SPECS[name]
+    n = 1 + max(i for _, idx, _ in spec for i in idx)
+    if backend in ("tree", "blocks") and any(k == "quaternion" for k, _, _ in spec):
+        pytest.skip("no box bounds for quaternion terms")
+    demos = curve_demos(rng, spec, n)
+    policy = GPIPolicy(
+        k=len(demos), metric=metric_of(spec, n), actuated=[0, 1], backend=backend,
+        precision="float64",
+    ).fit(demos)  # fmt: skip
+    for _ in range(6):
+        x = demos[rng.integers(len(demos))][rng.integers(6)] + rng.normal(0, 0.8, n)
+        for kind, idx, _ in spec:
+            if kind == "angle":
+                x[list(idx)] = _wrap(x[list(idx)])
+            if kind == "quaternion":
+                x[list(idx)] /= np.linalg.norm(x[list(idx)])
+        want = reference_nearest(spec, x, demos, samples=4001)
+        e = policy.explain(x)
+        got = np.full(len(demos), np.nan)
+        got[e["demo"]] = e["distance"]
+        # dense sampling overestimates by at most the sampling step times the slope
+        assert np.all(got <= want + 1e-9)
+        assert np.allclose(got, want, atol=2e-3)
+
+
+# -- 2. K is per row -------------------------------------------------------------------
+def ragged_setup(rng):
+    spec = [("euclidean", (0, 1, 2, 3), 1.0), ("angle", (4,), 0.5)]
+    n = 5
+    demos = []
+    for _ in range(6):
+        d = np.cumsum(rng.normal(0, 0.3, (15, n)), axis=0) + rng.normal(0, 1.5, n)
+        d[:, 4] = _wrap(np.pi + np.cumsum(rng.normal(0, 0.2, 15)))  # around ±π
+        demos.append(d)
+    X = np.concatenate(demos)[::9] + rng.normal(0, 0.3, (10, n))
+    X[:, 4] = _wrap(X[:, 4])
+    return metric_of(spec, n), demos, X
+
+
+@pytest.mark.parametrize("backend", ALL)
+def test_batched_equals_row_by_row_with_rows_that_allow_fewer_than_k_demos(rng, backend):
+    metric, demos, X = ragged_setup(rng)
+    policy = GPIPolicy(k=3, metric=metric, actuated=[0, 1], backend=backend).fit(demos)
+    B, E, N = len(X), len(demos), policy.demos_.n_states
+    demo_mask = np.ones((B, E), bool)
+    demo_mask[0, 1:] = False  # row 0: one demo
+    demo_mask[1, 2:] = False  # row 1: two demos
+    state_mask = np.ones((B, N), bool)
+    state_mask[2, policy.demos_.starts[3] :] = False  # row 2: demos 0-2 only
+    exclude = np.full((B, 2), -1, np.int64)
+    exclude[3] = [0, 1]
+    full = policy.query(X, state_mask, demo_mask=demo_mask, exclude=exclude)
+    counts = (full.demo >= 0).sum(axis=1)
+    assert counts[0] == 1 and counts[1] == 2
+    assert np.all(counts[2:] == 3)  # other rows keep K = 3
+    for b in range(B):
+        one = policy.query(
+            X[b : b + 1], state_mask[b : b + 1], demo_mask=demo_mask[b : b + 1],
+            exclude=exclude[b : b + 1],
+        )  # fmt: skip
+        k = counts[b]
+        assert one.demo.shape == (1, k)
+        assert np.array_equal(one.demo[0], full.demo[b, :k])
+        assert np.allclose(one.distance[0], full.distance[b, :k], rtol=0, atol=0)
+        assert np.allclose(one.action[0], full.action[b], rtol=0, atol=1e-15)
+        assert np.all(full.weight[b, k:] == 0)
+
+
+@pytest.mark.parametrize("backend", EXACT)
+def test_exact_backends_agree_on_ragged_rows(rng, backend):
+    metric, demos, X = ragged_setup(rng)
+    kw = dict(k=3, metric=metric, actuated=[0, 1])
+    ref = GPIPolicy(backend="numpy", **kw).fit(demos)
+    got = GPIPolicy(backend=backend, **kw).fit(demos)
+    demo_mask = np.ones((len(X), len(demos)), bool)
+    demo_mask[::2, 2:] = False
+    a, b = ref.query(X, demo_mask=demo_mask), got.query(X, demo_mask=demo_mask)
+    assert np.array_equal(a.demo, b.demo)
+    assert np.allclose(a.action, b.action, atol=1e-9)
+
+
+def test_a_row_with_no_demo_left_is_an_error_naming_the_row(rng):
+    metric, demos, X = ragged_setup(rng)
+    policy = GPIPolicy(k=3, metric=metric, actuated=[0, 1], backend="numpy").fit(demos)
+    mask = np.ones((len(X), len(demos)), bool)
+    mask[4] = False
+    with pytest.raises(ValueError, match="query row 4"):
+        policy.query(X, demo_mask=mask)
+
+
+# -- 3. kernels are cached on disk ------------------------------------------------------
+_PROBE = """
+import json, sys, time
+import numpy as np
+from gpi import Angle, Euclidean, GPIPolicy, StateMetric, Term
+m = StateMetric([Term("a", (0, 1), Euclidean(), 1.0, "robot"),
+                 Term("t", (2,), Angle(), 0.37, "env")], 3)
+rng = np.random.default_rng(0)
+p = GPIPolicy(k=2, metric=m, actuated=[0, 1], backend="blocks").fit(
+    [np.cumsum(rng.normal(0, 0.1, (20, 3)), 0) for _ in range(3)])
+t0 = time.perf_counter()
+p.act(np.zeros(3))
+dt = time.perf_counter() - t0
+k = p.index_.kernels
+print(json.dumps({"seconds": dt, "hits": sum(k.act.stats.cache_hits.values()),
+                  "misses": sum(k.act.stats.cache_misses.values())}))
+"""
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba not installed")
+def test_compiled_kernels_are_cached_between_processes(tmp_path):
+    env = dict(os.environ, GPI_KERNEL_DIR=str(tmp_path / "kernels"))
+    env.pop("GPI_QUIET", None)
+
+    def run():
+        out = subprocess.run(
+            [sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, check=True
+        )
+        return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
+
+    first, err1 = run()
+    second, err2 = run()
+    assert first["misses"] >= 1 and "compiling the search kernels" in err1
+    assert second["hits"] >= 1 and second["misses"] == 0
+    assert "compiling" not in err2  # said only when it happens
