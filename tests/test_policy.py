@@ -193,7 +193,7 @@ def test_save_load_round_trip_gives_identical_actions(tmp_path, rng, projection)
     q = GPIPolicy.load(path)
     X = rng.normal(0, 2, (15, 3))
     assert np.array_equal(p.act_batch(X), q.act_batch(X))
-    assert q.get_params() == p.get_params()
+    assert q.get_config() == p.get_config()
     assert q.distance_unit_ == p.distance_unit_
     # the file holds no pickled objects
     with np.load(path, allow_pickle=False) as z:
@@ -236,7 +236,7 @@ def test_save_is_atomic_and_load_rejects_non_policies(tmp_path):
 )
 def test_bad_parameters_raise_naming_the_argument(kwargs, message):
     with pytest.raises(ValueError, match=message):
-        GPIPolicy(**kwargs)
+        GPIPolicy(**kwargs).fit([np.zeros((3, 2))])
 
 
 def test_negative_constant_schedule_raises():
@@ -288,6 +288,6 @@ def test_unobserved_action_coordinates_get_no_attraction_and_gains_convert_units
     with pytest.raises(ValueError, match="attraction_gain: 2 values for 3"):
         GPIPolicy(actuated=[None, 1, 0], attraction_gain=[1.0, 1.0]).fit(states, actions)
     with pytest.raises(ValueError, match="attraction_gain: expected"):
-        GPIPolicy(attraction_gain=[-1.0])
+        GPIPolicy(attraction_gain=[-1.0]).fit(states, actions)
     with pytest.raises(ValueError, match="every entry is None"):
         GPIPolicy(actuated=[None, None]).fit(states, [a[:, :2] for a in actions])

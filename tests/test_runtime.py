@@ -99,7 +99,7 @@ def test_suppression_excludes_recent_pairs(policy):
 
 
 def test_subsampling_masks_demos(policy):
-    rt = GPIRuntime(policy, RuntimeOptions(subsample=2))
+    rt = GPIRuntime(policy, RuntimeOptions(subsample_count=2))
     seen = set()
     for seed in range(12):
         rt.reset(seed=seed)

@@ -141,7 +141,7 @@ def test_brute_respects_masks(rng):
 
 def test_backend_names():
     with pytest.raises(ValueError, match="backend: expected one of"):
-        GPIPolicy(backend="gpu")
+        GPIPolicy(backend="gpu").fit([np.zeros((3, 2))])
     assert resolve_backend("numpy") == "numpy"
     assert resolve_backend("auto") in ("numpy", "brute", "blocks")
 

@@ -22,9 +22,17 @@ from typing import Any
 import numpy as np
 
 from gpi.demos import DemoError, Demos, actuated_to_list
-from gpi.flows import Schedule, as_schedule, schedule_params, softmax_weights
+from gpi.flows import Exponential, Schedule, as_schedule, schedule_params, softmax_weights
 from gpi.io import read_npz, write_npz
-from gpi.metrics import Euclidean, Metric, StateMetric, as_state_metric, metric_from_dict
+from gpi.metrics import (
+    Angle,
+    Euclidean,
+    Metric,
+    Quaternion,
+    StateMetric,
+    as_state_metric,
+    metric_from_dict,
+)
 from gpi.search import BACKENDS, Restriction, SearchIndex, Segments, make_index
 
 __all__ = ["GPIPolicy", "NotFittedError", "Query"]
@@ -32,6 +40,54 @@ __all__ = ["GPIPolicy", "NotFittedError", "Query"]
 _FORMAT = "gpi-policy/1"
 _PROJECTIONS = ("sample", "curve")
 _PRECISIONS = ("float32", "float64")
+_PARAMS = (
+    "k", "beta", "lambda1", "lambda2", "metric", "actuated", "attraction_gain", "projection",
+    "distance_unit", "stop_at_end", "backend", "precision", "check_stability",
+)  # fmt: skip
+# what the index or the demos' storage is built from (the rest is read per call)
+_STRUCTURAL = {"metric", "attraction_gain", "projection", "distance_unit", "backend", "precision"}
+# float32 keeps a coordinate when its rounding stays within this fraction of the
+# coordinate's spread over the demos; else the demos are stored in float64
+FLOAT32_TOLERANCE = 1e-6
+_UNIT_TOLERANCE = 1e-3  # |‖q‖ − 1| accepted (and normalised away) for quaternions
+
+
+def _schedule_max(schedule: Schedule) -> float:
+    """The largest value a λ schedule takes (its range lies between near and far)."""
+    if isinstance(schedule, Exponential):
+        return max(schedule.near, schedule.far)
+    return float(schedule(np.zeros(1))[0])
+
+
+def _unit_quaternions(q: np.ndarray, what: str) -> np.ndarray:
+    norm = np.sqrt(np.sum(np.asarray(q, np.float64) ** 2, axis=-1, keepdims=True))
+    bad = np.abs(norm - 1.0) > _UNIT_TOLERANCE
+    if np.any(bad):
+        row = int(np.flatnonzero(bad.ravel())[0])
+        raise ValueError(
+            f"{what}: quaternions must be unit (|norm - 1| <= {_UNIT_TOLERANCE:g}); row {row} "
+            f"has norm {float(norm.ravel()[row]):.6g}"
+        )
+    return q / norm
+
+
+def _storage_dtype(precision: str, *arrays: np.ndarray) -> np.dtype:
+    """float64 when asked, or when float32 cannot hold the data: a value beyond its
+    range, or rounding beyond FLOAT32_TOLERANCE of a coordinate's spread (data
+    far from the origin); else float32."""
+    if precision == "float64":
+        return np.dtype(np.float64)
+    for a in arrays:
+        a = np.asarray(a, np.float64)
+        with np.errstate(over="ignore"):
+            a32 = a.astype(np.float32)
+        if not np.all(np.isfinite(a32)):
+            return np.dtype(np.float64)
+        spread = a.max(axis=0) - a.min(axis=0)
+        scale = np.where(spread > 0, spread, np.maximum(np.abs(a).max(axis=0), 1.0))
+        if np.any(np.abs(a32 - a).max(axis=0) > FLOAT32_TOLERANCE * scale):
+            return np.dtype(np.float64)
+    return np.dtype(np.float32)
 
 
 class NotFittedError(ValueError):
@@ -112,6 +168,7 @@ class GPIPolicy:
         stop_at_end: bool = True,
         backend: str = "auto",
         precision: str = "float32",
+        check_stability: bool = True,
     ):
         self.k = k
         self.beta = beta
@@ -125,7 +182,7 @@ class GPIPolicy:
         self.stop_at_end = stop_at_end
         self.backend = backend
         self.precision = precision
-        self._check_params()
+        self.check_stability = check_stability
 
     # -- parameters --------------------------------------------------------------------
     def _check_params(self) -> None:
@@ -139,6 +196,15 @@ class GPIPolicy:
             raise ValueError(f"beta: expected a finite number > 0, got {self.beta!r}")
         self._lambda1 = as_schedule(self.lambda1, "lambda1")
         self._lambda2 = as_schedule(self.lambda2, "lambda2")
+        top = _schedule_max(self._lambda2)
+        if self.check_stability and top >= 2.0:
+            # x ← x + π(x) closes a fraction λ2 of the gap per step: |1 − λ2| < 1
+            raise ValueError(
+                f"lambda2: {self._lambda2!r} reaches {top:g}; with actions that displace the "
+                "actuated state, x <- x + pi(x) is stable only for 0 <= lambda2 < 2. Pass "
+                "check_stability=False if the actions are not displacements (forces, joint "
+                "targets) or to opt out"
+            )
         if self.projection not in _PROJECTIONS:
             raise ValueError(f"projection: expected one of {_PROJECTIONS}, got {self.projection!r}")
         if self.distance_unit != "step":
@@ -164,8 +230,40 @@ class GPIPolicy:
                     f"got {self.attraction_gain!r}"
                 )
 
-    def get_params(self) -> dict[str, Any]:
-        """The constructor arguments, as JSON-ready values (metric and schedules as dicts)."""
+    def get_params(self, deep: bool = False) -> dict[str, Any]:
+        """The constructor arguments as given: `GPIPolicy(**p.get_params())` is an
+        unfitted copy (as scikit-learn's estimators)."""
+        return {name: getattr(self, name) for name in _PARAMS}
+
+    def set_params(self, **params) -> GPIPolicy:
+        """Change parameters; on a fitted policy they take effect at once, the same way
+        on every backend: k, β, λ1, λ2 and stop_at_end at the next call; the metric,
+        projection, backend, precision, gains and distance unit rebuild the index
+        from the fitted demos. `actuated` shapes the demos' actions: refit instead."""
+        unknown = sorted(set(params) - set(_PARAMS))
+        if unknown:
+            raise ValueError(f"set_params: unknown parameter(s) {unknown}; known: {list(_PARAMS)}")
+        fitted = getattr(self, "demos_", None) is not None
+        if fitted and "actuated" in params and params["actuated"] != self.actuated:
+            raise ValueError("actuated: the fitted demos' actions depend on it; call fit again")
+        old = self.get_params()
+        for name, value in params.items():
+            setattr(self, name, value)
+        try:
+            self._check_params()
+        except ValueError:
+            for name, value in old.items():
+                setattr(self, name, value)
+            raise
+        if fitted:
+            if set(params) & _STRUCTURAL:
+                self._fit_demos(self.demos_)
+            self._flow_cache = None
+        return self
+
+    def get_config(self) -> dict[str, Any]:
+        """The constructor arguments as JSON-ready values (metric and schedules as dicts)."""
+        self._check_params()
         metric = self.metric.to_dict() if self.metric is not None else None
         actuated = self.actuated
         if isinstance(actuated, slice):
@@ -186,9 +284,11 @@ class GPIPolicy:
             "stop_at_end": bool(self.stop_at_end),
             "backend": self.backend,
             "precision": self.precision,
+            "check_stability": bool(self.check_stability),
         }
 
     def __repr__(self) -> str:
+        self._check_params()
         return (
             f"GPIPolicy(k={self.k}, beta={self.beta:g}, lambda1={self._lambda1!r}, "
             f"lambda2={self._lambda2!r}, projection={self.projection!r}, "
@@ -207,19 +307,48 @@ class GPIPolicy:
         differences of the actuated coordinates.
         """
         self._check_params()
-        demos = self._as_demos(states, actions)
+        return self._fit_demos(self._as_demos(states, actions))
+
+    def _fit_demos(self, demos: Demos) -> GPIPolicy:
         self.metric_ = as_state_metric(
             self.metric if self.metric is not None else Euclidean(), demos.state_dim
         )
-        self.demos_ = demos
+        self.demos_ = self._checked_geometry(demos)
         self._index_demos()
         if self.distance_unit == "step":
-            steps = self.segment_length_[self.segment_valid_]
+            # the median distance between consecutive demo states, under the metric
+            # itself (a cosine term has no segment lengths for pruning, but has steps)
+            S = self.demos_.states.astype(np.float64)
+            steps = self.metric_.distance(S[:-1], S[1:])[self.segment_valid_]
             steps = steps[np.isfinite(steps) & (steps > 0)]
             self.distance_unit_ = float(np.median(steps)) if steps.size else 1.0
         else:
             self.distance_unit_ = float(self.distance_unit)
+        self._flow_cache = None
         return self
+
+    _quaternions: tuple = ()
+
+    def _checked_geometry(self, d: Demos) -> Demos:
+        """Unit quaternions (normalised within a tolerance, else an error) and derived
+        tangents that wrap on angle coordinates."""
+        S, A = d.states, d.actions
+        self._quaternions = tuple(
+            idx for t, idx in zip(self.metric_.terms, self.metric_._idx)
+            if isinstance(t.metric, Quaternion)
+        )  # fmt: skip
+        for t, idx in zip(self.metric_.terms, self.metric_._idx):
+            if isinstance(t.metric, Quaternion):
+                S = S.astype(np.float64, copy=True) if S is d.states else S
+                S[:, idx] = _unit_quaternions(S[:, idx], f"demo states, term {t.name!r}")
+            if isinstance(t.metric, Angle) and d.derived_actions:
+                # a forward difference across ±π is a small step, not ≈ 2π
+                period = t.metric.period
+                for i, f in enumerate(d.actuated):
+                    if f in set(int(j) for j in idx):
+                        A = A.astype(np.float64, copy=True) if A is d.actions else A
+                        A[:, i] = np.mod(A[:, i] + 0.5 * period, period) - 0.5 * period
+        return d if (S is d.states and A is d.actions) else replace(d, states=S, actions=A)
 
     def add(self, states, actions=None) -> GPIPolicy:
         """Append demonstrations without refitting the rest.
@@ -235,7 +364,7 @@ class GPIPolicy:
                 f"actions: the fitted demos use {have}; new demos must do the same "
                 "(mixing them would mix action units)"
             )
-        self.demos_ = self.demos_.concat(new)
+        self.demos_ = self.demos_.concat(self._checked_geometry(new))
         self._index_demos()
         return self
 
@@ -249,7 +378,8 @@ class GPIPolicy:
     def _index_demos(self) -> None:
         """One copy of the demo states, feature-major in `precision`, and the index."""
         d = self.demos_
-        dtype = np.dtype(self.precision)
+        dtype = _storage_dtype(self.precision, d.states, d.actions)
+        self.precision_ = dtype.name
         self._features = np.ascontiguousarray(d.states.T, dtype=dtype)  # (n, N)
         # demos_.states is a view of that copy (row-major indexing, no second copy)
         self.demos_ = d = replace(
@@ -336,6 +466,9 @@ class GPIPolicy:
             raise ValueError(f"{name}: expected shape {want}, got {X.shape}")
         if not np.isfinite(X.sum()) and not np.all(np.isfinite(X)):  # (the sum: one pass)
             raise ValueError(f"{name}: contains NaN or inf")
+        for idx in self._quaternions:
+            X = X.copy() if X is not None else X
+            X[..., idx] = _unit_quaternions(X[..., idx], name)
         return X
 
     def act(self, x) -> np.ndarray:
@@ -516,7 +649,7 @@ class GPIPolicy:
         meta = {
             "metadata": metadata or {},
             "format": _FORMAT,
-            "params": self.get_params(),
+            "params": self.get_config(),
             "fitted_metric": self.metric_.to_dict(),
             "actuated": actuated_to_list(d.actuated),
             "derived_actions": bool(d.derived_actions),
@@ -527,14 +660,24 @@ class GPIPolicy:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> GPIPolicy:
-        """A policy saved by `save`, acting exactly as it did."""
-        arrays, meta = read_npz(path)
-        if meta.get("format") != _FORMAT:
-            raise ValueError(f"{path}: format {meta.get('format')!r}, expected {_FORMAT!r}")
+        """A policy saved by `save`, acting exactly as it did.
+
+        Every field is checked (shapes, index ranges, finiteness, consistency);
+        a bad one raises ValueError naming the file and the field."""
+        arrays, meta = _read_policy_file(path)
         p = dict(meta["params"])
         p.setdefault("precision", "float64")  # files from before the option kept float64
-        p["metric"] = metric_from_dict(p["metric"]) if p["metric"] is not None else None
-        policy = cls(**p)
+        p.setdefault("check_stability", False)  # files from before the check
+        unknown = sorted(set(p) - set(_PARAMS))
+        if unknown:
+            raise _field(path, "params", f"unknown parameter(s) {unknown}")
+        try:
+            p["metric"] = metric_from_dict(p["metric"]) if p.get("metric") is not None else None
+            metric = metric_from_dict(meta["fitted_metric"])
+            policy = cls(**p)
+            policy._check_params()
+        except (ValueError, TypeError, KeyError) as exc:
+            raise _field(path, "params", str(exc)) from None
         ends = arrays["ends"].astype(np.int64)
         starts = np.concatenate([[0], ends[:-1]])
         demos = Demos(
@@ -545,9 +688,79 @@ class GPIPolicy:
             actuated=np.array([-1 if i is None else i for i in meta["actuated"]], np.int64),
             derived_actions=bool(meta["derived_actions"]),
         )
-        policy.metric_ = as_state_metric(metric_from_dict(meta["fitted_metric"]), demos.state_dim)
-        policy.demos_ = demos
-        policy._index_demos()
+        try:
+            policy.metric_ = as_state_metric(metric, demos.state_dim)
+        except (ValueError, TypeError) as exc:
+            raise _field(path, "fitted_metric", str(exc)) from None
+        if policy.metric_.dim != demos.state_dim:
+            raise _field(path, "fitted_metric", f"built for {policy.metric_.dim}-D states, "
+                         f"the file holds {demos.state_dim}-D states")  # fmt: skip
+        gain = policy.attraction_gain
+        if gain is not None and len(gain) != demos.action_dim:
+            raise _field(path, "params", f"attraction_gain: {len(gain)} values for "
+                         f"{demos.action_dim} action coordinates")  # fmt: skip
+        try:
+            policy.demos_ = policy._checked_geometry(demos)
+            policy._index_demos()
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
         policy.distance_unit_ = float(meta["distance_unit_"])
         policy.metadata_ = meta.get("metadata", {})
         return policy
+
+
+def _field(path, name: str, problem: str) -> ValueError:
+    return ValueError(f"{path}: field {name!r}: {problem}")
+
+
+def _read_policy_file(path) -> tuple[dict, dict]:
+    """The arrays and header of a policy file, the shape of every field checked."""
+    try:
+        arrays, meta = read_npz(path)
+    except (ValueError, UnicodeDecodeError) as exc:  # (JSONDecodeError is a ValueError)
+        raise ValueError(f"{path}: not a readable gpi policy file ({exc})") from None
+    if not isinstance(meta, dict):
+        raise _field(path, "header", f"expected a JSON object, got {type(meta).__name__}")
+    if meta.get("format") != _FORMAT:
+        raise ValueError(f"{path}: format {meta.get('format')!r}, expected {_FORMAT!r}")
+    for name in ("states", "actions", "ends"):
+        if name not in arrays:
+            raise _field(path, name, "missing")
+    S, A, ends = arrays["states"], arrays["actions"], arrays["ends"]
+    for name, arr in (("states", S), ("actions", A)):
+        if arr.ndim != 2 or 0 in arr.shape or arr.dtype.kind != "f":
+            raise _field(path, name, f"expected a non-empty 2-D float array, got {arr.dtype} "
+                         f"{arr.shape}")  # fmt: skip
+        if not np.all(np.isfinite(arr)):
+            raise _field(path, name, "contains NaN or inf")
+    if A.shape[0] != S.shape[0]:
+        raise _field(path, "actions", f"{A.shape[0]} rows for {S.shape[0]} states")
+    if ends.ndim != 1 or ends.size == 0 or ends.dtype.kind not in "iu":
+        raise _field(path, "ends", f"expected a non-empty 1-D integer array, got {ends.dtype} "
+                     f"{ends.shape}")  # fmt: skip
+    if ends[0] < 1 or np.any(np.diff(ends) < 1) or ends[-1] != S.shape[0]:
+        raise _field(path, "ends", f"expected increasing episode ends from >= 1 to {S.shape[0]}")
+    n, m = S.shape[1], A.shape[1]
+    for name, kind in (("params", dict), ("fitted_metric", dict), ("actuated", list),
+                       ("derived_actions", bool), ("distance_unit_", (int, float))):  # fmt: skip
+        v = meta.get(name)
+        if not isinstance(v, kind) or (kind is not bool and isinstance(v, bool)):
+            raise _field(path, name, f"missing or of the wrong type ({v!r})")
+    act = meta["actuated"]
+    if len(act) != m:
+        raise _field(path, "actuated", f"{len(act)} entries for {m} action coordinates")
+    bad = [i for i in act if i is not None and (type(i) is not int or not 0 <= i < n)]
+    if bad:
+        raise _field(path, "actuated", f"entries must be None or state indices in [0, {n}), "
+                     f"got {act}")  # fmt: skip
+    seen = [i for i in act if i is not None]
+    if not seen:
+        raise _field(path, "actuated", "every entry is None")
+    if len(set(seen)) != len(seen):
+        raise _field(path, "actuated", f"repeated state indices {act}")
+    unit = float(meta["distance_unit_"])
+    if not (np.isfinite(unit) and unit > 0):
+        raise _field(path, "distance_unit_", f"expected a finite number > 0, got {unit!r}")
+    if not isinstance(meta.get("metadata", {}), dict):
+        raise _field(path, "metadata", "expected a JSON object")
+    return arrays, meta

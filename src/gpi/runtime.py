@@ -7,8 +7,9 @@ together and adds, each optional and off by default:
   annealed geometrically from `noise_start` to `noise_end` over
   `noise_steps` policy steps, then held (the paper: 0.1 → 0.001 in
   normalised units; `noise_scale` converts to state units, e.g. 512 px);
-* subsampling: each query sees a random subset of the demos (a mask; the
-  policy is not rebuilt);
+* subsampling: each query sees a random subset of the demos, a fraction
+  (`subsample`) or a number (`subsample_count`) of them (a mask; the policy is
+  not rebuilt);
 * smoothing: u ← α·u + (1 − α)·u_prev (α = 1: off);
 * suppression: the (demo, index) pairs used in the last M queries are
   excluded from the search, so their next-nearest states take their place;
@@ -43,7 +44,8 @@ class RuntimeOptions:
     noise_end: float = 0.0
     noise_steps: int = 100
     noise_scale: float = 1.0
-    subsample: float | int | None = None
+    subsample: float | None = None  # fraction of the demos visible per query, in (0, 1]
+    subsample_count: int | None = None  # or a number of demos (>= 1); not both
     suppress_steps: int = 0
 
     def __post_init__(self):
@@ -62,15 +64,21 @@ class RuntimeOptions:
         if not (np.all(np.isfinite(self.noise_scale)) and np.all(np.asarray(self.noise_scale) > 0)):
             raise ValueError(f"noise_scale: expected > 0, got {self.noise_scale!r}")
         s = self.subsample
+        # two options, so that 1 (one demo) and 1.0 (all of them) cannot be confused
         if s is not None:
-            if isinstance(s, bool) or not isinstance(s, (int, float)):
+            if isinstance(s, (bool, int, np.integer)):
                 raise ValueError(
-                    f"subsample: expected a fraction in (0, 1] or a count >= 1, got {s!r}"
+                    f"subsample: a fraction in (0, 1] (a float), got the integer {s!r}; "
+                    "for a number of demos use subsample_count"
                 )
-            if isinstance(s, float) and not 0.0 < s <= 1.0:
-                raise ValueError(f"subsample: a fraction must be in (0, 1], got {s!r}")
-            if isinstance(s, int) and s < 1:
-                raise ValueError(f"subsample: a count must be >= 1, got {s!r}")
+            if not isinstance(s, (float, np.floating)) or not 0.0 < s <= 1.0:
+                raise ValueError(f"subsample: expected a fraction in (0, 1], got {s!r}")
+        c = self.subsample_count
+        if c is not None:
+            if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 1:
+                raise ValueError(f"subsample_count: expected an integer >= 1, got {c!r}")
+            if s is not None:
+                raise ValueError("subsample, subsample_count: give one of them, not both")
         if not isinstance(self.suppress_steps, int) or self.suppress_steps < 0:
             raise ValueError(
                 f"suppress_steps: expected an integer >= 0, got {self.suppress_steps!r}"
@@ -192,9 +200,9 @@ class GPIRuntime:
         # states used in the last M queries: both as compact lists the search
         # takes as they are (no (B, N) mask per query)
         demo_mask = exclude = None
-        if opt.subsample is not None:
+        if opt.subsample is not None or opt.subsample_count is not None:
             E = d.n_episodes
-            count = opt.subsample if isinstance(opt.subsample, int) else opt.subsample * E
+            count = opt.subsample_count if opt.subsample is None else opt.subsample * E
             count = int(min(E, max(1, round(count))))
             demo_mask = np.zeros((envs.size, E), dtype=bool)
             for row, b in enumerate(envs):

@@ -200,7 +200,8 @@ def _build_tree(lo, hi, weights):
         child.append(len(queue))
         queue += [ids[:mid], ids[mid:]]
     box = np.array(boxes)
-    box32 = box.astype(np.float32)
+    with np.errstate(over="ignore"):  # beyond float32: inf, then rounded inward below
+        box32 = box.astype(np.float32)
     # float32 boxes that still hold every point: lo rounded down, hi up
     low, high = box32[:, :n], box32[:, n:]
     low = np.where(low > box[:, :n], np.nextafter(low, np.float32(-np.inf)), low)

@@ -334,7 +334,7 @@ def action_ranges(task: str) -> tuple[np.ndarray, np.ndarray]:
     return _RANGES[task]
 
 
-@dataclass
+@dataclass(frozen=True)
 class AdroitConfig:
     """GPI on the full observation, standardised on the demos.
 
@@ -367,12 +367,11 @@ class AdroitConfig:
 # Relocate: K = 1 reached 70–80%, K = 5 with a soft β = 0.3 and λ2 = 0.2 reached
 # 100%. Door: the same K = 5 setting, 0 failures in 550 tune episodes against 3
 # for K = 1.
-_SOFT_K5 = AdroitConfig(k=5, beta=0.3, lambda2=0.2)
 ADROIT_PRESETS: dict[str, AdroitConfig] = {
-    "door": _SOFT_K5,
+    "door": AdroitConfig(k=5, beta=0.3, lambda2=0.2),
     "hammer": AdroitConfig(),
     "pen": AdroitConfig(),
-    "relocate": _SOFT_K5,
+    "relocate": AdroitConfig(k=5, beta=0.3, lambda2=0.2),
 }
 
 
@@ -412,6 +411,8 @@ class AdroitGPI:
             projection=cfg.projection,
             # actions are absolute joint targets: at a demo's end, hold its last command
             stop_at_end=False,
+            # joint targets, not displacements of the state: no λ2 < 2 bound applies
+            check_stability=False,
             backend=cfg.backend,
         )
 

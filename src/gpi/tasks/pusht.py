@@ -500,7 +500,7 @@ class PushTEpisodeRunner:
                 "obs": self.obs,
                 "encoder": encoder,
                 "config": self.config.to_dict(),
-                "params": self.policy.get_params(),
+                "params": self.policy.get_config(),
                 "policy_file": self.spec.get("policy_file"),
                 "data": self.spec.get("data") or "embedded",
                 "n_demos": self.policy.demos_.n_episodes,
