@@ -97,7 +97,7 @@ def _add_seed_arguments(p: argparse.ArgumentParser, seeds: str, episodes: str) -
     PushT, `resolve_seeds`)."""
     p.add_argument("--seeds", default=None, help=seeds)
     p.add_argument("--seed", type=int, default=None, help="first seed (with --episodes)")
-    p.add_argument("--episodes", type=int, default=None, help=episodes)
+    p.add_argument("--episodes", type=_at_least_one, default=None, help=episodes)
 
 
 # Adroit evaluation seeds start far above any generation seed (generation uses
@@ -107,6 +107,7 @@ ADROIT_EVAL_SEED = 1_000_000
 
 def _cmd_eval_adroit(args: argparse.Namespace) -> int:
     _require("eval adroit", ("gymnasium_robotics", "mujoco"), "adroit")
+    _check_out(args.out)
     import zipfile
     from dataclasses import replace
 
@@ -168,8 +169,6 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         extra_policy=extra,
     )
-    if args.out:
-        write_json(args.out, r)
     lo, hi = r["pc_success_ci95"]
     lat = r["latency_us"]
     print(
@@ -178,6 +177,8 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
         f"{r['pc_success_strict']:.1f}%; act p50 {lat['p50']:.0f} µs, p99 {lat['p99']:.0f} µs; "
         f"policy {r['policy_bytes'] / 1e6:.1f} MB"
     )
+    if args.out:
+        write_json(args.out, r)
     for path in (args.out, *r["videos"]):
         if path:
             print(path)
@@ -186,6 +187,7 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
 
 def _cmd_eval_maze(args: argparse.Namespace) -> int:
     _require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
+    _check_out(args.out)
     from gpi.io import write_json
     from gpi.tasks.maze import MazeDemos, default_maze_demos, evaluate_maze
 
@@ -206,14 +208,14 @@ def _cmd_eval_maze(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         figure=figure,
     )
-    if args.out:
-        write_json(args.out, r)
     lo, hi = r["pc_success_ci95"]
     print(
         f"maze {args.maze}: {r['pc_success']:.1f}% success [{lo:.1f}, {hi:.1f}] over "
         f"{r['n_episodes']} pairs; plan p50 {r['plan_ms']['p50']:.2f} ms; control p50 "
         f"{r['latency_us']['p50']:.0f} µs/step"
     )
+    if args.out:
+        write_json(args.out, r)
     for path in (args.out, figure):
         if path:
             print(path)
@@ -304,6 +306,41 @@ def _data_path(data: str | None):
     return data
 
 
+def _at_least_one(text: str) -> int:
+    """argparse type: an integer >= 1 (a count of steps, workers, envs, episodes)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
+def _check_out(path: str | None) -> None:
+    """Fail before an evaluation, not after it, when its output cannot be written."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    if not path:
+        return
+    out = Path(path)
+    if out.is_dir():
+        raise ValueError(f"--out {path}: is a folder; expected a file path")
+    parent = out.parent
+    for p in (parent, *parent.parents):
+        if p.exists() and not p.is_dir():
+            raise ValueError(f"--out {path}: {p} is a file, not a folder")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=parent, prefix=".gpi-write-check-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"--out {path}: cannot write there ({exc.strerror or exc})") from None
+
+
 def _require(command: str, modules: tuple[str, ...], extra: str) -> None:
     """A clear error when an optional dependency of `command` is missing."""
     import importlib.util
@@ -392,6 +429,17 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from gpi.eval.protocols import DEMO_SEEDS, resolve_seeds
     from gpi.io import write_json
 
+    # everything a worker would fail on, said before any worker starts
+    _require("eval pusht", ("gymnasium", "gym_pusht", "pymunk"), "pusht")
+    if args.obs == "state" and args.encoder is not None:
+        raise ValueError("--encoder: only with --obs pixels (state observations need none)")
+    if args.obs == "pixels":
+        args.encoder = args.encoder or "segment"
+        if args.encoder != "segment":
+            _require(f"eval pusht --encoder {args.encoder}", ("torch", "safetensors"), "vision")
+    if args.policy == "dp":
+        _require("eval pusht --policy dp", ("torch", "diffusers"), "baselines")
+    _check_out(args.out)
     protocol, seeds, policy_seeds, max_steps = resolve_seeds(
         args.protocol, args.seeds, args.seed, args.episodes, args.policy_seeds
     )
@@ -413,17 +461,16 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         spec,
         seeds,
         policy_seeds=policy_seeds,
-        max_steps=args.max_steps or max_steps,
+        max_steps=max_steps if args.max_steps is None else args.max_steps,
         protocol=protocol,
         workers=args.workers,
         video_dir=args.video,
         progress=not args.quiet,
         envs=args.envs,
     )
+    print(format_summary(result))  # first: a failed write loses nothing on screen
     if args.out:
         write_json(args.out, result)
-    print(format_summary(result))
-    if args.out:
         print(args.out)
     return 0
 
@@ -490,6 +537,20 @@ def _cmd_bench_compare(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from gpi.eval.report import write_report
+
+    for path in args.results:
+        try:
+            with open(path) as f:
+                r = json.load(f)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{path}: not a readable JSON file ({exc})") from None
+        missing = [
+            k
+            for k in ("task", "n_episodes", "per_episode")
+            if not isinstance(r, dict) or k not in r
+        ]
+        if missing:
+            raise ValueError(f"{path}: not a gpi results file (no {', '.join(missing)})")
 
     text = write_report(
         args.results, out=args.out, readme=args.readme, bench=args.bench, compare=args.compare
@@ -575,11 +636,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument(
         "--encoder",
-        default="segment",
+        default=None,
         choices=["segment", "pose", "vae", "pca"],
         help="pixels → block pose: segment (colour mask + moments, calibrated on env renders) "
         "or pose (learned CNN head); pixels → latent: vae or pca (frozen pose backbone, "
-        "2 frames); the last three need extra vision",
+        "2 frames); the last three need extra vision (default segment; --obs pixels only)",
     )
     e.add_argument("--checkpoint", default=None, help="encoder folder (default: the one shipped)")
     e.add_argument(
@@ -599,8 +660,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="named protocol (default dp)",
     )
     _add_seed_arguments(e, "A:B, env seeds A..B-1", "number of episodes (with --seed)")
-    e.add_argument("--policy-seeds", type=int, default=None, help="policy seeds per env seed")
-    e.add_argument("--max-steps", type=int, default=None, help="override the step limit")
+    e.add_argument(
+        "--policy-seeds", type=_at_least_one, default=None, help="policy seeds per env seed"
+    )
+    e.add_argument("--max-steps", type=_at_least_one, default=None, help="override the step limit")
     e.add_argument("--policy-file", default=None, help="evaluate a policy saved by `gpi fit`")
     e.add_argument(
         "--data",
@@ -609,10 +672,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--out", default=None, help="write results.json here")
     e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
-    e.add_argument("--workers", type=int, default=None, help="parallel episodes (default: cores)")
+    e.add_argument(
+        "--workers", type=_at_least_one, default=None, help="parallel episodes (default: cores)"
+    )
     e.add_argument(
         "--envs",
-        type=int,
+        type=_at_least_one,
         default=1,
         help="envs per worker stepped together, one batched policy call per step (default 1)",
     )
@@ -754,7 +819,7 @@ def build_parser() -> argparse.ArgumentParser:
     ssub = p.add_subparsers(dest="task", metavar="TASK", required=True)
     s = ssub.add_parser("pusht", help="PushT sweep over frame, K, beta, lambdas, H, weights, ...")
     s.add_argument("--out", required=True, help="sweep record (JSON)")
-    s.add_argument("--workers", type=int, default=None, help="parallel episodes")
+    s.add_argument("--workers", type=_at_least_one, default=None, help="parallel episodes")
     s.add_argument(
         "--passes",
         type=int,
@@ -804,9 +869,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _join_seed_values(argv: list[str]) -> list[str]:
+    """`--seeds -5:-3` → `--seeds=-5:-3`: argparse takes a value that starts with '-'
+    for an option; joined, the value reaches the seed parser, which names the problem."""
+    out = []
+    for i, tok in enumerate(argv):
+        if i and argv[i - 1] == "--seeds" and tok.startswith("-") and ":" in tok:
+            out[-1] = f"--seeds={tok}"
+            continue
+        out.append(tok)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_seed_values(sys.argv[1:] if argv is None else list(argv)))
     if args.command is None:
         parser.print_help()
         return 2

@@ -33,6 +33,8 @@ def parse_seed_range(text: str) -> tuple[int, int]:
         a, b = (int(v) for v in text.split(":"))
     except ValueError:
         raise ValueError(f"--seeds: expected A:B with integers A < B, got {text!r}") from None
+    if a < 0:
+        raise ValueError(f"--seeds: seeds are integers >= 0, got {text!r}")
     if not a < b:
         raise ValueError(f"--seeds: expected A < B, got {text!r}")
     return a, b

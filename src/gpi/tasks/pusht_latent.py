@@ -199,7 +199,9 @@ def build_latent_policy(
     feats = [np.concatenate([s[:, 0:2], z], axis=1) for s, z in zip(states, parts)]
     vels = [adapter.velocity_from_env(s, a) for s, a in zip(states, targets)]
     metric = pusht_latent_metric(latents.shape[1], config.w_agent, config.w_latent)
-    return gpi_policy(config, metric).fit(feats, vels)
+    # β and the latent weight were tuned with distances in raw units: before issue 14,
+    # "step" silently gave 1.0 under a cosine term, so the preset names 1.0 itself
+    return gpi_policy(config, metric).set_params(distance_unit=1.0).fit(feats, vels)
 
 
 class LatentObservationEncoder:
