@@ -506,6 +506,18 @@ def _cmd_baseline_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_engine(args: argparse.Namespace) -> int:
+    from gpi.bench.engine import run_engine_bench
+    from gpi.io import write_json
+
+    _check_out(args.json)
+    result = run_engine_bench([None, *args.src])
+    if args.json:
+        write_json(args.json, result)
+        print(args.json)
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from gpi.bench.latency import run_latency_bench
     from gpi.io import write_json
@@ -852,6 +864,15 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--large", action="store_true", help="add a 10M-state demo set")
     b.add_argument("--calls", type=int, default=200, help="timed calls per row (default 200)")
     b.set_defaults(func=_cmd_bench)
+    b = bsub.add_parser(
+        "engine",
+        help="first act in a fresh process (kernel cache), steady-state act/search, batch 1024",
+    )
+    b.add_argument("--json", default=None, help="write the rows here")
+    b.add_argument(
+        "--src", nargs="*", default=[], help="also measure these source trees (e.g. an older src/)"
+    )
+    b.set_defaults(func=_cmd_bench_engine)
     c = bsub.add_parser(
         "compare", help="GPI, kNN and Diffusion Policy side by side (latency, memory, score)"
     )

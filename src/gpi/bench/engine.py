@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-__all__ = ["measure_here", "run_engine_bench", "format_engine_rows"]
+__all__ = ["measure_here", "run_engine_bench", "format_engine_rows", "timeit_us"]
 
 _SETUP = """
 import time, numpy as np
@@ -48,6 +48,19 @@ policy.act(x)
 print("FIRST", time.perf_counter() - t0)
 """
 )
+
+
+def timeit_us(fn, calls: list, warmup: int = 5) -> dict:
+    """p50 and p99 wall time in µs of fn(*args) over `calls`, after `warmup` calls."""
+    for args in calls[:warmup]:
+        fn(*args)
+    times = np.empty(len(calls))
+    for i, args in enumerate(calls):
+        t0 = time.perf_counter()
+        fn(*args)
+        times[i] = time.perf_counter() - t0
+    us = times * 1e6
+    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99))}
 
 
 def _first_act_seconds(src: str | None, cache_dir: str) -> float:
@@ -79,14 +92,7 @@ def measure_here(calls: int = 2000) -> dict:
     feats = PushTAdapter(cfg.frame).features(obs)
 
     def p50(fn, args) -> float:
-        for a in args[:20]:
-            fn(*a)
-        t = np.empty(len(args))
-        for i, a in enumerate(args):
-            t0 = time.perf_counter()
-            fn(*a)
-            t[i] = time.perf_counter() - t0
-        return float(np.median(t) * 1e6)
+        return timeit_us(fn, args, warmup=20)["p50"]
 
     act = p50(policy.act, [(f,) for f in feats])
     search = p50(policy.search, [(f[None],) for f in feats])

@@ -17,23 +17,12 @@ import time
 
 import numpy as np
 
+from gpi.bench.engine import timeit_us as _timeit
 from gpi.data.pusht import load_pusht_lowdim
 from gpi.search import numba_available
 from gpi.tasks.pusht import PUSHT_PRESETS, PushTAdapter, PushTController, build_pusht_policy
 
 __all__ = ["run_latency_bench", "format_rows"]
-
-
-def _timeit(fn, calls: list, warmup: int = 5) -> dict:
-    for args in calls[:warmup]:
-        fn(*args)
-    times = np.empty(len(calls))
-    for i, args in enumerate(calls):
-        t0 = time.perf_counter()
-        fn(*args)
-        times[i] = time.perf_counter() - t0
-    us = times * 1e6
-    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99))}
 
 
 def _synthetic(n_states: int, T: int = 125, seed: int = 0):

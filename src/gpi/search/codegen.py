@@ -189,6 +189,21 @@ def _b(f: int) -> str:
     return f"np.float64(F[{f}, j + 1])"
 
 
+def _x(f: int) -> str:
+    return f"x[{f}]"
+
+
+def _d(f: int) -> str:
+    return f"({_b(f)} - {_a(f)})"
+
+
+def _dot_lines(ind: str, cs: list[int], **dots) -> list[str]:
+    """Lines `name = Σ_f u(f)·v(f)` over coordinates cs, one per keyword name=(u, v)."""
+    return [
+        f"{ind}{name} = {_sum([f'{u(f)} * {v(f)}' for f in cs])}" for name, (u, v) in dots.items()
+    ]
+
+
 def _state_source(program: MetricProgram) -> list[str]:
     """dist(x, F, j): query to state j; seglen(F, j): state j to state j + 1."""
     ind = "    "
@@ -282,15 +297,11 @@ def _segment_source(program: MetricProgram) -> list[str]:
         elif kind == QUAT:
             k = f"k{n_brk}"
             n_brk += 1
-            al = _sum([f"x[{f}] * {_a(f)}" for f in cs])
-            be = _sum([f"x[{f}] * {_b(f)}" for f in cs])
-            ab = _sum([f"{_a(f)} * {_b(f)}" for f in cs])
+            brk += _dot_lines(ind, cs, qd=(_a, _b), al=(_x, _a), be=(_x, _b))
             brk += [
-                f"{ind}qd = {ab}",
                 f"{ind}sg = -1.0 if qd < 0 else 1.0",
                 f"{ind}th = np.arccos(min(abs(qd), 1.0))",
-                f"{ind}al = {al}",
-                f"{ind}be = sg * ({be})",
+                f"{ind}be = sg * be",
                 f"{ind}{k} = 2.0",
                 f"{ind}if np.sin(th) < 1e-9:",
                 f"{ind}    if al != be:",
@@ -304,17 +315,10 @@ def _segment_source(program: MetricProgram) -> list[str]:
         elif kind == COSINE:
             k = f"k{n_brk}"
             n_brk += 1
-            al = _sum([f"x[{f}] * {_a(f)}" for f in cs])
-            be = _sum([f"x[{f}] * ({_b(f)} - {_a(f)})" for f in cs])
-            ga = _sum([f"{_a(f)} * {_a(f)}" for f in cs])
-            de = _sum([f"{_a(f)} * ({_b(f)} - {_a(f)})" for f in cs])
-            ep = _sum([f"({_b(f)} - {_a(f)}) * ({_b(f)} - {_a(f)})" for f in cs])
+            brk += _dot_lines(
+                ind, cs, al=(_x, _a), be=(_x, _d), ga=(_a, _a), de=(_a, _d), ep=(_d, _d)
+            )
             brk += [
-                f"{ind}al = {al}",
-                f"{ind}be = {be}",
-                f"{ind}ga = {ga}",
-                f"{ind}de = {de}",
-                f"{ind}ep = {ep}",
                 f"{ind}den = be * de - al * ep",
                 f"{ind}{k} = 2.0",
                 f"{ind}if den != 0.0:",
