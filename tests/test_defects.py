@@ -248,3 +248,32 @@ def test_set_params_after_fit_takes_effect_on_every_backend(rng, backend):
     with pytest.raises(ValueError, match="k: expected"):
         p.set_params(k=0)
     assert p.k == 4  # a refused change leaves the policy as it was
+
+
+# -- 8. PushT: smoothing mixes world displacements ------------------------------------------
+def test_pusht_relative_frame_smooths_in_one_frame(rng):
+    from gpi.tasks.pusht import PushTAdapter, PushTConfig, PushTController, build_pusht_policy
+
+    states, targets = [], []
+    for _ in range(4):
+        s = np.c_[
+            rng.uniform(100, 400, (30, 4)) + np.cumsum(rng.normal(0, 3, (30, 4)), 0),
+            rng.uniform(-3, 3) + np.cumsum(rng.normal(0, 0.05, 30)),
+        ]
+        states.append(s)
+        targets.append(s[:, :2] + rng.normal(0, 10, (30, 2)))
+    cfg = PushTConfig(frame="relative", k=2, lambda2=0.5).replace(smoothing=0.5)
+    policy = build_pusht_policy(cfg, states, targets)
+    ctl = PushTController(policy, cfg)
+    ctl.reset(seed=0)
+    ad = PushTAdapter("relative")
+    obs = [states[1][4] + [3, -2, 1, 1, 0.0], states[2][9].copy()]
+    obs[1][4] = obs[0][4] + 1.2  # the block turned a lot between the two steps
+    world = []
+    for o in obs:
+        f = ad.features(o)
+        world.append(ad.velocity_to_world(o, policy.act(f)))
+    got = ctl(obs[0]), ctl(obs[1])
+    want0 = np.clip(obs[0][:2] + world[0], 0, 512)
+    want1 = np.clip(obs[1][:2] + 0.5 * world[1] + 0.5 * world[0], 0, 512)
+    assert np.allclose(got[0], want0) and np.allclose(got[1], want1)

@@ -107,13 +107,25 @@ class GPIRuntime:
         actions = rt.step(observations)   # (4, n) -> (4, m)
     """
 
-    def __init__(self, policy: GPIPolicy, options: RuntimeOptions | None = None, n_envs: int = 1):
+    def __init__(
+        self,
+        policy: GPIPolicy,
+        options: RuntimeOptions | None = None,
+        n_envs: int = 1,
+        action_frame=None,
+    ):
+        """`action_frame`: where actions of different steps can be mixed, for smoothing.
+        None: the features' own frame. Else an object with `to_common(X, u)` and
+        `from_common(X, u)` (X the features of this step), e.g. a task adapter whose
+        features live in a frame that moves (PushT's block frame): smoothing then
+        mixes world displacements, not block-frame ones of different blocks."""
         policy.check_fitted()
         if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
             raise ValueError(f"n_envs: expected an integer >= 1, got {n_envs!r}")
         self.policy = policy
         self.options = options if options is not None else RuntimeOptions()
         self.n_envs = n_envs
+        self.action_frame = action_frame
         self.last_query: Query | None = None  # the last search, for explanations
         self.last_input: np.ndarray | None = None  # the (noisy) states it searched from
         self.last_envs = np.zeros(0, dtype=np.int64)  # the env of each of its rows
@@ -179,9 +191,12 @@ class GPIRuntime:
                 u[follow_envs] = self._follow(X, follow_envs)
         a = opt.smoothing
         if a < 1.0:
-            u = np.where(self._has_prev[:, None], a * u + (1.0 - a) * self._prev, u)
-            self._prev = u.copy()
+            frame = self.action_frame
+            c = u if frame is None else frame.to_common(X, u)
+            c = np.where(self._has_prev[:, None], a * c + (1.0 - a) * self._prev, c)
+            self._prev = c.copy()
             self._has_prev[:] = True
+            u = c if frame is None else frame.from_common(X, c)
         self._t += 1
         return u[0] if single else u
 

@@ -119,6 +119,15 @@ class PushTAdapter:
         target = state[..., 0:2] + self.velocity_to_world(state, u)
         return np.clip(target, 0.0, WORKSPACE)
 
+    # the runtime's action frame (smoothing): world displacements. Features keep the
+    # block angle at index 4, so they rotate as the env state does.
+    def to_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self.velocity_to_world(features, u)
+
+    def from_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
+        u = np.asarray(u, dtype=np.float64)
+        return u if self.frame == "absolute" else rotate(-np.asarray(features)[..., 4], u)
+
     def demos(self, states: list[np.ndarray], targets: list[np.ndarray]):
         """Demo episodes (states, env actions) → (features, velocities) per episode."""
         feats = [self.features(s) for s in states]
@@ -214,7 +223,7 @@ class PushTController:
         self.policy = policy
         self.config = config
         self.adapter = PushTAdapter(config.frame)
-        self.runtime = GPIRuntime(policy, config.runtime, n_envs=n_envs)
+        self.runtime = GPIRuntime(policy, config.runtime, n_envs=n_envs, action_frame=self.adapter)
 
     def reset(self, seed=None, env_ids=None) -> None:
         """New episodes for all envs or for `env_ids` (see `GPIRuntime.reset`)."""
