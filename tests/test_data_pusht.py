@@ -145,3 +145,56 @@ def test_commands_that_need_the_download_say_how_to_get_it(tmp_path, monkeypatch
     monkeypatch.setenv("GPI_DATA_DIR", str(tmp_path / "empty"))
     assert main(["fit", "pusht", "--out", str(tmp_path / "p.npz"), "--data", "cache"]) == 2
     assert "gpi data download pusht" in capsys.readouterr().err
+
+
+def _damaged_copy(tmp_path, shared_zarr, how):
+    bad = tmp_path / how / "pusht_cchi_v7_replay.zarr"
+    shutil.copytree(shared_zarr, bad)
+    chunk = bad / "data" / "img" / "7.0.0.0"
+    if how == "truncated":
+        chunk.write_bytes(chunk.read_bytes()[:100])
+    elif how == "missing":
+        chunk.unlink()
+    else:  # corrupted: bytes flipped inside the compressed chunk
+        raw = bytearray(chunk.read_bytes())
+        for i in range(200, 260):
+            raw[i] ^= 0xFF
+        chunk.write_bytes(bytes(raw))
+    return bad
+
+
+def test_download_checks_every_array_and_keeps_the_good_copy(tmp_path, shared_zarr):
+    dest = tmp_path / "data"
+    final = download_pusht(dest=dest, source=str(shared_zarr), quiet=True)
+    for how in ("truncated", "missing", "corrupted"):
+        bad = _damaged_copy(tmp_path, shared_zarr, how)
+        with pytest.raises(ReplayBufferError, match="data/img"):
+            download_pusht(dest=dest, source=str(bad), quiet=True)
+        assert sorted(p.name for p in (dest / "pusht").iterdir()) == [final.name]
+    verify_pusht(final)  # the good copy is untouched
+
+
+@pytest.mark.parametrize("how", ["truncated", "missing"])
+def test_reading_a_damaged_store_names_the_file_and_the_array(tmp_path, shared_zarr, how):
+    bad = _damaged_copy(tmp_path, shared_zarr, how)
+    with pytest.raises(ReplayBufferError, match=f"{bad}: data/img"):
+        read_replay_buffer(bad, keys=("state", "img"))
+
+
+def test_a_failed_final_rename_puts_the_previous_copy_back(tmp_path, shared_zarr, monkeypatch):
+    import os
+
+    dest = tmp_path / "data"
+    final = download_pusht(dest=dest, source=str(shared_zarr), quiet=True)
+    real = os.replace
+
+    def failing(src, dst):
+        if str(src).endswith("staged/pusht_cchi_v7_replay.zarr") or "staged" in str(src):
+            raise OSError("disk full")
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", failing)
+    with pytest.raises(OSError, match="disk full"):
+        download_pusht(dest=dest, source=str(shared_zarr), quiet=True)
+    monkeypatch.setattr(os, "replace", real)
+    verify_pusht(final)

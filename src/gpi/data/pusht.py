@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.replay import ReplayBufferError, lowdim_sha256, read_replay_buffer
+from gpi.data.replay import ReplayBufferError, array_sha256, lowdim_sha256, read_replay_buffer
 
 __all__ = [
     "PUSHT_URL",
@@ -67,8 +67,22 @@ def pusht_zarr_path(data_dir: str | Path | None = None) -> Path:
     return path
 
 
+# SHA-256 of every array of the published replay buffer (`array_sha256`: the array's
+# little-endian bytes in C order), computed once from the MIT-licensed release
+ARRAY_SHA256 = {
+    "data/action": "6691b085749144b8db1aede97a80fb380afd08953fcd03660b441d0ffe9d6a8f",
+    "data/img": "3f7650895d1a500d7162b10475df689731f4fece2b15eaf7d913a560c2a0783d",
+    "data/keypoint": "2419980734c1d41050f8fbf7513031e6e784168bafbe42bcec81fdebe44c6611",
+    "data/n_contacts": "3e4258a61c21da4af3257269d3300b5128f04ba3ad34ebd0d0e709489ca854d4",
+    "data/state": "dcdc539bfdba9fc01cba8d2fe91cc580539ec046a88b0ffbe91be5511948d4dc",
+    "meta/episode_ends": "82db02e667c59a83fedb211ab9b84182591b75009df1385210d5235197f93d72",
+}
+
+
 def verify_pusht(path: str | Path) -> None:
-    """Check episode count, step count and the state/action checksum; raise if wrong."""
+    """Check episode and step counts, the state/action checksum, and then every array
+    (images, keypoints, contacts) chunk by chunk against its published checksum;
+    raise naming the array if one is damaged, missing chunks, or different."""
     buf = read_replay_buffer(path, keys=("state", "action"))
     if buf.n_episodes != N_EPISODES:
         raise ReplayBufferError(f"{path}: {buf.n_episodes} episodes, expected {N_EPISODES}")
@@ -80,6 +94,13 @@ def verify_pusht(path: str | Path) -> None:
             f"{path}: content checksum {sha[:16]}… does not match the published "
             f"dataset ({LOWDIM_SHA256[:16]}…); the copy is corrupted or a different file"
         )
+    for key, want in ARRAY_SHA256.items():
+        got = array_sha256(path, key)
+        if got != want:
+            raise ReplayBufferError(
+                f"{path}: {key}: checksum {got[:16]}… does not match the published dataset "
+                f"({want[:16]}…); the copy is corrupted or a different file"
+            )
 
 
 def _find_zarr(root: Path) -> Path:
@@ -158,10 +179,15 @@ def download_pusht(
     try:
         staged = _stage(source or PUSHT_URL, work, quiet)
         verify_pusht(staged)
+        old = work / "previous"
         if final.exists():
-            old = work / "previous"
             os.replace(final, old)
-        os.replace(staged, final)
+        try:
+            os.replace(staged, final)
+        except OSError:
+            if old.exists():  # the good copy goes back before the staging folder goes
+                os.replace(old, final)
+            raise
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return final

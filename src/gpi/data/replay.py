@@ -13,7 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ReplayBuffer", "ReplayBufferError", "read_replay_buffer", "lowdim_sha256"]
+__all__ = [
+    "ReplayBuffer",
+    "ReplayBufferError",
+    "array_sha256",
+    "read_replay_buffer",
+    "lowdim_sha256",
+]
 
 
 class ReplayBufferError(ValueError):
@@ -56,6 +62,48 @@ def _open_group(path: Path):
         raise ReplayBufferError(f"{path}: not a zarr store ({exc})") from None
 
 
+def _array(group, path: Path, key: str):
+    """The zarr array `key`, every chunk present (zarr reads a missing chunk as its
+    fill value, silently)."""
+    try:
+        arr = group[key]
+    except KeyError:
+        raise ReplayBufferError(f"{path}: missing key {key}") from None
+    try:
+        have, want = arr.nchunks_initialized, arr.nchunks
+    except Exception as exc:
+        raise ReplayBufferError(f"{path}: {key}: unreadable ({exc})") from None
+    if have != want:
+        raise ReplayBufferError(
+            f"{path}: {key}: {want - have} of its {want} chunks are missing "
+            "(a truncated or partial copy)"
+        )
+    return arr
+
+
+def _read(arr, path: Path, key: str, rows: slice = slice(None)) -> np.ndarray:
+    try:
+        return np.asarray(arr[rows])
+    except Exception as exc:  # blosc and zarr raise many kinds for a damaged chunk
+        raise ReplayBufferError(
+            f"{path}: {key}: a chunk is damaged ({type(exc).__name__}: {exc})"
+        ) from None
+
+
+def array_sha256(path: str | Path, key: str) -> str:
+    """SHA-256 of the whole array `key` as little-endian bytes in C order, read chunk
+    by chunk (bounded memory); errors name the damaged or missing chunk's array."""
+    path = Path(path)
+    arr = _array(_open_group(path), path, key)
+    h = hashlib.sha256()
+    step = max(1, arr.chunks[0]) if arr.ndim else 1
+    rows = arr.shape[0] if arr.ndim else 1
+    for i in range(0, rows, step):
+        block = _read(arr, path, key, slice(i, i + step)) if arr.ndim else _read(arr, path, key)
+        h.update(np.ascontiguousarray(block).astype(block.dtype.newbyteorder("<")).tobytes())
+    return h.hexdigest()
+
+
 def read_replay_buffer(
     path: str | Path, keys: tuple[str, ...] = ("state", "action")
 ) -> ReplayBuffer:
@@ -66,16 +114,11 @@ def read_replay_buffer(
     """
     path = Path(path)
     group = _open_group(path)
-    try:
-        ends = np.asarray(group["meta/episode_ends"][:], dtype=np.int64)
-    except KeyError:
-        raise ReplayBufferError(f"{path}: missing key meta/episode_ends") from None
+    key = "meta/episode_ends"
+    ends = _read(_array(group, path, key), path, key).astype(np.int64)
     data = {}
     for key in keys:
-        try:
-            data[key] = np.asarray(group[f"data/{key}"][:])
-        except KeyError:
-            raise ReplayBufferError(f"{path}: missing key data/{key}") from None
+        data[key] = _read(_array(group, path, f"data/{key}"), path, f"data/{key}")
     if ends.ndim != 1 or ends.size == 0:
         raise ReplayBufferError(f"{path}: meta/episode_ends must be a non-empty 1-D array")
     steps = np.diff(np.concatenate([[0], ends]))
