@@ -173,7 +173,10 @@ def test_gpi_attraction_acts_on_joints_in_action_units(tmp_path):
     total = np.sum(e["weight"][:, None] * (e["progression"] + e["attraction"]), axis=0)
     np.testing.assert_allclose(pol.act(obs), np.clip(total, -1, 1))
     # standardisation is on the demos; the progression is the demos' clipped command
-    np.testing.assert_allclose(e["progression"].max(), min(1.0, e["progression"].max()))
+    assert np.all(np.abs(e["progression"]) <= 1.0 + 1e-12)
+    d = pol.policy_.demos_
+    flat = np.rint(e["index"] + d.starts[e["demo"]]).astype(int)  # K = 2, sample projection
+    np.testing.assert_allclose(e["progression"], d.actions[flat], rtol=0, atol=1e-6)
     pol.save(tmp_path / "door_gpi.npz")
     again = AdroitGPI.load(tmp_path / "door_gpi.npz")
     np.testing.assert_array_equal(again.act(obs), pol.act(obs))

@@ -135,8 +135,13 @@ def test_a_two_episode_eval_of_a_one_epoch_checkpoint_writes_results(tiny_checkp
     assert r["n_episodes"] == 2 and r["policy"]["name"] == "dp-ddim10-small"
     assert all(e["steps"] == 20 for e in r["per_episode"])
     assert r["policy"]["parameters"] > 4e6
-    # one planning call per 8 steps: the latency counts planning calls only
-    assert r["latency_us"]["p50"] > 1000
+    # one planning call per 8 executed steps: the latency counts planning calls only
+    from gpi.tasks.pusht import PUSHT_PRESETS, PushTEpisodeRunner
+
+    spec = {"policy": "dp", "checkpoint": str(out), "sampler": "ddim10", "obs": "state"}
+    runner = PushTEpisodeRunner({**spec, "config": PUSHT_PRESETS["tuned"].to_dict(), "envs": 1})
+    batch = runner.run_batch([(100000, 0, None)], 20)
+    assert len(batch["call_us"]) == 2  # plans at steps 0, 8, 16; the first is not timed
 
 
 def test_bench_compare_rows_ratios_and_report(tiny_checkpoint, tmp_path):

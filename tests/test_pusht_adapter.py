@@ -91,15 +91,15 @@ def test_demo_velocities_are_commanded_offsets(demos):
 
 
 def test_dp_initial_state_rule_and_the_real_env():
-    rs = np.random.RandomState(seed=100000)
-    want = [
-        rs.randint(50, 450),
-        rs.randint(50, 450),
-        rs.randint(100, 400),
-        rs.randint(100, 400),
-        rs.randn() * 2 * np.pi - np.pi,
-    ]
-    assert np.allclose(dp_initial_state(100000), want)
+    # computed once from Diffusion Policy's published rule (protocols.md); the
+    # angle is randn·2π − π, not wrapped (seed 100049 draws −13.4)
+    want = {
+        0: [222, 97, 217, 292, 3.0079994677219553],
+        100000: [235, 124, 335, 128, -0.9049274284249247],
+        100049: [143, 388, 104, 324, -13.41298796393892],
+    }
+    for seed, state in want.items():
+        assert np.allclose(dp_initial_state(seed), state, rtol=0, atol=1e-12)
     env = make_env()
     assert env.spec.id == "gym_pusht/PushT-v0" and env.spec.max_episode_steps == 300
     s = dp_initial_state(100000)

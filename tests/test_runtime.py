@@ -111,20 +111,28 @@ def test_subsampling_masks_demos(policy):
 
 
 def test_horizon_follows_the_chosen_demos_without_searching():
-    p = GPIPolicy(k=1).fit(y_demos())
+    """K = 3: the chunk keeps the demos and weights of its query (frozen), and each
+    of them advances one sample per step, clipped at its demo's end."""
+    demos = y_demos() + [d + [0.1, 0.0] for d in y_demos()]  # four demos
+    p = GPIPolicy(k=3, beta=2.0).fit(demos)
     H = 5
     rt = GPIRuntime(p, RuntimeOptions(horizon=H))
     rt.reset(seed=0)
     x = p.demos_.episode(1)[0][3] + [0.05, 0.0]
     assert np.allclose(rt.step(x), p.act(x))
     q = rt.last_query
-    flat0 = q.index[0, 0] + p.demos_.starts[q.demo[0, 0]]
-    for h in range(1, H):  # the state stays put: the plan still advances along the demo
-        u = rt.step(x)
+    assert q.demo.shape[1] == 3 and len(set(q.demo[0])) == 3
+    flat0 = q.index[0] + p.demos_.starts[q.demo[0]]
+    ends = p.demos_.ends[q.demo[0]] - 1.0
+    y = x + [0.02, -0.01]  # the state moves: weights stay those of the query
+    for h in range(1, H):
+        u = rt.step(y)
         assert rt.last_query is q  # no new search
-        _, prog, attr = p.flows(x[None], np.array([[flat0 + h]]))
-        assert np.allclose(u, (prog + attr)[0, 0])
-    rt.step(x)
+        _, prog, attr = p.flows(y[None], np.minimum(flat0 + h, ends)[None])
+        want = np.sum(q.weight[0][:, None] * (prog + attr)[0], axis=0)
+        assert np.allclose(u, want)
+        assert not np.allclose(u, p.act(y))  # not a fresh query either
+    rt.step(y)
     assert rt.last_query is not q  # step H searches again
 
 
