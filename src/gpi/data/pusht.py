@@ -199,14 +199,13 @@ def load_pusht_lowdim(path: str | Path | None = None) -> tuple[list[np.ndarray],
     States are [agent_x, agent_y, block_x, block_y, block_angle] in pixels of
     the 512² workspace; actions the commanded agent target positions.
     """
+    from gpi.data.registry import load_demos
+
     if path is None:
-        with resources.files("gpi.data").joinpath("pusht_lowdim.npz").open("rb") as f:
-            with np.load(f, allow_pickle=False) as z:
-                state, action, ends = z["state"], z["action"], z["episode_ends"]
+        with resources.as_file(resources.files("gpi.data").joinpath("pusht_lowdim.npz")) as f:
+            demos = load_demos(f, format="gpi-npz")
     else:
-        buf = read_replay_buffer(path, keys=("state", "action"))
-        state, action, ends = buf.data["state"], buf.data["action"], buf.episode_ends
-    starts = np.concatenate([[0], ends[:-1]])
-    states = [state[s:e].astype(np.float64) for s, e in zip(starts, ends)]
-    actions = [action[s:e].astype(np.float64) for s, e in zip(starts, ends)]
+        demos = load_demos(path)
+    states = [o.astype(np.float64) for o in demos.observations]
+    actions = [a.astype(np.float64) for a in demos.actions]
     return states, actions

@@ -216,15 +216,16 @@ class AdroitDemos:
 
     @classmethod
     def load(cls, path) -> AdroitDemos:
-        from gpi.io import read_npz
+        """A file of `save` (or, in the layout of the human demonstrations, one
+        array per episode: see `load_door_human_demos`)."""
+        from gpi.data import load_demos
 
-        arrays, meta = read_npz(path)
-        if meta.get("task") != "adroit":
+        d = load_demos(path, format="gpi-npz")
+        if d.info.get("task") != "adroit":
             raise ValueError(f"{path}: not an Adroit demonstration file")
-        cuts = arrays["episode_ends"][:-1]
-        split = {k: np.split(arrays[k], cuts) for k in ("observations", "actions", "rewards")}
-        extra = {k: v for k, v in meta.items() if k not in ("task", "adroit_task")}
-        return cls(meta["adroit_task"], **split, success=arrays["success"], meta=extra)
+        extra = {k: v for k, v in d.info.items() if k not in ("task", "adroit_task", "success")}
+        return cls(d.info["adroit_task"], d.observations, d.actions, d.extras["rewards"],
+                   success=d.info["success"], meta=extra)  # fmt: skip
 
 
 def generate_adroit_demos(
@@ -288,13 +289,15 @@ def load_door_human_demos(path) -> AdroitDemos:
     """The 25 teleoperated Door demonstrations (`door_human_demos.npz`: keys
     demo{i}/observations, /actions, /rewards), a second, harder data set.
     Success is not recorded in them: it is marked unknown (False)."""
-    with np.load(path, allow_pickle=False) as z:
-        ids = sorted({int(k.split("/")[0][4:]) for k in z.files if k.startswith("demo")})
-        if not ids:
-            raise ValueError(f"{path}: no demo{{i}}/observations arrays")
-        obs = [np.asarray(z[f"demo{i}/observations"], np.float64) for i in ids]
-        act = [np.asarray(z[f"demo{i}/actions"], np.float64) for i in ids]
-        rew = [np.asarray(z[f"demo{i}/rewards"], np.float64) for i in ids]
+    from gpi.data import load_demos
+
+    d = load_demos(path, format="episodes-npz")
+    ids = d.info["episode_ids"]
+    if "rewards" not in d.extras:
+        raise ValueError(f"{path}: no demo{{i}}/rewards arrays")
+    obs = [np.asarray(o, np.float64) for o in d.observations]
+    act = [np.asarray(a, np.float64) for a in d.actions]
+    rew = [np.asarray(r, np.float64) for r in d.extras["rewards"]]
     for i, (o, a) in enumerate(zip(obs, act)):
         if o.shape[1] != 39 or a.shape[1] != 28 or len(o) != len(a):
             raise ValueError(f"{path}: demo{ids[i]} has {o.shape} observations, {a.shape} actions")

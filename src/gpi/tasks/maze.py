@@ -235,19 +235,12 @@ class MazeDemos:
 
     @classmethod
     def load(cls, path) -> MazeDemos:
-        from gpi.io import read_npz
+        from gpi.data import load_demos
 
-        arrays, meta = read_npz(path)
-        if meta.get("task") != "maze":
+        d = load_demos(path, format="gpi-npz")
+        if d.info.get("task") != "maze" or "goals" not in d.info:
             raise ValueError(f"{path}: not a maze demonstration file")
-        ends = arrays["episode_ends"]
-        cuts = ends[:-1]
-        return cls(
-            meta["maze"],
-            np.split(arrays["states"], cuts),
-            np.split(arrays["actions"], cuts),
-            arrays["goals"],
-        )
+        return cls(d.info["maze"], d.observations, d.actions, d.info["goals"])
 
 
 def generate_maze_demos(

@@ -1,0 +1,236 @@
+"""One entry for demonstrations: `load_demos(path, format="auto")` and a registry of readers.
+
+A reader turns one file (or folder) into a `DemoSet`: episodes of
+observations and actions as the dataset stores them (env actions, in the
+env's units; a task adapter turns them into GPI velocities), the per-step
+arrays beside them (`extras`: rewards, images, …) and per-episode or per-file
+facts (`info`). A new format registers its reader here (`register_reader`)
+and every command that takes demos can read it.
+
+Readers here:
+* "dp-zarr": Diffusion Policy's replay buffer (`data/<key>`, `meta/episode_ends`),
+  a `.zarr` folder or a `.zarr.zip`; options `obs_key` (default "state"),
+  `action_key` ("action"), `extra_keys` (e.g. ("img",));
+* "episodes-npz": one array per episode and key, `demo{i}/observations`,
+  `demo{i}/actions` (and e.g. `demo{i}/rewards`, as extras), as the Adroit human
+  demonstrations are stored;
+* "gpi-npz": gpi's episode files (`gpi data generate …`, the embedded PushT
+  demos): flat arrays with `episode_ends`, observations under "observations",
+  "states" or "state", actions under "actions" or "action", other per-step
+  arrays as extras and per-episode arrays (length E) in `info`.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["DemoSet", "READERS", "load_demos", "register_reader"]
+
+
+@dataclass(frozen=True)
+class DemoSet:
+    """Demonstrations as a file holds them, split into episodes."""
+
+    observations: list[np.ndarray]
+    actions: list[np.ndarray]
+    format: str
+    path: str
+    extras: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if len(self.observations) != len(self.actions) or not self.observations:
+            raise ValueError(
+                f"{self.path}: {len(self.observations)} observation and {len(self.actions)} "
+                "action episodes (expected the same number, at least one)"
+            )
+        for i, (o, a) in enumerate(zip(self.observations, self.actions)):
+            if len(o) != len(a):
+                raise ValueError(
+                    f"{self.path}: episode {i}: {len(o)} observations, {len(a)} actions"
+                )
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self.observations)
+
+    @property
+    def n_steps(self) -> int:
+        return int(sum(len(o) for o in self.observations))
+
+
+@dataclass(frozen=True)
+class Reader:
+    name: str
+    detect: Callable[[Path], bool]
+    read: Callable[..., DemoSet]
+
+
+READERS: dict[str, Reader] = {}
+
+
+def register_reader(
+    name: str, detect: Callable[[Path], bool], read: Callable[..., DemoSet]
+) -> None:
+    """Add a format: `detect(path)` says whether a path looks like it (for "auto"),
+    `read(path, **options)` returns a DemoSet."""
+    READERS[name] = Reader(name, detect, read)
+
+
+def load_demos(path: str | Path, format: str = "auto", **options) -> DemoSet:
+    """Read demonstrations from `path` with the reader of `format` ("auto": the first
+    registered reader that recognises the path)."""
+    p = Path(path).expanduser()
+    if not p.exists():
+        raise FileNotFoundError(f"{p}: no such file or folder")
+    if format == "auto":
+        found = [r for r in READERS.values() if r.detect(p)]
+        if not found:
+            raise ValueError(
+                f"{p}: no demonstration reader recognises it; formats: {sorted(READERS)}"
+            )
+        reader = found[0]
+    elif format in READERS:
+        reader = READERS[format]
+    else:
+        raise ValueError(f"format: expected 'auto' or one of {sorted(READERS)}, got {format!r}")
+    return reader.read(p, **options)
+
+
+def _split(arr: np.ndarray, ends: np.ndarray) -> list[np.ndarray]:
+    return np.split(arr, ends[:-1])
+
+
+# -- Diffusion Policy's replay buffer ----------------------------------------------------
+def _is_dp_zarr(p: Path) -> bool:
+    if p.is_dir():
+        return (p / "meta").is_dir() and (p / "data").is_dir()
+    if p.is_file() and zipfile.is_zipfile(p):
+        with zipfile.ZipFile(p) as z:
+            return any(n.startswith("meta/episode_ends") for n in z.namelist())
+    return False
+
+
+def _read_dp_zarr(p: Path, obs_key: str = "state", action_key: str = "action", extra_keys=()):
+    from gpi.data.replay import read_replay_buffer
+
+    keys = (obs_key, action_key, *extra_keys)
+    buf = read_replay_buffer(p, keys=tuple(dict.fromkeys(keys)))
+    ends = buf.episode_ends
+    return DemoSet(
+        observations=_split(buf.data[obs_key], ends),
+        actions=_split(buf.data[action_key], ends),
+        format="dp-zarr",
+        path=str(p),
+        extras={k: _split(buf.data[k], ends) for k in extra_keys},
+        info={"obs_key": obs_key, "action_key": action_key},
+    )
+
+
+# -- gpi's episode npz -------------------------------------------------------------------
+def _is_gpi_npz(p: Path) -> bool:
+    if not (p.is_file() and p.suffix == ".npz"):
+        return False
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            return "episode_ends" in z.files
+    except (OSError, ValueError):
+        return False
+
+
+_OBS_KEYS = ("observations", "states", "state")
+_ACTION_KEYS = ("actions", "action")
+
+
+def _read_gpi_npz(p: Path) -> DemoSet:
+    from gpi.io import _META_KEY, read_npz
+
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            has_header = _META_KEY in z.files
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{p}: not a readable npz file without pickle ({exc})") from None
+    if has_header:
+        arrays, meta = read_npz(p)
+    else:
+        with np.load(p, allow_pickle=False) as z:
+            arrays, meta = {k: z[k] for k in z.files}, {}
+    if "episode_ends" not in arrays:
+        raise ValueError(f"{p}: no episode_ends array")
+    ends = np.asarray(arrays.pop("episode_ends"), np.int64)
+    if ends.ndim != 1 or ends.size == 0 or np.any(np.diff(np.r_[0, ends]) <= 0):
+        raise ValueError(f"{p}: episode_ends must be increasing positive ends")
+    obs_key = next((k for k in _OBS_KEYS if k in arrays), None)
+    act_key = next((k for k in _ACTION_KEYS if k in arrays), None)
+    if obs_key is None or act_key is None:
+        raise ValueError(f"{p}: expected observations {_OBS_KEYS} and actions {_ACTION_KEYS}")
+    N, E = int(ends[-1]), ends.size
+    extras, info = {}, dict(meta)
+    for k, v in arrays.items():
+        if k in (obs_key, act_key):
+            if len(v) != N:
+                raise ValueError(f"{p}: {k} has {len(v)} rows, episode_ends says {N}")
+        elif v.ndim and len(v) == N and N != E:
+            extras[k] = _split(v, ends)
+        elif v.ndim and len(v) == E:
+            info[k] = v  # one value per episode (goals, success, …)
+        else:
+            info[k] = v
+    return DemoSet(
+        observations=_split(arrays[obs_key], ends),
+        actions=_split(arrays[act_key], ends),
+        format="gpi-npz",
+        path=str(p),
+        extras=extras,
+        info=info,
+    )
+
+
+# -- one array per episode and key -----------------------------------------------------
+def _episode_ids(files) -> list[int]:
+    ids = set()
+    for k in files:
+        head = k.split("/")[0]
+        if head.startswith("demo") and head[4:].isdigit() and "/" in k:
+            ids.add(int(head[4:]))
+    return sorted(ids)
+
+
+def _is_episodes_npz(p: Path) -> bool:
+    if not (p.is_file() and p.suffix == ".npz"):
+        return False
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            return bool(_episode_ids(z.files)) and "episode_ends" not in z.files
+    except (OSError, ValueError):
+        return False
+
+
+def _read_episodes_npz(p: Path) -> DemoSet:
+    try:
+        z = np.load(p, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{p}: not a readable npz file without pickle ({exc})") from None
+    with z:
+        ids = _episode_ids(z.files)
+        if not ids:
+            raise ValueError(f"{p}: no demo{{i}}/observations arrays")
+        keys = sorted({k.split("/", 1)[1] for k in z.files if "/" in k})
+        for need in ("observations", "actions"):
+            missing = [i for i in ids if f"demo{i}/{need}" not in z.files]
+            if missing:
+                raise ValueError(f"{p}: demo{missing[0]}/{need} is missing")
+        per = {k: [np.asarray(z[f"demo{i}/{k}"]) for i in ids] for k in keys
+               if all(f"demo{i}/{k}" in z.files for i in ids)}  # fmt: skip
+    obs, act = per.pop("observations"), per.pop("actions")
+    return DemoSet(obs, act, "episodes-npz", str(p), extras=per, info={"episode_ids": ids})
+
+
+register_reader("dp-zarr", _is_dp_zarr, _read_dp_zarr)
+register_reader("episodes-npz", _is_episodes_npz, _read_episodes_npz)
+register_reader("gpi-npz", _is_gpi_npz, _read_gpi_npz)
