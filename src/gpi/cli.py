@@ -108,78 +108,38 @@ ADROIT_EVAL_SEED = 1_000_000
 def _cmd_eval_adroit(args: argparse.Namespace) -> int:
     _require("eval adroit", ("gymnasium_robotics", "mujoco"), "adroit")
     _check_out(args.out)
-    import zipfile
-    from dataclasses import replace
-
-    import numpy as np
-
+    from gpi.eval.harness import evaluate, format_summary
     from gpi.io import write_json
-    from gpi.tasks.adroit import (
-        ADROIT_PRESETS,
-        AdroitConfig,
-        AdroitDemos,
-        AdroitGPI,
-        ExpertController,
-        default_adroit_demos,
-        demo_seed_range,
-        evaluate_adroit,
-        load_door_human_demos,
-    )
+    from gpi.tasks.adroit import AdroitConfig, default_adroit_demos
 
     seeds = _seed_options(args, first=ADROIT_EVAL_SEED, episodes=100)
-    extra = {}
-    if args.policy == "expert":
-        policy, demo_seeds = ExpertController(args.task), None
-    else:
-        if args.demos is not None:
-            try:
-                with np.load(args.demos, allow_pickle=False) as z:
-                    human = any(k.startswith("demo0/") for k in z.files)
-            except (OSError, ValueError, zipfile.BadZipFile) as exc:
-                raise ValueError(f"--demos: {args.demos}: not a readable .npz ({exc})") from None
-            demos = load_door_human_demos(args.demos) if human else AdroitDemos.load(args.demos)
-            if demos.task != args.task:
-                raise ValueError(
-                    f"--demos: {args.demos} holds {demos.task!r} demos, not {args.task!r}"
-                )
-            extra["demos"] = str(args.demos)
-        else:
-            n = args.n_demos or 1000
-            demos = default_adroit_demos(args.task, n, progress=not args.quiet)
-            extra["demos"] = f"default: {n} expert episodes (sampled actions), env seeds from 0"
-        if args.n_demos is not None and args.demos is not None:
-            demos = demos.head(min(args.n_demos, len(demos.observations)))
-        demo_seeds = demo_seed_range(demos)
-        fields = {k: getattr(args, k) for k in AdroitConfig.__dataclass_fields__}
-        config = replace(
-            ADROIT_PRESETS[args.task], **{k: v for k, v in fields.items() if v is not None}
-        )
-        policy = AdroitGPI(args.task, config).fit(demos)
-        extra.update(
-            n_demos=len(demos.observations),
-            n_demo_states=demos.n_steps,
-            demo_seeds=None if demo_seeds is None else list(demo_seeds),
-        )
-    r = evaluate_adroit(
-        args.task,
-        policy,
+    fields = {k: getattr(args, k) for k in AdroitConfig.__dataclass_fields__}
+    spec = {
+        "task": args.task,
+        "policy": args.policy,
+        "demos": args.demos,
+        "n_demos": args.n_demos,
+        "config": {k: v for k, v in fields.items() if v is not None},
+        "render": args.video is not None,
+    }
+    if args.policy == "gpi" and args.demos is None:
+        default_adroit_demos(args.task, args.n_demos or 1000, progress=not args.quiet)  # cache
+    artifacts: list = []
+    r = evaluate(
+        "adroit",
+        spec,
         seeds,
-        demo_seeds=demo_seeds,
+        max_steps=200,
+        workers=1,  # one MuJoCo env; episodes are cheap beside the policy build
         video_dir=args.video,
+        n_videos=2,
         progress=not args.quiet,
-        extra_policy=extra,
+        artifacts=artifacts,
     )
-    lo, hi = r["pc_success_ci95"]
-    lat = r["latency_us"]
-    print(
-        f"adroit {args.task} ({r['policy']['name']}): {r['pc_success']:.1f}% success "
-        f"[{lo:.1f}, {hi:.1f}] over {r['n_episodes']} episodes (any step); strict rule "
-        f"{r['pc_success_strict']:.1f}%; act p50 {lat['p50']:.0f} µs, p99 {lat['p99']:.0f} µs; "
-        f"policy {r['policy_bytes'] / 1e6:.1f} MB"
-    )
+    print(format_summary(r))
     if args.out:
         write_json(args.out, r)
-    for path in (args.out, *r["videos"]):
+    for path in (args.out, *(a["_video"] for a in artifacts if "_video" in a)):
         if path:
             print(path)
     return 0
@@ -188,32 +148,33 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
 def _cmd_eval_maze(args: argparse.Namespace) -> int:
     _require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
     _check_out(args.out)
+    from gpi.eval.harness import evaluate, format_summary
     from gpi.io import write_json
-    from gpi.tasks.maze import MazeDemos, default_maze_demos, evaluate_maze
+    from gpi.tasks.maze import default_maze_demos, default_maze_demos_path, draw_maze
 
     seeds = _seed_options(args, first=0, episodes=100)
-    if args.demos:
-        demos = MazeDemos.load(args.demos)
-        if demos.maze != args.maze:
-            raise ValueError(f"--demos: {args.demos} holds {demos.maze!r} demos, not {args.maze!r}")
-    else:
-        demos = default_maze_demos(args.maze, paper_scale=args.paper_scale, progress=not args.quiet)
-    figure = None if args.video is None else f"{args.video}/maze_{args.maze}.png"
-    r = evaluate_maze(
-        args.maze,
+    demos = args.demos
+    if demos is None:  # generated once and cached, then read by the runner
+        default_maze_demos(args.maze, paper_scale=args.paper_scale, progress=not args.quiet)
+        demos = str(default_maze_demos_path(args.maze, args.paper_scale))
+    spec = {"maze": args.maze, "demos": demos, "perturb": args.perturb, "follow": args.follow}
+    artifacts: list = []
+    r = evaluate(
+        "maze",
+        spec,
         seeds,
-        demos,
-        perturb=args.perturb,
-        follow=args.follow,
+        max_steps=None,  # the env's own step limit
+        workers=1,
+        video_dir=args.video,
+        n_videos=4,
         progress=not args.quiet,
-        figure=figure,
+        artifacts=artifacts,
     )
-    lo, hi = r["pc_success_ci95"]
-    print(
-        f"maze {args.maze}: {r['pc_success']:.1f}% success [{lo:.1f}, {hi:.1f}] over "
-        f"{r['n_episodes']} pairs; plan p50 {r['plan_ms']['p50']:.2f} ms; control p50 "
-        f"{r['latency_us']['p50']:.0f} µs/step"
-    )
+    print(format_summary(r))
+    figure = None
+    if args.video is not None:
+        figure = f"{args.video}/maze_{args.maze}.png"
+        draw_maze(figure, args.maze, artifacts, r["per_episode"])
     if args.out:
         write_json(args.out, r)
     for path in (args.out, figure):

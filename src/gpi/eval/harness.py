@@ -1,11 +1,17 @@
 """The evaluation harness every task reuses: episodes in parallel, results.json.
 
-A task provides an *episode runner*: a class built from a JSON-ready `spec`
-in each worker process, with `run_batch(jobs, max_steps)` playing episodes
-[(seed, policy_seed, video_path), …] on its vector env (`spec["envs"]` envs
-stepped together, one batched policy call per step) and returning
-{"episodes": [{max_reward, success, steps}, …], "call_us", "per_query_us",
-"step_us"}, and `describe()` returning the policy's full configuration.
+A task provides an *episode runner*, registered in `RUNNERS`: a class built
+from a JSON-ready `spec` in each worker process, with `run_batch(jobs,
+max_steps)` playing episodes [(seed, policy_seed, video_path), …] (PushT: on a
+vector env of `spec["envs"]` envs, one batched policy call per step) and
+returning {"episodes": [{max_reward, success, steps, …}, …], "call_us", and
+any other timing lists ("per_query_us", "step_us", maze "plan_ms")}, and
+`describe()` returning {"policy": its full configuration, "n_demo_states",
+"policy_bytes", optionally "task" (the name results record), "result" (extra
+top-level fields), "max_steps" (used when the caller passes None)}. Optional:
+`check_seeds(seeds)` (raises before any episode runs) and a static
+`summary(per_episode)` (task-specific summaries). One results builder
+(`gpi.eval.results`) makes every task's results.json.
 Episodes are independent (the env is reset from its seed, the policy's
 stream from (policy_seed, seed)), so results do not depend on the number of
 workers, of envs per worker, or their scheduling.
@@ -17,16 +23,20 @@ import importlib
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
-from gpi.eval.stats import bootstrap_mean_ci, wilson_ci
+from gpi.eval.results import build_results
 
-__all__ = ["evaluate", "episode_stream_seed", "summarise", "format_summary", "RUNNERS"]
+__all__ = ["evaluate", "episode_stream_seed", "format_summary", "RUNNERS", "EXECUTORS"]
 
-RUNNERS = {"pusht": "gpi.tasks.pusht:PushTEpisodeRunner"}
+# One runner per task, registered here: "module:Class", imported in each worker.
+RUNNERS = {
+    "pusht": "gpi.tasks.pusht:PushTEpisodeRunner",
+    "maze": "gpi.tasks.maze:MazeEpisodeRunner",
+    "adroit": "gpi.tasks.adroit:AdroitEpisodeRunner",
+}
 
 _worker_runner = None
 
@@ -57,66 +67,43 @@ def _run_chunk(chunk: tuple[list, int]) -> dict:
     return out
 
 
-def _versions(task: str) -> dict:
-    names = {
-        "pusht": ("gym-pusht", "gymnasium", "pymunk"),
-        "adroit": ("gymnasium-robotics", "mujoco", "gymnasium"),
-    }.get(task, ())
-    out = {}
-    for dist in ("gpi-imitation", "numpy", *names):
-        key = dist.replace("-", "_").replace("gpi_imitation", "gpi")
-        try:
-            out[key] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[key] = None
-    return out
-
-
-def summarise(per_episode: list[dict]) -> dict:
-    """avg_max_reward and pc_success with their 95% intervals."""
-    rewards = [e["max_reward"] for e in per_episode]
-    succ = sum(bool(e["success"]) for e in per_episode)
-    n = len(per_episode)
-    lo, hi = wilson_ci(succ, n)
-    return {
-        "n_episodes": n,
-        "avg_max_reward": float(np.mean(rewards)),
-        "avg_max_reward_ci95": bootstrap_mean_ci(rewards),
-        "pc_success": 100.0 * succ / n,
-        "pc_success_ci95": [100.0 * lo, 100.0 * hi],
-    }
-
-
 def evaluate(
     task: str,
     spec: dict,
     seeds: tuple[int, int],
     policy_seeds: int = 1,
-    max_steps: int = 300,
+    max_steps: int | None = 300,
     protocol: str = "custom",
     workers: int | None = None,
     video_dir: str | Path | None = None,
     progress: bool = True,
     envs: int = 1,
+    n_videos: int | None = None,
+    artifacts: list | None = None,
 ) -> dict:
     """Run every (env seed, policy seed) episode and return the results dict (protocols.md).
 
     `envs`: environments per worker stepped together (a vector env, one
     batched policy call per step); the latency is then per batched call, with
-    `batch_size` and `per_query_p50` beside it.
+    `batch_size` and `per_query_p50` beside it. `video_dir`: a video path for the
+    first `n_videos` episodes (None: all). `artifacts`: a list that receives what
+    runners return beside the results (keys starting with "_", e.g. traces).
     """
     t0 = time.perf_counter()
     a, b = seeds
+    if b <= a:
+        raise ValueError(f"seeds: empty range {a}:{b}")
     jobs = []
     for s in range(a, b):
         for p in range(policy_seeds):
             video = None
-            if video_dir is not None:
+            if video_dir is not None and (n_videos is None or len(jobs) < n_videos):
                 video = str(Path(video_dir) / f"seed{s}_policy{p}.mp4")
             jobs.append((s, p, video))
     if envs < 1:
         raise ValueError(f"envs: expected >= 1 environments per worker, got {envs}")
-    workers = max(1, min(workers or os.cpu_count() or 1, -(-len(jobs) // envs)))
+    cls = _runner_class(task)
+    n_workers = max(1, min(workers or os.cpu_count() or 1, -(-len(jobs) // envs)))
     spec = {**spec, "envs": envs}
     # chunks of a few episodes per env, so that workers stay busy to the end
     size = envs * 2
@@ -126,60 +113,78 @@ def evaluate(
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), desc=f"{task} {protocol}", unit="ep", leave=False)
-    parts = []
-    if workers == 1:
-        _init_worker(task, spec)
-        describe = _worker_runner.describe()
-        for chunk in chunks:
-            parts.append(_run_chunk(chunk))
-            if bar is not None:
-                bar.update(len(chunk[0]))
-    else:
-        describe = _runner_class(task)(spec).describe()
-        with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(task, spec)) as ex:
-            for part in ex.map(_run_chunk, chunks, chunksize=1):
-                parts.append(part)
-                if bar is not None:
-                    bar.update(len(part["episodes"]))
+    runner = cls(spec)  # in this process: the description, and checks before any worker
+    if hasattr(runner, "check_seeds"):
+        runner.check_seeds(seeds)
+    describe = runner.describe()
+    if max_steps is None:
+        max_steps = describe.get("max_steps")
+        chunks = [(c, max_steps) for c, _ in chunks]
+    executor = EXECUTORS["local" if n_workers == 1 else "process"]
+    parts = executor(task, spec, chunks, n_workers, bar, runner)
     if bar is not None:
         bar.close()
     results = sorted(
         (e for part in parts for e in part["episodes"]), key=lambda e: (e["seed"], e["policy_seed"])
     )
+    # keys starting with "_" are a runner's artifacts (traces, video paths), not results
+    for e in results:
+        private = {k: e.pop(k) for k in [k for k in e if k.startswith("_")]}
+        if artifacts is not None and private:
+            artifacts.append({"seed": e["seed"], "policy_seed": e["policy_seed"], **private})
+    timings: dict[str, list] = {}
+    for part in parts:
+        for key, values in part.items():
+            if key != "episodes":
+                timings.setdefault(key, []).extend(values)
+    summary = getattr(cls, "summary", None)
+    return build_results(
+        task=describe.get("task", task),
+        protocol=protocol,
+        seeds=seeds,
+        policy_seeds=policy_seeds,
+        max_steps=max_steps,
+        describe=describe,
+        per_episode=results,
+        timings=timings,
+        wall_s=time.perf_counter() - t0,
+        batch_size=envs,
+        workers=n_workers,
+        extra_summary=summary(results) if summary is not None else None,
+    )
 
-    def timings(key):
-        return np.concatenate([np.asarray(part[key], float) for part in parts] or [[]])
 
-    calls, per_query, steps = timings("call_us"), timings("per_query_us"), timings("step_us")
-    out = {
-        "task": task,
-        "protocol": protocol,
-        "seeds": [a, b],
-        "policy_seeds": policy_seeds,
-        "max_steps": max_steps,
-        "policy": describe["policy"],
-        **summarise(results),
-        "per_episode": results,
-        "latency_us": {
-            "p50": float(np.percentile(calls, 50)) if calls.size else None,
-            "p99": float(np.percentile(calls, 99)) if calls.size else None,
-            "per_step_p50": float(np.percentile(steps, 50)) if steps.size else None,
-            "per_query_p50": float(np.percentile(per_query, 50)) if per_query.size else None,
-            "n_demo_states": describe["n_demo_states"],
-            "batch_size": envs,
-            "workers": workers,
-        },
-        "policy_bytes": describe["policy_bytes"],
-        "wall_s": time.perf_counter() - t0,
-        "versions": _versions(task),
-    }
-    return out
+def _in_process(task, spec, chunks, n_workers, bar, runner):
+    """Executor: every chunk in this process, on the runner already built."""
+    global _worker_runner
+    _worker_runner = runner
+    parts = []
+    for chunk in chunks:
+        parts.append(_run_chunk(chunk))
+        if bar is not None:
+            bar.update(len(chunk[0]))
+    return parts
+
+
+def _process_pool(task, spec, chunks, n_workers, bar, runner):
+    """Executor: a local process pool, one runner per worker built from the spec."""
+    parts = []
+    with ProcessPoolExecutor(n_workers, initializer=_init_worker, initargs=(task, spec)) as ex:
+        for part in ex.map(_run_chunk, chunks, chunksize=1):
+            parts.append(part)
+            if bar is not None:
+                bar.update(len(part["episodes"]))
+    return parts
+
+
+# How chunks of episodes run: (task, spec, chunks, workers, progress bar, the runner
+# built in this process) -> the chunks' outputs in order. A distributed executor
+# (e.g. Ray tasks, one per chunk) adds itself here.
+EXECUTORS = {"local": _in_process, "process": _process_pool}
 
 
 def format_summary(r: dict) -> str:
-    """A small terminal table of one results dict."""
-    lo, hi = r["avg_max_reward_ci95"]
-    slo, shi = r["pc_success_ci95"]
+    """A small terminal table of one results dict (any task)."""
     lat = r["latency_us"]
     rows = [
         (
@@ -188,14 +193,26 @@ def format_summary(r: dict) -> str:
             f" x {r['policy_seeds']} policy seed(s)",
         ),
         ("episodes", str(r["n_episodes"])),
-        ("avg_max_reward", f"{r['avg_max_reward']:.3f}  [{lo:.3f}, {hi:.3f}]"),
-        ("pc_success", f"{r['pc_success']:.1f}  [{slo:.1f}, {shi:.1f}]"),
-        (
-            "latency p50 / p99",
-            f"{lat['p50']:.0f} / {lat['p99']:.0f} us per call ({lat['n_demo_states']} demo states)",
-        ),
-        ("policy bytes", f"{r['policy_bytes']:,}"),
-        ("wall", f"{r['wall_s']:.1f} s"),
     ]
+    if r.get("avg_max_reward") is not None:
+        lo, hi = r["avg_max_reward_ci95"]
+        rows.append(("avg_max_reward", f"{r['avg_max_reward']:.3f}  [{lo:.3f}, {hi:.3f}]"))
+    for key in [k for k in r if k.startswith("pc_success") and not k.endswith("_ci95")]:
+        lo, hi = r[f"{key}_ci95"]
+        rows.append((key, f"{r[key]:.1f}  [{lo:.1f}, {hi:.1f}]"))
+    if lat.get("p50") is not None:
+        rows.append(
+            (
+                "latency p50 / p99",
+                f"{lat['p50']:.0f} / {lat['p99']:.0f} us per call "
+                f"({lat['n_demo_states']} demo states)",
+            )
+        )
+    for key, v in r.items():  # other timings a runner kept (maze: plan_ms)
+        if isinstance(v, dict) and set(v) == {"p50", "p99"} and v["p50"] is not None:
+            rows.append((f"{key} p50 / p99", f"{v['p50']:.3g} / {v['p99']:.3g}"))
+    if r.get("policy_bytes") is not None:
+        rows.append(("policy bytes", f"{r['policy_bytes']:,}"))
+    rows.append(("wall", f"{r['wall_s']:.1f} s"))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)

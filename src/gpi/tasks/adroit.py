@@ -28,7 +28,9 @@ __all__ = [
     "ExpertPolicy",
     "default_adroit_demos",
     "demo_seed_range",
-    "evaluate_adroit",
+    "AdroitEpisodeRunner",
+    "adroit_policy",
+    "load_adroit_demos",
     "generate_adroit_demos",
     "load_door_human_demos",
     "make_adroit_env",
@@ -552,128 +554,144 @@ def default_adroit_demos(
     return demos
 
 
-def evaluate_adroit(
-    task: str,
-    policy,
-    seeds: tuple[int, int],
-    demo_seeds: tuple[int, int] | None = None,
-    video_dir=None,
-    n_videos: int = 2,
-    progress: bool = True,
-    extra_policy: dict | None = None,
-) -> dict:
-    """Episodes on env seeds [a, b), each run to the env's step limit (200).
+def adroit_policy(spec: dict, progress: bool = False):
+    """The policy a spec names, and what the results record of it: (policy, extra).
 
-    `pc_success`: the env's `info["success"]` at any step (the rule D4RL-era
-    papers report); `pc_success_strict`: success on more than 25 steps (20 for
-    Pen), the original environments' rule. Both with Wilson intervals. Latency is
-    the policy call alone (observation in, action out). `demo_seeds`, when given,
-    must not overlap the evaluation seeds.
+    spec: {"task", "policy": "gpi" | "expert", "demos": a demonstration file or
+    None (the cached default set), "n_demos": None or N (the first N), "config":
+    AdroitConfig fields changed from the task's preset}."""
+    from dataclasses import replace
+
+    task = spec["task"]
+    if spec.get("policy", "gpi") == "expert":
+        return ExpertController(task), {}
+    extra = {}
+    path, n = spec.get("demos"), spec.get("n_demos")
+    if path is not None:
+        demos = load_adroit_demos(path)
+        if demos.task != task:
+            raise ValueError(f"--demos: {path} holds {demos.task!r} demos, not {task!r}")
+        if n is not None:
+            demos = demos.head(min(n, len(demos.observations)))
+        extra["demos"] = str(path)
+    else:
+        n = n or 1000
+        demos = default_adroit_demos(task, n, progress=progress)
+        extra["demos"] = f"default: {n} expert episodes (sampled actions), env seeds from 0"
+    seeds = demo_seed_range(demos)
+    config = replace(ADROIT_PRESETS[task], **(spec.get("config") or {}))
+    policy = AdroitGPI(task, config).fit(demos)
+    extra.update(
+        n_demos=len(demos.observations),
+        n_demo_states=demos.n_steps,
+        demo_seeds=None if seeds is None else list(seeds),
+    )
+    return policy, extra
+
+
+def load_adroit_demos(path) -> AdroitDemos:
+    """A demonstration file of either layout: `AdroitDemos.save`, or one array per
+    episode (the human demonstrations)."""
+    from gpi.data import load_demos
+
+    try:
+        fmt = load_demos(path).format
+    except (ValueError, OSError) as exc:
+        raise ValueError(f"--demos: {path}: not a readable demonstration file ({exc})") from None
+    return load_door_human_demos(path) if fmt == "episodes-npz" else AdroitDemos.load(path)
+
+
+class AdroitEpisodeRunner:
+    """The evaluation harness's runner for Adroit (`gpi.eval.harness.RUNNERS`).
+
+    Episodes on env seeds, each run to the env's step limit (200).
+    `success`: the env's `info["success"]` at any step (the rule D4RL-era papers
+    report); `success_strict`: success on more than 25 steps (20 for Pen), the
+    original environments' rule. Latency is the policy call alone (observation
+    in, action out). Evaluation seeds that overlap the seeds the demos were
+    generated from are refused (`check_seeds`).
     """
-    import time
 
-    from gpi.eval.harness import _versions
-    from gpi.eval.stats import wilson_ci
+    def __init__(self, spec: dict):
+        task = spec["task"]
+        _check_task(task)
+        self.task = task
+        self.policy, self.extra = adroit_policy(spec)
+        render = bool(spec.get("render"))
+        if render:
+            import os
 
-    _check_task(task)
-    a, b = seeds
-    if b <= a:
-        raise ValueError(f"seeds: empty range {a}:{b}")
-    if demo_seeds is not None and a < demo_seeds[1] and demo_seeds[0] < b:
-        raise ValueError(
-            f"seeds: evaluation seeds {a}:{b} overlap the seeds the demos were generated "
-            f"from ({demo_seeds[0]}:{demo_seeds[1]}); evaluate on seeds >= {demo_seeds[1]}"
-        )
-    if video_dir is not None:
-        import os
+            os.environ.setdefault("MUJOCO_GL", "egl")  # headless software rendering
+        self.env = make_adroit_env(task, render_mode="rgb_array" if render else None)
+        self.strict = STRICT_SUCCESS_STEPS[task]
+        self._warm = False
 
-        os.environ.setdefault("MUJOCO_GL", "egl")  # headless software rendering
-    env = make_adroit_env(task, render_mode="rgb_array" if video_dir is not None else None)
-    strict = STRICT_SUCCESS_STEPS[task]
-    t0 = time.perf_counter()
-    obs, _ = env.reset(seed=a)
-    for _ in range(3):  # warm-up (compiled kernels), not timed
-        policy.act(obs)
-    per_episode, call_us, videos = [], [], []
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    def check_seeds(self, seeds: tuple[int, int]) -> None:
+        demo = self.extra.get("demo_seeds")
+        a, b = seeds
+        if demo is not None and a < demo[1] and demo[0] < b:
+            raise ValueError(
+                f"seeds: evaluation seeds {a}:{b} overlap the seeds the demos were generated "
+                f"from ({demo[0]}:{demo[1]}); evaluate on seeds >= {demo[1]}"
+            )
 
-        bar = tqdm(total=b - a, desc=f"adroit {task}", unit="ep")
-    for seed in range(a, b):
-        obs, _ = env.reset(seed=seed)
-        if hasattr(policy, "reset"):
-            policy.reset(seed=seed)
-        frames = [] if video_dir is not None and len(videos) < n_videos else None
-        ok_steps, first, steps, done = 0, None, 0, False
-        while not done:
-            t = time.perf_counter()
-            action = policy.act(obs)
-            call_us.append((time.perf_counter() - t) * 1e6)
-            obs, _, terminated, truncated, info = env.step(action)
-            steps += 1
-            if info.get("success", False):
-                ok_steps += 1
-                first = steps if first is None else first
-            if frames is not None:
-                frames.append(env.render())
-            done = terminated or truncated
-        per_episode.append(
-            {
-                "seed": seed,
-                "policy_seed": 0,
+    def describe(self) -> dict:
+        return {
+            "task": "adroit",
+            "result": {
+                "adroit_task": self.task,
+                "env_id": ADROIT_TASKS[self.task],
+                "success_rule": "info['success'] at any step within the env's 200 steps",
+                "strict_rule": f"info['success'] on more than {self.strict} of the 200 steps",
+            },
+            "policy": {**self.policy.to_dict(), **self.extra},
+            "n_demo_states": self.extra.get("n_demo_states"),
+            "policy_bytes": int(self.policy.nbytes),
+        }
+
+    def run_batch(self, jobs: list, max_steps: int) -> dict:
+        import time
+
+        env, policy = self.env, self.policy
+        if not self._warm:  # compiled kernels, not timed
+            obs, _ = env.reset(seed=jobs[0][0])
+            for _ in range(3):
+                policy.act(obs)
+            self._warm = True
+        episodes, call_us = [], []
+        for seed, _policy_seed, video in jobs:
+            obs, _ = env.reset(seed=seed)
+            if hasattr(policy, "reset"):
+                policy.reset(seed=seed)
+            frames = [] if video is not None else None
+            ok_steps, first, steps, done = 0, None, 0, False
+            while not done and steps < max_steps:
+                t = time.perf_counter()
+                action = policy.act(obs)
+                call_us.append((time.perf_counter() - t) * 1e6)
+                obs, _, terminated, truncated, info = env.step(action)
+                steps += 1
+                if info.get("success", False):
+                    ok_steps += 1
+                    first = steps if first is None else first
+                if frames is not None:
+                    frames.append(env.render())
+                done = terminated or truncated
+            episode = {
                 "max_reward": None,
                 "success": ok_steps > 0,
-                "success_strict": ok_steps > strict,
+                "success_strict": ok_steps > self.strict,
                 "success_steps": ok_steps,
                 "first_success_step": first,
                 "steps": steps,
             }
-        )
-        if frames is not None:
-            from pathlib import Path
+            if frames is not None:
+                from pathlib import Path
 
-            from gpi.eval.video import write_mp4
+                from gpi.eval.video import write_mp4
 
-            tag = "success" if ok_steps > 0 else "fail"
-            videos.append(
-                str(write_mp4(Path(video_dir) / f"adroit_{task}_seed{seed}_{tag}.mp4", frames, 25))
-            )
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
-    env.close()
-    n = len(per_episode)
-    wins = sum(e["success"] for e in per_episode)
-    wins_strict = sum(e["success_strict"] for e in per_episode)
-    lo, hi = wilson_ci(wins, n)
-    slo, shi = wilson_ci(wins_strict, n)
-    policy_dict = {**policy.to_dict(), **(extra_policy or {})}
-    return {
-        "task": "adroit",
-        "adroit_task": task,
-        "env_id": ADROIT_TASKS[task],
-        "protocol": "custom",
-        "seeds": [a, b],
-        "policy": policy_dict,
-        "n_episodes": n,
-        "avg_max_reward": None,
-        "avg_max_reward_ci95": None,
-        "pc_success": 100.0 * wins / n,
-        "pc_success_ci95": [100.0 * lo, 100.0 * hi],
-        "success_rule": "info['success'] at any step within the env's 200 steps",
-        "pc_success_strict": 100.0 * wins_strict / n,
-        "pc_success_strict_ci95": [100.0 * slo, 100.0 * shi],
-        "strict_rule": f"info['success'] on more than {strict} of the 200 steps",
-        "per_episode": per_episode,
-        "latency_us": {
-            "p50": float(np.percentile(call_us, 50)),
-            "p99": float(np.percentile(call_us, 99)),
-            "per_step_p50": float(np.percentile(call_us, 50)),
-        },
-        "policy_bytes": int(policy.nbytes),
-        "videos": videos,
-        "wall_s": time.perf_counter() - t0,
-        "versions": _versions("adroit"),
-    }
+                tag = "success" if ok_steps > 0 else "fail"
+                name = f"adroit_{self.task}_seed{seed}_{tag}.mp4"
+                episode["_video"] = str(write_mp4(Path(video).parent / name, frames, 25))
+            episodes.append(episode)
+        return {"episodes": episodes, "call_us": call_us}

@@ -28,6 +28,10 @@ __all__ = [
     "WaypointController",
     "generate_maze_demos",
     "make_maze_env",
+    "MazeEpisodeRunner",
+    "draw_maze",
+    "default_maze_demos",
+    "default_maze_demos_path",
 ]
 
 MAZES = {
@@ -466,10 +470,8 @@ class SuffixFollower:
         return np.clip(a, -1.0, 1.0)
 
 
-def default_maze_demos(maze: str, paper_scale: bool = False, cache_dir=None, progress=True):
-    """The cached default demonstrations of `maze` (generated on first use): about a
-    minute or two to build (umaze 3,000 legs, medium 1,500, large 3,000; seed 0), or 1M
-    steps with `paper_scale` (D4RL's size)."""
+def default_maze_demos_path(maze: str, paper_scale: bool = False, cache_dir=None):
+    """Where the default demonstrations of `maze` are cached."""
     import os
     from pathlib import Path
 
@@ -477,7 +479,14 @@ def default_maze_demos(maze: str, paper_scale: bool = False, cache_dir=None, pro
         raise ValueError(f"maze: expected one of {sorted(MAZES)}, got {maze!r}")
     root = Path(cache_dir or os.environ.get("GPI_DATA_DIR") or Path.home() / ".cache" / "gpi")
     name = f"{maze}_1M" if paper_scale else f"{maze}_{DEFAULT_LEGS[maze]}"
-    path = root / "maze" / f"{name}_seed0.npz"
+    return root / "maze" / f"{name}_seed0.npz"
+
+
+def default_maze_demos(maze: str, paper_scale: bool = False, cache_dir=None, progress=True):
+    """The cached default demonstrations of `maze` (generated on first use): about a
+    minute or two to build (umaze 3,000 legs, medium 1,500, large 3,000; seed 0), or 1M
+    steps with `paper_scale` (D4RL's size)."""
+    path = default_maze_demos_path(maze, paper_scale, cache_dir)
     if path.exists():
         return MazeDemos.load(path)
     demos = (
@@ -492,67 +501,89 @@ def default_maze_demos(maze: str, paper_scale: bool = False, cache_dir=None, pro
 DEFAULT_LEGS = {"umaze": 3000, "medium": 1500, "large": 3000}
 
 
-def evaluate_maze(
-    maze: str,
-    seeds: tuple[int, int],
-    demos: MazeDemos,
-    perturb: bool = False,
-    follow: str = "gpi",
-    progress: bool = True,
-    figure=None,
-) -> dict:
-    """Start/goal pairs from each seed (two distinct free cells; the env adds its
-    position noise), a plan per pair, followed closed loop (`follow="gpi"`) or by
+class MazeEpisodeRunner:
+    """The evaluation harness's runner for the mazes (`gpi.eval.harness.RUNNERS`).
+
+    spec: {"maze", "demos": a demonstration file, "perturb", "follow"}. Start/goal
+    pairs from each seed (two distinct free cells; the env adds its position
+    noise), a plan per pair, followed closed loop (`follow="gpi"`) or by
     replaying the demo's recorded actions (`"replay"`, open loop). Success is the
     env's `info["success"]` within its step limit. With `perturb`, the agent's
-    velocity gets a random kick of 2 units/s a third of the way to the goal."""
-    import time
+    velocity gets a random kick of 2 units/s a third of the way to the goal. A job
+    with a video path returns its suffix and trace (artifacts `_path`, `_trace`,
+    `_goal`) for `draw_maze`.
+    """
 
-    from gpi.eval.stats import wilson_ci
+    def __init__(self, spec: dict):
+        follow = spec.get("follow", "gpi")
+        if follow not in ("gpi", "replay"):
+            raise ValueError(f"follow: expected 'gpi' or 'replay', got {follow!r}")
+        self.maze, self.follow, self.perturb = spec["maze"], follow, bool(spec.get("perturb"))
+        self.demos = MazeDemos.load(spec["demos"])
+        if self.demos.maze != self.maze:
+            raise ValueError(
+                f"--demos: {spec['demos']} holds {self.demos.maze!r} demos, not {self.maze!r}"
+            )
+        self.env = make_maze_env(self.maze, continuing_task=False)
+        self.cells = MazeGrid.from_env(self.env).free_cells
+        self.planner = SuffixPlanner().fit(self.demos)
 
-    if follow not in ("gpi", "replay"):
-        raise ValueError(f"follow: expected 'gpi' or 'replay', got {follow!r}")
-    env = make_maze_env(maze, continuing_task=False)
-    grid = MazeGrid.from_env(env)
-    cells = grid.free_cells
-    t0 = time.perf_counter()
-    planner = SuffixPlanner().fit(demos)
-    per_episode, plan_ms, step_us, drawn = [], [], [], []
-    a, b = seeds
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    def describe(self) -> dict:
+        return {
+            "task": f"maze-{self.maze}",
+            "policy": {
+                "name": "gpi" if self.follow == "gpi" else "replay",
+                "follow": self.follow,
+                "perturb": self.perturb,
+                "n_demos": len(self.demos.states),
+                "n_demo_states": self.demos.n_steps,
+            },
+            "n_demo_states": self.demos.n_steps,
+            "policy_bytes": int(
+                sum(s.nbytes + a.nbytes for s, a in zip(self.demos.states, self.demos.actions))
+            ),  # fmt: skip
+            "max_steps": int(self.env.spec.max_episode_steps),
+        }
 
-        bar = tqdm(total=b - a, desc=f"maze {maze}", unit="ep")
-    for seed in range(a, b):
-        rng = np.random.default_rng(seed)
-        i, j = rng.choice(len(cells), 2, replace=False)
-        obs, info = env.reset(seed=seed, options={"reset_cell": cells[i], "goal_cell": cells[j]})
-        x0, goal = obs["observation"], obs["desired_goal"]
-        t = time.perf_counter()
-        plan = planner.plan(x0, goal)
-        plan_ms.append((time.perf_counter() - t) * 1e3)
-        path = planner.suffix(plan, goal)
-        follower = SuffixFollower().start(path) if follow == "gpi" else None
-        replay = demos.actions[plan["demo"]][plan["step"] :]
-        kick_at = max(1, plan["horizon"] // 3) if perturb else -1
-        trace, success, steps = [x0[:2].copy()], bool(info["success"]), 0
-        while not success and steps < env.spec.max_episode_steps:
-            if steps == kick_at:
-                env.unwrapped.point_env.data.qvel[:2] += rng.normal(0.0, 2.0, 2)
+    @staticmethod
+    def summary(per_episode: list[dict]) -> dict:
+        steps_ok = [e["steps"] for e in per_episode if e["success"]]
+        return {"steps_to_goal_mean": float(np.mean(steps_ok)) if steps_ok else None}
+
+    def run_batch(self, jobs: list, max_steps: int) -> dict:
+        import time
+
+        env, planner, cells = self.env, self.planner, self.cells
+        episodes, plan_ms, step_us = [], [], []
+        for seed, _policy_seed, video in jobs:
+            rng = np.random.default_rng(seed)
+            i, j = rng.choice(len(cells), 2, replace=False)
+            obs, info = env.reset(
+                seed=seed, options={"reset_cell": cells[i], "goal_cell": cells[j]}
+            )
+            x0, goal = obs["observation"], obs["desired_goal"]
             t = time.perf_counter()
-            if follower is not None:
-                action = follower.act(obs["observation"])
-            else:
-                action = replay[steps] if steps < len(replay) else np.zeros(2)
-            step_us.append((time.perf_counter() - t) * 1e6)
-            obs, _, _, _, info = env.step(action)
-            trace.append(obs["observation"][:2].copy())
-            success = bool(info["success"])
-            steps += 1
-        per_episode.append(
-            {
-                "seed": seed,
+            plan = planner.plan(x0, goal)
+            plan_ms.append((time.perf_counter() - t) * 1e3)
+            path = planner.suffix(plan, goal)
+            follower = SuffixFollower().start(path) if self.follow == "gpi" else None
+            replay = self.demos.actions[plan["demo"]][plan["step"] :]
+            kick_at = max(1, plan["horizon"] // 3) if self.perturb else -1
+            trace, success, steps = [x0[:2].copy()], bool(info["success"]), 0
+            while not success and steps < max_steps:
+                if steps == kick_at:
+                    env.unwrapped.point_env.data.qvel[:2] += rng.normal(0.0, 2.0, 2)
+                t = time.perf_counter()
+                if follower is not None:
+                    action = follower.act(obs["observation"])
+                else:
+                    action = replay[steps] if steps < len(replay) else np.zeros(2)
+                step_us.append((time.perf_counter() - t) * 1e6)
+                obs, _, _, _, info = env.step(action)
+                trace.append(obs["observation"][:2].copy())
+                success = bool(info["success"])
+                steps += 1
+            episode = {
                 "success": success,
                 "steps": steps,
                 "start_cell": cells[i].tolist(),
@@ -562,46 +593,19 @@ def evaluate_maze(
                 "plan_horizon": plan["horizon"],
                 "plan_reaches_goal": plan["reaches_goal"],
             }
-        )
-        if len(drawn) < 4:
-            drawn.append((path, np.array(trace), goal, success))
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
-    env.close()
-    n = len(per_episode)
-    wins = sum(e["success"] for e in per_episode)
-    lo, hi = wilson_ci(wins, n)
-    steps_ok = [e["steps"] for e in per_episode if e["success"]]
-    if figure is not None:
-        _draw(figure, grid, drawn, maze)
-    return {
-        "task": f"maze-{maze}",
-        "protocol": "custom",
-        "seeds": [a, b],
-        "policy": {
-            "name": "gpi" if follow == "gpi" else "replay",
-            "follow": follow,
-            "perturb": perturb,
-            "n_demos": len(demos.states),
-            "n_demo_states": demos.n_steps,
-        },
-        "n_episodes": n,
-        "pc_success": 100.0 * wins / n,
-        "pc_success_ci95": [100.0 * lo, 100.0 * hi],
-        "steps_to_goal_mean": float(np.mean(steps_ok)) if steps_ok else None,
-        "per_episode": per_episode,
-        "plan_ms": {
-            "p50": float(np.percentile(plan_ms, 50)),
-            "p99": float(np.percentile(plan_ms, 99)),
-        },
-        "latency_us": {
-            "p50": float(np.percentile(step_us, 50)),
-            "p99": float(np.percentile(step_us, 99)),
-        },
-        "wall_s": time.perf_counter() - t0,
-    }
+            if video is not None:
+                episode.update(_path=path, _trace=np.array(trace), _goal=goal)
+            episodes.append(episode)
+        return {"episodes": episodes, "call_us": step_us, "plan_ms": plan_ms}
+
+
+def draw_maze(path, maze: str, artifacts: list[dict], per_episode: list[dict]) -> None:
+    """The figure of the episodes that kept artifacts: the maze, each pair's chosen
+    suffix (dashed) and executed path (solid)."""
+    grid = MazeGrid.from_env(make_maze_env(maze, continuing_task=False))
+    ok = {e["seed"]: e["success"] for e in per_episode}
+    drawn = [(a["_path"], a["_trace"], a["_goal"], ok[a["seed"]]) for a in artifacts]
+    _draw(path, grid, drawn, maze)
 
 
 def _draw(path, grid: MazeGrid, drawn, maze: str) -> None:
