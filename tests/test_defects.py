@@ -273,7 +273,7 @@ def test_pusht_relative_frame_smooths_in_one_frame(rng):
     for o in obs:
         f = ad.features(o)
         world.append(ad.velocity_to_world(o, policy.act(f)))
-    got = ctl(obs[0]), ctl(obs[1])
+    got = ctl.act(obs[0]), ctl.act(obs[1])
     want0 = np.clip(obs[0][:2] + world[0], 0, 512)
     want1 = np.clip(obs[1][:2] + 0.5 * world[1] + 0.5 * world[0], 0, 512)
     assert np.allclose(got[0], want0) and np.allclose(got[1], want1)

@@ -249,3 +249,24 @@ def test_pixel_observations_go_through_the_segment_encoder():
     assert r["latency_us"]["p50"] > 0  # the encoder is inside the timed policy step
     with pytest.raises(ValueError, match="obs: expected one of"):
         evaluate("pusht", {**spec, "obs": "rgb"}, (100000, 100001), max_steps=2, progress=False)
+
+
+def test_every_policy_the_runners_play_is_a_controller():
+    """One interface (gpi.control.Controller): reset with seeds, act on a batch."""
+    from gpi.control import Controller
+    from gpi.tasks.pusht_baselines import DPController, KNNController
+
+    classes = [KNNController, DPController]
+    from gpi.tasks.pusht import PushTController
+
+    classes.append(PushTController)
+    try:
+        from gpi.tasks.adroit import AdroitGPI, ExpertController
+        from gpi.tasks.maze import ReplayController, SuffixFollower
+
+        classes += [AdroitGPI, ExpertController, ReplayController, SuffixFollower]
+    except ImportError:
+        pass
+    for cls in classes:
+        assert callable(getattr(cls, "reset", None)) and callable(getattr(cls, "act", None)), cls
+        assert issubclass(cls, Controller), cls

@@ -119,7 +119,7 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
                     n_states,
                     1,
                     "step",
-                    _timeit(ctl, [(o,) for o in obs[:few]]),
+                    _timeit(ctl.act, [(o,) for o in obs[:few]]),
                     policy,
                     build_s,
                 )

@@ -441,8 +441,12 @@ class AdroitGPI:
         self.reset()
         return self
 
-    def reset(self, seed: int | None = None) -> None:
-        """Start an episode (clears what suppression remembers)."""
+    def reset(self, seed=None, env_ids=None) -> None:
+        """Start an episode (clears what suppression remembers); one env."""
+        if env_ids is not None and list(env_ids) != [0]:
+            raise ValueError(f"env_ids: AdroitGPI drives one env, got {list(env_ids)}")
+        if seed is not None and np.ndim(seed):
+            seed = int(np.atleast_1d(seed)[0])
         self._runtime = None
         if self.config.suppress_steps > 0:
             from gpi.runtime import GPIRuntime, RuntimeOptions
@@ -455,8 +459,13 @@ class AdroitGPI:
         return (np.asarray(obs, dtype=np.float64) - self.mean_) / self.scale_
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """Actions in [−1, 1] for one observation (39,) or a batch (B, 39) (B = 1 with
+        suppression, which remembers one env's past queries)."""
         z = self.standardise(obs)
-        u = self.policy_.act(z) if self._runtime is None else self._runtime.step(z)
+        if self._runtime is not None:
+            u = self._runtime.step(z)
+        else:
+            u = self.policy_.act(z) if z.ndim == 1 else self.policy_.act_batch(z)
         return np.clip(u, -1.0, 1.0)
 
     def explain(self, obs: np.ndarray) -> dict[str, np.ndarray]:
@@ -507,7 +516,11 @@ class ExpertController:
         self.task = task
         self.expert = ExpertPolicy.load(task)
 
+    def reset(self, seed=None, env_ids=None) -> None:
+        """The mean action has nothing to forget."""
+
     def act(self, obs: np.ndarray) -> np.ndarray:
+        """The expert's mean action for (obs_dim,) or (B, obs_dim) observations."""
         return np.clip(self.expert.mean_action(obs).astype(np.float64), -1.0, 1.0)
 
     @property
@@ -661,8 +674,7 @@ class AdroitEpisodeRunner:
         episodes, call_us = [], []
         for seed, _policy_seed, video in jobs:
             obs, _ = env.reset(seed=seed)
-            if hasattr(policy, "reset"):
-                policy.reset(seed=seed)
+            policy.reset(seed=seed)
             frames = [] if video is not None else None
             ok_steps, first, steps, done = 0, None, 0, False
             while not done and steps < max_steps:

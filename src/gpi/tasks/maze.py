@@ -29,6 +29,8 @@ __all__ = [
     "generate_maze_demos",
     "make_maze_env",
     "MazeEpisodeRunner",
+    "ReplayController",
+    "SuffixFollower",
     "draw_maze",
     "default_maze_demos",
     "default_maze_demos_path",
@@ -463,11 +465,32 @@ class SuffixFollower:
         ).fit([P])
         return self
 
+    def reset(self, seed=None, env_ids=None) -> None:
+        """A follower holds no state beyond its plan (`start`)."""
+
     def act(self, observation: np.ndarray) -> np.ndarray:
+        """Forces for one observation (4,) [x, y, vx, vy] or a batch (B, 4)."""
         x = np.asarray(observation, dtype=np.float64)
-        u = self.policy_.act(x[:2])
-        a = self.kp * self.lookahead * u + self.kd * (u / self.dt - x[2:4])
+        u = self.policy_.act(x[:2]) if x.ndim == 1 else self.policy_.act_batch(x[:, :2])
+        a = self.kp * self.lookahead * u + self.kd * (u / self.dt - x[..., 2:4])
         return np.clip(a, -1.0, 1.0)
+
+
+class ReplayController:
+    """Open loop: a demo's recorded actions from the planned step on, then zeros."""
+
+    def start(self, actions: np.ndarray) -> ReplayController:
+        self.actions_ = np.asarray(actions, dtype=np.float64)
+        self.reset()
+        return self
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        self.t_ = 0
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        a = self.actions_[self.t_] if self.t_ < len(self.actions_) else np.zeros(2)
+        self.t_ += 1
+        return a
 
 
 def default_maze_demos_path(maze: str, paper_scale: bool = False, cache_dir=None):
@@ -566,18 +589,19 @@ class MazeEpisodeRunner:
             plan = planner.plan(x0, goal)
             plan_ms.append((time.perf_counter() - t) * 1e3)
             path = planner.suffix(plan, goal)
-            follower = SuffixFollower().start(path) if self.follow == "gpi" else None
-            replay = self.demos.actions[plan["demo"]][plan["step"] :]
+            if self.follow == "gpi":
+                controller = SuffixFollower().start(path)
+            else:
+                controller = ReplayController().start(
+                    self.demos.actions[plan["demo"]][plan["step"] :]
+                )
             kick_at = max(1, plan["horizon"] // 3) if self.perturb else -1
             trace, success, steps = [x0[:2].copy()], bool(info["success"]), 0
             while not success and steps < max_steps:
                 if steps == kick_at:
                     env.unwrapped.point_env.data.qvel[:2] += rng.normal(0.0, 2.0, 2)
                 t = time.perf_counter()
-                if follower is not None:
-                    action = follower.act(obs["observation"])
-                else:
-                    action = replay[steps] if steps < len(replay) else np.zeros(2)
+                action = controller.act(obs["observation"])
                 step_us.append((time.perf_counter() - t) * 1e6)
                 obs, _, _, _, info = env.step(action)
                 trace.append(obs["observation"][:2].copy())

@@ -229,7 +229,8 @@ class PushTController:
         """New episodes for all envs or for `env_ids` (see `GPIRuntime.reset`)."""
         self.runtime.reset(seed=seed, env_ids=env_ids)
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Env target positions for env states (n_envs, 5) (or one state (5,))."""
         obs = np.asarray(obs, dtype=np.float64)
         u = self.runtime.step(self.adapter.features(obs))
         return self.adapter.env_action(obs, u)
@@ -625,7 +626,7 @@ class PushTEpisodeRunner:
             t0 = time.perf_counter()
             # the encoder is part of the policy step
             obs = raw["state"].astype(np.float64) if self.encoder is None else self.encoder(raw)
-            action = ctl(obs)
+            action = ctl.act(obs)
             dt = (time.perf_counter() - t0) * 1e6
             active = job_of >= 0
             if not first:  # the first call is the warm-up

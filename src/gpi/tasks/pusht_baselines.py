@@ -1,8 +1,9 @@
 """The baselines as PushT controllers, for the same harness as GPI: kNN and Diffusion Policy.
 
-A controller maps env states (B, 5) to env target positions (B, 2), has
-`reset(seed, env_ids)` and `queried` (which envs ran a policy query this
-step: DP plans one chunk every `action_horizon` steps).
+Each is a `gpi.control.Controller`: `act` maps env states (B, 5) to env target
+positions (B, 2), `reset(seed, env_ids)` starts episodes; and `queried` says
+which envs ran a policy query this step (DP plans one chunk every
+`action_horizon` steps).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ class KNNController:
     def reset(self, seed=None, env_ids=None) -> None:
         """Nothing to forget."""
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64).reshape(-1, 5)
         u = self.policy.act_batch(self.adapter.features(obs))
         return self.adapter.env_action(obs, u)
@@ -70,7 +71,7 @@ class DPController:
             self.history[i], self.queue[i] = None, []
             self.generators[i].manual_seed(int(s) if s is not None else 0)
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def act(self, obs: np.ndarray) -> np.ndarray:
         from gpi.baselines.diffusion import dp_observation
 
         obs = np.asarray(obs, dtype=np.float64).reshape(-1, 5)
