@@ -136,7 +136,8 @@ def test_a_two_episode_eval_of_a_one_epoch_checkpoint_writes_results(tiny_checkp
     assert all(e["steps"] == 20 for e in r["per_episode"])
     assert r["policy"]["parameters"] > 4e6
     # one planning call per 8 executed steps: the latency counts planning calls only
-    from gpi.tasks.pusht import PUSHT_PRESETS, PushTEpisodeRunner
+    from gpi.tasks.pusht import PUSHT_PRESETS
+    from gpi.tasks.pusht.runner import PushTEpisodeRunner
 
     spec = {"policy": "dp", "checkpoint": str(out), "sampler": "ddim10", "obs": "state"}
     runner = PushTEpisodeRunner({**spec, "config": PUSHT_PRESETS["tuned"].to_dict(), "envs": 1})

@@ -254,7 +254,7 @@ def test_pixel_observations_go_through_the_segment_encoder():
 def test_every_policy_the_runners_play_is_a_controller():
     """One interface (gpi.control.Controller): reset with seeds, act on a batch."""
     from gpi.control import Controller
-    from gpi.tasks.pusht_baselines import DPController, KNNController
+    from gpi.tasks.pusht.baselines import DPController, KNNController
 
     classes = [KNNController, DPController]
     from gpi.tasks.pusht import PushTController

@@ -125,7 +125,7 @@ def test_pca_encoder_windows_save_load_and_errors(tmp_path):
 def test_latent_database_is_computed_once_and_follows_the_encoder(tmp_path):
     pytest.importorskip("torch")
     from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
-    from gpi.tasks.pusht_latent import latent_database
+    from gpi.tasks.pusht.latent import latent_database
 
     data = tiny_replay(tmp_path, n=64, episodes=4)
     out = tmp_path / "vae"
@@ -149,7 +149,7 @@ def test_runtime_windows_match_the_demo_database():
     # what the policy sees at run time is what the database holds for the same frames
     pytest.importorskip("torch")
     from gpi.data.replay import _open_group
-    from gpi.tasks.pusht_latent import LatentObservationEncoder, load_latent_encoder
+    from gpi.tasks.pusht.latent import LatentObservationEncoder, load_latent_encoder
 
     enc, folder = load_latent_encoder("pca")
     with np.load(folder / "latents.npz") as f:
@@ -173,7 +173,8 @@ def test_runtime_windows_match_the_demo_database():
 @pytest.mark.parametrize("encoder", ["vae", "pca"])
 def test_the_latent_pixels_policy_runs_a_short_episode(encoder):
     pytest.importorskip("torch")
-    from gpi.tasks.pusht import PUSHT_PRESETS, PushTEpisodeRunner
+    from gpi.tasks.pusht import PUSHT_PRESETS
+    from gpi.tasks.pusht.runner import PushTEpisodeRunner
 
     spec = {
         "config": PUSHT_PRESETS["latent"].to_dict(),

@@ -333,7 +333,7 @@ def _cmd_train_encoder(args: argparse.Namespace) -> int:
             )
         meta = train_vae(data, args.out, config, resume=args.resume, progress=not args.quiet)
         from gpi.encoders.vae import VAEEncoder
-        from gpi.tasks.pusht_latent import latent_database
+        from gpi.tasks.pusht.latent import latent_database
 
         latent_database(VAEEncoder.load(args.out), args.out, data, rebuild=True)  # the demos'
         last = meta["history"][-1]
@@ -344,7 +344,7 @@ def _cmd_train_encoder(args: argparse.Namespace) -> int:
         print(args.out)
         return 0
     if args.kind == "pca":
-        from gpi.tasks.pusht_latent import fit_pca_encoder
+        from gpi.tasks.pusht.latent import fit_pca_encoder
 
         enc = fit_pca_encoder(data, args.out, backbone=args.backbone)
         print(f"PCA of {enc.window}-frame backbone features to {enc.dim} components: {args.out}")

@@ -4,7 +4,7 @@ A controller is what a task's episode runner steps: it starts episodes for
 some of its envs (`reset`, seeded, so that the same seed gives the same
 episode whatever the batching) and maps a batch of observations, one row per
 env, to a batch of env actions (`act`). GPI (`gpi.tasks.pusht.PushTController`,
-`gpi.tasks.adroit.AdroitGPI`), the baselines (`gpi.tasks.pusht_baselines`:
+`gpi.tasks.adroit.AdroitGPI`), the baselines (`gpi.tasks.pusht.baselines`:
 kNN, Diffusion Policy), the Adroit expert (`ExpertController`) and the maze
 followers (`gpi.tasks.maze`: GPI on the planned suffix, open-loop replay)
 all do; a new policy implements these two methods and every runner can play it.

@@ -96,7 +96,7 @@ def run_compare(
     import torch
 
     from gpi.baselines.diffusion import DiffusionPolicy, DPConfig, dp_observation
-    from gpi.tasks.pusht_baselines import build_knn_policy
+    from gpi.tasks.pusht.baselines import build_knn_policy
 
     torch.set_num_threads(1)  # one core each, as GPI's kernels
     states, targets = load_pusht_lowdim()

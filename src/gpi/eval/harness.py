@@ -33,7 +33,7 @@ __all__ = ["evaluate", "episode_stream_seed", "format_summary", "RUNNERS", "EXEC
 
 # One runner per task, registered here: "module:Class", imported in each worker.
 RUNNERS = {
-    "pusht": "gpi.tasks.pusht:PushTEpisodeRunner",
+    "pusht": "gpi.tasks.pusht.runner:PushTEpisodeRunner",
     "maze": "gpi.tasks.maze:MazeEpisodeRunner",
     "adroit": "gpi.tasks.adroit:AdroitEpisodeRunner",
 }

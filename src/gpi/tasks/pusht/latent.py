@@ -21,7 +21,9 @@ import numpy as np
 
 from gpi.metrics import Cosine, Euclidean, StateMetric, Term
 from gpi.policy import GPIPolicy
-from gpi.tasks.pusht import WORKSPACE, PushTAdapter, PushTConfig, gpi_policy, shipped_checkpoint
+from gpi.tasks.pusht.adapter import WORKSPACE, PushTAdapter
+from gpi.tasks.pusht.config import PushTConfig, gpi_policy
+from gpi.tasks.pusht.encoders import shipped_checkpoint
 
 __all__ = [
     "LATENT_ENCODERS",

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpi.tasks.pusht import PushTAdapter, PushTConfig, pusht_metric
+from gpi.baselines.knn import KNNPolicy
+from gpi.tasks.pusht.adapter import PushTAdapter, pusht_metric
+from gpi.tasks.pusht.config import PushTConfig
 
 __all__ = ["POLICIES", "KNNController", "DPController", "build_knn_policy"]
 
@@ -19,8 +21,6 @@ POLICIES = ("gpi", "knn", "dp")
 
 def build_knn_policy(config: PushTConfig, states: list[np.ndarray], targets: list[np.ndarray]):
     """kNN over all demo states with GPI's features and metric, its k and β."""
-    from gpi.baselines.knn import KNNPolicy
-
     adapter = PushTAdapter(config.frame)
     feats, vels = adapter.demos(states, targets)
     metric = pusht_metric(config.w_agent, config.w_block, config.w_angle)

@@ -1,0 +1,94 @@
+"""PushT features, frames and action units between gym-pusht and the core (see the package doc)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gpi.metrics import Angle, Euclidean, StateMetric, Term
+
+__all__ = ["WORKSPACE", "FRAMES", "rotate", "pusht_metric", "PushTAdapter"]
+
+WORKSPACE = 512.0
+FRAMES = ("relative", "absolute")
+
+
+def rotate(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(θ)·v for v (..., 2), written out elementwise (the same bits for any batch shape)."""
+    theta = np.asarray(theta, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    c, s = np.cos(theta), np.sin(theta)
+    x, y = v[..., 0], v[..., 1]
+    out = np.empty(np.broadcast_shapes(np.shape(x), np.shape(c)) + (2,))
+    out[..., 0] = c * x - s * y
+    out[..., 1] = s * x + c * y
+    return out
+
+
+def pusht_metric(w_agent: float = 1.0, w_block: float = 1.0, w_angle: float = 1.0) -> StateMetric:
+    """The paper's PushT distance on features [agent(2), block(2), angle]."""
+    return StateMetric(
+        [
+            Term("agent", (0, 1), Euclidean(), w_agent / WORKSPACE, "robot"),
+            Term("block", (2, 3), Euclidean(), w_block / WORKSPACE, "env"),
+            Term("angle", (4,), Angle(), w_angle / np.pi, "env"),
+        ],
+        dim=5,
+    )
+
+
+class PushTAdapter:
+    """Converts env states and actions to GPI features and velocities, and back."""
+
+    def __init__(self, frame: str = "relative"):
+        if frame not in FRAMES:
+            raise ValueError(f"frame: expected one of {FRAMES}, got {frame!r}")
+        self.frame = frame
+
+    def features(self, state: np.ndarray) -> np.ndarray:
+        """Env states (..., 5) → GPI features (..., 5)."""
+        state = np.asarray(state, dtype=np.float64)
+        if self.frame == "absolute":
+            return state.copy()
+        out = state.copy()
+        out[..., 0:2] = rotate(-state[..., 4], state[..., 0:2] - state[..., 2:4])
+        return out
+
+    def velocity_from_env(self, state: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """Env target positions → GPI velocities in the feature frame."""
+        state = np.asarray(state, dtype=np.float64)
+        u = np.asarray(target, dtype=np.float64) - state[..., 0:2]
+        return u if self.frame == "absolute" else rotate(-state[..., 4], u)
+
+    def velocity_to_world(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """A GPI velocity (feature frame) → a world displacement (only rotates)."""
+        u = np.asarray(u, dtype=np.float64)
+        return u if self.frame == "absolute" else rotate(np.asarray(state)[..., 4], u)
+
+    def position_to_world(self, state: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """An agent position in features → world pixels: R(θ)p̃ + p_b (relative)."""
+        p = np.asarray(p, dtype=np.float64)
+        if self.frame == "absolute":
+            return p
+        state = np.asarray(state)
+        return rotate(state[..., 4], p) + state[..., 2:4]
+
+    def env_action(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Target position for the env: agent position + world displacement, in [0, 512]."""
+        state = np.asarray(state, dtype=np.float64)
+        target = state[..., 0:2] + self.velocity_to_world(state, u)
+        return np.clip(target, 0.0, WORKSPACE)
+
+    # the runtime's action frame (smoothing): world displacements. Features keep the
+    # block angle at index 4, so they rotate as the env state does.
+    def to_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self.velocity_to_world(features, u)
+
+    def from_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
+        u = np.asarray(u, dtype=np.float64)
+        return u if self.frame == "absolute" else rotate(-np.asarray(features)[..., 4], u)
+
+    def demos(self, states: list[np.ndarray], targets: list[np.ndarray]):
+        """Demo episodes (states, env actions) → (features, velocities) per episode."""
+        feats = [self.features(s) for s in states]
+        vels = [self.velocity_from_env(s, a) for s, a in zip(states, targets)]
+        return feats, vels

@@ -1,0 +1,164 @@
+"""One PushT GPI policy: its configuration, the presets, building and saving it."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+
+from gpi.metrics import StateMetric
+from gpi.policy import GPIPolicy
+from gpi.runtime import RuntimeOptions
+from gpi.tasks.pusht.adapter import FRAMES, WORKSPACE, PushTAdapter, pusht_metric
+
+__all__ = [
+    "PushTConfig",
+    "PUSHT_PRESETS",
+    "build_pusht_policy",
+    "gpi_policy",
+    "load_policy_file",
+    "save_policy_file",
+]
+
+
+@dataclass(frozen=True)
+class PushTConfig:
+    """One PushT GPI policy: adapter frame, metric weights, policy and runtime options."""
+
+    frame: str = "relative"
+    w_agent: float = 1.0
+    w_block: float = 1.0
+    w_angle: float = 1.0
+    # pixels through a latent encoder (gpi.tasks.pusht.latent): the cosine term's weight
+    w_latent: float = 1.0
+    k: int = 3
+    beta: float = 1.0
+    lambda1: float = 1.0
+    lambda2: float = 0.5
+    projection: str = "curve"
+    # True: progression is zero at a demo's last state. The PushT demos end on
+    # success, mid-push; False keeps their last commanded offset.
+    stop_at_end: bool = True
+    backend: str = "auto"  # nearest-demo search (gpi.search); same actions, other speed
+    # noise σ is given in normalised units (the paper's 0.1 → 0.001): 1 unit = 512 px
+    runtime: RuntimeOptions = field(default_factory=lambda: RuntimeOptions(noise_scale=WORKSPACE))
+
+    def __post_init__(self):
+        if self.frame not in FRAMES:
+            raise ValueError(f"frame: expected one of {FRAMES}, got {self.frame!r}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["runtime"] = self.runtime.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PushTConfig:
+        d = dict(d)
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"pusht config: unknown keys {sorted(unknown)}")
+        rt = d.pop("runtime", {}) or {}
+        return cls(**d, runtime=RuntimeOptions(**rt))
+
+    def replace(self, **changes) -> PushTConfig:
+        """A copy with some fields changed; runtime fields may be given flat."""
+        rt_names = {f.name for f in fields(RuntimeOptions)}
+        rt = {k: changes.pop(k) for k in list(changes) if k in rt_names}
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d.update(changes)
+        if rt:
+            d["runtime"] = RuntimeOptions(**{**asdict(self.runtime), **rt})
+        return PushTConfig(**d)
+
+
+def build_pusht_policy(
+    config: PushTConfig, states: list[np.ndarray], targets: list[np.ndarray]
+) -> GPIPolicy:
+    """Fit the GPI policy for `config` on PushT demos (env states and target actions)."""
+    adapter = PushTAdapter(config.frame)
+    feats, vels = adapter.demos(states, targets)
+    metric = pusht_metric(config.w_agent, config.w_block, config.w_angle)
+    return gpi_policy(config, metric).fit(feats, vels)
+
+
+def gpi_policy(config: PushTConfig, metric: StateMetric) -> GPIPolicy:
+    """The (unfitted) GPI policy of `config` over `metric`, the agent actuated."""
+    return GPIPolicy(
+        k=config.k,
+        beta=config.beta,
+        lambda1=config.lambda1,
+        lambda2=config.lambda2,
+        metric=metric,
+        actuated=[0, 1],
+        projection=config.projection,
+        stop_at_end=config.stop_at_end,
+        backend=config.backend,
+    )
+
+
+def load_policy_file(path) -> tuple[GPIPolicy, PushTConfig]:
+    """A policy saved by `gpi fit pusht` (GPI policy + its PushT config)."""
+    policy = GPIPolicy.load(path)
+    meta = policy.metadata_
+    if meta.get("task") != "pusht" or "config" not in meta:
+        raise ValueError(f"{path}: not a PushT policy file (no pusht config inside)")
+    return policy, PushTConfig.from_dict(meta["config"])
+
+
+def save_policy_file(path, policy: GPIPolicy, config: PushTConfig) -> None:
+    policy.save(path, metadata={"task": "pusht", "config": config.to_dict()})
+
+
+# Presets. "default": the core defaults in the block frame. "tuned": the choice
+# of `gpi sweep pusht` on the tune seeds, copied verbatim from its record
+# (docs/sweeps/pusht_tune.json → pusht_tuned.json in gpi/tasks), read when first used.
+def _tuned_preset() -> PushTConfig:
+    from importlib import resources
+
+    text = resources.files("gpi.tasks").joinpath("pusht_tuned.json").read_text()
+    return PushTConfig.from_dict(json.loads(text)["chosen"])
+
+
+def _latent_preset() -> PushTConfig:
+    # latent encoders (appendices C.3, C.4): the closest demo, λ1 = λ2 = 1, the pair
+    # just used left out at the next step (the paper's), and the latent's weight
+    # against the agent's chosen on tune seeds (docs/sweeps/pusht_latent_tune.json)
+    return PushTConfig(
+        frame="absolute",
+        w_latent=0.1,
+        k=1,
+        lambda1=1.0,
+        lambda2=1.0,
+        projection="sample",
+        stop_at_end=False,
+        runtime=RuntimeOptions(noise_scale=WORKSPACE, suppress_steps=1),
+    )
+
+
+class _Presets(Mapping):
+    """name → PushTConfig, each built (and the tuned record read) when first asked for."""
+
+    _makers = {"default": PushTConfig, "tuned": _tuned_preset, "latent": _latent_preset}
+
+    def __init__(self):
+        self._made: dict[str, PushTConfig] = {}
+
+    def __getitem__(self, name: str) -> PushTConfig:
+        if name not in self._makers:
+            raise KeyError(name)
+        if name not in self._made:
+            self._made[name] = self._makers[name]()
+        return self._made[name]
+
+    def __iter__(self):
+        return iter(self._makers)
+
+    def __len__(self) -> int:
+        return len(self._makers)
+
+
+PUSHT_PRESETS: Mapping[str, PushTConfig] = _Presets()
