@@ -1,0 +1,90 @@
+"""`gpi` command line: parse, call the library, print. One module per command group
+(data, evaluate, train, bench); heavy optional imports (torch, simulators) stay inside
+the commands that need them, so `gpi --help` and the bare package load without them."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from gpi.cli import bench, data, evaluate, train
+from gpi.examples.y2d import run_example2d
+
+__all__ = ["build_parser", "main"]
+
+
+def _cmd_example2d(args: argparse.Namespace) -> int:
+    metrics = run_example2d(
+        args.out,
+        steps=args.steps,
+        k=args.k,
+        beta=args.beta,
+        lambda1=args.lambda1,
+        lambda2=args.lambda2,
+    )
+    for name, rows in metrics["rollouts"].items():
+        ends = ", ".join(f"{r['branch']}({r['final_distance']:.3f})" for r in rows)
+        print(f"{name:>24}: {ends}")
+    print(args.out)
+    return 0
+
+
+def _cmd_version(args: argparse.Namespace) -> int:
+    import gpi
+
+    print(gpi.__version__)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gpi",
+        description="Geometry-aware Policy Imitation: training-free policies from demonstrations.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
+
+    p = sub.add_parser(
+        "example2d",
+        help="the paper's 2D Y example: demos, energy, flow fields, rollouts (PNG + JSON)",
+        description="Write the four panels of the paper's Figure 2 and metrics.json.",
+    )
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--steps", type=int, default=120, help="rollout steps (default 120)")
+    p.add_argument("--k", type=int, default=3, help="nearest demos composed (default 3)")
+    p.add_argument("--beta", type=float, default=1.0, help="softmax temperature (default 1)")
+    p.add_argument("--lambda1", type=float, default=1.0, help="progression weight (default 1)")
+    p.add_argument("--lambda2", type=float, default=0.5, help="attraction weight (default 0.5)")
+    p.set_defaults(func=_cmd_example2d)
+
+    for group in (data, evaluate, train, bench):
+        group.add_parsers(sub)
+
+    p = sub.add_parser("version", help="print the gpi version")
+    p.set_defaults(func=_cmd_version)
+    return parser
+
+
+def _join_seed_values(argv: list[str]) -> list[str]:
+    """`--seeds -5:-3` → `--seeds=-5:-3`: argparse takes a value that starts with '-'
+    for an option; joined, the value reaches the seed parser, which names the problem."""
+    out = []
+    for i, tok in enumerate(argv):
+        if i and argv[i - 1] == "--seeds" and tok.startswith("-") and ":" in tok:
+            out[-1] = f"--seeds={tok}"
+            continue
+        out.append(tok)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(_join_seed_values(sys.argv[1:] if argv is None else list(argv)))
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError, ConnectionError) as exc:
+        print(f"gpi {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+

@@ -1,0 +1,108 @@
+"""`gpi bench` and `gpi report`: benchmarks, and results files into tables."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from gpi.bench.compare import format_compare, run_compare
+from gpi.bench.engine import run_engine_bench
+from gpi.bench.latency import run_latency_bench
+from gpi.cli.common import check_out, require
+from gpi.eval.report import write_report
+from gpi.io import write_json
+
+
+def _cmd_bench_engine(args: argparse.Namespace) -> int:
+    check_out(args.json)
+    result = run_engine_bench([None, *args.src])
+    if args.json:
+        write_json(args.json, result)
+        print(args.json)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    result = run_latency_bench(large=args.large, calls=args.calls)
+    if args.json:
+        write_json(args.json, result)
+        print(args.json)
+    return 0
+
+
+def _cmd_bench_compare(args: argparse.Namespace) -> int:
+    require("bench compare", ("torch", "diffusers"), "baselines")
+
+    result = run_compare(
+        episodes=args.episodes,
+        dp_checkpoint=args.dp_checkpoint,
+        calls=args.calls,
+        dp_calls=args.dp_calls,
+    )
+    print(format_compare(result))
+    if args.json:
+        write_json(args.json, result)
+        print(args.json)
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    for path in args.results:
+        try:
+            with open(path) as f:
+                r = json.load(f)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{path}: not a readable JSON file ({exc})") from None
+        missing = [
+            k
+            for k in ("task", "n_episodes", "per_episode")
+            if not isinstance(r, dict) or k not in r
+        ]
+        if missing:
+            raise ValueError(f"{path}: not a gpi results file (no {', '.join(missing)})")
+
+    text = write_report(
+        args.results, out=args.out, readme=args.readme, bench=args.bench, compare=args.compare
+    )
+    print(text)
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("report", help="results.json files → markdown table (docs/results.md)")
+    p.add_argument("results", nargs="+", help="results.json files")
+    p.add_argument("--out", default=None, help="write the markdown here")
+    p.add_argument("--readme", default=None, help="also update the results block of this README")
+    p.add_argument("--bench", default=None, help="a `gpi bench latency --json` file to include")
+    p.add_argument(
+        "--compare", default=None, help="a `gpi bench compare --json` file (docs and README)"
+    )
+    p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("bench", help="benchmarks: policy latency and memory per search backend")
+    bsub = p.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    b = bsub.add_parser("latency", help="per-step latency p50/p99, batch sizes, demo-set sizes")
+    b.add_argument("--json", default=None, help="write the rows here")
+    b.add_argument("--large", action="store_true", help="add a 10M-state demo set")
+    b.add_argument("--calls", type=int, default=200, help="timed calls per row (default 200)")
+    b.set_defaults(func=_cmd_bench)
+    b = bsub.add_parser(
+        "engine",
+        help="first act in a fresh process (kernel cache), steady-state act/search, batch 1024",
+    )
+    b.add_argument("--json", default=None, help="write the rows here")
+    b.add_argument(
+        "--src", nargs="*", default=[], help="also measure these source trees (e.g. an older src/)"
+    )
+    b.set_defaults(func=_cmd_bench_engine)
+    c = bsub.add_parser(
+        "compare", help="GPI, kNN and Diffusion Policy side by side (latency, memory, score)"
+    )
+    c.add_argument("--json", default=None, help="write the rows and ratios here")
+    c.add_argument(
+        "--episodes", type=int, default=None, help="score on the first N dp seeds (else: files)"
+    )
+    c.add_argument("--dp-checkpoint", default=None, help="the small DP (`gpi baseline train dp`)")
+    c.add_argument("--calls", type=int, default=200, help="timed GPI / kNN calls (default 200)")
+    c.add_argument("--dp-calls", type=int, default=10, help="timed DDIM-10 plans (DDPM: a quarter)")
+    c.set_defaults(func=_cmd_bench_compare)

@@ -1,0 +1,145 @@
+"""What every command group shares: argument types, seed options, PushT policy options,
+output and extra checks."""
+
+from __future__ import annotations
+
+import argparse
+
+from gpi.data.pusht import pusht_zarr_path
+from gpi.eval.protocols import parse_seed_range
+from gpi.tasks.pusht import PUSHT_PRESETS
+
+
+def seed_options(args: argparse.Namespace, first: int, episodes: int) -> tuple[int, int]:
+    """--seeds A:B, or --seed S --episodes N (either may be left to its default)."""
+
+    if args.seeds is not None and (args.seed is not None or args.episodes is not None):
+        raise ValueError("--seeds: give either --seeds A:B or --seed S --episodes N, not both")
+    if args.seeds is not None:
+        return parse_seed_range(args.seeds)
+    start = first if args.seed is None else args.seed
+    return start, start + (episodes if args.episodes is None else args.episodes)
+
+
+def add_seed_arguments(p: argparse.ArgumentParser, seeds: str, episodes: str) -> None:
+    """--seeds A:B | --seed S --episodes N, read back by `seed_options` (or, for
+    PushT, `resolve_seeds`)."""
+    p.add_argument("--seeds", default=None, help=seeds)
+    p.add_argument("--seed", type=int, default=None, help="first seed (with --episodes)")
+    p.add_argument("--episodes", type=at_least_one, default=None, help=episodes)
+
+
+# -- PushT policy options -------------------------------------------------------------
+def parse_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+POLICY_OPTS = [
+    # (flag, PushTConfig field, type, help)
+    ("--frame", "frame", str, "relative (block frame, appendix C.1) or absolute"),
+    ("--k", "k", int, "nearest demos composed"),
+    ("--beta", "beta", float, "softmax temperature (per demo step of distance)"),
+    ("--lambda1", "lambda1", float, "progression weight"),
+    ("--lambda2", "lambda2", float, "attraction weight (fraction of the gap per step)"),
+    ("--projection", "projection", str, "curve (exact polyline projection) or sample"),
+    (
+        "--stop-at-end",
+        "stop_at_end",
+        parse_bool,
+        "zero progression at a demo's last state (true/false)",
+    ),
+    ("--backend", "backend", str, "search: auto, numpy, brute, blocks (numba), tree, ann"),
+    ("--w-agent", "w_agent", float, "weight of the agent distance (/512)"),
+    ("--w-block", "w_block", float, "weight of the block distance (/512)"),
+    ("--w-angle", "w_angle", float, "weight of the block angle distance (/pi)"),
+    ("--w-latent", "w_latent", float, "weight of the latent cosine distance (vae, pca)"),
+    ("--horizon", "horizon", int, "action horizon H (1: reactive)"),
+    ("--smoothing", "smoothing", float, "first-order smoothing alpha (1: off)"),
+    ("--noise-start", "noise_start", float, "query noise sigma at the start (normalised units)"),
+    ("--noise-end", "noise_end", float, "query noise sigma after annealing"),
+    ("--noise-steps", "noise_steps", int, "steps over which sigma is annealed"),
+    ("--subsample", "subsample", float, "fraction of demos visible per query (<= 1)"),
+    ("--suppress-steps", "suppress_steps", int, "exclude pairs used in the last M queries"),
+]
+
+
+def add_policy_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("policy options (override the preset)")
+    g.add_argument(
+        "--preset",
+        default=None,
+        choices=sorted(PUSHT_PRESETS),
+        help="starting configuration (default: tuned, chosen by the tune sweep; with a latent "
+        "encoder: latent, the paper's settings)",
+    )
+    for flag, _, typ, help_ in POLICY_OPTS:
+        g.add_argument(flag, type=typ, default=None, help=help_)
+
+
+def pusht_config(args: argparse.Namespace):
+    changes = {field: getattr(args, field) for _, field, _, _ in POLICY_OPTS}
+    changes = {k: v for k, v in changes.items() if v is not None}
+    preset = args.preset
+    if preset is None:
+        latent = getattr(args, "obs", "state") == "pixels" and args.encoder in ("vae", "pca")
+        preset = "latent" if latent else "tuned"
+    return PUSHT_PRESETS[preset].replace(**changes)
+
+
+def data_path(data: str | None):
+    """None/'embedded': the demos shipped in gpi; 'cache': the downloaded copy; else a path."""
+    if data in (None, "embedded"):
+        return None
+    if data == "cache":
+        return str(pusht_zarr_path())
+    return data
+
+
+def at_least_one(text: str) -> int:
+    """argparse type: an integer >= 1 (a count of steps, workers, envs, episodes)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
+    return v
+
+
+def check_out(path: str | None) -> None:
+    """Fail before an evaluation, not after it, when its output cannot be written."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    if not path:
+        return
+    out = Path(path)
+    if out.is_dir():
+        raise ValueError(f"--out {path}: is a folder; expected a file path")
+    parent = out.parent
+    for p in (parent, *parent.parents):
+        if p.exists() and not p.is_dir():
+            raise ValueError(f"--out {path}: {p} is a file, not a folder")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=parent, prefix=".gpi-write-check-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"--out {path}: cannot write there ({exc.strerror or exc})") from None
+
+
+def require(command: str, modules: tuple[str, ...], extra: str) -> None:
+    """A clear error when an optional dependency of `command` is missing."""
+    import importlib.util
+
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise ValueError(
+            f"{command}: needs {' and '.join(missing)}; pip install 'gpi-imitation[{extra}]'"
+        )

@@ -1,0 +1,102 @@
+"""`gpi data`: download and verify datasets, generate demonstrations."""
+
+from __future__ import annotations
+
+import argparse
+
+from gpi.cli.common import require
+from gpi.data.pusht import download_pusht
+from gpi.tasks.adroit import generate_adroit_demos
+from gpi.tasks.maze import generate_maze_demos
+
+
+def _cmd_download(args: argparse.Namespace) -> int:
+    path = download_pusht(dest=args.dest, source=args.source, quiet=args.quiet)
+    print(path)
+    return 0
+
+
+def _cmd_generate_maze(args: argparse.Namespace) -> int:
+    require("data generate maze", ("gymnasium_robotics", "mujoco"), "maze")
+
+    demos = generate_maze_demos(
+        args.maze,
+        n_episodes=args.episodes,
+        n_steps=args.steps,
+        seed=args.seed,
+        action_noise=args.action_noise,
+        progress=not args.quiet,
+    )
+    demos.save(args.out)
+    print(f"{len(demos.states)} demos, {demos.n_steps} steps: {args.out}")
+    if args.minari:
+        dataset = demos.to_minari(args.minari)
+        print(f"minari dataset {args.minari}: {dataset.total_episodes} episodes")
+    return 0
+
+
+def _cmd_generate_adroit(args: argparse.Namespace) -> int:
+    require("data generate adroit", ("gymnasium_robotics", "mujoco"), "adroit")
+
+    demos = generate_adroit_demos(
+        args.task,
+        args.episodes,
+        seed=args.seed,
+        noise=args.noise,
+        keep_failed=args.keep_failed,
+        progress=not args.quiet,
+    )
+    demos.save(args.out)
+    print(
+        f"{len(demos.observations)} episodes ({int(demos.success.sum())} successful, "
+        f"{demos.meta['attempts']} run), {demos.n_steps} steps: {args.out}"
+    )
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("data", help="fetch and verify datasets (PushT demonstrations)")
+    dsub = p.add_subparsers(dest="data_command", metavar="DATASET", required=True)
+    d = dsub.add_parser("download", help="download, verify and install a dataset")
+    d.add_argument("dataset", choices=["pusht"], help="which dataset")
+    d.add_argument(
+        "--dest", default=None, help="data folder (default: $GPI_DATA_DIR or ~/.cache/gpi)"
+    )
+    d.add_argument(
+        "--source",
+        default=None,
+        help="URL, pusht.zip, a folder holding the .zarr, or the .zarr itself "
+        "(default: Diffusion Policy's published pusht.zip)",
+    )
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
+    d.set_defaults(func=_cmd_download)
+    gen = dsub.add_parser(
+        "generate", help="generate demonstrations with a scripted or expert policy"
+    )
+    gsub = gen.add_subparsers(dest="dataset", metavar="DATASET", required=True)
+    g = gsub.add_parser("maze", help="PointMaze legs from D4RL's waypoint demonstrator")
+    g.add_argument("--maze", required=True, choices=["umaze", "medium", "large"])
+    g.add_argument("--episodes", type=int, default=None, help="number of demonstration legs")
+    g.add_argument("--steps", type=int, default=None, help="or: total steps (D4RL: 1000000)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--action-noise", type=float, default=0.0, help="σ of Gaussian action noise")
+    g.add_argument("--out", required=True, help="demonstration file (.npz)")
+    g.add_argument(
+        "--minari", default=None, help="also write a Minari dataset with this id (needs minari)"
+    )
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_generate_maze)
+    g = gsub.add_parser("adroit", help="Adroit hand episodes from the DAPG expert policies")
+    g.add_argument("--task", required=True, choices=["door", "hammer", "pen", "relocate"])
+    g.add_argument("--episodes", type=int, required=True, help="episodes to keep")
+    g.add_argument("--seed", type=int, default=0, help="first env seed (and the noise seed)")
+    g.add_argument(
+        "--noise",
+        default="sampled",
+        choices=["sampled", "mean"],
+        help="sampled (D4RL: the expert's Gaussian) or its mean",
+    )
+    g.add_argument("--keep-failed", action="store_true", help="keep unsuccessful episodes too")
+    g.add_argument("--out", required=True, help="demonstration file (.npz)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_generate_adroit)

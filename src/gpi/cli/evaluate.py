@@ -1,0 +1,270 @@
+"""`gpi eval TASK`: every task through the one harness (gpi.eval.harness)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from gpi.cli.common import (
+    add_policy_options,
+    add_seed_arguments,
+    at_least_one,
+    check_out,
+    data_path,
+    pusht_config,
+    require,
+    seed_options,
+)
+from gpi.eval.harness import evaluate, format_summary
+from gpi.eval.protocols import DEMO_SEEDS, resolve_seeds
+from gpi.io import write_json
+from gpi.tasks.adroit import AdroitConfig, default_adroit_demos
+from gpi.tasks.maze import default_maze_demos, default_maze_demos_path, draw_maze
+
+# Adroit evaluation seeds start far above any generation seed (generation uses
+# 0, 1, … by default: 5,000 episodes take about 6,000 seeds).
+ADROIT_EVAL_SEED = 1_000_000
+
+
+def _cmd_eval_adroit(args: argparse.Namespace) -> int:
+    require("eval adroit", ("gymnasium_robotics", "mujoco"), "adroit")
+    check_out(args.out)
+
+    seeds = seed_options(args, first=ADROIT_EVAL_SEED, episodes=100)
+    fields = {k: getattr(args, k) for k in AdroitConfig.__dataclass_fields__}
+    spec = {
+        "task": args.task,
+        "policy": args.policy,
+        "demos": args.demos,
+        "n_demos": args.n_demos,
+        "config": {k: v for k, v in fields.items() if v is not None},
+        "render": args.video is not None,
+    }
+    if args.policy == "gpi" and args.demos is None:
+        default_adroit_demos(args.task, args.n_demos or 1000, progress=not args.quiet)  # cache
+    artifacts: list = []
+    r = evaluate(
+        "adroit",
+        spec,
+        seeds,
+        max_steps=200,
+        workers=1,  # one MuJoCo env; episodes are cheap beside the policy build
+        video_dir=args.video,
+        n_videos=2,
+        progress=not args.quiet,
+        artifacts=artifacts,
+    )
+    print(format_summary(r))
+    if args.out:
+        write_json(args.out, r)
+    for path in (args.out, *(a["_video"] for a in artifacts if "_video" in a)):
+        if path:
+            print(path)
+    return 0
+
+
+def _cmd_eval_maze(args: argparse.Namespace) -> int:
+    require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
+    check_out(args.out)
+
+    seeds = seed_options(args, first=0, episodes=100)
+    demos = args.demos
+    if demos is None:  # generated once and cached, then read by the runner
+        default_maze_demos(args.maze, paper_scale=args.paper_scale, progress=not args.quiet)
+        demos = str(default_maze_demos_path(args.maze, args.paper_scale))
+    spec = {"maze": args.maze, "demos": demos, "perturb": args.perturb, "follow": args.follow}
+    artifacts: list = []
+    r = evaluate(
+        "maze",
+        spec,
+        seeds,
+        max_steps=None,  # the env's own step limit
+        workers=1,
+        video_dir=args.video,
+        n_videos=4,
+        progress=not args.quiet,
+        artifacts=artifacts,
+    )
+    print(format_summary(r))
+    figure = None
+    if args.video is not None:
+        figure = f"{args.video}/maze_{args.maze}.png"
+        draw_maze(figure, args.maze, artifacts, r["per_episode"])
+    if args.out:
+        write_json(args.out, r)
+    for path in (args.out, figure):
+        if path:
+            print(path)
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    # everything a worker would fail on, said before any worker starts
+    require("eval pusht", ("gymnasium", "gym_pusht", "pymunk"), "pusht")
+    if args.obs == "state" and args.encoder is not None:
+        raise ValueError("--encoder: only with --obs pixels (state observations need none)")
+    if args.obs == "pixels":
+        args.encoder = args.encoder or "segment"
+        if args.encoder != "segment":
+            require(f"eval pusht --encoder {args.encoder}", ("torch", "safetensors"), "vision")
+    if args.policy == "dp":
+        require("eval pusht --policy dp", ("torch", "diffusers"), "baselines")
+    check_out(args.out)
+    protocol, seeds, policy_seeds, max_steps = resolve_seeds(
+        args.protocol, args.seeds, args.seed, args.episodes, args.policy_seeds
+    )
+    if seeds[0] < DEMO_SEEDS.stop and seeds[1] > DEMO_SEEDS.start:
+        print("warning: seeds 0..205 are the demos' own initial states", file=sys.stderr)
+    if args.policy_file:
+        spec = {"policy_file": args.policy_file}
+    else:
+        spec = {"config": pusht_config(args).to_dict(), "data": data_path(args.data)}
+    spec["obs"] = args.obs
+    spec["policy"] = args.policy
+    if args.policy == "dp":
+        spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
+    if args.obs == "pixels":
+        spec["encoder"] = args.encoder
+        spec["checkpoint"] = args.checkpoint
+    result = evaluate(
+        "pusht",
+        spec,
+        seeds,
+        policy_seeds=policy_seeds,
+        max_steps=max_steps if args.max_steps is None else args.max_steps,
+        protocol=protocol,
+        workers=args.workers,
+        video_dir=args.video,
+        progress=not args.quiet,
+        envs=args.envs,
+    )
+    print(format_summary(result))  # first: a failed write loses nothing on screen
+    if args.out:
+        write_json(args.out, result)
+        print(args.out)
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate a policy on a benchmark protocol → results.json")
+    esub = p.add_subparsers(dest="task", metavar="TASK", required=True)
+    e = esub.add_parser("pusht", help="PushT (gym-pusht), Diffusion Policy's initial states")
+    e.add_argument(
+        "--obs",
+        default="state",
+        choices=["state", "pixels"],
+        help="state, or pixels (96x96 image + agent position, through --encoder)",
+    )
+    e.add_argument(
+        "--encoder",
+        default=None,
+        choices=["segment", "pose", "vae", "pca"],
+        help="pixels → block pose: segment (colour mask + moments, calibrated on env renders) "
+        "or pose (learned CNN head); pixels → latent: vae or pca (frozen pose backbone, "
+        "2 frames); the last three need extra vision (default segment; --obs pixels only)",
+    )
+    e.add_argument("--checkpoint", default=None, help="encoder folder (default: the one shipped)")
+    e.add_argument(
+        "--policy",
+        default="gpi",
+        choices=["gpi", "knn", "dp"],
+        help="gpi; knn (softmax-weighted k nearest states' actions: GPI's ablation); "
+        "dp (Diffusion Policy checkpoint from `gpi baseline train dp`, with --checkpoint)",
+    )
+    e.add_argument(
+        "--sampler", default="ddim10", choices=["ddim10", "ddpm100"], help="dp: the sampler"
+    )
+    e.add_argument(
+        "--protocol",
+        default=None,
+        choices=["dp", "paper", "tune", "heldout"],
+        help="named protocol (default dp)",
+    )
+    add_seed_arguments(e, "A:B, env seeds A..B-1", "number of episodes (with --seed)")
+    e.add_argument(
+        "--policy-seeds", type=at_least_one, default=None, help="policy seeds per env seed"
+    )
+    e.add_argument("--max-steps", type=at_least_one, default=None, help="override the step limit")
+    e.add_argument("--policy-file", default=None, help="evaluate a policy saved by `gpi fit`")
+    e.add_argument(
+        "--data",
+        default=None,
+        help="demos: embedded (default), cache (downloaded copy) or a .zarr path",
+    )
+    e.add_argument("--out", default=None, help="write results.json here")
+    e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
+    e.add_argument(
+        "--workers", type=at_least_one, default=None, help="parallel episodes (default: cores)"
+    )
+    e.add_argument(
+        "--envs",
+        type=at_least_one,
+        default=1,
+        help="envs per worker stepped together, one batched policy call per step (default 1)",
+    )
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_policy_options(e)
+    e.set_defaults(func=_cmd_eval)
+
+    m = esub.add_parser("maze", help="2D PointMaze: plan a demo suffix, follow it with GPI")
+    m.add_argument("--maze", required=True, choices=["umaze", "medium", "large"])
+    add_seed_arguments(m, "A:B, pair seeds A..B-1", "pairs (default 100)")
+    m.add_argument("--demos", default=None, help="from `gpi data generate maze` (default: cached)")
+    m.add_argument("--paper-scale", action="store_true", help="default demos of 1M steps")
+    m.add_argument("--perturb", action="store_true", help="kick the agent a third of the way")
+    m.add_argument(
+        "--follow", default="gpi", choices=["gpi", "replay"], help="closed loop or open-loop replay"
+    )
+    m.add_argument("--out", default=None, help="results.json")
+    m.add_argument("--video", default=None, help="folder for the figure of a few pairs")
+    m.add_argument("--quiet", action="store_true", help="no progress bar")
+    m.set_defaults(func=_cmd_eval_maze)
+
+    a = esub.add_parser(
+        "adroit", help="Adroit hand (Door, Pen, Hammer, Relocate) from expert demos"
+    )
+    a.add_argument("--task", required=True, choices=["door", "hammer", "pen", "relocate"])
+    add_seed_arguments(
+        a, f"A:B, env seeds A..B-1 (default {ADROIT_EVAL_SEED}:+100)", "episodes (default 100)"
+    )
+    a.add_argument(
+        "--demos",
+        default=None,
+        help="demonstrations (gpi data generate adroit, or door_human_demos.npz); "
+        "default: cached expert episodes, generated on first use",
+    )
+    a.add_argument(
+        "--n-demos",
+        type=int,
+        default=None,
+        help="expert episodes (default 1000; the paper: 5000); with --demos, the first N",
+    )
+    a.add_argument(
+        "--policy", default="gpi", choices=["gpi", "expert"], help="expert: the DAPG mean"
+    )
+    a.add_argument(
+        "--k", type=int, default=None, help="nearest demos composed (default: the task's preset)"
+    )
+    a.add_argument("--beta", type=float, default=None, help="softmax temperature")
+    a.add_argument("--lambda1", type=float, default=None, help="progression weight")
+    a.add_argument("--lambda2", type=float, default=None, help="attraction weight")
+    a.add_argument(
+        "--object-weight",
+        dest="object_weight",
+        type=float,
+        default=None,
+        help="weight of the non-joint coordinates in the metric",
+    )
+    a.add_argument("--projection", default=None, choices=["sample", "curve"])
+    a.add_argument(
+        "--suppress-steps",
+        dest="suppress_steps",
+        type=int,
+        default=None,
+        help="leave out the demo states used in the last M queries (0: off)",
+    )
+    a.add_argument("--backend", default=None, help="search: auto, numpy, brute, blocks, tree, ann")
+    a.add_argument("--out", default=None, help="results.json")
+    a.add_argument("--video", default=None, help="folder for mp4s of the first two episodes")
+    a.add_argument("--quiet", action="store_true", help="no progress bar")
+    a.set_defaults(func=_cmd_eval_adroit)

@@ -1,0 +1,202 @@
+"""`gpi fit`, `gpi train encoder`, `gpi baseline train`, `gpi sweep`: building policies."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from gpi.baselines.diffusion import DPConfig, train_diffusion_policy
+from gpi.cli.common import add_policy_options, at_least_one, data_path, pusht_config, require
+from gpi.data.pusht import load_pusht_lowdim, pusht_zarr_path
+from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
+from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
+from gpi.eval.sweep import PUSHT_PASSES, sweep_pusht
+from gpi.tasks.pusht import build_pusht_policy, pusht_renders, save_policy_file
+from gpi.tasks.pusht.latent import fit_pca_encoder, latent_database
+
+
+def _cmd_fit(args: argparse.Namespace) -> int:
+    config = pusht_config(args)
+    states, targets = load_pusht_lowdim(data_path(args.data))
+    policy = build_pusht_policy(config, states, targets)
+    save_policy_file(args.out, policy, config)
+    print(f"{policy.demos_.n_episodes} demos, {policy.demos_.n_states} states")
+    print(args.out)
+    return 0
+
+
+def _cmd_train_encoder(args: argparse.Namespace) -> int:
+    require("train encoder", ("torch",), "vision")
+    data = args.data
+    if data is None:
+        data = str(pusht_zarr_path())
+    if args.kind == "vae":
+        config = None
+        if not args.resume or args.epochs is not None:
+            base = VAEConfig()
+            config = (
+                base
+                if args.epochs is None
+                else VAEConfig(**{**base.__dict__, "epochs": args.epochs})
+            )
+        meta = train_vae(data, args.out, config, resume=args.resume, progress=not args.quiet)
+
+        latent_database(VAEEncoder.load(args.out), args.out, data, rebuild=True)  # the demos'
+        last = meta["history"][-1]
+        print(
+            f"epoch {meta['epoch']}: validation negative ELBO {last['val_loss']:.1f} per image "
+            f"(reconstruction {last['val_reconstruction']:.1f}, KL {last['val_kl']:.1f})"
+        )
+        print(args.out)
+        return 0
+    if args.kind == "pca":
+        enc = fit_pca_encoder(data, args.out, backbone=args.backbone)
+        print(f"PCA of {enc.window}-frame backbone features to {enc.dim} components: {args.out}")
+        return 0
+
+    config = None
+    if not args.resume or args.epochs is not None:
+        base = {"resnet18": PoseConfig.paper, "keypoints": PoseConfig.keypoints}.get(
+            args.arch, PoseConfig
+        )()
+        config = (
+            base if args.epochs is None else PoseConfig(**{**base.__dict__, "epochs": args.epochs})
+        )
+    extra, source = None, ""
+    if args.env_renders:
+        # the demos never show most start states: labelled renders of random ones
+        extra = pusht_renders(args.env_renders, seed=1)
+        source = f"pusht_renders({args.env_renders}, seed=1): gym-pusht renders of random states"
+    meta = train_pose_encoder(
+        data,
+        args.out,
+        config,
+        resume=args.resume,
+        progress=not args.quiet,
+        extra=extra,
+        extra_source=source,
+    )
+    last = meta["history"][-1]
+    print(
+        f"epoch {meta['epoch']}: validation position error "
+        f"{last['val_position_error_px_median']:.2f} px, angle "
+        f"{last['val_angle_error_deg_median']:.2f} deg (median, held-out episodes)"
+    )
+    print(args.out)
+    return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    axes = [axis for p in args.passes for axis in PUSHT_PASSES[p]]
+    result = sweep_pusht(args.out, axes=axes, workers=args.workers, resume=args.resume)
+    print(json.dumps(result["chosen"], indent=2))
+    print(args.out)
+    return 0
+
+
+def _cmd_baseline_train(args: argparse.Namespace) -> int:
+    require("baseline train dp", ("torch", "diffusers"), "baselines")
+
+    config = None
+    if not args.resume or args.epochs is not None:
+        base = DPConfig.paper() if args.size == "paper" else DPConfig()
+        config = (
+            base if args.epochs is None else DPConfig(**{**base.__dict__, "epochs": args.epochs})
+        )
+    states, targets = load_pusht_lowdim(data_path(args.data))
+    meta = train_diffusion_policy(
+        states, targets, args.out, config, resume=args.resume, progress=not args.quiet
+    )
+    last = meta["history"][-1]
+    print(f"epoch {meta['epoch']}: validation noise MSE {last['val_loss']:.4f} (held-out episodes)")
+    print(args.out)
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser(
+        "fit", help="build a policy from demonstrations and save it (npz, no pickle)"
+    )
+    fsub = p.add_subparsers(dest="task", metavar="TASK", required=True)
+    f = fsub.add_parser("pusht", help="PushT state-based GPI policy")
+    f.add_argument("--out", required=True, help="policy file (.npz)")
+    f.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
+    add_policy_options(f)
+    f.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser("train", help="train an encoder for pixel observations (extra vision)")
+    tsub = p.add_subparsers(dest="what", required=True)
+    t = tsub.add_parser("encoder", help="an image encoder, on a task's demonstrations")
+    t.add_argument("task", choices=["pusht"], help="which task's demos")
+    t.add_argument(
+        "--kind",
+        choices=["pose", "vae", "pca"],
+        default="pose",
+        help="pose: image → block pose (MSE); vae: convolutional VAE (its mean is the latent); "
+        "pca: PCA of a frozen pose backbone's 2-frame features",
+    )
+    t.add_argument(
+        "--arch",
+        choices=["light", "keypoints", "resnet18"],
+        default="keypoints",
+        help="pose: keypoints (spatial soft-argmax; the shipped default), the first light "
+        "CNN, or the paper's ResNet-18",
+    )
+    t.add_argument(
+        "--epochs", type=int, default=None, help="epochs in all (default: pose 8, vae 25)"
+    )
+    t.add_argument(
+        "--backbone",
+        default=None,
+        help="pca: the pose checkpoint giving the backbone (default: the shipped one)",
+    )
+    t.add_argument("--out", required=True, help="checkpoint folder")
+    t.add_argument(
+        "--data", default=None, help="PushT zarr with images (default: the downloaded copy)"
+    )
+    t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    t.add_argument(
+        "--env-renders",
+        type=int,
+        default=25650,
+        help="also train on this many env renders of random states (default 25650; 0: none)",
+    )
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_train_encoder)
+
+    p = sub.add_parser("baseline", help="train a baseline on the demos (extra baselines)")
+    bsub = p.add_subparsers(dest="what", required=True)
+    t = bsub.add_parser("train", help="train a baseline policy")
+    t.add_argument("policy", choices=["dp"], help="dp: Diffusion Policy (CNN, state-based PushT)")
+    t.add_argument(
+        "--size",
+        choices=["small", "paper"],
+        default="small",
+        help="small (down dims 64/128/256, trains here) or paper (256/512/1024)",
+    )
+    t.add_argument("--epochs", type=int, default=None, help="epochs in all (default 100)")
+    t.add_argument("--out", required=True, help="checkpoint folder")
+    t.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
+    t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_baseline_train)
+
+    p = sub.add_parser("sweep", help="tune a task's options on its tune seeds (coordinate descent)")
+    ssub = p.add_subparsers(dest="task", metavar="TASK", required=True)
+    s = ssub.add_parser("pusht", help="PushT sweep over frame, K, beta, lambdas, H, weights, ...")
+    s.add_argument("--out", required=True, help="sweep record (JSON)")
+    s.add_argument("--workers", type=at_least_one, default=None, help="parallel episodes")
+    s.add_argument(
+        "--passes",
+        type=int,
+        nargs="+",
+        default=[1, 2],
+        choices=[1, 2],
+        help="coordinate passes to run, in order (default: 1 2)",
+    )
+    s.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the runs already in --out and continue from its choice",
+    )
+    s.set_defaults(func=_cmd_sweep)
