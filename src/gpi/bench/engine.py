@@ -138,17 +138,31 @@ def run_engine_bench(sources: list[str | None], log=print) -> dict:
     return {"rows": rows, "threads": 1, "cpu_count": os.cpu_count()}
 
 
-def format_engine_rows(rows: list[dict], header: bool = True) -> str:
+def format_table(rows: list[dict], columns: list[tuple], header: bool = True) -> str:
+    """Fixed-width rows: columns are (title, width, format spec, value of a row); text
+    ("s") left-aligned, numbers right-aligned."""
+
+    def align(spec: str) -> str:
+        return "<" if spec == "s" else ">"
+
     lines = []
     if header:
-        lines.append(
-            f"{'code':<28} {'first ever s':>12} {'first s':>8} {'act µs':>8} {'search µs':>10} "
-            f"{'1024 µs/q':>10} {'kd-tree µs/q':>12}"
-        )
+        lines.append(" ".join(f"{t:{align(k)}{w}}" for t, w, k, _ in columns))
     for r in rows:
-        lines.append(
-            f"{r['code'][-28:]:<28} {r['first_act_ever_s']:>12.2f} {r['first_act_s']:>8.2f} "
-            f"{r['act_us']:>8.1f} {r['search_us']:>10.1f} {r['batch1024_us_per_query']:>10.2f} "
-            f"{r['kdtree_us_per_query']:>12.2f}"
-        )
+        lines.append(" ".join(f"{format(get(r), k):{align(k)}{w}}" for _, w, k, get in columns))
     return "\n".join(lines)
+
+
+ENGINE_COLUMNS = [
+    ("code", 28, "s", lambda r: r["code"][-28:]),
+    ("first ever s", 12, ".2f", lambda r: r["first_act_ever_s"]),
+    ("first s", 8, ".2f", lambda r: r["first_act_s"]),
+    ("act µs", 8, ".1f", lambda r: r["act_us"]),
+    ("search µs", 10, ".1f", lambda r: r["search_us"]),
+    ("1024 µs/q", 10, ".2f", lambda r: r["batch1024_us_per_query"]),
+    ("kd-tree µs/q", 12, ".2f", lambda r: r["kdtree_us_per_query"]),
+]
+
+
+def format_engine_rows(rows: list[dict], header: bool = True) -> str:
+    return format_table(rows, ENGINE_COLUMNS, header)

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from gpi.bench.engine import format_table
 from gpi.bench.engine import timeit_us as _timeit
 from gpi.data.pusht import load_pusht_lowdim
 from gpi.search import numba_available
@@ -158,18 +159,18 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
     return {"rows": rows, "machine": machine}
 
 
+LATENCY_COLUMNS = [
+    ("backend", 8, "s", lambda r: r["backend"]),
+    ("states", 10, "d", lambda r: r["n_states"]),
+    ("batch", 6, "d", lambda r: r["batch"]),
+    ("what", 7, "s", lambda r: r["what"]),
+    ("p50 µs", 10, ".1f", lambda r: r["latency_us"]["p50"]),
+    ("p99 µs", 10, ".1f", lambda r: r["latency_us"]["p99"]),
+    ("bytes", 12, ",", lambda r: r["policy_bytes"]),
+    ("build s", 8, ".2f", lambda r: r["build_s"]),
+    ("recall", 6, ".3f", lambda r: r["recall"]),
+]
+
+
 def format_rows(rows: list[dict], header: bool = True) -> str:
-    lines = []
-    if header:
-        lines.append(
-            f"{'backend':<8} {'states':>10} {'batch':>6} {'what':<7} "
-            f"{'p50 µs':>10} {'p99 µs':>10} {'bytes':>12} {'build s':>8}"
-        )
-    for r in rows:
-        lat = r["latency_us"]
-        lines.append(
-            f"{r['backend']:<8} {r['n_states']:>10} {r['batch']:>6} {r['what']:<7} "
-            f"{lat['p50']:>10.1f} {lat['p99']:>10.1f} {r['policy_bytes']:>12,} {r['build_s']:>8.2f}"
-            f" {r['recall']:.3f}"
-        )
-    return "\n".join(lines)
+    return format_table(rows, LATENCY_COLUMNS, header)

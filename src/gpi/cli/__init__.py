@@ -87,4 +87,3 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, ConnectionError) as exc:
         print(f"gpi {args.command}: error: {exc}", file=sys.stderr)
         return 2
-

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.encoders.training import check_images, load_pusht_images
-from gpi.training import episode_split, load_checkpoint, run_training, start_record
+from gpi.encoders.training import CheckpointEncoder, check_images, load_pusht_images
+from gpi.training import episode_split, run_training, start_record
 
 __all__ = ["PoseConfig", "PoseEncoder", "train_pose_encoder"]
 
@@ -172,12 +172,12 @@ def _targets(poses: np.ndarray) -> np.ndarray:
     ).astype(np.float32)
 
 
-class PoseEncoder:
+class PoseEncoder(CheckpointEncoder):
     """A trained pose head: `predict(images)` → (B, 3) block [x, y, θ]."""
 
-    def __init__(self, config: PoseConfig, model):
-        self.config = config
-        self.model = model.eval()
+    kind = "pose"
+    config_class = PoseConfig
+    build = staticmethod(_build)
 
     def predict(self, images: np.ndarray) -> np.ndarray:
         import torch
@@ -205,19 +205,6 @@ class PoseEncoder:
         images = images[None] if images.ndim == 3 else images
         with torch.no_grad():
             return self.model[0](_normalise(images)).numpy()
-
-    @property
-    def nbytes(self) -> int:
-        return int(sum(p.numel() * p.element_size() for p in self.model.parameters()))
-
-    def to_dict(self) -> dict:
-        return {"kind": "pose", "config": self.config.to_dict()}
-
-    @classmethod
-    def load(cls, folder: str | Path) -> PoseEncoder:
-        """From a folder written by `train_pose_encoder` (safetensors + JSON)."""
-        cfg, model, _ = load_checkpoint(folder, "pose", PoseConfig, _build)
-        return cls(cfg, model)
 
 
 def train_pose_encoder(

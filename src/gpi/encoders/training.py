@@ -31,3 +31,36 @@ def check_images(images: np.ndarray) -> np.ndarray:
     if images.shape[-3:] != IMAGE_SHAPE or images.ndim not in (3, 4):
         raise ValueError(f"images: expected (B, 96, 96, 3) or (96, 96, 3), got {images.shape}")
     return images
+
+
+class CheckpointEncoder:
+    """What every trained image encoder shares: a config and a torch model, loaded from
+    a checkpoint folder (safetensors + JSON), its size and its description. A
+    subclass names its `kind`, its `config_class`, the `build` function that makes
+    its model from a config, and which parameters it keeps to act (`_parameters`)."""
+
+    kind = ""
+    config_class = None
+    build = None
+
+    def __init__(self, config, model):
+        self.config = config
+        self.model = model.eval()
+
+    def _parameters(self):
+        return self.model.parameters()
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(p.numel() * p.element_size() for p in self._parameters()))
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "config": self.config.to_dict()}
+
+    @classmethod
+    def load(cls, folder: str | Path):
+        """From a folder written by the encoder's training function."""
+        from gpi.training import load_checkpoint
+
+        cfg, model, _ = load_checkpoint(folder, cls.kind, cls.config_class, cls.build)
+        return cls(cfg, model)

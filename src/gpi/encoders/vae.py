@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.encoders.training import check_images, load_pusht_images
-from gpi.training import episode_split, load_checkpoint, run_training, start_record
+from gpi.encoders.training import CheckpointEncoder, check_images, load_pusht_images
+from gpi.training import episode_split, run_training, start_record
 
 __all__ = ["VAEConfig", "VAEEncoder", "train_vae"]
 
@@ -102,16 +102,17 @@ def _to_unit(images: np.ndarray):
     return x.permute(0, 3, 1, 2) / 255.0
 
 
-class VAEEncoder:
+class VAEEncoder(CheckpointEncoder):
     """The encoder half of a trained VAE: `encode(images)` → posterior means (B, d);
     `embed(windows)` the same on one-frame windows (B, 1, 96, 96, 3)."""
 
     kind = "vae"
     window = 1
+    config_class = VAEConfig
+    build = staticmethod(_build)
 
-    def __init__(self, config: VAEConfig, model):
-        self.config = config
-        self.model = model.eval()
+    def _parameters(self):  # the decoder is not used at run time
+        return self.model.encoder.parameters()
 
     @property
     def dim(self) -> int:
@@ -143,20 +144,6 @@ class VAEEncoder:
         if windows.ndim != 5 or windows.shape[1] != 1:
             raise ValueError(f"windows: expected (B, 1, 96, 96, 3), got {windows.shape}")
         return self.encode(windows[:, 0])
-
-    @property
-    def nbytes(self) -> int:
-        """The encoder's parameters (the decoder is not used at run time)."""
-        return int(sum(p.numel() * p.element_size() for p in self.model.encoder.parameters()))
-
-    def to_dict(self) -> dict:
-        return {"kind": "vae", "config": self.config.to_dict()}
-
-    @classmethod
-    def load(cls, folder: str | Path) -> VAEEncoder:
-        """From a folder written by `train_vae` (safetensors + JSON)."""
-        cfg, model, _ = load_checkpoint(folder, "vae", VAEConfig, _build)
-        return cls(cfg, model)
 
 
 def train_vae(
