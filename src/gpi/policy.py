@@ -15,6 +15,7 @@ query and the fitted demos.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, replace
 from typing import Any
@@ -464,7 +465,11 @@ class GPIPolicy:
         want = f"({n},)" if ndim == 1 else f"(B, {n})"
         if X.ndim != ndim or X.shape[-1] != n:
             raise ValueError(f"{name}: expected shape {want}, got {X.shape}")
-        if not np.isfinite(X.sum()) and not np.all(np.isfinite(X)):  # (the sum: one pass)
+        if X.size <= 64:  # a few queries: a Python pass beats numpy's call overhead
+            finite = all(map(math.isfinite, X.ravel().tolist()))
+        else:
+            finite = bool(np.isfinite(X.sum())) or bool(np.all(np.isfinite(X)))
+        if not finite:
             raise ValueError(f"{name}: contains NaN or inf")
         for idx in self._quaternions:
             X = X.copy() if X is not None else X

@@ -145,6 +145,8 @@ class SearchIndex:
 
 def finish(demo: np.ndarray, flat: np.ndarray, dist: np.ndarray):
     """Check every row found a demo; drop trailing columns that no row fills."""
+    if demo.shape[0] == 1 and demo.shape[1] and demo[0, -1] >= 0:  # one query, all filled
+        return demo, flat, dist
     if demo.size == 0 or demo[:, -1].min() >= 0:  # every slot filled (the usual case)
         return demo, flat, dist
     filled = demo >= 0

@@ -55,9 +55,13 @@ class BlocksIndex(SearchIndex):
     def _search(self, X, K, restriction):
         X = np.ascontiguousarray(X, dtype=np.float64)
         r = restriction
-        smask = _NO_MASK if r is None or r.state_mask is None else r.state_mask
-        dmask = _NO_MASK if r is None or r.demo_mask is None else r.demo_mask
-        excl = _NO_EXCLUDE if r is None or r.exclude is None else r.exclude
+        if r is None:
+            smask = dmask = _NO_MASK
+            excl = _NO_EXCLUDE
+        else:
+            smask = _NO_MASK if r.state_mask is None else r.state_mask
+            dmask = _NO_MASK if r.demo_mask is None else r.demo_mask
+            excl = _NO_EXCLUDE if r.exclude is None else r.exclude
         demo, flat, dist, _ = self.kernels.block_rows(X, *self._args, smask, dmask, excl, K,
                                                       self.curve)  # fmt: skip
         return demo, flat, dist
