@@ -581,8 +581,14 @@ class GPIPolicy:
     # -- flows -------------------------------------------------------------------------
     def _compose(self, X, demo, flat, dist) -> Query:
         d = self.demos_
-        empty = demo < 0  # slots past a row's count (fewer demos allowed than k)
-        index = np.where(empty, np.nan, flat - d.starts[np.maximum(demo, 0)])
+        full = demo.size == 0 or demo.min() >= 0
+        # slots past a row's count (fewer demos allowed than k) hold demo −1
+        empty = None if full else demo < 0
+        index = (
+            flat - d.starts[demo]
+            if full
+            else np.where(empty, np.nan, flat - d.starts[np.maximum(demo, 0)])
+        )
         if self._compose_fn is not None:  # compiled twin of the lines below
             B, K = demo.shape
             n, m = d.state_dim, d.action_dim
@@ -594,9 +600,11 @@ class GPIPolicy:
                              self._features, A, d.ends, stop, unit, beta, l1, l2, weight, point,
                              progression, attraction, action)  # fmt: skip
             return Query(demo, index, dist, weight, point, progression, attraction, action)
-        point, progression, attraction = self.flows(X, np.where(empty, 0.0, flat), dist)
+        point, progression, attraction = self.flows(
+            X, flat if full else np.where(empty, 0.0, flat), dist
+        )
         weight = softmax_weights(dist / self.distance_unit_, float(self.beta))
-        if empty.any():
+        if not full:
             point[empty] = np.nan
             progression[empty] = 0.0
             attraction[empty] = 0.0

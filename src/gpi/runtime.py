@@ -244,10 +244,14 @@ class GPIRuntime:
                         demo_mask[row] = True
         q = pol.query(Xq, demo_mask=demo_mask, exclude=exclude)
         self.last_query, self.last_input, self.last_envs = q, Xq, envs
-        flats = q.index + d.starts[np.maximum(q.demo, 0)]
-        nearest = np.rint(np.nan_to_num(flats)).astype(np.int64) if opt.suppress_steps > 0 else None
+        full = q.demo.size == 0 or q.demo.min() >= 0  # every row composed k demos
+        flats = q.index + d.starts[q.demo if full else np.maximum(q.demo, 0)]
+        nearest = None
+        if opt.suppress_steps > 0:
+            nearest = np.rint(flats if full else np.where(q.demo >= 0, flats, 0.0)).astype(np.int64)
         for row, b in enumerate(envs):
-            used = q.demo[row] >= 0  # a row may compose fewer than k demos
+            # a row may compose fewer than k demos (restrictions): keep its filled slots
+            used = slice(None) if full else q.demo[row] >= 0
             if nearest is not None:
                 self._memory[b].append(nearest[row][used])
             self._plan_flat[b] = flats[row][used]

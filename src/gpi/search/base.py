@@ -51,7 +51,8 @@ class Restriction:
             ex = np.asarray(exclude)
             if ex.ndim != 2 or ex.shape[0] != B or ex.dtype.kind not in "iu":
                 raise ValueError(f"exclude: expected ({B}, L) integers, got {ex.dtype} {ex.shape}")
-            if ex.size and not (-1 <= ex.min() and ex.max() < demos.n_states):
+            vals = ex.ravel().tolist() if ex.size <= 256 else (ex.min(), ex.max())
+            if ex.size and not (-1 <= min(vals) and max(vals) < demos.n_states):
                 raise ValueError(f"exclude: state indices must be in [-1, {demos.n_states})")
             ex = np.ascontiguousarray(ex, dtype=np.int64)
         return cls(arrays["state_mask"], arrays["demo_mask"], ex)
