@@ -63,6 +63,17 @@ def timeit_us(fn, calls: list, warmup: int = 5) -> dict:
     return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99))}
 
 
+def _commit(path: str) -> str | None:
+    """The git commit a source tree is at (None outside a checkout)."""
+    try:
+        out = subprocess.run(
+            ["git", "-C", path, "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+        )
+    except OSError:
+        return None
+    return out.stdout.strip() or None
+
+
 def _first_act_seconds(src: str | None, cache_dir: str) -> float:
     env = dict(os.environ)
     env["NUMBA_CACHE_DIR"] = cache_dir
@@ -129,6 +140,7 @@ def run_engine_bench(sources: list[str | None], log=print) -> dict:
         steady = json.loads(next(x[4:] for x in out.splitlines() if x.startswith("ROW ")))
         row = {
             "code": src or "installed",
+            "commit": _commit(src or os.path.dirname(__file__)),
             "first_act_ever_s": first_ever,
             "first_act_s": float(np.median(warm)),
             **steady,
@@ -154,7 +166,7 @@ def format_table(rows: list[dict], columns: list[tuple], header: bool = True) ->
 
 
 ENGINE_COLUMNS = [
-    ("code", 28, "s", lambda r: r["code"][-28:]),
+    ("code", 28, "s", lambda r: f"{r['code'][-18:]} {r.get('commit') or ''}"),
     ("first ever s", 12, ".2f", lambda r: r["first_act_ever_s"]),
     ("first s", 8, ".2f", lambda r: r["first_act_s"]),
     ("act µs", 8, ".1f", lambda r: r["act_us"]),
