@@ -1,5 +1,12 @@
+import os
+import tempfile
+
 import numpy as np
 import pytest
+
+# Compiled kernels of this run go to a folder of its own (the tests write nothing
+# outside temp dirs); set GPI_KERNEL_DIR to reuse a cache between runs.
+os.environ.setdefault("GPI_KERNEL_DIR", tempfile.mkdtemp(prefix="gpi-test-kernels-"))
 
 
 @pytest.fixture
