@@ -46,11 +46,13 @@ class BlocksIndex(SearchIndex):
         self.tree = BlockIndex(program, F, demos.starts, demos.ends)
         d = demos
         # what every call passes: the states, the index, the demo bounds
-        self._args = (F, *self.tree.arrays, d.starts, d.ends, self.tree.block)
+        # lengths of consecutive pairs (across demo ends too: never read there)
+        self.seglens = kernels.segment_lengths(F)
+        self._args = (F, *self.tree.arrays, d.starts, d.ends, self.tree.block, self.seglens)
 
     @property
     def nbytes(self) -> int:
-        return self.tree.nbytes
+        return self.tree.nbytes + self.seglens.nbytes
 
     def _search(self, X, K, restriction):
         X = np.ascontiguousarray(X, dtype=np.float64)

@@ -328,6 +328,7 @@ def _segment_source(program: MetricProgram) -> list[str]:
                 for i in range(1, _MIXED_COSINE_CUTS):
                     brk.append(f"{ind}k{n_brk} = {i / _MIXED_COSINE_CUTS!r}")
                     n_brk += 1
+    src += _prepared_source(program)
     src += _GOLDEN_SOURCE.splitlines() + ["", ""]
     src += ["@njit(cache=True)", "def solve(x, F, j):"]
     if program.kinds.size == 1 and program.kinds[0] == EUCLID:  # closed form
@@ -376,38 +377,84 @@ def _segment_source(program: MetricProgram) -> list[str]:
     return src
 
 
+def _prepared_source(program: MetricProgram) -> list[str]:
+    """segprep(F, j) and segval(x, F, P, s): segdist split in two, so that golden
+    section reads the segment once and does per point only what depends on s.
+
+    For Euclidean and angle terms P holds, per coordinate, the start a and the step
+    (b − a, or wrap(a − b) on angles): p = a + s·(b − a) (a − s·w) and the distance
+    are the same operations as in segdist, so the same bits. Other metrics: P = j
+    and segval calls segdist.
+    """
+    ind = "    "
+    if not program.fusable:
+        return [
+            "@njit(inline='always', cache=True)", "def segprep(F, j):", f"{ind}return j", "", "",
+            "@njit(inline='always', cache=True)", "def segval(x, F, P, s):",
+            f"{ind}return segdist(x, F, P, s)", "", "",
+        ]  # fmt: skip
+    prep, names = [], []
+    for t, kind in enumerate(program.kinds):
+        per = float(program.periods[t])
+        for c in range(program.ptr[t], program.ptr[t + 1]):
+            f = int(program.idx[c])
+            prep.append(f"{ind}a{c} = {_a(f)}")
+            if kind == EUCLID:
+                prep.append(f"{ind}d{c} = {_b(f)} - a{c}")
+            else:
+                prep += _wrap_lines(f"d{c}", f"a{c} - {_b(f)}", per, ind)
+            names += [f"a{c}", f"d{c}"]
+
+    def coord(c, f, kind, per):
+        k = 2 * (c - program.ptr[0])
+        if kind == EUCLID:
+            return [f"{ind}p{c} = P[{k}] + s * P[{k + 1}]", f"{ind}e{c} = x[{f}] - p{c}"]
+        return [f"{ind}p{c} = P[{k}] - s * P[{k + 1}]"] + _wrap_lines(
+            f"e{c}", f"x[{f}] - p{c}", per, ind
+        )
+
+    lines, total = _distance_lines(program, coord, None, None, ind)
+    return [
+        "@njit(inline='always', cache=True)", "def segprep(F, j):", *prep,
+        f"{ind}return ({', '.join(names)},)", "", "",
+        "@njit(inline='always', cache=True)", "def segval(x, F, P, s):", *lines,
+        f"{ind}return {total}", "", "",
+    ]  # fmt: skip
+
+
 _GOLDEN_SOURCE = """@njit(cache=True)
 def golden(x, F, j, a, z):
     # golden-section search of s in [a, z] (d convex there), then the better of it
     # and the two ends
     g = (np.sqrt(5.0) - 1.0) / 2.0
+    P = segprep(F, j)
     lo = a
     hi = z
     c = hi - g * (hi - lo)
     f = lo + g * (hi - lo)
-    fc = segdist(x, F, j, c)
-    ff = segdist(x, F, j, f)
+    fc = segval(x, F, P, c)
+    ff = segval(x, F, P, f)
     for _ in range(40):  # one new point per pass: the bracket shrinks to 4e-9
         if fc < ff:
             hi = f
             f = c
             ff = fc
             c = hi - g * (hi - lo)
-            fc = segdist(x, F, j, c)
+            fc = segval(x, F, P, c)
         else:
             lo = c
             c = f
             fc = ff
             f = lo + g * (hi - lo)
-            ff = segdist(x, F, j, f)
+            ff = segval(x, F, P, f)
     s = 0.5 * (lo + hi)
     best_s = s
-    best = segdist(x, F, j, s)
-    d0 = segdist(x, F, j, a)
+    best = segval(x, F, P, s)
+    d0 = segval(x, F, P, a)
     if d0 < best:
         best = d0
         best_s = a
-    d1 = segdist(x, F, j, z)
+    d1 = segval(x, F, P, z)
     if d1 < best:
         best = d1
         best_s = z
@@ -656,8 +703,8 @@ def compose(X, demo, flat, dist, F, A, ends, stop_at_end, unit, beta, l1, l2,
 
 
 @njit(nogil=True, cache=True)
-def act(X, F, bstart, bdemo, NB, child, starts, ends, block, K, curve, A, stop_at_end,
-        unit, beta, l1, l2):
+def act(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens, K, curve, A,
+        stop_at_end, unit, beta, l1, l2):
     # act for unrestricted queries: status 0 done, 1 some row found fewer than K
     # demos (the caller goes the general way), 2 X holds NaN or inf
     B, n = X.shape
@@ -671,7 +718,7 @@ def act(X, F, bstart, bdemo, NB, child, starts, ends, block, K, curve, A, stop_a
     flat = np.empty((B, K))
     dist = np.empty((B, K))
     none = np.zeros((0, 0), np.bool_)
-    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, none, none,
+    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens, none, none,
                    np.zeros((0, 0), np.int64), K, curve, demo, flat, dist)
     for b in range(B):
         if found[b] < K:
@@ -749,7 +796,7 @@ def push(topd, tope, ntop, K, e, d):
 
 
 @njit(nogil=True, cache=True)
-def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
+def search(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens,
            smask, dmask, excl, K, curve, out_demo, out_flat, out_dist):
     # per row: the K best demos under the restrictions, demo -1 past the number
     # found (fewer demos allowed than K); returns that number per row
@@ -773,6 +820,8 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
     found = np.empty(B, np.int64)
     cand_j = np.empty(64, np.int64)
     cand_b = np.empty(64)
+    # the distances phase 1 computed, per visited block, reused by the curve phase
+    sdist = np.empty(n_nodes * block)
     for b in range(B):
         x = X[b]
         nt = 0
@@ -834,6 +883,7 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
                     if skip:
                         continue
                 d = dist(x, F, j)
+                sdist[(n_seen - 1) * block + (j - bs)] = d
                 if d < vd[e] or (d == vd[e] and j < vj[e]):
                     if vj[e] < 0:
                         touched[nt] = e
@@ -860,7 +910,9 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
                     continue
                 i = seen_i[r0]
                 e = bdemo[i]
-                for j in range(bstart[i], min(bstart[i] + block, ends[e] - 1)):
+                bs = bstart[i]
+                be = min(bs + block, ends[e])
+                for j in range(bs, min(bs + block, ends[e] - 1)):
                     ok = True
                     if use_s and not (smask[b, j] and smask[b, j + 1]):
                         ok = False
@@ -869,7 +921,12 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
                             ok = False
                     if not ok:
                         continue
-                    bnd = 0.5 * (dist(x, F, j) + dist(x, F, j + 1) - seglen(F, j))
+                    dj = sdist[r0 * block + (j - bs)]
+                    if j + 1 < be:
+                        dj1 = sdist[r0 * block + (j + 1 - bs)]
+                    else:  # the next block's first state
+                        dj1 = dist(x, F, j + 1)
+                    bnd = 0.5 * (dj + dj1 - seglens[j])
                     if not (bnd < vd[e] and bnd <= tau):
                         continue
                     box = segbound(x, F, j)  # the segment's own box: tighter when long
@@ -925,14 +982,24 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
 
 
 @njit(nogil=True, cache=True)
-def block_rows(X, F, bstart, bdemo, NB, child, starts, ends, block, smask, dmask, excl, K,
-               curve):
+def segment_lengths(F):
+    # seglen of every consecutive pair (query-independent: computed once per index)
+    N = F.shape[1]
+    out = np.empty(max(N - 1, 0))
+    for j in range(N - 1):
+        out[j] = seglen(F, j)
+    return out
+
+
+@njit(nogil=True, cache=True)
+def block_rows(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens, smask, dmask,
+               excl, K, curve):
     # the search with its outputs made inside the compiled call
     B = X.shape[0]
     demo = np.empty((B, K), np.int64)
     flat = np.empty((B, K))
     dist = np.empty((B, K))
-    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, smask, dmask,
-                   excl, K, curve, demo, flat, dist)
+    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens, smask,
+                   dmask, excl, K, curve, demo, flat, dist)
     return demo, flat, dist, found
 """
