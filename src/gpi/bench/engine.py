@@ -6,7 +6,8 @@ projection, no restriction, one thread:
 * `first_act_s`: wall time of the first `act` in a fresh Python process (the
   policy already fitted), after an earlier process has run once (so numba's
   on-disk cache, where the code can use it, is warm); and the first-ever
-  time, with an empty cache folder;
+  time, with an empty cache folder; `first_fit_act_s`: the fit and the first
+  `act` together (an index may load or compile its kernels at fit);
 * `act_us` / `search_us`: p50 of single calls after warm-up;
 * `batch1024_us_per_query`: `act_batch` on 1024 queries, per query;
 * `kdtree_us_per_query`: scipy's cKDTree answering a plain 1024-point 3-NN batch
@@ -35,7 +36,9 @@ from gpi.data.pusht import load_pusht_lowdim
 from gpi.tasks.pusht import PUSHT_PRESETS, PushTAdapter, build_pusht_policy
 cfg = PUSHT_PRESETS["tuned"].replace(backend="blocks")
 states, targets = load_pusht_lowdim()
+t_fit = time.perf_counter()
 policy = build_pusht_policy(cfg, states, targets)
+t_fit = time.perf_counter() - t_fit
 feats, _ = PushTAdapter(cfg.frame).demos(states[:2], targets[:2])
 x = feats[0][3] + 1.0
 """
@@ -45,7 +48,7 @@ _FIRST = (
     + """
 t0 = time.perf_counter()
 policy.act(x)
-print("FIRST", time.perf_counter() - t0)
+print("FIRST", time.perf_counter() - t0, t_fit)
 """
 )
 
@@ -74,7 +77,7 @@ def _commit(path: str) -> str | None:
     return out.stdout.strip() or None
 
 
-def _first_act_seconds(src: str | None, cache_dir: str) -> float:
+def _first_act_seconds(src: str | None, cache_dir: str) -> tuple[float, float]:
     env = dict(os.environ)
     env["NUMBA_CACHE_DIR"] = cache_dir
     env["GPI_KERNEL_DIR"] = os.path.join(cache_dir, "gpi-kernels")
@@ -84,7 +87,8 @@ def _first_act_seconds(src: str | None, cache_dir: str) -> float:
     out = subprocess.run(
         [sys.executable, "-c", _FIRST], env=env, capture_output=True, text=True, check=True
     ).stdout
-    return float(next(line.split()[1] for line in out.splitlines() if line.startswith("FIRST")))
+    first = next(line.split() for line in out.splitlines() if line.startswith("FIRST"))
+    return float(first[1]), float(first[2])  # (the first act, the fit before it)
 
 
 def measure_here(calls: int = 2000) -> dict:
@@ -124,7 +128,7 @@ def run_engine_bench(sources: list[str | None], log=print) -> dict:
     rows = []
     for src in sources:
         with tempfile.TemporaryDirectory() as cache:
-            first_ever = _first_act_seconds(src, cache)
+            first_ever, fit_ever = _first_act_seconds(src, cache)
             warm = [_first_act_seconds(src, cache) for _ in range(3)]
         env = dict(os.environ, NUMBA_NUM_THREADS="1")
         if src is not None:
@@ -142,7 +146,10 @@ def run_engine_bench(sources: list[str | None], log=print) -> dict:
             "code": src or "installed",
             "commit": _commit(src or os.path.dirname(__file__)),
             "first_act_ever_s": first_ever,
-            "first_act_s": float(np.median(warm)),
+            "first_act_s": float(np.median([a for a, _ in warm])),
+            # fit + first act: where compiling moved into fit (an index's own kernels)
+            "first_fit_act_ever_s": first_ever + fit_ever,
+            "first_fit_act_s": float(np.median([a + f for a, f in warm])),
             **steady,
         }
         rows.append(row)
@@ -169,6 +176,8 @@ ENGINE_COLUMNS = [
     ("code", 28, "s", lambda r: f"{r['code'][-18:]} {r.get('commit') or ''}"),
     ("first ever s", 12, ".2f", lambda r: r["first_act_ever_s"]),
     ("first s", 8, ".2f", lambda r: r["first_act_s"]),
+    ("fit+first ever s", 16, ".2f", lambda r: r.get("first_fit_act_ever_s", float("nan"))),
+    ("fit+first s", 11, ".2f", lambda r: r.get("first_fit_act_s", float("nan"))),
     ("act µs", 8, ".1f", lambda r: r["act_us"]),
     ("search µs", 10, ".1f", lambda r: r["search_us"]),
     ("1024 µs/q", 10, ".2f", lambda r: r["batch1024_us_per_query"]),
