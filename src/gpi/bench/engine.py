@@ -123,25 +123,40 @@ def measure_here(calls: int = 2000) -> dict:
     }
 
 
-def run_engine_bench(sources: list[str | None], log=print) -> dict:
-    """One row per source tree (None: the installed code): first act, steady state."""
-    rows = []
+def _steady(src: str | None) -> dict:
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    if src is not None:
+        env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    # this file's copy of the measurement (an older tree may not have it)
+    code = (
+        f"import json, runpy; m = runpy.run_path({__file__!r}); "
+        "print('ROW', json.dumps(m['measure_here']()))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    ).stdout
+    return json.loads(next(x[4:] for x in out.splitlines() if x.startswith("ROW ")))
+
+
+def run_engine_bench(sources: list[str | None], rounds: int = 3, log=print) -> dict:
+    """One row per source tree (None: the installed code): first act, steady state.
+
+    The steady-state figures are medians over `rounds` processes per tree, the trees
+    taking turns, so that a slow spell of a shared machine falls on all of them."""
+    firsts = {}
     for src in sources:
         with tempfile.TemporaryDirectory() as cache:
             first_ever, fit_ever = _first_act_seconds(src, cache)
             warm = [_first_act_seconds(src, cache) for _ in range(3)]
-        env = dict(os.environ, NUMBA_NUM_THREADS="1")
-        if src is not None:
-            env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
-        # this file's copy of the measurement (an older tree may not have it)
-        code = (
-            f"import json, runpy; m = runpy.run_path({__file__!r}); "
-            "print('ROW', json.dumps(m['measure_here']()))"
-        )
-        out = subprocess.run(
-            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
-        ).stdout
-        steady = json.loads(next(x[4:] for x in out.splitlines() if x.startswith("ROW ")))
+        firsts[src] = (first_ever, fit_ever, warm)
+    runs = {src: [] for src in sources}
+    for _ in range(rounds):
+        for src in sources:
+            runs[src].append(_steady(src))
+    rows = []
+    for src in sources:
+        first_ever, fit_ever, warm = firsts[src]
+        keys = runs[src][0].keys()
         row = {
             "code": src or "installed",
             "commit": _commit(src or os.path.dirname(__file__)),
@@ -150,7 +165,8 @@ def run_engine_bench(sources: list[str | None], log=print) -> dict:
             # fit + first act: where compiling moved into fit (an index's own kernels)
             "first_fit_act_ever_s": first_ever + fit_ever,
             "first_fit_act_s": float(np.median([a + f for a, f in warm])),
-            **steady,
+            **{k: float(np.median([r[k] for r in runs[src]])) for k in keys},
+            "rounds": rounds,
         }
         rows.append(row)
         log(format_engine_rows([row], header=not rows[:-1]))
