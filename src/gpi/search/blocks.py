@@ -46,13 +46,11 @@ class BlocksIndex(SearchIndex):
         self.tree = BlockIndex(program, F, demos.starts, demos.ends)
         d = demos
         # what every call passes: the states, the index, the demo bounds
-        # lengths of consecutive pairs (across demo ends too: never read there)
-        self.seglens = kernels.segment_lengths(F)
-        self._args = (F, *self.tree.arrays, d.starts, d.ends, self.tree.block, self.seglens)
+        self._args = (F, *self.tree.arrays, d.starts, d.ends, self.tree.block)
 
     @property
     def nbytes(self) -> int:
-        return self.tree.nbytes + self.seglens.nbytes
+        return self.tree.nbytes
 
     def _search(self, X, K, restriction):
         X = np.ascontiguousarray(X, dtype=np.float64)

@@ -703,8 +703,8 @@ def compose(X, demo, flat, dist, F, A, ends, stop_at_end, unit, beta, l1, l2,
 
 
 @njit(nogil=True, cache=True)
-def act(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens, K, curve, A,
-        stop_at_end, unit, beta, l1, l2):
+def act(X, F, bstart, bdemo, NB, child, starts, ends, block, K, curve, A, stop_at_end,
+        unit, beta, l1, l2):
     # act for unrestricted queries: status 0 done, 1 some row found fewer than K
     # demos (the caller goes the general way), 2 X holds NaN or inf
     B, n = X.shape
@@ -718,7 +718,7 @@ def act(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens, K, curve, 
     flat = np.empty((B, K))
     dist = np.empty((B, K))
     none = np.zeros((0, 0), np.bool_)
-    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens, none, none,
+    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, none, none,
                    np.zeros((0, 0), np.int64), K, curve, demo, flat, dist)
     for b in range(B):
         if found[b] < K:
@@ -796,7 +796,7 @@ def push(topd, tope, ntop, K, e, d):
 
 
 @njit(nogil=True, cache=True)
-def search(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens,
+def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
            smask, dmask, excl, K, curve, out_demo, out_flat, out_dist):
     # per row: the K best demos under the restrictions, demo -1 past the number
     # found (fewer demos allowed than K); returns that number per row
@@ -926,7 +926,7 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens,
                         dj1 = sdist[r0 * block + (j + 1 - bs)]
                     else:  # the next block's first state
                         dj1 = dist(x, F, j + 1)
-                    bnd = 0.5 * (dj + dj1 - seglens[j])
+                    bnd = 0.5 * (dj + dj1 - seglen(F, j))
                     if not (bnd < vd[e] and bnd <= tau):
                         continue
                     box = segbound(x, F, j)  # the segment's own box: tighter when long
@@ -982,24 +982,14 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens,
 
 
 @njit(nogil=True, cache=True)
-def segment_lengths(F):
-    # seglen of every consecutive pair (query-independent: computed once per index)
-    N = F.shape[1]
-    out = np.empty(max(N - 1, 0))
-    for j in range(N - 1):
-        out[j] = seglen(F, j)
-    return out
-
-
-@njit(nogil=True, cache=True)
-def block_rows(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens, smask, dmask,
-               excl, K, curve):
+def block_rows(X, F, bstart, bdemo, NB, child, starts, ends, block, smask, dmask, excl, K,
+               curve):
     # the search with its outputs made inside the compiled call
     B = X.shape[0]
     demo = np.empty((B, K), np.int64)
     flat = np.empty((B, K))
     dist = np.empty((B, K))
-    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, seglens, smask,
-                   dmask, excl, K, curve, demo, flat, dist)
+    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, smask, dmask,
+                   excl, K, curve, demo, flat, dist)
     return demo, flat, dist, found
 """
