@@ -319,8 +319,13 @@ class GPIPolicy:
         if self.distance_unit == "step":
             # the median distance between consecutive demo states, under the metric
             # itself (a cosine term has no segment lengths for pruning, but has steps)
-            S = self.demos_.states.astype(np.float64)
-            steps = self.metric_.distance(S[:-1], S[1:])[self.segment_valid_]
+            valid = Segments.validity(self.demos_)
+            held = getattr(self.index_, "segments", None)
+            if held is not None and self.metric_.geodesic:  # measured by the index already
+                steps = held.length[valid]
+            else:
+                S = self.demos_.states.astype(np.float64)
+                steps = self.metric_.distance(S[:-1], S[1:])[valid]
             steps = steps[np.isfinite(steps) & (steps > 0)]
             self.distance_unit_ = float(np.median(steps)) if steps.size else 1.0
         else:
@@ -387,7 +392,6 @@ class GPIPolicy:
             d, states=self._features.T, actions=np.ascontiguousarray(d.actions, dtype=dtype)
         )
         self.attraction_gain_ = self._gain(d)
-        self._segments = None
         self.index_: SearchIndex = make_index(
             self.backend, self.metric_, d, self._features, self.projection,
             d.actuated, self.attraction_gain_,
@@ -415,11 +419,10 @@ class GPIPolicy:
         return ends[np.minimum(np.searchsorted(ends, j, side="right"), ends.size - 1)] - 1 == j
 
     def _tables(self) -> Segments:
-        if self._segments is None:  # the exhaustive indexes hold them; else made when asked
-            self._segments = getattr(self.index_, "segments", None) or Segments(
-                self.metric_, self.demos_
-            )
-        return self._segments
+        # the exhaustive indexes hold them; for the others they are made when asked
+        # (not kept: "blocks" acts without them)
+        held = getattr(self.index_, "segments", None)
+        return held if held is not None else Segments(self.metric_, self.demos_)
 
     @property
     def episode_of_(self) -> np.ndarray:
@@ -471,9 +474,10 @@ class GPIPolicy:
             finite = bool(np.isfinite(X.sum())) or bool(np.all(np.isfinite(X)))
         if not finite:
             raise ValueError(f"{name}: contains NaN or inf")
-        for idx in self._quaternions:
-            X = X.copy() if X is not None else X
-            X[..., idx] = _unit_quaternions(X[..., idx], name)
+        if self._quaternions:
+            X = X.copy()  # normalised here, the caller's array untouched
+            for idx in self._quaternions:
+                X[..., idx] = _unit_quaternions(X[..., idx], name)
         return X
 
     def act(self, x) -> np.ndarray:
@@ -499,25 +503,22 @@ class GPIPolicy:
                 if action is not None:
                     return action
         X = self._check_queries(X, name, ndim)
-        return self.query(X if ndim == 2 else X[None]).action
+        return self._query(X if ndim == 2 else X[None]).action
 
     @property
     def _flows(self) -> tuple:
-        # cached; set_params clears it (λ, β and stop_at_end may change after fit)
+        """What the compiled composition takes beside the search's answer; cached,
+        and cleared by fit and set_params (λ, β and stop_at_end may change after fit)."""
         if self._flow_cache is None:
-            self._flow_cache = self._flow_args()
+            self._flow_cache = (
+                self.demos_.actions,
+                bool(self.stop_at_end),
+                self.distance_unit_,
+                float(self.beta),
+                schedule_params(self._lambda1),
+                schedule_params(self._lambda2),
+            )
         return self._flow_cache
-
-    def _flow_args(self) -> tuple:
-        """What the compiled composition takes beside the search's answer."""
-        lambdas = (schedule_params(self._lambda1), schedule_params(self._lambda2))
-        return (
-            self.demos_.actions,
-            bool(self.stop_at_end),
-            self.distance_unit_,
-            float(self.beta),
-            *lambdas,
-        )
 
     def explain(self, x) -> dict[str, np.ndarray]:
         """The terms `act(x)` summed: act(x) == Σ_k weight[k]·(progression[k] + attraction[k]).
@@ -528,7 +529,7 @@ class GPIPolicy:
         ∇_{x'} d_rob at x toward that point, action (m,).
         """
         x = self._check_queries(x, "x", 1)
-        q = self.query(x[None])
+        q = self._query(x[None])
         out = {name: getattr(q, name)[0] for name in Query.__dataclass_fields__}
         # the paper's unit-gradient attraction direction (for a unit-weight Euclidean
         # d_rob, attraction = −λ2·d·gradient); only explanations need it
@@ -553,9 +554,11 @@ class GPIPolicy:
         Row b composes min(k, demos allowed in row b) demos; slots past that
         (when rows differ) hold demo −1 and weight 0.
         """
-        X = self._check_queries(X, "X", 2)
-        demo, flat, dist = self._search(X, state_mask, demo_mask, exclude)
-        return self._compose(X, demo, flat, dist)
+        return self._query(self._check_queries(X, "X", 2), state_mask, demo_mask, exclude)
+
+    def _query(self, X, state_mask=None, demo_mask=None, exclude=None) -> Query:
+        """`query` on queries already checked."""
+        return self._compose(X, *self._search(X, state_mask, demo_mask, exclude))
 
     def search(
         self,

@@ -18,7 +18,7 @@ from gpi.cli.common import (
 from gpi.eval.harness import evaluate, format_summary
 from gpi.eval.protocols import DEMO_SEEDS, resolve_seeds
 from gpi.io import write_json
-from gpi.tasks.adroit import AdroitConfig, default_adroit_demos
+from gpi.tasks.adroit import AdroitConfig
 from gpi.tasks.maze import default_maze_demos, default_maze_demos_path, draw_maze
 
 # Adroit evaluation seeds start far above any generation seed (generation uses
@@ -39,9 +39,8 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
         "n_demos": args.n_demos,
         "config": {k: v for k, v in fields.items() if v is not None},
         "render": args.video is not None,
+        "progress": not args.quiet,  # while the default demos are generated (once)
     }
-    if args.policy == "gpi" and args.demos is None:
-        default_adroit_demos(args.task, args.n_demos or 1000, progress=not args.quiet)  # cache
     artifacts: list = []
     r = evaluate(
         "adroit",
@@ -70,8 +69,10 @@ def _cmd_eval_maze(args: argparse.Namespace) -> int:
     seeds = seed_options(args, first=0, episodes=100)
     demos = args.demos
     if demos is None:  # generated once and cached, then read by the runner
-        default_maze_demos(args.maze, paper_scale=args.paper_scale, progress=not args.quiet)
-        demos = str(default_maze_demos_path(args.maze, args.paper_scale))
+        path = default_maze_demos_path(args.maze, args.paper_scale)
+        if not path.exists():
+            default_maze_demos(args.maze, paper_scale=args.paper_scale, progress=not args.quiet)
+        demos = str(path)
     spec = {"maze": args.maze, "demos": demos, "perturb": args.perturb, "follow": args.follow}
     artifacts: list = []
     r = evaluate(

@@ -105,21 +105,20 @@ def evaluate(
     cls = _runner_class(task)
     n_workers = max(1, min(workers or os.cpu_count() or 1, -(-len(jobs) // envs)))
     spec = {**spec, "envs": envs}
-    # chunks of a few episodes per env, so that workers stay busy to the end
-    size = envs * 2
-    chunks = [(jobs[i : i + size], max_steps) for i in range(0, len(jobs), size)]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(jobs), desc=f"{task} {protocol}", unit="ep", leave=False)
     runner = cls(spec)  # in this process: the description, and checks before any worker
     if hasattr(runner, "check_seeds"):
         runner.check_seeds(seeds)
     describe = runner.describe()
     if max_steps is None:
         max_steps = describe.get("max_steps")
-        chunks = [(c, max_steps) for c, _ in chunks]
+    # chunks of a few episodes per env, so that workers stay busy to the end
+    size = envs * 2
+    chunks = [(jobs[i : i + size], max_steps) for i in range(0, len(jobs), size)]
+    bar = None
+    if progress:  # after the runner is built (it may show its own bar: demo generation)
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), desc=f"{task} {protocol}", unit="ep", leave=False)
     executor = EXECUTORS["local" if n_workers == 1 else "process"]
     parts = executor(task, spec, chunks, n_workers, bar, runner)
     if bar is not None:

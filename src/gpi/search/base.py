@@ -86,8 +86,7 @@ class Segments:
     demos, and everywhere for metrics without a triangle inequality)."""
 
     def __init__(self, metric: StateMetric, demos: Demos):
-        valid = np.ones(max(demos.n_states - 1, 0), dtype=bool)
-        valid[(demos.ends - 1)[:-1]] = False  # no segment joins one episode to the next
+        valid = self.validity(demos)
         if metric.geodesic:
             S = demos.states.astype(np.float64)
             lengths = metric.distance(S[:-1], S[1:])
@@ -96,6 +95,13 @@ class Segments:
         self.episode_of = demos.episode_of
         self.valid = valid
         self.length = np.where(valid, lengths, np.inf)
+
+    @staticmethod
+    def validity(demos: Demos) -> np.ndarray:
+        """(N − 1,) True where states j and j + 1 are in the same demo."""
+        valid = np.ones(max(demos.n_states - 1, 0), dtype=bool)
+        valid[(demos.ends - 1)[:-1]] = False  # no segment joins one episode to the next
+        return valid
 
     @property
     def nbytes(self) -> int:

@@ -41,6 +41,7 @@ from types import ModuleType
 
 import numpy as np
 
+from gpi.metrics import _EPS
 from gpi.search.program import ANGLE, COSINE, EUCLID, QUAT, MetricProgram
 
 __all__ = ["kernel_module", "kernel_dir", "module_source"]
@@ -48,8 +49,8 @@ __all__ = ["kernel_module", "kernel_dir", "module_source"]
 # A bound is trusted to this relative precision (rounding in the boxes' unwrapped
 # angles and in the distance sums): a block is skipped only if bound·(1 − slack) > τ.
 SLACK = 1e-9
-_MIXED_COSINE_CUTS = 8
-_EPS = 1e-12  # as gpi.metrics
+# a cosine term beside other terms: pieces each segment is also cut into (see above)
+MIXED_COSINE_CUTS = 8
 
 
 # -- where modules live ----------------------------------------------------------------
@@ -250,9 +251,8 @@ def _segment_source(program: MetricProgram) -> list[str]:
         for c in cs:
             owner[c] = t
         if kind == QUAT:
-            dot = _sum([f"{_a(int(program.idx[c]))} * {_b(int(program.idx[c]))}" for c in cs])
+            pre += _dot_lines(ind, [int(program.idx[c]) for c in cs], **{f"qd{t}": (_a, _b)})
             pre += [
-                f"{ind}qd{t} = {dot}",
                 f"{ind}qs{t} = -1.0 if qd{t} < 0 else 1.0",
                 f"{ind}qh{t} = np.arccos(min(abs(qd{t}), 1.0))",
                 f"{ind}qn{t} = np.sin(qh{t})",
@@ -325,8 +325,8 @@ def _segment_source(program: MetricProgram) -> list[str]:
                 f"{ind}    {k} = (al * de - be * ga) / den",
             ]
             if mixed:
-                for i in range(1, _MIXED_COSINE_CUTS):
-                    brk.append(f"{ind}k{n_brk} = {i / _MIXED_COSINE_CUTS!r}")
+                for i in range(1, MIXED_COSINE_CUTS):
+                    brk.append(f"{ind}k{n_brk} = {i / MIXED_COSINE_CUTS!r}")
                     n_brk += 1
     src += _prepared_source(program)
     src += _GOLDEN_SOURCE.splitlines() + ["", ""]

@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 
 from gpi.metrics import Angle, Cosine, Euclidean, Quaternion, StateMetric
+from gpi.search.codegen import MIXED_COSINE_CUTS
 
 __all__ = ["solve_segments", "cut_points"]
 
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
-_MIXED_COSINE_CUTS = 8
 
 
 def cut_points(metric: StateMetric, x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -54,7 +54,7 @@ def cut_points(metric: StateMetric, x: np.ndarray, a: np.ndarray, b: np.ndarray)
                 cuts.append(np.where(den != 0, (al * de - be * ga) / den, 2.0))
             if mixed:
                 cuts += [
-                    np.full(len(a), i / _MIXED_COSINE_CUTS) for i in range(1, _MIXED_COSINE_CUTS)
+                    np.full(len(a), i / MIXED_COSINE_CUTS) for i in range(1, MIXED_COSINE_CUTS)
                 ]
     if not cuts:
         return np.ones((len(a), 0))

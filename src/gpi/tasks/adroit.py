@@ -218,13 +218,16 @@ class AdroitDemos:
 
     @classmethod
     def load(cls, path) -> AdroitDemos:
-        """A file of `save` (or, in the layout of the human demonstrations, one
-        array per episode: see `load_door_human_demos`)."""
+        """A file written by `save`."""
         from gpi.data import load_demos
 
-        d = load_demos(path, format="gpi-npz")
+        return cls.from_demo_set(load_demos(path, format="gpi-npz"))
+
+    @classmethod
+    def from_demo_set(cls, d) -> AdroitDemos:
+        """From a `gpi.data.DemoSet` of an Adroit file written by `save`."""
         if d.info.get("task") != "adroit":
-            raise ValueError(f"{path}: not an Adroit demonstration file")
+            raise ValueError(f"{d.path}: not an Adroit demonstration file")
         extra = {k: v for k, v in d.info.items() if k not in ("task", "adroit_task", "success")}
         return cls(d.info["adroit_task"], d.observations, d.actions, d.extras["rewards"],
                    success=d.info["success"], meta=extra)  # fmt: skip
@@ -293,16 +296,22 @@ def load_door_human_demos(path) -> AdroitDemos:
     Success is not recorded in them: it is marked unknown (False)."""
     from gpi.data import load_demos
 
-    d = load_demos(path, format="episodes-npz")
+    return _human_demos(load_demos(path, format="episodes-npz"))
+
+
+def _human_demos(d) -> AdroitDemos:
+    """Door demos from a DemoSet in the human demonstrations' layout."""
     ids = d.info["episode_ids"]
     if "rewards" not in d.extras:
-        raise ValueError(f"{path}: no demo{{i}}/rewards arrays")
+        raise ValueError(f"{d.path}: no demo{{i}}/rewards arrays")
     obs = [np.asarray(o, np.float64) for o in d.observations]
     act = [np.asarray(a, np.float64) for a in d.actions]
     rew = [np.asarray(r, np.float64) for r in d.extras["rewards"]]
     for i, (o, a) in enumerate(zip(obs, act)):
         if o.shape[1] != 39 or a.shape[1] != 28 or len(o) != len(a):
-            raise ValueError(f"{path}: demo{ids[i]} has {o.shape} observations, {a.shape} actions")
+            raise ValueError(
+                f"{d.path}: demo{ids[i]} has {o.shape} observations, {a.shape} actions"
+            )
     return AdroitDemos("door", obs, act, rew, np.zeros(len(ids), bool), {"source": "human"})
 
 
@@ -567,12 +576,13 @@ def default_adroit_demos(
     return demos
 
 
-def adroit_policy(spec: dict, progress: bool = False):
+def adroit_policy(spec: dict):
     """The policy a spec names, and what the results record of it: (policy, extra).
 
     spec: {"task", "policy": "gpi" | "expert", "demos": a demonstration file or
     None (the cached default set), "n_demos": None or N (the first N), "config":
-    AdroitConfig fields changed from the task's preset}."""
+    AdroitConfig fields changed from the task's preset, "progress": a bar while the
+    default set is generated (the first time)}."""
     from dataclasses import replace
 
     task = spec["task"]
@@ -589,7 +599,7 @@ def adroit_policy(spec: dict, progress: bool = False):
         extra["demos"] = str(path)
     else:
         n = n or 1000
-        demos = default_adroit_demos(task, n, progress=progress)
+        demos = default_adroit_demos(task, n, progress=bool(spec.get("progress")))
         extra["demos"] = f"default: {n} expert episodes (sampled actions), env seeds from 0"
     seeds = demo_seed_range(demos)
     config = replace(ADROIT_PRESETS[task], **(spec.get("config") or {}))
@@ -608,10 +618,10 @@ def load_adroit_demos(path) -> AdroitDemos:
     from gpi.data import load_demos
 
     try:
-        fmt = load_demos(path).format
+        d = load_demos(path)  # read once, whichever layout
     except (ValueError, OSError) as exc:
         raise ValueError(f"--demos: {path}: not a readable demonstration file ({exc})") from None
-    return load_door_human_demos(path) if fmt == "episodes-npz" else AdroitDemos.load(path)
+    return _human_demos(d) if d.format == "episodes-npz" else AdroitDemos.from_demo_set(d)
 
 
 class AdroitEpisodeRunner:
