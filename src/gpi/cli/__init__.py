@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from gpi.cli import bench, data, evaluate, train
+from gpi.cli import bench, data, evaluate, study, train
 from gpi.examples.y2d import run_example2d
 
 __all__ = ["build_parser", "main"]
@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lambda2", type=float, default=0.5, help="attraction weight (default 0.5)")
     p.set_defaults(func=_cmd_example2d)
 
-    for group in (data, evaluate, train, bench):
+    for group in (data, evaluate, study, train, bench):
         group.add_parsers(sub)
 
     p = sub.add_parser("version", help="print the gpi version")

@@ -29,6 +29,40 @@ def add_seed_arguments(p: argparse.ArgumentParser, seeds: str, episodes: str) ->
     p.add_argument("--episodes", type=at_least_one, default=None, help=episodes)
 
 
+def add_executor_arguments(p: argparse.ArgumentParser, workers_default: str) -> None:
+    """--workers, --executor local|ray, --address (read by `executor_options`)."""
+    p.add_argument(
+        "--workers",
+        type=at_least_one,
+        default=None,
+        help=f"episodes run at once (default: {workers_default})",
+    )
+    p.add_argument(
+        "--executor",
+        default="local",
+        choices=["local", "ray"],
+        help="local (this process or a process pool) or ray (Ray tasks; a local Ray "
+        "unless --address); same seeds, same per-episode results",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="ray: join the running cluster at this address (e.g. 10.0.0.1:6379, or auto)",
+    )
+
+
+def executor_options(args: argparse.Namespace, workers: int | None = None) -> dict:
+    """evaluate()'s workers/executor/address from the command line, checked before any
+    episode runs; `workers`: the default for the local executor."""
+    from gpi.eval.harness import check_executor
+
+    check_executor(args.executor, args.address)
+    n = args.workers
+    if n is None and args.executor == "local":
+        n = workers
+    return {"workers": n, "executor": args.executor, "address": args.address}
+
+
 # -- PushT policy options -------------------------------------------------------------
 def parse_bool(text: str) -> bool:
     if text.lower() in ("1", "true", "yes", "on"):
@@ -97,6 +131,30 @@ def data_path(data: str | None):
     if data == "cache":
         return str(pusht_zarr_path())
     return data
+
+
+def add_extra_demos_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--extra-demos",
+        nargs="+",
+        default=None,
+        metavar="FILE",
+        help="more demos (e.g. from `gpi data generate pusht`), added to --data's without "
+        "refitting them (GPIPolicy.add)",
+    )
+
+
+def extra_demos(paths: list[str] | None) -> list[str]:
+    """--extra-demos as absolute paths (workers may run elsewhere), each checked."""
+    from pathlib import Path
+
+    out = []
+    for p in paths or ():
+        path = Path(p).expanduser()
+        if not path.exists():
+            raise FileNotFoundError(f"--extra-demos {p}: no such file or folder")
+        out.append(str(path.resolve()))
+    return out
 
 
 def at_least_one(text: str) -> int:

@@ -4,8 +4,19 @@ from __future__ import annotations
 
 import argparse
 
-from gpi.cli.common import require
+from gpi.cli.common import (
+    add_executor_arguments,
+    add_extra_demos_argument,
+    add_policy_options,
+    check_out,
+    data_path,
+    executor_options,
+    extra_demos,
+    pusht_config,
+    require,
+)
 from gpi.data.pusht import download_pusht
+from gpi.eval.protocols import GENERATION_SEEDS, parse_seed_range
 from gpi.tasks.adroit import generate_adroit_demos
 from gpi.tasks.maze import generate_maze_demos
 
@@ -32,6 +43,41 @@ def _cmd_generate_maze(args: argparse.Namespace) -> int:
     if args.minari:
         dataset = demos.to_minari(args.minari)
         print(f"minari dataset {args.minari}: {dataset.total_episodes} episodes")
+    return 0
+
+
+def _cmd_generate_pusht(args: argparse.Namespace) -> int:
+    require("data generate pusht", ("gymnasium", "gym_pusht", "pymunk", "zarr"), "pusht")
+    if args.policy == "dp":
+        require("data generate pusht --policy dp", ("torch", "diffusers"), "baselines")
+        if not args.checkpoint:
+            raise ValueError("--policy dp: --checkpoint DIR (from `gpi baseline train dp`)")
+    from gpi.tasks.pusht.generate import generate_pusht_demos
+
+    seeds = parse_seed_range(args.seeds)
+    run_on = executor_options(args)
+    check_out(args.out)
+    spec = {
+        "config": pusht_config(args).to_dict(),
+        "data": data_path(args.data),
+        "policy": args.policy,
+        "extra_demos": extra_demos(args.extra_demos),
+    }
+    if args.policy == "dp":
+        spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
+    info = generate_pusht_demos(
+        args.out,
+        spec,
+        seeds,
+        keep_success=args.keep_success,
+        images=args.images,
+        progress=not args.quiet,
+        **run_on,
+    )
+    print(
+        f"{info['episodes_kept']} episodes kept of {info['episodes_run']} run "
+        f"({info['episodes_successful']} successful): {args.out}"
+    )
     return 0
 
 
@@ -86,6 +132,33 @@ def add_parsers(sub) -> None:
     )
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate_maze)
+    g = gsub.add_parser(
+        "pusht",
+        help="PushT rollouts of a policy (GPI, kNN, DP) on reserved seeds, kept on success",
+    )
+    first = GENERATION_SEEDS["pusht"].start
+    g.add_argument(
+        "--seeds",
+        required=True,
+        help=f"A:B, env seeds A..B-1, within the reserved {first}.. (protocols.md)",
+    )
+    g.add_argument("--policy", default="gpi", choices=["gpi", "knn", "dp"])
+    g.add_argument("--checkpoint", default=None, help="dp: the checkpoint folder")
+    g.add_argument("--sampler", default="ddim10", choices=["ddim10", "ddpm100"])
+    g.add_argument(
+        "--keep-success",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="keep only successful episodes, each ending at its first success (default)",
+    )
+    g.add_argument("--images", action="store_true", help="also the env's 96x96 render per step")
+    g.add_argument("--data", default=None, help="the policy's demos: embedded, cache, a .zarr")
+    add_extra_demos_argument(g)
+    g.add_argument("--out", required=True, help="replay buffer to write (.zarr folder)")
+    add_executor_arguments(g, "cores")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_policy_options(g)
+    g.set_defaults(func=_cmd_generate_pusht)
     g = gsub.add_parser("adroit", help="Adroit hand episodes from the DAPG expert policies")
     g.add_argument("--task", required=True, choices=["door", "hammer", "pen", "relocate"])
     g.add_argument("--episodes", type=int, required=True, help="episodes to keep")

@@ -6,11 +6,15 @@ import argparse
 import sys
 
 from gpi.cli.common import (
+    add_executor_arguments,
+    add_extra_demos_argument,
     add_policy_options,
     add_seed_arguments,
     at_least_one,
     check_out,
     data_path,
+    executor_options,
+    extra_demos,
     pusht_config,
     require,
     seed_options,
@@ -29,7 +33,7 @@ ADROIT_EVAL_SEED = 1_000_000
 def _cmd_eval_adroit(args: argparse.Namespace) -> int:
     require("eval adroit", ("gymnasium_robotics", "mujoco"), "adroit")
     check_out(args.out)
-
+    run_on = executor_options(args, workers=1)  # one MuJoCo env: cheap beside the build
     seeds = seed_options(args, first=ADROIT_EVAL_SEED, episodes=100)
     fields = {k: getattr(args, k) for k in AdroitConfig.__dataclass_fields__}
     spec = {
@@ -47,11 +51,11 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
         spec,
         seeds,
         max_steps=200,
-        workers=1,  # one MuJoCo env; episodes are cheap beside the policy build
         video_dir=args.video,
         n_videos=2,
         progress=not args.quiet,
         artifacts=artifacts,
+        **run_on,
     )
     print(format_summary(r))
     if args.out:
@@ -65,7 +69,7 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
 def _cmd_eval_maze(args: argparse.Namespace) -> int:
     require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
     check_out(args.out)
-
+    run_on = executor_options(args, workers=1)
     seeds = seed_options(args, first=0, episodes=100)
     demos = args.demos
     if demos is None:  # generated once and cached, then read by the runner
@@ -80,11 +84,11 @@ def _cmd_eval_maze(args: argparse.Namespace) -> int:
         spec,
         seeds,
         max_steps=None,  # the env's own step limit
-        workers=1,
         video_dir=args.video,
         n_videos=4,
         progress=not args.quiet,
         artifacts=artifacts,
+        **run_on,
     )
     print(format_summary(r))
     figure = None
@@ -111,6 +115,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.policy == "dp":
         require("eval pusht --policy dp", ("torch", "diffusers"), "baselines")
     check_out(args.out)
+    run_on = executor_options(args)
     protocol, seeds, policy_seeds, max_steps = resolve_seeds(
         args.protocol, args.seeds, args.seed, args.episodes, args.policy_seeds
     )
@@ -122,6 +127,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         spec = {"config": pusht_config(args).to_dict(), "data": data_path(args.data)}
     spec["obs"] = args.obs
     spec["policy"] = args.policy
+    if args.extra_demos:
+        spec["extra_demos"] = extra_demos(args.extra_demos)
     if args.policy == "dp":
         spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
     if args.obs == "pixels":
@@ -134,10 +141,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         policy_seeds=policy_seeds,
         max_steps=max_steps if args.max_steps is None else args.max_steps,
         protocol=protocol,
-        workers=args.workers,
         video_dir=args.video,
         progress=not args.quiet,
         envs=args.envs,
+        **run_on,
     )
     print(format_summary(result))  # first: a failed write loses nothing on screen
     if args.out:
@@ -192,11 +199,10 @@ def add_parsers(sub) -> None:
         default=None,
         help="demos: embedded (default), cache (downloaded copy) or a .zarr path",
     )
+    add_extra_demos_argument(e)
     e.add_argument("--out", default=None, help="write results.json here")
     e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
-    e.add_argument(
-        "--workers", type=at_least_one, default=None, help="parallel episodes (default: cores)"
-    )
+    add_executor_arguments(e, "cores")
     e.add_argument(
         "--envs",
         type=at_least_one,
@@ -218,6 +224,7 @@ def add_parsers(sub) -> None:
     )
     m.add_argument("--out", default=None, help="results.json")
     m.add_argument("--video", default=None, help="folder for the figure of a few pairs")
+    add_executor_arguments(m, "1 locally, the CPUs with ray")
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.set_defaults(func=_cmd_eval_maze)
 
@@ -267,5 +274,6 @@ def add_parsers(sub) -> None:
     a.add_argument("--backend", default=None, help="search: auto, numpy, brute, blocks, tree, ann")
     a.add_argument("--out", default=None, help="results.json")
     a.add_argument("--video", default=None, help="folder for mp4s of the first two episodes")
+    add_executor_arguments(a, "1 locally, the CPUs with ray")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.set_defaults(func=_cmd_eval_adroit)

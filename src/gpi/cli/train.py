@@ -6,19 +6,30 @@ import argparse
 import json
 
 from gpi.baselines.diffusion import DPConfig, train_diffusion_policy
-from gpi.cli.common import add_policy_options, at_least_one, data_path, pusht_config, require
+from gpi.cli.common import (
+    add_extra_demos_argument,
+    add_policy_options,
+    at_least_one,
+    data_path,
+    extra_demos,
+    pusht_config,
+    require,
+)
 from gpi.data.pusht import load_pusht_lowdim, pusht_zarr_path
 from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
 from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
 from gpi.eval.sweep import PUSHT_PASSES, sweep_pusht
-from gpi.tasks.pusht import build_pusht_policy, pusht_renders, save_policy_file
+from gpi.tasks.pusht import add_pusht_demos, build_pusht_policy, pusht_renders, save_policy_file
 from gpi.tasks.pusht.latent import fit_pca_encoder, latent_database
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
     config = pusht_config(args)
+    extra = extra_demos(args.extra_demos)
     states, targets = load_pusht_lowdim(data_path(args.data))
     policy = build_pusht_policy(config, states, targets)
+    for path in extra:  # appended, the human demos' fit (and distance unit) kept
+        add_pusht_demos(policy, config, *load_pusht_lowdim(path))
     save_policy_file(args.out, policy, config)
     print(f"{policy.demos_.n_episodes} demos, {policy.demos_.n_states} states")
     print(args.out)
@@ -121,6 +132,7 @@ def add_parsers(sub) -> None:
     f = fsub.add_parser("pusht", help="PushT state-based GPI policy")
     f.add_argument("--out", required=True, help="policy file (.npz)")
     f.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
+    add_extra_demos_argument(f)
     add_policy_options(f)
     f.set_defaults(func=_cmd_fit)
 

@@ -117,7 +117,7 @@ def _is_dp_zarr(p: Path) -> bool:
 
 
 def _read_dp_zarr(p: Path, obs_key: str = "state", action_key: str = "action", extra_keys=()):
-    from gpi.data.replay import read_replay_buffer
+    from gpi.data.replay import read_replay_buffer, replay_buffer_attrs
 
     keys = (obs_key, action_key, *extra_keys)
     buf = read_replay_buffer(p, keys=tuple(dict.fromkeys(keys)))
@@ -128,7 +128,8 @@ def _read_dp_zarr(p: Path, obs_key: str = "state", action_key: str = "action", e
         format="dp-zarr",
         path=str(p),
         extras={k: _split(buf.data[k], ends) for k in extra_keys},
-        info={"obs_key": obs_key, "action_key": action_key},
+        # the root group's attributes: provenance of generated files (gpi data generate)
+        info={"obs_key": obs_key, "action_key": action_key, **replay_buffer_attrs(p)},
     )
 
 

@@ -2,12 +2,17 @@
 
 Layout: `data/<key>` arrays of equal length N (state, action, img, ...),
 `meta/episode_ends` (E,) exclusive end index of each episode. Both a
-directory store (`*.zarr`) and a zip store (`*.zarr.zip`) are read.
+directory store (`*.zarr`) and a zip store (`*.zarr.zip`) are read;
+`write_replay_buffer` writes a directory store (zarr format 2, Blosc-zstd
+as the published file), atomically.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +23,8 @@ __all__ = [
     "ReplayBufferError",
     "array_sha256",
     "read_replay_buffer",
+    "replay_buffer_attrs",
+    "write_replay_buffer",
     "lowdim_sha256",
 ]
 
@@ -143,3 +150,71 @@ def lowdim_sha256(state: np.ndarray, action: np.ndarray) -> str:
     h.update(np.ascontiguousarray(state, dtype="<f4").tobytes())
     h.update(np.ascontiguousarray(action, dtype="<f4").tobytes())
     return h.hexdigest()
+
+
+def write_replay_buffer(
+    path: str | Path,
+    data: dict[str, np.ndarray],
+    episode_ends: np.ndarray,
+    attrs: dict | None = None,
+    chunk_steps: int = 161,
+) -> Path:
+    """Write a replay buffer `path` (a `.zarr` folder): `data/<key>` for each array,
+    `meta/episode_ends`, and `attrs` (JSON: provenance) on the root group.
+
+    Written into a temp folder beside `path`, read back and checked, then renamed
+    into place; an existing `path` is replaced only once the new one is complete.
+    """
+    import numcodecs
+    import zarr
+
+    path = Path(path)
+    ends = np.asarray(episode_ends, dtype=np.int64)
+    if ends.ndim != 1 or ends.size == 0 or np.any(np.diff(np.r_[0, ends]) <= 0):
+        raise ReplayBufferError(f"{path}: episode_ends must be increasing positive ends")
+    for key, arr in data.items():
+        if len(arr) != ends[-1]:
+            raise ReplayBufferError(
+                f"{path}: data/{key} has {len(arr)} steps, episode_ends says {int(ends[-1])}"
+            )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        staged = work / path.name
+        root = zarr.open_group(str(staged), mode="w", zarr_format=2)
+        codec = numcodecs.Blosc(cname="zstd", clevel=5, shuffle=numcodecs.Blosc.BITSHUFFLE)
+        # every chunk written, even all-zero ones: the reader treats a missing chunk
+        # as a truncated copy
+        config = {"write_empty_chunks": True}
+        group = root.require_group("data")
+        for key, arr in data.items():
+            arr = np.ascontiguousarray(arr)
+            group.create_array(
+                key, data=arr, chunks=(chunk_steps, *arr.shape[1:]), compressors=codec,
+                config=config,
+            )  # fmt: skip
+        root.require_group("meta").create_array(
+            "episode_ends", data=ends, chunks=(max(ends.size, 1),), compressors=codec,
+            config=config,
+        )  # fmt: skip
+        if attrs:
+            root.attrs.update(attrs)
+        read_replay_buffer(staged, keys=tuple(data))  # complete and consistent
+        old = work / "previous"
+        if path.exists():
+            os.replace(path, old)
+        try:
+            os.replace(staged, path)
+        except OSError:
+            if old.exists():
+                os.replace(old, path)
+            raise
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return path
+
+
+def replay_buffer_attrs(path: str | Path) -> dict:
+    """The root group's attributes (gpi writes its provenance there)."""
+    path = Path(path)
+    return dict(_open_group(path).attrs)

@@ -14,12 +14,16 @@ top-level fields), "max_steps" (used when the caller passes None)}. Optional:
 (`gpi.eval.results`) makes every task's results.json.
 Episodes are independent (the env is reset from its seed, the policy's
 stream from (policy_seed, seed)), so results do not depend on the number of
-workers, of envs per worker, or their scheduling.
+workers, of envs per worker, their scheduling, or the executor that runs them:
+"local" (this process, or a process pool with several workers) or "ray" (Ray
+tasks, one per chunk of episodes, on a local Ray or the cluster at `address`).
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
+import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -29,7 +33,14 @@ import numpy as np
 
 from gpi.eval.results import build_results
 
-__all__ = ["evaluate", "episode_stream_seed", "format_summary", "RUNNERS", "EXECUTORS"]
+__all__ = [
+    "evaluate",
+    "episode_stream_seed",
+    "format_summary",
+    "check_executor",
+    "RUNNERS",
+    "EXECUTORS",
+]
 
 # One runner per task, registered here: "module:Class", imported in each worker.
 RUNNERS = {
@@ -80,6 +91,8 @@ def evaluate(
     envs: int = 1,
     n_videos: int | None = None,
     artifacts: list | None = None,
+    executor: str = "local",
+    address: str | None = None,
 ) -> dict:
     """Run every (env seed, policy seed) episode and return the results dict (protocols.md).
 
@@ -88,7 +101,11 @@ def evaluate(
     `batch_size` and `per_query_p50` beside it. `video_dir`: a video path for the
     first `n_videos` episodes (None: all). `artifacts`: a list that receives what
     runners return beside the results (keys starting with "_", e.g. traces).
+    `executor`: "local" (this process with one worker, else a process pool of
+    `workers`) or "ray" (Ray tasks; a local Ray of `workers` CPUs, or the running
+    cluster at `address`, whose CPUs set how many run at once).
     """
+    check_executor(executor, address)
     t0 = time.perf_counter()
     a, b = seeds
     if b <= a:
@@ -119,8 +136,11 @@ def evaluate(
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), desc=f"{task} {protocol}", unit="ep", leave=False)
-    executor = EXECUTORS["local" if n_workers == 1 else "process"]
-    parts = executor(task, spec, chunks, n_workers, bar, runner)
+    if executor == "ray":
+        run_chunks = functools.partial(_ray_tasks, address=address)
+    else:
+        run_chunks = EXECUTORS["inline" if n_workers == 1 else "process"]
+    parts = run_chunks(task, spec, chunks, n_workers, bar, runner)
     if bar is not None:
         bar.close()
     results = sorted(
@@ -149,6 +169,7 @@ def evaluate(
         wall_s=time.perf_counter() - t0,
         batch_size=envs,
         workers=n_workers,
+        executor=executor,
         extra_summary=summary(results) if summary is not None else None,
     )
 
@@ -176,10 +197,69 @@ def _process_pool(task, spec, chunks, n_workers, bar, runner):
     return parts
 
 
+def _cached_runner(task: str, spec_json: str):
+    """The runner of (task, spec) in this worker process, built at its first chunk: Ray
+    reuses worker processes for tasks, so each builds the policy once."""
+    global _worker_runner, _worker_key
+    if _worker_key != (task, spec_json):
+        _worker_runner, _worker_key = _runner_class(task)(json.loads(spec_json)), (task, spec_json)
+    return _worker_runner
+
+
+_worker_key = None
+
+
+def _ray_chunk(task: str, spec_json: str, chunk: tuple[list, int]) -> dict:
+    _cached_runner(task, spec_json)
+    return _run_chunk(chunk)
+
+
+def _ray_tasks(task, spec, chunks, n_workers, bar, runner, address=None):
+    """Executor: one Ray task (1 CPU) per chunk, all submitted at once; Ray runs as
+    many as there are CPUs. A local Ray of `n_workers` CPUs unless Ray is already
+    initialised or `address` names a running cluster (its nodes need gpi installed
+    and the data paths the spec names)."""
+    import ray
+
+    if not ray.is_initialized():
+        opts = {"log_to_driver": False, "include_dashboard": False, "logging_level": "warning"}
+        if address:
+            ray.init(address=address, **opts)
+        else:
+            ray.init(num_cpus=n_workers, **opts)
+    remote = ray.remote(num_cpus=1)(_ray_chunk)
+    spec_json = json.dumps(spec, sort_keys=True)
+    pending = {remote.remote(task, spec_json, chunk): i for i, chunk in enumerate(chunks)}
+    parts: list = [None] * len(chunks)
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        for ref in done:
+            i = pending.pop(ref)
+            parts[i] = ray.get(ref)
+            if bar is not None:
+                bar.update(len(parts[i]["episodes"]))
+    return parts
+
+
 # How chunks of episodes run: (task, spec, chunks, workers, progress bar, the runner
-# built in this process) -> the chunks' outputs in order. A distributed executor
-# (e.g. Ray tasks, one per chunk) adds itself here.
-EXECUTORS = {"local": _in_process, "process": _process_pool}
+# built in this process) -> the chunks' outputs in order. `evaluate(executor=…)`
+# picks "local" (inline or process) or "ray".
+EXECUTORS = {"inline": _in_process, "process": _process_pool, "ray": _ray_tasks}
+EXECUTOR_NAMES = ("local", "ray")
+
+
+def check_executor(executor: str, address: str | None = None) -> None:
+    """Name the problem before any episode runs: an unknown executor, an address
+    without Ray, or Ray not installed."""
+    if executor not in EXECUTOR_NAMES:
+        raise ValueError(f"executor: expected one of {EXECUTOR_NAMES}, got {executor!r}")
+    if address and executor != "ray":
+        raise ValueError("address: only with the ray executor (--executor ray)")
+    if executor == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise ValueError("executor ray: needs ray; pip install 'gpi-imitation[ray]'")
 
 
 def format_summary(r: dict) -> str:

@@ -4,10 +4,37 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Protocol", "PROTOCOLS", "resolve_seeds", "parse_seed_range", "DEMO_SEEDS"]
+__all__ = [
+    "Protocol",
+    "PROTOCOLS",
+    "resolve_seeds",
+    "parse_seed_range",
+    "DEMO_SEEDS",
+    "GENERATION_SEEDS",
+    "check_generation_seeds",
+]
 
 # The PushT demos were recorded from these initial states (seed = episode index).
 DEMO_SEEDS = range(0, 206)
+
+# Seeds reserved for demonstrations a policy or scripted expert generates, per task
+# (protocols.md): never an evaluation seed.
+GENERATION_SEEDS = {
+    "pusht": range(10_000_000, 11_000_000),
+    "robomimic": range(11_000_000, 12_000_000),
+    "aloha": range(12_000_000, 13_000_000),
+}
+
+
+def check_generation_seeds(task: str, seeds: tuple[int, int]) -> None:
+    """Raise unless seeds A:B lie in the task's reserved generation range."""
+    reserved = GENERATION_SEEDS[task]
+    a, b = seeds
+    if not (reserved.start <= a < b <= reserved.stop):
+        raise ValueError(
+            f"--seeds {a}:{b}: generated {task} demonstrations use the reserved seeds "
+            f"{reserved.start}:{reserved.stop} (protocols.md), never evaluation seeds"
+        )
 
 
 @dataclass(frozen=True)
@@ -24,6 +51,7 @@ PROTOCOLS = {
     "paper": Protocol("paper", (500, 511), policy_seeds=3, note="the paper's appendix: 11 x 3"),
     "tune": Protocol("tune", (300000, 300100), note="choose presets here only"),
     "heldout": Protocol("heldout", (200000, 200500), note="final claims: 500 episodes"),
+    "study": Protocol("study", (400000, 401000), note="ablation studies: the first N per point"),
 }
 
 

@@ -73,6 +73,7 @@ def build_results(
     wall_s: float,
     batch_size: int = 1,
     workers: int = 1,
+    executor: str = "local",
     extra_summary: dict | None = None,
 ) -> dict:
     """The results dict: the protocol, the policy's description, the summaries, the
@@ -100,6 +101,7 @@ def build_results(
             "n_demo_states": describe.get("n_demo_states"),
             "batch_size": int(batch_size),
             "workers": int(workers),
+            "executor": executor,
         },
         **{
             k: _percentiles(v)

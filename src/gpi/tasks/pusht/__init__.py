@@ -34,6 +34,7 @@ from gpi.tasks.pusht.adapter import FRAMES, WORKSPACE, PushTAdapter, pusht_metri
 from gpi.tasks.pusht.config import (
     PUSHT_PRESETS,
     PushTConfig,
+    add_pusht_demos,
     build_pusht_policy,
     gpi_policy,
     load_policy_file,
@@ -72,6 +73,7 @@ __all__ = [
     "PushTAdapter",
     "PushTConfig",
     "PushTController",
+    "add_pusht_demos",
     "build_pusht_policy",
     "calibrate_segment_encoder",
     "dp_initial_state",

@@ -17,6 +17,8 @@ __all__ = [
     "PushTConfig",
     "PUSHT_PRESETS",
     "build_pusht_policy",
+    "add_pusht_demos",
+    "select_pusht_demos",
     "gpi_policy",
     "load_policy_file",
     "save_policy_file",
@@ -83,6 +85,31 @@ def build_pusht_policy(
     feats, vels = adapter.demos(states, targets)
     metric = pusht_metric(config.w_agent, config.w_block, config.w_angle)
     return gpi_policy(config, metric).fit(feats, vels)
+
+
+def add_pusht_demos(
+    policy: GPIPolicy, config: PushTConfig, states: list[np.ndarray], targets: list[np.ndarray]
+) -> GPIPolicy:
+    """Append PushT demos to a fitted policy (`GPIPolicy.add`: nothing is refitted; the
+    distance unit measured on the first demos is kept)."""
+    feats, vels = PushTAdapter(config.frame).demos(states, targets)
+    return policy.add(feats, vels)
+
+
+def select_pusht_demos(
+    states: list[np.ndarray], targets: list[np.ndarray], episodes
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The demos at episode indices `episodes` (None: all), with a clear error."""
+    if episodes is None:
+        return states, targets
+    idx = [int(i) for i in episodes]
+    bad = [i for i in idx if not 0 <= i < len(states)]
+    if bad or not idx or len(set(idx)) != len(idx):
+        raise ValueError(
+            f"demo_episodes: expected distinct indices in 0..{len(states) - 1}, got "
+            f"{bad[:5] if bad else ('none' if not idx else 'repeated indices')}"
+        )
+    return [states[i] for i in idx], [targets[i] for i in idx]
 
 
 def gpi_policy(config: PushTConfig, metric: StateMetric) -> GPIPolicy:

@@ -12,7 +12,13 @@ from gpi.data.pusht import load_pusht_lowdim
 from gpi.eval.harness import episode_stream_seed
 from gpi.tasks.pusht.adapter import WORKSPACE
 from gpi.tasks.pusht.baselines import DPController, KNNController, build_knn_policy
-from gpi.tasks.pusht.config import PushTConfig, build_pusht_policy, load_policy_file
+from gpi.tasks.pusht.config import (
+    PushTConfig,
+    add_pusht_demos,
+    build_pusht_policy,
+    load_policy_file,
+    select_pusht_demos,
+)
 from gpi.tasks.pusht.controller import PushTController
 from gpi.tasks.pusht.encoders import (
     DEFAULT_POSE_CHECKPOINT,
@@ -39,7 +45,12 @@ class PushTEpisodeRunner:
 
     spec: {"config": PushTConfig dict} or {"policy_file": path}, and
     optionally {"data": zarr path} (default: the demos embedded in gpi),
-    {"envs": B} (episodes stepped together, default 1).
+    {"demo_episodes": [i, …]} (fit on these episodes of it only),
+    {"extra_demos": [path, …]} (more demos, e.g. `gpi data generate pusht`,
+    appended with `GPIPolicy.add`; {"extra_episodes": N}: their first N
+    episodes only), {"record": ["states", "actions",
+    "images"]} (each episode's env states, actions and 96×96 renders per step,
+    returned as artifacts), {"envs": B} (episodes stepped together, default 1).
 
     `run_batch` plays a list of episodes on a gymnasium `SyncVectorEnv` of B
     PushT envs: each step is one `act_batch`-style call for all running
@@ -69,13 +80,38 @@ class PushTEpisodeRunner:
             )
         if self.kind == "dp" and self.obs != "state":
             raise ValueError("policy 'dp': the state-based Diffusion Policy needs obs 'state'")
+        self.record = tuple(spec.get("record") or ())
+        unknown = set(self.record) - {"states", "actions", "images"}
+        if unknown:
+            raise ValueError(f"record: expected states, actions, images; got {sorted(unknown)}")
+        extra = [str(p) for p in spec.get("extra_demos") or ()]
+        if extra and (latent or self.kind == "dp"):
+            raise ValueError("extra_demos: for GPI and kNN on states or pose encoders")
+        if latent and spec.get("demo_episodes") is not None:
+            raise ValueError(f"demo_episodes: a latent encoder ({kind}) uses all its demos")
         if spec.get("policy_file"):
             if latent:
                 raise ValueError(f"policy_file: a latent encoder ({kind}) builds its own policy")
+            if spec.get("demo_episodes") is not None:
+                raise ValueError("demo_episodes: not with a policy file (its demos are fixed)")
             self.policy, self.config = load_policy_file(spec["policy_file"])
         else:
             self.config = PushTConfig.from_dict(spec["config"])
             states, targets = load_pusht_lowdim(spec.get("data"))
+            states, targets = select_pusht_demos(states, targets, spec.get("demo_episodes"))
+        extra_states, extra_targets = [], []
+        for path in extra:
+            more_states, more_targets = load_pusht_lowdim(path)
+            extra_states += more_states
+            extra_targets += more_targets
+        limit = spec.get("extra_episodes")
+        if limit is not None:
+            if not extra or not 1 <= int(limit) <= len(extra_states):
+                raise ValueError(
+                    f"extra_episodes: expected 1..{len(extra_states)} (the extra demos' "
+                    f"episodes), got {limit}"
+                )
+            extra_states, extra_targets = extra_states[:limit], extra_targets[:limit]
         self.encoder = None
         if latent:
             estimator, folder = load_latent_encoder(kind, spec.get("checkpoint"))
@@ -83,6 +119,7 @@ class PushTEpisodeRunner:
             self.policy = build_latent_policy(self.config, latents, states, targets)
             self.encoder = LatentObservationEncoder(estimator, self.n_envs)
         elif self.kind == "knn":
+            states, targets = states + extra_states, targets + extra_targets
             self.policy = build_knn_policy(self.config, states, targets)
             self.n_demos = len(states)
         elif self.kind == "dp":
@@ -95,6 +132,9 @@ class PushTEpisodeRunner:
         else:
             if not spec.get("policy_file"):
                 self.policy = build_pusht_policy(self.config, states, targets)
+            if extra_states:
+                add_pusht_demos(self.policy, self.config, extra_states, extra_targets)
+        self.n_extra = len(extra_states)
         if kind is not None and not latent:
             self.encoder = PixelStateEncoder(load_encoder(kind, spec.get("checkpoint")))
         self._vec = None
@@ -121,7 +161,11 @@ class PushTEpisodeRunner:
                 "params": self.policy.get_config(),
                 "policy_file": self.spec.get("policy_file"),
                 "data": self.spec.get("data") or "embedded",
+                "demo_episodes": self.spec.get("demo_episodes"),
+                "extra_demos": self.spec.get("extra_demos") or [],
+                "extra_episodes": self.spec.get("extra_episodes"),
                 "n_demos": self.policy.demos_.n_episodes,
+                "n_extra_demos": self.n_extra,
             },
             "n_demo_states": self.policy.demos_.n_states,
             "policy_bytes": self.policy.nbytes
@@ -146,6 +190,7 @@ class PushTEpisodeRunner:
                 "params": params,
                 "checkpoint": self.spec.get("checkpoint") if self.kind == "dp" else None,
                 "data": self.spec.get("data") or "embedded",
+                "extra_demos": self.spec.get("extra_demos") or [],
                 "n_demos": self.n_demos,
                 "parameters": parameters,
                 "epochs": getattr(p, "trained_epochs", None),
@@ -192,6 +237,7 @@ class PushTEpisodeRunner:
         reward = np.zeros(B)
         count = np.zeros(B, dtype=np.int64)
         frames: list = [None] * B
+        traces: list = [None] * B  # what `record` asks for, per env: lists per step
         raw: dict = {}  # the envs' last observations, by key (state: one key)
 
         def keep(o, i=None) -> None:
@@ -220,6 +266,7 @@ class PushTEpisodeRunner:
                 self.encoder.reset([i])
             job_of[i], reward[i], count[i] = k, 0.0, 0
             frames[i] = [] if video else None
+            traces[i] = {key: [] for key in self.record}
 
         for i in range(B):
             start(i)
@@ -240,6 +287,9 @@ class PushTEpisodeRunner:
             first = False
             for i in np.flatnonzero(active & np.array([f is not None for f in frames])):
                 frames[i].append(_frame(vec.envs[i], ctl, obs, action, i))
+            if self.record:
+                for i in np.flatnonzero(active):
+                    _record(traces[i], vec.envs[i].unwrapped, np.asarray(action)[i])
             obs_next, r, terminated, truncated, info = vec.step(action)
             success = info.get("is_success", terminated)
             keep(obs_next)
@@ -262,6 +312,8 @@ class PushTEpisodeRunner:
                     "max_reward": round(float(reward[i]), 12),
                     "success": bool(success[i]),
                     "steps": int(count[i]),
+                    # the rows of a replay buffer: the state before each action
+                    **{f"_{key}": np.array(v) for key, v in traces[i].items()},
                 }
                 start(i)
             # idle envs that ended stay reset (a disabled-autoreset vector env
@@ -274,6 +326,18 @@ class PushTEpisodeRunner:
             "per_query_us": per_query_us,
             "step_us": step_us,
         }
+
+
+def _record(trace: dict, env, action: np.ndarray) -> None:
+    """Append the env's state (the replay buffer's [agent xy, block xy, angle mod 2π],
+    whatever the observation type), the action and the 96×96 render to `trace`."""
+    if "states" in trace:
+        angle = env.block.angle % (2 * np.pi)
+        trace["states"].append(np.r_[tuple(env.agent.position), tuple(env.block.position), angle])
+    if "actions" in trace:
+        trace["actions"].append(np.array(action, dtype=np.float64))
+    if "images" in trace:
+        trace["images"].append(env._render(visualize=False))
 
 
 def _train_seconds(kind: str, checkpoint: str | None) -> float | None:

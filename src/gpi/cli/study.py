@@ -1,0 +1,111 @@
+"""`gpi study TASK`: the paper's ablations as grids of evaluations; `gpi study report`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from gpi.cli.common import add_executor_arguments, at_least_one, data_path, executor_options
+
+
+def _cmd_study_pusht(args: argparse.Namespace) -> int:
+    from gpi.cli.common import require
+
+    require("study pusht", ("gymnasium", "gym_pusht", "pymunk"), "pusht")
+    from gpi.eval.study import run_study
+    from gpi.tasks.pusht.studies import pusht_study
+
+    run_on = executor_options(args)
+    generated = [str(Path(p).resolve()) for p in args.generated or ()]
+    for p in generated:
+        if not Path(p).exists():
+            raise FileNotFoundError(f"--generated {p}: no such file or folder")
+    study = pusht_study(
+        args.study,
+        episodes=args.episodes,
+        preset=args.preset,
+        data=data_path(args.data),
+        generated=generated,
+    )
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: is a file; expected a folder")
+    summary = run_study(
+        study, out, resume=args.resume, progress=not args.quiet, log=print, **run_on
+    )
+    print((out / "table.md").read_text())
+    if summary.get("finding"):
+        f = summary["finding"]
+        print(f"paper: {f['paper']}\nours:  {f['ours']} (agree: {f['agree']})")
+    print(out)
+    return 0
+
+
+def _cmd_study_report(args: argparse.Namespace) -> int:
+    import os
+
+    from gpi.eval.study import study_markdown
+    from gpi.io import write_text
+
+    doc = Path(args.out)
+    pairs = []
+    for folder in args.folders:
+        path = Path(folder) / "summary.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no study summary (run `gpi study` first)")
+        figure = os.path.relpath(Path(folder) / "figure.png", doc.parent)
+        pairs.append((json.loads(path.read_text()), figure))
+    header = Path(args.header).read_text() if args.header else "# Ablation studies\n"
+    write_text(doc, study_markdown(pairs, header=header))
+    print(doc)
+    return 0
+
+
+def add_parsers(sub) -> None:
+    from gpi.tasks.pusht.studies import PUSHT_STUDIES
+
+    p = sub.add_parser(
+        "study",
+        help="the paper's ablation studies: a grid of evaluations → JSON, table, figure",
+        description="Studies (gpi study pusht --study NAME):\n"
+        + "\n".join(f"  {k:<10} {v}" for k, v in PUSHT_STUDIES.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ssub = p.add_subparsers(dest="task", metavar="TASK", required=True)
+    s = ssub.add_parser(
+        "pusht",
+        help="PushT ablations on the study protocol's seeds (400000 …)",
+        description="Studies:\n" + "\n".join(f"  {k:<10} {v}" for k, v in PUSHT_STUDIES.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    s.add_argument("--study", required=True, choices=list(PUSHT_STUDIES), help="which study")
+    s.add_argument(
+        "--episodes",
+        type=at_least_one,
+        default=100,
+        help="episodes per point, the study seeds' first N (default 100; noise: 10 initial "
+        "states x 8 policy seeds, fewer states below 80)",
+    )
+    s.add_argument(
+        "--preset", default="tuned", choices=["default", "tuned"], help="the base configuration"
+    )
+    s.add_argument("--data", default=None, help="human demos: embedded, cache, or a .zarr path")
+    s.add_argument(
+        "--generated",
+        nargs="+",
+        default=None,
+        metavar="FILE",
+        help="demos study: generated sets, one per round (gpi data generate pusht)",
+    )
+    s.add_argument("--out", required=True, help="folder: points/*.json, summary, table, figure")
+    s.add_argument("--resume", action="store_true", help="skip points already in --out")
+    add_executor_arguments(s, "cores")
+    s.add_argument("--quiet", action="store_true", help="no progress bars")
+    s.set_defaults(func=_cmd_study_pusht)
+
+    r = ssub.add_parser("report", help="study folders → one markdown page (docs/studies.md)")
+    r.add_argument("folders", nargs="+", help="folders written by `gpi study`")
+    r.add_argument("--header", default=None, help="markdown put before the studies")
+    r.add_argument("--out", required=True, help="the markdown file")
+    r.set_defaults(func=_cmd_study_report)

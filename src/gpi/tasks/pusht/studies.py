@@ -1,0 +1,325 @@
+"""The paper's PushT ablations (section "Ablations") as study grids for `gpi.eval.study`.
+
+Every point starts from a preset (default: tuned) and changes one thing; each
+is an evaluation on the `study` protocol's seeds (400000 …, the first N).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gpi.data.pusht import load_pusht_lowdim
+from gpi.eval.protocols import PROTOCOLS
+from gpi.eval.study import Study, StudyPoint
+from gpi.tasks.pusht.config import PUSHT_PRESETS, PushTConfig
+
+__all__ = ["PUSHT_STUDIES", "pusht_study", "demo_subsets"]
+
+# name → one line for `gpi study --help`
+PUSHT_STUDIES = {
+    "horizon": "action horizon H in {1, 2, 4, 8, 16}",
+    "k-frame": "K in {1, 3, 5, 10} x {relative, absolute} states",
+    "demos": "random subsets of the human demos (10 … 206, five per size) x frame, "
+    "then human + generated sets (--generated)",
+    "noise": "constant query noise sigma in {0 … 0.2}: score and trajectory diversity",
+    "lambdas": "lambda1 in {0, 0.5, 1, 1.5, 2} x lambda2 in {0, 0.5, 1, 1.5, 1.9}",
+    "subsample": "fraction of demos visible per query in {0.25, 0.5, 0.75, 1}",
+}
+DEMO_SIZES = (10, 25, 50, 100, 206)
+SUBSETS_PER_SIZE = 5
+NOISE_SIGMAS = (0.0, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
+NOISE_POLICY_SEEDS = 8
+
+
+def demo_subsets(n_total: int, size: int, n_subsets: int, seed: int = 0) -> list[list[int]]:
+    """`n_subsets` random subsets of `size` episodes out of `n_total` (sorted indices),
+    drawn from (seed, size); the whole set once when `size` is all of them."""
+    if size >= n_total:
+        return [list(range(n_total))]
+    rng = np.random.default_rng([seed, size])
+    return [sorted(rng.choice(n_total, size, replace=False).tolist()) for _ in range(n_subsets)]
+
+
+def pusht_study(
+    name: str,
+    episodes: int = 100,
+    preset: str = "tuned",
+    data: str | None = None,
+    generated: list[str] | tuple[str, ...] = (),
+) -> Study:
+    """The study `name` (one of PUSHT_STUDIES) with `episodes` per point (noise: 10
+    initial states × 8 policy seeds, fewer states when `episodes` < 80)."""
+    if name not in PUSHT_STUDIES:
+        raise ValueError(f"study: expected one of {sorted(PUSHT_STUDIES)}, got {name!r}")
+    if generated and name != "demos":
+        raise ValueError("generated: only the demos study uses generated demonstrations")
+    base = PUSHT_PRESETS[preset]
+    start = PROTOCOLS["study"].seeds[0]
+    seeds = (start, start + episodes)
+    if episodes > PROTOCOLS["study"].seeds[1] - start:
+        raise ValueError(f"episodes: the study protocol has {PROTOCOLS['study'].seeds} seeds")
+
+    def point(label, x, series, changes, spec_extra=None, seeds=seeds, policy_seeds=1, group=None):
+        config_changes = {k: v for k, v in changes.items() if not k.startswith("_")}
+        cfg: PushTConfig = base.replace(**config_changes)
+        spec = {"config": cfg.to_dict(), "data": data, **(spec_extra or {})}
+        shown = {k.lstrip("_"): v for k, v in changes.items()}
+        return StudyPoint(label, float(x), series, shown, spec, seeds, policy_seeds, group)
+
+    common = {"name": name, "task": "pusht", "base": {"preset": preset, **base.to_dict()}}
+    if name == "horizon":
+        pts = [point(f"H={h}", h, preset, {"horizon": h}) for h in (1, 2, 4, 8, 16)]
+        return Study(
+            title="Action horizon",
+            xlabel="action horizon H (steps per query)",
+            xscale="log",
+            points=pts,
+            paper="Performance remains stable for horizons up to 16.",
+            verdict=_stable_verdict("H", 1),
+            caption="H − 1 steps follow the same demos' flows after each query (appendix C).",
+            **common,
+        )
+    if name == "k-frame":
+        pts = [
+            point(f"K={k},{frame}", k, frame, {"k": k, "frame": frame})
+            for frame in ("relative", "absolute")
+            for k in (1, 3, 5, 10)
+        ]
+        return Study(
+            title="Neighbours K and state representation",
+            xlabel="nearest demonstrations composed K",
+            xscale="log",
+            points=pts,
+            paper="The curves for K = 1, 3, 5, 10 nearly overlap in both relative and absolute "
+            "states; relative states score slightly higher.",
+            verdict=_k_frame_verdict,
+            **common,
+        )
+    if name == "demos":
+        states, _ = load_pusht_lowdim(data)
+        lengths = np.array([len(s) for s in states])
+        pts = []
+        for frame in ("relative", "absolute"):
+            for size in DEMO_SIZES:
+                for j, subset in enumerate(demo_subsets(len(states), size, SUBSETS_PER_SIZE)):
+                    pts.append(
+                        point(
+                            f"demos={size},{frame},subset={j}",
+                            int(lengths[subset].sum()),
+                            f"human, {frame}",
+                            {"frame": frame, "_n_demos": size, "_subset": j},
+                            {"demo_episodes": subset} if size < len(states) else None,
+                            group=f"human {size}, {frame}",
+                        )
+                    )
+        pts += _generated_points(point, generated, int(lengths.sum()), base.frame)
+        return Study(
+            title="Number of demonstrations (human subsets, then human + generated)",
+            xlabel="demonstration states (log)",
+            xscale="log",
+            points=pts,
+            paper="Success rises as the demonstrations grow from 1K to 20K, then saturates; "
+            "relative states help most when demonstrations are few.",
+            verdict=_demos_verdict,
+            caption="Human: five random subsets per size (dots), their mean (line) and range "
+            "(band). Generated: GPI's successful rollouts on reserved seeds, added to all 206 "
+            "human demos.",
+            **common,
+        )
+    if name == "noise":
+        n_init = 10 if episodes >= 80 else max(1, episodes // NOISE_POLICY_SEEDS)
+        pts = [
+            point(
+                f"sigma={s:g}",
+                s,
+                preset,
+                {"noise_start": s, "noise_end": s},
+                seeds=(start, start + n_init),
+                policy_seeds=NOISE_POLICY_SEEDS,
+            )
+            for s in NOISE_SIGMAS
+        ]
+        return Study(
+            title="Query noise: score and diversity",
+            xlabel="noise σ (normalised units; × 512 px)",
+            xscale="symlog",
+            points=pts,
+            metrics=("pc_success", "diversity_px"),
+            diversity=True,
+            paper="Larger noise increases trajectory diversity but degrades performance.",
+            verdict=_noise_verdict,
+            caption=f"Constant Gaussian noise on the agent coordinates of each query; "
+            f"{n_init} initial states × {NOISE_POLICY_SEEDS} policy seeds. Diversity: for "
+            "each initial state, the mean over pairs of its 8 rollouts of the mean distance "
+            "(px) between their agent paths, each resampled to 100 points by arc length "
+            "(episodes end at success, so lengths differ); then the mean over initial "
+            "states (bootstrap 95% interval).",
+            **common,
+        )
+    if name == "lambdas":
+        pts = [
+            point(f"l1={a:g},l2={b:g}", a, f"λ2={b:g}", {"lambda1": a, "lambda2": b})
+            for b in (0.0, 0.5, 1.0, 1.5, 1.9)
+            for a in (0.0, 0.5, 1.0, 1.5, 2.0)
+        ]
+        return Study(
+            title="Progression λ1 × attraction λ2",
+            xlabel="progression weight λ1",
+            points=pts,
+            paper="Scores stay consistently high across a wide range of weightings.",
+            verdict=_lambdas_verdict,
+            caption="λ2 < 2 keeps the attraction stable (it removes λ2 of the gap per step).",
+            **common,
+        )
+    pts = [point(f"subsample={f:g}", f, preset, {"subsample": f}) for f in (0.25, 0.5, 0.75, 1.0)]
+    return Study(
+        title="Demonstrations visible per query (random subsampling)",
+        xlabel="fraction of demonstrations visible per query",
+        points=pts,
+        paper="Randomly subsampling the demonstrations at each inference can improve "
+        "performance (one sentence; no figure).",
+        verdict=_subsample_verdict,
+        caption="Each query sees a fresh random subset of the demonstrations (a mask).",
+        **common,
+    )
+
+
+def _generated_points(point, files, n_human_states: int, frame: str) -> list[StudyPoint]:
+    """Human (all) + generated: for each round r (files[0..r]), its own file at the first
+    quarter, half and all of its episodes."""
+    pts = []
+    done_eps, done_states = 0, 0
+    for r, path in enumerate(files):
+        lengths = np.array([len(s) for s in load_pusht_lowdim(path)[0]])
+        for frac in (0.25, 0.5, 1.0):
+            n = max(1, int(round(frac * lengths.size)))
+            pts.append(
+                point(
+                    f"generated,round={r + 1},episodes={done_eps + n}",
+                    n_human_states + done_states + int(lengths[:n].sum()),
+                    f"human + generated, {frame}",
+                    {"_round": r + 1, "_generated_episodes": done_eps + n},
+                    {"extra_demos": list(files[: r + 1]), "extra_episodes": done_eps + n},
+                )
+            )
+        done_eps += lengths.size
+        done_states += int(lengths.sum())
+    return pts
+
+
+# -- verdicts: the paper's claim as a check on our summary ------------------------------
+def _overlap(a, b) -> bool:
+    return a[0] <= b[1] and b[0] <= a[1]
+
+
+def _rows(summary, series=None):
+    return [r for r in summary["points"] if series is None or r["series"] == series]
+
+
+def _stable_verdict(var: str, ref: float):
+    def verdict(summary):
+        rows = _rows(summary)
+        base = next(r for r in rows if r["x"] == ref)
+        inside = [r for r in rows if _overlap(r["pc_success_ci95"], base["pc_success_ci95"])]
+        lo = min(rows, key=lambda r: r["pc_success"])
+        hi = max(rows, key=lambda r: r["pc_success"])
+        ours = (
+            f"success {lo['pc_success']:.0f}% ({lo['point']}) to {hi['pc_success']:.0f}% "
+            f"({hi['point']}); {len(inside)} of {len(rows)} intervals overlap {var}={ref:g}'s"
+        )
+        return len(inside) == len(rows), ours
+
+    return verdict
+
+
+def _k_frame_verdict(summary):
+    parts, flat = [], True
+    means = {}
+    for frame in ("relative", "absolute"):
+        rows = _rows(summary, frame)
+        if not rows:
+            continue
+        best = max(rows, key=lambda r: r["pc_success"])
+        inside = sum(_overlap(r["pc_success_ci95"], best["pc_success_ci95"]) for r in rows)
+        flat &= inside == len(rows)
+        means[frame] = float(np.mean([r["pc_success"] for r in rows]))
+        parts.append(
+            f"{frame}: {min(r['pc_success'] for r in rows):.0f}–{best['pc_success']:.0f}% over K "
+            f"({inside}/{len(rows)} intervals overlap the best)"
+        )
+    higher = means.get("relative", 0) >= means.get("absolute", 0)
+    parts.append(
+        f"mean relative {means.get('relative', float('nan')):.0f}% vs absolute "
+        f"{means.get('absolute', float('nan')):.0f}%"
+    )
+    return flat and higher, "; ".join(parts)
+
+
+def _demos_verdict(summary):
+    groups = summary["groups"]
+    parts, rises = [], True
+    for frame in ("relative", "absolute"):
+        g = sorted((x for x in groups if x["series"] == f"human, {frame}"), key=lambda x: x["x"])
+        if len(g) < 2:
+            continue
+        rises &= g[-1]["pc_success_mean"] > g[0]["pc_success_mean"]
+        parts.append(
+            f"human {frame}: {g[0]['pc_success_mean']:.0f}% at {g[0]['x']:,.0f} states → "
+            f"{g[-1]['pc_success_mean']:.0f}% at {g[-1]['x']:,.0f}"
+        )
+    gen = _rows(summary)
+    gen = [r for r in gen if r["series"].startswith("human + generated")]
+    if gen:
+        best = max(gen, key=lambda r: r["pc_success"])
+        last = max(gen, key=lambda r: r["x"])
+        parts.append(
+            f"human + generated: best {best['pc_success']:.0f}% at {best['n_demo_states']:,} "
+            f"states, {last['pc_success']:.0f}% at the largest ({last['n_demo_states']:,})"
+        )
+    return rises, "; ".join(parts)
+
+
+def _noise_verdict(summary):
+    rows = sorted(_rows(summary), key=lambda r: r["x"])
+    div = [r["diversity_px"] for r in rows]
+    rho = _spearman([r["x"] for r in rows], div)
+    drop = rows[-1]["pc_success"] < rows[0]["pc_success"]
+    ours = (
+        f"diversity {div[0]:.1f} px at σ={rows[0]['x']:g} → {div[-1]:.1f} px at "
+        f"σ={rows[-1]['x']:g} (Spearman {rho:.2f}); success {rows[0]['pc_success']:.0f}% → "
+        f"{rows[-1]['pc_success']:.0f}%"
+    )
+    return bool(rho > 0.5 and drop), ours
+
+
+def _lambdas_verdict(summary):
+    rows = _rows(summary)
+    best = max(rows, key=lambda r: r["pc_success"])
+    near = [r for r in rows if _overlap(r["pc_success_ci95"], best["pc_success_ci95"])]
+    worst = min(rows, key=lambda r: r["pc_success"])
+    ours = (
+        f"{len(near)} of {len(rows)} weightings are within the best's interval "
+        f"(best {best['pc_success']:.0f}% at {best['point']}, worst {worst['pc_success']:.0f}% "
+        f"at {worst['point']})"
+    )
+    return len(near) >= len(rows) / 2, ours
+
+
+def _subsample_verdict(summary):
+    rows = sorted(_rows(summary), key=lambda r: r["x"])
+    full = next(r for r in rows if r["x"] == 1.0)
+    best = max(rows, key=lambda r: r["pc_success"])
+    ours = f"all demos {full['pc_success']:.0f}%; best {best['pc_success']:.0f}% at {best['point']}"
+    if best["x"] == 1.0:
+        return False, ours + " (no fraction improves on all demos)"
+    if _overlap(best["pc_success_ci95"], full["pc_success_ci95"]):
+        return None, ours + " (within the interval of all demos: not shown either way)"
+    return True, ours
+
+
+def _spearman(x, y) -> float:
+    rx = np.argsort(np.argsort(x)).astype(float)
+    ry = np.argsort(np.argsort(y)).astype(float)
+    if rx.std() == 0 or ry.std() == 0:
+        return 0.0
+    return float(np.corrcoef(rx, ry)[0, 1])
