@@ -4,11 +4,12 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 # Every extra that the demo and the tests use.
-EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit
+EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit,ray
 # torch first, pinned: its local CPU build (a looser pin pulls a multi-GB CUDA build)
 TORCH := torch==2.13.0
 
-.PHONY: install demo test results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
+.PHONY: install demo test generate-pusht studies results-pusht-generated bench-executors \
+	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean
 
 $(STAMP): pyproject.toml Makefile
@@ -31,6 +32,46 @@ results-pusht: $(STAMP)
 	$(VENV)/bin/gpi eval pusht --protocol heldout --out results/pusht_state_heldout.json --quiet
 	$(VENV)/bin/gpi eval pusht --protocol paper --out results/pusht_state_paper.json --quiet
 	$(MAKE) report
+
+# Demonstrations GPI generates for itself (protocols.md's reserved seeds): round 1 from
+# the human demos, round 2 from human + round 1 (about 2 minutes each on 2 cores).
+GENERATED := out/generated/round1.zarr out/generated/round2.zarr
+out/generated/round1.zarr: | $(STAMP)
+	$(VENV)/bin/gpi data generate pusht --seeds 10000000:10001000 --out $@ --quiet
+out/generated/round2.zarr: out/generated/round1.zarr
+	$(VENV)/bin/gpi data generate pusht --seeds 10001000:10002000 \
+	  --extra-demos out/generated/round1.zarr --out $@ --quiet
+generate-pusht: $(GENERATED)
+
+# The paper's ablations on the study seeds (about 40 minutes on 2 cores; --resume keeps
+# the points already done), then docs/studies.md. Add EXECUTOR="--executor ray
+# --address HOST:PORT" to run them on a Ray cluster.
+STUDIES := horizon k-frame noise lambdas subsample
+EXECUTOR ?=
+studies: $(STAMP) $(GENERATED)
+	for s in $(STUDIES); do \
+	  $(VENV)/bin/gpi study pusht --study $$s --out results/studies/$$s --resume --quiet \
+	    $(EXECUTOR) || exit 1; \
+	done
+	$(VENV)/bin/gpi study pusht --study demos --generated $(GENERATED) \
+	  --out results/studies/demos --resume --quiet $(EXECUTOR)
+	$(VENV)/bin/gpi study report $(foreach s,$(STUDIES) demos,results/studies/$(s)) \
+	  --header docs/studies_intro.md --out docs/studies.md
+
+# GPI with the generated demonstrations (the set chosen on the study and tune seeds),
+# on tune, then heldout once, and the state act latency at that size.
+results-pusht-generated: $(STAMP) $(GENERATED)
+	$(VENV)/bin/gpi eval pusht --protocol tune --extra-demos $(CHOSEN_EXTRA) \
+	  --out results/pusht_state_generated_tune.json --quiet
+	$(VENV)/bin/gpi eval pusht --protocol heldout --extra-demos $(CHOSEN_EXTRA) \
+	  --out results/pusht_state_generated_heldout.json --quiet
+	$(VENV)/bin/gpi bench latency --extra-demos $(CHOSEN_EXTRA) --no-synthetic \
+	  --backends blocks --json results/bench_latency_generated.json
+	$(MAKE) report
+
+# One study (20 points x 50 episodes) on the local pool and on Ray, 1 and 2 workers.
+bench-executors: $(STAMP)
+	$(VENV)/bin/gpi bench executors --json results/bench_executors.json
 
 # PushT from pixels through the four encoders: the pose-based ones on dp and heldout,
 # the latent ones on dp (about 30 minutes).

@@ -21,7 +21,13 @@ from gpi.bench.engine import format_table
 from gpi.bench.engine import timeit_us as _timeit
 from gpi.data.pusht import load_pusht_lowdim
 from gpi.search import numba_available
-from gpi.tasks.pusht import PUSHT_PRESETS, PushTAdapter, PushTController, build_pusht_policy
+from gpi.tasks.pusht import (
+    PUSHT_PRESETS,
+    PushTAdapter,
+    PushTController,
+    add_pusht_demos,
+    build_pusht_policy,
+)
 
 __all__ = ["run_latency_bench", "format_rows"]
 
@@ -53,16 +59,34 @@ def _queries(states: list[np.ndarray], n: int, seed: int = 1) -> np.ndarray:
     return q
 
 
-def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
-    """Measure every row; returns {"rows": [...], "machine": {...}}."""
+def run_latency_bench(
+    large: bool = False,
+    calls: int = 200,
+    log=print,
+    extra_demos: list[str] | tuple[str, ...] = (),
+    synthetic: bool = True,
+    backends: list[str] | None = None,
+    extra_episodes: int | None = None,
+) -> dict:
+    """Measure every row; returns {"rows": [...], "machine": {...}}.
+
+    `extra_demos`: also the PushT demos with these files added (`gpi data generate
+    pusht`; fitted on the human demos, then `add`ed, as `--extra-demos` does);
+    `extra_episodes`: their first N episodes only; `synthetic=False` leaves out the
+    synthetic sets; `backends`: only these."""
     try:
         import hnswlib  # noqa: F401
 
         has_ann = True
     except ImportError:
         has_ann = False
-    backends = ["numpy", "tree"] + (["ann"] if has_ann else [])
-    backends += ["brute", "blocks"] if numba_available() else []
+    available = ["numpy", "tree"] + (["ann"] if has_ann else [])
+    available += ["brute", "blocks"] if numba_available() else []
+    if backends is None:
+        backends = available
+    unknown = [b for b in backends if b not in available]
+    if unknown:
+        raise ValueError(f"backends: {unknown} not available here; expected some of {available}")
     cfg = PUSHT_PRESETS["tuned"]
     ad = PushTAdapter(cfg.frame)
     rows = []
@@ -88,11 +112,19 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
         log(format_rows([row], header=False))
 
     log(format_rows([], header=True))
-    demo_sets = [("pusht", *load_pusht_lowdim())]
-    sizes = [250_000, 1_000_000] + ([10_000_000] if large else [])
+    human = load_pusht_lowdim()
+    demo_sets = [("pusht", *human, 0)]
+    if extra_demos:
+        more = [load_pusht_lowdim(p) for p in extra_demos]
+        extra_s = [s for m in more for s in m[0]]
+        extra_t = [t for m in more for t in m[1]]
+        if extra_episodes is not None:
+            extra_s, extra_t = extra_s[:extra_episodes], extra_t[:extra_episodes]
+        demo_sets.append(("pusht+generated", human[0] + extra_s, human[1] + extra_t, len(extra_s)))
+    sizes = ([250_000, 1_000_000] if synthetic else []) + ([10_000_000] if large else [])
     for n in sizes:
-        demo_sets.append((f"synthetic-{n}", *_synthetic(n)))
-    for name, states, targets in demo_sets:
+        demo_sets.append((f"synthetic-{n}", *_synthetic(n), 0))
+    for name, states, targets, n_extra in demo_sets:
         obs = _queries(states, calls)
         feats = ad.features(obs)
         n_states = int(sum(len(s) for s in states))
@@ -104,7 +136,12 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
             small = cfg.replace(backend=backend)
             build_pusht_policy(small, states[:4], targets[:4]).query(feats[:2])
             t0 = time.perf_counter()
-            policy = build_pusht_policy(cfg.replace(backend=backend), states, targets)
+            n_fit = len(states) - n_extra  # the generated ones are added, not refitted
+            policy = build_pusht_policy(
+                cfg.replace(backend=backend), states[:n_fit], targets[:n_fit]
+            )
+            if n_extra:
+                add_pusht_demos(policy, cfg, states[n_fit:], targets[n_fit:])
             build_s = time.perf_counter() - t0
             if reference is None:
                 reference = policy  # numpy, the first backend
@@ -112,7 +149,7 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
             if n_states > 2_000_000 and backend not in ("ann", "blocks"):
                 continue  # at 10M: the approximate index and blocks (numpy: recall only)
             few = calls if n_states <= 300_000 or backend != "numpy" else max(10, calls // 20)
-            if name == "pusht":
+            if name.startswith("pusht"):
                 ctl = PushTController(policy, cfg)
                 ctl.reset(seed=0)
                 add(
@@ -142,7 +179,7 @@ def run_latency_bench(large: bool = False, calls: int = 200, log=print) -> dict:
                 policy,
                 build_s,
             )
-            if name == "pusht":
+            if name.startswith("pusht"):
                 for batch in (64, 1024):
                     X = ad.features(_queries(states, batch, seed=batch))
                     reps = max(3, 2048 // batch)

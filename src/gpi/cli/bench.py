@@ -8,7 +8,13 @@ import json
 from gpi.bench.compare import format_compare, run_compare
 from gpi.bench.engine import run_engine_bench
 from gpi.bench.latency import run_latency_bench
-from gpi.cli.common import check_out, require
+from gpi.cli.common import (
+    add_extra_demos_argument,
+    at_least_one,
+    check_out,
+    extra_demos,
+    require,
+)
 from gpi.eval.report import write_report
 from gpi.io import write_json
 
@@ -22,8 +28,28 @@ def _cmd_bench_engine(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_executors(args: argparse.Namespace) -> int:
+    require("bench executors", ("ray", "gym_pusht"), "ray")
+    from gpi.bench.executors import run_executor_bench
+
+    check_out(args.json)
+    result = run_executor_bench(points=args.points, episodes=args.episodes)
+    if args.json:
+        write_json(args.json, result)
+        print(args.json)
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
-    result = run_latency_bench(large=args.large, calls=args.calls)
+    check_out(args.json)
+    result = run_latency_bench(
+        large=args.large,
+        calls=args.calls,
+        extra_demos=extra_demos(args.extra_demos, args.extra_episodes),
+        extra_episodes=args.extra_episodes,
+        synthetic=not args.no_synthetic,
+        backends=args.backends,
+    )
     if args.json:
         write_json(args.json, result)
         print(args.json)
@@ -85,6 +111,13 @@ def add_parsers(sub) -> None:
     b.add_argument("--json", default=None, help="write the rows here")
     b.add_argument("--large", action="store_true", help="add a 10M-state demo set")
     b.add_argument("--calls", type=int, default=200, help="timed calls per row (default 200)")
+    add_extra_demos_argument(b)
+    b.add_argument(
+        "--no-synthetic", action="store_true", help="leave out the synthetic 250k and 1M sets"
+    )
+    b.add_argument(
+        "--backends", nargs="+", default=None, help="only these (numpy tree ann brute blocks)"
+    )
     b.set_defaults(func=_cmd_bench)
     b = bsub.add_parser(
         "engine",
@@ -95,6 +128,14 @@ def add_parsers(sub) -> None:
         "--src", nargs="*", default=[], help="also measure these source trees (e.g. an older src/)"
     )
     b.set_defaults(func=_cmd_bench_engine)
+    b = bsub.add_parser(
+        "executors",
+        help="one study on the local pool and on Ray, 1 and 2 workers: wall, speed-up, overhead",
+    )
+    b.add_argument("--points", type=at_least_one, default=20, help="study points (default 20)")
+    b.add_argument("--episodes", type=at_least_one, default=50, help="per point (default 50)")
+    b.add_argument("--json", default=None, help="write the rows here")
+    b.set_defaults(func=_cmd_bench_executors)
     c = bsub.add_parser(
         "compare", help="GPI, kNN and Diffusion Policy side by side (latency, memory, score)"
     )

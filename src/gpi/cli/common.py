@@ -142,12 +142,21 @@ def add_extra_demos_argument(p: argparse.ArgumentParser) -> None:
         help="more demos (e.g. from `gpi data generate pusht`), added to --data's without "
         "refitting them (GPIPolicy.add)",
     )
+    p.add_argument(
+        "--extra-episodes",
+        type=at_least_one,
+        default=None,
+        metavar="N",
+        help="only the first N episodes of --extra-demos (in file order)",
+    )
 
 
-def extra_demos(paths: list[str] | None) -> list[str]:
+def extra_demos(paths: list[str] | None, episodes: int | None = None) -> list[str]:
     """--extra-demos as absolute paths (workers may run elsewhere), each checked."""
     from pathlib import Path
 
+    if episodes is not None and not paths:
+        raise ValueError("--extra-episodes: only with --extra-demos")
     out = []
     for p in paths or ():
         path = Path(p).expanduser()

@@ -61,8 +61,10 @@ def _cmd_generate_pusht(args: argparse.Namespace) -> int:
         "config": pusht_config(args).to_dict(),
         "data": data_path(args.data),
         "policy": args.policy,
-        "extra_demos": extra_demos(args.extra_demos),
+        "extra_demos": extra_demos(args.extra_demos, args.extra_episodes),
     }
+    if args.extra_episodes is not None:
+        spec["extra_episodes"] = args.extra_episodes
     if args.policy == "dp":
         spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
     info = generate_pusht_demos(

@@ -128,7 +128,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     spec["obs"] = args.obs
     spec["policy"] = args.policy
     if args.extra_demos:
-        spec["extra_demos"] = extra_demos(args.extra_demos)
+        spec["extra_demos"] = extra_demos(args.extra_demos, args.extra_episodes)
+        if args.extra_episodes is not None:
+            spec["extra_episodes"] = args.extra_episodes
     if args.policy == "dp":
         spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
     if args.obs == "pixels":

@@ -19,17 +19,28 @@ from gpi.data.pusht import load_pusht_lowdim, pusht_zarr_path
 from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
 from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
 from gpi.eval.sweep import PUSHT_PASSES, sweep_pusht
-from gpi.tasks.pusht import add_pusht_demos, build_pusht_policy, pusht_renders, save_policy_file
+from gpi.tasks.pusht import (
+    PUSHT_PRESETS,
+    add_pusht_demos,
+    build_pusht_policy,
+    pusht_renders,
+    save_policy_file,
+)
 from gpi.tasks.pusht.latent import fit_pca_encoder, latent_database
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
     config = pusht_config(args)
-    extra = extra_demos(args.extra_demos)
+    extra = extra_demos(args.extra_demos, args.extra_episodes)
     states, targets = load_pusht_lowdim(data_path(args.data))
     policy = build_pusht_policy(config, states, targets)
-    for path in extra:  # appended, the human demos' fit (and distance unit) kept
-        add_pusht_demos(policy, config, *load_pusht_lowdim(path))
+    more = [load_pusht_lowdim(path) for path in extra]
+    more_s, more_t = [s for m in more for s in m[0]], [t for m in more for t in m[1]]
+    n = len(more_s) if args.extra_episodes is None else args.extra_episodes
+    if n > len(more_s):
+        raise ValueError(f"--extra-episodes {n}: the extra demos have {len(more_s)} episodes")
+    if n:  # appended, the human demos' fit (and distance unit) kept
+        add_pusht_demos(policy, config, more_s[:n], more_t[:n])
     save_policy_file(args.out, policy, config)
     print(f"{policy.demos_.n_episodes} demos, {policy.demos_.n_states} states")
     print(args.out)
@@ -99,7 +110,20 @@ def _cmd_train_encoder(args: argparse.Namespace) -> int:
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     axes = [axis for p in args.passes for axis in PUSHT_PASSES[p]]
-    result = sweep_pusht(args.out, axes=axes, workers=args.workers, resume=args.resume)
+    spec_extra = {}
+    if args.extra_demos:
+        spec_extra["extra_demos"] = extra_demos(args.extra_demos, args.extra_episodes)
+        if args.extra_episodes is not None:
+            spec_extra["extra_episodes"] = args.extra_episodes
+    start = PUSHT_PRESETS[args.preset] if args.preset else None
+    result = sweep_pusht(
+        args.out,
+        start=start,
+        axes=axes,
+        workers=args.workers,
+        resume=args.resume,
+        spec_extra=spec_extra,
+    )
     print(json.dumps(result["chosen"], indent=2))
     print(args.out)
     return 0
@@ -203,9 +227,14 @@ def add_parsers(sub) -> None:
         type=int,
         nargs="+",
         default=[1, 2],
-        choices=[1, 2],
-        help="coordinate passes to run, in order (default: 1 2)",
+        choices=[1, 2, 3],
+        help="coordinate passes to run, in order (default: 1 2; 3: K/β, λ2, suppression "
+        "again, for denser data)",
     )
+    s.add_argument(
+        "--preset", default=None, choices=["default", "tuned"], help="start here (default: default)"
+    )
+    add_extra_demos_argument(s)
     s.add_argument(
         "--resume",
         action="store_true",

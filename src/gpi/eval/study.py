@@ -14,6 +14,7 @@ finding beside ours, with the check that decides whether they agree.
 from __future__ import annotations
 
 import json
+import textwrap
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -291,7 +292,9 @@ def plot_study(summary: dict, path: str | Path) -> Path:
     import matplotlib.pyplot as plt
 
     metrics = summary["metrics"]
-    fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 3.8), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(metrics), figsize=(max(6.4, 5.2 * len(metrics)), 4.0), squeeze=False
+    )
     labels = {"pc_success": "success (%)", "diversity_px": "diversity (px)"}
     xs = sorted({r["x"] for r in summary["points"]})
     for ax, metric in zip(axes[0], metrics):
@@ -334,7 +337,8 @@ def plot_study(summary: dict, path: str | Path) -> Path:
         if len({r["series"] for r in summary["points"]}) > 1:
             ax.legend(fontsize=8)
     a, b = summary["seeds"] or (0, 0)
-    fig.suptitle(f"{summary['title']} (study seeds {a}–{b - 1})", fontsize=10)
+    title = textwrap.fill(f"{summary['title']} (study seeds {a}–{b - 1})", 80)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ from gpi.tasks.pusht import PushTConfig
 __all__ = [
     "PUSHT_AXES",
     "PUSHT_AXES_PASS2",
+    "PUSHT_AXES_DATA",
     "PUSHT_PASSES",
     "sweep_pusht",
     "score",
@@ -65,7 +66,18 @@ PUSHT_AXES_PASS2: list[tuple[str, list[dict]]] = [
     ("suppress_steps", [{"suppress_steps": v} for v in (2, 10)]),
 ]
 
-PUSHT_PASSES = {1: PUSHT_AXES, 2: PUSHT_AXES_PASS2}
+# With generated demonstrations added (--extra-demos): denser data may want another
+# composition, so K/β, λ2 and the suppression are tried again.
+PUSHT_AXES_DATA: list[tuple[str, list[dict]]] = [
+    (
+        "k,beta",
+        [{"k": 1}, {"k": 3, "beta": 10.0}, {"k": 3, "beta": 30.0}, {"k": 5, "beta": 10.0}],
+    ),
+    ("lambda2", [{"lambda2": v} for v in (1.0, 1.5, 1.9)]),
+    ("suppress_steps", [{"suppress_steps": v} for v in (0, 2, 5)]),
+]
+
+PUSHT_PASSES = {1: PUSHT_AXES, 2: PUSHT_AXES_PASS2, 3: PUSHT_AXES_DATA}
 
 
 def score(result: dict) -> tuple[float, float]:
@@ -85,12 +97,15 @@ def sweep_pusht(
     max_steps: int = 300,
     resume: bool = False,
     log=print,
+    spec_extra: dict | None = None,
 ) -> dict:
     """Run the sweep; write `out` (JSON: every run and the chosen config) after each axis.
 
     `resume`: reuse the runs already in `out` (not run again) and start from
-    its chosen config (unless `start` is given).
+    its chosen config (unless `start` is given). `spec_extra`: more runner spec
+    for every run (e.g. extra_demos), recorded.
     """
+    spec_extra = dict(spec_extra or {})
     seeds = seeds or PROTOCOLS["tune"].seeds
     if seeds[0] < 206:
         raise ValueError("seeds: never tune on seeds 0..205 (the demos' initial states)")
@@ -100,6 +115,8 @@ def sweep_pusht(
         old = json.loads(Path(out).read_text())
         if tuple(old["seeds"]) != tuple(seeds):
             raise ValueError(f"{out}: recorded on seeds {old['seeds']}, not {list(seeds)}")
+        if old.get("spec_extra", {}) != spec_extra:
+            raise ValueError(f"{out}: recorded with other demos ({old.get('spec_extra', {})})")
         runs = old["runs"]
         done = {_key(PushTConfig.from_dict(r["config"])): r for r in runs}
         start = start or PushTConfig.from_dict(old["chosen"])
@@ -110,7 +127,7 @@ def sweep_pusht(
         if k not in done:
             r = evaluate(
                 "pusht",
-                {"config": cfg.to_dict()},
+                {"config": cfg.to_dict(), **spec_extra},
                 seeds,
                 protocol="tune",
                 max_steps=max_steps,
@@ -147,6 +164,7 @@ def sweep_pusht(
             "runs": runs,
             "chosen": best.to_dict(),
             "criterion": "pc_success, then avg_max_reward",
+            "spec_extra": spec_extra,
         }
         write_json(out, record)
         write_text(Path(out).with_suffix(".md"), sweep_markdown(record))

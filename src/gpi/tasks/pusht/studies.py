@@ -197,7 +197,7 @@ def _generated_points(point, files, n_human_states: int, frame: str) -> list[Stu
                 point(
                     f"generated,round={r + 1},episodes={done_eps + n}",
                     n_human_states + done_states + int(lengths[:n].sum()),
-                    f"human + generated, {frame}",
+                    f"human + generated (round{'s 1–' if r else ' '}{r + 1}), {frame}",
                     {"_round": r + 1, "_generated_episodes": done_eps + n},
                     {"extra_demos": list(files[: r + 1]), "extra_episodes": done_eps + n},
                 )
@@ -268,7 +268,7 @@ def _demos_verdict(summary):
             f"{g[-1]['pc_success_mean']:.0f}% at {g[-1]['x']:,.0f}"
         )
     gen = _rows(summary)
-    gen = [r for r in gen if r["series"].startswith("human + generated")]
+    gen = [r for r in gen if r["series"].startswith("human + generated")]  # every round
     if gen:
         best = max(gen, key=lambda r: r["pc_success"])
         last = max(gen, key=lambda r: r["x"])
@@ -308,7 +308,7 @@ def _lambdas_verdict(summary):
 def _subsample_verdict(summary):
     rows = sorted(_rows(summary), key=lambda r: r["x"])
     full = next(r for r in rows if r["x"] == 1.0)
-    best = max(rows, key=lambda r: r["pc_success"])
+    best = max(rows, key=lambda r: (r["pc_success"], r["x"] == 1.0))  # a tie: all demos
     ours = f"all demos {full['pc_success']:.0f}%; best {best['pc_success']:.0f}% at {best['point']}"
     if best["x"] == 1.0:
         return False, ours + " (no fraction improves on all demos)"

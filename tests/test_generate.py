@@ -1,0 +1,123 @@
+"""Demonstrations a policy generates for itself: reserved seeds, successful episodes
+only, trimmed at success, the replay-buffer layout with provenance; and joining them
+to the human demos without a refit."""
+
+import json
+
+import numpy as np
+import pytest
+
+from gpi.cli import main
+from gpi.data import load_demos
+from gpi.data.pusht import load_pusht_lowdim
+from gpi.data.replay import (
+    ReplayBufferError,
+    read_replay_buffer,
+    replay_buffer_attrs,
+    write_replay_buffer,
+)
+from gpi.tasks.pusht import PUSHT_PRESETS, build_pusht_policy, load_policy_file
+from gpi.tasks.pusht.env import dp_initial_state, make_env, render_states
+from gpi.tasks.pusht.runner import PushTEpisodeRunner
+
+FIRST = 10_000_000
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gen") / "gen.zarr"
+    args = ["data", "generate", "pusht", "--seeds", f"{FIRST}:{FIRST + 3}", "--images",
+            "--out", str(out), "--quiet", "--workers", "1"]  # fmt: skip
+    assert main(args) == 0
+    return out
+
+
+def test_generated_file_is_a_replay_buffer_with_its_provenance(generated):
+    buf = read_replay_buffer(generated, keys=("state", "action", "img"))
+    assert buf.data["state"].dtype == np.float32 and buf.data["state"].shape[1] == 5
+    assert buf.data["img"].shape[1:] == (96, 96, 3) and buf.data["img"].dtype == np.float32
+    info = replay_buffer_attrs(generated)["gpi"]
+    assert info["seeds"] == [FIRST, FIRST + 3] and info["episodes_run"] == 3
+    assert info["episodes_kept"] == buf.n_episodes == len(info["episode_seeds"])
+    assert info["policy"]["name"] == "gpi" and info["policy"]["config"]
+    assert info["code"]["gpi"] and "gym_pusht" in info["versions"]
+    demos = load_demos(generated)  # the one data entry reads it
+    assert demos.format == "dp-zarr" and demos.info["gpi"]["episodes_kept"] == buf.n_episodes
+
+
+def test_each_kept_episode_replays_to_success_at_its_last_step(generated):
+    buf = read_replay_buffer(generated, keys=("state", "action", "img"))
+    info = replay_buffer_attrs(generated)["gpi"]
+    states = buf.episodes("state")
+    actions = buf.episodes("action")
+    images = buf.episodes("img")
+    env = make_env("state")
+    for seed, s, a, img in zip(info["episode_seeds"], states, actions, images):
+        obs, _ = env.reset(seed=seed, options={"reset_to_state": dp_initial_state(seed)})
+        np.testing.assert_allclose(obs, s[0], atol=1e-3)
+        done_at = None
+        for t, act in enumerate(a):
+            obs, _, terminated, _, info_t = env.step(act.astype(np.float64))
+            if t + 1 < len(a):
+                assert not info_t["is_success"]
+                np.testing.assert_allclose(obs[:4], s[t + 1][:4], atol=0.05)
+            if terminated:
+                done_at = t
+                break
+        assert done_at == len(a) - 1  # trimmed at the first step with coverage > 0.95
+        # the images are the env's 96x96 render of each stored state
+        diff = np.abs(render_states(s[:20].astype(np.float64)) - img[:20]).mean()
+        assert diff < 2.0
+    env.close()
+
+
+def test_generation_refuses_evaluation_seeds(tmp_path, capsys):
+    for seeds in ("100000:100003", f"{FIRST - 1}:{FIRST + 2}"):
+        assert main(["data", "generate", "pusht", "--seeds", seeds,
+                     "--out", str(tmp_path / "x.zarr")]) == 2  # fmt: skip
+        assert "reserved seeds 10000000" in capsys.readouterr().err
+    assert not (tmp_path / "x.zarr").exists()
+
+
+def test_extra_demos_are_added_without_refitting_the_human_ones(generated, tmp_path):
+    cfg = PUSHT_PRESETS["tuned"]
+    states, targets = load_pusht_lowdim()
+    more_s, more_t = load_pusht_lowdim(generated)
+    runner = PushTEpisodeRunner({"config": cfg.to_dict(), "extra_demos": [str(generated)]})
+    assert runner.policy.demos_.n_episodes == 206 + len(more_s)
+    human = build_pusht_policy(cfg, states, targets)
+    # added, not refitted: the distance unit is the human demos' own
+    assert runner.policy.distance_unit_ == human.distance_unit_
+    d = runner.describe()["policy"]
+    assert d["n_extra_demos"] == len(more_s) and d["extra_demos"] == [str(generated)]
+    one = PushTEpisodeRunner(
+        {"config": cfg.to_dict(), "extra_demos": [str(generated)], "extra_episodes": 1}
+    )
+    assert one.policy.demos_.n_episodes == 207
+    with pytest.raises(ValueError, match="extra_episodes"):
+        PushTEpisodeRunner({"config": cfg.to_dict(), "extra_episodes": 1})
+    subset = PushTEpisodeRunner({"config": cfg.to_dict(), "demo_episodes": [0, 5, 9]})
+    assert subset.policy.demos_.n_episodes == 3
+    with pytest.raises(ValueError, match="demo_episodes"):
+        PushTEpisodeRunner({"config": cfg.to_dict(), "demo_episodes": [0, 0, 300]})
+    # gpi fit takes them too
+    out = tmp_path / "policy.npz"
+    assert main(["fit", "pusht", "--extra-demos", str(generated), "--out", str(out)]) == 0
+    policy, _ = load_policy_file(out)
+    assert policy.demos_.n_episodes == 206 + len(more_s)
+
+
+def test_replay_buffer_writer_is_atomic_and_checks_its_input(tmp_path):
+    path = tmp_path / "buf.zarr"
+    zeros = {"state": np.zeros((6, 5), np.float32), "action": np.zeros((6, 2), np.float32)}
+    write_replay_buffer(path, zeros, [2, 6], attrs={"gpi": {"n": 1}})
+    # an all-zero array still has every chunk (the reader refuses missing chunks)
+    assert read_replay_buffer(path).n_episodes == 2
+    with pytest.raises(ReplayBufferError, match="episode_ends says 6"):
+        write_replay_buffer(path, {"state": np.ones((5, 5), np.float32)}, [2, 6])
+    with pytest.raises(ReplayBufferError, match="increasing"):
+        write_replay_buffer(path, zeros, [4, 2])
+    # the earlier file is untouched, and nothing else is left beside it
+    assert replay_buffer_attrs(path) == {"gpi": {"n": 1}}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["buf.zarr"]
+    json.dumps(replay_buffer_attrs(path))
