@@ -47,6 +47,7 @@ generate-pusht: $(GENERATED)
 # the points already done), then docs/studies.md. Add EXECUTOR="--executor ray
 # --address HOST:PORT" to run them on a Ray cluster.
 STUDIES := horizon k-frame noise lambdas subsample
+STUDY_ORDER := horizon k-frame demos noise lambdas subsample
 EXECUTOR ?=
 studies: $(STAMP) $(GENERATED)
 	for s in $(STUDIES); do \
@@ -55,18 +56,23 @@ studies: $(STAMP) $(GENERATED)
 	done
 	$(VENV)/bin/gpi study pusht --study demos --generated $(GENERATED) \
 	  --out results/studies/demos --resume --quiet $(EXECUTOR)
-	$(VENV)/bin/gpi study report $(foreach s,$(STUDIES) demos,results/studies/$(s)) \
+	$(VENV)/bin/gpi study report $(STUDY_ORDER:%=results/studies/%) \
 	  --header docs/studies_intro.md --out docs/studies.md
 
-# GPI with the generated demonstrations (the set chosen on the study and tune seeds),
-# on tune, then heldout once, and the state act latency at that size.
+# GPI with the generated demonstrations: the set (round 1, all of it) chosen by the demos
+# study (study seeds), the suppression by `gpi sweep pusht --passes 3` (tune seeds,
+# docs/sweeps/pusht_generated_tune.json); on tune, then heldout once, and the state act
+# latency at that size and at the largest set (rounds 1 and 2).
+CHOSEN_EXTRA := out/generated/round1.zarr --suppress-steps 5
 results-pusht-generated: $(STAMP) $(GENERATED)
 	$(VENV)/bin/gpi eval pusht --protocol tune --extra-demos $(CHOSEN_EXTRA) \
 	  --out results/pusht_state_generated_tune.json --quiet
 	$(VENV)/bin/gpi eval pusht --protocol heldout --extra-demos $(CHOSEN_EXTRA) \
 	  --out results/pusht_state_generated_heldout.json --quiet
-	$(VENV)/bin/gpi bench latency --extra-demos $(CHOSEN_EXTRA) --no-synthetic \
+	$(VENV)/bin/gpi bench latency --extra-demos out/generated/round1.zarr --no-synthetic \
 	  --backends blocks --json results/bench_latency_generated.json
+	$(VENV)/bin/gpi bench latency --extra-demos $(GENERATED) --no-synthetic \
+	  --backends blocks --json results/bench_latency_generated_largest.json
 	$(MAKE) report
 
 # One study (20 points x 50 episodes) on the local pool and on Ray, 1 and 2 workers.
@@ -167,7 +173,8 @@ bench: $(STAMP)
 
 # Every results file there is, in this order (a missing one is left out).
 REPORT_FILES := $(wildcard results/pusht_state_dp.json results/pusht_state_heldout.json \
-  results/pusht_state_paper.json results/pusht_pixels_segment_dp.json \
+  results/pusht_state_paper.json results/pusht_state_generated_tune.json \
+  results/pusht_state_generated_heldout.json results/pusht_pixels_segment_dp.json \
   results/pusht_pixels_segment_heldout.json results/pusht_pixels_pose_dp.json \
   results/pusht_pixels_pose_heldout.json results/pusht_pixels_vae_dp.json \
   results/pusht_pixels_pca_dp.json results/pusht_knn_dp.json \

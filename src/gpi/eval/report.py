@@ -90,7 +90,9 @@ def _policy_summary(policy: dict) -> str:
     """gpi with its configuration, or a baseline with what defines it."""
     name = policy.get("name", "gpi")
     if name == "gpi":
-        return f"gpi: {_config_summary(policy)}"
+        extra = policy.get("n_extra_demos") or 0
+        more = f" + {extra} generated demos" if extra else ""  # gpi data generate pusht
+        return f"gpi: {_config_summary(policy)}{more}"
     params = policy.get("params", {})
     if name == "knn":
         cfg = policy.get("config", {})

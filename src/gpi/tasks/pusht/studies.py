@@ -233,6 +233,8 @@ def _stable_verdict(var: str, ref: float):
 
 
 def _k_frame_verdict(summary):
+    """Agree: within each frame every K's interval overlaps the best K's, and relative
+    is higher than absolute by a little (mean gap under 15 points: 'slightly')."""
     parts, flat = [], True
     means = {}
     for frame in ("relative", "absolute"):
@@ -247,15 +249,20 @@ def _k_frame_verdict(summary):
             f"{frame}: {min(r['pc_success'] for r in rows):.0f}–{best['pc_success']:.0f}% over K "
             f"({inside}/{len(rows)} intervals overlap the best)"
         )
-    higher = means.get("relative", 0) >= means.get("absolute", 0)
+    gap = means.get("relative", np.nan) - means.get("absolute", np.nan)
+    slight = 0 <= gap < 15
     parts.append(
-        f"mean relative {means.get('relative', float('nan')):.0f}% vs absolute "
-        f"{means.get('absolute', float('nan')):.0f}%"
-    )
-    return flat and higher, "; ".join(parts)
+        f"mean relative {means.get('relative', np.nan):.0f}% vs absolute "
+        f"{means.get('absolute', np.nan):.0f}%"
+        + ("" if slight else " (not slightly higher: the tuned preset was chosen in the "
+           "relative frame, and the absolute one is far from it)")
+    )  # fmt: skip
+    return bool(flat and slight), "; ".join(parts)
 
 
 def _demos_verdict(summary):
+    """Agree: the mean over subsets rises from the smallest to the largest human set in
+    both frames (what the generated points do is said beside it)."""
     groups = summary["groups"]
     parts, rises = [], True
     for frame in ("relative", "absolute"):
@@ -276,6 +283,8 @@ def _demos_verdict(summary):
             f"human + generated: best {best['pc_success']:.0f}% at {best['n_demo_states']:,} "
             f"states, {last['pc_success']:.0f}% at the largest ({last['n_demo_states']:,})"
         )
+        if last["pc_success_ci95"][1] < best["pc_success_ci95"][0]:
+            parts.append("past the best, success falls where the paper saw a plateau")
     return rises, "; ".join(parts)
 
 
