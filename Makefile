@@ -34,14 +34,21 @@ results-pusht: $(STAMP)
 	$(MAKE) report
 
 # Demonstrations GPI generates for itself (protocols.md's reserved seeds): round 1 from
-# the human demos, round 2 from human + round 1 (about 2 minutes each on 2 cores).
-GENERATED := out/generated/round1.zarr out/generated/round2.zarr
-out/generated/round1.zarr: | $(STAMP)
+# the human demos; round 2 from human + round 1; round 1b from the human demos again, on
+# the next seeds (about 2 minutes each on 2 cores).
+G := out/generated
+GENERATED := $(G)/round1.zarr $(G)/round2.zarr $(G)/round1b.zarr
+$(G)/round1.zarr: | $(STAMP)
 	$(VENV)/bin/gpi data generate pusht --seeds 10000000:10001000 --out $@ --quiet
-out/generated/round2.zarr: out/generated/round1.zarr
+$(G)/round2.zarr: $(G)/round1.zarr
 	$(VENV)/bin/gpi data generate pusht --seeds 10001000:10002000 \
-	  --extra-demos out/generated/round1.zarr --out $@ --quiet
+	  --extra-demos $(G)/round1.zarr --out $@ --quiet
+$(G)/round1b.zarr: | $(STAMP)
+	$(VENV)/bin/gpi data generate pusht --seeds 10002000:10003000 --out $@ --quiet
 generate-pusht: $(GENERATED)
+# the demos study's generated sets: round 1; rounds 1 and 2; round 1 with round 1b
+GENERATED_SETS := $(G)/round1.zarr $(G)/round1.zarr,$(G)/round2.zarr \
+  $(G)/round1.zarr,$(G)/round1b.zarr
 
 # The paper's ablations on the study seeds (about 40 minutes on 2 cores; --resume keeps
 # the points already done), then docs/studies.md. Add EXECUTOR="--executor ray
@@ -54,7 +61,7 @@ studies: $(STAMP) $(GENERATED)
 	  $(VENV)/bin/gpi study pusht --study $$s --out results/studies/$$s --resume --quiet \
 	    $(EXECUTOR) || exit 1; \
 	done
-	$(VENV)/bin/gpi study pusht --study demos --generated $(GENERATED) \
+	$(VENV)/bin/gpi study pusht --study demos --generated $(GENERATED_SETS) \
 	  --out results/studies/demos --resume --quiet $(EXECUTOR)
 	$(VENV)/bin/gpi study report $(STUDY_ORDER:%=results/studies/%) \
 	  --header docs/studies_intro.md --out docs/studies.md

@@ -40,6 +40,7 @@ def test_generated_file_is_a_replay_buffer_with_its_provenance(generated):
     assert info["seeds"] == [FIRST, FIRST + 3] and info["episodes_run"] == 3
     assert info["episodes_kept"] == buf.n_episodes == len(info["episode_seeds"])
     assert info["policy"]["name"] == "gpi" and info["policy"]["config"]
+    assert info["preset"] == "tuned" and info["keep_success"] is True
     assert info["code"]["gpi"] and "gym_pusht" in info["versions"]
     demos = load_demos(generated)  # the one data entry reads it
     assert demos.format == "dp-zarr" and demos.info["gpi"]["episodes_kept"] == buf.n_episodes

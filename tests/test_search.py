@@ -272,3 +272,30 @@ def test_blocks_refuses_metrics_without_box_bounds(rng):
     name, metric, n = next(m for m in metrics() if m[0] == "quaternion")
     with pytest.raises(ValueError, match="backend 'blocks': needs Euclidean and angle terms"):
         GPIPolicy(backend="blocks", metric=metric, actuated=[0, 1]).fit(random_demos(rng, n))
+
+
+@needs_numba
+def test_blocks_use_small_blocks_where_demos_overlap_densely_and_stay_exact(rng):
+    """Many near copies of a few paths (as generated demos are): the index measures
+    the density and cuts blocks of 4 states; sparse demos keep 10; both exact."""
+    from gpi.search.blocks import BLOCK, DENSE_BLOCK
+
+    name, metric, n = BLOCK_METRICS[1]
+    base = wrapping_demos(rng, E=3, T=60)
+    dense = [b + rng.normal(0, 0.01, b.shape) for b in base for _ in range(15)]
+    for d in dense:  # keep the angle coordinate on the circle
+        d[:, 4] = np.mod(d[:, 4] + np.pi, 2 * np.pi) - np.pi
+    sparse = wrapping_demos(rng, E=12, T=60)
+    kw = dict(k=3, metric=metric, actuated=[0, 1], projection="curve")
+    for demos, block in ((dense, DENSE_BLOCK), (sparse, BLOCK)):
+        fast = GPIPolicy(backend="blocks", **kw).fit(demos)
+        assert fast.index_.tree.block == block, fast.index_.density_
+        ref = GPIPolicy(backend="numpy", **kw).fit(demos)
+        X = near_demos(rng, demos, 5, sigma=0.05)
+        a, b = ref.query(X), fast.query(X)
+        assert np.array_equal(a.demo, b.demo)
+        assert np.array_equal(a.index, b.index, equal_nan=True)
+        assert np.array_equal(a.distance, b.distance)
+    # adding demos rebuilds the index and measures again
+    grown = GPIPolicy(backend="blocks", **kw).fit(sparse).add(dense)
+    assert grown.index_.tree.block == DENSE_BLOCK

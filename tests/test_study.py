@@ -96,11 +96,20 @@ def test_demos_study_adds_generated_rounds_cumulatively(tmp_path):
             np.cumsum(lengths),
         )
         files.append(str(path))
-    study = pusht_study("demos", generated=files)
+    study = pusht_study("demos", generated=[files[:1], files])  # the rounds so far
     pts = [p for p in study.points if p.series.startswith("human +")]
     assert [p.spec["extra_episodes"] for p in pts] == [1, 2, 4, 6, 8, 12]
     assert [len(p.spec["extra_demos"]) for p in pts] == [1, 1, 1, 2, 2, 2]
     assert [p.x - 25650 for p in pts] == [20, 40, 80, 120, 160, 240]
+    assert {p.series for p in pts} == {
+        "human + round0, relative",
+        "human + round0 + round1, relative",
+    }
+    # a set of its own: the second file alone
+    alone = [
+        p for p in pusht_study("demos", generated=[files[1:]]).points if p.spec.get("extra_demos")
+    ]
+    assert [p.spec["extra_episodes"] for p in alone] == [2, 4, 8]
 
 
 # -- running, files, resume ----------------------------------------------------------------

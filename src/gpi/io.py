@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_write_bytes", "read_npz", "write_json", "write_npz"]
+__all__ = ["atomic_write_bytes", "read_npz", "replace_folder", "write_json", "write_npz"]
 
 _META_KEY = "__meta_json__"
 
@@ -34,6 +34,22 @@ def atomic_write_bytes(path: str | os.PathLike, write) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def replace_folder(staged: str | os.PathLike, final: str | os.PathLike, work: str | os.PathLike):
+    """Move the complete folder `staged` to `final`; an existing `final` is moved into
+    `work` first and put back if the rename fails, so a good copy is never lost.
+    (`work`, a temp folder on the same file system, is the caller's to remove.)"""
+    staged, final = Path(staged), Path(final)
+    old = Path(work) / "previous"
+    if final.exists():
+        os.replace(final, old)
+    try:
+        os.replace(staged, final)
+    except OSError:
+        if old.exists():  # the good copy goes back before the staging folder goes
+            os.replace(old, final)
+        raise
 
 
 def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: dict) -> Path:

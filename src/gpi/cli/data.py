@@ -74,6 +74,7 @@ def _cmd_generate_pusht(args: argparse.Namespace) -> int:
         keep_success=args.keep_success,
         images=args.images,
         progress=not args.quiet,
+        preset=args.preset or "tuned",
         **run_on,
     )
     print(

@@ -17,8 +17,8 @@ def _cmd_study_pusht(args: argparse.Namespace) -> int:
     from gpi.tasks.pusht.studies import pusht_study
 
     run_on = executor_options(args)
-    generated = [str(Path(p).resolve()) for p in args.generated or ()]
-    for p in generated:
+    generated = [[str(Path(p).resolve()) for p in g.split(",")] for g in args.generated or ()]
+    for p in (p for g in generated for p in g):
         if not Path(p).exists():
             raise FileNotFoundError(f"--generated {p}: no such file or folder")
     study = pusht_study(
@@ -95,8 +95,9 @@ def add_parsers(sub) -> None:
         "--generated",
         nargs="+",
         default=None,
-        metavar="FILE",
-        help="demos study: generated sets, one per round (gpi data generate pusht)",
+        metavar="FILE[,FILE…]",
+        help="demos study: generated sets (gpi data generate pusht), each one file or "
+        "several joined by commas (e.g. round 1, then round1,round2: the rounds so far)",
     )
     s.add_argument("--out", required=True, help="folder: points/*.json, summary, table, figure")
     s.add_argument("--resume", action="store_true", help="skip points already in --out")

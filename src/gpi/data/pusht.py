@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from gpi.data.replay import ReplayBufferError, array_sha256, lowdim_sha256, read_replay_buffer
+from gpi.io import replace_folder
 
 __all__ = [
     "PUSHT_URL",
@@ -179,15 +180,7 @@ def download_pusht(
     try:
         staged = _stage(source or PUSHT_URL, work, quiet)
         verify_pusht(staged)
-        old = work / "previous"
-        if final.exists():
-            os.replace(final, old)
-        try:
-            os.replace(staged, final)
-        except OSError:
-            if old.exists():  # the good copy goes back before the staging folder goes
-                os.replace(old, final)
-            raise
+        replace_folder(staged, final, work)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return final

@@ -10,13 +10,14 @@ as the published file), atomically.
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from gpi.io import replace_folder
 
 __all__ = [
     "ReplayBuffer",
@@ -200,15 +201,7 @@ def write_replay_buffer(
         if attrs:
             root.attrs.update(attrs)
         read_replay_buffer(staged, keys=tuple(data))  # complete and consistent
-        old = work / "previous"
-        if path.exists():
-            os.replace(path, old)
-        try:
-            os.replace(staged, path)
-        except OSError:
-            if old.exists():
-                os.replace(old, path)
-            raise
+        replace_folder(staged, path, work)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return path

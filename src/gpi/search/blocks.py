@@ -10,8 +10,9 @@ place, holds at each node the union of its blocks' boxes.
 For a sum of weighted norms, the distance from the query to a box, term by
 term (per coordinate: the gap to the interval; on a circle, to the arc), is
 a lower bound of the distance to anything in it. The search walks the tree
-depth first, nearer child first, and skips every node whose bound exceeds
-τ, the K-th best per-demo distance so far. Every state or segment point left
+best first (the pending node of least bound, then down its nearer child),
+and skips every node whose bound exceeds τ, the K-th best per-demo distance
+so far; it ends when the least pending bound does. Every state or segment point left
 out is then farther than the K-th best demo, so the K best demos, their
 nearest states and every segment the curve projection must solve are
 exactly those of the exhaustive search (same code for the distances, so the
@@ -19,7 +20,12 @@ same bits; tested against "numpy" and "brute"). The curve projection then
 solves those segments nearest bound first and stops at the first bound past
 the K-th best distance on the curves.
 
-Cost grows with the number of boxes near the query, not with N.
+Cost grows with the number of boxes near the query, not with N. Where many
+demos pass close to each other (e.g. PushT with the demonstrations GPI
+generated for itself: the nearest other demo is a few percent of a block's
+box away), 10-state boxes overlap so much that the search opens many of
+them; the index measures that at build time and then uses blocks of 4
+states (tighter boxes, more of them). Either way the results are the same.
 """
 
 from __future__ import annotations
@@ -33,6 +39,15 @@ __all__ = ["BlockIndex", "BlocksIndex"]
 
 # coordinates tried per tree split (all of them up to this many)
 _SPLIT_CANDIDATES = 8
+# states per block; and for dense demos (below), where the median distance from a demo
+# state to the nearest other demo is under DENSE_RATIO of the median leaf box size
+# (measured on PushT: human demos 0.26, synthetic random walks 0.6-0.95, human +
+# generated 0.02-0.04; blocks of 4 were 1.3x faster at 133k states and 2x at 257k,
+# while sparse sets were slower with small blocks)
+BLOCK = 10
+DENSE_BLOCK = 4
+DENSE_RATIO = 0.1
+_PROBE_STATES = 256
 
 
 class BlocksIndex(SearchIndex):
@@ -43,10 +58,46 @@ class BlocksIndex(SearchIndex):
     def __init__(self, metric, demos, F, projection, kernels, program: MetricProgram):
         super().__init__(metric, demos, F, projection)
         self.kernels = kernels
-        self.tree = BlockIndex(program, F, demos.starts, demos.ends)
-        d = demos
+        self._build(program, BLOCK)
+        self.density_ = self._density(program)
+        if self.density_ < DENSE_RATIO:
+            self._build(program, DENSE_BLOCK)
+
+    def _build(self, program: MetricProgram, block: int) -> None:
+        d = self.demos
+        self.tree = BlockIndex(program, self.F, d.starts, d.ends, block=block)
         # what every call passes: the states, the index, the demo bounds
-        self._args = (F, *self.tree.arrays, d.starts, d.ends, self.tree.block)
+        self._args = (self.F, *self.tree.arrays, d.starts, d.ends, self.tree.block)
+
+    def _density(self, program: MetricProgram) -> float:
+        """Median distance from demo states (up to 256, spread over the set) to the
+        nearest state of another demo, over the median leaf box size; inf for one demo."""
+        d = self.demos
+        if d.n_episodes < 2:
+            return float("inf")
+        N = self.F.shape[1]
+        j = np.unique(np.linspace(0, N - 1, min(_PROBE_STATES, N)).astype(np.int64))
+        mask = np.ones((j.size, d.n_episodes), bool)
+        mask[np.arange(j.size), np.searchsorted(d.ends, j, side="right")] = False
+        X = np.ascontiguousarray(self.F[:, j].T, dtype=np.float64)
+        _, _, dist, _ = self.kernels.block_rows(X, *self._args, _NO_MASK, mask, _NO_EXCLUDE, 1,
+                                                False)  # fmt: skip
+        near = dist[:, 0][np.isfinite(dist[:, 0])]
+        tree = self.tree
+        box = tree.node_box[tree.node_child < 0].astype(np.float64)
+        n = box.shape[1] // 2
+        span = box[:, n:] - box[:, :n]
+        size = np.zeros(box.shape[0])
+        for t, kind in enumerate(program.kinds):
+            cols = program.idx[program.ptr[t] : program.ptr[t + 1]]
+            part = span[:, cols]
+            if kind == ANGLE:  # an arc is at most half the circle away
+                part = np.minimum(part, 0.5 * float(program.periods[t]))
+            size += float(program.weights[t]) * np.sqrt(np.sum(part * part, axis=1))
+        scale = float(np.median(size)) if size.size else 0.0
+        if near.size == 0 or scale <= 0:
+            return float("inf")
+        return float(np.median(near)) / scale
 
     @property
     def nbytes(self) -> int:
@@ -100,7 +151,7 @@ class BlockIndex:
         F: np.ndarray,
         starts: np.ndarray,
         ends: np.ndarray,
-        block: int = 10,
+        block: int = BLOCK,
     ):
         if not program.fusable:
             raise ValueError(

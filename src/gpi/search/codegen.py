@@ -828,17 +828,39 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
         ntop = 0
         n_seen = 0
         tau = np.inf
-        # 1. per-demo nearest states: depth first down the tree, the nearer child
-        # first, skipping every node whose bound exceeds τ
+        # 1. per-demo nearest states: best first. The pending node of least bound
+        # comes off a binary heap and is followed down to a leaf, the nearer child
+        # first, the farther one going onto the heap; every node whose bound
+        # exceeds τ is skipped, and once the least pending bound does, the search
+        # is done. (Depth first opened about 3.5× the leaves on dense data: τ fell
+        # late.) Which leaves are visited changes nothing that is returned: every
+        # block whose bound is within the final τ is visited either way.
         stack_d[0] = bound(x, NB, 0)
         stack_i[0] = 0
         hs = 1
         while hs > 0:
-            hs -= 1
-            lb = stack_d[hs]
-            node = stack_i[hs]
+            lb = stack_d[0]
+            node = stack_i[0]
             if lb * SLACK > tau:
-                continue
+                break
+            hs -= 1
+            if hs > 0:  # the last entry to the root, sifted down
+                ld = stack_d[hs]
+                li = stack_i[hs]
+                pos = 0
+                while True:
+                    c = 2 * pos + 1
+                    if c >= hs:
+                        break
+                    if c + 1 < hs and stack_d[c + 1] < stack_d[c]:
+                        c += 1
+                    if stack_d[c] >= ld:
+                        break
+                    stack_d[pos] = stack_d[c]
+                    stack_i[pos] = stack_i[c]
+                    pos = c
+                stack_d[pos] = ld
+                stack_i[pos] = li
             while child[node] >= 0:  # descend, leaving the farther child for later
                 c0 = child[node]
                 l0 = bound(x, NB, c0)
@@ -848,10 +870,18 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
                     c1 = c0 - 1
                 else:
                     c1 = c0 + 1
-                if l1 * SLACK <= tau:
-                    stack_d[hs] = l1
-                    stack_i[hs] = c1
+                if l1 * SLACK <= tau:  # onto the heap, sifted up
+                    pos = hs
                     hs += 1
+                    while pos > 0:
+                        up = (pos - 1) // 2
+                        if stack_d[up] <= l1:
+                            break
+                        stack_d[pos] = stack_d[up]
+                        stack_i[pos] = stack_i[up]
+                        pos = up
+                    stack_d[pos] = l1
+                    stack_i[pos] = c1
                 if l0 * SLACK > tau:
                     node = -1
                     break

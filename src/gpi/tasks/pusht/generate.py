@@ -57,6 +57,7 @@ def generate_pusht_demos(
     images: bool = False,
     block: int = 100,
     progress: bool = True,
+    preset: str | None = None,
     **run_on,
 ) -> dict:
     """Run the runner `spec` on `seeds` (reserved generation seeds), keep the successful
@@ -64,7 +65,8 @@ def generate_pusht_demos(
     buffer); return the provenance written with them.
 
     Episodes run in blocks of `block` seeds, so that only kept episodes' images
-    stay in memory. `run_on`: the harness's workers / executor / address.
+    stay in memory. `preset`: the name the configuration started from (recorded).
+    `run_on`: the harness's workers / executor / address.
     """
     check_generation_seeds("pusht", seeds)
     record = ["states", "actions"] + (["images"] if images else [])
@@ -107,6 +109,7 @@ def generate_pusht_demos(
     provenance = {
         "generator": "gpi data generate pusht",
         "policy": policy,
+        "preset": preset,
         "seeds": [a, b],
         "keep_success": bool(keep_success),
         "episodes_run": n_run,

@@ -6,6 +6,8 @@ is an evaluation on the `study` protocol's seeds (400000 …, the first N).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from gpi.data.pusht import load_pusht_lowdim
@@ -45,10 +47,14 @@ def pusht_study(
     episodes: int = 100,
     preset: str = "tuned",
     data: str | None = None,
-    generated: list[str] | tuple[str, ...] = (),
+    generated=(),
 ) -> Study:
     """The study `name` (one of PUSHT_STUDIES) with `episodes` per point (noise: 10
-    initial states × 8 policy seeds, fewer states when `episodes` < 80)."""
+    initial states × 8 policy seeds, fewer states when `episodes` < 80).
+
+    `generated` (demos study): sets of generated files, each a list of paths (e.g.
+    [round1], [round1, round2]: the rounds so far), added to all human demos."""
+    generated = [[str(f) for f in ([g] if isinstance(g, (str, Path)) else g)] for g in generated]
     if name not in PUSHT_STUDIES:
         raise ValueError(f"study: expected one of {sorted(PUSHT_STUDIES)}, got {name!r}")
     if generated and name != "demos":
@@ -122,8 +128,9 @@ def pusht_study(
             "relative states help most when demonstrations are few.",
             verdict=_demos_verdict,
             caption="Human: five random subsets per size (dots), their mean (line) and range "
-            "(band). Generated: GPI's successful rollouts on reserved seeds, added to all 206 "
-            "human demos.",
+            "(band). Generated: GPI's successful rollouts on reserved seeds (gpi data generate "
+            "pusht), added to all 206 human demos; each set's last file at a quarter, half and "
+            "all of its episodes.",
             **common,
         )
     if name == "noise":
@@ -184,26 +191,31 @@ def pusht_study(
     )
 
 
-def _generated_points(point, files, n_human_states: int, frame: str) -> list[StudyPoint]:
-    """Human (all) + generated: for each round r (files[0..r]), its own file at the first
-    quarter, half and all of its episodes."""
+def _generated_points(point, sets, n_human_states: int, frame: str) -> list[StudyPoint]:
+    """Human (all) + each generated set (a list of files, e.g. the rounds so far): its
+    earlier files whole and its last file at the first quarter, half and all of its
+    episodes; one series per set, named by its files."""
     pts = []
-    done_eps, done_states = 0, 0
-    for r, path in enumerate(files):
-        lengths = np.array([len(s) for s in load_pusht_lowdim(path)[0]])
+    cache: dict[str, np.ndarray] = {}
+    for files in sets:
+        for f in files:
+            if f not in cache:
+                cache[f] = np.array([len(s) for s in load_pusht_lowdim(f)[0]])
+        names = " + ".join(Path(f).stem for f in files)
+        head_eps = sum(cache[f].size for f in files[:-1])
+        head_states = sum(int(cache[f].sum()) for f in files[:-1])
+        last = cache[files[-1]]
         for frac in (0.25, 0.5, 1.0):
-            n = max(1, int(round(frac * lengths.size)))
+            n = max(1, int(round(frac * last.size)))
             pts.append(
                 point(
-                    f"generated,round={r + 1},episodes={done_eps + n}",
-                    n_human_states + done_states + int(lengths[:n].sum()),
-                    f"human + generated (round{'s 1–' if r else ' '}{r + 1}), {frame}",
-                    {"_round": r + 1, "_generated_episodes": done_eps + n},
-                    {"extra_demos": list(files[: r + 1]), "extra_episodes": done_eps + n},
+                    f"generated,{names.replace(' + ', '+')},episodes={head_eps + n}",
+                    n_human_states + head_states + int(last[:n].sum()),
+                    f"human + {names}, {frame}",
+                    {"_generated": names, "_generated_episodes": head_eps + n},
+                    {"extra_demos": list(files), "extra_episodes": head_eps + n},
                 )
             )
-        done_eps += lengths.size
-        done_states += int(lengths.sum())
     return pts
 
 
@@ -275,13 +287,15 @@ def _demos_verdict(summary):
             f"{g[-1]['pc_success_mean']:.0f}% at {g[-1]['x']:,.0f}"
         )
     gen = _rows(summary)
-    gen = [r for r in gen if r["series"].startswith("human + generated")]  # every round
+    gen = [r for r in gen if r["series"].startswith("human + ")]  # every generated set
     if gen:
         best = max(gen, key=lambda r: r["pc_success"])
         last = max(gen, key=lambda r: r["x"])
+        low = min(gen, key=lambda r: r["pc_success"])
         parts.append(
-            f"human + generated: best {best['pc_success']:.0f}% at {best['n_demo_states']:,} "
-            f"states, {last['pc_success']:.0f}% at the largest ({last['n_demo_states']:,})"
+            f"human + generated: {low['pc_success']:.0f}–{best['pc_success']:.0f}% from "
+            f"{min(r['n_demo_states'] for r in gen):,} to {last['n_demo_states']:,} states, "
+            f"best at {best['n_demo_states']:,}, {last['pc_success']:.0f}% at the largest"
         )
         if last["pc_success_ci95"][1] < best["pc_success_ci95"][0]:
             parts.append("past the best, success falls where the paper saw a plateau")
