@@ -770,6 +770,47 @@ def bdemo_of(j, starts):
 
 
 @njit(inline='always', cache=True)
+def heap_push(hd, hi, hs, d, i):
+    # a binary min-heap of (bound, node) in hd/hi[:hs]: add one, sifted up
+    pos = hs
+    while pos > 0:
+        up = (pos - 1) // 2
+        if hd[up] <= d:
+            break
+        hd[pos] = hd[up]
+        hi[pos] = hi[up]
+        pos = up
+    hd[pos] = d
+    hi[pos] = i
+    return hs + 1
+
+
+@njit(inline='always', cache=True)
+def heap_pop(hd, hi, hs):
+    # drop the root (least bound): the last entry to the root, sifted down
+    hs -= 1
+    if hs == 0:
+        return hs
+    d = hd[hs]
+    i = hi[hs]
+    pos = 0
+    while True:
+        c = 2 * pos + 1
+        if c >= hs:
+            break
+        if c + 1 < hs and hd[c + 1] < hd[c]:
+            c += 1
+        if hd[c] >= d:
+            break
+        hd[pos] = hd[c]
+        hi[pos] = hi[c]
+        pos = c
+    hd[pos] = d
+    hi[pos] = i
+    return hs
+
+
+@njit(inline='always', cache=True)
 def push(topd, tope, ntop, K, e, d):
     # keep the K best (distance, demo) pairs sorted; demo e's distance became d
     pos = -1
@@ -843,24 +884,7 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
             node = stack_i[0]
             if lb * SLACK > tau:
                 break
-            hs -= 1
-            if hs > 0:  # the last entry to the root, sifted down
-                ld = stack_d[hs]
-                li = stack_i[hs]
-                pos = 0
-                while True:
-                    c = 2 * pos + 1
-                    if c >= hs:
-                        break
-                    if c + 1 < hs and stack_d[c + 1] < stack_d[c]:
-                        c += 1
-                    if stack_d[c] >= ld:
-                        break
-                    stack_d[pos] = stack_d[c]
-                    stack_i[pos] = stack_i[c]
-                    pos = c
-                stack_d[pos] = ld
-                stack_i[pos] = li
+            hs = heap_pop(stack_d, stack_i, hs)
             while child[node] >= 0:  # descend, leaving the farther child for later
                 c0 = child[node]
                 l0 = bound(x, NB, c0)
@@ -870,18 +894,8 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
                     c1 = c0 - 1
                 else:
                     c1 = c0 + 1
-                if l1 * SLACK <= tau:  # onto the heap, sifted up
-                    pos = hs
-                    hs += 1
-                    while pos > 0:
-                        up = (pos - 1) // 2
-                        if stack_d[up] <= l1:
-                            break
-                        stack_d[pos] = stack_d[up]
-                        stack_i[pos] = stack_i[up]
-                        pos = up
-                    stack_d[pos] = l1
-                    stack_i[pos] = c1
+                if l1 * SLACK <= tau:
+                    hs = heap_push(stack_d, stack_i, hs, l1, c1)
                 if l0 * SLACK > tau:
                     node = -1
                     break
