@@ -22,7 +22,19 @@ from gpi.tasks.maze import generate_maze_demos
 
 
 def _cmd_download(args: argparse.Namespace) -> int:
-    path = download_pusht(dest=args.dest, source=args.source, quiet=args.quiet)
+    if args.dataset == "robomimic":
+        require("data download robomimic", ("h5py",), "robomimic")
+        from gpi.data.robomimic import download_robomimic
+
+        if args.task is None:
+            raise ValueError("data download robomimic: --task lift|can|square")
+        path = download_robomimic(
+            args.task, args.kind, dest=args.dest, source=args.source, quiet=args.quiet
+        )
+    else:
+        if args.task is not None:
+            raise ValueError("--task: only for robomimic")
+        path = download_pusht(dest=args.dest, source=args.source, quiet=args.quiet)
     print(path)
     return 0
 
@@ -107,15 +119,25 @@ def add_parsers(sub) -> None:
     p = sub.add_parser("data", help="fetch and verify datasets (PushT demonstrations)")
     dsub = p.add_subparsers(dest="data_command", metavar="DATASET", required=True)
     d = dsub.add_parser("download", help="download, verify and install a dataset")
-    d.add_argument("dataset", choices=["pusht"], help="which dataset")
+    d.add_argument("dataset", choices=["pusht", "robomimic"], help="which dataset")
+    d.add_argument(
+        "--task", default=None, choices=["lift", "can", "square"], help="robomimic: the task"
+    )
+    d.add_argument(
+        "--kind",
+        default="ph",
+        choices=["ph", "mh"],
+        help="robomimic: proficient-human (ph, 200 demos) or multi-human (mh, 300)",
+    )
     d.add_argument(
         "--dest", default=None, help="data folder (default: $GPI_DATA_DIR or ~/.cache/gpi)"
     )
     d.add_argument(
         "--source",
         default=None,
-        help="URL, pusht.zip, a folder holding the .zarr, or the .zarr itself "
-        "(default: Diffusion Policy's published pusht.zip)",
+        help="pusht: URL, pusht.zip, a folder holding the .zarr, or the .zarr itself "
+        "(default: Diffusion Policy's published pusht.zip); robomimic: URL or a local "
+        "low_dim_v15.hdf5 (default: robomimic's v1.5 file on its dataset repository)",
     )
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_download)

@@ -13,13 +13,13 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-import urllib.request
 import zipfile
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from gpi.data.fetch import fetch_url
 from gpi.data.replay import ReplayBufferError, array_sha256, lowdim_sha256, read_replay_buffer
 from gpi.io import replace_folder
 
@@ -117,34 +117,14 @@ def _find_zarr(root: Path) -> Path:
     return hits[0]
 
 
-def _fetch(url: str, into: Path, quiet: bool) -> Path:
-    target = into / "download.zip"
-    try:
-        with urllib.request.urlopen(url, timeout=60) as resp, open(target, "wb") as out:
-            total = int(resp.headers.get("Content-Length") or 0)
-            bar = None
-            if not quiet:
-                from tqdm import tqdm
-
-                bar = tqdm(total=total or None, unit="B", unit_scale=True, desc="pusht.zip")
-            while chunk := resp.read(1 << 20):
-                out.write(chunk)
-                if bar is not None:
-                    bar.update(len(chunk))
-            if bar is not None:
-                bar.close()
-    except OSError as exc:
-        raise ConnectionError(
-            f"{url}: download failed ({exc}); pass --source with a local pusht.zip, "
-            f"a folder holding {ZARR_NAME}, or the .zarr itself"
-        ) from None
-    return target
-
-
 def _stage(source: str, work: Path, quiet: bool) -> Path:
     """Copy or extract `source` under `work`; return the staged replay-buffer folder."""
     if source.startswith(("http://", "https://")):
-        source = str(_fetch(source, work, quiet))
+        hint = (
+            f"pass --source with a local pusht.zip, a folder holding {ZARR_NAME}, "
+            "or the .zarr itself"
+        )
+        source = str(fetch_url(source, work / "download.zip", quiet, hint))
     src = Path(source).expanduser()
     if not src.exists():
         raise FileNotFoundError(f"{src}: source not found")

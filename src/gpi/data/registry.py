@@ -14,6 +14,8 @@ Readers here:
 * "episodes-npz": one array per episode and key, `demo{i}/observations`,
   `demo{i}/actions` (and e.g. `demo{i}/rewards`, as extras), as the Adroit human
   demonstrations are stored;
+* "robomimic": robomimic's HDF5 (`data/demo_<i>/obs/<key>`, actions, states, masks;
+  `gpi.data.robomimic`), options `obs_keys` (concatenated in order) and `filter_key`;
 * "gpi-npz": gpi's episode files (`gpi data generate …`, the embedded PushT
   demos): flat arrays with `episode_ends`, observations under "observations",
   "states" or "state", actions under "actions" or "action", other per-step
@@ -235,3 +237,25 @@ def _read_episodes_npz(p: Path) -> DemoSet:
 register_reader("dp-zarr", _is_dp_zarr, _read_dp_zarr)
 register_reader("episodes-npz", _is_episodes_npz, _read_episodes_npz)
 register_reader("gpi-npz", _is_gpi_npz, _read_gpi_npz)
+
+
+# -- robomimic's HDF5 (gpi.data.robomimic) ---------------------------------------------
+def _is_robomimic(p: Path) -> bool:
+    if not (p.is_file() and p.suffix in (".hdf5", ".h5")):
+        return False
+    try:
+        import h5py
+
+        with h5py.File(p, "r") as f:
+            return "data" in f and "env_args" in f["data"].attrs
+    except (ImportError, OSError):
+        return False
+
+
+def _read_robomimic(p: Path, obs_keys=None, filter_key=None) -> DemoSet:
+    from gpi.data.robomimic import read_robomimic
+
+    return read_robomimic(p, obs_keys=obs_keys, filter_key=filter_key)
+
+
+register_reader("robomimic", _is_robomimic, _read_robomimic)
