@@ -299,3 +299,69 @@ def test_blocks_use_small_blocks_where_demos_overlap_densely_and_stay_exact(rng)
     # adding demos rebuilds the index and measures again
     grown = GPIPolicy(backend="blocks", **kw).fit(sparse).add(dense)
     assert grown.index_.tree.block == DENSE_BLOCK
+
+
+SPLIT_CANDIDATES = 8
+
+
+def _reference_tree(lo, hi, weights):
+    """The tree split node by node (the builder before it went level by level):
+    (boxes (n_nodes, 2n) in float64, children)."""
+    n, nb = lo.shape
+    centres = 0.5 * (lo + hi)
+    boxes, child = [], []
+    queue = [np.arange(nb)]
+    head = 0
+    while head < len(queue):
+        ids = queue[head]
+        head += 1
+        boxes.append(np.concatenate([lo[:, ids].min(axis=1), hi[:, ids].max(axis=1)]))
+        if ids.size == 1:
+            child.append(-1 - int(ids[0]))
+            continue
+        c = centres[:, ids]
+        mid = ids.size // 2
+        best, best_ids = np.inf, None
+        candidates = np.flatnonzero(weights)
+        if candidates.size > SPLIT_CANDIDATES:
+            # high-dimensional states: try only the coordinates along which the
+            # centres spread most (the split is a heuristic; search stays exact)
+            spread = weights[candidates] * (c[candidates].max(axis=1) - c[candidates].min(axis=1))
+            candidates = candidates[np.argsort(-spread, kind="stable")[:SPLIT_CANDIDATES]]
+        for f in candidates:  # the median split whose two boxes are smallest
+            o = ids[np.argsort(c[f], kind="stable")]
+            a, z = o[:mid], o[mid:]
+            cost = np.sum(weights * (hi[:, a].max(axis=1) - lo[:, a].min(axis=1))) + np.sum(
+                weights * (hi[:, z].max(axis=1) - lo[:, z].min(axis=1))
+            )
+            if cost < best:
+                best, best_ids = cost, o
+        ids = best_ids
+        child.append(len(queue))
+        queue += [ids[:mid], ids[mid:]]
+    return np.array(boxes), np.array(child, np.int32)
+
+
+@pytest.mark.parametrize("dim, nb", [(5, 1), (5, 2), (5, 3), (5, 2000), (12, 1500), (40, 800)])
+def test_tree_built_level_by_level_is_the_node_by_node_tree(rng, dim, nb):
+    from gpi.search.blocks import _SPLIT_CANDIDATES, _build_tree
+
+    assert _SPLIT_CANDIDATES == SPLIT_CANDIDATES
+    lo = rng.normal(size=(dim, nb))
+    lo[:, : nb // 3] = np.round(lo[:, : nb // 3], 1)  # ties between splits too
+    hi = lo + rng.uniform(0, 0.5, size=(dim, nb))
+    weights = rng.uniform(0.1, 2.0, dim)
+    weights[min(3, dim - 1)] = 0.0  # an unweighted coordinate is never split on
+    box, child = _build_tree(lo, hi, weights)
+    want_box, want_child = _reference_tree(lo, hi, weights)
+    np.testing.assert_array_equal(child, want_child)
+    assert np.all(box[:, :dim] <= want_box[:, :dim]) and np.all(box[:, dim:] >= want_box[:, dim:])
+    np.testing.assert_array_equal(box, _outward32(want_box, dim))
+
+
+def _outward32(box, n):
+    b32 = box.astype(np.float32)
+    low, high = b32[:, :n], b32[:, n:]
+    low = np.where(low > box[:, :n], np.nextafter(low, np.float32(-np.inf)), low)
+    high = np.where(high < box[:, n:], np.nextafter(high, np.float32(np.inf)), high)
+    return np.concatenate([low, high], axis=1)

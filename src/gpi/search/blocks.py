@@ -221,47 +221,83 @@ def _block_boxes(program, F, bstart, bend, demo_end):
 
 
 def _build_tree(lo, hi, weights):
-    """Binary tree over blocks: boxes (n_nodes, 2n) float32 rounded outward, children."""
+    """Binary tree over blocks: boxes (n_nodes, 2n) float32 rounded outward, children.
+
+    Nodes in breadth-first order, node 0 the root holding every block; a node's
+    children are its blocks split at the median along the coordinate (of the
+    weighted ones, or the _SPLIT_CANDIDATES along which the box centres spread
+    most) whose two halves' boxes are smallest. Built a level at a time, every
+    node of a level at once (the same tree as splitting node by node)."""
     n, nb = lo.shape
     centres = 0.5 * (lo + hi)
+    candidates = np.flatnonzero(weights)
     boxes, child = [], []
-    queue = [np.arange(nb)]
-    head = 0
-    while head < len(queue):
-        ids = queue[head]
-        head += 1
-        boxes.append(np.concatenate([lo[:, ids].min(axis=1), hi[:, ids].max(axis=1)]))
-        if ids.size == 1:
-            child.append(-1 - int(ids[0]))
-            continue
-        c = centres[:, ids]
-        mid = ids.size // 2
-        best, best_ids = np.inf, None
-        candidates = np.flatnonzero(weights)
+    ids = np.arange(nb)  # the level's blocks, node after node
+    sizes = np.array([nb])
+    n_done = 0  # nodes in the levels before this one
+    while sizes.size:
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        low = np.minimum.reduceat(lo[:, ids], starts, axis=1)
+        high = np.maximum.reduceat(hi[:, ids], starts, axis=1)
+        boxes.append(np.concatenate([low, high]).T)
+        inner = sizes > 1
+        first_child = n_done + sizes.size + 2 * (np.cumsum(inner) - inner)
+        child.append(np.where(inner, first_child, -1 - ids[starts]))
+        n_done += sizes.size
+        if not inner.any():
+            break
+        keep = np.repeat(inner, sizes)
+        ids, sizes = ids[keep], sizes[inner]
+        node = np.repeat(np.arange(sizes.size), sizes)
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        mid = sizes // 2
+        halves = np.stack([starts, starts + mid], axis=1).ravel()
         if candidates.size > _SPLIT_CANDIDATES:
-            # high-dimensional states: try only the coordinates along which the
-            # centres spread most (the split is a heuristic; search stays exact)
-            spread = weights[candidates] * (c[candidates].max(axis=1) - c[candidates].min(axis=1))
-            candidates = candidates[np.argsort(-spread, kind="stable")[:_SPLIT_CANDIDATES]]
-        for f in candidates:  # the median split whose two boxes are smallest
-            o = ids[np.argsort(c[f], kind="stable")]
-            a, z = o[:mid], o[mid:]
-            cost = np.sum(weights * (hi[:, a].max(axis=1) - lo[:, a].min(axis=1))) + np.sum(
-                weights * (hi[:, z].max(axis=1) - lo[:, z].min(axis=1))
+            # high-dimensional states: per node, the coordinates along which the centres
+            # spread most (the split is a heuristic; search stays exact)
+            c = centres[candidates][:, ids]
+            spread = weights[candidates][:, None] * (
+                np.maximum.reduceat(c, starts, axis=1) - np.minimum.reduceat(c, starts, axis=1)
             )
-            if cost < best:
-                best, best_ids = cost, o
-        ids = best_ids
-        child.append(len(queue))
-        queue += [ids[:mid], ids[mid:]]
-    box = np.array(boxes)
+            tried = candidates[np.argsort(-spread, axis=0, kind="stable")[:_SPLIT_CANDIDATES]]
+        else:
+            tried = np.repeat(candidates[:, None], sizes.size, axis=1)
+        orders, costs = [], []
+        for r in range(tried.shape[0]):  # the median split of each node along its r-th try
+            key = centres[tried[r][node], ids]
+            order = np.lexsort((key, node))  # stable: ties keep their order
+            o = ids[order]
+            ext = np.maximum.reduceat(hi[:, o], halves, axis=1) - np.minimum.reduceat(
+                lo[:, o], halves, axis=1
+            )
+            w_ext = weights[:, None] * ext
+            orders.append(order)
+            costs.append(_column_sums(w_ext[:, 0::2]) + _column_sums(w_ext[:, 1::2]))
+        best = np.argmin(np.array(costs), axis=0)  # the first of equal costs
+        ids = ids[np.array(orders)[best[node], np.arange(ids.size)]]
+        sizes = np.stack([mid, sizes - mid], axis=1).ravel()
+    box = np.concatenate(boxes)
     with np.errstate(over="ignore"):  # beyond float32: inf, then rounded inward below
         box32 = box.astype(np.float32)
     # float32 boxes that still hold every point: lo rounded down, hi up
     low, high = box32[:, :n], box32[:, n:]
     low = np.where(low > box[:, :n], np.nextafter(low, np.float32(-np.inf)), low)
     high = np.where(high < box[:, n:], np.nextafter(high, np.float32(np.inf)), high)
-    return np.ascontiguousarray(np.concatenate([low, high], axis=1)), np.array(child, np.int32)
+    return np.ascontiguousarray(np.concatenate([low, high], axis=1)), np.concatenate(child).astype(
+        np.int32
+    )
+
+
+def _column_sums(t: np.ndarray) -> np.ndarray:
+    """Each column's sum in the order np.sum adds a short vector (the first element,
+    plus the rest added one by one), so that ties between splits fall as they did
+    node by node."""
+    if t.shape[0] == 1:
+        return t[0].copy()
+    rest = t[1].copy()
+    for row in t[2:]:
+        rest = rest + row
+    return t[0] + rest
 
 
 def _coordinate_weights(program: MetricProgram, n: int) -> np.ndarray:
