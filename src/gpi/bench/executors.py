@@ -16,8 +16,10 @@ and 2 CPUs (a local Ray, started for the run and stopped after). Rows:
 
 from __future__ import annotations
 
+import json
 import tempfile
 import time
+from pathlib import Path
 
 from gpi.bench.engine import format_table
 from gpi.eval.study import Study, run_study
@@ -81,9 +83,6 @@ def run_executor_bench(points: int = 20, episodes: int = 50, configs=CONFIGS, lo
 
 
 def _per_episode(folder: str, study: Study) -> dict:
-    import json
-    from pathlib import Path
-
     return {
         p.name: json.loads((Path(folder) / "points" / f"{p.name}.json").read_text())["per_episode"]
         for p in study.points

@@ -19,7 +19,7 @@ import numpy as np
 
 from gpi.bench.engine import format_table
 from gpi.bench.engine import timeit_us as _timeit
-from gpi.data.pusht import load_pusht_lowdim
+from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim
 from gpi.search import numba_available
 from gpi.tasks.pusht import (
     PUSHT_PRESETS,
@@ -115,11 +115,7 @@ def run_latency_bench(
     human = load_pusht_lowdim()
     demo_sets = [("pusht", *human, 0)]
     if extra_demos:
-        more = [load_pusht_lowdim(p) for p in extra_demos]
-        extra_s = [s for m in more for s in m[0]]
-        extra_t = [t for m in more for t in m[1]]
-        if extra_episodes is not None:
-            extra_s, extra_t = extra_s[:extra_episodes], extra_t[:extra_episodes]
+        extra_s, extra_t = load_extra_pusht_demos(extra_demos, extra_episodes)
         demo_sets.append(("pusht+generated", human[0] + extra_s, human[1] + extra_t, len(extra_s)))
     sizes = ([250_000, 1_000_000] if synthetic else []) + ([10_000_000] if large else [])
     for n in sizes:

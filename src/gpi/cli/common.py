@@ -166,6 +166,18 @@ def extra_demos(paths: list[str] | None, episodes: int | None = None) -> list[st
     return out
 
 
+def extra_demos_spec(args: argparse.Namespace) -> dict:
+    """The runner spec's {"extra_demos", "extra_episodes"} from the command line
+    (empty without --extra-demos)."""
+    spec = {}
+    paths = extra_demos(args.extra_demos, args.extra_episodes)
+    if paths:
+        spec["extra_demos"] = paths
+        if args.extra_episodes is not None:
+            spec["extra_episodes"] = args.extra_episodes
+    return spec
+
+
 def at_least_one(text: str) -> int:
     """argparse type: an integer >= 1 (a count of steps, workers, envs, episodes)."""
     try:

@@ -11,7 +11,7 @@ from gpi.cli.common import (
     check_out,
     data_path,
     executor_options,
-    extra_demos,
+    extra_demos_spec,
     pusht_config,
     require,
 )
@@ -73,10 +73,8 @@ def _cmd_generate_pusht(args: argparse.Namespace) -> int:
         "config": pusht_config(args).to_dict(),
         "data": data_path(args.data),
         "policy": args.policy,
-        "extra_demos": extra_demos(args.extra_demos, args.extra_episodes),
+        **extra_demos_spec(args),
     }
-    if args.extra_episodes is not None:
-        spec["extra_episodes"] = args.extra_episodes
     if args.policy == "dp":
         spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
     info = generate_pusht_demos(

@@ -14,7 +14,7 @@ from gpi.cli.common import (
     check_out,
     data_path,
     executor_options,
-    extra_demos,
+    extra_demos_spec,
     pusht_config,
     require,
     seed_options,
@@ -127,10 +127,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         spec = {"config": pusht_config(args).to_dict(), "data": data_path(args.data)}
     spec["obs"] = args.obs
     spec["policy"] = args.policy
-    if args.extra_demos:
-        spec["extra_demos"] = extra_demos(args.extra_demos, args.extra_episodes)
-        if args.extra_episodes is not None:
-            spec["extra_episodes"] = args.extra_episodes
+    spec.update(extra_demos_spec(args))
     if args.policy == "dp":
         spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
     if args.obs == "pixels":

@@ -12,10 +12,11 @@ from gpi.cli.common import (
     at_least_one,
     data_path,
     extra_demos,
+    extra_demos_spec,
     pusht_config,
     require,
 )
-from gpi.data.pusht import load_pusht_lowdim, pusht_zarr_path
+from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim, pusht_zarr_path
 from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
 from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
 from gpi.eval.sweep import PUSHT_PASSES, sweep_pusht
@@ -34,13 +35,9 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     extra = extra_demos(args.extra_demos, args.extra_episodes)
     states, targets = load_pusht_lowdim(data_path(args.data))
     policy = build_pusht_policy(config, states, targets)
-    more = [load_pusht_lowdim(path) for path in extra]
-    more_s, more_t = [s for m in more for s in m[0]], [t for m in more for t in m[1]]
-    n = len(more_s) if args.extra_episodes is None else args.extra_episodes
-    if n > len(more_s):
-        raise ValueError(f"--extra-episodes {n}: the extra demos have {len(more_s)} episodes")
-    if n:  # appended, the human demos' fit (and distance unit) kept
-        add_pusht_demos(policy, config, more_s[:n], more_t[:n])
+    more_s, more_t = load_extra_pusht_demos(extra, args.extra_episodes)
+    if more_s:  # appended, the human demos' fit (and distance unit) kept
+        add_pusht_demos(policy, config, more_s, more_t)
     save_policy_file(args.out, policy, config)
     print(f"{policy.demos_.n_episodes} demos, {policy.demos_.n_states} states")
     print(args.out)
@@ -110,11 +107,7 @@ def _cmd_train_encoder(args: argparse.Namespace) -> int:
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     axes = [axis for p in args.passes for axis in PUSHT_PASSES[p]]
-    spec_extra = {}
-    if args.extra_demos:
-        spec_extra["extra_demos"] = extra_demos(args.extra_demos, args.extra_episodes)
-        if args.extra_episodes is not None:
-            spec_extra["extra_episodes"] = args.extra_episodes
+    spec_extra = extra_demos_spec(args)
     start = PUSHT_PRESETS[args.preset] if args.preset else None
     result = sweep_pusht(
         args.out,

@@ -31,6 +31,7 @@ __all__ = [
     "download_pusht",
     "verify_pusht",
     "load_pusht_lowdim",
+    "load_extra_pusht_demos",
     "PushTDataMissing",
 ]
 
@@ -181,4 +182,24 @@ def load_pusht_lowdim(path: str | Path | None = None) -> tuple[list[np.ndarray],
         demos = load_demos(path)
     states = [o.astype(np.float64) for o in demos.observations]
     actions = [a.astype(np.float64) for a in demos.actions]
+    return states, actions
+
+
+def load_extra_pusht_demos(
+    paths, episodes: int | None = None
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """(states, actions) per episode of every file in `paths`, in order (e.g. from
+    `gpi data generate pusht`), their first `episodes` episodes only when given."""
+    states, actions = [], []
+    for path in paths:
+        more_states, more_actions = load_pusht_lowdim(path)
+        states += more_states
+        actions += more_actions
+    if episodes is not None:
+        if not 1 <= int(episodes) <= len(states):
+            raise ValueError(
+                f"extra_episodes: expected 1..{len(states)} (the extra demos' episodes), "
+                f"got {episodes}"
+            )
+        states, actions = states[:episodes], actions[:episodes]
     return states, actions

@@ -136,7 +136,7 @@ def run_study(
                 spec,
                 p.seeds,
                 policy_seeds=p.policy_seeds,
-                max_steps=None if study.task != "pusht" else 300,
+                max_steps=None,  # the task's own step limit (its runner's)
                 protocol="study",
                 progress=progress,
                 artifacts=artifacts,

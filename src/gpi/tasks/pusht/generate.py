@@ -87,7 +87,7 @@ def generate_pusht_demos(
             {**spec, "record": record},
             (lo, hi),
             protocol="custom",
-            max_steps=300,
+            max_steps=None,  # the runner's own step limit
             progress=False,
             artifacts=artifacts,
             **run_on,

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.pusht import load_pusht_lowdim
+from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim
 from gpi.eval.harness import episode_stream_seed
+from gpi.eval.protocols import PROTOCOLS
 from gpi.tasks.pusht.adapter import WORKSPACE
 from gpi.tasks.pusht.baselines import DPController, KNNController, build_knn_policy
 from gpi.tasks.pusht.config import (
@@ -38,6 +39,9 @@ from gpi.tasks.pusht.latent import (
 )
 
 __all__ = ["PushTEpisodeRunner"]
+
+# the step limit of every PushT protocol (gym-pusht's own), when the caller gives none
+MAX_STEPS = PROTOCOLS["dp"].max_steps
 
 
 class PushTEpisodeRunner:
@@ -99,19 +103,7 @@ class PushTEpisodeRunner:
             self.config = PushTConfig.from_dict(spec["config"])
             states, targets = load_pusht_lowdim(spec.get("data"))
             states, targets = select_pusht_demos(states, targets, spec.get("demo_episodes"))
-        extra_states, extra_targets = [], []
-        for path in extra:
-            more_states, more_targets = load_pusht_lowdim(path)
-            extra_states += more_states
-            extra_targets += more_targets
-        limit = spec.get("extra_episodes")
-        if limit is not None:
-            if not extra or not 1 <= int(limit) <= len(extra_states):
-                raise ValueError(
-                    f"extra_episodes: expected 1..{len(extra_states)} (the extra demos' "
-                    f"episodes), got {limit}"
-                )
-            extra_states, extra_targets = extra_states[:limit], extra_targets[:limit]
+        extra_states, extra_targets = load_extra_pusht_demos(extra, spec.get("extra_episodes"))
         self.encoder = None
         if latent:
             estimator, folder = load_latent_encoder(kind, spec.get("checkpoint"))
@@ -170,6 +162,7 @@ class PushTEpisodeRunner:
             "n_demo_states": self.policy.demos_.n_states,
             "policy_bytes": self.policy.nbytes
             + (self.encoder.estimator.nbytes if self.encoder is not None else 0),
+            "max_steps": MAX_STEPS,
         }
 
     def _describe_baseline(self, encoder) -> dict:
@@ -199,6 +192,7 @@ class PushTEpisodeRunner:
             "n_demo_states": n_states,
             "policy_bytes": p.nbytes
             + (self.encoder.estimator.nbytes if self.encoder is not None else 0),
+            "max_steps": MAX_STEPS,
         }
 
     def _controller(self):
