@@ -122,3 +122,23 @@ def test_replay_buffer_writer_is_atomic_and_checks_its_input(tmp_path):
     assert replay_buffer_attrs(path) == {"gpi": {"n": 1}}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["buf.zarr"]
     json.dumps(replay_buffer_attrs(path))
+
+
+def test_eval_takes_extra_demos_and_generation_can_keep_failures(generated, tmp_path):
+    out = tmp_path / "r.json"
+    args = ["eval", "pusht", "--seeds", "100000:100002", "--max-steps", "30", "--workers", "1",
+            "--extra-demos", str(generated), "--extra-episodes", "1", "--out", str(out),
+            "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    policy = json.loads(out.read_text())["policy"]
+    assert policy["n_demos"] == 207 and policy["n_extra_demos"] == 1
+    # --no-keep-success: every episode run is kept, whether it succeeded or not
+    every = tmp_path / "all.zarr"
+    gen = ["data", "generate", "pusht", "--seeds", f"{FIRST + 10}:{FIRST + 12}",
+           "--no-keep-success", "--out", str(every), "--quiet", "--workers", "1"]  # fmt: skip
+    assert main(gen) == 0
+    info = replay_buffer_attrs(every)["gpi"]
+    assert info["keep_success"] is False
+    assert (
+        info["episodes_kept"] == info["episodes_run"] == read_replay_buffer(every).n_episodes == 2
+    )
