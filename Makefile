@@ -7,6 +7,7 @@ STAMP := $(VENV)/.installed
 EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit,ray,robomimic
 # torch first, pinned: its local CPU build (a looser pin pulls a multi-GB CUDA build)
 TORCH := torch==2.13.0
+ROBOSUITE := robosuite==1.5.2
 
 .PHONY: install demo test generate-pusht studies results-pusht-generated bench-executors \
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
@@ -17,6 +18,9 @@ $(STAMP): pyproject.toml Makefile
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet $(TORCH)
 	$(PY) -m pip install --quiet -e '.[$(EXTRAS)]'
+	# robosuite without its declared dependencies (mink==0.0.5 pins numpy 1.x; gpi uses
+	# neither mink nor the teleoperation devices); what it imports is in the robomimic extra
+	$(PY) -m pip install --quiet --no-deps $(ROBOSUITE)
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -113,6 +113,43 @@ def _cmd_generate_adroit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_generate_robomimic(args: argparse.Namespace) -> int:
+    require("data generate robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
+    from gpi.tasks.robomimic.generate import generate_robomimic_demos
+
+    check_out(args.out)
+    info = generate_robomimic_demos(
+        args.task,
+        args.out,
+        parse_seed_range(args.seeds),
+        n_keep=args.keep,
+        styles=args.styles,
+        progress=not args.quiet,
+    )
+    print(
+        f"{info['episodes_kept']} episodes kept of {info['episodes_run']} run "
+        f"(expert success {100 * info['expert_success']:.1f}%): {args.out}"
+    )
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    require("data replay robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
+    from gpi.tasks.robomimic.generate import replay_robomimic
+
+    r = replay_robomimic(args.path, n=args.demos)
+    print(
+        f"{r['demos']} demos replayed from states[0]: {r['replay_success']} succeed; largest "
+        f"deviation from the stored next_obs: eef {1000 * r['max_eef_dev_m']:.2f} mm, "
+        f"object {1000 * r['max_object_dev_m']:.2f} mm"
+    )
+    if args.json:
+        from gpi.io import write_json
+
+        write_json(args.json, {"path": str(args.path), **r})
+    return 0
+
+
 def add_parsers(sub) -> None:
     p = sub.add_parser("data", help="fetch and verify datasets (PushT demonstrations)")
     dsub = p.add_subparsers(dest="data_command", metavar="DATASET", required=True)
@@ -196,3 +233,33 @@ def add_parsers(sub) -> None:
     g.add_argument("--out", required=True, help="demonstration file (.npz)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate_adroit)
+    g = gsub.add_parser(
+        "robomimic",
+        help="Lift / Can / Square episodes from the scripted experts (robomimic HDF5)",
+    )
+    g.add_argument("--task", required=True, choices=["lift", "can", "square"])
+    first = GENERATION_SEEDS["robomimic"].start
+    g.add_argument(
+        "--seeds",
+        default=f"{first}:{first + 2000}",
+        help=f"A:B, episode seeds, within the reserved {first}.. (protocols.md)",
+    )
+    g.add_argument(
+        "--keep", type=int, default=300, help="stop after this many successes (default 300)"
+    )
+    g.add_argument(
+        "--styles",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="draw speed, heights, grasp offset and action noise per episode (default)",
+    )
+    g.add_argument("--out", required=True, help="robomimic HDF5 file to write")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_generate_robomimic)
+    r = dsub.add_parser(
+        "replay", help="replay a robomimic file's actions from each stored states[0]"
+    )
+    r.add_argument("path", help="robomimic HDF5 file")
+    r.add_argument("--demos", type=int, default=None, help="only the first N demos")
+    r.add_argument("--json", default=None, help="also write the measurement here")
+    r.set_defaults(func=_cmd_replay)

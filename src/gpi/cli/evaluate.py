@@ -66,6 +66,48 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval_robomimic(args: argparse.Namespace) -> int:
+    require("eval robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
+    from gpi.eval.protocols import ROBOMIMIC_PROTOCOLS
+    from gpi.tasks.robomimic.policy import ArmConfig
+
+    check_out(args.out)
+    run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
+    protocol, seeds, _, max_steps = resolve_seeds(
+        args.protocol, args.seeds, args.seed, args.episodes, protocols=ROBOMIMIC_PROTOCOLS
+    )
+    fields = {k: getattr(args, k, None) for k in ArmConfig.__dataclass_fields__}
+    spec = {
+        "task": args.task,
+        "policy": args.policy,
+        "demos": args.demos,
+        "n_demos": args.n_demos,
+        "config": {k: v for k, v in fields.items() if v is not None},
+        "render": args.video is not None,
+        "progress": not args.quiet,  # while the default demos are generated (once)
+    }
+    artifacts: list = []
+    r = evaluate(
+        "robomimic",
+        spec,
+        seeds,
+        max_steps=max_steps,
+        protocol=protocol,
+        video_dir=args.video,
+        n_videos=1,
+        progress=not args.quiet,
+        artifacts=artifacts,
+        **run_on,
+    )
+    print(format_summary(r))
+    if args.out:
+        write_json(args.out, r)
+    for path in (args.out, *(a["_video"] for a in artifacts if "_video" in a)):
+        if path:
+            print(path)
+    return 0
+
+
 def _cmd_eval_maze(args: argparse.Namespace) -> int:
     require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
     check_out(args.out)
@@ -276,3 +318,47 @@ def add_parsers(sub) -> None:
     add_executor_arguments(a, "1 locally, the CPUs with ray")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.set_defaults(func=_cmd_eval_adroit)
+
+    r = esub.add_parser(
+        "robomimic", help="robomimic Lift / Can / Square on robosuite 1.5 (Panda, OSC pose)"
+    )
+    r.add_argument("--task", required=True, choices=["lift", "can", "square"])
+    r.add_argument(
+        "--protocol",
+        default=None,
+        choices=["dp", "tune", "heldout"],
+        help="dp 100000:+50, tune 300000:+100, heldout 200000:+200 (default dp; protocols.md)",
+    )
+    add_seed_arguments(r, "A:B, episode seeds A..B-1", "episodes (with --seed)")
+    r.add_argument(
+        "--demos",
+        default=None,
+        help="robomimic HDF5 (generated or downloaded); default: 300 scripted demos, "
+        "generated on first use under $GPI_DATA_DIR/robomimic",
+    )
+    r.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
+    r.add_argument(
+        "--policy",
+        default="gpi",
+        choices=["gpi", "knn", "expert"],
+        help="gpi; knn (k nearest states' actions: GPI's ablation); expert (the scripted "
+        "expert, one fixed style, no noise)",
+    )
+    r.add_argument("--k", type=int, default=None, help="nearest demos (default: the preset)")
+    r.add_argument("--beta", type=float, default=None, help="softmax temperature")
+    r.add_argument("--lambda1", type=float, default=None, help="progression weight")
+    r.add_argument("--lambda2", type=float, default=None, help="attraction weight")
+    r.add_argument(
+        "--rot-weight", dest="rot_weight", type=float, default=None,
+        help="metres per radian of eef rotation in the metric",
+    )  # fmt: skip
+    r.add_argument(
+        "--object-weight", dest="object_weight", type=float, default=None,
+        help="weight of the object terms in the metric",
+    )  # fmt: skip
+    r.add_argument("--backend", default=None, help="search: auto, numpy, brute, blocks, tree")
+    r.add_argument("--out", default=None, help="results.json")
+    r.add_argument("--video", default=None, help="folder for an mp4 of the first episode")
+    add_executor_arguments(r, "1 locally, the CPUs with ray")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=_cmd_eval_robomimic)

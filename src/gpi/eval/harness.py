@@ -47,6 +47,7 @@ RUNNERS = {
     "pusht": "gpi.tasks.pusht.runner:PushTEpisodeRunner",
     "maze": "gpi.tasks.maze:MazeEpisodeRunner",
     "adroit": "gpi.tasks.adroit:AdroitEpisodeRunner",
+    "robomimic": "gpi.tasks.robomimic.runner:RobomimicEpisodeRunner",
 }
 
 _worker_runner = None

@@ -12,6 +12,7 @@ __all__ = [
     "DEMO_SEEDS",
     "GENERATION_SEEDS",
     "check_generation_seeds",
+    "ROBOMIMIC_PROTOCOLS",
 ]
 
 # The PushT demos were recorded from these initial states (seed = episode index).
@@ -54,6 +55,13 @@ PROTOCOLS = {
     "study": Protocol("study", (400000, 401000), note="ablation studies: the first N per point"),
 }
 
+# robomimic (robosuite 1.5), protocols.md: rollout horizon 400
+ROBOMIMIC_PROTOCOLS = {
+    "dp": Protocol("dp", (100000, 100050), max_steps=400, note="50 episodes, DP's count"),
+    "tune": Protocol("tune", (300000, 300100), max_steps=400, note="choose presets here only"),
+    "heldout": Protocol("heldout", (200000, 200200), max_steps=400, note="final: 200 episodes"),
+}
+
 
 def parse_seed_range(text: str) -> tuple[int, int]:
     """'A:B' → (A, B), half-open, A < B."""
@@ -74,15 +82,18 @@ def resolve_seeds(
     seed: int | None = None,
     episodes: int | None = None,
     policy_seeds: int | None = None,
+    protocols: dict[str, Protocol] | None = None,
 ) -> tuple[str, tuple[int, int], int, int]:
     """(protocol name, seed range, policy seeds, max steps) from the command-line options.
 
     An explicit seed option overrides the protocol's seeds and keeps its
     other rules; the run is then named "custom". Without a protocol: dp.
+    `protocols`: the task's table (default PushT's `PROTOCOLS`).
     """
-    if protocol is not None and protocol not in PROTOCOLS:
-        raise ValueError(f"--protocol: expected one of {sorted(PROTOCOLS)}, got {protocol!r}")
-    base = PROTOCOLS[protocol or "dp"]
+    table = PROTOCOLS if protocols is None else protocols
+    if protocol is not None and protocol not in table:
+        raise ValueError(f"--protocol: expected one of {sorted(table)}, got {protocol!r}")
+    base = table[protocol or "dp"]
     name = protocol or "dp"
     if seeds is not None and (seed is not None or episodes is not None):
         raise ValueError("--seeds: give either --seeds A:B or --seed S --episodes N, not both")

@@ -1,0 +1,224 @@
+"""GPI on the Panda arm for Lift, Can and Square (robomimic low-dim state, delta OSC actions).
+
+State x = [eef position (3), eef quaternion (4, xyzw), gripper fingers (2),
+object-state (10 / 14 / 14)]: 19 / 23 / 23 dims. The paper's Table 2 lists
+9 / 16 / 16 state dims without saying which coordinates they are; we do not
+guess a definition.
+
+Metric (`arm_metric`): the robot part is the eef position (m), the eef
+orientation (quaternion geodesic, rad, times `rot_weight` m/rad) and the
+fingers; the object part (role "env": it ranks demos, attraction never acts
+on it) splits object-state into its positions (Euclidean) and quaternions
+(geodesic).
+
+Action at x, over the K nearest demos with w = softmax(−β d):
+    Σ_i w_i [λ1 · u_i(κ) + λ2 · a_i(x)],
+u_i(κ) the demo's delta command at its nearest state κ (progression) and
+a_i(x) the attraction toward κ's end-effector pose in the controller's units:
+(p_κ − p) / 5 cm for position, log(q_κ q⁻¹) as axis-angle / 0.5 rad for
+rotation; none on the gripper (a binary command: the demos' command is
+followed). Clipped to the action bounds [−1, 1].
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from gpi.tasks.robomimic.env import OBS_KEYS, POS_SCALE, ROT_SCALE, check_task
+
+__all__ = [
+    "ArmConfig",
+    "ARM_PRESETS",
+    "OBJECT_TERMS",
+    "arm_metric",
+    "ArmGPI",
+    "ArmKNN",
+    "quat_log_axis_angle",
+]
+
+# robosuite 1.5's object-state, part by part (name, start, stop); quaternions are xyzw
+OBJECT_TERMS = {
+    "lift": [("cube_pos", 0, 3, "pos"), ("cube_quat", 3, 7, "quat"),
+             ("gripper_to_cube", 7, 10, "pos")],
+    "can": [("can_to_eef_pos", 0, 3, "pos"), ("can_to_eef_quat", 3, 7, "quat"),
+            ("can_pos", 7, 10, "pos"), ("can_quat", 10, 14, "quat")],
+    "square": [("nut_to_eef_pos", 0, 3, "pos"), ("nut_to_eef_quat", 3, 7, "quat"),
+               ("nut_pos", 7, 10, "pos"), ("nut_quat", 10, 14, "quat")],
+}  # fmt: skip
+ROBOT_DIM = 9  # eef position 3, eef quaternion 4, fingers 2
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    """GPI's parameters on the arm (distances in metres; rotations weighted into metres)."""
+
+    k: int = 3
+    beta: float = 1.0  # in 1 / (median step between consecutive demo states)
+    lambda1: float = 1.0
+    lambda2: float = 0.1
+    rot_weight: float = 0.05  # metres per radian of eef rotation
+    grip_weight: float = 1.0
+    object_weight: float = 1.0
+    object_rot_weight: float = 0.05  # metres per radian of object rotation
+    projection: str = "sample"
+    backend: str = "auto"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# Per-task settings chosen on the robomimic `tune` seeds (docs/sweeps/robomimic_tune.md)
+ARM_PRESETS: dict[str, ArmConfig] = {t: ArmConfig() for t in ("lift", "can", "square")}
+
+
+def arm_metric(task: str, cfg: ArmConfig):
+    """The StateMetric over [eef pos, eef quat, fingers, object-state] of `task`."""
+    from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
+
+    check_task(task)
+    terms = [
+        Term("eef_pos", (0, 1, 2), Euclidean()),
+        Term("eef_quat", (3, 4, 5, 6), Quaternion(), weight=cfg.rot_weight),
+        Term("gripper", (7, 8), Euclidean(), weight=cfg.grip_weight),
+    ]
+    for name, a, b, kind in OBJECT_TERMS[task]:
+        coords = tuple(range(ROBOT_DIM + a, ROBOT_DIM + b))
+        if kind == "quat":
+            w = cfg.object_weight * cfg.object_rot_weight
+            terms.append(Term(name, coords, Quaternion(), weight=w, role="env"))
+        else:
+            terms.append(Term(name, coords, Euclidean(), weight=cfg.object_weight, role="env"))
+    return StateMetric(terms, ROBOT_DIM + OBJECT_TERMS[task][-1][2])
+
+
+def quat_log_axis_angle(q_to: np.ndarray, q_from: np.ndarray) -> np.ndarray:
+    """The world-frame axis-angle (..., 3) of the rotation from q_from to q_to
+    (xyzw): log(q_to ⊗ q_from⁻¹), the shorter way round."""
+    x1, y1, z1, w1 = np.moveaxis(np.asarray(q_to, np.float64), -1, 0)
+    x2, y2, z2, w2 = np.moveaxis(-np.asarray(q_from, np.float64), -1, 0)
+    w2 = -w2  # conjugate of q_from: (−x, −y, −z, w)
+    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    v = np.stack([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                  w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                  w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)  # fmt: skip
+    sign = np.where(w < 0, -1.0, 1.0)[..., None]  # q ≡ −q: the rotation below π
+    v, w = sign * v, np.abs(w)
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, w[..., None])
+    return np.divide(angle * v, s, out=np.zeros_like(v), where=s > 1e-12)
+
+
+def _demo_arrays(demos) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    if list(demos.info.get("obs_keys", OBS_KEYS)) != list(OBS_KEYS):
+        raise ValueError(f"demos: observation keys {demos.info.get('obs_keys')}, need {OBS_KEYS}")
+    # the env clips commands to [−1, 1]: the clipped command is what it executed
+    return demos.observations, [np.clip(a, -1.0, 1.0) for a in demos.actions]
+
+
+class ArmGPI:
+    """GPI for one robomimic task: `fit(DemoSet)` (from `read_robomimic`), `act(x)`."""
+
+    def __init__(self, task: str, config: ArmConfig | None = None):
+        check_task(task)
+        self.task = task
+        self.config = config or ARM_PRESETS[task]
+
+    def fit(self, demos) -> ArmGPI:
+        from gpi.policy import GPIPolicy
+
+        states, actions = _demo_arrays(demos)
+        cfg = self.config
+        if actions[0].shape[1] != 7:
+            raise ValueError(f"demos: {actions[0].shape[1]}-D actions, the arm takes 7")
+        self.policy_ = GPIPolicy(
+            k=cfg.k,
+            beta=cfg.beta,
+            lambda1=cfg.lambda1,
+            lambda2=cfg.lambda2,
+            metric=arm_metric(self.task, cfg),
+            # position commands drive the eef position; rotation is pulled below (a
+            # quaternion pull is not a per-coordinate gain); the gripper follows the demos
+            actuated=[0, 1, 2, None, None, None, None],
+            attraction_gain=[1.0 / POS_SCALE] * 3 + [0.0] * 4,
+            projection=cfg.projection,
+            backend=cfg.backend,
+        ).fit(states, actions)
+        self.n_demos_ = len(states)
+        return self
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        """A pure policy: nothing to forget between episodes."""
+
+    def _compose(self, X: np.ndarray) -> tuple[np.ndarray, object]:
+        q = self.policy_.query(X)
+        # rotation attraction toward each κ's eef orientation, in action units
+        rot = quat_log_axis_angle(q.point[..., 3:7], X[:, None, 3:7]) / ROT_SCALE
+        action = q.action.copy()
+        action[:, 3:6] += self.config.lambda2 * np.sum(q.weight[..., None] * rot, axis=1)
+        return np.clip(action, -1.0, 1.0), q
+
+    def act(self, x: np.ndarray) -> np.ndarray:
+        """Actions (7,) for a state (n,), or (B, 7) for (B, n)."""
+        X = np.asarray(x, np.float64)
+        a, _ = self._compose(X if X.ndim == 2 else X[None])
+        return a if X.ndim == 2 else a[0]
+
+    def explain(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """What `act(x)` composed: demos, time indices, distances, weights, the terms."""
+        X = np.asarray(x, np.float64)[None]
+        action, q = self._compose(X)
+        out = {name: getattr(q, name)[0] for name in q.__dataclass_fields__}
+        out["rotation_attraction"] = self.config.lambda2 * (
+            quat_log_axis_angle(q.point[0, :, 3:7], X[:, 3:7]) / ROT_SCALE
+        )
+        out["action"] = action[0]
+        return out
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.policy_.nbytes)
+
+    def to_dict(self) -> dict:
+        return {"name": "gpi", "robomimic_task": self.task, **self.config.to_dict()}
+
+
+class ArmKNN:
+    """The ablation: kNN over all demo states pooled, same metric, k and β (VINN-like)."""
+
+    def __init__(self, task: str, config: ArmConfig | None = None):
+        check_task(task)
+        self.task = task
+        self.config = config or ARM_PRESETS[task]
+
+    def fit(self, demos) -> ArmKNN:
+        from gpi.baselines.knn import KNNPolicy
+
+        states, actions = _demo_arrays(demos)
+        cfg = self.config
+        self.policy_ = KNNPolicy(k=cfg.k, beta=cfg.beta, metric=arm_metric(self.task, cfg))
+        self.policy_.fit(states, actions)
+        self.n_demos_ = len(states)
+        return self
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        """Nothing to forget."""
+
+    def act(self, x: np.ndarray) -> np.ndarray:
+        X = np.asarray(x, np.float64)
+        a = np.clip(self.policy_.act_batch(X if X.ndim == 2 else X[None]), -1.0, 1.0)
+        return a if X.ndim == 2 else a[0]
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.policy_.nbytes)
+
+    def to_dict(self) -> dict:
+        cfg = self.config
+        return {"name": "knn", "robomimic_task": self.task, "k": cfg.k, "beta": cfg.beta}
+
+
+def with_overrides(task: str, overrides: dict | None) -> ArmConfig:
+    """The task's preset with the given fields changed."""
+    return replace(ARM_PRESETS[task], **(overrides or {}))

@@ -1,0 +1,208 @@
+"""robomimic on robosuite 1.5: the seed rule, the scripted experts, generated files and
+their replay, GPI's arm action (progression + attraction in the controller's units),
+and the runner through the harness."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+pytest.importorskip("h5py")
+
+from gpi.data.robomimic import read_robomimic  # noqa: E402
+from gpi.tasks.robomimic.env import (  # noqa: E402
+    OBS_KEYS,
+    POS_SCALE,
+    env_args,
+    low_dim_obs,
+    make_robomimic_env,
+    reset_to_seed,
+)
+from gpi.tasks.robomimic.policy import (  # noqa: E402
+    ArmConfig,
+    ArmGPI,
+    ArmKNN,
+    arm_metric,
+    quat_log_axis_angle,
+)
+
+GEN = 11_000_000  # the reserved generation seeds (protocols.md)
+
+
+@pytest.fixture(scope="module")
+def lift_file(tmp_path_factory):
+    from gpi.tasks.robomimic.generate import generate_robomimic_demos
+
+    path = tmp_path_factory.mktemp("rm") / "lift.hdf5"
+    info = generate_robomimic_demos("lift", path, (GEN, GEN + 6), n_keep=4, progress=False)
+    return path, info
+
+
+def _placement(env, task_body="cube"):
+    return np.array(env.sim.data.body_xpos[env.cube_body_id]).copy()
+
+
+def test_seed_rule_same_seed_same_placement():
+    a, b = make_robomimic_env("lift"), make_robomimic_env("lift")
+    reset_to_seed(a, 123)
+    reset_to_seed(b, 999)  # b's generator moved elsewhere first
+    reset_to_seed(b, 123)
+    pa, pb = _placement(a), _placement(b)
+    np.testing.assert_array_equal(pa, pb)
+    np.testing.assert_array_equal(a.sim.get_state().flatten(), b.sim.get_state().flatten())
+    reset_to_seed(b, 124)
+    assert not np.allclose(_placement(b), pa)  # another seed, another placement
+
+
+def test_env_args_name_robosuite_15_and_its_controller():
+    args = env_args("square")
+    assert args["env_name"] == "NutAssemblySquare"
+    assert args["env_version"].startswith("1.5")
+    arm = args["env_kwargs"]["controller_configs"]["body_parts"]["right"]
+    assert arm["type"] == "OSC_POSE" and arm["input_type"] == "delta"
+    assert arm["output_max"][:3] == [POS_SCALE] * 3
+    json.dumps(args)  # stored as JSON
+
+
+@pytest.mark.parametrize("task", ["lift", "can", "square"])
+def test_scripted_expert_succeeds(task):
+    from gpi.tasks.robomimic.experts import ExpertStyle, ScriptedExpert
+    from gpi.tasks.robomimic.generate import record_episode
+
+    env = make_robomimic_env(task)
+    rng = np.random.default_rng(GEN)
+    _, ok = record_episode(env, ScriptedExpert(task, ExpertStyle.draw(rng), rng), GEN)
+    assert ok
+
+
+def test_generated_file_layout_and_reader(lift_file):
+    path, info = lift_file
+    d = read_robomimic(path, obs_keys=OBS_KEYS)
+    assert d.n_episodes == info["episodes_kept"] == 4
+    assert info["seeds"][0] == GEN and info["expert_success"] > 0
+    assert d.info["env_args"]["env_name"] == "Lift"
+    assert d.observations[0].shape[1] == 19  # 3 + 4 + 2 + object 10
+    assert sorted(d.info["masks"]) == ["train", "valid"]
+    assert all(m.startswith("<mujoco") for m in d.info["model_files"])
+    for r in d.extras["rewards"]:  # each demo succeeds, and is still done at its end
+        assert r[-1] == 1.0 and r.max() == 1.0
+
+
+def test_replay_from_stored_states_reproduces_the_observations(lift_file):
+    from gpi.tasks.robomimic.generate import replay_robomimic
+
+    r = replay_robomimic(lift_file[0])
+    assert r["replay_success"] == r["demos"] == 4
+    # the stated tolerance (README): the first step's controller differs (robosuite's
+    # reset leaves its dynamics one state stale), a fraction of a millimetre after that
+    assert r["max_eef_dev_m"] < 0.005 and r["max_object_dev_m"] < 0.005
+
+
+def test_generation_refuses_evaluation_seeds(tmp_path):
+    from gpi.tasks.robomimic.generate import generate_robomimic_demos
+
+    with pytest.raises(ValueError, match="reserved"):
+        generate_robomimic_demos("lift", tmp_path / "x.hdf5", (200000, 200010), progress=False)
+
+
+def test_quaternion_log_matches_scipy():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(0)
+    a, b = Rotation.random(50, random_state=1), Rotation.random(50, random_state=2)
+    got = quat_log_axis_angle(b.as_quat(), a.as_quat())
+    want = (b * a.inv()).as_rotvec()
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    q = b.as_quat()
+    np.testing.assert_allclose(quat_log_axis_angle(-q, q), 0.0, atol=1e-9)  # q ≡ −q
+    del rng
+
+
+def _fitted(lift_file, **over):
+    d = read_robomimic(lift_file[0], obs_keys=OBS_KEYS)
+    return ArmGPI("lift", ArmConfig(**over)).fit(d), d
+
+
+def test_on_a_demo_state_the_action_is_the_demos_command(lift_file):
+    pol, d = _fitted(lift_file, k=1)
+    x, u = d.observations[1][10], np.clip(d.actions[1][10], -1, 1)
+    e = pol.explain(x)
+    # demo states are stored as float32: the quaternion geodesic of a rounding is ~3e-5
+    assert e["demo"][0] == 1 and e["distance"][0] == pytest.approx(0.0, abs=1e-4)
+    np.testing.assert_allclose(e["action"], u, atol=1e-4)  # attraction vanishes on Γ
+
+
+def test_attraction_pulls_the_eef_back_to_the_curve(lift_file):
+    """Off the demo, the position and rotation commands point back to κ's pose (the
+    paper's attraction −∇d), in the controller's units, with λ1 = 0 to isolate it."""
+    from scipy.spatial.transform import Rotation
+
+    pol, d = _fitted(lift_file, k=1, lambda1=0.0, lambda2=0.5)
+    x = d.observations[0][5].copy()
+    x[:3] += [0.01, -0.02, 0.005]  # 2.3 cm off
+    tilt = Rotation.from_rotvec([0.0, 0.0, 0.2])
+    x[3:7] = (tilt * Rotation.from_quat(x[3:7])).as_quat()
+    e = pol.explain(x)
+    point = e["point"][0]
+    np.testing.assert_allclose(e["action"][:3], 0.5 * (point[:3] - x[:3]) / POS_SCALE, atol=1e-9)
+    # the rotation command undoes the tilt: about −z, half of it (λ2), in 0.5 rad units
+    want = 0.5 * quat_log_axis_angle(point[3:7], x[3:7]) / 0.5
+    np.testing.assert_allclose(e["action"][3:6], want, atol=1e-9)
+    assert e["action"][5] < 0
+    assert e["action"][6] == 0.0  # no attraction on the gripper, and λ1 = 0
+
+
+def test_metric_terms_and_roles():
+    m = arm_metric("square", ArmConfig())
+    assert m.dim == 23
+    roles = {t.name: t.role for t in m.terms}
+    assert roles["eef_pos"] == roles["eef_quat"] == roles["gripper"] == "robot"
+    assert roles["nut_pos"] == roles["nut_quat"] == "env"
+    kinds = {t.name: t.metric.kind for t in m.terms}
+    assert kinds["eef_quat"] == kinds["nut_quat"] == "quaternion"
+
+
+def test_knn_ablation_fits_the_same_demos(lift_file):
+    d = read_robomimic(lift_file[0], obs_keys=OBS_KEYS)
+    knn = ArmKNN("lift", ArmConfig(k=1)).fit(d)
+    x = d.observations[2][7]
+    np.testing.assert_allclose(knn.act(x), np.clip(d.actions[2][7], -1, 1))
+
+
+def test_runner_through_the_harness(lift_file):
+    from gpi.eval.harness import evaluate
+
+    spec = {"task": "lift", "policy": "gpi", "demos": str(lift_file[0])}
+    r = evaluate("robomimic", spec, (300000, 300002), max_steps=60, progress=False)
+    assert r["task"] == "robomimic" and r["n_episodes"] == 2
+    assert r["policy"]["n_demos"] == 4 and r["policy"]["demo_seeds"][0] == GEN
+    assert {"success", "first_success_step", "steps"} <= set(r["per_episode"][0])
+    with pytest.raises(ValueError, match="overlap"):
+        evaluate("robomimic", spec, (GEN, GEN + 2), max_steps=5, progress=False)
+
+
+def test_expert_through_the_harness():
+    from gpi.eval.harness import evaluate
+
+    r = evaluate("robomimic", {"task": "lift", "policy": "expert"}, (300000, 300002),
+                 max_steps=200, progress=False)  # fmt: skip
+    assert r["pc_success"] == 100.0
+
+
+def test_demos_of_another_task_are_refused(lift_file):
+    from gpi.tasks.robomimic.runner import load_arm_demos
+
+    with pytest.raises(ValueError, match="Lift"):
+        load_arm_demos("can", lift_file[0])
+
+
+def test_low_dim_obs_is_the_policys_state():
+    env = make_robomimic_env("can")
+    obs = reset_to_seed(env, 5)
+    x = low_dim_obs(obs)
+    assert x.shape == (23,)
+    np.testing.assert_array_equal(x[:3], obs["robot0_eef_pos"])
+    np.testing.assert_array_equal(x[9:], obs["object-state"])
