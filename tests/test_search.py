@@ -156,7 +156,7 @@ def test_backend_survives_save_load(tmp_path, rng):
     assert np.array_equal(p.act_batch(X), q.act_batch(X))
 
 
-BLOCK_METRICS = [m for m in metrics() if m[0] in ("euclidean", "pusht-like")]
+BLOCK_METRICS = [m for m in metrics() if m[0] in ("euclidean", "pusht-like", "quaternion")]
 
 
 def wrapping_demos(rng, E=10, T=40):
@@ -178,12 +178,18 @@ def test_blocks_agree_with_numpy_bit_for_bit_on_the_search(rng, name, metric, n,
     ref = GPIPolicy(backend="numpy", **kw).fit(demos)
     fast = GPIPolicy(backend="blocks", **kw).fit(demos)
     X = near_demos(rng, demos, 3, far=20)
+    if n == 7:
+        X[:, 3:] /= np.linalg.norm(X[:, 3:], axis=1, keepdims=True)
     a, b = ref.query(X), fast.query(X)
-    # the same demos, points and distances: the same code for the distances
+    # the same demos, points and distances: the same code for the distances (a
+    # quaternion term's compiled dot product sums in another order: last-bit equal)
     assert np.array_equal(a.demo, b.demo)
-    assert np.array_equal(a.index, b.index, equal_nan=True) and np.array_equal(
-        a.distance, b.distance
-    )
+    if name == "quaternion":  # and the numpy solver's bracket on a slerp is its own
+        assert np.allclose(a.index, b.index, rtol=0, atol=1e-7)
+        assert np.allclose(a.distance, b.distance, rtol=1e-12, atol=1e-12)
+    else:
+        assert np.array_equal(a.index, b.index, equal_nan=True)
+        assert np.array_equal(a.distance, b.distance)
     assert np.allclose(a.action, b.action, atol=1e-12)
     for x in X[:8]:
         ea, eb = ref.explain(x), fast.explain(x)
@@ -269,9 +275,49 @@ def test_block_boxes_hold_their_states_and_segments(rng):
 
 
 def test_blocks_refuses_metrics_without_box_bounds(rng):
-    name, metric, n = next(m for m in metrics() if m[0] == "quaternion")
-    with pytest.raises(ValueError, match="backend 'blocks': needs Euclidean and angle terms"):
+    name, metric, n = next(m for m in metrics() if m[0] == "axial+cosine")
+    with pytest.raises(ValueError, match="backend 'blocks': needs Euclidean, angle and quat"):
         GPIPolicy(backend="blocks", metric=metric, actuated=[0, 1]).fit(random_demos(rng, n))
+
+
+@needs_numba
+@pytest.mark.parametrize("projection", ["sample", "curve"])
+def test_blocks_bound_quaternion_terms_exactly_through_sign_flips(rng, projection):
+    """Quaternion states whose sign flips along the demos (q ≡ −q, as simulators
+    report them), rotating fast enough that the arcs between states bulge out of
+    their ends' box; the quaternion is a robot term an action drives, so the
+    compiled composition's log-map pull is checked too (against the numpy one)."""
+    metric = StateMetric(
+        [
+            Term("p", (0, 1, 2), Euclidean(), 1.0, "robot"),
+            Term("q", (3, 4, 5, 6), Quaternion(), 0.3, "robot"),
+            Term("o", (7, 8), Euclidean(), 0.5, "env"),
+        ],
+        9,
+    )
+    demos = []
+    for _ in range(15):
+        d = np.cumsum(rng.normal(0, 0.15, (50, 9)), axis=0) + rng.normal(0, 1, 9)
+        d[:, 3:7] = np.cumsum(rng.normal(0, 0.3, (50, 4)), axis=0) + rng.normal(0, 1, 4)
+        d[:, 3:7] /= np.linalg.norm(d[:, 3:7], axis=1, keepdims=True)
+        d[:, 3:7] *= np.where(rng.uniform(size=50) < 0.3, -1.0, 1.0)[:, None]
+        demos.append(d)
+    kw = dict(k=3, metric=metric, actuated=[0, 1, 2, 3, 4, 5, 6], projection=projection)
+    ref = GPIPolicy(backend="numpy", **kw).fit(demos)
+    fast = GPIPolicy(backend="blocks", **kw).fit(demos)
+    X = near_demos(rng, demos, 3, sigma=0.2, far=10)
+    X[:, 3:7] /= np.linalg.norm(X[:, 3:7], axis=1, keepdims=True)
+    a, b = ref.query(X), fast.query(X)
+    assert np.array_equal(a.demo, b.demo)
+    # the numpy solver brackets on its own: κ may differ where d is flat along the arc
+    assert np.allclose(a.index, b.index, rtol=0, atol=1e-6)
+    assert np.allclose(a.distance, b.distance, rtol=1e-13, atol=1e-13)
+    c = GPIPolicy(backend="brute", **kw).fit(demos).query(X)  # the compiled exhaustive pass
+    assert np.array_equal(c.demo, b.demo) and np.array_equal(c.index, b.index)
+    assert np.array_equal(c.distance, b.distance)
+    assert np.allclose(a.attraction, b.attraction, atol=1e-12)
+    assert np.allclose(a.action, b.action, atol=1e-12)
+    assert np.array_equal(fast.act_batch(X), fast.query(X).action)
 
 
 @needs_numba

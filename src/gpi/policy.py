@@ -495,6 +495,8 @@ class GPIPolicy:
             except (TypeError, ValueError):
                 rows = None
             if rows is not None and rows.ndim == ndim and rows.shape[-1] == self._n:
+                if self._quaternions:  # normalised as the general path does (same bits)
+                    rows = self._check_queries(rows, name, ndim)
                 rows = rows if ndim == 2 else rows[None]
                 try:
                     action = self.index_.act(rows, self.k, self._flows)

@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from gpi.search.base import SearchIndex
-from gpi.search.program import ANGLE, MetricProgram
+from gpi.search.program import ANGLE, QUAT, MetricProgram
 
 __all__ = ["BlockIndex", "BlocksIndex"]
 
@@ -155,7 +155,7 @@ class BlockIndex:
     ):
         if not program.fusable:
             raise ValueError(
-                "backend 'blocks': needs a metric of Euclidean and angle terms "
+                "backend 'blocks': needs a metric of Euclidean, angle and quaternion terms "
                 "(box bounds); use 'brute' or 'numpy' for this metric"
             )
         if block < 1:
@@ -197,15 +197,22 @@ def _block_boxes(program, F, bstart, bend, demo_end):
     count = last - bstart + 1
     take = _ranges(bstart, last + 1)
     offs = np.concatenate([[0], np.cumsum(count)[:-1]])
-    periods = {}
+    periods, quats = {}, {}
     for t, kind in enumerate(program.kinds):
         if kind == ANGLE:
             for c in range(program.ptr[t], program.ptr[t + 1]):
                 periods[int(program.idx[c])] = float(program.periods[t])
+        if kind == QUAT:
+            quats.update(_quaternion_values(F, program.coords(t), bstart, last, take, count))
     lo = np.empty((n, bstart.size))
     hi = np.empty((n, bstart.size))
     for f in range(n):
         row = F[f].astype(np.float64)
+        if f in quats:
+            values = quats[f]
+            lo[f] = np.min([np.minimum.reduceat(v, offs) for v in values], axis=0)
+            hi[f] = np.max([np.maximum.reduceat(v, offs) for v in values], axis=0)
+            continue
         if f in periods:
             # u_{j+1} = u_j − wrap(F_j − F_{j+1}): the geodesic interpolation
             # a − s·wrap(a − b) stays inside [min u, max u] (mod the period)
@@ -218,6 +225,30 @@ def _block_boxes(program, F, bstart, bend, demo_end):
         lo[f] = np.minimum.reduceat(vals, offs)
         hi[f] = np.maximum.reduceat(vals, offs)
     return lo, hi
+
+
+def _quaternion_values(F, coords, bstart, last, take, count) -> dict[int, list[np.ndarray]]:
+    """Per coordinate of a quaternion term, the values a block's box must hold (at the
+    positions `take`): each state, signed along the block so that consecutive ones
+    agree (q ≡ −q, and the bound is on |⟨x, q⟩|), and the ends of each segment's arc
+    scaled by r = 1 / cos(θ/2). The slerp p = wa·a + wb·b (b sign-aligned) has
+    wa, wb ≥ 0 and 1 ≤ wa + wb ≤ r, so every coordinate of p lies between those of
+    a, b, r·a and r·b: the arcs between the states stay in the box."""
+    Q = np.stack([F[f].astype(np.float64) for f in coords], axis=1)  # (N, 4)
+    dot = np.sum(Q[:-1] * Q[1:], axis=1)
+    flip = np.where(dot < 0, -1.0, 1.0)
+    sigma = np.concatenate([[1.0], np.cumprod(flip)])  # chain signs: σ_{j+1}·q_{j+1} ≈ σ_j·q_j
+    theta = np.arccos(np.minimum(np.abs(dot), 1.0))
+    r = np.concatenate([1.0 / np.cos(0.5 * theta), [1.0]])
+    block_sign = np.repeat(sigma[bstart], count)  # each block starts from its raw state
+    u = (sigma[take] * block_sign)[:, None] * Q[take]
+    nxt = np.minimum(take + 1, Q.shape[0] - 1)
+    u_next = (sigma[nxt] * block_sign)[:, None] * Q[nxt]
+    # a segment j -> j + 1 lies in the block when j is before the block's last state
+    seg = take < np.repeat(last, count)
+    scale = np.where(seg, r[take], 1.0)[:, None]
+    ends = [u, scale * u, np.where(seg[:, None], scale * u_next, u)]
+    return {f: [v[:, i] for v in ends] for i, f in enumerate(coords)}
 
 
 def _build_tree(lo, hi, weights):

@@ -387,7 +387,7 @@ def _prepared_source(program: MetricProgram) -> list[str]:
     and segval calls segdist.
     """
     ind = "    "
-    if not program.fusable:
+    if not all(k in (EUCLID, ANGLE) for k in program.kinds):
         return [
             "@njit(inline='always', cache=True)", "def segprep(F, j):", f"{ind}return j", "", "",
             "@njit(inline='always', cache=True)", "def segval(x, F, P, s):",
@@ -572,6 +572,24 @@ def _bound_source(program: MetricProgram) -> list[str]:
         src += ["@njit(inline='always', cache=True)", *head]
         total = []
         for t, kind in enumerate(program.kinds):
+            if kind == QUAT:
+                if box is segment_box:
+                    continue  # 0: a valid bound (the node boxes bound the arcs)
+                # the largest |⟨x, q⟩| over q in the box (the box holds each state up to
+                # sign and the arcs between them, `blocks._block_boxes`): ≥ the true one
+                src += [f"{ind}qa = 0.0", f"{ind}qb = 0.0"]
+                for c in range(program.ptr[t], program.ptr[t + 1]):
+                    f = int(program.idx[c])
+                    src += box(c, f, kind, 0.0)
+                    src += [
+                        f"{ind}u = x[{f}] * lo",
+                        f"{ind}v = x[{f}] * hi",
+                        f"{ind}qa += max(u, v)",
+                        f"{ind}qb += min(u, v)",
+                    ]
+                src.append(f"{ind}q{t} = 2.0 * np.arccos(min(max(qa, -qb, 0.0), 1.0))")
+                total.append(f"{float(program.weights[t])!r} * q{t}")
+                continue
             parts = []
             per = float(program.periods[t])
             for c in range(program.ptr[t], program.ptr[t + 1]):
@@ -590,7 +608,7 @@ def _bound_source(program: MetricProgram) -> list[str]:
                     ]
                 parts.append(f"g{c} * g{c}")
             total.append(norm(program.weights[t], parts))
-        src += [f"{ind}return {' + '.join(total)}", "", ""]
+        src += [f"{ind}return {' + '.join(total) or '0.0'}", "", ""]
     return src
 
 
@@ -605,29 +623,69 @@ def _compose_source(program: MetricProgram, actuated, gain) -> list[str]:
     than K) get weight 0 and zero flows.
     """
     dim = program.dim
-    angle = {}
-    robot = {}
+    angle, quat, robot = {}, {}, {}
     for t, kind in enumerate(program.kinds):
         for f in program.coords(t):
             if kind == ANGLE:
                 angle[f] = float(program.periods[t])
+            if kind == QUAT:
+                quat[f] = t
             if program.roles[t] == "robot":
-                robot[f] = "angle" if kind == ANGLE else "euclidean"
+                robot[f] = {ANGLE: "angle", QUAT: "quaternion"}.get(kind, "euclidean")
     ind = " " * 12
     lines = []
+    # quaternion terms: slerp with sign alignment (as Quaternion.interpolate)
+    for t, kind in enumerate(program.kinds):
+        if kind != QUAT:
+            continue
+        cs = program.coords(t)
+        dot = " + ".join(f"np.float64(F[{f}, j0]) * np.float64(F[{f}, j1])" for f in cs)
+        lines += [
+            f"{ind}qd{t} = {dot}",
+            f"{ind}qs{t} = -1.0 if qd{t} < 0 else 1.0",
+            f"{ind}qh{t} = np.arccos(min(abs(qd{t}), 1.0))",
+            f"{ind}qn{t} = np.sin(qh{t})",
+            f"{ind}if qn{t} < 1e-9:",
+            f"{ind}    wa{t} = 1.0 - s",
+            f"{ind}    wb{t} = s",
+            f"{ind}else:",
+            f"{ind}    wa{t} = np.sin((1.0 - s) * qh{t}) / qn{t}",
+            f"{ind}    wb{t} = np.sin(s * qh{t}) / qn{t}",
+        ]
     for f in range(dim):
         a, b = f"np.float64(F[{f}, j0])", f"np.float64(F[{f}, j1])"
-        if f in angle:
+        if f in quat:
+            t = quat[f]
+            lines.append(f"{ind}p{f} = wa{t} * {a} + wb{t} * (qs{t} * {b})")
+        elif f in angle:
             lines += _wrap_lines(f"w{f}", f"{a} - {b}", angle[f], ind)
             lines.append(f"{ind}p{f} = {a} - s * w{f}")
         else:
             lines.append(f"{ind}p{f} = {a} + s * ({b} - {a})")
         lines.append(f"{ind}point[b, k, {f}] = p{f}")
     pulls = []
+    # quaternion terms an action drives: the log map from x toward p (as Quaternion.pull)
+    pulled = sorted({quat[f] for a_i, f in enumerate(actuated)
+                     if f in quat and robot.get(f) and gain[a_i] != 0})  # fmt: skip
+    for t in pulled:
+        cs = program.coords(t)
+        pulls += [
+            f"{ind}qc{t} = {' + '.join(f'X[b, {f}] * p{f}' for f in cs)}",
+            f"{ind}qg{t} = -1.0 if qc{t} < 0 else 1.0",
+            f"{ind}qc{t} = min(abs(qc{t}), 1.0)",
+            *[f"{ind}qv{f} = qg{t} * p{f} - qc{t} * X[b, {f}]" for f in cs],
+            f"{ind}qm{t} = np.sqrt({' + '.join(f'qv{f} ** 2' for f in cs)})",
+            f"{ind}qr{t} = np.arccos(qc{t})",
+        ]
     for a_i, f in enumerate(actuated):
         kind = robot.get(f) if f >= 0 and gain[a_i] != 0 else None
         g = repr(float(gain[a_i]))  # pull in state units -> action units
-        if kind == "euclidean":
+        if kind == "quaternion":
+            t = quat[f]
+            pulls.append(
+                f"{ind}pull{a_i} = (qr{t} * qv{f} / qm{t} if qm{t} > 1e-12 else 0.0) * {g}"
+            )
+        elif kind == "euclidean":
             pulls.append(f"{ind}pull{a_i} = {g} * (p{f} - X[b, {f}])")
         elif kind == "angle":
             pulls += _wrap_lines(f"v{a_i}", f"X[b, {f}] - p{f}", angle[f], ind)

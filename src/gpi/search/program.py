@@ -24,13 +24,14 @@ def numba_available() -> bool:
 
 
 def has_box_bounds(metric: StateMetric) -> bool:
-    """Euclidean and angle terms only: what "blocks" and "tree"/"ann" can bound."""
-    return all(type(t.metric) in (Euclidean, Angle, AxialAngle) for t in metric.terms)
+    """Euclidean, angle and quaternion terms: what "blocks" can bound (a quaternion
+    term by the largest |⟨q, b⟩| over a box that holds its states' and arcs' values)."""
+    return all(type(t.metric) in (Euclidean, Angle, AxialAngle, Quaternion) for t in metric.terms)
 
 
 def resolve_backend(name: str, metric: StateMetric | None = None) -> str:
-    """'auto' → 'blocks' with numba when the metric has box bounds (Euclidean and
-    angle terms), else 'brute' with numba, else 'numpy'; unknown names raise."""
+    """'auto' → 'blocks' with numba when the metric has box bounds (Euclidean, angle
+    and quaternion terms), else 'brute' with numba, else 'numpy'; unknown names raise."""
     if name not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {name!r}")
     if name == "auto":
@@ -44,7 +45,7 @@ def resolve_backend(name: str, metric: StateMetric | None = None) -> str:
     if name == "blocks" and metric is not None and not has_box_bounds(metric):
         kinds = sorted({t.metric.kind for t in metric.terms})
         raise ValueError(
-            f"backend 'blocks': needs Euclidean and angle terms only (box bounds), the "
+            f"backend 'blocks': needs Euclidean, angle and quaternion terms (box bounds), the "
             f"metric has {kinds}; use 'brute' or 'numpy'"
         )
     if name == "ann":
@@ -106,5 +107,5 @@ class MetricProgram:
 
     @property
     def fusable(self) -> bool:
-        """Euclidean and angle terms only (box bounds, the compiled composition)."""
-        return all(k in (EUCLID, ANGLE) for k in self.kinds)
+        """Euclidean, angle and quaternion terms (box bounds, the compiled composition)."""
+        return all(k in (EUCLID, ANGLE, QUAT) for k in self.kinds)

@@ -42,11 +42,14 @@ __all__ = [
 OBJECT_TERMS = {
     "lift": [("cube_pos", 0, 3, "pos"), ("cube_quat", 3, 7, "quat"),
              ("gripper_to_cube", 7, 10, "pos")],
-    "can": [("can_to_eef_pos", 0, 3, "pos"), ("can_to_eef_quat", 3, 7, "quat"),
+    "can": [("can_to_eef_pos", 0, 3, "pos"), ("can_to_eef_quat", 3, 7, "relquat"),
             ("can_pos", 7, 10, "pos"), ("can_quat", 10, 14, "quat")],
-    "square": [("nut_to_eef_pos", 0, 3, "pos"), ("nut_to_eef_quat", 3, 7, "quat"),
+    "square": [("nut_to_eef_pos", 0, 3, "pos"), ("nut_to_eef_quat", 3, 7, "relquat"),
                ("nut_pos", 7, 10, "pos"), ("nut_quat", 10, 14, "quat")],
 }  # fmt: skip
+# "relquat": robosuite reports the object-to-eef quaternion as zeros on an episode's
+# first observation (not a rotation), so it is compared as a plain vector (Euclidean
+# chord, about half the angle for small rotations) rather than by the geodesic
 ROBOT_DIM = 9  # eef position 3, eef quaternion 4, fingers 2
 
 
@@ -85,11 +88,13 @@ def arm_metric(task: str, cfg: ArmConfig):
     ]
     for name, a, b, kind in OBJECT_TERMS[task]:
         coords = tuple(range(ROBOT_DIM + a, ROBOT_DIM + b))
+        w = cfg.object_weight * (cfg.object_rot_weight if "quat" in kind else 1.0)
         if kind == "quat":
-            w = cfg.object_weight * cfg.object_rot_weight
             terms.append(Term(name, coords, Quaternion(), weight=w, role="env"))
+        elif kind == "relquat":
+            terms.append(Term(name, coords, Euclidean(), weight=2.0 * w, role="env"))
         else:
-            terms.append(Term(name, coords, Euclidean(), weight=cfg.object_weight, role="env"))
+            terms.append(Term(name, coords, Euclidean(), weight=w, role="env"))
     return StateMetric(terms, ROBOT_DIM + OBJECT_TERMS[task][-1][2])
 
 
