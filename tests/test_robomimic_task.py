@@ -206,3 +206,60 @@ def test_low_dim_obs_is_the_policys_state():
     assert x.shape == (23,)
     np.testing.assert_array_equal(x[:3], obs["robot0_eef_pos"])
     np.testing.assert_array_equal(x[9:], obs["object-state"])
+
+
+def test_object_frame_pull_re_anchors_the_demo_pose_at_this_object(lift_file):
+    """Frame "object": before κ's grasp the pull moves the eef to κ's pose relative to
+    κ's cube, placed at this cube, not to κ's world position."""
+    pol, d = _fitted(lift_file, k=1, lambda1=0.0, lambda2=1.0, attraction_frame="object")
+    x = d.observations[0][3].copy()  # gripper open (the approach)
+    x[9:12] += [0.02, -0.01, 0.0]  # the cube 2.2 cm away from where κ's was
+    e = pol.explain(x)
+    assert e["demo"][0] == 0
+    np.testing.assert_allclose(e["action"][:3], np.array([0.02, -0.01, 0.0]) / POS_SCALE,
+                               atol=1e-4)  # fmt: skip
+    with pytest.raises(ValueError, match="attraction_frame"):
+        ArmConfig(attraction_frame="tool")
+
+
+def test_suppression_needs_one_env_and_clears_on_reset(lift_file):
+    pol, d = _fitted(lift_file, k=1, suppress_steps=3)
+    x = d.observations[0][3]
+    a1 = pol.act(x)
+    a2 = pol.act(x)  # κ of the first call is left out: another state answers
+    assert not np.array_equal(a1, a2)
+    pol.reset()
+    np.testing.assert_array_equal(pol.act(x), a1)
+    with pytest.raises(ValueError, match="one env"):
+        pol.act(np.stack([x, x]))
+
+
+def test_sweep_of_robomimic_runs_through_the_one_sweep(lift_file, tmp_path):
+    from gpi.eval.sweep import sweep
+    from gpi.tasks.robomimic.tune import robomimic_sweep_task
+
+    task = robomimic_sweep_task("lift", str(lift_file[0]))
+    out = tmp_path / "s.json"
+    axes = [("k,beta", [{"k": 3, "beta": 1.0}, {"k": 1}])]
+    res = sweep(task, out, axes=axes, seeds=(300000, 300001), workers=1, max_steps=20,
+                log=lambda *_: None)  # fmt: skip
+    record = json.loads(out.read_text())
+    assert len(record["runs"]) == 2 and record["runs"][0]["avg_max_reward"] is None
+    assert res["chosen"]["k"] in (1, 3)
+    md = out.with_suffix(".md").read_text()
+    assert "robomimic lift sweep" in md and "| 1 | k,beta |" in md
+    with pytest.raises(ValueError, match="never tune"):
+        sweep(task, out, axes=axes, seeds=(GEN, GEN + 1), workers=1)
+
+
+def test_latency_bench_rows(lift_file):
+    from gpi.bench.robomimic import run_robomimic_bench
+
+    r = run_robomimic_bench({"lift": str(lift_file[0])}, calls=20, sizes=(2, 4),
+                            log=lambda *_: None)  # fmt: skip
+    rows = r["rows"]
+    assert [(x["policy"], x["n_demos"]) for x in rows] == [
+        ("gpi", 2), ("knn", 2), ("gpi", 4), ("knn", 4)
+    ]  # fmt: skip
+    assert all(x["act_p50_us"] > 0 and x["act_p99_us"] >= x["act_p50_us"] for x in rows)
+    assert rows[0]["backend"] == "blocks"

@@ -56,6 +56,23 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_robomimic(args: argparse.Namespace) -> int:
+    require("bench robomimic", ("h5py",), "robomimic")
+    from gpi.bench.robomimic import run_robomimic_bench
+    from gpi.tasks.robomimic.runner import default_demos_path
+
+    check_out(args.json)
+    files = {}
+    for spec in args.demos or ["lift", "can", "square"]:
+        task, _, path = spec.partition("=")
+        files[task] = path or str(default_demos_path(task))
+    result = run_robomimic_bench(files, calls=args.calls)
+    if args.json:
+        write_json(args.json, result)
+        print(args.json)
+    return 0
+
+
 def _cmd_bench_compare(args: argparse.Namespace) -> int:
     require("bench compare", ("torch", "diffusers"), "baselines")
 
@@ -136,6 +153,16 @@ def add_parsers(sub) -> None:
     b.add_argument("--episodes", type=at_least_one, default=50, help="per point (default 50)")
     b.add_argument("--json", default=None, help="write the rows here")
     b.set_defaults(func=_cmd_bench_executors)
+    r = bsub.add_parser(
+        "robomimic", help="arm policies: act latency p50/p99 and memory at 50/100/300 demos"
+    )
+    r.add_argument(
+        "--demos", nargs="+", default=None, metavar="TASK=FILE",
+        help="task=robomimic HDF5 per task (default: the scripted sets under $GPI_DATA_DIR)",
+    )  # fmt: skip
+    r.add_argument("--calls", type=at_least_one, default=500, help="timed calls per row")
+    r.add_argument("--json", default=None, help="write the rows here")
+    r.set_defaults(func=_cmd_bench_robomimic)
     c = bsub.add_parser(
         "compare", help="GPI, kNN and Diffusion Policy side by side (latency, memory, score)"
     )

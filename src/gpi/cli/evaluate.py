@@ -356,6 +356,15 @@ def add_parsers(sub) -> None:
         "--object-weight", dest="object_weight", type=float, default=None,
         help="weight of the object terms in the metric",
     )  # fmt: skip
+    r.add_argument(
+        "--attraction-frame", dest="attraction_frame", default=None, choices=["world", "object"],
+        help="position pull toward κ's eef (world), or κ's pose relative to the object, "
+        "and the object itself once held (object)",
+    )  # fmt: skip
+    r.add_argument(
+        "--suppress-steps", dest="suppress_steps", type=int, default=None,
+        help="leave out the demo states used in the last M queries (0: off)",
+    )  # fmt: skip
     r.add_argument("--backend", default=None, help="search: auto, numpy, brute, blocks, tree")
     r.add_argument("--out", default=None, help="results.json")
     r.add_argument("--video", default=None, help="folder for an mp4 of the first episode")

@@ -19,6 +19,7 @@ from gpi.cli.common import (
 from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim, pusht_zarr_path
 from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
 from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
+from gpi.eval.protocols import parse_seed_range
 from gpi.eval.sweep import PUSHT_PASSES, sweep_pusht
 from gpi.tasks.pusht import (
     PUSHT_PRESETS,
@@ -117,6 +118,20 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         resume=args.resume,
         spec_extra=spec_extra,
     )
+    print(json.dumps(result["chosen"], indent=2))
+    print(args.out)
+    return 0
+
+
+def _cmd_sweep_robomimic(args: argparse.Namespace) -> int:
+    require("sweep robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
+    from gpi.eval.sweep import sweep
+    from gpi.tasks.robomimic.tune import ROBOMIMIC_AXES, robomimic_sweep_task
+
+    seeds = parse_seed_range(args.seeds) if args.seeds else None
+    task = robomimic_sweep_task(args.task, args.demos, args.n_demos)
+    result = sweep(task, args.out, axes=ROBOMIMIC_AXES, seeds=seeds, workers=args.workers,
+                   resume=args.resume)  # fmt: skip
     print(json.dumps(result["chosen"], indent=2))
     print(args.out)
     return 0
@@ -234,3 +249,16 @@ def add_parsers(sub) -> None:
         help="reuse the runs already in --out and continue from its choice",
     )
     s.set_defaults(func=_cmd_sweep)
+    s = ssub.add_parser(
+        "robomimic", help="robomimic sweep over the attraction frame, K/β, λ2, suppression"
+    )
+    s.add_argument("--task", required=True, choices=["lift", "can", "square"])
+    s.add_argument("--demos", default=None, help="robomimic HDF5 (default: the scripted set)")
+    s.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
+    s.add_argument(
+        "--seeds", default=None, help="A:B within the tune seeds (default: all 300000:300100)"
+    )
+    s.add_argument("--out", required=True, help="sweep record (JSON)")
+    s.add_argument("--workers", type=at_least_one, default=None, help="parallel episodes")
+    s.add_argument("--resume", action="store_true", help="reuse the runs already in --out")
+    s.set_defaults(func=_cmd_sweep_robomimic)

@@ -1,15 +1,20 @@
-"""Coordinate-descent sweep of PushT options on the `tune` seeds only.
+"""Coordinate-descent sweep of a task's options on its `tune` seeds only.
 
 From a start config, each axis (frame, projection, K, β, λ1, λ2, H,
 weights, smoothing, noise, ...) is tried over its values with the others
-held; the best value (pc_success, then avg_max_reward) is kept before the
-next axis. Every run is recorded, so the choice can be audited.
+held; the best value (pc_success, then avg_max_reward where the task has a
+reward) is kept before the next axis. Every run is recorded, so the choice
+can be audited. A task enters through a `SweepTask`: how its config is
+built, changed and put in the runner's spec (PushT and robomimic here).
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from gpi.eval.harness import evaluate
 from gpi.eval.protocols import PROTOCOLS
@@ -21,6 +26,9 @@ __all__ = [
     "PUSHT_AXES_PASS2",
     "PUSHT_AXES_DATA",
     "PUSHT_PASSES",
+    "SweepTask",
+    "PUSHT_SWEEP",
+    "sweep",
     "sweep_pusht",
     "score",
     "sweep_markdown",
@@ -81,11 +89,48 @@ PUSHT_PASSES = {1: PUSHT_AXES, 2: PUSHT_AXES_PASS2, 3: PUSHT_AXES_DATA}
 
 
 def score(result: dict) -> tuple[float, float]:
-    return (result["pc_success"], result["avg_max_reward"])
+    reward = result.get("avg_max_reward")
+    return (result["pc_success"], -1.0 if reward is None else reward)
 
 
-def _key(cfg: PushTConfig) -> str:
-    return json.dumps(cfg.to_dict(), sort_keys=True)
+@dataclass(frozen=True)
+class SweepTask:
+    """What the sweep needs of a task: its runner's name, its configs (`default()`,
+    `from_dict`, `replace(cfg, **changes)`, `to_dict`), the spec a config runs
+    under, and how its changes against the default are shown."""
+
+    task: str
+    title: str
+    default: Callable[[], Any]
+    from_dict: Callable[[dict], Any]
+    replace: Callable[..., Any]
+    to_dict: Callable[[Any], dict]
+    spec: Callable[[Any], dict]
+    changes: Callable[[Any], dict]
+    max_steps: int = 300
+    protocol_seeds: tuple[int, int] = PROTOCOLS["tune"].seeds
+    forbidden: tuple[int, int] = (0, 206)  # seeds never tuned on (the demos' states)
+    extra: dict = field(default_factory=dict)
+
+
+def _pusht_changes(cfg: PushTConfig) -> dict:
+    base = PushTConfig().to_dict()
+    d = cfg.to_dict()
+    out = {k: v for k, v in d.items() if k != "runtime" and base[k] != v}
+    out.update({k: v for k, v in d["runtime"].items() if base["runtime"][k] != v})
+    return out
+
+
+PUSHT_SWEEP = SweepTask(
+    task="pusht",
+    title="PushT",
+    default=PushTConfig,
+    from_dict=PushTConfig.from_dict,
+    replace=lambda cfg, **v: cfg.replace(**v),
+    to_dict=lambda cfg: cfg.to_dict(),
+    spec=lambda cfg: {"config": cfg.to_dict()},
+    changes=_pusht_changes,
+)
 
 
 def sweep_pusht(
@@ -99,6 +144,27 @@ def sweep_pusht(
     log=print,
     spec_extra: dict | None = None,
 ) -> dict:
+    """`sweep` of PushT (axes default `PUSHT_AXES`)."""
+    return sweep(PUSHT_SWEEP, out, start, axes or PUSHT_AXES, seeds, workers, max_steps,
+                 resume, log, spec_extra)  # fmt: skip
+
+
+def _key(task: SweepTask, cfg) -> str:
+    return json.dumps(task.to_dict(cfg), sort_keys=True)
+
+
+def sweep(
+    task: SweepTask,
+    out: str | Path,
+    start=None,
+    axes: list[tuple[str, list[dict]]] | None = None,
+    seeds: tuple[int, int] | None = None,
+    workers: int | None = None,
+    max_steps: int | None = None,
+    resume: bool = False,
+    log=print,
+    spec_extra: dict | None = None,
+) -> dict:
     """Run the sweep; write `out` (JSON: every run and the chosen config) after each axis.
 
     `resume`: reuse the runs already in `out` (not run again) and start from
@@ -106,9 +172,11 @@ def sweep_pusht(
     for every run (e.g. extra_demos), recorded.
     """
     spec_extra = dict(spec_extra or {})
-    seeds = seeds or PROTOCOLS["tune"].seeds
-    if seeds[0] < 206:
-        raise ValueError("seeds: never tune on seeds 0..205 (the demos' initial states)")
+    seeds = seeds or task.protocol_seeds
+    max_steps = task.max_steps if max_steps is None else max_steps
+    lo, hi = task.forbidden
+    if seeds[0] < hi and lo < seeds[1]:
+        raise ValueError(f"seeds: never tune on seeds {lo}..{hi - 1} (the demos' initial states)")
     runs: list[dict] = []
     done: dict[str, dict] = {}
     if resume and Path(out).is_file():
@@ -118,16 +186,16 @@ def sweep_pusht(
         if old.get("spec_extra", {}) != spec_extra:
             raise ValueError(f"{out}: recorded with other demos ({old.get('spec_extra', {})})")
         runs = old["runs"]
-        done = {_key(PushTConfig.from_dict(r["config"])): r for r in runs}
-        start = start or PushTConfig.from_dict(old["chosen"])
-    best = start or PushTConfig()
+        done = {_key(task, task.from_dict(r["config"])): r for r in runs}
+        start = start or task.from_dict(old["chosen"])
+    best = start or task.default()
 
-    def run(cfg: PushTConfig, axis: str) -> dict:
-        k = _key(cfg)
+    def run(cfg, axis: str) -> dict:
+        k = _key(task, cfg)
         if k not in done:
             r = evaluate(
-                "pusht",
-                {"config": cfg.to_dict(), **spec_extra},
+                task.task,
+                {**task.spec(cfg), **spec_extra},
                 seeds,
                 protocol="tune",
                 max_steps=max_steps,
@@ -136,7 +204,7 @@ def sweep_pusht(
             )
             done[k] = {
                 "axis": axis,
-                "config": cfg.to_dict(),
+                "config": task.to_dict(cfg),
                 "avg_max_reward": r["avg_max_reward"],
                 "avg_max_reward_ci95": r["avg_max_reward_ci95"],
                 "pc_success": r["pc_success"],
@@ -145,16 +213,18 @@ def sweep_pusht(
                 "wall_s": r["wall_s"],
             }
             runs.append(done[k])
+            reward = r["avg_max_reward"]
             log(
-                f"{axis:>14} {json.dumps(_changes(cfg))}: success {r['pc_success']:.0f}% "
-                f"reward {r['avg_max_reward']:.3f} ({r['wall_s']:.0f} s)"
+                f"{axis:>14} {json.dumps(task.changes(cfg))}: success {r['pc_success']:.0f}%"
+                + ("" if reward is None else f" reward {reward:.3f}")
+                + f" ({r['wall_s']:.0f} s)"
             )
         return done[k]
 
     for axis, values in axes or PUSHT_AXES:
         scored = []
         for v in values:
-            cfg = best.replace(**v)
+            cfg = task.replace(best, **v)
             # on a tie the incumbent stays: a value that changes nothing is not chosen
             scored.append(((*score(run(cfg, axis)), cfg == best), cfg))
         best = max(scored, key=lambda t: t[0])[1]
@@ -162,45 +232,49 @@ def sweep_pusht(
             "seeds": list(seeds),
             "protocol": "tune",
             "runs": runs,
-            "chosen": best.to_dict(),
+            "chosen": task.to_dict(best),
             "criterion": "pc_success, then avg_max_reward",
             "spec_extra": spec_extra,
         }
         write_json(out, record)
-        write_text(Path(out).with_suffix(".md"), sweep_markdown(record))
-    return {"runs": runs, "chosen": best.to_dict()}
+        write_text(Path(out).with_suffix(".md"), sweep_markdown(record, task))
+    return {"runs": runs, "chosen": task.to_dict(best)}
 
 
-def sweep_markdown(record: dict) -> str:
+def sweep_markdown(record: dict, task: SweepTask = PUSHT_SWEEP) -> str:
     """The sweep as a table: one row per run, in order, with what it changed."""
     a, b = record["seeds"]
+    rewards = any(r["avg_max_reward"] is not None for r in record["runs"])
     lines = [
-        f"# PushT sweep on the tune seeds {a}–{b - 1}",
+        f"# {task.title} sweep on the tune seeds {a}–{b - 1}",
         "",
-        "Coordinate descent (`gpi sweep pusht`): each axis is tried with the others held at the",
+        f"Coordinate descent (`gpi sweep {task.task}`): each axis is tried with the others "
+        "held at the",
         f"best so far; criterion: {record['criterion']}. Changes are relative to the",
         "`default` preset. 95% intervals: Wilson (success), bootstrap (reward).",
         "",
-        "| # | axis | change vs default | pc_success | avg_max_reward | latency p50 (µs) |",
-        "|---|---|---|---|---|---|",
     ]
+    if rewards:
+        lines += [
+            "| # | axis | change vs default | pc_success | avg_max_reward | latency p50 (µs) |",
+            "|---|---|---|---|---|---|",
+        ]
+    else:
+        lines += [
+            "| # | axis | change vs default | pc_success | latency p50 (µs) |",
+            "|---|---|---|---|---|",
+        ]
     for i, r in enumerate(record["runs"]):
-        cfg = PushTConfig.from_dict(r["config"])
+        cfg = task.from_dict(r["config"])
         slo, shi = r["pc_success_ci95"]
-        lo, hi = r["avg_max_reward_ci95"]
-        lines.append(
-            f"| {i} | {r['axis']} | `{json.dumps(_changes(cfg))}` "
+        row = (
+            f"| {i} | {r['axis']} | `{json.dumps(task.changes(cfg))}` "
             f"| {r['pc_success']:.0f} [{slo:.0f}, {shi:.0f}] "
-            f"| {r['avg_max_reward']:.3f} [{lo:.3f}, {hi:.3f}] | {r['latency_p50_us']:.0f} |"
         )
-    chosen = json.dumps(_changes(PushTConfig.from_dict(record["chosen"])))
+        if rewards:
+            lo, hi = r["avg_max_reward_ci95"]
+            row += f"| {r['avg_max_reward']:.3f} [{lo:.3f}, {hi:.3f}] "
+        lines.append(row + f"| {r['latency_p50_us']:.0f} |")
+    chosen = json.dumps(task.changes(task.from_dict(record["chosen"])))
     lines += ["", f"Chosen: `{chosen}`", ""]
     return "\n".join(lines)
-
-
-def _changes(cfg: PushTConfig) -> dict:
-    base = PushTConfig().to_dict()
-    d = cfg.to_dict()
-    out = {k: v for k, v in d.items() if k != "runtime" and base[k] != v}
-    out.update({k: v for k, v in d["runtime"].items() if base["runtime"][k] != v})
-    return out

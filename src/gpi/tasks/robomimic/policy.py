@@ -51,6 +51,9 @@ OBJECT_TERMS = {
 # first observation (not a rotation), so it is compared as a plain vector (Euclidean
 # chord, about half the angle for small rotations) rather than by the geodesic
 ROBOT_DIM = 9  # eef position 3, eef quaternion 4, fingers 2
+ATTRACTION_FRAMES = ("world", "object")
+# the object's world position within object-state
+OBJECT_POS = {"lift": slice(0, 3), "can": slice(7, 10), "square": slice(7, 10)}
 
 
 @dataclass(frozen=True)
@@ -65,8 +68,22 @@ class ArmConfig:
     grip_weight: float = 1.0
     object_weight: float = 1.0
     object_rot_weight: float = 0.05  # metres per radian of object rotation
+    # where the position attraction anchors κ's pose: "world" (κ's eef position), or
+    # "object" (κ's eef position relative to κ's object, placed at this object, while
+    # κ's gripper is open; κ's object position while κ holds it: see `ArmGPI`)
+    attraction_frame: str = "world"
+    # the paper's suppression (appendix C): the demo states used in the last M queries
+    # are left out, so a κ stalled against contact must move on (0: off, a pure policy)
+    suppress_steps: int = 0
     projection: str = "sample"
     backend: str = "auto"
+
+    def __post_init__(self):
+        if self.attraction_frame not in ATTRACTION_FRAMES:
+            raise ValueError(
+                f"attraction_frame: expected one of {ATTRACTION_FRAMES}, got "
+                f"{self.attraction_frame!r}"
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -123,7 +140,17 @@ def _demo_arrays(demos) -> tuple[list[np.ndarray], list[np.ndarray]]:
 
 
 class ArmGPI:
-    """GPI for one robomimic task: `fit(DemoSet)` (from `read_robomimic`), `act(x)`."""
+    """GPI for one robomimic task: `fit(DemoSet)` (from `read_robomimic`), `act(x)`.
+
+    Position attraction, per neighbour κ with eef position p_κ and object position
+    o_κ, at the state's p and o (in metres, then / 5 cm):
+    - frame "world": p_κ − p, the pull onto the curve in the eef coordinates;
+    - frame "object": with h ∈ [0, 1] how closed κ's gripper command is,
+      (1 − h)·[(p_κ − o_κ) − (p − o)] + h·(o_κ − o): before the grasp the arm
+      moves what it actuates relative to the object (the eef in the object's
+      frame); holding it, moving the eef moves the object, so the pull is on
+      the object's position (where κ carried it: the bin, the peg).
+    """
 
     def __init__(self, task: str, config: ArmConfig | None = None):
         check_task(task)
@@ -146,23 +173,52 @@ class ArmGPI:
             # position commands drive the eef position; rotation is pulled below (a
             # quaternion pull is not a per-coordinate gain); the gripper follows the demos
             actuated=[0, 1, 2, None, None, None, None],
-            attraction_gain=[1.0 / POS_SCALE] * 3 + [0.0] * 4,
+            # "object": the position pull is composed below, from the same neighbours
+            attraction_gain=[1.0 / POS_SCALE if cfg.attraction_frame == "world" else 0.0] * 3
+            + [0.0] * 4,
             projection=cfg.projection,
             backend=cfg.backend,
         ).fit(states, actions)
         self.n_demos_ = len(states)
+        self.reset()
         return self
 
     def reset(self, seed=None, env_ids=None) -> None:
-        """A pure policy: nothing to forget between episodes."""
+        """Start an episode: clears what suppression remembers (one env)."""
+        self._runtime = None
+        if self.config.suppress_steps > 0:
+            from gpi.runtime import GPIRuntime, RuntimeOptions
+
+            options = RuntimeOptions(suppress_steps=self.config.suppress_steps)
+            self._runtime = GPIRuntime(self.policy_, options)
+            self._runtime.reset(seed=None if seed is None else int(np.atleast_1d(seed)[0]))
 
     def _compose(self, X: np.ndarray) -> tuple[np.ndarray, object]:
-        q = self.policy_.query(X)
+        if self._runtime is not None:  # suppression: one env, the runtime's search
+            if X.shape[0] != 1:
+                raise ValueError(f"x: suppression remembers one env's queries, got {len(X)}")
+            self._runtime.step(X[0])
+            q, X = self._runtime.last_query, self._runtime.last_input
+        else:
+            q = self.policy_.query(X)
         # rotation attraction toward each κ's eef orientation, in action units
         rot = quat_log_axis_angle(q.point[..., 3:7], X[:, None, 3:7]) / ROT_SCALE
         action = q.action.copy()
-        action[:, 3:6] += self.config.lambda2 * np.sum(q.weight[..., None] * rot, axis=1)
+        lam2 = self.config.lambda2
+        action[:, 3:6] += lam2 * np.sum(q.weight[..., None] * rot, axis=1)
+        if self.config.attraction_frame == "object":
+            action[:, :3] += lam2 * np.sum(q.weight[..., None] * self._object_pull(X, q), axis=1)
         return np.clip(action, -1.0, 1.0), q
+
+    def _object_pull(self, X: np.ndarray, q) -> np.ndarray:
+        """(B, K, 3) the "object"-frame position pull in action units (class doc)."""
+        d = self.policy_.demos_
+        o = ROBOT_DIM + np.arange(OBJECT_POS[self.task].start, OBJECT_POS[self.task].stop)
+        flat = np.rint(d.starts[q.demo] + q.index).astype(np.int64)  # κ's state (sample)
+        h = 0.5 * (np.clip(d.actions[flat, 6].astype(np.float64), -1.0, 1.0) + 1.0)[..., None]
+        p_k, o_k = q.point[..., :3], q.point[..., o]
+        p, obj = X[:, None, :3], X[:, None, o]
+        return ((1.0 - h) * ((p_k - o_k) - (p - obj)) + h * (o_k - obj)) / POS_SCALE
 
     def act(self, x: np.ndarray) -> np.ndarray:
         """Actions (7,) for a state (n,), or (B, 7) for (B, n)."""

@@ -1,0 +1,49 @@
+"""The robomimic sweep: GPI's arm options tried on the robomimic `tune` seeds only.
+
+Axes, in order: the attraction's frame, K and β, λ2, the suppression, the rotation
+weight in the metric. Every run is kept (docs/sweeps/robomimic_<task>_tune.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from gpi.eval.protocols import GENERATION_SEEDS, ROBOMIMIC_PROTOCOLS
+from gpi.eval.sweep import SweepTask
+from gpi.tasks.robomimic.env import HORIZON
+from gpi.tasks.robomimic.policy import ArmConfig
+
+__all__ = ["ROBOMIMIC_AXES", "robomimic_sweep_task"]
+
+ROBOMIMIC_AXES: list[tuple[str, list[dict]]] = [
+    ("attraction_frame", [{"attraction_frame": "world"}, {"attraction_frame": "object"}]),
+    ("k,beta", [{"k": 3, "beta": 1.0}, {"k": 1}, {"k": 5, "beta": 1.0}, {"k": 3, "beta": 3.0}]),
+    ("lambda2", [{"lambda2": v} for v in (0.1, 0.0, 0.3)]),
+    ("suppress_steps", [{"suppress_steps": v} for v in (0, 3)]),
+    ("rot_weight", [{"rot_weight": v} for v in (0.05, 0.2)]),
+]
+
+
+def robomimic_sweep_task(task: str, demos: str | None, n_demos: int | None = None) -> SweepTask:
+    """The `SweepTask` of GPI on robomimic `task` with these demos (the default set if None)."""
+    base = ArmConfig().to_dict()
+    reserved = GENERATION_SEEDS["robomimic"]
+    return SweepTask(
+        task="robomimic",
+        title=f"robomimic {task}",
+        default=ArmConfig,
+        from_dict=lambda d: ArmConfig(**d),
+        replace=lambda cfg, **v: replace(cfg, **v),
+        to_dict=lambda cfg: cfg.to_dict(),
+        spec=lambda cfg: {
+            "task": task,
+            "policy": "gpi",
+            "demos": demos,
+            "n_demos": n_demos,
+            "config": cfg.to_dict(),
+        },  # fmt: skip
+        changes=lambda cfg: {k: v for k, v in cfg.to_dict().items() if base[k] != v},
+        max_steps=HORIZON,
+        protocol_seeds=ROBOMIMIC_PROTOCOLS["tune"].seeds,
+        forbidden=(reserved.start, reserved.stop),
+    )
