@@ -263,3 +263,22 @@ def test_latency_bench_rows(lift_file):
     ]  # fmt: skip
     assert all(x["act_p50_us"] > 0 and x["act_p99_us"] >= x["act_p50_us"] for x in rows)
     assert rows[0]["backend"] == "blocks"
+
+
+def test_diffusion_policy_trains_on_the_arm_demos_and_runs_in_the_harness(lift_file, tmp_path):
+    pytest.importorskip("torch")
+    pytest.importorskip("diffusers")
+    from gpi.baselines.diffusion import DiffusionPolicy, DPConfig, train_diffusion_policy
+    from gpi.eval.harness import evaluate
+
+    d = read_robomimic(lift_file[0], obs_keys=OBS_KEYS)
+    cfg = DPConfig(epochs=1, batch_size=64, warmup_steps=1, step_embed_dim=16)
+    train_diffusion_policy(d.observations, d.actions, tmp_path / "dp", cfg, progress=False,
+                           observe=None)  # fmt: skip
+    dp = DiffusionPolicy.load(tmp_path / "dp")
+    assert (dp.config.obs_dim, dp.config.action_dim) == (19, 7)  # set from the data
+    assert dp.plan(np.stack([d.observations[0][:2]])).shape == (1, 16, 7)
+    spec = {"task": "lift", "policy": "dp", "checkpoint": str(tmp_path / "dp")}
+    r = evaluate("robomimic", spec, (300000, 300001), max_steps=10, progress=False)
+    assert r["policy"]["name"] == "dp" and r["policy"]["trained_epochs"] == 1
+    assert r["per_episode"][0]["steps"] == 10  # untrained: no success in 10 steps

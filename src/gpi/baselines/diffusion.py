@@ -24,14 +24,20 @@ Checkpoints: safetensors + JSON (`gpi.training`). Needs torch and diffusers.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from gpi.training import episode_split, load_checkpoint, run_training, start_record
 
-__all__ = ["DPConfig", "DiffusionPolicy", "train_diffusion_policy", "dp_observation"]
+__all__ = [
+    "DPConfig",
+    "DiffusionPolicy",
+    "RecedingHorizonController",
+    "train_diffusion_policy",
+    "dp_observation",
+]
 
 SIZES = {"small": (64, 128, 256), "paper": (256, 512, 1024)}
 SAMPLERS = ("ddim10", "ddpm100")
@@ -58,6 +64,9 @@ class DPConfig:
     ema_max: float = 0.9999
     val_fraction: float = 0.05
     seed: int = 0
+    # the observation and action sizes (PushT: [agent, block, cos θ, sin θ] and a target)
+    obs_dim: int = 6
+    action_dim: int = 2
 
     def __post_init__(self):
         if self.size not in SIZES:
@@ -87,9 +96,6 @@ class DPConfig:
     @classmethod
     def from_dict(cls, d: dict) -> DPConfig:
         return cls(**d)
-
-
-OBS_DIM, ACTION_DIM = 6, 2
 
 
 def dp_observation(state: np.ndarray) -> np.ndarray:
@@ -139,8 +145,8 @@ def _build(cfg: DPConfig):
 
         def __init__(self):
             super().__init__()
-            dims = (ACTION_DIM, *cfg.down_dims)
-            cond_dim = cfg.step_embed_dim + cfg.obs_horizon * OBS_DIM
+            dims = (cfg.action_dim, *cfg.down_dims)
+            cond_dim = cfg.step_embed_dim + cfg.obs_horizon * cfg.obs_dim
             self.step = StepEmbedding(cfg.step_embed_dim)
             self.down = nn.ModuleList()
             for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
@@ -169,7 +175,7 @@ def _build(cfg: DPConfig):
                         ]
                     )
                 )
-            self.out = nn.Sequential(block(dims[1], dims[1]), nn.Conv1d(dims[1], ACTION_DIM, 1))
+            self.out = nn.Sequential(block(dims[1], dims[1]), nn.Conv1d(dims[1], cfg.action_dim, 1))
 
         def forward(self, sample, t, obs):
             x = sample.transpose(1, 2)
@@ -299,18 +305,20 @@ class DiffusionPolicy:
         return int(sum(p.numel() * p.element_size() for p in self.net.parameters()))
 
     def plan(self, obs_windows: np.ndarray, generator=None) -> np.ndarray:
-        """Observation windows (B, obs_horizon, 6) → action chunks (B, pred_horizon, 2),
-        drawing the noise from `generator` (default: the policy's own)."""
+        """Observation windows (B, obs_horizon, obs_dim) → action chunks (B, pred_horizon,
+        action_dim), drawing the noise from `generator` (default: the policy's own)."""
         import torch
 
         generator = generator or self.generator
         obs = np.asarray(obs_windows, dtype=np.float64)
-        want = (self.config.obs_horizon, OBS_DIM)
+        want = (self.config.obs_horizon, self.config.obs_dim)
         if obs.ndim != 3 or obs.shape[1:] != want:
             raise ValueError(f"obs_windows: expected (B, {want[0]}, {want[1]}), got {obs.shape}")
         b = obs.shape[0]
         cond = torch.as_tensor(self.obs_norm.forward(obs).reshape(b, -1), dtype=torch.float32)
-        x = torch.randn((b, self.config.pred_horizon, ACTION_DIM), generator=self.generator)
+        x = torch.randn(
+            (b, self.config.pred_horizon, self.config.action_dim), generator=self.generator
+        )
         with torch.no_grad():
             for t in self.scheduler.timesteps:
                 eps = self.net(x, torch.full((b,), int(t), dtype=torch.long), cond)
@@ -341,8 +349,9 @@ class DiffusionPolicy:
         import torch
 
         torch.manual_seed(config.seed)
-        unit = MinMax(-np.ones(OBS_DIM), np.ones(OBS_DIM))
-        return cls(config, _build(config), unit, MinMax(-np.ones(2), np.ones(2)), sampler)
+        unit = MinMax(-np.ones(config.obs_dim), np.ones(config.obs_dim))
+        act = MinMax(-np.ones(config.action_dim), np.ones(config.action_dim))
+        return cls(config, _build(config), unit, act, sampler)
 
 
 def train_diffusion_policy(
@@ -352,15 +361,26 @@ def train_diffusion_policy(
     config: DPConfig | None = None,
     resume: bool = False,
     progress: bool = True,
+    observe=dp_observation,
 ) -> dict:
-    """Train on demos (env states (T, 5) and target actions (T, 2) per episode);
-    write `out`/{model,optimizer}.safetensors, config.json, loss.png."""
+    """Train on demos (states (T, n) and actions (T, m) per episode; `observe` maps
+    states to DP observations, PushT's by default, None: as they are); write
+    `out`/{model,optimizer}.safetensors, config.json, loss.png. The config's
+    obs_dim and action_dim are set from the data."""
     import torch
 
     out = Path(out)
-    config, meta = start_record(out, "dp", config, DPConfig, resume)
-    S = np.concatenate([dp_observation(s) for s in states])
+    observe = observe or (lambda s: np.asarray(s, dtype=np.float64))
+    S = np.concatenate([observe(s) for s in states])
     A = np.concatenate([np.asarray(a, dtype=np.float64) for a in actions])
+    if config is not None or not resume:
+        config = replace(config or DPConfig(), obs_dim=S.shape[1], action_dim=A.shape[1])
+    config, meta = start_record(out, "dp", config, DPConfig, resume)
+    if (config.obs_dim, config.action_dim) != (S.shape[1], A.shape[1]):
+        raise ValueError(
+            f"{out}: a checkpoint for {config.obs_dim}-D observations and "
+            f"{config.action_dim}-D actions, the demos have {S.shape[1]} and {A.shape[1]}"
+        )
     ends = np.cumsum([len(s) for s in states])
     if not resume:  # the normalisers are fitted once, on the demos, and kept
         meta["obs_norm"] = MinMax.fit(S).to_dict()
@@ -428,6 +448,62 @@ def train_diffusion_policy(
         ylabel="noise-prediction MSE",
         after_step=after_step,
     )
+
+
+class RecedingHorizonController:
+    """Diffusion Policy's receding horizon per env: keep the last `obs_horizon`
+    observations, plan a `pred_horizon` chunk when the queue is empty, execute
+    `action_horizon` of it from the current step. Each env draws its noise from
+    its own generator (seeded at reset), so episodes do not depend on batching.
+    `observe` maps env states to the DP's observations (None: as they are);
+    actions are clipped to [low, high]."""
+
+    def __init__(self, dp, n_envs: int = 1, observe=None, low=-np.inf, high=np.inf):
+        import torch
+
+        self.policy = dp
+        self.cfg = dp.config
+        self.n_envs = n_envs
+        self.observe = observe
+        self.low, self.high = low, high
+        self.history = [None] * n_envs
+        self.queue: list[list] = [[] for _ in range(n_envs)]
+        self.generators = [torch.Generator().manual_seed(0) for _ in range(n_envs)]
+        self.queried = np.zeros(n_envs, dtype=bool)
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        ids = range(self.n_envs) if env_ids is None else list(env_ids)
+        seeds = [None] * len(ids) if seed is None else list(np.atleast_1d(seed))
+        for i, s in zip(ids, seeds):
+            self.history[i], self.queue[i] = None, []
+            self.generators[i].manual_seed(int(s) if s is not None else 0)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        single = np.ndim(obs) == 1
+        obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+        o = obs if self.observe is None else self.observe(obs)
+        out = np.empty((obs.shape[0], self.cfg.action_dim))
+        self.queried[:] = False
+        for i in range(obs.shape[0]):
+            h = self.history[i]
+            h = (
+                np.repeat(o[i : i + 1], self.cfg.obs_horizon, 0)
+                if h is None
+                else np.r_[h[1:], o[i : i + 1]]
+            )
+            self.history[i] = h
+            if not self.queue[i]:
+                chunk = self.policy.plan(h[None], generator=self.generators[i])[0]
+                start = self.cfg.obs_horizon - 1  # the chunk starts at the oldest observation
+                self.queue[i] = list(chunk[start : start + self.cfg.action_horizon])
+                self.queried[i] = True
+            out[i] = self.queue[i].pop(0)
+        out = np.clip(out, self.low, self.high)
+        return out[0] if single else out
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.policy.nbytes)
 
 
 def _split_windows(ends, last_obs, cfg: DPConfig):

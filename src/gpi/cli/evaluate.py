@@ -86,6 +86,11 @@ def _cmd_eval_robomimic(args: argparse.Namespace) -> int:
         "render": args.video is not None,
         "progress": not args.quiet,  # while the default demos are generated (once)
     }
+    if args.policy == "dp":
+        require("eval robomimic --policy dp", ("torch", "diffusers"), "baselines")
+        if not args.checkpoint:
+            raise ValueError("--policy dp: --checkpoint DIR (from `gpi baseline train dp`)")
+        spec.update(checkpoint=args.checkpoint, sampler=args.sampler)
     artifacts: list = []
     r = evaluate(
         "robomimic",
@@ -340,9 +345,14 @@ def add_parsers(sub) -> None:
     r.add_argument(
         "--policy",
         default="gpi",
-        choices=["gpi", "knn", "expert"],
+        choices=["gpi", "knn", "expert", "dp"],
         help="gpi; knn (k nearest states' actions: GPI's ablation); expert (the scripted "
-        "expert, one fixed style, no noise)",
+        "expert, one fixed style, no noise); dp (--checkpoint from `gpi baseline train dp "
+        "--robomimic`)",
+    )
+    r.add_argument("--checkpoint", default=None, help="dp: the checkpoint folder")
+    r.add_argument(
+        "--sampler", default="ddim10", choices=["ddim10", "ddpm100"], help="dp: the sampler"
     )
     r.add_argument("--k", type=int, default=None, help="nearest demos (default: the preset)")
     r.add_argument("--beta", type=float, default=None, help="softmax temperature")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+import numpy as np
+
 from gpi.baselines.diffusion import DPConfig, train_diffusion_policy
 from gpi.cli.common import (
     add_extra_demos_argument,
@@ -146,10 +148,21 @@ def _cmd_baseline_train(args: argparse.Namespace) -> int:
         config = (
             base if args.epochs is None else DPConfig(**{**base.__dict__, "epochs": args.epochs})
         )
-    states, targets = load_pusht_lowdim(data_path(args.data))
-    meta = train_diffusion_policy(
-        states, targets, args.out, config, resume=args.resume, progress=not args.quiet
-    )
+    if args.robomimic:  # robomimic low-dim state (OBS_KEYS) and the 7-D delta commands
+        require("baseline train dp --robomimic", ("h5py",), "robomimic")
+        from gpi.data.robomimic import read_robomimic
+        from gpi.tasks.robomimic.env import OBS_KEYS
+
+        d = read_robomimic(args.robomimic, obs_keys=OBS_KEYS)
+        n = args.n_demos or d.n_episodes
+        states, targets = d.observations[:n], [np.clip(a, -1, 1) for a in d.actions[:n]]
+        meta = train_diffusion_policy(states, targets, args.out, config, resume=args.resume,
+                                      progress=not args.quiet, observe=None)  # fmt: skip
+    else:
+        states, targets = load_pusht_lowdim(data_path(args.data))
+        meta = train_diffusion_policy(
+            states, targets, args.out, config, resume=args.resume, progress=not args.quiet
+        )
     last = meta["history"][-1]
     print(f"epoch {meta['epoch']}: validation noise MSE {last['val_loss']:.4f} (held-out episodes)")
     print(args.out)
@@ -223,6 +236,11 @@ def add_parsers(sub) -> None:
     t.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
     t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument(
+        "--robomimic", default=None, metavar="FILE",
+        help="train on a robomimic HDF5 (low-dim state, 7-D actions) instead of PushT",
+    )  # fmt: skip
+    t.add_argument("--n-demos", type=at_least_one, default=None, help="robomimic: the first N")
     t.set_defaults(func=_cmd_baseline_train)
 
     p = sub.add_parser("sweep", help="tune a task's options on its tune seeds (coordinate descent)")

@@ -26,7 +26,7 @@ from gpi.tasks.robomimic.env import (
 
 __all__ = ["POLICIES", "RobomimicEpisodeRunner", "default_demos_path", "load_arm_demos"]
 
-POLICIES = ("gpi", "knn", "expert")
+POLICIES = ("gpi", "knn", "expert", "dp")
 DEFAULT_DEMOS = 300
 
 
@@ -102,8 +102,39 @@ class _ExpertController:
         return {"name": "expert", "robomimic_task": self.task, "style": "fixed, no noise"}
 
 
+class _DPController:
+    """A Diffusion Policy trained here (`gpi baseline train dp --robomimic`) under the
+    harness: receding horizon on the low-dim state, commands clipped to [−1, 1]."""
+
+    def __init__(self, checkpoint, sampler: str = "ddim10"):
+        from gpi.baselines.diffusion import DiffusionPolicy, RecedingHorizonController
+
+        dp = DiffusionPolicy.load(checkpoint, sampler=sampler)
+        if dp.config.action_dim != 7:
+            raise ValueError(f"--checkpoint: {checkpoint} is not a robomimic DP (7-D actions)")
+        self.dp, self.sampler = dp, sampler
+        self.control = RecedingHorizonController(dp, low=-1.0, high=1.0)
+        self.trained = {"trained_epochs": dp.trained_epochs, "train_seconds": dp.train_seconds,
+                        "parameters": dp.parameters}  # fmt: skip
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        self.control.reset(seed=seed)
+
+    def act(self, x: np.ndarray) -> np.ndarray:
+        return self.control.act(x)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.dp.nbytes)
+
+    def to_dict(self) -> dict:
+        return {"name": "dp", "sampler": self.sampler, "config": self.dp.config.to_dict(),
+                "label": "small Diffusion Policy trained here on the same demos"}  # fmt: skip
+
+
 class RobomimicEpisodeRunner:
-    """spec: {"task", "policy": gpi | knn | expert, "demos": a robomimic HDF5 or None
+    """spec: {"task", "policy": gpi | knn | expert | dp ("checkpoint", "sampler"),
+    "demos": a robomimic HDF5 or None
     (the default scripted set), "n_demos", "config": ArmConfig fields changed from
     the task's preset, "render": frames for videos, "progress"}."""
 
@@ -119,6 +150,9 @@ class RobomimicEpisodeRunner:
         self.extra: dict = {}
         if kind == "expert":
             self.policy = _ExpertController(task)
+        elif kind == "dp":
+            self.policy = _DPController(spec["checkpoint"], spec.get("sampler", "ddim10"))
+            self.extra = {"checkpoint": str(spec["checkpoint"]), **self.policy.trained}
         else:
             demos, path = load_arm_demos(task, spec.get("demos"), spec.get("n_demos"),
                                          progress=bool(spec.get("progress")))  # fmt: skip
