@@ -232,7 +232,8 @@ class ScriptedExpert:
             move = self._move(eef, np.r_[xy + self.rng.normal(0, 0.002, 2), eef[2] + 0.03], 0.4)
             if self.t_phase > 6:
                 self._next("carry")
-        else:  # release, then rise
+        else:  # release, wait for the fingers to open (or they drag the nut up), rise
             grip = -1.0
-            move = self._move(eef, np.r_[eef[:2], eef[2] + (0.0 if self.t_phase < 6 else 0.05)])
+            rise = 0.0 if self.t_phase < 12 else 0.05
+            move = self._move(eef, np.r_[eef[:2], eef[2] + rise], 0.3)
         return move, grip, turn
