@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -110,7 +110,7 @@ class SweepTask:
     max_steps: int = 300
     protocol_seeds: tuple[int, int] = PROTOCOLS["tune"].seeds
     forbidden: tuple[int, int] = (0, 206)  # seeds never tuned on (the demos' states)
-    extra: dict = field(default_factory=dict)
+    criterion: str = "pc_success, then avg_max_reward"
 
 
 def _pusht_changes(cfg: PushTConfig) -> dict:
@@ -233,7 +233,7 @@ def sweep(
             "protocol": "tune",
             "runs": runs,
             "chosen": task.to_dict(best),
-            "criterion": "pc_success, then avg_max_reward",
+            "criterion": task.criterion,
             "spec_extra": spec_extra,
         }
         write_json(out, record)

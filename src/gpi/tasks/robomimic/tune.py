@@ -46,4 +46,5 @@ def robomimic_sweep_task(task: str, demos: str | None, n_demos: int | None = Non
         max_steps=HORIZON,
         protocol_seeds=ROBOMIMIC_PROTOCOLS["tune"].seeds,
         forbidden=(reserved.start, reserved.stop),
+        criterion="pc_success (no reward here; a tie keeps the incumbent)",
     )
