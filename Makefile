@@ -11,7 +11,8 @@ ROBOSUITE := robosuite==1.5.2
 
 .PHONY: install demo test generate-pusht studies results-pusht-generated bench-executors \
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
-	dp-baseline results-baselines compare results-maze results-adroit bench report clean
+	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
+	generate-robomimic tune-robomimic dp-robomimic results-robomimic
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -177,6 +178,55 @@ results-maze: $(STAMP)
 	  --out results/maze_large_1M.json --quiet
 	$(MAKE) report
 
+# Robomimic Lift, Can, Square (robosuite 1.5): 300 scripted demos per task on the reserved
+# seeds, their replay check, the sweep on tune seeds (first 50), the small DP trained on the
+# same demos with PushT's sample budget (30 epochs x 25,650 windows), then heldout (200
+# episodes): GPI at 300/100/50 demos, kNN, the expert; DP on heldout; one video per task;
+# the latency bench. Several hours on 2 cores (the DP training alone about 1.5 h).
+ROBOMIMIC := out/robomimic
+ROBOMIMIC_DP_EPOCHS := lift:42 can:15 square:18
+generate-robomimic: $(STAMP)
+	for t in lift can square; do \
+	  $(VENV)/bin/gpi data generate robomimic --task $$t --out $(ROBOMIMIC)/$${t}_scripted.hdf5 \
+	    --quiet || exit 1; \
+	  $(VENV)/bin/gpi data replay $(ROBOMIMIC)/$${t}_scripted.hdf5 \
+	    --json results/robomimic_$${t}_replay.json || exit 1; \
+	done
+
+tune-robomimic: $(STAMP)
+	for t in lift can square; do \
+	  $(VENV)/bin/gpi sweep robomimic --task $$t --demos $(ROBOMIMIC)/$${t}_scripted.hdf5 \
+	    --seeds 300000:300050 --workers 1 --out docs/sweeps/robomimic_$${t}_tune.json || exit 1; \
+	done
+
+dp-robomimic: $(STAMP)
+	for te in $(ROBOMIMIC_DP_EPOCHS); do t=$${te%%:*}; \
+	  $(VENV)/bin/gpi baseline train dp --size small --epochs $${te##*:} \
+	    --robomimic $(ROBOMIMIC)/$${t}_scripted.hdf5 --out out/dp_robomimic_$$t --quiet || exit 1; \
+	done
+
+results-robomimic: $(STAMP)
+	for t in lift can square; do d=$(ROBOMIMIC)/$${t}_scripted.hdf5; \
+	  $(VENV)/bin/gpi eval robomimic --task $$t --demos $$d --protocol heldout \
+	    --out results/robomimic_$${t}_gpi.json --quiet || exit 1; \
+	  for n in 100 50; do \
+	    $(VENV)/bin/gpi eval robomimic --task $$t --demos $$d --n-demos $$n --protocol heldout \
+	      --out results/robomimic_$${t}_gpi_$$n.json --quiet || exit 1; \
+	  done; \
+	  $(VENV)/bin/gpi eval robomimic --task $$t --demos $$d --policy knn --protocol heldout \
+	    --out results/robomimic_$${t}_knn.json --quiet || exit 1; \
+	  $(VENV)/bin/gpi eval robomimic --task $$t --policy expert --protocol heldout \
+	    --out results/robomimic_$${t}_expert.json --quiet || exit 1; \
+	  $(VENV)/bin/gpi eval robomimic --task $$t --policy dp --checkpoint out/dp_robomimic_$$t \
+	    --protocol heldout --out results/robomimic_$${t}_dp.json --quiet || exit 1; \
+	  $(VENV)/bin/gpi eval robomimic --task $$t --demos $$d --seeds 200000:200001 \
+	    --video docs/figures --quiet || exit 1; \
+	done
+	$(VENV)/bin/gpi bench robomimic --demos lift=$(ROBOMIMIC)/lift_scripted.hdf5 \
+	  can=$(ROBOMIMIC)/can_scripted.hdf5 square=$(ROBOMIMIC)/square_scripted.hdf5 \
+	  --json results/bench_robomimic.json
+	$(MAKE) report
+
 # Latency and memory per search backend (about 1 minute).
 bench: $(STAMP)
 	$(VENV)/bin/gpi bench latency --json results/bench_latency.json --calls 100
@@ -195,7 +245,8 @@ REPORT_FILES := $(wildcard results/pusht_state_dp.json results/pusht_state_heldo
   results/maze_umaze_replay.json results/maze_large_1M.json \
   $(foreach t,door pen hammer relocate,$(foreach n,5000 1000 100 expert,results/adroit_$(t)_$(n).json)) \
   results/adroit_door_k1_5000.json results/adroit_door_k1_1000.json \
-  results/adroit_door_k1_100.json results/adroit_door_human.json)
+  results/adroit_door_k1_100.json results/adroit_door_human.json \
+  $(foreach t,lift can square,$(foreach n,gpi gpi_100 gpi_50 knn dp expert,results/robomimic_$(t)_$(n).json)))
 report: $(STAMP)
 	$(VENV)/bin/gpi report $(REPORT_FILES) --bench results/bench_latency.json \
 	  $(if $(wildcard results/compare.json),--compare results/compare.json) \

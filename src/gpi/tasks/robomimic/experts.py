@@ -24,6 +24,9 @@ from gpi.tasks.robomimic.env import POS_SCALE, ROT_SCALE, check_task
 
 __all__ = ["ExpertStyle", "ScriptedExpert"]
 
+# Can and Square: the grasp rises as the fingers close (see `act`); Lift's grasp holds
+# still (its demos and results were made that way, and GPI lifts the cube at 100%)
+_RISE_WHILE_CLOSING = {"lift": False, "can": True, "square": True}
 # the gripper pointing straight down: eef x = world x, y = −world y, z = −world z
 _DOWN = np.diag([1.0, -1.0, -1.0])
 
@@ -165,6 +168,10 @@ class ScriptedExpert:
                 self._next("grasp")
         elif self.phase == "grasp":
             move, grip = self._move(eef, point, 0.3), 1.0
+            if _RISE_WHILE_CLOSING[self.task] and self.t_phase > s.close_steps // 2:
+                # rise slowly once the fingers touch: a grasp held still for many steps
+                # leaves states a state-based policy cannot tell apart (when to lift?)
+                move = self._move(eef, np.r_[point[:2], eef[2] + 0.02], 0.1)
             if self.t_phase >= s.close_steps:
                 self._next("lift")
                 self._lift_from = eef.copy()
