@@ -118,8 +118,8 @@ def make_robomimic_env(task: str, render: bool = False, size: int = 256):
 
         os.environ.setdefault("MUJOCO_GL", "egl")
         kwargs.update(
-            has_offscreen_renderer=True, camera_names="agentview", camera_heights=size,
-            camera_widths=size,
+            has_offscreen_renderer=True, use_camera_obs=True, camera_names="agentview",
+            camera_heights=size, camera_widths=size,
         )  # fmt: skip
     return suite.make(ROBOMIMIC_ENVS[task], **kwargs)
 
