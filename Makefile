@@ -179,7 +179,7 @@ results-maze: $(STAMP)
 	$(MAKE) report
 
 # Robomimic Lift, Can, Square (robosuite 1.5): 300 scripted demos per task on the reserved
-# seeds, their replay check, the sweep on tune seeds (first 50), the small DP trained on the
+# seeds, their replay check, the sweep on tune seeds (ROBOMIMIC_TUNE), the small DP trained on the
 # same demos with PushT's sample budget (30 epochs x 25,650 windows), then heldout (200
 # episodes): GPI at 300/100/50 demos, kNN, the expert; DP on heldout; one video per task;
 # the latency bench. Several hours on 2 cores (the DP training alone about 1.5 h).
@@ -193,10 +193,12 @@ generate-robomimic: $(STAMP)
 	    --json results/robomimic_$${t}_replay.json || exit 1; \
 	done
 
+# tune seeds per task: Lift's sweep ran on the first 50, Can's and Square's on the first 30
+ROBOMIMIC_TUNE := lift:300000:300050 can:300000:300030 square:300000:300030
 tune-robomimic: $(STAMP)
-	for t in lift can square; do \
+	for ts in $(ROBOMIMIC_TUNE); do t=$${ts%%:*}; \
 	  $(VENV)/bin/gpi sweep robomimic --task $$t --demos $(ROBOMIMIC)/$${t}_scripted.hdf5 \
-	    --seeds 300000:300050 --workers 1 --out docs/sweeps/robomimic_$${t}_tune.json || exit 1; \
+	    --seeds $${ts#*:} --workers 1 --out docs/sweeps/robomimic_$${t}_tune.json || exit 1; \
 	done
 
 dp-robomimic: $(STAMP)
