@@ -24,9 +24,15 @@ from gpi.tasks.robomimic.env import POS_SCALE, ROT_SCALE, check_task
 
 __all__ = ["ExpertStyle", "ScriptedExpert"]
 
-# Can and Square: the grasp rises as the fingers close (see `act`); Lift's grasp holds
-# still (its demos and results were made that way, and GPI lifts the cube at 100%)
+# Fewer steps held still (see `act`): a pose held for many steps leaves states a
+# state-based policy cannot tell apart (when to move on?). Can and Square: the grasp
+# rises as the fingers close. Can: the descent ends once the arm stops going down
+# (blocked short of the can's centre; 13% of Can demos held still there for 10+
+# steps). Square keeps its descent (ending it early grasped the handle too high:
+# 8 of 12 expert episodes against 10); Lift its holds (its demos and results were
+# made that way, and GPI lifts the cube at 100%).
 _RISE_WHILE_CLOSING = {"lift": False, "can": True, "square": True}
+_DESCEND_UNTIL_BLOCKED = {"lift": False, "can": True, "square": False}
 # the gripper pointing straight down: eef x = world x, y = −world y, z = −world z
 _DOWN = np.diag([1.0, -1.0, -1.0])
 
@@ -164,7 +170,15 @@ class ScriptedExpert:
                 self._next("descend")
         elif self.phase == "descend":
             move = self._move(eef, point, min(s.speed, 0.5))
-            if np.linalg.norm(point - eef) < 0.006 or self.t_phase > 40:
+            blocked = (
+                _DESCEND_UNTIL_BLOCKED[self.task]
+                and self._low is not None
+                and self._low - eef[2] < 5e-4
+            )
+            self._low = eef[2]
+            if np.linalg.norm(point - eef) < 0.006 or self.t_phase > 40 or (
+                blocked and self.t_phase > 3
+            ):
                 self._next("grasp")
         elif self.phase == "grasp":
             move, grip = self._move(eef, point, 0.3), 1.0
