@@ -89,8 +89,15 @@ class ArmConfig:
         return asdict(self)
 
 
-# Per-task settings chosen on the robomimic `tune` seeds (docs/sweeps/robomimic_tune.md)
-ARM_PRESETS: dict[str, ArmConfig] = {t: ArmConfig() for t in ("lift", "can", "square")}
+# Per-task settings chosen on the robomimic `tune` seeds, every run kept in
+# docs/sweeps/robomimic_<task>_tune.md. Lift (first 50 tune seeds): every setting 100%,
+# the defaults stay. Can (first 30): the object frame 93% against 80% for the world
+# frame; no other axis beat it (λ2 = 0: 67%).
+ARM_PRESETS: dict[str, ArmConfig] = {
+    "lift": ArmConfig(),
+    "can": ArmConfig(attraction_frame="object"),
+    "square": ArmConfig(),
+}
 
 
 def arm_metric(task: str, cfg: ArmConfig):
