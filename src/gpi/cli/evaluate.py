@@ -45,18 +45,14 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
         "render": args.video is not None,
         "progress": not args.quiet,  # while the default demos are generated (once)
     }
+    return _evaluate_and_write("adroit", spec, seeds, args, run_on, max_steps=200, n_videos=2)
+
+
+def _evaluate_and_write(task, spec, seeds, args, run_on, n_videos, **kw) -> int:
+    """Run a task's episodes, print the summary, write --out and list the videos."""
     artifacts: list = []
-    r = evaluate(
-        "adroit",
-        spec,
-        seeds,
-        max_steps=200,
-        video_dir=args.video,
-        n_videos=2,
-        progress=not args.quiet,
-        artifacts=artifacts,
-        **run_on,
-    )
+    r = evaluate(task, spec, seeds, video_dir=args.video, n_videos=n_videos,
+                 progress=not args.quiet, artifacts=artifacts, **kw, **run_on)  # fmt: skip
     print(format_summary(r))
     if args.out:
         write_json(args.out, r)
@@ -91,26 +87,8 @@ def _cmd_eval_robomimic(args: argparse.Namespace) -> int:
         if not args.checkpoint:
             raise ValueError("--policy dp: --checkpoint DIR (from `gpi baseline train dp`)")
         spec.update(checkpoint=args.checkpoint, sampler=args.sampler)
-    artifacts: list = []
-    r = evaluate(
-        "robomimic",
-        spec,
-        seeds,
-        max_steps=max_steps,
-        protocol=protocol,
-        video_dir=args.video,
-        n_videos=1,
-        progress=not args.quiet,
-        artifacts=artifacts,
-        **run_on,
-    )
-    print(format_summary(r))
-    if args.out:
-        write_json(args.out, r)
-    for path in (args.out, *(a["_video"] for a in artifacts if "_video" in a)):
-        if path:
-            print(path)
-    return 0
+    return _evaluate_and_write("robomimic", spec, seeds, args, run_on, n_videos=1,
+                               max_steps=max_steps, protocol=protocol)  # fmt: skip
 
 
 def _cmd_eval_maze(args: argparse.Namespace) -> int:

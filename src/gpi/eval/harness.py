@@ -38,6 +38,7 @@ __all__ = [
     "episode_stream_seed",
     "format_summary",
     "check_executor",
+    "check_demo_seed_overlap",
     "RUNNERS",
     "EXECUTORS",
 ]
@@ -51,6 +52,16 @@ RUNNERS = {
 }
 
 _worker_runner = None
+
+
+def check_demo_seed_overlap(seeds: tuple[int, int], demo_seeds) -> None:
+    """Refuse evaluation seeds A:B that overlap the range the demos came from."""
+    a, b = seeds
+    if demo_seeds is not None and a < demo_seeds[1] and demo_seeds[0] < b:
+        raise ValueError(
+            f"seeds: evaluation seeds {a}:{b} overlap the seeds the demos were generated "
+            f"from ({demo_seeds[0]}:{demo_seeds[1]}); evaluate on other seeds"
+        )
 
 
 def episode_stream_seed(policy_seed: int, env_seed: int) -> int:

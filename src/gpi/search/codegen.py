@@ -205,6 +205,22 @@ def _dot_lines(ind: str, cs: list[int], **dots) -> list[str]:
     ]
 
 
+def _slerp_lines(t: int, ind: str) -> list[str]:
+    """Term t's slerp weights wa, wb (and the sign qs of b) at s, from qd = ⟨a, b⟩: as
+    Quaternion.interpolate (sign-aligned b; linear where the arc is tiny)."""
+    return [
+        f"{ind}qs{t} = -1.0 if qd{t} < 0 else 1.0",
+        f"{ind}qh{t} = np.arccos(min(abs(qd{t}), 1.0))",
+        f"{ind}qn{t} = np.sin(qh{t})",
+        f"{ind}if qn{t} < 1e-9:",
+        f"{ind}    wa{t} = 1.0 - s",
+        f"{ind}    wb{t} = s",
+        f"{ind}else:",
+        f"{ind}    wa{t} = np.sin((1.0 - s) * qh{t}) / qn{t}",
+        f"{ind}    wb{t} = np.sin(s * qh{t}) / qn{t}",
+    ]
+
+
 def _state_source(program: MetricProgram) -> list[str]:
     """dist(x, F, j): query to state j; seglen(F, j): state j to state j + 1."""
     ind = "    "
@@ -252,17 +268,7 @@ def _segment_source(program: MetricProgram) -> list[str]:
             owner[c] = t
         if kind == QUAT:
             pre += _dot_lines(ind, [int(program.idx[c]) for c in cs], **{f"qd{t}": (_a, _b)})
-            pre += [
-                f"{ind}qs{t} = -1.0 if qd{t} < 0 else 1.0",
-                f"{ind}qh{t} = np.arccos(min(abs(qd{t}), 1.0))",
-                f"{ind}qn{t} = np.sin(qh{t})",
-                f"{ind}if qn{t} < 1e-9:",
-                f"{ind}    wa{t} = 1.0 - s",
-                f"{ind}    wb{t} = s",
-                f"{ind}else:",
-                f"{ind}    wa{t} = np.sin((1.0 - s) * qh{t}) / qn{t}",
-                f"{ind}    wb{t} = np.sin(s * qh{t}) / qn{t}",
-            ]
+            pre += _slerp_lines(t, ind)
 
     def point(c, f):
         t = owner[c]
@@ -640,18 +646,7 @@ def _compose_source(program: MetricProgram, actuated, gain) -> list[str]:
             continue
         cs = program.coords(t)
         dot = " + ".join(f"np.float64(F[{f}, j0]) * np.float64(F[{f}, j1])" for f in cs)
-        lines += [
-            f"{ind}qd{t} = {dot}",
-            f"{ind}qs{t} = -1.0 if qd{t} < 0 else 1.0",
-            f"{ind}qh{t} = np.arccos(min(abs(qd{t}), 1.0))",
-            f"{ind}qn{t} = np.sin(qh{t})",
-            f"{ind}if qn{t} < 1e-9:",
-            f"{ind}    wa{t} = 1.0 - s",
-            f"{ind}    wb{t} = s",
-            f"{ind}else:",
-            f"{ind}    wa{t} = np.sin((1.0 - s) * qh{t}) / qn{t}",
-            f"{ind}    wb{t} = np.sin(s * qh{t}) / qn{t}",
-        ]
+        lines += [f"{ind}qd{t} = {dot}", *_slerp_lines(t, ind)]
     for f in range(dim):
         a, b = f"np.float64(F[{f}, j0])", f"np.float64(F[{f}, j1])"
         if f in quat:

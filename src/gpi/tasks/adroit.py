@@ -650,13 +650,9 @@ class AdroitEpisodeRunner:
         self._warm = False
 
     def check_seeds(self, seeds: tuple[int, int]) -> None:
-        demo = self.extra.get("demo_seeds")
-        a, b = seeds
-        if demo is not None and a < demo[1] and demo[0] < b:
-            raise ValueError(
-                f"seeds: evaluation seeds {a}:{b} overlap the seeds the demos were generated "
-                f"from ({demo[0]}:{demo[1]}); evaluate on seeds >= {demo[1]}"
-            )
+        from gpi.eval.harness import check_demo_seed_overlap
+
+        check_demo_seed_overlap(seeds, self.extra.get("demo_seeds"))
 
     def describe(self) -> dict:
         return {

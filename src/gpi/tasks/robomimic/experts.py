@@ -176,8 +176,10 @@ class ScriptedExpert:
                 and self._low - eef[2] < 5e-4
             )
             self._low = eef[2]
-            if np.linalg.norm(point - eef) < 0.006 or self.t_phase > 40 or (
-                blocked and self.t_phase > 3
+            if (
+                np.linalg.norm(point - eef) < 0.006
+                or self.t_phase > 40
+                or (blocked and self.t_phase > 3)
             ):
                 self._next("grasp")
         elif self.phase == "grasp":
