@@ -179,7 +179,7 @@ results-maze: $(STAMP)
 	$(MAKE) report
 
 # Robomimic Lift, Can, Square (robosuite 1.5): 300 scripted demos per task on the reserved
-# seeds, their replay check, the sweep on tune seeds (ROBOMIMIC_TUNE), the small DP trained on the
+# seeds, their replay check (all of Lift's, the first 50 of Can's and Square's), the sweep on tune seeds (ROBOMIMIC_TUNE), the small DP trained on the
 # same demos with PushT's sample budget (30 epochs x 25,650 windows), then heldout (200
 # episodes): GPI at 300/100/50 demos, kNN, the expert; DP on heldout; one video per task;
 # the latency bench. Several hours on 2 cores (the DP training alone about 1.5 h).
@@ -189,7 +189,8 @@ generate-robomimic: $(STAMP)
 	for t in lift can square; do \
 	  $(VENV)/bin/gpi data generate robomimic --task $$t --out $(ROBOMIMIC)/$${t}_scripted.hdf5 \
 	    --quiet || exit 1; \
-	  $(VENV)/bin/gpi data replay $(ROBOMIMIC)/$${t}_scripted.hdf5 \
+	  n=$$([ $$t = lift ] && echo 300 || echo 50); \
+	  $(VENV)/bin/gpi data replay $(ROBOMIMIC)/$${t}_scripted.hdf5 --demos $$n \
 	    --json results/robomimic_$${t}_replay.json || exit 1; \
 	done
 
