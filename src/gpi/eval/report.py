@@ -359,7 +359,8 @@ def robomimic_section(paths: list[str | Path]) -> str:
             name = f"dp small ({pol['sampler']}, {pol.get('trained_epochs')} epochs)"
         rows.append(
             f"| {r['robomimic_task']} | {name} | {pol.get('n_demos', '–')} "
-            f"| {pol.get('n_demo_states') or 0:,} | {r['protocol']} | {r['n_episodes']} "
+            f"| {format(pol['n_demo_states'], ',') if pol.get('n_demo_states') else '–'} "
+            f"| {r['protocol']} | {r['n_episodes']} "
             f"| {r['pc_success']:.1f} [{lo:.1f}, {hi:.1f}] "
             f"| {lat['p50']:.0f} / {lat['p99']:.0f} | {r['policy_bytes'] / 1e6:.1f} "
             f"| {dp:.2f} / {gpi:.2f} | `{p}` |"
