@@ -41,7 +41,7 @@ def lift_file(tmp_path_factory):
     return path, info
 
 
-def _placement(env, task_body="cube"):
+def _placement(env):
     return np.array(env.sim.data.body_xpos[env.cube_body_id]).copy()
 
 
@@ -111,14 +111,12 @@ def test_generation_refuses_evaluation_seeds(tmp_path):
 def test_quaternion_log_matches_scipy():
     from scipy.spatial.transform import Rotation
 
-    rng = np.random.default_rng(0)
     a, b = Rotation.random(50, random_state=1), Rotation.random(50, random_state=2)
     got = quat_log_axis_angle(b.as_quat(), a.as_quat())
     want = (b * a.inv()).as_rotvec()
     np.testing.assert_allclose(got, want, atol=1e-9)
     q = b.as_quat()
     np.testing.assert_allclose(quat_log_axis_angle(-q, q), 0.0, atol=1e-9)  # q ≡ −q
-    del rng
 
 
 def _fitted(lift_file, **over):

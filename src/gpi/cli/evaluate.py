@@ -35,8 +35,15 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
     check_out(args.out)
     run_on = executor_options(args, workers=1)  # one MuJoCo env: cheap beside the build
     seeds = seed_options(args, first=ADROIT_EVAL_SEED, episodes=100)
-    fields = {k: getattr(args, k) for k in AdroitConfig.__dataclass_fields__}
-    spec = {
+    spec = _demo_task_spec(args, AdroitConfig)
+    return _evaluate_and_write("adroit", spec, seeds, args, run_on, max_steps=200, n_videos=2)
+
+
+def _demo_task_spec(args: argparse.Namespace, config_cls) -> dict:
+    """The runner spec of a task whose policy is fitted on demos (Adroit, robomimic):
+    the config fields given on the command line change the task's preset."""
+    fields = {k: getattr(args, k, None) for k in config_cls.__dataclass_fields__}
+    return {
         "task": args.task,
         "policy": args.policy,
         "demos": args.demos,
@@ -45,7 +52,6 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
         "render": args.video is not None,
         "progress": not args.quiet,  # while the default demos are generated (once)
     }
-    return _evaluate_and_write("adroit", spec, seeds, args, run_on, max_steps=200, n_videos=2)
 
 
 def _evaluate_and_write(task, spec, seeds, args, run_on, n_videos, **kw) -> int:
@@ -72,16 +78,7 @@ def _cmd_eval_robomimic(args: argparse.Namespace) -> int:
     protocol, seeds, _, max_steps = resolve_seeds(
         args.protocol, args.seeds, args.seed, args.episodes, protocols=ROBOMIMIC_PROTOCOLS
     )
-    fields = {k: getattr(args, k, None) for k in ArmConfig.__dataclass_fields__}
-    spec = {
-        "task": args.task,
-        "policy": args.policy,
-        "demos": args.demos,
-        "n_demos": args.n_demos,
-        "config": {k: v for k, v in fields.items() if v is not None},
-        "render": args.video is not None,
-        "progress": not args.quiet,  # while the default demos are generated (once)
-    }
+    spec = _demo_task_spec(args, ArmConfig)
     if args.policy == "dp":
         require("eval robomimic --policy dp", ("torch", "diffusers"), "baselines")
         if not args.checkpoint:

@@ -123,7 +123,7 @@ class ScriptedExpert:
         if self.task == "lift":  # fingers across the cube's faces
             return pos, _yaw(rot), np.pi / 2
         if self.task == "can":  # a cylinder: any heading; keep the arm's
-            return pos + np.array([0.0, 0.0, 0.0]), None, np.pi
+            return pos, None, np.pi
         # square: the handle, a bar along the nut's x; fingers across it (nut's y)
         sid = env.sim.model.site_name2id("SquareNut_handle_site")
         return np.array(env.sim.data.site_xpos[sid]), _yaw(rot) + np.pi / 2, np.pi

@@ -17,6 +17,7 @@ import numpy as np
 
 from gpi.tasks.robomimic.env import (
     HORIZON,
+    ROBOMIMIC_ENVS,
     check_task,
     env_args,
     make_robomimic_env,
@@ -159,8 +160,6 @@ def replay_robomimic(
 
     d = read_robomimic(path)
     name = d.info["env_args"].get("env_name")
-    from gpi.tasks.robomimic.env import ROBOMIMIC_ENVS
-
     found = [t for t, e in ROBOMIMIC_ENVS.items() if e == name]
     if not found:
         raise RobomimicError(f"{path}: env {name!r} is none of {sorted(ROBOMIMIC_ENVS.values())}")
