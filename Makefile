@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 # Every extra that the demo and the tests use.
-EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit,ray,robomimic
+EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit,ray,robomimic,formats
 # torch first, pinned: its local CPU build (a looser pin pulls a multi-GB CUDA build)
 TORCH := torch==2.13.0
 ROBOSUITE := robosuite==1.5.2

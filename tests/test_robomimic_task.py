@@ -153,6 +153,19 @@ def test_attraction_pulls_the_eef_back_to_the_curve(lift_file):
     assert e["action"][6] == 0.0  # no attraction on the gripper, and λ1 = 0
 
 
+def test_binary_gripper_is_the_sign_of_the_blended_command(lift_file):
+    """Every demo gripper command is ±1; "binary" takes the sign of the weighted
+    mean, "blend" keeps the mean (a fraction half-closes the fingers)."""
+    blend, d = _fitted(lift_file, k=5, beta=0.01)
+    binary, _ = _fitted(lift_file, k=5, beta=0.01, gripper="binary")
+    X = np.concatenate([o[::7] for o in d.observations[:6]])
+    g_blend, g_binary = blend.act(X)[:, 6], binary.act(X)[:, 6]
+    assert np.any(np.abs(g_blend) < 0.99)  # some states sit between open and closed demos
+    np.testing.assert_array_equal(g_binary, np.where(g_blend > 0, 1.0, -1.0))
+    with pytest.raises(ValueError, match="gripper"):
+        ArmConfig(gripper="half")
+
+
 def test_metric_terms_and_roles():
     m = arm_metric("square", ArmConfig())
     assert m.dim == 23

@@ -36,6 +36,7 @@ __all__ = [
     "Term",
     "as_state_metric",
     "metric_from_dict",
+    "parse_metric_spec",
 ]
 
 _EPS = 1e-12
@@ -421,3 +422,55 @@ def metric_from_dict(d: dict) -> Metric | StateMetric:
         raise ValueError(f"metric: unknown type {kind!r}; known: {sorted(_BASE) + ['state']}")
     params = {k: v for k, v in d.items() if k != "type"}
     return _BASE[kind](**params)
+
+
+def parse_metric_spec(spec: str, dim: int, names: list[str] | None = None) -> StateMetric:
+    """A StateMetric from a command-line spec: terms separated by ';', each
+    `KIND:COORDS[*WEIGHT][:env]`, e.g. "euclidean:0-2;quaternion:3-6*0.05;euclidean:7-9:env".
+
+    KIND: euclidean, quaternion, angle, axial_angle, cosine; COORDS: indices and
+    ranges ("0-2,5", end included) or feature `names` (as the dataset lists them);
+    WEIGHT: a number (default 1); ":env": a term that ranks demos only (no pull).
+    Coordinates no term names are not compared."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError("metric: expected a spec such as 'euclidean:0-1;angle:2'")
+    lookup = {n: i for i, n in enumerate(names or [])}
+    terms = []
+    for j, part in enumerate(p.strip() for p in spec.split(";") if p.strip()):
+        fields = part.split(":")
+        role = "robot"
+        if fields[-1] in _ROLES and len(fields) >= 3:
+            role = fields.pop()
+        if len(fields) != 2:
+            raise ValueError(f"metric: term {part!r}: expected KIND:COORDS[*WEIGHT][:env]")
+        kind, coords = fields[0].strip().lower(), fields[1]
+        if kind not in _BASE:
+            raise ValueError(
+                f"metric: term {part!r}: unknown kind {kind!r}; known: {sorted(_BASE)}"
+            )
+        weight = 1.0
+        if "*" in coords:
+            coords, w = coords.rsplit("*", 1)
+            try:
+                weight = float(w)
+            except ValueError:
+                raise ValueError(f"metric: term {part!r}: weight {w!r} is not a number") from None
+        index: list[int] = []
+        for tok in (t.strip() for t in coords.split(",") if t.strip()):
+            if tok in lookup:
+                index.append(lookup[tok])
+            elif "-" in tok[1:]:
+                a, b = tok.split("-", 1)
+                try:
+                    index += list(range(int(a), int(b) + 1))
+                except ValueError:
+                    raise ValueError(f"metric: term {part!r}: bad range {tok!r}") from None
+            else:
+                try:
+                    index.append(int(tok))
+                except ValueError:
+                    known = f"; names: {names}" if names else ""
+                    raise ValueError(f"metric: term {part!r}: {tok!r} is neither an index nor "
+                                     f"a feature name{known}") from None  # fmt: skip
+        terms.append(Term(f"{kind}{j}", tuple(index), _BASE[kind](), weight, role))
+    return StateMetric(terms, dim)

@@ -150,6 +150,20 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_convert(args: argparse.Namespace) -> int:
+    from gpi.data.convert import convert_demos
+    from gpi.fit import FORMATS
+
+    fmt = FORMATS[args.format] if args.format != "npz" else "auto"
+    out = convert_demos(
+        args.src, args.dest, args.to, format=fmt, state_keys=args.state_keys,
+        action_key=args.action_key, image_key=args.image_key,
+        max_episodes=args.max_episodes, fps=args.fps, task=args.task_text,
+    )  # fmt: skip
+    print(out)
+    return 0
+
+
 def add_parsers(sub) -> None:
     p = sub.add_parser("data", help="fetch and verify datasets (PushT demonstrations)")
     dsub = p.add_subparsers(dest="data_command", metavar="DATASET", required=True)
@@ -176,6 +190,43 @@ def add_parsers(sub) -> None:
     )
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_download)
+    c = dsub.add_parser(
+        "convert", help="write demonstrations in another format (LeRobot v3.0, Minari, robomimic)"
+    )
+    c.add_argument("src", help="any dataset gpi reads (LeRobot, zarr, robomimic, Minari, npz)")
+    c.add_argument(
+        "dest",
+        help="new folder (lerobot, minari: its name is the dataset id, "
+        "e.g. pusht-human-v0) or .hdf5 file (robomimic)",
+    )
+    c.add_argument("--to", required=True, choices=["lerobot", "minari", "robomimic"])
+    c.add_argument(
+        "--format",
+        default="auto",
+        choices=["auto", "lerobot", "zarr", "robomimic", "minari", "npz"],
+        help="the source's format (default: detected)",
+    )
+    c.add_argument(
+        "--state-key",
+        dest="state_keys",
+        action="append",
+        default=None,
+        metavar="K",
+        help="source state array(s) (default: the format's)",
+    )
+    c.add_argument("--action-key", default=None, metavar="K")
+    c.add_argument(
+        "--image-key",
+        default=None,
+        metavar="K",
+        help="source frames to write as the video observation.image (PushT zarr: img)",
+    )
+    c.add_argument("--max-episodes", type=int, default=None, help="only the first N episodes")
+    c.add_argument(
+        "--fps", type=int, default=None, help="frame rate (default: the source's, else 10, PushT's)"
+    )
+    c.add_argument("--task", dest="task_text", default="", help="lerobot: the episodes' task text")
+    c.set_defaults(func=_cmd_convert)
     gen = dsub.add_parser(
         "generate", help="generate demonstrations with a scripted or expert policy"
     )

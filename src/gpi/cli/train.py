@@ -23,6 +23,7 @@ from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
 from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
 from gpi.eval.protocols import parse_seed_range
 from gpi.eval.sweep import PUSHT_PASSES, sweep_pusht
+from gpi.fit import ACTION_KINDS, FORMATS
 from gpi.tasks.pusht import (
     PUSHT_PRESETS,
     add_pusht_demos,
@@ -44,6 +45,48 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     save_policy_file(args.out, policy, config)
     print(f"{policy.demos_.n_episodes} demos, {policy.demos_.n_states} states")
     print(args.out)
+    return 0
+
+
+def _parse_actuated_args(values):
+    if values is None:
+        return None
+    out = []
+    for v in values:
+        if v.lower() == "none":
+            out.append(None)
+            continue
+        try:
+            out.append(int(v))
+        except ValueError:
+            raise ValueError(f"--actuated: {v!r} is neither an index nor 'none'") from None
+    return out
+
+
+def _cmd_fit_data(args: argparse.Namespace) -> int:
+    from gpi.fit import fit_from_data
+
+    if args.fit_data is None or args.fit_out is None:
+        raise ValueError("fit: give --data PATH and --out FILE (or a task: gpi fit pusht …)")
+    policy = fit_from_data(
+        args.fit_data,
+        format=args.format,
+        state_keys=args.state_keys,
+        action_key=args.action_key,
+        metric=args.metric,
+        actuated=_parse_actuated_args(args.actuated),
+        action_kind=args.action_kind,
+        k=args.k,
+        beta=args.beta,
+        lambda1=args.lambda1,
+        lambda2=args.lambda2,
+    )
+    policy.save(args.fit_out)
+    m = policy.meta
+    print(f"{m['format']}: {m['n_episodes']} episodes, {m['n_steps']} steps; state "
+          f"{m['state_keys']} ({m['state_dim']}), action {m['action_key']} ({m['action_dim']}, "
+          f"{m['action_kind']}); metric {m['metric_spec']}")  # fmt: skip
+    print(args.fit_out)
     return 0
 
 
@@ -171,9 +214,70 @@ def _cmd_baseline_train(args: argparse.Namespace) -> int:
 
 def add_parsers(sub) -> None:
     p = sub.add_parser(
-        "fit", help="build a policy from demonstrations and save it (npz, no pickle)"
+        "fit",
+        help="build a policy from demonstrations and save it (npz, no pickle)",
+        description="`gpi fit --data PATH --out F`: GPI on any dataset (LeRobot v3.0/v2.1, "
+        "Diffusion Policy zarr, robomimic HDF5, Minari, npz). Without --metric: one "
+        "Euclidean term over the whole state. `gpi fit pusht`: the tuned PushT policy.",
     )
-    fsub = p.add_subparsers(dest="task", metavar="TASK", required=True)
+    p.add_argument(
+        "--data",
+        dest="fit_data",
+        default=None,
+        metavar="PATH",
+        help="dataset file or folder (format detected from the files)",
+    )
+    p.add_argument(
+        "--format",
+        default="auto",
+        choices=list(FORMATS),
+        help="the dataset's format (default: detected)",
+    )
+    p.add_argument(
+        "--state-key",
+        dest="state_keys",
+        action="append",
+        default=None,
+        metavar="K",
+        help="state array(s), concatenated in order (repeatable); "
+        "default: the format's (LeRobot: observation.state)",
+    )
+    p.add_argument(
+        "--action-key",
+        default=None,
+        metavar="K",
+        help="action array; default: the format's (LeRobot: action)",
+    )
+    p.add_argument(
+        "--metric",
+        default=None,
+        metavar="SPEC",
+        help="terms 'KIND:COORDS[*W][:env]' joined by ';' (kinds: euclidean, "
+        "quaternion, angle, axial_angle, cosine; coords: indices, ranges a-b, or "
+        "feature names); default: one Euclidean term over the whole state",
+    )
+    p.add_argument(
+        "--actuated",
+        nargs="+",
+        default=None,
+        metavar="I",
+        help="the state coordinate each action coordinate drives ('none': none); "
+        "default: all when sizes match, else by matching feature names",
+    )
+    p.add_argument(
+        "--action-kind",
+        choices=ACTION_KINDS,
+        default="delta",
+        help="delta: actions displace the actuated state; target: they are "
+        "positions to reach (GPI acts on target − state)",
+    )
+    p.add_argument("--k", type=at_least_one, default=3, help="nearest demos composed (3)")
+    p.add_argument("--beta", type=float, default=1.0, help="softmax temperature, 1/step (1)")
+    p.add_argument("--lambda1", type=float, default=1.0, help="progression weight (1)")
+    p.add_argument("--lambda2", type=float, default=0.5, help="attraction weight (0.5)")
+    p.add_argument("--out", dest="fit_out", default=None, help="policy file (.npz)")
+    p.set_defaults(func=_cmd_fit_data)
+    fsub = p.add_subparsers(dest="task", metavar="TASK", required=False)
     f = fsub.add_parser("pusht", help="PushT state-based GPI policy")
     f.add_argument("--out", required=True, help="policy file (.npz)")
     f.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")

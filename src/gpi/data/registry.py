@@ -16,10 +16,17 @@ Readers here:
   demonstrations are stored;
 * "robomimic": robomimic's HDF5 (`data/demo_<i>/obs/<key>`, actions, states, masks;
   `gpi.data.robomimic`), options `obs_keys` (concatenated in order) and `filter_key`;
+* "lerobot": a LeRobot dataset folder, v3.0 or v2.1 (`gpi.data.lerobot`);
+* "minari": a Minari dataset folder (`gpi.data.minari_reader`);
 * "gpi-npz": gpi's episode files (`gpi data generate …`, the embedded PushT
   demos): flat arrays with `episode_ends`, observations under "observations",
   "states" or "state", actions under "actions" or "action", other per-step
   arrays as extras and per-episode arrays (length E) in `info`.
+
+Every reader takes the same two options, `state_keys` (one name or several,
+concatenated in order) and `action_key`; None keeps the format's own default
+("observation.state"/"action" for LeRobot, "state"/"action" for the zarr, the
+arm's low-dim keys/"actions" for robomimic, "observation"/"actions" for Minari).
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DemoSet", "READERS", "load_demos", "register_reader"]
+__all__ = ["DemoSet", "READERS", "find_reader", "load_demos", "register_reader"]
 
 
 @dataclass(frozen=True)
@@ -84,24 +91,42 @@ def register_reader(
     READERS[name] = Reader(name, detect, read)
 
 
-def load_demos(path: str | Path, format: str = "auto", **options) -> DemoSet:
+def load_demos(
+    path: str | Path,
+    format: str = "auto",
+    state_keys=None,
+    action_key: str | None = None,
+    **options,
+) -> DemoSet:
     """Read demonstrations from `path` with the reader of `format` ("auto": the first
-    registered reader that recognises the path)."""
+    registered reader that recognises the path); `state_keys` / `action_key`: which
+    arrays are the state (concatenated in order) and the action, None: the format's
+    default."""
     p = Path(path).expanduser()
     if not p.exists():
         raise FileNotFoundError(f"{p}: no such file or folder")
+    reader = find_reader(p, format)
+    if state_keys is not None:
+        options["state_keys"] = [state_keys] if isinstance(state_keys, str) else list(state_keys)
+    if action_key is not None:
+        options["action_key"] = action_key
+    return reader.read(p, **options)
+
+
+def find_reader(p: Path, format: str = "auto") -> Reader:
+    """The reader for `format`, or for "auto" the first that recognises `p`."""
     if format == "auto":
         found = [r for r in READERS.values() if r.detect(p)]
         if not found:
             raise ValueError(
-                f"{p}: no demonstration reader recognises it; formats: {sorted(READERS)}"
+                f"{p}: no demonstration reader recognises it (a LeRobot folder has "
+                "meta/info.json, a zarr meta/episode_ends, a Minari folder "
+                f"data/metadata.json); formats: {sorted(READERS)}"
             )
-        reader = found[0]
-    elif format in READERS:
-        reader = READERS[format]
-    else:
-        raise ValueError(f"format: expected 'auto' or one of {sorted(READERS)}, got {format!r}")
-    return reader.read(p, **options)
+        return found[0]
+    if format in READERS:
+        return READERS[format]
+    raise ValueError(f"format: expected 'auto' or one of {sorted(READERS)}, got {format!r}")
 
 
 def _split(arr: np.ndarray, ends: np.ndarray) -> list[np.ndarray]:
@@ -110,22 +135,27 @@ def _split(arr: np.ndarray, ends: np.ndarray) -> list[np.ndarray]:
 
 # -- Diffusion Policy's replay buffer ----------------------------------------------------
 def _is_dp_zarr(p: Path) -> bool:
-    if p.is_dir():
-        return (p / "meta").is_dir() and (p / "data").is_dir()
+    if p.is_dir():  # meta/ and data/ alone would match a LeRobot folder too
+        return (p / "meta" / "episode_ends").exists() and (p / "data").is_dir()
     if p.is_file() and zipfile.is_zipfile(p):
         with zipfile.ZipFile(p) as z:
             return any(n.startswith("meta/episode_ends") for n in z.namelist())
     return False
 
 
-def _read_dp_zarr(p: Path, obs_key: str = "state", action_key: str = "action", extra_keys=()):
+def _read_dp_zarr(
+    p: Path, obs_key: str = "state", action_key: str = "action", extra_keys=(), state_keys=None
+):
     from gpi.data.replay import read_replay_buffer, replay_buffer_attrs
 
-    keys = (obs_key, action_key, *extra_keys)
+    state_keys = list(state_keys or [obs_key])
+    keys = (*state_keys, action_key, *extra_keys)
     buf = read_replay_buffer(p, keys=tuple(dict.fromkeys(keys)))
     ends = buf.episode_ends
+    state = np.concatenate([buf.data[k].reshape(len(buf.data[k]), -1) for k in state_keys], 1)
+    obs_key = "+".join(state_keys)
     return DemoSet(
-        observations=_split(buf.data[obs_key], ends),
+        observations=_split(state if len(state_keys) > 1 else buf.data[obs_key], ends),
         actions=_split(buf.data[action_key], ends),
         format="dp-zarr",
         path=str(p),
@@ -150,7 +180,7 @@ _OBS_KEYS = ("observations", "states", "state")
 _ACTION_KEYS = ("actions", "action")
 
 
-def _read_gpi_npz(p: Path) -> DemoSet:
+def _read_gpi_npz(p: Path, state_keys=None, action_key: str | None = None) -> DemoSet:
     from gpi.io import _META_KEY, read_npz
 
     try:
@@ -169,7 +199,18 @@ def _read_gpi_npz(p: Path) -> DemoSet:
     if ends.ndim != 1 or ends.size == 0 or np.any(np.diff(np.r_[0, ends]) <= 0):
         raise ValueError(f"{p}: episode_ends must be increasing positive ends")
     obs_key = next((k for k in _OBS_KEYS if k in arrays), None)
-    act_key = next((k for k in _ACTION_KEYS if k in arrays), None)
+    act_key = action_key or next((k for k in _ACTION_KEYS if k in arrays), None)
+    for k in [*(state_keys or []), action_key]:
+        if k is not None and k not in arrays:
+            raise ValueError(f"{p}: no array {k!r}; it has {sorted(arrays)}")
+    if state_keys:  # several: concatenated, named "a+b"
+        arrays["+".join(state_keys)] = np.concatenate(
+            [arrays[k].reshape(len(arrays[k]), -1) for k in state_keys], axis=1
+        )
+        obs_key = "+".join(state_keys)
+        for k in state_keys:
+            if k != obs_key:
+                arrays.pop(k)
     if obs_key is None or act_key is None:
         raise ValueError(f"{p}: expected observations {_OBS_KEYS} and actions {_ACTION_KEYS}")
     N, E = int(ends[-1]), ends.size
@@ -214,7 +255,7 @@ def _is_episodes_npz(p: Path) -> bool:
         return False
 
 
-def _read_episodes_npz(p: Path) -> DemoSet:
+def _read_episodes_npz(p: Path, state_keys=None, action_key: str | None = None) -> DemoSet:
     try:
         z = np.load(p, allow_pickle=False)
     except (OSError, ValueError) as exc:
@@ -230,8 +271,15 @@ def _read_episodes_npz(p: Path) -> DemoSet:
                 raise ValueError(f"{p}: demo{missing[0]}/{need} is missing")
         per = {k: [np.asarray(z[f"demo{i}/{k}"]) for i in ids] for k in keys
                if all(f"demo{i}/{k}" in z.files for i in ids)}  # fmt: skip
-    obs, act = per.pop("observations"), per.pop("actions")
-    return DemoSet(obs, act, "episodes-npz", str(p), extras=per, info={"episode_ids": ids})
+    state_keys, action_key = list(state_keys or ["observations"]), action_key or "actions"
+    for k in [*state_keys, action_key]:
+        if k not in per:
+            raise ValueError(f"{p}: no demo{{i}}/{k} arrays; keys: {sorted(per)}")
+    obs = [np.concatenate([per[k][i].reshape(len(per[k][i]), -1) for k in state_keys], 1)
+           for i in range(len(ids))] if len(state_keys) > 1 else per[state_keys[0]]  # fmt: skip
+    act = per[action_key]
+    extras = {k: v for k, v in per.items() if k not in (*state_keys, action_key)}
+    return DemoSet(obs, act, "episodes-npz", str(p), extras=extras, info={"episode_ids": ids})
 
 
 register_reader("dp-zarr", _is_dp_zarr, _read_dp_zarr)
@@ -252,10 +300,43 @@ def _is_robomimic(p: Path) -> bool:
         return False
 
 
-def _read_robomimic(p: Path, obs_keys=None, filter_key=None) -> DemoSet:
+def _read_robomimic(p: Path, obs_keys=None, filter_key=None, state_keys=None, action_key=None):
     from gpi.data.robomimic import read_robomimic
 
-    return read_robomimic(p, obs_keys=obs_keys, filter_key=filter_key)
+    if action_key not in (None, "actions"):
+        raise ValueError(f"{p}: robomimic demos hold their actions in 'actions', "
+                         f"not {action_key!r}")  # fmt: skip
+    return read_robomimic(p, obs_keys=state_keys or obs_keys, filter_key=filter_key)
 
 
 register_reader("robomimic", _is_robomimic, _read_robomimic)
+
+
+# -- LeRobot and Minari folders ----------------------------------------------------------
+def _is_lerobot(p: Path) -> bool:
+    from gpi.data.lerobot import is_lerobot
+
+    return is_lerobot(p)
+
+
+def _read_lerobot(p: Path, state_keys=None, action_key=None, image_keys=(), episodes=None):
+    from gpi.data.lerobot import read_lerobot
+
+    return read_lerobot(p, state_keys or ("observation.state",), action_key or "action",
+                        image_keys=image_keys, episodes=episodes)  # fmt: skip
+
+
+def _is_minari(p: Path) -> bool:
+    from gpi.data.minari_reader import is_minari
+
+    return is_minari(p)
+
+
+def _read_minari(p: Path, state_keys=None, action_key=None):
+    from gpi.data.minari_reader import read_minari
+
+    return read_minari(p, state_keys=state_keys, action_key=action_key)
+
+
+register_reader("lerobot", _is_lerobot, _read_lerobot)
+register_reader("minari", _is_minari, _read_minari)

@@ -76,7 +76,12 @@ def _array(group, path: Path, key: str):
     try:
         arr = group[key]
     except KeyError:
-        raise ReplayBufferError(f"{path}: missing key {key}") from None
+        parent = key.rsplit("/", 1)[0] if "/" in key else ""
+        try:
+            have = sorted(group[parent].keys()) if parent else sorted(group.keys())
+        except Exception:
+            have = []
+        raise ReplayBufferError(f"{path}: missing key {key}; {parent or '/'} has {have}") from None
     try:
         have, want = arr.nchunks_initialized, arr.nchunks
     except Exception as exc:

@@ -52,6 +52,7 @@ OBJECT_TERMS = {
 # chord, about half the angle for small rotations) rather than by the geodesic
 ROBOT_DIM = 9  # eef position 3, eef quaternion 4, fingers 2
 ATTRACTION_FRAMES = ("world", "object")
+GRIPPER_MODES = ("blend", "binary")
 # the object's world position within object-state
 OBJECT_POS = {"lift": slice(0, 3), "can": slice(7, 10), "square": slice(7, 10)}
 
@@ -75,10 +76,15 @@ class ArmConfig:
     # the paper's suppression (appendix C): the demo states used in the last M queries
     # are left out, so a κ stalled against contact must move on (0: off, a pure policy)
     suppress_steps: int = 0
+    # the gripper command: "blend" — the weighted mean of the neighbours' (a fraction
+    # half-closes the fingers); "binary" — its sign, as every demo command is ±1
+    gripper: str = "blend"
     projection: str = "sample"
     backend: str = "auto"
 
     def __post_init__(self):
+        if self.gripper not in GRIPPER_MODES:
+            raise ValueError(f"gripper: expected one of {GRIPPER_MODES}, got {self.gripper!r}")
         if self.attraction_frame not in ATTRACTION_FRAMES:
             raise ValueError(
                 f"attraction_frame: expected one of {ATTRACTION_FRAMES}, got "
@@ -216,6 +222,8 @@ class ArmGPI:
         action[:, 3:6] += lam2 * np.sum(q.weight[..., None] * rot, axis=1)
         if self.config.attraction_frame == "object":
             action[:, :3] += lam2 * np.sum(q.weight[..., None] * self._object_pull(X, q), axis=1)
+        if self.config.gripper == "binary":
+            action[:, 6] = np.where(action[:, 6] > 0.0, 1.0, -1.0)
         return np.clip(action, -1.0, 1.0), q
 
     def _object_pull(self, X: np.ndarray, q) -> np.ndarray:

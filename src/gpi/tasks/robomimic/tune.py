@@ -1,7 +1,8 @@
 """The robomimic sweep: GPI's arm options tried on the robomimic `tune` seeds only.
 
 Axes, in order: the attraction's frame, K and β, λ2, the suppression, the rotation
-weight in the metric. Every run is kept (docs/sweeps/robomimic_<task>_tune.md).
+weight in the metric, the gripper command (blended or its sign). Every run is kept
+(docs/sweeps/robomimic_<task>_tune.md).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ ROBOMIMIC_AXES: list[tuple[str, list[dict]]] = [
     ("lambda2", [{"lambda2": v} for v in (0.1, 0.0, 0.3)]),
     ("suppress_steps", [{"suppress_steps": v} for v in (0, 3)]),
     ("rot_weight", [{"rot_weight": v} for v in (0.05, 0.2)]),
+    ("gripper", [{"gripper": v} for v in ("blend", "binary")]),
 ]
 
 

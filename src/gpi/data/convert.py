@@ -1,0 +1,196 @@
+"""`gpi data convert`: any readable demonstrations → LeRobot v3.0, Minari or robomimic HDF5.
+
+The source is read through `load_demos` (so every format gpi reads converts);
+its state becomes the target's state array and its actions the actions:
+
+* lerobot: `observation.state`, `action` (float32, names kept where the source
+  has them) and, with `image_key`, the source's frames as the video
+  `observation.image` (AV1, as LeRobot records);
+* minari: Box observations and actions; Minari stores one observation more than
+  actions, and a demonstration file holds none after its last action, so the
+  last observation is repeated there (said in the dataset's description);
+* robomimic: `data/demo_i` with `obs/state`, `actions`, zero rewards, `dones` at
+  the end and `states` = the observations (not a simulator state: such a file
+  cannot be replayed, and its env_args say so).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["TARGETS", "convert_demos"]
+
+TARGETS = ("lerobot", "minari", "robomimic")
+# the PushT zarr's 5-D state, as gym-pusht names it
+PUSHT_STATE_NAMES = ["agent_x", "agent_y", "block_x", "block_y", "block_angle"]
+
+
+def convert_demos(
+    src: str | Path,
+    dest: str | Path,
+    to: str,
+    format: str = "auto",
+    state_keys=None,
+    action_key: str | None = None,
+    image_key: str | None = None,
+    max_episodes: int | None = None,
+    fps: int | None = None,
+    task: str = "",
+) -> Path:
+    """Convert `src` into format `to` at `dest` (a new folder for lerobot and minari,
+    a new .hdf5 for robomimic). Returns the path written."""
+    from gpi.data.registry import find_reader, load_demos
+
+    if to not in TARGETS:
+        raise ValueError(f"--to: expected one of {TARGETS}, got {to!r}")
+    dest = Path(dest)
+    if dest.exists():
+        raise ValueError(f"{dest}: exists; choose a new path")
+    src = Path(src)
+    options = {}
+    reader = find_reader(src, format)
+    if image_key is not None:
+        if reader.name == "dp-zarr":
+            options["extra_keys"] = (image_key,)
+        elif reader.name == "lerobot":
+            options["image_keys"] = (image_key,)
+        else:
+            raise ValueError(f"--image-key: the {reader.name} reader has no image arrays")
+    demos = load_demos(src, reader.name, state_keys=state_keys, action_key=action_key, **options)
+    n = demos.n_episodes if max_episodes is None else min(max_episodes, demos.n_episodes)
+    if n < 1:
+        raise ValueError(f"--max-episodes: expected >= 1, got {max_episodes}")
+    obs = [np.asarray(o).reshape(len(o), -1) for o in demos.observations[:n]]
+    act = [np.asarray(a).reshape(len(a), -1) for a in demos.actions[:n]]
+    images = demos.extras.get(image_key)[:n] if image_key else None
+    names = demos.info.get("feature_names") or {}
+    state_names = _flat_names(names, demos.info.get("state_keys"))
+    if state_names is None and reader.name == "dp-zarr" and obs[0].shape[1] == 5:
+        state_names = PUSHT_STATE_NAMES  # the Diffusion Policy PushT layout
+    action_names = _flat_names(names, [demos.info.get("action_key")])
+    rate = fps or demos.info.get("fps") or 10
+    if to == "lerobot":
+        return _to_lerobot(dest, obs, act, images, state_names, action_names, int(rate), task)
+    if to == "minari":
+        return _to_minari(dest, obs, act, str(src))
+    return _to_robomimic(dest, obs, act, str(src))
+
+
+def _flat_names(names: dict, keys) -> list[str] | None:
+    out: list[str] = []
+    for k in keys or []:
+        if not names.get(k):
+            return None
+        out += list(names[k])
+    return out or None
+
+
+def _to_lerobot(dest, obs, act, images, state_names, action_names, fps, task) -> Path:
+    from gpi.data.lerobot import write_lerobot
+
+    features = {
+        "observation.state": {"dtype": "float32", "shape": [obs[0].shape[1]], "names": state_names},
+        "action": {"dtype": "float32", "shape": [act[0].shape[1]], "names": action_names},
+    }
+    episodes = [{"observation.state": o, "action": a} for o, a in zip(obs, act)]
+    if images is not None:
+        frames = [np.asarray(x) for x in images]
+        if frames[0].ndim != 4 or frames[0].shape[-1] != 3:
+            raise ValueError(f"--image-key: expected (T, H, W, 3) frames, got {frames[0].shape}")
+        features["observation.image"] = {
+            "dtype": "video",
+            "shape": list(frames[0].shape[1:]),
+            "names": ["height", "width", "channel"],
+        }
+        for ep, f in zip(episodes, frames):
+            ep["observation.image"] = _as_uint8(f)
+    return write_lerobot(dest, episodes, features, fps=fps, task=task)
+
+
+def _as_uint8(frames: np.ndarray) -> np.ndarray:
+    if frames.dtype == np.uint8:
+        return frames
+    scale = 255.0 if float(np.max(frames)) <= 1.0 else 1.0
+    return np.clip(np.rint(frames * scale), 0, 255).astype(np.uint8)
+
+
+def _to_minari(dest: Path, obs, act, source: str) -> Path:
+    """A Minari dataset folder at `dest` (its id: the folder's name)."""
+    import os
+    import shutil
+    import tempfile
+
+    try:
+        import gymnasium as gym
+        import minari
+        from minari.data_collector.episode_buffer import EpisodeBuffer
+    except ImportError:
+        raise ValueError("--to minari needs minari: pip install 'minari[hdf5]'") from None
+    a_lo = np.min([a.min(0) for a in act], axis=0)
+    a_hi = np.max([a.max(0) for a in act], axis=0)
+    obs_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs[0].shape[1],), dtype=np.float64)
+    act_space = gym.spaces.Box(a_lo.astype(np.float32), a_hi.astype(np.float32))
+    buffers = [
+        EpisodeBuffer(
+            id=i,
+            observations=np.concatenate([o, o[-1:]]).astype(np.float64),
+            actions=a.astype(np.float32),
+            rewards=[0.0] * len(a),
+            terminations=[False] * (len(a) - 1) + [True],
+            truncations=[False] * len(a),
+        )
+        for i, (o, a) in enumerate(zip(obs, act))
+    ]
+    root = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
+    old = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        minari.create_dataset_from_buffers(
+            dest.name,
+            buffers,
+            observation_space=obs_space,
+            action_space=act_space,
+            algorithm_name="demonstrations converted by gpi data convert",
+            description=f"converted from {source}; each episode's last observation is "
+            "repeated (the source holds none after the last action)",
+        )
+        os.replace(root / dest.name, dest)
+    finally:
+        if old is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
+        shutil.rmtree(root, ignore_errors=True)
+    return dest
+
+
+def _to_robomimic(dest: Path, obs, act, source: str) -> Path:
+    from gpi.data.robomimic import write_robomimic
+
+    episodes = []
+    for o, a in zip(obs, act):
+        T = len(a)
+        dones = np.zeros(T, np.int64)
+        dones[-1] = 1
+        nxt = np.concatenate([o[1:], o[-1:]])
+        episodes.append(
+            {
+                "actions": a,
+                "states": o,
+                "rewards": np.zeros(T),
+                "dones": dones,
+                "obs": {"state": o},
+                "next_obs": {"state": nxt},
+            }
+        )
+    env_args = {
+        "env_name": None,
+        "type": None,
+        "env_kwargs": {},
+        "gpi_note": f"converted from {source}: states are observations, not "
+        "simulator states (not replayable)",
+    }
+    write_robomimic(dest, episodes, env_args)
+    return dest
