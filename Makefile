@@ -12,7 +12,7 @@ ROBOSUITE := robosuite==1.5.2
 .PHONY: install demo test generate-pusht studies results-pusht-generated bench-executors \
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
-	generate-robomimic tune-robomimic dp-robomimic results-robomimic
+	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -229,6 +229,41 @@ results-robomimic: $(STAMP)
 	  can=$(ROBOMIMIC)/can_scripted.hdf5 square=$(ROBOMIMIC)/square_scripted.hdf5 \
 	  --json results/bench_robomimic.json
 	$(MAKE) report
+
+# LeRobot 0.4.4 needs torch < 2.11 and torchvision, which do not load beside gpi's CPU
+# torch 2.13: it lives in its own environment, with gpi and the plugin lerobot_policy_gpi
+# (about 8 GB, mostly torch 2.9.1's CUDA build; pip takes it from the registry).
+LEROBOT_VENV := .venv-lerobot
+$(LEROBOT_VENV)/.installed: pyproject.toml plugins/lerobot_policy_gpi/pyproject.toml
+	test -x $(LEROBOT_VENV)/bin/python || $(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/pip install --quiet --upgrade pip
+	$(LEROBOT_VENV)/bin/pip install --quiet torch==2.9.1 torchvision==0.24.1
+	$(LEROBOT_VENV)/bin/pip install --quiet 'lerobot[pusht]==0.4.4' pytest
+	$(LEROBOT_VENV)/bin/pip install --quiet -e . -e plugins/lerobot_policy_gpi
+	touch $@
+
+lerobot-env: $(LEROBOT_VENV)/.installed
+
+# GPI inside lerobot-eval (50 episodes, both PushT obs types, lerobot-eval's seeds from
+# 1000) beside `gpi eval pusht --protocol lerobot` on the same seeds; the plugin's tests.
+LEROBOT_OBS := state:environment_state_agent_pos pixels:pixels_agent_pos
+lerobot-check: $(STAMP) lerobot-env
+	$(LEROBOT_VENV)/bin/python -m pytest -q -p no:cacheprovider plugins/lerobot_policy_gpi/tests
+	for pair in $(LEROBOT_OBS); do name=$${pair%%:*}; obs=$${pair#*:}; \
+	  rm -rf out/lerobot_eval/$$name; \
+	  $(LEROBOT_VENV)/bin/lerobot-eval --policy.type=gpi --policy.task=pusht --env.type=pusht \
+	    --env.obs_type=$$obs --eval.n_episodes=50 --eval.batch_size=10 --seed=1000 \
+	    --policy.device=cpu --output_dir=out/lerobot_eval/$$name > out/lerobot_eval_$$name.log 2>&1 \
+	    || { tail -20 out/lerobot_eval_$$name.log; exit 1; }; \
+	  grep -A1 "Overall Aggregated Metrics" out/lerobot_eval_$$name.log; \
+	done
+	$(VENV)/bin/gpi eval pusht --protocol lerobot --out results/pusht_lerobot_state.json --quiet
+	$(VENV)/bin/gpi eval pusht --obs pixels --protocol lerobot \
+	  --out results/pusht_lerobot_pixels.json --quiet
+	$(PY) -m gpi.bench.lerobot_check \
+	  --pair state out/lerobot_eval/state/eval_info.json results/pusht_lerobot_state.json \
+	  --pair pixels out/lerobot_eval/pixels/eval_info.json results/pusht_lerobot_pixels.json \
+	  --json results/lerobot_check.json
 
 # Latency and memory per search backend (about 1 minute).
 bench: $(STAMP)

@@ -20,7 +20,7 @@ from gpi.cli.common import (
     seed_options,
 )
 from gpi.eval.harness import evaluate, format_summary
-from gpi.eval.protocols import DEMO_SEEDS, resolve_seeds
+from gpi.eval.protocols import DEMO_SEEDS, PROTOCOLS, resolve_seeds
 from gpi.io import write_json
 from gpi.tasks.adroit import AdroitConfig
 from gpi.tasks.maze import default_maze_demos, default_maze_demos_path, draw_maze
@@ -149,6 +149,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         spec = {"config": pusht_config(args).to_dict(), "data": data_path(args.data)}
     spec["obs"] = args.obs
     spec["policy"] = args.policy
+    spec["reset"] = PROTOCOLS[args.protocol or "dp"].reset
     spec.update(extra_demos_spec(args))
     if args.policy == "dp":
         spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
@@ -206,8 +207,9 @@ def add_parsers(sub) -> None:
     e.add_argument(
         "--protocol",
         default=None,
-        choices=["dp", "paper", "tune", "heldout"],
-        help="named protocol (default dp)",
+        choices=["dp", "paper", "tune", "heldout", "lerobot"],
+        help="named protocol (default dp; lerobot: lerobot-eval's seeds 1000..1049 and its "
+        "reset, gym-pusht's reset(seed=s))",
     )
     add_seed_arguments(e, "A:B, env seeds A..B-1", "number of episodes (with --seed)")
     e.add_argument(

@@ -45,6 +45,10 @@ class Protocol:
     policy_seeds: int = 1
     max_steps: int = 300
     note: str = ""
+    # how an episode seed sets PushT's initial state: "dp" — Diffusion Policy's legacy
+    # rule, passed in as reset_to_state; "env" — gym-pusht's own generator,
+    # env.reset(seed=s), as lerobot-eval resets it (protocols.md)
+    reset: str = "dp"
 
 
 PROTOCOLS = {
@@ -53,6 +57,12 @@ PROTOCOLS = {
     "tune": Protocol("tune", (300000, 300100), note="choose presets here only"),
     "heldout": Protocol("heldout", (200000, 200500), note="final claims: 500 episodes"),
     "study": Protocol("study", (400000, 401000), note="ablation studies: the first N per point"),
+    "lerobot": Protocol(
+        "lerobot",
+        (1000, 1050),
+        reset="env",
+        note="lerobot-eval's defaults: seed 1000, 50 episodes, reset(seed=s)",
+    ),
 }
 
 # robomimic (robosuite 1.5), protocols.md: rollout horizon 400

@@ -66,6 +66,9 @@ class PushTEpisodeRunner:
     def __init__(self, spec: dict):
         self.spec = spec
         self.n_envs = int(spec.get("envs", 1))
+        self.reset_rule = spec.get("reset", "dp")
+        if self.reset_rule not in ("dp", "env"):
+            raise ValueError(f"reset: expected 'dp' or 'env', got {self.reset_rule!r}")
         if self.n_envs < 1:
             raise ValueError(f"envs: expected >= 1 environments, got {self.n_envs}")
         self.obs = spec.get("obs", "state")
@@ -132,6 +135,12 @@ class PushTEpisodeRunner:
         self._vec = None
 
     def describe(self) -> dict:
+        d = self._describe()
+        if self.reset_rule != "dp":  # the dp rule is every other PushT protocol's
+            d["result"] = {"reset_rule": "gym-pusht's own: env.reset(seed=s), as lerobot-eval"}
+        return d
+
+    def _describe(self) -> dict:
         encoder = None
         if self.encoder is not None:
             encoder = self.encoder.estimator.to_dict()
@@ -250,10 +259,10 @@ class PushTEpisodeRunner:
             seed, policy_seed, video = jobs[k] if k >= 0 else (jobs[0][0], 0, None)
             mask = np.zeros(B, dtype=bool)
             mask[i] = True
-            o, _ = vec.reset(
-                seed=[seed if j == i else None for j in range(B)],
-                options={"reset_mask": mask, "reset_to_state": dp_initial_state(seed)},
-            )
+            options = {"reset_mask": mask}
+            if self.reset_rule == "dp":
+                options["reset_to_state"] = dp_initial_state(seed)
+            o, _ = vec.reset(seed=[seed if j == i else None for j in range(B)], options=options)
             keep(o, i)
             ctl.reset(seed=[episode_stream_seed(policy_seed, seed)], env_ids=[i])
             if self.encoder is not None:
