@@ -98,8 +98,9 @@ class ArmConfig:
 # Per-task settings chosen on the robomimic `tune` seeds, every run kept in
 # docs/sweeps/robomimic_<task>_tune.md. Lift (first 50 tune seeds): every setting 100%,
 # the defaults stay. Can (first 30): the object frame 93% against 80% for the world
-# frame; no other axis beat it (λ2 = 0: 67%). Square (first 30; the sweep was stopped
-# after its second axis for time): the object frame 90% against 77%, then K = 1 93%.
+# frame; no other axis beat it (λ2 = 0: 67%; the binary gripper tied at 93%). Square
+# (first 30): the object frame 90% against 77%, then K = 1 93%; no later axis beat it
+# (λ2 0 / 0.3: 70 / 83%, suppression 87%, rotation weight 0.2 90%, binary gripper tied).
 ARM_PRESETS: dict[str, ArmConfig] = {
     "lift": ArmConfig(),
     "can": ArmConfig(attraction_frame="object"),
