@@ -278,6 +278,7 @@ REPORT_FILES := $(wildcard results/pusht_state_dp.json results/pusht_state_heldo
   results/pusht_pixels_pose_heldout.json results/pusht_pixels_vae_dp.json \
   results/pusht_pixels_pca_dp.json results/pusht_knn_dp.json \
   results/pusht_dp_small_ddim10_dp.json results/pusht_dp_small_ddpm100_dp.json \
+  results/pusht_lerobot_state.json results/pusht_lerobot_pixels.json \
   results/maze_umaze.json results/maze_umaze_perturb.json results/maze_medium.json \
   results/maze_medium_perturb.json results/maze_large.json results/maze_large_perturb.json \
   results/maze_umaze_replay.json results/maze_large_1M.json \
@@ -288,6 +289,7 @@ REPORT_FILES := $(wildcard results/pusht_state_dp.json results/pusht_state_heldo
 report: $(STAMP)
 	$(VENV)/bin/gpi report $(REPORT_FILES) --bench results/bench_latency.json \
 	  $(if $(wildcard results/compare.json),--compare results/compare.json) \
+	  $(if $(wildcard results/lerobot_check.json),--lerobot results/lerobot_check.json) \
 	  --out docs/results.md --readme README.md
 
 test: $(STAMP)

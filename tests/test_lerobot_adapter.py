@@ -97,3 +97,25 @@ def test_lerobot_protocol_plays_gym_pushts_own_reset():
     env.close()
     with pytest.raises(ValueError, match="reset"):
         PushTEpisodeRunner({**spec, "reset": "lerobot"})
+
+
+def test_side_by_side_counts_the_same_outcomes(tmp_path):
+    import json
+
+    from gpi.bench.lerobot_check import compare, main
+    from gpi.eval.report import lerobot_section
+
+    info = {"per_task": [{"metrics": {"successes": [True, False, True],
+                                      "max_rewards": [1.0, 0.9, 1.0]}}]}  # fmt: skip
+    gpi_result = {"per_episode": [{"seed": 1000 + i, "success": s, "max_reward": r}
+                                  for i, (s, r) in enumerate([(True, 1.0), (True, 1.0),
+                                                              (True, 1.0)])]}  # fmt: skip
+    r = compare(info, gpi_result)
+    assert r["episodes"] == 3 and r["same_success"] == 2 and r["seeds"] == [1000, 1003]
+    assert r["max_abs_reward_diff"] == pytest.approx(0.1)
+    (tmp_path / "i.json").write_text(json.dumps(info))
+    (tmp_path / "g.json").write_text(json.dumps(gpi_result))
+    out = tmp_path / "check.json"
+    assert main(["--pair", "state", str(tmp_path / "i.json"), str(tmp_path / "g.json"),
+                 "--json", str(out)]) == 0  # fmt: skip
+    assert "| state | 3 | 66.7 |" in lerobot_section(out)

@@ -65,6 +65,18 @@ def test_save_pretrained_and_from_pretrained_act_the_same(tmp_path):
     assert (tmp_path / "gpi_pusht" / "config.json").is_file()
     assert (tmp_path / "gpi_pusht" / "policy.npz").is_file()
     back = get_policy_class("gpi").from_pretrained(tmp_path / "gpi_pusht")
+    # as lerobot-eval --policy.path=DIR loads it: the config, then the processors
+    cfg_back = PreTrainedConfig.from_pretrained(tmp_path / "gpi_pusht")
+    assert cfg_back.type == "gpi" and cfg_back.policy_file == "policy.npz"
+    pre, post = make_pre_post_processors(
+        cfg_back,
+        pretrained_path=str(tmp_path / "gpi_pusht"),
+        preprocessor_overrides={
+            "device_processor": {"device": "cpu"},
+            "rename_observations_processor": {"rename_map": {}},
+        },
+    )
+    assert pre is not None and post is not None
     batch, _ = _pusht_batch("environment_state_agent_pos")
     policy.reset()
     back.reset()

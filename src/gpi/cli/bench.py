@@ -105,7 +105,12 @@ def _cmd_report(args: argparse.Namespace) -> int:
             raise ValueError(f"{path}: not a gpi results file (no {', '.join(missing)})")
 
     text = write_report(
-        args.results, out=args.out, readme=args.readme, bench=args.bench, compare=args.compare
+        args.results,
+        out=args.out,
+        readme=args.readme,
+        bench=args.bench,
+        compare=args.compare,
+        lerobot=args.lerobot,
     )
     print(text)
     return 0
@@ -119,6 +124,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--bench", default=None, help="a `gpi bench latency --json` file to include")
     p.add_argument(
         "--compare", default=None, help="a `gpi bench compare --json` file (docs and README)"
+    )
+    p.add_argument(
+        "--lerobot", default=None, help="`make lerobot-check`'s results/lerobot_check.json"
     )
     p.set_defaults(func=_cmd_report)
 

@@ -113,6 +113,11 @@ class GPIPolicy(PreTrainedPolicy):
             self.config._save_pretrained(save_directory)
         finally:
             self.config.policy_file = original
+        # lerobot-eval --policy.path=DIR loads the processors from the folder too
+        from lerobot_policy_gpi.processor_gpi import make_gpi_pre_post_processors
+
+        for pipeline in make_gpi_pre_post_processors(self.config):
+            pipeline.save_pretrained(save_directory)
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path, *, config: GPIConfig | None = None, **kwargs):

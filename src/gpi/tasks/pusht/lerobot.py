@@ -55,7 +55,8 @@ def block_pose_from_keypoints(keypoints: np.ndarray, local: np.ndarray | None = 
     Lc, Wc = L - lm, W - wm[:, None]
     cross = np.sum(Lc[None, :, 0] * Wc[..., 1] - Lc[None, :, 1] * Wc[..., 0], axis=1)
     dot = np.sum(Lc[None, :, 0] * Wc[..., 0] + Lc[None, :, 1] * Wc[..., 1], axis=1)
-    theta = np.arctan2(cross, dot)
+    # in [0, 2π), as gym-pusht's state observation reports the angle
+    theta = np.mod(np.arctan2(cross, dot), 2.0 * np.pi)
     c, s = np.cos(theta), np.sin(theta)
     pos = wm - np.stack([c * lm[0] - s * lm[1], s * lm[0] + c * lm[1]], axis=1)
     out = np.concatenate([pos, theta[:, None]], axis=1)
