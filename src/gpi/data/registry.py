@@ -152,10 +152,13 @@ def _read_dp_zarr(
     keys = (*state_keys, action_key, *extra_keys)
     buf = read_replay_buffer(p, keys=tuple(dict.fromkeys(keys)))
     ends = buf.episode_ends
-    state = np.concatenate([buf.data[k].reshape(len(buf.data[k]), -1) for k in state_keys], 1)
     obs_key = "+".join(state_keys)
+    if len(state_keys) > 1:  # several: concatenated (one key is used as stored, no copy)
+        buf.data[obs_key] = np.concatenate(
+            [buf.data[k].reshape(len(buf.data[k]), -1) for k in state_keys], 1
+        )
     return DemoSet(
-        observations=_split(state if len(state_keys) > 1 else buf.data[obs_key], ends),
+        observations=_split(buf.data[obs_key], ends),
         actions=_split(buf.data[action_key], ends),
         format="dp-zarr",
         path=str(p),
