@@ -214,7 +214,7 @@ results-robomimic: $(STAMP)
 	    --out results/robomimic_$${t}_gpi.json --quiet || exit 1; \
 	  for n in 100 50; do \
 	    $(VENV)/bin/gpi eval robomimic --task $$t --demos $$d --n-demos $$n --protocol heldout \
-	      --out results/robomimic_$${t}_gpi_$$n.json --quiet || exit 1; \
+	      --stationary-tol 0 --out results/robomimic_$${t}_gpi_$$n.json --quiet || exit 1; \
 	  done; \
 	  $(VENV)/bin/gpi eval robomimic --task $$t --demos $$d --policy knn --protocol heldout \
 	    --out results/robomimic_$${t}_knn.json --quiet || exit 1; \
@@ -225,6 +225,10 @@ results-robomimic: $(STAMP)
 	  $(VENV)/bin/gpi eval robomimic --task $$t --demos $$d --seeds 200000:200001 \
 	    --video docs/figures --quiet || exit 1; \
 	done
+	# Can's data curve (100 / 50 above) was run before its preset took stationary_tol 0.2:
+	# its 300-demo point at that setting
+	$(VENV)/bin/gpi eval robomimic --task can --demos $(ROBOMIMIC)/can_scripted.hdf5 \
+	  --stationary-tol 0 --protocol heldout --out results/robomimic_can_gpi_stationary0.json --quiet
 	$(VENV)/bin/gpi bench robomimic --demos lift=$(ROBOMIMIC)/lift_scripted.hdf5 \
 	  can=$(ROBOMIMIC)/can_scripted.hdf5 square=$(ROBOMIMIC)/square_scripted.hdf5 \
 	  --json results/bench_robomimic.json
@@ -285,7 +289,8 @@ REPORT_FILES := $(wildcard results/pusht_state_dp.json results/pusht_state_heldo
   $(foreach t,door pen hammer relocate,$(foreach n,5000 1000 100 expert,results/adroit_$(t)_$(n).json)) \
   results/adroit_door_k1_5000.json results/adroit_door_k1_1000.json \
   results/adroit_door_k1_100.json results/adroit_door_human.json \
-  $(foreach t,lift can square,$(foreach n,gpi gpi_100 gpi_50 knn dp expert,results/robomimic_$(t)_$(n).json)))
+  $(foreach t,lift can square,$(foreach n,gpi gpi_100 gpi_50 knn dp expert,results/robomimic_$(t)_$(n).json)) \
+  results/robomimic_can_gpi_stationary0.json results/robomimic_square_dp_dp.json)
 report: $(STAMP)
 	$(VENV)/bin/gpi report $(REPORT_FILES) --bench results/bench_latency.json \
 	  $(if $(wildcard results/compare.json),--compare results/compare.json) \

@@ -232,6 +232,7 @@ def test_save_is_atomic_and_load_rejects_non_policies(tmp_path):
         ({"projection": "spline"}, "projection: expected one of"),
         ({"distance_unit": 0}, "distance_unit: expected 'step' or a number > 0"),
         ({"metric": "euclidean"}, "metric: expected a gpi Metric"),
+        ({"stationary_tol": -0.5}, "stationary_tol: expected a finite number >= 0"),
     ],
 )
 def test_bad_parameters_raise_naming_the_argument(kwargs, message):
@@ -291,3 +292,59 @@ def test_unobserved_action_coordinates_get_no_attraction_and_gains_convert_units
         GPIPolicy(attraction_gain=[-1.0]).fit(states, actions)
     with pytest.raises(ValueError, match="every entry is None"):
         GPIPolicy(actuated=[None, None]).fit(states, [a[:, :2] for a in actions])
+
+
+def _pause_then_go_demo():
+    """A 2-D demo that moves right, stands still for 6 steps (the command says wait,
+    then "go up" on the pause's last step, as an expert that waits out a timer), then
+    goes up: states (T, 2), actions (T, 2)."""
+    right = np.c_[np.arange(5) * 0.1, np.zeros(5)]
+    pause = np.repeat(right[-1:] + [0.1, 0.0], 6, axis=0)
+    up = pause[-1] + np.c_[np.zeros(5), 0.1 * np.arange(1, 6)]
+    states = np.vstack([right, pause, up])
+    actions = np.vstack([np.tile([0.1, 0.0], (5, 1)), np.zeros((5, 2)), [[0.0, 0.1]],
+                         np.tile([0.0, 0.1], (5, 1))])  # fmt: skip
+    return states, actions
+
+
+@pytest.mark.parametrize("backend", ["numpy", "blocks"])
+def test_stationary_tol_leaves_a_pause_the_way_the_demo_did(backend, tmp_path):
+    """At a pause, the nearest demo state is one of several identical ones whose command
+    is "wait": x <- x + pi(x) stalls there for ever. With stationary_tol the pause's
+    states take the command it ended with, and the rollout reaches the demo's end."""
+    if backend == "blocks":
+        pytest.importorskip("numba")
+    states, actions = _pause_then_go_demo()
+    kw = dict(k=1, lambda2=0.5, projection="sample", backend=backend)
+
+    def rollout(policy, steps=40):
+        x = states[0].copy()
+        for _ in range(steps):
+            x = x + policy.act(x)
+        return x
+
+    plain = GPIPolicy(**kw).fit([states], [actions])
+    assert plain.tangent_actions_ is plain.demos_.actions  # off: the demos' own commands
+    assert rollout(plain)[1] < 0.05  # stalls at the pause
+    leave = GPIPolicy(stationary_tol=0.5, **kw).fit([states], [actions])
+    np.testing.assert_allclose(leave.tangent_actions_[5:11], np.tile([0.0, 0.1], (6, 1)))
+    np.testing.assert_allclose(leave.tangent_actions_[:5], actions[:5], atol=1e-7)  # as given
+    np.testing.assert_allclose(rollout(leave), states[-1], atol=0.02)  # reaches the end
+    # saved and loaded, it acts the same; set_params switches it off again
+    leave.save(tmp_path / "p.npz")
+    again = GPIPolicy.load(tmp_path / "p.npz")
+    X = states + 0.01
+    np.testing.assert_array_equal(again.act_batch(X), leave.act_batch(X))
+    leave.set_params(stationary_tol=0.0)
+    np.testing.assert_array_equal(leave.act_batch(X), plain.act_batch(X))
+
+
+def test_stationary_runs_are_anchored_at_their_first_state_and_stop_before_the_end():
+    from gpi.policy import stationary_run_ends
+
+    # a slow drift of 0.3 per step: with tol 0.5 a run holds two states, not the drift
+    x = np.c_[np.r_[0.0, 0.3, 0.6, 0.9, 1.2, 1.5, 1.5, 1.5]]
+    ends = stationary_run_ends(x, np.array([0]), np.array([8]), Euclidean(), 0.5)
+    assert ends.tolist() == [1, 1, 3, 3, 6, 6, 6, 7]  # the last state keeps its own
+    two = stationary_run_ends(np.r_[x, x], np.array([0, 8]), np.array([8, 16]), Euclidean(), 0.5)
+    assert two.tolist() == ends.tolist() + (ends + 8).tolist()  # runs never cross demos

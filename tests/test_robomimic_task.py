@@ -176,6 +176,26 @@ def test_metric_terms_and_roles():
     assert kinds["eef_quat"] == kinds["nut_quat"] == "quaternion"
 
 
+@pytest.mark.parametrize("task", ["can", "square"])
+def test_relative_quat_off_makes_the_metric_blind_to_robosuites_sign_flips(task):
+    """robosuite reports the object-to-eef quaternion as q or −q (the same rotation);
+    compared as a plain vector that is a jump of 2·|q|·weight, about 11 demo steps
+    on Can. Left out, two states that differ only by that sign are at distance 0."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=23)
+    for a in (3, 12, 19):  # eef quaternion, relative quaternion, object quaternion
+        x[a : a + 4] /= np.linalg.norm(x[a : a + 4])
+    flipped = x.copy()
+    flipped[12:16] *= -1.0  # object-state[3:7]: the object-to-eef quaternion
+    chord = arm_metric(task, ArmConfig(relative_quat="chord"))
+    off = arm_metric(task, ArmConfig(relative_quat="off"))
+    assert float(chord.distance(x, flipped)) == pytest.approx(2 * 0.1, rel=1e-9)
+    assert float(off.distance(x, flipped)) == 0.0
+    assert "_to_eef_quat" not in " ".join(t.name for t in off.terms)
+    with pytest.raises(ValueError, match="relative_quat: expected one of"):
+        ArmConfig(relative_quat="geodesic")
+
+
 def test_knn_ablation_fits_the_same_demos(lift_file):
     d = read_robomimic(lift_file[0], obs_keys=OBS_KEYS)
     knn = ArmKNN("lift", ArmConfig(k=1)).fit(d)
@@ -293,3 +313,22 @@ def test_diffusion_policy_trains_on_the_arm_demos_and_runs_in_the_harness(lift_f
     r = evaluate("robomimic", spec, (300000, 300001), max_steps=10, progress=False)
     assert r["policy"]["name"] == "dp" and r["policy"]["trained_epochs"] == 1
     assert r["per_episode"][0]["steps"] == 10  # untrained: no success in 10 steps
+
+
+def test_eval_robomimic_flags_change_the_preset_fields_they_name():
+    """Every ArmConfig axis of the sweep can be set from `gpi eval robomimic`."""
+    from gpi.cli import build_parser
+    from gpi.cli.evaluate import _demo_task_spec
+    from gpi.tasks.robomimic.tune import ROBOMIMIC_AXES
+
+    args = build_parser().parse_args(
+        ["eval", "robomimic", "--task", "can", "--stationary-tol", "0.2",
+         "--relative-quat", "chord", "--gripper", "binary"]
+    )  # fmt: skip
+    config = _demo_task_spec(args, ArmConfig)["config"]
+    assert config == {"stationary_tol": 0.2, "relative_quat": "chord", "gripper": "binary"}
+    flags = {a.dest for a in build_parser()._subparsers._group_actions[0].choices["eval"]
+             ._subparsers._group_actions[0].choices["robomimic"]._actions}  # fmt: skip
+    for _, values in ROBOMIMIC_AXES:
+        for v in values:
+            assert set(v) <= flags, f"no flag for {sorted(set(v) - flags)}"

@@ -43,10 +43,12 @@ _PROJECTIONS = ("sample", "curve")
 _PRECISIONS = ("float32", "float64")
 _PARAMS = (
     "k", "beta", "lambda1", "lambda2", "metric", "actuated", "attraction_gain", "projection",
-    "distance_unit", "stop_at_end", "backend", "precision", "check_stability",
+    "distance_unit", "stop_at_end", "stationary_tol", "backend", "precision", "check_stability",
 )  # fmt: skip
-# what the index or the demos' storage is built from (the rest is read per call)
-_STRUCTURAL = {"metric", "attraction_gain", "projection", "distance_unit", "backend", "precision"}
+# what the index, the demos' storage or the tangent table is built from (the rest is
+# read per call)
+_STRUCTURAL = {"metric", "attraction_gain", "projection", "distance_unit", "stationary_tol",
+               "backend", "precision"}  # fmt: skip
 # float32 keeps a coordinate when its rounding stays within this fraction of the
 # coordinate's spread over the demos; else the demos are stored in float64
 FLOAT32_TOLERANCE = 1e-6
@@ -142,6 +144,14 @@ class GPIPolicy:
             demo step of distance difference); or a positive number used as is.
         stop_at_end: the progression at each demo's last state is zero (the demo
             ends there), so rollouts settle at its end.
+        stationary_tol: where a demo stood still, its states cannot be told apart,
+            and the one nearest a query is often the first of them, whose command
+            (keep still, gripper open) is not what the demo did next. With
+            stationary_tol > 0 (in `distance_unit`s), each run of consecutive states
+            within that distance of the run's first state takes the command of the
+            run's last state: the progression leaves the stretch the way the demo
+            left it. 0 (default): the demo's own commands. A run stops before a
+            demo's last state (whose progression is `stop_at_end`'s).
         backend: nearest-demo search, see `gpi.search`: "numpy" (reference),
             "brute" (compiled, needs numba), "blocks" (exact branch and bound on
             boxes of demo segments, compiled), "tree" (exact k-d tree), "ann"
@@ -167,6 +177,7 @@ class GPIPolicy:
         projection: str = "curve",
         distance_unit: str | float = "step",
         stop_at_end: bool = True,
+        stationary_tol: float = 0.0,
         backend: str = "auto",
         precision: str = "float32",
         check_stability: bool = True,
@@ -181,6 +192,7 @@ class GPIPolicy:
         self.projection = projection
         self.distance_unit = distance_unit
         self.stop_at_end = stop_at_end
+        self.stationary_tol = stationary_tol
         self.backend = backend
         self.precision = precision
         self.check_stability = check_stability
@@ -217,6 +229,14 @@ class GPIPolicy:
                 raise ValueError(
                     f"distance_unit: expected 'step' or a number > 0, got {self.distance_unit!r}"
                 )
+        try:
+            tol = float(self.stationary_tol)
+        except (TypeError, ValueError):
+            tol = float("nan")
+        if not (np.isfinite(tol) and tol >= 0):
+            raise ValueError(
+                f"stationary_tol: expected a finite number >= 0, got {self.stationary_tol!r}"
+            )
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
         if self.precision not in _PRECISIONS:
@@ -283,6 +303,7 @@ class GPIPolicy:
             "projection": self.projection,
             "distance_unit": self.distance_unit,
             "stop_at_end": bool(self.stop_at_end),
+            "stationary_tol": float(self.stationary_tol),
             "backend": self.backend,
             "precision": self.precision,
             "check_stability": bool(self.check_stability),
@@ -330,8 +351,19 @@ class GPIPolicy:
             self.distance_unit_ = float(np.median(steps)) if steps.size else 1.0
         else:
             self.distance_unit_ = float(self.distance_unit)
-        self._flow_cache = None
+        self._tabulate_tangents()
         return self
+
+    def _tabulate_tangents(self) -> None:
+        """`tangent_actions_`: the command the progression uses at every demo state
+        (the demos' own, or the stationary runs' leaving command, see `stationary_tol`)."""
+        d = self.demos_
+        self.tangent_actions_ = d.actions
+        tol = float(self.stationary_tol) * self.distance_unit_
+        if tol > 0:
+            run_end = stationary_run_ends(d.states, d.starts, d.ends, self.metric_, tol)
+            self.tangent_actions_ = np.ascontiguousarray(d.actions[run_end])
+        self._flow_cache = None
 
     _quaternions: tuple = ()
 
@@ -372,6 +404,7 @@ class GPIPolicy:
             )
         self.demos_ = self.demos_.concat(self._checked_geometry(new))
         self._index_demos()
+        self._tabulate_tangents()
         return self
 
     def _as_demos(self, states, actions) -> Demos:
@@ -443,7 +476,7 @@ class GPIPolicy:
     def tangents_(self) -> np.ndarray:
         """(N, m) the progression's tangent at every state: the demo actions, zero
         at each demo's last state when `stop_at_end`."""
-        t = self.demos_.actions.astype(np.float64)
+        t = self.tangent_actions_.astype(np.float64)
         if self.stop_at_end:
             t[self.demos_.ends - 1] = 0.0
         return t
@@ -513,7 +546,7 @@ class GPIPolicy:
         and cleared by fit and set_params (λ, β and stop_at_end may change after fit)."""
         if self._flow_cache is None:
             self._flow_cache = (
-                self.demos_.actions,
+                self.tangent_actions_,
                 bool(self.stop_at_end),
                 self.distance_unit_,
                 float(self.beta),
@@ -635,7 +668,8 @@ class GPIPolicy:
         )
         if dist is None:
             dist = self.metric_.distance(X[:, None, :], point)
-        t0, t1 = d.actions[j0].astype(np.float64), d.actions[j1].astype(np.float64)
+        T = self.tangent_actions_
+        t0, t1 = T[j0].astype(np.float64), T[j1].astype(np.float64)
         if self.stop_at_end:  # the demo ends there: no progression
             t0[self._is_last(j0)] = 0.0
             t1[self._is_last(j1)] = 0.0
@@ -654,7 +688,8 @@ class GPIPolicy:
         self.check_fitted()
         d = self.demos_
         arrays = (self._features, d.actions, d.starts, d.ends, d.actuated)  # states: a view
-        return int(sum(a.nbytes for a in arrays)) + self.index_.nbytes
+        table = 0 if self.tangent_actions_ is d.actions else self.tangent_actions_.nbytes
+        return int(sum(a.nbytes for a in arrays)) + table + self.index_.nbytes
 
     def save(self, path: str | os.PathLike, metadata: dict | None = None) -> None:
         """Everything needed to act, as .npz arrays + a JSON header (no pickle).
@@ -686,6 +721,7 @@ class GPIPolicy:
         p = dict(meta["params"])
         p.setdefault("precision", "float64")  # files from before the option kept float64
         p.setdefault("check_stability", False)  # files from before the check
+        p.setdefault("stationary_tol", 0.0)  # files from before the option
         unknown = sorted(set(p) - set(_PARAMS))
         if unknown:
             raise _field(path, "params", f"unknown parameter(s) {unknown}")
@@ -723,8 +759,34 @@ class GPIPolicy:
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from None
         policy.distance_unit_ = float(meta["distance_unit_"])
+        policy._tabulate_tangents()
         policy.metadata_ = meta.get("metadata", {})
         return policy
+
+
+def stationary_run_ends(states, starts, ends, metric, tol: float) -> np.ndarray:
+    """(N,) for every flat demo state j, the last state of its stationary run: the run
+    starts at a state r0 and takes the following states of the same demo while they
+    stay within `tol` of r0 (under `metric`), stopping before the demo's last state.
+    States in no run map to themselves."""
+    S = np.asarray(states, np.float64)
+    out = np.arange(S.shape[0], dtype=np.int64)
+    for a, b in zip(np.asarray(starts).tolist(), np.asarray(ends).tolist()):
+        if b - a < 3:
+            continue
+        # runs can only start where the next step is short: the loop visits those alone
+        step = metric.distance(S[a : b - 2], S[a + 1 : b - 1])
+        j = a
+        while j < b - 2:
+            if step[j - a] > tol:
+                j += 1
+                continue
+            r = j + 1
+            while r + 1 < b - 1 and float(metric.distance(S[j], S[r + 1])) <= tol:
+                r += 1
+            out[j : r + 1] = r
+            j = r + 1
+    return out
 
 
 def _field(path, name: str, problem: str) -> ValueError:

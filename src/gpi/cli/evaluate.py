@@ -352,6 +352,19 @@ def add_parsers(sub) -> None:
         "--suppress-steps", dest="suppress_steps", type=int, default=None,
         help="leave out the demo states used in the last M queries (0: off)",
     )  # fmt: skip
+    r.add_argument(
+        "--gripper", default=None, choices=["blend", "binary"],
+        help="the composed gripper command (blend) or its sign (binary)",
+    )  # fmt: skip
+    r.add_argument(
+        "--stationary-tol", dest="stationary_tol", type=float, default=None,
+        help="a demo's pause takes the command it left with, within this many demo steps "
+        "(0: off)",
+    )  # fmt: skip
+    r.add_argument(
+        "--relative-quat", dest="relative_quat", default=None, choices=["chord", "off"],
+        help="the object-to-eef quaternion in the metric as a vector (chord), or left out",
+    )  # fmt: skip
     r.add_argument("--backend", default=None, help="search: auto, numpy, brute, blocks, tree")
     r.add_argument("--out", default=None, help="results.json")
     r.add_argument("--video", default=None, help="folder for an mp4 of the first episode")

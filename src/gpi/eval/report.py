@@ -355,7 +355,15 @@ def robomimic_section(paths: list[str | Path]) -> str:
         if name == "gpi":
             frame = pol.get("attraction_frame", "world")
             name = f"gpi (K={pol['k']}, λ2={pol['lambda2']:g}, {frame})"
-        elif name == "dp":
+        extra = []  # what differs from the first presets
+        if pol.get("relative_quat") == "off":  # the metric without the object-to-eef quaternion
+            extra.append("no rel. quat")
+        if pol.get("stationary_tol"):
+            extra.append(f"stationary {pol['stationary_tol']:g}")
+        if extra:
+            add = ", ".join(extra)
+            name = f"{name[:-1]}, {add})" if name.endswith(")") else f"{name} ({add})"
+        if name == "dp":
             name = f"dp small ({pol['sampler']}, {pol.get('trained_epochs')} epochs)"
         rows.append(
             f"| {r['robomimic_task']} | {name} | {pol.get('n_demos', '–')} "

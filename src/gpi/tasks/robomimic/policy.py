@@ -9,7 +9,8 @@ Metric (`arm_metric`): the robot part is the eef position (m), the eef
 orientation (quaternion geodesic, rad, times `rot_weight` m/rad) and the
 fingers; the object part (role "env": it ranks demos, attraction never acts
 on it) splits object-state into its positions (Euclidean) and quaternions
-(geodesic).
+(geodesic; the object-to-eef quaternion as a plain vector, or left out:
+`ArmConfig.relative_quat`).
 
 Action at x, over the K nearest demos with w = softmax(−β d):
     Σ_i w_i [λ1 · u_i(κ) + λ2 · a_i(x)],
@@ -53,6 +54,7 @@ OBJECT_TERMS = {
 ROBOT_DIM = 9  # eef position 3, eef quaternion 4, fingers 2
 ATTRACTION_FRAMES = ("world", "object")
 GRIPPER_MODES = ("blend", "binary")
+RELATIVE_QUAT_MODES = ("chord", "off")
 # the object's world position within object-state
 OBJECT_POS = {"lift": slice(0, 3), "can": slice(7, 10), "square": slice(7, 10)}
 
@@ -79,12 +81,24 @@ class ArmConfig:
     # the gripper command: "blend" — the weighted mean of the neighbours' (a fraction
     # half-closes the fingers); "binary" — its sign, as every demo command is ±1
     gripper: str = "blend"
+    # where a demo stood still (blocked on the can, waiting to close), the command of
+    # the stretch's last state, in demo steps (`GPIPolicy.stationary_tol`; 0: off)
+    stationary_tol: float = 0.0
+    # the object-to-eef quaternion: "chord" — compared as a plain vector; "off" — left
+    # out. robosuite reports it with either sign (q ≡ −q: 7% of Can's and 14% of
+    # Square's demo steps flip), so the chord jumps by ~11 demo steps at a flip; it
+    # is a function of the eef's and the object's orientations, both in the metric
+    relative_quat: str = "chord"
     projection: str = "sample"
     backend: str = "auto"
 
     def __post_init__(self):
         if self.gripper not in GRIPPER_MODES:
             raise ValueError(f"gripper: expected one of {GRIPPER_MODES}, got {self.gripper!r}")
+        if self.relative_quat not in RELATIVE_QUAT_MODES:
+            raise ValueError(
+                f"relative_quat: expected one of {RELATIVE_QUAT_MODES}, got {self.relative_quat!r}"
+            )
         if self.attraction_frame not in ATTRACTION_FRAMES:
             raise ValueError(
                 f"attraction_frame: expected one of {ATTRACTION_FRAMES}, got "
@@ -98,12 +112,16 @@ class ArmConfig:
 # Per-task settings chosen on the robomimic `tune` seeds, every run kept in
 # docs/sweeps/robomimic_<task>_tune.md. Lift (first 50 tune seeds): every setting 100%,
 # the defaults stay. Can (first 30): the object frame 93% against 80% for the world
-# frame; no other axis beat it (λ2 = 0: 67%; the binary gripper tied at 93%). Square
+# frame; λ2 = 0: 67%; the binary gripper tied at 93%; stationary_tol 0.5 / 1: 87 / 90%;
+# the object-to-eef quaternion left out: 100%. That saturates the first 30, so
+# stationary_tol was tried again with it on the other 70 tune seeds
+# (docs/sweeps/robomimic_can_tune_rest.md): 0.2 gave 96% (67 of 70) against 94% (66):
+# one episode, kept by the sweep's rule (the higher score). Square
 # (first 30): the object frame 90% against 77%, then K = 1 93%; no later axis beat it
 # (λ2 0 / 0.3: 70 / 83%, suppression 87%, rotation weight 0.2 90%, binary gripper tied).
 ARM_PRESETS: dict[str, ArmConfig] = {
     "lift": ArmConfig(),
-    "can": ArmConfig(attraction_frame="object"),
+    "can": ArmConfig(attraction_frame="object", relative_quat="off", stationary_tol=0.2),
     "square": ArmConfig(attraction_frame="object", k=1),
 }
 
@@ -124,6 +142,8 @@ def arm_metric(task: str, cfg: ArmConfig):
         if kind == "quat":
             terms.append(Term(name, coords, Quaternion(), weight=w, role="env"))
         elif kind == "relquat":
+            if cfg.relative_quat == "off":
+                continue
             terms.append(Term(name, coords, Euclidean(), weight=2.0 * w, role="env"))
         else:
             terms.append(Term(name, coords, Euclidean(), weight=w, role="env"))
@@ -192,6 +212,7 @@ class ArmGPI:
             attraction_gain=[1.0 / POS_SCALE if cfg.attraction_frame == "world" else 0.0] * 3
             + [0.0] * 4,
             projection=cfg.projection,
+            stationary_tol=cfg.stationary_tol,
             backend=cfg.backend,
         ).fit(states, actions)
         self.n_demos_ = len(states)
@@ -232,7 +253,8 @@ class ArmGPI:
         d = self.policy_.demos_
         o = ROBOT_DIM + np.arange(OBJECT_POS[self.task].start, OBJECT_POS[self.task].stop)
         flat = np.rint(d.starts[q.demo] + q.index).astype(np.int64)  # κ's state (sample)
-        h = 0.5 * (np.clip(d.actions[flat, 6].astype(np.float64), -1.0, 1.0) + 1.0)[..., None]
+        grip = self.policy_.tangent_actions_[flat, 6].astype(np.float64)  # κ's command
+        h = 0.5 * (np.clip(grip, -1.0, 1.0) + 1.0)[..., None]
         p_k, o_k = q.point[..., :3], q.point[..., o]
         p, obj = X[:, None, :3], X[:, None, o]
         return ((1.0 - h) * ((p_k - o_k) - (p - obj)) + h * (o_k - obj)) / POS_SCALE
@@ -294,7 +316,8 @@ class ArmKNN:
 
     def to_dict(self) -> dict:
         cfg = self.config
-        return {"name": "knn", "robomimic_task": self.task, "k": cfg.k, "beta": cfg.beta}
+        return {"name": "knn", "robomimic_task": self.task, "k": cfg.k, "beta": cfg.beta,
+                "relative_quat": cfg.relative_quat}  # fmt: skip
 
 
 def with_overrides(task: str, overrides: dict | None) -> ArmConfig:

@@ -1,7 +1,9 @@
 """The robomimic sweep: GPI's arm options tried on the robomimic `tune` seeds only.
 
 Axes, in order: the attraction's frame, K and β, λ2, the suppression, the rotation
-weight in the metric, the gripper command (blended or its sign). Every run is kept
+weight in the metric, the gripper command (blended or its sign), the stationary
+runs' leaving command (`stationary_tol`), the object-to-eef quaternion kept or left
+out. Every run is kept
 (docs/sweeps/robomimic_<task>_tune.md).
 """
 
@@ -23,6 +25,8 @@ ROBOMIMIC_AXES: list[tuple[str, list[dict]]] = [
     ("suppress_steps", [{"suppress_steps": v} for v in (0, 3)]),
     ("rot_weight", [{"rot_weight": v} for v in (0.05, 0.2)]),
     ("gripper", [{"gripper": v} for v in ("blend", "binary")]),
+    ("stationary_tol", [{"stationary_tol": v} for v in (0.0, 0.5, 1.0)]),
+    ("relative_quat", [{"relative_quat": v} for v in ("chord", "off")]),
 ]
 
 
