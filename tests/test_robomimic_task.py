@@ -26,6 +26,7 @@ from gpi.tasks.robomimic.policy import (  # noqa: E402
     ArmGPI,
     ArmKNN,
     arm_metric,
+    fill_relative_quat,
     quat_log_axis_angle,
 )
 
@@ -189,11 +190,50 @@ def test_relative_quat_off_makes_the_metric_blind_to_robosuites_sign_flips(task)
     flipped[12:16] *= -1.0  # object-state[3:7]: the object-to-eef quaternion
     chord = arm_metric(task, ArmConfig(relative_quat="chord"))
     off = arm_metric(task, ArmConfig(relative_quat="off"))
+    geodesic = arm_metric(task, ArmConfig(relative_quat="geodesic"))
     assert float(chord.distance(x, flipped)) == pytest.approx(2 * 0.1, rel=1e-9)
     assert float(off.distance(x, flipped)) == 0.0
+    assert float(geodesic.distance(x, flipped)) == pytest.approx(0.0, abs=1e-6)
     assert "_to_eef_quat" not in " ".join(t.name for t in off.terms)
     with pytest.raises(ValueError, match="relative_quat: expected one of"):
-        ArmConfig(relative_quat="geodesic")
+        ArmConfig(relative_quat="angle")
+
+
+@pytest.mark.parametrize("task", ["can", "square"])
+def test_relative_quat_geodesic_measures_the_rotation_blind_to_the_sign(task):
+    """The geodesic term is the relative rotation's angle × weight (as the chord is
+    for small angles), and q and −q are the same rotation."""
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=23)
+    for a in (3, 12, 19):
+        x[a : a + 4] /= np.linalg.norm(x[a : a + 4])
+    cfg = ArmConfig(relative_quat="geodesic")
+    w = cfg.object_weight * cfg.object_rot_weight
+    m = arm_metric(task, cfg)
+    turned = x.copy()
+    half = 0.1 / 2  # a 0.1 rad turn about x, composed on the left
+    q = x[12:16]
+    turned[12:16] = np.cos(half) * q + np.sin(half) * np.array([q[3], -q[2], q[1], -q[0]])
+    assert float(m.distance(x, turned)) == pytest.approx(0.1 * w, rel=1e-6)
+    flipped = turned.copy()
+    flipped[12:16] *= -1.0
+    assert float(m.distance(x, flipped)) == pytest.approx(0.1 * w, rel=1e-6)
+
+
+def test_first_observations_zero_relative_quat_is_filled_with_the_rotation_it_stands_for():
+    """robosuite reports the object-to-eef quaternion as zeros on reset; from the next
+    step on it is q_eef⁻¹ ⊗ q_object (up to sign), which fills the zeros."""
+    env = make_robomimic_env("square")
+    x0 = low_dim_obs(reset_to_seed(env, 7))
+    assert np.all(x0[12:16] == 0.0)
+    filled = fill_relative_quat("square", x0)
+    assert np.linalg.norm(filled[12:16]) == pytest.approx(1.0, abs=1e-9)
+    np.testing.assert_array_equal(np.delete(filled, range(12, 16)), np.delete(x0, range(12, 16)))
+    x1 = low_dim_obs(env.step(np.zeros(7))[0])  # still: the same rotation, now reported
+    assert abs(float(filled[12:16] @ x1[12:16])) > 0.999
+    np.testing.assert_array_equal(fill_relative_quat("square", x1), x1)  # left as is
+    batch = fill_relative_quat("square", np.stack([x0, x1]))
+    np.testing.assert_array_equal(batch, np.stack([filled, x1]))
 
 
 def test_knn_ablation_fits_the_same_demos(lift_file):

@@ -362,8 +362,10 @@ def add_parsers(sub) -> None:
         "(0: off)",
     )  # fmt: skip
     r.add_argument(
-        "--relative-quat", dest="relative_quat", default=None, choices=["chord", "off"],
-        help="the object-to-eef quaternion in the metric as a vector (chord), or left out",
+        "--relative-quat", dest="relative_quat", default=None,
+        choices=["chord", "geodesic", "off"],
+        help="the object-to-eef quaternion in the metric: as a vector (chord), by the rotation "
+        "geodesic (sign-blind), or left out",
     )  # fmt: skip
     r.add_argument("--backend", default=None, help="search: auto, numpy, brute, blocks, tree")
     r.add_argument("--out", default=None, help="results.json")

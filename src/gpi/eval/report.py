@@ -358,6 +358,8 @@ def robomimic_section(paths: list[str | Path]) -> str:
         extra = []  # what differs from the first presets
         if pol.get("relative_quat") == "off":  # the metric without the object-to-eef quaternion
             extra.append("no rel. quat")
+        if pol.get("relative_quat") == "geodesic":
+            extra.append("rel. quat geodesic")
         if pol.get("stationary_tol"):
             extra.append(f"stationary {pol['stationary_tol']:g}")
         if extra:

@@ -9,8 +9,8 @@ Metric (`arm_metric`): the robot part is the eef position (m), the eef
 orientation (quaternion geodesic, rad, times `rot_weight` m/rad) and the
 fingers; the object part (role "env": it ranks demos, attraction never acts
 on it) splits object-state into its positions (Euclidean) and quaternions
-(geodesic; the object-to-eef quaternion as a plain vector, or left out:
-`ArmConfig.relative_quat`).
+(geodesic; the object-to-eef quaternion by the geodesic, as a plain vector, or
+left out: `ArmConfig.relative_quat`).
 
 Action at x, over the K nearest demos with w = softmax(−β d):
     Σ_i w_i [λ1 · u_i(κ) + λ2 · a_i(x)],
@@ -37,6 +37,7 @@ __all__ = [
     "ArmGPI",
     "ArmKNN",
     "quat_log_axis_angle",
+    "fill_relative_quat",
 ]
 
 # robosuite 1.5's object-state, part by part (name, start, stop); quaternions are xyzw
@@ -49,12 +50,12 @@ OBJECT_TERMS = {
                ("nut_pos", 7, 10, "pos"), ("nut_quat", 10, 14, "quat")],
 }  # fmt: skip
 # "relquat": robosuite reports the object-to-eef quaternion as zeros on an episode's
-# first observation (not a rotation), so it is compared as a plain vector (Euclidean
-# chord, about half the angle for small rotations) rather than by the geodesic
+# first observation (not a rotation) and with either sign (q ≡ −q); see
+# `ArmConfig.relative_quat` for how it is compared
 ROBOT_DIM = 9  # eef position 3, eef quaternion 4, fingers 2
 ATTRACTION_FRAMES = ("world", "object")
 GRIPPER_MODES = ("blend", "binary")
-RELATIVE_QUAT_MODES = ("chord", "off")
+RELATIVE_QUAT_MODES = ("chord", "geodesic", "off")
 # the object's world position within object-state
 OBJECT_POS = {"lift": slice(0, 3), "can": slice(7, 10), "square": slice(7, 10)}
 
@@ -84,10 +85,14 @@ class ArmConfig:
     # where a demo stood still (blocked on the can, waiting to close), the command of
     # the stretch's last state, in demo steps (`GPIPolicy.stationary_tol`; 0: off)
     stationary_tol: float = 0.0
-    # the object-to-eef quaternion: "chord" — compared as a plain vector; "off" — left
-    # out. robosuite reports it with either sign (q ≡ −q: 7% of Can's and 14% of
-    # Square's demo steps flip), so the chord jumps by ~11 demo steps at a flip; it
-    # is a function of the eef's and the object's orientations, both in the metric
+    # the object-to-eef quaternion: "chord" — compared as a plain vector (the Euclidean
+    # chord, ×2: about the angle for small rotations); "geodesic" — by the rotation
+    # geodesic, blind to the sign; "off" — left out. robosuite reports it with either
+    # sign (q ≡ −q: 7% of Can's and 14% of Square's demo steps flip), so the chord
+    # jumps by ~11 demo steps at a flip. For the geodesic, the zeros of an episode's
+    # first observation are replaced by the rotation they stand for
+    # (`fill_relative_quat`). The relative orientation is a function of the eef's and
+    # the object's, both in the metric; the term weighs it
     relative_quat: str = "chord"
     projection: str = "sample"
     backend: str = "auto"
@@ -144,22 +149,31 @@ def arm_metric(task: str, cfg: ArmConfig):
         elif kind == "relquat":
             if cfg.relative_quat == "off":
                 continue
-            terms.append(Term(name, coords, Euclidean(), weight=2.0 * w, role="env"))
+            if cfg.relative_quat == "geodesic":
+                terms.append(Term(name, coords, Quaternion(), weight=w, role="env"))
+            else:
+                terms.append(Term(name, coords, Euclidean(), weight=2.0 * w, role="env"))
         else:
             terms.append(Term(name, coords, Euclidean(), weight=w, role="env"))
     return StateMetric(terms, ROBOT_DIM + OBJECT_TERMS[task][-1][2])
 
 
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The Hamilton product a ⊗ b of xyzw quaternions (..., 4)."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, np.float64), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, np.float64), -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)  # fmt: skip
+
+
 def quat_log_axis_angle(q_to: np.ndarray, q_from: np.ndarray) -> np.ndarray:
     """The world-frame axis-angle (..., 3) of the rotation from q_from to q_to
     (xyzw): log(q_to ⊗ q_from⁻¹), the shorter way round."""
-    x1, y1, z1, w1 = np.moveaxis(np.asarray(q_to, np.float64), -1, 0)
-    x2, y2, z2, w2 = np.moveaxis(-np.asarray(q_from, np.float64), -1, 0)
-    w2 = -w2  # conjugate of q_from: (−x, −y, −z, w)
-    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
-    v = np.stack([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                  w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                  w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)  # fmt: skip
+    q_from_inv = np.asarray(q_from, np.float64) * np.array([-1.0, -1.0, -1.0, 1.0])
+    r = quat_multiply(q_to, q_from_inv)
+    v, w = r[..., :3], r[..., 3]
     sign = np.where(w < 0, -1.0, 1.0)[..., None]  # q ≡ −q: the rotation below π
     v, w = sign * v, np.abs(w)
     s = np.linalg.norm(v, axis=-1, keepdims=True)
@@ -167,11 +181,41 @@ def quat_log_axis_angle(q_to: np.ndarray, q_from: np.ndarray) -> np.ndarray:
     return np.divide(angle * v, s, out=np.zeros_like(v), where=s > 1e-12)
 
 
-def _demo_arrays(demos) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def fill_relative_quat(task: str, X: np.ndarray) -> np.ndarray:
+    """X (..., n) with robosuite's all-zero object-to-eef quaternion (an episode's first
+    observation) replaced by the rotation it stands for, q_eef⁻¹ ⊗ q_object (the
+    object's orientation in the eef frame: what robosuite reports on every later step,
+    up to sign). The geodesic needs unit quaternions; other rows are returned as is."""
+    X = np.asarray(X, np.float64)
+    rel = [a for _, a, _, kind in OBJECT_TERMS[task] if kind == "relquat"]
+    if not rel:
+        return X
+    r = slice(ROBOT_DIM + rel[0], ROBOT_DIM + rel[0] + 4)
+    zero = np.linalg.norm(X[..., r], axis=-1) < 1e-9
+    if not zero.any():
+        return X
+    obj = [a for _, a, _, kind in OBJECT_TERMS[task] if kind == "quat"][0] + ROBOT_DIM
+    X = X.copy()
+    eef_inv = X[zero][:, 3:7] * np.array([-1.0, -1.0, -1.0, 1.0])
+    X[zero, r] = quat_multiply(eef_inv, X[zero][:, obj : obj + 4])
+    return X
+
+
+def _demo_arrays(demos, task: str, cfg: ArmConfig) -> tuple[list[np.ndarray], list[np.ndarray]]:
     if list(demos.info.get("obs_keys", OBS_KEYS)) != list(OBS_KEYS):
         raise ValueError(f"demos: observation keys {demos.info.get('obs_keys')}, need {OBS_KEYS}")
+    states = demos.observations
+    if cfg.relative_quat == "geodesic":
+        states = [fill_relative_quat(task, x) for x in states]
     # the env clips commands to [−1, 1]: the clipped command is what it executed
-    return demos.observations, [np.clip(a, -1.0, 1.0) for a in demos.actions]
+    return states, [np.clip(a, -1.0, 1.0) for a in demos.actions]
+
+
+def _query_states(task: str, cfg: ArmConfig, x: np.ndarray) -> np.ndarray:
+    """(B, n) float64 states as the policy compares them (see `fill_relative_quat`)."""
+    X = np.asarray(x, np.float64)
+    X = X if X.ndim == 2 else X[None]
+    return fill_relative_quat(task, X) if cfg.relative_quat == "geodesic" else X
 
 
 class ArmGPI:
@@ -195,8 +239,8 @@ class ArmGPI:
     def fit(self, demos) -> ArmGPI:
         from gpi.policy import GPIPolicy
 
-        states, actions = _demo_arrays(demos)
         cfg = self.config
+        states, actions = _demo_arrays(demos, self.task, cfg)
         if actions[0].shape[1] != 7:
             raise ValueError(f"demos: {actions[0].shape[1]}-D actions, the arm takes 7")
         self.policy_ = GPIPolicy(
@@ -261,13 +305,12 @@ class ArmGPI:
 
     def act(self, x: np.ndarray) -> np.ndarray:
         """Actions (7,) for a state (n,), or (B, 7) for (B, n)."""
-        X = np.asarray(x, np.float64)
-        a, _ = self._compose(X if X.ndim == 2 else X[None])
-        return a if X.ndim == 2 else a[0]
+        a, _ = self._compose(_query_states(self.task, self.config, x))
+        return a if np.ndim(x) == 2 else a[0]
 
     def explain(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """What `act(x)` composed: demos, time indices, distances, weights, the terms."""
-        X = np.asarray(x, np.float64)[None]
+        X = _query_states(self.task, self.config, np.asarray(x, np.float64)[None])
         action, q = self._compose(X)
         out = {name: getattr(q, name)[0] for name in q.__dataclass_fields__}
         out["rotation_attraction"] = self.config.lambda2 * (
@@ -295,8 +338,8 @@ class ArmKNN:
     def fit(self, demos) -> ArmKNN:
         from gpi.baselines.knn import KNNPolicy
 
-        states, actions = _demo_arrays(demos)
         cfg = self.config
+        states, actions = _demo_arrays(demos, self.task, cfg)
         self.policy_ = KNNPolicy(k=cfg.k, beta=cfg.beta, metric=arm_metric(self.task, cfg))
         self.policy_.fit(states, actions)
         self.n_demos_ = len(states)
@@ -306,9 +349,9 @@ class ArmKNN:
         """Nothing to forget."""
 
     def act(self, x: np.ndarray) -> np.ndarray:
-        X = np.asarray(x, np.float64)
-        a = np.clip(self.policy_.act_batch(X if X.ndim == 2 else X[None]), -1.0, 1.0)
-        return a if X.ndim == 2 else a[0]
+        X = _query_states(self.task, self.config, x)
+        a = np.clip(self.policy_.act_batch(X), -1.0, 1.0)
+        return a if np.ndim(x) == 2 else a[0]
 
     @property
     def nbytes(self) -> int:

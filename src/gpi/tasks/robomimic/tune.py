@@ -2,8 +2,8 @@
 
 Axes, in order: the attraction's frame, K and β, λ2, the suppression, the rotation
 weight in the metric, the gripper command (blended or its sign), the stationary
-runs' leaving command (`stationary_tol`), the object-to-eef quaternion kept or left
-out. Every run is kept
+runs' leaving command (`stationary_tol`), the object-to-eef quaternion (chord,
+geodesic or left out). Every run is kept
 (docs/sweeps/robomimic_<task>_tune.md).
 """
 
@@ -26,7 +26,7 @@ ROBOMIMIC_AXES: list[tuple[str, list[dict]]] = [
     ("rot_weight", [{"rot_weight": v} for v in (0.05, 0.2)]),
     ("gripper", [{"gripper": v} for v in ("blend", "binary")]),
     ("stationary_tol", [{"stationary_tol": v} for v in (0.0, 0.5, 1.0)]),
-    ("relative_quat", [{"relative_quat": v} for v in ("chord", "off")]),
+    ("relative_quat", [{"relative_quat": v} for v in ("chord", "geodesic", "off")]),
 ]
 
 
