@@ -29,6 +29,20 @@ def _cmd_example2d(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_example(args: argparse.Namespace) -> int:
+    from gpi.examples.handover import run_handover_example
+
+    m = run_handover_example(args.out, n_motions=args.motions, seed=args.seed)
+    for name in ("gpi", "replay"):
+        r = m[name]
+        print(f"{name:>7}: handovers {r['handovers']}/{m['n_motions']}, timing error mean "
+              f"{r['timing_error_s_mean']:.2f} s (median {r['timing_error_s_median']:.2f}, "
+              f"p90 {r['timing_error_s_p90']:.2f}), mean |phase lag| "
+              f"{r['mean_abs_phase_lag_s']:.2f} s")  # fmt: skip
+    print(args.out)
+    return 0
+
+
 def _cmd_version(args: argparse.Namespace) -> int:
     import gpi
 
@@ -55,6 +69,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lambda1", type=float, default=1.0, help="progression weight (default 1)")
     p.add_argument("--lambda2", type=float, default=0.5, help="attraction weight (default 0.5)")
     p.set_defaults(func=_cmd_example2d)
+
+    p = sub.add_parser(
+        "example",
+        help="worked examples: handover (phase synchronisation with a simulated hand)",
+        description="handover: a planar robot synchronises its phase with a simulated "
+        "human hand from one demonstration; phases.png, timing.png and metrics.json "
+        "(timing error and phase lag against a time-indexed replay).",
+    )
+    p.add_argument("name", choices=["handover"], help="the example")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--motions", type=int, default=100, help="random hand motions (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the hand motions (default 0)")
+    p.set_defaults(func=_cmd_example)
 
     for group in (data, evaluate, study, train, bench):
         group.add_parsers(sub)
