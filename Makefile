@@ -12,7 +12,8 @@ ROBOSUITE := robosuite==1.5.2
 .PHONY: install demo test generate-pusht studies results-pusht-generated bench-executors \
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
-	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check
+	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check \
+	aloha-env aloha-check generate-aloha results-aloha
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -248,6 +249,37 @@ $(LEROBOT_VENV)/.installed: pyproject.toml plugins/lerobot_policy_gpi/pyproject.
 
 lerobot-env: $(LEROBOT_VENV)/.installed
 
+# gym-aloha 0.1.5 needs mujoco < 3.9 and dm-control < 1.1; every other simulated task is
+# pinned to mujoco 3.9 (robosuite 1.5.2): ALOHA lives in its own small environment
+# (mujoco 3.8.1, dm-control 1.0.41, ~40 s to build), with gpi and its core extras.
+ALOHA_VENV := .venv-aloha
+$(ALOHA_VENV)/.installed: pyproject.toml Makefile
+	test -x $(ALOHA_VENV)/bin/python || $(PYTHON) -m venv $(ALOHA_VENV)
+	$(ALOHA_VENV)/bin/pip install --quiet --upgrade pip
+	$(ALOHA_VENV)/bin/pip install --quiet -e '.[aloha,dev]'
+	touch $@
+
+aloha-env: $(ALOHA_VENV)/.installed
+
+# the ALOHA tests, in the ALOHA environment (the main venv skips them)
+aloha-check: aloha-env
+	$(ALOHA_VENV)/bin/python -m pytest -q -p no:cacheprovider tests/test_aloha_task.py \
+	  tests/test_aloha_data.py
+
+ALOHA := out/aloha
+generate-aloha: aloha-env
+	$(ALOHA_VENV)/bin/gpi data generate aloha --task transfer-cube --no-images \
+	  --out $(ALOHA)/transfer_cube_state --quiet
+
+results-aloha: aloha-env
+	$(ALOHA_VENV)/bin/gpi sweep aloha --task transfer-cube --demos $(ALOHA)/transfer_cube_state \
+	  --workers 1 --out docs/sweeps/aloha_transfer_cube_tune.json
+	for h in 100 10 1; do \
+	  $(ALOHA_VENV)/bin/gpi eval aloha --task transfer-cube --demos $(ALOHA)/transfer_cube_state \
+	    --protocol heldout --horizon $$h --out results/aloha_transfer_cube_state_h$$h.json \
+	    --quiet || exit 1; \
+	done
+
 # GPI inside lerobot-eval (50 episodes, both PushT obs types, lerobot-eval's seeds from
 # 1000) beside `gpi eval pusht --protocol lerobot` on the same seeds; the plugin's tests.
 LEROBOT_OBS := state:environment_state_agent_pos pixels:pixels_agent_pos
@@ -297,8 +329,9 @@ report: $(STAMP)
 	  $(if $(wildcard results/lerobot_check.json),--lerobot results/lerobot_check.json) \
 	  --out docs/results.md --readme README.md
 
-test: $(STAMP)
+test: $(STAMP) aloha-env
 	$(PY) -m pytest -q
+	$(MAKE) aloha-check
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis

@@ -113,6 +113,21 @@ def _cmd_generate_adroit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_generate_aloha(args: argparse.Namespace) -> int:
+    require("data generate aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
+    from gpi.tasks.aloha.generate import generate_aloha_demos
+
+    cameras = () if args.no_images else ("top",)
+    info = generate_aloha_demos(args.task, args.out, parse_seed_range(args.seeds),
+                                n_keep=args.keep, cameras=cameras,
+                                progress=not args.quiet)  # fmt: skip
+    print(
+        f"{info['episodes_kept']} episodes kept of {info['episodes_run']} run "
+        f"(replay success {100 * info['replay_success']:.1f}%): {args.out}"
+    )
+    return 0
+
+
 def _cmd_generate_robomimic(args: argparse.Namespace) -> int:
     require("data generate robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
     from gpi.tasks.robomimic.generate import generate_robomimic_demos
@@ -307,6 +322,25 @@ def add_parsers(sub) -> None:
     g.add_argument("--out", required=True, help="robomimic HDF5 file to write")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate_robomimic)
+    g = gsub.add_parser(
+        "aloha",
+        help="ALOHA sim episodes from scripted end-effector policies, replayed in joint "
+        "space (ACT episode files; needs the aloha environment, `make aloha-env`)",
+    )
+    g.add_argument("--task", required=True, choices=["transfer-cube"],
+                   help="transfer-cube (insertion's expert is not built yet)")  # fmt: skip
+    first = GENERATION_SEEDS["aloha"].start
+    g.add_argument(
+        "--seeds",
+        default=f"{first}:{first + 500}",
+        help=f"A:B, episode seeds, within the reserved {first}.. (protocols.md)",
+    )
+    g.add_argument("--keep", type=int, default=50, help="stop after this many (default 50, ACT's)")
+    g.add_argument("--no-images", action="store_true",
+                   help="no top-camera frames (a state-only dataset, ~100× faster)")  # fmt: skip
+    g.add_argument("--out", required=True, help="folder for episode_<i>.hdf5 (new or empty)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_generate_aloha)
     r = dsub.add_parser(
         "replay", help="replay a robomimic file's actions from each stored states[0]"
     )

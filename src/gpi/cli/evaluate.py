@@ -88,6 +88,23 @@ def _cmd_eval_robomimic(args: argparse.Namespace) -> int:
                                max_steps=max_steps, protocol=protocol)  # fmt: skip
 
 
+def _cmd_eval_aloha(args: argparse.Namespace) -> int:
+    require("eval aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
+    from gpi.eval.protocols import ALOHA_PROTOCOLS
+    from gpi.tasks.aloha.policy import AlohaConfig
+
+    check_out(args.out)
+    if args.obs != "state":
+        raise ValueError("--obs pixels: the image policy is not built yet; --obs state is")
+    run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
+    protocol, seeds, _, max_steps = resolve_seeds(
+        args.protocol, args.seeds, args.seed, args.episodes, protocols=ALOHA_PROTOCOLS
+    )
+    spec = {**_demo_task_spec(args, AlohaConfig), "obs": args.obs}
+    return _evaluate_and_write("aloha", spec, seeds, args, run_on, n_videos=1,
+                               max_steps=max_steps, protocol=protocol)  # fmt: skip
+
+
 def _cmd_eval_maze(args: argparse.Namespace) -> int:
     require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
     check_out(args.out)
@@ -373,3 +390,33 @@ def add_parsers(sub) -> None:
     add_executor_arguments(r, "1 locally, the CPUs with ray")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_eval_robomimic)
+
+    r = esub.add_parser(
+        "aloha", help="bimanual ALOHA sim (gym-aloha): transfer-cube, insertion; 14 joints"
+    )
+    r.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
+    r.add_argument("--obs", default="state", choices=["state", "pixels"],
+                   help="state: [qpos, object poses] (privileged); pixels: not built "
+                   "yet")  # fmt: skip
+    r.add_argument(
+        "--protocol", default="heldout", choices=["tune", "heldout"],
+        help="tune 300000:+50, heldout 200000:+50 (default heldout; protocols.md)",
+    )  # fmt: skip
+    add_seed_arguments(r, "A:B, episode seeds A..B-1", "episodes (with --seed)")
+    r.add_argument("--demos", required=True,
+                   help="ALOHA episode folder (`gpi data generate aloha`)")  # fmt: skip
+    r.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
+    r.add_argument("--policy", default="gpi", choices=["gpi"])
+    r.add_argument("--k", type=int, default=None, help="nearest demos (default: the preset)")
+    r.add_argument("--beta", type=float, default=None, help="softmax temperature")
+    r.add_argument("--lambda1", type=float, default=None, help="progression weight")
+    r.add_argument("--lambda2", type=float, default=None, help="attraction weight")
+    r.add_argument("--horizon", type=int, default=None,
+                   help="steps per query, following the same demos (the paper: 100)")  # fmt: skip
+    r.add_argument("--object-weight", dest="object_weight", type=float, default=None,
+                   help="rad of joint motion per m of object position in the metric")  # fmt: skip
+    r.add_argument("--out", default=None, help="results.json")
+    r.add_argument("--video", default=None, help="folder for an mp4 of the first episode")
+    add_executor_arguments(r, "1 locally, the CPUs with ray")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=_cmd_eval_aloha)

@@ -182,6 +182,20 @@ def _cmd_sweep_robomimic(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep_aloha(args: argparse.Namespace) -> int:
+    require("sweep aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
+    from gpi.eval.sweep import sweep
+    from gpi.tasks.aloha.tune import ALOHA_AXES, aloha_sweep_task
+
+    seeds = parse_seed_range(args.seeds) if args.seeds else None
+    task = aloha_sweep_task(args.task, args.demos, args.n_demos)
+    result = sweep(task, args.out, axes=ALOHA_AXES, seeds=seeds, workers=args.workers,
+                   resume=args.resume)  # fmt: skip
+    print(json.dumps(result["chosen"], indent=2))
+    print(args.out)
+    return 0
+
+
 def _cmd_baseline_train(args: argparse.Namespace) -> int:
     require("baseline train dp", ("torch", "diffusers"), "baselines")
 
@@ -384,3 +398,14 @@ def add_parsers(sub) -> None:
     s.add_argument("--workers", type=at_least_one, default=None, help="parallel episodes")
     s.add_argument("--resume", action="store_true", help="reuse the runs already in --out")
     s.set_defaults(func=_cmd_sweep_robomimic)
+    s = ssub.add_parser("aloha", help="ALOHA (state) sweep over the horizon, K, λ2, object weight")
+    s.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
+    s.add_argument("--demos", required=True, help="ALOHA episode folder")
+    s.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
+    s.add_argument(
+        "--seeds", default=None, help="A:B within the tune seeds (default: all 300000:300050)"
+    )
+    s.add_argument("--out", required=True, help="sweep record (JSON)")
+    s.add_argument("--workers", type=at_least_one, default=None, help="parallel episodes")
+    s.add_argument("--resume", action="store_true", help="reuse the runs already in --out")
+    s.set_defaults(func=_cmd_sweep_aloha)

@@ -16,6 +16,9 @@ Readers here:
   demonstrations are stored;
 * "robomimic": robomimic's HDF5 (`data/demo_<i>/obs/<key>`, actions, states, masks;
   `gpi.data.robomimic`), options `obs_keys` (concatenated in order) and `filter_key`;
+* "aloha": ALOHA / ACT episode files (`episode_<i>.hdf5`: `/observations/qpos`,
+  `/observations/images/<cam>`, `/action`; `gpi.data.aloha`), a folder or one file,
+  option `image_keys`;
 * "lerobot": a LeRobot dataset folder, v3.0 or v2.1 (`gpi.data.lerobot`);
 * "minari": a Minari dataset folder (`gpi.data.minari_reader`);
 * "gpi-npz": gpi's episode files (`gpi data generate …`, the embedded PushT
@@ -26,7 +29,8 @@ Readers here:
 Every reader takes the same two options, `state_keys` (one name or several,
 concatenated in order) and `action_key`; None keeps the format's own default
 ("observation.state"/"action" for LeRobot, "state"/"action" for the zarr, the
-arm's low-dim keys/"actions" for robomimic, "observation"/"actions" for Minari).
+arm's low-dim keys/"actions" for robomimic, "observation"/"actions" for Minari,
+"observations/qpos"/"action" for ALOHA).
 """
 
 from __future__ import annotations
@@ -313,6 +317,22 @@ def _read_robomimic(p: Path, obs_keys=None, filter_key=None, state_keys=None, ac
 
 
 register_reader("robomimic", _is_robomimic, _read_robomimic)
+
+
+# -- ALOHA / ACT episode files (gpi.data.aloha) -------------------------------------------
+def _is_aloha(p: Path) -> bool:
+    from gpi.data.aloha import is_aloha
+
+    return is_aloha(p)
+
+
+def _read_aloha(p: Path, state_keys=None, action_key=None, image_keys=()):
+    from gpi.data.aloha import read_aloha
+
+    return read_aloha(p, state_keys=state_keys, action_key=action_key, image_keys=image_keys)
+
+
+register_reader("aloha", _is_aloha, _read_aloha)
 
 
 # -- LeRobot and Minari folders ----------------------------------------------------------

@@ -49,6 +49,7 @@ RUNNERS = {
     "maze": "gpi.tasks.maze:MazeEpisodeRunner",
     "adroit": "gpi.tasks.adroit:AdroitEpisodeRunner",
     "robomimic": "gpi.tasks.robomimic.runner:RobomimicEpisodeRunner",
+    "aloha": "gpi.tasks.aloha.runner:AlohaEpisodeRunner",
 }
 
 _worker_runner = None

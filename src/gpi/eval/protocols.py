@@ -13,6 +13,7 @@ __all__ = [
     "GENERATION_SEEDS",
     "check_generation_seeds",
     "ROBOMIMIC_PROTOCOLS",
+    "ALOHA_PROTOCOLS",
 ]
 
 # The PushT demos were recorded from these initial states (seed = episode index).
@@ -70,6 +71,13 @@ ROBOMIMIC_PROTOCOLS = {
     "dp": Protocol("dp", (100000, 100050), max_steps=400, note="50 episodes, DP's count"),
     "tune": Protocol("tune", (300000, 300100), max_steps=400, note="choose presets here only"),
     "heldout": Protocol("heldout", (200000, 200200), max_steps=400, note="final: 200 episodes"),
+}
+
+
+# ALOHA sim (gym-aloha), protocols.md: 400 steps (LeRobot's), success = reward 4 at any step
+ALOHA_PROTOCOLS = {
+    "tune": Protocol("tune", (300000, 300050), max_steps=400, note="choose presets here only"),
+    "heldout": Protocol("heldout", (200000, 200050), max_steps=400, note="final: 50 episodes"),
 }
 
 

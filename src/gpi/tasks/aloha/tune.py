@@ -1,0 +1,50 @@
+"""The ALOHA sweep: GPI's options on the 14 joints, tried on the ALOHA `tune` seeds only.
+
+Axes, in order: the horizon H (1, 10, 100: the paper runs 100), K, λ2, the
+object-position weight in the metric. Every run is kept
+(docs/sweeps/aloha_<task>_tune.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from gpi.eval.protocols import ALOHA_PROTOCOLS, GENERATION_SEEDS
+from gpi.eval.sweep import SweepTask
+from gpi.tasks.aloha.env import HORIZON
+from gpi.tasks.aloha.policy import AlohaConfig
+
+__all__ = ["ALOHA_AXES", "aloha_sweep_task"]
+
+ALOHA_AXES: list[tuple[str, list[dict]]] = [
+    ("horizon", [{"horizon": v} for v in (1, 10, 100)]),
+    ("k", [{"k": v} for v in (1, 3)]),
+    ("lambda2", [{"lambda2": v} for v in (1.0, 0.5)]),
+    ("object_weight", [{"object_weight": v} for v in (10.0, 3.0, 30.0)]),
+]
+
+
+def aloha_sweep_task(task: str, demos: str, n_demos: int | None = None) -> SweepTask:
+    """The `SweepTask` of GPI on ALOHA `task` with the demos in folder `demos`."""
+    base = AlohaConfig().to_dict()
+    reserved = GENERATION_SEEDS["aloha"]
+    return SweepTask(
+        task="aloha",
+        title=f"aloha {task} (state)",
+        default=AlohaConfig,
+        from_dict=lambda d: AlohaConfig(**d),
+        replace=lambda cfg, **v: replace(cfg, **v),
+        to_dict=lambda cfg: cfg.to_dict(),
+        spec=lambda cfg: {
+            "task": task,
+            "obs": "state",
+            "policy": "gpi",
+            "demos": demos,
+            "n_demos": n_demos,
+            "config": cfg.to_dict(),
+        },  # fmt: skip
+        changes=lambda cfg: {k: v for k, v in cfg.to_dict().items() if base[k] != v},
+        max_steps=HORIZON,
+        protocol_seeds=ALOHA_PROTOCOLS["tune"].seeds,
+        forbidden=(reserved.start, reserved.stop),
+    )

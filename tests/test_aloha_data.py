@@ -1,0 +1,57 @@
+"""ALOHA / ACT episode files: writer, reader, `load_demos` (issue 18)."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from gpi.data import load_demos
+from gpi.data.aloha import is_aloha, read_aloha, write_aloha_episode
+
+
+def _episode(rng, T=12):
+    qpos = rng.normal(size=(T, 14))
+    return dict(qpos=qpos, action=qpos + 0.01, qvel=rng.normal(size=(T, 14)),
+                env_state=rng.normal(size=(T, 7)),
+                images={"top": rng.integers(0, 255, (T, 24, 32, 3), dtype=np.uint8)})  # fmt: skip
+
+
+def test_written_episodes_read_back_in_act_layout_through_load_demos(tmp_path):
+    rng = np.random.default_rng(0)
+    eps = [_episode(rng, T) for T in (12, 9, 15)]
+    for i, e in enumerate(eps):  # written out of order: read by episode number
+        write_aloha_episode(tmp_path / f"episode_{[2, 0, 1][i]}.hdf5", **e,
+                            attrs={"task": "transfer-cube", "seed": 12_000_000 + i})  # fmt: skip
+    with h5py.File(tmp_path / "episode_0.hdf5", "r") as f:  # ACT's own names
+        assert f.attrs["sim"]
+        assert f["/observations/qpos"].shape == (9, 14) and f["/action"].shape == (9, 14)
+        top = f["/observations/images/top"]
+        assert top.compression == "gzip" and top.chunks == (1, 24, 32, 3)
+    assert is_aloha(tmp_path) and is_aloha(tmp_path / "episode_1.hdf5")
+    d = load_demos(tmp_path, image_keys=("observations/images/top",))
+    assert d.format == "aloha" and d.n_episodes == 3
+    order = [eps[1], eps[2], eps[0]]
+    for got, want in zip(d.observations, order):
+        np.testing.assert_array_equal(got, want["qpos"])
+    np.testing.assert_array_equal(d.actions[0], order[0]["action"])
+    np.testing.assert_array_equal(d.extras["observations/images/top"][2], order[2]["images"]["top"])
+    assert d.info["attrs"][0]["task"] == "transfer-cube"
+    both = read_aloha(tmp_path, state_keys=["observations/qpos", "observations/env_state"])
+    assert both.observations[0].shape == (9, 21)
+    np.testing.assert_array_equal(both.observations[0][:, 14:], order[0]["env_state"])
+
+
+def test_bad_input_is_named_and_nothing_is_half_written(tmp_path):
+    rng = np.random.default_rng(1)
+    e = _episode(rng)
+    with pytest.raises(ValueError, match="images\\['top'\\]"):
+        write_aloha_episode(tmp_path / "episode_0.hdf5", e["qpos"], e["action"],
+                            images={"top": e["images"]["top"][:3]})  # fmt: skip
+    with pytest.raises(ValueError, match="action"):
+        write_aloha_episode(tmp_path / "episode_0.hdf5", e["qpos"], e["action"][:5])
+    assert list(tmp_path.iterdir()) == []  # no file, no temp file left
+    write_aloha_episode(tmp_path / "episode_0.hdf5", e["qpos"], e["action"])
+    with pytest.raises(ValueError, match="no dataset 'observations/env_state'"):
+        read_aloha(tmp_path, state_keys=["observations/env_state"])
+    assert not is_aloha(tmp_path / "missing")

@@ -1,0 +1,110 @@
+"""Bimanual ALOHA sim (issue 18): the env, the seed rule, the scripted demos, GPI on joints.
+
+Runs in the ALOHA environment (`make aloha-env`; gym-aloha needs mujoco < 3.9, the
+main venv has 3.9): `make aloha-check`, which `make test` runs too."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("gym_aloha")
+pytest.importorskip("dm_control")
+
+from gpi.data import load_demos  # noqa: E402
+from gpi.eval.harness import evaluate  # noqa: E402
+from gpi.tasks.aloha.env import make_aloha_env, object_pose  # noqa: E402
+from gpi.tasks.aloha.experts import replay, scripted_joint_actions  # noqa: E402
+from gpi.tasks.aloha.generate import generate_aloha_demos  # noqa: E402
+from gpi.tasks.aloha.policy import AlohaConfig, AlohaGPI  # noqa: E402
+from gpi.tasks.aloha.runner import load_aloha_demos  # noqa: E402
+
+GEN = 12_000_000  # the reserved generation seeds (protocols.md)
+
+
+@pytest.fixture(scope="module")
+def demo_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("aloha") / "tc"
+    info = generate_aloha_demos("transfer-cube", out, (GEN, GEN + 6), n_keep=3, cameras=(),
+                                progress=False)  # fmt: skip
+    return out, info
+
+
+def test_the_sim_without_renders_steps_like_gym_alohas_env():
+    """Same seed, same actions: the same joints and object as gym.make's env (which
+    renders three cameras every step); rendering does not touch the physics."""
+    import gymnasium as gym
+
+    ours = make_aloha_env("transfer-cube")
+    theirs = gym.make("gym_aloha/AlohaTransferCube-v0", obs_type="pixels_agent_pos")
+    o1 = ours.reset(7)
+    o2, _ = theirs.reset(seed=7)
+    np.testing.assert_array_equal(o1["qpos"], o2["agent_pos"])
+    physics = theirs.unwrapped._env.physics
+    np.testing.assert_array_equal(o1["env_state"], physics.data.qpos[16:])
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        a = o1["qpos"] + rng.normal(0, 0.02, 14)
+        o1, r1 = ours.step(a)
+        o2, r2, *_ = theirs.step(a.astype(np.float32).astype(np.float64))
+        np.testing.assert_allclose(o1["qpos"], o2["agent_pos"], atol=1e-5)
+        np.testing.assert_allclose(o1["env_state"], physics.data.qpos[16:], atol=1e-5)
+        assert r1 == r2
+
+
+def test_seed_rule_same_seed_same_placement():
+    env = make_aloha_env("insertion")
+    a = env.reset(123)["env_state"]
+    env.reset(999)
+    np.testing.assert_array_equal(env.reset(123)["env_state"], a)
+    np.testing.assert_array_equal(a, object_pose("insertion", 123))
+    assert not np.allclose(env.reset(124)["env_state"], a)
+
+
+def test_scripted_end_effector_demos_replay_in_joint_space_and_succeed():
+    for seed in (GEN + 100, GEN + 101):
+        actions, ee_best = scripted_joint_actions(
+            "transfer-cube", seed, np.random.default_rng(seed)
+        )
+        assert actions.shape == (400, 14) and ee_best == 4
+        rec = replay("transfer-cube", seed, actions)
+        assert rec["success"] and rec["reward"][-1] == 4  # handed over, still held
+
+
+def test_generation_writes_act_episodes_and_refuses_evaluation_seeds(demo_dir, tmp_path):
+    out, info = demo_dir
+    assert info["episodes_kept"] == 3 and (out / "info.json").exists()
+    d = load_demos(out)
+    assert d.format == "aloha" and d.n_episodes == 3 and d.observations[0].shape == (400, 14)
+    assert d.info["attrs"][0]["task"] == "transfer-cube"
+    with pytest.raises(ValueError, match="reserved seeds"):
+        generate_aloha_demos("transfer-cube", tmp_path / "x", (200000, 200003), progress=False)
+    with pytest.raises(FileExistsError, match="not an empty folder"):
+        generate_aloha_demos("transfer-cube", out, (GEN, GEN + 2), progress=False)
+    small = generate_aloha_demos("transfer-cube", tmp_path / "img", (GEN, GEN + 1), n_keep=1,
+                                 cameras=("top",), size=(24, 32), progress=False)  # fmt: skip
+    assert small["episodes_kept"] == 1
+    img = load_demos(tmp_path / "img", image_keys=("observations/images/top",))
+    assert img.extras["observations/images/top"][0].shape == (400, 24, 32, 3)
+
+
+def test_on_a_demo_state_gpi_commands_the_demos_target(demo_dir):
+    """λ1 = λ2 = 1, K = 1, H = 1: q + (a_κ − q_κ) + (q_κ − q) = a_κ under position control."""
+    demos, _ = load_aloha_demos("transfer-cube", demo_dir[0])
+    pol = AlohaGPI("transfer-cube", AlohaConfig(horizon=1)).fit(demos)
+    for t in (0, 150, 300):
+        x = demos.observations[1][t]
+        e = pol.explain(x)  # κ: this state, or one the float32 store cannot tell from it
+        i, k = int(e["demo"][0]), int(round(float(e["index"][0])))
+        assert float(e["distance"][0]) < 1e-3
+        pol.reset()
+        np.testing.assert_allclose(pol.act(x), demos.actions[i][k], atol=1e-4)
+
+
+def test_eval_through_the_harness_and_demo_seed_overlap_is_refused(demo_dir):
+    spec = {"task": "transfer-cube", "obs": "state", "demos": str(demo_dir[0])}
+    r = evaluate("aloha", spec, (300000, 300002), max_steps=60, progress=False, workers=1)
+    assert r["task"] == "aloha" and r["n_episodes"] == 2 and r["aloha_task"] == "transfer-cube"
+    assert r["policy"]["horizon"] == 100 and r["policy"]["n_demos"] == 3
+    with pytest.raises(ValueError, match="overlap the seeds the demos were generated"):
+        evaluate("aloha", spec, (GEN, GEN + 2), max_steps=10, progress=False, workers=1)
