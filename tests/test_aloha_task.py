@@ -108,3 +108,20 @@ def test_eval_through_the_harness_and_demo_seed_overlap_is_refused(demo_dir):
     assert r["policy"]["horizon"] == 100 and r["policy"]["n_demos"] == 3
     with pytest.raises(ValueError, match="overlap the seeds the demos were generated"):
         evaluate("aloha", spec, (GEN, GEN + 2), max_steps=10, progress=False, workers=1)
+
+
+def test_sweep_of_aloha_runs_through_the_one_sweep(demo_dir, tmp_path):
+    from gpi.eval.sweep import sweep
+    from gpi.tasks.aloha.tune import aloha_sweep_task
+
+    task = aloha_sweep_task("transfer-cube", str(demo_dir[0]))
+    out = tmp_path / "s.json"
+    axes = [("horizon", [{"horizon": 1}, {"horizon": 100}])]
+    res = sweep(task, out, axes=axes, seeds=(300000, 300001), workers=1, max_steps=30,
+                log=lambda *_: None)  # fmt: skip
+    assert len(res["runs"]) == 2 and out.exists()
+    assert res["runs"][1]["config"]["horizon"] == 100
+    assert "aloha transfer-cube (state) sweep" in out.with_suffix(".md").read_text()
+    with pytest.raises(ValueError, match="never tune"):
+        sweep(task, tmp_path / "t.json", axes=axes, seeds=(GEN, GEN + 1), workers=1,
+              max_steps=5, log=lambda *_: None)  # fmt: skip

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -9,7 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_write_bytes", "read_npz", "replace_folder", "write_json", "write_npz"]
+__all__ = [
+    "atomic_path",
+    "atomic_write_bytes",
+    "read_npz",
+    "replace_folder",
+    "write_json",
+    "write_npz",
+]
 
 _META_KEY = "__meta_json__"
 
@@ -34,6 +42,23 @@ def atomic_write_bytes(path: str | os.PathLike, write) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike):
+    """A temp file name beside `path` for a writer that opens files by name (h5py):
+    renamed to `path` (readable by all) when the block ends, removed if it raises."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; datasets are meant to be read
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def replace_folder(staged: str | os.PathLike, final: str | os.PathLike, work: str | os.PathLike):

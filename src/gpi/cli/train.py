@@ -168,32 +168,31 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_sweep_robomimic(args: argparse.Namespace) -> int:
-    require("sweep robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
+def _run_config_sweep(args: argparse.Namespace, task, axes) -> int:
     from gpi.eval.sweep import sweep
-    from gpi.tasks.robomimic.tune import ROBOMIMIC_AXES, robomimic_sweep_task
 
     seeds = parse_seed_range(args.seeds) if args.seeds else None
-    task = robomimic_sweep_task(args.task, args.demos, args.n_demos)
-    result = sweep(task, args.out, axes=ROBOMIMIC_AXES, seeds=seeds, workers=args.workers,
+    result = sweep(task, args.out, axes=axes, seeds=seeds, workers=args.workers,
                    resume=args.resume)  # fmt: skip
     print(json.dumps(result["chosen"], indent=2))
     print(args.out)
     return 0
+
+
+def _cmd_sweep_robomimic(args: argparse.Namespace) -> int:
+    require("sweep robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
+    from gpi.tasks.robomimic.tune import ROBOMIMIC_AXES, robomimic_sweep_task
+
+    task = robomimic_sweep_task(args.task, args.demos, args.n_demos)
+    return _run_config_sweep(args, task, ROBOMIMIC_AXES)
 
 
 def _cmd_sweep_aloha(args: argparse.Namespace) -> int:
     require("sweep aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
-    from gpi.eval.sweep import sweep
     from gpi.tasks.aloha.tune import ALOHA_AXES, aloha_sweep_task
 
-    seeds = parse_seed_range(args.seeds) if args.seeds else None
     task = aloha_sweep_task(args.task, args.demos, args.n_demos)
-    result = sweep(task, args.out, axes=ALOHA_AXES, seeds=seeds, workers=args.workers,
-                   resume=args.resume)  # fmt: skip
-    print(json.dumps(result["chosen"], indent=2))
-    print(args.out)
-    return 0
+    return _run_config_sweep(args, task, ALOHA_AXES)
 
 
 def _cmd_baseline_train(args: argparse.Namespace) -> int:

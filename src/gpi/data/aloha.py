@@ -20,10 +20,11 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from gpi.io import atomic_path
 
 __all__ = ["ALOHA_DOF", "aloha_episode_files", "is_aloha", "read_aloha", "write_aloha_episode"]
 
@@ -64,30 +65,21 @@ def write_aloha_episode(
             raise ValueError(f"images[{cam!r}]: expected ({T}, H, W, 3) uint8, "
                              f"got {img.shape} {img.dtype}")  # fmt: skip
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["sim"] = bool(sim)
-            for k, v in (attrs or {}).items():
-                f.attrs[k] = v
-            obs = f.create_group("observations")
-            obs.create_dataset("qpos", data=qpos)
-            for name, a in arrays.items():
-                if a is not None:
-                    obs.create_dataset(name, data=np.asarray(a, np.float64))
-            if images:
-                grp = obs.create_group("images")
-                for cam, img in images.items():
-                    grp.create_dataset(cam, data=img, chunks=(1, *img.shape[1:]),
-                                       compression="gzip", compression_opts=4)  # fmt: skip
-            f.create_dataset("action", data=action)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; datasets are meant to be read
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs["sim"] = bool(sim)
+        for k, v in (attrs or {}).items():
+            f.attrs[k] = v
+        obs = f.create_group("observations")
+        obs.create_dataset("qpos", data=qpos)
+        for name, a in arrays.items():
+            if a is not None:
+                obs.create_dataset(name, data=np.asarray(a, np.float64))
+        if images:
+            grp = obs.create_group("images")
+            for cam, img in images.items():
+                grp.create_dataset(cam, data=img, chunks=(1, *img.shape[1:]),
+                                   compression="gzip", compression_opts=4)  # fmt: skip
+        f.create_dataset("action", data=action)
     return path
 
 

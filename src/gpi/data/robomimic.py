@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.io import atomic_path
+
 __all__ = [
     "ROBOMIMIC_TASKS",
     "ROBOMIMIC_KINDS",
@@ -86,10 +88,7 @@ def write_robomimic(
     if not episodes:
         raise RobomimicError(f"{path}: no episodes to write")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             data = f.create_group("data")
             total = 0
@@ -129,11 +128,6 @@ def write_robomimic(
                 chosen = [n for i, n in enumerate(names) if (i in valid) == pick]
                 mask.create_dataset(split, data=np.array(chosen, dtype="S"))
         read_robomimic(tmp, obs_keys=tuple(episodes[0]["obs"]))  # complete and consistent
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return path
 
 

@@ -10,6 +10,7 @@ built, changed and put in the runner's spec (PushT and robomimic here).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -28,6 +29,7 @@ __all__ = [
     "PUSHT_PASSES",
     "SweepTask",
     "PUSHT_SWEEP",
+    "dataclass_sweep_task",
     "sweep",
     "sweep_pusht",
     "score",
@@ -111,6 +113,35 @@ class SweepTask:
     protocol_seeds: tuple[int, int] = PROTOCOLS["tune"].seeds
     forbidden: tuple[int, int] = (0, 206)  # seeds never tuned on (the demos' states)
     criterion: str = "pc_success, then avg_max_reward"
+
+
+def dataclass_sweep_task(
+    task: str,
+    title: str,
+    config_cls,
+    spec: dict,
+    max_steps: int,
+    protocol_seeds: tuple[int, int],
+    forbidden: tuple[int, int],
+    criterion: str = "pc_success, then avg_max_reward",
+) -> SweepTask:
+    """The `SweepTask` of a task whose runner takes `{**spec, "config": fields}` and
+    whose configuration is a frozen dataclass `config_cls` (robomimic, ALOHA)."""
+    base = config_cls().to_dict()
+    return SweepTask(
+        task=task,
+        title=title,
+        default=config_cls,
+        from_dict=lambda d: config_cls(**d),
+        replace=lambda cfg, **v: dataclasses.replace(cfg, **v),
+        to_dict=lambda cfg: cfg.to_dict(),
+        spec=lambda cfg: {**spec, "config": cfg.to_dict()},
+        changes=lambda cfg: {k: v for k, v in cfg.to_dict().items() if base[k] != v},
+        max_steps=max_steps,
+        protocol_seeds=protocol_seeds,
+        forbidden=forbidden,
+        criterion=criterion,
+    )
 
 
 def _pusht_changes(cfg: PushTConfig) -> dict:

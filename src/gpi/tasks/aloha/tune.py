@@ -7,10 +7,8 @@ object-position weight in the metric. Every run is kept
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 from gpi.eval.protocols import ALOHA_PROTOCOLS, GENERATION_SEEDS
-from gpi.eval.sweep import SweepTask
+from gpi.eval.sweep import SweepTask, dataclass_sweep_task
 from gpi.tasks.aloha.env import HORIZON
 from gpi.tasks.aloha.policy import AlohaConfig
 
@@ -26,25 +24,10 @@ ALOHA_AXES: list[tuple[str, list[dict]]] = [
 
 def aloha_sweep_task(task: str, demos: str, n_demos: int | None = None) -> SweepTask:
     """The `SweepTask` of GPI on ALOHA `task` with the demos in folder `demos`."""
-    base = AlohaConfig().to_dict()
     reserved = GENERATION_SEEDS["aloha"]
-    return SweepTask(
-        task="aloha",
-        title=f"aloha {task} (state)",
-        default=AlohaConfig,
-        from_dict=lambda d: AlohaConfig(**d),
-        replace=lambda cfg, **v: replace(cfg, **v),
-        to_dict=lambda cfg: cfg.to_dict(),
-        spec=lambda cfg: {
-            "task": task,
-            "obs": "state",
-            "policy": "gpi",
-            "demos": demos,
-            "n_demos": n_demos,
-            "config": cfg.to_dict(),
-        },  # fmt: skip
-        changes=lambda cfg: {k: v for k, v in cfg.to_dict().items() if base[k] != v},
-        max_steps=HORIZON,
-        protocol_seeds=ALOHA_PROTOCOLS["tune"].seeds,
+    return dataclass_sweep_task(
+        "aloha", f"aloha {task} (state)", AlohaConfig,
+        {"task": task, "obs": "state", "policy": "gpi", "demos": demos, "n_demos": n_demos},
+        max_steps=HORIZON, protocol_seeds=ALOHA_PROTOCOLS["tune"].seeds,
         forbidden=(reserved.start, reserved.stop),
-    )
+    )  # fmt: skip

@@ -9,10 +9,8 @@ geodesic or left out). Every run is kept
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 from gpi.eval.protocols import GENERATION_SEEDS, ROBOMIMIC_PROTOCOLS
-from gpi.eval.sweep import SweepTask
+from gpi.eval.sweep import SweepTask, dataclass_sweep_task
 from gpi.tasks.robomimic.env import HORIZON
 from gpi.tasks.robomimic.policy import ArmConfig
 
@@ -32,25 +30,11 @@ ROBOMIMIC_AXES: list[tuple[str, list[dict]]] = [
 
 def robomimic_sweep_task(task: str, demos: str | None, n_demos: int | None = None) -> SweepTask:
     """The `SweepTask` of GPI on robomimic `task` with these demos (the default set if None)."""
-    base = ArmConfig().to_dict()
     reserved = GENERATION_SEEDS["robomimic"]
-    return SweepTask(
-        task="robomimic",
-        title=f"robomimic {task}",
-        default=ArmConfig,
-        from_dict=lambda d: ArmConfig(**d),
-        replace=lambda cfg, **v: replace(cfg, **v),
-        to_dict=lambda cfg: cfg.to_dict(),
-        spec=lambda cfg: {
-            "task": task,
-            "policy": "gpi",
-            "demos": demos,
-            "n_demos": n_demos,
-            "config": cfg.to_dict(),
-        },  # fmt: skip
-        changes=lambda cfg: {k: v for k, v in cfg.to_dict().items() if base[k] != v},
-        max_steps=HORIZON,
-        protocol_seeds=ROBOMIMIC_PROTOCOLS["tune"].seeds,
+    return dataclass_sweep_task(
+        "robomimic", f"robomimic {task}", ArmConfig,
+        {"task": task, "policy": "gpi", "demos": demos, "n_demos": n_demos},
+        max_steps=HORIZON, protocol_seeds=ROBOMIMIC_PROTOCOLS["tune"].seeds,
         forbidden=(reserved.start, reserved.stop),
         criterion="pc_success (no reward here; a tie keeps the incumbent)",
-    )
+    )  # fmt: skip
