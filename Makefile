@@ -267,17 +267,22 @@ aloha-check: aloha-env
 	  tests/test_aloha_data.py
 
 ALOHA := out/aloha
+ALOHA_TASKS := transfer-cube:transfer_cube insertion:insertion
 generate-aloha: aloha-env
-	$(ALOHA_VENV)/bin/gpi data generate aloha --task transfer-cube --no-images \
-	  --out $(ALOHA)/transfer_cube_state --quiet
+	for tn in $(ALOHA_TASKS); do \
+	  $(ALOHA_VENV)/bin/gpi data generate aloha --task $${tn%%:*} --no-images \
+	    --out $(ALOHA)/$${tn#*:}_state --quiet || exit 1; \
+	done
 
 results-aloha: aloha-env
-	$(ALOHA_VENV)/bin/gpi sweep aloha --task transfer-cube --demos $(ALOHA)/transfer_cube_state \
-	  --workers 1 --out docs/sweeps/aloha_transfer_cube_tune.json
-	for h in 100 10 1; do \
-	  $(ALOHA_VENV)/bin/gpi eval aloha --task transfer-cube --demos $(ALOHA)/transfer_cube_state \
-	    --protocol heldout --horizon $$h --out results/aloha_transfer_cube_state_h$$h.json \
-	    --quiet || exit 1; \
+	for tn in $(ALOHA_TASKS); do t=$${tn%%:*}; n=$${tn#*:}; \
+	  $(ALOHA_VENV)/bin/gpi sweep aloha --task $$t --demos $(ALOHA)/$${n}_state \
+	    --workers 1 --out docs/sweeps/aloha_$${n}_tune.json || exit 1; \
+	  for h in 100 10 1; do \
+	    $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --demos $(ALOHA)/$${n}_state \
+	      --protocol heldout --horizon $$h --out results/aloha_$${n}_state_h$$h.json \
+	      --quiet || exit 1; \
+	  done; \
 	done
 
 # GPI inside lerobot-eval (50 episodes, both PushT obs types, lerobot-eval's seeds from

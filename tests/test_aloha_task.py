@@ -71,6 +71,14 @@ def test_scripted_end_effector_demos_replay_in_joint_space_and_succeed():
         assert rec["success"] and rec["reward"][-1] == 4  # handed over, still held
 
 
+def test_scripted_insertion_replays_in_joint_space_and_reaches_the_pin():
+    seed = GEN + 200
+    actions, ee_best = scripted_joint_actions("insertion", seed, np.random.default_rng(seed))
+    assert ee_best == 4
+    rec = replay("insertion", seed, actions)
+    assert rec["success"] and rec["env_state"].shape == (400, 14)  # peg and socket poses
+
+
 def test_generation_writes_act_episodes_and_refuses_evaluation_seeds(demo_dir, tmp_path):
     out, info = demo_dir
     assert info["episodes_kept"] == 3 and (out / "info.json").exists()

@@ -327,8 +327,7 @@ def add_parsers(sub) -> None:
         help="ALOHA sim episodes from scripted end-effector policies, replayed in joint "
         "space (ACT episode files; needs the aloha environment, `make aloha-env`)",
     )
-    g.add_argument("--task", required=True, choices=["transfer-cube"],
-                   help="transfer-cube (insertion's expert is not built yet)")  # fmt: skip
+    g.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
     first = GENERATION_SEEDS["aloha"].start
     g.add_argument(
         "--seeds",

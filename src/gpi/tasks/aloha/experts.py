@@ -16,12 +16,16 @@ numpy's global generator; here the scene is built through dm_control's
 3.8 the mocap weld is too soft for the grasp (the gripper lags and the cube
 slips): its solver impedance is raised to [0.9, 0.95, 0.001].
 
-Waypoints (transfer-cube): the right gripper pitches down 60°, descends on the
+Waypoints. Transfer-cube: the right gripper pitches down 60°, descends on the
 cube, closes, carries it to the meeting point; the left gripper comes in level,
 closes on it at the meeting height (no lower: a lower meeting knocks the cube
-out in replay), the right opens and withdraws. Per-episode style
-(`style_rng`): waypoint times ±8 steps and positions ±5 mm, as different
-demonstrators would.
+out in replay), the right opens and withdraws. Insertion: each gripper pitches
+down 60° toward the middle and picks its object (the peg 2.5 cm, the socket
+1.3 cm above the sampled pose's height, where each rests), both lift to one
+height, the left holds the socket still and the right pushes the peg along x
+into it until it meets the pin. Per-episode style (`style_rng`): waypoint times
+±8 steps and positions ±5 mm (insertion: ±2 mm across the push, the socket's
+clearance is 8 mm), as different demonstrators would.
 """
 
 from __future__ import annotations
@@ -32,7 +36,13 @@ import numpy as np
 
 from gpi.tasks.aloha.env import HORIZON, SUCCESS_REWARD, check_task, object_pose
 
-__all__ = ["Waypoint", "scripted_joint_actions", "transfer_cube_waypoints", "make_ee_env"]
+__all__ = [
+    "Waypoint",
+    "insertion_waypoints",
+    "make_ee_env",
+    "scripted_joint_actions",
+    "transfer_cube_waypoints",
+]
 
 WELD_SOLIMP = (0.9, 0.95, 0.001)
 MEET = np.array([0.0, 0.5, 0.25])  # where the cube changes hands (m, world)
@@ -47,15 +57,21 @@ def _quat(axis, degrees: float) -> np.ndarray:
 
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 PITCH_DOWN_RIGHT = _quat([0, 1, 0], -60.0)  # the right gripper points −x; tilt it down
+PITCH_DOWN_LEFT = _quat([0, 1, 0], 60.0)  # the left points +x
+HOLD = np.array([-0.1, 0.5, 0.2])  # insertion: where the left holds the socket (mocap)
+
+
+def _style(rng: np.random.Generator | None, dp: float):
+    if rng is None:
+        return (lambda: 0), (lambda: np.zeros(3))
+    return (lambda: int(rng.integers(-8, 9))), (lambda: rng.uniform(-dp, dp, 3))
 
 
 def transfer_cube_waypoints(cube: np.ndarray, left0: np.ndarray, right0: np.ndarray,
                             style_rng: np.random.Generator | None = None):  # fmt: skip
     """(left, right) waypoint lists for the cube at `cube` (xyz), from the grippers'
     start poses left0 / right0 (xyz + wxyz)."""
-    rng = style_rng
-    dt = (lambda: int(rng.integers(-8, 9))) if rng is not None else (lambda: 0)
-    dp = (lambda: rng.uniform(-0.005, 0.005, 3)) if rng is not None else (lambda: np.zeros(3))
+    dt, dp = _style(style_rng, 0.005)
     c = np.asarray(cube, float)
     grasp = c + [0.0, 0.0, -0.015] + dp()
     t_grasp, t_meet, t_close = 130 + dt(), 220 + dt(), 290 + dt()
@@ -82,6 +98,41 @@ def transfer_cube_waypoints(cube: np.ndarray, left0: np.ndarray, right0: np.ndar
     return left, right
 
 
+def insertion_waypoints(
+    peg: np.ndarray,
+    socket: np.ndarray,
+    left0: np.ndarray,
+    right0: np.ndarray,
+    style_rng: np.random.Generator | None = None,
+):
+    """(left, right) waypoint lists for the peg and the socket at these positions."""
+    dt, dp = _style(style_rng, 0.002)
+    p, s = np.asarray(peg, float), np.asarray(socket, float)
+    t_grasp, t_lift = 130 + dt(), 230 + dt()
+    grasp_r, grasp_l = p + [0.0, 0.0, -0.025] + dp(), s + [0.0, 0.0, -0.013] + dp()
+    # the peg's centre 10 cm from the socket's: its end 2 cm inside, at the pin
+    start, push = HOLD + [0.2, 0.0, -0.006] + dp(), HOLD + [0.085, 0.0, -0.006] + dp()
+    right = [
+        (0, right0[:3], right0[3:], 0.0),
+        (90 + dt(), p + [0.0, 0.0, 0.08], PITCH_DOWN_RIGHT, 1.0),
+        (t_grasp, grasp_r, PITCH_DOWN_RIGHT, 1.0),
+        (t_grasp + 40, grasp_r, PITCH_DOWN_RIGHT, 0.0),
+        (t_lift, start, PITCH_DOWN_RIGHT, 0.0),
+        (t_lift + 30, start, PITCH_DOWN_RIGHT, 0.0),
+        (t_lift + 140, push, PITCH_DOWN_RIGHT, 0.0),
+        (HORIZON, push, PITCH_DOWN_RIGHT, 0.0),
+    ]
+    left = [
+        (0, left0[:3], left0[3:], 0.0),
+        (90 + dt(), s + [0.0, 0.0, 0.08], PITCH_DOWN_LEFT, 1.0),
+        (t_grasp, grasp_l, PITCH_DOWN_LEFT, 1.0),
+        (t_grasp + 40, grasp_l, PITCH_DOWN_LEFT, 0.0),
+        (t_lift, HOLD, PITCH_DOWN_LEFT, 0.0),
+        (HORIZON, HOLD, PITCH_DOWN_LEFT, 0.0),
+    ]
+    return left, right
+
+
 def _at(waypoints, t: float) -> np.ndarray:
     """The pose and gripper (8,) at step t: linear between waypoints, quaternion
     normalised (nlerp), held after the last."""
@@ -99,28 +150,31 @@ def make_ee_env(task: str, seed: int):
     """gym-aloha's end-effector scene for `task` with the objects placed by `seed`
     (the same placement `AlohaSim.reset(seed)` makes), the stiffer weld."""
     check_task(task)
-    if task != "transfer-cube":
-        raise NotImplementedError(f"scripted expert for {task!r}: not built yet")
     os.environ.setdefault("MUJOCO_GL", "egl")
     from dm_control import mujoco
     from dm_control.rl import control
     from gym_aloha.constants import ASSETS_DIR, DT
-    from gym_aloha.tasks.sim_end_effector import TransferCubeEndEffectorTask
+    from gym_aloha.tasks.sim_end_effector import (
+        InsertionEndEffectorTask,
+        TransferCubeEndEffectorTask,
+    )
 
-    pose = object_pose(task, seed)
+    pose = object_pose(task, seed)  # 7 per object, in the scene's joint order
+    base = TransferCubeEndEffectorTask if task == "transfer-cube" else InsertionEndEffectorTask
 
-    class Task(TransferCubeEndEffectorTask):
+    class Task(base):
         def initialize_episode(self, physics):
             self.initialize_robots(physics)
-            start = physics.model.jnt_qposadr[physics.model.name2id("red_box_joint", "joint")]
-            physics.data.qpos[start : start + 7] = pose
-            super(TransferCubeEndEffectorTask, self).initialize_episode(physics)
+            physics.data.qpos[16 : 16 + len(pose)] = pose  # after the arms' 16 joints
+            super(base, self).initialize_episode(physics)
 
         def get_observation(self, physics):
             return {"qpos": self.get_qpos(physics)}
 
-    xml = ASSETS_DIR / "bimanual_viperx_end_effector_transfer_cube.xml"
-    physics = mujoco.Physics.from_xml_path(str(xml))
+    name = "transfer_cube" if task == "transfer-cube" else "insertion"
+    physics = mujoco.Physics.from_xml_path(
+        str(ASSETS_DIR / f"bimanual_viperx_end_effector_{name}.xml")
+    )
     physics.model.eq_solimp[:, :3] = WELD_SOLIMP
     return control.Environment(physics, Task(), float("inf"), control_timestep=DT,
                                n_sub_steps=None, flat_observation=False)  # fmt: skip
@@ -135,8 +189,11 @@ def scripted_joint_actions(task: str, seed: int, style_rng: np.random.Generator 
     data = env.physics.data
     left0 = np.r_[data.mocap_pos[0], data.mocap_quat[0]].copy()
     right0 = np.r_[data.mocap_pos[1], data.mocap_quat[1]].copy()
-    cube = object_pose(task, seed)[:3]
-    left, right = transfer_cube_waypoints(cube, left0, right0, style_rng)
+    pose = object_pose(task, seed)
+    if task == "transfer-cube":
+        left, right = transfer_cube_waypoints(pose[:3], left0, right0, style_rng)
+    else:
+        left, right = insertion_waypoints(pose[:3], pose[7:10], left0, right0, style_rng)
     actions, best = np.empty((steps, 14)), 0.0
     for t in range(steps):
         ee_l, ee_r = _at(left, t), _at(right, t)

@@ -61,10 +61,11 @@ class AlohaConfig:
 # chosen on the ALOHA `tune` seeds only, every run in docs/sweeps/aloha_<task>_tune.md.
 # transfer-cube (50 tune seeds): H = 1 / 10 / 100: 32 / 60 / 84%; K = 3 and the
 # object weight 3 tied at 84%, 30 tied with a higher reward (0.910 against 0.905),
-# λ2 = 0.5 lost (74%)
+# λ2 = 0.5 lost (74%). insertion (50 tune seeds): H = 1 / 10 / 100: 10 / 28 / 32%;
+# K = 3 tied; λ2 = 0.5: 40%; then the object weight 3: 42% (30: 38%)
 ALOHA_PRESETS: dict[str, AlohaConfig] = {
     "transfer-cube": AlohaConfig(horizon=100, object_weight=30.0),
-    "insertion": AlohaConfig(horizon=100),  # its expert is not built: no demos, no sweep
+    "insertion": AlohaConfig(horizon=100, lambda2=0.5, object_weight=3.0),
 }
 
 
