@@ -179,6 +179,17 @@ def _run_config_sweep(args: argparse.Namespace, task, axes) -> int:
     return 0
 
 
+def _add_config_sweep_arguments(s: argparse.ArgumentParser, tune_seeds: str) -> None:
+    """The options every `_run_config_sweep` command takes."""
+    s.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
+    s.add_argument(
+        "--seeds", default=None, help=f"A:B within the tune seeds (default: all {tune_seeds})"
+    )
+    s.add_argument("--out", required=True, help="sweep record (JSON)")
+    s.add_argument("--workers", type=at_least_one, default=None, help="parallel episodes")
+    s.add_argument("--resume", action="store_true", help="reuse the runs already in --out")
+
+
 def _cmd_sweep_robomimic(args: argparse.Namespace) -> int:
     require("sweep robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
     from gpi.tasks.robomimic.tune import ROBOMIMIC_AXES, robomimic_sweep_task
@@ -389,22 +400,10 @@ def add_parsers(sub) -> None:
     )
     s.add_argument("--task", required=True, choices=["lift", "can", "square"])
     s.add_argument("--demos", default=None, help="robomimic HDF5 (default: the scripted set)")
-    s.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
-    s.add_argument(
-        "--seeds", default=None, help="A:B within the tune seeds (default: all 300000:300100)"
-    )
-    s.add_argument("--out", required=True, help="sweep record (JSON)")
-    s.add_argument("--workers", type=at_least_one, default=None, help="parallel episodes")
-    s.add_argument("--resume", action="store_true", help="reuse the runs already in --out")
+    _add_config_sweep_arguments(s, "300000:300100")
     s.set_defaults(func=_cmd_sweep_robomimic)
     s = ssub.add_parser("aloha", help="ALOHA (state) sweep over the horizon, K, λ2, object weight")
     s.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
     s.add_argument("--demos", required=True, help="ALOHA episode folder")
-    s.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
-    s.add_argument(
-        "--seeds", default=None, help="A:B within the tune seeds (default: all 300000:300050)"
-    )
-    s.add_argument("--out", required=True, help="sweep record (JSON)")
-    s.add_argument("--workers", type=at_least_one, default=None, help="parallel episodes")
-    s.add_argument("--resume", action="store_true", help="reuse the runs already in --out")
+    _add_config_sweep_arguments(s, "300000:300050")
     s.set_defaults(func=_cmd_sweep_aloha)
