@@ -55,3 +55,31 @@ def test_bad_input_is_named_and_nothing_is_half_written(tmp_path):
     with pytest.raises(ValueError, match="no dataset 'observations/env_state'"):
         read_aloha(tmp_path, state_keys=["observations/env_state"])
     assert not is_aloha(tmp_path / "missing")
+
+
+def test_a_failed_generation_leaves_no_partial_folder(tmp_path, monkeypatch):
+    """An error after some episodes are written removes the staging folder beside
+    `out` too, not only the name asked for (no simulator: the expert is stubbed)."""
+    import gpi.tasks.aloha.experts as experts
+    from gpi.tasks.aloha.generate import generate_aloha_demos
+
+    T, calls = 5, []
+
+    def fake_actions(task, seed, style_rng=None):
+        return np.zeros((T, 14)), 4.0
+
+    def fake_replay(task, seed, actions, cameras=(), size=(240, 320)):
+        calls.append(seed)
+        if len(calls) == 2:
+            raise RuntimeError("simulator died")
+        z = np.zeros((T, 14))
+        return {"qpos": z, "qvel": z, "env_state": np.zeros((T, 7)), "images": {},
+                "reward": np.full(T, 4.0), "success": True}  # fmt: skip
+
+    monkeypatch.setattr(experts, "scripted_joint_actions", fake_actions)
+    monkeypatch.setattr(experts, "replay", fake_replay)
+    with pytest.raises(RuntimeError, match="simulator died"):
+        generate_aloha_demos("transfer-cube", tmp_path / "tc", (12_000_000, 12_000_004),
+                             n_keep=3, cameras=(), progress=False)  # fmt: skip
+    assert calls == [12_000_000, 12_000_001]
+    assert list(tmp_path.iterdir()) == []  # neither `tc` nor a `.tc.*.partial` folder

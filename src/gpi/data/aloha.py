@@ -26,9 +26,8 @@ import numpy as np
 
 from gpi.io import atomic_path
 
-__all__ = ["ALOHA_DOF", "aloha_episode_files", "is_aloha", "read_aloha", "write_aloha_episode"]
+__all__ = ["aloha_episode_files", "is_aloha", "read_aloha", "write_aloha_episode"]
 
-ALOHA_DOF = 14
 _EPISODE = re.compile(r"^episode_(\d+)\.hdf5$")
 
 

@@ -26,7 +26,6 @@ __all__ = [
     "SUCCESS_REWARD",
     "AlohaSim",
     "check_task",
-    "gym_env_id",
     "make_aloha_env",
     "object_pose",
 ]
@@ -43,11 +42,6 @@ SUCCESS_REWARD = 4
 def check_task(task: str) -> None:
     if task not in ALOHA_TASKS:
         raise ValueError(f"task: expected one of {sorted(ALOHA_TASKS)}, got {task!r}")
-
-
-def gym_env_id(task: str) -> str:
-    check_task(task)
-    return GYM_IDS[task]
 
 
 def object_pose(task: str, seed: int) -> np.ndarray:

@@ -34,10 +34,15 @@ import os
 
 import numpy as np
 
-from gpi.tasks.aloha.env import HORIZON, SUCCESS_REWARD, check_task, object_pose
+from gpi.tasks.aloha.env import (
+    HORIZON,
+    SUCCESS_REWARD,
+    check_task,
+    make_aloha_env,
+    object_pose,
+)
 
 __all__ = [
-    "Waypoint",
     "insertion_waypoints",
     "make_ee_env",
     "scripted_joint_actions",
@@ -47,7 +52,7 @@ __all__ = [
 WELD_SOLIMP = (0.9, 0.95, 0.001)
 MEET = np.array([0.0, 0.5, 0.25])  # where the cube changes hands (m, world)
 
-Waypoint = tuple  # (step, xyz (3,), quaternion wxyz (4,), gripper 0..1)
+# a waypoint: (step, xyz (3,), quaternion wxyz (4,), gripper 0 closed … 1 open)
 
 
 def _quat(axis, degrees: float) -> np.ndarray:
@@ -207,8 +212,6 @@ def scripted_joint_actions(task: str, seed: int, style_rng: np.random.Generator 
 def replay(task: str, seed: int, actions: np.ndarray, cameras=(), size=(240, 320)) -> dict:
     """Replay joint actions in `AlohaSim` from `seed`: per-step qpos, qvel, env_state,
     images (the observation each action was taken at), rewards and success."""
-    from gpi.tasks.aloha.env import make_aloha_env
-
     env = make_aloha_env(task, cameras=cameras, size=size)
     obs = env.reset(seed)
     rec = {"qpos": [], "qvel": [], "env_state": [], "reward": [],

@@ -28,10 +28,7 @@ def generate_aloha_demos(
 ) -> dict:
     """Run the scripted expert on seeds A:B (reserved generation seeds, protocols.md)
     until `n_keep` replays succeed; write `episode_<i>.hdf5` and `info.json` to `out`."""
-    from gpi.data.aloha import write_aloha_episode
     from gpi.eval.protocols import check_generation_seeds
-    from gpi.io import write_json
-    from gpi.tasks.aloha.experts import replay, scripted_joint_actions
 
     check_task(task)
     check_generation_seeds("aloha", seeds)
@@ -44,6 +41,24 @@ def generate_aloha_demos(
     # episodes go to a folder beside `out`, renamed into place once all are written:
     # an interrupted run leaves no half-made dataset under the name asked for
     work = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    try:
+        info = _generate_into(work, task, seeds, n_keep, cameras, size, progress)
+    except BaseException:  # a failed or interrupted run leaves nothing behind
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    os.chmod(work, 0o755)  # mkdtemp makes it private
+    if out.exists():
+        out.rmdir()  # empty (checked above)
+    os.replace(work, out)
+    return info
+
+
+def _generate_into(work: Path, task, seeds, n_keep, cameras, size, progress) -> dict:
+    """The episodes and info.json of `generate_aloha_demos`, written into `work`."""
+    from gpi.data.aloha import write_aloha_episode
+    from gpi.io import write_json
+    from gpi.tasks.aloha.experts import replay, scripted_joint_actions
+
     bar = None
     if progress:
         from tqdm import tqdm
@@ -71,14 +86,9 @@ def generate_aloha_demos(
     if bar is not None:
         bar.close()
     if kept == 0:
-        shutil.rmtree(work)
         raise ValueError(f"{task}: no replay succeeded on seeds {seeds[0]}:{seeds[1]}")
     info = {"task": task, "seeds": list(seeds), "episodes_kept": kept, "episodes_run": run,
             "replay_success": kept / run, "failed": failed, "cameras": list(cameras),
             "image_size": list(size)}  # fmt: skip
     write_json(work / "info.json", info)
-    os.chmod(work, 0o755)  # mkdtemp makes it private
-    if out.exists():
-        out.rmdir()  # empty (checked above)
-    os.replace(work, out)
     return info
