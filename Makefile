@@ -251,12 +251,14 @@ lerobot-env: $(LEROBOT_VENV)/.installed
 
 # gym-aloha 0.1.5 needs mujoco < 3.9 and dm-control < 1.1; every other simulated task is
 # pinned to mujoco 3.9 (robosuite 1.5.2): ALOHA lives in its own small environment
-# (mujoco 3.8.1, dm-control 1.0.41, ~40 s to build), with gpi and its core extras.
+# (mujoco 3.8.1, dm-control 1.0.41, ~40 s to build), with gpi, its core extras and torch
+# (the pixel policy's action CNN).
 ALOHA_VENV := .venv-aloha
 $(ALOHA_VENV)/.installed: pyproject.toml Makefile
 	test -x $(ALOHA_VENV)/bin/python || $(PYTHON) -m venv $(ALOHA_VENV)
 	$(ALOHA_VENV)/bin/pip install --quiet --upgrade pip
-	$(ALOHA_VENV)/bin/pip install --quiet -e '.[aloha,dev]'
+	$(ALOHA_VENV)/bin/pip install --quiet $(TORCH)
+	$(ALOHA_VENV)/bin/pip install --quiet -e '.[aloha,vision,dev]'
 	touch $@
 
 aloha-env: $(ALOHA_VENV)/.installed

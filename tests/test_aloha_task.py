@@ -133,3 +133,45 @@ def test_sweep_of_aloha_runs_through_the_one_sweep(demo_dir, tmp_path):
     with pytest.raises(ValueError, match="never tune"):
         sweep(task, tmp_path / "t.json", axes=axes, seeds=(GEN, GEN + 1), workers=1,
               max_steps=5, log=lambda *_: None)  # fmt: skip
+
+
+def test_pixel_policy_runs_through_the_harness_from_an_encoder_checkpoint(demo_dir, tmp_path):
+    """obs "pixels": the top camera rendered, embedded by the checkpoint's CNN, GPI over
+    [qpos, embedding] with the checkpoint's demo database and its chosen weight."""
+    pytest.importorskip("torch")
+    from gpi.data.aloha import write_aloha_episode
+    from gpi.encoders.aloha_action import (
+        AlohaActionConfig,
+        AlohaActionEncoder,
+        train_aloha_action_encoder,
+        write_embedding_database,
+    )
+    from gpi.io import write_json
+
+    rng = np.random.default_rng(0)
+    for i in range(2):  # a tiny image dataset: only the checkpoint's format matters here
+        q = rng.normal(0, 0.1, (6, 14))
+        write_aloha_episode(tmp_path / "img" / f"episode_{i}.hdf5", q, q,
+                            images={"top": rng.integers(0, 255, (6, 240, 320, 3), np.uint8)},
+                            attrs={"task": "transfer-cube", "seed": GEN + i})  # fmt: skip
+    enc_dir = tmp_path / "enc"
+    meta = train_aloha_action_encoder(tmp_path / "img", enc_dir, AlohaActionConfig(epochs=1),
+                                      progress=False)  # fmt: skip
+    demos, _ = load_aloha_demos("transfer-cube", demo_dir[0])
+    enc = AlohaActionEncoder.load(enc_dir)
+    q = np.concatenate([o[:, :14] for o in demos.observations])
+    a = np.concatenate(demos.actions)
+    ends = np.cumsum([len(o) for o in demos.observations])
+    write_embedding_database(enc_dir, q, a, a + 0.01, ends)  # the demos, as the database
+    meta["embed_weight_selection"] = {"chosen": 3.0}
+    meta["data"]["seeds"] = [GEN, GEN + 3]
+    write_json(enc_dir / "config.json", meta)
+    spec = {"task": "transfer-cube", "obs": "pixels", "encoder": str(enc_dir)}
+    r = evaluate("aloha", spec, (300000, 300001), max_steps=5, progress=False, workers=1)
+    assert r["n_episodes"] == 1 and r["per_episode"][0]["steps"] == 5
+    assert r["policy"]["obs"] == "pixels" and r["policy"]["embed_weight"] == 3.0
+    assert r["policy"]["n_demos"] == 3 and r["policy"]["encoder"]["epochs"] == 1
+    assert r["policy_bytes"] > enc.nbytes
+    with pytest.raises(ValueError, match="trained on 'transfer-cube', not 'insertion'"):
+        evaluate("aloha", {**spec, "task": "insertion"}, (300000, 300001), max_steps=2,
+                 progress=False, workers=1)  # fmt: skip

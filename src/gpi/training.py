@@ -108,6 +108,7 @@ def run_training(
     desc: str,
     ylabel: str,
     after_step: Callable[[], None] | None = None,
+    time_budget_s: float | None = None,
 ) -> dict:
     """Train `model` with `opt` from epoch meta["epoch"] to `config.epochs`, in
     batches of `config.batch_size`, shuffled from `config.seed`.
@@ -116,6 +117,8 @@ def run_training(
     train_idx); `validate()` returns the epoch's validation numbers;
     `after_step()` runs after each optimizer step (an EMA, a learning-rate
     schedule). With `resume`, weights and Adam's moments are read from `out`.
+    With `time_budget_s`, training stops after the first epoch that ends past the
+    budget (this call's time), and the record says so (`stopped`).
     """
     import torch
     from safetensors.torch import load_file
@@ -136,7 +139,8 @@ def run_training(
 
         n_batches = math.ceil(train_idx.size / batch_size)
         bar = tqdm(total=(epochs - meta["epoch"]) * n_batches, desc=desc, unit="batch")
-    t0 = time.perf_counter()
+    meta.pop("stopped", None)  # a resumed run's own stop, if any, is recorded afresh
+    t0 = start = time.perf_counter()
     for epoch in range(int(meta["epoch"]), epochs):
         model.train()
         order = rng.permutation(train_idx)
@@ -161,6 +165,12 @@ def run_training(
         meta["epoch"] = epoch + 1
         meta["train_seconds"] = meta.get("train_seconds", 0.0) + time.perf_counter() - t0
         t0 = time.perf_counter()
+        if time_budget_s is not None and time.perf_counter() - start > time_budget_s:
+            if epoch + 1 < epochs:
+                meta["stopped"] = (f"time budget of {time_budget_s:.0f} s reached after epoch "
+                                   f"{epoch + 1} of {epochs}")  # fmt: skip
+            _save(out, model, opt, meta, ylabel)
+            break
         _save(out, model, opt, meta, ylabel)
     if bar is not None:
         bar.close()

@@ -94,13 +94,22 @@ def _cmd_eval_aloha(args: argparse.Namespace) -> int:
     from gpi.tasks.aloha.policy import AlohaConfig
 
     check_out(args.out)
-    if args.obs != "state":
-        raise ValueError("--obs pixels: the image policy is not built yet; --obs state is")
+    if args.obs == "state":
+        if args.demos is None:
+            raise ValueError("--demos: --obs state needs an ALOHA episode folder "
+                             "(`gpi data generate aloha --no-images`)")  # fmt: skip
+        if args.encoder is not None:
+            raise ValueError("--encoder: only with --obs pixels")
+    else:
+        require("eval aloha --obs pixels", ("torch", "safetensors"), "vision")
+        if args.demos is not None:
+            raise ValueError("--demos: --obs pixels reads its demos from the encoder's "
+                             "database (--encoder)")  # fmt: skip
     run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
     protocol, seeds, _, max_steps = resolve_seeds(
         args.protocol, args.seeds, args.seed, args.episodes, protocols=ALOHA_PROTOCOLS
     )
-    spec = {**_demo_task_spec(args, AlohaConfig), "obs": args.obs}
+    spec = {**_demo_task_spec(args, AlohaConfig), "obs": args.obs, "encoder": args.encoder}
     return _evaluate_and_write("aloha", spec, seeds, args, run_on, n_videos=1,
                                max_steps=max_steps, protocol=protocol)  # fmt: skip
 
@@ -396,15 +405,18 @@ def add_parsers(sub) -> None:
     )
     r.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
     r.add_argument("--obs", default="state", choices=["state", "pixels"],
-                   help="state: [qpos, object poses] (privileged); pixels: not built "
-                   "yet")  # fmt: skip
+                   help="state: [qpos, object poses] (privileged); pixels: qpos and the "
+                   "top camera through the action CNN (--encoder)")  # fmt: skip
     r.add_argument(
         "--protocol", default="heldout", choices=["tune", "heldout"],
         help="tune 300000:+50, heldout 200000:+50 (default heldout; protocols.md)",
     )  # fmt: skip
     add_seed_arguments(r, "A:B, episode seeds A..B-1", "episodes (with --seed)")
-    r.add_argument("--demos", required=True,
-                   help="ALOHA episode folder (`gpi data generate aloha`)")  # fmt: skip
+    r.add_argument("--demos", default=None,
+                   help="state: ALOHA episode folder (`gpi data generate aloha`)")  # fmt: skip
+    r.add_argument("--encoder", default=None,
+                   help="pixels: action-CNN checkpoint with its demo database (default: the "
+                   "shipped one, `gpi train encoder aloha`)")  # fmt: skip
     r.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
     r.add_argument("--policy", default="gpi", choices=["gpi"])
     r.add_argument("--k", type=int, default=None, help="nearest demos (default: the preset)")
@@ -414,7 +426,11 @@ def add_parsers(sub) -> None:
     r.add_argument("--horizon", type=int, default=None,
                    help="steps per query, following the same demos (the paper: 100)")  # fmt: skip
     r.add_argument("--object-weight", dest="object_weight", type=float, default=None,
-                   help="rad of joint motion per m of object position in the metric")  # fmt: skip
+                   help="state: rad of joint motion per m of object position in the "
+                   "metric")  # fmt: skip
+    r.add_argument("--embed-weight", dest="embed_weight", type=float, default=None,
+                   help="pixels: rad per unit of embedding distance (default: the encoder's "
+                   "choice on its validation episodes)")  # fmt: skip
     r.add_argument("--out", default=None, help="results.json")
     r.add_argument("--video", default=None, help="folder for an mp4 of the first episode")
     add_executor_arguments(r, "1 locally, the CPUs with ray")

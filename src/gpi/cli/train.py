@@ -90,8 +90,49 @@ def _cmd_fit_data(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_encoder_aloha(args: argparse.Namespace) -> int:
+    """The action CNN on an ALOHA image dataset, its demo database, and the embedding
+    weight chosen on its validation episodes."""
+    from gpi.encoders.aloha_action import (
+        AlohaActionConfig,
+        read_embedding_database,
+        train_aloha_action_encoder,
+    )
+    from gpi.io import write_json
+    from gpi.tasks.aloha.policy import select_embed_weight
+
+    require("train encoder aloha", ("torch", "safetensors", "h5py"), "vision")
+    if args.aloha_task is None or args.data is None:
+        raise ValueError("train encoder aloha: give --task transfer-cube|insertion and --data "
+                         "an image dataset (`gpi data generate aloha`)")  # fmt: skip
+    config = None
+    if not args.resume or args.epochs is not None:
+        config = AlohaActionConfig() if args.epochs is None else AlohaActionConfig(
+            epochs=args.epochs)  # fmt: skip
+    budget = None if args.time_budget is None else 60.0 * args.time_budget
+    meta = train_aloha_action_encoder(args.data, args.out, config, resume=args.resume,
+                                      progress=not args.quiet, task=args.aloha_task,
+                                      time_budget_s=budget)  # fmt: skip
+    meta["embed_weight_selection"] = select_embed_weight(
+        args.aloha_task, read_embedding_database(args.out), meta["val_episodes"]
+    )
+    write_json(f"{args.out}/config.json", meta)
+    last, sel = meta["history"][-1], meta["embed_weight_selection"]
+    print(f"epoch {meta['epoch']}: validation MSE {last['val_loss']:.4f} (standardised), "
+          f"median joint error {last['val_joint_error_rad_median']:.4f} rad; embedding weight "
+          f"{sel['chosen']:g} (of {sel['weights']})")  # fmt: skip
+    if meta.get("stopped"):
+        print(meta["stopped"])
+    print(args.out)
+    return 0
+
+
 def _cmd_train_encoder(args: argparse.Namespace) -> int:
     require("train encoder", ("torch",), "vision")
+    if args.for_task == "aloha":
+        return _cmd_train_encoder_aloha(args)
+    if args.aloha_task is not None or args.time_budget is not None:
+        raise ValueError("--task / --time-budget: only for `gpi train encoder aloha`")
     data = args.data
     if data is None:
         data = str(pusht_zarr_path())
@@ -312,7 +353,23 @@ def add_parsers(sub) -> None:
     p = sub.add_parser("train", help="train an encoder for pixel observations (extra vision)")
     tsub = p.add_subparsers(dest="what", required=True)
     t = tsub.add_parser("encoder", help="an image encoder, on a task's demonstrations")
-    t.add_argument("task", choices=["pusht"], help="which task's demos")
+    t.add_argument("for_task", metavar="TASK", choices=["pusht", "aloha"],
+                   help="which task's demos: pusht (--kind), aloha (the action CNN, "
+                   "--task)")  # fmt: skip
+    t.add_argument(
+        "--task",
+        dest="aloha_task",
+        default=None,
+        choices=["transfer-cube", "insertion"],
+        help="aloha: which task",
+    )
+    t.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        metavar="MIN",
+        help="aloha: stop after the epoch that passes MIN minutes (recorded)",
+    )
     t.add_argument(
         "--kind",
         choices=["pose", "vae", "pca"],
@@ -328,7 +385,10 @@ def add_parsers(sub) -> None:
         "CNN, or the paper's ResNet-18",
     )
     t.add_argument(
-        "--epochs", type=int, default=None, help="epochs in all (default: pose 8, vae 25)"
+        "--epochs",
+        type=int,
+        default=None,
+        help="epochs in all (default: pose 8, vae 25, aloha 100)",
     )
     t.add_argument(
         "--backbone",
@@ -337,7 +397,9 @@ def add_parsers(sub) -> None:
     )
     t.add_argument("--out", required=True, help="checkpoint folder")
     t.add_argument(
-        "--data", default=None, help="PushT zarr with images (default: the downloaded copy)"
+        "--data",
+        default=None,
+        help="PushT zarr with images (default: the downloaded copy); aloha: an image dataset",
     )
     t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     t.add_argument(

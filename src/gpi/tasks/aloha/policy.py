@@ -18,6 +18,11 @@ control makes the two terms add up to following the nearest demo's next target,
 and K > 1 blends the neighbours' targets. Horizon H (the paper: 100) runs
 through `GPIRuntime`: after a query, H − 1 more steps follow the same demos with
 κ advanced one sample per step, the attraction evaluated at each new observation.
+
+The pixel policy (obs "pixels", the paper's recipe): x = [qpos (14), e (14)], e
+the top image's embedding, the action the light CNN predicts from it
+(`gpi.encoders.aloha_action`); the metric is the joint and gripper terms plus
+`embed_weight` × ‖Δe‖ as an environment term. No object pose is observed.
 """
 
 from __future__ import annotations
@@ -28,11 +33,26 @@ import numpy as np
 
 from gpi.tasks.aloha.env import check_task
 
-__all__ = ["ALOHA_PRESETS", "AlohaConfig", "AlohaGPI", "aloha_metric", "with_overrides"]
+__all__ = [
+    "ALOHA_PIXEL_PRESETS",
+    "ALOHA_PRESETS",
+    "OBS_KINDS",
+    "AlohaConfig",
+    "AlohaGPI",
+    "aloha_metric",
+    "load_pixel_policy",
+    "select_embed_weight",
+    "state_dim",
+    "with_overrides",
+]
 
 N_JOINTS = 14
 GRIPPERS = (6, 13)
 N_OBJECTS = {"transfer-cube": 1, "insertion": 2}
+N_EMBED = 14  # the predicted action
+OBS_KINDS = ("state", "pixels")
+# compared on the encoder's validation episodes by `select_embed_weight`
+EMBED_WEIGHTS = (0.0, 0.3, 1.0, 3.0, 10.0)
 
 
 @dataclass(frozen=True)
@@ -47,6 +67,7 @@ class AlohaConfig:
     grip_weight: float = 1.0  # rad per unit of normalised gripper opening
     object_weight: float = 10.0  # rad per m of object position
     object_rot_weight: float = 0.1  # rad per rad of object rotation
+    embed_weight: float = 1.0  # pixels: rad per unit of embedding distance (rad, like joints)
 
     def __post_init__(self):
         if self.k < 1:
@@ -69,55 +90,89 @@ ALOHA_PRESETS: dict[str, AlohaConfig] = {
 }
 
 
-def with_overrides(task: str, overrides: dict | None) -> AlohaConfig:
-    """The task's preset with the given fields changed."""
+# the paper's ALOHA setting (λ1 = λ2 = 1, H = 100, the nearest demo); the embedding
+# weight is the encoder's own choice on its validation episodes (config.json), used
+# unless the config overrides it
+ALOHA_PIXEL_PRESETS: dict[str, AlohaConfig] = {
+    "transfer-cube": AlohaConfig(horizon=100),
+    "insertion": AlohaConfig(horizon=100),
+}
+
+
+def _check_obs(obs: str) -> None:
+    if obs not in OBS_KINDS:
+        raise ValueError(f"obs: expected one of {OBS_KINDS}, got {obs!r}")
+
+
+def with_overrides(task: str, overrides: dict | None, obs: str = "state") -> AlohaConfig:
+    """The task's preset for `obs` with the given fields changed."""
     check_task(task)
-    return replace(ALOHA_PRESETS[task], **(overrides or {}))
+    _check_obs(obs)
+    presets = ALOHA_PRESETS if obs == "state" else ALOHA_PIXEL_PRESETS
+    return replace(presets[task], **(overrides or {}))
 
 
-def aloha_metric(task: str, cfg: AlohaConfig):
-    """The StateMetric over [qpos (14), env_state (7 per object)] of `task`."""
+def state_dim(task: str, obs: str = "state") -> int:
+    """The policy's state size: 14 joints + 7 per object, or + the 14-d embedding."""
+    check_task(task)
+    _check_obs(obs)
+    return N_JOINTS + (7 * N_OBJECTS[task] if obs == "state" else N_EMBED)
+
+
+def aloha_metric(task: str, cfg: AlohaConfig, obs: str = "state"):
+    """The StateMetric over [qpos (14), env_state (7 per object)] of `task`, or with
+    obs "pixels" over [qpos (14), embedding (14)]."""
     from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 
-    check_task(task)
+    dim = state_dim(task, obs)
     arms = tuple(i for i in range(N_JOINTS) if i not in GRIPPERS)
     terms = [
         Term("joints", arms, Euclidean()),
         Term("grippers", GRIPPERS, Euclidean(), weight=cfg.grip_weight),
     ]
+    if obs == "pixels":
+        embed = tuple(range(N_JOINTS, N_JOINTS + N_EMBED))
+        if cfg.embed_weight > 0:
+            terms.append(Term("embedding", embed, Euclidean(), weight=cfg.embed_weight,
+                              role="env"))  # fmt: skip
+        return StateMetric(terms, dim)
     for j in range(N_OBJECTS[task]):
         o = N_JOINTS + 7 * j
         terms.append(Term(f"object{j}_pos", (o, o + 1, o + 2), Euclidean(),
                           weight=cfg.object_weight, role="env"))  # fmt: skip
         terms.append(Term(f"object{j}_quat", (o + 3, o + 4, o + 5, o + 6), Quaternion(),
                           weight=cfg.object_rot_weight, role="env"))  # fmt: skip
-    return StateMetric(terms, N_JOINTS + 7 * N_OBJECTS[task])
+    return StateMetric(terms, dim)
 
 
 class AlohaGPI:
-    """GPI for one ALOHA task: `fit(DemoSet)` (states [qpos, env_state], absolute
-    joint-target actions), `act(x)` → the env's 14 joint targets."""
+    """GPI for one ALOHA task: `fit(DemoSet)` (states [qpos, env_state], or with obs
+    "pixels" [qpos, embedding]; absolute joint-target actions), `act(x)` → the env's
+    14 joint targets."""
 
-    def __init__(self, task: str, config: AlohaConfig | None = None):
+    def __init__(self, task: str, config: AlohaConfig | None = None, obs: str = "state"):
         check_task(task)
+        _check_obs(obs)
         self.task = task
-        self.config = config or ALOHA_PRESETS[task]
+        self.obs = obs
+        self.config = config or with_overrides(task, None, obs)
 
     def fit(self, demos) -> AlohaGPI:
         from gpi.policy import GPIPolicy
 
         cfg = self.config
-        dim = N_JOINTS + 7 * N_OBJECTS[self.task]
+        dim = state_dim(self.task, self.obs)
         states = [np.asarray(o, np.float64) for o in demos.observations]
         if states[0].shape[1] != dim:
-            raise ValueError(f"demos: {states[0].shape[1]}-D states, {self.task} needs {dim} "
-                             "([qpos 14, env_state 7 per object])")  # fmt: skip
+            what = "env_state 7 per object" if self.obs == "state" else "embedding 14"
+            raise ValueError(f"demos: {states[0].shape[1]}-D states, {self.task} ({self.obs}) "
+                             f"needs {dim} ([qpos 14, {what}])")  # fmt: skip
         offsets = [
             np.asarray(a, np.float64) - s[:, :N_JOINTS] for s, a in zip(states, demos.actions)
         ]
         self.policy_ = GPIPolicy(
             k=cfg.k, beta=cfg.beta, lambda1=cfg.lambda1, lambda2=cfg.lambda2,
-            metric=aloha_metric(self.task, cfg), actuated=list(range(N_JOINTS)),
+            metric=aloha_metric(self.task, cfg, self.obs), actuated=list(range(N_JOINTS)),
             projection="sample",
         ).fit(states, offsets)  # fmt: skip
         self.n_demos_ = len(states)
@@ -144,4 +199,61 @@ class AlohaGPI:
         return int(self.policy_.nbytes)
 
     def to_dict(self) -> dict:
-        return {"name": "gpi", "aloha_task": self.task, "obs": "state", **self.config.to_dict()}
+        return {"name": "gpi", "aloha_task": self.task, "obs": self.obs, **self.config.to_dict()}
+
+
+def load_pixel_policy(task: str, folder, overrides: dict | None = None):
+    """(encoder, fitted pixel AlohaGPI, demos) from an action-CNN checkpoint folder: its
+    demo database, and its chosen embedding weight unless `overrides` sets one."""
+    from gpi.encoders.aloha_action import AlohaActionEncoder, read_embedding_database
+
+    encoder = AlohaActionEncoder.load(folder)
+    trained_on = encoder.record.get("data", {}).get("task")
+    if trained_on not in (None, task):
+        raise ValueError(f"encoder: {folder} was trained on {trained_on!r}, not {task!r}")
+    overrides = dict(overrides or {})
+    chosen = encoder.record.get("embed_weight_selection", {}).get("chosen")
+    if chosen is not None:
+        overrides.setdefault("embed_weight", chosen)
+    demos = read_embedding_database(folder)
+    policy = AlohaGPI(task, with_overrides(task, overrides, "pixels"), "pixels").fit(demos)
+    return encoder, policy, demos
+
+
+def select_embed_weight(task: str, demos, val_episodes, config: AlohaConfig | None = None,
+                        weights=EMBED_WEIGHTS) -> dict:  # fmt: skip
+    """The pixel metric's embedding weight, chosen on demo data alone (no env seed).
+
+    For each weight w, every state of the validation episodes (whose embeddings
+    the encoder never trained on, as at run time) finds its nearest state among
+    the training episodes under the pixel metric; the score is the median error,
+    over the H steps that follow (H = the config's horizon, as the policy then
+    follows that demo), between that demo's command offsets a − q and the
+    validation episode's own. Returns {"weights", "median_offset_error_rad",
+    "chosen", "horizon"}.
+    """
+    cfg = config or with_overrides(task, None, "pixels")
+    val = set(int(e) for e in val_episodes)
+    if not val or not val < set(range(demos.n_episodes)) or len(val) == demos.n_episodes:
+        raise ValueError(f"val_episodes: expected a proper subset of 0..{demos.n_episodes - 1}")
+    train_ids = [i for i in range(demos.n_episodes) if i not in val]
+    obs = [np.asarray(o, np.float64) for o in demos.observations]
+    offsets = [np.asarray(a, np.float64) - o[:, :N_JOINTS] for o, a in zip(obs, demos.actions)]
+    train_x = np.concatenate([obs[i] for i in train_ids])
+    train_ep = np.concatenate([np.full(len(obs[i]), j) for j, i in enumerate(train_ids)])
+    train_t = np.concatenate([np.arange(len(obs[i])) for i in train_ids])
+    h = int(cfg.horizon)
+    errors = []
+    for w in weights:
+        metric = aloha_metric(task, replace(cfg, embed_weight=float(w)), "pixels")
+        errs = []
+        for i in sorted(val):
+            nearest = metric.pairwise(obs[i], train_x).argmin(axis=1)
+            for t, n in enumerate(nearest):
+                demo = offsets[train_ids[train_ep[n]]]
+                steps = min(h, len(obs[i]) - t, len(demo) - train_t[n])
+                d = demo[train_t[n] : train_t[n] + steps] - offsets[i][t : t + steps]
+                errs.append(float(np.linalg.norm(d, axis=1).mean()))
+        errors.append(float(np.median(errs)))
+    return {"weights": [float(w) for w in weights], "median_offset_error_rad": errors,
+            "chosen": float(weights[int(np.argmin(errors))]), "horizon": h}  # fmt: skip

@@ -2,8 +2,11 @@
 
 Episodes on episode seeds (the seed rule of `env.py`), each run until the reward
 reaches 4 or the 400-step horizon ends. The state policy observes [qpos,
-env_state] and renders nothing; a video renders the top camera. Latency is the
-policy call alone (the state in, the 14 joint targets out).
+env_state] and renders nothing; a video renders the top camera. The pixel policy
+observes qpos and the top camera (240×320), embedded by the action CNN of an
+encoder checkpoint whose database holds the demos. Latency is the policy call
+alone: the observation in (for pixels, the rendered frame: its downsampling and
+the CNN are timed, the rendering is not), the 14 joint targets out.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import numpy as np
 
 from gpi.tasks.aloha.env import GYM_IDS, HORIZON, SUCCESS_REWARD, check_task, make_aloha_env
 
-__all__ = ["AlohaEpisodeRunner", "load_aloha_demos"]
+__all__ = ["AlohaEpisodeRunner", "default_encoder", "load_aloha_demos"]
 
 STATE_KEYS = ("observations/qpos", "observations/env_state")
 
@@ -42,33 +45,64 @@ def load_aloha_demos(task: str, path, n_demos: int | None = None):
     return demos, str(path)
 
 
+def default_encoder(task: str) -> Path:
+    """The shipped action-CNN checkpoint of `task` (`gpi train encoder aloha`)."""
+    import gpi.encoders
+
+    check_task(task)
+    name = f"aloha_{task.replace('-', '_')}_action"
+    return Path(gpi.encoders.__file__).parent / "checkpoints" / name
+
+
 class AlohaEpisodeRunner:
-    """spec: {"task", "obs": "state", "demos": an ALOHA episode folder, "n_demos",
-    "config": AlohaConfig fields changed from the task's preset, "render": videos}."""
+    """spec: {"task", "obs": "state" | "pixels", "demos": an ALOHA episode folder
+    (state), "encoder": a checkpoint folder (pixels; default the shipped one),
+    "n_demos", "config": AlohaConfig fields changed from the preset, "render": videos}."""
 
     def __init__(self, spec: dict):
-        from gpi.tasks.aloha.policy import AlohaGPI, with_overrides
+        from gpi.tasks.aloha.policy import OBS_KINDS, AlohaGPI, with_overrides
 
         task = spec["task"]
         check_task(task)
         obs = spec.get("obs", "state")
-        if obs != "state":
-            raise ValueError(f"obs: {obs!r} is not built yet (the state policy is)")
+        if obs not in OBS_KINDS:
+            raise ValueError(f"obs: expected one of {OBS_KINDS}, got {obs!r}")
         if spec.get("policy", "gpi") != "gpi":
             raise ValueError(f"policy: expected 'gpi', got {spec.get('policy')!r}")
-        demos, path = load_aloha_demos(task, spec.get("demos"), spec.get("n_demos"))
-        self.task = task
-        self.policy = AlohaGPI(task, with_overrides(task, spec.get("config"))).fit(demos)
-        seeds = [a.get("seed") for a in demos.info["attrs"] if a.get("seed") is not None]
+        self.task, self.obs, self.encoder = task, obs, None
+        overrides = dict(spec.get("config") or {})
+        if obs == "pixels":
+            from gpi.tasks.aloha.policy import load_pixel_policy
+
+            folder = Path(spec.get("encoder") or default_encoder(task))
+            self.encoder, self.policy, demos = load_pixel_policy(task, folder, overrides)
+            path, record = str(folder), self.encoder.record
+            seeds = record.get("data", {}).get("seeds") or []
+        else:
+            demos, path = load_aloha_demos(task, spec.get("demos"), spec.get("n_demos"))
+            seeds = [a.get("seed") for a in demos.info["attrs"] if a.get("seed") is not None]
+            self.policy = AlohaGPI(task, with_overrides(task, overrides), obs).fit(demos)
         self.extra = {
             "demos": path,
             "n_demos": demos.n_episodes,
             "n_demo_states": demos.n_steps,
             "demo_seeds": [min(seeds), max(seeds) + 1] if seeds else None,
         }
+        if self.encoder is not None:
+            self.extra["encoder"] = {**self.encoder.to_dict(), "path": path,
+                                     "epochs": record.get("epoch"),
+                                     "val_loss": (record.get("history") or [{}])[-1].get(
+                                         "val_loss")}  # fmt: skip
         self.render = bool(spec.get("render"))
-        self.env = make_aloha_env(task, cameras=("top",) if self.render else ())
+        cameras = ("top",) if self.render or obs == "pixels" else ()
+        self.env = make_aloha_env(task, cameras=cameras)
         self._warm = False
+
+    def _observe(self, obs: dict) -> np.ndarray:
+        """The policy's state of an env observation (timed as part of the policy call)."""
+        if self.encoder is None:
+            return np.r_[obs["qpos"], obs["env_state"]]
+        return np.r_[obs["qpos"], self.encoder.embed(obs["images"]["top"])]
 
     def check_seeds(self, seeds: tuple[int, int]) -> None:
         from gpi.eval.harness import check_demo_seed_overlap
@@ -89,7 +123,8 @@ class AlohaEpisodeRunner:
             },
             "policy": {**self.policy.to_dict(), **self.extra},
             "n_demo_states": self.extra["n_demo_states"],
-            "policy_bytes": int(self.policy.nbytes),
+            "policy_bytes": int(self.policy.nbytes)
+            + (self.encoder.nbytes if self.encoder is not None else 0),
         }
 
     def run_batch(self, jobs: list, max_steps: int) -> dict:
@@ -98,7 +133,7 @@ class AlohaEpisodeRunner:
             obs = env.reset(jobs[0][0])
             policy.reset(seed=0)
             for _ in range(3):
-                policy.act(np.r_[obs["qpos"], obs["env_state"]])
+                policy.act(self._observe(obs))
             self._warm = True
         episodes, call_us = [], []
         for seed, _policy_seed, video in jobs:
@@ -107,9 +142,8 @@ class AlohaEpisodeRunner:
             frames = [] if video is not None else None
             first, steps, best = None, 0, 0.0
             while steps < max_steps:
-                x = np.r_[obs["qpos"], obs["env_state"]]
                 t = time.perf_counter()
-                action = policy.act(x)
+                action = policy.act(self._observe(obs))
                 call_us.append((time.perf_counter() - t) * 1e6)
                 obs, reward = env.step(action)
                 steps += 1
@@ -125,7 +159,7 @@ class AlohaEpisodeRunner:
                 from gpi.eval.video import write_mp4
 
                 tag = "success" if first is not None else "fail"
-                name = f"aloha_{self.task}_state_seed{seed}_{tag}.mp4"
+                name = f"aloha_{self.task}_{self.obs}_seed{seed}_{tag}.mp4"
                 episode["_video"] = str(write_mp4(Path(video).parent / name, frames, 50))
             episodes.append(episode)
         return {"episodes": episodes, "call_us": call_us}
