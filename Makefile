@@ -13,7 +13,8 @@ ROBOSUITE := robosuite==1.5.2
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
 	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check \
-	aloha-env aloha-check generate-aloha results-aloha
+	aloha-env aloha-check generate-aloha results-aloha generate-aloha-images train-aloha \
+	results-aloha-pixels
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -286,6 +287,31 @@ results-aloha: aloha-env
 	      --quiet || exit 1; \
 	  done; \
 	done
+
+# the image policy: datasets with top-camera frames (~37 s an episode), the action CNN per
+# task (stopped after the epoch past 38 minutes on this CPU), heldout rollouts from pixels,
+# the latency / memory bench
+generate-aloha-images: aloha-env
+	for tn in $(ALOHA_TASKS); do \
+	  $(ALOHA_VENV)/bin/gpi data generate aloha --task $${tn%%:*} \
+	    --out $(ALOHA)/$${tn#*:}_images --quiet || exit 1; \
+	done
+
+CHECKPOINTS := src/gpi/encoders/checkpoints
+train-aloha: $(STAMP)
+	for tn in $(ALOHA_TASKS); do t=$${tn%%:*}; n=$${tn#*:}; \
+	  $(VENV)/bin/gpi train encoder aloha --task $$t --data $(ALOHA)/$${n}_images \
+	    --out $(CHECKPOINTS)/aloha_$${n}_action --epochs 100 --time-budget 38 --quiet \
+	    || exit 1; \
+	done
+
+results-aloha-pixels: aloha-env
+	for tn in $(ALOHA_TASKS); do t=$${tn%%:*}; n=$${tn#*:}; \
+	  $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --obs pixels --protocol heldout \
+	    --out results/aloha_$${n}_pixels.json --video docs/figures --quiet || exit 1; \
+	done
+	$(VENV)/bin/gpi bench aloha --data transfer-cube=$(ALOHA)/transfer_cube_images \
+	  insertion=$(ALOHA)/insertion_images --json results/aloha_pixels_bench.json
 
 # GPI inside lerobot-eval (50 episodes, both PushT obs types, lerobot-eval's seeds from
 # 1000) beside `gpi eval pusht --protocol lerobot` on the same seeds; the plugin's tests.

@@ -68,13 +68,19 @@ def test_downsample_averages_two_by_two_blocks_and_names_bad_frames():
         downsample(np.zeros((240, 320, 3), np.float32))
 
 
-def test_training_learns_the_action_from_the_image_and_writes_a_safe_database(
-    image_demos, tmp_path
-):
+@pytest.fixture(scope="module")
+def trained(image_demos, tmp_path_factory):
     cfg = AlohaActionConfig(epochs=12, lr=1e-3, batch_size=16, val_fraction=0.2)
-    out = tmp_path / "enc"
+    out = tmp_path_factory.mktemp("aloha_enc") / "enc"
     meta = train_aloha_action_encoder(image_demos, out, cfg, progress=False,
                                       task="transfer-cube")  # fmt: skip
+    return out, meta, cfg
+
+
+def test_training_learns_the_action_from_the_image_and_writes_a_safe_database(
+    image_demos, trained, tmp_path
+):
+    out, meta, cfg = trained
     assert meta["epoch"] == 12 and "stopped" not in meta
     assert len(meta["val_episodes"]) == 1  # split by episode
     # the held-out episode's actions are predicted from the square far better than by
@@ -178,3 +184,15 @@ def test_cli_trains_the_encoder_and_records_the_embedding_weight(image_demos, tm
     assert "only for `gpi train encoder aloha`" in capsys.readouterr().err
     assert main(["train", "encoder", "aloha", "--out", str(tmp_path / "x")]) == 2
     assert "--task transfer-cube|insertion" in capsys.readouterr().err
+
+
+def test_bench_times_the_runners_call_and_counts_the_policys_memory(image_demos, trained):
+    from gpi.bench.aloha import run_aloha_pixel_bench
+
+    enc, data = {"transfer-cube": str(trained[0])}, {"transfer-cube": str(image_demos)}
+    r = run_aloha_pixel_bench(enc, data, calls=15, log=lambda *_: None)
+    row = r["rows"][0]
+    assert row["n_demo_states"] == 120 and row["horizon"] == 100
+    assert 0 < row["cnn_p50_ms"] and 0 < row["act_p50_ms"] <= row["act_p99_ms"]
+    assert row["cnn_bytes"] == AlohaActionEncoder.load(trained[0]).nbytes > 0
+    assert r["targets"] == {"act_ms": 7.0, "memory_mb": 140.0}

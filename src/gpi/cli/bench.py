@@ -73,6 +73,36 @@ def _cmd_bench_robomimic(args: argparse.Namespace) -> int:
     return 0
 
 
+def _task_paths(flag: str, specs: list[str]) -> dict[str, str]:
+    """TASK=PATH arguments as {task: path}, a bad one named."""
+    out = {}
+    for spec in specs:
+        task, sep, path = spec.partition("=")
+        if not sep or not task or not path:
+            raise ValueError(f"{flag}: expected TASK=PATH, got {spec!r}")
+        out[task] = path
+    return out
+
+
+def _cmd_bench_aloha(args: argparse.Namespace) -> int:
+    require("bench aloha", ("torch", "safetensors", "h5py"), "vision")
+    from gpi.bench.aloha import run_aloha_pixel_bench
+    from gpi.tasks.aloha.runner import default_encoder
+
+    check_out(args.json)
+    data = _task_paths("--data", args.data)
+    checkpoints = _task_paths("--encoder", args.encoder or [])
+    for task in data:
+        checkpoints.setdefault(task, str(default_encoder(task)))
+    if set(checkpoints) != set(data):
+        raise ValueError(f"--data: give an image dataset for each task {sorted(checkpoints)}")
+    result = run_aloha_pixel_bench(checkpoints, data, calls=args.calls)
+    if args.json:
+        write_json(args.json, result)
+        print(args.json)
+    return 0
+
+
 def _cmd_bench_compare(args: argparse.Namespace) -> int:
     require("bench compare", ("torch", "diffusers"), "baselines")
 
@@ -171,6 +201,20 @@ def add_parsers(sub) -> None:
     r.add_argument("--calls", type=at_least_one, default=500, help="timed calls per row")
     r.add_argument("--json", default=None, help="write the rows here")
     r.set_defaults(func=_cmd_bench_robomimic)
+    a = bsub.add_parser(
+        "aloha", help="ALOHA pixel policy: act latency p50/p99 (CNN + GPI) and memory"
+    )
+    a.add_argument(
+        "--data", nargs="+", required=True, metavar="TASK=FOLDER",
+        help="the image dataset per task (`gpi data generate aloha`): its validation frames",
+    )  # fmt: skip
+    a.add_argument(
+        "--encoder", nargs="+", default=None, metavar="TASK=FOLDER",
+        help="action-CNN checkpoint per task (default: the shipped ones)",
+    )  # fmt: skip
+    a.add_argument("--calls", type=at_least_one, default=400, help="timed calls per task")
+    a.add_argument("--json", default=None, help="write the rows here")
+    a.set_defaults(func=_cmd_bench_aloha)
     c = bsub.add_parser(
         "compare", help="GPI, kNN and Diffusion Policy side by side (latency, memory, score)"
     )

@@ -41,6 +41,7 @@ __all__ = [
     "AlohaGPI",
     "aloha_metric",
     "load_pixel_policy",
+    "pixel_state",
     "select_embed_weight",
     "state_dim",
     "with_overrides",
@@ -218,6 +219,12 @@ def load_pixel_policy(task: str, folder, overrides: dict | None = None):
     demos = read_embedding_database(folder)
     policy = AlohaGPI(task, with_overrides(task, overrides, "pixels"), "pixels").fit(demos)
     return encoder, policy, demos
+
+
+def pixel_state(encoder, qpos: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """The pixel policy's state [qpos (14), embedding (14)] of the joints and the top
+    camera's frame (240×320 uint8)."""
+    return np.r_[np.asarray(qpos, np.float64), encoder.embed(frame)]
 
 
 def select_embed_weight(task: str, demos, val_episodes, config: AlohaConfig | None = None,

@@ -102,7 +102,9 @@ class AlohaEpisodeRunner:
         """The policy's state of an env observation (timed as part of the policy call)."""
         if self.encoder is None:
             return np.r_[obs["qpos"], obs["env_state"]]
-        return np.r_[obs["qpos"], self.encoder.embed(obs["images"]["top"])]
+        from gpi.tasks.aloha.policy import pixel_state
+
+        return pixel_state(self.encoder, obs["qpos"], obs["images"]["top"])
 
     def check_seeds(self, seeds: tuple[int, int]) -> None:
         from gpi.eval.harness import check_demo_seed_overlap
