@@ -93,13 +93,8 @@ def _cmd_fit_data(args: argparse.Namespace) -> int:
 def _cmd_train_encoder_aloha(args: argparse.Namespace) -> int:
     """The action CNN on an ALOHA image dataset, its demo database, and the embedding
     weight chosen on its validation episodes."""
-    from gpi.encoders.aloha_action import (
-        AlohaActionConfig,
-        read_embedding_database,
-        train_aloha_action_encoder,
-    )
-    from gpi.io import write_json
-    from gpi.tasks.aloha.policy import select_embed_weight
+    from gpi.encoders.aloha_action import AlohaActionConfig, train_aloha_action_encoder
+    from gpi.tasks.aloha.policy import record_embed_weight
 
     require("train encoder aloha", ("torch", "safetensors", "h5py"), "vision")
     if args.aloha_task is None or args.data is None:
@@ -113,11 +108,8 @@ def _cmd_train_encoder_aloha(args: argparse.Namespace) -> int:
     meta = train_aloha_action_encoder(args.data, args.out, config, resume=args.resume,
                                       progress=not args.quiet, task=args.aloha_task,
                                       time_budget_s=budget)  # fmt: skip
-    meta["embed_weight_selection"] = select_embed_weight(
-        args.aloha_task, read_embedding_database(args.out), meta["val_episodes"]
-    )
-    write_json(f"{args.out}/config.json", meta)
-    last, sel = meta["history"][-1], meta["embed_weight_selection"]
+    sel = record_embed_weight(args.aloha_task, args.out)
+    last = meta["history"][-1]
     print(f"epoch {meta['epoch']}: validation MSE {last['val_loss']:.4f} (standardised), "
           f"median joint error {last['val_joint_error_rad_median']:.4f} rad; embedding weight "
           f"{sel['chosen']:g} (of {sel['weights']})")  # fmt: skip

@@ -42,6 +42,7 @@ __all__ = [
     "aloha_metric",
     "load_pixel_policy",
     "pixel_state",
+    "record_embed_weight",
     "select_embed_weight",
     "state_dim",
     "with_overrides",
@@ -221,6 +222,24 @@ def load_pixel_policy(task: str, folder, overrides: dict | None = None):
     return encoder, policy, demos
 
 
+def record_embed_weight(task: str, folder) -> dict:
+    """Choose the embedding weight of an action-CNN checkpoint on its validation
+    episodes (`select_embed_weight`) and record it in its config.json (atomically);
+    returns the selection."""
+    from pathlib import Path
+
+    from gpi.encoders.aloha_action import read_embedding_database
+    from gpi.io import write_json
+    from gpi.training import read_checkpoint
+
+    meta = read_checkpoint(folder, "aloha_action")
+    meta["embed_weight_selection"] = select_embed_weight(
+        task, read_embedding_database(folder), meta["val_episodes"]
+    )
+    write_json(Path(folder) / "config.json", meta)
+    return meta["embed_weight_selection"]
+
+
 def pixel_state(encoder, qpos: np.ndarray, frame: np.ndarray) -> np.ndarray:
     """The pixel policy's state [qpos (14), embedding (14)] of the joints and the top
     camera's frame (240×320 uint8)."""
@@ -231,13 +250,14 @@ def select_embed_weight(task: str, demos, val_episodes, config: AlohaConfig | No
                         weights=EMBED_WEIGHTS) -> dict:  # fmt: skip
     """The pixel metric's embedding weight, chosen on demo data alone (no env seed).
 
-    For each weight w, every state of the validation episodes (whose embeddings
-    the encoder never trained on, as at run time) finds its nearest state among
-    the training episodes under the pixel metric; the score is the median error,
-    over the H steps that follow (H = the config's horizon, as the policy then
-    follows that demo), between that demo's command offsets a − q and the
-    validation episode's own. Returns {"weights", "median_offset_error_rad",
-    "chosen", "horizon"}.
+    For each weight w, the validation episodes' states (whose embeddings the encoder
+    never trained on, as at run time) at the steps where the policy queries, t = 0,
+    H, 2H, … (H = the config's horizon), find their nearest state among the
+    training episodes under the pixel metric; the score is the error between that
+    demo's command offsets a − q and the validation episode's own over the H steps
+    that follow (the policy then follows that demo), averaged. At t = 0 every demo
+    starts from the same joints: the embedding alone can tell where the cube is.
+    Returns {"weights", "mean_offset_error_rad", "chosen", "horizon"}.
     """
     cfg = config or with_overrides(task, None, "pixels")
     val = set(int(e) for e in val_episodes)
@@ -255,12 +275,13 @@ def select_embed_weight(task: str, demos, val_episodes, config: AlohaConfig | No
         metric = aloha_metric(task, replace(cfg, embed_weight=float(w)), "pixels")
         errs = []
         for i in sorted(val):
-            nearest = metric.pairwise(obs[i], train_x).argmin(axis=1)
-            for t, n in enumerate(nearest):
+            steps_at = np.arange(0, len(obs[i]), h)
+            nearest = metric.pairwise(obs[i][steps_at], train_x).argmin(axis=1)
+            for t, n in zip(steps_at, nearest):
                 demo = offsets[train_ids[train_ep[n]]]
                 steps = min(h, len(obs[i]) - t, len(demo) - train_t[n])
                 d = demo[train_t[n] : train_t[n] + steps] - offsets[i][t : t + steps]
                 errs.append(float(np.linalg.norm(d, axis=1).mean()))
-        errors.append(float(np.median(errs)))
-    return {"weights": [float(w) for w in weights], "median_offset_error_rad": errors,
+        errors.append(float(np.mean(errs)))
+    return {"weights": [float(w) for w in weights], "mean_offset_error_rad": errors,
             "chosen": float(weights[int(np.argmin(errors))]), "horizon": h}  # fmt: skip
