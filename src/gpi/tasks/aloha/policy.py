@@ -81,14 +81,16 @@ class AlohaConfig:
         return asdict(self)
 
 
-# chosen on the ALOHA `tune` seeds only, every run in docs/sweeps/aloha_<task>_tune.md.
-# transfer-cube (50 tune seeds): H = 1 / 10 / 100: 32 / 60 / 84%; K = 3 and the
-# object weight 3 tied at 84%, 30 tied with a higher reward (0.910 against 0.905),
-# λ2 = 0.5 lost (74%). insertion (50 tune seeds): H = 1 / 10 / 100: 10 / 28 / 32%;
-# K = 3 tied; λ2 = 0.5: 40%; then the object weight 3: 42% (30: 38%)
+# chosen on the ALOHA `tune` seeds only, every run in docs/sweeps/aloha_<task>_tune.md
+# (two passes of coordinate descent). transfer-cube (50 tune seeds): H = 1 / 10 / 100:
+# 32 / 60 / 84%; K = 3 and the object weight 3 tied at 84%, 30 a higher reward, λ2 = 0.5
+# lost (74%); second pass: K = 3 88%, then K = 2 with β = 0.1 (a softmax that blends
+# the two) 88% with the higher reward. insertion (50 tune seeds): H = 1 / 10 / 100:
+# 10 / 28 / 32%; λ2 = 0.5: 40%; the object weight 3: 42%; second pass: K = 3 44%,
+# then K = 3 with β = 0.1: 66% (K = 2: 62%, β = 0.03: 56%)
 ALOHA_PRESETS: dict[str, AlohaConfig] = {
-    "transfer-cube": AlohaConfig(horizon=100, object_weight=30.0),
-    "insertion": AlohaConfig(horizon=100, lambda2=0.5, object_weight=3.0),
+    "transfer-cube": AlohaConfig(horizon=100, object_weight=30.0, k=2, beta=0.1),
+    "insertion": AlohaConfig(horizon=100, lambda2=0.5, object_weight=3.0, k=3, beta=0.1),
 }
 
 

@@ -1,7 +1,8 @@
 """The ALOHA sweep: GPI's options on the 14 joints, tried on the ALOHA `tune` seeds only.
 
 Axes, in order: the horizon H (1, 10, 100: the paper runs 100), K, λ2, the
-object-position weight in the metric. Every run is kept
+object-position weight in the metric, then K with a softer β (at β = 1 the
+softmax over the K nearest is all but one-hot: K > 1 only blends at lower β). Every run is kept
 (docs/sweeps/aloha_<task>_tune.md).
 """
 
@@ -19,6 +20,7 @@ ALOHA_AXES: list[tuple[str, list[dict]]] = [
     ("k", [{"k": v} for v in (1, 3)]),
     ("lambda2", [{"lambda2": v} for v in (1.0, 0.5)]),
     ("object_weight", [{"object_weight": v} for v in (10.0, 3.0, 30.0)]),
+    ("k_beta", [{"k": 2, "beta": 0.1}, {"k": 3, "beta": 0.1}, {"k": 3, "beta": 0.03}]),
 ]
 
 
