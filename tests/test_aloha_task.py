@@ -172,6 +172,9 @@ def test_pixel_policy_runs_through_the_harness_from_an_encoder_checkpoint(demo_d
     assert r["policy"]["obs"] == "pixels" and r["policy"]["embed_weight"] == 3.0
     assert r["policy"]["n_demos"] == 3 and r["policy"]["encoder"]["epochs"] == 1
     assert r["policy_bytes"] > enc.nbytes
+    with pytest.raises(ValueError, match="n_demos: --obs pixels uses every demo"):
+        evaluate("aloha", {**spec, "n_demos": 2}, (300000, 300001), max_steps=2,
+                 progress=False, workers=1)  # fmt: skip
     with pytest.raises(ValueError, match="trained on 'transfer-cube', not 'insertion'"):
         evaluate("aloha", {**spec, "task": "insertion"}, (300000, 300001), max_steps=2,
                  progress=False, workers=1)  # fmt: skip

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.encoders.training import CheckpointEncoder
+from gpi.encoders.training import CheckpointEncoder, to_signed_tensor
 
 __all__ = [
     "AlohaActionConfig",
@@ -46,8 +46,8 @@ IMAGE_KEY = "observations/images/top"
 class AlohaActionConfig:
     """The light CNN and its training options."""
 
-    # stride-2 convs, 120×160 → 8×10, no normalisation layers: about 35 s an epoch of
-    # 18,000 images on one core here (GroupNorm and twice the widths: 2.5× that)
+    # stride-2 convs, 120×160 → 8×10, no normalisation layers: about 19 s an epoch of
+    # 18,000 images on one core here (GroupNorm and twice the widths: 2.5× the time)
     channels: tuple[int, ...] = (8, 16, 32, 32)
     hidden: tuple[int, ...] = (256,)
     epochs: int = 100  # the paper's count; fewer where the CPU does not allow it
@@ -111,14 +111,6 @@ def downsample(frames: np.ndarray) -> np.ndarray:
     return acc.astype(np.uint8)
 
 
-def _normalise(images: np.ndarray):
-    """uint8 (B, 120, 160, 3) → float tensor (B, 3, 120, 160) in [−1, 1]."""
-    import torch
-
-    x = torch.as_tensor(np.ascontiguousarray(images), dtype=torch.float32)
-    return (x.permute(0, 3, 1, 2) / 255.0 - 0.5) / 0.5
-
-
 def load_aloha_images(path: str | Path):
     """(images uint8 (N, 120, 160, 3), qpos (N, 14), actions (N, 14), episode_ends,
     attrs per episode) of an ALOHA episode folder with top-camera frames; each
@@ -178,7 +170,7 @@ class AlohaActionEncoder(CheckpointEncoder):
                              f"{images.shape} {images.dtype}")  # fmt: skip
         single = images.ndim == 3
         with torch.no_grad():
-            out = self.model(_normalise(images[None] if single else images)).numpy()
+            out = self.model(to_signed_tensor(images[None] if single else images)).numpy()
         pred = out.astype(np.float64) * self.action_std + self.action_mean
         return pred[0] if single else pred
 
@@ -222,7 +214,7 @@ def train_aloha_action_encoder(
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
 
     def batch_loss(idx):
-        return torch.nn.functional.mse_loss(model(_normalise(images[idx])),
+        return torch.nn.functional.mse_loss(model(to_signed_tensor(images[idx])),
                                             torch.as_tensor(targets[idx]))  # fmt: skip
 
     def validate():
@@ -247,7 +239,9 @@ def _predict(model, images: np.ndarray) -> np.ndarray:
     import torch
 
     with torch.no_grad():
-        parts = [model(_normalise(images[s : s + 256])).numpy() for s in range(0, len(images), 256)]
+        parts = [
+            model(to_signed_tensor(images[s : s + 256])).numpy() for s in range(0, len(images), 256)
+        ]
     return np.concatenate(parts).astype(np.float64)
 
 

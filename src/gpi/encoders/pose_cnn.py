@@ -17,7 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.encoders.training import CheckpointEncoder, check_images, load_pusht_images
+from gpi.encoders.training import (
+    CheckpointEncoder,
+    check_images,
+    load_pusht_images,
+    to_signed_tensor,
+)
 from gpi.training import episode_split, run_training, start_record
 
 __all__ = ["PoseConfig", "PoseEncoder", "train_pose_encoder"]
@@ -157,14 +162,6 @@ def _build(cfg: PoseConfig):
     return nn.Sequential(features, *head)
 
 
-def _normalise(images: np.ndarray):
-    """uint8/float (B, H, W, 3) 0..255 → float tensor (B, 3, H, W) in [−1, 1]."""
-    import torch
-
-    x = torch.as_tensor(np.ascontiguousarray(images), dtype=torch.float32)
-    return (x.permute(0, 3, 1, 2) / 255.0 - 0.5) / 0.5
-
-
 def _targets(poses: np.ndarray) -> np.ndarray:
     p = np.asarray(poses, dtype=np.float64)
     return np.stack(
@@ -185,7 +182,7 @@ class PoseEncoder(CheckpointEncoder):
         images = check_images(images)
         single = images.ndim == 3
         with torch.no_grad():
-            out = self.model(_normalise(images[None] if single else images)).numpy()
+            out = self.model(to_signed_tensor(images[None] if single else images)).numpy()
         pose = np.stack(
             [
                 (out[:, 0] + 1.0) * 256.0,
@@ -204,7 +201,7 @@ class PoseEncoder(CheckpointEncoder):
         images = check_images(images)
         images = images[None] if images.ndim == 3 else images
         with torch.no_grad():
-            return self.model[0](_normalise(images)).numpy()
+            return self.model[0](to_signed_tensor(images)).numpy()
 
 
 def train_pose_encoder(
@@ -247,7 +244,7 @@ def train_pose_encoder(
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
 
     def batch_loss(idx):
-        x, y = _normalise(images[idx]), torch.as_tensor(targets[idx])
+        x, y = to_signed_tensor(images[idx]), torch.as_tensor(targets[idx])
         return torch.nn.functional.mse_loss(model(x), y)
 
     return run_training(
@@ -267,7 +264,9 @@ def train_pose_encoder(
 
 
 def _validate(model, images, poses, targets, idx) -> dict:
-    preds = [model(_normalise(images[idx[s : s + 256]])).numpy() for s in range(0, idx.size, 256)]
+    preds = [
+        model(to_signed_tensor(images[idx[s : s + 256]])).numpy() for s in range(0, idx.size, 256)
+    ]
     p = np.concatenate(preds)
     loss = float(np.mean((p - targets[idx]) ** 2))
     pos = np.linalg.norm((p[:, :2] + 1.0) * 256.0 - poses[idx, :2], axis=1)

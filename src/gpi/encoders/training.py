@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["IMAGE_SHAPE", "check_images", "load_pusht_images"]
+__all__ = ["IMAGE_SHAPE", "check_images", "load_pusht_images", "to_signed_tensor"]
 
 IMAGE_SHAPE = (96, 96, 3)  # PushT's pixel observations
 
@@ -31,6 +31,15 @@ def check_images(images: np.ndarray) -> np.ndarray:
     if images.shape[-3:] != IMAGE_SHAPE or images.ndim not in (3, 4):
         raise ValueError(f"images: expected (B, 96, 96, 3) or (96, 96, 3), got {images.shape}")
     return images
+
+
+def to_signed_tensor(images: np.ndarray):
+    """uint8/float (B, H, W, 3) 0..255 → float tensor (B, 3, H, W) in [−1, 1], the
+    same at train and run time."""
+    import torch
+
+    x = torch.as_tensor(np.ascontiguousarray(images), dtype=torch.float32)
+    return (x.permute(0, 3, 1, 2) / 255.0 - 0.5) / 0.5
 
 
 class CheckpointEncoder:

@@ -263,7 +263,7 @@ def select_embed_weight(task: str, demos, val_episodes, config: AlohaConfig | No
     """
     cfg = config or with_overrides(task, None, "pixels")
     val = set(int(e) for e in val_episodes)
-    if not val or not val < set(range(demos.n_episodes)) or len(val) == demos.n_episodes:
+    if not val or not val < set(range(demos.n_episodes)):
         raise ValueError(f"val_episodes: expected a proper subset of 0..{demos.n_episodes - 1}")
     train_ids = [i for i in range(demos.n_episodes) if i not in val]
     obs = [np.asarray(o, np.float64) for o in demos.observations]

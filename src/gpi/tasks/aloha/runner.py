@@ -74,6 +74,10 @@ class AlohaEpisodeRunner:
         if obs == "pixels":
             from gpi.tasks.aloha.policy import load_pixel_policy
 
+            if spec.get("n_demos") is not None:  # the database is the checkpoint's, whole
+                raise ValueError("n_demos: --obs pixels uses every demo of the encoder's "
+                                 "database")  # fmt: skip
+
             folder = Path(spec.get("encoder") or default_encoder(task))
             self.encoder, self.policy, demos = load_pixel_policy(task, folder, overrides)
             path, record = str(folder), self.encoder.record
