@@ -35,6 +35,8 @@ __all__ = [
     "StateMetric",
     "Term",
     "as_state_metric",
+    "compiled_kind",
+    "user_metric_names",
     "metric_from_dict",
     "parse_metric_spec",
 ]
@@ -88,6 +90,7 @@ class Euclidean(Metric):
     """‖a − b‖₂, for positions, joint angles without wrap, latent vectors."""
 
     kind = "euclidean"
+    _compiled = "euclidean"  # read from this class only (see compiled_kind)
 
     def distance(self, a, b):
         return np.sqrt(np.sum((a - b) ** 2, axis=-1))
@@ -105,6 +108,7 @@ class Quaternion(Metric):
     """Rotation geodesic 2·arccos|⟨q1, q2⟩| for unit quaternions; q ≡ −q."""
 
     kind = "quaternion"
+    _compiled = "quaternion"  # read from this class only (see compiled_kind)
     dim = 4
 
     def _cos(self, a, b):
@@ -155,6 +159,7 @@ class Angle(Metric):
     """
 
     kind = "angle"
+    _compiled = "angle"  # read from this class only (see compiled_kind)
 
     def __init__(self, period: float = 2.0 * np.pi):
         if not period > 0:
@@ -192,6 +197,7 @@ class AxialAngle(Angle):
     """Axial angle: directions without sign (mod π), e.g. a symmetric bar."""
 
     kind = "axial_angle"
+    _compiled = "axial_angle"  # read from this class only (see compiled_kind)
 
     def __init__(self):
         super().__init__(period=np.pi)
@@ -207,6 +213,7 @@ class Cosine(Metric):
     """1 − cos(a, b), for latent embeddings; ranks demos only (no pull)."""
 
     kind = "cosine"
+    _compiled = "cosine"  # read from this class only (see compiled_kind)
     geodesic = False
     has_pull = False
 
@@ -224,6 +231,21 @@ class Cosine(Metric):
 
 
 _BASE = {cls.kind: cls for cls in (Euclidean, Quaternion, Angle, AxialAngle, Cosine)}
+
+
+def compiled_kind(metric: Metric) -> str | None:
+    """The kernel kind that a built-in metric class declares for itself, else None.
+
+    Read from the metric's exact class, never inherited: a subclass may change
+    `distance` (`class Scaled(Euclidean)`), so only the built-in classes run on
+    the compiled and embedding backends, and only they are saved by kind."""
+    return type(metric).__dict__.get("_compiled")
+
+
+def user_metric_names(metric: Metric | StateMetric) -> list[str]:
+    """The class names of the metrics (or terms) that are not gpi's built-in classes."""
+    metrics = [t.metric for t in metric.terms] if isinstance(metric, StateMetric) else [metric]
+    return sorted({type(m).__name__ for m in metrics if compiled_kind(m) is None})
 _ROLES = ("robot", "env")
 
 
@@ -307,11 +329,12 @@ class StateMetric:
         self.dim = int(dim)
         self._idx = [np.asarray(t.index) for t in terms]
         # Interpolation is per coordinate; overlapping terms of different kinds would disagree.
-        owner: dict[int, str] = {}
+        owner: dict[int, tuple] = {}
         consistent = True
         for t in terms:
             for i in t.index:
-                if owner.setdefault(i, repr(t.metric.to_dict())) != repr(t.metric.to_dict()):
+                key = (type(t.metric).__qualname__, repr(t.metric.to_dict()))
+                if owner.setdefault(i, key) != key:
                     consistent = False
         self.geodesic = consistent and all(t.metric.geodesic for t in terms)
 
@@ -370,7 +393,7 @@ class StateMetric:
         s = np.asarray(s, dtype=float)
         out = a + s[..., None] * (b - a)
         for t, idx in zip(self.terms, self._idx):
-            if not isinstance(t.metric, Euclidean):
+            if type(t.metric) is not Euclidean:  # a subclass may interpolate its own way
                 out[..., idx] = t.metric.interpolate(a[..., idx], b[..., idx], s)
         return out
 

@@ -33,6 +33,7 @@ from gpi.metrics import (
     StateMetric,
     as_state_metric,
     metric_from_dict,
+    user_metric_names,
 )
 from gpi.search import BACKENDS, Restriction, SearchIndex, Segments, make_index
 
@@ -698,6 +699,13 @@ class GPIPolicy:
         configuration; `load` returns it as `policy.metadata_`.
         """
         self.check_fitted()
+        user = user_metric_names(self.metric_)
+        if user:
+            raise ValueError(
+                f"save: {', '.join(user)} is not one of gpi's built-in metrics; a policy file "
+                "names its metric by kind and loads the built-in class of that name, so it "
+                "cannot hold this one (a subclass would come back as its parent)"
+            )
         d = self.demos_
         meta = {
             "metadata": metadata or {},

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpi.metrics import Angle, Euclidean, StateMetric
+from gpi.metrics import StateMetric, compiled_kind
 from gpi.search.base import padded
 from gpi.search.exhaustive import NumpyIndex
 
@@ -25,13 +25,14 @@ def lower_bound_embedding(metric: StateMetric, X: np.ndarray) -> np.ndarray:
     """
     parts = []
     for t, idx in zip(metric.terms, metric._idx):
-        if not isinstance(t.metric, (Euclidean, Angle)):
+        kind = compiled_kind(t.metric)
+        if kind not in ("euclidean", "angle", "axial_angle"):
             raise ValueError(
                 f"metric term {t.name!r} ({t.metric.kind}) has no distance-bounding "
                 "Euclidean embedding; use backend 'brute' or 'numpy'"
             )
         v = X[..., idx]
-        if isinstance(t.metric, Angle):
+        if kind != "euclidean":
             r = t.metric.period / (2.0 * np.pi)
             parts += [t.weight * r * np.cos(v / r), t.weight * r * np.sin(v / r)]
         else:

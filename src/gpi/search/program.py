@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import sys
+
 import numpy as np
 
-from gpi.metrics import Angle, AxialAngle, Cosine, Euclidean, Quaternion, StateMetric
+from gpi.metrics import StateMetric, compiled_kind, user_metric_names
 
 __all__ = ["BACKENDS", "MetricProgram", "numba_available", "resolve_backend", "EUCLID", "ANGLE",
            "QUAT", "COSINE"]  # fmt: skip
@@ -13,6 +16,11 @@ BACKENDS = ("auto", "numpy", "brute", "blocks", "tree", "ann")
 
 # Term kinds understood by the generated kernels.
 EUCLID, ANGLE, QUAT, COSINE = 0, 1, 2, 3
+# what each built-in class declares (`gpi.metrics.compiled_kind`) → its kernel kind
+KERNEL_KINDS = {"euclidean": EUCLID, "angle": ANGLE, "axial_angle": ANGLE, "quaternion": QUAT,
+                "cosine": COSINE}  # fmt: skip
+_BOXED = ("euclidean", "angle", "axial_angle", "quaternion")
+_announced: set[tuple[str, ...]] = set()
 
 
 def numba_available() -> bool:
@@ -26,7 +34,7 @@ def numba_available() -> bool:
 def has_box_bounds(metric: StateMetric) -> bool:
     """Euclidean, angle and quaternion terms: what "blocks" can bound (a quaternion
     term by the largest |⟨q, b⟩| over a box that holds its states' and arcs' values)."""
-    return all(type(t.metric) in (Euclidean, Angle, AxialAngle, Quaternion) for t in metric.terms)
+    return all(compiled_kind(t.metric) in _BOXED for t in metric.terms)
 
 
 def resolve_backend(name: str, metric: StateMetric | None = None) -> str:
@@ -34,6 +42,21 @@ def resolve_backend(name: str, metric: StateMetric | None = None) -> str:
     and quaternion terms), else 'brute' with numba, else 'numpy'; unknown names raise."""
     if name not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {name!r}")
+    user = user_metric_names(metric) if metric is not None else []
+    if user and name == "auto":
+        # the compiled kernels know the built-in distances only; a user's metric (or a
+        # subclass overriding `distance`) is evaluated by its own Python code
+        if tuple(user) not in _announced and not os.environ.get("GPI_QUIET"):
+            _announced.add(tuple(user))
+            print(f"gpi: {', '.join(user)} is not a built-in metric: searching with the numpy "
+                  "backend", file=sys.stderr)  # fmt: skip
+        return "numpy"
+    if user and name != "numpy":
+        raise ValueError(
+            f"backend {name!r}: compiles or bounds gpi's built-in metrics only, and "
+            f"{', '.join(user)} is not one (a subclass may change the distance); use "
+            "backend 'numpy' (what 'auto' picks for it)"
+        )
     if name == "auto":
         if not numba_available():
             return "numpy"
@@ -66,20 +89,11 @@ class MetricProgram:
         kinds, weights, periods, ptr, idx = [], [], [], [0], []
         for t in metric.terms:
             m = t.metric
-            if isinstance(m, Quaternion):
-                kinds.append(QUAT)
-                periods.append(0.0)
-            elif isinstance(m, (Angle, AxialAngle)):
-                kinds.append(ANGLE)
-                periods.append(m.period)
-            elif isinstance(m, Cosine):
-                kinds.append(COSINE)
-                periods.append(0.0)
-            elif isinstance(m, Euclidean):
-                kinds.append(EUCLID)
-                periods.append(0.0)
-            else:
+            kind = KERNEL_KINDS.get(compiled_kind(m))
+            if kind is None:
                 raise ValueError(f"compiled search: no kernel for metric {m!r}")
+            kinds.append(kind)
+            periods.append(m.period if kind == ANGLE else 0.0)
             weights.append(t.weight)
             idx.extend(t.index)
             ptr.append(len(idx))
