@@ -311,10 +311,11 @@ class GPIPolicy:
         }
 
     def __repr__(self) -> str:
-        self._check_params()
+        # the parameters as given, unchecked (as scikit-learn): repr must work on
+        # the invalid ones that fit will refuse
         return (
-            f"GPIPolicy(k={self.k}, beta={self.beta:g}, lambda1={self._lambda1!r}, "
-            f"lambda2={self._lambda2!r}, projection={self.projection!r}, "
+            f"GPIPolicy(k={self.k!r}, beta={self.beta!r}, lambda1={self.lambda1!r}, "
+            f"lambda2={self.lambda2!r}, projection={self.projection!r}, "
             f"metric={self.metric!r})"
         )
 
