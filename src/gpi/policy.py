@@ -260,14 +260,25 @@ class GPIPolicy:
     def set_params(self, **params) -> GPIPolicy:
         """Change parameters; on a fitted policy they take effect at once, the same way
         on every backend: k, β, λ1, λ2 and stop_at_end at the next call; the metric,
-        projection, backend, precision, gains and distance unit rebuild the index
-        from the fitted demos. `actuated` shapes the demos' actions: refit instead."""
+        projection, backend, gains and distance unit rebuild the index from the
+        fitted demos. `actuated` shapes the demos' actions: refit instead.
+        precision="float32" rebuilds from the fitted demos too; "float64" does only
+        where they are stored in float64 (`precision_`): a float32 copy is the only
+        one kept, so the float64 values are gone and `fit` must be called again.
+        A refused change leaves every parameter as it was."""
         unknown = sorted(set(params) - set(_PARAMS))
         if unknown:
             raise ValueError(f"set_params: unknown parameter(s) {unknown}; known: {list(_PARAMS)}")
         fitted = getattr(self, "demos_", None) is not None
         if fitted and "actuated" in params and params["actuated"] != self.actuated:
             raise ValueError("actuated: the fitted demos' actions depend on it; call fit again")
+        if fitted and params.get("precision") == "float64" and self.precision_ == "float32":
+            # a refit from the float32 copy would be float32 values in float64 storage,
+            # not the float64 fit the parameter asks for
+            raise ValueError(
+                "precision: the fitted demos are stored in float32 (their float64 values "
+                "are not kept); call fit again with precision='float64'"
+            )
         old = self.get_params()
         for name, value in params.items():
             setattr(self, name, value)
