@@ -19,7 +19,7 @@ def test_knn_is_the_softmax_average_of_the_nearest_states_actions():
     sharp = KNNPolicy(k=5, beta=1e3).fit(X, U)
     np.testing.assert_allclose(sharp.act_batch(np.array([[6.1]])), [[-1.0]], atol=1e-9)
     with pytest.raises(ValueError, match="k: expected"):
-        KNNPolicy(k=0)
+        KNNPolicy(k=0).fit(X, U)  # stored by the constructor, checked by fit
     with pytest.raises(ValueError, match=r"X: expected \(B, 1\)"):
         knn.act_batch(np.zeros((1, 3)))
 

@@ -61,3 +61,20 @@ def test_set_params_float64_to_float32_is_a_fresh_float32_fit(rng, backend):
     assert p.precision_ == fresh.precision_ == "float32"
     assert np.array_equal(p.demos_.states, fresh.demos_.states)
     assert np.array_equal(p.act_batch(X), fresh.act_batch(X))
+
+
+# -- 5.3 KNNPolicy stores its parameters; fit checks them -----------------------------------
+@pytest.mark.parametrize(
+    "params, name",
+    [(dict(k=0), "k"), (dict(k=2.5), "k"), (dict(beta=-1.0), "beta"), (dict(beta="x"), "beta")],
+)
+def test_knn_init_only_stores_and_fit_checks(rng, params, name):
+    from gpi.baselines.knn import KNNPolicy
+
+    knn = KNNPolicy(**params)  # stored, not checked ...
+    for key, value in params.items():
+        assert getattr(knn, key) == value
+        assert f"{key}={value!r}" in repr(knn)
+    X = walk_demos(rng)
+    with pytest.raises(ValueError, match=rf"^{name}: expected"):  # ... until fit
+        knn.fit(X, [np.diff(x, axis=0, append=x[-1:]) for x in X])

@@ -22,16 +22,28 @@ class KNNPolicy:
     """`fit(episodes of features, episodes of actions)`, then `act_batch(X)`."""
 
     def __init__(self, k: int = 8, beta: float = 1.0, metric: StateMetric | None = None):
-        # parameters only (fit learns), as scikit-learn's neighbours
-        if k < 1:
-            raise ValueError(f"k: expected >= 1 neighbours, got {k}")
-        if not beta >= 0:
-            raise ValueError(f"beta: expected >= 0, got {beta}")
-        self.k = int(k)
-        self.beta = float(beta)
+        # parameters only, as given (fit checks them and learns), as scikit-learn's
+        # neighbours
+        self.k = k
+        self.beta = beta
         self.metric = metric
 
+    def __repr__(self) -> str:
+        # unchecked: repr works on the parameters fit will refuse
+        return f"KNNPolicy(k={self.k!r}, beta={self.beta!r}, metric={self.metric!r})"
+
+    def _check_params(self) -> None:
+        if isinstance(self.k, bool) or not isinstance(self.k, (int, np.integer)) or self.k < 1:
+            raise ValueError(f"k: expected an integer >= 1 neighbours, got {self.k!r}")
+        try:
+            beta = float(self.beta)
+        except (TypeError, ValueError):
+            beta = float("nan")
+        if not (np.isfinite(beta) and beta >= 0):
+            raise ValueError(f"beta: expected a finite number >= 0, got {self.beta!r}")
+
     def fit(self, features: list[np.ndarray], actions: list[np.ndarray]) -> KNNPolicy:
+        self._check_params()
         if len(features) != len(actions) or not features:
             raise ValueError(f"fit: {len(features)} feature and {len(actions)} action episodes")
         X = np.concatenate([np.asarray(f, dtype=np.float64) for f in features])
@@ -50,7 +62,7 @@ class KNNPolicy:
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         if X.shape[1] != self.states_.shape[1]:
             raise ValueError(f"X: expected (B, {self.states_.shape[1]}), got {X.shape}")
-        k = min(self.k, self.states_.shape[0])
+        k = min(int(self.k), self.states_.shape[0])
         d = self.metric_.pairwise(X, self.states_)
         idx = np.argpartition(d, k - 1, axis=1)[:, :k]
         dk = np.take_along_axis(d, idx, axis=1)
@@ -59,7 +71,7 @@ class KNNPolicy:
 
     def act_batch(self, X: np.ndarray) -> np.ndarray:
         d, idx = self.kneighbors(X)
-        logits = -self.beta * (d - d[:, :1]) / self.unit_
+        logits = -float(self.beta) * (d - d[:, :1]) / self.unit_
         w = np.exp(logits)
         w /= w.sum(axis=1, keepdims=True)
         return np.einsum("bk,bka->ba", w, self.actions_[idx])
