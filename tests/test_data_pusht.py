@@ -6,10 +6,10 @@ import pytest
 import zarr
 
 from gpi.cli import main
+from gpi.data.paths import default_data_dir
 from gpi.data.pusht import (
     LOWDIM_SHA256,
     PushTDataMissing,
-    default_data_dir,
     download_pusht,
     load_pusht_lowdim,
     pusht_zarr_path,

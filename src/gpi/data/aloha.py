@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.data.types import DemoSet
 from gpi.io import atomic_path
 
 __all__ = ["aloha_episode_files", "is_aloha", "read_aloha", "write_aloha_episode"]
@@ -117,8 +118,6 @@ def read_aloha(
     image_keys=(),
 ):
     """A `DemoSet` from an ALOHA episode file or a folder of them (module doc)."""
-    from gpi.data.registry import DemoSet
-
     h5py = _h5py()
     files = aloha_episode_files(path)
     if not files:

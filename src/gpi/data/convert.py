@@ -16,9 +16,16 @@ its state becomes the target's state array and its actions the actions:
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from gpi.data.lerobot import write_lerobot
+from gpi.data.registry import find_reader, load_demos
+from gpi.data.robomimic import write_robomimic
 
 __all__ = ["TARGETS", "convert_demos"]
 
@@ -41,8 +48,6 @@ def convert_demos(
 ) -> Path:
     """Convert `src` into format `to` at `dest` (a new folder for lerobot and minari,
     a new .hdf5 for robomimic). Returns the path written."""
-    from gpi.data.registry import find_reader, load_demos
-
     if to not in TARGETS:
         raise ValueError(f"--to: expected one of {TARGETS}, got {to!r}")
     dest = Path(dest)
@@ -88,8 +93,6 @@ def _flat_names(names: dict, keys) -> list[str] | None:
 
 
 def _to_lerobot(dest, obs, act, images, state_names, action_names, fps, task) -> Path:
-    from gpi.data.lerobot import write_lerobot
-
     features = {
         "observation.state": {"dtype": "float32", "shape": [obs[0].shape[1]], "names": state_names},
         "action": {"dtype": "float32", "shape": [act[0].shape[1]], "names": action_names},
@@ -118,10 +121,6 @@ def _as_uint8(frames: np.ndarray) -> np.ndarray:
 
 def _to_minari(dest: Path, obs, act, source: str) -> Path:
     """A Minari dataset folder at `dest` (its id: the folder's name)."""
-    import os
-    import shutil
-    import tempfile
-
     try:
         import gymnasium as gym
         import minari
@@ -167,8 +166,6 @@ def _to_minari(dest: Path, obs, act, source: str) -> Path:
 
 
 def _to_robomimic(dest: Path, obs, act, source: str) -> Path:
-    from gpi.data.robomimic import write_robomimic
-
     episodes = []
     for o, a in zip(obs, act):
         T = len(a)

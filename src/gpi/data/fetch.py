@@ -5,6 +5,8 @@ from __future__ import annotations
 import urllib.request
 from pathlib import Path
 
+from tqdm import tqdm
+
 __all__ = ["fetch_url"]
 
 
@@ -17,8 +19,6 @@ def fetch_url(url: str, target: Path, quiet: bool = False, hint: str = "") -> Pa
             total = int(resp.headers.get("Content-Length") or 0)
             bar = None
             if not quiet:
-                from tqdm import tqdm
-
                 bar = tqdm(total=total or None, unit="B", unit_scale=True, desc=target.name)
             while chunk := resp.read(1 << 20):
                 out.write(chunk)

@@ -23,12 +23,17 @@ that a metric can name its terms.
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import shutil
 import tempfile
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
+
+from gpi.data.types import DemoSet
 
 __all__ = ["is_lerobot", "read_lerobot", "write_lerobot", "feature_names"]
 
@@ -149,8 +154,6 @@ def read_lerobot(
     concatenated, actions = `action_key`; `image_keys` (video or image features) as
     extras, (T, H, W, C) uint8 per episode; `episodes`: which episode indices (default
     all)."""
-    from gpi.data.registry import DemoSet
-
     p = Path(path)
     info = _info(p)
     feats = info["features"]
@@ -258,8 +261,6 @@ def _as_2d(a: np.ndarray) -> np.ndarray:
 # -- frames ------------------------------------------------------------------------------
 def _decode_images(values: list, f: Path, key: str) -> np.ndarray:
     """LeRobot's `image` features: a struct {bytes, path} per row (PNG)."""
-    import io
-
     from PIL import Image
 
     out = []
@@ -542,8 +543,6 @@ def write_lerobot(
         (tmp / "meta" / "stats.json").write_text(json.dumps(stats, indent=4))
         os.replace(tmp, dest)
     except BaseException:
-        import shutil
-
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return dest
@@ -551,8 +550,6 @@ def write_lerobot(
 
 def encode_video(path: Path, frames: np.ndarray, fps: int, codec: str = "libsvtav1") -> None:
     """(T, H, W, 3) uint8 frames to an mp4, one frame per 1/fps s from t = 0."""
-    from fractions import Fraction
-
     import av
 
     os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its whole config at "info"

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.data.types import DemoSet
+
 __all__ = ["is_minari", "minari_data_dir", "read_minari"]
 
 
@@ -52,8 +54,6 @@ def read_minari(path: str | Path, state_keys=None, action_key: str | None = None
     """A Minari dataset as a `DemoSet`. state_keys: keys of Dict observations,
     concatenated (default "observation" when the Dict has it); Box observations
     take none. action_key: Minari stores one action array ("actions")."""
-    from gpi.data.registry import DemoSet
-
     p = Path(path)
     data = minari_data_dir(p)
     if data is None:

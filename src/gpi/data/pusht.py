@@ -10,7 +10,6 @@ unless images are wanted.
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 import zipfile
@@ -20,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from gpi.data.fetch import fetch_url
+from gpi.data.paths import default_data_dir
+from gpi.data.registry import load_demos
 from gpi.data.replay import ReplayBufferError, array_sha256, lowdim_sha256, read_replay_buffer
 from gpi.io import replace_folder
 
@@ -46,15 +47,6 @@ LOWDIM_SHA256 = "089ab2f3cc91895a047e2d6a6f046715f13595944df4ed41a438550df71c7f7
 
 class PushTDataMissing(FileNotFoundError):
     """The dataset is not where it was looked for; the message says how to fetch it."""
-
-
-def default_data_dir() -> Path:
-    """`$GPI_DATA_DIR`, else the user cache dir (`$XDG_CACHE_HOME/gpi` or `~/.cache/gpi`)."""
-    env = os.environ.get("GPI_DATA_DIR")
-    if env:
-        return Path(env).expanduser()
-    cache = os.environ.get("XDG_CACHE_HOME")
-    return (Path(cache).expanduser() if cache else Path.home() / ".cache") / "gpi"
 
 
 def pusht_zarr_path(data_dir: str | Path | None = None) -> Path:
@@ -173,8 +165,6 @@ def load_pusht_lowdim(path: str | Path | None = None) -> tuple[list[np.ndarray],
     States are [agent_x, agent_y, block_x, block_y, block_angle] in pixels of
     the 512² workspace; actions the commanded agent target positions.
     """
-    from gpi.data.registry import load_demos
-
     if path is None:
         with resources.as_file(resources.files("gpi.data").joinpath("pusht_lowdim.npz")) as f:
             demos = load_demos(f, format="gpi-npz")

@@ -4,7 +4,8 @@ Layout: `data/<key>` arrays of equal length N (state, action, img, ...),
 `meta/episode_ends` (E,) exclusive end index of each episode. Both a
 directory store (`*.zarr`) and a zip store (`*.zarr.zip`) are read;
 `write_replay_buffer` writes a directory store (zarr format 2, Blosc-zstd
-as the published file), atomically.
+as the published file), atomically. `read_dp_zarr` reads a store as a `DemoSet`
+(the "dp-zarr" reader of `gpi.data.load_demos`).
 """
 
 from __future__ import annotations
@@ -12,17 +13,21 @@ from __future__ import annotations
 import hashlib
 import shutil
 import tempfile
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from gpi.data.types import DemoSet, split_episodes
 from gpi.io import replace_folder
 
 __all__ = [
     "ReplayBuffer",
     "ReplayBufferError",
     "array_sha256",
+    "is_dp_zarr",
+    "read_dp_zarr",
     "read_replay_buffer",
     "replay_buffer_attrs",
     "write_replay_buffer",
@@ -216,3 +221,39 @@ def replay_buffer_attrs(path: str | Path) -> dict:
     """The root group's attributes (gpi writes its provenance there)."""
     path = Path(path)
     return dict(_open_group(path).attrs)
+
+
+# -- the "dp-zarr" reader of load_demos ------------------------------------------------
+def is_dp_zarr(p: Path) -> bool:
+    """A replay buffer: a folder with meta/episode_ends and data/, or a zip holding it."""
+    if p.is_dir():  # meta/ and data/ alone would match a LeRobot folder too
+        return (p / "meta" / "episode_ends").exists() and (p / "data").is_dir()
+    if p.is_file() and zipfile.is_zipfile(p):
+        with zipfile.ZipFile(p) as z:
+            return any(n.startswith("meta/episode_ends") for n in z.namelist())
+    return False
+
+
+def read_dp_zarr(
+    p: Path, obs_key: str = "state", action_key: str = "action", extra_keys=(), state_keys=None
+) -> DemoSet:
+    """A replay buffer as a `DemoSet`: observations `data/<obs_key>` (or the `state_keys`
+    concatenated in order), actions `data/<action_key>`, `extra_keys` as extras."""
+    state_keys = list(state_keys or [obs_key])
+    keys = (*state_keys, action_key, *extra_keys)
+    buf = read_replay_buffer(p, keys=tuple(dict.fromkeys(keys)))
+    ends = buf.episode_ends
+    obs_key = "+".join(state_keys)
+    if len(state_keys) > 1:  # several: concatenated (one key is used as stored, no copy)
+        buf.data[obs_key] = np.concatenate(
+            [buf.data[k].reshape(len(buf.data[k]), -1) for k in state_keys], 1
+        )
+    return DemoSet(
+        observations=split_episodes(buf.data[obs_key], ends),
+        actions=split_episodes(buf.data[action_key], ends),
+        format="dp-zarr",
+        path=str(p),
+        extras={k: split_episodes(buf.data[k], ends) for k in extra_keys},
+        # the root group's attributes: provenance of generated files (gpi data generate)
+        info={"obs_key": obs_key, "action_key": action_key, **replay_buffer_attrs(p)},
+    )

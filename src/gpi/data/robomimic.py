@@ -25,6 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.data.fetch import fetch_url
+from gpi.data.paths import default_data_dir
+from gpi.data.types import DemoSet
 from gpi.io import atomic_path
 
 __all__ = [
@@ -34,6 +37,7 @@ __all__ = [
     "RobomimicError",
     "robomimic_url",
     "write_robomimic",
+    "is_robomimic",
     "read_robomimic",
     "verify_robomimic",
     "download_robomimic",
@@ -131,6 +135,19 @@ def write_robomimic(
     return path
 
 
+def is_robomimic(p: Path) -> bool:
+    """An .hdf5 / .h5 file whose `data` group has robomimic's `env_args` attribute."""
+    if not (p.is_file() and p.suffix in (".hdf5", ".h5")):
+        return False
+    try:
+        import h5py
+
+        with h5py.File(p, "r") as f:
+            return "data" in f and "env_args" in f["data"].attrs
+    except (ImportError, OSError):
+        return False
+
+
 def read_robomimic(
     path: str | Path, obs_keys: tuple[str, ...] | None = None, filter_key: str | None = None
 ):
@@ -140,8 +157,6 @@ def read_robomimic(
     `obs_dims` (the metric's terms), `demos` (names) and `masks` (filter → names).
     `filter_key`: only the demos of that mask (e.g. "train")."""
     import h5py
-
-    from gpi.data.registry import DemoSet
 
     path = Path(path)
     keys = tuple(obs_keys or DEFAULT_OBS_KEYS)
@@ -253,9 +268,6 @@ def download_robomimic(
     """Fetch (or copy `source`, a local file), verify and install robomimic's v1.5
     low-dim file as DEST/robomimic/<task>/<kind>/low_dim_v15.hdf5, atomically: a
     bad download leaves nothing behind and an existing good copy untouched."""
-    from gpi.data.fetch import fetch_url
-    from gpi.data.pusht import default_data_dir
-
     url = robomimic_url(task, kind)
     root = Path(dest).expanduser() if dest is not None else default_data_dir()
     final = root / "robomimic" / task / kind / "low_dim_v15.hdf5"

@@ -269,7 +269,7 @@ def read_embedding_database(folder: str | Path):
     actions, from a checkpoint folder's database.safetensors."""
     from safetensors.numpy import load_file
 
-    from gpi.data.registry import DemoSet
+    from gpi.data.types import DemoSet
 
     path = Path(folder) / DATABASE_FILE
     if not path.exists():

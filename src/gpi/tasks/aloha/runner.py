@@ -37,7 +37,7 @@ def load_aloha_demos(task: str, path, n_demos: int | None = None):
     if n_demos is not None:
         if not 1 <= n_demos <= demos.n_episodes:
             raise ValueError(f"--n-demos: expected 1..{demos.n_episodes}, got {n_demos}")
-        from gpi.data.registry import DemoSet
+        from gpi.data.types import DemoSet
 
         demos = DemoSet(observations=demos.observations[:n_demos],
                         actions=demos.actions[:n_demos], format=demos.format, path=demos.path,

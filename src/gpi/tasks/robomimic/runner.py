@@ -62,7 +62,7 @@ def load_arm_demos(task: str, path=None, n_demos: int | None = None, progress: b
 
 
 def _head(demos, n: int):
-    from gpi.data.registry import DemoSet
+    from gpi.data.types import DemoSet
 
     info = dict(demos.info)
     for key in ("demos", "model_files"):

@@ -1,0 +1,47 @@
+"""The types every demonstration reader shares: `DemoSet` (what a reader returns) and
+the split of flat per-step arrays into episodes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["DemoSet", "split_episodes"]
+
+
+@dataclass(frozen=True)
+class DemoSet:
+    """Demonstrations as a file holds them, split into episodes."""
+
+    observations: list[np.ndarray]
+    actions: list[np.ndarray]
+    format: str
+    path: str
+    extras: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if len(self.observations) != len(self.actions) or not self.observations:
+            raise ValueError(
+                f"{self.path}: {len(self.observations)} observation and {len(self.actions)} "
+                "action episodes (expected the same number, at least one)"
+            )
+        for i, (o, a) in enumerate(zip(self.observations, self.actions)):
+            if len(o) != len(a):
+                raise ValueError(
+                    f"{self.path}: episode {i}: {len(o)} observations, {len(a)} actions"
+                )
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self.observations)
+
+    @property
+    def n_steps(self) -> int:
+        return int(sum(len(o) for o in self.observations))
+
+
+def split_episodes(arr: np.ndarray, ends: np.ndarray) -> list[np.ndarray]:
+    """A flat per-step array split at the episodes' exclusive `ends`."""
+    return np.split(arr, ends[:-1])
