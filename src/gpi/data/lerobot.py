@@ -23,6 +23,7 @@ that a metric can name its terms.
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import os
@@ -158,65 +159,14 @@ def read_lerobot(
     info = _info(p)
     feats = info["features"]
     state_keys = [state_keys] if isinstance(state_keys, str) else list(state_keys)
-    for key in [*state_keys, action_key, *image_keys]:
-        if key not in feats:
-            raise ValueError(f"{p}: no feature {key!r}; it has {sorted(feats)}")
-    for key in image_keys:
-        if feats[key].get("dtype") not in ("video", "image"):
-            raise ValueError(f"{p}: feature {key!r} is {feats[key].get('dtype')}, not an image")
-    for key in [*state_keys, action_key]:
-        if feats[key].get("dtype") in ("video", "image", "string"):
-            raise ValueError(f"{p}: feature {key!r} is {feats[key]['dtype']}, not a vector")
-    v3 = info["codebase_version"] == "v3.0"
-    eps = _episodes_v3(p) if v3 else _episodes_v2(p)
-    if episodes is not None:
-        want = {int(e) for e in episodes}
-        missing = want - {int(r["episode_index"]) for r in eps}
-        if missing:
-            raise ValueError(f"{p}: no episode(s) {sorted(missing)[:5]}")
-        eps = [r for r in eps if int(r["episode_index"]) in want]
+    _check_keys(p, feats, state_keys, action_key, image_keys)
     columns = [*dict.fromkeys([*state_keys, action_key]), "episode_index", "timestamp"]
     columns += [k for k in image_keys if feats[k]["dtype"] == "image"]
-    if v3:
-        columns.append("index")
-    tables: dict[Path, object] = {}
-    obs, act, stamps = [], [], []
+    eps, obs, act, stamps = [], [], [], []
     extras: dict[str, list] = {k: [] for k in image_keys}
-    for r in eps:
+    for r, f, t, video in _LAYOUTS[info["codebase_version"]](p, info, columns, episodes):
         e = int(r["episode_index"])
-        if v3:
-            f = p / info["data_path"].format(
-                chunk_index=int(r["data/chunk_index"]), file_index=int(r["data/file_index"])
-            )
-        else:
-            chunk = e // int(info.get("chunks_size", 1000))
-            f = p / info["data_path"].format(episode_chunk=chunk, episode_index=e)
-        if f not in tables:
-            tables.clear()  # one file at a time: episodes are stored in order
-            tables[f] = _read_table(f)
-            missing = [c for c in columns if c not in tables[f].column_names]
-            if missing:
-                raise ValueError(f"{f}: no column(s) {missing}; it has {tables[f].column_names}")
-        t = tables[f]
-        if v3:
-            start, stop = int(r["dataset_from_index"]), int(r["dataset_to_index"])
-            index = _column(t, "index", f)
-            rows = np.flatnonzero((index >= start) & (index < stop))
-            if rows.size != stop - start or np.any(np.diff(index[rows]) != 1):
-                raise ValueError(
-                    f"{f}: episode {e}: rows {start}..{stop} expected by meta/episodes, "
-                    f"{rows.size} found"
-                )
-            t = t.take(rows)
-        ep_col = _column(t, "episode_index", f)
-        if np.any(ep_col != e):
-            bad = sorted(set(ep_col[ep_col != e].tolist()))[:3]
-            raise ValueError(f"{f}: episode {e}: rows carry episode_index {bad}")
-        length = r.get("length")
-        if length is not None and int(length) != t.num_rows:
-            raise ValueError(f"{f}: episode {e}: {t.num_rows} rows, meta says length {length}")
-        if t.num_rows == 0:
-            raise ValueError(f"{f}: episode {e} has no rows")
+        _check_episode(f, t, r, e)
         parts = [_as_2d(_column(t, k, f)) for k in state_keys]
         obs.append(np.concatenate(parts, axis=1).astype(np.float64))
         act.append(_as_2d(_column(t, action_key, f)).astype(np.float64))
@@ -226,7 +176,10 @@ def read_lerobot(
             if feats[k]["dtype"] == "image":
                 extras[k].append(_decode_images(t.column(k).to_pylist(), f, k))
             else:
-                extras[k].append(_episode_video(p, info, r, k, ts, e))
+                vf, offset = video(k)
+                fps = float(info.get("fps") or 0) or None
+                extras[k].append(decode_video_at(vf, offset + ts, fps, what=f"episode {e}"))
+        eps.append(r)
     dims = {k: _dim(feats[k]) for k in state_keys}
     offsets = np.cumsum([0, *dims.values()])
     return DemoSet(
@@ -248,6 +201,107 @@ def read_lerobot(
             "timestamps": stamps,
         },
     )
+
+
+def _check_keys(p: Path, feats: dict, state_keys: list, action_key: str, image_keys) -> None:
+    """The keys are features of the dataset, images for image_keys, vectors otherwise."""
+    for key in [*state_keys, action_key, *image_keys]:
+        if key not in feats:
+            raise ValueError(f"{p}: no feature {key!r}; it has {sorted(feats)}")
+    for key in image_keys:
+        if feats[key].get("dtype") not in ("video", "image"):
+            raise ValueError(f"{p}: feature {key!r} is {feats[key].get('dtype')}, not an image")
+    for key in [*state_keys, action_key]:
+        if feats[key].get("dtype") in ("video", "image", "string"):
+            raise ValueError(f"{p}: feature {key!r} is {feats[key]['dtype']}, not a vector")
+
+
+def _select(p: Path, eps: list[dict], episodes) -> list[dict]:
+    """The metadata rows of the `episodes` indices (None: all)."""
+    if episodes is None:
+        return eps
+    want = {int(e) for e in episodes}
+    missing = want - {int(r["episode_index"]) for r in eps}
+    if missing:
+        raise ValueError(f"{p}: no episode(s) {sorted(missing)[:5]}")
+    return [r for r in eps if int(r["episode_index"]) in want]
+
+
+def _data_table(tables: dict, f: Path, columns: list[str]):
+    """The data file `f`, read once while its episodes are read (they are stored in
+    order: one file is kept at a time), with the `columns` checked."""
+    if f not in tables:
+        tables.clear()
+        tables[f] = _read_table(f)
+        missing = [c for c in columns if c not in tables[f].column_names]
+        if missing:
+            raise ValueError(f"{f}: no column(s) {missing}; it has {tables[f].column_names}")
+    return tables[f]
+
+
+def _read_v3(p: Path, info: dict, columns: list[str], episodes):
+    """v3.0: per episode (meta/episodes/*.parquet), its metadata row, its data file, its
+    rows of that file (by the `index` column) and where its videos are: (video file,
+    the episode's start in it) per video key."""
+    tables: dict[Path, object] = {}
+    for r in _select(p, _episodes_v3(p), episodes):
+        e = int(r["episode_index"])
+        f = p / info["data_path"].format(
+            chunk_index=int(r["data/chunk_index"]), file_index=int(r["data/file_index"])
+        )
+        t = _data_table(tables, f, [*columns, "index"])
+        start, stop = int(r["dataset_from_index"]), int(r["dataset_to_index"])
+        index = _column(t, "index", f)
+        rows = np.flatnonzero((index >= start) & (index < stop))
+        if rows.size != stop - start or np.any(np.diff(index[rows]) != 1):
+            raise ValueError(
+                f"{f}: episode {e}: rows {start}..{stop} expected by meta/episodes, "
+                f"{rows.size} found"
+            )
+        yield r, f, t.take(rows), functools.partial(_video_v3, p, info, r)
+
+
+def _video_v3(p: Path, info: dict, r: dict, key: str) -> tuple[Path, float]:
+    f = p / info["video_path"].format(
+        video_key=key,
+        chunk_index=int(r[f"videos/{key}/chunk_index"]),
+        file_index=int(r[f"videos/{key}/file_index"]),
+    )
+    return f, float(r[f"videos/{key}/from_timestamp"])
+
+
+def _read_v2(p: Path, info: dict, columns: list[str], episodes):
+    """v2.1 / v2.0: per episode (meta/episodes.jsonl), its metadata row, its own data
+    file, and where its videos are (one file per episode and key, from t = 0)."""
+    tables: dict[Path, object] = {}
+    for r in _select(p, _episodes_v2(p), episodes):
+        e = int(r["episode_index"])
+        chunk = e // int(info.get("chunks_size", 1000))
+        f = p / info["data_path"].format(episode_chunk=chunk, episode_index=e)
+        yield r, f, _data_table(tables, f, columns), functools.partial(_video_v2, p, info, e)
+
+
+def _video_v2(p: Path, info: dict, e: int, key: str) -> tuple[Path, float]:
+    chunk = e // int(info.get("chunks_size", 1000))
+    f = p / info["video_path"].format(episode_chunk=chunk, video_key=key, episode_index=e)
+    return f, 0.0
+
+
+# codebase_version → the reader of its layout
+_LAYOUTS = {"v3.0": _read_v3, "v2.1": _read_v2, "v2.0": _read_v2}
+
+
+def _check_episode(f: Path, t, r: dict, e: int) -> None:
+    """The episode's rows carry its index, as many as its metadata says, at least one."""
+    ep_col = _column(t, "episode_index", f)
+    if np.any(ep_col != e):
+        bad = sorted(set(ep_col[ep_col != e].tolist()))[:3]
+        raise ValueError(f"{f}: episode {e}: rows carry episode_index {bad}")
+    length = r.get("length")
+    if length is not None and int(length) != t.num_rows:
+        raise ValueError(f"{f}: episode {e}: {t.num_rows} rows, meta says length {length}")
+    if t.num_rows == 0:
+        raise ValueError(f"{f}: episode {e} has no rows")
 
 
 def _dim(feature: dict) -> int:
@@ -272,22 +326,6 @@ def _decode_images(values: list, f: Path, key: str) -> np.ndarray:
             raise ValueError(f"{f}: {key}: a row holds no image bytes")
         out.append(np.asarray(Image.open(io.BytesIO(data)).convert("RGB")))
     return np.stack(out)
-
-
-def _episode_video(p: Path, info: dict, r: dict, key: str, ts: np.ndarray, e: int) -> np.ndarray:
-    if info["codebase_version"] == "v3.0":
-        f = p / info["video_path"].format(
-            video_key=key,
-            chunk_index=int(r[f"videos/{key}/chunk_index"]),
-            file_index=int(r[f"videos/{key}/file_index"]),
-        )
-        offset = float(r[f"videos/{key}/from_timestamp"])
-    else:
-        chunk = e // int(info.get("chunks_size", 1000))
-        f = p / info["video_path"].format(episode_chunk=chunk, video_key=key, episode_index=e)
-        offset = 0.0
-    fps = float(info.get("fps") or 0) or None
-    return decode_video_at(f, offset + ts, fps, what=f"episode {e}")
 
 
 def decode_video_at(f: Path, stamps: np.ndarray, fps: float | None, what: str = "") -> np.ndarray:
@@ -417,8 +455,7 @@ def write_lerobot(
 
     episodes: per episode, {feature key: (T, …) array}; features: key → {"dtype":
     "float32" | "video", "shape": [...], "names": [...] or None}."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    import pyarrow.parquet  # noqa: F401  (the writers need it: fail before writing)
 
     dest = Path(dest)
     if dest.exists():
@@ -427,6 +464,24 @@ def write_lerobot(
         raise ValueError("write_lerobot: no episodes")
     video_keys = [k for k, f in features.items() if f["dtype"] == "video"]
     vector_keys = [k for k, f in features.items() if f["dtype"] != "video"]
+    lengths = _episode_lengths(episodes, features)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
+    try:
+        all_feats = _info_features(features)
+        _write_data(tmp, episodes, vector_keys, lengths, fps)
+        for k in video_keys:
+            all_feats[k]["info"] = _write_video(tmp, k, episodes, fps, video_codec)
+        _write_meta(tmp, episodes, features, all_feats, video_keys, lengths, fps, task, robot_type)
+        os.replace(tmp, dest)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return dest
+
+
+def _episode_lengths(episodes: list[dict], features: dict) -> list[int]:
+    """Each episode's length: every feature present, all of one length."""
     lengths = []
     for i, ep in enumerate(episodes):
         ns = {k: len(ep[k]) for k in features if k in ep}
@@ -434,118 +489,149 @@ def write_lerobot(
         if missing or len(set(ns.values())) != 1:
             raise ValueError(f"episode {i}: lengths {ns}, missing {missing}")
         lengths.append(next(iter(ns.values())))
+    return lengths
+
+
+def _bookkeeping(lengths: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame of the whole dataset: its index in its episode, its episode's index."""
+    frame = np.concatenate([np.arange(n) for n in lengths])
+    return frame, np.repeat(np.arange(len(lengths)), lengths)
+
+
+def _info_features(features: dict) -> dict:
+    """info.json's `features`: the dataset's, then the bookkeeping columns."""
+    return {
+        **{
+            k: {"dtype": f["dtype"], "shape": list(f["shape"]), "names": f.get("names")}
+            for k, f in features.items()
+        },
+        "timestamp": {"dtype": "float32", "shape": [1], "names": None},
+        "frame_index": {"dtype": "int64", "shape": [1], "names": None},
+        "episode_index": {"dtype": "int64", "shape": [1], "names": None},
+        "index": {"dtype": "int64", "shape": [1], "names": None},
+        "task_index": {"dtype": "int64", "shape": [1], "names": None},
+    }
+
+
+def _write_data(tmp: Path, episodes: list[dict], vector_keys: list[str], lengths, fps: int):
+    """data/chunk-000/file-000.parquet: the `vector_keys` features and the bookkeeping
+    columns, one row per frame."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    N = int(np.sum(lengths))
+    frame, ep_idx = _bookkeeping(lengths)
+    cols = {
+        k: _fixed_list(np.concatenate([_as_2d(np.asarray(ep[k])) for ep in episodes]))
+        for k in vector_keys
+    }
+    cols["timestamp"] = pa.array((frame / fps).astype(np.float32))
+    cols["frame_index"] = pa.array(frame.astype(np.int64))
+    cols["episode_index"] = pa.array(ep_idx.astype(np.int64))
+    cols["index"] = pa.array(np.arange(N, dtype=np.int64))
+    cols["task_index"] = pa.array(np.zeros(N, np.int64))
+    (tmp / "data" / "chunk-000").mkdir(parents=True)
+    pq.write_table(pa.table(cols), tmp / "data" / "chunk-000" / "file-000.parquet")
+
+
+def _write_video(tmp: Path, key: str, episodes: list[dict], fps: int, codec: str) -> dict:
+    """videos/<key>/chunk-000/file-000.mp4: every episode's frames, one after the other;
+    returns the feature's `info` for info.json."""
+    (tmp / "videos" / key / "chunk-000").mkdir(parents=True)
+    frames = np.concatenate([np.asarray(ep[key], np.uint8) for ep in episodes])
+    encode_video(tmp / "videos" / key / "chunk-000" / "file-000.mp4", frames, fps, codec)
+    return {
+        "video.height": int(frames.shape[1]),
+        "video.width": int(frames.shape[2]),
+        "video.codec": "av1" if "av1" in codec else codec,
+        "video.pix_fmt": "yuv420p",
+        "video.is_depth_map": False,
+        "video.fps": fps,
+        "video.channels": int(frames.shape[3]),
+        "has_audio": False,
+    }
+
+
+def _write_meta(
+    tmp: Path,
+    episodes: list[dict],
+    features: dict,
+    all_feats: dict,
+    video_keys: list[str],
+    lengths: list[int],
+    fps: int,
+    task: str,
+    robot_type: str | None,
+) -> None:
+    """meta/: episodes/chunk-000/file-000.parquet (each episode's rows, video spans and
+    statistics), tasks.parquet, info.json (features: `all_feats`) and stats.json."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     ends = np.cumsum(lengths)
     starts = ends - np.asarray(lengths)
     N = int(ends[-1])
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
-    try:
-        all_feats = {
-            **{
-                k: {"dtype": f["dtype"], "shape": list(f["shape"]), "names": f.get("names")}
-                for k, f in features.items()
-            },
-            "timestamp": {"dtype": "float32", "shape": [1], "names": None},
-            "frame_index": {"dtype": "int64", "shape": [1], "names": None},
-            "episode_index": {"dtype": "int64", "shape": [1], "names": None},
-            "index": {"dtype": "int64", "shape": [1], "names": None},
-            "task_index": {"dtype": "int64", "shape": [1], "names": None},
+    ep_rows = {
+        "episode_index": list(range(len(episodes))),
+        "tasks": [[task]] * len(episodes),
+        "length": [int(n) for n in lengths],
+        "data/chunk_index": [0] * len(episodes),
+        "data/file_index": [0] * len(episodes),
+        "dataset_from_index": starts.tolist(),
+        "dataset_to_index": ends.tolist(),
+    }
+    for k in video_keys:
+        ep_rows[f"videos/{k}/chunk_index"] = [0] * len(episodes)
+        ep_rows[f"videos/{k}/file_index"] = [0] * len(episodes)
+        ep_rows[f"videos/{k}/from_timestamp"] = (starts / fps).tolist()
+        ep_rows[f"videos/{k}/to_timestamp"] = (ends / fps).tolist()
+    ep_rows["meta/episodes/chunk_index"] = [0] * len(episodes)
+    ep_rows["meta/episodes/file_index"] = [0] * len(episodes)
+    frame, ep_idx = _bookkeeping(lengths)
+    per_frame = {
+        **{k: [_as_2d(np.asarray(ep[k])) for ep in episodes] for k in features},
+        "timestamp": np.split(frame[:, None] / fps, ends[:-1]),
+        "frame_index": np.split(frame[:, None], ends[:-1]),
+        "episode_index": np.split(ep_idx[:, None], ends[:-1]),
+        "index": np.split(np.arange(N)[:, None], ends[:-1]),
+        "task_index": np.split(np.zeros((N, 1)), ends[:-1]),
+    }
+    for k in video_keys:
+        per_frame[k] = [np.asarray(ep[k]) for ep in episodes]
+    for k, parts in per_frame.items():
+        per_ep = [_stats(x) for x in parts]
+        for stat in per_ep[0]:
+            ep_rows[f"stats/{k}/{stat}"] = [s_[stat] for s_ in per_ep]
+    stats = {k: _stats(np.concatenate(parts)) for k, parts in per_frame.items()}
+    (tmp / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
+    pq.write_table(pa.table(ep_rows), tmp / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+    tasks = pa.table(
+        {
+            "task_index": pa.array([0], pa.int64()),
+            "__index_level_0__": pa.array([task], pa.string()),
         }
-        frame = np.concatenate([np.arange(n) for n in lengths])
-        ep_idx = np.repeat(np.arange(len(episodes)), lengths)
-        cols = {
-            k: _fixed_list(np.concatenate([_as_2d(np.asarray(ep[k])) for ep in episodes]))
-            for k in vector_keys
-        }
-        cols["timestamp"] = pa.array((frame / fps).astype(np.float32))
-        cols["frame_index"] = pa.array(frame.astype(np.int64))
-        cols["episode_index"] = pa.array(ep_idx.astype(np.int64))
-        cols["index"] = pa.array(np.arange(N, dtype=np.int64))
-        cols["task_index"] = pa.array(np.zeros(N, np.int64))
-        (tmp / "data" / "chunk-000").mkdir(parents=True)
-        pq.write_table(pa.table(cols), tmp / "data" / "chunk-000" / "file-000.parquet")
-        ep_rows = {
-            "episode_index": list(range(len(episodes))),
-            "tasks": [[task]] * len(episodes),
-            "length": [int(n) for n in lengths],
-            "data/chunk_index": [0] * len(episodes),
-            "data/file_index": [0] * len(episodes),
-            "dataset_from_index": starts.tolist(),
-            "dataset_to_index": ends.tolist(),
-        }
-        for k in video_keys:
-            (tmp / "videos" / k / "chunk-000").mkdir(parents=True)
-            frames = np.concatenate([np.asarray(ep[k], np.uint8) for ep in episodes])
-            encode_video(
-                tmp / "videos" / k / "chunk-000" / "file-000.mp4", frames, fps, video_codec
-            )
-            ep_rows[f"videos/{k}/chunk_index"] = [0] * len(episodes)
-            ep_rows[f"videos/{k}/file_index"] = [0] * len(episodes)
-            ep_rows[f"videos/{k}/from_timestamp"] = (starts / fps).tolist()
-            ep_rows[f"videos/{k}/to_timestamp"] = (ends / fps).tolist()
-            all_feats[k]["info"] = {
-                "video.height": int(frames.shape[1]),
-                "video.width": int(frames.shape[2]),
-                "video.codec": "av1" if "av1" in video_codec else video_codec,
-                "video.pix_fmt": "yuv420p",
-                "video.is_depth_map": False,
-                "video.fps": fps,
-                "video.channels": int(frames.shape[3]),
-                "has_audio": False,
-            }
-        ep_rows["meta/episodes/chunk_index"] = [0] * len(episodes)
-        ep_rows["meta/episodes/file_index"] = [0] * len(episodes)
-        per_frame = {
-            **{k: [_as_2d(np.asarray(ep[k])) for ep in episodes] for k in features},
-            "timestamp": np.split(frame[:, None] / fps, ends[:-1]),
-            "frame_index": np.split(frame[:, None], ends[:-1]),
-            "episode_index": np.split(ep_idx[:, None], ends[:-1]),
-            "index": np.split(np.arange(N)[:, None], ends[:-1]),
-            "task_index": np.split(np.zeros((N, 1)), ends[:-1]),
-        }
-        for k in video_keys:
-            per_frame[k] = [np.asarray(ep[k]) for ep in episodes]
-        for k, parts in per_frame.items():
-            per_ep = [_stats(x) for x in parts]
-            for stat in per_ep[0]:
-                ep_rows[f"stats/{k}/{stat}"] = [s_[stat] for s_ in per_ep]
-        stats = {k: _stats(np.concatenate(parts)) for k, parts in per_frame.items()}
-        (tmp / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
-        pq.write_table(
-            pa.table(ep_rows), tmp / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
-        )
-        tasks = pa.table(
-            {
-                "task_index": pa.array([0], pa.int64()),
-                "__index_level_0__": pa.array([task], pa.string()),
-            }
-        )
-        tasks = tasks.replace_schema_metadata({"pandas": json.dumps(_TASKS_PANDAS)})
-        pq.write_table(tasks, tmp / "meta" / "tasks.parquet")
-        info = {
-            "codebase_version": "v3.0",
-            "robot_type": robot_type,
-            "total_episodes": len(episodes),
-            "total_frames": N,
-            "total_tasks": 1,
-            "chunks_size": 1000,
-            "data_files_size_in_mb": 100,
-            "video_files_size_in_mb": 200,
-            "fps": int(fps),
-            "splits": {"train": f"0:{len(episodes)}"},
-            "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
-            "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
-            if video_keys
-            else None,
-            "features": all_feats,
-        }
-        (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4))
-        (tmp / "meta" / "stats.json").write_text(json.dumps(stats, indent=4))
-        os.replace(tmp, dest)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return dest
+    )
+    tasks = tasks.replace_schema_metadata({"pandas": json.dumps(_TASKS_PANDAS)})
+    pq.write_table(tasks, tmp / "meta" / "tasks.parquet")
+    info = {
+        "codebase_version": "v3.0",
+        "robot_type": robot_type,
+        "total_episodes": len(episodes),
+        "total_frames": N,
+        "total_tasks": 1,
+        "chunks_size": 1000,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200,
+        "fps": int(fps),
+        "splits": {"train": f"0:{len(episodes)}"},
+        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+        if video_keys
+        else None,
+        "features": all_feats,
+    }
+    (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+    (tmp / "meta" / "stats.json").write_text(json.dumps(stats, indent=4))
 
 
 def encode_video(path: Path, frames: np.ndarray, fps: int, codec: str = "libsvtav1") -> None:
