@@ -6,6 +6,7 @@ is an evaluation on the `study` protocol's seeds (400000 …, the first N).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -64,121 +65,165 @@ def pusht_study(
     seeds = (start, start + episodes)
     if episodes > PROTOCOLS["study"].seeds[1] - start:
         raise ValueError(f"episodes: the study protocol has {PROTOCOLS['study'].seeds} seeds")
+    grid = _Grid(name, preset, base, data, episodes, start, seeds, generated)
+    return _BUILDERS[name](grid)
 
-    def point(label, x, series, changes, spec_extra=None, seeds=seeds, policy_seeds=1, group=None):
+
+@dataclass(frozen=True)
+class _Grid:
+    """What the points of one study share: its name, the preset they change, the data,
+    the episodes per point and the seeds, the generated sets (demos study)."""
+
+    name: str
+    preset: str
+    base: PushTConfig
+    data: str | None
+    episodes: int
+    start: int  # the study protocol's first seed
+    seeds: tuple[int, int]
+    generated: list[list[str]]
+
+    def point(
+        self, label, x, series, changes, spec_extra=None, seeds=None, policy_seeds=1, group=None
+    ) -> StudyPoint:
+        """A point: the base preset with `changes` (keys with a leading "_" are shown,
+        not configuration), evaluated on `seeds` (default: the study's)."""
         config_changes = {k: v for k, v in changes.items() if not k.startswith("_")}
-        cfg: PushTConfig = base.replace(**config_changes)
-        spec = {"config": cfg.to_dict(), "data": data, **(spec_extra or {})}
+        cfg: PushTConfig = self.base.replace(**config_changes)
+        spec = {"config": cfg.to_dict(), "data": self.data, **(spec_extra or {})}
         shown = {k.lstrip("_"): v for k, v in changes.items()}
+        seeds = self.seeds if seeds is None else seeds
         return StudyPoint(label, float(x), series, shown, spec, seeds, policy_seeds, group)
 
-    common = {"name": name, "task": "pusht", "base": {"preset": preset, **base.to_dict()}}
-    if name == "horizon":
-        pts = [point(f"H={h}", h, preset, {"horizon": h}) for h in (1, 2, 4, 8, 16)]
-        return Study(
-            title="Action horizon",
-            xlabel="action horizon H (steps per query)",
-            xscale="log",
-            points=pts,
-            paper="Performance remains stable for horizons up to 16.",
-            verdict=_stable_verdict("H", 1),
-            caption="H − 1 steps follow the same demos' flows after each query (appendix C).",
-            **common,
-        )
-    if name == "k-frame":
-        pts = [
-            point(f"K={k},{frame}", k, frame, {"k": k, "frame": frame})
-            for frame in ("relative", "absolute")
-            for k in (1, 3, 5, 10)
-        ]
-        return Study(
-            title="Neighbours K and state representation",
-            xlabel="nearest demonstrations composed K",
-            xscale="log",
-            points=pts,
-            paper="The curves for K = 1, 3, 5, 10 nearly overlap in both relative and absolute "
-            "states; relative states score slightly higher.",
-            verdict=_k_frame_verdict,
-            **common,
-        )
-    if name == "demos":
-        states, _ = load_pusht_lowdim(data)
-        lengths = np.array([len(s) for s in states])
-        pts = []
-        for frame in ("relative", "absolute"):
-            for size in DEMO_SIZES:
-                for j, subset in enumerate(demo_subsets(len(states), size, SUBSETS_PER_SIZE)):
-                    pts.append(
-                        point(
-                            f"demos={size},{frame},subset={j}",
-                            int(lengths[subset].sum()),
-                            f"human, {frame}",
-                            {"frame": frame, "_n_demos": size, "_subset": j},
-                            {"demo_episodes": subset} if size < len(states) else None,
-                            group=f"human {size}, {frame}",
-                        )
+    @property
+    def common(self) -> dict:
+        """The Study fields every study fills the same way."""
+        return {
+            "name": self.name,
+            "task": "pusht",
+            "base": {"preset": self.preset, **self.base.to_dict()},
+        }
+
+
+def _horizon_study(g: _Grid) -> Study:
+    pts = [g.point(f"H={h}", h, g.preset, {"horizon": h}) for h in (1, 2, 4, 8, 16)]
+    return Study(
+        title="Action horizon",
+        xlabel="action horizon H (steps per query)",
+        xscale="log",
+        points=pts,
+        paper="Performance remains stable for horizons up to 16.",
+        verdict=_stable_verdict("H", 1),
+        caption="H − 1 steps follow the same demos' flows after each query (appendix C).",
+        **g.common,
+    )
+
+
+def _k_frame_study(g: _Grid) -> Study:
+    pts = [
+        g.point(f"K={k},{frame}", k, frame, {"k": k, "frame": frame})
+        for frame in ("relative", "absolute")
+        for k in (1, 3, 5, 10)
+    ]
+    return Study(
+        title="Neighbours K and state representation",
+        xlabel="nearest demonstrations composed K",
+        xscale="log",
+        points=pts,
+        paper="The curves for K = 1, 3, 5, 10 nearly overlap in both relative and absolute "
+        "states; relative states score slightly higher.",
+        verdict=_k_frame_verdict,
+        **g.common,
+    )
+
+
+def _demos_study(g: _Grid) -> Study:
+    states, _ = load_pusht_lowdim(g.data)
+    lengths = np.array([len(s) for s in states])
+    pts = []
+    for frame in ("relative", "absolute"):
+        for size in DEMO_SIZES:
+            for j, subset in enumerate(demo_subsets(len(states), size, SUBSETS_PER_SIZE)):
+                pts.append(
+                    g.point(
+                        f"demos={size},{frame},subset={j}",
+                        int(lengths[subset].sum()),
+                        f"human, {frame}",
+                        {"frame": frame, "_n_demos": size, "_subset": j},
+                        {"demo_episodes": subset} if size < len(states) else None,
+                        group=f"human {size}, {frame}",
                     )
-        pts += _generated_points(point, generated, int(lengths.sum()), base.frame)
-        return Study(
-            title="Number of demonstrations (human subsets, then human + generated)",
-            xlabel="demonstration states (log)",
-            xscale="log",
-            points=pts,
-            paper="Success rises as the demonstrations grow from 1K to 20K, then saturates; "
-            "relative states help most when demonstrations are few.",
-            verdict=_demos_verdict,
-            caption="Human: five random subsets per size (dots), their mean (line) and range "
-            "(band). Generated: GPI's successful rollouts on reserved seeds (gpi data generate "
-            "pusht), added to all 206 human demos; each set's last file at a quarter, half and "
-            "all of its episodes.",
-            **common,
+                )
+    pts += _generated_points(g.point, g.generated, int(lengths.sum()), g.base.frame)
+    return Study(
+        title="Number of demonstrations (human subsets, then human + generated)",
+        xlabel="demonstration states (log)",
+        xscale="log",
+        points=pts,
+        paper="Success rises as the demonstrations grow from 1K to 20K, then saturates; "
+        "relative states help most when demonstrations are few.",
+        verdict=_demos_verdict,
+        caption="Human: five random subsets per size (dots), their mean (line) and range "
+        "(band). Generated: GPI's successful rollouts on reserved seeds (gpi data generate "
+        "pusht), added to all 206 human demos; each set's last file at a quarter, half and "
+        "all of its episodes.",
+        **g.common,
+    )
+
+
+def _noise_study(g: _Grid) -> Study:
+    n_init = 10 if g.episodes >= 80 else max(1, g.episodes // NOISE_POLICY_SEEDS)
+    pts = [
+        g.point(
+            f"sigma={s:g}",
+            s,
+            g.preset,
+            {"noise_start": s, "noise_end": s},
+            seeds=(g.start, g.start + n_init),
+            policy_seeds=NOISE_POLICY_SEEDS,
         )
-    if name == "noise":
-        n_init = 10 if episodes >= 80 else max(1, episodes // NOISE_POLICY_SEEDS)
-        pts = [
-            point(
-                f"sigma={s:g}",
-                s,
-                preset,
-                {"noise_start": s, "noise_end": s},
-                seeds=(start, start + n_init),
-                policy_seeds=NOISE_POLICY_SEEDS,
-            )
-            for s in NOISE_SIGMAS
-        ]
-        return Study(
-            title="Query noise: score and diversity",
-            xlabel="noise σ (normalised units; × 512 px)",
-            xscale="symlog",
-            points=pts,
-            metrics=("pc_success", "diversity_px"),
-            diversity=True,
-            paper="Larger noise increases trajectory diversity but degrades performance.",
-            verdict=_noise_verdict,
-            caption=f"Constant Gaussian noise on the agent coordinates of each query; "
-            f"{n_init} initial states × {NOISE_POLICY_SEEDS} policy seeds. Diversity: for "
-            "each initial state, the mean over pairs of its 8 rollouts of the mean distance "
-            "(px) between their agent paths, each resampled to 100 points by arc length "
-            "(episodes end at success, so lengths differ); then the mean over initial "
-            "states (bootstrap 95% interval).",
-            **common,
-        )
-    if name == "lambdas":
-        pts = [
-            point(f"l1={a:g},l2={b:g}", a, f"λ2={b:g}", {"lambda1": a, "lambda2": b})
-            for b in (0.0, 0.5, 1.0, 1.5, 1.9)
-            for a in (0.0, 0.5, 1.0, 1.5, 2.0)
-        ]
-        return Study(
-            title="Progression λ1 × attraction λ2",
-            xlabel="progression weight λ1",
-            points=pts,
-            paper="Scores stay consistently high across a wide range of weightings.",
-            verdict=_lambdas_verdict,
-            caption="λ2 < 2 keeps the attraction stable (it removes λ2 of the gap per step).",
-            **common,
-        )
-    pts = [point(f"subsample={f:g}", f, preset, {"subsample": f}) for f in (0.25, 0.5, 0.75, 1.0)]
+        for s in NOISE_SIGMAS
+    ]
+    return Study(
+        title="Query noise: score and diversity",
+        xlabel="noise σ (normalised units; × 512 px)",
+        xscale="symlog",
+        points=pts,
+        metrics=("pc_success", "diversity_px"),
+        diversity=True,
+        paper="Larger noise increases trajectory diversity but degrades performance.",
+        verdict=_noise_verdict,
+        caption=f"Constant Gaussian noise on the agent coordinates of each query; "
+        f"{n_init} initial states × {NOISE_POLICY_SEEDS} policy seeds. Diversity: for "
+        "each initial state, the mean over pairs of its 8 rollouts of the mean distance "
+        "(px) between their agent paths, each resampled to 100 points by arc length "
+        "(episodes end at success, so lengths differ); then the mean over initial "
+        "states (bootstrap 95% interval).",
+        **g.common,
+    )
+
+
+def _lambdas_study(g: _Grid) -> Study:
+    pts = [
+        g.point(f"l1={a:g},l2={b:g}", a, f"λ2={b:g}", {"lambda1": a, "lambda2": b})
+        for b in (0.0, 0.5, 1.0, 1.5, 1.9)
+        for a in (0.0, 0.5, 1.0, 1.5, 2.0)
+    ]
+    return Study(
+        title="Progression λ1 × attraction λ2",
+        xlabel="progression weight λ1",
+        points=pts,
+        paper="Scores stay consistently high across a wide range of weightings.",
+        verdict=_lambdas_verdict,
+        caption="λ2 < 2 keeps the attraction stable (it removes λ2 of the gap per step).",
+        **g.common,
+    )
+
+
+def _subsample_study(g: _Grid) -> Study:
+    pts = [
+        g.point(f"subsample={f:g}", f, g.preset, {"subsample": f}) for f in (0.25, 0.5, 0.75, 1.0)
+    ]
     return Study(
         title="Demonstrations visible per query (random subsampling)",
         xlabel="fraction of demonstrations visible per query",
@@ -187,8 +232,19 @@ def pusht_study(
         "performance (one sentence; no figure).",
         verdict=_subsample_verdict,
         caption="Each query sees a fresh random subset of the demonstrations (a mask).",
-        **common,
+        **g.common,
     )
+
+
+# study name → its builder (the names of PUSHT_STUDIES)
+_BUILDERS = {
+    "horizon": _horizon_study,
+    "k-frame": _k_frame_study,
+    "demos": _demos_study,
+    "noise": _noise_study,
+    "lambdas": _lambdas_study,
+    "subsample": _subsample_study,
+}
 
 
 def _generated_points(point, sets, n_human_states: int, frame: str) -> list[StudyPoint]:
