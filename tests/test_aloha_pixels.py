@@ -186,13 +186,39 @@ def test_cli_trains_the_encoder_and_records_the_embedding_weight(image_demos, tm
     assert "--task transfer-cube|insertion" in capsys.readouterr().err
 
 
-def test_bench_times_the_runners_call_and_counts_the_policys_memory(image_demos, trained):
-    from gpi.bench.aloha import run_aloha_pixel_bench
+class _Clock:
+    """A perf_counter under which the i-th timed call (reads 2i and 2i + 1) lasts
+    exactly 4i + 1 µs: what a bench reports can be computed."""
 
+    def __init__(self):
+        self.reads = 0
+
+    def perf_counter(self) -> float:
+        self.reads += 1
+        return (self.reads - 1) ** 2 * 1e-6
+
+
+def test_bench_times_the_runners_call_and_counts_the_policys_memory(
+    image_demos, trained, monkeypatch
+):
+    import gpi.bench.engine
+    from gpi.bench.aloha import run_aloha_pixel_bench
+    from gpi.tasks.aloha.policy import load_pixel_policy
+
+    clock = _Clock()
+    monkeypatch.setattr(gpi.bench.engine, "time", clock)
     enc, data = {"transfer-cube": str(trained[0])}, {"transfer-cube": str(image_demos)}
     r = run_aloha_pixel_bench(enc, data, calls=15, log=lambda *_: None)
     row = r["rows"][0]
     assert row["n_demo_states"] == 120 and row["horizon"] == 100
-    assert 0 < row["cnn_p50_ms"] and 0 < row["act_p50_ms"] <= row["act_p99_ms"]
+    # exactly `calls` timed calls of the policy, then `calls` of the CNN (the warm-up
+    # untimed), their percentiles reported in ms
+    assert r["calls"] == 15 and clock.reads == 2 * (15 + 15)
+    act_us, cnn_us = 4.0 * np.arange(15) + 1, 4.0 * np.arange(15, 30) + 1
+    assert row["act_p50_ms"] == pytest.approx(np.percentile(act_us, 50) / 1e3, rel=1e-6)
+    assert row["act_p99_ms"] == pytest.approx(np.percentile(act_us, 99) / 1e3, rel=1e-6)
+    assert row["cnn_p50_ms"] == pytest.approx(np.percentile(cnn_us, 50) / 1e3, rel=1e-6)
     assert row["cnn_bytes"] == AlohaActionEncoder.load(trained[0]).nbytes > 0
+    _, policy, _ = load_pixel_policy("transfer-cube", trained[0])
+    assert row["gpi_bytes"] == policy.nbytes > 120 * 4  # the policy the bench timed
     assert r["targets"] == {"act_ms": 7.0, "memory_mb": 140.0}

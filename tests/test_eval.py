@@ -251,22 +251,224 @@ def test_pixel_observations_go_through_the_segment_encoder():
         evaluate("pusht", {**spec, "obs": "rgb"}, (100000, 100001), max_steps=2, progress=False)
 
 
-def test_every_policy_the_runners_play_is_a_controller():
-    """One interface (gpi.control.Controller): reset with seeds, act on a batch."""
+# -- the controllers the runners play ------------------------------------------------------------
+# What each runner's episode loop (its runner class, and for PushT the video frame helper)
+# reads or sets on the controller it plays, beyond the members gpi.control.Controller
+# declares (reset, act). Listed so that a runner reading a new member fails here until
+# it is listed (or declared); test_runner_loops_use_only_declared_or_listed_members
+# scans the source. None of these is on the protocol (issue 26).
+LOOP_MEMBERS = {
+    # queried: which envs ran a policy query (latency); chosen_agent_point: videos
+    "pusht": ("queried", "chosen_agent_point"),
+    # nbytes, to_dict: describe(); env, obs: set on the scripted expert before each
+    # act (it reads the simulator); trained: read from the DP controller at __init__
+    "robomimic": ("env", "nbytes", "obs", "to_dict", "trained"),
+    "aloha": ("nbytes", "to_dict"),
+    "adroit": ("nbytes", "to_dict"),
+    # start(plan): the followers are built per episode; the loop never calls reset
+    "maze": ("start",),
+}
+# runner: (module, the scopes scanned, names the controller is bound to there (a local,
+# or self.<name>), controller classes whose instances are used directly)
+_LOOPS = {
+    "pusht": ("gpi.tasks.pusht.runner", ("PushTEpisodeRunner", "_frame"), ("ctl", "controller"),
+              ()),
+    "robomimic": ("gpi.tasks.robomimic.runner", ("RobomimicEpisodeRunner",), ("policy",), ()),
+    "aloha": ("gpi.tasks.aloha.runner", ("AlohaEpisodeRunner",), ("policy",), ()),
+    "adroit": ("gpi.tasks.adroit", ("AdroitEpisodeRunner",), ("policy",), ()),
+    "maze": ("gpi.tasks.maze", ("MazeEpisodeRunner",), ("controller",),
+             ("SuffixFollower", "ReplayController")),
+}  # fmt: skip
+
+
+def _declared() -> set[str]:
     from gpi.control import Controller
-    from gpi.tasks.pusht.baselines import DPController, KNNController
 
-    classes = [KNNController, DPController]
-    from gpi.tasks.pusht import PushTController
+    return {n for n in vars(Controller) if not n.startswith("_")}
 
-    classes.append(PushTController)
-    try:
-        from gpi.tasks.adroit import AdroitGPI, ExpertController
+
+@pytest.mark.parametrize("runner", sorted(_LOOPS))
+def test_runner_loops_use_only_declared_or_listed_members(runner):
+    import ast
+    import importlib
+    import inspect
+
+    module, scopes, names, classes = _LOOPS[runner]
+    tree = ast.parse(inspect.getsource(importlib.import_module(module)))
+    used = set()
+    for scope in (n for n in tree.body if getattr(n, "name", None) in scopes):
+        for node in ast.walk(scope):
+            if not isinstance(node, ast.Attribute):
+                continue
+            v = node.value
+            on_local = isinstance(v, ast.Name) and v.id in names
+            on_self = (isinstance(v, ast.Attribute) and v.attr in names
+                       and isinstance(v.value, ast.Name) and v.value.id == "self")  # fmt: skip
+            on_new = (isinstance(v, ast.Call) and isinstance(v.func, ast.Name)
+                      and v.func.id in classes)  # fmt: skip
+            if on_local or on_self or on_new:
+                used.add(node.attr)
+    assert _declared() == {"reset", "act"}
+    assert used - _declared() == set(LOOP_MEMBERS[runner]), runner
+    assert "act" in used, runner  # the scan sees the loop
+
+
+def _pusht_demos(rng):
+    states = [np.c_[rng.uniform(100, 400, (30, 4)), rng.uniform(0, 6, (30, 1))]
+              for _ in range(3)]  # fmt: skip
+    return states, [s[:, :2] + rng.normal(0, 5, (30, 2)) for s in states]
+
+
+def _unit(q):
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def _tiny_dp(obs_dim, action_dim):
+    pytest.importorskip("torch")
+    pytest.importorskip("diffusers")
+    from gpi.baselines.diffusion import DiffusionPolicy, DPConfig
+
+    return DiffusionPolicy.untrained(DPConfig(obs_dim=obs_dim, action_dim=action_dim))
+
+
+def _build_pusht(name, rng, monkeypatch):
+    from gpi.tasks.pusht import PushTController, build_pusht_policy
+    from gpi.tasks.pusht.baselines import DPController, KNNController, build_knn_policy
+
+    cfg, (S, T) = PushTConfig(), _pusht_demos(rng)
+    if name == "PushTController":
+        return PushTController(build_pusht_policy(cfg, S, T), cfg, n_envs=3)
+    if name == "KNNController":
+        return KNNController(build_knn_policy(cfg, S, T), cfg, n_envs=3)
+    return DPController(_tiny_dp(6, 2), n_envs=3)
+
+
+def _lift_states(rng, T):
+    # robomimic lift: eef pos, unit eef quat, fingers, cube pos, unit cube quat, cube - eef
+    x = np.zeros((T, 19))
+    x[:, :3] = np.cumsum(rng.normal(0, 0.01, (T, 3)), 0)
+    x[:, 3:7] = _unit(rng.normal(0, 1, 4) + np.cumsum(rng.normal(0, 0.01, (T, 4)), 0))
+    x[:, 7:9] = rng.uniform(0, 0.04, (T, 2))
+    x[:, 9:12] = rng.normal(0, 0.1, 3)
+    x[:, 12:16] = _unit(rng.normal(0, 1, 4))
+    x[:, 16:19] = x[:, 9:12] - x[:, :3]
+    return x
+
+
+def _aloha_states(rng, T):
+    # transfer-cube: 14 joints, the cube's position and unit quaternion
+    x = np.zeros((T, 21))
+    x[:, :14] = np.cumsum(rng.normal(0, 0.01, (T, 14)), 0)
+    x[:, 14:17] = rng.normal(0, 0.1, 3)
+    x[:, 17:21] = _unit(rng.normal(0, 1, 4))
+    return x
+
+
+def _build_single(name, rng, monkeypatch):
+    """(controller, one observation, the action size) for the one-env runners."""
+    from gpi.data.registry import DemoSet
+
+    if name in ("SuffixFollower", "ReplayController"):
         from gpi.tasks.maze import ReplayController, SuffixFollower
 
-        classes += [AdroitGPI, ExpertController, ReplayController, SuffixFollower]
-    except ImportError:
-        pass
-    for cls in classes:
-        assert callable(getattr(cls, "reset", None)) and callable(getattr(cls, "act", None)), cls
-        assert issubclass(cls, Controller), cls
+        if name == "SuffixFollower":
+            plan = np.c_[np.linspace(0, 1, 10), np.linspace(0, 2, 10)]
+            return SuffixFollower().start(plan), np.r_[0.1, 0.2, 0.0, 0.0], 2
+        return ReplayController().start(rng.normal(0, 1, (5, 2))), np.zeros(4), 2
+    if name in ("AdroitGPI", "ExpertController"):
+        import gpi.tasks.adroit as adroit
+
+        task = "door"
+        expert = adroit.ExpertPolicy.load(task)
+        n, m = expert.obs_dim, len(adroit.ADROIT_JOINTS[task])
+        if name == "ExpertController":
+            return adroit.ExpertController(task), rng.normal(0, 1, n), m
+        # the actuators' ranges without building the env
+        monkeypatch.setitem(adroit._RANGES, task, (np.zeros(m), np.ones(m)))
+        demos = adroit.AdroitDemos(task, [rng.normal(0, 1, (20, n)) for _ in range(3)],
+                                   [rng.uniform(-1, 1, (20, m)) for _ in range(3)],
+                                   [np.zeros(20)] * 3, np.ones(3, bool))  # fmt: skip
+        policy = adroit.AdroitGPI(task, adroit.AdroitConfig(k=2, backend="numpy")).fit(demos)
+        return policy, rng.normal(0, 1, n), m
+    if name in ("ArmGPI", "ArmKNN"):
+        pytest.importorskip("robosuite")
+        from gpi.tasks.robomimic.policy import ArmConfig, ArmGPI, ArmKNN
+
+        demos = DemoSet(observations=[_lift_states(rng, 20) for _ in range(3)],
+                        actions=[rng.uniform(-1, 1, (20, 7)) for _ in range(3)],
+                        format="test", path="-")  # fmt: skip
+        cls = ArmGPI if name == "ArmGPI" else ArmKNN
+        return cls("lift", ArmConfig(backend="numpy")).fit(demos), _lift_states(rng, 1)[0], 7
+    if name == "robomimic _ExpertController":
+        pytest.importorskip("robosuite")
+        from gpi.tasks.robomimic.env import low_dim_obs, make_robomimic_env, reset_to_seed
+        from gpi.tasks.robomimic.runner import _ExpertController
+
+        ctl = _ExpertController("lift")
+        ctl.env = make_robomimic_env("lift")  # what the runner sets before acting
+        ctl.obs = reset_to_seed(ctl.env, 11_000_000)
+        return ctl, low_dim_obs(ctl.obs), 7
+    if name == "robomimic _DPController":
+        pytest.importorskip("robosuite")
+        from gpi.baselines.diffusion import DiffusionPolicy
+        from gpi.tasks.robomimic.runner import _DPController
+
+        dp = _tiny_dp(19, 7)
+        monkeypatch.setattr(DiffusionPolicy, "load", lambda *a, **k: dp)
+        return _DPController("untrained"), _lift_states(rng, 1)[0], 7
+    from gpi.tasks.aloha.policy import AlohaConfig, AlohaGPI
+
+    demos = DemoSet(observations=[_aloha_states(rng, 20) for _ in range(3)],
+                    actions=[_aloha_states(rng, 20)[:, :14] for _ in range(3)],
+                    format="test", path="-")  # fmt: skip
+    policy = AlohaGPI("transfer-cube", AlohaConfig(horizon=2)).fit(demos)
+    return policy, _aloha_states(rng, 1)[0], 14
+
+
+# every controller class a runner plays, by runner
+CONTROLLERS = {
+    "pusht": ("PushTController", "KNNController", "DPController"),
+    "maze": ("SuffixFollower", "ReplayController"),
+    "adroit": ("AdroitGPI", "ExpertController"),
+    "robomimic": ("ArmGPI", "ArmKNN", "robomimic _ExpertController", "robomimic _DPController"),
+    "aloha": ("AlohaGPI",),
+}
+# members listed in LOOP_MEMBERS that only one controller class has (the runner reads
+# them on that class alone)
+_ONLY_ON = {"env": "robomimic _ExpertController", "obs": "robomimic _ExpertController",
+            "trained": "robomimic _DPController"}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "runner, name", [(r, n) for r, names in CONTROLLERS.items() for n in names]
+)
+def test_every_controller_the_runners_play_resets_and_acts(runner, name, monkeypatch):
+    """reset(seeds) then act(observations) answers with the runner's action shape, and
+    the controller has every member its runner's loop reads (LOOP_MEMBERS)."""
+    from gpi.control import Controller
+
+    rng = np.random.default_rng(0)
+    if runner == "pusht":  # the one batched runner: B envs, reset one at a time
+        ctl = _build_pusht(name, rng, monkeypatch)
+        obs = np.c_[rng.uniform(100, 400, (3, 4)), rng.uniform(0, 6, (3, 1))]
+        for i in range(3):
+            ctl.reset(seed=[100 + i], env_ids=[i])
+        a = ctl.act(obs)
+        assert a.shape == (3, 2) and np.all(np.isfinite(a)), name
+        assert ctl.queried.shape == (3,) and ctl.queried.dtype == bool and ctl.queried.all()
+        point = ctl.chosen_agent_point(obs, 1)
+        assert point is None or np.shape(point) == (2,), name
+    else:  # one env: an int seed, one observation (n,) → one action (m,)
+        ctl, x, m = _build_single(name, rng, monkeypatch)
+        ctl.reset(seed=7)
+        a = np.asarray(ctl.act(x))
+        assert a.shape == (m,) and np.all(np.isfinite(a)), name
+    assert isinstance(ctl, Controller), name
+    for member in LOOP_MEMBERS[runner]:
+        if _ONLY_ON.get(member, name) == name:
+            assert hasattr(ctl, member), (name, member)
+    if "nbytes" in LOOP_MEMBERS[runner]:
+        assert isinstance(ctl.nbytes, int) and ctl.nbytes >= 0, name
+    if "to_dict" in LOOP_MEMBERS[runner]:
+        d = ctl.to_dict()
+        assert isinstance(d.get("name"), str) and json.loads(json.dumps(d)) == d, name

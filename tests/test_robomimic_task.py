@@ -323,17 +323,49 @@ def test_sweep_of_robomimic_runs_through_the_one_sweep(lift_file, tmp_path):
         sweep(task, out, axes=axes, seeds=(GEN, GEN + 1), workers=1)
 
 
-def test_latency_bench_rows(lift_file):
-    from gpi.bench.robomimic import run_robomimic_bench
+class _Clock:
+    """A perf_counter under which the i-th timed call (reads 2i and 2i + 1) lasts
+    exactly 4i + 1 µs: what a bench reports can be computed."""
 
+    def __init__(self):
+        self.reads = 0
+
+    def perf_counter(self) -> float:
+        self.reads += 1
+        return (self.reads - 1) ** 2 * 1e-6
+
+
+def test_latency_bench_rows(lift_file, monkeypatch):
+    import gpi.bench.engine
+    from gpi.bench.robomimic import run_robomimic_bench
+    from gpi.tasks.robomimic.policy import ARM_PRESETS
+    from gpi.tasks.robomimic.runner import load_arm_demos
+
+    clock = _Clock()
+    monkeypatch.setattr(gpi.bench.engine, "time", clock)
     r = run_robomimic_bench({"lift": str(lift_file[0])}, calls=20, sizes=(2, 4),
                             log=lambda *_: None)  # fmt: skip
     rows = r["rows"]
     assert [(x["policy"], x["n_demos"]) for x in rows] == [
         ("gpi", 2), ("knn", 2), ("gpi", 4), ("knn", 4)
     ]  # fmt: skip
-    assert all(x["act_p50_us"] > 0 and x["act_p99_us"] >= x["act_p50_us"] for x in rows)
-    assert rows[0]["backend"] == "blocks"
+    assert rows[0]["backend"] == "blocks" and rows[1]["backend"] == "numpy"
+    # each row: exactly `calls` timed calls (warm-up untimed), their percentiles in µs
+    assert r["calls"] == 20 and clock.reads == 2 * 20 * len(rows)
+    for j, row in enumerate(rows):
+        us = 4.0 * np.arange(20 * j, 20 * (j + 1)) + 1
+        assert row["act_p50_us"] == pytest.approx(np.percentile(us, 50), rel=1e-6), row
+        assert row["act_p99_us"] == pytest.approx(np.percentile(us, 99), rel=1e-6), row
+        # the sizes and bytes are those of the policy fitted on the first n demos
+        demos, _ = load_arm_demos("lift", str(lift_file[0]), row["n_demos"])
+        fresh = (ArmGPI if row["policy"] == "gpi" else ArmKNN)("lift", ARM_PRESETS["lift"])
+        fresh.fit(demos)
+        assert row["n_states"] == sum(len(o) for o in demos.observations)
+        assert row["policy_bytes"] == fresh.nbytes, row
+    # kNN keeps every demo state and action in float64, nothing else
+    knn = ArmKNN("lift", ARM_PRESETS["lift"]).fit(load_arm_demos("lift", str(lift_file[0]), 4)[0])
+    width = knn.policy_.states_.shape[1] + knn.policy_.actions_.shape[1]
+    assert rows[3]["policy_bytes"] == 8 * rows[3]["n_states"] * width
 
 
 def test_diffusion_policy_trains_on_the_arm_demos_and_runs_in_the_harness(lift_file, tmp_path):
