@@ -4,9 +4,11 @@ import tempfile
 import numpy as np
 import pytest
 
-# Compiled kernels of this run go to a folder of its own (the tests write nothing
-# outside temp dirs); set GPI_KERNEL_DIR to reuse a cache between runs.
-os.environ.setdefault("GPI_KERNEL_DIR", tempfile.mkdtemp(prefix="gpi-test-kernels-"))
+# numba caches the compiled kernels in a temp folder (the tests write nothing outside
+# temp dirs), kept between runs: they compile once per machine, for every metric
+os.environ.setdefault(
+    "NUMBA_CACHE_DIR", os.path.join(tempfile.gettempdir(), f"gpi-numba-cache-{os.getuid()}")
+)
 
 
 @pytest.fixture

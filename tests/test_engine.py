@@ -229,38 +229,71 @@ def test_a_row_with_no_demo_left_is_an_error_naming_the_row(rng):
         policy.query(X, demo_mask=mask)
 
 
-# -- 3. kernels are cached on disk ------------------------------------------------------
+# -- 3. kernels are ordinary code, compiled once for every metric -----------------------
 _PROBE = """
 import json, sys, time
 import numpy as np
-from gpi import Angle, Euclidean, GPIPolicy, StateMetric, Term
-m = StateMetric([Term("a", (0, 1), Euclidean(), 1.0, "robot"),
-                 Term("t", (2,), Angle(), 0.37, "env")], 3)
+from gpi import Angle, Euclidean, GPIPolicy, Quaternion, StateMetric, Term
+w = float(sys.argv[1])
+terms = [Term("a", (0, 1), Euclidean(), 1.0, "robot"), Term("t", (2,), Angle(), w, "env")]
+if len(sys.argv) > 2:  # another shape of metric: one more term, of another kind
+    terms.append(Term("u", (3,), Euclidean(), 2.0 * w, "env"))
+n = 3 + (len(sys.argv) > 2)
 rng = np.random.default_rng(0)
-p = GPIPolicy(k=2, metric=m, actuated=[0, 1], backend="blocks").fit(
-    [np.cumsum(rng.normal(0, 0.1, (20, 3)), 0) for _ in range(3)])
+demos = [np.cumsum(rng.normal(0, 0.1, (20, n)), 0) for _ in range(3)]
 t0 = time.perf_counter()
-p.act(np.zeros(3))
+p = GPIPolicy(k=2, metric=StateMetric(terms, n), actuated=[0, 1], backend="blocks").fit(demos)
+p.act(np.zeros(n))
 dt = time.perf_counter() - t0
-k = p.index_.kernels
+from gpi.search import kernels as k
 print(json.dumps({"seconds": dt, "hits": sum(k.act.stats.cache_hits.values()),
                   "misses": sum(k.act.stats.cache_misses.values())}))
 """
 
 
+def _probe(env, *args):
+    out = subprocess.run(
+        [sys.executable, "-c", _PROBE, *args], env=env, capture_output=True, text=True, check=True
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
+
+
 @pytest.mark.skipif(not numba_available(), reason="numba not installed")
-def test_compiled_kernels_are_cached_between_processes(tmp_path):
-    env = dict(os.environ, GPI_KERNEL_DIR=str(tmp_path / "kernels"))
+def test_a_new_metric_compiles_nothing_once_the_kernels_are_cached():
+    env = dict(os.environ)  # the run's numba cache (conftest): warm after the first call
     env.pop("GPI_QUIET", None)
+    _probe(env, "0.37")
+    for args in (("0.91",), ("0.5", "wider")):  # other weights; another term and kind
+        seen, err = _probe(env, *args)
+        assert seen["hits"] >= 1 and seen["misses"] == 0, args
+        assert "compiling" not in err  # said only when it happens
 
-    def run():
-        out = subprocess.run(
-            [sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, check=True
-        )
-        return json.loads(out.stdout.strip().splitlines()[-1]), out.stderr
 
-    first, err1 = run()
-    second, err2 = run()
-    assert first["misses"] >= 1 and "compiling the search kernels" in err1
-    assert second["hits"] >= 1 and second["misses"] == 0
-    assert "compiling" not in err2  # said only when it happens
+@pytest.mark.skipif(not numba_available(), reason="numba not installed")
+def test_compilation_is_announced_when_the_cache_is_empty(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    env.pop("GPI_QUIET", None)
+    code = "from gpi.search import kernels; kernels.announce_compilation()"
+    err = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True).stderr  # fmt: skip
+    assert "compiling the search kernels" in err
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba not installed")
+def test_changing_weights_gains_or_lambdas_compiles_nothing(rng):
+    from gpi.search import kernels
+
+    demos = [np.cumsum(rng.normal(0, 0.1, (30, 3)), 0) for _ in range(4)]
+    metric = lambda w: StateMetric([Term("a", (0, 1), Euclidean(), 1.0, "robot"),
+                                    Term("t", (2,), Angle(), w, "env")], 3)  # fmt: skip
+    p = GPIPolicy(k=2, metric=metric(0.3), actuated=[0, 1], backend="blocks").fit(demos)
+    X = rng.normal(0, 0.3, (8, 3))
+    p.act_batch(X)
+    before = {f: len(getattr(kernels, f).overloads) for f in ("act", "search", "compose")}
+    for change in ({"metric": metric(1.7)}, {"attraction_gain": [0.5, 2.0]},
+                   {"lambda1": 0.7, "lambda2": 0.2, "beta": 3.0}):  # fmt: skip
+        p.set_params(**change)
+        fresh = GPIPolicy(**p.get_params()).fit(demos)
+        np.testing.assert_array_equal(p.act_batch(X), fresh.act_batch(X))
+    after = {f: len(getattr(kernels, f).overloads) for f in ("act", "search", "compose")}
+    assert after == before

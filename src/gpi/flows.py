@@ -27,13 +27,30 @@ import numpy as np
 __all__ = ["Constant", "Exponential", "Schedule", "as_schedule", "softmax_weights"]
 
 
+def schedule_value(p, du):
+    """λ(du) for the parameters p = [code, a, b, c] of a schedule (`Schedule.params`):
+    the one definition of every schedule, plain arithmetic that numpy evaluates on
+    arrays (the reference) and numba compiles for the kernels (`gpi.search.kernels`).
+    A new schedule adds its code here and a class below, nothing else."""
+    if p[0] == 0.0:  # Constant(a)
+        return p[1]
+    # Exponential(near=a, far=b, scale=c)
+    return p[2] + (p[1] - p[2]) * np.exp(-du / p[3])
+
+
 class Schedule:
     """λ(d): a non-negative weight as a function of the demo's distance."""
 
     kind = ""
 
-    def __call__(self, d: np.ndarray) -> np.ndarray:
+    @property
+    def params(self) -> np.ndarray:
+        """[code, a, b, c] as `schedule_value` reads them."""
         raise NotImplementedError
+
+    def __call__(self, d: np.ndarray) -> np.ndarray:
+        d = np.asarray(d, float)
+        return np.broadcast_to(schedule_value(self.params, d), d.shape).astype(float)
 
     def to_dict(self) -> dict:
         raise NotImplementedError
@@ -63,8 +80,9 @@ class Constant(Schedule):
     def __init__(self, value: float, name: str = "value"):
         self.value = _check_weight(value, name)
 
-    def __call__(self, d):
-        return np.full(np.shape(d), self.value)
+    @property
+    def params(self):
+        return np.array([0.0, self.value, 0.0, 1.0])
 
     def to_dict(self):
         return {"type": self.kind, "value": self.value}
@@ -91,8 +109,9 @@ class Exponential(Schedule):
             raise ValueError(f"{name}.scale: expected > 0, got {scale!r}")
         self.scale = s
 
-    def __call__(self, d):
-        return self.far + (self.near - self.far) * np.exp(-np.asarray(d, float) / self.scale)
+    @property
+    def params(self):
+        return np.array([1.0, self.near, self.far, self.scale])
 
     def to_dict(self):
         return {"type": self.kind, "near": self.near, "far": self.far, "scale": self.scale}
@@ -133,10 +152,8 @@ def softmax_weights(distance: np.ndarray, beta: float) -> np.ndarray:
 
 
 def schedule_params(schedule: Schedule) -> np.ndarray:
-    """[kind, a, b, c] for the compiled composition: constant (value) or
-    exponential (near, far, scale)."""
-    if isinstance(schedule, Exponential):
-        return np.array([1.0, schedule.near, schedule.far, schedule.scale])
-    if isinstance(schedule, Constant):
-        return np.array([0.0, schedule.value, 0.0, 1.0])
-    raise ValueError(f"no compiled form for schedule {schedule!r}")
+    """[code, a, b, c] for the compiled composition (see `schedule_value`)."""
+    try:
+        return np.asarray(schedule.params, np.float64)
+    except NotImplementedError:
+        raise ValueError(f"no compiled form for schedule {schedule!r}") from None

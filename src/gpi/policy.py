@@ -331,7 +331,6 @@ class GPIPolicy:
         )
 
     demos_: Demos | None = None
-    _compose_fn = None
 
     # -- fitting -----------------------------------------------------------------------
     def fit(self, states, actions=None) -> GPIPolicy:
@@ -354,7 +353,7 @@ class GPIPolicy:
             # the median distance between consecutive demo states, under the metric
             # itself (a cosine term has no segment lengths for pruning, but has steps)
             valid = Segments.validity(self.demos_)
-            held = getattr(self.index_, "segments", None)
+            held = self.index_.segments
             if held is not None and self.metric_.geodesic:  # measured by the index already
                 steps = held.length[valid]
             else:
@@ -443,8 +442,6 @@ class GPIPolicy:
             d.actuated, self.attraction_gain_,
         )  # fmt: skip
         self.backend_ = self.index_.name
-        kernels = self.index_.kernels
-        self._compose_fn = getattr(kernels, "compose", None)
         self._n = d.state_dim
         self._flow_cache = None
 
@@ -467,7 +464,7 @@ class GPIPolicy:
     def _tables(self) -> Segments:
         # the exhaustive indexes hold them; for the others they are made when asked
         # (not kept: "blocks" acts without them)
-        held = getattr(self.index_, "segments", None)
+        held = self.index_.segments
         return held if held is not None else Segments(self.metric_, self.demos_)
 
     @property
@@ -535,7 +532,8 @@ class GPIPolicy:
         return self._actions(X, "X", 2)
 
     def _actions(self, X, name: str, ndim: int) -> np.ndarray:
-        if self._compose_fn is not None:  # search and composition in one compiled call
+        index = getattr(self, "index_", None)  # None before fit: said by _check_queries
+        if index is not None and index.composes:  # search and composition in one call
             try:
                 rows = np.asarray(X, dtype=np.float64)
             except (TypeError, ValueError):
@@ -640,16 +638,10 @@ class GPIPolicy:
             if full
             else np.where(empty, np.nan, flat - d.starts[np.maximum(demo, 0)])
         )
-        if self._compose_fn is not None:  # compiled twin of the lines below
-            B, K = demo.shape
-            n, m = d.state_dim, d.action_dim
-            weight, point = np.empty((B, K)), np.empty((B, K, n))
-            progression, attraction = np.empty((B, K, m)), np.empty((B, K, m))
-            action = np.empty((B, m))
-            A, stop, unit, beta, l1, l2 = self._flows
-            self._compose_fn(np.ascontiguousarray(X, dtype=np.float64), demo, flat, dist,
-                             self._features, A, d.ends, stop, unit, beta, l1, l2, weight, point,
-                             progression, attraction, action)  # fmt: skip
+        if self.index_.composes:  # compiled twin of the lines below
+            weight, point, progression, attraction, action = self.index_.compose(
+                X, demo, flat, dist, self._flows
+            )
             return Query(demo, index, dist, weight, point, progression, attraction, action)
         point, progression, attraction = self.flows(
             X, flat if full else np.where(empty, 0.0, flat), dist

@@ -10,6 +10,8 @@ projection, no restriction, one thread:
   `act` together (an index may load or compile its kernels at fit);
 * `act_us` / `search_us`: p50 of single calls after warm-up;
 * `batch1024_us_per_query`: `act_batch` on 1024 queries, per query;
+* `act_1m_us`: p50 of single calls on a million demo states (the PushT demos
+  and 38 copies of them, each shifted by a few pixels: 1,000,350 states);
 * `kdtree_us_per_query`: scipy's cKDTree answering a plain 1024-point 3-NN batch
   on the same features (a scale, not a like-for-like search).
 
@@ -80,7 +82,7 @@ def _commit(path: str) -> str | None:
 def _first_act_seconds(src: str | None, cache_dir: str) -> tuple[float, float]:
     env = dict(os.environ)
     env["NUMBA_CACHE_DIR"] = cache_dir
-    env["GPI_KERNEL_DIR"] = os.path.join(cache_dir, "gpi-kernels")
+    env["GPI_KERNEL_DIR"] = os.path.join(cache_dir, "gpi-kernels")  # where older trees wrote
     env["NUMBA_NUM_THREADS"] = "1"
     if src is not None:
         env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
@@ -115,12 +117,29 @@ def measure_here(calls: int = 2000) -> dict:
     batch = p50(policy.act_batch, [(X,)] * 20) / len(X)
     tree = cKDTree(policy.demos_.states.astype(np.float64))
     kd = p50(lambda q: tree.query(q, 3, workers=1), [(X,)] * 20) / len(X)
+    big = _million_state_policy(scope, rng)
+    act_1m = p50(big.act, [(f,) for f in feats[: calls // 4]])
     return {
         "act_us": act,
         "search_us": search,
         "batch1024_us_per_query": batch,
         "kdtree_us_per_query": kd,
+        "act_1m_us": act_1m,
     }
+
+
+def _million_state_policy(scope: dict, rng):
+    """The preset's policy on the PushT demos and 38 shifted copies (1,000,350 states)."""
+    from gpi.tasks.pusht import build_pusht_policy
+
+    states, targets = scope["states"], scope["targets"]
+    big_s, big_t = list(states), list(targets)
+    for _ in range(38):
+        shift = np.zeros(5)
+        shift[:4] = rng.normal(0, 3.0, 4)  # agent and block, in pixels
+        big_s += [s + shift for s in states]
+        big_t += [t + shift[:2] for t in targets]
+    return build_pusht_policy(scope["cfg"], big_s, big_t)
 
 
 def _steady(src: str | None) -> dict:
@@ -198,6 +217,7 @@ ENGINE_COLUMNS = [
     ("search µs", 10, ".1f", lambda r: r["search_us"]),
     ("1024 µs/q", 10, ".2f", lambda r: r["batch1024_us_per_query"]),
     ("kd-tree µs/q", 12, ".2f", lambda r: r["kdtree_us_per_query"]),
+    ("1M act µs", 10, ".1f", lambda r: r.get("act_1m_us", float("nan"))),
 ]
 
 

@@ -19,8 +19,10 @@ restrictions (`Restriction`). Backends:
 
 The exact backends return the same demos, points and distances (tested);
 "auto" picks "blocks" (or "brute" for metrics without box bounds) when
-numba is installed, else "numpy". The compiled kernels come from one
-generator (`gpi.search.codegen`) and are cached on disk.
+numba is installed, else "numpy". The compiled kernels are ordinary numba
+functions (`gpi.search.kernels`) that take the metric as arrays
+(`MetricProgram`): one compilation, cached on disk by numba, serves every
+metric, weight and gain.
 """
 
 from __future__ import annotations
@@ -70,17 +72,14 @@ def make_index(
 ) -> SearchIndex:
     """The index of `backend` ("auto" resolved) over the demos, states F (n, N).
 
-    `actuated` and `gain` let the compiled backends build the composition of the
-    flows beside the search (`SearchIndex.kernels.compose`)."""
+    `actuated` and `gain` let the compiled backends compose the flows beside the
+    search (`SearchIndex.compose`)."""
     name = resolve_backend(backend, metric)
     cls = INDEXES[name]
     if name in ("brute", "blocks"):
-        from gpi.search.codegen import kernel_module
-
         program = MetricProgram(metric)
-        acts = None if actuated is None or not program.fusable else tuple(int(a) for a in actuated)
-        kernels = kernel_module(program, acts, None if gain is None else tuple(map(float, gain)))
-        if name == "brute":
-            return cls(metric, demos, F, projection, kernels)
-        return cls(metric, demos, F, projection, kernels, program)
+        index = cls(metric, demos, F, projection, program)
+        if actuated is not None and program.fusable:
+            index.composition = program.compose_arrays(actuated, gain)
+        return index
     return cls(metric, demos, F, projection)

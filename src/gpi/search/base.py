@@ -10,7 +10,7 @@ import numpy as np
 from gpi.demos import Demos
 from gpi.metrics import StateMetric
 
-__all__ = ["Restriction", "SearchIndex", "Segments"]
+__all__ = ["CompiledIndex", "Restriction", "SearchIndex", "Segments"]
 
 
 @dataclass(frozen=True)
@@ -124,7 +124,8 @@ class SearchIndex:
 
     name: ClassVar[str] = ""
     exact: ClassVar[bool] = True
-    kernels = None  # the compiled kernel module, for the backends that have one
+    # the per-segment tables, where the backend keeps them (the exhaustive ones)
+    segments: Segments | None = None
 
     def __init__(self, metric: StateMetric, demos: Demos, F: np.ndarray, projection: str):
         self.metric = metric
@@ -145,9 +146,50 @@ class SearchIndex:
         return None
 
     @property
+    def composes(self) -> bool:
+        """True when `compose` is compiled here (else the caller composes in numpy)."""
+        return False
+
+    def compose(self, X, demo, flat, dist, flows) -> tuple[np.ndarray, ...]:
+        """The compiled twin of `GPIPolicy.flows` and its weighted sum for the search's
+        answer: (weight (B, K), point (B, K, n), progression, attraction (B, K, m),
+        action (B, m)); `flows` as `act` takes them. Only where `composes`."""
+        raise NotImplementedError(f"backend {self.name!r}: no compiled composition")
+
+    @property
     def nbytes(self) -> int:
         """Bytes held beyond the demo states and actions."""
         return 0
+
+
+class CompiledIndex:
+    """What the compiled backends share: the metric as arrays (`MetricProgram`) and,
+    where the metric allows, the compiled composition of the flows."""
+
+    composition: tuple | None = None  # `MetricProgram.compose_arrays`, set by make_index
+
+    def _compiled(self, program) -> None:
+        from gpi.search import kernels  # numba: an optional dependency
+
+        kernels.announce_compilation()
+        self.kernels = kernels
+        self.program = program.arrays  # (PI, PF)
+        self.n_cuts = program.n_cuts
+
+    @property
+    def composes(self) -> bool:
+        return self.composition is not None
+
+    def compose(self, X, demo, flat, dist, flows) -> tuple[np.ndarray, ...]:
+        B, K = demo.shape
+        n, m = self.F.shape[0], flows[0].shape[1]
+        out = (np.empty((B, K)), np.empty((B, K, n)), np.empty((B, K, m)), np.empty((B, K, m)),
+               np.empty((B, m)))  # fmt: skip
+        A, stop, unit, beta, l1, l2 = flows
+        self.kernels.compose(np.ascontiguousarray(X, dtype=np.float64), demo, flat, dist,
+                             self.F, A, self.demos.ends, stop, unit, beta, l1, l2, *out,
+                             self.composition)  # fmt: skip
+        return out
 
 
 def finish(demo: np.ndarray, flat: np.ndarray, dist: np.ndarray):

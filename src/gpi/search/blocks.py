@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpi.search.base import SearchIndex
+from gpi.search.base import CompiledIndex, SearchIndex
 from gpi.search.program import ANGLE, QUAT, MetricProgram
 
 __all__ = ["BlockIndex", "BlocksIndex"]
@@ -50,14 +50,14 @@ DENSE_RATIO = 0.1
 _PROBE_STATES = 256
 
 
-class BlocksIndex(SearchIndex):
+class BlocksIndex(CompiledIndex, SearchIndex):
     """The "blocks" backend: `BlockIndex` and the compiled branch and bound."""
 
     name = "blocks"
 
-    def __init__(self, metric, demos, F, projection, kernels, program: MetricProgram):
+    def __init__(self, metric, demos, F, projection, program: MetricProgram):
         super().__init__(metric, demos, F, projection)
-        self.kernels = kernels
+        self._compiled(program)
         self._build(program, BLOCK)
         self.density_ = self._density(program)
         if self.density_ < DENSE_RATIO:
@@ -81,7 +81,7 @@ class BlocksIndex(SearchIndex):
         mask[np.arange(j.size), np.searchsorted(d.ends, j, side="right")] = False
         X = np.ascontiguousarray(self.F[:, j].T, dtype=np.float64)
         _, _, dist, _ = self.kernels.block_rows(X, *self._args, _NO_MASK, mask, _NO_EXCLUDE, 1,
-                                                False)  # fmt: skip
+                                                False, *self.program, self.n_cuts)  # fmt: skip
         near = dist[:, 0][np.isfinite(dist[:, 0])]
         tree = self.tree
         box = tree.node_box[tree.node_child < 0].astype(np.float64)
@@ -114,15 +114,17 @@ class BlocksIndex(SearchIndex):
             dmask = _NO_MASK if r.demo_mask is None else r.demo_mask
             excl = _NO_EXCLUDE if r.exclude is None else r.exclude
         demo, flat, dist, _ = self.kernels.block_rows(X, *self._args, smask, dmask, excl, K,
-                                                      self.curve)  # fmt: skip
+                                                      self.curve, *self.program,
+                                                      self.n_cuts)  # fmt: skip
         return demo, flat, dist
 
     def act(self, X, k, flows):
-        if not hasattr(self.kernels, "act") or flows is None:
+        if self.composition is None or flows is None:
             return None
         K = int(min(k, self.demos.n_episodes))
         action, status = self.kernels.act(
-            np.ascontiguousarray(X, dtype=np.float64), *self._args, K, self.curve, *flows
+            np.ascontiguousarray(X, dtype=np.float64), *self._args, K, self.curve, *flows,
+            *self.program, self.n_cuts, self.composition,
         )
         if status == 2:
             raise ValueError("X: contains NaN or inf")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpi.search.base import Restriction, SearchIndex, Segments, padded
+from gpi.search.base import CompiledIndex, Restriction, SearchIndex, Segments, padded
 from gpi.search.solver import solve_segments
 
 __all__ = ["NumpyIndex", "BruteIndex"]
@@ -137,15 +137,15 @@ class NumpyIndex(SearchIndex):
         return demo[0][keep], flat[0][keep], dist[0][keep]
 
 
-class BruteIndex(NumpyIndex):
+class BruteIndex(CompiledIndex, NumpyIndex):
     """The exhaustive search compiled (numba): distances, per-demo minima, the curve
     projection and the top-K in one call, into preallocated buffers."""
 
     name = "brute"
 
-    def __init__(self, metric, demos, F, projection, kernels):
+    def __init__(self, metric, demos, F, projection, program):
         super().__init__(metric, demos, F, projection)
-        self.kernels = kernels
+        self._compiled(program)
 
     def _search(self, X, K, restriction):
         d = self.demos
@@ -154,10 +154,10 @@ class BruteIndex(NumpyIndex):
         D, dmin = np.empty((B, N)), np.empty((B, E))
         amin = np.empty((B, E), dtype=np.int64)
         X = np.ascontiguousarray(X, dtype=np.float64)
-        self.kernels.nearest(X, self.F, d.starts, d.ends, mask, D, dmin, amin)
+        self.kernels.nearest(X, self.F, d.starts, d.ends, mask, D, dmin, amin, *self.program)
         demo = np.empty((B, K), dtype=np.int64)
         flat, dist = np.empty((B, K)), np.empty((B, K))
         sg = self.segments
         self.kernels.rows(X, self.F, D, dmin, amin, sg.length, sg.valid, d.starts, d.ends, K,
-                          self.curve, demo, flat, dist)  # fmt: skip
+                          self.curve, demo, flat, dist, *self.program, self.n_cuts)  # fmt: skip
         return demo, flat, dist

@@ -10,12 +10,25 @@ import numpy as np
 from gpi.metrics import StateMetric, compiled_kind, user_metric_names
 
 __all__ = ["BACKENDS", "MetricProgram", "numba_available", "resolve_backend", "EUCLID", "ANGLE",
-           "QUAT", "COSINE"]  # fmt: skip
+           "QUAT", "COSINE", "SLACK", "MIXED_COSINE_CUTS"]  # fmt: skip
 
 BACKENDS = ("auto", "numpy", "brute", "blocks", "tree", "ann")
 
-# Term kinds understood by the generated kernels.
+# Term kinds understood by the compiled kernels (`gpi.search.kernels`).
 EUCLID, ANGLE, QUAT, COSINE = 0, 1, 2, 3
+# A bound is trusted to this relative precision (rounding in the boxes' unwrapped
+# angles and in the distance sums): a block is skipped only if bound·(1 − slack) > τ.
+SLACK = 1e-9
+# a cosine term beside other terms: pieces each segment is also cut into (see the
+# solver in `gpi.search.kernels`)
+MIXED_COSINE_CUTS = 8
+# rows of `MetricProgram.arrays`: PI (int64) per coordinate slot, per term, header; PF
+# (float64) per coordinate slot, per term
+IDX, CKIND, FIRST, LAST, TKIND, TPTR, HEAD = range(7)
+CPER, CINV, CW, TW, TPER = range(5)
+_PI_ROWS, _PF_ROWS = 7, 5
+# pull kinds of the action coordinates in the compiled composition
+PULL_NONE, PULL_EUCLID, PULL_ANGLE, PULL_QUAT = 0, 1, 2, 3
 # what each built-in class declares (`gpi.metrics.compiled_kind`) → its kernel kind
 KERNEL_KINDS = {"euclidean": EUCLID, "angle": ANGLE, "axial_angle": ANGLE, "quaternion": QUAT,
                 "cosine": COSINE}  # fmt: skip
@@ -109,15 +122,95 @@ class MetricProgram:
         return [int(i) for i in self.idx[self.ptr[t] : self.ptr[t + 1]]]
 
     @property
-    def key(self) -> tuple:
-        """Identifies the generated kernels (same metric → same compiled code)."""
-        return (
-            tuple(self.kinds),
-            tuple(self.weights),
-            tuple(self.periods),
-            tuple(self.ptr),
-            tuple(self.idx),
-        )
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The metric as every compiled kernel takes it: (PI int64, PF float64), rows
+        named by the module's constants. Per coordinate slot c of the terms' index
+        (columns 0..nc−1): IDX the state coordinate, CKIND its term's kind, FIRST /
+        LAST whether it opens / closes its term; CPER, CINV, CW its term's period, 1 /
+        period (angles) and weight. Per term t: TKIND, TPTR (its slots are TPTR[t] ..
+        TPTR[t + 1]), TW, TPER. HEAD: nc, number of terms, and 1 when every term is
+        Euclidean or angle (the kernels' flat loop)."""
+        nc, nt = self.idx.size, self.kinds.size
+        width = max(nc, nt + 1, 3)
+        PI = np.zeros((_PI_ROWS, width), np.int64)
+        PF = np.zeros((_PF_ROWS, width))
+        PI[IDX, :nc] = self.idx
+        PI[TKIND, :nt] = self.kinds
+        PI[TPTR, : nt + 1] = self.ptr
+        PF[TW, :nt] = self.weights
+        PF[TPER, :nt] = self.periods
+        for t in range(nt):
+            c0, c1 = int(self.ptr[t]), int(self.ptr[t + 1])
+            PI[CKIND, c0:c1] = self.kinds[t]
+            PI[FIRST, c0], PI[LAST, c1 - 1] = 1, 1
+            PF[CPER, c0:c1] = self.periods[t]
+            PF[CINV, c0:c1] = 1.0 / self.periods[t] if self.kinds[t] == ANGLE else 0.0
+            PF[CW, c0:c1] = self.weights[t]
+        flat = bool(np.all((self.kinds == EUCLID) | (self.kinds == ANGLE)))
+        PI[HEAD, :3] = (nc, nt, int(flat))
+        return PI, PF
+
+    @property
+    def n_cuts(self) -> int:
+        """The most cut points the solver finds on one segment (its scratch buffer)."""
+        mixed = self.kinds.size > 1
+        n = 0
+        for t, kind in enumerate(self.kinds):
+            if kind == ANGLE:
+                n += int(self.ptr[t + 1] - self.ptr[t])
+            elif kind == QUAT:
+                n += 1
+            elif kind == COSINE:
+                n += MIXED_COSINE_CUTS if mixed else 1
+        return n
+
+    def compose_arrays(self, actuated, gain) -> tuple[np.ndarray, ...]:
+        """What the compiled composition takes (its argument C): per state coordinate
+        how it interpolates (kind, period, quaternion term), the quaternion terms'
+        coordinates, and per action coordinate its pull (kind, coordinate, period,
+        gain) and which quaternion terms are pulled. Later terms win where terms
+        share a coordinate (as the numpy reference's per-term loop)."""
+        actuated = np.asarray(actuated, np.int64)
+        gain = np.ones(actuated.size) if gain is None else np.asarray(gain, np.float64)
+        ckind = np.zeros(self.dim, np.int64)
+        cperiod = np.zeros(self.dim)
+        cterm = np.full(self.dim, -1, np.int64)
+        qptr, qidx = [0], []
+        angle, quat, robot = {}, {}, {}
+        for t, kind in enumerate(self.kinds):
+            cs = self.coords(t)
+            if kind == QUAT:
+                qidx += cs
+                qptr.append(len(qidx))
+            for f in cs:
+                if kind == ANGLE:
+                    angle[f] = float(self.periods[t])
+                if kind == QUAT:
+                    quat[f] = len(qptr) - 2
+                if self.roles[t] == "robot":
+                    robot[f] = {ANGLE: PULL_ANGLE, QUAT: PULL_QUAT}.get(int(kind), PULL_EUCLID)
+        for f in range(self.dim):
+            if f in quat:
+                ckind[f], cterm[f] = QUAT, quat[f]
+            elif f in angle:
+                ckind[f], cperiod[f] = ANGLE, angle[f]
+        m = actuated.size
+        pkind = np.zeros(m, np.int64)
+        pcoord = np.zeros(m, np.int64)
+        pperiod = np.zeros(m)
+        qpulled = np.zeros(len(qptr) - 1, np.bool_)
+        for i, f in enumerate(actuated.tolist()):
+            if f < 0 or gain[i] == 0 or f not in robot:
+                continue
+            pkind[i], pcoord[i] = robot[f], f
+            if robot[f] == PULL_ANGLE:
+                pperiod[i] = angle[f]
+            if robot[f] == PULL_QUAT:
+                qpulled[quat[f]] = True
+        qidx = np.asarray(qidx, np.int64).reshape(1, -1)
+        gain = np.ascontiguousarray(gain, np.float64)
+        return (ckind, cperiod, cterm, np.asarray(qptr, np.int64), qidx,
+                pkind, pcoord, pperiod, gain, qpulled)  # fmt: skip
 
     @property
     def fusable(self) -> bool:

@@ -1,6 +1,6 @@
 """The curve projection in numpy: the nearest point of each segment to a query.
 
-The reference twin of the compiled solver (`gpi.search.codegen`, whose
+The reference twin of the compiled solver (`gpi.search.kernels`, whose
 docstring says why the cuts make golden-section search exact): closed form
 for one Euclidean term; else the segment is cut where a term stops being
 convex (an angle's antipode, a quaternion term's zero, a cosine term's
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from gpi.metrics import Angle, Cosine, Euclidean, Quaternion, StateMetric
-from gpi.search.codegen import MIXED_COSINE_CUTS
+from gpi.search.program import MIXED_COSINE_CUTS
 
 __all__ = ["solve_segments", "cut_points"]
 
