@@ -21,6 +21,33 @@ from gpi.tasks.adroit import generate_adroit_demos
 from gpi.tasks.maze import generate_maze_demos
 
 
+def _parser_download(dsub) -> None:
+    """`gpi data download DATASET`"""
+    d = dsub.add_parser("download", help="download, verify and install a dataset")
+    d.add_argument("dataset", choices=["pusht", "robomimic"], help="which dataset")
+    d.add_argument(
+        "--task", default=None, choices=["lift", "can", "square"], help="robomimic: the task"
+    )
+    d.add_argument(
+        "--kind",
+        default="ph",
+        choices=["ph", "mh"],
+        help="robomimic: proficient-human (ph, 200 demos) or multi-human (mh, 300)",
+    )
+    d.add_argument(
+        "--dest", default=None, help="data folder (default: $GPI_DATA_DIR or ~/.cache/gpi)"
+    )
+    d.add_argument(
+        "--source",
+        default=None,
+        help="pusht: URL, pusht.zip, a folder holding the .zarr, or the .zarr itself "
+        "(default: Diffusion Policy's published pusht.zip); robomimic: URL or a local "
+        "low_dim_v15.hdf5 (default: robomimic's v1.5 file on its dataset repository)",
+    )
+    d.add_argument("--quiet", action="store_true", help="no progress bar")
+    d.set_defaults(func=_cmd_download)
+
+
 def _cmd_download(args: argparse.Namespace) -> int:
     if args.dataset == "robomimic":
         require("data download robomimic", ("h5py",), "robomimic")
@@ -37,6 +64,22 @@ def _cmd_download(args: argparse.Namespace) -> int:
         path = download_pusht(dest=args.dest, source=args.source, quiet=args.quiet)
     print(path)
     return 0
+
+
+def _parser_generate_maze(gsub) -> None:
+    """`gpi data generate maze`"""
+    g = gsub.add_parser("maze", help="PointMaze legs from D4RL's waypoint demonstrator")
+    g.add_argument("--maze", required=True, choices=["umaze", "medium", "large"])
+    g.add_argument("--episodes", type=int, default=None, help="number of demonstration legs")
+    g.add_argument("--steps", type=int, default=None, help="or: total steps (D4RL: 1000000)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--action-noise", type=float, default=0.0, help="σ of Gaussian action noise")
+    g.add_argument("--out", required=True, help="demonstration file (.npz)")
+    g.add_argument(
+        "--minari", default=None, help="also write a Minari dataset with this id (needs minari)"
+    )
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_generate_maze)
 
 
 def _cmd_generate_maze(args: argparse.Namespace) -> int:
@@ -56,6 +99,37 @@ def _cmd_generate_maze(args: argparse.Namespace) -> int:
         dataset = demos.to_minari(args.minari)
         print(f"minari dataset {args.minari}: {dataset.total_episodes} episodes")
     return 0
+
+
+def _parser_generate_pusht(gsub) -> None:
+    """`gpi data generate pusht`"""
+    g = gsub.add_parser(
+        "pusht",
+        help="PushT rollouts of a policy (GPI, kNN, DP) on reserved seeds, kept on success",
+    )
+    first = GENERATION_SEEDS["pusht"].start
+    g.add_argument(
+        "--seeds",
+        required=True,
+        help=f"A:B, env seeds A..B-1, within the reserved {first}.. (protocols.md)",
+    )
+    g.add_argument("--policy", default="gpi", choices=["gpi", "knn", "dp"])
+    g.add_argument("--checkpoint", default=None, help="dp: the checkpoint folder")
+    g.add_argument("--sampler", default="ddim10", choices=["ddim10", "ddpm100"])
+    g.add_argument(
+        "--keep-success",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="keep only successful episodes, each ending at its first success (default)",
+    )
+    g.add_argument("--images", action="store_true", help="also the env's 96x96 render per step")
+    g.add_argument("--data", default=None, help="the policy's demos: embedded, cache, a .zarr")
+    add_extra_demos_argument(g)
+    g.add_argument("--out", required=True, help="replay buffer to write (.zarr folder)")
+    add_executor_arguments(g, "cores")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_policy_options(g)
+    g.set_defaults(func=_cmd_generate_pusht)
 
 
 def _cmd_generate_pusht(args: argparse.Namespace) -> int:
@@ -94,6 +168,24 @@ def _cmd_generate_pusht(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parser_generate_adroit(gsub) -> None:
+    """`gpi data generate adroit`"""
+    g = gsub.add_parser("adroit", help="Adroit hand episodes from the DAPG expert policies")
+    g.add_argument("--task", required=True, choices=["door", "hammer", "pen", "relocate"])
+    g.add_argument("--episodes", type=int, required=True, help="episodes to keep")
+    g.add_argument("--seed", type=int, default=0, help="first env seed (and the noise seed)")
+    g.add_argument(
+        "--noise",
+        default="sampled",
+        choices=["sampled", "mean"],
+        help="sampled (D4RL: the expert's Gaussian) or its mean",
+    )
+    g.add_argument("--keep-failed", action="store_true", help="keep unsuccessful episodes too")
+    g.add_argument("--out", required=True, help="demonstration file (.npz)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_generate_adroit)
+
+
 def _cmd_generate_adroit(args: argparse.Namespace) -> int:
     require("data generate adroit", ("gymnasium_robotics", "mujoco"), "adroit")
 
@@ -113,6 +205,28 @@ def _cmd_generate_adroit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parser_generate_aloha(gsub) -> None:
+    """`gpi data generate aloha`"""
+    g = gsub.add_parser(
+        "aloha",
+        help="ALOHA sim episodes from scripted end-effector policies, replayed in joint "
+        "space (ACT episode files; needs the aloha environment, `make aloha-env`)",
+    )
+    g.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
+    first = GENERATION_SEEDS["aloha"].start
+    g.add_argument(
+        "--seeds",
+        default=f"{first}:{first + 500}",
+        help=f"A:B, episode seeds, within the reserved {first}.. (protocols.md)",
+    )
+    g.add_argument("--keep", type=int, default=50, help="stop after this many (default 50, ACT's)")
+    g.add_argument("--no-images", action="store_true",
+                   help="no top-camera frames (a state-only dataset, ~100× faster)")  # fmt: skip
+    g.add_argument("--out", required=True, help="folder for episode_<i>.hdf5 (new or empty)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_generate_aloha)
+
+
 def _cmd_generate_aloha(args: argparse.Namespace) -> int:
     require("data generate aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
     from gpi.tasks.aloha.generate import generate_aloha_demos
@@ -126,6 +240,33 @@ def _cmd_generate_aloha(args: argparse.Namespace) -> int:
         f"(replay success {100 * info['replay_success']:.1f}%): {args.out}"
     )
     return 0
+
+
+def _parser_generate_robomimic(gsub) -> None:
+    """`gpi data generate robomimic`"""
+    g = gsub.add_parser(
+        "robomimic",
+        help="Lift / Can / Square episodes from the scripted experts (robomimic HDF5)",
+    )
+    g.add_argument("--task", required=True, choices=["lift", "can", "square"])
+    first = GENERATION_SEEDS["robomimic"].start
+    g.add_argument(
+        "--seeds",
+        default=f"{first}:{first + 2000}",
+        help=f"A:B, episode seeds, within the reserved {first}.. (protocols.md)",
+    )
+    g.add_argument(
+        "--keep", type=int, default=300, help="stop after this many successes (default 300)"
+    )
+    g.add_argument(
+        "--styles",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="draw speed, heights, grasp offset and action noise per episode (default)",
+    )
+    g.add_argument("--out", required=True, help="robomimic HDF5 file to write")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_cmd_generate_robomimic)
 
 
 def _cmd_generate_robomimic(args: argparse.Namespace) -> int:
@@ -148,6 +289,17 @@ def _cmd_generate_robomimic(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parser_replay(dsub) -> None:
+    """`gpi data replay PATH`"""
+    r = dsub.add_parser(
+        "replay", help="replay a robomimic file's actions from each stored states[0]"
+    )
+    r.add_argument("path", help="robomimic HDF5 file")
+    r.add_argument("--demos", type=int, default=None, help="only the first N demos")
+    r.add_argument("--json", default=None, help="also write the measurement here")
+    r.set_defaults(func=_cmd_replay)
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     require("data replay robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
     from gpi.tasks.robomimic.generate import replay_robomimic
@@ -165,46 +317,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_convert(args: argparse.Namespace) -> int:
-    from gpi.data.convert import convert_demos
-    from gpi.fit import FORMATS
-
-    fmt = FORMATS[args.format] if args.format != "npz" else "auto"
-    out = convert_demos(
-        args.src, args.dest, args.to, format=fmt, state_keys=args.state_keys,
-        action_key=args.action_key, image_key=args.image_key,
-        max_episodes=args.max_episodes, fps=args.fps, task=args.task_text,
-    )  # fmt: skip
-    print(out)
-    return 0
-
-
-def add_parsers(sub) -> None:
-    p = sub.add_parser("data", help="fetch and verify datasets (PushT demonstrations)")
-    dsub = p.add_subparsers(dest="data_command", metavar="DATASET", required=True)
-    d = dsub.add_parser("download", help="download, verify and install a dataset")
-    d.add_argument("dataset", choices=["pusht", "robomimic"], help="which dataset")
-    d.add_argument(
-        "--task", default=None, choices=["lift", "can", "square"], help="robomimic: the task"
-    )
-    d.add_argument(
-        "--kind",
-        default="ph",
-        choices=["ph", "mh"],
-        help="robomimic: proficient-human (ph, 200 demos) or multi-human (mh, 300)",
-    )
-    d.add_argument(
-        "--dest", default=None, help="data folder (default: $GPI_DATA_DIR or ~/.cache/gpi)"
-    )
-    d.add_argument(
-        "--source",
-        default=None,
-        help="pusht: URL, pusht.zip, a folder holding the .zarr, or the .zarr itself "
-        "(default: Diffusion Policy's published pusht.zip); robomimic: URL or a local "
-        "low_dim_v15.hdf5 (default: robomimic's v1.5 file on its dataset repository)",
-    )
-    d.add_argument("--quiet", action="store_true", help="no progress bar")
-    d.set_defaults(func=_cmd_download)
+def _parser_convert(dsub) -> None:
+    """`gpi data convert SRC DEST`"""
     c = dsub.add_parser(
         "convert", help="write demonstrations in another format (LeRobot v3.0, Minari, robomimic)"
     )
@@ -242,108 +356,34 @@ def add_parsers(sub) -> None:
     )
     c.add_argument("--task", dest="task_text", default="", help="lerobot: the episodes' task text")
     c.set_defaults(func=_cmd_convert)
+
+
+def _cmd_convert(args: argparse.Namespace) -> int:
+    from gpi.data.convert import convert_demos
+    from gpi.fit import FORMATS
+
+    fmt = FORMATS[args.format] if args.format != "npz" else "auto"
+    out = convert_demos(
+        args.src, args.dest, args.to, format=fmt, state_keys=args.state_keys,
+        action_key=args.action_key, image_key=args.image_key,
+        max_episodes=args.max_episodes, fps=args.fps, task=args.task_text,
+    )  # fmt: skip
+    print(out)
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("data", help="fetch and verify datasets (PushT demonstrations)")
+    dsub = p.add_subparsers(dest="data_command", metavar="DATASET", required=True)
+    _parser_download(dsub)
+    _parser_convert(dsub)
     gen = dsub.add_parser(
         "generate", help="generate demonstrations with a scripted or expert policy"
     )
     gsub = gen.add_subparsers(dest="dataset", metavar="DATASET", required=True)
-    g = gsub.add_parser("maze", help="PointMaze legs from D4RL's waypoint demonstrator")
-    g.add_argument("--maze", required=True, choices=["umaze", "medium", "large"])
-    g.add_argument("--episodes", type=int, default=None, help="number of demonstration legs")
-    g.add_argument("--steps", type=int, default=None, help="or: total steps (D4RL: 1000000)")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--action-noise", type=float, default=0.0, help="σ of Gaussian action noise")
-    g.add_argument("--out", required=True, help="demonstration file (.npz)")
-    g.add_argument(
-        "--minari", default=None, help="also write a Minari dataset with this id (needs minari)"
-    )
-    g.add_argument("--quiet", action="store_true", help="no progress bar")
-    g.set_defaults(func=_cmd_generate_maze)
-    g = gsub.add_parser(
-        "pusht",
-        help="PushT rollouts of a policy (GPI, kNN, DP) on reserved seeds, kept on success",
-    )
-    first = GENERATION_SEEDS["pusht"].start
-    g.add_argument(
-        "--seeds",
-        required=True,
-        help=f"A:B, env seeds A..B-1, within the reserved {first}.. (protocols.md)",
-    )
-    g.add_argument("--policy", default="gpi", choices=["gpi", "knn", "dp"])
-    g.add_argument("--checkpoint", default=None, help="dp: the checkpoint folder")
-    g.add_argument("--sampler", default="ddim10", choices=["ddim10", "ddpm100"])
-    g.add_argument(
-        "--keep-success",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="keep only successful episodes, each ending at its first success (default)",
-    )
-    g.add_argument("--images", action="store_true", help="also the env's 96x96 render per step")
-    g.add_argument("--data", default=None, help="the policy's demos: embedded, cache, a .zarr")
-    add_extra_demos_argument(g)
-    g.add_argument("--out", required=True, help="replay buffer to write (.zarr folder)")
-    add_executor_arguments(g, "cores")
-    g.add_argument("--quiet", action="store_true", help="no progress bar")
-    add_policy_options(g)
-    g.set_defaults(func=_cmd_generate_pusht)
-    g = gsub.add_parser("adroit", help="Adroit hand episodes from the DAPG expert policies")
-    g.add_argument("--task", required=True, choices=["door", "hammer", "pen", "relocate"])
-    g.add_argument("--episodes", type=int, required=True, help="episodes to keep")
-    g.add_argument("--seed", type=int, default=0, help="first env seed (and the noise seed)")
-    g.add_argument(
-        "--noise",
-        default="sampled",
-        choices=["sampled", "mean"],
-        help="sampled (D4RL: the expert's Gaussian) or its mean",
-    )
-    g.add_argument("--keep-failed", action="store_true", help="keep unsuccessful episodes too")
-    g.add_argument("--out", required=True, help="demonstration file (.npz)")
-    g.add_argument("--quiet", action="store_true", help="no progress bar")
-    g.set_defaults(func=_cmd_generate_adroit)
-    g = gsub.add_parser(
-        "robomimic",
-        help="Lift / Can / Square episodes from the scripted experts (robomimic HDF5)",
-    )
-    g.add_argument("--task", required=True, choices=["lift", "can", "square"])
-    first = GENERATION_SEEDS["robomimic"].start
-    g.add_argument(
-        "--seeds",
-        default=f"{first}:{first + 2000}",
-        help=f"A:B, episode seeds, within the reserved {first}.. (protocols.md)",
-    )
-    g.add_argument(
-        "--keep", type=int, default=300, help="stop after this many successes (default 300)"
-    )
-    g.add_argument(
-        "--styles",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="draw speed, heights, grasp offset and action noise per episode (default)",
-    )
-    g.add_argument("--out", required=True, help="robomimic HDF5 file to write")
-    g.add_argument("--quiet", action="store_true", help="no progress bar")
-    g.set_defaults(func=_cmd_generate_robomimic)
-    g = gsub.add_parser(
-        "aloha",
-        help="ALOHA sim episodes from scripted end-effector policies, replayed in joint "
-        "space (ACT episode files; needs the aloha environment, `make aloha-env`)",
-    )
-    g.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
-    first = GENERATION_SEEDS["aloha"].start
-    g.add_argument(
-        "--seeds",
-        default=f"{first}:{first + 500}",
-        help=f"A:B, episode seeds, within the reserved {first}.. (protocols.md)",
-    )
-    g.add_argument("--keep", type=int, default=50, help="stop after this many (default 50, ACT's)")
-    g.add_argument("--no-images", action="store_true",
-                   help="no top-camera frames (a state-only dataset, ~100× faster)")  # fmt: skip
-    g.add_argument("--out", required=True, help="folder for episode_<i>.hdf5 (new or empty)")
-    g.add_argument("--quiet", action="store_true", help="no progress bar")
-    g.set_defaults(func=_cmd_generate_aloha)
-    r = dsub.add_parser(
-        "replay", help="replay a robomimic file's actions from each stored states[0]"
-    )
-    r.add_argument("path", help="robomimic HDF5 file")
-    r.add_argument("--demos", type=int, default=None, help="only the first N demos")
-    r.add_argument("--json", default=None, help="also write the measurement here")
-    r.set_defaults(func=_cmd_replay)
+    _parser_generate_maze(gsub)
+    _parser_generate_pusht(gsub)
+    _parser_generate_adroit(gsub)
+    _parser_generate_robomimic(gsub)
+    _parser_generate_aloha(gsub)
+    _parser_replay(dsub)

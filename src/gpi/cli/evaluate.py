@@ -30,253 +30,8 @@ from gpi.tasks.maze import default_maze_demos, default_maze_demos_path, draw_maz
 ADROIT_EVAL_SEED = 1_000_000
 
 
-def _cmd_eval_adroit(args: argparse.Namespace) -> int:
-    require("eval adroit", ("gymnasium_robotics", "mujoco"), "adroit")
-    check_out(args.out)
-    run_on = executor_options(args, workers=1)  # one MuJoCo env: cheap beside the build
-    seeds = seed_options(args, first=ADROIT_EVAL_SEED, episodes=100)
-    spec = _demo_task_spec(args, AdroitConfig)
-    return _evaluate_and_write("adroit", spec, seeds, args, run_on, max_steps=200, n_videos=2)
-
-
-def _demo_task_spec(args: argparse.Namespace, config_cls) -> dict:
-    """The runner spec of a task whose policy is fitted on demos (Adroit, robomimic):
-    the config fields given on the command line change the task's preset."""
-    fields = {k: getattr(args, k, None) for k in config_cls.__dataclass_fields__}
-    return {
-        "task": args.task,
-        "policy": args.policy,
-        "demos": args.demos,
-        "n_demos": args.n_demos,
-        "config": {k: v for k, v in fields.items() if v is not None},
-        "render": args.video is not None,
-        "progress": not args.quiet,  # while the default demos are generated (once)
-    }
-
-
-def _evaluate_and_write(task, spec, seeds, args, run_on, n_videos, **kw) -> int:
-    """Run a task's episodes, print the summary, write --out and list the videos."""
-    artifacts: list = []
-    r = evaluate(task, spec, seeds, video_dir=args.video, n_videos=n_videos,
-                 progress=not args.quiet, artifacts=artifacts, **kw, **run_on)  # fmt: skip
-    print(format_summary(r))
-    if args.out:
-        write_json(args.out, r)
-    for path in (args.out, *(a["_video"] for a in artifacts if "_video" in a)):
-        if path:
-            print(path)
-    return 0
-
-
-def _cmd_eval_robomimic(args: argparse.Namespace) -> int:
-    require("eval robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
-    from gpi.eval.protocols import ROBOMIMIC_PROTOCOLS
-    from gpi.tasks.robomimic.policy import ArmConfig
-
-    check_out(args.out)
-    run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
-    protocol, seeds, _, max_steps = resolve_seeds(
-        args.protocol, args.seeds, args.seed, args.episodes, protocols=ROBOMIMIC_PROTOCOLS
-    )
-    spec = _demo_task_spec(args, ArmConfig)
-    if args.policy == "dp":
-        require("eval robomimic --policy dp", ("torch", "diffusers"), "baselines")
-        if not args.checkpoint:
-            raise ValueError("--policy dp: --checkpoint DIR (from `gpi baseline train dp`)")
-        spec.update(checkpoint=args.checkpoint, sampler=args.sampler)
-    return _evaluate_and_write("robomimic", spec, seeds, args, run_on, n_videos=1,
-                               max_steps=max_steps, protocol=protocol)  # fmt: skip
-
-
-def _cmd_eval_aloha(args: argparse.Namespace) -> int:
-    require("eval aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
-    from gpi.eval.protocols import ALOHA_PROTOCOLS
-    from gpi.tasks.aloha.policy import AlohaConfig
-
-    check_out(args.out)
-    if args.obs == "state":
-        if args.demos is None:
-            raise ValueError("--demos: --obs state needs an ALOHA episode folder "
-                             "(`gpi data generate aloha --no-images`)")  # fmt: skip
-        if args.encoder is not None:
-            raise ValueError("--encoder: only with --obs pixels")
-    else:
-        require("eval aloha --obs pixels", ("torch", "safetensors"), "vision")
-        if args.demos is not None:
-            raise ValueError("--demos: --obs pixels reads its demos from the encoder's "
-                             "database (--encoder)")  # fmt: skip
-    run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
-    protocol, seeds, _, max_steps = resolve_seeds(
-        args.protocol, args.seeds, args.seed, args.episodes, protocols=ALOHA_PROTOCOLS
-    )
-    spec = {**_demo_task_spec(args, AlohaConfig), "obs": args.obs, "encoder": args.encoder}
-    return _evaluate_and_write("aloha", spec, seeds, args, run_on, n_videos=1,
-                               max_steps=max_steps, protocol=protocol)  # fmt: skip
-
-
-def _cmd_eval_maze(args: argparse.Namespace) -> int:
-    require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
-    check_out(args.out)
-    run_on = executor_options(args, workers=1)
-    seeds = seed_options(args, first=0, episodes=100)
-    demos = args.demos
-    if demos is None:  # generated once and cached, then read by the runner
-        path = default_maze_demos_path(args.maze, args.paper_scale)
-        if not path.exists():
-            default_maze_demos(args.maze, paper_scale=args.paper_scale, progress=not args.quiet)
-        demos = str(path)
-    spec = {"maze": args.maze, "demos": demos, "perturb": args.perturb, "follow": args.follow}
-    artifacts: list = []
-    r = evaluate(
-        "maze",
-        spec,
-        seeds,
-        max_steps=None,  # the env's own step limit
-        video_dir=args.video,
-        n_videos=4,
-        progress=not args.quiet,
-        artifacts=artifacts,
-        **run_on,
-    )
-    print(format_summary(r))
-    figure = None
-    if args.video is not None:
-        figure = f"{args.video}/maze_{args.maze}.png"
-        draw_maze(figure, args.maze, artifacts, r["per_episode"])
-    if args.out:
-        write_json(args.out, r)
-    for path in (args.out, figure):
-        if path:
-            print(path)
-    return 0
-
-
-def _cmd_eval(args: argparse.Namespace) -> int:
-    # everything a worker would fail on, said before any worker starts
-    require("eval pusht", ("gymnasium", "gym_pusht", "pymunk"), "pusht")
-    if args.obs == "state" and args.encoder is not None:
-        raise ValueError("--encoder: only with --obs pixels (state observations need none)")
-    if args.obs == "pixels":
-        args.encoder = args.encoder or "segment"
-        if args.encoder != "segment":
-            require(f"eval pusht --encoder {args.encoder}", ("torch", "safetensors"), "vision")
-    if args.policy == "dp":
-        require("eval pusht --policy dp", ("torch", "diffusers"), "baselines")
-    check_out(args.out)
-    run_on = executor_options(args)
-    protocol, seeds, policy_seeds, max_steps = resolve_seeds(
-        args.protocol, args.seeds, args.seed, args.episodes, args.policy_seeds
-    )
-    if seeds[0] < DEMO_SEEDS.stop and seeds[1] > DEMO_SEEDS.start:
-        print("warning: seeds 0..205 are the demos' own initial states", file=sys.stderr)
-    if args.policy_file:
-        spec = {"policy_file": args.policy_file}
-    else:
-        spec = {"config": pusht_config(args).to_dict(), "data": data_path(args.data)}
-    spec["obs"] = args.obs
-    spec["policy"] = args.policy
-    spec["reset"] = PROTOCOLS[args.protocol or "dp"].reset
-    spec.update(extra_demos_spec(args))
-    if args.policy == "dp":
-        spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
-    if args.obs == "pixels":
-        spec["encoder"] = args.encoder
-        spec["checkpoint"] = args.checkpoint
-    result = evaluate(
-        "pusht",
-        spec,
-        seeds,
-        policy_seeds=policy_seeds,
-        max_steps=max_steps if args.max_steps is None else args.max_steps,
-        protocol=protocol,
-        video_dir=args.video,
-        progress=not args.quiet,
-        envs=args.envs,
-        **run_on,
-    )
-    print(format_summary(result))  # first: a failed write loses nothing on screen
-    if args.out:
-        write_json(args.out, result)
-        print(args.out)
-    return 0
-
-
-def add_parsers(sub) -> None:
-    p = sub.add_parser("eval", help="evaluate a policy on a benchmark protocol → results.json")
-    esub = p.add_subparsers(dest="task", metavar="TASK", required=True)
-    e = esub.add_parser("pusht", help="PushT (gym-pusht), Diffusion Policy's initial states")
-    e.add_argument(
-        "--obs",
-        default="state",
-        choices=["state", "pixels"],
-        help="state, or pixels (96x96 image + agent position, through --encoder)",
-    )
-    e.add_argument(
-        "--encoder",
-        default=None,
-        choices=["segment", "pose", "vae", "pca"],
-        help="pixels → block pose: segment (colour mask + moments, calibrated on env renders) "
-        "or pose (learned CNN head); pixels → latent: vae or pca (frozen pose backbone, "
-        "2 frames); the last three need extra vision (default segment; --obs pixels only)",
-    )
-    e.add_argument("--checkpoint", default=None, help="encoder folder (default: the one shipped)")
-    e.add_argument(
-        "--policy",
-        default="gpi",
-        choices=["gpi", "knn", "dp"],
-        help="gpi; knn (softmax-weighted k nearest states' actions: GPI's ablation); "
-        "dp (Diffusion Policy checkpoint from `gpi baseline train dp`, with --checkpoint)",
-    )
-    e.add_argument(
-        "--sampler", default="ddim10", choices=["ddim10", "ddpm100"], help="dp: the sampler"
-    )
-    e.add_argument(
-        "--protocol",
-        default=None,
-        choices=["dp", "paper", "tune", "heldout", "lerobot"],
-        help="named protocol (default dp; lerobot: lerobot-eval's seeds 1000..1049 and its "
-        "reset, gym-pusht's reset(seed=s))",
-    )
-    add_seed_arguments(e, "A:B, env seeds A..B-1", "number of episodes (with --seed)")
-    e.add_argument(
-        "--policy-seeds", type=at_least_one, default=None, help="policy seeds per env seed"
-    )
-    e.add_argument("--max-steps", type=at_least_one, default=None, help="override the step limit")
-    e.add_argument("--policy-file", default=None, help="evaluate a policy saved by `gpi fit`")
-    e.add_argument(
-        "--data",
-        default=None,
-        help="demos: embedded (default), cache (downloaded copy) or a .zarr path",
-    )
-    add_extra_demos_argument(e)
-    e.add_argument("--out", default=None, help="write results.json here")
-    e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
-    add_executor_arguments(e, "cores")
-    e.add_argument(
-        "--envs",
-        type=at_least_one,
-        default=1,
-        help="envs per worker stepped together, one batched policy call per step (default 1)",
-    )
-    e.add_argument("--quiet", action="store_true", help="no progress bar")
-    add_policy_options(e)
-    e.set_defaults(func=_cmd_eval)
-
-    m = esub.add_parser("maze", help="2D PointMaze: plan a demo suffix, follow it with GPI")
-    m.add_argument("--maze", required=True, choices=["umaze", "medium", "large"])
-    add_seed_arguments(m, "A:B, pair seeds A..B-1", "pairs (default 100)")
-    m.add_argument("--demos", default=None, help="from `gpi data generate maze` (default: cached)")
-    m.add_argument("--paper-scale", action="store_true", help="default demos of 1M steps")
-    m.add_argument("--perturb", action="store_true", help="kick the agent a third of the way")
-    m.add_argument(
-        "--follow", default="gpi", choices=["gpi", "replay"], help="closed loop or open-loop replay"
-    )
-    m.add_argument("--out", default=None, help="results.json")
-    m.add_argument("--video", default=None, help="folder for the figure of a few pairs")
-    add_executor_arguments(m, "1 locally, the CPUs with ray")
-    m.add_argument("--quiet", action="store_true", help="no progress bar")
-    m.set_defaults(func=_cmd_eval_maze)
-
+def _parser_eval_adroit(esub) -> None:
+    """`gpi eval adroit`"""
     a = esub.add_parser(
         "adroit", help="Adroit hand (Door, Pen, Hammer, Relocate) from expert demos"
     )
@@ -327,6 +82,47 @@ def add_parsers(sub) -> None:
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.set_defaults(func=_cmd_eval_adroit)
 
+
+def _cmd_eval_adroit(args: argparse.Namespace) -> int:
+    require("eval adroit", ("gymnasium_robotics", "mujoco"), "adroit")
+    check_out(args.out)
+    run_on = executor_options(args, workers=1)  # one MuJoCo env: cheap beside the build
+    seeds = seed_options(args, first=ADROIT_EVAL_SEED, episodes=100)
+    spec = _demo_task_spec(args, AdroitConfig)
+    return _evaluate_and_write("adroit", spec, seeds, args, run_on, max_steps=200, n_videos=2)
+
+
+def _demo_task_spec(args: argparse.Namespace, config_cls) -> dict:
+    """The runner spec of a task whose policy is fitted on demos (Adroit, robomimic):
+    the config fields given on the command line change the task's preset."""
+    fields = {k: getattr(args, k, None) for k in config_cls.__dataclass_fields__}
+    return {
+        "task": args.task,
+        "policy": args.policy,
+        "demos": args.demos,
+        "n_demos": args.n_demos,
+        "config": {k: v for k, v in fields.items() if v is not None},
+        "render": args.video is not None,
+        "progress": not args.quiet,  # while the default demos are generated (once)
+    }
+
+
+def _evaluate_and_write(task, spec, seeds, args, run_on, n_videos, **kw) -> int:
+    """Run a task's episodes, print the summary, write --out and list the videos."""
+    artifacts: list = []
+    r = evaluate(task, spec, seeds, video_dir=args.video, n_videos=n_videos,
+                 progress=not args.quiet, artifacts=artifacts, **kw, **run_on)  # fmt: skip
+    print(format_summary(r))
+    if args.out:
+        write_json(args.out, r)
+    for path in (args.out, *(a["_video"] for a in artifacts if "_video" in a)):
+        if path:
+            print(path)
+    return 0
+
+
+def _parser_eval_robomimic(esub) -> None:
+    """`gpi eval robomimic`"""
     r = esub.add_parser(
         "robomimic", help="robomimic Lift / Can / Square on robosuite 1.5 (Panda, OSC pose)"
     )
@@ -400,6 +196,29 @@ def add_parsers(sub) -> None:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_eval_robomimic)
 
+
+def _cmd_eval_robomimic(args: argparse.Namespace) -> int:
+    require("eval robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
+    from gpi.eval.protocols import ROBOMIMIC_PROTOCOLS
+    from gpi.tasks.robomimic.policy import ArmConfig
+
+    check_out(args.out)
+    run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
+    protocol, seeds, _, max_steps = resolve_seeds(
+        args.protocol, args.seeds, args.seed, args.episodes, protocols=ROBOMIMIC_PROTOCOLS
+    )
+    spec = _demo_task_spec(args, ArmConfig)
+    if args.policy == "dp":
+        require("eval robomimic --policy dp", ("torch", "diffusers"), "baselines")
+        if not args.checkpoint:
+            raise ValueError("--policy dp: --checkpoint DIR (from `gpi baseline train dp`)")
+        spec.update(checkpoint=args.checkpoint, sampler=args.sampler)
+    return _evaluate_and_write("robomimic", spec, seeds, args, run_on, n_videos=1,
+                               max_steps=max_steps, protocol=protocol)  # fmt: skip
+
+
+def _parser_eval_aloha(esub) -> None:
+    """`gpi eval aloha`"""
     r = esub.add_parser(
         "aloha", help="bimanual ALOHA sim (gym-aloha): transfer-cube, insertion; 14 joints"
     )
@@ -436,3 +255,205 @@ def add_parsers(sub) -> None:
     add_executor_arguments(r, "1 locally, the CPUs with ray")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_eval_aloha)
+
+
+def _cmd_eval_aloha(args: argparse.Namespace) -> int:
+    require("eval aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
+    from gpi.eval.protocols import ALOHA_PROTOCOLS
+    from gpi.tasks.aloha.policy import AlohaConfig
+
+    check_out(args.out)
+    if args.obs == "state":
+        if args.demos is None:
+            raise ValueError("--demos: --obs state needs an ALOHA episode folder "
+                             "(`gpi data generate aloha --no-images`)")  # fmt: skip
+        if args.encoder is not None:
+            raise ValueError("--encoder: only with --obs pixels")
+    else:
+        require("eval aloha --obs pixels", ("torch", "safetensors"), "vision")
+        if args.demos is not None:
+            raise ValueError("--demos: --obs pixels reads its demos from the encoder's "
+                             "database (--encoder)")  # fmt: skip
+    run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
+    protocol, seeds, _, max_steps = resolve_seeds(
+        args.protocol, args.seeds, args.seed, args.episodes, protocols=ALOHA_PROTOCOLS
+    )
+    spec = {**_demo_task_spec(args, AlohaConfig), "obs": args.obs, "encoder": args.encoder}
+    return _evaluate_and_write("aloha", spec, seeds, args, run_on, n_videos=1,
+                               max_steps=max_steps, protocol=protocol)  # fmt: skip
+
+
+def _parser_eval_maze(esub) -> None:
+    """`gpi eval maze`"""
+    m = esub.add_parser("maze", help="2D PointMaze: plan a demo suffix, follow it with GPI")
+    m.add_argument("--maze", required=True, choices=["umaze", "medium", "large"])
+    add_seed_arguments(m, "A:B, pair seeds A..B-1", "pairs (default 100)")
+    m.add_argument("--demos", default=None, help="from `gpi data generate maze` (default: cached)")
+    m.add_argument("--paper-scale", action="store_true", help="default demos of 1M steps")
+    m.add_argument("--perturb", action="store_true", help="kick the agent a third of the way")
+    m.add_argument(
+        "--follow", default="gpi", choices=["gpi", "replay"], help="closed loop or open-loop replay"
+    )
+    m.add_argument("--out", default=None, help="results.json")
+    m.add_argument("--video", default=None, help="folder for the figure of a few pairs")
+    add_executor_arguments(m, "1 locally, the CPUs with ray")
+    m.add_argument("--quiet", action="store_true", help="no progress bar")
+    m.set_defaults(func=_cmd_eval_maze)
+
+
+def _cmd_eval_maze(args: argparse.Namespace) -> int:
+    require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
+    check_out(args.out)
+    run_on = executor_options(args, workers=1)
+    seeds = seed_options(args, first=0, episodes=100)
+    demos = args.demos
+    if demos is None:  # generated once and cached, then read by the runner
+        path = default_maze_demos_path(args.maze, args.paper_scale)
+        if not path.exists():
+            default_maze_demos(args.maze, paper_scale=args.paper_scale, progress=not args.quiet)
+        demos = str(path)
+    spec = {"maze": args.maze, "demos": demos, "perturb": args.perturb, "follow": args.follow}
+    artifacts: list = []
+    r = evaluate(
+        "maze",
+        spec,
+        seeds,
+        max_steps=None,  # the env's own step limit
+        video_dir=args.video,
+        n_videos=4,
+        progress=not args.quiet,
+        artifacts=artifacts,
+        **run_on,
+    )
+    print(format_summary(r))
+    figure = None
+    if args.video is not None:
+        figure = f"{args.video}/maze_{args.maze}.png"
+        draw_maze(figure, args.maze, artifacts, r["per_episode"])
+    if args.out:
+        write_json(args.out, r)
+    for path in (args.out, figure):
+        if path:
+            print(path)
+    return 0
+
+
+def _parser_eval(esub) -> None:
+    """`gpi eval pusht`"""
+    e = esub.add_parser("pusht", help="PushT (gym-pusht), Diffusion Policy's initial states")
+    e.add_argument(
+        "--obs",
+        default="state",
+        choices=["state", "pixels"],
+        help="state, or pixels (96x96 image + agent position, through --encoder)",
+    )
+    e.add_argument(
+        "--encoder",
+        default=None,
+        choices=["segment", "pose", "vae", "pca"],
+        help="pixels → block pose: segment (colour mask + moments, calibrated on env renders) "
+        "or pose (learned CNN head); pixels → latent: vae or pca (frozen pose backbone, "
+        "2 frames); the last three need extra vision (default segment; --obs pixels only)",
+    )
+    e.add_argument("--checkpoint", default=None, help="encoder folder (default: the one shipped)")
+    e.add_argument(
+        "--policy",
+        default="gpi",
+        choices=["gpi", "knn", "dp"],
+        help="gpi; knn (softmax-weighted k nearest states' actions: GPI's ablation); "
+        "dp (Diffusion Policy checkpoint from `gpi baseline train dp`, with --checkpoint)",
+    )
+    e.add_argument(
+        "--sampler", default="ddim10", choices=["ddim10", "ddpm100"], help="dp: the sampler"
+    )
+    e.add_argument(
+        "--protocol",
+        default=None,
+        choices=["dp", "paper", "tune", "heldout", "lerobot"],
+        help="named protocol (default dp; lerobot: lerobot-eval's seeds 1000..1049 and its "
+        "reset, gym-pusht's reset(seed=s))",
+    )
+    add_seed_arguments(e, "A:B, env seeds A..B-1", "number of episodes (with --seed)")
+    e.add_argument(
+        "--policy-seeds", type=at_least_one, default=None, help="policy seeds per env seed"
+    )
+    e.add_argument("--max-steps", type=at_least_one, default=None, help="override the step limit")
+    e.add_argument("--policy-file", default=None, help="evaluate a policy saved by `gpi fit`")
+    e.add_argument(
+        "--data",
+        default=None,
+        help="demos: embedded (default), cache (downloaded copy) or a .zarr path",
+    )
+    add_extra_demos_argument(e)
+    e.add_argument("--out", default=None, help="write results.json here")
+    e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
+    add_executor_arguments(e, "cores")
+    e.add_argument(
+        "--envs",
+        type=at_least_one,
+        default=1,
+        help="envs per worker stepped together, one batched policy call per step (default 1)",
+    )
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_policy_options(e)
+    e.set_defaults(func=_cmd_eval)
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    # everything a worker would fail on, said before any worker starts
+    require("eval pusht", ("gymnasium", "gym_pusht", "pymunk"), "pusht")
+    if args.obs == "state" and args.encoder is not None:
+        raise ValueError("--encoder: only with --obs pixels (state observations need none)")
+    if args.obs == "pixels":
+        args.encoder = args.encoder or "segment"
+        if args.encoder != "segment":
+            require(f"eval pusht --encoder {args.encoder}", ("torch", "safetensors"), "vision")
+    if args.policy == "dp":
+        require("eval pusht --policy dp", ("torch", "diffusers"), "baselines")
+    check_out(args.out)
+    run_on = executor_options(args)
+    protocol, seeds, policy_seeds, max_steps = resolve_seeds(
+        args.protocol, args.seeds, args.seed, args.episodes, args.policy_seeds
+    )
+    if seeds[0] < DEMO_SEEDS.stop and seeds[1] > DEMO_SEEDS.start:
+        print("warning: seeds 0..205 are the demos' own initial states", file=sys.stderr)
+    if args.policy_file:
+        spec = {"policy_file": args.policy_file}
+    else:
+        spec = {"config": pusht_config(args).to_dict(), "data": data_path(args.data)}
+    spec["obs"] = args.obs
+    spec["policy"] = args.policy
+    spec["reset"] = PROTOCOLS[args.protocol or "dp"].reset
+    spec.update(extra_demos_spec(args))
+    if args.policy == "dp":
+        spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
+    if args.obs == "pixels":
+        spec["encoder"] = args.encoder
+        spec["checkpoint"] = args.checkpoint
+    result = evaluate(
+        "pusht",
+        spec,
+        seeds,
+        policy_seeds=policy_seeds,
+        max_steps=max_steps if args.max_steps is None else args.max_steps,
+        protocol=protocol,
+        video_dir=args.video,
+        progress=not args.quiet,
+        envs=args.envs,
+        **run_on,
+    )
+    print(format_summary(result))  # first: a failed write loses nothing on screen
+    if args.out:
+        write_json(args.out, result)
+        print(args.out)
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate a policy on a benchmark protocol → results.json")
+    esub = p.add_subparsers(dest="task", metavar="TASK", required=True)
+    _parser_eval(esub)
+    _parser_eval_maze(esub)
+    _parser_eval_adroit(esub)
+    _parser_eval_robomimic(esub)
+    _parser_eval_aloha(esub)

@@ -34,6 +34,16 @@ from gpi.tasks.pusht import (
 from gpi.tasks.pusht.latent import fit_pca_encoder, latent_database
 
 
+def _parser_fit(fsub) -> None:
+    """`gpi fit pusht`"""
+    f = fsub.add_parser("pusht", help="PushT state-based GPI policy")
+    f.add_argument("--out", required=True, help="policy file (.npz)")
+    f.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
+    add_extra_demos_argument(f)
+    add_policy_options(f)
+    f.set_defaults(func=_cmd_fit)
+
+
 def _cmd_fit(args: argparse.Namespace) -> int:
     config = pusht_config(args)
     extra = extra_demos(args.extra_demos, args.extra_episodes)
@@ -61,6 +71,75 @@ def _parse_actuated_args(values):
         except ValueError:
             raise ValueError(f"--actuated: {v!r} is neither an index nor 'none'") from None
     return out
+
+
+def _parser_fit_data(sub) -> argparse.ArgumentParser:
+    """`gpi fit --data PATH --out FILE` (the `gpi fit` parser)"""
+    p = sub.add_parser(
+        "fit",
+        help="build a policy from demonstrations and save it (npz, no pickle)",
+        description="`gpi fit --data PATH --out F`: GPI on any dataset (LeRobot v3.0/v2.1, "
+        "Diffusion Policy zarr, robomimic HDF5, Minari, npz). Without --metric: one "
+        "Euclidean term over the whole state. `gpi fit pusht`: the tuned PushT policy.",
+    )
+    p.add_argument(
+        "--data",
+        dest="fit_data",
+        default=None,
+        metavar="PATH",
+        help="dataset file or folder (format detected from the files)",
+    )
+    p.add_argument(
+        "--format",
+        default="auto",
+        choices=list(FORMATS),
+        help="the dataset's format (default: detected)",
+    )
+    p.add_argument(
+        "--state-key",
+        dest="state_keys",
+        action="append",
+        default=None,
+        metavar="K",
+        help="state array(s), concatenated in order (repeatable); "
+        "default: the format's (LeRobot: observation.state)",
+    )
+    p.add_argument(
+        "--action-key",
+        default=None,
+        metavar="K",
+        help="action array; default: the format's (LeRobot: action)",
+    )
+    p.add_argument(
+        "--metric",
+        default=None,
+        metavar="SPEC",
+        help="terms 'KIND:COORDS[*W][:env]' joined by ';' (kinds: euclidean, "
+        "quaternion, angle, axial_angle, cosine; coords: indices, ranges a-b, or "
+        "feature names); default: one Euclidean term over the whole state",
+    )
+    p.add_argument(
+        "--actuated",
+        nargs="+",
+        default=None,
+        metavar="I",
+        help="the state coordinate each action coordinate drives ('none': none); "
+        "default: all when sizes match, else by matching feature names",
+    )
+    p.add_argument(
+        "--action-kind",
+        choices=ACTION_KINDS,
+        default="delta",
+        help="delta: actions displace the actuated state; target: they are "
+        "positions to reach (GPI acts on target − state)",
+    )
+    p.add_argument("--k", type=at_least_one, default=3, help="nearest demos composed (3)")
+    p.add_argument("--beta", type=float, default=1.0, help="softmax temperature, 1/step (1)")
+    p.add_argument("--lambda1", type=float, default=1.0, help="progression weight (1)")
+    p.add_argument("--lambda2", type=float, default=0.5, help="attraction weight (0.5)")
+    p.add_argument("--out", dest="fit_out", default=None, metavar="FILE", help="policy file (.npz)")
+    p.set_defaults(func=_cmd_fit_data)
+    return p
 
 
 def _cmd_fit_data(args: argparse.Namespace) -> int:
@@ -117,6 +196,68 @@ def _cmd_train_encoder_aloha(args: argparse.Namespace) -> int:
         print(meta["stopped"])
     print(args.out)
     return 0
+
+
+def _parser_train_encoder(tsub) -> None:
+    """`gpi train encoder TASK`"""
+    t = tsub.add_parser("encoder", help="an image encoder, on a task's demonstrations")
+    t.add_argument("for_task", metavar="TASK", choices=["pusht", "aloha"],
+                   help="which task's demos: pusht (--kind), aloha (the action CNN, "
+                   "--task)")  # fmt: skip
+    t.add_argument(
+        "--task",
+        dest="aloha_task",
+        default=None,
+        choices=["transfer-cube", "insertion"],
+        help="aloha: which task",
+    )
+    t.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        metavar="MIN",
+        help="aloha: stop after the epoch that passes MIN minutes (recorded)",
+    )
+    t.add_argument(
+        "--kind",
+        choices=["pose", "vae", "pca"],
+        default="pose",
+        help="pose: image → block pose (MSE); vae: convolutional VAE (its mean is the latent); "
+        "pca: PCA of a frozen pose backbone's 2-frame features",
+    )
+    t.add_argument(
+        "--arch",
+        choices=["light", "keypoints", "resnet18"],
+        default="keypoints",
+        help="pose: keypoints (spatial soft-argmax; the shipped default), the first light "
+        "CNN, or the paper's ResNet-18",
+    )
+    t.add_argument(
+        "--epochs",
+        type=int,
+        default=None,
+        help="epochs in all (default: pose 8, vae 25, aloha 100)",
+    )
+    t.add_argument(
+        "--backbone",
+        default=None,
+        help="pca: the pose checkpoint giving the backbone (default: the shipped one)",
+    )
+    t.add_argument("--out", required=True, help="checkpoint folder")
+    t.add_argument(
+        "--data",
+        default=None,
+        help="PushT zarr with images (default: the downloaded copy); aloha: an image dataset",
+    )
+    t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    t.add_argument(
+        "--env-renders",
+        type=int,
+        default=25650,
+        help="also train on this many env renders of random states (default 25650; 0: none)",
+    )
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_train_encoder)
 
 
 def _cmd_train_encoder(args: argparse.Namespace) -> int:
@@ -184,6 +325,32 @@ def _cmd_train_encoder(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parser_sweep(ssub) -> None:
+    """`gpi sweep pusht`"""
+    s = ssub.add_parser("pusht", help="PushT sweep over frame, K, beta, lambdas, H, weights, ...")
+    s.add_argument("--out", required=True, help="sweep record (JSON)")
+    s.add_argument("--workers", type=at_least_one, default=None, help="parallel episodes")
+    s.add_argument(
+        "--passes",
+        type=int,
+        nargs="+",
+        default=[1, 2],
+        choices=[1, 2, 3],
+        help="coordinate passes to run, in order (default: 1 2; 3: K/β, λ2, suppression "
+        "again, for denser data)",
+    )
+    s.add_argument(
+        "--preset", default=None, choices=["default", "tuned"], help="start here (default: default)"
+    )
+    add_extra_demos_argument(s)
+    s.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the runs already in --out and continue from its choice",
+    )
+    s.set_defaults(func=_cmd_sweep)
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     axes = [axis for p in args.passes for axis in PUSHT_PASSES[p]]
     spec_extra = extra_demos_spec(args)
@@ -223,6 +390,17 @@ def _add_config_sweep_arguments(s: argparse.ArgumentParser, tune_seeds: str) -> 
     s.add_argument("--resume", action="store_true", help="reuse the runs already in --out")
 
 
+def _parser_sweep_robomimic(ssub) -> None:
+    """`gpi sweep robomimic`"""
+    s = ssub.add_parser(
+        "robomimic", help="robomimic sweep over the attraction frame, K/β, λ2, suppression"
+    )
+    s.add_argument("--task", required=True, choices=["lift", "can", "square"])
+    s.add_argument("--demos", default=None, help="robomimic HDF5 (default: the scripted set)")
+    _add_config_sweep_arguments(s, "300000:300100")
+    s.set_defaults(func=_cmd_sweep_robomimic)
+
+
 def _cmd_sweep_robomimic(args: argparse.Namespace) -> int:
     require("sweep robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
     from gpi.tasks.robomimic.tune import ROBOMIMIC_AXES, robomimic_sweep_task
@@ -231,12 +409,44 @@ def _cmd_sweep_robomimic(args: argparse.Namespace) -> int:
     return _run_config_sweep(args, task, ROBOMIMIC_AXES)
 
 
+def _parser_sweep_aloha(ssub) -> None:
+    """`gpi sweep aloha`"""
+    s = ssub.add_parser("aloha", help="ALOHA (state) sweep over the horizon, K, λ2, object weight")
+    s.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
+    s.add_argument("--demos", required=True, help="ALOHA episode folder")
+    _add_config_sweep_arguments(s, "300000:300050")
+    s.set_defaults(func=_cmd_sweep_aloha)
+
+
 def _cmd_sweep_aloha(args: argparse.Namespace) -> int:
     require("sweep aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
     from gpi.tasks.aloha.tune import ALOHA_AXES, aloha_sweep_task
 
     task = aloha_sweep_task(args.task, args.demos, args.n_demos)
     return _run_config_sweep(args, task, ALOHA_AXES)
+
+
+def _parser_baseline_train(bsub) -> None:
+    """`gpi baseline train dp`"""
+    t = bsub.add_parser("train", help="train a baseline policy")
+    t.add_argument("policy", choices=["dp"], help="dp: Diffusion Policy (CNN, state-based PushT)")
+    t.add_argument(
+        "--size",
+        choices=["small", "paper"],
+        default="small",
+        help="small (down dims 64/128/256, trains here) or paper (256/512/1024)",
+    )
+    t.add_argument("--epochs", type=int, default=None, help="epochs in all (default 100)")
+    t.add_argument("--out", required=True, help="checkpoint folder")
+    t.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
+    t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument(
+        "--robomimic", default=None, metavar="FILE",
+        help="train on a robomimic HDF5 (low-dim state, 7-D actions) instead of PushT",
+    )  # fmt: skip
+    t.add_argument("--n-demos", type=at_least_one, default=None, help="robomimic: the first N")
+    t.set_defaults(func=_cmd_baseline_train)
 
 
 def _cmd_baseline_train(args: argparse.Namespace) -> int:
@@ -270,194 +480,20 @@ def _cmd_baseline_train(args: argparse.Namespace) -> int:
 
 
 def add_parsers(sub) -> None:
-    p = sub.add_parser(
-        "fit",
-        help="build a policy from demonstrations and save it (npz, no pickle)",
-        description="`gpi fit --data PATH --out F`: GPI on any dataset (LeRobot v3.0/v2.1, "
-        "Diffusion Policy zarr, robomimic HDF5, Minari, npz). Without --metric: one "
-        "Euclidean term over the whole state. `gpi fit pusht`: the tuned PushT policy.",
-    )
-    p.add_argument(
-        "--data",
-        dest="fit_data",
-        default=None,
-        metavar="PATH",
-        help="dataset file or folder (format detected from the files)",
-    )
-    p.add_argument(
-        "--format",
-        default="auto",
-        choices=list(FORMATS),
-        help="the dataset's format (default: detected)",
-    )
-    p.add_argument(
-        "--state-key",
-        dest="state_keys",
-        action="append",
-        default=None,
-        metavar="K",
-        help="state array(s), concatenated in order (repeatable); "
-        "default: the format's (LeRobot: observation.state)",
-    )
-    p.add_argument(
-        "--action-key",
-        default=None,
-        metavar="K",
-        help="action array; default: the format's (LeRobot: action)",
-    )
-    p.add_argument(
-        "--metric",
-        default=None,
-        metavar="SPEC",
-        help="terms 'KIND:COORDS[*W][:env]' joined by ';' (kinds: euclidean, "
-        "quaternion, angle, axial_angle, cosine; coords: indices, ranges a-b, or "
-        "feature names); default: one Euclidean term over the whole state",
-    )
-    p.add_argument(
-        "--actuated",
-        nargs="+",
-        default=None,
-        metavar="I",
-        help="the state coordinate each action coordinate drives ('none': none); "
-        "default: all when sizes match, else by matching feature names",
-    )
-    p.add_argument(
-        "--action-kind",
-        choices=ACTION_KINDS,
-        default="delta",
-        help="delta: actions displace the actuated state; target: they are "
-        "positions to reach (GPI acts on target − state)",
-    )
-    p.add_argument("--k", type=at_least_one, default=3, help="nearest demos composed (3)")
-    p.add_argument("--beta", type=float, default=1.0, help="softmax temperature, 1/step (1)")
-    p.add_argument("--lambda1", type=float, default=1.0, help="progression weight (1)")
-    p.add_argument("--lambda2", type=float, default=0.5, help="attraction weight (0.5)")
-    p.add_argument("--out", dest="fit_out", default=None, metavar="FILE", help="policy file (.npz)")
-    p.set_defaults(func=_cmd_fit_data)
+    p = _parser_fit_data(sub)
     fsub = p.add_subparsers(dest="task", metavar="[TASK]", required=False)
-    f = fsub.add_parser("pusht", help="PushT state-based GPI policy")
-    f.add_argument("--out", required=True, help="policy file (.npz)")
-    f.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
-    add_extra_demos_argument(f)
-    add_policy_options(f)
-    f.set_defaults(func=_cmd_fit)
+    _parser_fit(fsub)
 
     p = sub.add_parser("train", help="train an encoder for pixel observations (extra vision)")
     tsub = p.add_subparsers(dest="what", required=True)
-    t = tsub.add_parser("encoder", help="an image encoder, on a task's demonstrations")
-    t.add_argument("for_task", metavar="TASK", choices=["pusht", "aloha"],
-                   help="which task's demos: pusht (--kind), aloha (the action CNN, "
-                   "--task)")  # fmt: skip
-    t.add_argument(
-        "--task",
-        dest="aloha_task",
-        default=None,
-        choices=["transfer-cube", "insertion"],
-        help="aloha: which task",
-    )
-    t.add_argument(
-        "--time-budget",
-        type=float,
-        default=None,
-        metavar="MIN",
-        help="aloha: stop after the epoch that passes MIN minutes (recorded)",
-    )
-    t.add_argument(
-        "--kind",
-        choices=["pose", "vae", "pca"],
-        default="pose",
-        help="pose: image → block pose (MSE); vae: convolutional VAE (its mean is the latent); "
-        "pca: PCA of a frozen pose backbone's 2-frame features",
-    )
-    t.add_argument(
-        "--arch",
-        choices=["light", "keypoints", "resnet18"],
-        default="keypoints",
-        help="pose: keypoints (spatial soft-argmax; the shipped default), the first light "
-        "CNN, or the paper's ResNet-18",
-    )
-    t.add_argument(
-        "--epochs",
-        type=int,
-        default=None,
-        help="epochs in all (default: pose 8, vae 25, aloha 100)",
-    )
-    t.add_argument(
-        "--backbone",
-        default=None,
-        help="pca: the pose checkpoint giving the backbone (default: the shipped one)",
-    )
-    t.add_argument("--out", required=True, help="checkpoint folder")
-    t.add_argument(
-        "--data",
-        default=None,
-        help="PushT zarr with images (default: the downloaded copy); aloha: an image dataset",
-    )
-    t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
-    t.add_argument(
-        "--env-renders",
-        type=int,
-        default=25650,
-        help="also train on this many env renders of random states (default 25650; 0: none)",
-    )
-    t.add_argument("--quiet", action="store_true", help="no progress bar")
-    t.set_defaults(func=_cmd_train_encoder)
+    _parser_train_encoder(tsub)
 
     p = sub.add_parser("baseline", help="train a baseline on the demos (extra baselines)")
     bsub = p.add_subparsers(dest="what", required=True)
-    t = bsub.add_parser("train", help="train a baseline policy")
-    t.add_argument("policy", choices=["dp"], help="dp: Diffusion Policy (CNN, state-based PushT)")
-    t.add_argument(
-        "--size",
-        choices=["small", "paper"],
-        default="small",
-        help="small (down dims 64/128/256, trains here) or paper (256/512/1024)",
-    )
-    t.add_argument("--epochs", type=int, default=None, help="epochs in all (default 100)")
-    t.add_argument("--out", required=True, help="checkpoint folder")
-    t.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
-    t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
-    t.add_argument("--quiet", action="store_true", help="no progress bar")
-    t.add_argument(
-        "--robomimic", default=None, metavar="FILE",
-        help="train on a robomimic HDF5 (low-dim state, 7-D actions) instead of PushT",
-    )  # fmt: skip
-    t.add_argument("--n-demos", type=at_least_one, default=None, help="robomimic: the first N")
-    t.set_defaults(func=_cmd_baseline_train)
+    _parser_baseline_train(bsub)
 
     p = sub.add_parser("sweep", help="tune a task's options on its tune seeds (coordinate descent)")
     ssub = p.add_subparsers(dest="task", metavar="TASK", required=True)
-    s = ssub.add_parser("pusht", help="PushT sweep over frame, K, beta, lambdas, H, weights, ...")
-    s.add_argument("--out", required=True, help="sweep record (JSON)")
-    s.add_argument("--workers", type=at_least_one, default=None, help="parallel episodes")
-    s.add_argument(
-        "--passes",
-        type=int,
-        nargs="+",
-        default=[1, 2],
-        choices=[1, 2, 3],
-        help="coordinate passes to run, in order (default: 1 2; 3: K/β, λ2, suppression "
-        "again, for denser data)",
-    )
-    s.add_argument(
-        "--preset", default=None, choices=["default", "tuned"], help="start here (default: default)"
-    )
-    add_extra_demos_argument(s)
-    s.add_argument(
-        "--resume",
-        action="store_true",
-        help="reuse the runs already in --out and continue from its choice",
-    )
-    s.set_defaults(func=_cmd_sweep)
-    s = ssub.add_parser(
-        "robomimic", help="robomimic sweep over the attraction frame, K/β, λ2, suppression"
-    )
-    s.add_argument("--task", required=True, choices=["lift", "can", "square"])
-    s.add_argument("--demos", default=None, help="robomimic HDF5 (default: the scripted set)")
-    _add_config_sweep_arguments(s, "300000:300100")
-    s.set_defaults(func=_cmd_sweep_robomimic)
-    s = ssub.add_parser("aloha", help="ALOHA (state) sweep over the horizon, K, λ2, object weight")
-    s.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
-    s.add_argument("--demos", required=True, help="ALOHA episode folder")
-    _add_config_sweep_arguments(s, "300000:300050")
-    s.set_defaults(func=_cmd_sweep_aloha)
+    _parser_sweep(ssub)
+    _parser_sweep_robomimic(ssub)
+    _parser_sweep_aloha(ssub)
