@@ -275,8 +275,8 @@ _LOOPS = {
               ()),
     "robomimic": ("gpi.tasks.robomimic.runner", ("RobomimicEpisodeRunner",), ("policy",), ()),
     "aloha": ("gpi.tasks.aloha.runner", ("AlohaEpisodeRunner",), ("policy",), ()),
-    "adroit": ("gpi.tasks.adroit", ("AdroitEpisodeRunner",), ("policy",), ()),
-    "maze": ("gpi.tasks.maze", ("MazeEpisodeRunner",), ("controller",),
+    "adroit": ("gpi.tasks.adroit.runner", ("AdroitEpisodeRunner",), ("policy",), ()),
+    "maze": ("gpi.tasks.maze.runner", ("MazeEpisodeRunner",), ("controller",),
              ("SuffixFollower", "ReplayController")),
 }  # fmt: skip
 

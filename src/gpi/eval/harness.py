@@ -46,8 +46,8 @@ __all__ = [
 # One runner per task, registered here: "module:Class", imported in each worker.
 RUNNERS = {
     "pusht": "gpi.tasks.pusht.runner:PushTEpisodeRunner",
-    "maze": "gpi.tasks.maze:MazeEpisodeRunner",
-    "adroit": "gpi.tasks.adroit:AdroitEpisodeRunner",
+    "maze": "gpi.tasks.maze.runner:MazeEpisodeRunner",
+    "adroit": "gpi.tasks.adroit.runner:AdroitEpisodeRunner",
     "robomimic": "gpi.tasks.robomimic.runner:RobomimicEpisodeRunner",
     "aloha": "gpi.tasks.aloha.runner:AlohaEpisodeRunner",
 }

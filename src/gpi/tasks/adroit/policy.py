@@ -1,0 +1,199 @@
+"""GPI on the Adroit hand: the actuated joints in the observation, the config and the
+per-task presets, and `AdroitGPI` (fit on demonstrations, act on observations)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpi.tasks.adroit.env import _check_task, action_ranges
+from gpi.tasks.adroit.generate import AdroitDemos
+
+__all__ = ["ADROIT_JOINTS", "ADROIT_PRESETS", "AdroitConfig", "AdroitGPI"]
+
+# The observation coordinate of each actuator's joint, actuator by actuator, read off the
+# envs' `_get_obs` (gymnasium-robotics 1.4, adroit_*.py) and the models' actuator → joint
+# → qpos address (tests check them against the MuJoCo model):
+#   door:     obs = [qpos[1:-2], latch, door hinge, palm, handle, palm − handle, open];
+#             actuator 0 (A_ARTz, the arm's slide, qpos[0]) is not observed: None.
+#   hammer:   obs = [qp[:-6], ...]; the 26 actuated joints are obs 0..25 (obs 26 is the
+#             nail's slide, not actuated).
+#   pen:      obs = [qpos[:-6], ...]; 24 actuated joints, obs 0..23.
+#   relocate: obs = [qpos[:-6], ...]; 30 actuated joints, obs 0..29.
+ADROIT_JOINTS: dict[str, list[int | None]] = {
+    "door": [None, *range(27)],
+    "hammer": list(range(26)),
+    "pen": list(range(24)),
+    "relocate": list(range(30)),
+}
+
+
+@dataclass(frozen=True)
+class AdroitConfig:
+    """GPI on the full observation, standardised on the demos.
+
+    d(x, y) = ‖z_J(x) − z_J(y)‖ + object_weight · ‖z_O(x) − z_O(y)‖ with z the
+    standardised observation, J the actuated joints (robot term: attraction acts
+    there) and O the rest (object, target, palm: it only ranks demos). The action is
+    λ1 · (the demo's joint-target command at κ) + λ2 · (q_κ − q) / half-range, the
+    attraction toward the nearest demo state's joints in action units, summed
+    over the K nearest demos with w = softmax(−β d), then clipped to [−1, 1].
+    """
+
+    k: int = 1
+    beta: float = 1.0
+    lambda1: float = 1.0
+    lambda2: float = 0.5
+    object_weight: float = 1.0
+    projection: str = "sample"
+    backend: str = "auto"
+    # the paper's suppression (appendix C): the demo states used in the last M
+    # queries are left out, so a stalled κ must move on (0: off, a pure policy)
+    suppress_steps: int = 0
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+# Per-task settings, chosen on tune seeds 2000000+ with 1,000 demos (never on
+# evaluation seeds); docs/sweeps/adroit_tune.md lists what was tried. Hammer and
+# Pen: the defaults (K = 1 reached 100 / 96%; K = 5 lost Pen episodes, 90%).
+# Relocate: K = 1 reached 70–80%, K = 5 with a soft β = 0.3 and λ2 = 0.2 reached
+# 100%. Door: the same K = 5 setting, 0 failures in 550 tune episodes against 3
+# for K = 1.
+ADROIT_PRESETS: dict[str, AdroitConfig] = {
+    "door": AdroitConfig(k=5, beta=0.3, lambda2=0.2),
+    "hammer": AdroitConfig(),
+    "pen": AdroitConfig(),
+    "relocate": AdroitConfig(k=5, beta=0.3, lambda2=0.2),
+}
+
+
+class AdroitGPI:
+    """GPI for one Adroit task: `fit(AdroitDemos)`, then `act(obs)` → action in [−1, 1]."""
+
+    def __init__(self, task: str, config: AdroitConfig | None = None):
+        _check_task(task)
+        self.task = task
+        self.config = config or ADROIT_PRESETS[task]
+
+    def _policy(self, n: int, scale: np.ndarray):
+        from gpi.metrics import Euclidean, StateMetric, Term
+        from gpi.policy import GPIPolicy
+
+        cfg, joints = self.config, ADROIT_JOINTS[self.task]
+        observed = [j for j in joints if j is not None]
+        rest = [i for i in range(n) if i not in set(observed)]
+        metric = StateMetric(
+            [
+                Term("joints", tuple(observed), Euclidean()),
+                Term("object", tuple(rest), Euclidean(), weight=cfg.object_weight, role="env"),
+            ],
+            n,
+        )
+        _, half = action_ranges(self.task)
+        # a pull Δz on joint j is Δq = σ_j Δz in radians, Δq / half-range in action units
+        gain = [0.0 if j is None else float(scale[j] / half[a]) for a, j in enumerate(joints)]
+        return GPIPolicy(
+            k=cfg.k,
+            beta=cfg.beta,
+            lambda1=cfg.lambda1,
+            lambda2=cfg.lambda2,
+            metric=metric,
+            actuated=joints,
+            attraction_gain=gain,
+            projection=cfg.projection,
+            # actions are absolute joint targets: at a demo's end, hold its last command
+            stop_at_end=False,
+            # joint targets, not displacements of the state: no λ2 < 2 bound applies
+            check_stability=False,
+            backend=cfg.backend,
+        )
+
+    def fit(self, demos: AdroitDemos) -> AdroitGPI:
+        if demos.task != self.task:
+            raise ValueError(f"demos: {demos.task!r} demonstrations for a {self.task!r} policy")
+        obs = np.concatenate(demos.observations)
+        n, m = obs.shape[1], len(ADROIT_JOINTS[self.task])
+        if demos.actions[0].shape[1] != m:
+            raise ValueError(f"demos: actions have {demos.actions[0].shape[1]} dims, {m} expected")
+        self.mean_ = obs.mean(axis=0)
+        std = obs.std(axis=0)
+        # constant coordinates (a fixed target) carry no information: leave them unscaled
+        self.scale_ = np.where(std > 1e-6, std, 1.0)
+        self.policy_ = self._policy(n, self.scale_).fit(
+            [(o - self.mean_) / self.scale_ for o in demos.observations],
+            # the env clips actions to [−1, 1]: the clipped command is what it executed
+            [np.clip(a, -1.0, 1.0) for a in demos.actions],
+        )
+        self.n_demos_ = len(demos.observations)
+        self.reset()
+        return self
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        """Start an episode (clears what suppression remembers); one env."""
+        if env_ids is not None and list(env_ids) != [0]:
+            raise ValueError(f"env_ids: AdroitGPI drives one env, got {list(env_ids)}")
+        if seed is not None and np.ndim(seed):
+            seed = int(np.atleast_1d(seed)[0])
+        self._runtime = None
+        if self.config.suppress_steps > 0:
+            from gpi.runtime import GPIRuntime, RuntimeOptions
+
+            options = RuntimeOptions(suppress_steps=self.config.suppress_steps)
+            self._runtime = GPIRuntime(self.policy_, options)
+            self._runtime.reset(seed=seed)
+
+    def standardise(self, obs: np.ndarray) -> np.ndarray:
+        return (np.asarray(obs, dtype=np.float64) - self.mean_) / self.scale_
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Actions in [−1, 1] for one observation (39,) or a batch (B, 39) (B = 1 with
+        suppression, which remembers one env's past queries)."""
+        z = self.standardise(obs)
+        if self._runtime is not None:
+            u = self._runtime.step(z)
+        else:
+            u = self.policy_.act(z) if z.ndim == 1 else self.policy_.act_batch(z)
+        return np.clip(u, -1.0, 1.0)
+
+    def explain(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """What `act` composed (demos, time indices, distances, weights, terms)."""
+        return self.policy_.explain(self.standardise(obs))
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.policy_.nbytes + self.mean_.nbytes + self.scale_.nbytes)
+
+    def to_dict(self) -> dict:
+        return {"name": "gpi", "adroit_task": self.task, **self.config.to_dict()}
+
+    def save(self, path) -> None:
+        """One .npz (no pickle): the GPI policy, with the standardisation as metadata."""
+        meta = {
+            "adroit": {
+                "task": self.task,
+                "config": self.config.to_dict(),
+                "mean": self.mean_.tolist(),
+                "scale": self.scale_.tolist(),
+                "n_demos": self.n_demos_,
+            }
+        }
+        self.policy_.save(path, metadata=meta)
+
+    @classmethod
+    def load(cls, path) -> AdroitGPI:
+        from gpi.policy import GPIPolicy
+
+        policy = GPIPolicy.load(path)
+        meta = policy.metadata_.get("adroit")
+        if meta is None:
+            raise ValueError(f"{path}: a GPI policy, but not an Adroit one (no 'adroit' metadata)")
+        self = cls(meta["task"], AdroitConfig(**meta["config"]))
+        self.mean_ = np.asarray(meta["mean"], np.float64)
+        self.scale_ = np.asarray(meta["scale"], np.float64)
+        self.n_demos_ = int(meta["n_demos"])
+        self.policy_ = policy
+        self.reset()
+        return self

@@ -1,0 +1,192 @@
+"""GPI on the maze: the suffix planner (the paper's selection cost over every demo state)
+and the controllers that follow its plan, closed loop (`SuffixFollower`) or open loop
+(`ReplayController`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpi.tasks.maze.generate import MazeDemos
+
+__all__ = ["ReplayController", "SuffixFollower", "SuffixPlanner", "SuffixWeights"]
+
+
+@dataclass(frozen=True)
+class SuffixWeights:
+    """The paper's selection cost
+    D(i, k) = start·‖x0 − x_k‖ + goal·‖x_g − g_i‖ + length·(H_i − k)."""
+
+    start: float = 10.0
+    goal: float = 5.0
+    # the paper's 0.1 per step made the last state of a demo ending at the start
+    # (a zero-length suffix) cheaper than any real path here: PointMaze legs run
+    # 80–250 steps of 0.01 s, so 0.1·(H − k) outweighed a goal term of a whole cell
+    length: float = 0.01
+    # a plan whose demo ends farther than this from the task goal is reported
+    # as not reaching it (no demo suffix does)
+    goal_tolerance: float = 0.5
+
+
+class SuffixPlanner:
+    """Choose (demo i, step k) minimising D(i, k) over every demo state, exactly.
+
+    When some demos end within `goal_tolerance` of the task's goal, only they
+    are candidates (`prefer_reaching`). Demos are indexed by goal and by the
+    box around their positions: the goal
+    term plus start·(distance from x0 to the box) bounds D from below for all
+    of a demo's steps, so demos are visited in order of that bound, in
+    batches, and the search stops when the next batch's bound exceeds the
+    best D so far; each batch is one vectorised pass over its demos' states.
+    """
+
+    def __init__(
+        self, weights: SuffixWeights | None = None, batch: int = 32, prefer_reaching: bool = True
+    ):
+        self.weights = weights or SuffixWeights()
+        self.batch = int(batch)
+        # minimise D over the demos whose goal is within goal_tolerance of the task's
+        # when there are any (False: over all demos, the paper's selection as written)
+        self.prefer_reaching = bool(prefer_reaching)
+
+    def fit(self, demos: MazeDemos) -> SuffixPlanner:
+        if not demos.states:
+            raise ValueError("demos: no demonstrations to plan from")
+        self.demos_ = demos
+        self.positions_ = np.concatenate([s[:, :2] for s in demos.states])
+        lengths = np.array([len(s) for s in demos.states], dtype=np.int64)
+        self.ends_ = np.cumsum(lengths)
+        self.starts_ = self.ends_ - lengths
+        self.step_ = np.concatenate([np.arange(n) for n in lengths])
+        self.remaining_ = np.concatenate([n - 1 - np.arange(n) for n in lengths])  # H_i − k
+        self.goals_ = np.asarray(demos.goals, dtype=np.float64)
+        self.box_lo_ = np.array([s[:, :2].min(axis=0) for s in demos.states])
+        self.box_hi_ = np.array([s[:, :2].max(axis=0) for s in demos.states])
+        return self
+
+    def plan(self, start, goal) -> dict:
+        """{demo, step, cost, horizon (steps of the suffix), visited demos}."""
+        x0 = np.asarray(start, dtype=np.float64)[:2]
+        xg = np.asarray(goal, dtype=np.float64)[:2]
+        w = self.weights
+        goal_dist = np.linalg.norm(self.goals_ - xg, axis=1)
+        goal_term = w.goal * goal_dist
+        # demos that end at the goal first: the paper's cost alone can prefer a
+        # demo that ends near the start (a short suffix), then a line through walls
+        cand = np.flatnonzero(goal_dist <= w.goal_tolerance) if self.prefer_reaching else None
+        if cand is None or cand.size == 0:
+            cand = np.arange(goal_dist.size)
+        gap = np.maximum(np.maximum(self.box_lo_[cand] - x0, x0 - self.box_hi_[cand]), 0.0)
+        bound = np.full(goal_dist.size, np.inf)
+        bound[cand] = goal_term[cand] + w.start * np.linalg.norm(gap, axis=1)
+        order = cand[np.argsort(bound[cand], kind="stable")]
+        best = (np.inf, -1, -1)
+        visited = 0
+        for s in range(0, order.size, self.batch):
+            ids = order[s : s + self.batch]
+            if bound[ids[0]] >= best[0]:
+                break
+            lengths = self.ends_[ids] - self.starts_[ids]
+            # the batch's state indices, without a Python loop: each demo's start,
+            # repeated over its length, plus the position within it
+            first = np.cumsum(lengths) - lengths
+            idx = np.repeat(self.starts_[ids] - first, lengths) + np.arange(lengths.sum())
+            owner = np.repeat(ids, lengths)
+            D = (
+                w.start * np.linalg.norm(self.positions_[idx] - x0, axis=1)
+                + goal_term[owner]
+                + w.length * self.remaining_[idx]
+            )
+            j = int(np.argmin(D))
+            if D[j] < best[0]:
+                best = (float(D[j]), int(owner[j]), int(self.step_[idx[j]]))
+            visited += ids.size
+        cost, demo, step = best
+        horizon = len(self.demos_.states[demo]) - step
+        miss = float(np.linalg.norm(self.goals_[demo] - xg))
+        return {
+            "demo": demo,
+            "step": step,
+            "cost": cost,
+            "horizon": horizon,
+            "visited": visited,
+            "goal_gap": miss,
+            "reaches_goal": miss <= w.goal_tolerance,
+        }
+
+    def suffix(self, plan: dict, goal) -> np.ndarray:
+        """The plan's positions (T, 2): the demo from its step to its end, then a
+        straight last segment to the task's goal (the demo ends at its own goal)."""
+        s = self.demos_.states[plan["demo"]][plan["step"] :, :2]
+        gap = np.asarray(goal, dtype=np.float64)[:2] - s[-1]
+        n = max(1, int(np.ceil(np.linalg.norm(gap) / 0.05)))  # steps of ~ one demo step
+        tail = s[-1] + gap * (np.arange(1, n + 1) / n)[:, None]
+        return np.vstack([s, tail])
+
+
+class SuffixFollower:
+    """Follow a planned suffix closed loop with GPI's flow, then PD to forces.
+
+    The plan (positions (T, 2)) is one demonstration curve for `GPIPolicy`
+    (K = 1, exact curve projection): at a position x the flow gives the
+    displacement u = λ1·(tangent at the nearest point κ) + λ2·(x_κ − x) per step;
+    a push off the path is pulled back by the attraction term. The point mass
+    takes forces, so the adapter tracks the flow with a PD law on a look-ahead
+    target, a = clip(kp·lookahead·u + kd·(u/dt − v), −1, 1).
+    """
+
+    def __init__(
+        self,
+        lambda1: float = 1.0,
+        lambda2: float = 0.5,
+        kp: float = 12.5,
+        kd: float = 1.2,
+        lookahead: float = 5.0,
+        dt: float = 0.01,
+    ):
+        self.lambda1, self.lambda2 = float(lambda1), float(lambda2)
+        self.kp, self.kd, self.lookahead, self.dt = (
+            float(kp),
+            float(kd),
+            float(lookahead),
+            float(dt),
+        )
+
+    def start(self, plan_positions: np.ndarray) -> SuffixFollower:
+        from gpi.policy import GPIPolicy
+
+        P = np.asarray(plan_positions, dtype=np.float64)
+        if P.ndim != 2 or P.shape[1] != 2 or len(P) < 2:
+            raise ValueError(f"plan: expected (T >= 2, 2) positions, got {P.shape}")
+        self.policy_ = GPIPolicy(
+            k=1, lambda1=self.lambda1, lambda2=self.lambda2, projection="curve", backend="numpy"
+        ).fit([P])
+        return self
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        """A follower holds no state beyond its plan (`start`)."""
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        """Forces for one observation (4,) [x, y, vx, vy] or a batch (B, 4)."""
+        x = np.asarray(observation, dtype=np.float64)
+        u = self.policy_.act(x[:2]) if x.ndim == 1 else self.policy_.act_batch(x[:, :2])
+        a = self.kp * self.lookahead * u + self.kd * (u / self.dt - x[..., 2:4])
+        return np.clip(a, -1.0, 1.0)
+
+
+class ReplayController:
+    """Open loop: a demo's recorded actions from the planned step on, then zeros."""
+
+    def start(self, actions: np.ndarray) -> ReplayController:
+        self.actions_ = np.asarray(actions, dtype=np.float64)
+        self.reset()
+        return self
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        self.t_ = 0
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        a = self.actions_[self.t_] if self.t_ < len(self.actions_) else np.zeros(2)
+        self.t_ += 1
+        return a
