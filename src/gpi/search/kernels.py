@@ -111,6 +111,12 @@ def between(U, u, V, v, PI, PF):
                 total = total + d if started else d
                 started = True
         return total
+    return between_terms(U, u, V, v, PI, PF)
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def between_terms(U, u, V, v, PI, PF):
+    """`between` term by term, for metrics with quaternion or cosine terms."""
     nt = PI[HEAD, 1]
     total = 0.0
     for t in range(nt):
@@ -279,39 +285,62 @@ def _golden(XT, b, F, j, a, z, PI, PF, prep, prepared):
     """Golden-section search of s in [a, z] (d convex there), then the better of it and
     the two ends: (distance, s). Inlined into `golden_table` and `golden_direct` with
     `prepared` a constant, so each holds one distance and no branch between them (the
-    branch made the loop twice as slow)."""
+    branch made the loop twice as slow); the distance has one call site (compiled once)."""
     g = (np.sqrt(5.0) - 1.0) / 2.0
     n = PI[HEAD, 0]
     lo = a
     hi = z
     c = hi - g * (hi - lo)
     f = lo + g * (hi - lo)
-    fc = segval(prep, n, c) if prepared else segdist(XT, b, F, j, c, PI, PF)
-    ff = segval(prep, n, f) if prepared else segdist(XT, b, F, j, f, PI, PF)
-    for _ in range(40):  # one new point per pass: the bracket shrinks to 4e-9
-        if fc < ff:
-            hi = f
-            f = c
-            ff = fc
-            c = hi - g * (hi - lo)
-            fc = segval(prep, n, c) if prepared else segdist(XT, b, F, j, c, PI, PF)
+    fc = 0.0
+    ff = 0.0
+    best = 0.0
+    best_s = 0.0
+    new_c = True
+    # steps 0, 1: d(c), d(f); 2..41: one new point per pass (the bracket shrinks to
+    # 4e-9); 42: the middle; 43, 44: the two ends
+    for step in range(45):
+        if step == 0:
+            p = c
+        elif step == 1:
+            p = f
+        elif step < 42:
+            if fc < ff:
+                hi = f
+                f = c
+                ff = fc
+                c = hi - g * (hi - lo)
+                p = c
+                new_c = True
+            else:
+                lo = c
+                c = f
+                fc = ff
+                f = lo + g * (hi - lo)
+                p = f
+                new_c = False
+        elif step == 42:
+            p = 0.5 * (lo + hi)
+        elif step == 43:
+            p = a
         else:
-            lo = c
-            c = f
-            fc = ff
-            f = lo + g * (hi - lo)
-            ff = segval(prep, n, f) if prepared else segdist(XT, b, F, j, f, PI, PF)
-    s = 0.5 * (lo + hi)
-    best_s = s
-    best = segval(prep, n, s) if prepared else segdist(XT, b, F, j, s, PI, PF)
-    d0 = segval(prep, n, a) if prepared else segdist(XT, b, F, j, a, PI, PF)
-    if d0 < best:
-        best = d0
-        best_s = a
-    d1 = segval(prep, n, z) if prepared else segdist(XT, b, F, j, z, PI, PF)
-    if d1 < best:
-        best = d1
-        best_s = z
+            p = z
+        d = segval(prep, n, p) if prepared else segdist(XT, b, F, j, p, PI, PF)
+        if step == 0:
+            fc = d
+        elif step == 1:
+            ff = d
+        elif step < 42:
+            if new_c:
+                fc = d
+            else:
+                ff = d
+        elif step == 42:
+            best = d
+            best_s = p
+        elif d < best:
+            best = d
+            best_s = p
     return best, best_s
 
 
@@ -581,6 +610,12 @@ def bound(XT, b, NB, i, PI, PF):
                 total = total + d if started else d
                 started = True
         return total
+    return bound_terms(XT, b, NB, i, PI, PF)
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def bound_terms(XT, b, NB, i, PI, PF):
+    """`bound` term by term (quaternion terms)."""
     nt = PI[HEAD, 1]
     h = NB.shape[1] // 2
     total = 0.0
