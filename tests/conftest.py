@@ -33,3 +33,15 @@ def shared_zarr():
     if not SHARED_ZARR.is_dir():
         pytest.skip(f"{SHARED_ZARR} not present (CI has ../shared beside the clone)")
     return SHARED_ZARR
+
+
+class FakeClock:
+    """A perf_counter under which the i-th timed call (reads 2i and 2i + 1) lasts
+    exactly 4i + 1 µs: what a bench reports can be computed."""
+
+    def __init__(self):
+        self.reads = 0
+
+    def perf_counter(self) -> float:
+        self.reads += 1
+        return (self.reads - 1) ** 2 * 1e-6

@@ -11,6 +11,8 @@ import json
 import numpy as np
 import pytest
 
+from conftest import FakeClock
+
 torch = pytest.importorskip("torch")
 pytest.importorskip("safetensors")
 pytest.importorskip("h5py")
@@ -186,18 +188,6 @@ def test_cli_trains_the_encoder_and_records_the_embedding_weight(image_demos, tm
     assert "--task transfer-cube|insertion" in capsys.readouterr().err
 
 
-class _Clock:
-    """A perf_counter under which the i-th timed call (reads 2i and 2i + 1) lasts
-    exactly 4i + 1 µs: what a bench reports can be computed."""
-
-    def __init__(self):
-        self.reads = 0
-
-    def perf_counter(self) -> float:
-        self.reads += 1
-        return (self.reads - 1) ** 2 * 1e-6
-
-
 def test_bench_times_the_runners_call_and_counts_the_policys_memory(
     image_demos, trained, monkeypatch
 ):
@@ -205,7 +195,7 @@ def test_bench_times_the_runners_call_and_counts_the_policys_memory(
     from gpi.bench.aloha import run_aloha_pixel_bench
     from gpi.tasks.aloha.policy import load_pixel_policy
 
-    clock = _Clock()
+    clock = FakeClock()
     monkeypatch.setattr(gpi.bench.engine, "time", clock)
     enc, data = {"transfer-cube": str(trained[0])}, {"transfer-cube": str(image_demos)}
     r = run_aloha_pixel_bench(enc, data, calls=15, log=lambda *_: None)

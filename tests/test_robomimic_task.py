@@ -9,6 +9,8 @@ import json
 import numpy as np
 import pytest
 
+from conftest import FakeClock
+
 pytest.importorskip("robosuite")
 pytest.importorskip("h5py")
 
@@ -323,25 +325,13 @@ def test_sweep_of_robomimic_runs_through_the_one_sweep(lift_file, tmp_path):
         sweep(task, out, axes=axes, seeds=(GEN, GEN + 1), workers=1)
 
 
-class _Clock:
-    """A perf_counter under which the i-th timed call (reads 2i and 2i + 1) lasts
-    exactly 4i + 1 µs: what a bench reports can be computed."""
-
-    def __init__(self):
-        self.reads = 0
-
-    def perf_counter(self) -> float:
-        self.reads += 1
-        return (self.reads - 1) ** 2 * 1e-6
-
-
 def test_latency_bench_rows(lift_file, monkeypatch):
     import gpi.bench.engine
     from gpi.bench.robomimic import run_robomimic_bench
     from gpi.tasks.robomimic.policy import ARM_PRESETS
     from gpi.tasks.robomimic.runner import load_arm_demos
 
-    clock = _Clock()
+    clock = FakeClock()
     monkeypatch.setattr(gpi.bench.engine, "time", clock)
     r = run_robomimic_bench({"lift": str(lift_file[0])}, calls=20, sizes=(2, 4),
                             log=lambda *_: None)  # fmt: skip
