@@ -10,6 +10,11 @@ projection, no restriction, one thread:
   `act` together (an index may load or compile its kernels at fit);
 * `act_us` / `search_us`: p50 of single calls after warm-up;
 * `batch1024_us_per_query`: `act_batch` on 1024 queries, per query;
+* `later_metric_first_act_s`: the first `act` (after `fit` returned) in a fresh
+  process with the warm cache, for metrics the cache has not seen (other weights),
+  the largest of three;
+* `first_act_after_new_weights_ms`: the first `act` after `set_params` gave the
+  fitted policy new metric weights;
 * `act_1m_us`: p50 of single calls on a million demo states (the PushT demos
   and 38 copies of them, each shifted by a few pixels: 1,000,350 states);
 * `kdtree_us_per_query`: scipy's cKDTree answering a plain 1024-point 3-NN batch
@@ -33,10 +38,12 @@ import numpy as np
 __all__ = ["measure_here", "run_engine_bench", "format_engine_rows", "timeit_us"]
 
 _SETUP = """
-import time, numpy as np
+import os, time, numpy as np
 from gpi.data.pusht import load_pusht_lowdim
 from gpi.tasks.pusht import PUSHT_PRESETS, PushTAdapter, build_pusht_policy
 cfg = PUSHT_PRESETS["tuned"].replace(backend="blocks")
+if os.environ.get("GPI_BENCH_W_ANGLE"):  # another metric: the angle term's weight changed
+    cfg = cfg.replace(w_angle=float(os.environ["GPI_BENCH_W_ANGLE"]))
 states, targets = load_pusht_lowdim()
 t_fit = time.perf_counter()
 policy = build_pusht_policy(cfg, states, targets)
@@ -79,8 +86,12 @@ def _commit(path: str) -> str | None:
     return out.stdout.strip() or None
 
 
-def _first_act_seconds(src: str | None, cache_dir: str) -> tuple[float, float]:
+def _first_act_seconds(
+    src: str | None, cache_dir: str, w_angle: float | None = None
+) -> tuple[float, float]:
     env = dict(os.environ)
+    if w_angle is not None:
+        env["GPI_BENCH_W_ANGLE"] = repr(w_angle)
     env["NUMBA_CACHE_DIR"] = cache_dir
     env["GPI_KERNEL_DIR"] = os.path.join(cache_dir, "gpi-kernels")  # where older trees wrote
     env["NUMBA_NUM_THREADS"] = "1"
@@ -112,6 +123,14 @@ def measure_here(calls: int = 2000) -> dict:
         return timeit_us(fn, args, warmup=20)["p50"]
 
     act = p50(policy.act, [(f,) for f in feats])
+    # a new weight on the fitted policy: the first act after it (nothing to compile)
+    from gpi.tasks.pusht.adapter import pusht_metric
+
+    policy.set_params(metric=pusht_metric(cfg.w_agent, cfg.w_block, 0.5 * cfg.w_angle))
+    t0 = time.perf_counter()
+    policy.act(feats[0])
+    reweighted_ms = (time.perf_counter() - t0) * 1e3
+    policy.set_params(metric=pusht_metric(cfg.w_agent, cfg.w_block, cfg.w_angle))
     search = p50(policy.search, [(f[None],) for f in feats])
     X = np.ascontiguousarray(feats[:1024])
     batch = p50(policy.act_batch, [(X,)] * 20) / len(X)
@@ -125,6 +144,7 @@ def measure_here(calls: int = 2000) -> dict:
         "batch1024_us_per_query": batch,
         "kdtree_us_per_query": kd,
         "act_1m_us": act_1m,
+        "first_act_after_new_weights_ms": reweighted_ms,
     }
 
 
@@ -167,14 +187,16 @@ def run_engine_bench(sources: list[str | None], rounds: int = 3, log=print) -> d
         with tempfile.TemporaryDirectory() as cache:
             first_ever, fit_ever = _first_act_seconds(src, cache)
             warm = [_first_act_seconds(src, cache) for _ in range(3)]
-        firsts[src] = (first_ever, fit_ever, warm)
+            # later metrics (other weights) in fresh processes on the same warm cache
+            later = [_first_act_seconds(src, cache, w) for w in (0.3, 0.7, 1.9)]
+        firsts[src] = (first_ever, fit_ever, warm, later)
     runs = {src: [] for src in sources}
     for _ in range(rounds):
         for src in sources:
             runs[src].append(_steady(src))
     rows = []
     for src in sources:
-        first_ever, fit_ever, warm = firsts[src]
+        first_ever, fit_ever, warm, later = firsts[src]
         keys = runs[src][0].keys()
         row = {
             "code": src or "installed",
@@ -184,6 +206,8 @@ def run_engine_bench(sources: list[str | None], rounds: int = 3, log=print) -> d
             # fit + first act: where compiling moved into fit (an index's own kernels)
             "first_fit_act_ever_s": first_ever + fit_ever,
             "first_fit_act_s": float(np.median([a + f for a, f in warm])),
+            # fit returning to the first act returning, a metric the cache has not seen
+            "later_metric_first_act_s": float(np.max([a for a, _ in later])),
             **{k: float(np.median([r[k] for r in runs[src]])) for k in keys},
             "rounds": rounds,
         }
@@ -218,6 +242,8 @@ ENGINE_COLUMNS = [
     ("1024 µs/q", 10, ".2f", lambda r: r["batch1024_us_per_query"]),
     ("kd-tree µs/q", 12, ".2f", lambda r: r["kdtree_us_per_query"]),
     ("1M act µs", 10, ".1f", lambda r: r.get("act_1m_us", float("nan"))),
+    ("new metric s", 12, ".2f", lambda r: r.get("later_metric_first_act_s", float("nan"))),
+    ("reweight ms", 11, ".1f", lambda r: r.get("first_act_after_new_weights_ms", float("nan"))),
 ]
 
 
