@@ -176,7 +176,7 @@ def test_report_writes_markdown_and_readme_block(short_eval, tmp_path):
 
 
 def test_sweep_keeps_the_best_value_per_axis_and_records_every_run(tmp_path):
-    from gpi.eval.sweep import sweep_pusht
+    from gpi.tasks.pusht.tune import sweep_pusht
 
     out = tmp_path / "sweep.json"
     axes = [("k", [{"k": 1}, {"k": 2}]), ("lambda2", [{"lambda2": 0.0}, {"lambda2": 1.0}])]
@@ -200,7 +200,7 @@ def test_sweep_keeps_the_best_value_per_axis_and_records_every_run(tmp_path):
 
 
 def test_sweep_resume_reuses_recorded_runs(tmp_path):
-    from gpi.eval.sweep import sweep_pusht
+    from gpi.tasks.pusht.tune import sweep_pusht
 
     out = tmp_path / "sweep.json"
     kw = dict(seeds=(300000, 300002), workers=1, max_steps=10, log=lambda *_: None)

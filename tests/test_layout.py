@@ -121,3 +121,19 @@ def test_core_import_needs_no_torch_nor_gym():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
+
+
+def test_eval_imports_neither_tasks_nor_bench():
+    # the evaluation machinery serves every task: tasks come to it through the harness's
+    # registry of runners (names, imported when a task runs), never by import
+    folder = DATA.parent / "eval"
+    for f in sorted(folder.glob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            for name in names:
+                assert not name.startswith(("gpi.tasks", "gpi.bench")), f"{f.name}: {name}"

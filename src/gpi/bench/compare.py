@@ -28,7 +28,7 @@ from gpi.bench.latency import _timeit
 from gpi.data.pusht import load_pusht_lowdim
 from gpi.tasks.pusht import PUSHT_PRESETS, PushTAdapter, build_pusht_policy, dp_initial_state
 
-__all__ = ["run_compare", "format_compare", "RESULTS_FILES"]
+__all__ = ["run_compare", "RESULTS_FILES"]
 
 # where `make results-baselines` writes the dp-protocol scores of each row
 RESULTS_FILES = {
@@ -170,31 +170,3 @@ def run_compare(
         "rows": rows,
         "ratios": ratios,
     }
-
-
-def format_compare(result: dict) -> str:
-    """The markdown table of `run_compare`'s rows, then the ratios."""
-
-    def num(v, fmt):
-        return "–" if v is None else format(v, fmt)
-
-    lines = [
-        "| policy | avg_max_reward | pc_success | call p50 (µs) | call p99 (µs) "
-        "| per step p50 (µs) | parameters | bytes held | training (s) | scored on |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in result["rows"]:
-        lat = r["latency_us"]
-        lines.append(
-            f"| {r['policy']} | {num(r['avg_max_reward'], '.3f')} | {num(r['pc_success'], '.1f')} "
-            f"| {lat['p50']:,.1f} | {lat['p99']:,.1f} | {lat['per_step_p50']:,.1f} "
-            f"| {r['parameters']:,} | {r['policy_bytes']:,} | {num(r['train_seconds'], '.1f')} "
-            f"| {r['scored_on']} |"
-        )
-    lines += ["", "| ratio (DP / GPI) | call p50 | per step p50 | bytes |", "|---|---|---|---|"]
-    for k, v in result["ratios"].items():
-        lines.append(
-            f"| {k} | {v['latency_p50']:,.0f}× | {v['latency_per_step_p50']:,.0f}× "
-            f"| {v['policy_bytes']:,.0f}× |"
-        )
-    return "\n".join(lines)

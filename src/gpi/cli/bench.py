@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from gpi.bench.compare import format_compare, run_compare
+from gpi.bench.compare import run_compare
 from gpi.bench.engine import run_engine_bench
 from gpi.bench.latency import run_latency_bench
 from gpi.cli.common import (
@@ -15,7 +15,7 @@ from gpi.cli.common import (
     extra_demos,
     require,
 )
-from gpi.eval.report import write_report
+from gpi.eval.report import format_compare, write_report
 from gpi.io import write_json
 
 

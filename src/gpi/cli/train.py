@@ -22,7 +22,6 @@ from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim, pusht_zarr
 from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
 from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
 from gpi.eval.protocols import parse_seed_range
-from gpi.eval.sweep import PUSHT_PASSES, sweep_pusht
 from gpi.fit import ACTION_KINDS, FORMATS
 from gpi.tasks.pusht import (
     PUSHT_PRESETS,
@@ -32,6 +31,7 @@ from gpi.tasks.pusht import (
     save_policy_file,
 )
 from gpi.tasks.pusht.latent import fit_pca_encoder, latent_database
+from gpi.tasks.pusht.tune import PUSHT_PASSES, sweep_pusht
 
 
 def _parser_fit(fsub) -> None:

@@ -5,7 +5,8 @@ weights, smoothing, noise, ...) is tried over its values with the others
 held; the best value (pc_success, then avg_max_reward where the task has a
 reward) is kept before the next axis. Every run is recorded, so the choice
 can be audited. A task enters through a `SweepTask`: how its config is
-built, changed and put in the runner's spec (PushT and robomimic here).
+built, changed and put in the runner's spec; each task keeps its own (its
+`tune` module: gpi.tasks.pusht.tune, gpi.tasks.robomimic.tune, gpi.tasks.aloha.tune).
 """
 
 from __future__ import annotations
@@ -20,75 +21,8 @@ from typing import Any
 from gpi.eval.harness import evaluate
 from gpi.eval.protocols import PROTOCOLS
 from gpi.io import write_json, write_text
-from gpi.tasks.pusht import PushTConfig
 
-__all__ = [
-    "PUSHT_AXES",
-    "PUSHT_AXES_PASS2",
-    "PUSHT_AXES_DATA",
-    "PUSHT_PASSES",
-    "SweepTask",
-    "PUSHT_SWEEP",
-    "dataclass_sweep_task",
-    "sweep",
-    "sweep_pusht",
-    "score",
-    "sweep_markdown",
-]
-
-# (axis name, values); a value is a dict of PushTConfig fields (runtime fields flat).
-PUSHT_AXES: list[tuple[str, list[dict]]] = [
-    ("frame", [{"frame": "relative"}, {"frame": "absolute"}]),
-    ("projection", [{"projection": "curve"}, {"projection": "sample"}]),
-    ("stop_at_end", [{"stop_at_end": True}, {"stop_at_end": False}]),
-    ("k", [{"k": v} for v in (1, 2, 3, 5, 10)]),
-    ("beta", [{"beta": v} for v in (0.3, 1.0, 3.0, 10.0)]),
-    ("lambda2", [{"lambda2": v} for v in (0.0, 0.25, 0.5, 1.0)]),
-    ("lambda1", [{"lambda1": v} for v in (0.5, 1.0, 1.5)]),
-    ("horizon", [{"horizon": v} for v in (1, 2, 4, 8)]),
-    ("w_angle", [{"w_angle": v} for v in (0.5, 1.0, 2.0)]),
-    ("w_block", [{"w_block": v} for v in (0.5, 1.0, 2.0)]),
-    ("w_agent", [{"w_agent": v} for v in (0.5, 1.0, 2.0)]),
-    ("smoothing", [{"smoothing": v} for v in (1.0, 0.7, 0.4)]),
-    (
-        "noise",
-        [
-            {"noise_start": 0.0, "noise_end": 0.0},
-            {"noise_start": 0.1, "noise_end": 0.001, "noise_steps": 100},
-            {"noise_start": 0.02, "noise_end": 0.001, "noise_steps": 100},
-        ],
-    ),
-    ("suppress_steps", [{"suppress_steps": v} for v in (0, 2, 5)]),
-    ("subsample", [{"subsample": v} for v in (None, 0.5)]),
-]
-
-
-# A second coordinate pass from the first pass's choice: values beyond the first
-# grid where it chose an edge (λ1, λ2), and soft composition (K > 1 with sharper β).
-PUSHT_AXES_PASS2: list[tuple[str, list[dict]]] = [
-    ("lambda2", [{"lambda2": v} for v in (1.0, 1.5, 1.9)]),
-    ("lambda1", [{"lambda1": v} for v in (1.5, 2.0)]),
-    (
-        "k,beta",
-        [{"k": 1}, {"k": 2, "beta": 3.0}, {"k": 2, "beta": 10.0}, {"k": 3, "beta": 10.0}],
-    ),
-    ("horizon", [{"horizon": v} for v in (1, 4)]),
-    ("suppress_steps", [{"suppress_steps": v} for v in (2, 10)]),
-]
-
-# With generated demonstrations added (--extra-demos): denser data may want another
-# composition, so K/β, λ2 and the suppression are tried again.
-PUSHT_AXES_DATA: list[tuple[str, list[dict]]] = [
-    (
-        "k,beta",
-        [{"k": 1}, {"k": 3, "beta": 10.0}, {"k": 3, "beta": 30.0}, {"k": 5, "beta": 10.0}],
-    ),
-    ("lambda2", [{"lambda2": v} for v in (1.0, 1.5, 1.9)]),
-    ("suppress_steps", [{"suppress_steps": v} for v in (0, 2, 5)]),
-]
-
-PUSHT_PASSES = {1: PUSHT_AXES, 2: PUSHT_AXES_PASS2, 3: PUSHT_AXES_DATA}
-
+__all__ = ["SweepTask", "dataclass_sweep_task", "sweep", "score", "sweep_markdown"]
 
 def score(result: dict) -> tuple[float, float]:
     reward = result.get("avg_max_reward")
@@ -144,42 +78,6 @@ def dataclass_sweep_task(
     )
 
 
-def _pusht_changes(cfg: PushTConfig) -> dict:
-    base = PushTConfig().to_dict()
-    d = cfg.to_dict()
-    out = {k: v for k, v in d.items() if k != "runtime" and base[k] != v}
-    out.update({k: v for k, v in d["runtime"].items() if base["runtime"][k] != v})
-    return out
-
-
-PUSHT_SWEEP = SweepTask(
-    task="pusht",
-    title="PushT",
-    default=PushTConfig,
-    from_dict=PushTConfig.from_dict,
-    replace=lambda cfg, **v: cfg.replace(**v),
-    to_dict=lambda cfg: cfg.to_dict(),
-    spec=lambda cfg: {"config": cfg.to_dict()},
-    changes=_pusht_changes,
-)
-
-
-def sweep_pusht(
-    out: str | Path,
-    start: PushTConfig | None = None,
-    axes: list[tuple[str, list[dict]]] | None = None,
-    seeds: tuple[int, int] | None = None,
-    workers: int | None = None,
-    max_steps: int = 300,
-    resume: bool = False,
-    log=print,
-    spec_extra: dict | None = None,
-) -> dict:
-    """`sweep` of PushT (axes default `PUSHT_AXES`)."""
-    return sweep(PUSHT_SWEEP, out, start, axes or PUSHT_AXES, seeds, workers, max_steps,
-                 resume, log, spec_extra)  # fmt: skip
-
-
 def _key(task: SweepTask, cfg) -> str:
     return json.dumps(task.to_dict(cfg), sort_keys=True)
 
@@ -202,6 +100,8 @@ def sweep(
     its chosen config (unless `start` is given). `spec_extra`: more runner spec
     for every run (e.g. extra_demos), recorded.
     """
+    if not axes:
+        raise ValueError("axes: a sweep needs at least one (name, values) axis")
     spec_extra = dict(spec_extra or {})
     seeds = seeds or task.protocol_seeds
     max_steps = task.max_steps if max_steps is None else max_steps
@@ -252,7 +152,7 @@ def sweep(
             )
         return done[k]
 
-    for axis, values in axes or PUSHT_AXES:
+    for axis, values in axes:
         scored = []
         for v in values:
             cfg = task.replace(best, **v)
@@ -272,7 +172,7 @@ def sweep(
     return {"runs": runs, "chosen": task.to_dict(best)}
 
 
-def sweep_markdown(record: dict, task: SweepTask = PUSHT_SWEEP) -> str:
+def sweep_markdown(record: dict, task: SweepTask) -> str:
     """The sweep as a table: one row per run, in order, with what it changed."""
     a, b = record["seeds"]
     rewards = any(r["avg_max_reward"] is not None for r in record["runs"])
