@@ -246,6 +246,8 @@ def user_metric_names(metric: Metric | StateMetric) -> list[str]:
     """The class names of the metrics (or terms) that are not gpi's built-in classes."""
     metrics = [t.metric for t in metric.terms] if isinstance(metric, StateMetric) else [metric]
     return sorted({type(m).__name__ for m in metrics if compiled_kind(m) is None})
+
+
 _ROLES = ("robot", "env")
 
 

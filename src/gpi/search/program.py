@@ -195,7 +195,7 @@ class MetricProgram:
             elif f in angle:
                 ckind[f], cperiod[f] = ANGLE, angle[f]
         m = actuated.size
-        pkind = np.zeros(m, np.int64)
+        pkind = np.full(m, PULL_NONE, np.int64)  # no pull unless a robot term drives it
         pcoord = np.zeros(m, np.int64)
         pperiod = np.zeros(m)
         qpulled = np.zeros(len(qptr) - 1, np.bool_)
