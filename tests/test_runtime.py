@@ -181,3 +181,30 @@ def test_runtime_checks_inputs(policy):
         rt.step(np.full((2, 2), np.nan))
     with pytest.raises(ValueError, match="not fitted"):
         GPIRuntime(GPIPolicy())
+
+
+def test_default_runtime_is_the_policy_on_quaternion_states():
+    """The defaults do nothing beyond the policy: with a quaternion term, the runtime
+    passes the states on as given and the query normalises them once (normalising
+    twice moves the last bits of near-unit float32 quaternions, and with them the
+    actions)."""
+    from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
+
+    rng = np.random.default_rng(3)
+    metric = StateMetric([Term("p", (0, 1, 2), Euclidean()),
+                          Term("q", (3, 4, 5, 6), Quaternion(), weight=0.3, role="env")], 7)
+    demos = []
+    for _ in range(4):
+        x = np.zeros((30, 7))
+        x[:, :3] = np.cumsum(rng.normal(0, 0.01, (30, 3)), 0)
+        q = rng.normal(0, 1, 4) + np.cumsum(rng.normal(0, 0.05, (30, 4)), 0)
+        x[:, 3:] = q / np.linalg.norm(q, axis=1, keepdims=True)
+        demos.append(x)
+    policy = GPIPolicy(k=3, metric=metric, actuated=[0, 1, 2], backend="numpy")
+    policy.fit(demos, [rng.normal(0, 0.01, (30, 3)) for _ in demos])
+    # robosuite-like observations: unit quaternions stored in float32
+    X = np.concatenate(demos)[::3] + rng.normal(0, 0.005, (40, 7))
+    X[:, 3:] /= np.linalg.norm(X[:, 3:], axis=1, keepdims=True)
+    X = X.astype(np.float32).astype(np.float64)
+    runtime = GPIRuntime(policy, n_envs=len(X))
+    np.testing.assert_array_equal(runtime.step(X), policy.query(X).action)

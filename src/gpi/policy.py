@@ -497,11 +497,12 @@ class GPIPolicy:
             raise NotFittedError("policy: not fitted; call fit(states, actions) first")
 
     def validate_queries(self, X, name: str = "X") -> np.ndarray:
-        """X as a float64 (B, n) array, or a ValueError naming `name` and the problem."""
-        return self._check_queries(X, name, 2)
+        """X as a float64 (B, n) array, or a ValueError naming `name` and the problem.
+        Quaternion coordinates are left as given: the query normalises them, once."""
+        return self._check_queries(X, name, 2, unit=False)
 
     # -- queries -----------------------------------------------------------------------
-    def _check_queries(self, X, name: str, ndim: int) -> np.ndarray:
+    def _check_queries(self, X, name: str, ndim: int, unit: bool = True) -> np.ndarray:
         self.check_fitted()
         try:
             X = np.asarray(X, dtype=np.float64)
@@ -517,7 +518,7 @@ class GPIPolicy:
             finite = bool(np.isfinite(X.sum())) or bool(np.all(np.isfinite(X)))
         if not finite:
             raise ValueError(f"{name}: contains NaN or inf")
-        if self._quaternions:
+        if self._quaternions and unit:
             X = X.copy()  # normalised here, the caller's array untouched
             for idx in self._quaternions:
                 X[..., idx] = _unit_quaternions(X[..., idx], name)
