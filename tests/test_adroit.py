@@ -159,7 +159,7 @@ def test_gpi_attraction_acts_on_joints_in_action_units(tmp_path):
     from gpi.tasks.adroit import ADROIT_JOINTS, AdroitConfig, AdroitGPI, action_ranges
 
     demos = generate_adroit_demos("door", 3, seed=0, progress=False)
-    cfg = AdroitConfig(k=2, lambda2=0.5, backend="numpy")
+    cfg = AdroitConfig().replace(k=2, lambda2=0.5, backend="numpy")
     pol = AdroitGPI("door", cfg).fit(demos)
     _, half = action_ranges("door")
     obs = demos.observations[1][60] + np.random.default_rng(0).normal(0, 0.02, 39)
@@ -216,7 +216,7 @@ def test_suppression_moves_a_stalled_query_on_and_resets_per_episode():
     from gpi.tasks.adroit import AdroitConfig, AdroitGPI
 
     demos = generate_adroit_demos("door", 2, seed=0, progress=False)
-    pol = AdroitGPI("door", AdroitConfig(suppress_steps=1, backend="numpy")).fit(demos)
+    pol = AdroitGPI("door", AdroitConfig().replace(suppress_steps=1, backend="numpy")).fit(demos)
     obs = demos.observations[0][50]
     first = pol.act(obs)
     # κ = the state itself (float32 storage: equal to rounding)

@@ -150,10 +150,10 @@ def test_the_embedding_resolves_demos_the_joints_cannot_tell_apart():
     shows, and the validation selection prefers a positive weight."""
     demos = _two_families()
     sel = select_embed_weight("transfer-cube", demos, val_episodes=[1, 3],
-                              config=AlohaConfig(horizon=10))  # fmt: skip
+                              config=AlohaConfig().replace(horizon=10))  # fmt: skip
     errs = dict(zip(sel["weights"], sel["mean_offset_error_rad"]))
     assert sel["chosen"] > 0 and errs[sel["chosen"]] < 1e-6 < errs[0.0]
-    pol = AlohaGPI("transfer-cube", AlohaConfig(horizon=1, embed_weight=1.0), "pixels")
+    pol = AlohaGPI("transfer-cube", AlohaConfig().replace(horizon=1, embed_weight=1.0), "pixels")
     pol.fit(demos)
     for fam, ep in ((1, 1), (-1, 3)):
         x = demos.observations[ep][20]

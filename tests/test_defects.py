@@ -262,7 +262,7 @@ def test_pusht_relative_frame_smooths_in_one_frame(rng):
         ]
         states.append(s)
         targets.append(s[:, :2] + rng.normal(0, 10, (30, 2)))
-    cfg = PushTConfig(frame="relative", k=2, lambda2=0.5).replace(smoothing=0.5)
+    cfg = PushTConfig().replace(frame="relative", k=2, lambda2=0.5).replace(smoothing=0.5)
     policy = build_pusht_policy(cfg, states, targets)
     ctl = PushTController(policy, cfg)
     ctl.reset(seed=0)

@@ -74,7 +74,7 @@ def test_short_eval_writes_a_valid_results_file(short_eval):
     lo, hi = r["avg_max_reward_ci95"]
     assert lo <= r["avg_max_reward"] <= hi
     assert r["latency_us"]["p50"] > 0 and r["latency_us"]["n_demo_states"] == 25650
-    assert r["policy"]["config"]["projection"] == "sample"
+    assert r["policy"]["config"]["gpi"]["projection"] == "sample"
     assert r["policy_bytes"] >= 25650 * 5 * 4  # the demo states, float32
     assert r["versions"]["gym_pusht"]
 
@@ -88,8 +88,10 @@ def test_same_arguments_give_the_same_file_but_timings(short_eval, tmp_path):
 
 
 def test_results_do_not_depend_on_the_number_of_workers_or_envs():
-    cfg = PushTConfig(projection="sample").replace(
-        noise_start=0.1, noise_end=0.001, subsample=0.5, suppress_steps=2
+    cfg = (
+        PushTConfig()
+        .replace(projection="sample")
+        .replace(noise_start=0.1, noise_end=0.001, subsample=0.5, suppress_steps=2)
     )
     spec = {"config": cfg.to_dict()}
     seeds = (300000, 300005)
@@ -128,11 +130,16 @@ def test_policy_file_round_trip(tmp_path):
 
 
 def test_video_is_written(tmp_path):
-    spec = {"config": PushTConfig(projection="sample").to_dict()}
+    spec = {"config": PushTConfig().replace(projection="sample").to_dict()}
     evaluate(
         "pusht", spec, (300000, 300001), max_steps=5, workers=1, progress=False, video_dir=tmp_path
     )
-    video = tmp_path / "seed300000_policy0.mp4"
+    # the one loop's name: task prefix, the harness's seed and policy seed, the outcome
+    (video,) = tmp_path.glob("pusht_seed300000_policy0_*.mp4")
+    assert video.name in (
+        "pusht_seed300000_policy0_fail.mp4",
+        "pusht_seed300000_policy0_success.mp4",
+    )
     import av
 
     with av.open(str(video)) as c:
@@ -180,7 +187,7 @@ def test_sweep_keeps_the_best_value_per_axis_and_records_every_run(tmp_path):
 
     out = tmp_path / "sweep.json"
     axes = [("k", [{"k": 1}, {"k": 2}]), ("lambda2", [{"lambda2": 0.0}, {"lambda2": 1.0}])]
-    start = PushTConfig(projection="sample")
+    start = PushTConfig().replace(projection="sample")
     res = sweep_pusht(
         out,
         start=start,
@@ -204,7 +211,7 @@ def test_sweep_resume_reuses_recorded_runs(tmp_path):
 
     out = tmp_path / "sweep.json"
     kw = dict(seeds=(300000, 300002), workers=1, max_steps=10, log=lambda *_: None)
-    start = PushTConfig(projection="sample")
+    start = PushTConfig().replace(projection="sample")
     sweep_pusht(out, start=start, axes=[("k", [{"k": 1}, {"k": 2}])], **kw)
     ran = []
     sweep_pusht(
@@ -242,7 +249,7 @@ def test_report_includes_the_latency_benchmark_against_its_targets(short_eval, t
 
 
 def test_pixel_observations_go_through_the_segment_encoder():
-    spec = {"config": PushTConfig(projection="sample").to_dict(), "obs": "pixels"}
+    spec = {"config": PushTConfig().replace(projection="sample").to_dict(), "obs": "pixels"}
     r = evaluate("pusht", spec, (100000, 100002), max_steps=15, workers=1, envs=2, progress=False)
     assert r["policy"]["obs"] == "pixels" and r["policy"]["encoder"]["kind"] == "segment"
     assert r["n_episodes"] == 2 and all(e["steps"] == 15 for e in r["per_episode"])
@@ -252,65 +259,70 @@ def test_pixel_observations_go_through_the_segment_encoder():
 
 
 # -- the controllers the runners play ------------------------------------------------------------
-# What each runner's episode loop (its runner class, and for PushT the video frame helper)
-# reads or sets on the controller it plays, beyond the members gpi.control.Controller
-# declares (reset, act). Listed so that a runner reading a new member fails here until
-# it is listed (or declared); test_runner_loops_use_only_declared_or_listed_members
-# scans the source. None of these is on the protocol (issue 26).
-LOOP_MEMBERS = {
-    # queried: which envs ran a policy query (latency); chosen_agent_point: videos
-    "pusht": ("queried", "chosen_agent_point"),
-    # nbytes, to_dict: describe(); env, obs: set on the scripted expert before each
-    # act (it reads the simulator); trained: read from the DP controller at __init__
-    "robomimic": ("env", "nbytes", "obs", "to_dict", "trained"),
-    "aloha": ("nbytes", "to_dict"),
-    "adroit": ("nbytes", "to_dict"),
-    # start(plan): the followers are built per episode; the loop never calls reset
-    "maze": ("start",),
+# The one episode loop (gpi.eval.episodes.run_episodes) and each runner use only what
+# gpi.control.Controller declares; the scan reads every attribute taken on a
+# controller (names it is bound to: a local, or self.<name>) in the loop and in each
+# runner module (issue 26).
+DECLARED = {"queried", "reset", "begin", "act", "explain_last", "episode_info", "timings",
+            "nbytes", "to_dict"}  # fmt: skip
+_SCANS = {
+    "loop": ("gpi.eval.episodes", ("controller",)),
+    "pusht": ("gpi.tasks.pusht.runner", ("ctl", "controller", "_ctl")),
+    "robomimic": ("gpi.tasks.robomimic.runner", ("policy",)),
+    "aloha": ("gpi.tasks.aloha.runner", ("policy", "controller")),
+    "adroit": ("gpi.tasks.adroit.runner", ("policy",)),
+    "maze": ("gpi.tasks.maze.runner", ("controller",)),
 }
-# runner: (module, the scopes scanned, names the controller is bound to there (a local,
-# or self.<name>), controller classes whose instances are used directly)
-_LOOPS = {
-    "pusht": ("gpi.tasks.pusht.runner", ("PushTEpisodeRunner", "_frame"), ("ctl", "controller"),
-              ()),
-    "robomimic": ("gpi.tasks.robomimic.runner", ("RobomimicEpisodeRunner",), ("policy",), ()),
-    "aloha": ("gpi.tasks.aloha.runner", ("AlohaEpisodeRunner",), ("policy",), ()),
-    "adroit": ("gpi.tasks.adroit.runner", ("AdroitEpisodeRunner",), ("policy",), ()),
-    "maze": ("gpi.tasks.maze.runner", ("MazeEpisodeRunner",), ("controller",),
-             ("SuffixFollower", "ReplayController")),
-}  # fmt: skip
 
 
 def _declared() -> set[str]:
     from gpi.control import Controller
 
-    return {n for n in vars(Controller) if not n.startswith("_")}
+    members = {n for n in vars(Controller) if not n.startswith("_")}
+    return members | set(Controller.__annotations__)
 
 
-@pytest.mark.parametrize("runner", sorted(_LOOPS))
-def test_runner_loops_use_only_declared_or_listed_members(runner):
+@pytest.mark.parametrize("scope", sorted(_SCANS))
+def test_the_loop_and_runners_use_only_declared_controller_members(scope):
     import ast
     import importlib
     import inspect
 
-    module, scopes, names, classes = _LOOPS[runner]
+    module, names = _SCANS[scope]
     tree = ast.parse(inspect.getsource(importlib.import_module(module)))
     used = set()
-    for scope in (n for n in tree.body if getattr(n, "name", None) in scopes):
-        for node in ast.walk(scope):
-            if not isinstance(node, ast.Attribute):
-                continue
-            v = node.value
-            on_local = isinstance(v, ast.Name) and v.id in names
-            on_self = (isinstance(v, ast.Attribute) and v.attr in names
-                       and isinstance(v.value, ast.Name) and v.value.id == "self")  # fmt: skip
-            on_new = (isinstance(v, ast.Call) and isinstance(v.func, ast.Name)
-                      and v.func.id in classes)  # fmt: skip
-            if on_local or on_self or on_new:
-                used.add(node.attr)
-    assert _declared() == {"reset", "act"}
-    assert used - _declared() == set(LOOP_MEMBERS[runner]), runner
-    assert "act" in used, runner  # the scan sees the loop
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Attribute):
+            continue
+        v = node.value
+        on_local = isinstance(v, ast.Name) and v.id in names
+        on_self = (isinstance(v, ast.Attribute) and v.attr in names
+                   and isinstance(v.value, ast.Name) and v.value.id == "self")  # fmt: skip
+        if on_local or on_self:
+            used.add(node.attr)
+    assert _declared() == DECLARED
+    assert used <= DECLARED, (scope, used - DECLARED)
+    if scope == "loop":  # the scan sees the loop
+        assert {"reset", "begin", "act", "queried", "episode_info", "timings"} <= used
+
+
+def test_no_runner_has_its_own_step_loop():
+    """Every runner's run_batch is the one loop (run_episodes) and nothing else."""
+    import ast
+    import importlib
+    import inspect
+    import textwrap
+
+    from gpi.eval.harness import RUNNERS
+
+    for task, where in RUNNERS.items():
+        module, name = where.split(":")
+        cls = getattr(importlib.import_module(module), name)
+        fn = ast.parse(textwrap.dedent(inspect.getsource(cls.run_batch)))
+        loops = [n for n in ast.walk(fn) if isinstance(n, (ast.For, ast.While))]
+        calls = {n.func.id for n in ast.walk(fn)
+                 if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}  # fmt: skip
+        assert not loops and "run_episodes" in calls, task
 
 
 def _pusht_demos(rng):
@@ -368,6 +380,14 @@ def _build_single(name, rng, monkeypatch):
     """(controller, one observation, the action size) for the one-env runners."""
     from gpi.data.registry import DemoSet
 
+    if name == "MazeController":  # plans at begin(obs [x, y, vx, vy, goal])
+        from gpi.tasks.maze import MazeDemos, SuffixPlanner
+        from gpi.tasks.maze.policy import MazeController
+
+        legs = [np.c_[np.linspace(0, 1, 10), np.linspace(0, 2, 10), np.zeros((10, 2))]]
+        demos = MazeDemos("umaze", legs, [np.zeros((10, 2))], np.array([[1.0, 2.0]]))
+        ctl = MazeController(SuffixPlanner().fit(demos))
+        return ctl, np.r_[0.1, 0.2, 0.0, 0.0, 1.0, 2.0], 2
     if name in ("SuffixFollower", "ReplayController"):
         from gpi.tasks.maze import ReplayController, SuffixFollower
 
@@ -388,7 +408,9 @@ def _build_single(name, rng, monkeypatch):
         demos = adroit.AdroitDemos(task, [rng.normal(0, 1, (20, n)) for _ in range(3)],
                                    [rng.uniform(-1, 1, (20, m)) for _ in range(3)],
                                    [np.zeros(20)] * 3, np.ones(3, bool))  # fmt: skip
-        policy = adroit.AdroitGPI(task, adroit.AdroitConfig(k=2, backend="numpy")).fit(demos)
+        policy = adroit.AdroitGPI(task, adroit.AdroitConfig().replace(k=2, backend="numpy")).fit(
+            demos
+        )
         return policy, rng.normal(0, 1, n), m
     if name in ("ArmGPI", "ArmKNN"):
         pytest.importorskip("robosuite")
@@ -398,16 +420,18 @@ def _build_single(name, rng, monkeypatch):
                         actions=[rng.uniform(-1, 1, (20, 7)) for _ in range(3)],
                         format="test", path="-")  # fmt: skip
         cls = ArmGPI if name == "ArmGPI" else ArmKNN
-        return cls("lift", ArmConfig(backend="numpy")).fit(demos), _lift_states(rng, 1)[0], 7
+        return (
+            cls("lift", ArmConfig().replace(backend="numpy")).fit(demos),
+            _lift_states(rng, 1)[0],
+            7,
+        )
     if name == "robomimic _ExpertController":
         pytest.importorskip("robosuite")
-        from gpi.tasks.robomimic.env import low_dim_obs, make_robomimic_env, reset_to_seed
-        from gpi.tasks.robomimic.runner import _ExpertController
+        from gpi.tasks.robomimic.runner import RobomimicEpisodeEnv, _ExpertController
 
-        ctl = _ExpertController("lift")
-        ctl.env = make_robomimic_env("lift")  # what the runner sets before acting
-        ctl.obs = reset_to_seed(ctl.env, 11_000_000)
-        return ctl, low_dim_obs(ctl.obs), 7
+        env = RobomimicEpisodeEnv("lift", "expert", render=False)
+        env.reset(0, 11_000_000)
+        return _ExpertController("lift", env), env.observations(), 7
     if name == "robomimic _DPController":
         pytest.importorskip("robosuite")
         from gpi.baselines.diffusion import DiffusionPolicy
@@ -421,22 +445,18 @@ def _build_single(name, rng, monkeypatch):
     demos = DemoSet(observations=[_aloha_states(rng, 20) for _ in range(3)],
                     actions=[_aloha_states(rng, 20)[:, :14] for _ in range(3)],
                     format="test", path="-")  # fmt: skip
-    policy = AlohaGPI("transfer-cube", AlohaConfig(horizon=2)).fit(demos)
+    policy = AlohaGPI("transfer-cube", AlohaConfig().replace(horizon=2)).fit(demos)
     return policy, _aloha_states(rng, 1)[0], 14
 
 
 # every controller class a runner plays, by runner
 CONTROLLERS = {
     "pusht": ("PushTController", "KNNController", "DPController"),
-    "maze": ("SuffixFollower", "ReplayController"),
+    "maze": ("MazeController", "SuffixFollower", "ReplayController"),
     "adroit": ("AdroitGPI", "ExpertController"),
     "robomimic": ("ArmGPI", "ArmKNN", "robomimic _ExpertController", "robomimic _DPController"),
     "aloha": ("AlohaGPI",),
 }
-# members listed in LOOP_MEMBERS that only one controller class has (the runner reads
-# them on that class alone)
-_ONLY_ON = {"env": "robomimic _ExpertController", "obs": "robomimic _ExpertController",
-            "trained": "robomimic _DPController"}  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -444,7 +464,7 @@ _ONLY_ON = {"env": "robomimic _ExpertController", "obs": "robomimic _ExpertContr
 )
 def test_every_controller_the_runners_play_resets_and_acts(runner, name, monkeypatch):
     """reset(seeds) then act(observations) answers with the runner's action shape, and
-    the controller has every member its runner's loop reads (LOOP_MEMBERS)."""
+    the controller is a `Controller`: every member the loop and the runners use."""
     from gpi.control import Controller
 
     rng = np.random.default_rng(0)
@@ -456,19 +476,18 @@ def test_every_controller_the_runners_play_resets_and_acts(runner, name, monkeyp
         a = ctl.act(obs)
         assert a.shape == (3, 2) and np.all(np.isfinite(a)), name
         assert ctl.queried.shape == (3,) and ctl.queried.dtype == bool and ctl.queried.all()
-        point = ctl.chosen_agent_point(obs, 1)
-        assert point is None or np.shape(point) == (2,), name
-    else:  # one env: an int seed, one observation (n,) → one action (m,)
+        last = ctl.explain_last(1)
+        assert (last is not None) == (name == "PushTController"), name
+        assert last is None or np.shape(last["world_point"]) == (2,), name
+    else:  # one env: one seed, one observation (n,) → one action (m,)
         ctl, x, m = _build_single(name, rng, monkeypatch)
-        ctl.reset(seed=7)
+        ctl.reset(seed=[7], env_ids=[0])
+        ctl.begin(0, x)
         a = np.asarray(ctl.act(x))
         assert a.shape == (m,) and np.all(np.isfinite(a)), name
+        assert np.asarray(ctl.queried).shape == (1,), name
     assert isinstance(ctl, Controller), name
-    for member in LOOP_MEMBERS[runner]:
-        if _ONLY_ON.get(member, name) == name:
-            assert hasattr(ctl, member), (name, member)
-    if "nbytes" in LOOP_MEMBERS[runner]:
-        assert isinstance(ctl.nbytes, int) and ctl.nbytes >= 0, name
-    if "to_dict" in LOOP_MEMBERS[runner]:
-        d = ctl.to_dict()
-        assert isinstance(d.get("name"), str) and json.loads(json.dumps(d)) == d, name
+    assert isinstance(ctl.nbytes, int) and ctl.nbytes >= 0, name
+    d = ctl.to_dict()
+    assert isinstance(d.get("name"), str) and json.loads(json.dumps(d)) == d, name
+    assert isinstance(ctl.episode_info(0), dict) and isinstance(ctl.timings(), dict), name

@@ -53,7 +53,7 @@ def rigid(states, targets, phi, shift):
 
 def test_a_rigid_motion_of_the_scene_rotates_the_action_and_does_not_translate_it(demos):
     states, targets = demos
-    cfg = PushTConfig(frame="relative")
+    cfg = PushTConfig().replace(frame="relative")
     phi, shift = 0.7, np.array([40.0, -25.0])
     moved = [rigid(s, a, phi, shift) for s, a in zip(states, targets)]
     p0 = build_pusht_policy(cfg, states, targets)

@@ -124,7 +124,7 @@ def test_quaternion_log_matches_scipy():
 
 def _fitted(lift_file, **over):
     d = read_robomimic(lift_file[0], obs_keys=OBS_KEYS)
-    return ArmGPI("lift", ArmConfig(**over)).fit(d), d
+    return ArmGPI("lift", ArmConfig().replace(**over)).fit(d), d
 
 
 def test_on_a_demo_state_the_action_is_the_demos_command(lift_file):
@@ -166,7 +166,7 @@ def test_binary_gripper_is_the_sign_of_the_blended_command(lift_file):
     assert np.any(np.abs(g_blend) < 0.99)  # some states sit between open and closed demos
     np.testing.assert_array_equal(g_binary, np.where(g_blend > 0, 1.0, -1.0))
     with pytest.raises(ValueError, match="gripper"):
-        ArmConfig(gripper="half")
+        ArmConfig().replace(gripper="half")
 
 
 def test_metric_terms_and_roles():
@@ -190,15 +190,15 @@ def test_relative_quat_off_makes_the_metric_blind_to_robosuites_sign_flips(task)
         x[a : a + 4] /= np.linalg.norm(x[a : a + 4])
     flipped = x.copy()
     flipped[12:16] *= -1.0  # object-state[3:7]: the object-to-eef quaternion
-    chord = arm_metric(task, ArmConfig(relative_quat="chord"))
-    off = arm_metric(task, ArmConfig(relative_quat="off"))
-    geodesic = arm_metric(task, ArmConfig(relative_quat="geodesic"))
+    chord = arm_metric(task, ArmConfig().replace(relative_quat="chord"))
+    off = arm_metric(task, ArmConfig().replace(relative_quat="off"))
+    geodesic = arm_metric(task, ArmConfig().replace(relative_quat="geodesic"))
     assert float(chord.distance(x, flipped)) == pytest.approx(2 * 0.1, rel=1e-9)
     assert float(off.distance(x, flipped)) == 0.0
     assert float(geodesic.distance(x, flipped)) == pytest.approx(0.0, abs=1e-6)
     assert "_to_eef_quat" not in " ".join(t.name for t in off.terms)
     with pytest.raises(ValueError, match="relative_quat: expected one of"):
-        ArmConfig(relative_quat="angle")
+        ArmConfig().replace(relative_quat="angle")
 
 
 @pytest.mark.parametrize("task", ["can", "square"])
@@ -209,7 +209,7 @@ def test_relative_quat_geodesic_measures_the_rotation_blind_to_the_sign(task):
     x = rng.normal(size=23)
     for a in (3, 12, 19):
         x[a : a + 4] /= np.linalg.norm(x[a : a + 4])
-    cfg = ArmConfig(relative_quat="geodesic")
+    cfg = ArmConfig().replace(relative_quat="geodesic")
     w = cfg.object_weight * cfg.object_rot_weight
     m = arm_metric(task, cfg)
     turned = x.copy()
@@ -240,7 +240,7 @@ def test_first_observations_zero_relative_quat_is_filled_with_the_rotation_it_st
 
 def test_knn_ablation_fits_the_same_demos(lift_file):
     d = read_robomimic(lift_file[0], obs_keys=OBS_KEYS)
-    knn = ArmKNN("lift", ArmConfig(k=1)).fit(d)
+    knn = ArmKNN("lift", ArmConfig().replace(k=1)).fit(d)
     x = d.observations[2][7]
     np.testing.assert_allclose(knn.act(x), np.clip(d.actions[2][7], -1, 1))
 
@@ -292,7 +292,7 @@ def test_object_frame_pull_re_anchors_the_demo_pose_at_this_object(lift_file):
     np.testing.assert_allclose(e["action"][:3], np.array([0.02, -0.01, 0.0]) / POS_SCALE,
                                atol=1e-4)  # fmt: skip
     with pytest.raises(ValueError, match="attraction_frame"):
-        ArmConfig(attraction_frame="tool")
+        ArmConfig().replace(attraction_frame="tool")
 
 
 def test_suppression_needs_one_env_and_clears_on_reset(lift_file):
@@ -303,7 +303,7 @@ def test_suppression_needs_one_env_and_clears_on_reset(lift_file):
     assert not np.array_equal(a1, a2)
     pol.reset()
     np.testing.assert_array_equal(pol.act(x), a1)
-    with pytest.raises(ValueError, match="one env"):
+    with pytest.raises(ValueError, match="one row per env"):
         pol.act(np.stack([x, x]))
 
 

@@ -191,8 +191,13 @@ def test_default_runtime_is_the_policy_on_quaternion_states():
     from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 
     rng = np.random.default_rng(3)
-    metric = StateMetric([Term("p", (0, 1, 2), Euclidean()),
-                          Term("q", (3, 4, 5, 6), Quaternion(), weight=0.3, role="env")], 7)
+    metric = StateMetric(
+        [
+            Term("p", (0, 1, 2), Euclidean()),
+            Term("q", (3, 4, 5, 6), Quaternion(), weight=0.3, role="env"),
+        ],
+        7,
+    )
     demos = []
     for _ in range(4):
         x = np.zeros((30, 7))

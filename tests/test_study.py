@@ -35,33 +35,40 @@ def test_diversity_resamples_by_arc_length_so_sampling_rate_does_not_matter():
 
 
 # -- the grids ----------------------------------------------------------------------------
+def _flat(point) -> dict:
+    """A study point's config, every field by its own name."""
+    from gpi.tasks.pusht import PushTConfig
+
+    return PushTConfig.from_dict(point.spec["config"]).flat()
+
+
 def test_every_study_is_the_papers_grid_on_the_study_seeds():
     assert set(PUSHT_STUDIES) == {"horizon", "k-frame", "demos", "noise", "lambdas", "subsample"}
     tuned = PUSHT_PRESETS["tuned"]
     h = pusht_study("horizon")
     assert [p.x for p in h.points] == [1, 2, 4, 8, 16]
-    assert [p.spec["config"]["runtime"]["horizon"] for p in h.points] == [1, 2, 4, 8, 16]
+    assert [_flat(p)["horizon"] for p in h.points] == [1, 2, 4, 8, 16]
     kf = pusht_study("k-frame")
     assert sorted((p.x, p.series) for p in kf.points) == sorted(
         (k, f) for k in (1, 3, 5, 10) for f in ("relative", "absolute")
     )
     lam = pusht_study("lambdas")
-    grid = {(p.spec["config"]["lambda1"], p.spec["config"]["lambda2"]) for p in lam.points}
+    grid = {(_flat(p)["lambda1"], _flat(p)["lambda2"]) for p in lam.points}
     assert grid == {(a, b) for a in (0, 0.5, 1, 1.5, 2) for b in (0, 0.5, 1, 1.5, 1.9)}
     noise = pusht_study("noise")
     assert [p.x for p in noise.points] == [0, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2]
     for p in noise.points:  # constant: no annealing; 10 initial states x 8 policy seeds
-        rt = p.spec["config"]["runtime"]
+        rt = _flat(p)
         assert rt["noise_start"] == rt["noise_end"] == p.x
         assert p.seeds == (STUDY_SEEDS[0], STUDY_SEEDS[0] + 10) and p.policy_seeds == 8
     sub = pusht_study("subsample")
-    assert [p.spec["config"]["runtime"]["subsample"] for p in sub.points] == [0.25, 0.5, 0.75, 1]
+    assert [_flat(p)["subsample"] for p in sub.points] == [0.25, 0.5, 0.75, 1]
     for s in (h, kf, lam, sub):
         for p in s.points:
             assert p.seeds == (STUDY_SEEDS[0], STUDY_SEEDS[0] + 100)
             # everything else from the tuned preset
-            cfg = dict(p.spec["config"])
-            base = tuned.to_dict()
+            cfg = _flat(p)
+            base = tuned.flat()
             for k in ("w_angle", "beta", "projection"):
                 assert cfg[k] == base[k]
 

@@ -123,4 +123,3 @@ def test_load_never_substitutes_a_parent_class(rng, tmp_path):
         GPIPolicy.load(tmp_path / "q.npz")
     loaded = GPIPolicy.load(tmp_path / "p.npz")
     assert type(loaded.metric_.terms[0].metric) is Euclidean
-

@@ -1,32 +1,107 @@
-"""The controller interface every policy under the evaluation harness implements.
+"""Controllers: what the episode loop steps, and the one GPI controller every task uses.
 
-A controller is what a task's episode runner steps: it starts episodes for
-some of its envs (`reset`, seeded, so that the same seed gives the same
-episode whatever the batching) and maps a batch of observations, one row per
-env, to a batch of env actions (`act`). GPI (`gpi.tasks.pusht.PushTController`,
-`gpi.tasks.adroit.AdroitGPI`), the baselines (`gpi.tasks.pusht.baselines`:
-kNN, Diffusion Policy), the Adroit expert (`ExpertController`) and the maze
-followers (`gpi.tasks.maze`: GPI on the planned suffix, open-loop replay)
-all do; a new policy implements these two methods and every runner can play it.
+A controller starts episodes for some of its envs (`reset`, seeded, so the
+same seed gives the same episode whatever the batching) and maps a batch of
+observations, one row per env, to env actions (`act`). `Controller` declares
+every member the episode loop (`gpi.eval.episodes`) and the harness read;
+`ControllerBase` gives the defaults a controller without them needs (all envs
+query every step, no explanation, no extra per-episode fields or timings).
+
+`GPIController` is GPI on any task: a task *adapter* (observations → the
+policy's states; the runtime's output → env actions), a fitted `GPIPolicy`,
+and the runtime's execution options (`GPIRuntime`). The task wrappers
+(PushT, Adroit, robomimic, ALOHA, the maze follower) are GPIControllers whose
+only task-specific part is their adapter and how they fit it. `GPIParams` is
+the one set of GPI's parameters every task config nests.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Controller", "as_batch"]
+from gpi.policy import GPIPolicy, NotFittedError
+from gpi.runtime import GPIRuntime, RuntimeOptions
+
+__all__ = [
+    "Controller",
+    "ControllerBase",
+    "Adapter",
+    "GPIController",
+    "GPIParams",
+    "TaskConfig",
+    "ObservationWrapper",
+    "as_batch",
+]
 
 
 @runtime_checkable
 class Controller(Protocol):
+    """What the episode loop and the harness use of a controller, all of it."""
+
+    queried: np.ndarray
+    """(B,) bool: which envs ran a policy query in the last `act` (others replayed
+    a planned chunk); latency counts calls where one did."""
+
     def reset(self, seed=None, env_ids=None) -> None:
         """Start new episodes for all envs, or for `env_ids`; `seed`: None, an int,
         or one int per reset env (the policy's own random stream)."""
 
+    def begin(self, env_id: int, obs) -> None:
+        """Env `env_id`'s first observation of an episode, before its first `act`
+        (untimed: the maze plans its suffix here)."""
+
     def act(self, obs) -> np.ndarray:
         """Env actions (B, m) for observations (B, …) of the B envs."""
+
+    def explain_last(self, env_id: int) -> dict | None:
+        """The last query's answer for env `env_id` (demos, κ, the nearest point, and
+        `world_point`: the top demo's point in the env's coordinates), or None."""
+
+    def episode_info(self, env_id: int) -> dict:
+        """Fields the controller adds to env `env_id`'s episode record (keys starting
+        with "_" are artifacts, not results)."""
+
+    def timings(self) -> dict[str, list[float]]:
+        """Timing lists beside the call latency (e.g. the maze's plan_ms), drained."""
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes the policy holds (demos, tables, weights)."""
+
+    def to_dict(self) -> dict:
+        """Its full configuration, as the results record it."""
+
+
+class ControllerBase:
+    """Defaults for the optional parts of `Controller`."""
+
+    def __init__(self, n_envs: int = 1):
+        self.queried = np.ones(n_envs, dtype=bool)
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        """Nothing to forget."""
+
+    def begin(self, env_id: int, obs) -> None:
+        """Nothing to prepare."""
+
+    def explain_last(self, env_id: int) -> dict | None:
+        return None
+
+    def episode_info(self, env_id: int) -> dict:
+        return {}
+
+    def timings(self) -> dict[str, list[float]]:
+        return {}
+
+    @property
+    def nbytes(self) -> int:
+        return 0
+
+    def to_dict(self) -> dict:
+        return {"name": type(self).__name__}
 
 
 def as_batch(obs, width: int) -> tuple[np.ndarray, bool]:
@@ -37,3 +112,268 @@ def as_batch(obs, width: int) -> tuple[np.ndarray, bool]:
     if x.ndim != 2 or x.shape[1] != width:
         raise ValueError(f"obs: expected ({width},) or (B, {width}), got {np.shape(obs)}")
     return x, single
+
+
+class Adapter:
+    """The task-specific part of a GPI controller; the defaults are the identity.
+
+    `features(obs)`: env observations (B, …) → the policy's states (B, n);
+    `env_action(obs, u, runtime)`: the runtime's output u (B, m) → env actions;
+    `world_point(obs_row, point)`: a demo point (n,) → the env coordinates drawn
+    on videos (None: not drawn). `needs_query`: `env_action` reads the
+    runtime's `last_query` (the runtime then always runs the full query, never
+    the act-only path). An adapter whose states live in a moving frame may
+    define `to_common` / `from_common` for smoothing (see `GPIRuntime`).
+    """
+
+    needs_query = False
+
+    def features(self, obs: np.ndarray) -> np.ndarray:
+        return np.asarray(obs, dtype=np.float64)
+
+    def env_action(self, obs: np.ndarray, u: np.ndarray, runtime: GPIRuntime) -> np.ndarray:
+        return u
+
+    def world_point(self, obs_row: np.ndarray, point: np.ndarray) -> np.ndarray | None:
+        return None
+
+    def to_dict(self) -> dict:
+        return {}
+
+
+class GPIController(ControllerBase):
+    """GPI on one task: adapter + fitted policy + runtime, for `n_envs` envs.
+
+    ``act(obs)``: X = adapter.features(obs); u = runtime.step(X) (the policy, under
+    the execution options); the env action is adapter.env_action(obs, u,
+    runtime). One observation (width,) gives one action.
+    """
+
+    def __init__(
+        self,
+        policy: GPIPolicy | None = None,
+        adapter: Adapter | None = None,
+        options: RuntimeOptions | None = None,
+        n_envs: int = 1,
+    ):
+        super().__init__(n_envs)
+        self.n_envs = n_envs
+        self.runtime: GPIRuntime | None = None
+        if policy is not None:
+            self.bind(policy, adapter or Adapter(), options)
+
+    def bind(self, policy: GPIPolicy, adapter: Adapter, options: RuntimeOptions | None) -> None:
+        """Use `policy` through `adapter` under `options` (starts every env afresh)."""
+        self.policy_, self.adapter_ = policy, adapter
+        smooth_frame = adapter if hasattr(adapter, "to_common") else None
+        self.runtime = GPIRuntime(
+            policy,
+            options,
+            n_envs=self.n_envs,
+            action_frame=smooth_frame,
+            keep_query=adapter.needs_query or type(adapter).world_point is not Adapter.world_point,
+            any_batch=True,  # a batch of states, where the options keep nothing per env
+        )
+        self._last_obs = None
+
+    def _runtime(self) -> GPIRuntime:
+        if self.runtime is None:
+            raise NotFittedError(f"{type(self).__name__}: call fit first")
+        return self.runtime
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        """New episodes for all envs or for `env_ids` (see `GPIRuntime.reset`); one int
+        seed per reset env, or one int for all."""
+        rt = self._runtime()
+        if seed is not None and np.ndim(seed) and env_ids is None and rt.n_envs == 1:
+            seed = int(np.atleast_1d(seed)[0])
+        rt.reset(seed=seed, env_ids=env_ids)
+
+    def act(self, obs) -> np.ndarray:
+        rt = self._runtime()
+        obs = np.asarray(obs, dtype=np.float64)
+        single = obs.ndim == 1
+        batch = obs[None] if single else obs
+        u = rt.step(self.adapter_.features(batch))
+        self.queried = rt.queried
+        self._last_obs = batch
+        a = self.adapter_.env_action(batch, u, rt)
+        return a[0] if single else a
+
+    def explain(self, obs) -> dict[str, np.ndarray]:
+        """What a fresh query at one observation composes (`GPIPolicy.explain` on its
+        state: demos, time indices, distances, weights, flows)."""
+        self._runtime()
+        x = self.adapter_.features(np.asarray(obs, dtype=np.float64)[None])[0]
+        return self.policy_.explain(x)
+
+    def explain_last(self, env_id: int) -> dict | None:
+        rt = self.runtime
+        q = None if rt is None else rt.last_query
+        if q is None:
+            return None
+        rows = np.flatnonzero(rt.last_envs == env_id)
+        if rows.size == 0:
+            return None
+        r = rows[0]
+        out = {"demo": q.demo[r], "index": q.index[r], "distance": q.distance[r],
+               "weight": q.weight[r], "point": q.point[r]}  # fmt: skip
+        out["world_point"] = self.adapter_.world_point(self._last_obs[env_id], q.point[r, 0])
+        return out
+
+    @property
+    def nbytes(self) -> int:
+        return int(self._runtime().policy.nbytes)
+
+    def to_dict(self) -> dict:
+        return {"name": "gpi", **self.adapter_.to_dict(), "params": self.policy_.get_config()}
+
+
+# -- GPI's parameters, once --------------------------------------------------------------
+@dataclass(frozen=True)
+class GPIParams:
+    """GPI's own parameters, the same for every task (a task config nests one).
+
+    k: the nearest demos composed; beta: softmax sharpness over their distances
+    (in 1 / the distance unit); lambda1 / lambda2: progression and attraction
+    gains; projection: "curve" (the nearest point on the demo's polyline) or
+    "sample" (its nearest state); backend: the nearest-demo search (same
+    actions, other speed); stationary_tol: the command of a stretch where a demo
+    stood still (`GPIPolicy`; 0: off); runtime: the execution options
+    (`RuntimeOptions`: horizon, noise, subsampling, smoothing, suppression).
+    """
+
+    k: int = 3
+    beta: float = 1.0
+    lambda1: float = 1.0
+    lambda2: float = 0.5
+    projection: str = "curve"
+    backend: str = "auto"
+    stationary_tol: float = 0.0
+    runtime: RuntimeOptions = field(default_factory=RuntimeOptions)
+
+    def policy(self, metric, actuated, **fixed) -> GPIPolicy:
+        """The unfitted `GPIPolicy` of these parameters over `metric`; `fixed`: what
+        the task decides (attraction gains, stop_at_end, …)."""
+        return GPIPolicy(
+            k=self.k,
+            beta=self.beta,
+            lambda1=self.lambda1,
+            lambda2=self.lambda2,
+            metric=metric,
+            actuated=actuated,
+            projection=self.projection,
+            backend=self.backend,
+            stationary_tol=self.stationary_tol,
+            **fixed,
+        )
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "runtime"}
+        d["runtime"] = self.runtime.to_dict()
+        return d
+
+    def replace(self, **changes) -> GPIParams:
+        """A copy with fields changed; runtime fields may be given flat or as a dict."""
+        rt_names = {f.name for f in fields(RuntimeOptions)}
+        rt = {k: changes.pop(k) for k in list(changes) if k in rt_names}
+        if isinstance(changes.get("runtime"), dict):
+            rt = {**changes.pop("runtime"), **rt}
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ValueError(f"gpi params: unknown keys {sorted(unknown)}")
+        out = replace(self, **changes)
+        if rt:
+            out = replace(out, runtime=RuntimeOptions(**{**asdict(out.runtime), **rt}))
+        return out
+
+
+GPI_NAMES = frozenset(f.name for f in fields(GPIParams)) | frozenset(
+    f.name for f in fields(RuntimeOptions)
+)
+
+
+class TaskConfig:
+    """A task config's shared part: a dataclass with a nested `gpi: GPIParams`.
+
+    `replace(**changes)` takes GPI's and the runtime's fields flat (k=1,
+    horizon=8) or nested (gpi={...}); `from_dict` reads `to_dict`'s output (and
+    the flat form older files wrote); `to_dict` nests GPI's parameters under
+    "gpi".
+    """
+
+    gpi: GPIParams
+
+    def replace(self, **changes) -> Any:
+        flat = {k: changes.pop(k) for k in list(changes) if k in GPI_NAMES}
+        nested = changes.pop("gpi", None)
+        if isinstance(nested, GPIParams):
+            nested = nested.to_dict()
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ValueError(f"{type(self).__name__}: unknown keys {sorted(unknown)}")
+        params = self.gpi.replace(**{**(nested or {}), **flat}) if nested or flat else self.gpi
+        return replace(self, **changes, gpi=params)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Any:
+        return cls().replace(**dict(d))
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "gpi"}
+        d["gpi"] = self.gpi.to_dict()
+        return d
+
+    def flat(self) -> dict:
+        """Every field by its own name (GPI's and the runtime's at the top)."""
+        d = self.to_dict()
+        gpi = d.pop("gpi")
+        runtime = gpi.pop("runtime")
+        return {**d, **gpi, **runtime}
+
+    def changes(self) -> dict:
+        """The fields that differ from the class's defaults, flat (sweep records)."""
+        base = type(self)().flat()
+        return {k: v for k, v in self.flat().items() if base[k] != v}
+
+
+class ObservationWrapper:
+    """A controller that converts observations first (an encoder), as Gymnasium's
+    ObservationWrapper does for envs: ``act(obs) = controller.act(observe(obs))``, so
+    the conversion is timed as part of the policy call. An `observe` with a
+    `reset(env_ids)` method (an encoder with per-env history) is reset with the envs.
+    Everything else is the wrapped controller's."""
+
+    def __init__(self, controller: Controller, observe):
+        self.controller, self.observe = controller, observe
+
+    @property
+    def queried(self) -> np.ndarray:
+        return self.controller.queried
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        self.controller.reset(seed=seed, env_ids=env_ids)
+        if hasattr(self.observe, "reset"):
+            self.observe.reset(env_ids)
+
+    def begin(self, env_id: int, obs) -> None:
+        self.controller.begin(env_id, obs)
+
+    def act(self, obs) -> np.ndarray:
+        return self.controller.act(self.observe(obs))
+
+    def explain_last(self, env_id: int) -> dict | None:
+        return self.controller.explain_last(env_id)
+
+    def episode_info(self, env_id: int) -> dict:
+        return self.controller.episode_info(env_id)
+
+    def timings(self) -> dict[str, list[float]]:
+        return self.controller.timings()
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.controller.nbytes)
+
+    def to_dict(self) -> dict:
+        return self.controller.to_dict()

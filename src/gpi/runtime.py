@@ -113,12 +113,21 @@ class GPIRuntime:
         options: RuntimeOptions | None = None,
         n_envs: int = 1,
         action_frame=None,
+        keep_query: bool = True,
+        any_batch: bool = False,
     ):
         """`action_frame`: where actions of different steps can be mixed, for smoothing.
         None: the features' own frame. Else an object with `to_common(X, u)` and
         `from_common(X, u)` (X the features of this step), e.g. a task adapter whose
         features live in a frame that moves (PushT's block frame): smoothing then
-        mixes world displacements, not block-frame ones of different blocks."""
+        mixes world displacements, not block-frame ones of different blocks.
+        `keep_query`: keep every search's full answer in `last_query` (explanations,
+        overlays, compositions that read it); False lets options that need no query
+        (no noise, subsampling, suppression or horizon) take the policy's act-only
+        path (`GPIPolicy.act_batch`: the same actions, faster) with `last_query` None.
+        `any_batch`: with options that keep nothing per env (no horizon, noise,
+        subsampling, suppression or smoothing), `step` takes any number of rows (a
+        task controller used on a batch of states); else one row per env."""
         policy.check_fitted()
         if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
             raise ValueError(f"n_envs: expected an integer >= 1, got {n_envs!r}")
@@ -132,6 +141,17 @@ class GPIRuntime:
         self.queried = np.zeros(n_envs, dtype=bool)  # which envs searched in the last step
         self._all_envs = np.arange(n_envs)
         self._all_envs_query = np.ones(n_envs, dtype=bool)
+        o = self.options
+        plain = (
+            o.horizon == 1
+            and o.noise_start == 0
+            and o.subsample is None
+            and o.subsample_count is None
+            and o.suppress_steps == 0
+        )
+        self._act_only = not keep_query and plain
+        # options that keep nothing per env: any number of rows may be stepped at once
+        self._any_batch = any_batch and plain and o.smoothing == 1.0
         self.reset()
 
     def reset(self, seed=None, env_ids=None) -> None:
@@ -174,12 +194,23 @@ class GPIRuntime:
         """Actions for the current observations (n_envs, n) (or (n,) with one env)."""
         single = np.ndim(obs) == 1
         X = self.policy.validate_queries(np.atleast_2d(obs), "obs")
-        if X.shape[0] != self.n_envs:
-            raise ValueError(f"obs: {X.shape[0]} observations for {self.n_envs} environments")
+        B = X.shape[0]
+        if B != self.n_envs and not self._any_batch:
+            raise ValueError(
+                f"obs: {B} observations for {self.n_envs} environments (one row per env: "
+                "the runtime's options remember each env's past)"
+            )
         opt = self.options
-        if opt.horizon == 1:  # every env searches every step
-            self.queried = self._all_envs_query
-            u = self._query(X, self._all_envs).copy()
+        envs, everyone = self._all_envs, self._all_envs_query
+        if B != self.n_envs:  # stateless: a batch of any size
+            envs, everyone = np.arange(B), np.ones(B, dtype=bool)
+        if self._act_only:  # nothing reads the query: the policy's act-only path
+            self.queried = everyone
+            self.last_input, self.last_envs = X, envs
+            u = self.policy.act_batch(X)
+        elif opt.horizon == 1:  # every env searches every step
+            self.queried = everyone
+            u = self._query(X, envs).copy()
         else:
             self.queried = self._t % opt.horizon == 0
             query_envs = np.flatnonzero(self.queried)
@@ -197,7 +228,8 @@ class GPIRuntime:
             self._prev = c.copy()
             self._has_prev[:] = True
             u = c if frame is None else frame.from_common(X, c)
-        self._t += 1
+        if B == self.n_envs:
+            self._t += 1
         return u[0] if single else u
 
     # -- internals ---------------------------------------------------------------------
@@ -205,7 +237,7 @@ class GPIRuntime:
         opt, pol = self.options, self.policy
         d = pol.demos_
         Xq = X[envs].copy()
-        for row, b in enumerate(envs):
+        for row, b in enumerate(envs if opt.noise_start > 0 else ()):
             sigma = opt.sigma(int(self._t[b] // opt.horizon))
             if sigma > 0:
                 scale = np.broadcast_to(np.asarray(opt.noise_scale, float), d.actuated.shape)
@@ -249,6 +281,8 @@ class GPIRuntime:
         nearest = None
         if opt.suppress_steps > 0:
             nearest = np.rint(flats if full else np.where(q.demo >= 0, flats, 0.0)).astype(np.int64)
+        if opt.horizon == 1 and nearest is None:
+            return q.action  # no plan to follow, nothing to remember
         for row, b in enumerate(envs):
             # a row may compose fewer than k demos (restrictions): keep its filled slots
             used = slice(None) if full else q.demo[row] >= 0

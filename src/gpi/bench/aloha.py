@@ -72,7 +72,7 @@ def run_aloha_pixel_bench(checkpoints: dict[str, str], data: dict[str, str], cal
         row = {
             "task": task,
             "n_demo_states": demos.n_steps,
-            "horizon": policy.config.horizon,
+            "horizon": policy.config.gpi.runtime.horizon,
             "act_p50_ms": t["p50"] / 1e3,
             "act_p99_ms": t["p99"] / 1e3,
             "cnn_p50_ms": t_cnn["p50"] / 1e3,

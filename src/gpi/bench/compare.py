@@ -127,7 +127,12 @@ def run_compare(
     feats = adapter.features(Q)
     gpi.act(feats[0])
     add(
-        "gpi", _timeit(gpi.act, [(f,) for f in feats]), config.runtime.horizon, gpi.nbytes, 0, fit_s
+        "gpi",
+        _timeit(gpi.act, [(f,) for f in feats]),
+        config.gpi.runtime.horizon,
+        gpi.nbytes,
+        0,
+        fit_s,
     )
 
     t0 = time.perf_counter()

@@ -102,7 +102,7 @@ def run_latency_bench(
             "n_states": n_states,
             "batch": batch,
             "what": what,
-            "projection": cfg.projection,
+            "projection": cfg.gpi.projection,
             "latency_us": lat,
             "policy_bytes": policy.nbytes,
             "build_s": build_s,

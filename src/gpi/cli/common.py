@@ -72,25 +72,17 @@ def parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
-POLICY_OPTS = [
-    # (flag, PushTConfig field, type, help)
-    ("--frame", "frame", str, "relative (block frame, appendix C.1) or absolute"),
+# GPI's own parameters (gpi.control.GPIParams and its runtime options), the same flags
+# for every task: (flag, field, type, help)
+GPI_OPTS = [
     ("--k", "k", int, "nearest demos composed"),
     ("--beta", "beta", float, "softmax temperature (per demo step of distance)"),
     ("--lambda1", "lambda1", float, "progression weight"),
     ("--lambda2", "lambda2", float, "attraction weight (fraction of the gap per step)"),
     ("--projection", "projection", str, "curve (exact polyline projection) or sample"),
-    (
-        "--stop-at-end",
-        "stop_at_end",
-        parse_bool,
-        "zero progression at a demo's last state (true/false)",
-    ),
     ("--backend", "backend", str, "search: auto, numpy, brute, blocks (numba), tree, ann"),
-    ("--w-agent", "w_agent", float, "weight of the agent distance (/512)"),
-    ("--w-block", "w_block", float, "weight of the block distance (/512)"),
-    ("--w-angle", "w_angle", float, "weight of the block angle distance (/pi)"),
-    ("--w-latent", "w_latent", float, "weight of the latent cosine distance (vae, pca)"),
+    ("--stationary-tol", "stationary_tol", float,
+     "a demo's pause takes the command it left with, within this many demo steps (0: off)"),
     ("--horizon", "horizon", int, "action horizon H (1: reactive)"),
     ("--smoothing", "smoothing", float, "first-order smoothing alpha (1: off)"),
     ("--noise-start", "noise_start", float, "query noise sigma at the start (normalised units)"),
@@ -98,7 +90,25 @@ POLICY_OPTS = [
     ("--noise-steps", "noise_steps", int, "steps over which sigma is annealed"),
     ("--subsample", "subsample", float, "fraction of demos visible per query (<= 1)"),
     ("--suppress-steps", "suppress_steps", int, "exclude pairs used in the last M queries"),
-]
+]  # fmt: skip
+# PushT's own fields beside them (PushTConfig)
+PUSHT_OPTS = [
+    ("--frame", "frame", str, "relative (block frame, appendix C.1) or absolute"),
+    ("--stop-at-end", "stop_at_end", parse_bool,
+     "zero progression at a demo's last state (true/false)"),
+    ("--w-agent", "w_agent", float, "weight of the agent distance (/512)"),
+    ("--w-block", "w_block", float, "weight of the block distance (/512)"),
+    ("--w-angle", "w_angle", float, "weight of the block angle distance (/pi)"),
+    ("--w-latent", "w_latent", float, "weight of the latent cosine distance (vae, pca)"),
+]  # fmt: skip
+POLICY_OPTS = PUSHT_OPTS + GPI_OPTS
+
+
+def add_gpi_options(p: argparse.ArgumentParser) -> None:
+    """GPI's parameters as flags (default: the task's preset), one set for every task."""
+    g = p.add_argument_group("GPI options (override the task's preset)")
+    for flag, field, typ, help_ in GPI_OPTS:
+        g.add_argument(flag, dest=field, type=typ, default=None, help=help_)
 
 
 def add_policy_options(p: argparse.ArgumentParser) -> None:
@@ -110,8 +120,9 @@ def add_policy_options(p: argparse.ArgumentParser) -> None:
         help="starting configuration (default: tuned, chosen by the tune sweep; with a latent "
         "encoder: latent, the paper's settings)",
     )
-    for flag, _, typ, help_ in POLICY_OPTS:
-        g.add_argument(flag, type=typ, default=None, help=help_)
+    for flag, field, typ, help_ in PUSHT_OPTS:
+        g.add_argument(flag, dest=field, type=typ, default=None, help=help_)
+    add_gpi_options(p)
 
 
 def pusht_config(args: argparse.Namespace):

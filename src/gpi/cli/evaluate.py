@@ -8,6 +8,7 @@ import sys
 from gpi.cli.common import (
     add_executor_arguments,
     add_extra_demos_argument,
+    add_gpi_options,
     add_policy_options,
     add_seed_arguments,
     at_least_one,
@@ -54,12 +55,7 @@ def _parser_eval_adroit(esub) -> None:
     a.add_argument(
         "--policy", default="gpi", choices=["gpi", "expert"], help="expert: the DAPG mean"
     )
-    a.add_argument(
-        "--k", type=int, default=None, help="nearest demos composed (default: the task's preset)"
-    )
-    a.add_argument("--beta", type=float, default=None, help="softmax temperature")
-    a.add_argument("--lambda1", type=float, default=None, help="progression weight")
-    a.add_argument("--lambda2", type=float, default=None, help="attraction weight")
+    add_gpi_options(a)
     a.add_argument(
         "--object-weight",
         dest="object_weight",
@@ -67,15 +63,6 @@ def _parser_eval_adroit(esub) -> None:
         default=None,
         help="weight of the non-joint coordinates in the metric",
     )
-    a.add_argument("--projection", default=None, choices=["sample", "curve"])
-    a.add_argument(
-        "--suppress-steps",
-        dest="suppress_steps",
-        type=int,
-        default=None,
-        help="leave out the demo states used in the last M queries (0: off)",
-    )
-    a.add_argument("--backend", default=None, help="search: auto, numpy, brute, blocks, tree, ann")
     a.add_argument("--out", default=None, help="results.json")
     a.add_argument("--video", default=None, help="folder for mp4s of the first two episodes")
     add_executor_arguments(a, "1 locally, the CPUs with ray")
@@ -95,7 +82,7 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
 def _demo_task_spec(args: argparse.Namespace, config_cls) -> dict:
     """The runner spec of a task whose policy is fitted on demos (Adroit, robomimic):
     the config fields given on the command line change the task's preset."""
-    fields = {k: getattr(args, k, None) for k in config_cls.__dataclass_fields__}
+    fields = {k: getattr(args, k, None) for k in config_cls().flat()}
     return {
         "task": args.task,
         "policy": args.policy,
@@ -153,10 +140,7 @@ def _parser_eval_robomimic(esub) -> None:
     r.add_argument(
         "--sampler", default="ddim10", choices=["ddim10", "ddpm100"], help="dp: the sampler"
     )
-    r.add_argument("--k", type=int, default=None, help="nearest demos (default: the preset)")
-    r.add_argument("--beta", type=float, default=None, help="softmax temperature")
-    r.add_argument("--lambda1", type=float, default=None, help="progression weight")
-    r.add_argument("--lambda2", type=float, default=None, help="attraction weight")
+    add_gpi_options(r)
     r.add_argument(
         "--rot-weight", dest="rot_weight", type=float, default=None,
         help="metres per radian of eef rotation in the metric",
@@ -171,17 +155,8 @@ def _parser_eval_robomimic(esub) -> None:
         "and the object itself once held (object)",
     )  # fmt: skip
     r.add_argument(
-        "--suppress-steps", dest="suppress_steps", type=int, default=None,
-        help="leave out the demo states used in the last M queries (0: off)",
-    )  # fmt: skip
-    r.add_argument(
         "--gripper", default=None, choices=["blend", "binary"],
         help="the composed gripper command (blend) or its sign (binary)",
-    )  # fmt: skip
-    r.add_argument(
-        "--stationary-tol", dest="stationary_tol", type=float, default=None,
-        help="a demo's pause takes the command it left with, within this many demo steps "
-        "(0: off)",
     )  # fmt: skip
     r.add_argument(
         "--relative-quat", dest="relative_quat", default=None,
@@ -189,7 +164,6 @@ def _parser_eval_robomimic(esub) -> None:
         help="the object-to-eef quaternion in the metric: as a vector (chord), by the rotation "
         "geodesic (sign-blind), or left out",
     )  # fmt: skip
-    r.add_argument("--backend", default=None, help="search: auto, numpy, brute, blocks, tree")
     r.add_argument("--out", default=None, help="results.json")
     r.add_argument("--video", default=None, help="folder for an mp4 of the first episode")
     add_executor_arguments(r, "1 locally, the CPUs with ray")
@@ -238,12 +212,7 @@ def _parser_eval_aloha(esub) -> None:
                    "shipped one, `gpi train encoder aloha`)")  # fmt: skip
     r.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
     r.add_argument("--policy", default="gpi", choices=["gpi"])
-    r.add_argument("--k", type=int, default=None, help="nearest demos (default: the preset)")
-    r.add_argument("--beta", type=float, default=None, help="softmax temperature")
-    r.add_argument("--lambda1", type=float, default=None, help="progression weight")
-    r.add_argument("--lambda2", type=float, default=None, help="attraction weight")
-    r.add_argument("--horizon", type=int, default=None,
-                   help="steps per query, following the same demos (the paper: 100)")  # fmt: skip
+    add_gpi_options(r)
     r.add_argument("--object-weight", dest="object_weight", type=float, default=None,
                    help="state: rad of joint motion per m of object position in the "
                    "metric")  # fmt: skip

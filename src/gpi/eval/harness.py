@@ -29,8 +29,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
+from gpi.eval.episodes import episode_stream_seed
 from gpi.eval.results import build_results
 
 __all__ = [
@@ -63,11 +62,6 @@ def check_demo_seed_overlap(seeds: tuple[int, int], demo_seeds) -> None:
             f"seeds: evaluation seeds {a}:{b} overlap the seeds the demos were generated "
             f"from ({demo_seeds[0]}:{demo_seeds[1]}); evaluate on other seeds"
         )
-
-
-def episode_stream_seed(policy_seed: int, env_seed: int) -> int:
-    """The policy's random stream for one episode, from (policy seed, env seed)."""
-    return int(np.random.SeedSequence([int(policy_seed), int(env_seed)]).generate_state(1)[0])
 
 
 def _runner_class(task: str):

@@ -11,7 +11,6 @@ built, changed and put in the runner's spec; each task keeps its own (its
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,6 +22,7 @@ from gpi.eval.protocols import PROTOCOLS
 from gpi.io import write_json, write_text
 
 __all__ = ["SweepTask", "dataclass_sweep_task", "sweep", "score", "sweep_markdown"]
+
 
 def score(result: dict) -> tuple[float, float]:
     reward = result.get("avg_max_reward")
@@ -60,17 +60,17 @@ def dataclass_sweep_task(
     criterion: str = "pc_success, then avg_max_reward",
 ) -> SweepTask:
     """The `SweepTask` of a task whose runner takes `{**spec, "config": fields}` and
-    whose configuration is a frozen dataclass `config_cls` (robomimic, ALOHA)."""
-    base = config_cls().to_dict()
+    whose configuration is a `gpi.control.TaskConfig` `config_cls` (every task's)."""
     return SweepTask(
         task=task,
         title=title,
         default=config_cls,
-        from_dict=lambda d: config_cls(**d),
-        replace=lambda cfg, **v: dataclasses.replace(cfg, **v),
-        to_dict=lambda cfg: cfg.to_dict(),
+        from_dict=config_cls.from_dict,
+        replace=lambda cfg, **v: cfg.replace(**v),
+        # records keep every field flat (k, horizon, … beside the task's own)
+        to_dict=lambda cfg: cfg.flat(),
         spec=lambda cfg: {**spec, "config": cfg.to_dict()},
-        changes=lambda cfg: {k: v for k, v in cfg.to_dict().items() if base[k] != v},
+        changes=lambda cfg: cfg.changes(),
         max_steps=max_steps,
         protocol_seeds=protocol_seeds,
         forbidden=forbidden,

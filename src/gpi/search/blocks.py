@@ -123,8 +123,14 @@ class BlocksIndex(CompiledIndex, SearchIndex):
             return None
         K = int(min(k, self.demos.n_episodes))
         action, status = self.kernels.act(
-            np.ascontiguousarray(X, dtype=np.float64), *self._args, K, self.curve, *flows,
-            *self.program, self.n_cuts, self.composition,
+            np.ascontiguousarray(X, dtype=np.float64),
+            *self._args,
+            K,
+            self.curve,
+            *flows,
+            *self.program,
+            self.n_cuts,
+            self.composition,
         )
         if status == 2:
             raise ValueError("X: contains NaN or inf")

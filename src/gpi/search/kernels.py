@@ -76,7 +76,6 @@ __all__ = ["nearest", "rows", "search", "block_rows", "compose", "act", "solve"]
 _KEEP = 1.0 - SLACK  # a bound times this still bounds the distance (see program.SLACK)
 
 
-
 # -- one term at a time ----------------------------------------------------------------
 @njit(inline="always", cache=True, error_model="numpy")
 def wrap(v, per):

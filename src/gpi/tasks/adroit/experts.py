@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 
+from gpi.control import ControllerBase
 from gpi.tasks.adroit.env import _check_task
 
 __all__ = ["ExpertController", "ExpertPolicy"]
@@ -126,15 +127,13 @@ class ExpertPolicy:
         return mean + np.exp(self.a["log_std_val"]) * rng.standard_normal(mean.shape)
 
 
-class ExpertController:
+class ExpertController(ControllerBase):
     """The DAPG expert as a policy under the same harness (its mean action)."""
 
     def __init__(self, task: str):
+        super().__init__()
         self.task = task
         self.expert = ExpertPolicy.load(task)
-
-    def reset(self, seed=None, env_ids=None) -> None:
-        """The mean action has nothing to forget."""
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The expert's mean action for (obs_dim,) or (B, obs_dim) observations."""

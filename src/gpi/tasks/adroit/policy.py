@@ -3,14 +3,17 @@ per-task presets, and `AdroitGPI` (fit on demonstrations, act on observations)."
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from gpi.control import Adapter, GPIController, GPIParams, TaskConfig
+from gpi.metrics import Euclidean, StateMetric, Term
+from gpi.policy import GPIPolicy
 from gpi.tasks.adroit.env import _check_task, action_ranges
 from gpi.tasks.adroit.generate import AdroitDemos
 
-__all__ = ["ADROIT_JOINTS", "ADROIT_PRESETS", "AdroitConfig", "AdroitGPI"]
+__all__ = ["ADROIT_JOINTS", "ADROIT_PRESETS", "AdroitAdapter", "AdroitConfig", "AdroitGPI"]
 
 # The observation coordinate of each actuator's joint, actuator by actuator, read off the
 # envs' `_get_obs` (gymnasium-robotics 1.4, adroit_*.py) and the models' actuator → joint
@@ -29,8 +32,12 @@ ADROIT_JOINTS: dict[str, list[int | None]] = {
 }
 
 
+def _adroit_gpi() -> GPIParams:
+    return GPIParams(k=1, beta=1.0, lambda1=1.0, lambda2=0.5, projection="sample")
+
+
 @dataclass(frozen=True)
-class AdroitConfig:
+class AdroitConfig(TaskConfig):
     """GPI on the full observation, standardised on the demos.
 
     d(x, y) = ‖z_J(x) − z_J(y)‖ + object_weight · ‖z_O(x) − z_O(y)‖ with z the
@@ -39,21 +46,13 @@ class AdroitConfig:
     λ1 · (the demo's joint-target command at κ) + λ2 · (q_κ − q) / half-range, the
     attraction toward the nearest demo state's joints in action units, summed
     over the K nearest demos with w = softmax(−β d), then clipped to [−1, 1].
+    `gpi`: GPI's parameters (the runtime's `suppress_steps`: the paper's
+    suppression, appendix C: the demo states used in the last M queries are
+    left out, so a stalled κ must move on; 0: off, a pure policy).
     """
 
-    k: int = 1
-    beta: float = 1.0
-    lambda1: float = 1.0
-    lambda2: float = 0.5
     object_weight: float = 1.0
-    projection: str = "sample"
-    backend: str = "auto"
-    # the paper's suppression (appendix C): the demo states used in the last M
-    # queries are left out, so a stalled κ must move on (0: off, a pure policy)
-    suppress_steps: int = 0
-
-    def to_dict(self) -> dict:
-        return dict(self.__dict__)
+    gpi: GPIParams = field(default_factory=_adroit_gpi)
 
 
 # Per-task settings, chosen on tune seeds 2000000+ with 1,000 demos (never on
@@ -63,25 +62,41 @@ class AdroitConfig:
 # 100%. Door: the same K = 5 setting, 0 failures in 550 tune episodes against 3
 # for K = 1.
 ADROIT_PRESETS: dict[str, AdroitConfig] = {
-    "door": AdroitConfig(k=5, beta=0.3, lambda2=0.2),
+    "door": AdroitConfig().replace(k=5, beta=0.3, lambda2=0.2),
     "hammer": AdroitConfig(),
     "pen": AdroitConfig(),
-    "relocate": AdroitConfig(k=5, beta=0.3, lambda2=0.2),
+    "relocate": AdroitConfig().replace(k=5, beta=0.3, lambda2=0.2),
 }
 
 
-class AdroitGPI:
-    """GPI for one Adroit task: `fit(AdroitDemos)`, then `act(obs)` → action in [−1, 1]."""
+class AdroitAdapter(Adapter):
+    """Observations standardised on the demos (mean, scale) in; actions clipped to
+    the env's [−1, 1] out."""
+
+    def __init__(self, task: str, mean: np.ndarray, scale: np.ndarray):
+        self.task, self.mean, self.scale = task, mean, scale
+
+    def features(self, obs: np.ndarray) -> np.ndarray:
+        return (np.asarray(obs, dtype=np.float64) - self.mean) / self.scale
+
+    def env_action(self, obs: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
+        return np.clip(u, -1.0, 1.0)
+
+    def to_dict(self) -> dict:
+        return {"adroit_task": self.task}
+
+
+class AdroitGPI(GPIController):
+    """GPI for one Adroit task: `fit(AdroitDemos)`, then `act(obs)` → action in [−1, 1]
+    (GPI's controller with `AdroitAdapter`)."""
 
     def __init__(self, task: str, config: AdroitConfig | None = None):
+        super().__init__()
         _check_task(task)
         self.task = task
         self.config = config or ADROIT_PRESETS[task]
 
-    def _policy(self, n: int, scale: np.ndarray):
-        from gpi.metrics import Euclidean, StateMetric, Term
-        from gpi.policy import GPIPolicy
-
+    def _policy(self, n: int, scale: np.ndarray) -> GPIPolicy:
         cfg, joints = self.config, ADROIT_JOINTS[self.task]
         observed = [j for j in joints if j is not None]
         rest = [i for i in range(n) if i not in set(observed)]
@@ -95,20 +110,14 @@ class AdroitGPI:
         _, half = action_ranges(self.task)
         # a pull Δz on joint j is Δq = σ_j Δz in radians, Δq / half-range in action units
         gain = [0.0 if j is None else float(scale[j] / half[a]) for a, j in enumerate(joints)]
-        return GPIPolicy(
-            k=cfg.k,
-            beta=cfg.beta,
-            lambda1=cfg.lambda1,
-            lambda2=cfg.lambda2,
-            metric=metric,
-            actuated=joints,
+        return cfg.gpi.policy(
+            metric,
+            joints,
             attraction_gain=gain,
-            projection=cfg.projection,
             # actions are absolute joint targets: at a demo's end, hold its last command
             stop_at_end=False,
             # joint targets, not displacements of the state: no λ2 < 2 bound applies
             check_stability=False,
-            backend=cfg.backend,
         )
 
     def fit(self, demos: AdroitDemos) -> AdroitGPI:
@@ -128,39 +137,15 @@ class AdroitGPI:
             [np.clip(a, -1.0, 1.0) for a in demos.actions],
         )
         self.n_demos_ = len(demos.observations)
-        self.reset()
+        self._bind()
         return self
 
-    def reset(self, seed=None, env_ids=None) -> None:
-        """Start an episode (clears what suppression remembers); one env."""
-        if env_ids is not None and list(env_ids) != [0]:
-            raise ValueError(f"env_ids: AdroitGPI drives one env, got {list(env_ids)}")
-        if seed is not None and np.ndim(seed):
-            seed = int(np.atleast_1d(seed)[0])
-        self._runtime = None
-        if self.config.suppress_steps > 0:
-            from gpi.runtime import GPIRuntime, RuntimeOptions
-
-            options = RuntimeOptions(suppress_steps=self.config.suppress_steps)
-            self._runtime = GPIRuntime(self.policy_, options)
-            self._runtime.reset(seed=seed)
+    def _bind(self) -> None:
+        adapter = AdroitAdapter(self.task, self.mean_, self.scale_)
+        self.bind(self.policy_, adapter, self.config.gpi.runtime)
 
     def standardise(self, obs: np.ndarray) -> np.ndarray:
-        return (np.asarray(obs, dtype=np.float64) - self.mean_) / self.scale_
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        """Actions in [−1, 1] for one observation (39,) or a batch (B, 39) (B = 1 with
-        suppression, which remembers one env's past queries)."""
-        z = self.standardise(obs)
-        if self._runtime is not None:
-            u = self._runtime.step(z)
-        else:
-            u = self.policy_.act(z) if z.ndim == 1 else self.policy_.act_batch(z)
-        return np.clip(u, -1.0, 1.0)
-
-    def explain(self, obs: np.ndarray) -> dict[str, np.ndarray]:
-        """What `act` composed (demos, time indices, distances, weights, terms)."""
-        return self.policy_.explain(self.standardise(obs))
+        return self.adapter_.features(obs)
 
     @property
     def nbytes(self) -> int:
@@ -184,16 +169,14 @@ class AdroitGPI:
 
     @classmethod
     def load(cls, path) -> AdroitGPI:
-        from gpi.policy import GPIPolicy
-
         policy = GPIPolicy.load(path)
         meta = policy.metadata_.get("adroit")
         if meta is None:
             raise ValueError(f"{path}: a GPI policy, but not an Adroit one (no 'adroit' metadata)")
-        self = cls(meta["task"], AdroitConfig(**meta["config"]))
+        self = cls(meta["task"], AdroitConfig.from_dict(meta["config"]))
         self.mean_ = np.asarray(meta["mean"], np.float64)
         self.scale_ = np.asarray(meta["scale"], np.float64)
         self.n_demos_ = int(meta["n_demos"])
         self.policy_ = policy
-        self.reset()
+        self._bind()
         return self

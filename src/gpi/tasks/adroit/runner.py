@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
+import numpy as np
+
+from gpi.eval.episodes import run_episodes
+from gpi.eval.harness import check_demo_seed_overlap
 from gpi.tasks.adroit.env import ADROIT_TASKS, _check_task, make_adroit_env
 from gpi.tasks.adroit.experts import ExpertController
 from gpi.tasks.adroit.generate import default_adroit_demos, demo_seed_range, load_adroit_demos
@@ -20,8 +26,6 @@ def adroit_policy(spec: dict):
     None (the cached default set), "n_demos": None or N (the first N), "config":
     AdroitConfig fields changed from the task's preset, "progress": a bar while the
     default set is generated (the first time)}."""
-    from dataclasses import replace
-
     task = spec["task"]
     if spec.get("policy", "gpi") == "expert":
         return ExpertController(task), {}
@@ -39,7 +43,7 @@ def adroit_policy(spec: dict):
         demos = default_adroit_demos(task, n, progress=bool(spec.get("progress")))
         extra["demos"] = f"default: {n} expert episodes (sampled actions), env seeds from 0"
     seeds = demo_seed_range(demos)
-    config = replace(ADROIT_PRESETS[task], **(spec.get("config") or {}))
+    config = ADROIT_PRESETS[task].replace(**(spec.get("config") or {}))
     policy = AdroitGPI(task, config).fit(demos)
     extra.update(
         n_demos=len(demos.observations),
@@ -65,18 +69,10 @@ class AdroitEpisodeRunner:
         _check_task(task)
         self.task = task
         self.policy, self.extra = adroit_policy(spec)
-        render = bool(spec.get("render"))
-        if render:
-            import os
-
-            os.environ.setdefault("MUJOCO_GL", "egl")  # headless software rendering
-        self.env = make_adroit_env(task, render_mode="rgb_array" if render else None)
-        self.strict = STRICT_SUCCESS_STEPS[task]
-        self._warm = False
+        self.env = AdroitEpisodeEnv(task, bool(spec.get("render")))
+        self.strict = self.env.strict
 
     def check_seeds(self, seeds: tuple[int, int]) -> None:
-        from gpi.eval.harness import check_demo_seed_overlap
-
         check_demo_seed_overlap(seeds, self.extra.get("demo_seeds"))
 
     def describe(self) -> dict:
@@ -94,47 +90,43 @@ class AdroitEpisodeRunner:
         }
 
     def run_batch(self, jobs: list, max_steps: int) -> dict:
-        import time
+        return run_episodes(self.env, self.policy, jobs, max_steps)
 
-        env, policy = self.env, self.policy
-        if not self._warm:  # compiled kernels, not timed
-            obs, _ = env.reset(seed=jobs[0][0])
-            for _ in range(3):
-                policy.act(obs)
-            self._warm = True
-        episodes, call_us = [], []
-        for seed, _policy_seed, video in jobs:
-            obs, _ = env.reset(seed=seed)
-            policy.reset(seed=seed)
-            frames = [] if video is not None else None
-            ok_steps, first, steps, done = 0, None, 0, False
-            while not done and steps < max_steps:
-                t = time.perf_counter()
-                action = policy.act(obs)
-                call_us.append((time.perf_counter() - t) * 1e6)
-                obs, _, terminated, truncated, info = env.step(action)
-                steps += 1
-                if info.get("success", False):
-                    ok_steps += 1
-                    first = steps if first is None else first
-                if frames is not None:
-                    frames.append(env.render())
-                done = terminated or truncated
-            episode = {
-                "max_reward": None,
-                "success": ok_steps > 0,
-                "success_strict": ok_steps > self.strict,
-                "success_steps": ok_steps,
-                "first_success_step": first,
-                "steps": steps,
-            }
-            if frames is not None:
-                from pathlib import Path
 
-                from gpi.eval.video import write_mp4
+class AdroitEpisodeEnv:
+    """One Adroit env under the episode loop: success is `info["success"]` on a step
+    (the episode runs on to the env's 200-step limit); frames from its renderer."""
 
-                tag = "success" if ok_steps > 0 else "fail"
-                name = f"adroit_{self.task}_seed{seed}_{tag}.mp4"
-                episode["_video"] = str(write_mp4(Path(video).parent / name, frames, 25))
-            episodes.append(episode)
-        return {"episodes": episodes, "call_us": call_us}
+    n_envs = 1
+    fps = 25
+
+    def __init__(self, task: str, render: bool):
+        if render:
+            os.environ.setdefault("MUJOCO_GL", "egl")  # headless software rendering
+        self.env = make_adroit_env(task, render_mode="rgb_array" if render else None)
+        self.task, self.strict = task, STRICT_SUCCESS_STEPS[task]
+        self.video_prefix = f"adroit_{task}_"
+
+    def reset(self, i: int, seed: int) -> bool:
+        self.obs, _ = self.env.reset(seed=seed)
+        return False
+
+    def observations(self) -> np.ndarray:
+        return self.obs
+
+    def step(self, action, active):
+        self.obs, _, terminated, truncated, info = self.env.step(action)
+        return None, [bool(info.get("success", False))], [terminated or truncated]
+
+    def frame(self, i: int, controller, action) -> np.ndarray:
+        return self.env.render()
+
+    def record(self, i: int, stats, recorded: bool) -> dict:
+        return {
+            "max_reward": None,
+            "success": stats.success_steps > 0,
+            "success_strict": stats.success_steps > self.strict,
+            "success_steps": stats.success_steps,
+            "first_success_step": stats.first_success_step,
+            "steps": stats.steps,
+        }

@@ -27,16 +27,19 @@ the top image's embedding, the action the light CNN predicts from it
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from gpi.control import Adapter, GPIController, GPIParams, TaskConfig
+from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.tasks.aloha.env import check_task
 
 __all__ = [
     "ALOHA_PIXEL_PRESETS",
     "ALOHA_PRESETS",
     "OBS_KINDS",
+    "AlohaAdapter",
     "AlohaConfig",
     "AlohaGPI",
     "aloha_metric",
@@ -57,28 +60,25 @@ OBS_KINDS = ("state", "pixels")
 EMBED_WEIGHTS = (0.0, 0.3, 1.0, 3.0, 10.0)
 
 
-@dataclass(frozen=True)
-class AlohaConfig:
-    """GPI's parameters on ALOHA (distances in rad of joint motion)."""
+def _aloha_gpi() -> GPIParams:
+    return GPIParams(k=1, beta=1.0, lambda1=1.0, lambda2=1.0, projection="sample")
 
-    k: int = 1
-    beta: float = 1.0  # in 1 / (median step between consecutive demo states)
-    lambda1: float = 1.0
-    lambda2: float = 1.0
-    horizon: int = 1
+
+@dataclass(frozen=True)
+class AlohaConfig(TaskConfig):
+    """GPI's parameters on ALOHA (distances in rad of joint motion): the metric's
+    weights, and `gpi` (β in 1 / the median step between consecutive demo states;
+    the runtime's `horizon`: H, the steps that follow one query)."""
+
     grip_weight: float = 1.0  # rad per unit of normalised gripper opening
     object_weight: float = 10.0  # rad per m of object position
     object_rot_weight: float = 0.1  # rad per rad of object rotation
     embed_weight: float = 1.0  # pixels: rad per unit of embedding distance (rad, like joints)
+    gpi: GPIParams = field(default_factory=_aloha_gpi)
 
     def __post_init__(self):
-        if self.k < 1:
-            raise ValueError(f"k: expected >= 1, got {self.k}")
-        if isinstance(self.horizon, bool) or int(self.horizon) != self.horizon or self.horizon < 1:
-            raise ValueError(f"horizon: expected an integer >= 1, got {self.horizon!r}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+        if self.gpi.k < 1:
+            raise ValueError(f"k: expected >= 1, got {self.gpi.k}")
 
 
 # chosen on the ALOHA `tune` seeds only, every run in docs/sweeps/aloha_<task>_tune.md
@@ -89,8 +89,8 @@ class AlohaConfig:
 # 10 / 28 / 32%; λ2 = 0.5: 40%; the object weight 3: 42%; second pass: K = 3 44%,
 # then K = 3 with β = 0.1: 66% (K = 2: 62%, β = 0.03: 56%)
 ALOHA_PRESETS: dict[str, AlohaConfig] = {
-    "transfer-cube": AlohaConfig(horizon=100, object_weight=30.0, k=2, beta=0.1),
-    "insertion": AlohaConfig(horizon=100, lambda2=0.5, object_weight=3.0, k=3, beta=0.1),
+    "transfer-cube": AlohaConfig().replace(horizon=100, object_weight=30.0, k=2, beta=0.1),
+    "insertion": AlohaConfig().replace(horizon=100, lambda2=0.5, object_weight=3.0, k=3, beta=0.1),
 }
 
 
@@ -98,8 +98,8 @@ ALOHA_PRESETS: dict[str, AlohaConfig] = {
 # weight is the encoder's own choice on its validation episodes (config.json), used
 # unless the config overrides it
 ALOHA_PIXEL_PRESETS: dict[str, AlohaConfig] = {
-    "transfer-cube": AlohaConfig(horizon=100),
-    "insertion": AlohaConfig(horizon=100),
+    "transfer-cube": AlohaConfig().replace(horizon=100),
+    "insertion": AlohaConfig().replace(horizon=100),
 }
 
 
@@ -113,7 +113,7 @@ def with_overrides(task: str, overrides: dict | None, obs: str = "state") -> Alo
     check_task(task)
     _check_obs(obs)
     presets = ALOHA_PRESETS if obs == "state" else ALOHA_PIXEL_PRESETS
-    return replace(presets[task], **(overrides or {}))
+    return presets[task].replace(**(overrides or {}))
 
 
 def state_dim(task: str, obs: str = "state") -> int:
@@ -126,8 +126,6 @@ def state_dim(task: str, obs: str = "state") -> int:
 def aloha_metric(task: str, cfg: AlohaConfig, obs: str = "state"):
     """The StateMetric over [qpos (14), env_state (7 per object)] of `task`, or with
     obs "pixels" over [qpos (14), embedding (14)]."""
-    from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
-
     dim = state_dim(task, obs)
     arms = tuple(i for i in range(N_JOINTS) if i not in GRIPPERS)
     terms = [
@@ -149,12 +147,27 @@ def aloha_metric(task: str, cfg: AlohaConfig, obs: str = "state"):
     return StateMetric(terms, dim)
 
 
-class AlohaGPI:
+class AlohaAdapter(Adapter):
+    """ALOHA's part of GPI's controller: the state as it is; the env command is the
+    joints plus the runtime's offset, q + u (absolute joint targets)."""
+
+    def __init__(self, task: str, obs: str):
+        self.task, self.obs = task, obs
+
+    def env_action(self, obs: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
+        return np.asarray(obs, np.float64)[:, :N_JOINTS] + u
+
+    def to_dict(self) -> dict:
+        return {"aloha_task": self.task, "obs": self.obs}
+
+
+class AlohaGPI(GPIController):
     """GPI for one ALOHA task: `fit(DemoSet)` (states [qpos, env_state], or with obs
     "pixels" [qpos, embedding]; absolute joint-target actions), `act(x)` → the env's
-    14 joint targets."""
+    14 joint targets (GPI's controller with `AlohaAdapter`)."""
 
     def __init__(self, task: str, config: AlohaConfig | None = None, obs: str = "state"):
+        super().__init__()
         check_task(task)
         _check_obs(obs)
         self.task = task
@@ -162,8 +175,6 @@ class AlohaGPI:
         self.config = config or with_overrides(task, None, obs)
 
     def fit(self, demos) -> AlohaGPI:
-        from gpi.policy import GPIPolicy
-
         cfg = self.config
         dim = state_dim(self.task, self.obs)
         states = [np.asarray(o, np.float64) for o in demos.observations]
@@ -174,33 +185,11 @@ class AlohaGPI:
         offsets = [
             np.asarray(a, np.float64) - s[:, :N_JOINTS] for s, a in zip(states, demos.actions)
         ]
-        self.policy_ = GPIPolicy(
-            k=cfg.k, beta=cfg.beta, lambda1=cfg.lambda1, lambda2=cfg.lambda2,
-            metric=aloha_metric(self.task, cfg, self.obs), actuated=list(range(N_JOINTS)),
-            projection="sample",
-        ).fit(states, offsets)  # fmt: skip
+        metric = aloha_metric(self.task, cfg, self.obs)
+        policy = cfg.gpi.policy(metric, list(range(N_JOINTS))).fit(states, offsets)
         self.n_demos_ = len(states)
-        self.reset()
+        self.bind(policy, AlohaAdapter(self.task, self.obs), cfg.gpi.runtime)
         return self
-
-    def reset(self, seed=None, env_ids=None) -> None:
-        from gpi.runtime import GPIRuntime, RuntimeOptions
-
-        self._runtime = GPIRuntime(self.policy_, RuntimeOptions(horizon=int(self.config.horizon)))
-        self._runtime.reset(seed=None if seed is None else int(np.atleast_1d(seed)[0]))
-
-    def act(self, x: np.ndarray) -> np.ndarray:
-        """The env's joint targets (14,) for a state (n,)."""
-        x = np.asarray(x, np.float64)
-        return x[:N_JOINTS] + self._runtime.step(x[None])[0]
-
-    def explain(self, x: np.ndarray) -> dict:
-        """What a fresh query at x composes (demos, time indices, distances, weights)."""
-        return self.policy_.explain(np.asarray(x, np.float64))
-
-    @property
-    def nbytes(self) -> int:
-        return int(self.policy_.nbytes)
 
     def to_dict(self) -> dict:
         return {"name": "gpi", "aloha_task": self.task, "obs": self.obs, **self.config.to_dict()}
@@ -271,10 +260,10 @@ def select_embed_weight(task: str, demos, val_episodes, config: AlohaConfig | No
     train_x = np.concatenate([obs[i] for i in train_ids])
     train_ep = np.concatenate([np.full(len(obs[i]), j) for j, i in enumerate(train_ids)])
     train_t = np.concatenate([np.arange(len(obs[i])) for i in train_ids])
-    h = int(cfg.horizon)
+    h = int(cfg.gpi.runtime.horizon)
     errors = []
     for w in weights:
-        metric = aloha_metric(task, replace(cfg, embed_weight=float(w)), "pixels")
+        metric = aloha_metric(task, cfg.replace(embed_weight=float(w)), "pixels")
         errs = []
         for i in sorted(val):
             steps_at = np.arange(0, len(obs[i]), h)

@@ -11,14 +11,26 @@ the CNN are timed, the rendering is not), the 14 joint targets out.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
 
+import gpi.encoders
+from gpi.control import ObservationWrapper
+from gpi.data.aloha import read_aloha
+from gpi.data.types import DemoSet
+from gpi.eval.episodes import run_episodes
+from gpi.eval.harness import check_demo_seed_overlap
 from gpi.tasks.aloha.env import GYM_IDS, HORIZON, SUCCESS_REWARD, check_task, make_aloha_env
+from gpi.tasks.aloha.policy import (
+    OBS_KINDS,
+    AlohaGPI,
+    load_pixel_policy,
+    pixel_state,
+    with_overrides,
+)
 
-__all__ = ["AlohaEpisodeRunner", "default_encoder", "load_aloha_demos"]
+__all__ = ["AlohaEpisodeEnv", "AlohaEpisodeRunner", "default_encoder", "load_aloha_demos"]
 
 STATE_KEYS = ("observations/qpos", "observations/env_state")
 
@@ -26,8 +38,6 @@ STATE_KEYS = ("observations/qpos", "observations/env_state")
 def load_aloha_demos(task: str, path, n_demos: int | None = None):
     """(DemoSet of [qpos, env_state] states, description) from an ALOHA episode folder
     written by `gpi data generate aloha` (or any with /observations/env_state)."""
-    from gpi.data.aloha import read_aloha
-
     if path is None:
         raise ValueError("--demos: an ALOHA episode folder (`gpi data generate aloha`)")
     demos = read_aloha(path, state_keys=STATE_KEYS)
@@ -37,8 +47,6 @@ def load_aloha_demos(task: str, path, n_demos: int | None = None):
     if n_demos is not None:
         if not 1 <= n_demos <= demos.n_episodes:
             raise ValueError(f"--n-demos: expected 1..{demos.n_episodes}, got {n_demos}")
-        from gpi.data.types import DemoSet
-
         demos = DemoSet(observations=demos.observations[:n_demos],
                         actions=demos.actions[:n_demos], format=demos.format, path=demos.path,
                         info={**demos.info, "attrs": demos.info["attrs"][:n_demos]})  # fmt: skip
@@ -47,8 +55,6 @@ def load_aloha_demos(task: str, path, n_demos: int | None = None):
 
 def default_encoder(task: str) -> Path:
     """The shipped action-CNN checkpoint of `task` (`gpi train encoder aloha`)."""
-    import gpi.encoders
-
     check_task(task)
     name = f"aloha_{task.replace('-', '_')}_action"
     return Path(gpi.encoders.__file__).parent / "checkpoints" / name
@@ -60,8 +66,6 @@ class AlohaEpisodeRunner:
     "n_demos", "config": AlohaConfig fields changed from the preset, "render": videos}."""
 
     def __init__(self, spec: dict):
-        from gpi.tasks.aloha.policy import OBS_KINDS, AlohaGPI, with_overrides
-
         task = spec["task"]
         check_task(task)
         obs = spec.get("obs", "state")
@@ -72,8 +76,6 @@ class AlohaEpisodeRunner:
         self.task, self.obs, self.encoder = task, obs, None
         overrides = dict(spec.get("config") or {})
         if obs == "pixels":
-            from gpi.tasks.aloha.policy import load_pixel_policy
-
             if spec.get("n_demos") is not None:  # the database is the checkpoint's, whole
                 raise ValueError("n_demos: --obs pixels uses every demo of the encoder's "
                                  "database")  # fmt: skip
@@ -97,22 +99,17 @@ class AlohaEpisodeRunner:
                                      "epochs": record.get("epoch"),
                                      "val_loss": (record.get("history") or [{}])[-1].get(
                                          "val_loss")}  # fmt: skip
-        self.render = bool(spec.get("render"))
-        cameras = ("top",) if self.render or obs == "pixels" else ()
-        self.env = make_aloha_env(task, cameras=cameras)
-        self._warm = False
+        render = bool(spec.get("render"))
+        self.env = AlohaEpisodeEnv(task, obs, cameras=("top",) if render or obs == "pixels" else ())
+        self.controller = ObservationWrapper(self.policy, self._observe)
 
     def _observe(self, obs: dict) -> np.ndarray:
         """The policy's state of an env observation (timed as part of the policy call)."""
         if self.encoder is None:
             return np.r_[obs["qpos"], obs["env_state"]]
-        from gpi.tasks.aloha.policy import pixel_state
-
         return pixel_state(self.encoder, obs["qpos"], obs["images"]["top"])
 
     def check_seeds(self, seeds: tuple[int, int]) -> None:
-        from gpi.eval.harness import check_demo_seed_overlap
-
         check_demo_seed_overlap(seeds, self.extra.get("demo_seeds"))
 
     def describe(self) -> dict:
@@ -134,38 +131,37 @@ class AlohaEpisodeRunner:
         }
 
     def run_batch(self, jobs: list, max_steps: int) -> dict:
-        env, policy = self.env, self.policy
-        if not self._warm:  # compiled kernels, not timed
-            obs = env.reset(jobs[0][0])
-            policy.reset(seed=0)
-            for _ in range(3):
-                policy.act(self._observe(obs))
-            self._warm = True
-        episodes, call_us = [], []
-        for seed, _policy_seed, video in jobs:
-            obs = env.reset(seed)
-            policy.reset(seed=seed)
-            frames = [] if video is not None else None
-            first, steps, best = None, 0, 0.0
-            while steps < max_steps:
-                t = time.perf_counter()
-                action = policy.act(self._observe(obs))
-                call_us.append((time.perf_counter() - t) * 1e6)
-                obs, reward = env.step(action)
-                steps += 1
-                best = max(best, reward)
-                if frames is not None:
-                    frames.append(obs["images"]["top"])
-                if reward >= SUCCESS_REWARD:
-                    first = steps
-                    break
-            episode = {"max_reward": best / SUCCESS_REWARD, "success": first is not None,
-                       "first_success_step": first, "steps": steps}  # fmt: skip
-            if frames is not None:
-                from gpi.eval.video import write_mp4
+        return run_episodes(self.env, self.controller, jobs, max_steps)
 
-                tag = "success" if first is not None else "fail"
-                name = f"aloha_{self.task}_{self.obs}_seed{seed}_{tag}.mp4"
-                episode["_video"] = str(write_mp4(Path(video).parent / name, frames, 50))
-            episodes.append(episode)
-        return {"episodes": episodes, "call_us": call_us}
+
+class AlohaEpisodeEnv:
+    """One gym-aloha env under the episode loop: reset by the seed rule of `env.py`;
+    success is the reward reaching 4 (it ends the episode); the reward recorded is
+    the best of the episode / 4; frames: the top camera."""
+
+    n_envs = 1
+    fps = 50
+
+    def __init__(self, task: str, obs: str, cameras: tuple):
+        self.env = make_aloha_env(task, cameras=cameras)
+        self.video_prefix = f"aloha_{task}_{obs}_"
+
+    def reset(self, i: int, seed: int) -> bool:
+        self.obs = self.env.reset(seed)
+        return False
+
+    def observations(self) -> dict:
+        return self.obs
+
+    def step(self, action, active):
+        self.obs, reward = self.env.step(action)
+        success = [reward >= SUCCESS_REWARD]
+        return [reward], success, success
+
+    def frame(self, i: int, controller, action) -> np.ndarray:
+        return self.obs["images"]["top"]
+
+    def record(self, i: int, stats, recorded: bool) -> dict:
+        return {"max_reward": max(0.0, stats.max_reward) / SUCCESS_REWARD,
+                "success": stats.success, "first_success_step": stats.first_success_step,
+                "steps": stats.steps}  # fmt: skip

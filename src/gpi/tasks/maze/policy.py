@@ -4,13 +4,22 @@ and the controllers that follow its plan, closed loop (`SuffixFollower`) or open
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from gpi.control import Adapter, ControllerBase, GPIController, GPIParams
 from gpi.tasks.maze.generate import MazeDemos
 
-__all__ = ["ReplayController", "SuffixFollower", "SuffixPlanner", "SuffixWeights"]
+__all__ = [
+    "MazeController",
+    "PDAdapter",
+    "ReplayController",
+    "SuffixFollower",
+    "SuffixPlanner",
+    "SuffixWeights",
+]
 
 
 @dataclass(frozen=True)
@@ -125,15 +134,38 @@ class SuffixPlanner:
         return np.vstack([s, tail])
 
 
-class SuffixFollower:
+class PDAdapter(Adapter):
+    """The point mass takes forces: GPI's displacement u per step at the position,
+    tracked by a PD law on a look-ahead target, a = clip(kp·lookahead·u + kd·(u/dt − v),
+    −1, 1). Observations [x, y, vx, vy, …]."""
+
+    def __init__(self, kp: float, kd: float, lookahead: float, dt: float):
+        self.kp, self.kd, self.lookahead, self.dt = (
+            float(kp),
+            float(kd),
+            float(lookahead),
+            float(dt),
+        )
+
+    def features(self, obs: np.ndarray) -> np.ndarray:
+        return np.asarray(obs, dtype=np.float64)[:, :2]
+
+    def env_action(self, obs: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
+        a = self.kp * self.lookahead * u + self.kd * (u / self.dt - obs[:, 2:4])
+        return np.clip(a, -1.0, 1.0)
+
+    def to_dict(self) -> dict:
+        return {"kp": self.kp, "kd": self.kd, "lookahead": self.lookahead, "dt": self.dt}
+
+
+class SuffixFollower(GPIController):
     """Follow a planned suffix closed loop with GPI's flow, then PD to forces.
 
     The plan (positions (T, 2)) is one demonstration curve for `GPIPolicy`
     (K = 1, exact curve projection): at a position x the flow gives the
     displacement u = λ1·(tangent at the nearest point κ) + λ2·(x_κ − x) per step;
-    a push off the path is pulled back by the attraction term. The point mass
-    takes forces, so the adapter tracks the flow with a PD law on a look-ahead
-    target, a = clip(kp·lookahead·u + kd·(u/dt − v), −1, 1).
+    a push off the path is pulled back by the attraction term (`PDAdapter`
+    turns u into forces).
     """
 
     def __init__(
@@ -145,37 +177,20 @@ class SuffixFollower:
         lookahead: float = 5.0,
         dt: float = 0.01,
     ):
-        self.lambda1, self.lambda2 = float(lambda1), float(lambda2)
-        self.kp, self.kd, self.lookahead, self.dt = (
-            float(kp),
-            float(kd),
-            float(lookahead),
-            float(dt),
-        )
+        super().__init__()
+        self.params = GPIParams(k=1, lambda1=float(lambda1), lambda2=float(lambda2),
+                                projection="curve", backend="numpy")  # fmt: skip
+        self.adapter = PDAdapter(kp, kd, lookahead, dt)
 
     def start(self, plan_positions: np.ndarray) -> SuffixFollower:
-        from gpi.policy import GPIPolicy
-
         P = np.asarray(plan_positions, dtype=np.float64)
         if P.ndim != 2 or P.shape[1] != 2 or len(P) < 2:
             raise ValueError(f"plan: expected (T >= 2, 2) positions, got {P.shape}")
-        self.policy_ = GPIPolicy(
-            k=1, lambda1=self.lambda1, lambda2=self.lambda2, projection="curve", backend="numpy"
-        ).fit([P])
+        self.bind(self.params.policy(None, None).fit([P]), self.adapter, self.params.runtime)
         return self
 
-    def reset(self, seed=None, env_ids=None) -> None:
-        """A follower holds no state beyond its plan (`start`)."""
 
-    def act(self, observation: np.ndarray) -> np.ndarray:
-        """Forces for one observation (4,) [x, y, vx, vy] or a batch (B, 4)."""
-        x = np.asarray(observation, dtype=np.float64)
-        u = self.policy_.act(x[:2]) if x.ndim == 1 else self.policy_.act_batch(x[:, :2])
-        a = self.kp * self.lookahead * u + self.kd * (u / self.dt - x[..., 2:4])
-        return np.clip(a, -1.0, 1.0)
-
-
-class ReplayController:
+class ReplayController(ControllerBase):
     """Open loop: a demo's recorded actions from the planned step on, then zeros."""
 
     def start(self, actions: np.ndarray) -> ReplayController:
@@ -190,3 +205,52 @@ class ReplayController:
         a = self.actions_[self.t_] if self.t_ < len(self.actions_) else np.zeros(2)
         self.t_ += 1
         return a
+
+
+class MazeController(ControllerBase):
+    """The maze's policy under the episode loop: at an episode's first observation
+    [x, y, vx, vy, goal x, goal y] (`begin`), plan the demo suffix (`SuffixPlanner`,
+    timed as plan_ms) and follow it, closed loop (`SuffixFollower`, follow "gpi") or
+    by replaying the demo's recorded actions ("replay", open loop)."""
+
+    def __init__(self, planner: SuffixPlanner, follow: str = "gpi"):
+        if follow not in ("gpi", "replay"):
+            raise ValueError(f"follow: expected 'gpi' or 'replay', got {follow!r}")
+        super().__init__()
+        self.planner, self.follow = planner, follow
+        self.plan_ = self.path_ = self.inner_ = None
+        self._plan_ms: list[float] = []
+
+    def begin(self, env_id: int, obs) -> None:
+        obs = np.asarray(obs, dtype=np.float64)
+        x0, goal = obs[:4], obs[4:6]
+        t = time.perf_counter()
+        self.plan_ = self.planner.plan(x0, goal)
+        self._plan_ms.append((time.perf_counter() - t) * 1e3)
+        self.path_ = self.planner.suffix(self.plan_, goal)
+        if self.follow == "gpi":
+            self.inner_ = SuffixFollower().start(self.path_)
+        else:
+            actions = self.planner.demos_.actions[self.plan_["demo"]][self.plan_["step"] :]
+            self.inner_ = ReplayController().start(actions)
+
+    def act(self, obs) -> np.ndarray:
+        return self.inner_.act(np.asarray(obs, dtype=np.float64)[:4])
+
+    def episode_info(self, env_id: int) -> dict:
+        """The plan's fields, and its suffix positions (artifact `_path`)."""
+        p = self.plan_
+        return {"plan_demo": p["demo"], "plan_step": p["step"], "plan_horizon": p["horizon"],
+                "plan_reaches_goal": p["reaches_goal"], "_path": self.path_}  # fmt: skip
+
+    def timings(self) -> dict[str, list[float]]:
+        out, self._plan_ms = {"plan_ms": self._plan_ms}, []
+        return out
+
+    @property
+    def nbytes(self) -> int:
+        d = self.planner.demos_
+        return int(sum(s.nbytes + a.nbytes for s, a in zip(d.states, d.actions)))
+
+    def to_dict(self) -> dict:
+        return {"name": "gpi" if self.follow == "gpi" else "replay", "follow": self.follow}

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from gpi.eval.episodes import run_episodes
 from gpi.tasks.maze.env import MazeGrid, make_maze_env
 from gpi.tasks.maze.generate import MazeDemos
-from gpi.tasks.maze.policy import ReplayController, SuffixFollower, SuffixPlanner
+from gpi.tasks.maze.policy import MazeController, SuffixPlanner
 
-__all__ = ["MazeEpisodeRunner", "draw_maze"]
+__all__ = ["MazeEpisodeEnv", "MazeEpisodeRunner", "draw_maze"]
 
 
 class MazeEpisodeRunner:
@@ -17,42 +18,36 @@ class MazeEpisodeRunner:
     spec: {"maze", "demos": a demonstration file, "perturb", "follow"}. Start/goal
     pairs from each seed (two distinct free cells; the env adds its position
     noise), a plan per pair, followed closed loop (`follow="gpi"`) or by
-    replaying the demo's recorded actions (`"replay"`, open loop). Success is the
-    env's `info["success"]` within its step limit. With `perturb`, the agent's
-    velocity gets a random kick of 2 units/s a third of the way to the goal. A job
-    with a video path returns its suffix and trace (artifacts `_path`, `_trace`,
-    `_goal`) for `draw_maze`.
+    replaying the demo's recorded actions (`"replay"`, open loop): `MazeController`.
+    Success is the env's `info["success"]` within its step limit. With `perturb`,
+    the agent's velocity gets a random kick of 2 units/s a third of the way to the
+    goal. A job with a video path returns its suffix and trace (artifacts `_path`,
+    `_trace`, `_goal`) for `draw_maze`.
     """
 
     def __init__(self, spec: dict):
         follow = spec.get("follow", "gpi")
-        if follow not in ("gpi", "replay"):
-            raise ValueError(f"follow: expected 'gpi' or 'replay', got {follow!r}")
-        self.maze, self.follow, self.perturb = spec["maze"], follow, bool(spec.get("perturb"))
+        self.maze, self.perturb = spec["maze"], bool(spec.get("perturb"))
         self.demos = MazeDemos.load(spec["demos"])
         if self.demos.maze != self.maze:
             raise ValueError(
                 f"--demos: {spec['demos']} holds {self.demos.maze!r} demos, not {self.maze!r}"
             )
-        self.env = make_maze_env(self.maze, continuing_task=False)
-        self.cells = MazeGrid.from_env(self.env).free_cells
-        self.planner = SuffixPlanner().fit(self.demos)
+        self.controller = MazeController(SuffixPlanner().fit(self.demos), follow)
+        self.env = MazeEpisodeEnv(self.maze, self.perturb, self.controller)
 
     def describe(self) -> dict:
         return {
             "task": f"maze-{self.maze}",
             "policy": {
-                "name": "gpi" if self.follow == "gpi" else "replay",
-                "follow": self.follow,
+                **self.controller.to_dict(),
                 "perturb": self.perturb,
                 "n_demos": len(self.demos.states),
                 "n_demo_states": self.demos.n_steps,
             },
             "n_demo_states": self.demos.n_steps,
-            "policy_bytes": int(
-                sum(s.nbytes + a.nbytes for s, a in zip(self.demos.states, self.demos.actions))
-            ),  # fmt: skip
-            "max_steps": int(self.env.spec.max_episode_steps),
+            "policy_bytes": self.controller.nbytes,
+            "max_steps": int(self.env.env.spec.max_episode_steps),
         }
 
     @staticmethod
@@ -61,53 +56,61 @@ class MazeEpisodeRunner:
         return {"steps_to_goal_mean": float(np.mean(steps_ok)) if steps_ok else None}
 
     def run_batch(self, jobs: list, max_steps: int) -> dict:
-        import time
+        return run_episodes(self.env, self.controller, jobs, max_steps)
 
-        env, planner, cells = self.env, self.planner, self.cells
-        episodes, plan_ms, step_us = [], [], []
-        for seed, _policy_seed, video in jobs:
-            rng = np.random.default_rng(seed)
-            i, j = rng.choice(len(cells), 2, replace=False)
-            obs, info = env.reset(
-                seed=seed, options={"reset_cell": cells[i], "goal_cell": cells[j]}
-            )
-            x0, goal = obs["observation"], obs["desired_goal"]
-            t = time.perf_counter()
-            plan = planner.plan(x0, goal)
-            plan_ms.append((time.perf_counter() - t) * 1e3)
-            path = planner.suffix(plan, goal)
-            if self.follow == "gpi":
-                controller = SuffixFollower().start(path)
-            else:
-                controller = ReplayController().start(
-                    self.demos.actions[plan["demo"]][plan["step"] :]
-                )
-            kick_at = max(1, plan["horizon"] // 3) if self.perturb else -1
-            trace, success, steps = [x0[:2].copy()], bool(info["success"]), 0
-            while not success and steps < max_steps:
-                if steps == kick_at:
-                    env.unwrapped.point_env.data.qvel[:2] += rng.normal(0.0, 2.0, 2)
-                t = time.perf_counter()
-                action = controller.act(obs["observation"])
-                step_us.append((time.perf_counter() - t) * 1e6)
-                obs, _, _, _, info = env.step(action)
-                trace.append(obs["observation"][:2].copy())
-                success = bool(info["success"])
-                steps += 1
-            episode = {
-                "success": success,
-                "steps": steps,
-                "start_cell": cells[i].tolist(),
-                "goal_cell": cells[j].tolist(),
-                "plan_demo": plan["demo"],
-                "plan_step": plan["step"],
-                "plan_horizon": plan["horizon"],
-                "plan_reaches_goal": plan["reaches_goal"],
-            }
-            if video is not None:
-                episode.update(_path=path, _trace=np.array(trace), _goal=goal)
-            episodes.append(episode)
-        return {"episodes": episodes, "call_us": step_us, "plan_ms": plan_ms}
+
+class MazeEpisodeEnv:
+    """One PointMaze env under the episode loop: each seed draws a start and a goal
+    cell (distinct, free); the observation is [x, y, vx, vy, goal x, goal y]. With
+    `perturb`, a kick at a third of the plan's horizon (read from the controller
+    bound to it)."""
+
+    n_envs = 1
+    fps = 10
+
+    def __init__(self, maze: str, perturb: bool, controller: MazeController):
+        self.env = make_maze_env(maze, continuing_task=False)
+        self.cells = MazeGrid.from_env(self.env).free_cells
+        self.perturb, self.controller = perturb, controller
+        self.video_prefix = f"maze_{maze}_"
+
+    def reset(self, i: int, seed: int) -> bool:
+        self.rng = np.random.default_rng(seed)
+        self.start_goal = self.rng.choice(len(self.cells), 2, replace=False)
+        a, b = self.start_goal
+        self.obs, info = self.env.reset(
+            seed=seed, options={"reset_cell": self.cells[a], "goal_cell": self.cells[b]}
+        )
+        self.trace, self.steps = [self.obs["observation"][:2].copy()], 0
+        return bool(info["success"])
+
+    def observations(self) -> np.ndarray:
+        return np.r_[self.obs["observation"], self.obs["desired_goal"]]
+
+    def step(self, action, active):
+        horizon = self.controller.episode_info(0)["plan_horizon"] if self.perturb else 0
+        if self.perturb and self.steps == max(1, horizon // 3):
+            self.env.unwrapped.point_env.data.qvel[:2] += self.rng.normal(0.0, 2.0, 2)
+        self.obs, _, _, _, info = self.env.step(action)
+        self.trace.append(self.obs["observation"][:2].copy())
+        self.steps += 1
+        success = np.array([bool(info["success"])])
+        return None, success, success
+
+    def frame(self, i: int, controller, action) -> None:
+        return None  # the maze draws a figure of the kept traces (`draw_maze`)
+
+    def record(self, i: int, stats, recorded: bool) -> dict:
+        a, b = self.start_goal
+        out = {
+            "success": bool(stats.success),
+            "steps": int(stats.steps),
+            "start_cell": self.cells[a].tolist(),
+            "goal_cell": self.cells[b].tolist(),
+        }
+        if recorded:  # the controller adds the plan's suffix (`_path`)
+            out.update(_trace=np.array(self.trace), _goal=self.obs["desired_goal"])
+        return out
 
 
 def draw_maze(path, maze: str, artifacts: list[dict], per_episode: list[dict]) -> None:
@@ -115,7 +118,8 @@ def draw_maze(path, maze: str, artifacts: list[dict], per_episode: list[dict]) -
     suffix (dashed) and executed path (solid)."""
     grid = MazeGrid.from_env(make_maze_env(maze, continuing_task=False))
     ok = {e["seed"]: e["success"] for e in per_episode}
-    drawn = [(a["_path"], a["_trace"], a["_goal"], ok[a["seed"]]) for a in artifacts]
+    drawn = [(a["_path"], a["_trace"], a["_goal"], ok[a["seed"]]) for a in artifacts
+             if "_trace" in a]  # fmt: skip
     _draw(path, grid, drawn, maze)
 
 

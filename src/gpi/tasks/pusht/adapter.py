@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gpi.control import Adapter
 from gpi.metrics import Angle, Euclidean, StateMetric, Term
 
 __all__ = ["WORKSPACE", "FRAMES", "rotate", "pusht_metric", "PushTAdapter"]
@@ -36,7 +37,7 @@ def pusht_metric(w_agent: float = 1.0, w_block: float = 1.0, w_angle: float = 1.
     )
 
 
-class PushTAdapter:
+class PushTAdapter(Adapter):
     """Converts env states and actions to GPI features and velocities, and back."""
 
     def __init__(self, frame: str = "relative"):
@@ -72,11 +73,18 @@ class PushTAdapter:
         state = np.asarray(state)
         return rotate(state[..., 4], p) + state[..., 2:4]
 
-    def env_action(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def env_action(self, state: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
         """Target position for the env: agent position + world displacement, in [0, 512]."""
         state = np.asarray(state, dtype=np.float64)
         target = state[..., 0:2] + self.velocity_to_world(state, u)
         return np.clip(target, 0.0, WORKSPACE)
+
+    def world_point(self, state: np.ndarray, point: np.ndarray) -> np.ndarray:
+        """A demo point's agent position (features) in world pixels, at env state `state`."""
+        return self.position_to_world(state, point[0:2])
+
+    def to_dict(self) -> dict:
+        return {"frame": self.frame}
 
     # the runtime's action frame (smoothing): world displacements. Features keep the
     # block angle at index 4, so they rotate as the env state does.

@@ -12,6 +12,7 @@ import numpy as np
 
 from gpi.baselines.diffusion import RecedingHorizonController, dp_observation
 from gpi.baselines.knn import KNNPolicy
+from gpi.control import ControllerBase
 from gpi.tasks.pusht.adapter import PushTAdapter, pusht_metric
 from gpi.tasks.pusht.config import PushTConfig
 
@@ -25,30 +26,28 @@ def build_knn_policy(config: PushTConfig, states: list[np.ndarray], targets: lis
     adapter = PushTAdapter(config.frame)
     feats, vels = adapter.demos(states, targets)
     metric = pusht_metric(config.w_agent, config.w_block, config.w_angle)
-    return KNNPolicy(k=config.k, beta=config.beta, metric=metric).fit(feats, vels)
+    return KNNPolicy(k=config.gpi.k, beta=config.gpi.beta, metric=metric).fit(feats, vels)
 
 
-class KNNController:
+class KNNController(ControllerBase):
     """kNN velocities in GPI's feature frame → env targets (stateless: queries every step)."""
 
     def __init__(self, knn, config: PushTConfig, n_envs: int = 1):
+        super().__init__(n_envs)
         self.policy = knn
         self.adapter = PushTAdapter(config.frame)
-        self.queried = np.ones(n_envs, dtype=bool)
-
-    def reset(self, seed=None, env_ids=None) -> None:
-        """Nothing to forget."""
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64).reshape(-1, 5)
         u = self.policy.act_batch(self.adapter.features(obs))
         return self.adapter.env_action(obs, u)
 
-    def chosen_agent_point(self, obs, env: int = 0):
-        return None
+    @property
+    def nbytes(self) -> int:
+        return int(self.policy.nbytes)
 
 
-class DPController(RecedingHorizonController):
+class DPController(RecedingHorizonController, ControllerBase):
     """The Diffusion Policy on PushT: env states (B, 5) → DP observations, targets
     clipped to the 512-px board (the receding horizon: `RecedingHorizonController`)."""
 
@@ -57,6 +56,3 @@ class DPController(RecedingHorizonController):
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return super().act(np.asarray(obs, dtype=np.float64).reshape(-1, 5))
-
-    def chosen_agent_point(self, obs, env: int = 0):
-        return None

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from gpi.control import GPIParams, TaskConfig
 from gpi.metrics import StateMetric
 from gpi.policy import GPIPolicy
 from gpi.runtime import RuntimeOptions
@@ -25,9 +26,15 @@ __all__ = [
 ]
 
 
+def _pusht_gpi() -> GPIParams:
+    # noise σ is given in normalised units (the paper's 0.1 → 0.001): 1 unit = 512 px
+    return GPIParams(k=3, lambda2=0.5, runtime=RuntimeOptions(noise_scale=WORKSPACE))
+
+
 @dataclass(frozen=True)
-class PushTConfig:
-    """One PushT GPI policy: adapter frame, metric weights, policy and runtime options."""
+class PushTConfig(TaskConfig):
+    """One PushT GPI policy: adapter frame, metric weights, and GPI's parameters
+    (`gpi`: k, β, λ, projection, backend and the runtime options)."""
 
     frame: str = "relative"
     w_agent: float = 1.0
@@ -35,46 +42,23 @@ class PushTConfig:
     w_angle: float = 1.0
     # pixels through a latent encoder (gpi.tasks.pusht.latent): the cosine term's weight
     w_latent: float = 1.0
-    k: int = 3
-    beta: float = 1.0
-    lambda1: float = 1.0
-    lambda2: float = 0.5
-    projection: str = "curve"
     # True: progression is zero at a demo's last state. The PushT demos end on
     # success, mid-push; False keeps their last commanded offset.
     stop_at_end: bool = True
-    backend: str = "auto"  # nearest-demo search (gpi.search); same actions, other speed
-    # noise σ is given in normalised units (the paper's 0.1 → 0.001): 1 unit = 512 px
-    runtime: RuntimeOptions = field(default_factory=lambda: RuntimeOptions(noise_scale=WORKSPACE))
+    gpi: GPIParams = field(default_factory=_pusht_gpi)
 
     def __post_init__(self):
         if self.frame not in FRAMES:
             raise ValueError(f"frame: expected one of {FRAMES}, got {self.frame!r}")
 
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["runtime"] = self.runtime.to_dict()
-        return d
-
     @classmethod
     def from_dict(cls, d: dict) -> PushTConfig:
-        d = dict(d)
-        names = {f.name for f in fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"pusht config: unknown keys {sorted(unknown)}")
-        rt = d.pop("runtime", {}) or {}
-        return cls(**d, runtime=RuntimeOptions(**rt))
-
-    def replace(self, **changes) -> PushTConfig:
-        """A copy with some fields changed; runtime fields may be given flat."""
-        rt_names = {f.name for f in fields(RuntimeOptions)}
-        rt = {k: changes.pop(k) for k in list(changes) if k in rt_names}
-        d = {f.name: getattr(self, f.name) for f in fields(self)}
-        d.update(changes)
-        if rt:
-            d["runtime"] = RuntimeOptions(**{**asdict(self.runtime), **rt})
-        return PushTConfig(**d)
+        """`to_dict`'s output, or the flat form earlier files wrote (k, β, … and
+        "runtime" at the top); unknown keys are an error naming them."""
+        try:
+            return cls().replace(**dict(d))
+        except ValueError as e:
+            raise ValueError(f"pusht config: {e}") from None
 
 
 def build_pusht_policy(
@@ -114,17 +98,7 @@ def select_pusht_demos(
 
 def gpi_policy(config: PushTConfig, metric: StateMetric) -> GPIPolicy:
     """The (unfitted) GPI policy of `config` over `metric`, the agent actuated."""
-    return GPIPolicy(
-        k=config.k,
-        beta=config.beta,
-        lambda1=config.lambda1,
-        lambda2=config.lambda2,
-        metric=metric,
-        actuated=[0, 1],
-        projection=config.projection,
-        stop_at_end=config.stop_at_end,
-        backend=config.backend,
-    )
+    return config.gpi.policy(metric, [0, 1], stop_at_end=config.stop_at_end)
 
 
 def load_policy_file(path) -> tuple[GPIPolicy, PushTConfig]:
@@ -154,7 +128,7 @@ def _latent_preset() -> PushTConfig:
     # latent encoders (appendices C.3, C.4): the closest demo, λ1 = λ2 = 1, the pair
     # just used left out at the next step (the paper's), and the latent's weight
     # against the agent's chosen on tune seeds (docs/sweeps/pusht_latent_tune.json)
-    return PushTConfig(
+    return PushTConfig().replace(
         frame="absolute",
         w_latent=0.1,
         k=1,
@@ -162,7 +136,7 @@ def _latent_preset() -> PushTConfig:
         lambda2=1.0,
         projection="sample",
         stop_at_end=False,
-        runtime=RuntimeOptions(noise_scale=WORKSPACE, suppress_steps=1),
+        suppress_steps=1,
     )
 
 

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
+from gpi.control import ObservationWrapper
 from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim
-from gpi.eval.harness import episode_stream_seed
+from gpi.eval.episodes import run_episodes
 from gpi.eval.protocols import PROTOCOLS
 from gpi.tasks.pusht.adapter import WORKSPACE
 from gpi.tasks.pusht.baselines import DPController, KNNController, build_knn_policy
@@ -132,7 +132,7 @@ class PushTEpisodeRunner:
         self.n_extra = len(extra_states)
         if kind is not None and not latent:
             self.encoder = PixelStateEncoder(load_encoder(kind, spec.get("checkpoint")))
-        self._vec = None
+        self._env = None
 
     def describe(self) -> dict:
         d = self._describe()
@@ -206,128 +206,101 @@ class PushTEpisodeRunner:
 
     def _controller(self):
         if self.kind == "knn":
-            return KNNController(self.policy, self.config, n_envs=self.n_envs)
-        if self.kind == "dp":
-            return DPController(self.policy, n_envs=self.n_envs)
-        return PushTController(self.policy, self.config, n_envs=self.n_envs)
-
-    def _vector(self):
-        if self._vec is None:
-            import gymnasium as gym
-            from gymnasium.vector import AutoresetMode
-
-            self._vec = gym.vector.SyncVectorEnv(
-                [lambda: make_env(self.obs)] * self.n_envs, autoreset_mode=AutoresetMode.DISABLED
-            )
-            self._vec.reset(seed=0)  # every env once, so single envs can be reset alone
-            self.controller = self._controller()
-        return self._vec, self.controller
+            ctl = KNNController(self.policy, self.config, n_envs=self.n_envs)
+        elif self.kind == "dp":
+            ctl = DPController(self.policy, n_envs=self.n_envs)
+        else:
+            ctl = PushTController(self.policy, self.config, n_envs=self.n_envs)
+        # the encoder is part of the policy step (timed with it)
+        return ctl if self.encoder is None else ObservationWrapper(ctl, self.encoder)
 
     def run_batch(self, jobs: list, max_steps: int) -> dict:
-        """Play `jobs` [(env seed, policy seed, video path or None), …].
+        """Play `jobs` [(env seed, policy seed, video path or None), …] on the vector
+        env (`gpi.eval.episodes.run_episodes`): {"episodes": [{max_reward, success,
+        steps}, …] in job order, "call_us" (with pixels: the encoder included),
+        "per_query_us", "step_us"}."""
+        if self._env is None:
+            self._env = PushTEpisodeEnv(self.obs, self.n_envs, self.reset_rule, self.record)
+            self._ctl = self._controller()
+        return run_episodes(self._env, self._ctl, jobs, max_steps)
 
-        Returns {"episodes": [{max_reward, success, steps}, …] in job order,
-        "call_us": wall time of each batched policy call after the first (with
-        pixels: the encoder included), "per_query_us": the same divided by the
-        envs it served, "step_us"}.
-        """
 
-        vec, ctl = self._vector()
+class PushTEpisodeEnv:
+    """B gym-pusht envs stepped together (`gpi.eval.episodes.EpisodeEnv`): a gymnasium
+    `SyncVectorEnv` without autoreset, each env reset alone to its episode's seed
+    (reset rule "dp": the Diffusion Policy protocol's initial state of the seed;
+    "env": gym-pusht's own `reset(seed=s)`). Success is gym-pusht's `is_success`,
+    which ends the episode, as does truncation. `record`: the env states, actions and
+    96×96 renders before each action, returned as artifacts."""
+
+    video_prefix = "pusht_"
+    fps = 10
+
+    def __init__(self, obs: str, n_envs: int, reset_rule: str, record: tuple = ()):
+        import gymnasium as gym
+        from gymnasium.vector import AutoresetMode
+
+        self.obs, self.n_envs, self.reset_rule, self.record_keys = obs, n_envs, reset_rule, record
+        self.vec = gym.vector.SyncVectorEnv(
+            [lambda: make_env(obs)] * n_envs, autoreset_mode=AutoresetMode.DISABLED
+        )
+        self.vec.reset(seed=0)  # every env once, so single envs can be reset alone
+        self.raw: dict = {}  # the envs' last observations, by key (state: one key)
+        self.ended = np.zeros(n_envs, dtype=bool)  # terminal: reset before the next step
+        self.last_seed = 0
+        self.traces: list = [None] * n_envs
+
+    def _keep(self, o, i=None) -> None:
+        # store the env observation o (all envs, or env i's row)
+        items = o.items() if isinstance(o, dict) else [("state", o)]
+        for k, v in items:
+            if i is None or k not in self.raw:
+                self.raw[k] = np.array(v)
+            else:
+                self.raw[k][i] = v[i]
+
+    def reset(self, i: int, seed: int) -> bool:
         B = self.n_envs
-        pending = list(range(len(jobs)))[::-1]
-        episodes: list = [None] * len(jobs)
-        job_of = np.full(B, -1)
-        reward = np.zeros(B)
-        count = np.zeros(B, dtype=np.int64)
-        frames: list = [None] * B
-        traces: list = [None] * B  # what `record` asks for, per env: lists per step
-        raw: dict = {}  # the envs' last observations, by key (state: one key)
+        options = {"reset_mask": np.arange(B) == i}
+        if self.reset_rule == "dp":
+            options["reset_to_state"] = dp_initial_state(seed)
+        o, _ = self.vec.reset(seed=[seed if j == i else None for j in range(B)], options=options)
+        self._keep(o, i)
+        self.ended[i] = False
+        self.last_seed = seed
+        self.traces[i] = {key: [] for key in self.record_keys}
+        return False
 
-        def keep(o, i=None) -> None:
-            # store the env observation o (all envs, or env i's row)
-            items = o.items() if isinstance(o, dict) else [("state", o)]
-            for k, v in items:
-                if i is None or k not in raw:
-                    raw[k] = np.array(v)
-                else:
-                    raw[k][i] = v[i]
+    def observations(self):
+        return self.raw["state"].astype(np.float64) if self.obs == "state" else self.raw
 
-        def start(i: int) -> None:
-            # the next episode in env i (or a stand-in reset when none is left, so
-            # the idle env can keep stepping unseen)
-            k = pending.pop() if pending else -1
-            seed, policy_seed, video = jobs[k] if k >= 0 else (jobs[0][0], 0, None)
-            mask = np.zeros(B, dtype=bool)
-            mask[i] = True
-            options = {"reset_mask": mask}
-            if self.reset_rule == "dp":
-                options["reset_to_state"] = dp_initial_state(seed)
-            o, _ = vec.reset(seed=[seed if j == i else None for j in range(B)], options=options)
-            keep(o, i)
-            ctl.reset(seed=[episode_stream_seed(policy_seed, seed)], env_ids=[i])
-            if self.encoder is not None:
-                self.encoder.reset([i])
-            job_of[i], reward[i], count[i] = k, 0.0, 0
-            frames[i] = [] if video else None
-            traces[i] = {key: [] for key in self.record}
-
-        for i in range(B):
-            start(i)
-        call_us, per_query_us, step_us = [], [], []
-        first = True
-        while np.any(job_of >= 0):
-            t0 = time.perf_counter()
-            # the encoder is part of the policy step
-            obs = raw["state"].astype(np.float64) if self.encoder is None else self.encoder(raw)
-            action = ctl.act(obs)
-            dt = (time.perf_counter() - t0) * 1e6
-            active = job_of >= 0
-            if not first:  # the first call is the warm-up
-                step_us.append(dt)
-                if np.any(ctl.queried & active):
-                    call_us.append(dt)
-                    per_query_us.append(dt / active.sum())
-            first = False
-            for i in np.flatnonzero(active & np.array([f is not None for f in frames])):
-                frames[i].append(_frame(vec.envs[i], ctl, obs, action, i))
-            if self.record:
-                for i in np.flatnonzero(active):
-                    _record(traces[i], vec.envs[i].unwrapped, np.asarray(action)[i])
-            obs_next, r, terminated, truncated, info = vec.step(action)
-            success = info.get("is_success", terminated)
-            keep(obs_next)
+    def step(self, action, active: np.ndarray):
+        if self.record_keys:
             for i in np.flatnonzero(active):
-                count[i] += 1
-                reward[i] = max(reward[i], float(r[i]))
-                done = bool(success[i]) or bool(truncated[i]) or count[i] >= max_steps
-                if not done:
-                    continue
-                k = int(job_of[i])
-                if frames[i] is not None:
-                    from gpi.eval.video import write_mp4
+                _record(self.traces[i], self.vec.envs[i].unwrapped, np.asarray(action)[i])
+        # an idle env that ended is reset first (a disabled-autoreset vector env
+        # refuses to step a finished env); unseen, it keeps stepping
+        for i in np.flatnonzero(self.ended & ~active):
+            seed = self.last_seed
+            self.reset(int(i), seed)
+        obs, r, terminated, truncated, info = self.vec.step(action)
+        success = np.asarray(info.get("is_success", terminated), dtype=bool)
+        self._keep(obs)
+        self.ended = np.asarray(terminated) | np.asarray(truncated)
+        return r, success, success | np.asarray(truncated)
 
-                    frames[i].append(_frame(vec.envs[i], ctl, obs, None, i))
-                    write_mp4(jobs[k][2], frames[i])
-                episodes[k] = {
-                    # gym-pusht's coverage (shapely) can differ in the last bit between
-                    # env instances for the same block pose; 12 decimals keep result
-                    # files identical
-                    "max_reward": round(float(reward[i]), 12),
-                    "success": bool(success[i]),
-                    "steps": int(count[i]),
-                    # the rows of a replay buffer: the state before each action
-                    **{f"_{key}": np.array(v) for key, v in traces[i].items()},
-                }
-                start(i)
-            # idle envs that ended stay reset (a disabled-autoreset vector env
-            # refuses to step a finished env)
-            for i in np.flatnonzero(~active & (np.asarray(terminated) | np.asarray(truncated))):
-                start(i)
+    def frame(self, i: int, controller, action) -> np.ndarray:
+        return _frame(self.vec.envs[i], controller, action, i)
+
+    def record(self, i: int, stats, recorded: bool) -> dict:
         return {
-            "episodes": episodes,
-            "call_us": call_us,
-            "per_query_us": per_query_us,
-            "step_us": step_us,
+            # gym-pusht's coverage (shapely) can differ in the last bit between env
+            # instances for the same block pose; 12 decimals keep result files identical
+            "max_reward": round(float(stats.max_reward), 12),
+            "success": bool(stats.success),
+            "steps": int(stats.steps),
+            # the rows of a replay buffer: the state before each action
+            **{f"_{key}": np.array(v) for key, v in self.traces[i].items()},
         }
 
 
@@ -355,19 +328,19 @@ def _train_seconds(kind: str, checkpoint: str | None) -> float | None:
     return meta.get("train_seconds")
 
 
-def _frame(env, ctl: PushTController, obs, action, i: int = 0) -> np.ndarray:
-    """Env i's frame with the chosen demo agent point (orange ring) and the target
-    (red cross)."""
+def _frame(env, ctl, action, i: int = 0) -> np.ndarray:
+    """Env i's frame with its top demo's agent point (orange ring, `explain_last`) and
+    the target (red cross)."""
     import cv2
 
     img = np.ascontiguousarray(env.render())
     scale = img.shape[0] / WORKSPACE
-    demo_pt = ctl.chosen_agent_point(obs, i)
+    last = ctl.explain_last(i)
+    demo_pt = None if last is None else last.get("world_point")
     if demo_pt is not None:
         c = tuple(int(v) for v in np.round(demo_pt * scale))
         cv2.circle(img, c, 9, (255, 140, 0), 2)
     if action is not None:
-        a = np.asarray(action).reshape(-1, 2)[i]
-        c = tuple(int(v) for v in np.round(a * scale))
+        c = tuple(int(v) for v in np.round(np.asarray(action).reshape(2) * scale))
         cv2.drawMarker(img, c, (220, 40, 40), cv2.MARKER_CROSS, 14, 2)
     return img

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gpi.eval.sweep import SweepTask, sweep
+from gpi.eval.protocols import PROTOCOLS
+from gpi.eval.sweep import dataclass_sweep_task, sweep
 from gpi.tasks.pusht.config import PushTConfig
 
 __all__ = [
@@ -75,24 +76,14 @@ PUSHT_AXES_DATA: list[tuple[str, list[dict]]] = [
 PUSHT_PASSES = {1: PUSHT_AXES, 2: PUSHT_AXES_PASS2, 3: PUSHT_AXES_DATA}
 
 
-
-def _pusht_changes(cfg: PushTConfig) -> dict:
-    base = PushTConfig().to_dict()
-    d = cfg.to_dict()
-    out = {k: v for k, v in d.items() if k != "runtime" and base[k] != v}
-    out.update({k: v for k, v in d["runtime"].items() if base["runtime"][k] != v})
-    return out
-
-
-PUSHT_SWEEP = SweepTask(
-    task="pusht",
-    title="PushT",
-    default=PushTConfig,
-    from_dict=PushTConfig.from_dict,
-    replace=lambda cfg, **v: cfg.replace(**v),
-    to_dict=lambda cfg: cfg.to_dict(),
-    spec=lambda cfg: {"config": cfg.to_dict()},
-    changes=_pusht_changes,
+PUSHT_SWEEP = dataclass_sweep_task(
+    "pusht",
+    "PushT",
+    PushTConfig,
+    {},
+    max_steps=300,
+    protocol_seeds=PROTOCOLS["tune"].seeds,
+    forbidden=(0, 206),
 )
 
 

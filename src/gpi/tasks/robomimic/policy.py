@@ -23,13 +23,17 @@ followed). Clipped to the action bounds [−1, 1].
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from gpi.baselines.knn import KNNPolicy
+from gpi.control import Adapter, ControllerBase, GPIController, GPIParams, TaskConfig
+from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.tasks.robomimic.env import OBS_KEYS, POS_SCALE, ROT_SCALE, check_task
 
 __all__ = [
+    "ArmAdapter",
     "ArmConfig",
     "ARM_PRESETS",
     "OBJECT_TERMS",
@@ -60,14 +64,20 @@ RELATIVE_QUAT_MODES = ("chord", "geodesic", "off")
 OBJECT_POS = {"lift": slice(0, 3), "can": slice(7, 10), "square": slice(7, 10)}
 
 
-@dataclass(frozen=True)
-class ArmConfig:
-    """GPI's parameters on the arm (distances in metres; rotations weighted into metres)."""
+def _arm_gpi() -> GPIParams:
+    return GPIParams(k=3, beta=1.0, lambda1=1.0, lambda2=0.1, projection="sample")
 
-    k: int = 3
-    beta: float = 1.0  # in 1 / (median step between consecutive demo states)
-    lambda1: float = 1.0
-    lambda2: float = 0.1
+
+@dataclass(frozen=True)
+class ArmConfig(TaskConfig):
+    """GPI's parameters on the arm (distances in metres; rotations weighted into metres).
+
+    `gpi`: GPI's own parameters (β in 1 / the median step between consecutive demo
+    states; `stationary_tol`: where a demo stood still, blocked on the can or
+    waiting to close, the command of the stretch's last state, in demo steps; the
+    runtime's `suppress_steps`: the paper's suppression, appendix C, so a κ
+    stalled against contact must move on; 0: off, a pure policy)."""
+
     rot_weight: float = 0.05  # metres per radian of eef rotation
     grip_weight: float = 1.0
     object_weight: float = 1.0
@@ -76,15 +86,9 @@ class ArmConfig:
     # "object" (κ's eef position relative to κ's object, placed at this object, while
     # κ's gripper is open; κ's object position while κ holds it: see `ArmGPI`)
     attraction_frame: str = "world"
-    # the paper's suppression (appendix C): the demo states used in the last M queries
-    # are left out, so a κ stalled against contact must move on (0: off, a pure policy)
-    suppress_steps: int = 0
     # the gripper command: "blend" — the weighted mean of the neighbours' (a fraction
     # half-closes the fingers); "binary" — its sign, as every demo command is ±1
     gripper: str = "blend"
-    # where a demo stood still (blocked on the can, waiting to close), the command of
-    # the stretch's last state, in demo steps (`GPIPolicy.stationary_tol`; 0: off)
-    stationary_tol: float = 0.0
     # the object-to-eef quaternion: "chord" — compared as a plain vector (the Euclidean
     # chord, ×2: about the angle for small rotations); "geodesic" — by the rotation
     # geodesic, blind to the sign; "off" — left out. robosuite reports it with either
@@ -94,8 +98,7 @@ class ArmConfig:
     # (`fill_relative_quat`). The relative orientation is a function of the eef's and
     # the object's, both in the metric; the term weighs it
     relative_quat: str = "chord"
-    projection: str = "sample"
-    backend: str = "auto"
+    gpi: GPIParams = field(default_factory=_arm_gpi)
 
     def __post_init__(self):
         if self.gripper not in GRIPPER_MODES:
@@ -110,9 +113,6 @@ class ArmConfig:
                 f"{self.attraction_frame!r}"
             )
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
 
 # Per-task settings chosen on the robomimic `tune` seeds, every run kept in
 # docs/sweeps/robomimic_<task>_tune.md. Lift (first 50 tune seeds): every setting 100%,
@@ -126,15 +126,13 @@ class ArmConfig:
 # (λ2 0 / 0.3: 70 / 83%, suppression 87%, rotation weight 0.2 90%, binary gripper tied).
 ARM_PRESETS: dict[str, ArmConfig] = {
     "lift": ArmConfig(),
-    "can": ArmConfig(attraction_frame="object", relative_quat="off", stationary_tol=0.2),
-    "square": ArmConfig(attraction_frame="object", k=1),
+    "can": ArmConfig().replace(attraction_frame="object", relative_quat="off", stationary_tol=0.2),
+    "square": ArmConfig().replace(attraction_frame="object", k=1),
 }
 
 
 def arm_metric(task: str, cfg: ArmConfig):
     """The StateMetric over [eef pos, eef quat, fingers, object-state] of `task`."""
-    from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
-
     check_task(task)
     terms = [
         Term("eef_pos", (0, 1, 2), Euclidean()),
@@ -218,8 +216,56 @@ def _query_states(task: str, cfg: ArmConfig, x: np.ndarray) -> np.ndarray:
     return fill_relative_quat(task, X) if cfg.relative_quat == "geodesic" else X
 
 
-class ArmGPI:
-    """GPI for one robomimic task: `fit(DemoSet)` (from `read_robomimic`), `act(x)`.
+class ArmAdapter(Adapter):
+    """The arm's part of GPI's controller: states as the policy compares them in
+    (`_query_states`); out, the runtime's action plus the attractions composed from
+    the same neighbours (the runtime's last query): rotation toward each κ's eef
+    orientation, and in the "object" frame the position pull (`ArmGPI`); the
+    gripper blended or binary; clipped to [−1, 1]."""
+
+    needs_query = True
+
+    def __init__(self, task: str, config: ArmConfig):
+        self.task, self.config = task, config
+
+    def features(self, obs: np.ndarray) -> np.ndarray:
+        return _query_states(self.task, self.config, obs)
+
+    def env_action(self, obs: np.ndarray, u: np.ndarray, runtime) -> np.ndarray:
+        return self.compose(runtime.policy, runtime.last_input, u, runtime.last_query)
+
+    def compose(self, policy, X: np.ndarray, u: np.ndarray, q) -> np.ndarray:
+        """The env action at queries X (B, n) from the policy's u and its query q."""
+        # rotation attraction toward each κ's eef orientation, in action units
+        rot = quat_log_axis_angle(q.point[..., 3:7], X[:, None, 3:7]) / ROT_SCALE
+        action = np.array(u, dtype=np.float64, copy=True)
+        lam2 = self.config.gpi.lambda2
+        action[:, 3:6] += lam2 * np.sum(q.weight[..., None] * rot, axis=1)
+        if self.config.attraction_frame == "object":
+            pull = self._object_pull(policy, X, q)
+            action[:, :3] += lam2 * np.sum(q.weight[..., None] * pull, axis=1)
+        if self.config.gripper == "binary":
+            action[:, 6] = np.where(action[:, 6] > 0.0, 1.0, -1.0)
+        return np.clip(action, -1.0, 1.0)
+
+    def _object_pull(self, policy, X: np.ndarray, q) -> np.ndarray:
+        """(B, K, 3) the "object"-frame position pull in action units (`ArmGPI`)."""
+        d = policy.demos_
+        o = ROBOT_DIM + np.arange(OBJECT_POS[self.task].start, OBJECT_POS[self.task].stop)
+        flat = np.rint(d.starts[q.demo] + q.index).astype(np.int64)  # κ's state (sample)
+        grip = policy.tangent_actions_[flat, 6].astype(np.float64)  # κ's command
+        h = 0.5 * (np.clip(grip, -1.0, 1.0) + 1.0)[..., None]
+        p_k, o_k = q.point[..., :3], q.point[..., o]
+        p, obj = X[:, None, :3], X[:, None, o]
+        return ((1.0 - h) * ((p_k - o_k) - (p - obj)) + h * (o_k - obj)) / POS_SCALE
+
+    def to_dict(self) -> dict:
+        return {"robomimic_task": self.task}
+
+
+class ArmGPI(GPIController):
+    """GPI for one robomimic task: `fit(DemoSet)` (from `read_robomimic`), `act(x)`
+    (GPI's controller with `ArmAdapter`).
 
     Position attraction, per neighbour κ with eef position p_κ and object position
     o_κ, at the state's p and o (in metres, then / 5 cm):
@@ -232,121 +278,63 @@ class ArmGPI:
     """
 
     def __init__(self, task: str, config: ArmConfig | None = None):
+        super().__init__()
         check_task(task)
         self.task = task
         self.config = config or ARM_PRESETS[task]
 
     def fit(self, demos) -> ArmGPI:
-        from gpi.policy import GPIPolicy
-
         cfg = self.config
         states, actions = _demo_arrays(demos, self.task, cfg)
         if actions[0].shape[1] != 7:
             raise ValueError(f"demos: {actions[0].shape[1]}-D actions, the arm takes 7")
-        self.policy_ = GPIPolicy(
-            k=cfg.k,
-            beta=cfg.beta,
-            lambda1=cfg.lambda1,
-            lambda2=cfg.lambda2,
-            metric=arm_metric(self.task, cfg),
-            # position commands drive the eef position; rotation is pulled below (a
-            # quaternion pull is not a per-coordinate gain); the gripper follows the demos
-            actuated=[0, 1, 2, None, None, None, None],
-            # "object": the position pull is composed below, from the same neighbours
+        policy = cfg.gpi.policy(
+            arm_metric(self.task, cfg),
+            # position commands drive the eef position; rotation is pulled by the
+            # adapter (a quaternion pull is not a per-coordinate gain); the gripper
+            # follows the demos
+            [0, 1, 2, None, None, None, None],
+            # "object": the position pull is composed by the adapter, from the same
+            # neighbours
             attraction_gain=[1.0 / POS_SCALE if cfg.attraction_frame == "world" else 0.0] * 3
             + [0.0] * 4,
-            projection=cfg.projection,
-            stationary_tol=cfg.stationary_tol,
-            backend=cfg.backend,
         ).fit(states, actions)
         self.n_demos_ = len(states)
-        self.reset()
+        self.bind(policy, ArmAdapter(self.task, cfg), cfg.gpi.runtime)
         return self
 
-    def reset(self, seed=None, env_ids=None) -> None:
-        """Start an episode: clears what suppression remembers (one env)."""
-        self._runtime = None
-        if self.config.suppress_steps > 0:
-            from gpi.runtime import GPIRuntime, RuntimeOptions
-
-            options = RuntimeOptions(suppress_steps=self.config.suppress_steps)
-            self._runtime = GPIRuntime(self.policy_, options)
-            self._runtime.reset(seed=None if seed is None else int(np.atleast_1d(seed)[0]))
-
-    def _compose(self, X: np.ndarray) -> tuple[np.ndarray, object]:
-        if self._runtime is not None:  # suppression: one env, the runtime's search
-            if X.shape[0] != 1:
-                raise ValueError(f"x: suppression remembers one env's queries, got {len(X)}")
-            self._runtime.step(X[0])
-            q, X = self._runtime.last_query, self._runtime.last_input
-        else:
-            q = self.policy_.query(X)
-        # rotation attraction toward each κ's eef orientation, in action units
-        rot = quat_log_axis_angle(q.point[..., 3:7], X[:, None, 3:7]) / ROT_SCALE
-        action = q.action.copy()
-        lam2 = self.config.lambda2
-        action[:, 3:6] += lam2 * np.sum(q.weight[..., None] * rot, axis=1)
-        if self.config.attraction_frame == "object":
-            action[:, :3] += lam2 * np.sum(q.weight[..., None] * self._object_pull(X, q), axis=1)
-        if self.config.gripper == "binary":
-            action[:, 6] = np.where(action[:, 6] > 0.0, 1.0, -1.0)
-        return np.clip(action, -1.0, 1.0), q
-
-    def _object_pull(self, X: np.ndarray, q) -> np.ndarray:
-        """(B, K, 3) the "object"-frame position pull in action units (class doc)."""
-        d = self.policy_.demos_
-        o = ROBOT_DIM + np.arange(OBJECT_POS[self.task].start, OBJECT_POS[self.task].stop)
-        flat = np.rint(d.starts[q.demo] + q.index).astype(np.int64)  # κ's state (sample)
-        grip = self.policy_.tangent_actions_[flat, 6].astype(np.float64)  # κ's command
-        h = 0.5 * (np.clip(grip, -1.0, 1.0) + 1.0)[..., None]
-        p_k, o_k = q.point[..., :3], q.point[..., o]
-        p, obj = X[:, None, :3], X[:, None, o]
-        return ((1.0 - h) * ((p_k - o_k) - (p - obj)) + h * (o_k - obj)) / POS_SCALE
-
-    def act(self, x: np.ndarray) -> np.ndarray:
-        """Actions (7,) for a state (n,), or (B, 7) for (B, n)."""
-        a, _ = self._compose(_query_states(self.task, self.config, x))
-        return a if np.ndim(x) == 2 else a[0]
-
     def explain(self, x: np.ndarray) -> dict[str, np.ndarray]:
-        """What `act(x)` composed: demos, time indices, distances, weights, the terms."""
-        X = _query_states(self.task, self.config, np.asarray(x, np.float64)[None])
-        action, q = self._compose(X)
+        """What `act(x)` composes at a fresh query: demos, time indices, distances,
+        weights, the flows, the rotation attraction and the action."""
+        X = self.adapter_.features(np.asarray(x, np.float64)[None])
+        q = self.policy_.query(X)
         out = {name: getattr(q, name)[0] for name in q.__dataclass_fields__}
-        out["rotation_attraction"] = self.config.lambda2 * (
+        out["rotation_attraction"] = self.config.gpi.lambda2 * (
             quat_log_axis_angle(q.point[0, :, 3:7], X[:, 3:7]) / ROT_SCALE
         )
-        out["action"] = action[0]
+        out["action"] = self.adapter_.compose(self.policy_, X, q.action, q)[0]
         return out
-
-    @property
-    def nbytes(self) -> int:
-        return int(self.policy_.nbytes)
 
     def to_dict(self) -> dict:
         return {"name": "gpi", "robomimic_task": self.task, **self.config.to_dict()}
 
 
-class ArmKNN:
+class ArmKNN(ControllerBase):
     """The ablation: kNN over all demo states pooled, same metric, k and β (VINN-like)."""
 
     def __init__(self, task: str, config: ArmConfig | None = None):
+        super().__init__()
         check_task(task)
         self.task = task
         self.config = config or ARM_PRESETS[task]
 
     def fit(self, demos) -> ArmKNN:
-        from gpi.baselines.knn import KNNPolicy
-
         cfg = self.config
         states, actions = _demo_arrays(demos, self.task, cfg)
-        self.policy_ = KNNPolicy(k=cfg.k, beta=cfg.beta, metric=arm_metric(self.task, cfg))
+        self.policy_ = KNNPolicy(k=cfg.gpi.k, beta=cfg.gpi.beta, metric=arm_metric(self.task, cfg))
         self.policy_.fit(states, actions)
         self.n_demos_ = len(states)
         return self
-
-    def reset(self, seed=None, env_ids=None) -> None:
-        """Nothing to forget."""
 
     def act(self, x: np.ndarray) -> np.ndarray:
         X = _query_states(self.task, self.config, x)
@@ -359,10 +347,10 @@ class ArmKNN:
 
     def to_dict(self) -> dict:
         cfg = self.config
-        return {"name": "knn", "robomimic_task": self.task, "k": cfg.k, "beta": cfg.beta,
+        return {"name": "knn", "robomimic_task": self.task, "k": cfg.gpi.k, "beta": cfg.gpi.beta,
                 "relative_quat": cfg.relative_quat}  # fmt: skip
 
 
 def with_overrides(task: str, overrides: dict | None) -> ArmConfig:
     """The task's preset with the given fields changed."""
-    return replace(ARM_PRESETS[task], **(overrides or {}))
+    return ARM_PRESETS[task].replace(**(overrides or {}))

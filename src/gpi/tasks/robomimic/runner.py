@@ -9,11 +9,13 @@ expert's calls read the simulator and are timed the same way.
 from __future__ import annotations
 
 import os
-import time
 from pathlib import Path
 
 import numpy as np
 
+from gpi.control import ControllerBase
+from gpi.eval.episodes import run_episodes
+from gpi.eval.harness import check_demo_seed_overlap
 from gpi.tasks.robomimic.env import (
     HORIZON,
     OBS_KEYS,
@@ -23,8 +25,16 @@ from gpi.tasks.robomimic.env import (
     make_robomimic_env,
     reset_to_seed,
 )
+from gpi.tasks.robomimic.experts import ScriptedExpert
+from gpi.tasks.robomimic.policy import ArmGPI, ArmKNN, with_overrides
 
-__all__ = ["POLICIES", "RobomimicEpisodeRunner", "default_demos_path", "load_arm_demos"]
+__all__ = [
+    "POLICIES",
+    "RobomimicEpisodeEnv",
+    "RobomimicEpisodeRunner",
+    "default_demos_path",
+    "load_arm_demos",
+]
 
 POLICIES = ("gpi", "knn", "expert", "dp")
 DEFAULT_DEMOS = 300
@@ -78,31 +88,26 @@ def _generation_seeds(demos) -> list[int] | None:
     return list(gen["seeds"]) if isinstance(gen, dict) and "seeds" in gen else None
 
 
-class _ExpertController:
-    """The scripted expert under the harness: it reads the simulator it is bound to."""
+class _ExpertController(ControllerBase):
+    """The scripted expert under the harness: it reads the simulator of the episode env
+    it is bound to (its state and last observation), not the state vector."""
 
-    def __init__(self, task: str):
-        from gpi.tasks.robomimic.experts import ScriptedExpert
-
-        self.task = task
+    def __init__(self, task: str, env: RobomimicEpisodeEnv):
+        super().__init__()
+        self.task, self.env = task, env
         self.expert = ScriptedExpert(task)
-        self.env = self.obs = None
 
     def reset(self, seed=None, env_ids=None) -> None:
         self.expert.reset()
 
     def act(self, x: np.ndarray) -> np.ndarray:
-        return self.expert.act(self.env, self.obs)
-
-    @property
-    def nbytes(self) -> int:
-        return 0
+        return self.expert.act(self.env.env, self.env.obs)
 
     def to_dict(self) -> dict:
         return {"name": "expert", "robomimic_task": self.task, "style": "fixed, no noise"}
 
 
-class _DPController:
+class _DPController(ControllerBase):
     """A Diffusion Policy trained here (`gpi baseline train dp --robomimic`) under the
     harness: receding horizon on the low-dim state, commands clipped to [−1, 1]."""
 
@@ -114,11 +119,13 @@ class _DPController:
             raise ValueError(f"--checkpoint: {checkpoint} is not a robomimic DP (7-D actions)")
         self.dp, self.sampler = dp, sampler
         self.control = RecedingHorizonController(dp, low=-1.0, high=1.0)
-        self.trained = {"trained_epochs": dp.trained_epochs, "train_seconds": dp.train_seconds,
-                        "parameters": dp.parameters}  # fmt: skip
+
+    @property
+    def queried(self) -> np.ndarray:
+        return self.control.queried
 
     def reset(self, seed=None, env_ids=None) -> None:
-        self.control.reset(seed=seed)
+        self.control.reset(seed=seed, env_ids=env_ids)
 
     def act(self, x: np.ndarray) -> np.ndarray:
         return self.control.act(x)
@@ -128,8 +135,44 @@ class _DPController:
         return int(self.dp.nbytes)
 
     def to_dict(self) -> dict:
-        return {"name": "dp", "sampler": self.sampler, "config": self.dp.config.to_dict(),
-                "label": "small Diffusion Policy trained here on the same demos"}  # fmt: skip
+        dp = self.dp
+        return {"name": "dp", "sampler": self.sampler, "config": dp.config.to_dict(),
+                "label": "small Diffusion Policy trained here on the same demos",
+                "trained_epochs": dp.trained_epochs, "train_seconds": dp.train_seconds,
+                "parameters": dp.parameters}  # fmt: skip
+
+
+class RobomimicEpisodeEnv:
+    """One robosuite env under the episode loop: reset by the seed rule of `env.py`,
+    the low-dim state as the observation, success `env._check_success()` (it ends
+    the episode); frames: the agentview camera (with `render`)."""
+
+    n_envs = 1
+    fps = 20
+
+    def __init__(self, task: str, kind: str, render: bool):
+        self.env = make_robomimic_env(task, render=render)
+        self.video_prefix = f"robomimic_{task}_{kind}_"
+
+    def reset(self, i: int, seed: int) -> bool:
+        self.obs = reset_to_seed(self.env, seed)
+        return False
+
+    def observations(self) -> np.ndarray:
+        return low_dim_obs(self.obs)
+
+    def step(self, action, active):
+        self.obs, _, _, _ = self.env.step(action)
+        success = [bool(self.env._check_success())]
+        return None, success, success
+
+    def frame(self, i: int, controller, action) -> np.ndarray:
+        # robosuite's offscreen images are upside down (OpenGL's origin)
+        return np.ascontiguousarray(self.obs["agentview_image"][::-1])
+
+    def record(self, i: int, stats, recorded: bool) -> dict:
+        return {"max_reward": None, "success": stats.success,
+                "first_success_step": stats.first_success_step, "steps": stats.steps}  # fmt: skip
 
 
 class RobomimicEpisodeRunner:
@@ -139,8 +182,6 @@ class RobomimicEpisodeRunner:
     the task's preset, "render": frames for videos, "progress"}."""
 
     def __init__(self, spec: dict):
-        from gpi.tasks.robomimic.policy import ArmGPI, ArmKNN, with_overrides
-
         task = spec["task"]
         check_task(task)
         kind = spec.get("policy", "gpi")
@@ -148,11 +189,12 @@ class RobomimicEpisodeRunner:
             raise ValueError(f"policy: expected one of {POLICIES}, got {kind!r}")
         self.task, self.kind = task, kind
         self.extra: dict = {}
+        self.env = RobomimicEpisodeEnv(task, kind, bool(spec.get("render")))
         if kind == "expert":
-            self.policy = _ExpertController(task)
+            self.policy = _ExpertController(task, self.env)
         elif kind == "dp":
             self.policy = _DPController(spec["checkpoint"], spec.get("sampler", "ddim10"))
-            self.extra = {"checkpoint": str(spec["checkpoint"]), **self.policy.trained}
+            self.extra = {"checkpoint": str(spec["checkpoint"])}
         else:
             demos, path = load_arm_demos(task, spec.get("demos"), spec.get("n_demos"),
                                          progress=bool(spec.get("progress")))  # fmt: skip
@@ -165,13 +207,8 @@ class RobomimicEpisodeRunner:
                 "demo_seeds": _generation_seeds(demos),
                 "demo_source": (demos.info.get("gpi_generation") or {}).get("source"),
             }
-        self.render = bool(spec.get("render"))
-        self.env = make_robomimic_env(task, render=self.render)
-        self._warm = False
 
     def check_seeds(self, seeds: tuple[int, int]) -> None:
-        from gpi.eval.harness import check_demo_seed_overlap
-
         check_demo_seed_overlap(seeds, self.extra.get("demo_seeds"))
 
     def describe(self) -> dict:
@@ -191,47 +228,4 @@ class RobomimicEpisodeRunner:
         }
 
     def run_batch(self, jobs: list, max_steps: int) -> dict:
-        env, policy = self.env, self.policy
-        expert = isinstance(policy, _ExpertController)
-        if expert:
-            policy.env = env
-        if not self._warm and not expert:  # compiled kernels, not timed
-            obs = reset_to_seed(env, jobs[0][0])
-            for _ in range(3):
-                policy.act(low_dim_obs(obs))
-            self._warm = True
-        episodes, call_us = [], []
-        for seed, _policy_seed, video in jobs:
-            obs = reset_to_seed(env, seed)
-            policy.reset(seed=seed)
-            frames = [] if video is not None else None
-            first, steps = None, 0
-            while steps < max_steps:
-                x = low_dim_obs(obs)
-                if expert:
-                    policy.obs = obs
-                t = time.perf_counter()
-                action = policy.act(x)
-                call_us.append((time.perf_counter() - t) * 1e6)
-                obs, _, _, _ = env.step(action)
-                steps += 1
-                if frames is not None:
-                    # robosuite's offscreen images are upside down (OpenGL's origin)
-                    frames.append(np.ascontiguousarray(obs["agentview_image"][::-1]))
-                if env._check_success():
-                    first = steps
-                    break
-            episode = {
-                "max_reward": None,
-                "success": first is not None,
-                "first_success_step": first,
-                "steps": steps,
-            }
-            if frames is not None:
-                from gpi.eval.video import write_mp4
-
-                tag = "success" if first is not None else "fail"
-                name = f"robomimic_{self.task}_{self.kind}_seed{seed}_{tag}.mp4"
-                episode["_video"] = str(write_mp4(Path(video).parent / name, frames, 20))
-            episodes.append(episode)
-        return {"episodes": episodes, "call_us": call_us}
+        return run_episodes(self.env, self.policy, jobs, max_steps)

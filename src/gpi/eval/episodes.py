@@ -1,0 +1,176 @@
+"""The one episode loop: B envs stepped together, any controller, every task.
+
+A task gives an `EpisodeEnv` (reset env i to a seed, step all envs with a
+batch of actions, say each env's reward, success and end, draw a frame, and
+make the episode's record) and a `gpi.control.Controller`. `run_episodes`
+plays a list of jobs (env seed, policy seed, video path or None): each env
+takes the next job when its episode ends; each step is one controller call
+for all envs. The controller's random stream of an episode is
+`episode_stream_seed(policy seed, env seed)`, so two policy seeds give two
+episodes of a stochastic controller, and nothing depends on B or on which
+env slot an episode ran in.
+
+Timing: the wall time of each controller call (observation conversion, e.g.
+an encoder, included), after the first call of each batch of jobs (the
+warm-up: compiled kernels, caches). `call_us`: calls in which at least one
+running env queried its policy; `per_query_us`: the same per running env;
+`step_us`: every call.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from gpi.control import Controller
+from gpi.eval.video import write_mp4
+
+__all__ = ["EpisodeEnv", "EpisodeStats", "episode_stream_seed", "run_episodes"]
+
+
+def episode_stream_seed(policy_seed: int, env_seed: int) -> int:
+    """The policy's random stream for one episode, from (policy seed, env seed)."""
+    return int(np.random.SeedSequence([int(policy_seed), int(env_seed)]).generate_state(1)[0])
+
+
+@dataclass
+class EpisodeStats:
+    """What the loop measured of one episode (the env turns it into its record)."""
+
+    steps: int = 0
+    max_reward: float | None = None  # over the steps; None: the env reports no reward
+    success: bool = False  # at any step (or already at reset)
+    first_success_step: int | None = None  # 1-based; 0: successful at reset
+    success_steps: int = 0  # steps on which the env reported success
+
+
+class EpisodeEnv(Protocol):
+    """The task side of the loop, for `n_envs` envs.
+
+    `reset(i, seed)`: start env i's episode from `seed`; True if it is already
+    a success (the episode then ends with 0 steps). `observations()`: the
+    controller's input for all envs (its row i for env i). `step(actions,
+    active)`: step the envs (actions for all of them; `active` marks those
+    running an episode); returns (reward (B,) or None, success (B,), done
+    (B,)), done meaning the env ended the episode. `frame(i, controller,
+    action)`: env i's video frame (action: about to be taken, None at the end)
+    or None where the task has no frames. `record(i, stats, recorded)`: env
+    i's episode record from the loop's stats (`recorded`: the job asked for a
+    video / drawing; keys starting with "_" are artifacts). `video_prefix`,
+    `fps`: how its videos are named and played.
+    """
+
+    n_envs: int
+    video_prefix: str
+    fps: int
+
+    def reset(self, i: int, seed: int) -> bool: ...
+
+    def observations(self) -> Any: ...
+
+    def step(self, actions, active: np.ndarray) -> tuple: ...
+
+    def frame(self, i: int, controller: Controller, action) -> np.ndarray | None: ...
+
+    def record(self, i: int, stats: EpisodeStats, recorded: bool) -> dict: ...
+
+
+def run_episodes(env: EpisodeEnv, controller: Controller, jobs: list, max_steps: int) -> dict:
+    """Play `jobs` [(env seed, policy seed, video path or None), …] on `env`.
+
+    Returns {"episodes": the records in job order (the env's, then the
+    controller's `episode_info`, and "_video" where one was written),
+    "call_us", "per_query_us", "step_us", and the controller's `timings()`}.
+    """
+    B = env.n_envs
+    pending = list(range(len(jobs)))[::-1]
+    episodes: list = [None] * len(jobs)
+    job_of = np.full(B, -1)
+    stats: list[EpisodeStats] = [EpisodeStats() for _ in range(B)]
+    frames: list = [None] * B
+
+    def finish(i: int) -> None:
+        k = int(job_of[i])
+        seed, policy_seed, video = jobs[k]
+        record = env.record(i, stats[i], video is not None)
+        record.update(controller.episode_info(i))
+        if frames[i]:
+            tag = "success" if stats[i].success else "fail"
+            path = Path(video)
+            name = f"{env.video_prefix}{path.stem}_{tag}{path.suffix or '.mp4'}"
+            record["_video"] = str(write_mp4(path.with_name(name), frames[i], env.fps))
+        episodes[k] = record
+        job_of[i] = -1
+        frames[i] = None
+
+    def start(i: int) -> None:
+        # the next job in env i, and its episodes that end at reset
+        while pending:
+            k = pending.pop()
+            seed, policy_seed, video = jobs[k]
+            done = env.reset(i, seed)
+            controller.reset(seed=[episode_stream_seed(policy_seed, seed)], env_ids=[i])
+            job_of[i], stats[i] = k, EpisodeStats()
+            frames[i] = [] if video is not None else None
+            controller.begin(i, _row(env.observations(), i, B))
+            if not done:
+                return
+            stats[i].success, stats[i].first_success_step = True, 0
+            finish(i)
+
+    for i in range(B):
+        start(i)
+    call_us, per_query_us, step_us = [], [], []
+    first = True
+    while np.any(job_of >= 0):
+        active = job_of >= 0
+        t0 = time.perf_counter()
+        action = controller.act(env.observations())
+        dt = (time.perf_counter() - t0) * 1e6
+        if not first:  # the first call is the warm-up
+            step_us.append(dt)
+            if np.any(np.asarray(controller.queried) & active):
+                call_us.append(dt)
+                per_query_us.append(dt / active.sum())
+        first = False
+        for i in np.flatnonzero(active):
+            if frames[i] is not None:
+                _append(frames[i], env.frame(int(i), controller, _row(action, i, B)))
+        reward, success, done = env.step(action, active)
+        for i in np.flatnonzero(active):
+            s = stats[i]
+            s.steps += 1
+            if reward is not None:
+                r = float(reward[i])
+                s.max_reward = r if s.max_reward is None else max(s.max_reward, r)
+            if success[i]:
+                s.success_steps += 1
+                if s.first_success_step is None:
+                    s.success, s.first_success_step = True, s.steps
+            if bool(done[i]) or s.steps >= max_steps:
+                if frames[i] is not None:
+                    _append(frames[i], env.frame(int(i), controller, None))
+                finish(int(i))
+                start(int(i))
+    out: dict = {"episodes": episodes, "call_us": call_us, "per_query_us": per_query_us,
+                 "step_us": step_us}  # fmt: skip
+    out.update(controller.timings())
+    return out
+
+
+def _row(batch, i: int, B: int):
+    """Env i's row of a batch (the batch itself for one env given unbatched)."""
+    if B == 1 and not (isinstance(batch, np.ndarray) and batch.ndim >= 2):
+        return batch
+    if isinstance(batch, dict):
+        return {k: v[i] for k, v in batch.items()}
+    return np.asarray(batch)[i]
+
+
+def _append(frames: list, frame) -> None:
+    if frame is not None:
+        frames.append(frame)
