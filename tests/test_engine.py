@@ -297,3 +297,43 @@ def test_changing_weights_gains_or_lambdas_compiles_nothing(rng):
         np.testing.assert_array_equal(p.act_batch(X), fresh.act_batch(X))
     after = {f: len(getattr(kernels, f).overloads) for f in ("act", "search", "compose")}
     assert after == before
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba")
+@pytest.mark.parametrize("projection", ["curve", "sample"])
+def test_a_batchs_bound_from_its_neighbour_changes_no_answer(rng, projection):
+    """The branch and bound starts each query of a batch from the bound its
+    predecessor's answer gives (in a Z-order of the batch): the answers are those of
+    the search with no starting bound, row by row and bit for bit, and so with the
+    exact final bound given from the start."""
+    from gpi.search.blocks import _NO_EXCLUDE, _NO_MASK, _NO_ORDER, batch_order
+
+    spec = [("euclidean", (0, 1), 1.0), ("euclidean", (2, 3), 0.5), ("angle", (4,), 0.3)]
+    demos = []
+    for _ in range(12):
+        t = np.linspace(0, 1, 60)[:, None]
+        start, end = rng.uniform(-1, 1, 5), rng.uniform(-1, 1, 5)
+        demos.append(start + t * (end - start) + rng.normal(0, 0.02, (60, 5)))
+    policy = GPIPolicy(k=3, metric=metric_of(spec, 5), actuated=[0, 1],
+                       projection=projection, backend="blocks").fit(demos)  # fmt: skip
+    # near queries (a walk), far ones, and a repeated one
+    X = np.concatenate([np.cumsum(rng.normal(0, 0.02, (40, 5)), 0), rng.uniform(-1, 1, (40, 5))])
+    X = np.concatenate([X, X[:3]])
+    ix = policy.index_
+    curve = projection == "curve"
+
+    def run(order, tau0):
+        return ix.kernels.block_rows(X, *ix._args, _NO_MASK, _NO_MASK, _NO_EXCLUDE, 3, curve,
+                                     *ix.program, ix.n_cuts, order, tau0)[:3]  # fmt: skip
+
+    plain = run(_NO_ORDER, np.full(len(X), np.inf))
+    vertex = ix.kernels.block_rows(X, *ix._args, _NO_MASK, _NO_MASK, _NO_EXCLUDE, 3, False,
+                                   *ix.program, ix.n_cuts, _NO_ORDER,
+                                   np.full(len(X), np.inf))[2][:, 2]  # fmt: skip
+    order = batch_order(X)
+    assert sorted(order.tolist()) == list(range(len(X)))
+    for got in (run(order, np.zeros(0)), run(_NO_ORDER, np.zeros(0)), run(_NO_ORDER, vertex)):
+        for a, b in zip(got, plain):
+            np.testing.assert_array_equal(a, b)
+    rows = np.stack([policy.act(x) for x in X])
+    np.testing.assert_array_equal(policy.act_batch(X), rows)

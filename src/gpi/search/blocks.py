@@ -81,7 +81,8 @@ class BlocksIndex(CompiledIndex, SearchIndex):
         mask[np.arange(j.size), np.searchsorted(d.ends, j, side="right")] = False
         X = np.ascontiguousarray(self.F[:, j].T, dtype=np.float64)
         _, _, dist, _ = self.kernels.block_rows(X, *self._args, _NO_MASK, mask, _NO_EXCLUDE, 1,
-                                                False, *self.program, self.n_cuts)  # fmt: skip
+                                                False, *self.program, self.n_cuts,
+                                                _NO_ORDER, _NO_TAU)  # fmt: skip
         near = dist[:, 0][np.isfinite(dist[:, 0])]
         tree = self.tree
         box = tree.node_box[tree.node_child < 0].astype(np.float64)
@@ -115,7 +116,8 @@ class BlocksIndex(CompiledIndex, SearchIndex):
             excl = _NO_EXCLUDE if r.exclude is None else r.exclude
         demo, flat, dist, _ = self.kernels.block_rows(X, *self._args, smask, dmask, excl, K,
                                                       self.curve, *self.program,
-                                                      self.n_cuts)  # fmt: skip
+                                                      self.n_cuts, batch_order(X),
+                                                      _NO_TAU)  # fmt: skip
         return demo, flat, dist
 
     def act(self, X, k, flows):
@@ -131,6 +133,7 @@ class BlocksIndex(CompiledIndex, SearchIndex):
             *self.program,
             self.n_cuts,
             self.composition,
+            batch_order(X),
         )
         if status == 2:
             raise ValueError("X: contains NaN or inf")
@@ -138,6 +141,39 @@ class BlocksIndex(CompiledIndex, SearchIndex):
 
 
 _NO_MASK = np.zeros((0, 0), bool)  # "no restriction", as the compiled kernels take it
+_NO_ORDER = np.zeros(0, np.int64)  # rows as given
+_NO_TAU = np.zeros(0)  # no initial bound: the previous row's answer gives one
+_ORDER_BITS = 10  # per coordinate of the Z-order code
+_ORDER_DIMS = 6  # coordinates in the code (the most spread ones)
+
+
+def batch_order(X: np.ndarray) -> np.ndarray:
+    """An order of the rows of X that keeps near rows together (Z-order of the rows'
+    coordinates, each scaled to its range in the batch; the most spread first), so
+    that each query's search can start from the bound its predecessor's answer
+    gives (`kernels.search`). Only the speed depends on it; rows of one and two
+    queries run as given."""
+    B = X.shape[0]
+    if B < 3:
+        return _NO_ORDER
+    lo, hi = X.min(axis=0), X.max(axis=0)
+    span = hi - lo
+    if not np.all(np.isfinite(span)):
+        return _NO_ORDER  # NaN or inf: said by the search
+    cols = np.argsort(-span, kind="stable")[:_ORDER_DIMS]
+    cols = cols[span[cols] > 0]
+    if cols.size == 0:
+        return _NO_ORDER
+    top = (1 << _ORDER_BITS) - 1
+    q = ((X[:, cols] - lo[cols]) / span[cols] * top).astype(np.int64)
+    code = np.zeros(B, np.int64)
+    d = cols.size
+    for bit in range(_ORDER_BITS - 1, -1, -1):
+        for c in range(d):
+            code = (code << 1) | ((q[:, c] >> bit) & 1)
+    return np.argsort(code, kind="stable")
+
+
 _NO_EXCLUDE = np.zeros((0, 0), np.int64)
 
 

@@ -761,9 +761,18 @@ def push(topd, tope, ntop, K, e, d):
 
 @njit(nogil=True, cache=True, error_model="numpy")
 def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
-           smask, dmask, excl, K, curve, out_demo, out_flat, out_dist, PI, PF, n_cuts):  # fmt: skip
+           smask, dmask, excl, K, curve, out_demo, out_flat, out_dist, PI, PF, n_cuts,
+           order, tau0):  # fmt: skip
     """Per row: the K best demos under the restrictions, demo −1 past the number found
-    (fewer demos allowed than K); returns that number per row."""
+    (fewer demos allowed than K); returns that number per row.
+
+    Rows run in `order` (empty: as given). `tau0` (B,): an upper bound on each row's
+    K-th best per-demo nearest-state distance to start the pruning from (inf: none;
+    empty: none, and for unrestricted rows after the first in `order`, the bound
+    the previous row's answer gives: the K-th largest distance from this row to the
+    states nearest that row's κ, each a state of a distinct demo). A bound at or
+    above the true one changes nothing that is returned: every block whose box
+    bound is within the final τ is visited either way (see phase 1)."""
     XT = X.T
     B = X.shape[0]
     E = starts.size
@@ -789,11 +798,24 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
     prep = np.empty(_PREP * PI[HEAD, 0])
     # the distances phase 1 computed, per visited block, reused by the curve phase
     sdist = np.empty(n_nodes * block)
-    for b in range(B):
+    chain = tau0.size == 0 and not (use_s or use_d or n_ex > 0)
+    prev = -1
+    for bi in range(B):
+        b = order[bi] if order.size > 0 else bi
         nt = 0
         ntop = 0
         n_seen = 0
         tau = np.inf
+        if tau0.size > 0:
+            tau = tau0[b]
+        elif chain and prev >= 0 and found[prev] == K:
+            # d(b, Γ_e) ≤ d(b, s) for any state s of demo e: the states nearest the
+            # previous row's κ on its K demos bound this row's K-th best
+            tau = 0.0
+            for k in range(K):
+                j = np.int64(np.rint(out_flat[prev, k]))
+                tau = max(tau, dist(XT, b, F, j, PI, PF))
+        prev = b
         # 1. per-demo nearest states: best first. The pending node of least bound
         # comes off a binary heap and is followed down to a leaf, the nearer child
         # first, the farther one going onto the heap; every node whose bound
@@ -861,7 +883,7 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
                     vj[e] = j
                     ntop = push(topd, tope, ntop, K, e, d)
                     if ntop == K:
-                        tau = topd[K - 1]
+                        tau = min(tau, topd[K - 1])
         found[b] = ntop
         for r in range(nt):
             e = touched[r]
@@ -952,14 +974,14 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
 
 @njit(nogil=True, cache=True, error_model="numpy")
 def block_rows(X, F, bstart, bdemo, NB, child, starts, ends, block, smask, dmask, excl, K,
-               curve, PI, PF, n_cuts):  # fmt: skip
+               curve, PI, PF, n_cuts, order, tau0):  # fmt: skip
     """The search with its outputs made inside the compiled call."""
     B = X.shape[0]
     demo = np.empty((B, K), np.int64)
     flat = np.empty((B, K))
     dist_ = np.empty((B, K))
     found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, smask, dmask,
-                   excl, K, curve, demo, flat, dist_, PI, PF, n_cuts)  # fmt: skip
+                   excl, K, curve, demo, flat, dist_, PI, PF, n_cuts, order, tau0)  # fmt: skip
     return demo, flat, dist_, found
 
 
@@ -1087,7 +1109,7 @@ def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, l1, l2,
 
 @njit(nogil=True, cache=True, error_model="numpy")
 def act(X, F, bstart, bdemo, NB, child, starts, ends, block, K, curve, A, stop_at_end,
-        unit, beta, l1, l2, PI, PF, n_cuts, C):  # fmt: skip
+        unit, beta, l1, l2, PI, PF, n_cuts, C, order):  # fmt: skip
     """`act` for unrestricted queries: status 0 done, 1 some row found fewer than K
     demos (the caller goes the general way), 2 X holds NaN or inf."""
     B, n = X.shape
@@ -1103,7 +1125,7 @@ def act(X, F, bstart, bdemo, NB, child, starts, ends, block, K, curve, A, stop_a
     none = np.zeros((0, 0), np.bool_)
     no_excl = np.zeros((0, 0), np.int64)
     found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, none, none, no_excl,
-                   K, curve, demo, flat, dist_, PI, PF, n_cuts)  # fmt: skip
+                   K, curve, demo, flat, dist_, PI, PF, n_cuts, order, np.empty(0))  # fmt: skip
     for b in range(B):
         if found[b] < K:
             return action, 1
