@@ -37,18 +37,23 @@ def test_unknown_task_is_named():
 
 pytest.importorskip("gymnasium_robotics")
 
-from gpi.tasks.adroit import AdroitDemos, generate_adroit_demos  # noqa: E402
+from gpi.tasks.adroit import (  # noqa: E402
+    generate_adroit_demos,
+    load_adroit_demos,
+    save_adroit_demos,
+)
 
 
 def test_the_door_expert_makes_successful_demonstrations(tmp_path):
     demos = generate_adroit_demos("door", 3, seed=0, noise="mean", progress=False)
-    assert len(demos.observations) == 3 and demos.success.all()
+    assert demos.n_episodes == 3 and demos.info["success"].all()
     assert demos.observations[0].shape == (200, 39) and demos.actions[0].shape == (200, 28)
-    demos.save(tmp_path / "door.npz")
-    again = AdroitDemos.load(tmp_path / "door.npz")
-    assert again.task == "door" and again.n_steps == demos.n_steps
+    save_adroit_demos(demos, tmp_path / "door.npz")
+    again = load_adroit_demos(tmp_path / "door.npz")
+    assert again.info["adroit_task"] == "door" and again.n_steps == demos.n_steps
     np.testing.assert_array_equal(again.actions[2], demos.actions[2])
-    assert again.meta["noise"] == "mean"
+    np.testing.assert_array_equal(again.extras["rewards"][1], demos.extras["rewards"][1])
+    assert again.info["noise"] == "mean" and again.info["success"].tolist() == [True] * 3
 
 
 def test_failed_episodes_are_dropped_unless_kept(tmp_path):
@@ -71,10 +76,10 @@ def test_failed_episodes_are_dropped_unless_kept(tmp_path):
         "--quiet",
     ]
     assert main(argv) == 0
-    kept = AdroitDemos.load(out)
-    assert len(kept.observations) == 4 and kept.meta["attempts"] == 4
+    kept = load_adroit_demos(out)
+    assert kept.n_episodes == 4 and kept.info["attempts"] == 4
     only = generate_adroit_demos("pen", 2, seed=0, progress=False)
-    assert only.success.all() and len(only.observations) == 2
+    assert only.info["success"].all() and only.n_episodes == 2
 
 
 @pytest.mark.skipif(not (SHARED / "door_human_demos.npz").exists(), reason="needs ../shared")
@@ -149,7 +154,7 @@ def test_cached_default_demos_are_a_prefix_of_a_larger_generation(tmp_path):
     two = generate_adroit_demos("pen", 2, seed=0, progress=False)
     for a, b in zip(two.actions, four.actions[:2]):
         np.testing.assert_array_equal(a, b)
-    four.save(tmp_path / "adroit" / "pen_expert_seed0_4.npz")
+    save_adroit_demos(four, tmp_path / "adroit" / "pen_expert_seed0_4.npz")
     cut = default_adroit_demos("pen", 2, seed=0, cache_dir=tmp_path, progress=False)
     assert len(cut.observations) == 2
     np.testing.assert_array_equal(cut.observations[1], two.observations[1])
@@ -186,7 +191,7 @@ def test_eval_adroit_door_writes_a_valid_results_json(tmp_path, capsys):
     from gpi.cli import main
 
     demos = generate_adroit_demos("door", 5, seed=0, progress=False)
-    demos.save(tmp_path / "door.npz")
+    save_adroit_demos(demos, tmp_path / "door.npz")
     out = tmp_path / "results.json"
     argv = ["eval", "adroit", "--task", "door", "--demos", str(tmp_path / "door.npz")]
     argv += ["--seed", "1000000", "--episodes", "3", "--backend", "numpy", "--out", str(out)]

@@ -5,10 +5,11 @@ import pytest
 
 from gpi.cli import main
 from gpi.eval.harness import evaluate
-from gpi.eval.protocols import PROTOCOLS, resolve_seeds
+from gpi.eval.protocols import resolve_seeds as _resolve_seeds
 from gpi.eval.report import README_BEGIN, README_END, write_report
 from gpi.eval.stats import bootstrap_mean_ci, wilson_ci
 from gpi.tasks.pusht import PushTConfig
+from gpi.tasks.pusht.protocols import PUSHT_PROTOCOLS as PROTOCOLS
 
 SCHEMA = {
     "task",
@@ -145,6 +146,10 @@ def test_video_is_written(tmp_path):
     with av.open(str(video)) as c:
         frames = sum(1 for _ in c.decode(video=0))
     assert frames == 6
+
+
+def resolve_seeds(*args, **kw):
+    return _resolve_seeds(PROTOCOLS, *args, **kw)
 
 
 def test_protocol_seed_rules():
@@ -381,11 +386,11 @@ def _build_single(name, rng, monkeypatch):
     from gpi.data.registry import DemoSet
 
     if name == "MazeController":  # plans at begin(obs [x, y, vx, vy, goal])
-        from gpi.tasks.maze import MazeDemos, SuffixPlanner
+        from gpi.tasks.maze import SuffixPlanner, maze_demos
         from gpi.tasks.maze.policy import MazeController
 
         legs = [np.c_[np.linspace(0, 1, 10), np.linspace(0, 2, 10), np.zeros((10, 2))]]
-        demos = MazeDemos("umaze", legs, [np.zeros((10, 2))], np.array([[1.0, 2.0]]))
+        demos = maze_demos("umaze", legs, [np.zeros((10, 2))], np.array([[1.0, 2.0]]))
         ctl = MazeController(SuffixPlanner().fit(demos))
         return ctl, np.r_[0.1, 0.2, 0.0, 0.0, 1.0, 2.0], 2
     if name in ("SuffixFollower", "ReplayController"):
@@ -405,9 +410,9 @@ def _build_single(name, rng, monkeypatch):
             return adroit.ExpertController(task), rng.normal(0, 1, n), m
         # the actuators' ranges without building the env
         monkeypatch.setitem(adroit._RANGES, task, (np.zeros(m), np.ones(m)))
-        demos = adroit.AdroitDemos(task, [rng.normal(0, 1, (20, n)) for _ in range(3)],
-                                   [rng.uniform(-1, 1, (20, m)) for _ in range(3)],
-                                   [np.zeros(20)] * 3, np.ones(3, bool))  # fmt: skip
+        demos = adroit.adroit_demos(task, [rng.normal(0, 1, (20, n)) for _ in range(3)],
+                                    [rng.uniform(-1, 1, (20, m)) for _ in range(3)],
+                                    [np.zeros(20)] * 3, np.ones(3, bool), {})  # fmt: skip
         policy = adroit.AdroitGPI(task, adroit.AdroitConfig().replace(k=2, backend="numpy")).fit(
             demos
         )

@@ -137,3 +137,17 @@ def test_eval_imports_neither_tasks_nor_bench():
                 continue
             for name in names:
                 assert not name.startswith(("gpi.tasks", "gpi.bench")), f"{f.name}: {name}"
+
+
+def test_each_tasks_protocols_live_with_the_task():
+    """eval/ holds what protocols share (the record, the seed syntax, the reserved
+    generation seeds); each task's table is the task's own module."""
+    import gpi.eval.protocols as shared
+    from gpi.eval.protocols import Protocol
+    from gpi.tasks.aloha.protocols import ALOHA_PROTOCOLS
+    from gpi.tasks.pusht.protocols import PUSHT_PROTOCOLS
+    from gpi.tasks.robomimic.protocols import ROBOMIMIC_PROTOCOLS
+
+    assert not [n for n in vars(shared) if n.endswith("PROTOCOLS")]
+    for table in (PUSHT_PROTOCOLS, ROBOMIMIC_PROTOCOLS, ALOHA_PROTOCOLS):
+        assert table and all(isinstance(p, Protocol) and p.name == k for k, p in table.items())

@@ -80,8 +80,8 @@ def test_a_batch_without_the_block_is_refused():
 def test_lerobot_protocol_plays_gym_pushts_own_reset():
     """Protocol "lerobot": seeds 1000..1049 and env.reset(seed=s), as lerobot-eval
     seeds gym-pusht (the "dp" rule passes Diffusion Policy's state instead)."""
-    from gpi.eval.protocols import PROTOCOLS
     from gpi.tasks.pusht import PUSHT_PRESETS
+    from gpi.tasks.pusht.protocols import PUSHT_PROTOCOLS as PROTOCOLS
     from gpi.tasks.pusht.runner import PushTEpisodeRunner
 
     p = PROTOCOLS["lerobot"]

@@ -3,7 +3,15 @@
 import numpy as np
 import pytest
 
-from gpi.tasks.maze import MazeDemos, MazeGrid, SuffixPlanner, SuffixWeights
+from gpi.tasks.maze import (
+    MazeGrid,
+    SuffixPlanner,
+    SuffixWeights,
+    load_maze_demos,
+    maze_demos,
+    maze_demos_to_minari,
+    save_maze_demos,
+)
 
 U_MAP = [[1, 1, 1, 1, 1], [1, 0, 0, 0, 1], [1, 1, 1, 0, 1], [1, 0, 0, 0, 1], [1, 1, 1, 1, 1]]
 
@@ -25,7 +33,7 @@ def _hand_made():
     a = np.c_[np.linspace(0, 1, 11), np.zeros(11), np.zeros((11, 2))]
     b = np.c_[np.linspace(0, 1, 11), np.ones(11), np.zeros((11, 2))]
     goals = np.array([[1.0, 0.0], [1.0, 1.0]])
-    return MazeDemos("hand", [a, b], [np.zeros((11, 2))] * 2, goals)
+    return maze_demos("hand", [a, b], [np.zeros((11, 2))] * 2, goals)
 
 
 def test_selection_is_the_exact_minimiser_of_the_papers_cost():
@@ -39,12 +47,12 @@ def test_selection_is_the_exact_minimiser_of_the_papers_cost():
         best = min(
             (
                 10 * np.linalg.norm(x0 - s[k, :2])
-                + 5 * np.linalg.norm(xg - demos.goals[i])
+                + 5 * np.linalg.norm(xg - demos.info["goals"][i])
                 + 0.1 * (len(s) - 1 - k),
                 i,
                 k,
             )
-            for i, s in enumerate(demos.states)
+            for i, s in enumerate(demos.observations)
             for k in range(len(s))
         )
         assert plan["cost"] == pytest.approx(best[0])
@@ -76,14 +84,15 @@ def umaze_demos():
 
 def test_the_waypoint_controller_reaches_its_goals(umaze_demos, tmp_path):
     d = umaze_demos
-    assert len(d.states) == 400 and d.goals.shape == (400, 2)
-    ends = np.array([s[-1, :2] for s in d.states])
-    assert np.all(np.linalg.norm(ends - d.goals, axis=1) < 0.1)
+    assert len(d.observations) == 400 and d.info["goals"].shape == (400, 2)
+    ends = np.array([s[-1, :2] for s in d.observations])
+    assert np.all(np.linalg.norm(ends - d.info["goals"], axis=1) < 0.1)
     # legs chain: each starts where the previous one arrived
-    np.testing.assert_allclose(d.states[1][0, :2], d.states[0][-1, :2], atol=0.1)
-    d.save(tmp_path / "demos.npz")
-    again = MazeDemos.load(tmp_path / "demos.npz")
-    assert again.n_steps == d.n_steps and np.array_equal(again.goals, d.goals)
+    np.testing.assert_allclose(d.observations[1][0, :2], d.observations[0][-1, :2], atol=0.1)
+    save_maze_demos(d, tmp_path / "demos.npz")
+    again = load_maze_demos(tmp_path / "demos.npz")
+    assert again.n_steps == d.n_steps and np.array_equal(again.info["goals"], d.info["goals"])
+    assert again.info["maze"] == "umaze"
 
 
 def _distance_to_polyline(p, P):
@@ -106,11 +115,11 @@ def test_planned_suffixes_end_at_the_goal_and_are_the_cheapest_by_brute_force(um
         plan = planner.plan(x0, goal)
         np.testing.assert_allclose(planner.suffix(plan, goal)[-1], goal)
         # brute force over every (demo, step) whose demo ends within tolerance of the goal
-        gaps = np.linalg.norm(umaze_demos.goals - goal, axis=1)
+        gaps = np.linalg.norm(umaze_demos.info["goals"] - goal, axis=1)
         ok = np.flatnonzero(gaps <= w.goal_tolerance)
         costs = []
         for d in ok:
-            S = umaze_demos.states[d][:, :2]
+            S = umaze_demos.observations[d][:, :2]
             remaining = len(S) - 1 - np.arange(len(S))
             D = w.start * np.linalg.norm(S - x0, axis=1) + w.goal * gaps[d] + w.length * remaining
             costs.append(float(D.min()))
@@ -226,9 +235,9 @@ def test_demos_write_a_minari_dataset(tmp_path, monkeypatch):
     pytest.importorskip("h5py")
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     demos = generate_maze_demos("umaze", 3, seed=2, progress=False)
-    demos.to_minari("pointmaze/umaze-gpi-test-v0")
+    maze_demos_to_minari(demos, "pointmaze/umaze-gpi-test-v0")
     ds = minari.load_dataset("pointmaze/umaze-gpi-test-v0")
     assert ds.total_episodes == 3 and ds.total_steps == demos.n_steps - 3
     ep = next(ds.iterate_episodes())
-    np.testing.assert_allclose(ep.observations["observation"], demos.states[0])
+    np.testing.assert_allclose(ep.observations["observation"], demos.observations[0])
     assert ep.terminations[-1] and ep.rewards[-1] == 1.0

@@ -8,9 +8,9 @@ import pytest
 
 import gpi.eval.study as study_mod
 from gpi.cli import main
-from gpi.eval.protocols import PROTOCOLS
 from gpi.eval.study import Study, StudyPoint, run_study, trajectory_diversity
 from gpi.tasks.pusht import PUSHT_PRESETS
+from gpi.tasks.pusht.protocols import PUSHT_PROTOCOLS as PROTOCOLS
 from gpi.tasks.pusht.studies import PUSHT_STUDIES, demo_subsets, pusht_study
 
 STUDY_SEEDS = PROTOCOLS["study"].seeds

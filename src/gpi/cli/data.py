@@ -17,8 +17,8 @@ from gpi.cli.common import (
 )
 from gpi.data.pusht import download_pusht
 from gpi.eval.protocols import GENERATION_SEEDS, parse_seed_range
-from gpi.tasks.adroit import generate_adroit_demos
-from gpi.tasks.maze import generate_maze_demos
+from gpi.tasks.adroit import generate_adroit_demos, save_adroit_demos
+from gpi.tasks.maze import generate_maze_demos, maze_demos_to_minari, save_maze_demos
 
 
 def _parser_download(dsub) -> None:
@@ -93,10 +93,10 @@ def _cmd_generate_maze(args: argparse.Namespace) -> int:
         action_noise=args.action_noise,
         progress=not args.quiet,
     )
-    demos.save(args.out)
-    print(f"{len(demos.states)} demos, {demos.n_steps} steps: {args.out}")
+    save_maze_demos(demos, args.out)
+    print(f"{demos.n_episodes} demos, {demos.n_steps} steps: {args.out}")
     if args.minari:
-        dataset = demos.to_minari(args.minari)
+        dataset = maze_demos_to_minari(demos, args.minari)
         print(f"minari dataset {args.minari}: {dataset.total_episodes} episodes")
     return 0
 
@@ -197,10 +197,10 @@ def _cmd_generate_adroit(args: argparse.Namespace) -> int:
         keep_failed=args.keep_failed,
         progress=not args.quiet,
     )
-    demos.save(args.out)
+    save_adroit_demos(demos, args.out)
     print(
-        f"{len(demos.observations)} episodes ({int(demos.success.sum())} successful, "
-        f"{demos.meta['attempts']} run), {demos.n_steps} steps: {args.out}"
+        f"{demos.n_episodes} episodes ({int(demos.info['success'].sum())} successful, "
+        f"{demos.info['attempts']} run), {demos.n_steps} steps: {args.out}"
     )
     return 0
 

@@ -21,10 +21,11 @@ from gpi.cli.common import (
     seed_options,
 )
 from gpi.eval.harness import evaluate, format_summary
-from gpi.eval.protocols import DEMO_SEEDS, PROTOCOLS, resolve_seeds
+from gpi.eval.protocols import resolve_seeds
 from gpi.io import write_json
 from gpi.tasks.adroit import AdroitConfig
 from gpi.tasks.maze import default_maze_demos, default_maze_demos_path, draw_maze
+from gpi.tasks.pusht.protocols import DEMO_SEEDS, PUSHT_PROTOCOLS
 
 # Adroit evaluation seeds start far above any generation seed (generation uses
 # 0, 1, … by default: 5,000 episodes take about 6,000 seeds).
@@ -173,13 +174,13 @@ def _parser_eval_robomimic(esub) -> None:
 
 def _cmd_eval_robomimic(args: argparse.Namespace) -> int:
     require("eval robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
-    from gpi.eval.protocols import ROBOMIMIC_PROTOCOLS
     from gpi.tasks.robomimic.policy import ArmConfig
+    from gpi.tasks.robomimic.protocols import ROBOMIMIC_PROTOCOLS
 
     check_out(args.out)
     run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
     protocol, seeds, _, max_steps = resolve_seeds(
-        args.protocol, args.seeds, args.seed, args.episodes, protocols=ROBOMIMIC_PROTOCOLS
+        ROBOMIMIC_PROTOCOLS, args.protocol, args.seeds, args.seed, args.episodes
     )
     spec = _demo_task_spec(args, ArmConfig)
     if args.policy == "dp":
@@ -228,8 +229,8 @@ def _parser_eval_aloha(esub) -> None:
 
 def _cmd_eval_aloha(args: argparse.Namespace) -> int:
     require("eval aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
-    from gpi.eval.protocols import ALOHA_PROTOCOLS
     from gpi.tasks.aloha.policy import AlohaConfig
+    from gpi.tasks.aloha.protocols import ALOHA_PROTOCOLS
 
     check_out(args.out)
     if args.obs == "state":
@@ -245,7 +246,7 @@ def _cmd_eval_aloha(args: argparse.Namespace) -> int:
                              "database (--encoder)")  # fmt: skip
     run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
     protocol, seeds, _, max_steps = resolve_seeds(
-        args.protocol, args.seeds, args.seed, args.episodes, protocols=ALOHA_PROTOCOLS
+        ALOHA_PROTOCOLS, args.protocol, args.seeds, args.seed, args.episodes
     )
     spec = {**_demo_task_spec(args, AlohaConfig), "obs": args.obs, "encoder": args.encoder}
     return _evaluate_and_write("aloha", spec, seeds, args, run_on, n_videos=1,
@@ -382,7 +383,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     check_out(args.out)
     run_on = executor_options(args)
     protocol, seeds, policy_seeds, max_steps = resolve_seeds(
-        args.protocol, args.seeds, args.seed, args.episodes, args.policy_seeds
+        PUSHT_PROTOCOLS, args.protocol, args.seeds, args.seed, args.episodes, args.policy_seeds
     )
     if seeds[0] < DEMO_SEEDS.stop and seeds[1] > DEMO_SEEDS.start:
         print("warning: seeds 0..205 are the demos' own initial states", file=sys.stderr)
@@ -392,7 +393,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         spec = {"config": pusht_config(args).to_dict(), "data": data_path(args.data)}
     spec["obs"] = args.obs
     spec["policy"] = args.policy
-    spec["reset"] = PROTOCOLS[args.protocol or "dp"].reset
+    spec["reset"] = PUSHT_PROTOCOLS[args.protocol or "dp"].reset
     spec.update(extra_demos_spec(args))
     if args.policy == "dp":
         spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from gpi.data.types import DemoSet, split_episodes
-from gpi.io import _META_KEY, read_npz
+from gpi.io import _META_KEY, read_npz, write_npz
 
-__all__ = ["is_gpi_npz", "read_gpi_npz"]
+__all__ = ["is_gpi_npz", "read_gpi_npz", "write_gpi_npz"]
 
 _OBS_KEYS = ("observations", "states", "state")
 _ACTION_KEYS = ("actions", "action")
@@ -82,3 +82,26 @@ def read_gpi_npz(p: Path, state_keys=None, action_key: str | None = None) -> Dem
         extras=extras,
         info=info,
     )
+
+
+def write_gpi_npz(demos: DemoSet, path, per_episode: tuple[str, ...] = ()) -> Path:
+    """`demos` as the file `read_gpi_npz` reads back (atomically): observations,
+    actions and extras flat with `episode_ends`, the `per_episode` keys of `info` as
+    arrays of one value per episode, the rest of `info` as the JSON header."""
+    ends = np.cumsum([len(o) for o in demos.observations])
+    arrays = {
+        "observations": np.concatenate(demos.observations),
+        "actions": np.concatenate(demos.actions),
+        "episode_ends": ends,
+        **{k: np.concatenate(v) for k, v in demos.extras.items()},
+    }
+    meta = {}
+    for key, value in demos.info.items():
+        if key in per_episode:
+            value = np.asarray(value)
+            if len(value) != demos.n_episodes:
+                raise ValueError(f"info[{key!r}]: {len(value)} values, {demos.n_episodes} episodes")
+            arrays[key] = value
+        else:
+            meta[key] = value
+    return write_npz(path, arrays, meta)

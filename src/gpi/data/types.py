@@ -3,7 +3,7 @@ the split of flat per-step arrays into episodes."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -40,6 +40,24 @@ class DemoSet:
     @property
     def n_steps(self) -> int:
         return int(sum(len(o) for o in self.observations))
+
+    def head(self, n: int, per_episode: tuple[str, ...] = ()) -> DemoSet:
+        """The first `n` episodes: their observations, actions and extras, and the
+        first `n` values of the `per_episode` keys of `info` (the rest of `info` is
+        kept as it is)."""
+        if not 1 <= n <= self.n_episodes:
+            raise ValueError(f"n: expected 1..{self.n_episodes}, got {n}")
+        info = dict(self.info)
+        for key in per_episode:
+            if key in info:
+                info[key] = info[key][:n]
+        return replace(
+            self,
+            observations=self.observations[:n],
+            actions=self.actions[:n],
+            extras={k: v[:n] for k, v in self.extras.items()},
+            info=info,
+        )
 
 
 def split_episodes(arr: np.ndarray, ends: np.ndarray) -> list[np.ndarray]:

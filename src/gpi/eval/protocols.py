@@ -1,4 +1,7 @@
-"""Named evaluation protocols and the seed syntax of `gpi eval` (protocols.md)."""
+"""What every task's evaluation protocols share (protocols.md): the `Protocol` record,
+the seed syntax of `gpi eval`, and the seeds reserved for generated demonstrations.
+Each task's table of protocols lives with the task (`gpi.tasks.pusht.protocols`,
+`gpi.tasks.robomimic.protocols`, `gpi.tasks.aloha.protocols`)."""
 
 from __future__ import annotations
 
@@ -6,18 +9,11 @@ from dataclasses import dataclass
 
 __all__ = [
     "Protocol",
-    "PROTOCOLS",
     "resolve_seeds",
     "parse_seed_range",
-    "DEMO_SEEDS",
     "GENERATION_SEEDS",
     "check_generation_seeds",
-    "ROBOMIMIC_PROTOCOLS",
-    "ALOHA_PROTOCOLS",
 ]
-
-# The PushT demos were recorded from these initial states (seed = episode index).
-DEMO_SEEDS = range(0, 206)
 
 # Seeds reserved for demonstrations a policy or scripted expert generates, per task
 # (protocols.md): never an evaluation seed.
@@ -52,35 +48,6 @@ class Protocol:
     reset: str = "dp"
 
 
-PROTOCOLS = {
-    "dp": Protocol("dp", (100000, 100050), note="Diffusion Policy / LeRobot: 50 episodes"),
-    "paper": Protocol("paper", (500, 511), policy_seeds=3, note="the paper's appendix: 11 x 3"),
-    "tune": Protocol("tune", (300000, 300100), note="choose presets here only"),
-    "heldout": Protocol("heldout", (200000, 200500), note="final claims: 500 episodes"),
-    "study": Protocol("study", (400000, 401000), note="ablation studies: the first N per point"),
-    "lerobot": Protocol(
-        "lerobot",
-        (1000, 1050),
-        reset="env",
-        note="lerobot-eval's defaults: seed 1000, 50 episodes, reset(seed=s)",
-    ),
-}
-
-# robomimic (robosuite 1.5), protocols.md: rollout horizon 400
-ROBOMIMIC_PROTOCOLS = {
-    "dp": Protocol("dp", (100000, 100050), max_steps=400, note="50 episodes, DP's count"),
-    "tune": Protocol("tune", (300000, 300100), max_steps=400, note="choose presets here only"),
-    "heldout": Protocol("heldout", (200000, 200200), max_steps=400, note="final: 200 episodes"),
-}
-
-
-# ALOHA sim (gym-aloha), protocols.md: 400 steps (LeRobot's), success = reward 4 at any step
-ALOHA_PROTOCOLS = {
-    "tune": Protocol("tune", (300000, 300050), max_steps=400, note="choose presets here only"),
-    "heldout": Protocol("heldout", (200000, 200050), max_steps=400, note="final: 50 episodes"),
-}
-
-
 def parse_seed_range(text: str) -> tuple[int, int]:
     """'A:B' → (A, B), half-open, A < B."""
     try:
@@ -95,24 +62,25 @@ def parse_seed_range(text: str) -> tuple[int, int]:
 
 
 def resolve_seeds(
+    protocols: dict[str, Protocol],
     protocol: str | None,
     seeds: str | None = None,
     seed: int | None = None,
     episodes: int | None = None,
     policy_seeds: int | None = None,
-    protocols: dict[str, Protocol] | None = None,
 ) -> tuple[str, tuple[int, int], int, int]:
-    """(protocol name, seed range, policy seeds, max steps) from the command-line options.
+    """(protocol name, seed range, policy seeds, max steps) from the command-line options,
+    under the task's table `protocols`.
 
     An explicit seed option overrides the protocol's seeds and keeps its
-    other rules; the run is then named "custom". Without a protocol: dp.
-    `protocols`: the task's table (default PushT's `PROTOCOLS`).
+    other rules; the run is then named "custom". Without a protocol: the table's
+    first (dp where the task has it).
     """
-    table = PROTOCOLS if protocols is None else protocols
+    table = protocols
     if protocol is not None and protocol not in table:
         raise ValueError(f"--protocol: expected one of {sorted(table)}, got {protocol!r}")
-    base = table[protocol or "dp"]
-    name = protocol or "dp"
+    name = protocol or next(iter(table))
+    base = table[name]
     if seeds is not None and (seed is not None or episodes is not None):
         raise ValueError("--seeds: give either --seeds A:B or --seed S --episodes N, not both")
     rng = base.seeds

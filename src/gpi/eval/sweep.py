@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 from gpi.eval.harness import evaluate
-from gpi.eval.protocols import PROTOCOLS
 from gpi.io import write_json, write_text
 
 __all__ = ["SweepTask", "dataclass_sweep_task", "sweep", "score", "sweep_markdown"]
@@ -43,9 +42,9 @@ class SweepTask:
     to_dict: Callable[[Any], dict]
     spec: Callable[[Any], dict]
     changes: Callable[[Any], dict]
+    protocol_seeds: tuple[int, int]  # the task's tune protocol
+    forbidden: tuple[int, int]  # seeds never tuned on (e.g. the demos' own states)
     max_steps: int = 300
-    protocol_seeds: tuple[int, int] = PROTOCOLS["tune"].seeds
-    forbidden: tuple[int, int] = (0, 206)  # seeds never tuned on (the demos' states)
     criterion: str = "pc_success, then avg_max_reward"
 
 

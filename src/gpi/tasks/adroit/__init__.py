@@ -20,12 +20,13 @@ from gpi.tasks.adroit.env import action_ranges as action_ranges
 from gpi.tasks.adroit.experts import NOISE as NOISE
 from gpi.tasks.adroit.experts import ExpertController, ExpertPolicy
 from gpi.tasks.adroit.generate import (
-    AdroitDemos,
+    adroit_demos,
     default_adroit_demos,
     demo_seed_range,
     generate_adroit_demos,
     load_adroit_demos,
     load_door_human_demos,
+    save_adroit_demos,
 )
 from gpi.tasks.adroit.policy import ADROIT_JOINTS, ADROIT_PRESETS, AdroitConfig, AdroitGPI
 from gpi.tasks.adroit.runner import STRICT_SUCCESS_STEPS as STRICT_SUCCESS_STEPS
@@ -36,7 +37,8 @@ __all__ = [
     "ADROIT_PRESETS",
     "ADROIT_TASKS",
     "AdroitConfig",
-    "AdroitDemos",
+    "adroit_demos",
+    "save_adroit_demos",
     "AdroitGPI",
     "ExpertController",
     "ExpertPolicy",

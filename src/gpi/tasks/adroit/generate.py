@@ -4,82 +4,66 @@ reader of either file layout (`load_adroit_demos`)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import os
+import re
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
+from gpi.data.gpi_npz import write_gpi_npz
+from gpi.data.registry import load_demos
+from gpi.data.types import DemoSet
 from gpi.tasks.adroit.env import _check_task, make_adroit_env
 from gpi.tasks.adroit.experts import ExpertPolicy
 
 __all__ = [
-    "AdroitDemos",
+    "adroit_demos",
+    "adroit_task_of",
     "default_adroit_demos",
     "demo_seed_range",
     "generate_adroit_demos",
     "load_adroit_demos",
     "load_door_human_demos",
+    "save_adroit_demos",
 ]
 
 
-@dataclass
-class AdroitDemos:
-    """Episodes of observations (T, obs_dim), actions (T, act_dim), rewards (T), success."""
+# a DemoSet of Adroit episodes: info {"task": "adroit", "adroit_task", "success" (one
+# flag per episode), and how they were made}, extras {"rewards"}
+PER_EPISODE = ("success",)
 
-    task: str
-    observations: list[np.ndarray]
-    actions: list[np.ndarray]
-    rewards: list[np.ndarray]
-    success: np.ndarray
-    meta: dict = field(default_factory=dict)
 
-    @property
-    def n_steps(self) -> int:
-        return int(sum(len(o) for o in self.observations))
+def adroit_demos(task: str, observations, actions, rewards, success, meta: dict) -> DemoSet:
+    """Adroit episodes as a `DemoSet` (observations (T, obs_dim), actions (T, act_dim),
+    rewards (T) per episode, one success flag each, `meta`: how they were made)."""
+    return DemoSet(
+        observations=list(observations),
+        actions=list(actions),
+        format="gpi-npz",
+        path=f"<{task} demonstrations>",
+        extras={"rewards": list(rewards)},
+        info={"task": "adroit", "adroit_task": task, "success": np.asarray(success, bool), **meta},
+    )
 
-    def head(self, n: int) -> AdroitDemos:
-        """The first `n` episodes. The recorded seed range stays that of the whole
-        generation (a superset of the seeds these came from)."""
-        if not 1 <= n <= len(self.observations):
-            raise ValueError(f"n: expected 1..{len(self.observations)}, got {n}")
-        return AdroitDemos(
-            self.task,
-            self.observations[:n],
-            self.actions[:n],
-            self.rewards[:n],
-            self.success[:n],
-            dict(self.meta),
-        )
 
-    def save(self, path) -> None:
-        from gpi.io import write_npz
+def adroit_task_of(demos: DemoSet) -> str:
+    """The Adroit task a DemoSet holds, or a ValueError naming the file."""
+    if demos.info.get("task") != "adroit" or "adroit_task" not in demos.info:
+        raise ValueError(f"{demos.path}: not an Adroit demonstration file")
+    return demos.info["adroit_task"]
 
-        write_npz(
-            path,
-            {
-                "observations": np.concatenate(self.observations),
-                "actions": np.concatenate(self.actions),
-                "rewards": np.concatenate(self.rewards),
-                "episode_ends": np.cumsum([len(o) for o in self.observations]),
-                "success": np.asarray(self.success, dtype=bool),
-            },
-            {"task": "adroit", "adroit_task": self.task, **self.meta},
-        )
 
-    @classmethod
-    def load(cls, path) -> AdroitDemos:
-        """A file written by `save`."""
-        from gpi.data import load_demos
+def save_adroit_demos(demos: DemoSet, path) -> None:
+    """One gpi-npz file (`load_adroit_demos` reads it back)."""
+    adroit_task_of(demos)
+    write_gpi_npz(demos, path, per_episode=PER_EPISODE)
 
-        return cls.from_demo_set(load_demos(path, format="gpi-npz"))
 
-    @classmethod
-    def from_demo_set(cls, d) -> AdroitDemos:
-        """From a `gpi.data.DemoSet` of an Adroit file written by `save`."""
-        if d.info.get("task") != "adroit":
-            raise ValueError(f"{d.path}: not an Adroit demonstration file")
-        extra = {k: v for k, v in d.info.items() if k not in ("task", "adroit_task", "success")}
-        return cls(d.info["adroit_task"], d.observations, d.actions, d.extras["rewards"],
-                   success=d.info["success"], meta=extra)  # fmt: skip
+def head(demos: DemoSet, n: int) -> DemoSet:
+    """The first `n` episodes. The recorded seed range stays that of the whole
+    generation (a superset of the seeds these came from)."""
+    return demos.head(n, per_episode=PER_EPISODE)
 
 
 def generate_adroit_demos(
@@ -90,7 +74,7 @@ def generate_adroit_demos(
     keep_failed: bool = False,
     max_attempts: int | None = None,
     progress: bool = True,
-) -> AdroitDemos:
+) -> DemoSet:
     """`n_episodes` expert episodes of `task` (env seeds seed, seed+1, …; the env's
     step limit), D4RL-style sampled actions by default; failed episodes are
     dropped unless `keep_failed` (at most `max_attempts` episodes are run)."""
@@ -136,19 +120,17 @@ def generate_adroit_demos(
             f"(keep_failed=True keeps the others)"
         )
     meta = {"noise": noise, "seed": seed, "attempts": attempts, "source": "DAPG expert"}
-    return AdroitDemos(task, obs_l, act_l, rew_l, np.array(succ), meta)
+    return adroit_demos(task, obs_l, act_l, rew_l, succ, meta)
 
 
-def load_door_human_demos(path) -> AdroitDemos:
+def load_door_human_demos(path) -> DemoSet:
     """The 25 teleoperated Door demonstrations (`door_human_demos.npz`: keys
     demo{i}/observations, /actions, /rewards), a second, harder data set.
     Success is not recorded in them: it is marked unknown (False)."""
-    from gpi.data import load_demos
-
     return _human_demos(load_demos(path, format="episodes-npz"))
 
 
-def _human_demos(d) -> AdroitDemos:
+def _human_demos(d) -> DemoSet:
     """Door demos from a DemoSet in the human demonstrations' layout."""
     ids = d.info["episode_ids"]
     if "rewards" not in d.extras:
@@ -161,29 +143,26 @@ def _human_demos(d) -> AdroitDemos:
             raise ValueError(
                 f"{d.path}: demo{ids[i]} has {o.shape} observations, {a.shape} actions"
             )
-    return AdroitDemos("door", obs, act, rew, np.zeros(len(ids), bool), {"source": "human"})
+    demos = adroit_demos("door", obs, act, rew, np.zeros(len(ids), bool), {"source": "human"})
+    return replace(demos, path=d.path)
 
 
-def demo_seed_range(demos: AdroitDemos) -> tuple[int, int] | None:
+def demo_seed_range(demos: DemoSet) -> tuple[int, int] | None:
     """The env seeds the demos were generated from, [seed, seed + attempts), or None."""
-    if "seed" not in demos.meta or "attempts" not in demos.meta:
+    if "seed" not in demos.info or "attempts" not in demos.info:
         return None
-    a = int(demos.meta["seed"])
-    return a, a + int(demos.meta["attempts"])
+    a = int(demos.info["seed"])
+    return a, a + int(demos.info["attempts"])
 
 
 def default_adroit_demos(
     task: str, n_episodes: int = 1000, seed: int = 0, cache_dir=None, progress: bool = True
-) -> AdroitDemos:
+) -> DemoSet:
     """`n_episodes` expert episodes of `task` from env seeds `seed`, … (sampled
     actions, successes kept), generated on first use and cached under
     $GPI_DATA_DIR (or ~/.cache/gpi)/adroit. Generation is sequential, so a cached
     larger set from the same seed holds these as its first `n_episodes`: it is
     used, cut, instead of generating again."""
-    import os
-    import re
-    from pathlib import Path
-
     _check_task(task)
     root = Path(cache_dir or os.environ.get("GPI_DATA_DIR") or Path.home() / ".cache" / "gpi")
     root = root / "adroit"
@@ -193,20 +172,20 @@ def default_adroit_demos(
         if m and int(m.group(1)) >= n_episodes:
             found.append((int(m.group(1)), f))
     if found:
-        demos = AdroitDemos.load(min(found)[1])
-        return demos.head(n_episodes)
+        return head(load_adroit_demos(min(found)[1]), n_episodes)
     demos = generate_adroit_demos(task, n_episodes, seed=seed, progress=progress)
-    demos.save(root / f"{task}_expert_seed{seed}_{n_episodes}.npz")
+    save_adroit_demos(demos, root / f"{task}_expert_seed{seed}_{n_episodes}.npz")
     return demos
 
 
-def load_adroit_demos(path) -> AdroitDemos:
-    """A demonstration file of either layout: `AdroitDemos.save`, or one array per
+def load_adroit_demos(path) -> DemoSet:
+    """A demonstration file of either layout: `save_adroit_demos`, or one array per
     episode (the human demonstrations)."""
-    from gpi.data import load_demos
-
     try:
         d = load_demos(path)  # read once, whichever layout
     except (ValueError, OSError) as exc:
         raise ValueError(f"--demos: {path}: not a readable demonstration file ({exc})") from None
-    return _human_demos(d) if d.format == "episodes-npz" else AdroitDemos.from_demo_set(d)
+    if d.format == "episodes-npz":
+        return _human_demos(d)
+    adroit_task_of(d)
+    return d

@@ -8,10 +8,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gpi.control import Adapter, GPIController, GPIParams, TaskConfig
+from gpi.data.types import DemoSet
 from gpi.metrics import Euclidean, StateMetric, Term
 from gpi.policy import GPIPolicy
 from gpi.tasks.adroit.env import _check_task, action_ranges
-from gpi.tasks.adroit.generate import AdroitDemos
+from gpi.tasks.adroit.generate import adroit_task_of
 
 __all__ = ["ADROIT_JOINTS", "ADROIT_PRESETS", "AdroitAdapter", "AdroitConfig", "AdroitGPI"]
 
@@ -87,8 +88,8 @@ class AdroitAdapter(Adapter):
 
 
 class AdroitGPI(GPIController):
-    """GPI for one Adroit task: `fit(AdroitDemos)`, then `act(obs)` → action in [−1, 1]
-    (GPI's controller with `AdroitAdapter`)."""
+    """GPI for one Adroit task: `fit(demos)` (a DemoSet of the task's episodes), then
+    `act(obs)` → action in [−1, 1] (GPI's controller with `AdroitAdapter`)."""
 
     def __init__(self, task: str, config: AdroitConfig | None = None):
         super().__init__()
@@ -120,9 +121,10 @@ class AdroitGPI(GPIController):
             check_stability=False,
         )
 
-    def fit(self, demos: AdroitDemos) -> AdroitGPI:
-        if demos.task != self.task:
-            raise ValueError(f"demos: {demos.task!r} demonstrations for a {self.task!r} policy")
+    def fit(self, demos: DemoSet) -> AdroitGPI:
+        task = adroit_task_of(demos)
+        if task != self.task:
+            raise ValueError(f"demos: {task!r} demonstrations for a {self.task!r} policy")
         obs = np.concatenate(demos.observations)
         n, m = obs.shape[1], len(ADROIT_JOINTS[self.task])
         if demos.actions[0].shape[1] != m:

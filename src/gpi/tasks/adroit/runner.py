@@ -10,7 +10,13 @@ from gpi.eval.episodes import run_episodes
 from gpi.eval.harness import check_demo_seed_overlap
 from gpi.tasks.adroit.env import ADROIT_TASKS, _check_task, make_adroit_env
 from gpi.tasks.adroit.experts import ExpertController
-from gpi.tasks.adroit.generate import default_adroit_demos, demo_seed_range, load_adroit_demos
+from gpi.tasks.adroit.generate import (
+    adroit_task_of,
+    default_adroit_demos,
+    demo_seed_range,
+    head,
+    load_adroit_demos,
+)
 from gpi.tasks.adroit.policy import ADROIT_PRESETS, AdroitGPI
 
 __all__ = ["STRICT_SUCCESS_STEPS", "AdroitEpisodeRunner", "adroit_policy"]
@@ -33,10 +39,11 @@ def adroit_policy(spec: dict):
     path, n = spec.get("demos"), spec.get("n_demos")
     if path is not None:
         demos = load_adroit_demos(path)
-        if demos.task != task:
-            raise ValueError(f"--demos: {path} holds {demos.task!r} demos, not {task!r}")
+        held = adroit_task_of(demos)
+        if held != task:
+            raise ValueError(f"--demos: {path} holds {held!r} demos, not {task!r}")
         if n is not None:
-            demos = demos.head(min(n, len(demos.observations)))
+            demos = head(demos, min(n, demos.n_episodes))
         extra["demos"] = str(path)
     else:
         n = n or 1000

@@ -18,7 +18,6 @@ import numpy as np
 import gpi.encoders
 from gpi.control import ObservationWrapper
 from gpi.data.aloha import read_aloha
-from gpi.data.types import DemoSet
 from gpi.eval.episodes import run_episodes
 from gpi.eval.harness import check_demo_seed_overlap
 from gpi.tasks.aloha.env import GYM_IDS, HORIZON, SUCCESS_REWARD, check_task, make_aloha_env
@@ -47,9 +46,7 @@ def load_aloha_demos(task: str, path, n_demos: int | None = None):
     if n_demos is not None:
         if not 1 <= n_demos <= demos.n_episodes:
             raise ValueError(f"--n-demos: expected 1..{demos.n_episodes}, got {n_demos}")
-        demos = DemoSet(observations=demos.observations[:n_demos],
-                        actions=demos.actions[:n_demos], format=demos.format, path=demos.path,
-                        info={**demos.info, "attrs": demos.info["attrs"][:n_demos]})  # fmt: skip
+        demos = demos.head(n_demos, per_episode=("attrs",))
     return demos, str(path)
 
 

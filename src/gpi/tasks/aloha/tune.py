@@ -8,10 +8,11 @@ softmax over the K nearest is all but one-hot: K > 1 only blends at lower β). E
 
 from __future__ import annotations
 
-from gpi.eval.protocols import ALOHA_PROTOCOLS, GENERATION_SEEDS
+from gpi.eval.protocols import GENERATION_SEEDS
 from gpi.eval.sweep import SweepTask, dataclass_sweep_task
 from gpi.tasks.aloha.env import HORIZON
 from gpi.tasks.aloha.policy import AlohaConfig
+from gpi.tasks.aloha.protocols import ALOHA_PROTOCOLS
 
 __all__ = ["ALOHA_AXES", "aloha_sweep_task"]
 

@@ -22,10 +22,13 @@ from gpi.tasks.maze.env import MAZES, MazeGrid, make_maze_env
 from gpi.tasks.maze.experts import WaypointController
 from gpi.tasks.maze.generate import DEFAULT_LEGS as DEFAULT_LEGS
 from gpi.tasks.maze.generate import (
-    MazeDemos,
     default_maze_demos,
     default_maze_demos_path,
     generate_maze_demos,
+    load_maze_demos,
+    maze_demos,
+    maze_demos_to_minari,
+    save_maze_demos,
 )
 from gpi.tasks.maze.policy import ReplayController, SuffixFollower
 from gpi.tasks.maze.policy import SuffixPlanner as SuffixPlanner
@@ -35,7 +38,10 @@ from gpi.tasks.maze.runner import MazeEpisodeRunner, draw_maze
 __all__ = [
     "MAZES",
     "MazeGrid",
-    "MazeDemos",
+    "load_maze_demos",
+    "maze_demos",
+    "maze_demos_to_minari",
+    "save_maze_demos",
     "WaypointController",
     "generate_maze_demos",
     "make_maze_env",

@@ -5,96 +5,100 @@ goal it reached. The default sets are generated once and cached."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+from pathlib import Path
 
 import numpy as np
 
+from gpi.data.gpi_npz import write_gpi_npz
+from gpi.data.registry import load_demos
+from gpi.data.types import DemoSet
 from gpi.tasks.maze.env import MAZES, MazeGrid, make_maze_env
 from gpi.tasks.maze.experts import WaypointController
 
 __all__ = [
     "DEFAULT_LEGS",
-    "MazeDemos",
+    "load_maze_demos",
+    "maze_demos",
+    "maze_demos_to_minari",
+    "maze_of",
+    "save_maze_demos",
     "default_maze_demos",
     "default_maze_demos_path",
     "generate_maze_demos",
 ]
 
 
-@dataclass
-class MazeDemos:
-    """Demonstration legs: states (T_i, 4) [x, y, vx, vy], actions (T_i, 2), goals (n, 2)."""
+# a DemoSet of maze legs: states [x, y, vx, vy], actions, info {"task": "maze", "maze",
+# "goals" (the goal each leg reached, one per leg)}
+PER_EPISODE = ("goals",)
 
-    maze: str
-    states: list[np.ndarray]
-    actions: list[np.ndarray]
-    goals: np.ndarray
 
-    @property
-    def n_steps(self) -> int:
-        return int(sum(len(s) for s in self.states))
+def maze_demos(maze: str, states, actions, goals) -> DemoSet:
+    """Demonstration legs as a `DemoSet`: states (T_i, 4) [x, y, vx, vy], actions
+    (T_i, 2), the goal (2,) each leg reached."""
+    info = {"task": "maze", "maze": maze, "goals": np.asarray(goals, np.float64)}
+    return DemoSet(observations=list(states), actions=list(actions), format="gpi-npz",
+                   path=f"<{maze} demonstrations>", info=info)  # fmt: skip
 
-    def save(self, path) -> None:
-        from gpi.io import write_npz
 
-        lengths = np.array([len(s) for s in self.states], dtype=np.int64)
-        write_npz(
-            path,
-            {
-                "states": np.concatenate(self.states),
-                "actions": np.concatenate(self.actions),
-                "episode_ends": np.cumsum(lengths),
-                "goals": self.goals,
-            },
-            {"task": "maze", "maze": self.maze},
-        )
+def maze_of(demos: DemoSet) -> str:
+    """The maze a DemoSet of legs is from, or a ValueError naming the file."""
+    if demos.info.get("task") != "maze" or "goals" not in demos.info:
+        raise ValueError(f"{demos.path}: not a maze demonstration file")
+    return demos.info["maze"]
 
-    def to_minari(self, dataset_id: str, success_radius: float = 0.45):
-        """Write the legs as a Minari dataset (needs `minari`): Dict observations
-        (observation, achieved_goal, desired_goal) as PointMaze's, sparse reward 1
-        within `success_radius` of the leg's goal, each leg terminated on arrival."""
-        try:
-            import minari
-            from minari.data_collector.episode_buffer import EpisodeBuffer
-        except ImportError:
-            raise ValueError("minari: not installed; pip install minari") from None
-        env = make_maze_env(self.maze, continuing_task=False)
-        buffers = []
-        for i, (S, A, g) in enumerate(zip(self.states, self.actions, self.goals)):
-            S = np.asarray(S, dtype=np.float64)
-            goal = np.repeat(np.asarray(g, dtype=np.float64)[None], len(S), axis=0)
-            reached = np.linalg.norm(S[1:, :2] - goal[1:], axis=1) <= success_radius
-            buffers.append(
-                EpisodeBuffer(
-                    id=i,
-                    observations={
-                        "observation": S,
-                        "achieved_goal": S[:, :2].copy(),
-                        "desired_goal": goal,
-                    },
-                    actions=np.asarray(A[:-1], dtype=np.float32),
-                    rewards=reached.astype(np.float64).tolist(),
-                    terminations=[False] * (len(S) - 2) + [True],
-                    truncations=[False] * (len(S) - 1),
-                )
+
+def save_maze_demos(demos: DemoSet, path) -> None:
+    """One gpi-npz file (`load_maze_demos` reads it back)."""
+    maze_of(demos)
+    write_gpi_npz(demos, path, per_episode=PER_EPISODE)
+
+
+def load_maze_demos(path) -> DemoSet:
+    """A file written by `save_maze_demos` (or the earlier layout, states under "states")."""
+    demos = load_demos(path, format="gpi-npz")
+    maze_of(demos)
+    return demos
+
+
+def maze_demos_to_minari(demos: DemoSet, dataset_id: str, success_radius: float = 0.45):
+    """Write the legs as a Minari dataset (needs `minari`): Dict observations
+    (observation, achieved_goal, desired_goal) as PointMaze's, sparse reward 1
+    within `success_radius` of the leg's goal, each leg terminated on arrival."""
+    try:
+        import minari
+        from minari.data_collector.episode_buffer import EpisodeBuffer
+    except ImportError:
+        raise ValueError("minari: not installed; pip install minari") from None
+    env = make_maze_env(maze_of(demos), continuing_task=False)
+    buffers = []
+    for i, (S, A, g) in enumerate(zip(demos.observations, demos.actions, demos.info["goals"])):
+        S = np.asarray(S, dtype=np.float64)
+        goal = np.repeat(np.asarray(g, dtype=np.float64)[None], len(S), axis=0)
+        reached = np.linalg.norm(S[1:, :2] - goal[1:], axis=1) <= success_radius
+        buffers.append(
+            EpisodeBuffer(
+                id=i,
+                observations={
+                    "observation": S,
+                    "achieved_goal": S[:, :2].copy(),
+                    "desired_goal": goal,
+                },
+                actions=np.asarray(A[:-1], dtype=np.float32),
+                rewards=reached.astype(np.float64).tolist(),
+                terminations=[False] * (len(S) - 2) + [True],
+                truncations=[False] * (len(S) - 1),
             )
-        dataset = minari.create_dataset_from_buffers(
-            dataset_id,
-            buffers,
-            env=env,
-            algorithm_name="gpi: D4RL-style waypoint controller (shortest cell path, PD)",
         )
-        env.close()
-        return dataset
-
-    @classmethod
-    def load(cls, path) -> MazeDemos:
-        from gpi.data import load_demos
-
-        d = load_demos(path, format="gpi-npz")
-        if d.info.get("task") != "maze" or "goals" not in d.info:
-            raise ValueError(f"{path}: not a maze demonstration file")
-        return cls(d.info["maze"], d.observations, d.actions, d.info["goals"])
+    dataset = minari.create_dataset_from_buffers(
+        dataset_id,
+        buffers,
+        env=env,
+        algorithm_name="gpi: D4RL-style waypoint controller (shortest cell path, PD)",
+    )
+    env.close()
+    return dataset
 
 
 def generate_maze_demos(
@@ -105,7 +109,7 @@ def generate_maze_demos(
     max_leg_steps: int = 1000,
     progress: bool = True,
     n_steps: int | None = None,
-) -> MazeDemos:
+) -> DemoSet:
     """Legs between random free-cell goals, D4RL's way (see the module): `n_episodes`
     of them, or as many as make `n_steps` steps (D4RL's sets: 1M)."""
     if (n_episodes is None) == (n_steps is None):
@@ -159,14 +163,11 @@ def generate_maze_demos(
     if bar is not None:
         bar.close()
     env.close()
-    return MazeDemos(maze, states, actions, np.array(goals))
+    return maze_demos(maze, states, actions, np.array(goals))
 
 
 def default_maze_demos_path(maze: str, paper_scale: bool = False, cache_dir=None):
     """Where the default demonstrations of `maze` are cached."""
-    import os
-    from pathlib import Path
-
     if maze not in MAZES:
         raise ValueError(f"maze: expected one of {sorted(MAZES)}, got {maze!r}")
     root = Path(cache_dir or os.environ.get("GPI_DATA_DIR") or Path.home() / ".cache" / "gpi")
@@ -180,13 +181,13 @@ def default_maze_demos(maze: str, paper_scale: bool = False, cache_dir=None, pro
     steps with `paper_scale` (D4RL's size)."""
     path = default_maze_demos_path(maze, paper_scale, cache_dir)
     if path.exists():
-        return MazeDemos.load(path)
+        return load_maze_demos(path)
     demos = (
         generate_maze_demos(maze, n_steps=1_000_000, progress=progress)
         if paper_scale
         else generate_maze_demos(maze, DEFAULT_LEGS[maze], progress=progress)
     )
-    demos.save(path)
+    save_maze_demos(demos, path)
     return demos
 
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gpi.control import Adapter, ControllerBase, GPIController, GPIParams
-from gpi.tasks.maze.generate import MazeDemos
+from gpi.data.types import DemoSet
 
 __all__ = [
     "MazeController",
@@ -59,19 +59,20 @@ class SuffixPlanner:
         # when there are any (False: over all demos, the paper's selection as written)
         self.prefer_reaching = bool(prefer_reaching)
 
-    def fit(self, demos: MazeDemos) -> SuffixPlanner:
-        if not demos.states:
+    def fit(self, demos: DemoSet) -> SuffixPlanner:
+        """`demos`: maze legs (`maze_demos`: states [x, y, vx, vy], info["goals"])."""
+        if not demos.observations:
             raise ValueError("demos: no demonstrations to plan from")
         self.demos_ = demos
-        self.positions_ = np.concatenate([s[:, :2] for s in demos.states])
-        lengths = np.array([len(s) for s in demos.states], dtype=np.int64)
+        self.positions_ = np.concatenate([s[:, :2] for s in demos.observations])
+        lengths = np.array([len(s) for s in demos.observations], dtype=np.int64)
         self.ends_ = np.cumsum(lengths)
         self.starts_ = self.ends_ - lengths
         self.step_ = np.concatenate([np.arange(n) for n in lengths])
         self.remaining_ = np.concatenate([n - 1 - np.arange(n) for n in lengths])  # H_i − k
-        self.goals_ = np.asarray(demos.goals, dtype=np.float64)
-        self.box_lo_ = np.array([s[:, :2].min(axis=0) for s in demos.states])
-        self.box_hi_ = np.array([s[:, :2].max(axis=0) for s in demos.states])
+        self.goals_ = np.asarray(demos.info["goals"], dtype=np.float64)
+        self.box_lo_ = np.array([s[:, :2].min(axis=0) for s in demos.observations])
+        self.box_hi_ = np.array([s[:, :2].max(axis=0) for s in demos.observations])
         return self
 
     def plan(self, start, goal) -> dict:
@@ -112,7 +113,7 @@ class SuffixPlanner:
                 best = (float(D[j]), int(owner[j]), int(self.step_[idx[j]]))
             visited += ids.size
         cost, demo, step = best
-        horizon = len(self.demos_.states[demo]) - step
+        horizon = len(self.demos_.observations[demo]) - step
         miss = float(np.linalg.norm(self.goals_[demo] - xg))
         return {
             "demo": demo,
@@ -127,7 +128,7 @@ class SuffixPlanner:
     def suffix(self, plan: dict, goal) -> np.ndarray:
         """The plan's positions (T, 2): the demo from its step to its end, then a
         straight last segment to the task's goal (the demo ends at its own goal)."""
-        s = self.demos_.states[plan["demo"]][plan["step"] :, :2]
+        s = self.demos_.observations[plan["demo"]][plan["step"] :, :2]
         gap = np.asarray(goal, dtype=np.float64)[:2] - s[-1]
         n = max(1, int(np.ceil(np.linalg.norm(gap) / 0.05)))  # steps of ~ one demo step
         tail = s[-1] + gap * (np.arange(1, n + 1) / n)[:, None]
@@ -250,7 +251,7 @@ class MazeController(ControllerBase):
     @property
     def nbytes(self) -> int:
         d = self.planner.demos_
-        return int(sum(s.nbytes + a.nbytes for s, a in zip(d.states, d.actions)))
+        return int(sum(s.nbytes + a.nbytes for s, a in zip(d.observations, d.actions)))
 
     def to_dict(self) -> dict:
         return {"name": "gpi" if self.follow == "gpi" else "replay", "follow": self.follow}

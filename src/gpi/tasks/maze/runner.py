@@ -6,7 +6,7 @@ import numpy as np
 
 from gpi.eval.episodes import run_episodes
 from gpi.tasks.maze.env import MazeGrid, make_maze_env
-from gpi.tasks.maze.generate import MazeDemos
+from gpi.tasks.maze.generate import load_maze_demos, maze_of
 from gpi.tasks.maze.policy import MazeController, SuffixPlanner
 
 __all__ = ["MazeEpisodeEnv", "MazeEpisodeRunner", "draw_maze"]
@@ -28,11 +28,10 @@ class MazeEpisodeRunner:
     def __init__(self, spec: dict):
         follow = spec.get("follow", "gpi")
         self.maze, self.perturb = spec["maze"], bool(spec.get("perturb"))
-        self.demos = MazeDemos.load(spec["demos"])
-        if self.demos.maze != self.maze:
-            raise ValueError(
-                f"--demos: {spec['demos']} holds {self.demos.maze!r} demos, not {self.maze!r}"
-            )
+        self.demos = load_maze_demos(spec["demos"])
+        held = maze_of(self.demos)
+        if held != self.maze:
+            raise ValueError(f"--demos: {spec['demos']} holds {held!r} demos, not {self.maze!r}")
         self.controller = MazeController(SuffixPlanner().fit(self.demos), follow)
         self.env = MazeEpisodeEnv(self.maze, self.perturb, self.controller)
 
@@ -42,7 +41,7 @@ class MazeEpisodeRunner:
             "policy": {
                 **self.controller.to_dict(),
                 "perturb": self.perturb,
-                "n_demos": len(self.demos.states),
+                "n_demos": self.demos.n_episodes,
                 "n_demo_states": self.demos.n_steps,
             },
             "n_demo_states": self.demos.n_steps,

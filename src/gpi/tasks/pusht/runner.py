@@ -10,7 +10,6 @@ import numpy as np
 from gpi.control import ObservationWrapper
 from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim
 from gpi.eval.episodes import run_episodes
-from gpi.eval.protocols import PROTOCOLS
 from gpi.tasks.pusht.adapter import WORKSPACE
 from gpi.tasks.pusht.baselines import DPController, KNNController, build_knn_policy
 from gpi.tasks.pusht.config import (
@@ -37,11 +36,12 @@ from gpi.tasks.pusht.latent import (
     latent_database,
     load_latent_encoder,
 )
+from gpi.tasks.pusht.protocols import PUSHT_PROTOCOLS
 
 __all__ = ["PushTEpisodeRunner"]
 
 # the step limit of every PushT protocol (gym-pusht's own), when the caller gives none
-MAX_STEPS = PROTOCOLS["dp"].max_steps
+MAX_STEPS = PUSHT_PROTOCOLS["dp"].max_steps
 
 
 class PushTEpisodeRunner:

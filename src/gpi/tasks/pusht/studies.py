@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from gpi.data.pusht import load_pusht_lowdim
-from gpi.eval.protocols import PROTOCOLS
 from gpi.eval.study import Study, StudyPoint
 from gpi.tasks.pusht.config import PUSHT_PRESETS, PushTConfig
+from gpi.tasks.pusht.protocols import PUSHT_PROTOCOLS
 
 __all__ = ["PUSHT_STUDIES", "pusht_study", "demo_subsets"]
 
@@ -61,10 +61,10 @@ def pusht_study(
     if generated and name != "demos":
         raise ValueError("generated: only the demos study uses generated demonstrations")
     base = PUSHT_PRESETS[preset]
-    start = PROTOCOLS["study"].seeds[0]
+    start = PUSHT_PROTOCOLS["study"].seeds[0]
     seeds = (start, start + episodes)
-    if episodes > PROTOCOLS["study"].seeds[1] - start:
-        raise ValueError(f"episodes: the study protocol has {PROTOCOLS['study'].seeds} seeds")
+    if episodes > PUSHT_PROTOCOLS["study"].seeds[1] - start:
+        raise ValueError(f"episodes: the study protocol has {PUSHT_PROTOCOLS['study'].seeds} seeds")
     grid = _Grid(name, preset, base, data, episodes, start, seeds, generated)
     return _BUILDERS[name](grid)
 

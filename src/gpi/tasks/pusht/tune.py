@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gpi.eval.protocols import PROTOCOLS
 from gpi.eval.sweep import dataclass_sweep_task, sweep
 from gpi.tasks.pusht.config import PushTConfig
+from gpi.tasks.pusht.protocols import PUSHT_PROTOCOLS
 
 __all__ = [
     "PUSHT_AXES",
@@ -82,7 +82,7 @@ PUSHT_SWEEP = dataclass_sweep_task(
     PushTConfig,
     {},
     max_steps=300,
-    protocol_seeds=PROTOCOLS["tune"].seeds,
+    protocol_seeds=PUSHT_PROTOCOLS["tune"].seeds,
     forbidden=(0, 206),
 )
 

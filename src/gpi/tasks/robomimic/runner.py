@@ -67,20 +67,8 @@ def load_arm_demos(task: str, path=None, n_demos: int | None = None, progress: b
     if n_demos is not None:
         if not 1 <= n_demos <= demos.n_episodes:
             raise ValueError(f"--n-demos: expected 1..{demos.n_episodes}, got {n_demos}")
-        demos = _head(demos, n_demos)
+        demos = demos.head(n_demos, per_episode=("demos", "model_files"))
     return demos, str(path)
-
-
-def _head(demos, n: int):
-    from gpi.data.types import DemoSet
-
-    info = dict(demos.info)
-    for key in ("demos", "model_files"):
-        info[key] = info[key][:n]
-    return DemoSet(
-        observations=demos.observations[:n], actions=demos.actions[:n], format=demos.format,
-        path=demos.path, extras={k: v[:n] for k, v in demos.extras.items()}, info=info,
-    )  # fmt: skip
 
 
 def _generation_seeds(demos) -> list[int] | None:

@@ -9,10 +9,11 @@ geodesic or left out). Every run is kept
 
 from __future__ import annotations
 
-from gpi.eval.protocols import GENERATION_SEEDS, ROBOMIMIC_PROTOCOLS
+from gpi.eval.protocols import GENERATION_SEEDS
 from gpi.eval.sweep import SweepTask, dataclass_sweep_task
 from gpi.tasks.robomimic.env import HORIZON
 from gpi.tasks.robomimic.policy import ArmConfig
+from gpi.tasks.robomimic.protocols import ROBOMIMIC_PROTOCOLS
 
 __all__ = ["ROBOMIMIC_AXES", "robomimic_sweep_task"]
 
