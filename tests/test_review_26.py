@@ -226,32 +226,35 @@ def _geometry_case(rng, case: str):
     return demos, X, plain, quat, "float32"
 
 
-# issue 26, found and not fixed here: set_params(metric=...) refits from the fitted
-# demos_, which fit's geometry step has already changed for the old metric (or which
-# hold only the float32 copy), so a metric change that changes that step is not a
-# fresh fit. Measured max |action difference| over these queries, numpy and auto alike.
-GEOMETRY_DEFECTS = {
-    # the tangents wrapped for the Angle term stay wrapped: off by up to 6.17 (2π jumps)
-    "angle_to_euclidean": "wrapped angle tangents persist after the metric change (6.17)",
-    # the states normalised for the Quaternion term stay normalised: 1.4e-5
-    "quaternion_to_euclidean": "normalised quaternion states persist (1.4e-5)",
-    # the wrap and the normalisation are applied to the float32 copy, not the float64
-    # values fit had: 8.0e-8 and 8.5e-7 (float64: identical)
-    "euclidean_to_angle_float32": "angle wrap applied to the float32 copy (8.0e-8)",
-    "euclidean_to_quaternion_float32": "quaternion norm applied to the float32 copy (8.5e-7)",
+# set_params(metric=...) refits from the fitted demos_, which fit's geometry step has
+# already prepared for the old metric (and which hold only the stored, maybe float32,
+# copy), so a metric change that changes that step cannot be a fresh fit. Before the
+# fix it was taken and acted differently from a fresh fit (max |action difference|
+# over these queries, numpy and auto alike):
+GEOMETRY_CHANGES = {
+    "angle_to_euclidean": "wrapped angle tangents persisted after the change (6.17)",
+    "quaternion_to_euclidean": "normalised quaternion states persisted (1.4e-5)",
+    "euclidean_to_angle_float32": "the angle wrap applied to the float32 copy (8.0e-8)",
+    "euclidean_to_quaternion_float32": "the quaternion norm applied to the float32 copy (8.5e-7)",
 }
 
 
 @pytest.mark.parametrize("backend", ["numpy", "auto"])
-@pytest.mark.parametrize(
-    "case",
-    [pytest.param(c, marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=why))
-     for c, why in GEOMETRY_DEFECTS.items()],
-)  # fmt: skip
-def test_metric_set_params_that_changes_the_geometry_step_acts_as_a_fresh_fit(rng, backend, case):
+@pytest.mark.parametrize("case", sorted(GEOMETRY_CHANGES))
+def test_metric_set_params_that_changes_the_geometry_step_is_refused(rng, backend, case):
     demos, X, before, after, precision = _geometry_case(rng, case)
     base = dict(k=2, backend=backend, precision=precision)
     p = GPIPolicy(**base, metric=before).fit(demos)
-    p.set_params(metric=after)
-    fresh = GPIPolicy(**base, metric=after).fit(demos)
+    acted = p.act_batch(X)
+    with pytest.raises(ValueError, match="prepares the demos differently at fit"):
+        p.set_params(metric=after)
+    assert p.metric is before  # a refused change leaves every parameter as it was
+    assert np.array_equal(p.act_batch(X), acted)
+    # the same metric with other weights prepares the demos alike: taken, a fresh fit
+    reweighted = type(before)(
+        [type(t)(t.name, t.index, t.metric, 2.0 * t.weight, t.role) for t in before.terms],
+        before.dim,
+    )
+    p.set_params(metric=reweighted)
+    fresh = GPIPolicy(**base, metric=reweighted).fit(demos)
     assert np.array_equal(p.act_batch(X), fresh.act_batch(X))

@@ -284,15 +284,34 @@ class GPIPolicy:
             setattr(self, name, value)
         try:
             self._check_params()
+            if fitted and "metric" in params:
+                self._check_same_geometry()
         except ValueError:
             for name, value in old.items():
                 setattr(self, name, value)
             raise
         if fitted:
             if set(params) & _STRUCTURAL:
-                self._fit_demos(self.demos_)
+                # the stored demos are prepared for this geometry already (checked above):
+                # preparing them again would move their last bits
+                self._fit_demos(self.demos_, prepared=True)
             self._flow_cache = None
         return self
+
+    def _check_same_geometry(self) -> None:
+        """A new metric on a fitted policy must prepare the demos as the fitted one did:
+        fit normalises the states of quaternion terms and wraps the derived tangents
+        of angle terms, and keeps only the prepared (and stored) copy, so a metric that
+        prepares them otherwise cannot be a fresh fit without the original demos."""
+        new = as_state_metric(
+            self.metric if self.metric is not None else Euclidean(), self.demos_.state_dim
+        )
+        if _geometry_key(new, self.demos_) != _geometry_key(self.metric_, self.demos_):
+            raise ValueError(
+                "metric: the new metric prepares the demos differently at fit (quaternion "
+                "terms normalise their states, angle terms wrap derived tangents), and "
+                "only the prepared copy is kept; call fit again with it"
+            )
 
     def get_config(self) -> dict[str, Any]:
         """The constructor arguments as JSON-ready values (metric and schedules as dicts)."""
@@ -343,11 +362,13 @@ class GPIPolicy:
         self._check_params()
         return self._fit_demos(self._as_demos(states, actions))
 
-    def _fit_demos(self, demos: Demos) -> GPIPolicy:
+    def _fit_demos(self, demos: Demos, prepared: bool = False) -> GPIPolicy:
+        """Fit on `demos`; `prepared`: they went through `_checked_geometry` for a metric
+        of the same geometry key already (a refit from the stored demos)."""
         self.metric_ = as_state_metric(
             self.metric if self.metric is not None else Euclidean(), demos.state_dim
         )
-        self.demos_ = self._checked_geometry(demos)
+        self.demos_ = self._checked_geometry(demos, prepared)
         self._index_demos()
         if self.distance_unit == "step":
             # the median distance between consecutive demo states, under the metric
@@ -379,14 +400,16 @@ class GPIPolicy:
 
     _quaternions: tuple = ()
 
-    def _checked_geometry(self, d: Demos) -> Demos:
+    def _checked_geometry(self, d: Demos, prepared: bool = False) -> Demos:
         """Unit quaternions (normalised within a tolerance, else an error) and derived
-        tangents that wrap on angle coordinates."""
+        tangents that wrap on angle coordinates (`prepared`: done already)."""
         S, A = d.states, d.actions
         self._quaternions = tuple(
             idx for t, idx in zip(self.metric_.terms, self.metric_._idx)
             if isinstance(t.metric, Quaternion)
         )  # fmt: skip
+        if prepared:
+            return d
         for t, idx in zip(self.metric_.terms, self.metric_._idx):
             if isinstance(t.metric, Quaternion):
                 S = S.astype(np.float64, copy=True) if S is d.states else S
@@ -775,6 +798,21 @@ class GPIPolicy:
         policy._tabulate_tangents()
         policy.metadata_ = meta.get("metadata", {})
         return policy
+
+
+def _geometry_key(metric: StateMetric, demos: Demos) -> tuple:
+    """What `_checked_geometry` does to `demos` under `metric`: the coordinates of each
+    quaternion term (normalised) and the actuated angle coordinates whose derived
+    tangents are wrapped."""
+    pairs = list(zip(metric.terms, metric._idx))
+    quats = tuple(
+        tuple(int(j) for j in idx) for t, idx in pairs if isinstance(t.metric, Quaternion)
+    )
+    angles: tuple = ()
+    if demos.derived_actions:
+        coords = {int(j) for t, idx in pairs if isinstance(t.metric, Angle) for j in idx}
+        angles = tuple(i for i, f in enumerate(demos.actuated) if int(f) in coords)
+    return quats, angles
 
 
 def stationary_run_ends(states, starts, ends, metric, tol: float) -> np.ndarray:
