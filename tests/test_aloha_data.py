@@ -60,7 +60,7 @@ def test_bad_input_is_named_and_nothing_is_half_written(tmp_path):
 def test_a_failed_generation_leaves_no_partial_folder(tmp_path, monkeypatch):
     """An error after some episodes are written removes the staging folder beside
     `out` too, not only the name asked for (no simulator: the expert is stubbed)."""
-    import gpi.tasks.aloha.experts as experts
+    import gpi.tasks.aloha.generate as generate
     from gpi.tasks.aloha.generate import generate_aloha_demos
 
     T, calls = 5, []
@@ -76,8 +76,9 @@ def test_a_failed_generation_leaves_no_partial_folder(tmp_path, monkeypatch):
         return {"qpos": z, "qvel": z, "env_state": np.zeros((T, 7)), "images": {},
                 "reward": np.full(T, 4.0), "success": True}  # fmt: skip
 
-    monkeypatch.setattr(experts, "scripted_joint_actions", fake_actions)
-    monkeypatch.setattr(experts, "replay", fake_replay)
+    # the names generate uses (imported at its top)
+    monkeypatch.setattr(generate, "scripted_joint_actions", fake_actions)
+    monkeypatch.setattr(generate, "replay", fake_replay)
     with pytest.raises(RuntimeError, match="simulator died"):
         generate_aloha_demos("transfer-cube", tmp_path / "tc", (12_000_000, 12_000_004),
                              n_keep=3, cameras=(), progress=False)  # fmt: skip

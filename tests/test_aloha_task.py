@@ -113,7 +113,7 @@ def test_eval_through_the_harness_and_demo_seed_overlap_is_refused(demo_dir):
     spec = {"task": "transfer-cube", "obs": "state", "demos": str(demo_dir[0])}
     r = evaluate("aloha", spec, (300000, 300002), max_steps=60, progress=False, workers=1)
     assert r["task"] == "aloha" and r["n_episodes"] == 2 and r["aloha_task"] == "transfer-cube"
-    assert r["policy"]["horizon"] == 100 and r["policy"]["n_demos"] == 3
+    assert r["policy"]["gpi"]["runtime"]["horizon"] == 100 and r["policy"]["n_demos"] == 3
     with pytest.raises(ValueError, match="overlap the seeds the demos were generated"):
         evaluate("aloha", spec, (GEN, GEN + 2), max_steps=10, progress=False, workers=1)
 

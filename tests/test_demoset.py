@@ -45,3 +45,11 @@ def test_written_gpi_npz_reads_back_the_same(rng, tmp_path):
     with pytest.raises(ValueError, match=r"info\['goals'\]: 2 values, 3 episodes"):
         write_gpi_npz(bad, tmp_path / "bad.npz", per_episode=("goals",))
     assert not (tmp_path / "bad.npz").exists()
+
+
+def test_a_tasks_demos_are_told_by_their_tag(rng):
+    d = _demos(rng)
+    assert d.tagged("t", "seed", "goals") == 4
+    for task, keys in (("maze", ()), ("t", ("maze",))):
+        with pytest.raises(ValueError, match="<test>: not a maze demonstration file|not a t "):
+            d.tagged(task, *keys)

@@ -82,26 +82,29 @@ def test_gpi_data_modules_import_no_circle():
         visit(m, [])
 
 
+def _inner_imports(tree: ast.Module):
+    """(import statement, the names it imports) run inside functions, not at import."""
+    top = set(map(id, _top_level(tree)))
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Import, ast.ImportFrom)) and id(node) not in top:
+            if isinstance(node, ast.Import):
+                yield node, [a.name for a in node.names]
+            else:
+                yield node, [node.module or ""]
+
+
 def test_gpi_data_function_level_imports_are_optional_packages_only():
     """gpi.data modules import each other (and the standard library, numpy…) at the
     top; inside a function only the optional packages, imported when used."""
     bad = []
     for m in MODULES:
-        tree = ast.parse(_file(m).read_text())
-        top = set(map(id, _top_level(tree)))
-        for node in ast.walk(tree):
-            if isinstance(node, (ast.Import, ast.ImportFrom)) and id(node) not in top:
-                if isinstance(node, ast.ImportFrom) and node.level:
-                    bad.append(f"{m}:{node.lineno}: a relative import")
-                    continue
-                names = (
-                    [a.name for a in node.names]
-                    if isinstance(node, ast.Import)
-                    else [node.module or ""]
-                )
-                for name in names:
-                    if name.split(".")[0] not in OPTIONAL:
-                        bad.append(f"{m}:{node.lineno}: import {name}")
+        for node, names in _inner_imports(ast.parse(_file(m).read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                bad.append(f"{m}:{node.lineno}: a relative import")
+                continue
+            for name in names:
+                if name.split(".")[0] not in OPTIONAL:
+                    bad.append(f"{m}:{node.lineno}: import {name}")
     assert not bad, "imports inside functions that belong at the top: " + "; ".join(bad)
 
 
@@ -151,3 +154,23 @@ def test_each_tasks_protocols_live_with_the_task():
     assert not [n for n in vars(shared) if n.endswith("PROTOCOLS")]
     for table in (PUSHT_PROTOCOLS, ROBOMIMIC_PROTOCOLS, ALOHA_PROTOCOLS):
         assert table and all(isinstance(p, Protocol) and p.name == k for k, p in table.items())
+
+
+# function-level gpi imports that stay there: gpi.search.kernels imports numba (an
+# optional package) at its top, so the search imports it where it is used
+_OPTIONAL_GPI = {("gpi.search.base", "gpi.search")}
+
+
+def test_gpi_modules_import_each_other_at_the_top():
+    """Every edge between gpi's modules is at the top of the importing module; inside
+    functions only optional packages (and the gpi module that needs numba)."""
+    root = DATA.parent
+    bad = []
+    for f in sorted(root.rglob("*.py")):
+        rel = f.relative_to(root.parent).with_suffix("")
+        module = ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
+        for node, names in _inner_imports(ast.parse(f.read_text())):
+            for name in names:
+                if name.split(".")[0] == "gpi" and (module, name) not in _OPTIONAL_GPI:
+                    bad.append(f"{module}:{node.lineno}: {name}")
+    assert not bad, "gpi imports inside functions: " + "; ".join(bad)

@@ -24,6 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.data import load_demos
+from gpi.data.registry import READERS
+from gpi.demos import actuated_to_list, parse_actuated
+from gpi.metrics import Euclidean, parse_metric_spec
 from gpi.policy import GPIPolicy
 
 __all__ = ["ACTION_KINDS", "FORMATS", "DataPolicy", "fit_from_data"]
@@ -41,8 +45,6 @@ FORMATS = {
 
 
 def _read(path, format: str, state_keys, action_key):
-    from gpi.data import load_demos
-    from gpi.data.registry import READERS
 
     if format not in FORMATS:
         raise ValueError(f"format: expected one of {list(FORMATS)}, got {format!r}")
@@ -147,8 +149,6 @@ def fit_from_data(
     """Read the dataset at `path`, fit GPI on it; `metric`: a spec of
     `gpi.metrics.parse_metric_spec` (None: Euclidean over the whole state);
     `policy_params`: GPIPolicy's (k, beta, lambda1, lambda2, backend, …)."""
-    from gpi.demos import actuated_to_list, parse_actuated
-    from gpi.metrics import Euclidean, parse_metric_spec
 
     if action_kind not in ACTION_KINDS:
         raise ValueError(f"action_kind: expected one of {ACTION_KINDS}, got {action_kind!r}")

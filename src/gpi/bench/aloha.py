@@ -17,6 +17,10 @@ import platform
 from pathlib import Path
 
 from gpi.bench.engine import format_table, timeit_us
+from gpi.data.aloha import aloha_episode_files, read_aloha
+from gpi.encoders.aloha_action import IMAGE_KEY
+from gpi.tasks.aloha.policy import load_pixel_policy, pixel_state
+from gpi.training import read_checkpoint
 
 __all__ = ["format_aloha_rows", "run_aloha_pixel_bench"]
 
@@ -32,8 +36,6 @@ def _rss_bytes() -> int:
 
 def _validation_frames(data: str, episodes: list[int], n: int):
     """Up to n (qpos, frame) pairs from the dataset's validation episodes."""
-    from gpi.data.aloha import aloha_episode_files, read_aloha
-    from gpi.encoders.aloha_action import IMAGE_KEY
 
     files = aloha_episode_files(data)
     pairs = []
@@ -51,11 +53,8 @@ def run_aloha_pixel_bench(checkpoints: dict[str, str], data: dict[str, str], cal
     """`checkpoints` / `data`: task → action-CNN folder / its image dataset folder."""
     import torch
 
-    from gpi.tasks.aloha.policy import load_pixel_policy, pixel_state
-
     torch.set_num_threads(1)
     rows = []
-    from gpi.training import read_checkpoint
 
     for task, folder in checkpoints.items():
         record = read_checkpoint(folder, "aloha_action")

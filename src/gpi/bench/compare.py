@@ -24,9 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.baselines.diffusion import DiffusionPolicy, DPConfig, dp_observation
 from gpi.bench.latency import _timeit
 from gpi.data.pusht import load_pusht_lowdim
+from gpi.eval.harness import evaluate
 from gpi.tasks.pusht import PUSHT_PRESETS, PushTAdapter, build_pusht_policy, dp_initial_state
+from gpi.tasks.pusht.baselines import build_knn_policy
 
 __all__ = ["run_compare", "RESULTS_FILES"]
 
@@ -67,7 +70,6 @@ def _score(name: str, episodes: int | None, dp_checkpoint: str | None) -> dict:
             "pc_success": r["pc_success"],
             "scored_on": f"{path} ({r['protocol']}, {r['n_episodes']} episodes)",
         }
-    from gpi.eval.harness import evaluate
 
     spec = {"config": PUSHT_PRESETS["tuned"].to_dict(), "obs": "state"}
     if name == "knn":
@@ -94,9 +96,6 @@ def run_compare(
 ) -> dict:
     """All rows and the GPI : DP ratios (see the module docstring)."""
     import torch
-
-    from gpi.baselines.diffusion import DiffusionPolicy, DPConfig, dp_observation
-    from gpi.tasks.pusht.baselines import build_knn_policy
 
     torch.set_num_threads(1)  # one core each, as GPI's kernels
     states, targets = load_pusht_lowdim()

@@ -35,6 +35,9 @@ import time
 
 import numpy as np
 
+from gpi.tasks.pusht import PushTAdapter, build_pusht_policy
+from gpi.tasks.pusht.adapter import pusht_metric
+
 __all__ = ["measure_here", "run_engine_bench", "format_engine_rows", "timeit_us"]
 
 _SETUP = """
@@ -111,7 +114,6 @@ def measure_here(calls: int = 2000) -> dict:
     scope: dict = {}
     exec(_SETUP, scope)  # the same set-up text the fresh processes run
     policy, cfg = scope["policy"], scope["cfg"]
-    from gpi.tasks.pusht import PushTAdapter
 
     rng = np.random.default_rng(1)
     flat = np.concatenate(scope["states"])
@@ -124,7 +126,6 @@ def measure_here(calls: int = 2000) -> dict:
 
     act = p50(policy.act, [(f,) for f in feats])
     # a new weight on the fitted policy: the first act after it (nothing to compile)
-    from gpi.tasks.pusht.adapter import pusht_metric
 
     policy.set_params(metric=pusht_metric(cfg.w_agent, cfg.w_block, 0.5 * cfg.w_angle))
     t0 = time.perf_counter()
@@ -150,7 +151,6 @@ def measure_here(calls: int = 2000) -> dict:
 
 def _million_state_policy(scope: dict, rng):
     """The preset's policy on the PushT demos and 38 shifted copies (1,000,350 states)."""
-    from gpi.tasks.pusht import build_pusht_policy
 
     states, targets = scope["states"], scope["targets"]
     big_s, big_t = list(states), list(targets)

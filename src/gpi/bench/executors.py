@@ -23,6 +23,7 @@ from pathlib import Path
 
 from gpi.bench.engine import format_table
 from gpi.eval.study import Study, run_study
+from gpi.tasks.pusht.studies import pusht_study
 
 __all__ = ["run_executor_bench", "format_executor_rows"]
 
@@ -30,7 +31,6 @@ CONFIGS = [("local", 1), ("local", 2), ("ray", 1), ("ray", 2)]
 
 
 def _bench_study(points: int, episodes: int) -> Study:
-    from gpi.tasks.pusht.studies import pusht_study
 
     s = pusht_study("lambdas", episodes=episodes)
     return Study(

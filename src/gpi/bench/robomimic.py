@@ -13,6 +13,8 @@ import platform
 import numpy as np
 
 from gpi.bench.engine import format_table, timeit_us
+from gpi.tasks.robomimic.policy import ARM_PRESETS, ArmGPI, ArmKNN
+from gpi.tasks.robomimic.runner import load_arm_demos
 
 __all__ = ["run_robomimic_bench", "format_robomimic_rows", "SIZES"]
 
@@ -35,8 +37,6 @@ def run_robomimic_bench(
     files: dict[str, str], calls: int = 500, sizes: tuple[int, ...] = SIZES, log=print
 ) -> dict:
     """`files`: task → robomimic HDF5 (300 demos or more); rows per task, size, policy."""
-    from gpi.tasks.robomimic.policy import ARM_PRESETS, ArmGPI, ArmKNN
-    from gpi.tasks.robomimic.runner import load_arm_demos
 
     rows = []
     for task, path in files.items():

@@ -7,7 +7,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+import gpi
 from gpi.cli import bench, data, evaluate, study, train
+from gpi.examples.handover import run_handover_example
 from gpi.examples.y2d import run_example2d
 
 __all__ = ["build_parser", "main"]
@@ -30,7 +32,6 @@ def _cmd_example2d(args: argparse.Namespace) -> int:
 
 
 def _cmd_example(args: argparse.Namespace) -> int:
-    from gpi.examples.handover import run_handover_example
 
     m = run_handover_example(args.out, n_motions=args.motions, seed=args.seed)
     for name in ("gpi", "replay"):
@@ -44,7 +45,6 @@ def _cmd_example(args: argparse.Namespace) -> int:
 
 
 def _cmd_version(args: argparse.Namespace) -> int:
-    import gpi
 
     print(gpi.__version__)
     return 0

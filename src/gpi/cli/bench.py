@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 
+from gpi.bench.aloha import run_aloha_pixel_bench
 from gpi.bench.compare import run_compare
 from gpi.bench.engine import run_engine_bench
+from gpi.bench.executors import run_executor_bench
 from gpi.bench.latency import run_latency_bench
+from gpi.bench.robomimic import run_robomimic_bench
 from gpi.cli.common import (
     add_extra_demos_argument,
     at_least_one,
@@ -17,6 +20,8 @@ from gpi.cli.common import (
 )
 from gpi.eval.report import format_compare, write_report
 from gpi.io import write_json
+from gpi.tasks.aloha.runner import default_encoder
+from gpi.tasks.robomimic.runner import default_demos_path
 
 
 def _cmd_bench_engine(args: argparse.Namespace) -> int:
@@ -30,7 +35,6 @@ def _cmd_bench_engine(args: argparse.Namespace) -> int:
 
 def _cmd_bench_executors(args: argparse.Namespace) -> int:
     require("bench executors", ("ray", "gym_pusht"), "ray")
-    from gpi.bench.executors import run_executor_bench
 
     check_out(args.json)
     result = run_executor_bench(points=args.points, episodes=args.episodes)
@@ -58,8 +62,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_bench_robomimic(args: argparse.Namespace) -> int:
     require("bench robomimic", ("h5py",), "robomimic")
-    from gpi.bench.robomimic import run_robomimic_bench
-    from gpi.tasks.robomimic.runner import default_demos_path
 
     check_out(args.json)
     files = {}
@@ -86,8 +88,6 @@ def _task_paths(flag: str, specs: list[str]) -> dict[str, str]:
 
 def _cmd_bench_aloha(args: argparse.Namespace) -> int:
     require("bench aloha", ("torch", "safetensors", "h5py"), "vision")
-    from gpi.bench.aloha import run_aloha_pixel_bench
-    from gpi.tasks.aloha.runner import default_encoder
 
     check_out(args.json)
     data = _task_paths("--data", args.data)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 
 from gpi.data.pusht import pusht_zarr_path
+from gpi.eval.harness import check_executor
 from gpi.eval.protocols import parse_seed_range
 from gpi.tasks.pusht import PUSHT_PRESETS
 
@@ -54,7 +55,6 @@ def add_executor_arguments(p: argparse.ArgumentParser, workers_default: str) -> 
 def executor_options(args: argparse.Namespace, workers: int | None = None) -> dict:
     """evaluate()'s workers/executor/address from the command line, checked before any
     episode runs; `workers`: the default for the local executor."""
-    from gpi.eval.harness import check_executor
 
     check_executor(args.executor, args.address)
     n = args.workers

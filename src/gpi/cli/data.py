@@ -15,10 +15,17 @@ from gpi.cli.common import (
     pusht_config,
     require,
 )
+from gpi.data.convert import convert_demos
 from gpi.data.pusht import download_pusht
+from gpi.data.robomimic import download_robomimic
 from gpi.eval.protocols import GENERATION_SEEDS, parse_seed_range
+from gpi.fit import FORMATS
+from gpi.io import write_json
 from gpi.tasks.adroit import generate_adroit_demos, save_adroit_demos
+from gpi.tasks.aloha.generate import generate_aloha_demos
 from gpi.tasks.maze import generate_maze_demos, maze_demos_to_minari, save_maze_demos
+from gpi.tasks.pusht.generate import generate_pusht_demos
+from gpi.tasks.robomimic.generate import generate_robomimic_demos, replay_robomimic
 
 
 def _parser_download(dsub) -> None:
@@ -51,7 +58,6 @@ def _parser_download(dsub) -> None:
 def _cmd_download(args: argparse.Namespace) -> int:
     if args.dataset == "robomimic":
         require("data download robomimic", ("h5py",), "robomimic")
-        from gpi.data.robomimic import download_robomimic
 
         if args.task is None:
             raise ValueError("data download robomimic: --task lift|can|square")
@@ -138,7 +144,6 @@ def _cmd_generate_pusht(args: argparse.Namespace) -> int:
         require("data generate pusht --policy dp", ("torch", "diffusers"), "baselines")
         if not args.checkpoint:
             raise ValueError("--policy dp: --checkpoint DIR (from `gpi baseline train dp`)")
-    from gpi.tasks.pusht.generate import generate_pusht_demos
 
     seeds = parse_seed_range(args.seeds)
     run_on = executor_options(args)
@@ -229,7 +234,6 @@ def _parser_generate_aloha(gsub) -> None:
 
 def _cmd_generate_aloha(args: argparse.Namespace) -> int:
     require("data generate aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
-    from gpi.tasks.aloha.generate import generate_aloha_demos
 
     cameras = () if args.no_images else ("top",)
     info = generate_aloha_demos(args.task, args.out, parse_seed_range(args.seeds),
@@ -271,7 +275,6 @@ def _parser_generate_robomimic(gsub) -> None:
 
 def _cmd_generate_robomimic(args: argparse.Namespace) -> int:
     require("data generate robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
-    from gpi.tasks.robomimic.generate import generate_robomimic_demos
 
     check_out(args.out)
     info = generate_robomimic_demos(
@@ -302,7 +305,6 @@ def _parser_replay(dsub) -> None:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     require("data replay robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
-    from gpi.tasks.robomimic.generate import replay_robomimic
 
     r = replay_robomimic(args.path, n=args.demos)
     print(
@@ -311,8 +313,6 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         f"object {1000 * r['max_object_dev_m']:.2f} mm"
     )
     if args.json:
-        from gpi.io import write_json
-
         write_json(args.json, {"path": str(args.path), **r})
     return 0
 
@@ -359,8 +359,6 @@ def _parser_convert(dsub) -> None:
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
-    from gpi.data.convert import convert_demos
-    from gpi.fit import FORMATS
 
     fmt = FORMATS[args.format] if args.format != "npz" else "auto"
     out = convert_demos(

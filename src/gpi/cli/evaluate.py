@@ -24,8 +24,12 @@ from gpi.eval.harness import evaluate, format_summary
 from gpi.eval.protocols import resolve_seeds
 from gpi.io import write_json
 from gpi.tasks.adroit import AdroitConfig
+from gpi.tasks.aloha.policy import AlohaConfig
+from gpi.tasks.aloha.protocols import ALOHA_PROTOCOLS
 from gpi.tasks.maze import default_maze_demos, default_maze_demos_path, draw_maze
 from gpi.tasks.pusht.protocols import DEMO_SEEDS, PUSHT_PROTOCOLS
+from gpi.tasks.robomimic.policy import ArmConfig
+from gpi.tasks.robomimic.protocols import ROBOMIMIC_PROTOCOLS
 
 # Adroit evaluation seeds start far above any generation seed (generation uses
 # 0, 1, … by default: 5,000 episodes take about 6,000 seeds).
@@ -174,8 +178,6 @@ def _parser_eval_robomimic(esub) -> None:
 
 def _cmd_eval_robomimic(args: argparse.Namespace) -> int:
     require("eval robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
-    from gpi.tasks.robomimic.policy import ArmConfig
-    from gpi.tasks.robomimic.protocols import ROBOMIMIC_PROTOCOLS
 
     check_out(args.out)
     run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
@@ -229,8 +231,6 @@ def _parser_eval_aloha(esub) -> None:
 
 def _cmd_eval_aloha(args: argparse.Namespace) -> int:
     require("eval aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
-    from gpi.tasks.aloha.policy import AlohaConfig
-    from gpi.tasks.aloha.protocols import ALOHA_PROTOCOLS
 
     check_out(args.out)
     if args.obs == "state":

@@ -6,15 +6,21 @@ import argparse
 import json
 from pathlib import Path
 
-from gpi.cli.common import add_executor_arguments, at_least_one, data_path, executor_options
+from gpi.cli.common import (
+    add_executor_arguments,
+    at_least_one,
+    data_path,
+    executor_options,
+    require,
+)
+from gpi.eval.study import run_study, study_markdown
+from gpi.io import write_text
+from gpi.tasks.pusht.studies import PUSHT_STUDIES, pusht_study
 
 
 def _cmd_study_pusht(args: argparse.Namespace) -> int:
-    from gpi.cli.common import require
 
     require("study pusht", ("gymnasium", "gym_pusht", "pymunk"), "pusht")
-    from gpi.eval.study import run_study
-    from gpi.tasks.pusht.studies import pusht_study
 
     run_on = executor_options(args)
     generated = [[str(Path(p).resolve()) for p in g.split(",")] for g in args.generated or ()]
@@ -45,9 +51,6 @@ def _cmd_study_pusht(args: argparse.Namespace) -> int:
 def _cmd_study_report(args: argparse.Namespace) -> int:
     import os
 
-    from gpi.eval.study import study_markdown
-    from gpi.io import write_text
-
     doc = Path(args.out)
     pairs = []
     for folder in args.folders:
@@ -63,7 +66,6 @@ def _cmd_study_report(args: argparse.Namespace) -> int:
 
 
 def add_parsers(sub) -> None:
-    from gpi.tasks.pusht.studies import PUSHT_STUDIES
 
     p = sub.add_parser(
         "study",

@@ -19,10 +19,15 @@ from gpi.cli.common import (
     require,
 )
 from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim, pusht_zarr_path
+from gpi.data.robomimic import read_robomimic
+from gpi.encoders.aloha_action import AlohaActionConfig, train_aloha_action_encoder
 from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
 from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
 from gpi.eval.protocols import parse_seed_range
-from gpi.fit import ACTION_KINDS, FORMATS
+from gpi.eval.sweep import sweep
+from gpi.fit import ACTION_KINDS, FORMATS, fit_from_data
+from gpi.tasks.aloha.policy import record_embed_weight
+from gpi.tasks.aloha.tune import ALOHA_AXES, aloha_sweep_task
 from gpi.tasks.pusht import (
     PUSHT_PRESETS,
     add_pusht_demos,
@@ -32,6 +37,8 @@ from gpi.tasks.pusht import (
 )
 from gpi.tasks.pusht.latent import fit_pca_encoder, latent_database
 from gpi.tasks.pusht.tune import PUSHT_PASSES, sweep_pusht
+from gpi.tasks.robomimic.env import OBS_KEYS
+from gpi.tasks.robomimic.tune import ROBOMIMIC_AXES, robomimic_sweep_task
 
 
 def _parser_fit(fsub) -> None:
@@ -143,7 +150,6 @@ def _parser_fit_data(sub) -> argparse.ArgumentParser:
 
 
 def _cmd_fit_data(args: argparse.Namespace) -> int:
-    from gpi.fit import fit_from_data
 
     if args.fit_data is None or args.fit_out is None:
         raise ValueError("fit: give --data PATH and --out FILE (or a task: gpi fit pusht …)")
@@ -172,8 +178,6 @@ def _cmd_fit_data(args: argparse.Namespace) -> int:
 def _cmd_train_encoder_aloha(args: argparse.Namespace) -> int:
     """The action CNN on an ALOHA image dataset, its demo database, and the embedding
     weight chosen on its validation episodes."""
-    from gpi.encoders.aloha_action import AlohaActionConfig, train_aloha_action_encoder
-    from gpi.tasks.aloha.policy import record_embed_weight
 
     require("train encoder aloha", ("torch", "safetensors", "h5py"), "vision")
     if args.aloha_task is None or args.data is None:
@@ -369,7 +373,6 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _run_config_sweep(args: argparse.Namespace, task, axes) -> int:
-    from gpi.eval.sweep import sweep
 
     seeds = parse_seed_range(args.seeds) if args.seeds else None
     result = sweep(task, args.out, axes=axes, seeds=seeds, workers=args.workers,
@@ -403,7 +406,6 @@ def _parser_sweep_robomimic(ssub) -> None:
 
 def _cmd_sweep_robomimic(args: argparse.Namespace) -> int:
     require("sweep robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
-    from gpi.tasks.robomimic.tune import ROBOMIMIC_AXES, robomimic_sweep_task
 
     task = robomimic_sweep_task(args.task, args.demos, args.n_demos)
     return _run_config_sweep(args, task, ROBOMIMIC_AXES)
@@ -420,7 +422,6 @@ def _parser_sweep_aloha(ssub) -> None:
 
 def _cmd_sweep_aloha(args: argparse.Namespace) -> int:
     require("sweep aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
-    from gpi.tasks.aloha.tune import ALOHA_AXES, aloha_sweep_task
 
     task = aloha_sweep_task(args.task, args.demos, args.n_demos)
     return _run_config_sweep(args, task, ALOHA_AXES)
@@ -460,8 +461,6 @@ def _cmd_baseline_train(args: argparse.Namespace) -> int:
         )
     if args.robomimic:  # robomimic low-dim state (OBS_KEYS) and the 7-D delta commands
         require("baseline train dp --robomimic", ("h5py",), "robomimic")
-        from gpi.data.robomimic import read_robomimic
-        from gpi.tasks.robomimic.env import OBS_KEYS
 
         d = read_robomimic(args.robomimic, obs_keys=OBS_KEYS)
         n = args.n_demos or d.n_episodes

@@ -41,6 +41,13 @@ class DemoSet:
     def n_steps(self) -> int:
         return int(sum(len(o) for o in self.observations))
 
+    def tagged(self, task: str, *keys: str):
+        """`info[keys[0]]` of demos a task wrote (`info["task"] == task`, with every key
+        in `keys`), or a ValueError naming the file."""
+        if self.info.get("task") != task or any(k not in self.info for k in keys):
+            raise ValueError(f"{self.path}: not a {task} demonstration file")
+        return self.info[keys[0]]
+
     def head(self, n: int, per_episode: tuple[str, ...] = ()) -> DemoSet:
         """The first `n` episodes: their observations, actions and extras, and the
         first `n` values of the `per_episode` keys of `info` (the rest of `info` is

@@ -22,7 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.data.aloha import aloha_episode_files, read_aloha
+from gpi.data.types import DemoSet
 from gpi.encoders.training import CheckpointEncoder, to_signed_tensor
+from gpi.io import atomic_path
+from gpi.training import episode_split, load_checkpoint, run_training, start_record
 
 __all__ = [
     "AlohaActionConfig",
@@ -115,7 +119,6 @@ def load_aloha_images(path: str | Path):
     """(images uint8 (N, 120, 160, 3), qpos (N, 14), actions (N, 14), episode_ends,
     attrs per episode) of an ALOHA episode folder with top-camera frames; each
     episode is read and downsampled in turn (the full frames never all in memory)."""
-    from gpi.data.aloha import aloha_episode_files, read_aloha
 
     files = aloha_episode_files(path)
     if not files:
@@ -151,7 +154,6 @@ class AlohaActionEncoder(CheckpointEncoder):
 
     @classmethod
     def load(cls, folder: str | Path) -> AlohaActionEncoder:
-        from gpi.training import load_checkpoint
 
         cfg, model, meta = load_checkpoint(folder, cls.kind, cls.config_class, cls.build)
         return cls(cfg, model, meta["action_mean"], meta["action_std"], meta)
@@ -189,8 +191,6 @@ def train_aloha_action_encoder(
     config.json's dict. `task` (if given) is checked against the episodes' attribute;
     `time_budget_s` stops training after the epoch that passes it (`run_training`)."""
     import torch
-
-    from gpi.training import episode_split, run_training, start_record
 
     out = Path(out)
     config, meta = start_record(out, AlohaActionEncoder.kind, config, AlohaActionConfig, resume)
@@ -250,8 +250,6 @@ def write_embedding_database(out: Path, qpos, actions, embeddings, ends) -> Path
     import torch
     from safetensors.torch import save_file
 
-    from gpi.io import atomic_path
-
     tensors = {
         "qpos": torch.as_tensor(np.asarray(qpos, np.float32)),
         "action": torch.as_tensor(np.asarray(actions, np.float32)),
@@ -268,8 +266,6 @@ def read_embedding_database(folder: str | Path):
     """A `DemoSet` of states [qpos (14), embedding (14)] and absolute joint-target
     actions, from a checkpoint folder's database.safetensors."""
     from safetensors.numpy import load_file
-
-    from gpi.data.types import DemoSet
 
     path = Path(folder) / DATABASE_FILE
     if not path.exists():

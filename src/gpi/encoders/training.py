@@ -6,6 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.data.replay import read_replay_buffer
+from gpi.training import load_checkpoint
+
 __all__ = ["IMAGE_SHAPE", "check_images", "load_pusht_images", "to_signed_tensor"]
 
 IMAGE_SHAPE = (96, 96, 3)  # PushT's pixel observations
@@ -15,7 +18,6 @@ def load_pusht_images(path: str | Path):
     """(images uint8 (N, 96, 96, 3), block poses (N, 3), agent positions (N, 2),
     episode_ends) of the PushT replay buffer at `path` (the download, or
     ../shared/data/pusht)."""
-    from gpi.data.replay import read_replay_buffer
 
     buf = read_replay_buffer(path, keys=("img", "state"))
     images = np.clip(np.rint(buf.data["img"]), 0, 255).astype(np.uint8)
@@ -69,7 +71,6 @@ class CheckpointEncoder:
     @classmethod
     def load(cls, folder: str | Path):
         """From a folder written by the encoder's training function."""
-        from gpi.training import load_checkpoint
 
         cfg, model, _ = load_checkpoint(folder, cls.kind, cls.config_class, cls.build)
         return cls(cfg, model)

@@ -204,7 +204,8 @@ def sweep_markdown(record: dict, task: SweepTask) -> str:
         if rewards:
             lo, hi = r["avg_max_reward_ci95"]
             row += f"| {r['avg_max_reward']:.3f} [{lo:.3f}, {hi:.3f}] "
-        lines.append(row + f"| {r['latency_p50_us']:.0f} |")
+        lat = r["latency_p50_us"]  # None: no policy query was timed (a long horizon)
+        lines.append(row + ("| – |" if lat is None else f"| {lat:.0f} |"))
     chosen = json.dumps(task.changes(task.from_dict(record["chosen"])))
     lines += ["", f"Chosen: `{chosen}`", ""]
     return "\n".join(lines)

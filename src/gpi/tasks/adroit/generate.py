@@ -49,14 +49,12 @@ def adroit_demos(task: str, observations, actions, rewards, success, meta: dict)
 
 def adroit_task_of(demos: DemoSet) -> str:
     """The Adroit task a DemoSet holds, or a ValueError naming the file."""
-    if demos.info.get("task") != "adroit" or "adroit_task" not in demos.info:
-        raise ValueError(f"{demos.path}: not an Adroit demonstration file")
-    return demos.info["adroit_task"]
+    return demos.tagged("adroit", "adroit_task", *PER_EPISODE)
 
 
 def save_adroit_demos(demos: DemoSet, path) -> None:
     """One gpi-npz file (`load_adroit_demos` reads it back)."""
-    adroit_task_of(demos)
+    adroit_task_of(demos)  # refuses other demonstrations
     write_gpi_npz(demos, path, per_episode=PER_EPISODE)
 
 

@@ -10,7 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.data.aloha import write_aloha_episode
+from gpi.eval.protocols import check_generation_seeds
+from gpi.io import write_json
 from gpi.tasks.aloha.env import check_task
+from gpi.tasks.aloha.experts import replay, scripted_joint_actions
 
 __all__ = ["generate_aloha_demos"]
 
@@ -28,7 +32,6 @@ def generate_aloha_demos(
 ) -> dict:
     """Run the scripted expert on seeds A:B (reserved generation seeds, protocols.md)
     until `n_keep` replays succeed; write `episode_<i>.hdf5` and `info.json` to `out`."""
-    from gpi.eval.protocols import check_generation_seeds
 
     check_task(task)
     check_generation_seeds("aloha", seeds)
@@ -55,9 +58,6 @@ def generate_aloha_demos(
 
 def _generate_into(work: Path, task, seeds, n_keep, cameras, size, progress) -> dict:
     """The episodes and info.json of `generate_aloha_demos`, written into `work`."""
-    from gpi.data.aloha import write_aloha_episode
-    from gpi.io import write_json
-    from gpi.tasks.aloha.experts import replay, scripted_joint_actions
 
     bar = None
     if progress:

@@ -32,8 +32,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gpi.control import Adapter, GPIController, GPIParams, TaskConfig
+from gpi.encoders.aloha_action import AlohaActionEncoder, read_embedding_database
+from gpi.io import write_json
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.tasks.aloha.env import check_task
+from gpi.training import read_checkpoint
 
 __all__ = [
     "ALOHA_PIXEL_PRESETS",
@@ -198,7 +201,6 @@ class AlohaGPI(GPIController):
 def load_pixel_policy(task: str, folder, overrides: dict | None = None):
     """(encoder, fitted pixel AlohaGPI, demos) from an action-CNN checkpoint folder: its
     demo database, and its chosen embedding weight unless `overrides` sets one."""
-    from gpi.encoders.aloha_action import AlohaActionEncoder, read_embedding_database
 
     encoder = AlohaActionEncoder.load(folder)
     trained_on = encoder.record.get("data", {}).get("task")
@@ -218,10 +220,6 @@ def record_embed_weight(task: str, folder) -> dict:
     episodes (`select_embed_weight`) and record it in its config.json (atomically);
     returns the selection."""
     from pathlib import Path
-
-    from gpi.encoders.aloha_action import read_embedding_database
-    from gpi.io import write_json
-    from gpi.training import read_checkpoint
 
     meta = read_checkpoint(folder, "aloha_action")
     meta["embed_weight_selection"] = select_embed_weight(

@@ -44,14 +44,12 @@ def maze_demos(maze: str, states, actions, goals) -> DemoSet:
 
 def maze_of(demos: DemoSet) -> str:
     """The maze a DemoSet of legs is from, or a ValueError naming the file."""
-    if demos.info.get("task") != "maze" or "goals" not in demos.info:
-        raise ValueError(f"{demos.path}: not a maze demonstration file")
-    return demos.info["maze"]
+    return demos.tagged("maze", "maze", *PER_EPISODE)
 
 
 def save_maze_demos(demos: DemoSet, path) -> None:
     """One gpi-npz file (`load_maze_demos` reads it back)."""
-    maze_of(demos)
+    maze_of(demos)  # refuses other demonstrations
     write_gpi_npz(demos, path, per_episode=PER_EPISODE)
 
 

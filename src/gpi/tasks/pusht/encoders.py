@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gpi.encoders.pose_cnn import PoseEncoder
+from gpi.encoders.segment import SegmentPoseEstimator
 from gpi.tasks.pusht.adapter import WORKSPACE
 from gpi.tasks.pusht.env import pusht_renders
 
@@ -35,7 +37,6 @@ def shipped_checkpoint(name: str) -> str:
 def calibrate_segment_encoder(n_images: int = 300, seed: int = 0):
     """A `SegmentPoseEstimator` calibrated on `n_images` env renders of random
     states (`pusht_renders`; about 1 s)."""
-    from gpi.encoders.segment import SegmentPoseEstimator
 
     return SegmentPoseEstimator(WORKSPACE).fit(*pusht_renders(n_images, seed))
 
@@ -50,7 +51,7 @@ def load_encoder(kind: str, checkpoint: str | None = None):
             raise ValueError("checkpoint: the segment encoder has none (it calibrates itself)")
         return calibrate_segment_encoder()
     try:
-        from gpi.encoders.pose_cnn import PoseEncoder
+        pass
     except ImportError:
         raise ValueError(
             "encoder 'pose': needs torch; pip install 'gpi-imitation[vision]'"

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from gpi.data.pusht import pusht_zarr_path
+from gpi.data.replay import read_replay_buffer
+
 __all__ = [
     "ENV_ID",
     "OBS_TYPES",
@@ -90,8 +93,6 @@ def frame_check(data=None, n_frames: int = 300, seed: int = 0) -> dict:
     demos' own states (`data`: the PushT zarr, default the downloaded copy):
     mean |difference| per pixel channel (0..255), the fraction of channels off
     by more than 8 (anti-aliased edges), and the worst frame's mean."""
-    from gpi.data.pusht import pusht_zarr_path
-    from gpi.data.replay import read_replay_buffer
 
     buf = read_replay_buffer(data or pusht_zarr_path(), keys=("img", "state"))
     states = buf.data["state"]

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+import gpi
 from gpi.data.replay import write_replay_buffer
 from gpi.eval.harness import evaluate
 from gpi.eval.protocols import check_generation_seeds
@@ -29,7 +30,6 @@ __all__ = ["generate_pusht_demos", "code_version"]
 
 def code_version() -> dict:
     """gpi's version, and the git commit of its source tree when it is a checkout."""
-    import gpi
 
     out = {"gpi": gpi.__version__, "git_commit": None, "git_dirty": None}
     src = Path(gpi.__file__).resolve().parent

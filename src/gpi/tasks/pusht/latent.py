@@ -19,11 +19,17 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.data.pusht import pusht_zarr_path
+from gpi.encoders.pca import FeaturePCAEncoder, file_sha256, frame_windows
+from gpi.encoders.pose_cnn import PoseEncoder
+from gpi.encoders.training import load_pusht_images
+from gpi.encoders.vae import VAEEncoder
 from gpi.metrics import Cosine, Euclidean, StateMetric, Term
 from gpi.policy import GPIPolicy
 from gpi.tasks.pusht.adapter import WORKSPACE, PushTAdapter
 from gpi.tasks.pusht.config import PushTConfig, gpi_policy
 from gpi.tasks.pusht.encoders import shipped_checkpoint
+from gpi.training import read_checkpoint
 
 __all__ = [
     "LATENT_ENCODERS",
@@ -43,7 +49,6 @@ DEFAULT_CHECKPOINTS = {"vae": "checkpoints/pusht_vae", "pca": "checkpoints/pusht
 
 def _encoder_sha256(kind: str, folder: Path) -> str:
     """Fingerprint of the weights that make the latents."""
-    from gpi.encoders.pca import file_sha256
 
     if kind == "vae":
         return file_sha256(folder / "model.safetensors")
@@ -81,12 +86,7 @@ def load_latent_encoder(kind: str, checkpoint: str | None = None):
         ) from None
     folder = Path(checkpoint or shipped_checkpoint(DEFAULT_CHECKPOINTS[kind]))
     if kind == "vae":
-        from gpi.encoders.vae import VAEEncoder
-
         return VAEEncoder.load(folder), folder
-    from gpi.encoders.pca import FeaturePCAEncoder, file_sha256
-    from gpi.encoders.pose_cnn import PoseEncoder
-    from gpi.training import read_checkpoint
 
     backbone_dir = _backbone_folder(read_checkpoint(folder, "pca").get("backbone"))[0]
     backbone = PoseEncoder.load(backbone_dir)
@@ -102,10 +102,6 @@ def fit_pca_encoder(
     (pca.npz, config.json) and the demos' latent database. Returns the encoder."""
     import json
     import time
-
-    from gpi.encoders.pca import FeaturePCAEncoder, file_sha256
-    from gpi.encoders.pose_cnn import PoseEncoder
-    from gpi.encoders.training import load_pusht_images
 
     t0 = time.perf_counter()
     folder, ref = _backbone_folder(backbone)
@@ -152,9 +148,6 @@ def latent_database(encoder, folder: str | Path, data=None, rebuild: bool = Fals
                         f"{path}: latents of dim {latents.shape[1]}, encoder {encoder.dim}"
                     )
                 return latents
-    from gpi.data.pusht import pusht_zarr_path
-    from gpi.encoders.pca import frame_windows
-    from gpi.encoders.training import load_pusht_images
 
     images, _, _, ends = load_pusht_images(data or pusht_zarr_path())
     feats = np.concatenate(

@@ -20,6 +20,12 @@ from functools import lru_cache
 
 import numpy as np
 
+from gpi.data.pusht import load_pusht_lowdim
+from gpi.tasks.pusht import PUSHT_PRESETS, build_pusht_policy
+from gpi.tasks.pusht.config import load_policy_file
+from gpi.tasks.pusht.controller import PushTController
+from gpi.tasks.pusht.encoders import calibrate_segment_encoder
+
 __all__ = ["PushTFromLeRobot", "block_pose_from_keypoints", "tee_keypoints_local"]
 
 
@@ -71,14 +77,10 @@ class PushTFromLeRobot:
     human demos. The pixel path calibrates the segment encoder on first use."""
 
     def __init__(self, policy_file: str | None = None):
-        from gpi.tasks.pusht import PUSHT_PRESETS, build_pusht_policy
-        from gpi.tasks.pusht.config import load_policy_file
 
         if policy_file:
             self.policy, self.config = load_policy_file(policy_file)
         else:
-            from gpi.data.pusht import load_pusht_lowdim
-
             self.config = PUSHT_PRESETS["tuned"]
             self.policy = build_pusht_policy(self.config, *load_pusht_lowdim(None))
         self._controller = None
@@ -95,8 +97,6 @@ class PushTFromLeRobot:
             )
         elif "observation.image" in batch:
             if self._encoder is None:
-                from gpi.tasks.pusht.encoders import calibrate_segment_encoder
-
                 self._encoder = calibrate_segment_encoder()
             img = np.asarray(batch["observation.image"], np.float64).reshape(len(agent), 3, 96, 96)
             pixels = np.clip(np.rint(img.transpose(0, 2, 3, 1) * 255.0), 0, 255).astype(np.uint8)
@@ -109,7 +109,6 @@ class PushTFromLeRobot:
         return np.concatenate([agent, pose], axis=1)
 
     def act(self, batch: dict) -> np.ndarray:
-        from gpi.tasks.pusht.controller import PushTController
 
         x = self.state(batch)
         if self._controller is None or self._controller.runtime.n_envs != len(x):

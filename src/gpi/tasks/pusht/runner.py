@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.baselines.diffusion import DiffusionPolicy
 from gpi.control import ObservationWrapper
 from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim
 from gpi.eval.episodes import run_episodes
@@ -118,8 +119,6 @@ class PushTEpisodeRunner:
             self.policy = build_knn_policy(self.config, states, targets)
             self.n_demos = len(states)
         elif self.kind == "dp":
-            from gpi.baselines.diffusion import DiffusionPolicy
-
             if not spec.get("checkpoint"):
                 raise ValueError("policy 'dp': --checkpoint DIR (from `gpi baseline train dp`)")
             self.policy = DiffusionPolicy.load(spec["checkpoint"], spec.get("sampler", "ddim10"))

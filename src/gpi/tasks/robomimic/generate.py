@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.data.robomimic import RobomimicError, read_robomimic, write_robomimic
+from gpi.eval.protocols import check_generation_seeds
 from gpi.tasks.robomimic.env import (
     HORIZON,
     ROBOMIMIC_ENVS,
@@ -24,6 +26,7 @@ from gpi.tasks.robomimic.env import (
     reset_to_seed,
     reset_to_state,
 )
+from gpi.tasks.robomimic.experts import ExpertStyle, ScriptedExpert
 
 __all__ = ["STORED_OBS", "record_episode", "generate_robomimic_demos", "replay_robomimic"]
 
@@ -102,9 +105,6 @@ def generate_robomimic_demos(
     """Run the expert of `task` on episode seeds A:B (reserved generation seeds
     only), keep the successes (the first `n_keep` of them: the rest of the range
     is not run) and write them to `out`. Returns a summary."""
-    from gpi.data.robomimic import write_robomimic
-    from gpi.eval.protocols import check_generation_seeds
-    from gpi.tasks.robomimic.experts import ExpertStyle, ScriptedExpert
 
     check_task(task)
     check_generation_seeds("robomimic", seeds)
@@ -155,8 +155,6 @@ def replay_robomimic(
     measure the largest deviation of the replayed eef and object positions from the
     stored `next_obs`, in metres, and whether the replay succeeds at its last step."""
     import h5py
-
-    from gpi.data.robomimic import RobomimicError, read_robomimic
 
     d = read_robomimic(path)
     name = d.info["env_args"].get("env_name")

@@ -13,9 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from gpi.baselines.diffusion import DiffusionPolicy, RecedingHorizonController
 from gpi.control import ControllerBase
+from gpi.data.robomimic import read_robomimic
 from gpi.eval.episodes import run_episodes
 from gpi.eval.harness import check_demo_seed_overlap
+from gpi.eval.protocols import GENERATION_SEEDS
 from gpi.tasks.robomimic.env import (
     HORIZON,
     OBS_KEYS,
@@ -26,6 +29,7 @@ from gpi.tasks.robomimic.env import (
     reset_to_seed,
 )
 from gpi.tasks.robomimic.experts import ScriptedExpert
+from gpi.tasks.robomimic.generate import generate_robomimic_demos
 from gpi.tasks.robomimic.policy import ArmGPI, ArmKNN, with_overrides
 
 __all__ = [
@@ -49,14 +53,10 @@ def default_demos_path(task: str) -> Path:
 def load_arm_demos(task: str, path=None, n_demos: int | None = None, progress: bool = False):
     """(DemoSet, description): `path`, or the default 300 scripted demos (generated
     on first use, `gpi data generate robomimic`), cut to the first `n_demos`."""
-    from gpi.data.robomimic import read_robomimic
-    from gpi.eval.protocols import GENERATION_SEEDS
 
     if path is None:
         path = default_demos_path(task)
         if not path.exists():
-            from gpi.tasks.robomimic.generate import generate_robomimic_demos
-
             first = GENERATION_SEEDS["robomimic"].start
             generate_robomimic_demos(task, path, (first, first + 4 * DEFAULT_DEMOS),
                                      n_keep=DEFAULT_DEMOS, progress=progress)  # fmt: skip
@@ -100,7 +100,6 @@ class _DPController(ControllerBase):
     harness: receding horizon on the low-dim state, commands clipped to [−1, 1]."""
 
     def __init__(self, checkpoint, sampler: str = "ddim10"):
-        from gpi.baselines.diffusion import DiffusionPolicy, RecedingHorizonController
 
         dp = DiffusionPolicy.load(checkpoint, sampler=sampler)
         if dp.config.action_dim != 7:
