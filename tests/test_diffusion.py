@@ -216,3 +216,16 @@ def _tiny_result():
             },
         },
     }
+
+
+@pytest.mark.parametrize("sampler", ["ddim10", "ddpm100"])
+def test_a_plan_draws_all_its_noise_from_the_generator_it_is_given(sampler):
+    """The initial noise too: with the same seeded generator a plan is the same whatever
+    the policy's own generator has drawn, so each env's episodes depend on its seed
+    alone (before: the initial noise came from the policy's own generator)."""
+    dp = DiffusionPolicy.untrained(DPConfig(obs_dim=5, action_dim=2), sampler=sampler)
+    obs = np.random.default_rng(0).normal(0, 1, (2, dp.config.obs_horizon, 5))
+    first = dp.plan(obs, generator=torch.Generator().manual_seed(5))
+    torch.randn(7, generator=dp.generator)  # the policy's own stream moves on
+    again = dp.plan(obs, generator=torch.Generator().manual_seed(5))
+    np.testing.assert_array_equal(first, again)

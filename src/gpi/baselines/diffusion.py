@@ -316,9 +316,7 @@ class DiffusionPolicy:
             raise ValueError(f"obs_windows: expected (B, {want[0]}, {want[1]}), got {obs.shape}")
         b = obs.shape[0]
         cond = torch.as_tensor(self.obs_norm.forward(obs).reshape(b, -1), dtype=torch.float32)
-        x = torch.randn(
-            (b, self.config.pred_horizon, self.config.action_dim), generator=self.generator
-        )
+        x = torch.randn((b, self.config.pred_horizon, self.config.action_dim), generator=generator)
         with torch.no_grad():
             for t in self.scheduler.timesteps:
                 eps = self.net(x, torch.full((b,), int(t), dtype=torch.long), cond)
