@@ -33,7 +33,6 @@ __all__ = [
     "GPIParams",
     "TaskConfig",
     "ObservationWrapper",
-    "as_batch",
 ]
 
 
@@ -102,16 +101,6 @@ class ControllerBase:
 
     def to_dict(self) -> dict:
         return {"name": type(self).__name__}
-
-
-def as_batch(obs, width: int) -> tuple[np.ndarray, bool]:
-    """(B, width) float64 rows and whether a single observation (width,) was given."""
-    x = np.asarray(obs, dtype=np.float64)
-    single = x.ndim == 1
-    x = x.reshape(-1, width) if single or x.ndim == 2 else x
-    if x.ndim != 2 or x.shape[1] != width:
-        raise ValueError(f"obs: expected ({width},) or (B, {width}), got {np.shape(obs)}")
-    return x, single
 
 
 class Adapter:

@@ -114,10 +114,13 @@ class BlocksIndex(CompiledIndex, SearchIndex):
             smask = _NO_MASK if r.state_mask is None else r.state_mask
             dmask = _NO_MASK if r.demo_mask is None else r.demo_mask
             excl = _NO_EXCLUDE if r.exclude is None else r.exclude
+        # restricted rows start from no neighbour's bound (the kernel chains only
+        # unrestricted batches): no order to compute for them
+        free = smask is _NO_MASK and dmask is _NO_MASK and excl is _NO_EXCLUDE
+        order = batch_order(X) if free else _NO_ORDER
         demo, flat, dist, _ = self.kernels.block_rows(X, *self._args, smask, dmask, excl, K,
                                                       self.curve, *self.program,
-                                                      self.n_cuts, batch_order(X),
-                                                      _NO_TAU)  # fmt: skip
+                                                      self.n_cuts, order, _NO_TAU)  # fmt: skip
         return demo, flat, dist
 
     def act(self, X, k, flows):

@@ -81,14 +81,16 @@ class MazeEpisodeEnv:
             seed=seed, options={"reset_cell": self.cells[a], "goal_cell": self.cells[b]}
         )
         self.trace, self.steps = [self.obs["observation"][:2].copy()], 0
+        self.kick_at = None  # a third of the plan's horizon, read at the first step
         return bool(info["success"])
 
     def observations(self) -> np.ndarray:
         return np.r_[self.obs["observation"], self.obs["desired_goal"]]
 
     def step(self, action, active):
-        horizon = self.controller.episode_info(0)["plan_horizon"] if self.perturb else 0
-        if self.perturb and self.steps == max(1, horizon // 3):
+        if self.perturb and self.kick_at is None:
+            self.kick_at = max(1, self.controller.episode_info(0)["plan_horizon"] // 3)
+        if self.perturb and self.steps == self.kick_at:
             self.env.unwrapped.point_env.data.qvel[:2] += self.rng.normal(0.0, 2.0, 2)
         self.obs, _, _, _, info = self.env.step(action)
         self.trace.append(self.obs["observation"][:2].copy())
