@@ -337,3 +337,43 @@ def test_a_batchs_bound_from_its_neighbour_changes_no_answer(rng, projection):
             np.testing.assert_array_equal(a, b)
     rows = np.stack([policy.act(x) for x in X])
     np.testing.assert_array_equal(policy.act_batch(X), rows)
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba")
+@pytest.mark.parametrize("name", ["wide-euclidean+angle", "two-angles", "quaternion"])
+def test_a_solve_stopped_at_a_limit_changes_no_answer_at_or_below_it(rng, name):
+    """The curve phase solves a segment with a limit (its demo's best and the K-th
+    best so far): the solve may stop once convexity proves its answer exceeds the
+    limit. Every answer at or below the limit is the full solve's, bit for bit; every
+    other is above the limit; and on segments whose answer is well above it the
+    solve does stop."""
+    from gpi.search import kernels
+    from gpi.search.program import HEAD
+
+    spec = SPECS[name]
+    n = 1 + max(i for _, idx, _ in spec for i in idx)
+    demos = curve_demos(rng, spec, n, E=3, T=12)
+    policy = GPIPolicy(k=1, metric=metric_of(spec, n), actuated=[0, 1], backend="brute",
+                       precision="float64").fit(demos)  # fmt: skip
+    ix = policy.index_
+    PI, PF = ix.program
+    cuts, prep = np.empty(max(ix.n_cuts, 1)), np.empty(kernels._PREP * PI[HEAD, 0])
+    X = np.stack([demos[rng.integers(3)][rng.integers(12)] + rng.normal(0, 0.8, n)
+                  for _ in range(20)])  # fmt: skip
+    for kind, idx, _ in spec:
+        if kind == "quaternion":
+            X[:, list(idx)] /= np.linalg.norm(X[:, list(idx)], axis=1, keepdims=True)
+    XT = np.ascontiguousarray(X.T)
+    valid = np.flatnonzero(ix.segments.valid)
+    stopped = 0
+    for b in range(len(X)):
+        for j in valid:
+            full = kernels.solve(XT, b, ix.F, j, PI, PF, cuts, prep, np.inf)
+            for limit in full[0] * np.array([0.0, 0.5, 0.9, 0.999, 1.0, 1.001, 2.0]):
+                got = kernels.solve(XT, b, ix.F, j, PI, PF, cuts, prep, limit)
+                if full[0] <= limit:
+                    assert got == full
+                else:
+                    assert got[0] > limit
+                    stopped += got[0] == np.inf
+    assert stopped >= 1.5 * len(X) * len(valid)  # most of the limits at or below half

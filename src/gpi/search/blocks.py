@@ -66,8 +66,12 @@ class BlocksIndex(CompiledIndex, SearchIndex):
     def _build(self, program: MetricProgram, block: int) -> None:
         d = self.demos
         self.tree = BlockIndex(program, self.F, d.starts, d.ends, block=block)
-        # what every call passes: the states, the index, the demo bounds
-        self._args = (self.F, *self.tree.arrays, d.starts, d.ends, self.tree.block)
+        t = self.tree
+        # per block its longest segment (the curve phase's first filter)
+        self.block_length = self.kernels.block_lengths(self.F, t.block_start, t.block_demo,
+                                                       d.ends, t.block, *self.program)  # fmt: skip
+        # what every call passes: the states, the index, the demo bounds, block lengths
+        self._args = (self.F, *t.arrays, d.starts, d.ends, t.block, self.block_length)
 
     def _density(self, program: MetricProgram) -> float:
         """Median distance from demo states (up to 256, spread over the set) to the
@@ -102,7 +106,7 @@ class BlocksIndex(CompiledIndex, SearchIndex):
 
     @property
     def nbytes(self) -> int:
-        return self.tree.nbytes
+        return self.tree.nbytes + self.block_length.nbytes
 
     def _search(self, X, K, restriction):
         X = np.ascontiguousarray(X, dtype=np.float64)

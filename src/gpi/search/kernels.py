@@ -32,6 +32,11 @@ convex: the minimum found is the exact one (to the bracket, 4e-9 of the
 piece). A cosine term is unimodal alone (one critical point of ⟨x, p(s)⟩/|p(s)|,
 in closed form, is cut at), but not convex: beside other terms each piece is
 also cut in 8, and the answer is the best local minimum found (not a proof).
+The curve phase filters a visited block's segments by (D_j + D_j+1 − L)/2 with
+L the block's longest segment, then with the segment's own length. The branch
+and bound gives each solve a limit (no answer above it can change
+the K best); on a convex piece the search stops as soon as the chords through
+its measured points prove the piece's minimum lies above the limit.
 
 The query of row b is read as `XT[:, b]` (XT = X.T, feature-major as the demo
 states F (n, N)), so one distance function serves a query and a demo state.
@@ -71,9 +76,10 @@ from gpi.search.program import (
     TW,
 )
 
-__all__ = ["nearest", "rows", "search", "block_rows", "compose", "act", "solve"]
+__all__ = ["nearest", "rows", "search", "block_rows", "block_lengths", "compose", "act", "solve"]
 
 _KEEP = 1.0 - SLACK  # a bound times this still bounds the distance (see program.SLACK)
+_ABOVE_MARGIN = 1e-9  # relative: how far above a limit a chord bound must be (`_above`)
 
 
 # -- one term at a time ----------------------------------------------------------------
@@ -280,32 +286,46 @@ def segval(prep, n, s):
 
 
 @njit(inline="always", cache=True, error_model="numpy")
-def _golden(XT, b, F, j, a, z, PI, PF, prep, prepared):
+def _golden(XT, b, F, j, a, z, PI, PF, prep, prepared, limit):
     """Golden-section search of s in [a, z] (d convex there), then the better of it and
     the two ends: (distance, s). Inlined into `golden_table` and `golden_direct` with
     `prepared` a constant, so each holds one distance and no branch between them (the
-    branch made the loop twice as slow); the distance has one call site (compiled once)."""
+    branch made the loop twice as slow); the distance has one call site (compiled once).
+
+    `limit`: once convexity proves every value the search would return exceeds it
+    (`_above`), stop and return (inf, 0): a caller that only uses answers at or below
+    `limit` gets the same result (inf: run to the end). The two ends are measured
+    first, so that a bound exists from the first pass (the answer is the same: which
+    point is measured when changes no value)."""
     g = (np.sqrt(5.0) - 1.0) / 2.0
+    check = limit < np.inf
     n = PI[HEAD, 0]
     lo = a
     hi = z
     c = hi - g * (hi - lo)
     f = lo + g * (hi - lo)
+    fa = 0.0
+    fz = 0.0
     fc = 0.0
     ff = 0.0
-    best = 0.0
-    best_s = 0.0
+    flo = 0.0  # d at lo and hi (the ends at first; then points the search measured)
+    fhi = 0.0
     new_c = True
-    # steps 0, 1: d(c), d(f); 2..41: one new point per pass (the bracket shrinks to
-    # 4e-9); 42: the middle; 43, 44: the two ends
+    # steps 0, 1: the two ends; 2, 3: d(c), d(f); 4..43: one new point per pass (the
+    # bracket shrinks to 4e-9); 44: the middle, then the better of it and the ends
     for step in range(45):
         if step == 0:
-            p = c
+            p = a
         elif step == 1:
+            p = z
+        elif step == 2:
+            p = c
+        elif step == 3:
             p = f
-        elif step < 42:
+        elif step < 44:
             if fc < ff:
                 hi = f
+                fhi = ff
                 f = c
                 ff = fc
                 c = hi - g * (hi - lo)
@@ -313,53 +333,84 @@ def _golden(XT, b, F, j, a, z, PI, PF, prep, prepared):
                 new_c = True
             else:
                 lo = c
+                flo = fc
                 c = f
                 fc = ff
                 f = lo + g * (hi - lo)
                 p = f
                 new_c = False
-        elif step == 42:
-            p = 0.5 * (lo + hi)
-        elif step == 43:
-            p = a
         else:
-            p = z
+            p = 0.5 * (lo + hi)
         d = segval(prep, n, p) if prepared else segdist(XT, b, F, j, p, PI, PF)
         if step == 0:
-            fc = d
+            fa = d
+            flo = d
         elif step == 1:
-            ff = d
-        elif step < 42:
-            if new_c:
+            fz = d
+            fhi = d
+        elif step == 2:
+            fc = d
+        elif step < 44:
+            if step == 3:
+                ff = d
+            elif new_c:
                 fc = d
             else:
                 ff = d
-        elif step == 42:
+            if check and _above(lo, c, f, hi, flo, fc, ff, fhi, limit):
+                return np.inf, 0.0
+        else:
             best = d
             best_s = p
-        elif d < best:
-            best = d
-            best_s = p
-    return best, best_s
-
-
-@njit(cache=True, error_model="numpy")
-def golden_table(XT, b, F, j, a, z, PI, PF, prep):
-    """Golden section on `prepare`'s table (Euclidean and angle terms)."""
-    return _golden(XT, b, F, j, a, z, PI, PF, prep, True)
-
-
-@njit(cache=True, error_model="numpy")
-def golden_direct(XT, b, F, j, a, z, PI, PF, prep):
-    """Golden section on segdist (metrics with quaternion or cosine terms)."""
-    return _golden(XT, b, F, j, a, z, PI, PF, prep, False)
+            if fa < best:
+                best = fa
+                best_s = a
+            if fz < best:
+                best = fz
+                best_s = z
+            return best, best_s
+    return np.inf, 0.0
 
 
 @njit(inline="always", cache=True, error_model="numpy")
-def golden(XT, b, F, j, a, z, PI, PF, prep, prepared):
+def _above(lo, c, f, hi, flo, fc, ff, fhi, limit):
+    """True when d, convex on [lo, hi] and measured at lo < c < f < hi, provably
+    exceeds `limit` everywhere the minimum can be.
+
+    The minimum lies beside the least measured point: in [lo, f] when fc < ff, else in
+    [c, hi]. On each side of that point d lies above the chord through it and its other
+    neighbour, extended (convexity); each chord's least value on the side is at the
+    far end. The margin covers rounding (d is convex up to a few ulps)."""
+    if fc < ff:
+        if not (c > lo and f > c):
+            return False
+        left = fc - (ff - fc) * (c - lo) / (f - c)  # chord (c, f) at lo
+        right = fc + (fc - flo) * (f - c) / (c - lo)  # chord (lo, c) at f
+    else:
+        if not (f > c and hi > f):
+            return False
+        left = ff - (fhi - ff) * (f - c) / (hi - f)  # chord (f, hi) at c
+        right = ff + (ff - fc) * (hi - f) / (f - c)  # chord (c, f) at hi
+    return min(left, right) > limit + _ABOVE_MARGIN * abs(limit)
+
+
+@njit(cache=True, error_model="numpy")
+def golden_table(XT, b, F, j, a, z, PI, PF, prep, limit):
+    """Golden section on `prepare`'s table (Euclidean and angle terms)."""
+    return _golden(XT, b, F, j, a, z, PI, PF, prep, True, limit)
+
+
+@njit(cache=True, error_model="numpy")
+def golden_direct(XT, b, F, j, a, z, PI, PF, prep, limit):
+    """Golden section on segdist (metrics with quaternion or cosine terms)."""
+    return _golden(XT, b, F, j, a, z, PI, PF, prep, False, limit)
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def golden(XT, b, F, j, a, z, PI, PF, prep, prepared, limit):
     if prepared:
-        return golden_table(XT, b, F, j, a, z, PI, PF, prep)
-    return golden_direct(XT, b, F, j, a, z, PI, PF, prep)
+        return golden_table(XT, b, F, j, a, z, PI, PF, prep, limit)
+    return golden_direct(XT, b, F, j, a, z, PI, PF, prep, limit)
 
 
 @njit(cache=True, error_model="numpy")
@@ -439,9 +490,12 @@ def cut_points(XT, b, F, j, PI, PF, cuts):
 
 
 @njit(cache=True, error_model="numpy")
-def solve(XT, b, F, j, PI, PF, cuts, prep):
+def solve(XT, b, F, j, PI, PF, cuts, prep, limit):
     """The nearest point of segment j to query b: (distance, s). `cuts` and `prep`:
-    scratch buffers of `MetricProgram.n_cuts` and _PREP × (coordinate slots) values."""
+    scratch buffers of `MetricProgram.n_cuts` and _PREP × (coordinate slots) values.
+    `limit`: the caller uses only answers at or below it; a piece of the segment whose
+    values provably all exceed it gives inf (inf: every piece is solved to the end).
+    Only for convex pieces: with a cosine term every piece is solved to the end."""
     nt = PI[HEAD, 1]
     if nt == 1 and PI[TKIND, 0] == EUCLID:  # closed form
         vv = 0.0
@@ -459,6 +513,9 @@ def solve(XT, b, F, j, PI, PF, cuts, prep):
         return segdist(XT, b, F, j, s, PI, PF), s
     prepared = prepare(XT, b, F, j, PI, PF, prep)
     n = cut_points(XT, b, F, j, PI, PF, cuts)
+    for t in range(nt):
+        if PI[TKIND, t] == COSINE:  # pieces not convex: no proof from chords
+            limit = np.inf
     for i in range(1, n):  # sort the cut points (a handful)
         v = cuts[i]
         m = i - 1
@@ -472,12 +529,12 @@ def solve(XT, b, F, j, PI, PF, cuts, prep):
     for m in range(n):
         k = cuts[m]
         if k > lo and k < 1.0:
-            d, s = golden(XT, b, F, j, lo, k, PI, PF, prep, prepared)
+            d, s = golden(XT, b, F, j, lo, k, PI, PF, prep, prepared, limit)
             if d < best:
                 best = d
                 best_s = s
             lo = k
-    d, s = golden(XT, b, F, j, lo, 1.0, PI, PF, prep, prepared)
+    d, s = golden(XT, b, F, j, lo, 1.0, PI, PF, prep, prepared, limit)
     if d < best:
         best = d
         best_s = s
@@ -523,7 +580,7 @@ def refine(XT, b, F, row, rmin, seg_len, seg_valid, starts, ends, K, best_d, bes
             bound = 0.5 * (a + z - seg_len[j])
             if not (bound < rmin[e] and bound <= kth):
                 continue
-            best, best_s = solve(XT, b, F, j, PI, PF, cuts, prep)
+            best, best_s = solve(XT, b, F, j, PI, PF, cuts, prep, np.inf)
             if best < best_d[e]:
                 best_d[e] = best
                 best_i[e] = j + best_s
@@ -678,6 +735,19 @@ def segbound(XT, b, F, j, PI, PF):
 
 
 # -- the branch and bound ("blocks") ---------------------------------------------------
+@njit(nogil=True, cache=True, error_model="numpy")
+def block_lengths(F, bstart, bdemo, ends, block, PI, PF):
+    """Per block, the longest of its segments (j, j + 1), as `seglen` gives them (0
+    for a block without one): (D_j + D_j+1 − that)/2 bounds the bound the curve
+    phase uses, so a segment it rules out needs no length of its own."""
+    out = np.zeros(bstart.size)
+    for i in range(bstart.size):
+        e = bdemo[i]
+        for j in range(bstart[i], min(bstart[i] + block, ends[e] - 1)):
+            out[i] = max(out[i], seglen(F, j, PI, PF))
+    return out
+
+
 @njit(inline="always", cache=True, error_model="numpy")
 def bdemo_of(j, starts):
     """The demo holding flat state j (binary search in the demo starts)."""
@@ -760,7 +830,7 @@ def push(topd, tope, ntop, K, e, d):
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
+def search(X, F, bstart, bdemo, NB, child, starts, ends, block, blen,
            smask, dmask, excl, K, curve, out_demo, out_flat, out_dist, PI, PF, n_cuts,
            order, tau0):  # fmt: skip
     """Per row: the K best demos under the restrictions, demo −1 past the number found
@@ -917,6 +987,11 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
                         dj1 = sdist[r0 * block + (j + 1 - bs)]
                     else:  # the next block's first state
                         dj1 = dist(XT, b, F, j + 1, PI, PF)
+                    # the block's longest segment first (no length to measure), then
+                    # this one's: the first is at most the second, bit for bit
+                    bnd = 0.5 * (dj + dj1 - blen[i])
+                    if not (bnd < vd[e] and bnd <= tau):
+                        continue
                     bnd = 0.5 * (dj + dj1 - seglen(F, j, PI, PF))
                     if not (bnd < vd[e] and bnd <= tau):
                         continue
@@ -942,7 +1017,12 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
                     break
                 j = cand_j[r]
                 e = bdemo_of(j, starts)
-                best, best_s = solve(XT, b, F, j, PI, PF, cuts, prep)
+                # an answer above both demo e's best and (K found) the K-th best
+                # changes no output: the solve may stop once it proves that
+                limit = cd[e]
+                if nk == K:
+                    limit = min(limit, topd[K - 1])
+                best, best_s = solve(XT, b, F, j, PI, PF, cuts, prep, limit)
                 # strictly better, or an equal segment earlier in the demo
                 # (the exhaustive pass visits segments in order)
                 if best < cd[e] or (best == cd[e] and cd[e] < vd[e] and j + best_s < ci[e]):
@@ -973,14 +1053,14 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block,
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def block_rows(X, F, bstart, bdemo, NB, child, starts, ends, block, smask, dmask, excl, K,
+def block_rows(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, smask, dmask, excl, K,
                curve, PI, PF, n_cuts, order, tau0):  # fmt: skip
     """The search with its outputs made inside the compiled call."""
     B = X.shape[0]
     demo = np.empty((B, K), np.int64)
     flat = np.empty((B, K))
     dist_ = np.empty((B, K))
-    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, smask, dmask,
+    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, smask, dmask,
                    excl, K, curve, demo, flat, dist_, PI, PF, n_cuts, order, tau0)  # fmt: skip
     return demo, flat, dist_, found
 
@@ -1108,7 +1188,7 @@ def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, l1, l2,
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def act(X, F, bstart, bdemo, NB, child, starts, ends, block, K, curve, A, stop_at_end,
+def act(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, K, curve, A, stop_at_end,
         unit, beta, l1, l2, PI, PF, n_cuts, C, order):  # fmt: skip
     """`act` for unrestricted queries: status 0 done, 1 some row found fewer than K
     demos (the caller goes the general way), 2 X holds NaN or inf."""
@@ -1124,8 +1204,9 @@ def act(X, F, bstart, bdemo, NB, child, starts, ends, block, K, curve, A, stop_a
     dist_ = np.empty((B, K))
     none = np.zeros((0, 0), np.bool_)
     no_excl = np.zeros((0, 0), np.int64)
-    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, none, none, no_excl,
-                   K, curve, demo, flat, dist_, PI, PF, n_cuts, order, np.empty(0))  # fmt: skip
+    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, none, none,
+                   no_excl, K, curve, demo, flat, dist_, PI, PF, n_cuts, order,
+                   np.empty(0))  # fmt: skip
     for b in range(B):
         if found[b] < K:
             return action, 1
