@@ -13,7 +13,7 @@ ROBOSUITE := robosuite==1.5.2
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
 	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check \
-	aloha-env aloha-check generate-aloha results-aloha generate-aloha-images train-aloha \
+	aloha-env aloha-check aloha-stages generate-aloha results-aloha generate-aloha-images train-aloha \
 	results-aloha-pixels
 
 $(STAMP): pyproject.toml Makefile
@@ -287,6 +287,14 @@ results-aloha: aloha-env
 	      --quiet || exit 1; \
 	  done; \
 	done
+
+# ALOHA's sub-stage rates (ACT's Table I) for results written before runs recorded them:
+# derived from each episode's max_reward, nothing rerun
+aloha-stages: $(STAMP)
+	$(PY) -c "import json, sys; from gpi.io import write_json; \
+	  from gpi.tasks.aloha.env import restage; \
+	  [write_json(f, restage(json.load(open(f)))) for f in sys.argv[1:]]" \
+	  results/aloha_*_state_h*.json results/aloha_*_pixels.json
 
 # the image policy: datasets with top-camera frames (~37 s an episode), the action CNN per
 # task (stopped after the epoch past 38 minutes on this CPU), heldout rollouts from pixels,

@@ -20,14 +20,19 @@ import os
 
 import numpy as np
 
+from gpi.eval.results import summarise
+
 __all__ = [
     "ALOHA_TASKS",
     "HORIZON",
+    "REWARD_STAGES",
     "SUCCESS_REWARD",
     "AlohaSim",
     "check_task",
     "make_aloha_env",
     "object_pose",
+    "restage",
+    "stage_flags",
 ]
 
 # our names → gym-aloha's
@@ -37,6 +42,36 @@ GYM_IDS = {"transfer-cube": "gym_aloha/AlohaTransferCube-v0",
 # LeRobot's episode length (the registered limit is 300; insertion succeeds near 338)
 HORIZON = 400
 SUCCESS_REWARD = 4
+# the env's reward stages under ACT's Table I names: an episode reached a stage when
+# its largest step reward is at least the stage's value (4: success)
+REWARD_STAGES = {
+    "transfer-cube": (("touched", 1), ("lifted", 2), ("transferred", 4)),
+    "insertion": (("grasped", 2), ("contact", 3), ("inserted", 4)),
+}
+
+
+def stage_flags(task: str, max_reward: float) -> dict[str, bool]:
+    """`success_<stage>` for each of the task's reward stages, from the episode's
+    largest step reward (the env's units, 0–4); `summarise` turns each into a rate."""
+    return {f"success_{name}": bool(max_reward >= value) for name, value in REWARD_STAGES[task]}
+
+
+def restage(results: dict) -> dict:
+    """An ALOHA results dict with its stage flags and rates, derived from each episode's
+    `max_reward` (recorded as a fraction of SUCCESS_REWARD): what a run records now,
+    for files written before it did. Nothing else changes."""
+    task = results["aloha_task"]
+    per_episode = [
+        {**e, **stage_flags(task, e["max_reward"] * SUCCESS_REWARD)} for e in results["per_episode"]
+    ]
+    summary = summarise(per_episode)
+    out = {}
+    for key, value in results.items():  # the file's order, new rates before the episodes
+        if key == "per_episode":
+            out.update({k: v for k, v in summary.items() if k not in results})
+            value = per_episode
+        out[key] = summary.get(key, value)
+    return out
 
 
 def check_task(task: str) -> None:

@@ -20,7 +20,14 @@ from gpi.control import ObservationWrapper
 from gpi.data.aloha import read_aloha
 from gpi.eval.episodes import run_episodes
 from gpi.eval.harness import check_demo_seed_overlap
-from gpi.tasks.aloha.env import GYM_IDS, HORIZON, SUCCESS_REWARD, check_task, make_aloha_env
+from gpi.tasks.aloha.env import (
+    GYM_IDS,
+    HORIZON,
+    SUCCESS_REWARD,
+    check_task,
+    make_aloha_env,
+    stage_flags,
+)
 from gpi.tasks.aloha.policy import (
     OBS_KINDS,
     AlohaGPI,
@@ -141,6 +148,7 @@ class AlohaEpisodeEnv:
 
     def __init__(self, task: str, obs: str, cameras: tuple):
         self.env = make_aloha_env(task, cameras=cameras)
+        self.task = task
         self.video_prefix = f"aloha_{task}_{obs}_"
 
     def reset(self, i: int, seed: int) -> bool:
@@ -161,4 +169,5 @@ class AlohaEpisodeEnv:
     def record(self, i: int, stats, recorded: bool) -> dict:
         return {"max_reward": max(0.0, stats.max_reward) / SUCCESS_REWARD,
                 "success": stats.success, "first_success_step": stats.first_success_step,
-                "steps": stats.steps}  # fmt: skip
+                "steps": stats.steps,
+                **stage_flags(self.task, max(0.0, stats.max_reward))}  # fmt: skip
