@@ -13,7 +13,7 @@ ROBOSUITE := robosuite==1.5.2
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
 	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check \
-	aloha-env aloha-check aloha-stages generate-aloha results-aloha generate-aloha-images train-aloha \
+	aloha-env aloha-check aloha-stages results-aloha-curve generate-aloha results-aloha generate-aloha-images train-aloha \
 	results-aloha-pixels
 
 $(STAMP): pyproject.toml Makefile
@@ -284,6 +284,20 @@ results-aloha: aloha-env
 	  for h in 100 10 1; do \
 	    $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --demos $(ALOHA)/$${n}_state \
 	      --protocol heldout --horizon $$h --out results/aloha_$${n}_state_h$$h.json \
+	      --quiet || exit 1; \
+	  done; \
+	done
+
+# ALOHA's data curve on state: the preset (chosen at 50 demos) on the first N of 200
+# scripted demos (seeds from 12,000,000; the first 50 are the set above), heldout, H = 100
+ALOHA_CURVE := 10 25 50 100 200
+results-aloha-curve: aloha-env
+	for tn in $(ALOHA_TASKS); do t=$${tn%%:*}; n=$${tn#*:}; \
+	  test -d $(ALOHA)/$${n}_state_200 || $(ALOHA_VENV)/bin/gpi data generate aloha --task $$t \
+	    --no-images --keep 200 --out $(ALOHA)/$${n}_state_200 --quiet || exit 1; \
+	  for N in $(ALOHA_CURVE); do \
+	    $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --demos $(ALOHA)/$${n}_state_200 \
+	      --n-demos $$N --protocol heldout --out results/aloha_$${n}_state_n$$N.json \
 	      --quiet || exit 1; \
 	  done; \
 	done

@@ -56,7 +56,7 @@ def test_restage_gives_monotone_rates_ending_at_success_and_changes_nothing_else
 
 @pytest.mark.parametrize(
     "path",
-    sorted(RESULTS.glob("aloha_*_state_h*.json")) + sorted(RESULTS.glob("aloha_*_pixels.json")),
+    sorted(RESULTS.glob("aloha_*_state_*.json")) + sorted(RESULTS.glob("aloha_*_pixels.json")),
     ids=lambda p: p.name,
 )
 def test_committed_aloha_rows_carry_their_stage_rates(path):
