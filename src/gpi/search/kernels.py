@@ -369,7 +369,7 @@ def _golden(XT, b, F, j, a, z, PI, PF, prep, prepared, limit):
                 best = fz
                 best_s = z
             return best, best_s
-    return np.inf, 0.0
+    return np.inf, 0.0  # not reached (step 44 returns); numba types every path
 
 
 @njit(inline="always", cache=True, error_model="numpy")

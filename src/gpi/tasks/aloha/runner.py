@@ -167,7 +167,7 @@ class AlohaEpisodeEnv:
         return self.obs["images"]["top"]
 
     def record(self, i: int, stats, recorded: bool) -> dict:
-        return {"max_reward": max(0.0, stats.max_reward) / SUCCESS_REWARD,
+        reward = max(0.0, stats.max_reward)
+        return {"max_reward": reward / SUCCESS_REWARD,
                 "success": stats.success, "first_success_step": stats.first_success_step,
-                "steps": stats.steps,
-                **stage_flags(self.task, max(0.0, stats.max_reward))}  # fmt: skip
+                "steps": stats.steps, **stage_flags(self.task, reward)}  # fmt: skip
