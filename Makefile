@@ -267,7 +267,7 @@ aloha-env: $(ALOHA_VENV)/.installed
 # the ALOHA tests, in the ALOHA environment (the main venv skips them)
 aloha-check: aloha-env
 	$(ALOHA_VENV)/bin/python -m pytest -q -p no:cacheprovider tests/test_aloha_task.py \
-	  tests/test_aloha_data.py
+	  tests/test_aloha_data.py tests/test_aloha_frames.py
 
 ALOHA := out/aloha
 ALOHA_TASKS := transfer-cube:transfer_cube insertion:insertion
@@ -280,16 +280,20 @@ generate-aloha: aloha-env
 results-aloha: aloha-env
 	for tn in $(ALOHA_TASKS); do t=$${tn%%:*}; n=$${tn#*:}; \
 	  $(ALOHA_VENV)/bin/gpi sweep aloha --task $$t --demos $(ALOHA)/$${n}_state \
-	    --workers 1 --out docs/sweeps/aloha_$${n}_tune.json || exit 1; \
+	    --from-preset --axes frame --workers 1 \
+	    --out docs/sweeps/aloha_$${n}_frame_tune.json || exit 1; \
+	  $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --demos $(ALOHA)/$${n}_state \
+	    --protocol heldout --out results/aloha_$${n}_state.json --quiet || exit 1; \
 	  for h in 100 10 1; do \
 	    $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --demos $(ALOHA)/$${n}_state \
-	      --protocol heldout --horizon $$h --out results/aloha_$${n}_state_h$$h.json \
-	      --quiet || exit 1; \
+	      --protocol heldout --frame joints --horizon $$h \
+	      --out results/aloha_$${n}_state_h$$h.json --quiet || exit 1; \
 	  done; \
 	done
 
-# ALOHA's data curve on state: the preset (chosen at 50 demos) on the first N of 200
-# scripted demos (seeds from 12,000,000; the first 50 are the set above), heldout, H = 100
+# ALOHA's data curve on state: the preset (chosen at 50 demos; the object frame) on the
+# first N of 200 scripted demos (seeds from 12,000,000; the first 50 are the set above),
+# heldout, H = 100; and the joint frame's curve beside it
 ALOHA_CURVE := 10 25 50 100 200
 results-aloha-curve: aloha-env
 	for tn in $(ALOHA_TASKS); do t=$${tn%%:*}; n=$${tn#*:}; \
@@ -297,8 +301,11 @@ results-aloha-curve: aloha-env
 	    --no-images --keep 200 --out $(ALOHA)/$${n}_state_200 --quiet || exit 1; \
 	  for N in $(ALOHA_CURVE); do \
 	    $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --demos $(ALOHA)/$${n}_state_200 \
-	      --n-demos $$N --protocol heldout --out results/aloha_$${n}_state_n$$N.json \
+	      --n-demos $$N --protocol heldout --out results/aloha_$${n}_state_object_n$$N.json \
 	      --quiet || exit 1; \
+	    $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --demos $(ALOHA)/$${n}_state_200 \
+	      --n-demos $$N --protocol heldout --frame joints \
+	      --out results/aloha_$${n}_state_n$$N.json --quiet || exit 1; \
 	  done; \
 	done
 

@@ -97,9 +97,10 @@ def test_generation_writes_act_episodes_and_refuses_evaluation_seeds(demo_dir, t
 
 
 def test_on_a_demo_state_gpi_commands_the_demos_target(demo_dir):
-    """λ1 = λ2 = 1, K = 1, H = 1: q + (a_κ − q_κ) + (q_κ − q) = a_κ under position control."""
+    """The joint frame, λ1 = λ2 = 1, K = 1, H = 1: q + (a_κ − q_κ) + (q_κ − q) = a_κ
+    under position control."""
     demos, _ = load_aloha_demos("transfer-cube", demo_dir[0])
-    pol = AlohaGPI("transfer-cube", AlohaConfig().replace(horizon=1)).fit(demos)
+    pol = AlohaGPI("transfer-cube", AlohaConfig(frame="joints").replace(horizon=1)).fit(demos)
     for t in (0, 150, 300):
         x = demos.observations[1][t]
         e = pol.explain(x)  # κ: this state, or one the float32 store cannot tell from it

@@ -138,6 +138,11 @@ class GPIRuntime:
         self.last_query: Query | None = None  # the last search, for explanations
         self.last_input: np.ndarray | None = None  # the (noisy) states it searched from
         self.last_envs = np.zeros(0, dtype=np.int64)  # the env of each of its rows
+        # κ of the last step, query or follow, one row per stepped row: the flat index on
+        # each composed demo and its weight (0 where fewer than k demos were composed);
+        # None on the act-only path. What an adapter composing its own flows reads
+        self.step_flat: np.ndarray | None = None
+        self.step_weight: np.ndarray | None = None
         self.queried = np.zeros(n_envs, dtype=bool)  # which envs searched in the last step
         self._all_envs = np.arange(n_envs)
         self._all_envs_query = np.ones(n_envs, dtype=bool)
@@ -204,20 +209,24 @@ class GPIRuntime:
         envs, everyone = self._all_envs, self._all_envs_query
         if B != self.n_envs:  # stateless: a batch of any size
             envs, everyone = np.arange(B), np.ones(B, dtype=bool)
+        K = self.policy.k
         if self._act_only:  # nothing reads the query: the policy's act-only path
             self.queried = everyone
             self.last_input, self.last_envs = X, envs
+            self.step_flat = self.step_weight = None
             u = self.policy.act_batch(X)
         elif opt.horizon == 1:  # every env searches every step
             self.queried = everyone
-            u = self._query(X, envs).copy()
+            self.step_flat, self.step_weight = np.zeros((B, K)), np.zeros((B, K))
+            u = self._query(X, envs, np.arange(B)).copy()
         else:
             self.queried = self._t % opt.horizon == 0
             query_envs = np.flatnonzero(self.queried)
             follow_envs = np.flatnonzero(~self.queried)
             u = np.zeros((self.n_envs, self.policy.demos_.action_dim))
+            self.step_flat, self.step_weight = np.zeros((B, K)), np.zeros((B, K))
             if query_envs.size:
-                u[query_envs] = self._query(X, query_envs)
+                u[query_envs] = self._query(X, query_envs, query_envs)
             if follow_envs.size:
                 u[follow_envs] = self._follow(X, follow_envs)
         a = opt.smoothing
@@ -233,7 +242,8 @@ class GPIRuntime:
         return u[0] if single else u
 
     # -- internals ---------------------------------------------------------------------
-    def _query(self, X, envs) -> np.ndarray:
+    def _query(self, X, envs, rows) -> np.ndarray:
+        """The search for envs `envs` (their rows `rows` of this step)."""
         opt, pol = self.options, self.policy
         d = pol.demos_
         Xq = X[envs].copy()
@@ -278,6 +288,9 @@ class GPIRuntime:
         self.last_query, self.last_input, self.last_envs = q, Xq, envs
         full = q.demo.size == 0 or q.demo.min() >= 0  # every row composed k demos
         flats = q.index + d.starts[q.demo if full else np.maximum(q.demo, 0)]
+        cols = q.demo.shape[1]  # fewer than k where fewer demos are visible
+        self.step_flat[rows, :cols] = np.where(q.demo >= 0, flats, 0.0)
+        self.step_weight[rows, :cols] = np.where(q.demo >= 0, q.weight, 0.0)
         nearest = None
         if opt.suppress_steps > 0:
             nearest = np.rint(flats if full else np.where(q.demo >= 0, flats, 0.0)).astype(np.int64)
@@ -304,5 +317,6 @@ class GPIRuntime:
             flat = np.minimum(self._plan_flat[b] + h, d.ends[demo] - 1.0)
             _, prog, attr = pol.flows(X[b : b + 1], flat[None])
             w = self._plan_weight[b]
+            self.step_flat[b, : flat.size], self.step_weight[b, : w.size] = flat, w
             out[row] = np.sum(w[:, None] * (prog + attr)[0], axis=0)
         return out

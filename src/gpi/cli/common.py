@@ -93,7 +93,9 @@ GPI_OPTS = [
 ]  # fmt: skip
 # PushT's own fields beside them (PushTConfig)
 PUSHT_OPTS = [
-    ("--frame", "frame", str, "relative (block frame, appendix C.1) or absolute"),
+    ("--frame", "frame", str,
+     "object (the agent in the block frame, appendix C.1's relative; default) or world "
+     "(absolute); the older names relative / absolute are read too"),
     ("--stop-at-end", "stop_at_end", parse_bool,
      "zero progression at a demo's last state (true/false)"),
     ("--w-agent", "w_agent", float, "weight of the agent distance (/512)"),

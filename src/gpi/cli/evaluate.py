@@ -155,9 +155,10 @@ def _parser_eval_robomimic(esub) -> None:
         help="weight of the object terms in the metric",
     )  # fmt: skip
     r.add_argument(
-        "--attraction-frame", dest="attraction_frame", default=None, choices=["world", "object"],
-        help="position pull toward κ's eef (world), or κ's pose relative to the object, "
-        "and the object itself once held (object)",
+        "--frame", "--attraction-frame", dest="attraction_frame", default=None,
+        choices=["world", "object"],
+        help="position pull toward κ's eef (world), or κ's pose relative to the object "
+        "while κ approaches it, the object itself once held (object; gpi.frames)",
     )  # fmt: skip
     r.add_argument(
         "--gripper", default=None, choices=["blend", "binary"],
@@ -216,6 +217,10 @@ def _parser_eval_aloha(esub) -> None:
     r.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
     r.add_argument("--policy", default="gpi", choices=["gpi"])
     add_gpi_options(r)
+    r.add_argument("--frame", dest="frame", default=None, choices=["object", "world", "joints"],
+                   help="state: object (the grippers' motion in the approached object's "
+                   "frame, through IK; default), world (the same in world coordinates) or "
+                   "joints (GPI on the joint targets)")  # fmt: skip
     r.add_argument("--object-weight", dest="object_weight", type=float, default=None,
                    help="state: rad of joint motion per m of object position in the "
                    "metric")  # fmt: skip

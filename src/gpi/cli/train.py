@@ -26,8 +26,8 @@ from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
 from gpi.eval.protocols import parse_seed_range
 from gpi.eval.sweep import sweep
 from gpi.fit import ACTION_KINDS, FORMATS, fit_from_data
-from gpi.tasks.aloha.policy import record_embed_weight
-from gpi.tasks.aloha.tune import ALOHA_AXES, aloha_sweep_task
+from gpi.tasks.aloha.policy import ALOHA_PRESETS, record_embed_weight
+from gpi.tasks.aloha.tune import ALOHA_AXES, FRAME_AXIS, aloha_sweep_task
 from gpi.tasks.pusht import (
     PUSHT_PRESETS,
     add_pusht_demos,
@@ -372,10 +372,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_config_sweep(args: argparse.Namespace, task, axes) -> int:
+def _run_config_sweep(args: argparse.Namespace, task, axes, start=None) -> int:
 
     seeds = parse_seed_range(args.seeds) if args.seeds else None
-    result = sweep(task, args.out, axes=axes, seeds=seeds, workers=args.workers,
+    result = sweep(task, args.out, start=start, axes=axes, seeds=seeds, workers=args.workers,
                    resume=args.resume)  # fmt: skip
     print(json.dumps(result["chosen"], indent=2))
     print(args.out)
@@ -416,6 +416,11 @@ def _parser_sweep_aloha(ssub) -> None:
     s = ssub.add_parser("aloha", help="ALOHA (state) sweep over the horizon, K, λ2, object weight")
     s.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
     s.add_argument("--demos", required=True, help="ALOHA episode folder")
+    s.add_argument("--axes", nargs="+", default=None,
+                   choices=[name for name, _ in ALOHA_AXES + [FRAME_AXIS]],
+                   help="these axes, in this order (default: all but the frame)")  # fmt: skip
+    s.add_argument("--from-preset", action="store_true",
+                   help="start from the task's preset instead of the defaults")  # fmt: skip
     _add_config_sweep_arguments(s, "300000:300050")
     s.set_defaults(func=_cmd_sweep_aloha)
 
@@ -424,7 +429,11 @@ def _cmd_sweep_aloha(args: argparse.Namespace) -> int:
     require("sweep aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
 
     task = aloha_sweep_task(args.task, args.demos, args.n_demos)
-    return _run_config_sweep(args, task, ALOHA_AXES)
+    axes = ALOHA_AXES
+    if args.axes:
+        axes = [next(a for a in ALOHA_AXES + [FRAME_AXIS] if a[0] == name) for name in args.axes]
+    start = ALOHA_PRESETS[args.task] if args.from_preset else None
+    return _run_config_sweep(args, task, axes, start)
 
 
 def _parser_baseline_train(bsub) -> None:

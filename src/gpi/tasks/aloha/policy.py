@@ -9,6 +9,11 @@ grippers (× `grip_weight` rad per unit); the objects' positions (× `object_wei
 rad per m) and orientations (quaternion geodesic × `object_rot_weight`) are
 environment terms: they rank demos, attraction never acts on them.
 
+Frames (`AlohaConfig.frame`, `gpi.frames`): "object" (the presets) composes each
+gripper's motion in the frame of the object its arm approaches and maps it to
+joint targets through the env's own kinematics (`AlohaFrameAdapter`); "world" the
+same in world coordinates; "joints" is GPI on the joint targets, below.
+
 The env takes absolute joint targets. GPI's velocity form on the joints: the
 progression at κ is the demo's command offset u(κ) = a_κ − q_κ (where the demo's
 target led its joints), the attraction is the pull onto the curve q_κ − q, and
@@ -33,9 +38,18 @@ import numpy as np
 
 from gpi.control import Adapter, GPIController, GPIParams, TaskConfig
 from gpi.encoders.aloha_action import AlohaActionEncoder, read_embedding_database
+from gpi.frames import (
+    frame_name,
+    hold_phases,
+    quat_wxyz_to_matrix,
+    rotation_exp,
+    rotation_log,
+    se3_map,
+)
 from gpi.io import write_json
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.tasks.aloha.env import check_task
+from gpi.tasks.aloha.kinematics import ARM_OBJECT, AlohaKinematics
 from gpi.training import read_checkpoint
 
 __all__ = [
@@ -59,6 +73,7 @@ GRIPPERS = (6, 13)
 N_OBJECTS = {"transfer-cube": 1, "insertion": 2}
 N_EMBED = 14  # the predicted action
 OBS_KINDS = ("state", "pixels")
+ALOHA_FRAMES = ("object", "world", "joints")
 # compared on the encoder's validation episodes by `select_embed_weight`
 EMBED_WEIGHTS = (0.0, 0.3, 1.0, 3.0, 10.0)
 
@@ -77,11 +92,17 @@ class AlohaConfig(TaskConfig):
     object_weight: float = 10.0  # rad per m of object position
     object_rot_weight: float = 0.1  # rad per rad of object rotation
     embed_weight: float = 1.0  # pixels: rad per unit of embedding distance (rad, like joints)
+    # "object": the grippers' motion composed in the approached object's frame and
+    # mapped to joints by IK (`AlohaFrameAdapter`); "world": the same in world
+    # coordinates; "joints": GPI on the joint targets themselves (`AlohaAdapter`; the
+    # class default, the policy the joint sweeps tuned; the state presets use "object")
+    frame: str = "joints"
     gpi: GPIParams = field(default_factory=_aloha_gpi)
 
     def __post_init__(self):
         if self.gpi.k < 1:
             raise ValueError(f"k: expected >= 1, got {self.gpi.k}")
+        object.__setattr__(self, "frame", frame_name(self.frame, ALOHA_FRAMES))
 
 
 # chosen on the ALOHA `tune` seeds only, every run in docs/sweeps/aloha_<task>_tune.md
@@ -90,10 +111,17 @@ class AlohaConfig(TaskConfig):
 # lost (74%); second pass: K = 3 88%, then K = 2 with β = 0.1 (a softmax that blends
 # the two) 88% with the higher reward. insertion (50 tune seeds): H = 1 / 10 / 100:
 # 10 / 28 / 32%; λ2 = 0.5: 40%; the object weight 3: 42%; second pass: K = 3 44%,
-# then K = 3 with β = 0.1: 66% (K = 2: 62%, β = 0.03: 56%)
+# then K = 3 with β = 0.1: 66% (K = 2: 62%, β = 0.03: 56%). Those ran in the joint
+# frame; at those settings the object frame then scored 100% against 88%
+# (transfer-cube) and 94% against 66% (insertion) on the same tune seeds
+# (docs/sweeps/aloha_<task>_frame_tune.md): the presets use it
 ALOHA_PRESETS: dict[str, AlohaConfig] = {
-    "transfer-cube": AlohaConfig().replace(horizon=100, object_weight=30.0, k=2, beta=0.1),
-    "insertion": AlohaConfig().replace(horizon=100, lambda2=0.5, object_weight=3.0, k=3, beta=0.1),
+    "transfer-cube": AlohaConfig(frame="object").replace(
+        horizon=100, object_weight=30.0, k=2, beta=0.1
+    ),
+    "insertion": AlohaConfig(frame="object").replace(
+        horizon=100, lambda2=0.5, object_weight=3.0, k=3, beta=0.1
+    ),
 }
 
 
@@ -101,8 +129,8 @@ ALOHA_PRESETS: dict[str, AlohaConfig] = {
 # weight is the encoder's own choice on its validation episodes (config.json), used
 # unless the config overrides it
 ALOHA_PIXEL_PRESETS: dict[str, AlohaConfig] = {
-    "transfer-cube": AlohaConfig().replace(horizon=100),
-    "insertion": AlohaConfig().replace(horizon=100),
+    "transfer-cube": AlohaConfig(frame="joints").replace(horizon=100),
+    "insertion": AlohaConfig(frame="joints").replace(horizon=100),
 }
 
 
@@ -151,8 +179,8 @@ def aloha_metric(task: str, cfg: AlohaConfig, obs: str = "state"):
 
 
 class AlohaAdapter(Adapter):
-    """ALOHA's part of GPI's controller: the state as it is; the env command is the
-    joints plus the runtime's offset, q + u (absolute joint targets)."""
+    """ALOHA's part of GPI's controller in the "joints" frame: the state as it is; the
+    env command is the joints plus the runtime's offset, q + u (absolute joint targets)."""
 
     def __init__(self, task: str, obs: str):
         self.task, self.obs = task, obs
@@ -162,6 +190,88 @@ class AlohaAdapter(Adapter):
 
     def to_dict(self) -> dict:
         return {"aloha_task": self.task, "obs": self.obs}
+
+
+class AlohaFrameAdapter(AlohaAdapter):
+    """ALOHA in the "object" (or "world") frame, through the arms' kinematics.
+
+    At fit (`prepare`), from the demos alone: each demo state's grasp-point poses G_κ
+    (forward kinematics of its joints) and G*_κ (of its joint target), its objects'
+    poses, and per arm whether it holds its object (`gpi.frames.hold_phases`: the
+    gripper command below half in contact with the object, by the env's contact
+    pairs). At each step, per arm and per composed κ (the runtime's, query or
+    follow), with M the rigid map carrying κ's object pose onto the current one
+    (the identity while κ holds it, or in the "world" frame):
+        v = λ1 · M·(G*_κ ⊖ G_κ)  +  λ2 · (M·G_κ ⊖ G),
+    the progression (the demo's own motion, in the object's frame) and the
+    attraction (toward κ's pose placed at the current object), weighted over the
+    K demos; the arm's joint targets bring G to G ⊕ v by damped least squares on
+    the site Jacobian (`AlohaKinematics.solve`). Grippers: the runtime's command,
+    as in the joint frame."""
+
+    needs_query = True
+
+    def __init__(self, task: str, obs: str, frame: str, lambda1: float, lambda2: float):
+        super().__init__(task, obs)
+
+        self.frame, self.lambda1, self.lambda2 = frame, float(lambda1), float(lambda2)
+        self.kin = AlohaKinematics(task)
+        self.arm_object = ARM_OBJECT[task]
+
+    def prepare(self, policy) -> None:
+        """The per-demo-state tables the composition reads (see the class)."""
+
+        d = policy.demos_
+        X = np.asarray(d.states, np.float64)
+        targets = X[:, :N_JOINTS] + np.asarray(d.actions, np.float64)
+        self.P, self.R = self.kin.grasp_poses(X[:, :N_JOINTS])
+        Pa, Ra = self.kin.grasp_poses(targets)
+        self.v_prog = Pa - self.P
+        self.w_prog = rotation_log(Ra @ np.swapaxes(self.R, -1, -2))
+        n_obj = N_OBJECTS[self.task]
+        objects = X[:, N_JOINTS : N_JOINTS + 7 * n_obj].reshape(len(X), n_obj, 7)
+        self.obj_t, self.obj_R = objects[..., :3], quat_wxyz_to_matrix(objects[..., 3:])
+        arm_obj = ARM_OBJECT[self.task]
+        self.hold = np.zeros((len(X), 2), dtype=bool)
+        for a, b in zip(d.starts.tolist(), d.ends.tolist()):
+            for arm in range(2):
+                o = arm_obj[arm]
+                near = np.linalg.norm(self.P[a:b, arm] - self.obj_t[a:b, o], axis=-1) < 0.05
+
+                def contact(t, a=a, arm=arm, o=o, near=near):  # the env's contact pairs
+                    return bool(near[t]) and bool(self.kin.contacts(X[a + t])[arm, o])
+
+                self.hold[a:b, arm] = hold_phases(targets[a:b, GRIPPERS[arm]] < 0.5, contact)
+
+    def env_action(self, obs: np.ndarray, u: np.ndarray, runtime) -> np.ndarray:
+        X = np.asarray(obs, np.float64)
+        out = X[:, :N_JOINTS] + u  # grippers, and the IK's start: the joint-frame command
+        flat_all = np.rint(runtime.step_flat).astype(np.int64)
+        n_obj = N_OBJECTS[self.task]
+        o = list(self.arm_object)
+        arms = [i for i in range(N_JOINTS) if i not in GRIPPERS]
+        for b in range(len(X)):
+            flat, w = flat_all[b], runtime.step_weight[b]
+            P, R = self.kin.grasp_poses(X[b, :N_JOINTS])  # (2, 3), (2, 3, 3)
+            obj = X[b, N_JOINTS : N_JOINTS + 7 * n_obj].reshape(n_obj, 7)[o]
+            # (K, 2): the map from κ's object pose to the current one, per arm
+            A, t = se3_map(self.obj_t[flat][:, o], self.obj_R[flat][:, o], obj[:, :3],
+                           quat_wxyz_to_matrix(obj[:, 3:]))  # fmt: skip
+            world = self.hold[flat] | (self.frame == "world")
+            A = np.where(world[..., None, None], np.eye(3), A)
+            t = np.where(world[..., None], 0.0, t)
+            prog_v = np.einsum("kaij,kaj->kai", A, self.v_prog[flat])
+            prog_w = np.einsum("kaij,kaj->kai", A, self.w_prog[flat])
+            att_v = np.einsum("kaij,kaj->kai", A, self.P[flat]) + t - P
+            att_w = rotation_log(A @ self.R[flat] @ np.swapaxes(R, -1, -2))
+            v = np.einsum("k,kai->ai", w, self.lambda1 * prog_v + self.lambda2 * att_v)
+            om = np.einsum("k,kai->ai", w, self.lambda1 * prog_w + self.lambda2 * att_w)
+            joints = self.kin.solve(out[b], P + v, rotation_exp(om) @ R)
+            out[b, arms] = joints[arms]
+        return out
+
+    def to_dict(self) -> dict:
+        return {**super().to_dict(), "frame": self.frame}
 
 
 class AlohaGPI(GPIController):
@@ -176,6 +286,11 @@ class AlohaGPI(GPIController):
         self.task = task
         self.obs = obs
         self.config = config or with_overrides(task, None, obs)
+        if obs == "pixels" and self.config.frame != "joints":
+            raise ValueError(
+                f"frame: {self.config.frame!r} needs the objects' poses, which the pixel "
+                "policy (the action CNN) does not observe; use 'joints'"
+            )
 
     def fit(self, demos) -> AlohaGPI:
         cfg = self.config
@@ -191,7 +306,13 @@ class AlohaGPI(GPIController):
         metric = aloha_metric(self.task, cfg, self.obs)
         policy = cfg.gpi.policy(metric, list(range(N_JOINTS))).fit(states, offsets)
         self.n_demos_ = len(states)
-        self.bind(policy, AlohaAdapter(self.task, self.obs), cfg.gpi.runtime)
+        if cfg.frame == "joints":
+            adapter = AlohaAdapter(self.task, self.obs)
+        else:
+            g = cfg.gpi
+            adapter = AlohaFrameAdapter(self.task, self.obs, cfg.frame, g.lambda1, g.lambda2)
+            adapter.prepare(policy)
+        self.bind(policy, adapter, cfg.gpi.runtime)
         return self
 
     def to_dict(self) -> dict:

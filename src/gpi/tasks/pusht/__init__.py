@@ -12,8 +12,9 @@ in one place:
 * env:   target = agent position + u.
 
 Frames (appendix C.1):
-* "absolute": features are the state itself;
-* "relative" (object-centric): the agent position in the block frame,
+* "world" (the paper's absolute): features are the state itself;
+* "object" (the paper's relative, object-centric; `gpi.frames`): the agent
+  position in the block frame,
   p̃ = R(−θ)(p_a − p_b); displacements rotate, ũ = R(−θ)u. Positions map
   back as R(θ)p̃ + p_b, displacements (progression, attraction) only rotate:
   u = R(θ)ũ.

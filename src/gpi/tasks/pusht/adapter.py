@@ -1,28 +1,22 @@
-"""PushT features, frames and action units between gym-pusht and the core (see the package doc)."""
+"""PushT features, frames and action units between gym-pusht and the core (see the package doc).
+
+The block frame is `gpi.frames`' SE(2) object frame: the pusher approaches the block
+for the whole demo (it never grasps), so every demo state is in the block's frame."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from gpi.control import Adapter
+from gpi.frames import frame_name, rotate, se2_from_frame, se2_to_frame
 from gpi.metrics import Angle, Euclidean, StateMetric, Term
 
 __all__ = ["WORKSPACE", "FRAMES", "rotate", "pusht_metric", "PushTAdapter"]
 
 WORKSPACE = 512.0
-FRAMES = ("relative", "absolute")
-
-
-def rotate(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R(θ)·v for v (..., 2), written out elementwise (the same bits for any batch shape)."""
-    theta = np.asarray(theta, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
-    c, s = np.cos(theta), np.sin(theta)
-    x, y = v[..., 0], v[..., 1]
-    out = np.empty(np.broadcast_shapes(np.shape(x), np.shape(c)) + (2,))
-    out[..., 0] = c * x - s * y
-    out[..., 1] = s * x + c * y
-    return out
+# "object": the agent in the block frame (appendix C.1's relative frame); "world": the
+# state as it is (the paper's absolute). The older names are read too (`frame_name`)
+FRAMES = ("object", "world")
 
 
 def pusht_metric(w_agent: float = 1.0, w_block: float = 1.0, w_angle: float = 1.0) -> StateMetric:
@@ -40,38 +34,36 @@ def pusht_metric(w_agent: float = 1.0, w_block: float = 1.0, w_angle: float = 1.
 class PushTAdapter(Adapter):
     """Converts env states and actions to GPI features and velocities, and back."""
 
-    def __init__(self, frame: str = "relative"):
-        if frame not in FRAMES:
-            raise ValueError(f"frame: expected one of {FRAMES}, got {frame!r}")
-        self.frame = frame
+    def __init__(self, frame: str = "object"):
+        self.frame = frame_name(frame, FRAMES)
 
     def features(self, state: np.ndarray) -> np.ndarray:
         """Env states (..., 5) → GPI features (..., 5)."""
         state = np.asarray(state, dtype=np.float64)
-        if self.frame == "absolute":
+        if self.frame == "world":
             return state.copy()
         out = state.copy()
-        out[..., 0:2] = rotate(-state[..., 4], state[..., 0:2] - state[..., 2:4])
+        out[..., 0:2] = se2_to_frame(state[..., 2:4], state[..., 4], state[..., 0:2])
         return out
 
     def velocity_from_env(self, state: np.ndarray, target: np.ndarray) -> np.ndarray:
         """Env target positions → GPI velocities in the feature frame."""
         state = np.asarray(state, dtype=np.float64)
         u = np.asarray(target, dtype=np.float64) - state[..., 0:2]
-        return u if self.frame == "absolute" else rotate(-state[..., 4], u)
+        return u if self.frame == "world" else rotate(-state[..., 4], u)
 
     def velocity_to_world(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
         """A GPI velocity (feature frame) → a world displacement (only rotates)."""
         u = np.asarray(u, dtype=np.float64)
-        return u if self.frame == "absolute" else rotate(np.asarray(state)[..., 4], u)
+        return u if self.frame == "world" else rotate(np.asarray(state)[..., 4], u)
 
     def position_to_world(self, state: np.ndarray, p: np.ndarray) -> np.ndarray:
         """An agent position in features → world pixels: R(θ)p̃ + p_b (relative)."""
         p = np.asarray(p, dtype=np.float64)
-        if self.frame == "absolute":
+        if self.frame == "world":
             return p
         state = np.asarray(state)
-        return rotate(state[..., 4], p) + state[..., 2:4]
+        return se2_from_frame(state[..., 2:4], state[..., 4], p)
 
     def env_action(self, state: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
         """Target position for the env: agent position + world displacement, in [0, 512]."""
@@ -93,7 +85,7 @@ class PushTAdapter(Adapter):
 
     def from_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
         u = np.asarray(u, dtype=np.float64)
-        return u if self.frame == "absolute" else rotate(-np.asarray(features)[..., 4], u)
+        return u if self.frame == "world" else rotate(-np.asarray(features)[..., 4], u)
 
     def demos(self, states: list[np.ndarray], targets: list[np.ndarray]):
         """Demo episodes (states, env actions) → (features, velocities) per episode."""

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gpi.control import GPIParams, TaskConfig
+from gpi.frames import frame_name
 from gpi.metrics import StateMetric
 from gpi.policy import GPIPolicy
 from gpi.runtime import RuntimeOptions
@@ -36,7 +37,7 @@ class PushTConfig(TaskConfig):
     """One PushT GPI policy: adapter frame, metric weights, and GPI's parameters
     (`gpi`: k, β, λ, projection, backend and the runtime options)."""
 
-    frame: str = "relative"
+    frame: str = "object"  # `gpi.frames`' names; "relative" / "absolute" are read too
     w_agent: float = 1.0
     w_block: float = 1.0
     w_angle: float = 1.0
@@ -48,8 +49,7 @@ class PushTConfig(TaskConfig):
     gpi: GPIParams = field(default_factory=_pusht_gpi)
 
     def __post_init__(self):
-        if self.frame not in FRAMES:
-            raise ValueError(f"frame: expected one of {FRAMES}, got {self.frame!r}")
+        object.__setattr__(self, "frame", frame_name(self.frame, FRAMES))
 
     @classmethod
     def from_dict(cls, d: dict) -> PushTConfig:
@@ -129,7 +129,7 @@ def _latent_preset() -> PushTConfig:
     # just used left out at the next step (the paper's), and the latent's weight
     # against the agent's chosen on tune seeds (docs/sweeps/pusht_latent_tune.json)
     return PushTConfig().replace(
-        frame="absolute",
+        frame="world",
         w_latent=0.1,
         k=1,
         lambda1=1.0,

@@ -179,17 +179,17 @@ def build_latent_policy(
     targets: list[np.ndarray],
 ) -> GPIPolicy:
     """GPI on [agent position, latent] per demo state; velocities in the world frame."""
-    if config.frame != "absolute":
+    if config.frame != "world":
         raise ValueError(
-            f"frame: a latent encoder gives no block frame; expected 'absolute', "
-            f"got {config.frame!r}"
+            "frame: a latent encoder gives no block frame; expected 'world' (the paper's "
+            f"absolute), got {config.frame!r}"
         )
     lengths = [s.shape[0] for s in states]
     if sum(lengths) != latents.shape[0]:
         raise ValueError(
             f"latents: {latents.shape[0]} rows for {sum(lengths)} demo states (another dataset?)"
         )
-    adapter = PushTAdapter("absolute")
+    adapter = PushTAdapter("world")
     parts = np.split(np.asarray(latents, np.float64), np.cumsum(lengths)[:-1])
     feats = [np.concatenate([s[:, 0:2], z], axis=1) for s, z in zip(states, parts)]
     vels = [adapter.velocity_from_env(s, a) for s, a in zip(states, targets)]

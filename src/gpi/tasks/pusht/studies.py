@@ -154,7 +154,9 @@ def _demos_study(g: _Grid) -> Study:
                         group=f"human {size}, {frame}",
                     )
                 )
-    pts += _generated_points(g.point, g.generated, int(lengths.sum()), g.base.frame)
+    # series say the paper's names (relative / absolute) for gpi.frames' object / world
+    paper_name = {"object": "relative", "world": "absolute"}.get(g.base.frame, g.base.frame)
+    pts += _generated_points(g.point, g.generated, int(lengths.sum()), paper_name)
     return Study(
         title="Number of demonstrations (human subsets, then human + generated)",
         xlabel="demonstration states (log)",

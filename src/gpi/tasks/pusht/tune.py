@@ -24,7 +24,7 @@ __all__ = [
 
 # (axis name, values); a value is a dict of PushTConfig fields (runtime fields flat).
 PUSHT_AXES: list[tuple[str, list[dict]]] = [
-    ("frame", [{"frame": "relative"}, {"frame": "absolute"}]),
+    ("frame", [{"frame": "object"}, {"frame": "world"}]),
     ("projection", [{"projection": "curve"}, {"projection": "sample"}]),
     ("stop_at_end", [{"stop_at_end": True}, {"stop_at_end": False}]),
     ("k", [{"k": v} for v in (1, 2, 3, 5, 10)]),

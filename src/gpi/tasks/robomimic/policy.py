@@ -29,6 +29,7 @@ import numpy as np
 
 from gpi.baselines.knn import KNNPolicy
 from gpi.control import Adapter, ControllerBase, GPIController, GPIParams, TaskConfig
+from gpi.frames import hold_phases, to_frame
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.tasks.robomimic.env import OBS_KEYS, POS_SCALE, ROT_SCALE, check_task
 
@@ -62,6 +63,11 @@ GRIPPER_MODES = ("blend", "binary")
 RELATIVE_QUAT_MODES = ("chord", "geodesic", "off")
 # the object's world position within object-state
 OBJECT_POS = {"lift": slice(0, 3), "can": slice(7, 10), "square": slice(7, 10)}
+# the task's grasp test from the state (robosuite's own reads contacts, which the state
+# lacks): the object's position within this distance of the eef. Can's scripted demos
+# close with the can 0.7 cm (median), at most 1.8 cm, from the eef; Square's nut is
+# held by its handle, about 5.4 cm from the nut's centre (not yet checked on its demos)
+GRASP_RADIUS = {"lift": 0.03, "can": 0.03, "square": 0.1}
 
 
 def _arm_gpi() -> GPIParams:
@@ -248,16 +254,30 @@ class ArmAdapter(Adapter):
             action[:, 6] = np.where(action[:, 6] > 0.0, 1.0, -1.0)
         return np.clip(action, -1.0, 1.0)
 
+    def prepare(self, policy) -> None:
+        """Per demo state, whether the arm holds the object (`gpi.frames.hold_phases`):
+        κ's gripper command (the progression's, +1 closes) closed while the object is
+        within `GRASP_RADIUS` of the eef, the task's grasp test read from the state."""
+        d = policy.demos_
+        closed = policy.tangent_actions_[:, 6] > 0.0
+        o = ROBOT_DIM + np.arange(OBJECT_POS[self.task].start, OBJECT_POS[self.task].stop)
+        near = np.linalg.norm(d.states[:, o] - d.states[:, :3], axis=1) < GRASP_RADIUS[self.task]
+        self.hold_ = np.zeros(d.n_states)
+        for a, b in zip(d.starts.tolist(), d.ends.tolist()):
+            self.hold_[a:b] = hold_phases(closed[a:b], near[a:b])
+
     def _object_pull(self, policy, X: np.ndarray, q) -> np.ndarray:
-        """(B, K, 3) the "object"-frame position pull in action units (`ArmGPI`)."""
+        """(B, K, 3) the "object"-frame position pull in action units (`ArmGPI`): the
+        eef in a translation frame at the object (`gpi.frames.to_frame`) while κ
+        approaches it, the object's own position while κ holds it."""
         d = policy.demos_
         o = ROBOT_DIM + np.arange(OBJECT_POS[self.task].start, OBJECT_POS[self.task].stop)
         flat = np.rint(d.starts[q.demo] + q.index).astype(np.int64)  # κ's state (sample)
-        grip = policy.tangent_actions_[flat, 6].astype(np.float64)  # κ's command
-        h = 0.5 * (np.clip(grip, -1.0, 1.0) + 1.0)[..., None]
+        h = self.hold_[flat][..., None]
         p_k, o_k = q.point[..., :3], q.point[..., o]
         p, obj = X[:, None, :3], X[:, None, o]
-        return ((1.0 - h) * ((p_k - o_k) - (p - obj)) + h * (o_k - obj)) / POS_SCALE
+        approach = to_frame(o_k, None, p_k) - to_frame(obj, None, p)
+        return ((1.0 - h) * approach + h * (o_k - obj)) / POS_SCALE
 
     def to_dict(self) -> dict:
         return {"robomimic_task": self.task}
@@ -270,8 +290,10 @@ class ArmGPI(GPIController):
     Position attraction, per neighbour κ with eef position p_κ and object position
     o_κ, at the state's p and o (in metres, then / 5 cm):
     - frame "world": p_κ − p, the pull onto the curve in the eef coordinates;
-    - frame "object": with h ∈ [0, 1] how closed κ's gripper command is,
-      (1 − h)·[(p_κ − o_κ) − (p − o)] + h·(o_κ − o): before the grasp the arm
+    - frame "object": with h = 1 where κ holds the object (`gpi.frames.hold_phases`:
+      from the step its command closes with the object within `GRASP_RADIUS`, until
+      it opens; 0 before), (1 − h)·[(p_κ − o_κ) − (p − o)] + h·(o_κ − o): before the
+      grasp the arm
       moves what it actuates relative to the object (the eef in the object's
       frame); holding it, moving the eef moves the object, so the pull is on
       the object's position (where κ carried it: the bin, the peg).
@@ -300,7 +322,10 @@ class ArmGPI(GPIController):
             + [0.0] * 4,
         ).fit(states, actions)
         self.n_demos_ = len(states)
-        self.bind(policy, ArmAdapter(self.task, cfg), cfg.gpi.runtime)
+        adapter = ArmAdapter(self.task, cfg)
+        if cfg.attraction_frame == "object":
+            adapter.prepare(policy)
+        self.bind(policy, adapter, cfg.gpi.runtime)
         return self
 
     def explain(self, x: np.ndarray) -> dict[str, np.ndarray]:

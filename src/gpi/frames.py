@@ -1,0 +1,185 @@
+"""Object frames: a demonstration adapted to where the object is (appendix C.1), once.
+
+A *frame* is an object's pose read from the state: SE(2) (position, angle) on
+the plane, SE(3) (position, rotation) for arms, or its position alone (a
+translation frame). A demo's robot part (the agent, an end effector) is
+expressed in the frame of the object it is approaching, and in the world
+frame once the object is held; the policy composes progression and attraction
+there and maps the result back with the current object's pose. Moving the
+object and the robot by one rigid transform then moves the action by it.
+
+The approach / hold switch is read from each demo (`hold_phases`): an arm
+approaches its object from the start until its gripper closes in contact with
+it, holds it until the gripper opens, then approaches again. A task without a
+gripper (PushT's pusher) approaches for the whole demo.
+
+One vocabulary of frame names across tasks (`FRAMES`, the `--frame` option):
+"world" (absolute coordinates), "object" (relative to the approached object),
+and task-specific values of the same option ("joints": ALOHA's joint-space
+policy). The older PushT names "absolute" / "relative" are read as "world" /
+"object" (`frame_name`).
+
+Everything here is numpy on arrays (..., d): one row or a batch, the same bits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "FRAMES",
+    "FRAME_ALIASES",
+    "frame_name",
+    "rotate",
+    "se2_to_frame",
+    "se2_from_frame",
+    "quat_wxyz_to_matrix",
+    "rotation_log",
+    "rotation_exp",
+    "to_frame",
+    "from_frame",
+    "se3_map",
+    "hold_phases",
+]
+
+FRAMES = ("world", "object", "joints", "relative-action")
+FRAME_ALIASES = {"absolute": "world", "relative": "object"}
+
+
+def frame_name(name: str, allowed: tuple[str, ...], what: str = "frame") -> str:
+    """The canonical frame name of `name` (aliases accepted), checked against the
+    values a task offers; a clear error otherwise."""
+    canonical = FRAME_ALIASES.get(name, name)
+    if canonical not in allowed:
+        raise ValueError(f"{what}: expected one of {allowed}, got {name!r}")
+    return canonical
+
+
+# -- SE(2): PushT's block frame -------------------------------------------------------
+def rotate(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(θ)·v for v (..., 2), written out elementwise (the same bits for any batch shape)."""
+    theta = np.asarray(theta, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    c, s = np.cos(theta), np.sin(theta)
+    x, y = v[..., 0], v[..., 1]
+    out = np.empty(np.broadcast_shapes(np.shape(x), np.shape(c)) + (2,))
+    out[..., 0] = c * x - s * y
+    out[..., 1] = s * x + c * y
+    return out
+
+
+def se2_to_frame(origin: np.ndarray, theta: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """A world point p (..., 2) in the frame at `origin` (..., 2) rotated by θ:
+    R(−θ)(p − origin)."""
+    return rotate(-np.asarray(theta, np.float64), np.asarray(p, np.float64) - origin)
+
+
+def se2_from_frame(origin: np.ndarray, theta: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The inverse of `se2_to_frame`: R(θ)p + origin."""
+    return rotate(theta, p) + np.asarray(origin, np.float64)
+
+
+# -- SE(3): arms ------------------------------------------------------------------------
+def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of wxyz quaternions (..., 4) (normalised first)."""
+    q = np.asarray(q, np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def rotation_log(R: np.ndarray) -> np.ndarray:
+    """The axis-angle vectors (..., 3) of rotation matrices (..., 3, 3), angle in [0, π]."""
+    R = np.asarray(R, np.float64)
+    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(cos)
+    axis = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                     R[..., 1, 0] - R[..., 0, 1]], -1)  # fmt: skip
+    s = np.sin(angle)
+    small = s < 1e-6
+    # near 0: log R ≈ the skew part; near π: the axis from the symmetric part
+    scale = np.where(small, 0.5, angle / (2.0 * np.where(small, 1.0, s)))[..., None]
+    out = scale * axis
+    near_pi = small & (cos < 0)
+    if np.any(near_pi):
+        B = (R[near_pi] + np.eye(3)) / 2.0
+        col = np.argmax(np.diagonal(B, axis1=-2, axis2=-1), axis=-1)
+        v = B[np.arange(len(col)), :, col]
+        v /= np.linalg.norm(v, axis=-1, keepdims=True)
+        out[near_pi] = v * np.pi
+    return out
+
+
+def rotation_exp(w: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of axis-angle vectors (..., 3) (Rodrigues)."""
+    w = np.asarray(w, np.float64)
+    angle = np.linalg.norm(w, axis=-1)[..., None, None]
+    K = np.zeros(w.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    K = K - np.swapaxes(K, -1, -2)
+    small = angle < 1e-9
+    a = np.where(small, 1.0, angle)
+    s = np.where(small, 1.0, np.sin(a) / a)
+    c = np.where(small, 0.5, (1.0 - np.cos(a)) / (a * a))
+    return np.eye(3) + s * K + c * (K @ K)
+
+
+def to_frame(origin: np.ndarray, R: np.ndarray | None, p: np.ndarray) -> np.ndarray:
+    """A world point p (..., 3) in the frame at `origin` with rotation R (..., 3, 3):
+    Rᵀ(p − origin); R None: a translation frame, p − origin."""
+    d = np.asarray(p, np.float64) - origin
+    return d if R is None else np.einsum("...ji,...j->...i", np.asarray(R, np.float64), d)
+
+
+def from_frame(origin: np.ndarray, R: np.ndarray | None, p: np.ndarray) -> np.ndarray:
+    """The inverse of `to_frame`: R p + origin."""
+    p = np.asarray(p, np.float64)
+    return (
+        p if R is None else np.einsum("...ij,...j->...i", np.asarray(R, np.float64), p)
+    ) + origin
+
+
+def se3_map(src_t, src_R, dst_t, dst_R):
+    """The rigid map that carries the frame (src_t, src_R) onto (dst_t, dst_R):
+    returns (A, b) with p ↦ A p + b and R ↦ A R, A = dst_R src_Rᵀ. Rotations None:
+    a translation frame (A = I)."""
+    src_t, dst_t = np.asarray(src_t, np.float64), np.asarray(dst_t, np.float64)
+    if src_R is None:
+        eye = np.broadcast_to(np.eye(3), src_t.shape[:-1] + (3, 3))
+        return eye, dst_t - src_t
+    A = np.asarray(dst_R, np.float64) @ np.swapaxes(np.asarray(src_R, np.float64), -1, -2)
+    return A, dst_t - np.einsum("...ij,...j->...i", A, src_t)
+
+
+# -- the approach / hold switch -------------------------------------------------------
+def hold_phases(closed: np.ndarray, contact) -> np.ndarray:
+    """Per step of one demo, whether the arm holds its object: from the first step its
+    gripper is closed while in contact with the object, until the first step it is
+    open again; approaching otherwise (a gripper closed away from the object, as at a
+    demo's start, is not a grasp). `closed`: (T,) bool; `contact`: (T,) bool, or a
+    function of the step (asked only at closed steps while not holding: a contact
+    test may be costly)."""
+    closed = np.asarray(closed, bool)
+    if closed.ndim != 1:
+        raise ValueError(f"closed: expected (T,), got {closed.shape}")
+    if not callable(contact):
+        table = np.asarray(contact, bool)
+        if table.shape != closed.shape:
+            raise ValueError(f"closed {closed.shape}, contact {table.shape}: expected two (T,)")
+        contact = table.__getitem__
+    hold = np.zeros_like(closed)
+    holding = False
+    for t in range(closed.size):
+        if holding and not closed[t]:
+            holding = False
+        elif not holding and closed[t] and contact(t):
+            holding = True
+        hold[t] = holding
+    return hold
