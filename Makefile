@@ -267,7 +267,7 @@ aloha-env: $(ALOHA_VENV)/.installed
 # the ALOHA tests, in the ALOHA environment (the main venv skips them)
 aloha-check: aloha-env
 	$(ALOHA_VENV)/bin/python -m pytest -q -p no:cacheprovider tests/test_aloha_task.py \
-	  tests/test_aloha_data.py tests/test_aloha_frames.py
+	  tests/test_aloha_data.py tests/test_aloha_frames.py tests/test_aloha_segment.py
 
 ALOHA := out/aloha
 ALOHA_TASKS := transfer-cube:transfer_cube insertion:insertion
@@ -336,7 +336,10 @@ train-aloha: $(STAMP)
 
 results-aloha-pixels: aloha-env
 	for tn in $(ALOHA_TASKS); do t=$${tn%%:*}; n=$${tn#*:}; \
-	  $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --obs pixels --protocol heldout \
+	  $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --obs pixels --encoder segment \
+	    --demos $(ALOHA)/$${n}_state --protocol heldout \
+	    --out results/aloha_$${n}_pixels_segment.json --quiet || exit 1; \
+	  $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --obs pixels --encoder action --protocol heldout \
 	    --out results/aloha_$${n}_pixels.json --video docs/figures --quiet || exit 1; \
 	done
 	$(VENV)/bin/gpi bench aloha --data transfer-cube=$(ALOHA)/transfer_cube_images \

@@ -167,7 +167,8 @@ def test_pixel_policy_runs_through_the_harness_from_an_encoder_checkpoint(demo_d
     meta["embed_weight_selection"] = {"chosen": 3.0}
     meta["data"]["seeds"] = [GEN, GEN + 3]
     write_json(enc_dir / "config.json", meta)
-    spec = {"task": "transfer-cube", "obs": "pixels", "encoder": str(enc_dir)}
+    spec = {"task": "transfer-cube", "obs": "pixels", "encoder": "action",
+            "checkpoint": str(enc_dir)}
     r = evaluate("aloha", spec, (300000, 300001), max_steps=5, progress=False, workers=1)
     assert r["n_episodes"] == 1 and r["per_episode"][0]["steps"] == 5
     assert r["policy"]["obs"] == "pixels" and r["policy"]["embed_weight"] == 3.0

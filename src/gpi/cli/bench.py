@@ -6,6 +6,7 @@ import argparse
 import json
 
 from gpi.bench.aloha import run_aloha_pixel_bench
+from gpi.bench.aloha_segment import format_segment_rows, run_segment_bench
 from gpi.bench.compare import run_compare
 from gpi.bench.engine import run_engine_bench
 from gpi.bench.executors import run_executor_bench
@@ -18,6 +19,7 @@ from gpi.cli.common import (
     extra_demos,
     require,
 )
+from gpi.eval.protocols import parse_seed_range
 from gpi.eval.report import format_compare, write_report
 from gpi.io import write_json
 from gpi.tasks.aloha.runner import default_encoder
@@ -97,6 +99,18 @@ def _cmd_bench_aloha(args: argparse.Namespace) -> int:
     if set(checkpoints) != set(data):
         raise ValueError(f"--data: give an image dataset for each task {sorted(checkpoints)}")
     result = run_aloha_pixel_bench(checkpoints, data, calls=args.calls)
+    if args.json:
+        write_json(args.json, result)
+        print(args.json)
+    return 0
+
+
+def _cmd_bench_aloha_segment(args: argparse.Namespace) -> int:
+    require("bench aloha-segment", ("gym_aloha", "dm_control", "h5py"), "aloha")
+    check_out(args.json)
+    result = run_segment_bench(args.task, args.demos, parse_seed_range(args.seeds),
+                               n_frames=args.frames, n_demos=args.n_demos)  # fmt: skip
+    print(format_segment_rows(result))
     if args.json:
         write_json(args.json, result)
         print(args.json)
@@ -215,6 +229,17 @@ def add_parsers(sub) -> None:
     a.add_argument("--calls", type=at_least_one, default=400, help="timed calls per task")
     a.add_argument("--json", default=None, help="write the rows here")
     a.set_defaults(func=_cmd_bench_aloha)
+    g = bsub.add_parser(
+        "aloha-segment",
+        help="ALOHA segment encoder: pose error on held-out frames, pixel-step latency, memory",
+    )
+    g.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
+    g.add_argument("--demos", required=True, help="ALOHA episode folder (the state policy's)")
+    g.add_argument("--n-demos", type=at_least_one, default=50, help="the first N demos")
+    g.add_argument("--seeds", default="200000:200050", help="A:B episode seeds (heldout)")
+    g.add_argument("--frames", type=at_least_one, default=200, help="scored frames")
+    g.add_argument("--json", default=None, help="write the result here")
+    g.set_defaults(func=_cmd_bench_aloha_segment)
     c = bsub.add_parser(
         "compare", help="GPI, kNN and Diffusion Policy side by side (latency, memory, score)"
     )

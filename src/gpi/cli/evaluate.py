@@ -210,10 +210,15 @@ def _parser_eval_aloha(esub) -> None:
     )  # fmt: skip
     add_seed_arguments(r, "A:B, episode seeds A..B-1", "episodes (with --seed)")
     r.add_argument("--demos", default=None,
-                   help="state: ALOHA episode folder (`gpi data generate aloha`)")  # fmt: skip
-    r.add_argument("--encoder", default=None,
-                   help="pixels: action-CNN checkpoint with its demo database (default: the "
-                   "shipped one, `gpi train encoder aloha`)")  # fmt: skip
+                   help="state and pixels/segment: ALOHA episode folder (`gpi data generate "
+                   "aloha`)")  # fmt: skip
+    r.add_argument("--encoder", default=None, choices=["segment", "action"],
+                   help="pixels: segment (the objects' poses from the top camera by colour, "
+                   "no learned model, then the state policy; default) or action (the "
+                   "paper's action CNN, --checkpoint)")  # fmt: skip
+    r.add_argument("--checkpoint", default=None,
+                   help="pixels/action: action-CNN checkpoint with its demo database "
+                   "(default: the shipped one, `gpi train encoder aloha`)")  # fmt: skip
     r.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
     r.add_argument("--policy", default="gpi", choices=["gpi"])
     add_gpi_options(r)
@@ -238,22 +243,26 @@ def _cmd_eval_aloha(args: argparse.Namespace) -> int:
     require("eval aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
 
     check_out(args.out)
-    if args.obs == "state":
-        if args.demos is None:
-            raise ValueError("--demos: --obs state needs an ALOHA episode folder "
-                             "(`gpi data generate aloha --no-images`)")  # fmt: skip
-        if args.encoder is not None:
-            raise ValueError("--encoder: only with --obs pixels")
-    else:
-        require("eval aloha --obs pixels", ("torch", "safetensors"), "vision")
+    encoder = args.encoder or ("segment" if args.obs == "pixels" else None)
+    if args.obs == "state" and (args.encoder or args.checkpoint):
+        raise ValueError("--encoder, --checkpoint: only with --obs pixels")
+    if encoder == "action":
+        require("eval aloha --obs pixels --encoder action", ("torch", "safetensors"), "vision")
         if args.demos is not None:
-            raise ValueError("--demos: --obs pixels reads its demos from the encoder's "
-                             "database (--encoder)")  # fmt: skip
+            raise ValueError("--demos: --encoder action reads its demos from the checkpoint's "
+                             "database (--checkpoint)")  # fmt: skip
+    else:
+        if args.demos is None:
+            raise ValueError(f"--demos: --obs {args.obs} needs an ALOHA episode folder "
+                             "(`gpi data generate aloha --no-images`)")  # fmt: skip
+        if args.checkpoint is not None:
+            raise ValueError("--checkpoint: only with --encoder action")
     run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
     protocol, seeds, _, max_steps = resolve_seeds(
         ALOHA_PROTOCOLS, args.protocol, args.seeds, args.seed, args.episodes
     )
-    spec = {**_demo_task_spec(args, AlohaConfig), "obs": args.obs, "encoder": args.encoder}
+    spec = {**_demo_task_spec(args, AlohaConfig), "obs": args.obs, "encoder": encoder,
+            "checkpoint": args.checkpoint}  # fmt: skip
     return _evaluate_and_write("aloha", spec, seeds, args, run_on, n_videos=1,
                                max_steps=max_steps, protocol=protocol)  # fmt: skip
 

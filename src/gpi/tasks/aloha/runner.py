@@ -35,6 +35,7 @@ from gpi.tasks.aloha.policy import (
     pixel_state,
     with_overrides,
 )
+from gpi.tasks.aloha.segment import AlohaSegmentEncoder
 
 __all__ = ["AlohaEpisodeEnv", "AlohaEpisodeRunner", "default_encoder", "load_aloha_demos"]
 
@@ -64,10 +65,16 @@ def default_encoder(task: str) -> Path:
     return Path(gpi.encoders.__file__).parent / "checkpoints" / name
 
 
+ENCODERS = ("segment", "action")
+
+
 class AlohaEpisodeRunner:
-    """spec: {"task", "obs": "state" | "pixels", "demos": an ALOHA episode folder
-    (state), "encoder": a checkpoint folder (pixels; default the shipped one),
-    "n_demos", "config": AlohaConfig fields changed from the preset, "render": videos}."""
+    """spec: {"task", "obs": "state" | "pixels", "encoder" (pixels): "segment" (the
+    objects' poses from the top camera, no learned model: `AlohaSegmentEncoder`, then
+    the state policy; default) or "action" (the paper's action CNN), "demos": an
+    ALOHA episode folder (state and segment), "checkpoint": the action CNN's folder
+    (default the shipped one), "n_demos", "config": AlohaConfig fields changed from
+    the preset, "render": videos}."""
 
     def __init__(self, spec: dict):
         task = spec["task"]
@@ -77,21 +84,29 @@ class AlohaEpisodeRunner:
             raise ValueError(f"obs: expected one of {OBS_KINDS}, got {obs!r}")
         if spec.get("policy", "gpi") != "gpi":
             raise ValueError(f"policy: expected 'gpi', got {spec.get('policy')!r}")
-        self.task, self.obs, self.encoder = task, obs, None
+        kind = spec.get("encoder") or ("segment" if obs == "pixels" else None)
+        if obs == "pixels" and kind not in ENCODERS:
+            raise ValueError(f"encoder: expected one of {ENCODERS}, got {kind!r}")
+        if obs == "state" and kind is not None:
+            raise ValueError("encoder: only with obs 'pixels'")
+        self.task, self.obs, self.encoder, self.segment = task, obs, None, None
         overrides = dict(spec.get("config") or {})
-        if obs == "pixels":
+        if kind == "action":
             if spec.get("n_demos") is not None:  # the database is the checkpoint's, whole
                 raise ValueError("n_demos: --obs pixels uses every demo of the encoder's "
                                  "database")  # fmt: skip
 
-            folder = Path(spec.get("encoder") or default_encoder(task))
+            folder = Path(spec.get("checkpoint") or default_encoder(task))
             self.encoder, self.policy, demos = load_pixel_policy(task, folder, overrides)
             path, record = str(folder), self.encoder.record
             seeds = record.get("data", {}).get("seeds") or []
-        else:
+        else:  # the state policy, observing true poses or the segmented ones
             demos, path = load_aloha_demos(task, spec.get("demos"), spec.get("n_demos"))
             seeds = [a.get("seed") for a in demos.info["attrs"] if a.get("seed") is not None]
-            self.policy = AlohaGPI(task, with_overrides(task, overrides), obs).fit(demos)
+            config = with_overrides(task, overrides)
+            self.policy = AlohaGPI(task, config, "state").fit(demos)
+            if kind == "segment":
+                self.segment = AlohaSegmentEncoder(task)
         self.extra = {
             "demos": path,
             "n_demos": demos.n_episodes,
@@ -99,16 +114,20 @@ class AlohaEpisodeRunner:
             "demo_seeds": [min(seeds), max(seeds) + 1] if seeds else None,
         }
         if self.encoder is not None:
-            self.extra["encoder"] = {**self.encoder.to_dict(), "path": path,
+            self.extra["encoder"] = {**self.encoder.to_dict(), "kind": "action", "path": path,
                                      "epochs": record.get("epoch"),
                                      "val_loss": (record.get("history") or [{}])[-1].get(
                                          "val_loss")}  # fmt: skip
+        if self.segment is not None:
+            self.extra["encoder"] = {"kind": "segment", "camera": "top", "size": [240, 320]}
         render = bool(spec.get("render"))
         self.env = AlohaEpisodeEnv(task, obs, cameras=("top",) if render or obs == "pixels" else ())
-        self.controller = ObservationWrapper(self.policy, self._observe)
+        self.controller = ObservationWrapper(self.policy, _Observe(self))
 
     def _observe(self, obs: dict) -> np.ndarray:
         """The policy's state of an env observation (timed as part of the policy call)."""
+        if self.segment is not None:
+            return self.segment(obs["qpos"], obs["images"]["top"])
         if self.encoder is None:
             return np.r_[obs["qpos"], obs["env_state"]]
         return pixel_state(self.encoder, obs["qpos"], obs["images"]["top"])
@@ -136,6 +155,21 @@ class AlohaEpisodeRunner:
 
     def run_batch(self, jobs: list, max_steps: int) -> dict:
         return run_episodes(self.env, self.controller, jobs, max_steps)
+
+
+class _Observe:
+    """The runner's observation function, with the segment encoder's per-episode
+    history reset with the env (`ObservationWrapper` calls `reset`)."""
+
+    def __init__(self, runner: AlohaEpisodeRunner):
+        self.runner = runner
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        return self.runner._observe(obs)
+
+    def reset(self, env_ids=None) -> None:
+        if self.runner.segment is not None:
+            self.runner.segment.reset(None if env_ids is None else [0])
 
 
 class AlohaEpisodeEnv:
