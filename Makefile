@@ -339,6 +339,8 @@ results-aloha-pixels: aloha-env
 	  $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --obs pixels --encoder segment \
 	    --demos $(ALOHA)/$${n}_state --protocol heldout \
 	    --out results/aloha_$${n}_pixels_segment.json --quiet || exit 1; \
+	  $(ALOHA_VENV)/bin/gpi bench aloha-segment --task $$t --demos $(ALOHA)/$${n}_state \
+	    --json results/aloha_$${n}_segment_bench.json || exit 1; \
 	  $(ALOHA_VENV)/bin/gpi eval aloha --task $$t --obs pixels --encoder action --protocol heldout \
 	    --out results/aloha_$${n}_pixels.json --video docs/figures --quiet || exit 1; \
 	done
