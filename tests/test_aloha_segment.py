@@ -11,7 +11,7 @@ pytest.importorskip("gym_aloha")
 pytest.importorskip("dm_control")
 
 from gpi.cli import main  # noqa: E402
-from gpi.frames import quat_wxyz_to_matrix  # noqa: E402
+from gpi.frames import quat_wxyz_to_matrix, yaw_of  # noqa: E402
 from gpi.tasks.aloha.env import make_aloha_env  # noqa: E402
 from gpi.tasks.aloha.segment import AlohaSegmentEncoder, colour_weights  # noqa: E402
 
@@ -35,8 +35,7 @@ def test_resting_objects_are_found_to_millimetres_from_the_frame_alone(task):
         for o, m in enumerate(enc.measure(obs["images"]["top"])):
             true = obs["env_state"][7 * o : 7 * o + 7]
             errors.append(np.linalg.norm(m[0] - true[:3]))
-            R = quat_wxyz_to_matrix(true[3:])
-            yaws.append(abs(m[1] - np.arctan2(R[1, 0], R[0, 0])))
+            yaws.append(abs(m[1] - yaw_of(quat_wxyz_to_matrix(true[3:]))))
     assert np.median(errors) < 0.003 and max(errors) < 0.006, errors
     assert np.rad2deg(max(yaws)) < 5.0, yaws
 

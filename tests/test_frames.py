@@ -123,3 +123,20 @@ def test_pusht_object_frame_is_equivariant_with_the_demos_moved_with_the_object(
         moved = _se2(x, phi, pivot, shift)
         du = p.act(moved) - moved[:2] - rotate(phi, p.act(x) - x[:2])
         assert (np.abs(du).max() < 1e-9) == rotates, (frame, du)
+
+
+def test_matrix_to_quaternion_round_trips_including_half_turns():
+    from gpi.frames import matrix_to_quat_wxyz
+
+    for R in list(_rotations(6)) + [rotation_exp(np.array([0.0, np.pi, 0.0]))]:
+        np.testing.assert_allclose(quat_wxyz_to_matrix(matrix_to_quat_wxyz(R)), R, atol=1e-9)
+
+
+def test_colour_masks_take_no_bright_grey_pixel():
+    """uint8: 250 + 40 wraps to 34, which once let every bright grey pixel (the arms)
+    into the red mask; now only saturated pixels are listed."""
+    from gpi.tasks.aloha.segment import colour_weights
+
+    frame = np.array([[[250, 250, 250], [230, 20, 20], [76, 76, 76], [255, 230, 230]]], np.uint8)
+    idx, w = colour_weights(frame, "red")
+    assert idx.tolist() == [1] and w[0] > 0.9

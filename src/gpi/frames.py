@@ -34,6 +34,8 @@ __all__ = [
     "se2_to_frame",
     "se2_from_frame",
     "quat_wxyz_to_matrix",
+    "matrix_to_quat_wxyz",
+    "yaw_of",
     "rotation_log",
     "rotation_exp",
     "to_frame",
@@ -93,6 +95,22 @@ def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
         ],
         -2,
     )
+
+
+def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
+    """A unit wxyz quaternion (w ≥ 0) of one rotation matrix (3, 3)."""
+    w = np.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
+    if w > 1e-6:
+        q = np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w),
+                      (R[1, 0] - R[0, 1]) / (4 * w)])  # fmt: skip
+    else:  # a half turn: the axis from the diagonal
+        q = np.r_[0.0, np.sqrt(np.clip((np.diag(R) + 1.0) / 2.0, 0.0, 1.0))]
+    return q / np.linalg.norm(q)
+
+
+def yaw_of(R: np.ndarray) -> float:
+    """The yaw of a rotation matrix about world z (its x axis's heading)."""
+    return float(np.arctan2(R[1, 0], R[0, 0]))
 
 
 def rotation_log(R: np.ndarray) -> np.ndarray:

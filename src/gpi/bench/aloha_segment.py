@@ -18,17 +18,13 @@ import time
 import numpy as np
 
 from gpi.bench.aloha import _rss_bytes
-from gpi.frames import quat_wxyz_to_matrix
+from gpi.frames import quat_wxyz_to_matrix, yaw_of
 from gpi.tasks.aloha.env import make_aloha_env
 from gpi.tasks.aloha.policy import AlohaGPI
 from gpi.tasks.aloha.runner import load_aloha_demos
 from gpi.tasks.aloha.segment import OBJECTS, RESTING_Z, AlohaSegmentEncoder
 
 __all__ = ["run_segment_bench", "format_segment_rows"]
-
-
-def _yaw(R: np.ndarray) -> float:
-    return float(np.arctan2(R[1, 0], R[0, 0]))
 
 
 def run_segment_bench(task: str, demos: str, seeds: tuple[int, int], n_frames: int = 200,
@@ -61,7 +57,7 @@ def run_segment_bench(task: str, demos: str, seeds: tuple[int, int], n_frames: i
                 est = encoder._last[0]
                 for o, (name, _, _, sym) in enumerate(OBJECTS[task]):
                     true = obs["env_state"][7 * o : 7 * o + 7]
-                    d_yaw = _yaw(est[o][1]) - _yaw(quat_wxyz_to_matrix(true[3:]))
+                    d_yaw = yaw_of(est[o][1]) - yaw_of(quat_wxyz_to_matrix(true[3:]))
                     period = 2 * np.pi / sym
                     d_yaw = (d_yaw + period / 2) % period - period / 2
                     lifted = true[2] > RESTING_Z[name] + 0.01

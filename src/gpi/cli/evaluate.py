@@ -24,7 +24,7 @@ from gpi.eval.harness import evaluate, format_summary
 from gpi.eval.protocols import resolve_seeds
 from gpi.io import write_json
 from gpi.tasks.adroit import AdroitConfig
-from gpi.tasks.aloha.policy import AlohaConfig
+from gpi.tasks.aloha.policy import ALOHA_FRAMES, AlohaConfig
 from gpi.tasks.aloha.protocols import ALOHA_PROTOCOLS
 from gpi.tasks.maze import default_maze_demos, default_maze_demos_path, draw_maze
 from gpi.tasks.pusht.protocols import DEMO_SEEDS, PUSHT_PROTOCOLS
@@ -222,7 +222,7 @@ def _parser_eval_aloha(esub) -> None:
     r.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
     r.add_argument("--policy", default="gpi", choices=["gpi"])
     add_gpi_options(r)
-    r.add_argument("--frame", dest="frame", default=None, choices=["object", "world", "joints"],
+    r.add_argument("--frame", dest="frame", default=None, choices=list(ALOHA_FRAMES),
                    help="state: object (the grippers' motion in the approached object's "
                    "frame, through IK; default), world (the same in world coordinates) or "
                    "joints (GPI on the joint targets)")  # fmt: skip

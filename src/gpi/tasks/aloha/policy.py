@@ -213,14 +213,12 @@ class AlohaFrameAdapter(AlohaAdapter):
 
     def __init__(self, task: str, obs: str, frame: str, lambda1: float, lambda2: float):
         super().__init__(task, obs)
-
         self.frame, self.lambda1, self.lambda2 = frame, float(lambda1), float(lambda2)
         self.kin = AlohaKinematics(task)
         self.arm_object = ARM_OBJECT[task]
 
     def prepare(self, policy) -> None:
         """The per-demo-state tables the composition reads (see the class)."""
-
         d = policy.demos_
         X = np.asarray(d.states, np.float64)
         targets = X[:, :N_JOINTS] + np.asarray(d.actions, np.float64)
@@ -231,11 +229,10 @@ class AlohaFrameAdapter(AlohaAdapter):
         n_obj = N_OBJECTS[self.task]
         objects = X[:, N_JOINTS : N_JOINTS + 7 * n_obj].reshape(len(X), n_obj, 7)
         self.obj_t, self.obj_R = objects[..., :3], quat_wxyz_to_matrix(objects[..., 3:])
-        arm_obj = ARM_OBJECT[self.task]
         self.hold = np.zeros((len(X), 2), dtype=bool)
         for a, b in zip(d.starts.tolist(), d.ends.tolist()):
             for arm in range(2):
-                o = arm_obj[arm]
+                o = self.arm_object[arm]
                 near = np.linalg.norm(self.P[a:b, arm] - self.obj_t[a:b, o], axis=-1) < 0.05
 
                 def contact(t, a=a, arm=arm, o=o, near=near):  # the env's contact pairs

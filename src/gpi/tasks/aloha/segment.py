@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpi.frames import rotation_exp
+from gpi.frames import matrix_to_quat_wxyz, rotation_exp
 from gpi.tasks.aloha.env import check_task
 from gpi.tasks.aloha.kinematics import GRIPPER_INDEX, AlohaKinematics
 
@@ -51,9 +51,9 @@ def colour_weights(frame: np.ndarray, colour: str) -> tuple[np.ndarray, np.ndarr
     px = np.asarray(frame).reshape(-1, 3)
     c = {"red": 0, "blue": 2}[colour]
     a, b = [px[:, i] for i in range(3) if i != c]
-    # uint8 arithmetic: the channel above both others by more than 40
-    main = px[:, c]
-    idx = np.flatnonzero((main > a + 40) & (main > b + 40))
+    # uint8 arithmetic, no wrap: the channel above both others by more than 40
+    main, other = px[:, c], np.maximum(a, b)
+    idx = np.flatnonzero((main > other) & (main - other > 40))
     v = px[idx].astype(np.float64)
     chroma = v[:, c] - np.maximum(v[:, (c + 1) % 3], v[:, (c + 2) % 3])
     return idx, np.clip((chroma - 40.0) / 120.0, 0.0, 1.0)
@@ -182,17 +182,5 @@ class AlohaSegmentEncoder:
             grip[o] = holder
             poses.append(pose)
         self._last[env_id], self._grip[env_id] = poses, grip
-        env_state = np.concatenate([np.r_[p, _matrix_to_quat_wxyz(Rm)] for p, Rm in poses])
+        env_state = np.concatenate([np.r_[p, matrix_to_quat_wxyz(Rm)] for p, Rm in poses])
         return np.r_[qpos, env_state]
-
-
-def _matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """A unit wxyz quaternion of a rotation matrix (w ≥ 0)."""
-    w = np.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2.0
-    if w > 1e-6:
-        q = np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w),
-                      (R[1, 0] - R[0, 1]) / (4 * w)])  # fmt: skip
-    else:  # a half turn: the axis from the diagonal
-        axis = np.sqrt(np.clip((np.diag(R) + 1.0) / 2.0, 0.0, 1.0))
-        q = np.r_[0.0, axis]
-    return q / np.linalg.norm(q)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gpi.frames import yaw_of
 from gpi.tasks.robomimic.env import POS_SCALE, ROT_SCALE, check_task
 
 __all__ = ["ExpertStyle", "ScriptedExpert"]
@@ -47,11 +48,6 @@ def _rotvec(m: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_matrix(m).as_rotvec()
-
-
-def _yaw(m: np.ndarray) -> float:
-    """The yaw of a rotation matrix about world z (its x axis's heading)."""
-    return float(np.arctan2(m[1, 0], m[0, 0]))
 
 
 def _rz(psi: float) -> np.ndarray:
@@ -121,12 +117,12 @@ class ScriptedExpert:
         """(point, finger-axis heading, symmetry period of that heading)."""
         pos, rot = self._object(env)
         if self.task == "lift":  # fingers across the cube's faces
-            return pos, _yaw(rot), np.pi / 2
+            return pos, yaw_of(rot), np.pi / 2
         if self.task == "can":  # a cylinder: any heading; keep the arm's
             return pos, None, np.pi
         # square: the handle, a bar along the nut's x; fingers across it (nut's y)
         sid = env.sim.model.site_name2id("SquareNut_handle_site")
-        return np.array(env.sim.data.site_xpos[sid]), _yaw(rot) + np.pi / 2, np.pi
+        return np.array(env.sim.data.site_xpos[sid]), yaw_of(rot) + np.pi / 2, np.pi
 
     def _place_point(self, env) -> np.ndarray:
         if self.task == "can":
@@ -143,7 +139,7 @@ class ScriptedExpert:
 
     def _turn(self, rot: np.ndarray, heading: float | None, period: float) -> np.ndarray:
         """Rotation command toward pointing down with the finger axis on `heading`."""
-        yaw_now = _yaw(rot @ _DOWN.T)
+        yaw_now = yaw_of(rot @ _DOWN.T)
         if heading is None:
             psi = yaw_now
         else:
@@ -226,9 +222,9 @@ class ScriptedExpert:
         peg_rot = env.sim.data.body_xmat[env.peg1_body_id].reshape(3, 3)
         # any quarter turn fits the square peg; not the one with the handle (the nut's x)
         # pointing away from the robot (+x): the arm cannot reach that far at this height
-        fits = [_yaw(peg_rot) + k * np.pi / 2 for k in range(4)]
+        fits = [yaw_of(peg_rot) + k * np.pi / 2 for k in range(4)]
         fits = [f for f in fits if np.cos(f) < 0.5]
-        yaw_err = min((_wrap(f - _yaw(nut_rot), 2 * np.pi) for f in fits), key=abs)
+        yaw_err = min((_wrap(f - yaw_of(nut_rot), 2 * np.pi) for f in fits), key=abs)
         turn = self._turn(rot, None, np.pi)
         turn[2] = np.clip(turn[2] + 1.5 * yaw_err / ROT_SCALE, -1.0, 1.0)
         xy_err = peg[:2] - nut[:2]
