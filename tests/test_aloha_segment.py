@@ -57,6 +57,24 @@ def test_the_sockets_red_pin_is_not_taken_for_the_peg():
     assert enc.measure(frame)[0] is not None
 
 
+def test_a_partly_hidden_resting_object_keeps_its_last_whole_view():
+    """A gripper above the peg hides part of it: the centroid of what is left is off
+    its centre, so the estimate stays where the whole peg was seen (before: it moved
+    with the visible part, and the hold started from there)."""
+    enc = AlohaSegmentEncoder("insertion")
+    _, obs = _settled("insertion", 300001)
+    frame = obs["images"]["top"].copy()
+    whole = enc(obs["qpos"], frame)[14:17]
+    assert np.linalg.norm(whole - obs["env_state"][:3]) < 0.005
+    idx, w = colour_weights(frame, "red")
+    cols = idx % 320
+    hidden = idx[cols < np.median(cols)]  # the peg's left half, as fingers would hide it
+    frame.reshape(-1, 3)[hidden] = TABLE
+    peg = enc.measure(frame)[0]
+    assert peg is not None and np.linalg.norm(peg[0] - whole) > 0.005  # the half is off
+    np.testing.assert_allclose(enc(obs["qpos"], frame)[14:17], whole)
+
+
 def test_a_lifted_cube_follows_the_gripper_that_holds_it():
     """The state policy lifts the cube; the encoder, given only joints and frames,
     keeps it within 1.5 cm while it is in the air (the frame alone cannot say its
@@ -75,6 +93,26 @@ def test_a_lifted_cube_follows_the_gripper_that_holds_it():
         obs, _ = env.step(actions[t])
     assert len(lifted) > 20
     assert np.median(lifted) < 0.015 and max(lifted) < 0.03, (np.median(lifted), max(lifted))
+
+
+def test_a_lifted_peg_follows_its_gripper_where_fingers_hide_it():
+    """The peg in the gripper is half hidden by the fingers: the visible part's centre
+    is 1–2 cm off (the frame was used while held, and the error in the air was 2 cm);
+    the hold from the last whole view keeps it within a centimetre."""
+    from gpi.tasks.aloha.experts import scripted_joint_actions
+
+    actions, _ = scripted_joint_actions("insertion", 300005)
+    env = make_aloha_env("insertion", cameras=("top",), size=(240, 320))
+    enc = AlohaSegmentEncoder("insertion")
+    obs = env.reset(300005)
+    lifted = []
+    for t in range(300):
+        est = enc(obs["qpos"], obs["images"]["top"])
+        if obs["env_state"][2] > 0.04:
+            lifted.append(np.linalg.norm(est[14:17] - obs["env_state"][:3]))
+        obs, _ = env.step(actions[t])
+    assert len(lifted) > 20
+    assert np.median(lifted) < 0.01, np.median(lifted)
 
 
 def test_the_pixel_encoder_kinds_and_their_inputs_are_checked(tmp_path, capsys):
