@@ -79,7 +79,13 @@ EMBED_WEIGHTS = (0.0, 0.3, 1.0, 3.0, 10.0)
 
 
 def _aloha_gpi() -> GPIParams:
-    return GPIParams(k=1, beta=1.0, lambda1=1.0, lambda2=1.0, projection="sample")
+    # backend numpy: with H = 100 the search runs once per 100 steps, and the compiled
+    # search's runtime (numba, LLVM) costs 115 MB resident (the pixel policy's memory
+    # target is 140 MB); the same demos and distances (transfer-cube heldout, state:
+    # per-episode identical to "auto")
+    return GPIParams(
+        k=1, beta=1.0, lambda1=1.0, lambda2=1.0, projection="sample", backend="numpy"
+    )
 
 
 @dataclass(frozen=True)
