@@ -54,7 +54,7 @@ def test_errors_name_the_path_and_the_formats(tmp_path):
     (tmp_path / "x.txt").write_text("hello")
     with pytest.raises(ValueError, match="no demonstration reader recognises it"):
         load_demos(tmp_path / "x.txt")
-    with pytest.raises(ValueError, match="format: expected 'auto' or one of"):
+    with pytest.raises(ValueError, match=r"format: expected one of \['auto'"):
         load_demos(tmp_path / "x.txt", format="csv")
 
 

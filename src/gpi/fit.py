@@ -20,44 +20,22 @@ coordinates whose feature names equal the action's (LeRobot lists both).
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 
 from gpi.data import load_demos
-from gpi.data.registry import READERS
+from gpi.data.registry import format_names
 from gpi.demos import actuated_to_list, parse_actuated
 from gpi.metrics import Euclidean, parse_metric_spec
 from gpi.policy import GPIPolicy
 
-__all__ = ["ACTION_KINDS", "FORMATS", "DataPolicy", "fit_from_data"]
+__all__ = ["ACTION_KINDS", "DataPolicy", "fit_from_data"]
 
 ACTION_KINDS = ("delta", "target")
-# the command line's format names → the readers of gpi.data (npz: either npz layout)
-FORMATS = {
-    "auto": "auto",
-    "lerobot": "lerobot",
-    "zarr": "dp-zarr",
-    "robomimic": "robomimic",
-    "minari": "minari",
-    "npz": "npz",
-}
-
-
 def _read(path, format: str, state_keys, action_key):
-
-    if format not in FORMATS:
-        raise ValueError(f"format: expected one of {list(FORMATS)}, got {format!r}")
-    fmt = FORMATS[format]
-    if fmt == "npz":
-        p = Path(path)
-        fmt = next((n for n in ("gpi-npz", "episodes-npz") if READERS[n].detect(p)), None)
-        if fmt is None:
-            raise ValueError(
-                f"{p}: not an npz of gpi episodes (episode_ends) or of "
-                "demo{i}/observations arrays"
-            )
-    return load_demos(path, format=fmt, state_keys=state_keys, action_key=action_key)
+    if format not in format_names():
+        raise ValueError(f"format: expected one of {format_names()}, got {format!r}")
+    return load_demos(path, format=format, state_keys=state_keys, action_key=action_key)
 
 
 def _names(demos, which: str) -> list[str] | None:

@@ -12,6 +12,7 @@ import numpy as np
 
 __all__ = [
     "atomic_path",
+    "folder_mode",
     "atomic_write_bytes",
     "read_npz",
     "replace_folder",
@@ -59,6 +60,14 @@ def atomic_path(path: str | os.PathLike):
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def folder_mode(path: str | os.PathLike) -> None:
+    """Give a staged folder (mkdtemp makes it private, drwx------) the mode a new folder
+    gets under the umask, before it is renamed into place: datasets are meant to be read."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, 0o777 & ~mask)
 
 
 def replace_folder(staged: str | os.PathLike, final: str | os.PathLike, work: str | os.PathLike):

@@ -17,9 +17,9 @@ from gpi.cli.common import (
 )
 from gpi.data.convert import convert_demos
 from gpi.data.pusht import download_pusht
+from gpi.data.registry import format_names
 from gpi.data.robomimic import download_robomimic
 from gpi.eval.protocols import GENERATION_SEEDS, parse_seed_range
-from gpi.fit import FORMATS
 from gpi.io import write_json
 from gpi.tasks.adroit import generate_adroit_demos, save_adroit_demos
 from gpi.tasks.aloha.generate import generate_aloha_demos
@@ -332,7 +332,7 @@ def _parser_convert(dsub) -> None:
     c.add_argument(
         "--format",
         default="auto",
-        choices=["auto", "lerobot", "zarr", "robomimic", "minari", "npz"],
+        choices=format_names(),
         help="the source's format (default: detected)",
     )
     c.add_argument(
@@ -359,10 +359,9 @@ def _parser_convert(dsub) -> None:
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
-
-    fmt = FORMATS[args.format] if args.format != "npz" else "auto"
+    check_out(args.dest, flag="DEST", inputs=(args.src,), new=True, folder=args.to != "robomimic")
     out = convert_demos(
-        args.src, args.dest, args.to, format=fmt, state_keys=args.state_keys,
+        args.src, args.dest, args.to, format=args.format, state_keys=args.state_keys,
         action_key=args.action_key, image_key=args.image_key,
         max_episodes=args.max_episodes, fps=args.fps, task=args.task_text,
     )  # fmt: skip

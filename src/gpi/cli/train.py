@@ -12,6 +12,7 @@ from gpi.cli.common import (
     add_extra_demos_argument,
     add_policy_options,
     at_least_one,
+    check_out,
     data_path,
     extra_demos,
     extra_demos_spec,
@@ -19,13 +20,14 @@ from gpi.cli.common import (
     require,
 )
 from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim, pusht_zarr_path
+from gpi.data.registry import format_names
 from gpi.data.robomimic import read_robomimic
 from gpi.encoders.aloha_action import AlohaActionConfig, train_aloha_action_encoder
 from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
 from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
 from gpi.eval.protocols import parse_seed_range
 from gpi.eval.sweep import sweep
-from gpi.fit import ACTION_KINDS, FORMATS, fit_from_data
+from gpi.fit import ACTION_KINDS, fit_from_data
 from gpi.tasks.aloha.policy import ALOHA_PRESETS, record_embed_weight
 from gpi.tasks.aloha.tune import ALOHA_AXES, FRAME_AXIS, aloha_sweep_task
 from gpi.tasks.pusht import (
@@ -99,7 +101,7 @@ def _parser_fit_data(sub) -> argparse.ArgumentParser:
     p.add_argument(
         "--format",
         default="auto",
-        choices=list(FORMATS),
+        choices=format_names(),
         help="the dataset's format (default: detected)",
     )
     p.add_argument(
@@ -153,6 +155,7 @@ def _cmd_fit_data(args: argparse.Namespace) -> int:
 
     if args.fit_data is None or args.fit_out is None:
         raise ValueError("fit: give --data PATH and --out FILE (or a task: gpi fit pusht …)")
+    check_out(args.fit_out, inputs=(args.fit_data,))
     policy = fit_from_data(
         args.fit_data,
         format=args.format,

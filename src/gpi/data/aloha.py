@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DemoSet
+from gpi.data.types import DemoSet, reads_data
 from gpi.io import atomic_path
 
 __all__ = ["aloha_episode_files", "is_aloha", "read_aloha", "write_aloha_episode"]
@@ -111,6 +111,7 @@ def is_aloha(path: str | os.PathLike) -> bool:
         return False
 
 
+@reads_data("aloha")
 def read_aloha(
     path: str | os.PathLike,
     state_keys=None,

@@ -26,6 +26,7 @@ import numpy as np
 from gpi.data.lerobot import write_lerobot
 from gpi.data.registry import find_reader, load_demos
 from gpi.data.robomimic import write_robomimic
+from gpi.data.types import DataError
 
 __all__ = ["TARGETS", "convert_demos"]
 
@@ -50,9 +51,17 @@ def convert_demos(
     a new .hdf5 for robomimic). Returns the path written."""
     if to not in TARGETS:
         raise ValueError(f"--to: expected one of {TARGETS}, got {to!r}")
-    dest = Path(dest)
-    if dest.exists():
+    # absolute: Minari joins its datasets folder to a relative name a second time
+    dest = Path(dest).expanduser().absolute()
+    if dest.exists() or dest.is_symlink():
         raise ValueError(f"{dest}: exists; choose a new path")
+    if to == "robomimic" and dest.suffix not in (".hdf5", ".h5"):
+        raise ValueError(f"{dest}: a robomimic file is named .hdf5 (or .h5)")
+    if fps is not None and not fps > 0:
+        raise ValueError(f"--fps: expected a rate > 0, got {fps}")
+    if image_key is not None and to != "lerobot":
+        raise ValueError(f"--image-key: --to {to} writes states and actions only (frames: "
+                         "--to lerobot)")  # fmt: skip
     src = Path(src)
     options = {}
     reader = find_reader(src, format)
@@ -69,6 +78,12 @@ def convert_demos(
         raise ValueError(f"--max-episodes: expected >= 1, got {max_episodes}")
     obs = [np.asarray(o).reshape(len(o), -1) for o in demos.observations[:n]]
     act = [np.asarray(a).reshape(len(a), -1) for a in demos.actions[:n]]
+    for what, arrays in (("state", obs), ("action", act)):
+        for i, x in enumerate(arrays):
+            bad = ~np.isfinite(x).all(axis=1)
+            if bad.any():
+                raise DataError(f"{src}: episode {i}: non-finite {what} at step "
+                                f"{int(np.argmax(bad))} (NaN or inf)")  # fmt: skip
     images = demos.extras.get(image_key)[:n] if image_key else None
     names = demos.info.get("feature_names") or {}
     state_names = _flat_names(names, demos.info.get("state_keys"))
@@ -76,11 +91,15 @@ def convert_demos(
         state_names = PUSHT_STATE_NAMES  # the Diffusion Policy PushT layout
     action_names = _flat_names(names, [demos.info.get("action_key")])
     rate = fps or demos.info.get("fps") or 10
+    if not rate > 0:
+        raise DataError(f"{src}: fps {rate}; pass --fps")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    # the source's name, not where it lay on the machine that converted it
     if to == "lerobot":
         return _to_lerobot(dest, obs, act, images, state_names, action_names, int(rate), task)
     if to == "minari":
-        return _to_minari(dest, obs, act, str(src))
-    return _to_robomimic(dest, obs, act, str(src))
+        return _to_minari(dest, obs, act, src.name)
+    return _to_robomimic(dest, obs, act, src.name)
 
 
 def _flat_names(names: dict, keys) -> list[str] | None:
@@ -107,14 +126,22 @@ def _to_lerobot(dest, obs, act, images, state_names, action_names, fps, task) ->
             "shape": list(frames[0].shape[1:]),
             "names": ["height", "width", "channel"],
         }
-        for ep, f in zip(episodes, frames):
-            ep["observation.image"] = _as_uint8(f)
+        for i, (ep, f) in enumerate(zip(episodes, frames)):
+            ep["observation.image"] = _as_uint8(f, f"episode {i}")
     return write_lerobot(dest, episodes, features, fps=fps, task=task)
 
 
-def _as_uint8(frames: np.ndarray) -> np.ndarray:
+def _as_uint8(frames: np.ndarray, where: str) -> np.ndarray:
+    """uint8 frames; floats in [0, 1] are scaled by 255, others taken as 0–255.
+    Non-finite pixels are refused (one NaN made the range test false and every
+    frame white)."""
     if frames.dtype == np.uint8:
         return frames
+    if frames.dtype.kind not in "biuf":
+        raise DataError(f"{where}: frames hold {frames.dtype} values, not pixels")
+    bad = ~np.isfinite(frames).reshape(len(frames), -1).all(axis=1)
+    if bad.any():
+        raise DataError(f"{where}: frame {int(np.argmax(bad))} has non-finite pixels")
     scale = 255.0 if float(np.max(frames)) <= 1.0 else 1.0
     return np.clip(np.rint(frames * scale), 0, 255).astype(np.uint8)
 

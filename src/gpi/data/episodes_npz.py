@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DemoSet
+from gpi.data.types import DemoSet, reads_data
 
 __all__ = ["is_episodes_npz", "read_episodes_npz"]
 
@@ -33,6 +33,7 @@ def is_episodes_npz(p: Path) -> bool:
         return False
 
 
+@reads_data("episodes-npz")
 def read_episodes_npz(p: Path, state_keys=None, action_key: str | None = None) -> DemoSet:
     """The file as a `DemoSet`: observations `demo{i}/<state_keys>` (default
     "observations"; several concatenated in order), actions `demo{i}/<action_key>`

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DemoSet, split_episodes
+from gpi.data.types import DemoSet, reads_data, split_episodes
 from gpi.io import _META_KEY, read_npz, write_npz
 
 __all__ = ["is_gpi_npz", "read_gpi_npz", "write_gpi_npz"]
@@ -29,6 +29,7 @@ def is_gpi_npz(p: Path) -> bool:
         return False
 
 
+@reads_data("gpi-npz")
 def read_gpi_npz(p: Path, state_keys=None, action_key: str | None = None) -> DemoSet:
     """The file as a `DemoSet` (module doc); `state_keys`: arrays concatenated in order
     as the observations, `action_key`: the actions' array."""

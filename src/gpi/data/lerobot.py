@@ -34,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DemoSet
+from gpi.data.types import DemoSet, reads_data
+from gpi.io import folder_mode
 
 __all__ = ["is_lerobot", "read_lerobot", "write_lerobot", "feature_names"]
 
@@ -144,6 +145,7 @@ def _episodes_v2(p: Path) -> list[dict]:
     return sorted(rows, key=lambda r: r["episode_index"])
 
 
+@reads_data("lerobot")
 def read_lerobot(
     path: str | Path,
     state_keys=("observation.state",),
@@ -473,6 +475,7 @@ def write_lerobot(
         for k in video_keys:
             all_feats[k]["info"] = _write_video(tmp, k, episodes, fps, video_codec)
         _write_meta(tmp, episodes, features, all_feats, video_keys, lengths, fps, task, robot_type)
+        folder_mode(tmp)
         os.replace(tmp, dest)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DemoSet
+from gpi.data.types import DemoSet, reads_data
 
 __all__ = ["is_minari", "minari_data_dir", "read_minari"]
 
@@ -50,6 +50,7 @@ def _pick(obs, key: str, where: str) -> np.ndarray:
     return a.reshape(len(a), -1)
 
 
+@reads_data("minari")
 def read_minari(path: str | Path, state_keys=None, action_key: str | None = None):
     """A Minari dataset as a `DemoSet`. state_keys: keys of Dict observations,
     concatenated (default "observation" when the Dict has it); Box observations

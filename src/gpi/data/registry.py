@@ -46,9 +46,17 @@ from gpi.data.lerobot import is_lerobot, read_lerobot
 from gpi.data.minari_reader import is_minari, read_minari
 from gpi.data.replay import is_dp_zarr, read_dp_zarr
 from gpi.data.robomimic import is_robomimic, read_robomimic
-from gpi.data.types import DemoSet
+from gpi.data.types import DataError, DemoSet, reads_data
 
-__all__ = ["DemoSet", "READERS", "find_reader", "load_demos", "register_reader"]
+__all__ = [
+    "DemoSet",
+    "FORMAT_ALIASES",
+    "READERS",
+    "find_reader",
+    "format_names",
+    "load_demos",
+    "register_reader",
+]
 
 
 @dataclass(frozen=True)
@@ -61,12 +69,25 @@ class Reader:
 READERS: dict[str, Reader] = {}
 
 
+# short names the command line also takes: "zarr" is the Diffusion Policy store, "npz"
+# either npz layout (the one whose arrays the file has)
+FORMAT_ALIASES = {"zarr": ("dp-zarr",), "npz": ("gpi-npz", "episodes-npz")}
+
+
 def register_reader(
     name: str, detect: Callable[[Path], bool], read: Callable[..., DemoSet]
 ) -> None:
     """Add a format: `detect(path)` says whether a path looks like it (for "auto"),
-    `read(path, **options)` returns a DemoSet."""
-    READERS[name] = Reader(name, detect, read)
+    `read(path, **options)` returns a DemoSet. The read runs under `reads_data`:
+    whatever a damaged file makes it raise reaches the caller as a `DataError`."""
+    READERS[name] = Reader(name, detect, reads_data(name)(read))
+
+
+def format_names() -> list[str]:
+    """Every name `load_demos(format=…)` takes, from the registry: "auto", each
+    reader's, and the aliases (the `--format` choices of `gpi fit` and `gpi data
+    convert`)."""
+    return ["auto", *READERS, *FORMAT_ALIASES]
 
 
 def load_demos(
@@ -83,7 +104,7 @@ def load_demos(
     p = Path(path).expanduser()
     if not p.exists():
         raise FileNotFoundError(f"{p}: no such file or folder")
-    reader = find_reader(p, format)
+    reader = find_reader(p, format)  # its read is guarded (register_reader)
     if state_keys is not None:
         options["state_keys"] = [state_keys] if isinstance(state_keys, str) else list(state_keys)
     if action_key is not None:
@@ -92,7 +113,14 @@ def load_demos(
 
 
 def find_reader(p: Path, format: str = "auto") -> Reader:
-    """The reader for `format`, or for "auto" the first that recognises `p`."""
+    """The reader for `format` (an alias: the first of its readers that recognises
+    `p`), or for "auto" the first that recognises `p`."""
+    if format in FORMAT_ALIASES:
+        names = FORMAT_ALIASES[format]
+        found = [READERS[n] for n in names if READERS[n].detect(p)]
+        if not found:
+            raise DataError(f"{p}: not a {format} file of a kind gpi reads ({', '.join(names)})")
+        return found[0]
     if format == "auto":
         found = [r for r in READERS.values() if r.detect(p)]
         if not found:
@@ -104,7 +132,7 @@ def find_reader(p: Path, format: str = "auto") -> Reader:
         return found[0]
     if format in READERS:
         return READERS[format]
-    raise ValueError(f"format: expected 'auto' or one of {sorted(READERS)}, got {format!r}")
+    raise ValueError(f"format: expected one of {format_names()}, got {format!r}")
 
 
 # -- the common options (state_keys, action_key) in the terms of each format's reader ----

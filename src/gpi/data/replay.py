@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DemoSet, split_episodes
+from gpi.data.types import DataError, DemoSet, reads_data, split_episodes
 from gpi.io import replace_folder
 
 __all__ = [
@@ -35,7 +35,7 @@ __all__ = [
 ]
 
 
-class ReplayBufferError(ValueError):
+class ReplayBufferError(DataError):
     """The store is not a valid replay buffer; the message says what is wrong."""
 
 
@@ -122,6 +122,7 @@ def array_sha256(path: str | Path, key: str) -> str:
     return h.hexdigest()
 
 
+@reads_data("dp-zarr")
 def read_replay_buffer(
     path: str | Path, keys: tuple[str, ...] = ("state", "action")
 ) -> ReplayBuffer:
@@ -234,6 +235,7 @@ def is_dp_zarr(p: Path) -> bool:
     return False
 
 
+@reads_data("dp-zarr")
 def read_dp_zarr(
     p: Path, obs_key: str = "state", action_key: str = "action", extra_keys=(), state_keys=None
 ) -> DemoSet:

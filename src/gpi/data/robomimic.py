@@ -27,7 +27,7 @@ import numpy as np
 
 from gpi.data.fetch import fetch_url
 from gpi.data.paths import default_data_dir
-from gpi.data.types import DemoSet
+from gpi.data.types import DataError, DemoSet, reads_data
 from gpi.io import atomic_path
 
 __all__ = [
@@ -53,7 +53,7 @@ _URL = (
 )
 
 
-class RobomimicError(ValueError):
+class RobomimicError(DataError):
     """The file is not a usable robomimic dataset; the message says what is wrong."""
 
 
@@ -148,6 +148,23 @@ def is_robomimic(p: Path) -> bool:
         return False
 
 
+def _rows(path, name: str, key: str, v) -> int:
+    """The rows of a per-step array (a scalar has none: an error naming it)."""
+    shape = getattr(v, "shape", None)
+    if not shape:
+        raise RobomimicError(f"{path}: {name}/{key} is a scalar, not one row per step")
+    return int(shape[0])
+
+
+def _float_array(path, key: str, v) -> np.ndarray:
+    """A numeric array as float64; strings, objects and complex numbers are refused."""
+    v = np.asarray(v)
+    if v.dtype.kind not in "biuf":
+        raise RobomimicError(f"{path}: {key} holds {v.dtype} values, not numbers")
+    return v.astype(np.float64)
+
+
+@reads_data("robomimic")
 def read_robomimic(
     path: str | Path, obs_keys: tuple[str, ...] | None = None, filter_key: str | None = None
 ):
@@ -168,12 +185,18 @@ def read_robomimic(
         if "data" not in f:
             raise RobomimicError(f"{path}: no 'data' group (not a robomimic file)")
         data = f["data"]
+        if not isinstance(data, h5py.Group):
+            raise RobomimicError(f"{path}: data is a {type(data).__name__}, not a group of demos")
         if "env_args" not in data.attrs:
             raise RobomimicError(f"{path}: data has no env_args attribute")
         try:
             env_args = json.loads(data.attrs["env_args"])
         except (TypeError, ValueError) as exc:
             raise RobomimicError(f"{path}: env_args is not JSON ({exc})") from None
+        if not isinstance(env_args, dict):
+            raise RobomimicError(
+                f"{path}: env_args is a JSON {type(env_args).__name__}, not an object"
+            )
         masks = {}
         if "mask" in f:
             for k in f["mask"]:
@@ -203,15 +226,27 @@ def read_robomimic(
                 raise RobomimicError(
                     f"{path}: {name}/obs has no {missing}; it has {sorted(g['obs'].keys())}"
                 )
-            parts = [np.asarray(g["obs"][k][()], np.float64).reshape(len(g["actions"]), -1)
-                     for k in keys]  # fmt: skip
+            T = _rows(path, name, "actions", g["actions"])
+            parts = []
+            for k in keys:  # each key's own rows: one per action, as robomimic defines
+                v = np.asarray(g["obs"][k][()])
+                if _rows(path, name, f"obs/{k}", v) != T:
+                    raise RobomimicError(
+                        f"{path}: {name}/obs/{k} has {len(v)} rows, {name}/actions {T}"
+                    )
+                parts.append(_float_array(path, f"{name}/obs/{k}", v).reshape(T, -1))
+            if dims is not None and [p.shape[1] for p in parts] != dims:
+                got = [p.shape[1] for p in parts]
+                raise RobomimicError(
+                    f"{path}: {name}/obs {dict(zip(keys, got))} coordinates, "
+                    f"{names[0]} has {dict(zip(keys, dims))}"
+                )
             dims = dims or [p.shape[1] for p in parts]
-            T = len(g["actions"])
             n = int(g.attrs.get("num_samples", T))
             if n != T:
                 raise RobomimicError(f"{path}: {name}: num_samples {n}, {T} actions")
             obs.append(np.concatenate(parts, axis=1))
-            actions.append(np.asarray(g["actions"][()], np.float64))
+            actions.append(_float_array(path, f"{name}/actions", g["actions"][()]).reshape(T, -1))
             for k in extras:
                 extras[k].append(np.asarray(g[k][()]) if k in g else np.zeros(T))
             model_files.append(str(g.attrs.get("model_file", "")))

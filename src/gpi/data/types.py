@@ -1,13 +1,50 @@
-"""The types every demonstration reader shares: `DemoSet` (what a reader returns) and
-the split of flat per-step arrays into episodes."""
+"""The types every demonstration reader shares: `DemoSet` (what a reader returns),
+`DataError` (what every reader raises for damaged or unreadable data), `reads_data`
+(the guard every reader is defined under) and the split of flat per-step arrays
+into episodes."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-__all__ = ["DemoSet", "split_episodes"]
+__all__ = ["DataError", "DemoSet", "reads_data", "split_episodes"]
+
+
+class DataError(ValueError):
+    """Damaged, inconsistent or unreadable data: the message names the file, and where
+    it can, the episode and the key. Every reader raises this type and no other for
+    what is in the file (`gpi` prints it as one line, exit code 2)."""
+
+
+def reads_data(format: str):
+    """Define a reader under this guard: whatever the file makes the reader's libraries
+    raise (h5py's OSError, a KeyError of a missing key, a TypeError of a list where a
+    table was expected, numpy's conversion errors, …) becomes a `DataError` naming the
+    file and the format; a missing optional dependency (ImportError) stays what it is."""
+
+    def wrap(read):
+        @functools.wraps(read)
+        def guarded(path, *args, **kwargs):
+            try:
+                return read(path, *args, **kwargs)
+            except (DataError, ImportError):
+                raise
+            except Exception as exc:  # noqa: BLE001 - any failure here is the file's
+                text = str(exc) or type(exc).__name__
+                if isinstance(exc, ValueError) and type(exc) is not ValueError:
+                    text = f"{type(exc).__name__}: {text}"
+                elif not isinstance(exc, ValueError):
+                    text = f"damaged or unreadable {format} data ({type(exc).__name__}: {text})"
+                if str(path) not in text:
+                    text = f"{path}: {text}"
+                raise DataError(text) from exc
+
+        return guarded
+
+    return wrap
 
 
 @dataclass(frozen=True)
@@ -23,13 +60,13 @@ class DemoSet:
 
     def __post_init__(self):
         if len(self.observations) != len(self.actions) or not self.observations:
-            raise ValueError(
+            raise DataError(
                 f"{self.path}: {len(self.observations)} observation and {len(self.actions)} "
                 "action episodes (expected the same number, at least one)"
             )
         for i, (o, a) in enumerate(zip(self.observations, self.actions)):
             if len(o) != len(a):
-                raise ValueError(
+                raise DataError(
                     f"{self.path}: episode {i}: {len(o)} observations, {len(a)} actions"
                 )
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from gpi.data.aloha import write_aloha_episode
 from gpi.eval.protocols import check_generation_seeds
-from gpi.io import write_json
+from gpi.io import folder_mode, write_json
 from gpi.tasks.aloha.env import check_task
 from gpi.tasks.aloha.experts import replay, scripted_joint_actions
 
@@ -49,7 +49,7 @@ def generate_aloha_demos(
     except BaseException:  # a failed or interrupted run leaves nothing behind
         shutil.rmtree(work, ignore_errors=True)
         raise
-    os.chmod(work, 0o755)  # mkdtemp makes it private
+    folder_mode(work)  # mkdtemp makes it private
     if out.exists():
         out.rmdir()  # empty (checked above)
     os.replace(work, out)

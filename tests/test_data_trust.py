@@ -1,0 +1,223 @@
+"""Datasets and files: trust nothing, lose nothing, say what is wrong (issue 28).
+
+Each test here failed on the commit before the fix it names."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpi.data import load_demos
+from gpi.data.types import DataError
+
+h5py = pytest.importorskip("h5py")
+
+
+def _robomimic(path, demos: dict[str, dict], env_args="{}", total=None):
+    """A robomimic-layout file by hand: demos {name: {"actions": a, "obs/<k>": v}}."""
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        data.attrs["env_args"] = env_args
+        n = 0
+        for name, arrays in demos.items():
+            g = data.create_group(name)
+            for key, v in arrays.items():
+                g.create_dataset(key, data=v)
+            n += int(np.size(arrays["actions"]) and len(np.atleast_1d(arrays["actions"])))
+        data.attrs["total"] = n if total is None else total
+    return path
+
+
+# -- §1 silently wrong -------------------------------------------------------------------
+def test_robomimic_obs_with_more_rows_than_actions_is_refused_naming_demo_and_key(tmp_path):
+    """Before: obs/state (161, 5) was reshaped to the 115 actions, a (115, 7) state."""
+    p = _robomimic(tmp_path / "one.hdf5", {"demo_0": {
+        "actions": np.zeros((115, 2)), "obs/state": np.ones((161, 5))}})  # fmt: skip
+    with pytest.raises(DataError, match=r"demo_0/obs/state has 161 rows, demo_0/actions 115"):
+        load_demos(p, state_keys="state")
+
+
+def test_robomimic_blames_the_episode_whose_rows_are_wrong(tmp_path):
+    """Before: "states have 5 coordinates, episode 0 has 7" for a fault in demo_1."""
+    ok = {"actions": np.zeros((20, 2)), "obs/state": np.ones((20, 5))}
+    bad = {"actions": np.zeros((20, 2)), "obs/state": np.ones((28, 5))}
+    p = _robomimic(tmp_path / "two.hdf5", {"demo_0": ok, "demo_1": bad})
+    with pytest.raises(DataError, match=r"demo_1/obs/state has 28 rows"):
+        load_demos(p, state_keys="state")
+
+
+@pytest.mark.parametrize(
+    "demos, env_args, match",
+    [
+        ({"demo_0": {"actions": np.zeros((4, 2)), "obs/state": np.ones((4, 3))}}, "[1, 2]",
+         "env_args is a JSON list"),
+        ({"demo_0": {"actions": np.float64(3.0), "obs/state": np.ones((4, 3))}}, "{}",
+         "demo_0/actions is a scalar"),
+        ({"demo_0": {"actions": np.zeros((4, 2)), "obs/state": np.array([b"a"] * 4)}}, "{}",
+         "demo_0/obs/state holds"),
+    ],
+)  # fmt: skip
+def test_robomimic_damage_is_one_error_type_naming_the_key(tmp_path, demos, env_args, match):
+    """Before: AttributeError, TypeError or a numpy conversion error, a traceback."""
+    p = _robomimic(tmp_path / "d.hdf5", demos, env_args=env_args)
+    with pytest.raises(DataError, match=match):
+        load_demos(p, state_keys="state")
+
+
+def test_robomimic_data_that_is_a_dataset_is_named(tmp_path):
+    p = tmp_path / "flat.hdf5"
+    with h5py.File(p, "w") as f:
+        f.create_dataset("data", data=np.zeros(3))
+        f["data"].attrs["env_args"] = "{}"
+    with pytest.raises(DataError, match="data is a Dataset, not a group"):
+        load_demos(p, format="robomimic")
+
+
+def test_every_reader_raises_data_error_for_what_its_libraries_raise(tmp_path):
+    """A reader's KeyError / TypeError / OSError becomes the one type, naming the file."""
+    from gpi.data.registry import READERS
+
+    p = tmp_path / "x.hdf5"
+    p.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 64)  # an HDF5 signature, then nothing
+    for name in ("robomimic", "aloha"):
+        with pytest.raises(DataError, match=str(p)):
+            READERS[name].read(p)
+    j = tmp_path / "lr"
+    (j / "meta").mkdir(parents=True)
+    (j / "meta" / "info.json").write_text(json.dumps([1, 2]))
+    with pytest.raises(DataError, match=str(j)):
+        load_demos(j, format="lerobot")
+
+
+# -- gpi data convert and gpi fit: what they write ---------------------------------------
+def _zarr(path, state=None, img=None, ends=(6, 10)):
+    from gpi.data.replay import write_replay_buffer
+
+    n = ends[-1]
+    data = {"state": np.arange(n * 5, dtype=np.float64).reshape(n, 5) if state is None else state,
+            "action": np.ones((n, 2))}  # fmt: skip
+    if img is not None:
+        data["img"] = img
+    return write_replay_buffer(path, data, np.array(ends))
+
+
+def test_one_nan_pixel_is_refused_not_a_white_video(tmp_path):
+    """Before: np.max was NaN, the ×255 scaling skipped, every frame written white."""
+    pytest.importorskip("av")
+    from gpi.data.convert import convert_demos
+
+    img = np.full((10, 8, 8, 3), 0.5, np.float32)
+    img[7, 2, 3, 1] = np.nan
+    src = _zarr(tmp_path / "d.zarr", img=img)
+    with pytest.raises(DataError, match=r"episode 1: frame 1 has non-finite pixels"):
+        convert_demos(src, tmp_path / "out", "lerobot", image_key="img")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("to, dest", [("lerobot", "out"), ("robomimic", "out.hdf5")])
+def test_nan_states_are_refused_by_the_writers(tmp_path, to, dest):
+    from gpi.data.convert import convert_demos
+
+    state = np.zeros((10, 5))
+    state[8, 2] = np.nan
+    src = _zarr(tmp_path / "d.zarr", state=state)
+    with pytest.raises(DataError, match=r"episode 1: non-finite state at step 2"):
+        convert_demos(src, tmp_path / dest, to)
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["--to", "lerobot", "--fps", "0"], r"--fps: expected a rate > 0, got 0"),
+        (["--to", "lerobot", "--fps", "-5"], r"--fps: expected a rate > 0, got -5"),
+        (["--to", "minari", "--image-key", "img"], r"--image-key: --to minari writes"),
+        (["--to", "robomimic"], r"a robomimic file is named \.hdf5"),
+    ],
+)
+def test_convert_options_that_would_write_wrong_data_are_refused(tmp_path, capsys, args, match):
+    """Before: fps 0 became 10, −5 wrote negative timestamps, --image-key was dropped
+    for minari, a robomimic file could be named anything."""
+    from gpi.cli import main
+
+    src = _zarr(tmp_path / "d.zarr")
+    assert main(["data", "convert", str(src), str(tmp_path / "out"), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(match, err[0]), err
+    assert not (tmp_path / "out").exists()
+
+
+def test_convert_to_a_relative_minari_destination_and_records_the_source_name(
+    tmp_path, monkeypatch
+):
+    """Before: a relative DEST (the README's own command) was joined twice and failed;
+    the description recorded the absolute path of the source."""
+    pytest.importorskip("minari")
+    from gpi.data.convert import convert_demos
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari_root"))
+    src = _zarr(tmp_path / "d.zarr")
+    out = convert_demos("d.zarr", Path("out") / "tiny-v0", "minari")
+    assert out == tmp_path / "out" / "tiny-v0" and out.is_dir()
+    d = load_demos(out)
+    assert d.n_episodes == 2
+    meta = json.loads((out / "data" / "metadata.json").read_text())
+    assert "d.zarr" in meta["description"] and str(tmp_path) not in meta["description"]
+    r = convert_demos(src, tmp_path / "r.hdf5", "robomimic")
+    with h5py.File(r) as f:
+        assert str(tmp_path) not in f["data"].attrs["env_args"]
+
+
+def test_a_converted_lerobot_folder_is_readable_by_others(tmp_path):
+    """Before: drwx------ (mkdtemp's mode kept by the rename)."""
+    import os
+    import stat
+
+    from gpi.data.convert import convert_demos
+
+    old = os.umask(0o022)
+    try:
+        out = convert_demos(_zarr(tmp_path / "d.zarr"), tmp_path / "lr", "lerobot")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o755
+
+
+def test_outputs_are_checked_before_the_work(tmp_path, capsys):
+    """fit and convert, as eval does: the input as the output, a dangling symlink, a
+    parent that is a file; one line, nothing written (before: `fit --out` the input
+    replaced the demonstrations with a policy)."""
+    from gpi.cli import main
+    from gpi.data.gpi_npz import write_gpi_npz
+
+    demos = load_demos(_zarr(tmp_path / "d.zarr"))
+    npz = write_gpi_npz(demos, tmp_path / "d.npz")
+    before = npz.read_bytes()
+    assert main(["fit", "--data", str(npz), "--out", str(npz)]) == 2
+    assert "is the input" in capsys.readouterr().err
+    assert npz.read_bytes() == before
+    (tmp_path / "link").symlink_to(tmp_path / "nowhere")
+    (tmp_path / "file").write_text("x")
+    for dest, match in ((tmp_path / "link", "does not exist"),
+                        (tmp_path / "file" / "out", "is a file, not a folder")):  # fmt: skip
+        assert main(["data", "convert", str(npz), str(dest), "--to", "lerobot"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and match in err[0], err
+        assert main(["fit", "--data", str(npz), "--out", str(dest)]) == 2
+        assert match in capsys.readouterr().err
+
+
+def test_one_list_of_format_names_serves_fit_and_convert():
+    from gpi.cli import build_parser
+    from gpi.data.registry import READERS, format_names
+
+    names = format_names()
+    assert "aloha" in names and set(READERS) <= set(names) and {"zarr", "npz"} <= set(names)
+    p = build_parser()
+    for argv in (["fit", "--format", "aloha"], ["data", "convert", "a", "b", "--to", "lerobot",
+                                                "--format", "aloha"]):  # fmt: skip
+        assert p.parse_args(argv).format == "aloha"
