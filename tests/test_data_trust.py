@@ -221,3 +221,114 @@ def test_one_list_of_format_names_serves_fit_and_convert():
     for argv in (["fit", "--format", "aloha"], ["data", "convert", "a", "b", "--to", "lerobot",
                                                 "--format", "aloha"]):  # fmt: skip
         assert p.parse_args(argv).format == "aloha"
+
+
+def test_fit_and_act_refuse_complex_input():
+    """Before: the imaginary part was dropped (numpy's cast, a warning at most)."""
+    from gpi import GPIPolicy
+
+    states = [np.c_[np.linspace(0, 1, 10), np.zeros(10)]]
+    actions = [np.ones((10, 2)) * 0.1]
+    with pytest.raises(ValueError, match="complex"):
+        GPIPolicy().fit([states[0] + 1j], actions)
+    p = GPIPolicy().fit(states, actions)
+    for bad in (np.array([0.5, 1j]), np.array([[0.5, 0.0 + 0j]])):
+        with pytest.raises(ValueError, match="complex"):
+            p.act(bad) if bad.ndim == 1 else p.act_batch(bad)
+
+
+def test_an_unbounded_episode_count_is_refused_before_anything_runs():
+    """Before: --seed 100000 --episodes 1000000000000 materialised the seeds (2.6 GB
+    after 10 s, growing)."""
+    from gpi.eval.protocols import MAX_EPISODES, resolve_seeds
+    from gpi.tasks.pusht.protocols import PUSHT_PROTOCOLS
+
+    with pytest.raises(ValueError, match="more than one run holds"):
+        resolve_seeds(PUSHT_PROTOCOLS, None, seed=100000, episodes=10**12)
+    rng = resolve_seeds(PUSHT_PROTOCOLS, None, seed=0, episodes=MAX_EPISODES)[1]
+    assert rng == (0, MAX_EPISODES)
+
+
+def test_sigterm_during_convert_leaves_no_staged_folder(tmp_path):
+    """Before: SIGTERM killed the process with its hidden `.DEST.xxxx` folder left."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    src = _zarr(tmp_path / "d.zarr", img=np.zeros((4000, 96, 96, 3), np.uint8), ends=(2000, 4000))
+    pytest.importorskip("av")
+    proc = subprocess.Popen([sys.executable, "-m", "gpi.cli", "data", "convert", str(src),
+                             str(tmp_path / "out"), "--to", "lerobot", "--image-key", "img"],
+                            stderr=subprocess.PIPE)  # fmt: skip
+    deadline = time.time() + 60
+    while not list(tmp_path.glob(".out.*")) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    assert list(tmp_path.glob(".out.*")), "the staged folder never appeared"
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(60) == 128 + signal.SIGTERM
+    assert not list(tmp_path.glob(".out.*")) and not (tmp_path / "out").exists()
+
+
+# -- LeRobot: the metadata compared with the data ----------------------------------------
+def _lerobot_copies(tmp_path):
+    import shutil
+
+    from test_formats import V30, write_v21
+
+    v3 = tmp_path / "v3"
+    shutil.copytree(V30, v3)
+    return v3, write_v21(tmp_path / "v21")
+
+
+def _edit_json(path, edit):
+    obj = json.loads(path.read_text())
+    edit(obj)
+    path.write_text(json.dumps(obj))
+
+
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        ("v21_cut", r"info.json says 3 episodes, meta/episodes.jsonl lists 2"),
+        ("v21_twice", r"episode\(s\) \[1\] listed more than once"),
+        ("v21_line_list", r"line 1: not an object with an episode_index"),
+        ("v3_total", r"info.json says 4 episodes, meta/episodes lists 3"),
+        ("v3_frames", r"says 22 frames, the episodes in meta/episodes hold 21"),
+        ("v3_shape", r"observation.state has 3 values a row, meta/info.json's shape \[4\]"),
+        ("v3_template", r"data_path .* has a field this layout does not give"),
+        ("v3_info_list", r"info.json: a JSON list, not an object"),
+    ],
+)
+def test_lerobot_metadata_is_compared_with_the_data(tmp_path, damage, match):
+    """Before: a cut episodes.jsonl read 2 of 3 episodes without a word, an episode
+    listed twice was read twice, a feature's shape was never compared with its column,
+    and a template field or a list where an object goes ended in a traceback."""
+    pytest.importorskip("pyarrow")
+    v3, v21 = _lerobot_copies(tmp_path)
+    eps = v21 / "meta" / "episodes.jsonl"
+    lines = eps.read_text().splitlines()
+    info3 = v3 / "meta" / "info.json"
+    if damage == "v21_cut":
+        eps.write_text("\n".join(lines[:2]) + "\n")
+    elif damage == "v21_twice":
+        eps.write_text("\n".join([*lines, lines[1]]) + "\n")
+        _edit_json(v21 / "meta" / "info.json", lambda i: i.update(total_episodes=4))
+    elif damage == "v21_line_list":
+        eps.write_text("\n".join(["[1, 2]", *lines[1:]]) + "\n")
+    elif damage == "v3_total":
+        _edit_json(info3, lambda i: i.update(total_episodes=4))
+    elif damage == "v3_frames":
+        _edit_json(info3, lambda i: i.update(total_frames=22))
+    elif damage == "v3_shape":
+        _edit_json(info3, lambda i: i["features"]["observation.state"].update(shape=[4]))
+    elif damage == "v3_template":
+        _edit_json(info3, lambda i: i.update(data_path="data/{chunk_index}/{colour}.parquet"))
+    elif damage == "v3_info_list":
+        info3.write_text("[1, 2]")
+    root = v21 if damage.startswith("v21") else v3
+    with pytest.raises(DataError, match=match):
+        load_demos(root, format="lerobot")
+    if damage.startswith("v3"):
+        return
+    assert load_demos(_lerobot_copies(tmp_path / "again")[1]).n_episodes == 3  # intact: reads

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["DemoError", "Demos", "actuated_to_list", "parse_actuated"]
+__all__ = ["DemoError", "Demos", "actuated_to_list", "parse_actuated", "real_array"]
 
 
 class DemoError(ValueError):
@@ -82,11 +82,23 @@ def actuated_to_list(actuated: np.ndarray) -> list:
     return [None if int(i) < 0 else int(i) for i in actuated]
 
 
+def real_array(x, name: str) -> np.ndarray:
+    """x as float64, or a ValueError naming `name`: complex values are refused (the
+    cast would drop the imaginary part without a word), as are non-numbers."""
+    arr = np.asarray(x)
+    if arr.dtype.kind == "c":
+        raise ValueError(f"{name}: complex values (gpi takes real states and actions)")
+    try:
+        return arr.astype(np.float64, copy=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: not numeric ({exc})") from None
+
+
 def _as_episode_array(a, i: int, what: str) -> np.ndarray:
     try:
-        arr = np.asarray(a, dtype=np.float64)
+        arr = real_array(a, f"episode {i}: {what}")
     except (TypeError, ValueError) as exc:
-        raise DemoError(f"episode {i}: {what} are not numeric ({exc})") from None
+        raise DemoError(str(exc)) from None
     if arr.ndim == 1:
         raise DemoError(
             f"episode {i}: {what} must be 2-D (T, dim), got shape {arr.shape}; "

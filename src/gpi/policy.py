@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from gpi.demos import DemoError, Demos, actuated_to_list
+from gpi.demos import DemoError, Demos, actuated_to_list, real_array
 from gpi.flows import Exponential, Schedule, as_schedule, schedule_params, softmax_weights
 from gpi.io import read_npz, write_npz
 from gpi.metrics import (
@@ -528,8 +528,10 @@ class GPIPolicy:
     def _check_queries(self, X, name: str, ndim: int, unit: bool = True) -> np.ndarray:
         self.check_fitted()
         try:
-            X = np.asarray(X, dtype=np.float64)
-        except (TypeError, ValueError):
+            X = real_array(X, name)
+        except (TypeError, ValueError) as exc:
+            if "complex" in str(exc):
+                raise
             raise ValueError(f"{name}: expected a numeric array") from None
         n = self.demos_.state_dim
         want = f"({n},)" if ndim == 1 else f"(B, {n})"
@@ -559,9 +561,9 @@ class GPIPolicy:
         index = getattr(self, "index_", None)  # None before fit: said by _check_queries
         if index is not None and index.composes:  # search and composition in one call
             try:
-                rows = np.asarray(X, dtype=np.float64)
+                rows = real_array(X, name)
             except (TypeError, ValueError):
-                rows = None
+                rows = None  # said by _check_queries
             if rows is not None and rows.ndim == ndim and rows.shape[-1] == self._n:
                 if self._quaternions:  # normalised as the general path does (same bits)
                     rows = self._check_queries(rows, name, ndim)

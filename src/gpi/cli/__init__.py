@@ -103,12 +103,26 @@ def _join_seed_values(argv: list[str]) -> list[str]:
     return out
 
 
+def _exit_on_sigterm() -> None:
+    """SIGTERM leaves as SIGINT does: by an exception, so every writer's cleanup runs
+    (a staged `.DEST.xxxx` folder is removed; the default handler left it behind)."""
+    import signal
+    import threading
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, stop)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(_join_seed_values(sys.argv[1:] if argv is None else list(argv)))
     if args.command is None:
         parser.print_help()
         return 2
+    _exit_on_sigterm()
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError, ConnectionError) as exc:

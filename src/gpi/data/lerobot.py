@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DemoSet, reads_data
+from gpi.data.types import DataError, DemoSet, reads_data
 from gpi.io import folder_mode
 
 __all__ = ["is_lerobot", "read_lerobot", "write_lerobot", "feature_names"]
@@ -111,6 +111,8 @@ def _info(p: Path) -> dict:
         info = json.loads((p / "meta" / "info.json").read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"{p}/meta/info.json: not readable JSON ({exc})") from None
+    if not isinstance(info, dict):
+        raise DataError(f"{p}/meta/info.json: a JSON {type(info).__name__}, not an object")
     version = info.get("codebase_version")
     if version not in VERSIONS:
         raise ValueError(f"{p}: LeRobot codebase_version {version!r}; this reader knows {VERSIONS}")
@@ -119,7 +121,7 @@ def _info(p: Path) -> dict:
     return info
 
 
-def _episodes_v3(p: Path) -> list[dict]:
+def _episodes_v3(p: Path, info: dict) -> list[dict]:
     files = sorted((p / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
     if not files:
         raise ValueError(f"{p}: no meta/episodes/chunk-*/file-*.parquet (a v3.0 dataset has them)")
@@ -127,11 +129,14 @@ def _episodes_v3(p: Path) -> list[dict]:
     for f in files:
         t = _read_table(f)
         names = [n for n in t.column_names if not n.startswith("stats/")]
+        missing = [k for k in _V3_EPISODE_KEYS if k not in names]
+        if missing:
+            raise DataError(f"{f}: no column(s) {missing} (a v3.0 episodes file has them)")
         rows += t.select(names).to_pylist()
-    return sorted(rows, key=lambda r: r["episode_index"])
+    return _checked_episodes(p, info, rows, "meta/episodes")
 
 
-def _episodes_v2(p: Path) -> list[dict]:
+def _episodes_v2(p: Path, info: dict) -> list[dict]:
     f = p / "meta" / "episodes.jsonl"
     if not f.is_file():
         raise ValueError(f"{p}: no meta/episodes.jsonl (a v2.x dataset has it)")
@@ -139,10 +144,43 @@ def _episodes_v2(p: Path) -> list[dict]:
     for i, line in enumerate(f.read_text().splitlines()):
         if line.strip():
             try:
-                rows.append(json.loads(line))
+                row = json.loads(line)
             except json.JSONDecodeError as exc:
                 raise ValueError(f"{f}: line {i + 1}: not JSON ({exc})") from None
-    return sorted(rows, key=lambda r: r["episode_index"])
+            if not isinstance(row, dict) or "episode_index" not in row:
+                raise DataError(f"{f}: line {i + 1}: not an object with an episode_index")
+            rows.append(row)
+    return _checked_episodes(p, info, rows, "meta/episodes.jsonl")
+
+
+# what a v3.0 meta/episodes row needs to find its rows
+_V3_EPISODE_KEYS = ("episode_index", "data/chunk_index", "data/file_index",
+                    "dataset_from_index", "dataset_to_index")  # fmt: skip
+
+
+def _checked_episodes(p: Path, info: dict, rows: list[dict], where: str) -> list[dict]:
+    """The episode rows in index order, each index once, as many as info.json's
+    `total_episodes` and, where rows give lengths, frames adding up to `total_frames`
+    (a lost meta/episodes file or a cut episodes.jsonl read fewer episodes silently)."""
+    try:
+        index = [int(r["episode_index"]) for r in rows]
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{p}/{where}: an episode_index that is not an integer ({exc})") from None
+    seen, twice = set(), set()
+    for e in index:
+        (twice if e in seen else seen).add(e)
+    if twice:
+        raise DataError(f"{p}/{where}: episode(s) {sorted(twice)[:5]} listed more than once")
+    total = info.get("total_episodes")
+    if total is not None and int(total) != len(rows):
+        raise DataError(f"{p}: meta/info.json says {int(total)} episodes, {where} lists "
+                        f"{len(rows)}")  # fmt: skip
+    frames = info.get("total_frames")
+    lengths = [r.get("length") for r in rows]
+    if frames is not None and None not in lengths and int(frames) != sum(map(int, lengths)):
+        raise DataError(f"{p}: meta/info.json says {int(frames)} frames, the episodes in "
+                        f"{where} hold {sum(map(int, lengths))}")  # fmt: skip
+    return sorted(rows, key=lambda r: int(r["episode_index"]))
 
 
 @reads_data("lerobot")
@@ -169,9 +207,10 @@ def read_lerobot(
     for r, f, t, video in _LAYOUTS[info["codebase_version"]](p, info, columns, episodes):
         e = int(r["episode_index"])
         _check_episode(f, t, r, e)
-        parts = [_as_2d(_column(t, k, f)) for k in state_keys]
+        parts = [_shaped(_column(t, k, f), feats[k], f, e, k) for k in state_keys]
         obs.append(np.concatenate(parts, axis=1).astype(np.float64))
-        act.append(_as_2d(_column(t, action_key, f)).astype(np.float64))
+        act.append(_shaped(_column(t, action_key, f), feats[action_key], f, e, action_key)
+                   .astype(np.float64))  # fmt: skip
         ts = _column(t, "timestamp", f).astype(np.float64)
         stamps.append(ts)
         for k in image_keys:
@@ -246,11 +285,10 @@ def _read_v3(p: Path, info: dict, columns: list[str], episodes):
     rows of that file (by the `index` column) and where its videos are: (video file,
     the episode's start in it) per video key."""
     tables: dict[Path, object] = {}
-    for r in _select(p, _episodes_v3(p), episodes):
+    for r in _select(p, _episodes_v3(p, info), episodes):
         e = int(r["episode_index"])
-        f = p / info["data_path"].format(
-            chunk_index=int(r["data/chunk_index"]), file_index=int(r["data/file_index"])
-        )
+        f = _template(p, info, "data_path", chunk_index=int(r["data/chunk_index"]),
+                      file_index=int(r["data/file_index"]))  # fmt: skip
         t = _data_table(tables, f, [*columns, "index"])
         start, stop = int(r["dataset_from_index"]), int(r["dataset_to_index"])
         index = _column(t, "index", f)
@@ -264,11 +302,9 @@ def _read_v3(p: Path, info: dict, columns: list[str], episodes):
 
 
 def _video_v3(p: Path, info: dict, r: dict, key: str) -> tuple[Path, float]:
-    f = p / info["video_path"].format(
-        video_key=key,
-        chunk_index=int(r[f"videos/{key}/chunk_index"]),
-        file_index=int(r[f"videos/{key}/file_index"]),
-    )
+    f = _template(p, info, "video_path", video_key=key,
+                  chunk_index=int(r[f"videos/{key}/chunk_index"]),
+                  file_index=int(r[f"videos/{key}/file_index"]))  # fmt: skip
     return f, float(r[f"videos/{key}/from_timestamp"])
 
 
@@ -276,17 +312,30 @@ def _read_v2(p: Path, info: dict, columns: list[str], episodes):
     """v2.1 / v2.0: per episode (meta/episodes.jsonl), its metadata row, its own data
     file, and where its videos are (one file per episode and key, from t = 0)."""
     tables: dict[Path, object] = {}
-    for r in _select(p, _episodes_v2(p), episodes):
+    for r in _select(p, _episodes_v2(p, info), episodes):
         e = int(r["episode_index"])
         chunk = e // int(info.get("chunks_size", 1000))
-        f = p / info["data_path"].format(episode_chunk=chunk, episode_index=e)
+        f = _template(p, info, "data_path", episode_chunk=chunk, episode_index=e)
         yield r, f, _data_table(tables, f, columns), functools.partial(_video_v2, p, info, e)
 
 
 def _video_v2(p: Path, info: dict, e: int, key: str) -> tuple[Path, float]:
     chunk = e // int(info.get("chunks_size", 1000))
-    f = p / info["video_path"].format(episode_chunk=chunk, video_key=key, episode_index=e)
+    f = _template(p, info, "video_path", episode_chunk=chunk, video_key=key, episode_index=e)
     return f, 0.0
+
+
+def _template(p: Path, info: dict, name: str, **fields) -> Path:
+    """A file of the dataset from info.json's path template `name`."""
+    template = info.get(name)
+    if not isinstance(template, str):
+        raise DataError(f"{p}/meta/info.json: no {name} template")
+    try:
+        return p / template.format(**fields)
+    except (KeyError, IndexError, ValueError) as exc:
+        raise DataError(f"{p}/meta/info.json: {name} {template!r} has a field this layout "
+                        f"does not give ({type(exc).__name__}: {exc}; it gives {sorted(fields)})"
+                        ) from None  # fmt: skip
 
 
 # codebase_version → the reader of its layout
@@ -304,6 +353,16 @@ def _check_episode(f: Path, t, r: dict, e: int) -> None:
         raise ValueError(f"{f}: episode {e}: {t.num_rows} rows, meta says length {length}")
     if t.num_rows == 0:
         raise ValueError(f"{f}: episode {e} has no rows")
+
+
+def _shaped(col: np.ndarray, feature: dict, f: Path, e: int, key: str) -> np.ndarray:
+    """A vector column (T, d), d the size info.json's `shape` gives the feature."""
+    x = _as_2d(col)
+    if x.shape[1] != _dim(feature):
+        shape = feature.get("shape")
+        raise DataError(f"{f}: episode {e}: {key} has {x.shape[1]} values a row, "
+                        f"meta/info.json's shape {shape} says {_dim(feature)}")  # fmt: skip
+    return x
 
 
 def _dim(feature: dict) -> int:

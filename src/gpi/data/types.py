@@ -30,8 +30,8 @@ def reads_data(format: str):
         def guarded(path, *args, **kwargs):
             try:
                 return read(path, *args, **kwargs)
-            except (DataError, ImportError):
-                raise
+            except (DataError, ImportError, NameError, AssertionError, NotImplementedError):
+                raise  # the first two as they are; the others are gpi's own bugs
             except Exception as exc:  # noqa: BLE001 - any failure here is the file's
                 text = str(exc) or type(exc).__name__
                 if isinstance(exc, ValueError) and type(exc) is not ValueError:

@@ -61,6 +61,10 @@ def parse_seed_range(text: str) -> tuple[int, int]:
     return a, b
 
 
+# one run keeps a record per episode in memory and in its results file
+MAX_EPISODES = 1_000_000
+
+
 def resolve_seeds(
     protocols: dict[str, Protocol],
     protocol: str | None,
@@ -97,4 +101,9 @@ def resolve_seeds(
     ps = base.policy_seeds if policy_seeds is None else policy_seeds
     if ps < 1:
         raise ValueError(f"--policy-seeds: expected >= 1, got {ps}")
+    if (rng[1] - rng[0]) * ps > MAX_EPISODES:
+        raise ValueError(
+            f"seeds {rng[0]}:{rng[1]} × {ps} policy seeds: {(rng[1] - rng[0]) * ps:,} "
+            f"episodes, more than one run holds ({MAX_EPISODES:,}: a record per episode)"
+        )
     return name, rng, ps, base.max_steps
