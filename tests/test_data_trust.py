@@ -332,3 +332,100 @@ def test_lerobot_metadata_is_compared_with_the_data(tmp_path, damage, match):
     if damage.startswith("v3"):
         return
     assert load_demos(_lerobot_copies(tmp_path / "again")[1]).n_episodes == 3  # intact: reads
+
+
+# -- policy files: what acts is what the file says ----------------------------------------
+def _edit_npz_header(path, edit):
+    """Rewrite a gpi npz with its JSON header edited (its SHA-256 left as it was)."""
+    from gpi.io import _META_KEY
+
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(arrays[_META_KEY].tobytes().decode())
+    edit(meta)
+    arrays[_META_KEY] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(path, **arrays)
+
+
+def test_an_edited_policy_file_is_refused(tmp_path):
+    """Before: a header edited to k = 0 or actuated [1, 0] loaded, the edit reported
+    or acting silently (x and y targets swapped)."""
+    from gpi import GPIPolicy
+    from gpi.data.gpi_npz import write_gpi_npz
+    from gpi.fit import DataPolicy, fit_from_data
+
+    demos = load_demos(_zarr(tmp_path / "d.zarr"))
+    src = write_gpi_npz(demos, tmp_path / "d.npz")
+    pol = fit_from_data(src, action_kind="target", actuated=[0, 1])
+    pol.save(tmp_path / "p.npz")
+    DataPolicy.load(tmp_path / "p.npz")  # intact: loads
+    for edit in (lambda m: m["params"].update(k=50),
+                 lambda m: m["metadata"].update(actuated=[1, 0]),
+                 lambda m: m["metadata"].update(actuated=[0, 9])):  # fmt: skip
+        bad = tmp_path / "bad.npz"
+        bad.write_bytes((tmp_path / "p.npz").read_bytes())
+        _edit_npz_header(bad, edit)
+        with pytest.raises(ValueError, match="edited or damaged"):
+            DataPolicy.load(bad)
+    arr = tmp_path / "arr.npz"  # a flipped payload value: detected too
+    with np.load(tmp_path / "p.npz") as z:
+        arrays = {k: z[k].copy() for k in z.files}
+    arrays["states"][3, 1] += 1.0
+    np.savez(arr, **arrays)
+    with pytest.raises(ValueError, match="edited or damaged"):
+        GPIPolicy.load(arr)
+
+
+def test_dataset_metadata_that_disagrees_with_the_fit_is_refused(tmp_path):
+    """`DataPolicy.act` adds the state's actuated coordinates by the dataset metadata's
+    list: one that is not the policy's (re-saved with a valid checksum) is refused."""
+    from gpi.data.gpi_npz import write_gpi_npz
+    from gpi.fit import DataPolicy, fit_from_data
+
+    demos = load_demos(_zarr(tmp_path / "d.zarr"))
+    pol = fit_from_data(write_gpi_npz(demos, tmp_path / "d.npz"), action_kind="target",
+                        actuated=[0, 1])  # fmt: skip
+    pol.meta["actuated"] = [1, 0]
+    pol.save(tmp_path / "p.npz")
+    with pytest.raises(ValueError, match="field 'actuated'"):
+        DataPolicy.load(tmp_path / "p.npz")
+
+
+@pytest.mark.parametrize("fmt", ["gpi-npz", "minari"])
+def test_policies_fitted_on_npz_and_minari_store_real_state_keys(tmp_path, monkeypatch, fmt):
+    """Before: [None], so the LeRobot plugin's select_action failed ("batch: no [None]")."""
+    from gpi.data.gpi_npz import write_gpi_npz
+    from gpi.fit import fit_from_data
+
+    demos = load_demos(_zarr(tmp_path / "d.zarr"))
+    src = write_gpi_npz(demos, tmp_path / "d.npz")
+    if fmt == "minari":
+        pytest.importorskip("minari")
+        from gpi.data.convert import convert_demos
+
+        monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "root"))
+        src = convert_demos(src, tmp_path / "tiny-v0", "minari")
+    keys = fit_from_data(src, actuated=[0, 1]).meta["state_keys"]
+    assert keys == (["observations"] if fmt == "gpi-npz" else ["observation"]), keys
+
+
+def test_policy_file_options_apply_or_are_refused(tmp_path, capsys):
+    """Before: --policy-file ignored every policy option (--k 1 --horizon 8 ran with
+    k 3, horizon 1) and --data. Now k, β, λ and the runtime's options apply and are
+    recorded; the fit's own (frame, weights, --data, --preset) are refused."""
+    from gpi.cli import main
+
+    pf = tmp_path / "p.npz"
+    assert main(["fit", "pusht", "--out", str(pf)]) == 0
+    out = tmp_path / "r.json"
+    argv = ["eval", "pusht", "--policy-file", str(pf), "--seeds", "100000:100001", "--quiet"]
+    assert main([*argv, "--k", "1", "--horizon", "8", "--out", str(out)]) == 0
+    policy = json.loads(out.read_text())["policy"]
+    gpi = policy["config"]["gpi"]
+    assert gpi["k"] == 1 and gpi["runtime"]["horizon"] == 8, gpi
+    assert policy["params"]["k"] == 1  # the fitted policy's own, not only the record
+    capsys.readouterr()
+    for extra in (["--frame", "world"], ["--w-block", "2"], ["--data", "x.zarr"]):
+        assert main([*argv, *extra]) == 2
+        err = capsys.readouterr().err
+        assert "fixed by the fit" in err and extra[0] in err, err

@@ -280,6 +280,13 @@ class GPIParams:
 GPI_NAMES = frozenset(f.name for f in fields(GPIParams)) | frozenset(
     f.name for f in fields(RuntimeOptions)
 )
+# what a fitted policy changes without a refit (`GPIPolicy.set_params` takes effect at
+# the next call; the runtime's options are the controller's): a saved policy takes
+# these from the command line; the rest (metric and its weights, frame, projection,
+# backend, stationary runs, the demos) are fixed by the fit
+REFIT_FREE = frozenset({"k", "beta", "lambda1", "lambda2", "stop_at_end"}) | frozenset(
+    f.name for f in fields(RuntimeOptions)
+)
 
 
 class TaskConfig:

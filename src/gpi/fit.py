@@ -25,7 +25,7 @@ import numpy as np
 
 from gpi.data import load_demos
 from gpi.data.registry import format_names
-from gpi.demos import actuated_to_list, parse_actuated
+from gpi.demos import actuated_to_list, parse_actuated, real_array
 from gpi.metrics import Euclidean, parse_metric_spec
 from gpi.policy import GPIPolicy
 
@@ -36,6 +36,15 @@ def _read(path, format: str, state_keys, action_key):
     if format not in format_names():
         raise ValueError(f"format: expected one of {format_names()}, got {format!r}")
     return load_demos(path, format=format, state_keys=state_keys, action_key=action_key)
+
+
+def _state_keys(demos) -> list[str]:
+    """The names of the arrays the state was read from, as the reader records them (a
+    policy file keeps them: LeRobot's plugin looks these keys up in its batch)."""
+    keys = demos.info.get("state_keys") or demos.info.get("obs_keys")
+    if not keys or not all(isinstance(k, str) and k for k in keys):
+        raise ValueError(f"{demos.path}: the {demos.format} reader recorded no state keys")
+    return list(keys)
 
 
 def _names(demos, which: str) -> list[str] | None:
@@ -78,7 +87,7 @@ class DataPolicy:
         return int(self.meta["state_dim"])
 
     def act(self, state) -> np.ndarray:
-        X = np.asarray(state, np.float64)
+        X = real_array(state, "state")
         batch = X if X.ndim == 2 else X[None]
         if batch.shape[1] != self.state_dim:
             raise ValueError(
@@ -107,6 +116,11 @@ class DataPolicy:
             raise ValueError(
                 f"{path}: not a policy file of `gpi fit --data` (no dataset metadata inside)"
             )
+        if meta.get("actuated") != actuated_to_list(policy.demos_.actuated):
+            # `act` adds the state's actuated coordinates to target actions by this list
+            raise ValueError(f"{path}: field 'actuated' {meta.get('actuated')!r} of the dataset "
+                             "metadata is not the fitted policy's "
+                             f"{actuated_to_list(policy.demos_.actuated)}")  # fmt: skip
         return cls(policy, meta)
 
     def to_dict(self) -> dict:
@@ -157,7 +171,7 @@ def fit_from_data(
     meta = {
         "source": str(path),
         "format": demos.format,
-        "state_keys": info.get("state_keys") or info.get("obs_keys") or [info.get("obs_key")],
+        "state_keys": _state_keys(demos),
         "action_key": info.get("action_key", "actions"),
         "state_names": state_names,
         "action_names": action_names,

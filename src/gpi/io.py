@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +16,7 @@ __all__ = [
     "atomic_path",
     "folder_mode",
     "atomic_write_bytes",
+    "content_sha256",
     "read_npz",
     "replace_folder",
     "write_json",
@@ -86,18 +89,40 @@ def replace_folder(staged: str | os.PathLike, final: str | os.PathLike, work: st
         raise
 
 
+_SHA_KEY = "sha256"
+
+
+def content_sha256(arrays: dict[str, np.ndarray], meta: dict) -> str:
+    """SHA-256 over a header (without its own checksum) and the arrays: names, dtypes,
+    shapes and bytes, in name order."""
+    h = hashlib.sha256()
+    h.update(json.dumps({k: v for k, v in meta.items() if k != _SHA_KEY},
+                        sort_keys=True).encode("utf-8"))  # fmt: skip
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"\0{name}\0{a.dtype.str}\0{a.shape}\0".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
 def write_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: dict) -> Path:
-    """Arrays and a JSON-serialisable `meta` dict in one .npz, written atomically."""
+    """Arrays and a JSON-serialisable `meta` dict in one .npz, written atomically, with
+    a SHA-256 of both in the header (`read_npz` checks it)."""
     if _META_KEY in arrays:
         raise ValueError(f"arrays: the name {_META_KEY!r} is reserved")
-    header = np.frombuffer(json.dumps(meta, sort_keys=True).encode("utf-8"), dtype=np.uint8)
     payload = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+    meta = {**meta, _SHA_KEY: content_sha256(payload, meta)}
+    header = np.frombuffer(json.dumps(meta, sort_keys=True).encode("utf-8"), dtype=np.uint8)
     payload[_META_KEY] = header
     return atomic_write_bytes(path, lambda f: np.savez(f, **payload))
 
 
-def read_npz(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
-    """(arrays, meta) from `write_npz`; refuses object arrays (no pickle)."""
+def read_npz(
+    path: str | os.PathLike, require_checksum: bool = False
+) -> tuple[dict[str, np.ndarray], dict]:
+    """(arrays, meta) from `write_npz`; refuses object arrays (no pickle) and a file
+    whose content does not match its SHA-256 ("edited or damaged"); with
+    `require_checksum`, a file without one too."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
@@ -105,10 +130,24 @@ def read_npz(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
     except Exception as exc:  # pickled content, zipfile.BadZipFile, OSError, ...
-        raise ValueError(f"{path}: not a readable npz file without pickle ({exc})") from None
+        text = str(exc)
+        if "pickle" in text or "Object arrays" in text:  # what np.load says of non-npz
+            text = "not an npz file" if not zipfile.is_zipfile(path) else text
+        raise ValueError(f"{path}: not a readable npz file without pickle ({text})") from None
     if _META_KEY not in arrays:
         raise ValueError(f"{path}: not a gpi file (no {_META_KEY} header)")
-    meta = json.loads(arrays.pop(_META_KEY).tobytes().decode("utf-8"))
+    try:
+        meta = json.loads(arrays.pop(_META_KEY).tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ValueError(f"{path}: its header is not JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: its header is a JSON {type(meta).__name__}, not an object")
+    stored = meta.pop(_SHA_KEY, None)
+    if stored is None and require_checksum:
+        raise ValueError(f"{path}: no SHA-256 in its header (not written by this gpi's save)")
+    if stored is not None and stored != content_sha256(arrays, meta):
+        raise ValueError(f"{path}: edited or damaged (its content does not match the SHA-256 "
+                         "written with it)")  # fmt: skip
     return arrays, meta
 
 

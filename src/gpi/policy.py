@@ -849,7 +849,7 @@ def _field(path, name: str, problem: str) -> ValueError:
 def _read_policy_file(path) -> tuple[dict, dict]:
     """The arrays and header of a policy file, the shape of every field checked."""
     try:
-        arrays, meta = read_npz(path)
+        arrays, meta = read_npz(path, require_checksum=True)
     except (ValueError, UnicodeDecodeError) as exc:  # (JSONDecodeError is a ValueError)
         raise ValueError(f"{path}: not a readable gpi policy file ({exc})") from None
     if not isinstance(meta, dict):

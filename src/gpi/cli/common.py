@@ -137,6 +137,25 @@ def pusht_config(args: argparse.Namespace):
     return PUSHT_PRESETS[preset].replace(**changes)
 
 
+def policy_file_overrides(args: argparse.Namespace) -> dict:
+    """The policy options given beside --policy-file: those a fitted policy changes
+    without a refit (`gpi.control.REFIT_FREE`), or a ValueError naming the others (and
+    --preset, --data), which the fit fixed."""
+    from gpi.control import REFIT_FREE
+
+    given = {(flag, field): getattr(args, field, None) for flag, field, _, _ in POLICY_OPTS}
+    given = {k: v for k, v in given.items() if v is not None}
+    fixed = [flag for (flag, field) in given if field not in REFIT_FREE]
+    fixed += [flag for flag in ("--preset", "--data") if getattr(args, flag[2:], None)]
+    if fixed:
+        raise ValueError(
+            f"--policy-file: {', '.join(fixed)} {'is' if len(fixed) == 1 else 'are'} fixed by "
+            "the fit that wrote the file; refit (gpi fit pusht …) to change "
+            f"{'it' if len(fixed) == 1 else 'them'}"
+        )
+    return {field: v for (_, field), v in given.items()}
+
+
 def data_path(data: str | None):
     """None/'embedded': the demos shipped in gpi; 'cache': the downloaded copy; else a path."""
     if data in (None, "embedded"):

@@ -16,6 +16,7 @@ from gpi.cli.common import (
     data_path,
     executor_options,
     extra_demos_spec,
+    policy_file_overrides,
     pusht_config,
     require,
     seed_options,
@@ -402,7 +403,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if seeds[0] < DEMO_SEEDS.stop and seeds[1] > DEMO_SEEDS.start:
         print("warning: seeds 0..205 are the demos' own initial states", file=sys.stderr)
     if args.policy_file:
-        spec = {"policy_file": args.policy_file}
+        spec = {"policy_file": args.policy_file, "overrides": policy_file_overrides(args)}
     else:
         spec = {"config": pusht_config(args).to_dict(), "data": data_path(args.data)}
     spec["obs"] = args.obs

@@ -61,4 +61,5 @@ def read_episodes_npz(p: Path, state_keys=None, action_key: str | None = None) -
            for i in range(len(ids))] if len(state_keys) > 1 else per[state_keys[0]]  # fmt: skip
     act = per[action_key]
     extras = {k: v for k, v in per.items() if k not in (*state_keys, action_key)}
-    return DemoSet(obs, act, "episodes-npz", str(p), extras=extras, info={"episode_ids": ids})
+    info = {"episode_ids": ids, "state_keys": state_keys, "action_key": action_key}
+    return DemoSet(obs, act, "episodes-npz", str(p), extras=extras, info=info)

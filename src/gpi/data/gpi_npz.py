@@ -75,6 +75,9 @@ def read_gpi_npz(p: Path, state_keys=None, action_key: str | None = None) -> Dem
             info[k] = v  # one value per episode (goals, success, …)
         else:
             info[k] = v
+    # the arrays' own names (a policy fitted on them stores these as its state keys)
+    info["state_keys"] = list(state_keys) if state_keys else [obs_key]
+    info["action_key"] = act_key
     return DemoSet(
         observations=split_episodes(arrays[obs_key], ends),
         actions=split_episodes(arrays[act_key], ends),

@@ -109,7 +109,7 @@ def read_minari(path: str | Path, state_keys=None, action_key: str | None = None
         info={
             "dataset_id": spec.dataset_id,
             "env_id": getattr(spec.env_spec, "id", None) if spec.env_spec else None,
-            "state_keys": keys,
+            "state_keys": keys or ["observation"],  # a Box observation is "observation"
             "action_key": "actions",
             "episode_ids": ids,
         },

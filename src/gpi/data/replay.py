@@ -257,5 +257,6 @@ def read_dp_zarr(
         path=str(p),
         extras={k: split_episodes(buf.data[k], ends) for k in extra_keys},
         # the root group's attributes: provenance of generated files (gpi data generate)
-        info={"obs_key": obs_key, "action_key": action_key, **replay_buffer_attrs(p)},
+        info={**replay_buffer_attrs(p), "obs_key": obs_key, "state_keys": [obs_key],
+              "action_key": action_key},
     )

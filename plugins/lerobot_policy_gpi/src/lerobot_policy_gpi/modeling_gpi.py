@@ -102,7 +102,12 @@ class GPIPolicy(PreTrainedPolicy):
         target = save_directory / POLICY_FILE
         if self.config.policy_file:
             if Path(self.config.policy_file).resolve() != target.resolve():
-                shutil.copyfile(self.config.policy_file, target)
+                from gpi.io import atomic_write_bytes
+
+                # a temp file beside it, then a rename: an interrupted save leaves
+                # the old policy.npz or none, never half of one
+                with open(self.config.policy_file, "rb") as src:
+                    atomic_write_bytes(target, lambda f: shutil.copyfileobj(src, f))
         else:  # task pusht from the embedded demos: write the fitted policy
             from gpi.tasks.pusht.config import save_policy_file
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from gpi.baselines.diffusion import DiffusionPolicy
-from gpi.control import ObservationWrapper
+from gpi.control import REFIT_FREE, ObservationWrapper
 from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim
 from gpi.eval.episodes import run_episodes
 from gpi.tasks.pusht.adapter import WORKSPACE
@@ -103,6 +103,17 @@ class PushTEpisodeRunner:
             if spec.get("demo_episodes") is not None:
                 raise ValueError("demo_episodes: not with a policy file (its demos are fixed)")
             self.policy, self.config = load_policy_file(spec["policy_file"])
+            overrides = dict(spec.get("overrides") or {})
+            unknown = sorted(set(overrides) - REFIT_FREE)
+            if unknown:
+                raise ValueError(f"overrides: {unknown} are fixed by the fit (refit instead)")
+            if overrides:  # recorded in the results through the config
+                self.config = self.config.replace(**overrides)
+                g = self.config.gpi
+                self.policy.set_params(
+                    k=g.k, beta=g.beta, lambda1=g.lambda1, lambda2=g.lambda2,
+                    stop_at_end=self.config.stop_at_end,
+                )  # fmt: skip
         else:
             self.config = PushTConfig.from_dict(spec["config"])
             states, targets = load_pusht_lowdim(spec.get("data"))
