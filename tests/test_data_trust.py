@@ -429,3 +429,39 @@ def test_policy_file_options_apply_or_are_refused(tmp_path, capsys):
         assert main([*argv, *extra]) == 2
         err = capsys.readouterr().err
         assert "fixed by the fit" in err and extra[0] in err, err
+
+
+def test_keypoints_that_are_not_the_T_are_refused():
+    """Before: all-zero or random keypoints gave an action (a made-up block pose)."""
+    pytest.importorskip("gym_pusht")
+    from gpi.tasks.pusht.lerobot import PushTFromLeRobot, block_pose_from_keypoints
+
+    rng = np.random.default_rng(0)
+    adapter = PushTFromLeRobot()
+    for kp in (np.zeros((1, 16), np.float32), rng.uniform(0, 512, (1, 16)).astype(np.float32)):
+        batch = {"observation.state": np.full((1, 2), 256.0, np.float32),
+                 "observation.environment_state": kp}  # fmt: skip
+        with pytest.raises(ValueError, match=r"row 0 is not the T's 8 keypoints"):
+            adapter.act(batch)
+    from gpi.tasks.pusht.lerobot import tee_keypoints_local
+
+    L = tee_keypoints_local()
+    c, s = np.cos(0.7), np.sin(0.7)
+    exact = (L @ np.array([[c, s], [-s, c]]) + [200.0, 300.0]).astype(np.float32).ravel()
+    np.testing.assert_allclose(block_pose_from_keypoints(exact), [200, 300, 0.7], atol=1e-3)
+
+
+def test_a_ray_address_with_nothing_listening_is_named_within_seconds(capsys):
+    """Before: with token auth off it hung past 60 s; with it on, the message was about
+    tokens."""
+    import time
+
+    pytest.importorskip("ray")
+    from gpi.cli import main
+
+    t0 = time.perf_counter()
+    code = main(["eval", "pusht", "--seeds", "100000:100001", "--executor", "ray",
+                 "--address", "127.0.0.1:1", "--quiet"])  # fmt: skip
+    assert code == 2 and time.perf_counter() - t0 < 30
+    err = capsys.readouterr().err
+    assert "nothing answered at 127.0.0.1:1" in err and len(err.strip().splitlines()) == 1

@@ -267,6 +267,33 @@ def check_executor(executor: str, address: str | None = None) -> None:
 
         if importlib.util.find_spec("ray") is None:
             raise ValueError("executor ray: needs ray; pip install 'gpi-imitation[ray]'")
+        if address:
+            probe_ray_address(address)
+
+
+RAY_CONNECT_TIMEOUT_S = 5.0
+
+
+def probe_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """A ConnectionError, within `timeout`, when nothing listens at a Ray address
+    (`host:port` or `ray://host:port`; "auto" is Ray's own lookup): `ray.init` would
+    wait past a minute, or say something about tokens."""
+    import socket
+
+    if address == "auto":
+        return
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--address {address}: expected host:port (or ray://host:port)")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise ConnectionError(
+            f"--address {address}: nothing answered at {host}:{port} within {timeout:g} s "
+            f"({exc.strerror or exc}); is a Ray head running there (`ray start --head`)?"
+        ) from None
 
 
 def format_summary(r: dict) -> str:

@@ -48,9 +48,18 @@ def tee_keypoints_local() -> np.ndarray:
     return (kp.reshape(-1, 2) - p) @ np.array([[c, -s], [s, c]])  # R(−a) applied per row
 
 
-def block_pose_from_keypoints(keypoints: np.ndarray, local: np.ndarray | None = None) -> np.ndarray:
+# px: exact keypoints fit to 1e-4 px in float32; more is not the T (zeros, noise, …)
+KEYPOINT_RMS_MAX = 1.0
+
+
+def block_pose_from_keypoints(
+    keypoints: np.ndarray, local: np.ndarray | None = None, max_rms: float = KEYPOINT_RMS_MAX
+) -> np.ndarray:
     """(B, 3) block x, y, θ from (B, 16) keypoints (or (16,) → (3,)): the rotation and
-    translation that map the local keypoints onto them, least squares."""
+    translation that map the local keypoints onto them, least squares. Rows whose fit
+    leaves an RMS residual over `max_rms` px are refused: they are not the T's
+    keypoints (all zeros, random numbers, another order), and any pose from them
+    would be made up."""
     K = np.asarray(keypoints, np.float64)
     one = K.ndim == 1
     W = K.reshape(-1, K.shape[-1] // 2, 2)
@@ -65,6 +74,14 @@ def block_pose_from_keypoints(keypoints: np.ndarray, local: np.ndarray | None = 
     theta = np.mod(np.arctan2(cross, dot), 2.0 * np.pi)
     c, s = np.cos(theta), np.sin(theta)
     pos = wm - np.stack([c * lm[0] - s * lm[1], s * lm[0] + c * lm[1]], axis=1)
+    fitted = np.stack([c[:, None] * L[None, :, 0] - s[:, None] * L[None, :, 1],
+                       s[:, None] * L[None, :, 0] + c[:, None] * L[None, :, 1]], -1)  # fmt: skip
+    rms = np.sqrt(np.mean(np.sum((fitted + pos[:, None] - W) ** 2, axis=-1), axis=1))
+    bad = ~(rms <= max_rms)  # NaN too
+    if bad.any():
+        b = int(np.argmax(bad))
+        raise ValueError(f"keypoints: row {b} is not the T's 8 keypoints (rigid fit RMS "
+                         f"{rms[b]:.3g} px, at most {max_rms} px)")  # fmt: skip
     out = np.concatenate([pos, theta[:, None]], axis=1)
     return out[0] if one else out
 
