@@ -465,3 +465,75 @@ def test_a_ray_address_with_nothing_listening_is_named_within_seconds(capsys):
     assert code == 2 and time.perf_counter() - t0 < 30
     err = capsys.readouterr().err
     assert "nothing answered at 127.0.0.1:1" in err and len(err.strip().splitlines()) == 1
+
+
+# -- ALOHA episode folders ---------------------------------------------------------------
+def _aloha_folder(root, n=3, T=12, joints=14):
+    from gpi.data.aloha import write_aloha_episode
+
+    root.mkdir()
+    for i in range(n):
+        q = np.arange(T * joints, dtype=np.float64).reshape(T, joints) / 100 + i
+        write_aloha_episode(root / f"episode_{i}.hdf5", q, q + 0.01)
+    return root
+
+
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        ("truncated", r"episode_0.hdf5: damaged or unreadable ALOHA episode"),
+        ("not_hdf5", r"episode_0.hdf5: damaged or unreadable ALOHA episode"),
+        ("string_qpos", r"episode_1.hdf5: observations/qpos holds"),
+        ("scalar_qpos", r"episode_1.hdf5: observations/qpos is a scalar"),
+        ("ten_joints", r"episode_2.hdf5: 10 state and 10 action values a step, episode_0"),
+        ("short_action", r"episode_1.hdf5: observations/qpos has 12 rows, action 7"),
+    ],
+)
+def test_aloha_damage_names_the_episode_file(tmp_path, damage, match):
+    """Before: h5py's OSError, a TypeError or an IndexError, naming the folder or
+    nothing (a broken first episode read as "not an ALOHA folder")."""
+    from gpi.data.aloha import read_aloha
+
+    root = _aloha_folder(tmp_path / "aloha")
+    if damage in ("truncated", "not_hdf5"):
+        f = root / "episode_0.hdf5"
+        f.write_bytes(f.read_bytes()[:300] if damage == "truncated" else b"hello")
+    elif damage in ("string_qpos", "scalar_qpos", "short_action"):
+        with h5py.File(root / "episode_1.hdf5", "r+") as f:
+            if damage == "short_action":
+                a = f["action"][:7]
+                del f["action"]
+                f["action"] = a
+            else:
+                del f["observations/qpos"]
+                f["observations/qpos"] = np.array([b"x"] * 12) if damage == "string_qpos" else 3.0
+    else:
+        from gpi.data.aloha import write_aloha_episode
+
+        q = np.zeros((12, 10))
+        (root / "episode_2.hdf5").unlink()
+        write_aloha_episode(root / "episode_2.hdf5", q, q)
+    with pytest.raises(DataError, match=match):
+        read_aloha(root)
+    with pytest.raises(DataError, match=match):  # detected as ALOHA, named by the reader
+        load_demos(root)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "no_actions", "more_listed"])
+def test_minari_damage_is_one_error_naming_the_episode(tmp_path, monkeypatch, damage):
+    """Before: h5py's OSError or minari's KeyError, a traceback."""
+    pytest.importorskip("minari")
+    from gpi.data.convert import convert_demos
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "root"))
+    out = convert_demos(_zarr(tmp_path / "d.zarr"), tmp_path / "tiny-v0", "minari")
+    main_data = out / "data" / "main_data.hdf5"
+    if damage == "truncated":
+        main_data.write_bytes(main_data.read_bytes()[:2000])
+    elif damage == "no_actions":
+        with h5py.File(main_data, "r+") as f:
+            del f["episode_1/actions"]
+    else:
+        _edit_json(out / "data" / "metadata.json", lambda m: m.update(total_episodes=5))
+    with pytest.raises(DataError, match=str(out)):
+        load_demos(out)

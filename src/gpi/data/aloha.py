@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DemoSet, reads_data
+from gpi.data.types import DataError, DemoSet, reads_data, step_array
 from gpi.io import atomic_path
 
 __all__ = ["aloha_episode_files", "is_aloha", "read_aloha", "write_aloha_episode"]
@@ -93,15 +93,14 @@ def aloha_episode_files(path: str | os.PathLike) -> list[Path]:
 
 
 def is_aloha(path: str | os.PathLike) -> bool:
-    """A folder of episode_<i>.hdf5 files (or one such file) with /observations/qpos
-    and /action."""
+    """A folder of episode_<i>.hdf5 files, or one file with /observations/qpos and
+    /action."""
     p = Path(path)
     if p.is_dir():
-        files = aloha_episode_files(p)
-        if not files:
-            return False
-        p = files[0]
-    elif not (p.is_file() and p.suffix in (".hdf5", ".h5")):
+        # a folder of episode_<i>.hdf5 files is one by its names: a damaged first episode
+        # is then named by the reader, not taken for "no format"
+        return bool(aloha_episode_files(p))
+    if not (p.is_file() and p.suffix in (".hdf5", ".h5")):
         return False
     try:
         h5py = _h5py()
@@ -127,21 +126,47 @@ def read_aloha(
     action_key = action_key or "action"
     obs, acts, extras, info = [], [], {k: [] for k in image_keys}, {"episode": [], "attrs": []}
     for fp in files:
-        with h5py.File(fp, "r") as f:
-            for k in [*keys, action_key, *image_keys]:
-                if k not in f:
-                    raise ValueError(f"{fp}: no dataset {k!r} (has {_names(f)})")
-            parts = [np.asarray(f[k], np.float64) for k in keys]
-            parts = [p[:, None] if p.ndim == 1 else p for p in parts]
-            obs.append(parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1))
-            acts.append(np.asarray(f[action_key], np.float64))
-            for k in image_keys:
-                extras[k].append(np.asarray(f[k]))
-            info["episode"].append(fp.name)
-            info["attrs"].append({k: _plain(v) for k, v in f.attrs.items()})
+        try:
+            o, a, images, attrs = _read_episode(h5py, fp, keys, action_key, image_keys)
+        except DataError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - whatever this file makes h5py raise
+            raise DataError(f"{fp}: damaged or unreadable ALOHA episode "
+                            f"({type(exc).__name__}: {exc})") from None  # fmt: skip
+        if obs and (o.shape[1], a.shape[1]) != (obs[0].shape[1], acts[0].shape[1]):
+            first = f"{files[0].name} has {obs[0].shape[1]} and {acts[0].shape[1]}"
+            raise DataError(
+                f"{fp}: {o.shape[1]} state and {a.shape[1]} action values a step, {first}"
+            )
+        obs.append(o)
+        acts.append(a)
+        for k in image_keys:
+            extras[k].append(images[k])
+        info["episode"].append(fp.name)
+        info["attrs"].append(attrs)
     info["state_keys"] = keys
     return DemoSet(observations=obs, actions=acts, format="aloha", path=str(path),
                    extras=extras, info=info)  # fmt: skip
+
+
+def _read_episode(h5py, fp, keys, action_key, image_keys):
+    """One episode file: (states (T, n), actions (T, m), {image key: frames}, attrs),
+    every array of one row per step."""
+    with h5py.File(fp, "r") as f:
+        for k in [*keys, action_key, *image_keys]:
+            if k not in f or not hasattr(f[k], "shape"):
+                raise DataError(f"{fp}: no dataset {k!r} (has {_names(f)})")
+        parts = [step_array(f[k][()], f"{fp}: {k}") for k in keys]
+        parts = [p[:, None] if p.ndim == 1 else p.reshape(len(p), -1) for p in parts]
+        a = step_array(f[action_key][()], f"{fp}: {action_key}")
+        a = a[:, None] if a.ndim == 1 else a
+        images = {k: np.asarray(f[k][()]) for k in image_keys}
+        for k, v in [*zip(keys, parts), (action_key, a), *images.items()]:
+            if len(v) != len(a):
+                raise DataError(f"{fp}: {k} has {len(v)} rows, {action_key} {len(a)}")
+        attrs = {k: _plain(v) for k, v in f.attrs.items()}
+    o = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+    return o, a, images, attrs
 
 
 def _names(f) -> list[str]:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DemoSet, reads_data
+from gpi.data.types import DataError, DemoSet, reads_data
 
 __all__ = ["is_minari", "minari_data_dir", "read_minari"]
 
@@ -50,6 +50,22 @@ def _pick(obs, key: str, where: str) -> np.ndarray:
     return a.reshape(len(a), -1)
 
 
+def _episodes(dataset, p: Path):
+    """The dataset's episodes; a failure reading one names it (main_data.hdf5 cut
+    short, an episode without actions, more episodes listed than stored)."""
+    it, n = iter(dataset.iterate_episodes()), 0
+    while True:
+        try:
+            ep = next(it)
+        except StopIteration:
+            return
+        except Exception as exc:  # noqa: BLE001 - h5py's and minari's, for this episode
+            raise DataError(f"{p}: episode {n} of {dataset.total_episodes}: damaged or "
+                            f"missing ({type(exc).__name__}: {exc})") from None  # fmt: skip
+        n += 1
+        yield ep
+
+
 @reads_data("minari")
 def read_minari(path: str | Path, state_keys=None, action_key: str | None = None):
     """A Minari dataset as a `DemoSet`. state_keys: keys of Dict observations,
@@ -67,10 +83,13 @@ def read_minari(path: str | Path, state_keys=None, action_key: str | None = None
         import minari
     except ImportError:
         raise ValueError("Minari datasets need minari: pip install 'minari[hdf5]'") from None
-    dataset = minari.MinariDataset(data)
+    try:
+        dataset = minari.MinariDataset(data)
+    except Exception as exc:  # noqa: BLE001 - minari's own errors for a damaged folder
+        raise DataError(f"{p}: damaged Minari dataset ({type(exc).__name__}: {exc})") from None
     keys = [state_keys] if isinstance(state_keys, str) else (list(state_keys or []) or None)
     obs, act, rewards, ids = [], [], [], []
-    for ep in dataset.iterate_episodes():
+    for ep in _episodes(dataset, p):
         where = f"{p}: episode {ep.id}"
         o = ep.observations
         if isinstance(o, dict):

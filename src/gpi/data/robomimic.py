@@ -27,7 +27,7 @@ import numpy as np
 
 from gpi.data.fetch import fetch_url
 from gpi.data.paths import default_data_dir
-from gpi.data.types import DataError, DemoSet, reads_data
+from gpi.data.types import DataError, DemoSet, reads_data, step_array
 from gpi.io import atomic_path
 
 __all__ = [
@@ -148,22 +148,6 @@ def is_robomimic(p: Path) -> bool:
         return False
 
 
-def _rows(path, name: str, key: str, v) -> int:
-    """The rows of a per-step array (a scalar has none: an error naming it)."""
-    shape = getattr(v, "shape", None)
-    if not shape:
-        raise RobomimicError(f"{path}: {name}/{key} is a scalar, not one row per step")
-    return int(shape[0])
-
-
-def _float_array(path, key: str, v) -> np.ndarray:
-    """A numeric array as float64; strings, objects and complex numbers are refused."""
-    v = np.asarray(v)
-    if v.dtype.kind not in "biuf":
-        raise RobomimicError(f"{path}: {key} holds {v.dtype} values, not numbers")
-    return v.astype(np.float64)
-
-
 @reads_data("robomimic")
 def read_robomimic(
     path: str | Path, obs_keys: tuple[str, ...] | None = None, filter_key: str | None = None
@@ -226,15 +210,16 @@ def read_robomimic(
                 raise RobomimicError(
                     f"{path}: {name}/obs has no {missing}; it has {sorted(g['obs'].keys())}"
                 )
-            T = _rows(path, name, "actions", g["actions"])
+            A = step_array(g["actions"][()], f"{path}: {name}/actions")
+            T = len(A)
             parts = []
             for k in keys:  # each key's own rows: one per action, as robomimic defines
-                v = np.asarray(g["obs"][k][()])
-                if _rows(path, name, f"obs/{k}", v) != T:
+                v = step_array(g["obs"][k][()], f"{path}: {name}/obs/{k}")
+                if len(v) != T:
                     raise RobomimicError(
                         f"{path}: {name}/obs/{k} has {len(v)} rows, {name}/actions {T}"
                     )
-                parts.append(_float_array(path, f"{name}/obs/{k}", v).reshape(T, -1))
+                parts.append(v.reshape(T, -1))
             if dims is not None and [p.shape[1] for p in parts] != dims:
                 got = [p.shape[1] for p in parts]
                 raise RobomimicError(
@@ -246,7 +231,7 @@ def read_robomimic(
             if n != T:
                 raise RobomimicError(f"{path}: {name}: num_samples {n}, {T} actions")
             obs.append(np.concatenate(parts, axis=1))
-            actions.append(_float_array(path, f"{name}/actions", g["actions"][()]).reshape(T, -1))
+            actions.append(A.reshape(T, -1))
             for k in extras:
                 extras[k].append(np.asarray(g[k][()]) if k in g else np.zeros(T))
             model_files.append(str(g.attrs.get("model_file", "")))

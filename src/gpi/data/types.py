@@ -10,7 +10,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-__all__ = ["DataError", "DemoSet", "reads_data", "split_episodes"]
+__all__ = ["DataError", "DemoSet", "reads_data", "split_episodes", "step_array"]
 
 
 class DataError(ValueError):
@@ -102,6 +102,21 @@ class DemoSet:
             extras={k: v[:n] for k, v in self.extras.items()},
             info=info,
         )
+
+
+def step_array(v, where: str) -> np.ndarray:
+    """A per-step numeric array (T, …) as float64, or a DataError naming `where`: a
+    scalar has no steps, and strings, objects, booleans-as-text and complex numbers are
+    not numbers; integers beyond 2**53 would not survive the cast (lossy casts are
+    refused, not rounded)."""
+    a = np.asarray(v)
+    if a.ndim == 0:
+        raise DataError(f"{where} is a scalar, not one row per step")
+    if a.dtype.kind not in "biuf":
+        raise DataError(f"{where} holds {a.dtype} values, not real numbers")
+    if a.dtype.kind in "iu" and a.size and int(np.max(np.abs(a.astype(object)))) > 2**53:
+        raise DataError(f"{where}: integers beyond 2**53 (a float64 would round them)")
+    return a.astype(np.float64)
 
 
 def split_episodes(arr: np.ndarray, ends: np.ndarray) -> list[np.ndarray]:
