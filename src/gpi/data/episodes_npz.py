@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DemoSet, reads_data
+from gpi.data.types import DemoSet, reads_data, step_array
 
 __all__ = ["is_episodes_npz", "read_episodes_npz"]
 
@@ -57,6 +57,8 @@ def read_episodes_npz(p: Path, state_keys=None, action_key: str | None = None) -
     for k in [*state_keys, action_key]:
         if k not in per:
             raise ValueError(f"{p}: no demo{{i}}/{k} arrays; keys: {sorted(per)}")
+    for k in [*state_keys, action_key]:
+        per[k] = [step_array(v, f"{p}: demo{i}/{k}") for i, v in zip(ids, per[k])]
     obs = [np.concatenate([per[k][i].reshape(len(per[k][i]), -1) for k in state_keys], 1)
            for i in range(len(ids))] if len(state_keys) > 1 else per[state_keys[0]]  # fmt: skip
     act = per[action_key]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DemoSet, reads_data, split_episodes
+from gpi.data.types import DemoSet, reads_data, split_episodes, step_array
 from gpi.io import _META_KEY, read_npz, write_npz
 
 __all__ = ["is_gpi_npz", "read_gpi_npz", "write_gpi_npz"]
@@ -79,8 +79,8 @@ def read_gpi_npz(p: Path, state_keys=None, action_key: str | None = None) -> Dem
     info["state_keys"] = list(state_keys) if state_keys else [obs_key]
     info["action_key"] = act_key
     return DemoSet(
-        observations=split_episodes(arrays[obs_key], ends),
-        actions=split_episodes(arrays[act_key], ends),
+        observations=split_episodes(step_array(arrays[obs_key], f"{p}: {obs_key}"), ends),
+        actions=split_episodes(step_array(arrays[act_key], f"{p}: {act_key}"), ends),
         format="gpi-npz",
         path=str(p),
         extras=extras,

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DataError, DemoSet, reads_data
+from gpi.data.types import DataError, DemoSet, reads_data, step_array
 
 __all__ = ["is_minari", "minari_data_dir", "read_minari"]
 
@@ -46,7 +46,7 @@ def _pick(obs, key: str, where: str) -> np.ndarray:
         node = node[part]
     if isinstance(node, dict):
         raise ValueError(f"{where}: observation key {key!r} is a Dict {sorted(node)}: name one")
-    a = np.asarray(node, np.float64)
+    a = step_array(node, f"{where}: observation {key!r}")
     return a.reshape(len(a), -1)
 
 
@@ -105,8 +105,8 @@ def read_minari(path: str | Path, state_keys=None, action_key: str | None = None
                 raise ValueError(
                     f"{where}: observations are one array; --state-key {keys} names Dict keys"
                 )
-            X = np.asarray(o, np.float64).reshape(len(o), -1)
-        A = np.asarray(ep.actions, np.float64).reshape(len(ep.actions), -1)
+            X = step_array(o, f"{where}: observations").reshape(len(o), -1)
+        A = step_array(ep.actions, f"{where}: actions").reshape(len(ep.actions), -1)
         if len(X) != len(A) + 1:
             raise ValueError(
                 f"{where}: {len(X)} observations for {len(A)} actions "

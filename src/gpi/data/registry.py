@@ -80,7 +80,20 @@ def register_reader(
     """Add a format: `detect(path)` says whether a path looks like it (for "auto"),
     `read(path, **options)` returns a DemoSet. The read runs under `reads_data`:
     whatever a damaged file makes it raise reaches the caller as a `DataError`."""
-    READERS[name] = Reader(name, detect, reads_data(name)(read))
+    READERS[name] = Reader(name, _never_raises(detect), reads_data(name)(read))
+
+
+def _never_raises(detect: Callable[[Path], bool]) -> Callable[[Path], bool]:
+    """A detector that fails on a damaged file says "not mine" (the file is then named
+    as recognised by no reader) instead of raising its library's error."""
+
+    def safe(p: Path) -> bool:
+        try:
+            return bool(detect(p))
+        except Exception:  # noqa: BLE001 - EOFError, OSError, zipfile errors, …
+            return False
+
+    return safe
 
 
 def format_names() -> list[str]:
@@ -124,7 +137,7 @@ def find_reader(p: Path, format: str = "auto") -> Reader:
     if format == "auto":
         found = [r for r in READERS.values() if r.detect(p)]
         if not found:
-            raise ValueError(
+            raise DataError(
                 f"{p}: no demonstration reader recognises it (a LeRobot folder has "
                 "meta/info.json, a zarr meta/episode_ends, a Minari folder "
                 f"data/metadata.json); formats: {sorted(READERS)}"

@@ -11,6 +11,7 @@ as the published file), atomically. `read_dp_zarr` reads a store as a `DemoSet`
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 import tempfile
 import zipfile
@@ -96,7 +97,35 @@ def _array(group, path: Path, key: str):
             f"{path}: {key}: {want - have} of its {want} chunks are missing "
             "(a truncated or partial copy)"
         )
+    if path.is_dir():
+        _check_blosc_chunks(path, key)
     return arr
+
+
+def _check_blosc_chunks(path: Path, key: str) -> None:
+    """Each Blosc chunk file as long as its header says: Blosc decodes a cut-short
+    chunk without an error, into whatever memory held (measured: a chunk cut to 13
+    bytes read as 1e-310s), so a truncated copy must be caught here."""
+    folder = path / key
+    try:
+        meta = json.loads((folder / ".zarray").read_text())
+    except (OSError, ValueError):
+        return  # not a v2 array folder: zarr's own checks stand
+    if not isinstance(meta, dict) or (meta.get("compressor") or {}).get("id") != "blosc":
+        return
+    sep = meta.get("dimension_separator", ".")
+    for f in folder.iterdir():
+        if f.name.startswith(".") or (sep == "/" and f.is_dir()):
+            continue
+        with open(f, "rb") as fh:
+            head = fh.read(16)
+        size = f.stat().st_size
+        # Blosc's 16-byte header: version, versionlz, flags, typesize, then uint32 LE
+        # nbytes, blocksize and cbytes (the whole chunk's size, header included)
+        cbytes = int.from_bytes(head[12:16], "little") if len(head) == 16 else -1
+        if cbytes != size:
+            raise ReplayBufferError(f"{path}: {key}: chunk {f.name} is damaged ({size} bytes, "
+                                    f"its Blosc header says {cbytes})")  # fmt: skip
 
 
 def _read(arr, path: Path, key: str, rows: slice = slice(None)) -> np.ndarray:
