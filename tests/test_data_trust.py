@@ -537,3 +537,38 @@ def test_minari_damage_is_one_error_naming_the_episode(tmp_path, monkeypatch, da
         _edit_json(out / "data" / "metadata.json", lambda m: m.update(total_episodes=5))
     with pytest.raises(DataError, match=str(out)):
         load_demos(out)
+
+
+def test_a_damaged_zarr_chunk_is_one_line(tmp_path):
+    """Before: the right line, then up to 450 lines of asyncio noise from zarr's loop."""
+    import subprocess
+    import sys
+
+    src = _zarr(tmp_path / "d.zarr", ends=(300, 600))
+    chunk = src / "data" / "state" / "0.0"
+    b = bytearray(chunk.read_bytes())
+    for i in range(20, len(b), 7):
+        b[i] ^= 0x5A
+    chunk.write_bytes(bytes(b))
+    for _ in range(3):  # the noise came on some runs only
+        r = subprocess.run([sys.executable, "-m", "gpi.cli", "fit", "--data", str(src),
+                            "--out", str(tmp_path / "p.npz")], capture_output=True, text=True)  # fmt: skip
+        assert r.returncode == 2
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and "a chunk is damaged" in lines[0], r.stderr[-2000:]
+
+
+def test_messages_say_what_the_user_gave(tmp_path, capsys):
+    """--w-agent -1 as typed (was the scaled -0.00195); a text file named .npz is 'not
+    an npz file' (was 'pickled data'); an overflowing distance is named."""
+    from gpi import GPIPolicy
+    from gpi.cli import main
+
+    assert main(["eval", "pusht", "--w-agent", "-1", "--seeds", "100000:100001"]) == 2
+    assert "w_agent: expected a finite weight > 0, got -1.0" in capsys.readouterr().err
+    (tmp_path / "x.npz").write_text("hello")
+    assert main(["fit", "--data", str(tmp_path / "x.npz"), "--out", str(tmp_path / "p")]) == 2
+    assert "not an npz file" in capsys.readouterr().err
+    p = GPIPolicy().fit([np.c_[np.linspace(0, 1, 5), np.zeros(5)]], [np.ones((5, 2))])
+    with pytest.raises(ValueError, match="the distance overflows"):
+        p.act(np.array([1e300, 1e300]))

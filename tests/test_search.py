@@ -232,7 +232,7 @@ def test_blocks_respect_every_kind_of_restriction(rng):
     one[:, 2] = True
     assert fast.query(X, demo_mask=one).demo.shape == (B, 1)
     assert np.all(fast.query(X, demo_mask=one).demo == 2)
-    with pytest.raises(ValueError, match="excludes every demo state"):
+    with pytest.raises(ValueError, match=r"excludes every\s+demo state"):
         fast.query(X, demo_mask=np.zeros((B, E), bool))
     with pytest.raises(ValueError, match="demo_mask: expected shape"):
         fast.query(X, demo_mask=np.ones((B, E + 1), bool))

@@ -5,7 +5,9 @@ the commands that need them, so `gpi --help` and the bare package load without t
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
+import warnings
 
 import gpi
 from gpi.cli import bench, data, evaluate, study, train
@@ -127,4 +129,11 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except (ValueError, FileNotFoundError, ConnectionError) as exc:
         print(f"gpi {args.command}: error: {exc}", file=sys.stderr)
+        # the one line is the message: a reader's library may leave coroutines and
+        # futures whose failure Python reports as it shuts down (zarr's event loop:
+        # up to 450 lines for one damaged chunk); nothing of ours is lost by muting it
+        if argv is None:  # the process's own command line: it ends after this
+            logging.getLogger("asyncio").disabled = True
+            sys.unraisablehook = lambda unraisable: None
+            warnings.filterwarnings("ignore", message="coroutine .* was never awaited")
         return 2

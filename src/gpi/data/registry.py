@@ -35,6 +35,7 @@ arm's low-dim keys/"actions" for robomimic, "observation"/"actions" for Minari,
 
 from __future__ import annotations
 
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -132,10 +133,13 @@ def find_reader(p: Path, format: str = "auto") -> Reader:
         names = FORMAT_ALIASES[format]
         found = [READERS[n] for n in names if READERS[n].detect(p)]
         if not found:
-            raise DataError(f"{p}: not a {format} file of a kind gpi reads ({', '.join(names)})")
+            raise DataError(_not_a_container(p) or f"{p}: not a {format} file of a kind gpi "
+                            f"reads ({', '.join(names)})")  # fmt: skip
         return found[0]
     if format == "auto":
         found = [r for r in READERS.values() if r.detect(p)]
+        if not found and _not_a_container(p):
+            raise DataError(_not_a_container(p))
         if not found:
             raise DataError(
                 f"{p}: no demonstration reader recognises it (a LeRobot folder has "
@@ -146,6 +150,20 @@ def find_reader(p: Path, format: str = "auto") -> Reader:
     if format in READERS:
         return READERS[format]
     raise ValueError(f"format: expected one of {format_names()}, got {format!r}")
+
+
+def _not_a_container(p: Path) -> str | None:
+    """What a file is not, by its name's promise: a .npz that is no zip archive, an
+    .hdf5 without HDF5's signature (np.load calls a text file "pickled data")."""
+    if not p.is_file():
+        return None
+    if p.suffix == ".npz" and not zipfile.is_zipfile(p):
+        return f"{p}: not an npz file (an .npz is a zip archive; this one is not)"
+    if p.suffix in (".hdf5", ".h5"):
+        with open(p, "rb") as f:
+            if f.read(8) != b"\x89HDF\r\n\x1a\n":
+                return f"{p}: not an HDF5 file (no HDF5 signature)"
+    return None
 
 
 # -- the common options (state_keys, action_key) in the terms of each format's reader ----

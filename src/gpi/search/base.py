@@ -201,7 +201,11 @@ def finish(demo: np.ndarray, flat: np.ndarray, dist: np.ndarray):
     filled = demo >= 0
     if demo.shape[1] and not np.all(filled[:, 0]):
         b = int(np.flatnonzero(~filled[:, 0])[0])
-        raise ValueError(f"restriction: excludes every demo state for query row {b}")
+        raise ValueError(
+            f"query row {b}: no demo state at a finite distance: the distance overflows "
+            "(a coordinate far beyond the demos' range) or a restriction excludes every "
+            "demo state"
+        )
     width = int(filled.sum(axis=1).max()) if demo.size else demo.shape[1]
     if width < demo.shape[1]:
         demo, flat, dist = demo[:, :width], flat[:, :width], dist[:, :width]

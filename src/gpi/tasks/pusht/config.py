@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -50,6 +51,14 @@ class PushTConfig(TaskConfig):
 
     def __post_init__(self):
         object.__setattr__(self, "frame", frame_name(self.frame, FRAMES))
+        for name in ("w_agent", "w_block", "w_angle", "w_latent"):
+            v = getattr(self, name)
+            # said as given (the metric divides by 512 px or π: a message about the scaled
+            # weight names a number nobody typed)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                math.isfinite(v) and v > 0
+            ):
+                raise ValueError(f"{name}: expected a finite weight > 0, got {v!r}")
 
     @classmethod
     def from_dict(cls, d: dict) -> PushTConfig:
