@@ -551,8 +551,9 @@ def test_a_damaged_zarr_chunk_is_one_line(tmp_path):
         b[i] ^= 0x5A
     chunk.write_bytes(bytes(b))
     for _ in range(3):  # the noise came on some runs only
-        r = subprocess.run([sys.executable, "-m", "gpi.cli", "fit", "--data", str(src),
-                            "--out", str(tmp_path / "p.npz")], capture_output=True, text=True)  # fmt: skip
+        argv = [sys.executable, "-m", "gpi.cli", "fit", "--data", str(src), "--out",
+                str(tmp_path / "p.npz")]  # fmt: skip
+        r = subprocess.run(argv, capture_output=True, text=True)
         assert r.returncode == 2
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and "a chunk is damaged" in lines[0], r.stderr[-2000:]
