@@ -573,3 +573,18 @@ def test_messages_say_what_the_user_gave(tmp_path, capsys):
     p = GPIPolicy().fit([np.c_[np.linspace(0, 1, 5), np.zeros(5)]], [np.ones((5, 2))])
     with pytest.raises(ValueError, match="the distance overflows"):
         p.act(np.array([1e300, 1e300]))
+
+
+def test_a_lerobot_column_of_text_names_the_file_and_column(tmp_path):
+    """Before: "could not convert string to float: 'hello'", no file, no column."""
+    pa = pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    _, v21 = _lerobot_copies(tmp_path)
+    f = sorted((v21 / "data").rglob("*.parquet"))[0]
+    t = pq.read_table(f)
+    i = t.column_names.index("action")
+    t = t.set_column(i, "action", pa.array([["hello", "x"]] * t.num_rows))
+    pq.write_table(t, f)
+    with pytest.raises(DataError, match=rf"{f.name}: episode 0: column 'action' holds"):
+        load_demos(v21)

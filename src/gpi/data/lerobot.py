@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DataError, DemoSet, reads_data
+from gpi.data.types import DataError, DemoSet, reads_data, step_array
 from gpi.io import folder_mode
 
 __all__ = ["is_lerobot", "read_lerobot", "write_lerobot", "feature_names"]
@@ -211,7 +211,7 @@ def read_lerobot(
         obs.append(np.concatenate(parts, axis=1).astype(np.float64))
         act.append(_shaped(_column(t, action_key, f), feats[action_key], f, e, action_key)
                    .astype(np.float64))  # fmt: skip
-        ts = _column(t, "timestamp", f).astype(np.float64)
+        ts = step_array(_column(t, "timestamp", f), f"{f}: episode {e}: column 'timestamp'")
         stamps.append(ts)
         for k in image_keys:
             if feats[k]["dtype"] == "image":
@@ -356,8 +356,8 @@ def _check_episode(f: Path, t, r: dict, e: int) -> None:
 
 
 def _shaped(col: np.ndarray, feature: dict, f: Path, e: int, key: str) -> np.ndarray:
-    """A vector column (T, d), d the size info.json's `shape` gives the feature."""
-    x = _as_2d(col)
+    """A vector column (T, d) of numbers, d the size info.json's `shape` gives it."""
+    x = _as_2d(step_array(col, f"{f}: episode {e}: column {key!r}"))
     if x.shape[1] != _dim(feature):
         shape = feature.get("shape")
         raise DataError(f"{f}: episode {e}: {key} has {x.shape[1]} values a row, "
