@@ -117,6 +117,11 @@ def test_load_never_substitutes_a_parent_class(rng, tmp_path):
         arrays = {k: z[k] for k in z.files}
     meta = json.loads(arrays["__meta_json__"].tobytes().decode())
     meta["fitted_metric"]["terms"][0]["metric"]["type"] = "manhattan"
+    # re-signed, so the field check (not the checksum) is what refuses it
+    from gpi.io import content_sha256
+
+    meta.pop("sha256")
+    meta["sha256"] = content_sha256({k: v for k, v in arrays.items() if k != "__meta_json__"}, meta)
     arrays["__meta_json__"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
     np.savez(tmp_path / "q.npz", **arrays)
     with pytest.raises(ValueError, match="unknown type 'manhattan'"):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 
+from gpi.control import REFIT_FREE
 from gpi.data.pusht import pusht_zarr_path
 from gpi.eval.harness import check_executor
 from gpi.eval.protocols import parse_seed_range
@@ -141,8 +142,6 @@ def policy_file_overrides(args: argparse.Namespace) -> dict:
     """The policy options given beside --policy-file: those a fitted policy changes
     without a refit (`gpi.control.REFIT_FREE`), or a ValueError naming the others (and
     --preset, --data), which the fit fixed."""
-    from gpi.control import REFIT_FREE
-
     given = {(flag, field): getattr(args, field, None) for flag, field, _, _ in POLICY_OPTS}
     given = {k: v for k, v in given.items() if v is not None}
     fixed = [flag for (flag, field) in given if field not in REFIT_FREE]
