@@ -129,3 +129,16 @@ def test_download_installs_a_verified_copy_atomically(tmp_path, rng, capsys):
     with pytest.raises(ConnectionError, match="download failed"):
         download_robomimic("lift", dest=tmp_path / "d2", source="http://127.0.0.1:9/x.hdf5",
                            quiet=True)  # fmt: skip
+
+
+def test_square_failure_causes_are_read_from_the_nut_and_the_peg():
+    """The classes `python -m gpi.tasks.robomimic.failures` counts."""
+    from gpi.tasks.robomimic.failures import _cause
+
+    peg, z0 = np.array([0.2, 0.1, 0.85]), 0.83
+    assert _cause(False, np.array([0.0, 0.0, z0]), peg, np.zeros(3), z0) == "nut never lifted"
+    on_top = np.array([0.205, 0.1, z0 + 0.05])
+    assert _cause(True, on_top, peg, np.array([0.3, 0.3, 1.2]), z0).startswith("nut on the peg")
+    held = np.array([0.0, 0.0, z0 + 0.1])
+    assert _cause(True, held, peg, held + 0.02, z0) == "nut held, not over the peg"
+    assert _cause(True, np.array([0.0, 0.0, z0]), peg, np.ones(3), z0).startswith("nut dropped")

@@ -1,0 +1,113 @@
+"""Square's failed episodes sorted by cause: each failed seed of a results file rerun
+with the same policy, the nut and the peg watched.
+
+    python -m gpi.tasks.robomimic.failures RESULTS.json DEMOS.hdf5 --out CAUSES.json
+
+Causes, in this order: the nut never lifted 3 cm above where it settled (step 10, the
+arm still approaching), with whether the gripper ever closed; at the end, the nut on
+the peg's top but not down (within 2 cm of the peg's axis, above the table); the nut
+still held (within 10 cm of the eef, above the table) but not over the peg; the nut
+dropped elsewhere. The rerun is the evaluation's own (same seed rule, same policy):
+its outcome is checked against the file's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from dataclasses import fields
+
+import numpy as np
+
+from gpi.control import GPI_NAMES
+from gpi.io import write_json
+from gpi.tasks.robomimic.env import low_dim_obs, reset_to_seed
+from gpi.tasks.robomimic.policy import ArmConfig
+from gpi.tasks.robomimic.runner import RobomimicEpisodeRunner
+
+__all__ = ["square_failure_causes"]
+
+LIFT = 0.03  # m above the settled nut: lifted
+ON_PEG = 0.02  # m from the peg's axis: over it
+HELD = 0.10  # m from the eef: in the hand
+
+
+def _cause(lifted: bool, nut, peg, eef, z0: float) -> str:
+    up = nut[2] > z0 + 0.02
+    if not lifted:
+        return "nut never lifted"
+    if np.linalg.norm(nut[:2] - peg[:2]) < ON_PEG and up:
+        return "nut on the peg's top, not down"
+    if np.linalg.norm(eef - nut) < HELD and up:
+        return "nut held, not over the peg"
+    return "nut dropped beside the peg"
+
+
+def square_failure_causes(results: dict, demos: str) -> dict:
+    """Per failed episode of `results` (a robomimic Square results dict): its cause,
+    whether the gripper ever closed, the nut's highest lift (mm) and its final
+    distance from the peg's axis (mm); counts per cause."""
+    if results.get("robomimic_task") != "square":
+        raise ValueError("results: not a robomimic Square results file")
+    config = results["policy"]
+    # the recorded configuration, field by field (the fields ArmConfig and GPI know)
+    known = {f.name for f in fields(ArmConfig)} | GPI_NAMES
+    keep = {k: v for k, v in config.items() if k in known and k != "gpi"}
+    runner = RobomimicEpisodeRunner({"task": "square", "demos": demos,
+                                     "n_demos": config.get("n_demos"), "config": keep})  # fmt: skip
+    env, policy = runner.env.env, runner.policy
+    nut_id, peg_id = env.obj_body_id["SquareNut"], env.peg1_body_id
+    rows = []
+    for e in results["per_episode"]:
+        if e["success"]:
+            continue
+        obs = reset_to_seed(env, e["seed"])
+        policy.reset(seed=e["seed"])
+        z0, lifted, closed, top, success = None, False, 0, 0.0, False
+        for t in range(results["max_steps"]):
+            a = policy.act(low_dim_obs(obs)[None])[0]
+            obs, _, _, _ = env.step(a)
+            success = success or bool(env._check_success())
+            nut = env.sim.data.body_xpos[nut_id].copy()
+            if t == 10:
+                z0 = nut[2]
+            if z0 is not None:
+                top = max(top, nut[2] - z0)
+                lifted = lifted or nut[2] > z0 + LIFT
+                closed += int(a[-1] > 0)
+        peg = env.sim.data.body_xpos[peg_id].copy()
+        rows.append({
+            "seed": e["seed"],
+            "cause": _cause(lifted, nut, peg, obs["robot0_eef_pos"], z0),
+            "gripper_closed_steps": closed,
+            "max_lift_mm": 1e3 * top,
+            "final_peg_distance_mm": 1e3 * float(np.linalg.norm(nut[:2] - peg[:2])),
+            "rerun_success": success,
+        })  # fmt: skip
+    counts = Counter(r["cause"] for r in rows)
+    never = [r for r in rows if r["cause"] == "nut never lifted"]
+    return {
+        "results": results.get("protocol"),
+        "n_failures": len(rows),
+        "counts": dict(counts.most_common()),
+        "never_lifted_never_closed": sum(r["gripper_closed_steps"] == 0 for r in never),
+        "episodes": rows,
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("results")
+    p.add_argument("demos")
+    p.add_argument("--out", required=True)
+    args = p.parse_args(argv)
+    with open(args.results) as f:
+        out = square_failure_causes(json.load(f), args.demos)
+    write_json(args.out, out)
+    print(json.dumps(out["counts"]), f"(never closed: {out['never_lifted_never_closed']})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
