@@ -588,3 +588,28 @@ def test_a_lerobot_column_of_text_names_the_file_and_column(tmp_path):
     pq.write_table(t, f)
     with pytest.raises(DataError, match=rf"{f.name}: episode 0: column 'action' holds"):
         load_demos(v21)
+
+
+def test_an_interrupted_copy_leaves_the_old_file(tmp_path, monkeypatch):
+    """The plugin's save_pretrained copies policy.npz with gpi.io.atomic_copy (before:
+    shutil.copyfile, which an interruption leaves half written)."""
+    import shutil
+
+    from gpi.io import atomic_copy
+
+    src, dest = tmp_path / "new.npz", tmp_path / "policy.npz"
+    src.write_bytes(b"n" * 100_000)
+    dest.write_bytes(b"old")
+
+    def broken(f, out, *a, **k):
+        out.write(b"n" * 10)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(shutil, "copyfileobj", broken)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_copy(src, dest)
+    assert dest.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == [
+        "new.npz", "policy.npz"]  # fmt: skip
+    monkeypatch.undo()
+    atomic_copy(src, dest)
+    assert dest.read_bytes() == src.read_bytes()

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    "atomic_copy",
     "atomic_path",
     "folder_mode",
     "atomic_write_bytes",
@@ -46,6 +47,15 @@ def atomic_write_bytes(path: str | os.PathLike, write) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def atomic_copy(src: str | os.PathLike, dest: str | os.PathLike) -> Path:
+    """Copy a file to `dest` atomically: a temp file beside it, then a rename (an
+    interrupted copy leaves the old `dest` or none, never half of one)."""
+    import shutil
+
+    with open(src, "rb") as f:
+        return atomic_write_bytes(dest, lambda out: shutil.copyfileobj(f, out))
 
 
 @contextlib.contextmanager

@@ -9,7 +9,6 @@ keypoints or the image (`gpi.tasks.pusht.lerobot`).
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -102,12 +101,11 @@ class GPIPolicy(PreTrainedPolicy):
         target = save_directory / POLICY_FILE
         if self.config.policy_file:
             if Path(self.config.policy_file).resolve() != target.resolve():
-                from gpi.io import atomic_write_bytes
+                from gpi.io import atomic_copy
 
                 # a temp file beside it, then a rename: an interrupted save leaves
                 # the old policy.npz or none, never half of one
-                with open(self.config.policy_file, "rb") as src:
-                    atomic_write_bytes(target, lambda f: shutil.copyfileobj(src, f))
+                atomic_copy(self.config.policy_file, target)
         else:  # task pusht from the embedded demos: write the fitted policy
             from gpi.tasks.pusht.config import save_policy_file
 
