@@ -231,6 +231,9 @@ results-robomimic: $(STAMP)
 	# its 300-demo point at that setting
 	$(VENV)/bin/gpi eval robomimic --task can --demos $(ROBOMIMIC)/can_scripted.hdf5 \
 	  --stationary-tol 0 --protocol heldout --out results/robomimic_can_gpi_stationary0.json --quiet
+	# Square's failed episodes rerun and sorted by cause
+	$(PY) -m gpi.tasks.robomimic.failures results/robomimic_square_gpi.json \
+	  $(ROBOMIMIC)/square_scripted.hdf5 --out results/robomimic_square_failures.json
 	$(VENV)/bin/gpi bench robomimic --demos lift=$(ROBOMIMIC)/lift_scripted.hdf5 \
 	  can=$(ROBOMIMIC)/can_scripted.hdf5 square=$(ROBOMIMIC)/square_scripted.hdf5 \
 	  --json results/bench_robomimic.json
