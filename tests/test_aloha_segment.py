@@ -75,23 +75,30 @@ def test_a_partly_hidden_resting_object_keeps_its_last_whole_view():
     np.testing.assert_allclose(enc(obs["qpos"], frame)[14:17], whole)
 
 
+def _lifted_errors(task: str, steps: int, above: float) -> list[float]:
+    """The encoder's position error (m) for the first object while it is over `above`
+    m high, along the scripted expert's episode of seed 300005 (joints and frames only)."""
+    from gpi.tasks.aloha.experts import scripted_joint_actions
+
+    actions, _ = scripted_joint_actions(task, 300005)
+    env = make_aloha_env(task, cameras=("top",), size=(240, 320))
+    enc = AlohaSegmentEncoder(task)
+    obs = env.reset(300005)
+    lifted = []
+    for t in range(steps):
+        est = enc(obs["qpos"], obs["images"]["top"])
+        if obs["env_state"][2] > above:
+            lifted.append(np.linalg.norm(est[14:17] - obs["env_state"][:3]))
+        obs, _ = env.step(actions[t])
+    assert len(lifted) > 20
+    return lifted
+
+
 def test_a_lifted_cube_follows_the_gripper_that_holds_it():
     """The state policy lifts the cube; the encoder, given only joints and frames,
     keeps it within 1.5 cm while it is in the air (the frame alone cannot say its
     height)."""
-    from gpi.tasks.aloha.experts import scripted_joint_actions
-
-    actions, _ = scripted_joint_actions("transfer-cube", 300005)
-    env = make_aloha_env("transfer-cube", cameras=("top",), size=(240, 320))
-    enc = AlohaSegmentEncoder("transfer-cube")
-    obs = env.reset(300005)
-    lifted = []
-    for t in range(260):
-        est = enc(obs["qpos"], obs["images"]["top"])
-        if obs["env_state"][2] > 0.06:
-            lifted.append(np.linalg.norm(est[14:17] - obs["env_state"][:3]))
-        obs, _ = env.step(actions[t])
-    assert len(lifted) > 20
+    lifted = _lifted_errors("transfer-cube", 260, 0.06)
     assert np.median(lifted) < 0.015 and max(lifted) < 0.03, (np.median(lifted), max(lifted))
 
 
@@ -99,19 +106,7 @@ def test_a_lifted_peg_follows_its_gripper_where_fingers_hide_it():
     """The peg in the gripper is half hidden by the fingers: the visible part's centre
     is 1–2 cm off (the frame was used while held, and the error in the air was 2 cm);
     the hold from the last whole view keeps it within a centimetre."""
-    from gpi.tasks.aloha.experts import scripted_joint_actions
-
-    actions, _ = scripted_joint_actions("insertion", 300005)
-    env = make_aloha_env("insertion", cameras=("top",), size=(240, 320))
-    enc = AlohaSegmentEncoder("insertion")
-    obs = env.reset(300005)
-    lifted = []
-    for t in range(300):
-        est = enc(obs["qpos"], obs["images"]["top"])
-        if obs["env_state"][2] > 0.04:
-            lifted.append(np.linalg.norm(est[14:17] - obs["env_state"][:3]))
-        obs, _ = env.step(actions[t])
-    assert len(lifted) > 20
+    lifted = _lifted_errors("insertion", 300, 0.04)
     assert np.median(lifted) < 0.01, np.median(lifted)
 
 

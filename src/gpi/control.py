@@ -284,9 +284,8 @@ GPI_NAMES = frozenset(f.name for f in fields(GPIParams)) | frozenset(
 # the next call; the runtime's options are the controller's): a saved policy takes
 # these from the command line; the rest (metric and its weights, frame, projection,
 # backend, stationary runs, the demos) are fixed by the fit
-REFIT_FREE = frozenset({"k", "beta", "lambda1", "lambda2", "stop_at_end"}) | frozenset(
-    f.name for f in fields(RuntimeOptions)
-)
+POLICY_REFIT_FREE = ("k", "beta", "lambda1", "lambda2", "stop_at_end")  # GPIPolicy's own
+REFIT_FREE = frozenset(POLICY_REFIT_FREE) | frozenset(f.name for f in fields(RuntimeOptions))
 
 
 class TaskConfig:

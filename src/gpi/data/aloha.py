@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DataError, DemoSet, reads_data, step_array
+from gpi.data.types import DataError, DemoSet, damaged, reads_data, step_array
 from gpi.io import atomic_path
 
 __all__ = ["aloha_episode_files", "is_aloha", "read_aloha", "write_aloha_episode"]
@@ -131,8 +131,7 @@ def read_aloha(
         except DataError:
             raise
         except Exception as exc:  # noqa: BLE001 - whatever this file makes h5py raise
-            raise DataError(f"{fp}: damaged or unreadable ALOHA episode "
-                            f"({type(exc).__name__}: {exc})") from None  # fmt: skip
+            raise damaged(fp, "damaged or unreadable ALOHA episode", exc) from None
         if obs and (o.shape[1], a.shape[1]) != (obs[0].shape[1], acts[0].shape[1]):
             first = f"{files[0].name} has {obs[0].shape[1]} and {acts[0].shape[1]}"
             raise DataError(

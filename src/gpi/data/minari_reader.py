@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DataError, DemoSet, reads_data, step_array
+from gpi.data.types import DemoSet, damaged, reads_data, step_array
 
 __all__ = ["is_minari", "minari_data_dir", "read_minari"]
 
@@ -60,8 +60,8 @@ def _episodes(dataset, p: Path):
         except StopIteration:
             return
         except Exception as exc:  # noqa: BLE001 - h5py's and minari's, for this episode
-            raise DataError(f"{p}: episode {n} of {dataset.total_episodes}: damaged or "
-                            f"missing ({type(exc).__name__}: {exc})") from None  # fmt: skip
+            where = f"{p}: episode {n} of {dataset.total_episodes}"
+            raise damaged(where, "damaged or missing", exc) from None
         n += 1
         yield ep
 
@@ -86,7 +86,7 @@ def read_minari(path: str | Path, state_keys=None, action_key: str | None = None
     try:
         dataset = minari.MinariDataset(data)
     except Exception as exc:  # noqa: BLE001 - minari's own errors for a damaged folder
-        raise DataError(f"{p}: damaged Minari dataset ({type(exc).__name__}: {exc})") from None
+        raise damaged(p, "damaged Minari dataset", exc) from None
     keys = [state_keys] if isinstance(state_keys, str) else (list(state_keys or []) or None)
     obs, act, rewards, ids = [], [], [], []
     for ep in _episodes(dataset, p):

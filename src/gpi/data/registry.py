@@ -138,11 +138,10 @@ def find_reader(p: Path, format: str = "auto") -> Reader:
         return found[0]
     if format == "auto":
         found = [r for r in READERS.values() if r.detect(p)]
-        if not found and _not_a_container(p):
-            raise DataError(_not_a_container(p))
         if not found:
             raise DataError(
-                f"{p}: no demonstration reader recognises it (a LeRobot folder has "
+                _not_a_container(p)
+                or f"{p}: no demonstration reader recognises it (a LeRobot folder has "
                 "meta/info.json, a zarr meta/episode_ends, a Minari folder "
                 f"data/metadata.json); formats: {sorted(READERS)}"
             )

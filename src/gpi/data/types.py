@@ -10,13 +10,19 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-__all__ = ["DataError", "DemoSet", "reads_data", "split_episodes", "step_array"]
+__all__ = ["DataError", "DemoSet", "damaged", "reads_data", "split_episodes", "step_array"]
 
 
 class DataError(ValueError):
     """Damaged, inconsistent or unreadable data: the message names the file, and where
     it can, the episode and the key. Every reader raises this type and no other for
     what is in the file (`gpi` prints it as one line, exit code 2)."""
+
+
+def damaged(where, what: str, exc: BaseException) -> DataError:
+    """The DataError for a library's exception while reading `where`: "WHERE: WHAT
+    (Type: message)"."""
+    return DataError(f"{where}: {what} ({type(exc).__name__}: {str(exc) or type(exc).__name__})")
 
 
 def reads_data(format: str):
@@ -33,11 +39,11 @@ def reads_data(format: str):
             except (DataError, ImportError, NameError, AssertionError, NotImplementedError):
                 raise  # the first two as they are; the others are gpi's own bugs
             except Exception as exc:  # noqa: BLE001 - any failure here is the file's
+                if not isinstance(exc, ValueError):
+                    raise damaged(path, f"damaged or unreadable {format} data", exc) from exc
                 text = str(exc) or type(exc).__name__
-                if isinstance(exc, ValueError) and type(exc) is not ValueError:
+                if type(exc) is not ValueError:
                     text = f"{type(exc).__name__}: {text}"
-                elif not isinstance(exc, ValueError):
-                    text = f"damaged or unreadable {format} data ({type(exc).__name__}: {text})"
                 if str(path) not in text:
                     text = f"{path}: {text}"
                 raise DataError(text) from exc

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from gpi.baselines.diffusion import DiffusionPolicy
-from gpi.control import REFIT_FREE, ObservationWrapper
+from gpi.control import POLICY_REFIT_FREE, REFIT_FREE, ObservationWrapper
 from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim
 from gpi.eval.episodes import run_episodes
 from gpi.tasks.pusht.adapter import WORKSPACE
@@ -109,11 +109,8 @@ class PushTEpisodeRunner:
                 raise ValueError(f"overrides: {unknown} are fixed by the fit (refit instead)")
             if overrides:  # recorded in the results through the config
                 self.config = self.config.replace(**overrides)
-                g = self.config.gpi
-                self.policy.set_params(
-                    k=g.k, beta=g.beta, lambda1=g.lambda1, lambda2=g.lambda2,
-                    stop_at_end=self.config.stop_at_end,
-                )  # fmt: skip
+                fitted = {**self.config.gpi.to_dict(), "stop_at_end": self.config.stop_at_end}
+                self.policy.set_params(**{k: fitted[k] for k in POLICY_REFIT_FREE})
         else:
             self.config = PushTConfig.from_dict(spec["config"])
             states, targets = load_pusht_lowdim(spec.get("data"))
