@@ -20,8 +20,9 @@ come from the frame at the height the gripper gives, if that moves it less than
 `GATE` (more: the fingers hide part of it). A hidden object (under `MIN_PIXELS`
 of coverage) keeps its last pose, and so does a resting one seen under `VISIBLE`
 of its coverage at rest (a gripper above it hides part: the centroid of the rest
-is off its centre; on insertion's heldout frames this took the peg's error in the
-gripper from 22 to 5 mm, since the hold starts from the last whole view).
+is off its centre; with `GATE`, this took the lifted peg's error on insertion's
+heldout frames from 21.8 to 6.7 mm median, `gpi bench aloha-segment`, since the
+hold starts from the last whole view).
 """
 
 from __future__ import annotations
