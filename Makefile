@@ -57,20 +57,24 @@ generate-pusht: $(GENERATED)
 GENERATED_SETS := $(G)/round1.zarr $(G)/round1.zarr,$(G)/round2.zarr \
   $(G)/round1.zarr,$(G)/round1b.zarr
 
-# The paper's ablations on the study seeds (about 40 minutes on 2 cores; --resume keeps
-# the points already done), then docs/studies.md. Add EXECUTOR="--executor ray
-# --address HOST:PORT" to run them on a Ray cluster.
+# The paper's ablations on the study seeds, from the tuned preset and from the paper's
+# own settings (--resume keeps the points already done), then docs/studies.md. Add
+# EXECUTOR="--executor ray --address HOST:PORT" to run them on a Ray cluster.
 STUDIES := horizon k-frame noise lambdas subsample
 STUDY_ORDER := horizon k-frame demos noise lambdas subsample
+STUDY_PRESETS := tuned paper
 EXECUTOR ?=
 studies: $(STAMP) $(GENERATED)
-	for s in $(STUDIES); do \
-	  $(VENV)/bin/gpi study pusht --study $$s --out results/studies/$$s --resume --quiet \
-	    $(EXECUTOR) || exit 1; \
+	for p in $(STUDY_PRESETS); do \
+	  for s in $(STUDIES); do \
+	    $(VENV)/bin/gpi study pusht --study $$s --preset $$p --out results/studies/$$p/$$s \
+	      --resume --quiet $(EXECUTOR) || exit 1; \
+	  done; \
+	  $(VENV)/bin/gpi study pusht --study demos --preset $$p --generated $(GENERATED_SETS) \
+	    --out results/studies/$$p/demos --resume --quiet $(EXECUTOR) || exit 1; \
 	done
-	$(VENV)/bin/gpi study pusht --study demos --generated $(GENERATED_SETS) \
-	  --out results/studies/demos --resume --quiet $(EXECUTOR)
-	$(VENV)/bin/gpi study report $(STUDY_ORDER:%=results/studies/%) \
+	$(VENV)/bin/gpi study report \
+	  $(foreach s,$(STUDY_ORDER),$(STUDY_PRESETS:%=results/studies/%/$(s))) \
 	  --header docs/studies_intro.md --out docs/studies.md
 
 # GPI with the generated demonstrations: the set (round 1, all of it) chosen by the demos

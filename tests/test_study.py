@@ -46,26 +46,31 @@ def test_every_study_is_the_papers_grid_on_the_study_seeds():
     assert set(PUSHT_STUDIES) == {"horizon", "k-frame", "demos", "noise", "lambdas", "subsample"}
     tuned = PUSHT_PRESETS["tuned"]
     h = pusht_study("horizon")
-    assert [p.x for p in h.points] == [1, 2, 4, 8, 16]
-    assert [_flat(p)["horizon"] for p in h.points] == [1, 2, 4, 8, 16]
+    ours = [p for p in h.points if p.series == "ours"]
+    assert [p.x for p in ours] == [1, 2, 4, 8, 16]
+    assert [_flat(p)["horizon"] for p in ours] == [1, 2, 4, 8, 16]
+    assert {_flat(p)["horizon_mode"] for p in ours} == {"ours"}
     kf = pusht_study("k-frame")
     assert sorted((p.x, p.series) for p in kf.points) == sorted(
-        (k, f) for k in (1, 3, 5, 10) for f in ("relative", "absolute")
+        (k, f) for k in (1, 3, 5, 10) for f in ("relative", "absolute", "relative-action")
     )
     lam = pusht_study("lambdas")
     grid = {(_flat(p)["lambda1"], _flat(p)["lambda2"]) for p in lam.points}
     assert grid == {(a, b) for a in (0, 0.5, 1, 1.5, 2) for b in (0, 0.5, 1, 1.5, 1.9)}
     noise = pusht_study("noise")
-    assert [p.x for p in noise.points] == [0, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2]
-    for p in noise.points:  # constant: no annealing; 10 initial states x 8 policy seeds
+    noise_ours = [p for p in noise.points if not p.name.endswith(",authors")]
+    assert [p.x for p in noise_ours] == [0, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2]
+    for p in noise_ours:  # constant: no annealing; 10 initial states x 8 policy seeds
         rt = _flat(p)
         assert rt["noise_start"] == rt["noise_end"] == p.x
         assert p.seeds == (STUDY_SEEDS[0], STUDY_SEEDS[0] + 10) and p.policy_seeds == 8
     sub = pusht_study("subsample")
-    assert [_flat(p)["subsample"] for p in sub.points] == [0.25, 0.5, 0.75, 1]
+    sub_ours = [p for p in sub.points if not p.name.endswith(",authors")]
+    assert [_flat(p)["subsample"] for p in sub_ours] == [0.25, 0.5, 0.75, 1]
     for s in (h, kf, lam, sub):
         for p in s.points:
-            assert p.seeds == (STUDY_SEEDS[0], STUDY_SEEDS[0] + 100)
+            variant = p.name.endswith(("authors", "relative-action"))
+            assert p.seeds == (STUDY_SEEDS[0], STUDY_SEEDS[0] + (50 if variant else 100))
             # everything else from the tuned preset
             cfg = _flat(p)
             base = tuned.flat()
@@ -105,18 +110,23 @@ def test_demos_study_adds_generated_rounds_cumulatively(tmp_path):
         files.append(str(path))
     study = pusht_study("demos", generated=[files[:1], files])  # the rounds so far
     pts = [p for p in study.points if p.series.startswith("human +")]
-    assert [p.spec["extra_episodes"] for p in pts] == [1, 2, 4, 6, 8, 12]
+    pts = [p for p in pts if p.series.endswith("relative")]
     assert [len(p.spec["extra_demos"]) for p in pts] == [1, 1, 1, 2, 2, 2]
     assert [p.x - 25650 for p in pts] == [20, 40, 80, 120, 160, 240]
+    pts = [p for p in pts if p.series.endswith("relative")]
+    assert [p.spec["extra_episodes"] for p in pts] == [1, 2, 4, 6, 8, 12]
     assert {p.series for p in pts} == {
         "human + round0, relative",
         "human + round0 + round1, relative",
     }
+    # the same sets in the absolute frame too
+    absolute = [p for p in study.points if p.series.startswith("human +") and p not in pts]
+    assert {_flat(p)["frame"] for p in absolute} == {"world"} and len(absolute) == 6
     # a set of its own: the second file alone
     alone = [
         p for p in pusht_study("demos", generated=[files[1:]]).points if p.spec.get("extra_demos")
     ]
-    assert [p.spec["extra_episodes"] for p in alone] == [2, 4, 8]
+    assert [p.spec["extra_episodes"] for p in alone] == [2, 4, 8] * 2  # both frames
 
 
 # -- running, files, resume ----------------------------------------------------------------
@@ -187,9 +197,11 @@ def _summary(rows, groups=()):
     return {"points": rows, "groups": list(groups)}
 
 
-def _row(point, x, s, lo, hi, series="tuned", **extra):
+def _row(point, x, s, lo, hi, series="ours", reward=None, **extra):
+    r = reward if reward is not None else (s / 100, lo / 100, hi / 100)
     return {"point": point, "x": x, "series": series, "pc_success": s,
-            "pc_success_ci95": [lo, hi], **extra}  # fmt: skip
+            "pc_success_ci95": [lo, hi], "avg_max_reward": r[0],
+            "avg_max_reward_ci95": [r[1], r[2]], **extra}  # fmt: skip
 
 
 def test_verdicts_check_the_papers_claims():
@@ -212,6 +224,26 @@ def test_verdicts_check_the_papers_claims():
     assert sub.verdict(within)[0] is None
 
 
+def test_every_verdict_is_stated_on_success_and_on_reward():
+    h = pusht_study("horizon")
+    # success falls with H, reward stays: disagree on one metric, agree on the other
+    rows = [
+        _row("H=1", 1, 70, 60, 80, reward=(0.99, 0.98, 1.0)),
+        _row("H=16", 16, 20, 12, 30, reward=(0.985, 0.97, 0.995)),
+        _row("H=1,authors", 1, 50, 40, 60, series="authors' horizon"),
+        _row("H=16,authors", 16, 10, 5, 18, series="authors' horizon"),
+    ]
+    assert h.verdict(_summary(rows), "pc_success")[0] is False
+    agree, ours = h.verdict(_summary(rows), "avg_max_reward")
+    assert agree is True and "0.985" in ours and "authors' horizon" in ours
+    kf = pusht_study("k-frame")
+    rows = [_row(f"K={k},{f}", k, s, s - 8, s + 8, series=f)
+            for f, s in (("relative", 60), ("absolute", 50), ("relative-action", 10))
+            for k in (1, 3)]  # fmt: skip
+    agree, ours = kf.verdict(_summary(rows), "pc_success")
+    assert agree is True and "relative-action" in ours  # the variant reported, not judged
+
+
 # -- command line ---------------------------------------------------------------------------
 def test_study_cli_lists_studies_and_checks_its_options(tmp_path, capsys):
     with pytest.raises(SystemExit):
@@ -230,10 +262,57 @@ def test_study_cli_lists_studies_and_checks_its_options(tmp_path, capsys):
 def test_study_report_puts_each_finding_beside_its_figure(tiny_run, tmp_path):
     out, _ = tiny_run
     summary = json.loads((out / "summary.json").read_text())
-    summary["finding"] = {"paper": "P says.", "ours": "we saw.", "agree": False}
+    summary["paper"] = "P says."
+    summary["findings"] = {
+        "pc_success": {"paper": "P says.", "ours": "we saw.", "agree": False},
+        "avg_max_reward": {"paper": "P says.", "ours": "we saw more.", "agree": None},
+    }
     (out / "summary.json").write_text(json.dumps(summary))
     doc = tmp_path / "docs" / "studies.md"
     assert main(["study", "report", str(out), "--out", str(doc)]) == 0
     text = doc.read_text()
-    assert "**Paper:** P says." in text and "we saw. (**do not agree**)" in text
+    assert "**Paper:** P says." in text and "we saw. (**disagree**)" in text
+    assert "we saw more. (**inconclusive**)" in text
+    # the verdict table: study x preset x metric
+    assert "| tiny | base | pc_success | **disagree** | we saw. |" in text
     assert "figure.png" in text and "sigma=0.05" in text
+
+
+def test_resume_counts_a_file_from_before_a_new_config_field(tiny_run, monkeypatch, tmp_path):
+    import shutil
+
+    out, _ = tiny_run
+    copy = tmp_path / "old"
+    shutil.copytree(out, copy)
+    for f in (copy / "points").glob("*.json"):  # as written before `weighting` existed
+        r = json.loads(f.read_text())
+        del r["study_point"]["spec"]["config"]["gpi"]["weighting"]
+        f.write_text(json.dumps(r))
+    calls = []
+    monkeypatch.setattr(study_mod, "evaluate", lambda *a, **k: calls.append(a))
+    # the files' policy seeds (the resume test before may have rerun them with others)
+    n = json.loads(next((copy / "points").glob("*.json")).read_text())["policy_seeds"]
+    study = _tiny_study(policy_seeds=n)
+    from gpi.tasks.pusht.studies import _canonical
+
+    study = Study(**{**study.__dict__, "canonical": _canonical})
+    run_study(study, copy, resume=True, progress=False, log=None, workers=1)
+    assert calls == []
+    # a file whose evaluation differs is run again
+    f = copy / "points" / "sigma=0.json"
+    r = json.loads(f.read_text())
+    r["study_point"]["spec"]["config"]["gpi"]["k"] = 7
+    f.write_text(json.dumps(r))
+    with pytest.raises(TypeError):  # the stub returns None: it was called
+        run_study(study, copy, resume=True, progress=False, log=None, workers=1)
+    assert len(calls) == 1
+
+
+def test_lambda_study_draws_two_heat_maps_with_the_degenerate_column_marked():
+    lam = pusht_study("lambdas", preset="paper")
+    assert lam.figure == "heatmap" and lam.mark_x[0] == 0.0
+    assert lam.metrics == ("pc_success", "avg_max_reward")
+    assert {(p.x, p.y) for p in lam.points} == {
+        (a, b) for a in (0, 0.5, 1, 1.5, 2) for b in (0, 0.5, 1, 1.5, 1.9)
+    }
+    assert lam.base["preset"] == "paper"

@@ -224,7 +224,8 @@ class GPIParams:
     """GPI's own parameters, the same for every task (a task config nests one).
 
     k: the nearest demos composed; beta: softmax sharpness over their distances
-    (in 1 / the distance unit); lambda1 / lambda2: progression and attraction
+    (in 1 / the distance unit); weighting: "softmax" (the paper's text) or
+    "inverse-distance" (the authors' code; β unused); lambda1 / lambda2: progression and attraction
     gains; projection: "curve" (the nearest point on the demo's polyline) or
     "sample" (its nearest state); backend: the nearest-demo search (same
     actions, other speed); stationary_tol: the command of a stretch where a demo
@@ -234,6 +235,7 @@ class GPIParams:
 
     k: int = 3
     beta: float = 1.0
+    weighting: str = "softmax"
     lambda1: float = 1.0
     lambda2: float = 0.5
     projection: str = "curve"
@@ -247,6 +249,7 @@ class GPIParams:
         return GPIPolicy(
             k=self.k,
             beta=self.beta,
+            weighting=self.weighting,
             lambda1=self.lambda1,
             lambda2=self.lambda2,
             metric=metric,
@@ -284,7 +287,7 @@ GPI_NAMES = frozenset(f.name for f in fields(GPIParams)) | frozenset(
 # the next call; the runtime's options are the controller's): a saved policy takes
 # these from the command line; the rest (metric and its weights, frame, projection,
 # backend, stationary runs, the demos) are fixed by the fit
-POLICY_REFIT_FREE = ("k", "beta", "lambda1", "lambda2", "stop_at_end")  # GPIPolicy's own
+POLICY_REFIT_FREE = ("k", "beta", "lambda1", "lambda2", "weighting", "stop_at_end")  # its own
 REFIT_FREE = frozenset(POLICY_REFIT_FREE) | frozenset(f.name for f in fields(RuntimeOptions))
 
 

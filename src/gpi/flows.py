@@ -24,7 +24,23 @@ import math
 
 import numpy as np
 
-__all__ = ["Constant", "Exponential", "Schedule", "as_schedule", "softmax_weights"]
+__all__ = [
+    "Constant",
+    "Exponential",
+    "Schedule",
+    "as_schedule",
+    "softmax_weights",
+    "inverse_distance_weights",
+    "demo_weights",
+    "WEIGHTINGS",
+]
+
+# how the K nearest demos' flows are weighted, by their distance d (in distance units):
+# "softmax" w ∝ exp(−β d) (the paper's text); "inverse-distance" w ∝ 1/(d + ε) (the
+# authors' released code, which has no temperature: β is not used). The code is the
+# compiled kernels' (`gpi.search.kernels.compose`)
+WEIGHTINGS = {"softmax": 0, "inverse-distance": 1}
+INVERSE_DISTANCE_EPS = 1e-6  # in distance units: a query on a demo state takes it whole
 
 
 def schedule_value(p, du):
@@ -149,6 +165,22 @@ def softmax_weights(distance: np.ndarray, beta: float) -> np.ndarray:
     shift = np.where(np.isfinite(shift), shift, 0.0)
     e = np.where(finite, np.exp(-beta * (d - shift)), 0.0)
     return e / np.sum(e, axis=-1, keepdims=True)
+
+
+def inverse_distance_weights(distance: np.ndarray) -> np.ndarray:
+    """w ∝ 1/(d + ε) along the last axis (ε = INVERSE_DISTANCE_EPS); +inf distances get
+    weight 0."""
+    d = np.asarray(distance, float)
+    finite = np.isfinite(d)
+    e = np.where(finite, 1.0 / (np.where(finite, d, 0.0) + INVERSE_DISTANCE_EPS), 0.0)
+    return e / np.sum(e, axis=-1, keepdims=True)
+
+
+def demo_weights(distance: np.ndarray, beta: float, weighting: str = "softmax") -> np.ndarray:
+    """The composition's weights of the K nearest demos (`WEIGHTINGS`)."""
+    if weighting == "inverse-distance":
+        return inverse_distance_weights(distance)
+    return softmax_weights(distance, beta)
 
 
 def schedule_params(schedule: Schedule) -> np.ndarray:

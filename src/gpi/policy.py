@@ -23,7 +23,14 @@ from typing import Any
 import numpy as np
 
 from gpi.demos import DemoError, Demos, actuated_to_list, real_array
-from gpi.flows import Exponential, Schedule, as_schedule, schedule_params, softmax_weights
+from gpi.flows import (
+    WEIGHTINGS,
+    Exponential,
+    Schedule,
+    as_schedule,
+    demo_weights,
+    schedule_params,
+)
 from gpi.io import read_npz, write_npz
 from gpi.metrics import (
     Angle,
@@ -45,6 +52,7 @@ _PRECISIONS = ("float32", "float64")
 _PARAMS = (
     "k", "beta", "lambda1", "lambda2", "metric", "actuated", "attraction_gain", "projection",
     "distance_unit", "stop_at_end", "stationary_tol", "backend", "precision", "check_stability",
+    "weighting",
 )  # fmt: skip
 # what the index, the demos' storage or the tangent table is built from (the rest is
 # read per call)
@@ -124,6 +132,9 @@ class GPIPolicy:
     Args:
         k: number of nearest *demonstrations* composed (clipped to the number of demos).
         beta: softmax temperature, in 1 / `distance_unit`.
+        weighting: how the K demos' flows are weighted by their distances:
+            "softmax" w = softmax(−β d) (the paper's text), or "inverse-distance"
+            w ∝ 1/(d + ε) (the authors' released code; β is not used).
         lambda1: progression weight: a number or a `gpi.flows.Schedule` of d.
         lambda2: attraction weight, the fraction of the gap to the curve closed per
             step (stable for 0 < λ2 < 2): a number or a Schedule of d.
@@ -182,6 +193,7 @@ class GPIPolicy:
         backend: str = "auto",
         precision: str = "float32",
         check_stability: bool = True,
+        weighting: str = "softmax",
     ):
         self.k = k
         self.beta = beta
@@ -197,6 +209,7 @@ class GPIPolicy:
         self.backend = backend
         self.precision = precision
         self.check_stability = check_stability
+        self.weighting = weighting
 
     # -- parameters --------------------------------------------------------------------
     def _check_params(self) -> None:
@@ -218,6 +231,10 @@ class GPIPolicy:
                 "actuated state, x <- x + pi(x) is stable only for 0 <= lambda2 < 2. Pass "
                 "check_stability=False if the actions are not displacements (forces, joint "
                 "targets) or to opt out"
+            )
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(
+                f"weighting: expected one of {tuple(WEIGHTINGS)}, got {self.weighting!r}"
             )
         if self.projection not in _PROJECTIONS:
             raise ValueError(f"projection: expected one of {_PROJECTIONS}, got {self.projection!r}")
@@ -259,7 +276,7 @@ class GPIPolicy:
 
     def set_params(self, **params) -> GPIPolicy:
         """Change parameters; on a fitted policy they take effect at once, the same way
-        on every backend: k, β, λ1, λ2 and stop_at_end at the next call; the metric,
+        on every backend: k, β, λ1, λ2, weighting and stop_at_end at the next call; the metric,
         projection, backend, gains and distance unit rebuild the index from the
         fitted demos. `actuated` shapes the demos' actions: refit instead.
         precision="float32" rebuilds from the fitted demos too; "float64" does only
@@ -338,6 +355,7 @@ class GPIPolicy:
             "backend": self.backend,
             "precision": self.precision,
             "check_stability": bool(self.check_stability),
+            "weighting": self.weighting,
         }
 
     def __repr__(self) -> str:
@@ -587,6 +605,7 @@ class GPIPolicy:
                 bool(self.stop_at_end),
                 self.distance_unit_,
                 float(self.beta),
+                WEIGHTINGS[self.weighting],
                 schedule_params(self._lambda1),
                 schedule_params(self._lambda2),
             )
@@ -672,7 +691,7 @@ class GPIPolicy:
         point, progression, attraction = self.flows(
             X, flat if full else np.where(empty, 0.0, flat), dist
         )
-        weight = softmax_weights(dist / self.distance_unit_, float(self.beta))
+        weight = demo_weights(dist / self.distance_unit_, float(self.beta), self.weighting)
         if not full:
             point[empty] = np.nan
             progression[empty] = 0.0
@@ -760,6 +779,7 @@ class GPIPolicy:
         p.setdefault("precision", "float64")  # files from before the option kept float64
         p.setdefault("check_stability", False)  # files from before the check
         p.setdefault("stationary_tol", 0.0)  # files from before the option
+        p.setdefault("weighting", "softmax")  # files from before the option
         unknown = sorted(set(p) - set(_PARAMS))
         if unknown:
             raise _field(path, "params", f"unknown parameter(s) {unknown}")

@@ -17,6 +17,19 @@ together and adds, each optional and off by default:
   flows with κ advanced one sample per step (weights kept, attraction
   evaluated at the current observation), then the next query.
 
+Beside ours, the variants the paper's authors' released code runs, each one
+option (the studies compare them):
+
+* `horizon_mode="authors"`: each query takes the single nearest demo *state*
+  and follows the next H states of its demo (progression and attraction at
+  each step); every state so followed is left out of the search for the rest
+  of the episode;
+* `noise_on="state"`: the noise on every observed state coordinate, not only
+  the actuated ones (`noise_scale` then one unit per state coordinate);
+* `subsample_mode="states-per-episode"`: a random fraction of the demo
+  *states*, drawn once when the episode starts, instead of a fresh subset of
+  demos at each query ("demos-per-query").
+
 The same seed gives the same actions. Env b's random stream depends only on
 its own seed, so results do not change with the number of environments.
 """
@@ -47,6 +60,9 @@ class RuntimeOptions:
     subsample: float | None = None  # fraction of the demos visible per query, in (0, 1]
     subsample_count: int | None = None  # or a number of demos (>= 1); not both
     suppress_steps: int = 0
+    horizon_mode: str = "ours"  # or "authors" (see the module doc)
+    noise_on: str = "actuated"  # or "state": every observed state coordinate
+    subsample_mode: str = "demos-per-query"  # or "states-per-episode"
 
     def __post_init__(self):
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
@@ -79,6 +95,14 @@ class RuntimeOptions:
                 raise ValueError(f"subsample_count: expected an integer >= 1, got {c!r}")
             if s is not None:
                 raise ValueError("subsample, subsample_count: give one of them, not both")
+        for name, allowed in _MODES.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name}: expected one of {allowed}, got {getattr(self, name)!r}")
+        if self.subsample_mode == "states-per-episode" and self.subsample_count is not None:
+            raise ValueError(
+                "subsample_count: a number of demos, for subsample_mode 'demos-per-query'; "
+                "'states-per-episode' takes a fraction (subsample)"
+            )
         if not isinstance(self.suppress_steps, int) or self.suppress_steps < 0:
             raise ValueError(
                 f"suppress_steps: expected an integer >= 0, got {self.suppress_steps!r}"
@@ -95,6 +119,13 @@ class RuntimeOptions:
         d = asdict(self)
         d["noise_scale"] = np.asarray(self.noise_scale, float).tolist()
         return d
+
+
+_MODES = {
+    "horizon_mode": ("ours", "authors"),
+    "noise_on": ("actuated", "state"),
+    "subsample_mode": ("demos-per-query", "states-per-episode"),
+}
 
 
 class GPIRuntime:
@@ -149,11 +180,14 @@ class GPIRuntime:
         o = self.options
         plain = (
             o.horizon == 1
+            and o.horizon_mode == "ours"
             and o.noise_start == 0
             and o.subsample is None
             and o.subsample_count is None
             and o.suppress_steps == 0
         )
+        self._authors_horizon = o.horizon_mode == "authors"
+        self._episode_states = o.subsample is not None and o.subsample_mode == "states-per-episode"
         self._act_only = not keep_query and plain
         # options that keep nothing per env: any number of rows may be stepped at once
         self._any_batch = any_batch and plain and o.smoothing == 1.0
@@ -188,12 +222,21 @@ class GPIRuntime:
             self._plan_flat = [np.zeros(K) for _ in range(n)]
             self._plan_weight = [np.zeros(K) for _ in range(n)]
             self._plan_demo = [np.zeros(K, dtype=np.int64) for _ in range(n)]
+            self._followed: list[list[int]] = [[] for _ in range(n)]  # authors' horizon
+            self._state_mask = [None] * n  # states-per-episode subsampling
+        d = self.policy.demos_
         for i, r in zip(ids, rngs):
             self._rng[i] = r
             self._t[i] = 0
             self._has_prev[i] = False
             self._memory[i] = deque(maxlen=max(1, self.options.suppress_steps))
             self._memory[i].clear()
+            self._followed[i] = []
+            if self._episode_states:  # drawn once, at the start of the episode
+                count = int(min(d.n_states, max(1, round(self.options.subsample * d.n_states))))
+                mask = np.zeros(d.n_states, dtype=bool)
+                mask[r.choice(d.n_states, size=count, replace=False)] = True
+                self._state_mask[i] = mask
 
     def step(self, obs) -> np.ndarray:
         """Actions for the current observations (n_envs, n) (or (n,) with one env)."""
@@ -215,7 +258,7 @@ class GPIRuntime:
             self.last_input, self.last_envs = X, envs
             self.step_flat = self.step_weight = None
             u = self.policy.act_batch(X)
-        elif opt.horizon == 1:  # every env searches every step
+        elif opt.horizon == 1 and not self._authors_horizon:  # every env searches every step
             self.queried = everyone
             self.step_flat, self.step_weight = np.zeros((B, K)), np.zeros((B, K))
             u = self._query(X, envs, np.arange(B)).copy()
@@ -249,43 +292,56 @@ class GPIRuntime:
         Xq = X[envs].copy()
         for row, b in enumerate(envs if opt.noise_start > 0 else ()):
             sigma = opt.sigma(int(self._t[b] // opt.horizon))
-            if sigma > 0:
+            if sigma > 0 and opt.noise_on == "state":  # every state coordinate
+                scale = np.broadcast_to(np.asarray(opt.noise_scale, float), (d.state_dim,))
+                Xq[row] += self._rng[b].normal(0.0, 1.0, d.state_dim) * sigma * scale
+            elif sigma > 0:
                 scale = np.broadcast_to(np.asarray(opt.noise_scale, float), d.actuated.shape)
                 noise = self._rng[b].normal(0.0, 1.0, d.actuated.size) * sigma * scale
                 Xq[row, d.actuated[d.observed]] += noise[d.observed]
         # subsampling keeps a random subset of demos, suppression leaves out the
         # states used in the last M queries: both as compact lists the search
         # takes as they are (no (B, N) mask per query)
-        demo_mask = exclude = None
-        if opt.subsample is not None or opt.subsample_count is not None:
+        demo_mask = exclude = state_mask = None
+        if self._episode_states:
+            state_mask = np.stack([self._state_mask[b] for b in envs])
+        elif opt.subsample is not None or opt.subsample_count is not None:
             E = d.n_episodes
             count = opt.subsample_count if opt.subsample is None else opt.subsample * E
             count = int(min(E, max(1, round(count))))
             demo_mask = np.zeros((envs.size, E), dtype=bool)
             for row, b in enumerate(envs):
                 demo_mask[row, self._rng[b].choice(E, size=count, replace=False)] = True
-        if opt.suppress_steps > 0:
-            width = opt.suppress_steps * pol.k
+        followed = max((len(self._followed[b]) for b in envs), default=0)
+        if opt.suppress_steps > 0 or followed:
+            width = opt.suppress_steps * pol.k + followed
             exclude = np.full((envs.size, width), -1, dtype=np.int64)
             for row, b in enumerate(envs):
                 at = 0
-                for used in self._memory[b]:
-                    exclude[row, at : at + used.size] = used
-                    at += used.size
-            if demo_mask is None:
+                for used in (*self._memory[b], self._followed[b]):
+                    exclude[row, at : at + len(used)] = used
+                    at += len(used)
+            if state_mask is not None:
+                tight = np.flatnonzero(state_mask.sum(axis=1) <= width)
+            elif demo_mask is None:
                 tight = [] if d.n_states > width else range(envs.size)
             else:
                 tight = np.flatnonzero(demo_mask @ d.lengths <= width)
             for row in tight:
                 # a tiny demo set may be excluded whole: then every state is allowed
                 dm = None if demo_mask is None else demo_mask[row : row + 1]
-                allowed = Restriction(None, dm, exclude[row : row + 1]).dense(d)
+                sm = None if state_mask is None else state_mask[row : row + 1]
+                allowed = Restriction(sm, dm, exclude[row : row + 1]).dense(d)
                 if not allowed.any():
                     exclude[row] = -1
                     if demo_mask is not None:
                         demo_mask[row] = True
-        q = pol.query(Xq, demo_mask=demo_mask, exclude=exclude)
+                    if state_mask is not None:
+                        state_mask[row] = True
+        q = pol.query(Xq, state_mask=state_mask, demo_mask=demo_mask, exclude=exclude)
         self.last_query, self.last_input, self.last_envs = q, Xq, envs
+        if self._authors_horizon:
+            return self._follow_nearest_state(X, q, envs, rows)
         full = q.demo.size == 0 or q.demo.min() >= 0  # every row composed k demos
         flats = q.index + d.starts[q.demo if full else np.maximum(q.demo, 0)]
         cols = q.demo.shape[1]  # fewer than k where fewer demos are visible
@@ -306,6 +362,22 @@ class GPIRuntime:
             self._plan_demo[b] = q.demo[row][used]
         return q.action
 
+    def _follow_nearest_state(self, X, q: Query, envs, rows) -> np.ndarray:
+        """The authors' horizon at a query: the single nearest demo state (the search's
+        first column), its flows alone (weight 1), its demo planned for H steps."""
+        d = self.policy.demos_
+        flat = np.rint(q.index[:, 0] + d.starts[q.demo[:, 0]])
+        _, prog, attr = self.policy.flows(X[envs], flat[:, None])
+        self.step_flat[rows] = 0.0
+        self.step_weight[rows] = 0.0
+        self.step_flat[rows, 0], self.step_weight[rows, 0] = flat, 1.0
+        for row, b in enumerate(envs):
+            self._plan_flat[b] = flat[row : row + 1]
+            self._plan_weight[b] = np.ones(1)
+            self._plan_demo[b] = q.demo[row, :1]
+            self._followed[b].append(int(flat[row]))
+        return (prog + attr)[:, 0]
+
     def _follow(self, X, envs) -> np.ndarray:
         """Advance κ by one sample per step along the planned demos (no new search)."""
         pol = self.policy
@@ -318,5 +390,7 @@ class GPIRuntime:
             _, prog, attr = pol.flows(X[b : b + 1], flat[None])
             w = self._plan_weight[b]
             self.step_flat[b, : flat.size], self.step_weight[b, : w.size] = flat, w
+            if self._authors_horizon:  # a followed state is not searched again
+                self._followed[b].append(int(flat[0]))
             out[row] = np.sum(w[:, None] * (prog + attr)[0], axis=0)
         return out

@@ -78,6 +78,8 @@ def parse_bool(text: str) -> bool:
 GPI_OPTS = [
     ("--k", "k", int, "nearest demos composed"),
     ("--beta", "beta", float, "softmax temperature (per demo step of distance)"),
+    ("--weighting", "weighting", str,
+     "softmax (the paper's text; default) or inverse-distance (the authors' code)"),
     ("--lambda1", "lambda1", float, "progression weight"),
     ("--lambda2", "lambda2", float, "attraction weight (fraction of the gap per step)"),
     ("--projection", "projection", str, "curve (exact polyline projection) or sample"),
@@ -85,18 +87,25 @@ GPI_OPTS = [
     ("--stationary-tol", "stationary_tol", float,
      "a demo's pause takes the command it left with, within this many demo steps (0: off)"),
     ("--horizon", "horizon", int, "action horizon H (1: reactive)"),
+    ("--horizon-mode", "horizon_mode", str,
+     "ours (the K demos' flows for H steps) or authors (the nearest state's demo for H "
+     "steps; followed states never searched again)"),
     ("--smoothing", "smoothing", float, "first-order smoothing alpha (1: off)"),
     ("--noise-start", "noise_start", float, "query noise sigma at the start (normalised units)"),
     ("--noise-end", "noise_end", float, "query noise sigma after annealing"),
     ("--noise-steps", "noise_steps", int, "steps over which sigma is annealed"),
+    ("--noise-on", "noise_on", str, "actuated (the agent; default) or state (every coordinate)"),
     ("--subsample", "subsample", float, "fraction of demos visible per query (<= 1)"),
+    ("--subsample-mode", "subsample_mode", str,
+     "demos-per-query (default) or states-per-episode (the authors': drawn once)"),
     ("--suppress-steps", "suppress_steps", int, "exclude pairs used in the last M queries"),
 ]  # fmt: skip
 # PushT's own fields beside them (PushTConfig)
 PUSHT_OPTS = [
     ("--frame", "frame", str,
-     "object (the agent in the block frame, appendix C.1's relative; default) or world "
-     "(absolute); the older names relative / absolute are read too"),
+     "object (the agent in the block frame, appendix C.1's relative; default), world "
+     "(absolute) or relative-action (the authors' code: world distance, block-frame "
+     "actions); the older names relative / absolute are read too"),
     ("--stop-at-end", "stop_at_end", parse_bool,
      "zero progression at a demo's last state (true/false)"),
     ("--w-agent", "w_agent", float, "weight of the agent distance (/512)"),
@@ -120,8 +129,9 @@ def add_policy_options(p: argparse.ArgumentParser) -> None:
         "--preset",
         default=None,
         choices=sorted(PUSHT_PRESETS),
-        help="starting configuration (default: tuned, chosen by the tune sweep; with a latent "
-        "encoder: latent, the paper's settings)",
+        help="starting configuration (default: tuned, chosen by the tune sweep; with "
+        "--demos human+generated: generated; with a latent encoder: latent; paper: the "
+        "paper's own settings)",
     )
     for flag, field, typ, help_ in PUSHT_OPTS:
         g.add_argument(flag, dest=field, type=typ, default=None, help=help_)
@@ -131,11 +141,26 @@ def add_policy_options(p: argparse.ArgumentParser) -> None:
 def pusht_config(args: argparse.Namespace):
     changes = {field: getattr(args, field) for _, field, _, _ in POLICY_OPTS}
     changes = {k: v for k, v in changes.items() if v is not None}
-    preset = args.preset
-    if preset is None:
-        latent = getattr(args, "obs", "state") == "pixels" and args.encoder in ("vae", "pca")
-        preset = "latent" if latent else "tuned"
-    return PUSHT_PRESETS[preset].replace(**changes)
+    return PUSHT_PRESETS[pusht_preset(args)].replace(**changes)
+
+
+def pusht_preset(args: argparse.Namespace) -> str:
+    """--preset, or its default: latent with a latent encoder, generated with the human
+    + generated demos, else tuned."""
+    if args.preset is not None:
+        return args.preset
+    if getattr(args, "obs", "state") == "pixels" and args.encoder in ("vae", "pca"):
+        return "latent"
+    return "generated" if getattr(args, "demos", "human") == "human+generated" else "tuned"
+
+
+def pusht_demos(args: argparse.Namespace) -> str:
+    """--demos, or its default: human+generated for GPI fitted on states, else human
+    (pixels, baselines and policy files keep their own demos)."""
+    if args.demos is not None:
+        return args.demos
+    own = args.obs == "state" and args.policy == "gpi" and not args.policy_file
+    return "human+generated" if own else "human"
 
 
 def policy_file_overrides(args: argparse.Namespace) -> dict:

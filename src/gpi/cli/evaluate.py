@@ -18,9 +18,12 @@ from gpi.cli.common import (
     extra_demos_spec,
     policy_file_overrides,
     pusht_config,
+    pusht_demos,
+    pusht_preset,
     require,
     seed_options,
 )
+from gpi.data.pusht import PUSHT_DEMOS
 from gpi.eval.harness import evaluate, format_summary
 from gpi.eval.protocols import resolve_seeds
 from gpi.io import write_json
@@ -369,6 +372,14 @@ def _parser_eval(esub) -> None:
         default=None,
         help="demos: embedded (default), cache (downloaded copy) or a .zarr path",
     )
+    e.add_argument(
+        "--demos",
+        default=None,
+        choices=list(PUSHT_DEMOS),
+        help="human+generated (the human demos and the generated set shipped in gpi: the "
+        "default for GPI on states) or human (the default for pixels, baselines and "
+        "policy files)",
+    )
     add_extra_demos_argument(e)
     e.add_argument("--out", default=None, help="write results.json here")
     e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
@@ -402,10 +413,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     )
     if seeds[0] < DEMO_SEEDS.stop and seeds[1] > DEMO_SEEDS.start:
         print("warning: seeds 0..205 are the demos' own initial states", file=sys.stderr)
+    args.demos = pusht_demos(args)
     if args.policy_file:
         spec = {"policy_file": args.policy_file, "overrides": policy_file_overrides(args)}
     else:
         spec = {"config": pusht_config(args).to_dict(), "data": data_path(args.data)}
+        spec["preset"] = pusht_preset(args)
+    spec["demos"] = args.demos
     spec["obs"] = args.obs
     spec["policy"] = args.policy
     spec["reset"] = PUSHT_PROTOCOLS[args.protocol or "dp"].reset

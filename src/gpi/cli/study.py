@@ -41,9 +41,8 @@ def _cmd_study_pusht(args: argparse.Namespace) -> int:
         study, out, resume=args.resume, progress=not args.quiet, log=print, **run_on
     )
     print((out / "table.md").read_text())
-    if summary.get("finding"):
-        f = summary["finding"]
-        print(f"paper: {f['paper']}\nours:  {f['ours']} (agree: {f['agree']})")
+    for metric, f in (summary.get("findings") or {}).items():
+        print(f"paper: {f['paper']}\nours ({metric}): {f['ours']} (agree: {f['agree']})")
     print(out)
     return 0
 
@@ -90,7 +89,10 @@ def add_parsers(sub) -> None:
         "states x 8 policy seeds, fewer states below 80)",
     )
     s.add_argument(
-        "--preset", default="tuned", choices=["default", "tuned"], help="the base configuration"
+        "--preset",
+        default="tuned",
+        choices=["default", "tuned", "paper"],
+        help="the base configuration (tuned: chosen on the tune seeds; paper: the paper's)",
     )
     s.add_argument("--data", default=None, help="human demos: embedded, cache, or a .zarr path")
     s.add_argument(

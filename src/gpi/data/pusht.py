@@ -6,6 +6,12 @@ local zip / folder / `.zarr`), verifies the content and installs it as
 (state, action, episode_ends) also ships inside the package
 (`pusht_lowdim.npz`, MIT license beside it), so nothing needs a download
 unless images are wanted.
+
+Beside them ships one set of demonstrations GPI generated for itself
+(`pusht_generated.npz`, `load_pusht_generated`): its successful rollouts from
+the human demos on the reserved seeds 10,000,000 … 10,000,999 (`gpi data
+generate pusht`, round 1; 675 episodes), which `gpi eval pusht` adds to the
+human demos by default (`--demos human+generated`).
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ __all__ = [
     "verify_pusht",
     "load_pusht_lowdim",
     "load_extra_pusht_demos",
+    "load_pusht_generated",
+    "PUSHT_DEMOS",
     "PushTDataMissing",
 ]
 
@@ -43,6 +51,16 @@ N_STEPS = 25650
 # SHA-256 of data/state then data/action as little-endian float32 (computed once
 # from the published file, unchanged copy in ../shared/data/pusht).
 LOWDIM_SHA256 = "089ab2f3cc91895a047e2d6a6f046715f13595944df4ed41a438550df71c7f77"
+
+
+# the demonstration sets a PushT policy fits: the human ones, or the human ones and the
+# generated set shipped beside them (`load_pusht_generated`)
+PUSHT_DEMOS = ("human+generated", "human")
+GENERATED_FILE = "pusht_generated.npz"
+GENERATED_SEEDS = (10_000_000, 10_001_000)  # protocols.md's reserved generation seeds
+GENERATED_EPISODES = 675
+# its content (lowdim_sha256), the same as round 1's replay buffer as generated
+GENERATED_SHA256 = "f0b672caf6e6f4b7c3888717fe459fb78aab485551525a35893e3ce82a69c1d4"
 
 
 class PushTDataMissing(FileNotFoundError):
@@ -172,6 +190,21 @@ def load_pusht_lowdim(path: str | Path | None = None) -> tuple[list[np.ndarray],
         demos = load_demos(path)
     states = [o.astype(np.float64) for o in demos.observations]
     actions = [a.astype(np.float64) for a in demos.actions]
+    return states, actions
+
+
+def load_pusht_generated() -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """(states, actions) per episode of the generated set shipped in the package: GPI's
+    successful rollouts (tuned preset, the 206 human demos) on the reserved seeds
+    `GENERATED_SEEDS`; the file's header records the generating policy."""
+    with resources.as_file(resources.files("gpi.data").joinpath(GENERATED_FILE)) as f:
+        states, actions = load_pusht_lowdim(f)
+    sha = lowdim_sha256(np.concatenate(states), np.concatenate(actions))
+    if sha != GENERATED_SHA256 or len(states) != GENERATED_EPISODES:
+        raise ValueError(
+            f"{GENERATED_FILE}: its content ({sha[:16]}…, {len(states)} episodes) is not the "
+            f"set gpi shipped ({GENERATED_SHA256[:16]}…, {GENERATED_EPISODES}); reinstall"
+        )
     return states, actions
 
 

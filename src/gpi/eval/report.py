@@ -102,19 +102,29 @@ def _policy_summary(policy: dict) -> str:
     """gpi with its configuration, or a baseline with what defines it."""
     name = policy.get("name", "gpi")
     if name == "gpi":
-        extra = policy.get("n_extra_demos") or 0
-        more = f" + {extra} generated demos" if extra else ""  # gpi data generate pusht
-        return f"gpi: {_config_summary(policy)}{more}"
+        preset = f" ({policy['preset']} preset)" if policy.get("preset") else ""
+        return f"gpi{preset}: {_config_summary(policy)}{_demos_label(policy)}"
     params = policy.get("params", {})
     if name == "knn":
         cfg = flat_config(policy.get("config", {}))
         return (
             f"knn: k={params.get('k')} β={params.get('beta'):g} over states, "
             f"{cfg.get('frame')} w={cfg.get('w_agent'):g}/{cfg.get('w_block'):g}/"
-            f"{cfg.get('w_angle'):g}"
+            f"{cfg.get('w_angle'):g}; demos: {policy.get('demos') or 'human'}"
         )
     size = policy.get("parameters", 0) / 1e6
-    return f"{name}: {size:.1f}M parameters, {policy.get('epochs')} epochs"
+    return f"{name}: {size:.1f}M parameters, {policy.get('epochs')} epochs; demos: human"
+
+
+def _demos_label(policy: dict) -> str:
+    """Which demos: human, or human + generated (the set shipped in gpi, or files given
+    with --extra-demos), with the count of generated episodes."""
+    extra = policy.get("n_extra_demos") or 0
+    if not extra:
+        return "; demos: human"
+    shipped = policy.get("demos") == "human+generated"
+    files = "" if shipped else " (--extra-demos)"
+    return f"; demos: human+generated ({extra} generated{files})"
 
 
 def results_table(paths: list[str | Path]) -> str:

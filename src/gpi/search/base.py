@@ -185,9 +185,10 @@ class CompiledIndex:
         n, m = self.F.shape[0], flows[0].shape[1]
         out = (np.empty((B, K)), np.empty((B, K, n)), np.empty((B, K, m)), np.empty((B, K, m)),
                np.empty((B, m)))  # fmt: skip
-        A, stop, unit, beta, l1, l2 = flows
+        A, stop, unit, beta, weighting, l1, l2 = flows
         self.kernels.compose(np.ascontiguousarray(X, dtype=np.float64), demo, flat, dist,
-                             self.F, A, self.demos.ends, stop, unit, beta, l1, l2, *out,
+                             self.F, A, self.demos.ends, stop, unit, beta, weighting, l1, l2,
+                             *out,
                              self.composition)  # fmt: skip
         return out
 

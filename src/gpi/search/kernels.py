@@ -50,7 +50,7 @@ import sys
 import numpy as np
 from numba import njit
 
-from gpi.flows import schedule_value
+from gpi.flows import INVERSE_DISTANCE_EPS, schedule_value
 from gpi.metrics import _EPS
 from gpi.search.program import (
     ANGLE,
@@ -1071,7 +1071,7 @@ schedule = njit(inline="always", cache=True, error_model="numpy")(schedule_value
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, l1, l2,
+def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, weighting, l1, l2,
             weight, point, prog, attr, action, C):  # fmt: skip
     """The compiled twin of `GPIPolicy.flows` and its weighted sum, into the outputs.
 
@@ -1080,7 +1080,8 @@ def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, l1, l2,
     (−gain·wrap(x − p) on angles, the log map on quaternions) on robot
     coordinates, zero elsewhere and where an action coordinate drives no observed
     one. Slots with demo −1 (fewer demos allowed than K) get weight 0 and zero
-    flows. C is `MetricProgram.compose_arrays`."""
+    flows. `weighting`: 0 softmax(−β d/unit), 1 inverse distance ∝ 1/(d/unit + ε)
+    (`gpi.flows.WEIGHTINGS`). C is `MetricProgram.compose_arrays`."""
     ckind, cperiod, cterm, qptr, qidx, pkind, pcoord, pperiod, gain, qpulled = C
     B, K = demo.shape
     N = F.shape[1]
@@ -1108,7 +1109,12 @@ def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, l1, l2,
         total = 0.0
         for k in range(K):
             du = dist_[b, k] / unit
-            w = np.exp(-beta * (du - shift)) if np.isfinite(du) else 0.0
+            if not np.isfinite(du):
+                w = 0.0
+            elif weighting == 1:
+                w = 1.0 / (du + INVERSE_DISTANCE_EPS)
+            else:
+                w = np.exp(-beta * (du - shift))
             weight[b, k] = w
             total += w
         for k in range(K):
@@ -1189,7 +1195,7 @@ def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, l1, l2,
 
 @njit(nogil=True, cache=True, error_model="numpy")
 def act(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, K, curve, A, stop_at_end,
-        unit, beta, l1, l2, PI, PF, n_cuts, C, order):  # fmt: skip
+        unit, beta, weighting, l1, l2, PI, PF, n_cuts, C, order):  # fmt: skip
     """`act` for unrestricted queries: status 0 done, 1 some row found fewer than K
     demos (the caller goes the general way), 2 X holds NaN or inf."""
     B, n = X.shape
@@ -1210,7 +1216,7 @@ def act(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, K, curve, A, 
     for b in range(B):
         if found[b] < K:
             return action, 1
-    compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, l1, l2,
+    compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, weighting, l1, l2,
             np.empty((B, K)), np.empty((B, K, n)), np.empty((B, K, m)),
             np.empty((B, K, m)), action, C)  # fmt: skip
     return action, 0

@@ -15,8 +15,11 @@ __all__ = ["WORKSPACE", "FRAMES", "rotate", "pusht_metric", "PushTAdapter"]
 
 WORKSPACE = 512.0
 # "object": the agent in the block frame (appendix C.1's relative frame); "world": the
-# state as it is (the paper's absolute). The older names are read too (`frame_name`)
-FRAMES = ("object", "world")
+# state as it is (the paper's absolute); "relative-action": the authors' released
+# code's relative variant, the distance on the world state and only the actions in the
+# block frame (progression rotated from κ's block to the current one; the attraction
+# toward κ's agent position in world pixels). The older names are read too (`frame_name`)
+FRAMES = ("object", "world", "relative-action")
 
 
 def pusht_metric(w_agent: float = 1.0, w_block: float = 1.0, w_angle: float = 1.0) -> StateMetric:
@@ -36,31 +39,36 @@ class PushTAdapter(Adapter):
 
     def __init__(self, frame: str = "object"):
         self.frame = frame_name(frame, FRAMES)
+        # relative-action composes its own flows (progression and attraction live in
+        # different frames), from the runtime's κ of the step
+        self.needs_query = self.frame == "relative-action"
 
     def features(self, state: np.ndarray) -> np.ndarray:
         """Env states (..., 5) → GPI features (..., 5)."""
         state = np.asarray(state, dtype=np.float64)
-        if self.frame == "world":
+        if self.frame in ("world", "relative-action"):
             return state.copy()
         out = state.copy()
         out[..., 0:2] = se2_to_frame(state[..., 2:4], state[..., 4], state[..., 0:2])
         return out
 
     def velocity_from_env(self, state: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """Env target positions → GPI velocities in the feature frame."""
+        """Env target positions → GPI velocities: in the block frame (object and
+        relative-action) or the world's."""
         state = np.asarray(state, dtype=np.float64)
         u = np.asarray(target, dtype=np.float64) - state[..., 0:2]
         return u if self.frame == "world" else rotate(-state[..., 4], u)
 
     def velocity_to_world(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """A GPI velocity (feature frame) → a world displacement (only rotates)."""
+        """A GPI velocity (feature frame) → a world displacement (only rotates; the
+        relative-action frame composes world displacements already)."""
         u = np.asarray(u, dtype=np.float64)
-        return u if self.frame == "world" else rotate(np.asarray(state)[..., 4], u)
+        return u if self.frame != "object" else rotate(np.asarray(state)[..., 4], u)
 
     def position_to_world(self, state: np.ndarray, p: np.ndarray) -> np.ndarray:
         """An agent position in features → world pixels: R(θ)p̃ + p_b (relative)."""
         p = np.asarray(p, dtype=np.float64)
-        if self.frame == "world":
+        if self.frame != "object":
             return p
         state = np.asarray(state)
         return se2_from_frame(state[..., 2:4], state[..., 4], p)
@@ -68,8 +76,18 @@ class PushTAdapter(Adapter):
     def env_action(self, state: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
         """Target position for the env: agent position + world displacement, in [0, 512]."""
         state = np.asarray(state, dtype=np.float64)
+        if self.frame == "relative-action":
+            u = self._relative_action(state, runtime)
         target = state[..., 0:2] + self.velocity_to_world(state, u)
         return np.clip(target, 0.0, WORKSPACE)
+
+    def _relative_action(self, state: np.ndarray, runtime) -> np.ndarray:
+        """Σ_k w_k (R(θ) λ1 u_k + λ2 pull_k): each demo's block-frame action turned by
+        the current block angle θ, its attraction as it is (world pixels)."""
+        _, prog, attr = runtime.policy.flows(state, runtime.step_flat)
+        w = runtime.step_weight[..., None]
+        turned = rotate(state[:, None, 4], prog)
+        return np.sum(w * (turned + attr), axis=1)
 
     def world_point(self, state: np.ndarray, point: np.ndarray) -> np.ndarray:
         """A demo point's agent position (features) in world pixels, at env state `state`."""
@@ -85,7 +103,7 @@ class PushTAdapter(Adapter):
 
     def from_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
         u = np.asarray(u, dtype=np.float64)
-        return u if self.frame == "world" else rotate(-np.asarray(features)[..., 4], u)
+        return u if self.frame != "object" else rotate(-np.asarray(features)[..., 4], u)
 
     def demos(self, states: list[np.ndarray], targets: list[np.ndarray]):
         """Demo episodes (states, env actions) → (features, velocities) per episode."""

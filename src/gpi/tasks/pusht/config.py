@@ -51,12 +51,19 @@ class PushTConfig(TaskConfig):
 
     def __post_init__(self):
         object.__setattr__(self, "frame", frame_name(self.frame, FRAMES))
+        if self.frame == "relative-action" and self.gpi.runtime.smoothing < 1.0:
+            raise ValueError(
+                "smoothing: the relative-action frame composes its own world actions "
+                "after the runtime; use the object or world frame to smooth"
+            )
         for name in ("w_agent", "w_block", "w_angle", "w_latent"):
             v = getattr(self, name)
             # said as given (the metric divides by 512 px or π: a message about the scaled
             # weight names a number nobody typed)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                math.isfinite(v) and v > 0
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or not (math.isfinite(v) and v > 0)
             ):
                 raise ValueError(f"{name}: expected a finite weight > 0, got {v!r}")
 
@@ -126,6 +133,8 @@ def save_policy_file(path, policy: GPIPolicy, config: PushTConfig) -> None:
 # Presets. "default": the core defaults in the block frame. "tuned": the choice
 # of `gpi sweep pusht` on the tune seeds, copied verbatim from its record
 # (docs/sweeps/pusht_tune.json → pusht_tuned.json in gpi/tasks), read when first used.
+# "generated": tuned, for the human + generated demos. "paper": the paper's own
+# settings (`_paper_preset`). "latent": pixels through a latent encoder.
 def _tuned_preset() -> PushTConfig:
     from importlib import resources
 
@@ -149,10 +158,74 @@ def _latent_preset() -> PushTConfig:
     )
 
 
+def _generated_preset() -> PushTConfig:
+    """The tuned preset for the human + generated demos (`--demos human+generated`):
+    progression stops at a demo's last state. Every demo ends at success, mid-push,
+    and with 881 of them a query near the goal is often nearest to a demo's end: the
+    tuned preset (chosen on the 206 human demos) replays the last push there, which
+    carries the block past the goal, and the pusher circles it. Chosen on the tune
+    seeds among one-field changes (docs/sweeps/pusht_generated_candidates.json)."""
+    return _tuned_preset().replace(stop_at_end=True)
+
+
+# the authors' decay ×0.995 per step is the geometric annealing 0.1 → 0.001 over
+# log(0.01) / log(0.995) = 918.7 steps (σ stays above 0.02 in a 300-step episode)
+PAPER_NOISE_STEPS = int(round(math.log(0.01) / math.log(0.995)))
+
+
+def _paper_preset() -> PushTConfig:
+    """The paper's PushT (state) settings, each field with its source:
+
+    - frame "object": the agent in the block frame, for the distance too (the
+      paper's text, appendix C.1; the authors' code moves only the actions: the
+      `relative-action` frame);
+    - weights 1 / 1 / 1 on agent, block and angle (appendix C.1);
+    - k = 3 nearest demonstrations (the authors' default, which there are the
+      nearest *states*; here the nearest demos, as the method section says);
+    - β = 1 per median demo step, softmax weighting (neither text nor code gives a
+      temperature; the code weights by inverse distance: `weighting`);
+    - λ1 = λ2 = 1 (appendix C.1); projection "sample": κ is the nearest demo state
+      (the authors' code, Algorithm 1);
+    - horizon H = 1 (the main text); no smoothing;
+    - query noise on the agent, σ 0.1 → 0.001 decayed ×0.995 per step, in units of
+      256 px (appendix C.1's 0.1 → 0.001; the code's scaling of 512 px to 2);
+    - every (demo, state) pair used is left out for the rest of the episode
+      (suppression M = 300 steps, gym-pusht's limit);
+    - stop_at_end True (not in the paper: ours, the PushT demos end mid-push);
+    - the 206 human demonstrations (the caller's data; the default)."""
+    return PushTConfig().replace(
+        frame="object",
+        w_agent=1.0,
+        w_block=1.0,
+        w_angle=1.0,
+        k=3,
+        beta=1.0,
+        weighting="softmax",
+        lambda1=1.0,
+        lambda2=1.0,
+        projection="sample",
+        horizon=1,
+        smoothing=1.0,
+        noise_start=0.1,
+        noise_end=0.001,
+        noise_steps=PAPER_NOISE_STEPS,
+        noise_scale=WORKSPACE / 2,
+        noise_on="actuated",
+        suppress_steps=300,
+        stop_at_end=True,
+    )
+
+
 class _Presets(Mapping):
     """name → PushTConfig, each built (and the tuned record read) when first asked for."""
 
-    _makers = {"default": PushTConfig, "tuned": _tuned_preset, "latent": _latent_preset}
+    _makers = {
+        "default": PushTConfig,
+        "tuned": _tuned_preset,
+        "generated": _generated_preset,
+        "paper": _paper_preset,
+        "latent": _latent_preset,
+    }
 
     def __init__(self):
         self._made: dict[str, PushTConfig] = {}

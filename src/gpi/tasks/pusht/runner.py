@@ -9,7 +9,12 @@ import numpy as np
 
 from gpi.baselines.diffusion import DiffusionPolicy
 from gpi.control import POLICY_REFIT_FREE, REFIT_FREE, ObservationWrapper
-from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim
+from gpi.data.pusht import (
+    PUSHT_DEMOS,
+    load_extra_pusht_demos,
+    load_pusht_generated,
+    load_pusht_lowdim,
+)
 from gpi.eval.episodes import run_episodes
 from gpi.tasks.pusht.adapter import WORKSPACE
 from gpi.tasks.pusht.baselines import DPController, KNNController, build_knn_policy
@@ -50,6 +55,8 @@ class PushTEpisodeRunner:
 
     spec: {"config": PushTConfig dict} or {"policy_file": path}, and
     optionally {"data": zarr path} (default: the demos embedded in gpi),
+    {"demos": "human" (default) or "human+generated"} (the generated set shipped
+    in gpi added to them, before any extra demos),
     {"demo_episodes": [i, …]} (fit on these episodes of it only),
     {"extra_demos": [path, …]} (more demos, e.g. `gpi data generate pusht`,
     appended with `GPIPolicy.add`; {"extra_episodes": N}: their first N
@@ -95,6 +102,15 @@ class PushTEpisodeRunner:
         extra = [str(p) for p in spec.get("extra_demos") or ()]
         if extra and (latent or self.kind == "dp"):
             raise ValueError("extra_demos: for GPI and kNN on states or pose encoders")
+        self.demos = spec.get("demos", "human")
+        if self.demos not in PUSHT_DEMOS:
+            raise ValueError(f"demos: expected one of {PUSHT_DEMOS}, got {self.demos!r}")
+        generated = self.demos == "human+generated"
+        if generated and (latent or self.kind == "dp" or spec.get("policy_file")):
+            raise ValueError(
+                "demos 'human+generated': for GPI and kNN fitted here on states or pose "
+                "encoders (a policy file has its demos; latent encoders and dp have images)"
+            )
         if latent and spec.get("demo_episodes") is not None:
             raise ValueError(f"demo_episodes: a latent encoder ({kind}) uses all its demos")
         if spec.get("policy_file"):
@@ -116,6 +132,9 @@ class PushTEpisodeRunner:
             states, targets = load_pusht_lowdim(spec.get("data"))
             states, targets = select_pusht_demos(states, targets, spec.get("demo_episodes"))
         extra_states, extra_targets = load_extra_pusht_demos(extra, spec.get("extra_episodes"))
+        if generated:
+            gen_states, gen_targets = load_pusht_generated()
+            extra_states, extra_targets = gen_states + extra_states, gen_targets + extra_targets
         self.encoder = None
         if latent:
             estimator, folder = load_latent_encoder(kind, spec.get("checkpoint"))
@@ -165,10 +184,12 @@ class PushTEpisodeRunner:
                 "name": "gpi",
                 "obs": self.obs,
                 "encoder": encoder,
+                "preset": self.spec.get("preset"),
                 "config": self.config.to_dict(),
                 "params": self.policy.get_config(),
                 "policy_file": self.spec.get("policy_file"),
                 "data": self.spec.get("data") or "embedded",
+                "demos": self.demos,
                 "demo_episodes": self.spec.get("demo_episodes"),
                 "extra_demos": self.spec.get("extra_demos") or [],
                 "extra_episodes": self.spec.get("extra_episodes"),
@@ -199,6 +220,7 @@ class PushTEpisodeRunner:
                 "params": params,
                 "checkpoint": self.spec.get("checkpoint") if self.kind == "dp" else None,
                 "data": self.spec.get("data") or "embedded",
+                "demos": self.demos,
                 "extra_demos": self.spec.get("extra_demos") or [],
                 "n_demos": self.n_demos,
                 "parameters": parameters,

@@ -1,0 +1,112 @@
+"""The generated PushT demos shipped in gpi, and `--demos human+generated | human`."""
+
+import json
+
+import numpy as np
+import pytest
+
+from gpi.cli import main
+from gpi.data.pusht import (
+    GENERATED_EPISODES,
+    GENERATED_SEEDS,
+    load_pusht_generated,
+    load_pusht_lowdim,
+)
+from gpi.tasks.pusht import PUSHT_PRESETS
+
+
+def test_the_shipped_set_is_gpis_own_output_on_reserved_seeds():
+    from importlib import resources
+
+    from gpi.data import load_demos
+
+    states, actions = load_pusht_generated()
+    assert len(states) == GENERATED_EPISODES and sum(map(len, states)) == 107_466
+    assert GENERATED_SEEDS[0] >= 10_000_000  # protocols.md: never an evaluation seed
+    for s, a in zip(states, actions):
+        assert s.shape[1] == 5 and a.shape == (len(s), 2)
+        assert np.all(np.isfinite(s)) and np.all((s[:, :2] >= 0) & (s[:, :2] <= 512))
+    with resources.as_file(resources.files("gpi.data") / "pusht_generated.npz") as f:
+        info = load_demos(f).info
+    assert info["gpi"]["generator"] == "gpi data generate pusht"
+    assert "10000000:10001000" in info["source"]
+    size = (resources.files("gpi.data") / "pusht_generated.npz").stat().st_size
+    assert size < 5e6  # a few MB
+
+
+def test_a_damaged_shipped_set_is_refused(monkeypatch):
+    import gpi.data.pusht as pusht
+
+    real = pusht.load_pusht_lowdim
+
+    def damaged(path=None):
+        s, a = real(path)
+        s[0] = s[0] + 1.0
+        return s, a
+
+    monkeypatch.setattr(pusht, "load_pusht_lowdim", damaged)
+    with pytest.raises(ValueError, match="not the set gpi shipped"):
+        pusht.load_pusht_generated()
+
+
+def test_the_generated_preset_is_tuned_with_progression_stopped_at_a_demos_end():
+    tuned, gen = PUSHT_PRESETS["tuned"], PUSHT_PRESETS["generated"]
+    assert tuned.stop_at_end is False and gen.stop_at_end is True
+    assert gen.replace(stop_at_end=False) == tuned
+
+
+def _eval(tmp_path, name, *args):
+    out = tmp_path / f"{name}.json"
+    assert main(["eval", "pusht", "--seeds", "400000:400002", "--workers", "1", "--quiet",
+                 "--out", str(out), *args]) == 0  # fmt: skip
+    return json.loads(out.read_text())
+
+
+def test_eval_uses_human_and_generated_demos_by_default_and_says_so(tmp_path):
+    from gpi.eval.report import results_table
+
+    default = _eval(tmp_path, "default")
+    human = _eval(tmp_path, "human", "--demos", "human")
+    n_human = sum(map(len, load_pusht_lowdim()[0]))
+    assert default["policy"]["demos"] == "human+generated"
+    assert default["policy"]["preset"] == "generated"
+    assert default["latency_us"]["n_demo_states"] == n_human + 107_466
+    assert default["policy"]["n_extra_demos"] == GENERATED_EPISODES
+    assert human["policy"]["demos"] == "human" and human["policy"]["preset"] == "tuned"
+    assert human["latency_us"]["n_demo_states"] == n_human
+    table = results_table([tmp_path / "default.json", tmp_path / "human.json"])
+    assert "demos: human+generated (675 generated)" in table and "demos: human |" in table
+    # a preset given is kept
+    assert _eval(tmp_path, "paper", "--preset", "paper")["policy"]["preset"] == "paper"
+
+
+def test_demos_option_is_checked(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["eval", "pusht", "--demos", "all", "--out", str(tmp_path / "x.json")])
+    assert "--demos: invalid choice" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="human\\+generated"):
+        from gpi.tasks.pusht.runner import PushTEpisodeRunner
+
+        PushTEpisodeRunner({"config": PUSHT_PRESETS["latent"].to_dict(), "obs": "pixels",
+                            "encoder": "vae", "demos": "human+generated"})  # fmt: skip
+
+
+def test_at_a_demos_end_the_generated_preset_holds_where_tuned_pushes_on():
+    # the cause of 86 of the 90 failed heldout episodes before the generated preset: at
+    # a demo's last state (every demo ends at success, mid-push) tuned replays the last
+    # push, which carries the block past the goal
+    from gpi.tasks.pusht import PushTAdapter
+    from gpi.tasks.pusht.config import build_pusht_policy
+
+    states, actions = load_pusht_lowdim()
+    states, actions = states[:20], actions[:20]
+    last = states[3][-1]
+    pushes = {}
+    for name in ("tuned", "generated"):
+        cfg = PUSHT_PRESETS[name].replace(k=1)
+        x = PushTAdapter(cfg.frame).features(last)
+        e = build_pusht_policy(cfg, states, actions).explain(x)
+        j = int(e["demo"][0])  # demo 3 or one that ends at the same state
+        assert e["distance"][0] < 1e-6 and e["index"][0] == len(states[j]) - 1
+        pushes[name] = float(np.linalg.norm(e["progression"][0]))
+    assert pushes["tuned"] > 1.0 and pushes["generated"] == 0.0
