@@ -34,10 +34,16 @@ demo: $(STAMP)
 	$(VENV)/bin/gpi eval pusht --obs state --protocol dp --out out/pusht_dp/results.json
 
 # The numbers in README and docs/results.md (about 15 minutes on 2 cores).
+# The human-demo rows (tuned preset, and the paper's own settings on its protocol);
+# the default policy (human + generated demos) is results-pusht-generated's.
 results-pusht: $(STAMP)
-	$(VENV)/bin/gpi eval pusht --protocol dp --out results/pusht_state_dp.json --quiet
-	$(VENV)/bin/gpi eval pusht --protocol heldout --out results/pusht_state_heldout.json --quiet
-	$(VENV)/bin/gpi eval pusht --protocol paper --out results/pusht_state_paper.json --quiet
+	$(VENV)/bin/gpi eval pusht --demos human --protocol dp --out results/pusht_state_dp.json --quiet
+	$(VENV)/bin/gpi eval pusht --demos human --protocol heldout \
+	  --out results/pusht_state_heldout.json --quiet
+	$(VENV)/bin/gpi eval pusht --demos human --protocol paper \
+	  --out results/pusht_state_paper.json --quiet
+	$(VENV)/bin/gpi eval pusht --demos human --preset paper --protocol paper \
+	  --out results/pusht_state_paper_preset.json --quiet
 	$(MAKE) report
 
 # Demonstrations GPI generates for itself (protocols.md's reserved seeds): round 1 from
@@ -77,16 +83,21 @@ studies: $(STAMP) $(GENERATED)
 	  $(foreach s,$(STUDY_ORDER),$(STUDY_PRESETS:%=results/studies/%/$(s))) \
 	  --header docs/studies_intro.md --out docs/studies.md
 
-# GPI with the generated demonstrations: the set (round 1, all of it) chosen by the demos
-# study (study seeds), the suppression by `gpi sweep pusht --passes 3` (tune seeds,
-# docs/sweeps/pusht_generated_tune.json); on tune, then heldout once, and the state act
-# latency at that size and at the largest set (rounds 1 and 2).
-CHOSEN_EXTRA := out/generated/round1.zarr --suppress-steps 5
+# GPI with the generated demonstrations, the default of `gpi eval pusht` (--demos
+# human+generated: the set shipped in gpi, round 1, chosen by the demos study on the
+# study seeds; the `generated` preset, chosen on the tune seeds among the changes in
+# docs/sweeps/pusht_generated_candidates.md); on tune, dp and heldout, beside the
+# human-only heldout row in the same run; its failures sorted by cause; the state act
+# latency at that size, at the human set's, and at the largest set (rounds 1 and 2).
 results-pusht-generated: $(STAMP) $(GENERATED)
-	$(VENV)/bin/gpi eval pusht --protocol tune --extra-demos $(CHOSEN_EXTRA) \
-	  --out results/pusht_state_generated_tune.json --quiet
-	$(VENV)/bin/gpi eval pusht --protocol heldout --extra-demos $(CHOSEN_EXTRA) \
+	$(VENV)/bin/gpi eval pusht --protocol tune --out results/pusht_state_generated_tune.json --quiet
+	$(VENV)/bin/gpi eval pusht --protocol dp --out results/pusht_state_generated_dp.json --quiet
+	$(VENV)/bin/gpi eval pusht --protocol heldout \
 	  --out results/pusht_state_generated_heldout.json --quiet
+	$(VENV)/bin/gpi eval pusht --demos human --protocol heldout \
+	  --out results/pusht_state_heldout.json --quiet
+	$(PY) -m gpi.tasks.pusht.failures results/pusht_state_generated_heldout.json \
+	  --out results/pusht_state_generated_heldout_failures.json
 	$(VENV)/bin/gpi bench latency --extra-demos out/generated/round1.zarr --no-synthetic \
 	  --backends blocks --json results/bench_latency_generated.json
 	$(VENV)/bin/gpi bench latency --extra-demos $(GENERATED) --no-synthetic \
@@ -381,9 +392,10 @@ bench: $(STAMP)
 	$(MAKE) report
 
 # Every results file there is, in this order (a missing one is left out).
-REPORT_FILES := $(wildcard results/pusht_state_dp.json results/pusht_state_heldout.json \
-  results/pusht_state_paper.json results/pusht_state_generated_tune.json \
-  results/pusht_state_generated_heldout.json results/pusht_pixels_segment_dp.json \
+REPORT_FILES := $(wildcard results/pusht_state_generated_dp.json \
+  results/pusht_state_generated_heldout.json results/pusht_state_generated_tune.json \
+  results/pusht_state_dp.json results/pusht_state_heldout.json \
+  results/pusht_state_paper.json results/pusht_state_paper_preset.json results/pusht_pixels_segment_dp.json \
   results/pusht_pixels_segment_heldout.json results/pusht_pixels_pose_dp.json \
   results/pusht_pixels_pose_heldout.json results/pusht_pixels_vae_dp.json \
   results/pusht_pixels_pca_dp.json results/pusht_knn_dp.json \

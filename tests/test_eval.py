@@ -44,6 +44,8 @@ def short_eval(tmp_path_factory):
         "pusht",
         "--obs",
         "state",
+        "--demos",
+        "human",
         "--seed",
         "100000",
         "--episodes",
@@ -124,7 +126,9 @@ def test_policy_file_round_trip(tmp_path):
         "1",
     ]
     assert main(common + ["--policy-file", str(pf), "--out", str(a)]) == 0
-    assert main(common + ["--projection", "sample", "--k", "2", "--out", str(b)]) == 0
+    # the fitted file holds the human demos: the same without --policy-file
+    assert main(common + ["--demos", "human", "--projection", "sample", "--k", "2", "--out",
+                          str(b)]) == 0  # fmt: skip
     ra, rb = json.loads(a.read_text()), json.loads(b.read_text())
     assert ra["per_episode"] == rb["per_episode"]
     assert ra["policy"]["config"] == rb["policy"]["config"]

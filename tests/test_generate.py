@@ -126,9 +126,9 @@ def test_replay_buffer_writer_is_atomic_and_checks_its_input(tmp_path):
 
 def test_eval_takes_extra_demos_and_generation_can_keep_failures(generated, tmp_path):
     out = tmp_path / "r.json"
-    args = ["eval", "pusht", "--seeds", "100000:100002", "--max-steps", "30", "--workers", "1",
-            "--extra-demos", str(generated), "--extra-episodes", "1", "--out", str(out),
-            "--quiet"]  # fmt: skip
+    args = ["eval", "pusht", "--demos", "human", "--seeds", "100000:100002", "--max-steps",
+            "30", "--workers", "1", "--extra-demos", str(generated), "--extra-episodes", "1",
+            "--out", str(out), "--quiet"]  # fmt: skip
     assert main(args) == 0
     policy = json.loads(out.read_text())["policy"]
     assert policy["n_demos"] == 207 and policy["n_extra_demos"] == 1

@@ -76,8 +76,9 @@ def test_eval_uses_human_and_generated_demos_by_default_and_says_so(tmp_path):
     assert human["latency_us"]["n_demo_states"] == n_human
     table = results_table([tmp_path / "default.json", tmp_path / "human.json"])
     assert "demos: human+generated (675 generated)" in table and "demos: human |" in table
-    # a preset given is kept
-    assert _eval(tmp_path, "paper", "--preset", "paper")["policy"]["preset"] == "paper"
+    # a preset given is the policy it names, on the human demos it was chosen for
+    paper = _eval(tmp_path, "paper", "--preset", "paper")["policy"]
+    assert paper["preset"] == "paper" and paper["demos"] == "human"
 
 
 def test_demos_option_is_checked(tmp_path, capsys):
@@ -110,3 +111,32 @@ def test_at_a_demos_end_the_generated_preset_holds_where_tuned_pushes_on():
         assert e["distance"][0] < 1e-6 and e["index"][0] == len(states[j]) - 1
         pushes[name] = float(np.linalg.norm(e["progression"][0]))
     assert pushes["tuned"] > 1.0 and pushes["generated"] == 0.0
+
+
+def test_the_robomimic_section_reads_results_whose_gpi_parameters_are_nested():
+    # results written since GPI's parameters nest under "gpi" (robomimic Square's)
+    # broke `gpi report` with a KeyError on 'k'
+    from pathlib import Path
+
+    from gpi.eval.report import robomimic_section
+
+    text = robomimic_section([Path("results/robomimic_square_gpi.json")])
+    assert "gpi (K=" in text and "square" in text
+
+
+def test_failures_are_sorted_by_cause_from_a_rerun_that_agrees(tmp_path):
+    from gpi.tasks.pusht.failures import failure_cause, pusht_failure_causes
+
+    assert failure_cause(0.2, 50.0).startswith("block never near the goal")
+    assert failure_cause(0.99, 2000.0) == "near the goal, then the pusher circles the block"
+    assert failure_cause(0.99, 100.0) == "near the goal, then the pusher holds still"
+    assert failure_cause(0.8, 2000.0) == "block pushed, not near the goal"
+    out = tmp_path / "r.json"
+    assert main(["eval", "pusht", "--demos", "human", "--seeds", "400000:400002",
+                 "--max-steps", "30", "--workers", "1", "--quiet", "--out", str(out)]) == 0  # fmt: skip
+    results = json.loads(out.read_text())
+    causes = pusht_failure_causes(results)
+    assert causes["n_failures"] == sum(not e["success"] for e in results["per_episode"]) > 0
+    assert causes["reruns_agree"] and sum(causes["counts"].values()) == causes["n_failures"]
+    with pytest.raises(ValueError, match="not a PushT results file"):
+        pusht_failure_causes({"task": "maze", "policy": {}})

@@ -155,12 +155,14 @@ def pusht_preset(args: argparse.Namespace) -> str:
 
 
 def pusht_demos(args: argparse.Namespace) -> str:
-    """--demos, or its default: human+generated for GPI fitted on states, else human
-    (pixels, baselines and policy files keep their own demos)."""
+    """--demos, or its default: human+generated for GPI fitted on states with the
+    default preset (or `generated`), else human (another preset is the policy it
+    names, on the demos it was chosen for; pixels, baselines and policy files keep
+    their own demos)."""
     if args.demos is not None:
         return args.demos
     own = args.obs == "state" and args.policy == "gpi" and not args.policy_file
-    return "human+generated" if own else "human"
+    return "human+generated" if own and args.preset in (None, "generated") else "human"
 
 
 def policy_file_overrides(args: argparse.Namespace) -> dict:

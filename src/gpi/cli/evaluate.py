@@ -377,8 +377,8 @@ def _parser_eval(esub) -> None:
         default=None,
         choices=list(PUSHT_DEMOS),
         help="human+generated (the human demos and the generated set shipped in gpi: the "
-        "default for GPI on states) or human (the default for pixels, baselines and "
-        "policy files)",
+        "default for GPI on states without --preset, with the generated preset) or human "
+        "(the default with another --preset, pixels, baselines and policy files)",
     )
     add_extra_demos_argument(e)
     e.add_argument("--out", default=None, help="write results.json here")

@@ -43,12 +43,18 @@ def _config_summary(policy: dict) -> str:
     ]
     if (policy.get("encoder") or {}).get("kind") in LATENT_KINDS:  # agent/latent weights
         parts[6] = f"w={cfg.get('w_agent'):g}/{cfg.get('w_latent', 1.0):g}"
+    if cfg.get("weighting", "softmax") != "softmax":
+        parts[2] = cfg["weighting"]  # β is not used
+    if rt.get("horizon_mode", "ours") != "ours":
+        parts[7] += f" ({rt['horizon_mode']})"
     if rt.get("smoothing", 1.0) != 1.0:
         parts.append(f"α={rt['smoothing']:g}")
     if rt.get("noise_start", 0.0) > 0:
-        parts.append(f"σ={rt['noise_start']:g}→{rt['noise_end']:g}/{rt['noise_steps']}")
+        on = " on the state" if rt.get("noise_on", "actuated") != "actuated" else ""
+        parts.append(f"σ={rt['noise_start']:g}→{rt['noise_end']:g}/{rt['noise_steps']}{on}")
     if rt.get("subsample") is not None:
-        parts.append(f"sub={rt['subsample']:g}")
+        once = "" if rt.get("subsample_mode", "demos-per-query") == "demos-per-query" else " states"
+        parts.append(f"sub={rt['subsample']:g}{once}")
     if rt.get("suppress_steps", 0):
         parts.append(f"M={rt['suppress_steps']}")
     if policy.get("encoder"):
@@ -369,7 +375,7 @@ def robomimic_section(paths: list[str | Path]) -> str:
         tasks.index(t[1]["robomimic_task"]), _ROBOMIMIC_ORDER.get(t[1]["policy"]["name"], 9),
         -(t[1]["policy"].get("n_demos") or 0)))  # fmt: skip
     for p, r in loaded:
-        pol = r["policy"]
+        pol = flat_config(r["policy"])  # GPI's parameters nested under "gpi" since 26
         lo, hi = r["pc_success_ci95"]
         lat = r["latency_us"]
         dp, gpi = _ROBOMIMIC_PAPER[r["robomimic_task"]]

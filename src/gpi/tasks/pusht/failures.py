@@ -20,6 +20,7 @@ from collections import Counter
 import numpy as np
 
 from gpi.io import write_json
+from gpi.tasks.pusht.runner import PushTEpisodeRunner
 
 __all__ = ["pusht_failure_causes", "failure_cause"]
 
@@ -43,8 +44,6 @@ def pusht_failure_causes(results: dict) -> dict:
     """Per failed episode of `results` (a PushT state results dict of GPI): its cause,
     max reward, the agent's path and span over the last 100 steps, and the block's
     final distance (px) and angle (deg) from the goal; counts per cause."""
-    from gpi.tasks.pusht.runner import PushTEpisodeRunner
-
     policy = results.get("policy") or {}
     gpi_on_states = policy.get("name") == "gpi" and policy.get("obs") == "state"
     if results.get("task") != "pusht" or not gpi_on_states:
