@@ -132,8 +132,9 @@ def test_failures_are_sorted_by_cause_from_a_rerun_that_agrees(tmp_path):
     assert failure_cause(0.99, 100.0) == "near the goal, then the pusher holds still"
     assert failure_cause(0.8, 2000.0) == "block pushed, not near the goal"
     out = tmp_path / "r.json"
-    assert main(["eval", "pusht", "--demos", "human", "--seeds", "400000:400002",
-                 "--max-steps", "30", "--workers", "1", "--quiet", "--out", str(out)]) == 0  # fmt: skip
+    args = ["eval", "pusht", "--demos", "human", "--seeds", "400000:400002", "--max-steps",
+            "30", "--workers", "1", "--quiet", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
     results = json.loads(out.read_text())
     causes = pusht_failure_causes(results)
     assert causes["n_failures"] == sum(not e["success"] for e in results["per_episode"]) > 0
