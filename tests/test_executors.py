@@ -69,7 +69,8 @@ def test_address_joins_a_ray_head_started_on_the_loopback(local_results, tmp_pat
     try:
         out = tmp_path / "ray.json"
         cmd = [
-            sys.executable, "-m", "gpi.cli", "eval", "pusht", "--seeds", f"{SEEDS[0]}:{SEEDS[1]}",
+            sys.executable, "-m", "gpi.cli", "eval", "pusht", "--demos", "human",
+            "--seeds", f"{SEEDS[0]}:{SEEDS[1]}",
             "--max-steps", "60", "--executor", "ray", "--address", f"127.0.0.1:{port}",
             "--workers", "2", "--out", str(out), "--quiet",
         ]  # fmt: skip

@@ -87,7 +87,8 @@ def encoders_table(paths: list[str | Path]) -> str:
         if r["policy"].get("name", "gpi") != "gpi":  # baselines have their own section
             continue
         enc = r["policy"].get("encoder") or {}
-        kind = enc.get("kind", "none (true state)")
+        demos = "human + generated demos" if r["policy"].get("n_extra_demos") else "human demos"
+        kind = enc.get("kind", f"none (true state, {demos})")
         found.append((list(_ENCODER_ROWS).index(kind) if kind in _ENCODER_ROWS else -1, kind, r, p))
     for _, kind, r, p in sorted(found, key=lambda f: f[0]):
         enc = r["policy"].get("encoder") or {}
