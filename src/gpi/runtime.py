@@ -312,7 +312,11 @@ class GPIRuntime:
             demo_mask = np.zeros((envs.size, E), dtype=bool)
             for row, b in enumerate(envs):
                 demo_mask[row, self._rng[b].choice(E, size=count, replace=False)] = True
-        followed = max((len(self._followed[b]) for b in envs), default=0)
+        # the authors' horizon: the states followed so far this episode (a stateless
+        # batch of any size keeps none)
+        followed = 0
+        if self._authors_horizon:
+            followed = max((len(self._followed[b]) for b in envs), default=0)
         if opt.suppress_steps > 0 or followed:
             width = opt.suppress_steps * pol.k + followed
             exclude = np.full((envs.size, width), -1, dtype=np.int64)
