@@ -9,7 +9,7 @@ EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit,ray,robomimic,formats
 TORCH := torch==2.13.0
 ROBOSUITE := robosuite==1.5.2
 
-.PHONY: install demo test generate-pusht studies results-pusht-generated bench-executors \
+.PHONY: wheel-check install demo test generate-pusht studies results-pusht-generated bench-executors \
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
 	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check \
@@ -418,6 +418,29 @@ report: $(STAMP)
 test: $(STAMP) aloha-env
 	$(PY) -m pytest -q
 	$(MAKE) aloha-check
+
+# The sdist and wheel of gpi-imitation and of the LeRobot plugin, `twine check`, the
+# wheel's size and its data files; then a bare venv installed from the wheel (not
+# editable, with the pusht extra) runs the CLI from outside the source tree.
+DIST := out/dist
+WHEEL_VENV := out/wheel-venv
+wheel-check: $(STAMP)
+	rm -rf $(DIST) $(WHEEL_VENV)
+	$(PY) -m build --outdir $(DIST) .
+	$(PY) -m build --outdir $(DIST) plugins/lerobot_policy_gpi
+	$(PY) -m twine check $(DIST)/*
+	$(PY) -c "import sys, zipfile, glob; \
+	  w = glob.glob('$(DIST)/gpi_imitation-*.whl')[0]; z = zipfile.ZipFile(w); \
+	  data = [i for i in z.infolist() if i.filename.endswith(('.npz', '.json', '.safetensors'))]; \
+	  print(w, round(sum(i.file_size for i in z.infolist()) / 1e6, 1), 'MB unpacked,', \
+	        len(data), 'data files,', round(sum(i.file_size for i in data) / 1e6, 1), 'MB'); \
+	  names = z.namelist(); \
+	  sys.exit(0 if all(f'gpi/data/{n}' in names for n in ('pusht_lowdim.npz', \
+	    'pusht_generated.npz', 'PUSHT_LICENSE')) else 'the embedded demos are missing')"
+	$(PYTHON) -m venv $(WHEEL_VENV)
+	$(WHEEL_VENV)/bin/pip install --quiet "$$(ls $(DIST)/gpi_imitation-*.whl)[pusht]"
+	cd $(WHEEL_VENV) && bin/gpi --help > /dev/null && bin/gpi --version \
+	  && bin/gpi example2d --out example2d && bin/gpi eval pusht --seeds 100000:100002 --quiet
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis

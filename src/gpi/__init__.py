@@ -9,6 +9,8 @@ the flows of the K nearest demos with softmax(−β d) weights. No training.
     >>> u = policy.act(x)
 """
 
+from importlib import metadata as _metadata
+
 from gpi.demos import DemoError, Demos
 from gpi.flows import Constant, Exponential, Schedule
 from gpi.metrics import (
@@ -24,7 +26,10 @@ from gpi.metrics import (
 from gpi.policy import GPIPolicy, NotFittedError, Query
 from gpi.runtime import GPIRuntime, RuntimeOptions
 
-__version__ = "0.1.0"
+try:  # one version source: the installed distribution's metadata (pyproject.toml)
+    __version__ = _metadata.version("gpi-imitation")
+except _metadata.PackageNotFoundError:  # a source tree on sys.path, not installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "Angle",

@@ -57,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="gpi",
         description="Geometry-aware Policy Imitation: training-free policies from demonstrations.",
     )
+    parser.add_argument(
+        "--version", action="version", version=f"gpi-imitation {gpi.__version__}"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
 
     p = sub.add_parser(
