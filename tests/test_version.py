@@ -1,10 +1,10 @@
 """One version source: pyproject.toml, read through the installed metadata."""
 
+import re
 from importlib import metadata
 from pathlib import Path
 
 import pytest
-import tomllib
 
 import gpi
 from gpi.cli import main
@@ -13,7 +13,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_version_is_pyprojects_everywhere(capsys):
-    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    text = (ROOT / "pyproject.toml").read_text()
+    version = re.search(r'^version = "([^"]+)"', text, flags=re.M).group(1)
     assert gpi.__version__ == metadata.version("gpi-imitation") == version
     with pytest.raises(SystemExit) as done:
         main(["--version"])
