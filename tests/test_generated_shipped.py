@@ -141,3 +141,27 @@ def test_failures_are_sorted_by_cause_from_a_rerun_that_agrees(tmp_path):
     assert causes["reruns_agree"] and sum(causes["counts"].values()) == causes["n_failures"]
     with pytest.raises(ValueError, match="not a PushT results file"):
         pusht_failure_causes({"task": "maze", "policy": {}})
+
+
+def test_videos_draw_the_demo_that_weighed_most_around_kappa():
+    from gpi.tasks.pusht import PushTAdapter
+    from gpi.tasks.pusht.config import build_pusht_policy
+    from gpi.tasks.pusht.controller import PushTController
+
+    states, actions = load_pusht_lowdim()
+    cfg = PUSHT_PRESETS["tuned"]
+    ctl = PushTController(build_pusht_policy(cfg, states[:30], actions[:30]), cfg)
+    obs = states[4][20] + np.array([6.0, -4.0, 0.0, 0.0, 0.0])
+    ctl.act(obs)
+    path = ctl.demo_path(0, before=5, after=5)
+    last = ctl.explain_last(0)
+    top = int(np.argmax(last["weight"]))
+    assert path["demo"] == last["demo"][top] and path["weight"] == last["weight"][top]
+    demo = states[path["demo"]]
+    k = int(round(path["index"]))
+    rows = demo[max(0, k - 5) : k + 6]
+    # the demo's agent positions, carried from their block pose to the current one
+    expected = PushTAdapter(cfg.frame).position_to_world(
+        obs, PushTAdapter(cfg.frame).features(rows)[:, :2]
+    )
+    assert np.allclose(path["path"], expected, atol=1e-3)

@@ -210,6 +210,25 @@ class GPIController(ControllerBase):
         out["world_point"] = self.adapter_.world_point(self._last_obs[env_id], q.point[r, 0])
         return out
 
+    def demo_path(self, env_id: int, before: int = 10, after: int = 30) -> dict | None:
+        """The demo that weighed most in env `env_id`'s last query, around κ: its states
+        from κ − `before` to κ + `after` mapped to the env's coordinates by the adapter
+        (`world_point`, at the current observation), with the demo, κ and its weight;
+        None where there was no query or the adapter draws nothing (videos)."""
+        last = self.explain_last(env_id)
+        if last is None or last.get("world_point") is None:
+            return None
+        top = int(np.argmax(last["weight"]))
+        demo, kappa = int(last["demo"][top]), float(last["index"][top])
+        d = self.policy_.demos_
+        start, end = int(d.starts[demo]), int(d.ends[demo])
+        at = start + int(round(kappa))
+        rows = np.arange(max(start, at - before), min(end, at + after + 1))
+        obs = self._last_obs[env_id]
+        points = [self.adapter_.world_point(obs, d.states[j].astype(np.float64)) for j in rows]
+        return {"demo": demo, "index": kappa, "weight": float(last["weight"][top]),
+                "path": np.asarray(points, np.float64)}  # fmt: skip
+
     @property
     def nbytes(self) -> int:
         return int(self._runtime().policy.nbytes)

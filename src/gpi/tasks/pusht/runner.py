@@ -358,12 +358,21 @@ def _train_seconds(kind: str, checkpoint: str | None) -> float | None:
 
 
 def _frame(env, ctl, action, i: int = 0) -> np.ndarray:
-    """Env i's frame with its top demo's agent point (orange ring, `explain_last`) and
-    the target (red cross)."""
+    """Env i's frame with the demo that weighed most: its agent path around κ mapped to
+    the world at the current block pose (orange line, `GPIController.demo_path`), its
+    number and κ (top left); its top demo's agent point (orange ring, `explain_last`)
+    and the target (red cross)."""
     import cv2
 
     img = np.ascontiguousarray(env.render())
     scale = img.shape[0] / WORKSPACE
+    inner = getattr(ctl, "controller", ctl)  # under an encoder (ObservationWrapper)
+    path = inner.demo_path(i) if hasattr(inner, "demo_path") else None
+    if path is not None:
+        pts = np.round(path["path"][:, :2] * scale).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(img, [pts], False, (255, 170, 60), 2, cv2.LINE_AA)
+        label = f"demo {path['demo']} t={path['index']:.0f} w={path['weight']:.2f}"
+        cv2.putText(img, label, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 140, 0), 1)
     last = ctl.explain_last(i)
     demo_pt = None if last is None else last.get("world_point")
     if demo_pt is not None:
