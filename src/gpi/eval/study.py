@@ -455,12 +455,11 @@ def study_markdown(summaries: list[tuple[dict, str]], header: str = "") -> str:
     lines += ["## Verdicts", "",
               "| study | preset | metric | verdict | ours |", "|---|---|---|---|---|"]  # fmt: skip
     for items in by_study.values():
-        for summary, _ in items:
-            for metric, f in (summary.get("findings") or {}).items():
-                lines.append(
-                    f"| {summary['title']} | {_preset(summary)} | {metric} "
-                    f"| **{_VERDICT_WORDS[f['agree']]}** | {f['ours']} |"
-                )
+        for summary, metric, f in _findings(items):
+            lines.append(
+                f"| {summary['title']} | {_preset(summary)} | {metric} "
+                f"| **{_VERDICT_WORDS[f['agree']]}** | {f['ours']} |"
+            )
     lines.append("")
     for items in by_study.values():
         first = items[0][0]
@@ -469,12 +468,11 @@ def study_markdown(summaries: list[tuple[dict, str]], header: str = "") -> str:
             lines += [f"*{first['caption']}*", ""]
         if first.get("paper"):
             lines += [f"- **Paper:** {first['paper']}"]
-        for summary, _ in items:
-            for metric, f in (summary.get("findings") or {}).items():
-                lines.append(
-                    f"- **Ours, {_preset(summary)}, {metric}:** {f['ours']} "
-                    f"(**{_VERDICT_WORDS[f['agree']]}**)"
-                )
+        for summary, metric, f in _findings(items):
+            lines.append(
+                f"- **Ours, {_preset(summary)}, {metric}:** {f['ours']} "
+                f"(**{_VERDICT_WORDS[f['agree']]}**)"
+            )
         lines.append("")
         for summary, figure in items:
             lines += [f"![{summary['study']}, {_preset(summary)}]({figure})", ""]
@@ -488,6 +486,13 @@ def study_markdown(summaries: list[tuple[dict, str]], header: str = "") -> str:
                 "",
             ]
     return "\n".join(lines)
+
+
+def _findings(items):
+    """(summary, metric, finding) of each preset's summary of one study, in order."""
+    for summary, _ in items:
+        for metric, f in (summary.get("findings") or {}).items():
+            yield summary, metric, f
 
 
 def _preset(summary: dict) -> str:

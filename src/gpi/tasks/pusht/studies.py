@@ -111,6 +111,10 @@ class _Grid:
     def variant_seeds(self) -> tuple[int, int]:
         return (self.start, self.start + self.variant_episodes)
 
+    def variant(self, label, x, series, changes) -> StudyPoint:
+        """A point of an authors' variant: `point` on the variant's seeds."""
+        return self.point(label, x, series, changes, seeds=self.variant_seeds)
+
     def point(
         self,
         label,
@@ -148,13 +152,8 @@ def _horizon_study(g: _Grid) -> Study:
     hs = (1, 2, 4, 8, 16)
     pts = [g.point(f"H={h}", h, "ours", {"horizon": h}) for h in hs]
     pts += [
-        g.point(
-            f"H={h},authors",
-            h,
-            "authors' horizon",
-            {"horizon": h, "horizon_mode": "authors"},
-            seeds=g.variant_seeds,
-        )  # fmt: skip
+        g.variant(f"H={h},authors", h, "authors' horizon",
+                  {"horizon": h, "horizon_mode": "authors"})  # fmt: skip
         for h in hs
     ]
     return Study(
@@ -180,13 +179,8 @@ def _k_frame_study(g: _Grid) -> Study:
         for k in (1, 3, 5, 10)
     ]
     pts += [
-        g.point(
-            f"K={k},relative-action",
-            k,
-            "relative-action",
-            {"k": k, "frame": "relative-action"},
-            seeds=g.variant_seeds,
-        )  # fmt: skip
+        g.variant(f"K={k},relative-action", k, "relative-action",
+                  {"k": k, "frame": "relative-action"})  # fmt: skip
         for k in (1, 3, 5, 10)
     ]
     return Study(
@@ -322,13 +316,8 @@ def _subsample_study(g: _Grid) -> Study:
         for f in (0.25, 0.5, 0.75, 1.0)
     ]
     pts += [
-        g.point(
-            f"subsample={f:g},authors",
-            f,
-            "authors' (states, once per episode)",
-            {"subsample": f, "subsample_mode": "states-per-episode"},
-            seeds=g.variant_seeds,
-        )  # fmt: skip
+        g.variant(f"subsample={f:g},authors", f, "authors' (states, once per episode)",
+                  {"subsample": f, "subsample_mode": "states-per-episode"})  # fmt: skip
         for f in (0.25, 0.5, 0.75)
     ]
     return Study(
