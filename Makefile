@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 # Every extra that the demo and the tests use.
-EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit,ray,robomimic,formats
+EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit,ray,robomimic,formats,viz,docs
 # torch first, pinned: its local CPU build (a looser pin pulls a multi-GB CUDA build)
 TORCH := torch==2.13.0
 ROBOSUITE := robosuite==1.5.2
@@ -263,6 +263,7 @@ $(LEROBOT_VENV)/.installed: pyproject.toml plugins/lerobot_policy_gpi/pyproject.
 	$(LEROBOT_VENV)/bin/pip install --quiet --upgrade pip
 	$(LEROBOT_VENV)/bin/pip install --quiet torch==2.9.1 torchvision==0.24.1
 	$(LEROBOT_VENV)/bin/pip install --quiet 'lerobot[pusht]==0.4.4' pytest
+	# no viz extra here: lerobot 0.4.4 pins rerun-sdk >= 0.24, < 0.27 (gpi's recordings use 0.41)
 	$(LEROBOT_VENV)/bin/pip install --quiet -e . -e plugins/lerobot_policy_gpi
 	touch $@
 
@@ -277,7 +278,7 @@ $(ALOHA_VENV)/.installed: pyproject.toml Makefile
 	test -x $(ALOHA_VENV)/bin/python || $(PYTHON) -m venv $(ALOHA_VENV)
 	$(ALOHA_VENV)/bin/pip install --quiet --upgrade pip
 	$(ALOHA_VENV)/bin/pip install --quiet $(TORCH)
-	$(ALOHA_VENV)/bin/pip install --quiet -e '.[aloha,vision,dev]'
+	$(ALOHA_VENV)/bin/pip install --quiet -e '.[aloha,vision,dev,viz]'
 	touch $@
 
 aloha-env: $(ALOHA_VENV)/.installed
@@ -438,7 +439,7 @@ wheel-check: $(STAMP)
 	  sys.exit(0 if all(f'gpi/data/{n}' in names for n in ('pusht_lowdim.npz', \
 	    'pusht_generated.npz', 'PUSHT_LICENSE')) else 'the embedded demos are missing')"
 	$(PYTHON) -m venv $(WHEEL_VENV)
-	$(WHEEL_VENV)/bin/pip install --quiet "$$(ls $(DIST)/gpi_imitation-*.whl)[pusht]"
+	$(WHEEL_VENV)/bin/pip install --quiet "$$(ls $(DIST)/gpi_imitation-*.whl)[pusht,viz]"
 	cd $(WHEEL_VENV) && bin/gpi --help > /dev/null && bin/gpi --version \
 	  && bin/gpi example2d --out example2d && bin/gpi eval pusht --seeds 100000:100002 --quiet
 

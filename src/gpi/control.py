@@ -59,6 +59,14 @@ class Controller(Protocol):
         """The last query's answer for env `env_id` (demos, κ, the nearest point, and
         `world_point`: the top demo's point in the env's coordinates), or None."""
 
+    def record_steps(self, on: bool) -> None:
+        """Keep (or stop keeping) what each step computed, for `step_record`."""
+
+    def step_record(self, env_id: int) -> dict | None:
+        """What the last `act` computed for env `env_id` (`gpi.runtime.StepRecord`'s
+        row, and the composed demos as curves), or None (not recording; no policy
+        record: a baseline)."""
+
     def episode_info(self, env_id: int) -> dict:
         """Fields the controller adds to env `env_id`'s episode record (keys starting
         with "_" are artifacts, not results)."""
@@ -89,6 +97,12 @@ class ControllerBase:
     def explain_last(self, env_id: int) -> dict | None:
         return None
 
+    def record_steps(self, on: bool) -> None:
+        pass
+
+    def step_record(self, env_id: int) -> dict | None:
+        return None
+
     def episode_info(self, env_id: int) -> dict:
         return {}
 
@@ -109,16 +123,34 @@ class Adapter:
     `features(obs)`: env observations (B, …) → the policy's states (B, n);
     `env_action(obs, u, runtime)`: the runtime's output u (B, m) → env actions;
     `world_point(obs_row, point)`: a demo point (n,) → the env coordinates drawn
-    on videos (None: not drawn). `needs_query`: `env_action` reads the
+    on videos (None: not drawn). `curves(obs_row, policy, rows)`: demo states
+    (flat indices `rows`) as curves in the task's own coordinates, one (L, 2|3)
+    array per view, for recordings (default: "world" through `world_point`, and
+    "state" the `curve_coords` of the states, the actuated coordinates when there
+    are two or three of them; no view: none drawn). `needs_query`: `env_action` reads the
     runtime's `last_query` (the runtime then always runs the full query, never
     the act-only path). An adapter whose states live in a moving frame may
     define `to_common` / `from_common` for smoothing (see `GPIRuntime`).
     """
 
     needs_query = False
+    curve_coords: tuple | None = None  # state coordinates drawn as curves (see the doc)
 
     def features(self, obs: np.ndarray) -> np.ndarray:
         return np.asarray(obs, dtype=np.float64)
+
+    def curves(self, obs_row: np.ndarray, policy: GPIPolicy, rows: np.ndarray) -> dict:
+        states = np.asarray(policy.demos_.states[rows], np.float64)
+        out = {}
+        if type(self).world_point is not Adapter.world_point:
+            out["world"] = np.stack([self.world_point(obs_row, x) for x in states])
+        coords = self.curve_coords
+        if coords is None:
+            act = policy.demos_.actuated
+            coords = tuple(int(c) for c in act[act >= 0])
+        if 2 <= len(coords) <= 3:
+            out["state"] = states[:, list(coords)]
+        return out
 
     def env_action(self, obs: np.ndarray, u: np.ndarray, runtime: GPIRuntime) -> np.ndarray:
         return u
@@ -152,7 +184,9 @@ class GPIController(ControllerBase):
             self.bind(policy, adapter or Adapter(), options)
 
     def bind(self, policy: GPIPolicy, adapter: Adapter, options: RuntimeOptions | None) -> None:
-        """Use `policy` through `adapter` under `options` (starts every env afresh)."""
+        """Use `policy` through `adapter` under `options` (starts every env afresh; a
+        recording stays on)."""
+        recording = self.runtime is not None and self.runtime.record
         self.policy_, self.adapter_ = policy, adapter
         smooth_frame = adapter if hasattr(adapter, "to_common") else None
         self.runtime = GPIRuntime(
@@ -162,6 +196,7 @@ class GPIController(ControllerBase):
             action_frame=smooth_frame,
             keep_query=adapter.needs_query or type(adapter).world_point is not Adapter.world_point,
             any_batch=True,  # a batch of states, where the options keep nothing per env
+            record=recording,
         )
         self._last_obs = None
 
@@ -208,6 +243,28 @@ class GPIController(ControllerBase):
         out = {"demo": q.demo[r], "index": q.index[r], "distance": q.distance[r],
                "weight": q.weight[r], "point": q.point[r]}  # fmt: skip
         out["world_point"] = self.adapter_.world_point(self._last_obs[env_id], q.point[r, 0])
+        return out
+
+    def record_steps(self, on: bool) -> None:
+        self._runtime().record = bool(on)
+
+    def step_record(self, env_id: int) -> dict | None:
+        """The runtime's record of env `env_id`'s last step (`StepRecord.row`: the query
+        it ran, excluded states, demo, κ, distance, weight, both flows, the action in
+        the policy's frame), with "curves": per composed demo, its whole path in the
+        task's views (`Adapter.curves`; {} for an empty slot)."""
+        rt = self.runtime
+        rec = None if rt is None else rt.last_record
+        if rec is None or not 0 <= env_id < rec.t.size:
+            return None
+        out = rec.row(env_id)
+        d, obs = self.policy_.demos_, self._last_obs[env_id]
+        out["curves"] = [
+            {}
+            if e < 0
+            else self.adapter_.curves(obs, self.policy_, np.arange(d.starts[e], d.ends[e]))
+            for e in out["demo"].tolist()
+        ]
         return out
 
     def demo_path(self, env_id: int, before: int = 10, after: int = 30) -> dict | None:
@@ -381,6 +438,12 @@ class ObservationWrapper:
 
     def explain_last(self, env_id: int) -> dict | None:
         return self.controller.explain_last(env_id)
+
+    def record_steps(self, on: bool) -> None:
+        self.controller.record_steps(on)
+
+    def step_record(self, env_id: int) -> dict | None:
+        return self.controller.step_record(env_id)
 
     def episode_info(self, env_id: int) -> dict:
         return self.controller.episode_info(env_id)

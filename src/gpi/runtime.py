@@ -44,7 +44,7 @@ import numpy as np
 from gpi.policy import GPIPolicy, Query
 from gpi.search import Restriction
 
-__all__ = ["GPIRuntime", "RuntimeOptions"]
+__all__ = ["GPIRuntime", "RuntimeOptions", "StepRecord"]
 
 
 @dataclass(frozen=True)
@@ -121,6 +121,38 @@ class RuntimeOptions:
         return d
 
 
+@dataclass(frozen=True)
+class StepRecord:
+    """What one runtime step computed, one row per stepped env (`GPIRuntime.record`).
+
+    queried (B,) bool: the row searched (else it followed its plan); query (B, n)
+    the state the search ran from (the observation plus noise; the observation on
+    a followed step); excluded: per row, the flat demo-state indices left out of
+    its search (suppression, the authors' horizon; empty when none); demo (B, K)
+    (−1: slot not composed), index (B, K) κ within each demo (advanced along the
+    plan on a followed step), distance (B, K) d(x | Γ) at the observation on a
+    followed step, weight (B, K), progression and attraction (B, K, m) with λ
+    applied, action (B, m) the runtime's output (after smoothing), in the
+    policy's action frame.
+    """
+
+    t: np.ndarray
+    queried: np.ndarray
+    query: np.ndarray
+    excluded: tuple
+    demo: np.ndarray
+    index: np.ndarray
+    distance: np.ndarray
+    weight: np.ndarray
+    progression: np.ndarray
+    attraction: np.ndarray
+    action: np.ndarray
+
+    def row(self, r: int) -> dict:
+        """Row r as a dict of arrays (the record of one env)."""
+        return {name: getattr(self, name)[r] for name in self.__dataclass_fields__}
+
+
 _MODES = {
     "horizon_mode": ("ours", "authors"),
     "noise_on": ("actuated", "state"),
@@ -146,6 +178,7 @@ class GPIRuntime:
         action_frame=None,
         keep_query: bool = True,
         any_batch: bool = False,
+        record: bool = False,
     ):
         """`action_frame`: where actions of different steps can be mixed, for smoothing.
         None: the features' own frame. Else an object with `to_common(X, u)` and
@@ -158,7 +191,10 @@ class GPIRuntime:
         path (`GPIPolicy.act_batch`: the same actions, faster) with `last_query` None.
         `any_batch`: with options that keep nothing per env (no horizon, noise,
         subsampling, suppression or smoothing), `step` takes any number of rows (a
-        task controller used on a batch of states); else one row per env."""
+        task controller used on a batch of states); else one row per env.
+        `record`: keep what each step computed in `last_record` (a `StepRecord`:
+        the query it ran, the excluded states, the K demos, κ, distances,
+        weights, both flows and the action); may be switched on later."""
         policy.check_fitted()
         if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
             raise ValueError(f"n_envs: expected an integer >= 1, got {n_envs!r}")
@@ -175,6 +211,9 @@ class GPIRuntime:
         self.step_flat: np.ndarray | None = None
         self.step_weight: np.ndarray | None = None
         self.queried = np.zeros(n_envs, dtype=bool)  # which envs searched in the last step
+        self.record = record
+        self.last_record: StepRecord | None = None
+        self._rec: dict | None = None  # the record being filled during a step
         self._all_envs = np.arange(n_envs)
         self._all_envs_query = np.ones(n_envs, dtype=bool)
         o = self.options
@@ -253,7 +292,15 @@ class GPIRuntime:
         if B != self.n_envs:  # stateless: a batch of any size
             envs, everyone = np.arange(B), np.ones(B, dtype=bool)
         K = self.policy.k
-        if self._act_only:  # nothing reads the query: the policy's act-only path
+        if self.record:
+            m = self.policy.demos_.action_dim
+            self._rec = {"t": self._t[envs].copy() if B == self.n_envs else np.zeros(B, int),
+                         "query": X.copy(), "excluded": [np.zeros(0, np.int64)] * B,
+                         "demo": np.full((B, K), -1), "index": np.full((B, K), np.nan),
+                         "distance": np.full((B, K), np.nan), "weight": np.zeros((B, K)),
+                         "progression": np.zeros((B, K, m)),
+                         "attraction": np.zeros((B, K, m))}  # fmt: skip
+        if self._act_only and not self.record:  # nothing reads the query: act-only
             self.queried = everyone
             self.last_input, self.last_envs = X, envs
             self.step_flat = self.step_weight = None
@@ -282,7 +329,32 @@ class GPIRuntime:
             u = c if frame is None else frame.from_common(X, c)
         if B == self.n_envs:
             self._t += 1
+        if self._rec is not None:
+            rec, self._rec = self._rec, None
+            self.last_record = StepRecord(
+                queried=self.queried.copy(),
+                action=u.copy(),
+                excluded=tuple(rec.pop("excluded")),
+                **rec,
+            )
         return u[0] if single else u
+
+    def _note(self, rows, excluded=None, **columns) -> None:
+        """Fill `rows` of the step's record (a no-op unless recording); K columns may
+        be fewer than k (restricted searches, the authors' single nearest state)."""
+        rec = self._rec
+        if rec is None:
+            return
+        rows = np.atleast_1d(rows)
+        for name, v in columns.items():
+            v = np.asarray(v)
+            if rec[name].ndim >= 2 and name != "query":
+                rec[name][rows, : v.shape[1]] = v
+            else:
+                rec[name][rows] = v
+        if excluded is not None:
+            for row, ex in zip(rows, excluded):
+                rec["excluded"][row] = ex[ex >= 0].copy()
 
     # -- internals ---------------------------------------------------------------------
     def _query(self, X, envs, rows) -> np.ndarray:
@@ -344,6 +416,7 @@ class GPIRuntime:
                         state_mask[row] = True
         q = pol.query(Xq, state_mask=state_mask, demo_mask=demo_mask, exclude=exclude)
         self.last_query, self.last_input, self.last_envs = q, Xq, envs
+        self._note(rows, excluded=exclude, query=Xq)
         if self._authors_horizon:
             return self._follow_nearest_state(X, q, envs, rows)
         full = q.demo.size == 0 or q.demo.min() >= 0  # every row composed k demos
@@ -351,6 +424,8 @@ class GPIRuntime:
         cols = q.demo.shape[1]  # fewer than k where fewer demos are visible
         self.step_flat[rows, :cols] = np.where(q.demo >= 0, flats, 0.0)
         self.step_weight[rows, :cols] = np.where(q.demo >= 0, q.weight, 0.0)
+        self._note(rows, demo=q.demo, index=q.index, distance=q.distance, weight=q.weight,
+                   progression=q.progression, attraction=q.attraction)  # fmt: skip
         nearest = None
         if opt.suppress_steps > 0:
             nearest = np.rint(flats if full else np.where(q.demo >= 0, flats, 0.0)).astype(np.int64)
@@ -372,6 +447,9 @@ class GPIRuntime:
         d = self.policy.demos_
         flat = np.rint(q.index[:, 0] + d.starts[q.demo[:, 0]])
         _, prog, attr = self.policy.flows(X[envs], flat[:, None])
+        kappa = (flat - d.starts[q.demo[:, 0]])[:, None]  # the state followed, not its segment
+        self._note(rows, demo=q.demo[:, :1], index=kappa, distance=q.distance[:, :1],
+                   weight=np.ones((envs.size, 1)), progression=prog, attraction=attr)  # fmt: skip
         self.step_flat[rows] = 0.0
         self.step_weight[rows] = 0.0
         self.step_flat[rows, 0], self.step_weight[rows, 0] = flat, 1.0
@@ -391,8 +469,12 @@ class GPIRuntime:
             h = int(self._t[b] % self.options.horizon)
             demo = self._plan_demo[b]
             flat = np.minimum(self._plan_flat[b] + h, d.ends[demo] - 1.0)
-            _, prog, attr = pol.flows(X[b : b + 1], flat[None])
+            point, prog, attr = pol.flows(X[b : b + 1], flat[None])
             w = self._plan_weight[b]
+            if self._rec is not None:
+                dist = pol.metric_.distance(X[b : b + 1, None, :], point)
+                self._note(b, demo=demo[None], index=(flat - d.starts[demo])[None], distance=dist,
+                           weight=w[None], progression=prog, attraction=attr)  # fmt: skip
             self.step_flat[b, : flat.size], self.step_weight[b, : w.size] = flat, w
             if self._authors_horizon:  # a followed state is not searched again
                 self._followed[b].append(int(flat[0]))

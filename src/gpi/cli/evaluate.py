@@ -1,4 +1,5 @@
-"""`gpi eval TASK`: every task through the one harness (gpi.eval.harness)."""
+"""`gpi eval TASK`: every task through the one harness (gpi.eval.harness); `gpi viz
+TASK`: the same options, one episode recorded for Rerun (gpi.eval.viz)."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ from gpi.cli.common import (
     seed_options,
 )
 from gpi.data.pusht import PUSHT_DEMOS
-from gpi.eval.harness import evaluate, format_summary
+from gpi.eval.harness import evaluate, format_summary, record_episodes
 from gpi.eval.protocols import resolve_seeds
 from gpi.io import write_json
 from gpi.tasks.adroit import AdroitConfig
@@ -106,15 +107,67 @@ def _demo_task_spec(args: argparse.Namespace, config_cls) -> dict:
 def _evaluate_and_write(task, spec, seeds, args, run_on, n_videos, **kw) -> int:
     """Run a task's episodes, print the summary, write --out and list the videos."""
     artifacts: list = []
-    r = evaluate(task, spec, seeds, video_dir=args.video, n_videos=n_videos,
-                 progress=not args.quiet, artifacts=artifacts, **kw, **run_on)  # fmt: skip
+    r = _evaluate(task, spec, seeds, args, video_dir=args.video, n_videos=n_videos,
+                  progress=not args.quiet, artifacts=artifacts, **kw, **run_on)  # fmt: skip
+    if r is None:  # `gpi viz`: one episode recorded
+        return 0
     print(format_summary(r))
     if args.out:
         write_json(args.out, r)
     for path in (args.out, *(a["_video"] for a in artifacts if "_video" in a)):
         if path:
             print(path)
+    _record_after(task, spec, r, args)
     return 0
+
+
+def add_viz_arguments(p: argparse.ArgumentParser) -> None:
+    """`--viz DIR [--viz-episodes N]`, on every `gpi eval TASK`."""
+    p.add_argument(
+        "--viz",
+        default=None,
+        metavar="DIR",
+        help="after the evaluation, replay some episodes into Rerun recordings (.rrd) in DIR: "
+        "by default up to three failures and the first success (needs the viz extra)",
+    )
+    p.add_argument(
+        "--viz-episodes",
+        type=at_least_one,
+        default=None,
+        metavar="N",
+        help="with --viz: record the first N episodes instead",
+    )
+
+
+def _evaluate(task: str, spec: dict, seeds, args, **kw) -> dict | None:
+    """`evaluate`, or under `gpi viz` one episode (the first seed, policy seed 0)
+    recorded to --out instead (None returned)."""
+    if getattr(args, "viz_file", None):
+        import tempfile
+        from pathlib import Path
+
+        from gpi.io import atomic_copy
+
+        out = Path(args.viz_file)
+        with tempfile.TemporaryDirectory(dir=out.parent if out.parent.is_dir() else None) as tmp:
+            (path,) = record_episodes(task, spec, [(seeds[0], 0)], tmp, kw.get("max_steps"))
+            atomic_copy(path, out)
+        print(out)
+        return None
+    if args.viz:
+        check_out(args.viz, "--viz", folder=True)
+    return evaluate(task, spec, seeds, **kw)
+
+
+def _record_after(task: str, spec: dict, result: dict, args) -> None:
+    """--viz: the chosen episodes of `result` replayed into recordings (listed)."""
+    if not args.viz:
+        return
+    from gpi.eval.viz import select_episodes
+
+    chosen = select_episodes(result["per_episode"], args.viz_episodes)
+    for path in record_episodes(task, spec, chosen, args.viz, result["max_steps"]):
+        print(path)
 
 
 def _parser_eval_robomimic(esub) -> None:
@@ -302,10 +355,11 @@ def _cmd_eval_maze(args: argparse.Namespace) -> int:
         demos = str(path)
     spec = {"maze": args.maze, "demos": demos, "perturb": args.perturb, "follow": args.follow}
     artifacts: list = []
-    r = evaluate(
+    r = _evaluate(
         "maze",
         spec,
         seeds,
+        args,
         max_steps=None,  # the env's own step limit
         video_dir=args.video,
         n_videos=4,
@@ -313,6 +367,8 @@ def _cmd_eval_maze(args: argparse.Namespace) -> int:
         artifacts=artifacts,
         **run_on,
     )
+    if r is None:
+        return 0
     print(format_summary(r))
     figure = None
     if args.video is not None:
@@ -323,6 +379,7 @@ def _cmd_eval_maze(args: argparse.Namespace) -> int:
     for path in (args.out, figure):
         if path:
             print(path)
+    _record_after("maze", spec, r, args)
     return 0
 
 
@@ -429,10 +486,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.obs == "pixels":
         spec["encoder"] = args.encoder
         spec["checkpoint"] = args.checkpoint
-    result = evaluate(
+    result = _evaluate(
         "pusht",
         spec,
         seeds,
+        args,
         policy_seeds=policy_seeds,
         max_steps=max_steps if args.max_steps is None else args.max_steps,
         protocol=protocol,
@@ -441,18 +499,46 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         envs=args.envs,
         **run_on,
     )
+    if result is None:
+        return 0
     print(format_summary(result))  # first: a failed write loses nothing on screen
     if args.out:
         write_json(args.out, result)
         print(args.out)
+    _record_after("pusht", spec, result, args)
     return 0
+
+
+TASK_PARSERS = (_parser_eval, _parser_eval_maze, _parser_eval_adroit, _parser_eval_robomimic,
+                _parser_eval_aloha)  # fmt: skip
 
 
 def add_parsers(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a policy on a benchmark protocol → results.json")
     esub = p.add_subparsers(dest="task", metavar="TASK", required=True)
-    _parser_eval(esub)
-    _parser_eval_maze(esub)
-    _parser_eval_adroit(esub)
-    _parser_eval_robomimic(esub)
-    _parser_eval_aloha(esub)
+    for build in TASK_PARSERS:
+        build(esub)
+    for task in esub.choices.values():
+        add_viz_arguments(task)
+    v = sub.add_parser(
+        "viz",
+        help="record one episode for Rerun (.rrd): the eval options, --seed S, --out FILE.rrd",
+    )
+    vsub = v.add_subparsers(dest="task", metavar="TASK", required=True)
+    for build in TASK_PARSERS:
+        build(vsub)
+    for task in vsub.choices.values():
+        task.set_defaults(eval_func=task.get_default("func"), func=_cmd_viz, viz=None,
+                          viz_episodes=None)  # fmt: skip
+
+
+def _cmd_viz(args: argparse.Namespace) -> int:
+    """`gpi viz TASK --seed S … --out FILE.rrd`: the eval command, one episode recorded."""
+    if not args.out or not str(args.out).endswith(".rrd"):
+        raise ValueError(f"--out: a recording FILE.rrd, got {args.out!r}")
+    if getattr(args, "seed", None) is None:
+        raise ValueError("--seed S: the episode to record")
+    check_out(args.out)
+    args.episodes = args.episodes or 1
+    args.viz_file, args.out = args.out, None
+    return args.eval_func(args)

@@ -3,9 +3,12 @@
 A task gives an `EpisodeEnv` (reset env i to a seed, step all envs with a
 batch of actions, say each env's reward, success and end, draw a frame, and
 make the episode's record) and a `gpi.control.Controller`. `run_episodes`
-plays a list of jobs (env seed, policy seed, video path or None): each env
+plays a list of jobs (env seed, policy seed, artifact path or None): each env
 takes the next job when its episode ends; each step is one controller call
-for all envs. The controller's random stream of an episode is
+for all envs. The artifact is an mp4 video of the env's frames, or, for a
+path ending in ``.rrd``, a Rerun recording of what the policy computed at
+each step (`gpi.eval.viz`: the controller's `step_record`, the observation,
+the action and the frame). The controller's random stream of an episode is
 `episode_stream_seed(policy seed, env seed)`, so two policy seeds give two
 episodes of a stochastic controller, and nothing depends on B or on which
 env slot an episode ran in.
@@ -83,7 +86,7 @@ def run_episodes(env: EpisodeEnv, controller: Controller, jobs: list, max_steps:
     """Play `jobs` [(env seed, policy seed, video path or None), …] on `env`.
 
     Returns {"episodes": the records in job order (the env's, then the
-    controller's `episode_info`, and "_video" where one was written),
+    controller's `episode_info`, and "_video" or "_recording" where one was written),
     "call_us", "per_query_us", "step_us", and the controller's `timings()`}.
     """
     B = env.n_envs
@@ -91,18 +94,28 @@ def run_episodes(env: EpisodeEnv, controller: Controller, jobs: list, max_steps:
     episodes: list = [None] * len(jobs)
     job_of = np.full(B, -1)
     stats: list[EpisodeStats] = [EpisodeStats() for _ in range(B)]
-    frames: list = [None] * B
+    frames: list = [None] * B  # per env: the video's frames or the recording's steps
+    recording = [_is_recording(job[2]) for job in jobs]
+    if any(recording):
+        controller.record_steps(True)
 
     def finish(i: int) -> None:
         k = int(job_of[i])
         seed, policy_seed, video = jobs[k]
         record = env.record(i, stats[i], video is not None)
         record.update(controller.episode_info(i))
-        if frames[i]:
-            tag = "success" if stats[i].success else "fail"
-            path = Path(video)
-            name = f"{env.video_prefix}{path.stem}_{tag}{path.suffix or '.mp4'}"
-            record["_video"] = str(write_mp4(path.with_name(name), frames[i], env.fps))
+        if frames[i] and recording[k]:
+            from gpi.eval.viz import write_recording
+
+            info = {"seed": int(seed), "policy_seed": int(policy_seed),
+                    "success": bool(stats[i].success), "steps": int(stats[i].steps),
+                    "max_reward": stats[i].max_reward}  # fmt: skip
+            record["_recording"] = str(
+                write_recording(_tagged(env, video, stats[i]), frames[i], info)
+            )
+        elif frames[i]:
+            path = _tagged(env, video, stats[i])
+            record["_video"] = str(write_mp4(path, frames[i], env.fps))
         episodes[k] = record
         job_of[i] = -1
         frames[i] = None
@@ -129,7 +142,8 @@ def run_episodes(env: EpisodeEnv, controller: Controller, jobs: list, max_steps:
     while np.any(job_of >= 0):
         active = job_of >= 0
         t0 = time.perf_counter()
-        action = controller.act(env.observations())
+        obs = env.observations()
+        action = controller.act(obs)
         dt = (time.perf_counter() - t0) * 1e6
         if not first:  # the first call is the warm-up
             step_us.append(dt)
@@ -138,7 +152,11 @@ def run_episodes(env: EpisodeEnv, controller: Controller, jobs: list, max_steps:
                 per_query_us.append(dt / active.sum())
         first = False
         for i in np.flatnonzero(active):
-            if frames[i] is not None:
+            if frames[i] is not None and recording[job_of[i]]:
+                frames[i].append({"frame": env.frame(int(i), controller, _row(action, i, B)),
+                                  "observation": _row(obs, i, B), "action": _row(action, i, B),
+                                  "gpi": controller.step_record(int(i))})  # fmt: skip
+            elif frames[i] is not None:
                 _append(frames[i], env.frame(int(i), controller, _row(action, i, B)))
         reward, success, done = env.step(action, active)
         for i in np.flatnonzero(active):
@@ -152,7 +170,7 @@ def run_episodes(env: EpisodeEnv, controller: Controller, jobs: list, max_steps:
                 if s.first_success_step is None:
                     s.success, s.first_success_step = True, s.steps
             if bool(done[i]) or s.steps >= max_steps:
-                if frames[i] is not None:
+                if frames[i] is not None and not recording[job_of[i]]:
                     _append(frames[i], env.frame(int(i), controller, None))
                 finish(int(i))
                 start(int(i))
@@ -160,6 +178,17 @@ def run_episodes(env: EpisodeEnv, controller: Controller, jobs: list, max_steps:
                  "step_us": step_us}  # fmt: skip
     out.update(controller.timings())
     return out
+
+
+def _is_recording(path) -> bool:
+    return path is not None and str(path).endswith(".rrd")
+
+
+def _tagged(env: EpisodeEnv, path: str, stats: EpisodeStats) -> Path:
+    """The artifact's file: the task's prefix, the job's name, success or fail."""
+    path = Path(path)
+    tag = "success" if stats.success else "fail"
+    return path.with_name(f"{env.video_prefix}{path.stem}_{tag}{path.suffix or '.mp4'}")
 
 
 def _row(batch, i: int, B: int):

@@ -34,6 +34,7 @@ from gpi.eval.results import build_results
 
 __all__ = [
     "evaluate",
+    "record_episodes",
     "episode_stream_seed",
     "format_summary",
     "check_executor",
@@ -179,6 +180,32 @@ def evaluate(
         executor=executor,
         extra_summary=summary(results) if summary is not None else None,
     )
+
+
+def record_episodes(
+    task: str,
+    spec: dict,
+    episodes: list[tuple[int, int]],
+    out_dir: str | Path,
+    max_steps: int | None = None,
+) -> list[str]:
+    """Play `episodes` [(env seed, policy seed), …] again in this process, one env,
+    each into a Rerun recording in `out_dir` (`gpi.eval.viz`; named as videos are:
+    the task's prefix, seed, policy seed, success or fail). Episodes are
+    deterministic from their seeds, so each is the episode an evaluation scored.
+    Returns the recordings' paths in the order of `episodes`."""
+    from gpi.eval.viz import _require_rerun
+
+    _require_rerun()  # before the runner is built
+    spec = {**spec, "envs": 1}
+    if "render" in spec:  # the tasks whose frames are rendered only on request
+        spec["render"] = True
+    runner = _runner_class(task)(spec)
+    if max_steps is None:
+        max_steps = runner.describe().get("max_steps")
+    jobs = [(int(s), int(p), str(Path(out_dir) / f"seed{s}_policy{p}.rrd")) for s, p in episodes]
+    out = runner.run_batch(jobs, max_steps)
+    return [e["_recording"] for e in out["episodes"]]
 
 
 def _in_process(task, spec, chunks, n_workers, bar, runner):

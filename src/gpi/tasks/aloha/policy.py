@@ -194,6 +194,20 @@ class AlohaAdapter(Adapter):
     def env_action(self, obs: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
         return np.asarray(obs, np.float64)[:, :N_JOINTS] + u
 
+    def curves(self, obs_row: np.ndarray, policy, rows: np.ndarray) -> dict:
+        """The demo's two grasp points (forward kinematics of its joints), in the world;
+        per demo, computed once (the frame adapter has them from `prepare`)."""
+        if getattr(self, "P", None) is not None:
+            P = self.P[rows]
+        else:
+            cache = self.__dict__.setdefault("_curves", {})
+            key = (int(rows[0]), int(rows.size))
+            if key not in cache:
+                kin = self.__dict__.setdefault("_kin", AlohaKinematics(self.task))
+                cache[key] = kin.grasp_poses(np.asarray(policy.demos_.states[rows, :N_JOINTS]))[0]
+            P = cache[key]
+        return {"left grasp": P[:, 0], "right grasp": P[:, 1]}
+
     def to_dict(self) -> dict:
         return {"aloha_task": self.task, "obs": self.obs}
 

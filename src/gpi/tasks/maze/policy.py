@@ -221,6 +221,7 @@ class MazeController(ControllerBase):
         self.planner, self.follow = planner, follow
         self.plan_ = self.path_ = self.inner_ = None
         self._plan_ms: list[float] = []
+        self._recording = False
 
     def begin(self, env_id: int, obs) -> None:
         obs = np.asarray(obs, dtype=np.float64)
@@ -234,9 +235,25 @@ class MazeController(ControllerBase):
         else:
             actions = self.planner.demos_.actions[self.plan_["demo"]][self.plan_["step"] :]
             self.inner_ = ReplayController().start(actions)
+        self.inner_.record_steps(self._recording)
 
     def act(self, obs) -> np.ndarray:
         return self.inner_.act(np.asarray(obs, dtype=np.float64)[:4])
+
+    def record_steps(self, on: bool) -> None:
+        self._recording = bool(on)
+        if self.inner_ is not None:
+            self.inner_.record_steps(on)
+
+    def step_record(self, env_id: int) -> dict | None:
+        """The follower's record, its demo and κ named in the planner's demos: the
+        suffix is demo `plan_demo` from step `plan_step` on (then a straight tail)."""
+        rec = None if self.inner_ is None else self.inner_.step_record(env_id)
+        if rec is not None:
+            used = rec["demo"] >= 0
+            rec["demo"] = np.where(used, self.plan_["demo"], -1)
+            rec["index"] = np.where(used, rec["index"] + self.plan_["step"], np.nan)
+        return rec
 
     def episode_info(self, env_id: int) -> dict:
         """The plan's fields, and its suffix positions (artifact `_path`)."""

@@ -93,6 +93,14 @@ class PushTAdapter(Adapter):
         """A demo point's agent position (features) in world pixels, at env state `state`."""
         return self.position_to_world(state, point[0:2])
 
+    def curves(self, state: np.ndarray, policy, rows: np.ndarray) -> dict:
+        """Demo states' agent paths in the world (in the object frame: carried to the
+        current block pose) and in their block's frame."""
+        S = np.asarray(policy.demos_.states[rows], np.float64)
+        if self.frame == "object":
+            return {"world": self.position_to_world(state, S[:, 0:2]), "block": S[:, 0:2]}
+        return {"world": S[:, 0:2], "block": se2_to_frame(S[:, 2:4], S[:, 4], S[:, 0:2])}
+
     def to_dict(self) -> dict:
         return {"frame": self.frame}
 

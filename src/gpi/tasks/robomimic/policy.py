@@ -230,6 +230,7 @@ class ArmAdapter(Adapter):
     gripper blended or binary; clipped to [−1, 1]."""
 
     needs_query = True
+    curve_coords = (0, 1, 2)  # recordings draw the demos' eef paths
 
     def __init__(self, task: str, config: ArmConfig):
         self.task, self.config = task, config

@@ -1,0 +1,170 @@
+"""Rerun recordings of episodes: why the policy acted as it did, step by step.
+
+An episode job whose artifact path ends in ``.rrd`` (`gpi.eval.episodes`) keeps,
+per step, the controller's `step_record` (the runtime's `StepRecord` row and
+the composed demos as curves), the observation, the env action and the frame,
+and `write_recording` logs them with rerun-sdk (the `viz` extra; imported only
+here, when a recording is written). Entities, on the timeline "step":
+
+* ``camera``: the task's frame (where it has one);
+* ``env/observation``, ``env/action``: what the env gave and took;
+* ``gpi/query``: the state the search ran from (noise included), ``gpi/queried``
+  (1: a search, 0: a step along the plan of an action horizon),
+  ``gpi/excluded`` (how many demo states the search left out);
+* ``gpi/demo``, ``gpi/kappa``, ``gpi/distance``, ``gpi/weight``: one series per
+  composed slot k (demo index, κ within it, d(x | Γ), weight), and
+  ``gpi/dominant``: the demo that weighed most, with a text line when it changes;
+* ``gpi/progression``, ``gpi/attraction``: Σ_k w_k λ1 u_k and Σ_k w_k (−λ2 ∇d),
+  ``gpi/action`` their sum as the runtime gave it (after smoothing), and
+  ``gpi/flows/progression``, ``gpi/flows/attraction``: the (K, m) terms;
+* ``<view>/demo_k`` (a line strip: demo k's whole path) and ``<view>/kappa_k``
+  (a point: κ on it), for each of the task's views (`Adapter.curves`: PushT
+  "world" and "block", the maze's and robomimic's "state", ALOHA's grasp
+  points; Adroit has none).
+
+The episode (seed, policy seed, success, steps) is a recording property.
+`read_recording` reads a file back with Rerun's own reader into arrays.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_recording", "read_recording", "select_episodes", "RECORDING_SUFFIX"]
+
+RECORDING_SUFFIX = ".rrd"
+SLOT_SERIES = ("demo", "kappa", "distance", "weight")
+
+
+def _require_rerun():
+    try:
+        import rerun as rr
+    except ImportError:
+        raise ImportError("recordings need rerun-sdk: pip install 'gpi-imitation[viz]'") from None
+    return rr
+
+
+def write_recording(path: str | Path, steps: list[dict], info: dict) -> Path:
+    """Log an episode's `steps` ({"frame", "observation", "action", "gpi"}) to a .rrd file
+    (written to a temp file, then renamed)."""
+    rr = _require_rerun()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.rrd")
+    rec = rr.RecordingStream("gpi", recording_id=f"{path.stem}")
+    try:
+        rec.save(str(tmp))
+        rec.send_property(
+            "episode", rr.AnyValues(**{k: v for k, v in info.items() if v is not None})
+        )
+        dominant = None
+        for t, step in enumerate(steps):
+            rec.set_time("step", sequence=t)
+            if step.get("frame") is not None:
+                rec.log("camera", rr.Image(np.ascontiguousarray(step["frame"][..., :3])))
+            for name in ("observation", "action"):
+                v = _vector(step.get(name))
+                if v is not None:
+                    rec.log(f"env/{name}", rr.Scalars(v))
+            g = step.get("gpi")
+            if g is None:
+                continue
+            used = g["demo"] >= 0
+            rec.log("gpi/query", rr.Scalars(np.asarray(g["query"], np.float64)))
+            rec.log("gpi/queried", rr.Scalars([float(g["queried"])]))
+            rec.log("gpi/excluded", rr.Scalars([float(np.size(g["excluded"]))]))
+            for name, key in zip(SLOT_SERIES, ("demo", "index", "distance", "weight")):
+                rec.log(f"gpi/{name}", rr.Scalars(np.asarray(g[key], np.float64)))
+            w = np.where(used, g["weight"], 0.0)[:, None]
+            prog = np.where(used[:, None], g["progression"], 0.0)
+            attr = np.where(used[:, None], g["attraction"], 0.0)
+            rec.log("gpi/progression", rr.Scalars(np.sum(w * prog, axis=0)))
+            rec.log("gpi/attraction", rr.Scalars(np.sum(w * attr, axis=0)))
+            rec.log("gpi/action", rr.Scalars(np.asarray(g["action"], np.float64)))
+            rec.log("gpi/flows/progression", rr.Tensor(prog, dim_names=["k", "action"]))
+            rec.log("gpi/flows/attraction", rr.Tensor(attr, dim_names=["k", "action"]))
+            top = int(g["demo"][int(np.argmax(np.where(used, g["weight"], -1.0)))])
+            rec.log("gpi/dominant", rr.Scalars([float(top)]))
+            if top != dominant:
+                rec.log("gpi/log", rr.TextLog(f"step {t}: demo {top} dominates"))
+                dominant = top
+            for k, curves in enumerate(g.get("curves") or []):
+                kappa = float(g["index"][k])
+                for view, pts in curves.items():
+                    _log_curve(rr, rec, f"{view}/demo_{k}", f"{view}/kappa_{k}", pts, kappa,
+                               label=f"demo {int(g['demo'][k])} (k={k})")  # fmt: skip
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _vector(v) -> np.ndarray | None:
+    """A 1-D numeric array of an observation or action (a dict: its 1-D entries)."""
+    if v is None:
+        return None
+    if isinstance(v, dict):
+        parts = [np.ravel(x) for x in v.values() if np.ndim(x) == 1]
+        return np.concatenate(parts).astype(np.float64) if parts else None
+    a = np.asarray(v)
+    return a.astype(np.float64).ravel() if a.ndim <= 1 and a.dtype.kind in "biuf" else None
+
+
+def _log_curve(rr, rec, strip: str, point: str, pts: np.ndarray, kappa: float, label: str):
+    pts = np.asarray(pts, np.float32)
+    at = pts[int(np.clip(round(kappa), 0, len(pts) - 1))][None]
+    if pts.shape[1] == 2:
+        rec.log(strip, rr.LineStrips2D([pts], labels=[label]))
+        rec.log(point, rr.Points2D(at, radii=[4.0]))
+    else:
+        rec.log(strip, rr.LineStrips3D([pts], labels=[label]))
+        rec.log(point, rr.Points3D(at, radii=[0.01]))
+
+
+def read_recording(path: str | Path) -> dict:
+    """A recording read back with Rerun's reader (`rerun.chunk.RrdReader`): {"entities":
+    the entity paths, "steps": {entity: the steps logged}, "scalars": {entity: (T, c)}
+    for the Scalars entities, "episode": the episode's properties}."""
+    _require_rerun()
+    from rerun.chunk import RrdReader
+
+    rows: dict = {}
+    episode: dict = {}
+    for chunk in RrdReader(str(path)).store().stream().to_chunks():
+        entity = str(chunk.entity_path)
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        if entity == "/__properties/episode":
+            episode.update({n: batch.column(n).to_pylist()[0][0] for n in names
+                            if not n.startswith("rerun.")})  # fmt: skip
+            continue
+        if "step" not in names:
+            continue
+        steps = batch.column("step").to_pylist()
+        values = batch.column("Scalars:scalars").to_pylist() if "Scalars:scalars" in names else None
+        for i, t in enumerate(steps):
+            rows.setdefault(entity, {})[t] = None if values is None else values[i]
+    scalars = {
+        e: np.array([v[t] for t in sorted(v)], np.float64)
+        for e, v in rows.items()
+        if all(x is not None for x in v.values())
+    }
+    return {"entities": sorted(rows), "steps": {e: sorted(v) for e, v in rows.items()},
+            "scalars": scalars, "episode": episode}  # fmt: skip
+
+
+def select_episodes(per_episode: list[dict], n: int | None = None) -> list[tuple[int, int]]:
+    """Which episodes to record: the first `n` (seed order), or by default up to three
+    failures and the first success."""
+    keys = [(int(e["seed"]), int(e.get("policy_seed", 0))) for e in per_episode]
+    if n is not None:
+        return keys[:n]
+    fails = [k for k, e in zip(keys, per_episode) if not e.get("success")][:3]
+    wins = [k for k, e in zip(keys, per_episode) if e.get("success")][:1]
+    return sorted(fails + wins)
