@@ -9,7 +9,7 @@ EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit,ray,robomimic,formats,viz,
 TORCH := torch==2.13.0
 ROBOSUITE := robosuite==1.5.2
 
-.PHONY: wheel-check install demo test generate-pusht studies results-pusht-generated bench-executors \
+.PHONY: wheel-check docs why install demo test generate-pusht studies results-pusht-generated bench-executors \
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
 	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check \
@@ -387,6 +387,18 @@ lerobot-check: $(STAMP) lerobot-env
 	  --pair pixels out/lerobot_eval/pixels/eval_info.json results/pusht_lerobot_pixels.json \
 	  --json results/lerobot_check.json
 
+# The "Why did it do that?" page: one failed heldout episode of the default policy (seed
+# 200001), its Rerun recording and figure, its overlay video and three of its frames.
+WHY := out/why
+why: $(STAMP)
+	$(VENV)/bin/gpi viz pusht --seed 200001 --out $(WHY)/seed200001.rrd \
+	  --plot docs/figures/why_pusht_seed200001.png --quiet
+	$(VENV)/bin/gpi eval pusht --seed 200001 --episodes 1 --workers 1 --video $(WHY) --quiet
+	cp $(WHY)/pusht_seed200001_policy0_fail.mp4 docs/figures/why_pusht_seed200001_fail.mp4
+	$(PY) -c "import av, numpy as np, imageio.v3 as iio; \
+	  f = [x.to_ndarray(format='rgb24') for x in av.open('$(WHY)/pusht_seed200001_policy0_fail.mp4').decode(video=0)]; \
+	  iio.imwrite('docs/figures/why_pusht_seed200001_frames.png', np.concatenate([f[i] for i in (40, 130, 200)], axis=1))"
+
 # Latency and memory per search backend (about 1 minute).
 bench: $(STAMP)
 	$(VENV)/bin/gpi bench latency --json results/bench_latency.json --calls 100
@@ -409,16 +421,30 @@ REPORT_FILES := $(wildcard results/pusht_state_generated_dp.json \
   results/adroit_door_k1_5000.json results/adroit_door_k1_1000.json \
   results/adroit_door_k1_100.json results/adroit_door_human.json \
   $(foreach t,lift can square,$(foreach n,gpi gpi_100 gpi_50 knn dp expert,results/robomimic_$(t)_$(n).json)) \
-  results/robomimic_can_gpi_stationary0.json results/robomimic_square_dp_dp.json)
+  results/robomimic_can_gpi_stationary0.json results/robomimic_square_dp_dp.json \
+  $(foreach t,transfer_cube insertion,results/aloha_$(t)_state.json \
+    $(foreach h,100 10 1,results/aloha_$(t)_state_h$(h).json) \
+    $(foreach n,10 25 100 200,results/aloha_$(t)_state_object_n$(n).json) \
+    $(foreach n,10 25 50 100 200,results/aloha_$(t)_state_n$(n).json) \
+    results/aloha_$(t)_pixels_segment.json results/aloha_$(t)_pixels.json))
+# the pages whose tables `gpi report` generates (<!-- report:NAME … --> blocks)
+REPORT_PAGES := docs/pusht.md docs/maze.md docs/adroit.md docs/robomimic.md docs/aloha.md \
+  docs/lerobot.md docs/speed.md docs/ray.md docs/method.md
 report: $(STAMP)
 	$(VENV)/bin/gpi report $(REPORT_FILES) --bench results/bench_latency.json \
 	  $(if $(wildcard results/compare.json),--compare results/compare.json) \
 	  $(if $(wildcard results/lerobot_check.json),--lerobot results/lerobot_check.json) \
-	  --out docs/results.md --readme README.md
+	  --executors results/bench_executors.json \
+	  --out docs/results.md --readme README.md --pages $(REPORT_PAGES)
+
+# The documentation site, strictly (every link and reference resolves) into site/.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet --site-dir site
 
 test: $(STAMP) aloha-env
 	$(PY) -m pytest -q
 	$(MAKE) aloha-check
+	$(MAKE) docs
 
 # The sdist and wheel of gpi-imitation and of the LeRobot plugin, `twine check`, the
 # wheel's size and its data files; then a bare venv installed from the wheel (not

@@ -139,7 +139,7 @@ class Demos:
         cls,
         states: Sequence[np.ndarray],
         actions: Sequence[np.ndarray] | None = None,
-        actuated=None,
+        actuated: Sequence[int | None] | None = None,
     ) -> Demos:
         """Validate episodes and flatten them.
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, replace
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -184,8 +185,8 @@ class GPIPolicy:
         lambda1: float | Schedule = 1.0,
         lambda2: float | Schedule = 0.5,
         metric: Metric | StateMetric | None = None,
-        actuated=None,
-        attraction_gain=None,
+        actuated: Sequence[int | None] | None = None,
+        attraction_gain: Sequence[float] | np.ndarray | None = None,
         projection: str = "curve",
         distance_unit: str | float = "step",
         stop_at_end: bool = True,

@@ -155,6 +155,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
         bench=args.bench,
         compare=args.compare,
         lerobot=args.lerobot,
+        executors=args.executors,
+        pages=args.pages,
     )
     print(text)
     return 0
@@ -164,7 +166,16 @@ def add_parsers(sub) -> None:
     p = sub.add_parser("report", help="results.json files → markdown table (docs/results.md)")
     p.add_argument("results", nargs="+", help="results.json files")
     p.add_argument("--out", default=None, help="write the markdown here")
-    p.add_argument("--readme", default=None, help="also update the results block of this README")
+    p.add_argument("--readme", default=None, help="also fill the generated blocks of this README")
+    p.add_argument(
+        "--pages",
+        nargs="+",
+        default=[],
+        help="documentation pages whose generated blocks (<!-- report:NAME … -->) to fill",
+    )
+    p.add_argument(
+        "--executors", default=None, help="a `gpi bench executors --json` file to include"
+    )
     p.add_argument("--bench", default=None, help="a `gpi bench latency --json` file to include")
     p.add_argument(
         "--compare", default=None, help="a `gpi bench compare --json` file (docs and README)"

@@ -153,6 +153,10 @@ def _evaluate(task: str, spec: dict, seeds, args, **kw) -> dict | None:
             (path,) = record_episodes(task, spec, [(seeds[0], 0)], tmp, kw.get("max_steps"))
             atomic_copy(path, out)
         print(out)
+        if args.plot:
+            from gpi.eval.viz import plot_recording
+
+            print(plot_recording(out, args.plot))
         return None
     if args.viz:
         check_out(args.viz, "--viz", folder=True)
@@ -528,6 +532,9 @@ def add_parsers(sub) -> None:
     for build in TASK_PARSERS:
         build(vsub)
     for task in vsub.choices.values():
+        task.add_argument("--plot", default=None, metavar="FILE.png",
+                          help="also draw the recording's weights, distances, dominant demo "
+                          "and flows over the steps")  # fmt: skip
         task.set_defaults(eval_func=task.get_default("func"), func=_cmd_viz, viz=None,
                           viz_episodes=None)  # fmt: skip
 
@@ -539,6 +546,7 @@ def _cmd_viz(args: argparse.Namespace) -> int:
     if getattr(args, "seed", None) is None:
         raise ValueError("--seed S: the episode to record")
     check_out(args.out)
+    check_out(args.plot, "--plot")
     args.episodes = args.episodes or 1
     args.viz_file, args.out = args.out, None
     return args.eval_func(args)

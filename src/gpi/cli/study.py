@@ -48,16 +48,22 @@ def _cmd_study_pusht(args: argparse.Namespace) -> int:
 
 
 def _cmd_study_report(args: argparse.Namespace) -> int:
-    import os
+    from gpi.io import atomic_copy
 
     doc = Path(args.out)
-    pairs = []
+    pairs, copies = [], []
     for folder in args.folders:
         path = Path(folder) / "summary.json"
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no study summary (run `gpi study` first)")
-        figure = os.path.relpath(Path(folder) / "figure.png", doc.parent)
-        pairs.append((json.loads(path.read_text()), figure))
+        summary = json.loads(path.read_text())
+        # the figures go beside the page (a documentation site serves only its folder)
+        name = f"figures/studies/{Path(folder).parent.name}_{Path(folder).name}.png"
+        copies.append((Path(folder) / "figure.png", doc.parent / name))
+        pairs.append((summary, name))
+    for src, dest in copies:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        atomic_copy(src, dest)
     header = Path(args.header).read_text() if args.header else "# Ablation studies\n"
     write_text(doc, study_markdown(pairs, header=header))
     print(doc)

@@ -160,6 +160,9 @@ def run_episodes(env: EpisodeEnv, controller: Controller, jobs: list, max_steps:
                 _append(frames[i], env.frame(int(i), controller, _row(action, i, B)))
         reward, success, done = env.step(action, active)
         for i in np.flatnonzero(active):
+            if frames[i] is not None and recording[job_of[i]]:  # what the step brought
+                frames[i][-1]["reward"] = None if reward is None else float(reward[i])
+                frames[i][-1]["success"] = bool(success[i])
             s = stats[i]
             s.steps += 1
             if reward is not None:

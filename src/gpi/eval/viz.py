@@ -7,7 +7,8 @@ and `write_recording` logs them with rerun-sdk (the `viz` extra; imported only
 here, when a recording is written). Entities, on the timeline "step":
 
 * ``camera``: the task's frame (where it has one);
-* ``env/observation``, ``env/action``: what the env gave and took;
+* ``env/observation``, ``env/action``: what the env gave and took, and
+  ``env/reward``, ``env/success``: what that action brought;
 * ``gpi/query``: the state the search ran from (noise included), ``gpi/queried``
   (1: a search, 0: a step along the plan of an action horizon),
   ``gpi/excluded`` (how many demo states the search left out);
@@ -33,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_recording", "read_recording", "select_episodes", "RECORDING_SUFFIX"]
+__all__ = ["write_recording", "read_recording", "plot_recording", "select_episodes",
+           "RECORDING_SUFFIX"]  # fmt: skip
 
 RECORDING_SUFFIX = ".rrd"
 SLOT_SERIES = ("demo", "kappa", "distance", "weight")
@@ -69,6 +71,10 @@ def write_recording(path: str | Path, steps: list[dict], info: dict) -> Path:
                 v = _vector(step.get(name))
                 if v is not None:
                     rec.log(f"env/{name}", rr.Scalars(v))
+            if step.get("reward") is not None:  # the reward and success the action brought
+                rec.log("env/reward", rr.Scalars([step["reward"]]))
+            if "success" in step:
+                rec.log("env/success", rr.Scalars([float(step["success"])]))
             g = step.get("gpi")
             if g is None:
                 continue
@@ -157,6 +163,56 @@ def read_recording(path: str | Path) -> dict:
     }
     return {"entities": sorted(rows), "steps": {e: sorted(v) for e, v in rows.items()},
             "scalars": scalars, "episode": episode}  # fmt: skip
+
+
+def plot_recording(path: str | Path, out: str | Path) -> Path:
+    """A figure of a recording, read back with Rerun's reader: per step, each slot's
+    weight and distance, the dominant demo, and the sizes of the two composed flows
+    and the action (png, written to a temp file, then renamed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rec = read_recording(path)
+    sc = rec["scalars"]
+    ep = rec["episode"]
+    t = np.arange(len(sc["/gpi/weight"]))
+    fig, ax = plt.subplots(4, 1, figsize=(8, 8.5), sharex=True)
+    for k in range(sc["/gpi/weight"].shape[1]):
+        ax[0].plot(t, sc["/gpi/weight"][:, k], lw=1, label=f"slot {k}")
+        ax[1].plot(t, sc["/gpi/distance"][:, k], lw=1)
+    ax[0].set_ylabel("weight")
+    ax[0].legend(loc="upper right", fontsize=8, ncol=3)
+    ax[1].set_ylabel("d(x | Γ)")
+    ax[2].step(t, sc["/gpi/dominant"][:, 0], where="post", lw=1, color="k")
+    ax[2].set_ylabel("dominant demo")
+    for name, colour in (("progression", "tab:blue"), ("attraction", "tab:orange"),
+                         ("action", "k")):  # fmt: skip
+        ax[3].plot(t, np.linalg.norm(sc[f"/gpi/{name}"], axis=1), lw=1, color=colour, label=name)
+    ax[3].set_ylabel("|flow|")
+    if "/env/reward" in sc:  # the reward on a second axis of the weights' panel
+        twin = ax[0].twinx()
+        twin.plot(t, sc["/env/reward"][:, 0], color="0.5", lw=1, ls="--")
+        twin.set_ylabel("reward (dashed)")
+        twin.set_ylim(0, 1.05)
+    ax[3].set_xlabel("step")
+    ax[3].legend(loc="upper right", fontsize=8, ncol=3)
+    outcome = "success" if ep.get("success") else "failure"
+    fig.suptitle(f"seed {ep.get('seed')}, policy seed {ep.get('policy_seed')}: {outcome} "
+                 f"after {ep.get('steps')} steps")  # fmt: skip
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp.png")
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, out)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return out
 
 
 def select_episodes(per_episode: list[dict], n: int | None = None) -> list[tuple[int, int]]:
