@@ -125,3 +125,16 @@ def test_maze_recording_names_the_planned_demo(tmp_path):
     assert np.all(rec["scalars"]["/gpi/weight"] == 1.0)
     assert len(set(rec["scalars"]["/gpi/demo"][:, 0])) == 1
     assert rec["scalars"]["/gpi/kappa"][-1, 0] > rec["scalars"]["/gpi/kappa"][0, 0]
+    # the overlay video without Rerun: top views naming the demo followed
+    video = tmp_path / "video"
+    assert main(["eval", "maze", "--maze", "umaze", "--seed", "3", "--episodes", "1", "--demos",
+                 str(demos), "--video", str(video), "--quiet"]) == 0  # fmt: skip
+    (mp4,) = video.glob("maze_umaze_seed3_policy0_*.mp4")
+    import av
+
+    with av.open(str(mp4)) as f:
+        frames = [x.to_ndarray(format="rgb24") for x in f.decode(video=0)]
+    assert len(frames) == n + 1 and frames[0].shape[2] == 3
+    band = frames[0][:24].astype(int)  # the label "demo D t=T", orange, in the top band
+    assert np.count_nonzero((band[..., 0] > 180) & (band[..., 2] < 120)) > 20
+    assert not np.array_equal(frames[0], frames[-1])  # the agent moved

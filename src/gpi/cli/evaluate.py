@@ -340,7 +340,9 @@ def _parser_eval_maze(esub) -> None:
         "--follow", default="gpi", choices=["gpi", "replay"], help="closed loop or open-loop replay"
     )
     m.add_argument("--out", default=None, help="results.json")
-    m.add_argument("--video", default=None, help="folder for the figure of a few pairs")
+    m.add_argument(
+        "--video", default=None, help="folder for the figure and mp4s of the first four pairs"
+    )
     add_executor_arguments(m, "1 locally, the CPUs with ray")
     m.add_argument("--quiet", action="store_true", help="no progress bar")
     m.set_defaults(func=_cmd_eval_maze)

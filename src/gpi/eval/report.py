@@ -370,7 +370,7 @@ def robomimic_section(paths: list[str | Path]) -> str:
         "OSC_POSE delta commands at 20 Hz, object-state observations; horizon 400; success: "
         "the env's `_check_success()` at any step (Wilson 95% interval). Seeds: the robomimic "
         "protocols (heldout 200000–200199, tune 300000–300099, dp 100000–100049); object "
-        'placement by the seed rule in README ("Robomimic"). **Not a like-for-like '
+        "placement by the seed rule of the protocols page. **Not a like-for-like "
         "comparison with the paper**: our demonstrations are generated here by scripted "
         "experts (`gpi data generate robomimic`, 300 per task, the N-demo sets their first "
         "N); the paper's come from robomimic's human data (its Table 2 rows, DP / GPI, are "
@@ -518,8 +518,7 @@ def robomimic_bench_section(path: str | Path) -> str:
         f"`gpi bench robomimic --json {path}` ({r['machine']}; {r['calls']} calls per row, "
         "batch 1, on demo states with a few mm and degrees of noise; the presets).",
         "",
-        "| task | demos | demo states | GPI act p50 / p99 (µs) | kNN act p50 / p99 (µs) "
-        "| GPI MB |",
+        "| task | demos | demo states | GPI act p50 / p99 (µs) | kNN act p50 / p99 (µs) | GPI MB |",
         "|---|---|---|---|---|---|",
     ]
     by = {(x["task"], x["n_demos"], x["policy"]): x for x in r["rows"]}
@@ -721,7 +720,9 @@ def fill_blocks(path: str | Path, blocks: dict[str, str]) -> list[str]:
     body = path.read_text()
     names = [m.group(1) for m in _BLOCK.finditer(body)]
     if not names:
-        raise ValueError(f"{path}: no generated block (<!-- report:NAME … --> … <!-- /report:NAME -->)")
+        raise ValueError(
+            f"{path}: no generated block (<!-- report:NAME … --> … <!-- /report:NAME -->)"
+        )
     missing = sorted(set(names) - set(blocks))
     if missing:
         raise ValueError(f"{path}: no data for the block(s) {', '.join(missing)} "

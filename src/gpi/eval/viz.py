@@ -66,7 +66,9 @@ def write_recording(path: str | Path, steps: list[dict], info: dict) -> Path:
         for t, step in enumerate(steps):
             rec.set_time("step", sequence=t)
             if step.get("frame") is not None:
-                rec.log("camera", rr.Image(np.ascontiguousarray(step["frame"][..., :3])))
+                # JPEG: a 300-step episode of 480×480 frames is then a few MB, not 200
+                image = rr.Image(np.ascontiguousarray(step["frame"][..., :3]))
+                rec.log("camera", image.compress(jpeg_quality=85))
             for name in ("observation", "action"):
                 v = _vector(step.get(name))
                 if v is not None:

@@ -22,7 +22,8 @@ class MazeEpisodeRunner:
     Success is the env's `info["success"]` within its step limit. With `perturb`,
     the agent's velocity gets a random kick of 2 units/s a third of the way to the
     goal. A job with a video path returns its suffix and trace (artifacts `_path`,
-    `_trace`, `_goal`) for `draw_maze`.
+    `_trace`, `_goal`) for `draw_maze`, and an mp4 of top views (`MazeEpisodeEnv.frame`:
+    the demo being followed, κ on its suffix).
     """
 
     def __init__(self, spec: dict):
@@ -98,8 +99,44 @@ class MazeEpisodeEnv:
         success = np.array([bool(info["success"])])
         return None, success, success
 
-    def frame(self, i: int, controller, action) -> None:
-        return None  # the maze draws a figure of the kept traces (`draw_maze`)
+    def frame(self, i: int, controller, action) -> np.ndarray:
+        """A top view: walls, the planned suffix (orange) and the path so far (blue),
+        the agent, the goal (red) and κ, the suffix point nearest the agent (orange
+        ring), labelled with the demo the suffix comes from and κ's step in it."""
+        import cv2
+
+        grid = MazeGrid.from_env(self.env)
+        rows, cols = grid.walls.shape
+        cell = 48
+        img = np.full((rows * cell, cols * cell, 3), 255, np.uint8)
+
+        def px(xy):
+            xy = np.asarray(xy, np.float64).reshape(-1, 2)
+            u = (xy[:, 0] + grid.x_center) / grid.scaling * cell
+            v = (grid.y_center - xy[:, 1]) / grid.scaling * cell
+            return np.round(np.c_[u, v]).astype(np.int32)
+
+        for r, c in np.argwhere(grid.walls):
+            cv2.rectangle(img, (c * cell, r * cell), ((c + 1) * cell - 1, (r + 1) * cell - 1),
+                          (90, 90, 90), -1)  # fmt: skip
+        plan = getattr(controller, "plan_", None)
+        path = getattr(controller, "path_", None)
+        agent = self.obs["observation"][:2]
+        if path is not None:
+            cv2.polylines(img, [px(path).reshape(-1, 1, 2)], False, (255, 150, 40), 2, cv2.LINE_AA)
+            kappa = int(np.argmin(np.linalg.norm(path - agent, axis=1)))
+            cv2.circle(img, tuple(px(path[kappa])[0]), 8, (255, 140, 0), 2, cv2.LINE_AA)
+            label = f"demo {plan['demo']} t={plan['step'] + kappa}"
+            if getattr(controller, "follow", "gpi") != "gpi":
+                label += f" ({controller.follow})"
+            cv2.putText(img, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 120, 0), 1)
+        trace = np.array(self.trace)
+        if len(trace) > 1:
+            cv2.polylines(img, [px(trace).reshape(-1, 1, 2)], False, (40, 110, 220), 2, cv2.LINE_AA)
+        cv2.drawMarker(img, tuple(px(self.obs["desired_goal"])[0]), (220, 40, 40),
+                       cv2.MARKER_STAR, 16, 2)  # fmt: skip
+        cv2.circle(img, tuple(px(agent)[0]), 6, (40, 110, 220), -1, cv2.LINE_AA)
+        return img
 
     def record(self, i: int, stats, recorded: bool) -> dict:
         a, b = self.start_goal
