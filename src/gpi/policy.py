@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, replace
 from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
