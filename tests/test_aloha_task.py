@@ -119,6 +119,22 @@ def test_eval_through_the_harness_and_demo_seed_overlap_is_refused(demo_dir):
         evaluate("aloha", spec, (GEN, GEN + 2), max_steps=10, progress=False, workers=1)
 
 
+def test_an_aloha_recording_draws_both_grasp_points_of_each_demo(demo_dir, tmp_path):
+    pytest.importorskip("rerun")
+    from gpi.eval.harness import record_episodes
+    from gpi.eval.viz import read_recording
+
+    spec = {"task": "transfer-cube", "obs": "state", "demos": str(demo_dir[0]), "render": False}
+    (path,) = record_episodes("aloha", spec, [(300000, 0)], tmp_path, max_steps=12)
+    rec = read_recording(path)
+    assert rec["steps"]["/gpi/weight"] == list(range(12))
+    assert {"/camera", "/left_grasp/demo_0", "/right_grasp/kappa_0"} <= set(rec["entities"])
+    # H = 100: one search, then steps along its plan with κ advancing
+    assert rec["scalars"]["/gpi/queried"][:, 0].tolist() == [1.0] + [0.0] * 11
+    kappa = rec["scalars"]["/gpi/kappa"][:, 0]
+    assert np.all(np.diff(kappa) == 1.0)
+
+
 def test_sweep_of_aloha_runs_through_the_one_sweep(demo_dir, tmp_path):
     from gpi.eval.sweep import sweep
     from gpi.tasks.aloha.tune import aloha_sweep_task

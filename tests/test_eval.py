@@ -272,8 +272,8 @@ def test_pixel_observations_go_through_the_segment_encoder():
 # gpi.control.Controller declares; the scan reads every attribute taken on a
 # controller (names it is bound to: a local, or self.<name>) in the loop and in each
 # runner module (issue 26).
-DECLARED = {"queried", "reset", "begin", "act", "explain_last", "episode_info", "timings",
-            "nbytes", "to_dict"}  # fmt: skip
+DECLARED = {"queried", "reset", "begin", "act", "explain_last", "record_steps", "step_record",
+            "episode_info", "timings", "nbytes", "to_dict"}  # fmt: skip
 _SCANS = {
     "loop": ("gpi.eval.episodes", ("controller",)),
     "pusht": ("gpi.tasks.pusht.runner", ("ctl", "controller", "_ctl")),
@@ -312,7 +312,8 @@ def test_the_loop_and_runners_use_only_declared_controller_members(scope):
     assert _declared() == DECLARED
     assert used <= DECLARED, (scope, used - DECLARED)
     if scope == "loop":  # the scan sees the loop
-        assert {"reset", "begin", "act", "queried", "episode_info", "timings"} <= used
+        assert {"reset", "begin", "act", "queried", "episode_info", "timings", "record_steps",
+                "step_record"} <= used
 
 
 def test_no_runner_has_its_own_step_loop():

@@ -4,6 +4,7 @@ against `explain` of the observed state."""
 
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -62,10 +63,12 @@ def test_recording_matches_the_runtime_record(tmp_path):
         np.testing.assert_array_equal(rec["scalars"]["/gpi/demo"][t], r["demo"])
         assert rec["scalars"]["/gpi/excluded"][t, 0] == r["excluded"].size
     assert rec["scalars"]["/gpi/excluded"][1:, 0].min() > 0  # M = 2: the last queries' states
-    if shutil.which("rerun") or Path(".venv/bin/rerun").exists():
-        exe = shutil.which("rerun") or ".venv/bin/rerun"
-        done = subprocess.run([exe, "rrd", "verify", str(path)], capture_output=True, text=True)
-        assert done.returncode == 0, done.stderr
+    # Rerun's own CLI, installed with rerun-sdk beside this interpreter
+    exe = Path(sys.executable).parent / "rerun"
+    exe = str(exe) if exe.exists() else shutil.which("rerun")
+    assert exe, "rerun-sdk's `rerun` command is not installed"
+    done = subprocess.run([exe, "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
 
 
 def test_gpi_viz_records_the_episode_explain_describes(tmp_path):

@@ -206,7 +206,7 @@ class AlohaAdapter(Adapter):
                 kin = self.__dict__.setdefault("_kin", AlohaKinematics(self.task))
                 cache[key] = kin.grasp_poses(np.asarray(policy.demos_.states[rows, :N_JOINTS]))[0]
             P = cache[key]
-        return {"left grasp": P[:, 0], "right grasp": P[:, 1]}
+        return {"left_grasp": P[:, 0], "right_grasp": P[:, 1]}
 
     def to_dict(self) -> dict:
         return {"aloha_task": self.task, "obs": self.obs}

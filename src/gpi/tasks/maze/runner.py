@@ -119,16 +119,14 @@ class MazeEpisodeEnv:
         for r, c in np.argwhere(grid.walls):
             cv2.rectangle(img, (c * cell, r * cell), ((c + 1) * cell - 1, (r + 1) * cell - 1),
                           (90, 90, 90), -1)  # fmt: skip
-        plan = getattr(controller, "plan_", None)
-        path = getattr(controller, "path_", None)
+        plan = controller.episode_info(i)  # the plan's demo, step and suffix (`_path`)
+        path = plan.get("_path")
         agent = self.obs["observation"][:2]
         if path is not None:
             cv2.polylines(img, [px(path).reshape(-1, 1, 2)], False, (255, 150, 40), 2, cv2.LINE_AA)
             kappa = int(np.argmin(np.linalg.norm(path - agent, axis=1)))
             cv2.circle(img, tuple(px(path[kappa])[0]), 8, (255, 140, 0), 2, cv2.LINE_AA)
-            label = f"demo {plan['demo']} t={plan['step'] + kappa}"
-            if getattr(controller, "follow", "gpi") != "gpi":
-                label += f" ({controller.follow})"
+            label = f"demo {plan['plan_demo']} t={plan['plan_step'] + kappa}"
             cv2.putText(img, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 120, 0), 1)
         trace = np.array(self.trace)
         if len(trace) > 1:
