@@ -313,7 +313,7 @@ def test_the_loop_and_runners_use_only_declared_controller_members(scope):
     assert used <= DECLARED, (scope, used - DECLARED)
     if scope == "loop":  # the scan sees the loop
         assert {"reset", "begin", "act", "queried", "episode_info", "timings", "record_steps",
-                "step_record"} <= used
+                "step_record"} <= used  # fmt: skip
 
 
 def test_no_runner_has_its_own_step_loop():

@@ -275,7 +275,10 @@ def test_study_report_puts_each_finding_beside_its_figure(tiny_run, tmp_path):
     assert "we saw more. (**inconclusive**)" in text
     # the verdict table: study x preset x metric
     assert "| tiny | base | pc_success | **disagree** | we saw. |" in text
-    assert "figure.png" in text and "sigma=0.05" in text
+    # the figure is copied beside the page (a site serves only its own folder)
+    figure = f"figures/studies/{out.parent.name}_{out.name}.png"
+    assert f"]({figure})" in text and "sigma=0.05" in text
+    assert (doc.parent / figure).read_bytes() == (out / "figure.png").read_bytes()
 
 
 def test_resume_counts_a_file_from_before_a_new_config_field(tiny_run, monkeypatch, tmp_path):

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
+from pathlib import Path
 
 from gpi.cli.common import (
     add_executor_arguments,
@@ -27,7 +29,8 @@ from gpi.cli.common import (
 from gpi.data.pusht import PUSHT_DEMOS
 from gpi.eval.harness import evaluate, format_summary, record_episodes
 from gpi.eval.protocols import resolve_seeds
-from gpi.io import write_json
+from gpi.eval.viz import plot_recording, select_episodes
+from gpi.io import atomic_copy, write_json
 from gpi.tasks.adroit import AdroitConfig
 from gpi.tasks.aloha.policy import ALOHA_FRAMES, AlohaConfig
 from gpi.tasks.aloha.protocols import ALOHA_PROTOCOLS
@@ -143,19 +146,12 @@ def _evaluate(task: str, spec: dict, seeds, args, **kw) -> dict | None:
     """`evaluate`, or under `gpi viz` one episode (the first seed, policy seed 0)
     recorded to --out instead (None returned)."""
     if getattr(args, "viz_file", None):
-        import tempfile
-        from pathlib import Path
-
-        from gpi.io import atomic_copy
-
         out = Path(args.viz_file)
         with tempfile.TemporaryDirectory(dir=out.parent if out.parent.is_dir() else None) as tmp:
             (path,) = record_episodes(task, spec, [(seeds[0], 0)], tmp, kw.get("max_steps"))
             atomic_copy(path, out)
         print(out)
         if args.plot:
-            from gpi.eval.viz import plot_recording
-
             print(plot_recording(out, args.plot))
         return None
     if args.viz:
@@ -167,8 +163,6 @@ def _record_after(task: str, spec: dict, result: dict, args) -> None:
     """--viz: the chosen episodes of `result` replayed into recordings (listed)."""
     if not args.viz:
         return
-    from gpi.eval.viz import select_episodes
-
     chosen = select_episodes(result["per_episode"], args.viz_episodes)
     for path in record_episodes(task, spec, chosen, args.viz, result["max_steps"]):
         print(path)

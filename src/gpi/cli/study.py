@@ -14,7 +14,7 @@ from gpi.cli.common import (
     require,
 )
 from gpi.eval.study import run_study, study_markdown
-from gpi.io import write_text
+from gpi.io import atomic_copy, write_text
 from gpi.tasks.pusht.studies import PUSHT_STUDIES, pusht_study
 
 
@@ -48,8 +48,6 @@ def _cmd_study_pusht(args: argparse.Namespace) -> int:
 
 
 def _cmd_study_report(args: argparse.Namespace) -> int:
-    from gpi.io import atomic_copy
-
     doc = Path(args.out)
     pairs, copies = [], []
     for folder in args.folders:

@@ -31,6 +31,7 @@ import numpy as np
 
 from gpi.control import Controller
 from gpi.eval.video import write_mp4
+from gpi.eval.viz import write_recording
 
 __all__ = ["EpisodeEnv", "EpisodeStats", "episode_stream_seed", "run_episodes"]
 
@@ -105,8 +106,6 @@ def run_episodes(env: EpisodeEnv, controller: Controller, jobs: list, max_steps:
         record = env.record(i, stats[i], video is not None)
         record.update(controller.episode_info(i))
         if frames[i] and recording[k]:
-            from gpi.eval.viz import write_recording
-
             info = {"seed": int(seed), "policy_seed": int(policy_seed),
                     "success": bool(stats[i].success), "steps": int(stats[i].steps),
                     "max_reward": stats[i].max_reward}  # fmt: skip

@@ -31,6 +31,7 @@ from pathlib import Path
 
 from gpi.eval.episodes import episode_stream_seed
 from gpi.eval.results import build_results
+from gpi.eval.viz import require_rerun
 
 __all__ = [
     "evaluate",
@@ -194,9 +195,7 @@ def record_episodes(
     the task's prefix, seed, policy seed, success or fail). Episodes are
     deterministic from their seeds, so each is the episode an evaluation scored.
     Returns the recordings' paths in the order of `episodes`."""
-    from gpi.eval.viz import _require_rerun
-
-    _require_rerun()  # before the runner is built
+    require_rerun()  # before the runner is built
     spec = {**spec, "envs": 1}
     if "render" in spec:  # the tasks whose frames are rendered only on request
         spec["render"] = True

@@ -34,14 +34,20 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_recording", "read_recording", "plot_recording", "select_episodes",
-           "RECORDING_SUFFIX"]  # fmt: skip
+__all__ = [
+    "write_recording",
+    "read_recording",
+    "plot_recording",
+    "select_episodes",
+    "require_rerun",
+    "RECORDING_SUFFIX",
+]
 
 RECORDING_SUFFIX = ".rrd"
 SLOT_SERIES = ("demo", "kappa", "distance", "weight")
 
 
-def _require_rerun():
+def require_rerun():
     try:
         import rerun as rr
     except ImportError:
@@ -52,7 +58,7 @@ def _require_rerun():
 def write_recording(path: str | Path, steps: list[dict], info: dict) -> Path:
     """Log an episode's `steps` ({"frame", "observation", "action", "gpi"}) to a .rrd file
     (written to a temp file, then renamed)."""
-    rr = _require_rerun()
+    rr = require_rerun()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.rrd")
@@ -139,7 +145,7 @@ def read_recording(path: str | Path) -> dict:
     """A recording read back with Rerun's reader (`rerun.chunk.RrdReader`): {"entities":
     the entity paths, "steps": {entity: the steps logged}, "scalars": {entity: (T, c)}
     for the Scalars entities, "episode": the episode's properties}."""
-    _require_rerun()
+    require_rerun()
     from rerun.chunk import RrdReader
 
     rows: dict = {}
