@@ -753,7 +753,7 @@ def report_blocks(
     blocks = {"results": results_table(rest), "summary": summary_table()}
     encoders = encoders_table(rest)
     if encoders:
-        blocks["encoders"] = _ENCODERS_HEAD + encoders + "\n\n" + _ENCODERS_NOTE
+        blocks["encoders"] = _body(_ENCODERS_HEAD) + encoders + "\n\n" + _ENCODERS_NOTE
     for name, section in (("maze", maze_section), ("adroit", adroit_section),
                           ("robomimic", robomimic_section), ("aloha", aloha_section)):  # fmt: skip
         if groups[name]:
