@@ -257,6 +257,22 @@ def test_runner_through_the_harness(lift_file):
         evaluate("robomimic", spec, (GEN, GEN + 2), max_steps=5, progress=False)
 
 
+def test_a_recording_draws_the_demos_eef_paths_and_sums_to_the_action(lift_file, tmp_path):
+    pytest.importorskip("rerun")
+    from gpi.eval.harness import record_episodes
+    from gpi.eval.viz import read_recording
+
+    spec = {"task": "lift", "policy": "gpi", "demos": str(lift_file[0]), "render": False}
+    (path,) = record_episodes("robomimic", spec, [(300000, 0)], tmp_path, max_steps=8)
+    rec = read_recording(path)
+    assert rec["steps"]["/gpi/weight"] == list(range(8))
+    assert {"/camera", "/state/demo_0", "/state/kappa_0"} <= set(rec["entities"])
+    s = rec["scalars"]
+    # the runtime's action is the weighted sum of the two flows it logged
+    np.testing.assert_allclose(s["/gpi/progression"] + s["/gpi/attraction"], s["/gpi/action"],
+                               atol=1e-9)  # fmt: skip
+
+
 def test_expert_through_the_harness():
     from gpi.eval.harness import evaluate
 
