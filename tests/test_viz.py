@@ -141,3 +141,14 @@ def test_maze_recording_names_the_planned_demo(tmp_path):
     band = frames[0][:24].astype(int)  # the label "demo D t=T", orange, in the top band
     assert np.count_nonzero((band[..., 0] > 180) & (band[..., 2] < 120)) > 20
     assert not np.array_equal(frames[0], frames[-1])  # the agent moved
+
+
+def test_a_pixels_recording_logs_the_camera_image_and_the_agent_position(tmp_path):
+    """A dict observation of one env (rows with a leading axis of 1): its vector is the
+    agent position, its image the 96×96 pixels (before: neither was logged)."""
+    out = tmp_path / "px.rrd"
+    assert main(["viz", "pusht", "--obs", "pixels", "--seed", "100000", "--max-steps", "4",
+                 "--out", str(out), "--quiet"]) == 0  # fmt: skip
+    rec = read_recording(out)
+    assert {"/env/pixels", "/env/observation", "/gpi/weight"} <= set(rec["entities"])
+    assert rec["scalars"]["/env/observation"].shape == (4, 2)

@@ -7,7 +7,8 @@ and `write_recording` logs them with rerun-sdk (the `viz` extra; imported only
 here, when a recording is written). Entities, on the timeline "step":
 
 * ``camera``: the task's frame (where it has one);
-* ``env/observation``, ``env/action``: what the env gave and took, and
+* ``env/observation``, ``env/action``: what the env gave and took (a dict
+  observation: its vectors, and its images as ``env/<key>``), and
   ``env/reward``, ``env/success``: what that action brought;
 * ``gpi/query``: the state the search ran from (noise included), ``gpi/queried``
   (1: a search, 0: a step along the plan of an action horizon),
@@ -79,6 +80,8 @@ def write_recording(path: str | Path, steps: list[dict], info: dict) -> Path:
                 v = _vector(step.get(name))
                 if v is not None:
                     rec.log(f"env/{name}", rr.Scalars(v))
+            for key, image in _images(step.get("observation")).items():  # what a camera saw
+                rec.log(f"env/{key}", rr.Image(image))
             if step.get("reward") is not None:  # the reward and success the action brought
                 rec.log("env/reward", rr.Scalars([step["reward"]]))
             if "success" in step:
@@ -120,14 +123,27 @@ def write_recording(path: str | Path, steps: list[dict], info: dict) -> Path:
 
 
 def _vector(v) -> np.ndarray | None:
-    """A 1-D numeric array of an observation or action (a dict: its 1-D entries)."""
+    """A 1-D numeric array of an observation or action (a dict: its vector entries, in
+    order; one env's rows may keep a leading axis of 1)."""
     if v is None:
         return None
     if isinstance(v, dict):
-        parts = [np.ravel(x) for x in v.values() if np.ndim(x) == 1]
+        parts = [np.ravel(x) for x in v.values() if np.squeeze(np.asarray(x)).ndim == 1]
         return np.concatenate(parts).astype(np.float64) if parts else None
     a = np.asarray(v)
     return a.astype(np.float64).ravel() if a.ndim <= 1 and a.dtype.kind in "biuf" else None
+
+
+def _images(v) -> dict:
+    """The image entries (H, W, 3) of a dict observation (uint8), by key."""
+    if not isinstance(v, dict):
+        return {}
+    out = {}
+    for key, x in v.items():
+        x = np.squeeze(np.asarray(x))
+        if x.ndim == 3 and x.shape[-1] in (3, 4) and x.dtype == np.uint8:
+            out[str(key)] = np.ascontiguousarray(x[..., :3])
+    return out
 
 
 def _log_curve(rr, rec, strip: str, point: str, pts: np.ndarray, kappa: float, label: str):
