@@ -128,6 +128,13 @@ def test_maze_recording_names_the_planned_demo(tmp_path):
     assert np.all(rec["scalars"]["/gpi/weight"] == 1.0)
     assert len(set(rec["scalars"]["/gpi/demo"][:, 0])) == 1
     assert rec["scalars"]["/gpi/kappa"][-1, 0] > rec["scalars"]["/gpi/kappa"][0, 0]
+    # κ's point is drawn on the suffix where the follower found it (κ counts from the
+    # planned demo's first step, the suffix from the plan's): within d(x | Γ) of the agent
+    # up to half a sample (before: it was drawn plan_step samples further on)
+    point = rec["points"]["/state/kappa_0"][:10, 0]
+    agent = rec["scalars"]["/env/observation"][:10, :2]
+    gap = np.linalg.norm(point - agent, axis=1) - rec["scalars"]["/gpi/distance"][:10, 0]
+    assert np.all(gap < 0.06), gap
     # the overlay video without Rerun: top views naming the demo followed
     video = tmp_path / "video"
     assert main(["eval", "maze", "--maze", "umaze", "--seed", "3", "--episodes", "1", "--demos",

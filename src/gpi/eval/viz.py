@@ -108,8 +108,9 @@ def write_recording(path: str | Path, steps: list[dict], info: dict) -> Path:
             if top != dominant:
                 rec.log("gpi/log", rr.TextLog(f"step {t}: demo {top} dominates"))
                 dominant = top
+            start = g.get("curve_start", 0.0)  # κ of each curve's first point
             for k, curves in enumerate(g.get("curves") or []):
-                kappa = float(g["index"][k])
+                kappa = float(g["index"][k]) - start
                 for view, pts in curves.items():
                     _log_curve(rr, rec, f"{view}/demo_{k}", f"{view}/kappa_{k}", pts, kappa,
                                label=f"demo {int(g['demo'][k])} (k={k})")  # fmt: skip
@@ -160,11 +161,13 @@ def _log_curve(rr, rec, strip: str, point: str, pts: np.ndarray, kappa: float, l
 def read_recording(path: str | Path) -> dict:
     """A recording read back with Rerun's reader (`rerun.chunk.RrdReader`): {"entities":
     the entity paths, "steps": {entity: the steps logged}, "scalars": {entity: (T, c)}
-    for the Scalars entities, "episode": the episode's properties}."""
+    for the Scalars entities, "points": {entity: (T, P, 2|3)} for the point entities,
+    "episode": the episode's properties}."""
     require_rerun()
     from rerun.chunk import RrdReader
 
     rows: dict = {}
+    points: dict = {}
     episode: dict = {}
     for chunk in RrdReader(str(path)).store().stream().to_chunks():
         entity = str(chunk.entity_path)
@@ -180,13 +183,18 @@ def read_recording(path: str | Path) -> dict:
         values = batch.column("Scalars:scalars").to_pylist() if "Scalars:scalars" in names else None
         for i, t in enumerate(steps):
             rows.setdefault(entity, {})[t] = None if values is None else values[i]
+        for col in ("Points2D:positions", "Points3D:positions"):
+            if col in names:
+                for t, v in zip(steps, batch.column(col).to_pylist()):
+                    points.setdefault(entity, {})[t] = v
     scalars = {
         e: np.array([v[t] for t in sorted(v)], np.float64)
         for e, v in rows.items()
         if all(x is not None for x in v.values())
     }
+    points_by_step = {e: np.array([v[t] for t in sorted(v)], np.float64) for e, v in points.items()}
     return {"entities": sorted(rows), "steps": {e: sorted(v) for e, v in rows.items()},
-            "scalars": scalars, "episode": episode}  # fmt: skip
+            "scalars": scalars, "points": points_by_step, "episode": episode}  # fmt: skip
 
 
 def plot_recording(path: str | Path, out: str | Path) -> Path:

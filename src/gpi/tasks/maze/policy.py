@@ -247,12 +247,14 @@ class MazeController(ControllerBase):
 
     def step_record(self, env_id: int) -> dict | None:
         """The follower's record, its demo and κ named in the planner's demos: the
-        suffix is demo `plan_demo` from step `plan_step` on (then a straight tail)."""
+        suffix is demo `plan_demo` from step `plan_step` on (then a straight tail), and
+        its curve starts there (`curve_start`)."""
         rec = None if self.inner_ is None else self.inner_.step_record(env_id)
         if rec is not None:
             used = rec["demo"] >= 0
             rec["demo"] = np.where(used, self.plan_["demo"], -1)
             rec["index"] = np.where(used, rec["index"] + self.plan_["step"], np.nan)
+            rec["curve_start"] = float(self.plan_["step"])
         return rec
 
     def episode_info(self, env_id: int) -> dict:
