@@ -29,7 +29,7 @@ from gpi.cli.common import (
 from gpi.data.pusht import PUSHT_DEMOS
 from gpi.eval.harness import evaluate, format_summary, record_episodes
 from gpi.eval.protocols import resolve_seeds
-from gpi.eval.viz import plot_recording, select_episodes
+from gpi.eval.viz import RECORDING_SUFFIX, plot_recording, select_episodes
 from gpi.io import atomic_copy, write_json
 from gpi.tasks.adroit import AdroitConfig
 from gpi.tasks.aloha.policy import ALOHA_FRAMES, AlohaConfig
@@ -537,7 +537,7 @@ def add_parsers(sub) -> None:
 
 def _cmd_viz(args: argparse.Namespace) -> int:
     """`gpi viz TASK --seed S … --out FILE.rrd`: the eval command, one episode recorded."""
-    if not args.out or not str(args.out).endswith(".rrd"):
+    if not args.out or not str(args.out).endswith(RECORDING_SUFFIX):
         raise ValueError(f"--out: a recording FILE.rrd, got {args.out!r}")
     if getattr(args, "seed", None) is None:
         raise ValueError("--seed S: the episode to record")

@@ -31,7 +31,7 @@ import numpy as np
 
 from gpi.control import Controller
 from gpi.eval.video import write_mp4
-from gpi.eval.viz import write_recording
+from gpi.eval.viz import RECORDING_SUFFIX, write_recording
 
 __all__ = ["EpisodeEnv", "EpisodeStats", "episode_stream_seed", "run_episodes"]
 
@@ -183,7 +183,7 @@ def run_episodes(env: EpisodeEnv, controller: Controller, jobs: list, max_steps:
 
 
 def _is_recording(path) -> bool:
-    return path is not None and str(path).endswith(".rrd")
+    return path is not None and str(path).endswith(RECORDING_SUFFIX)
 
 
 def _tagged(env: EpisodeEnv, path: str, stats: EpisodeStats) -> Path:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 from gpi.eval.episodes import episode_stream_seed
 from gpi.eval.results import build_results
-from gpi.eval.viz import require_rerun
+from gpi.eval.viz import RECORDING_SUFFIX, require_rerun
 
 __all__ = [
     "evaluate",
@@ -202,7 +202,10 @@ def record_episodes(
     runner = _runner_class(task)(spec)
     if max_steps is None:
         max_steps = runner.describe().get("max_steps")
-    jobs = [(int(s), int(p), str(Path(out_dir) / f"seed{s}_policy{p}.rrd")) for s, p in episodes]
+    jobs = [
+        (int(s), int(p), str(Path(out_dir) / f"seed{s}_policy{p}{RECORDING_SUFFIX}"))
+        for s, p in episodes
+    ]
     out = runner.run_batch(jobs, max_steps)
     return [e["_recording"] for e in out["episodes"]]
 
