@@ -747,24 +747,34 @@ def report_blocks(
     paths: list[str | Path], bench=None, compare=None, lerobot=None, executors=None
 ) -> dict[str, str]:
     """Every block the results files give (see `block_markers`), by name."""
+    return _report(paths, bench, compare, lerobot, executors)[1]
+
+
+def _report(paths, bench, compare, lerobot, executors) -> tuple[dict, dict]:
+    """Each results file read once: the sections of docs/results.md in its order (each
+    with its heading) and the pages' blocks."""
     tasks = {p: json.loads(Path(p).read_text()).get("task", "") for p in paths}
     groups = {name: [p for p in paths if test(tasks[p])] for name, test in _TASK_GROUPS.items()}
     rest = [p for p in paths if not any(p in g for g in groups.values())]
-    blocks = {"results": results_table(rest), "summary": summary_table()}
+    sections: dict[str, str] = {}
     encoders = encoders_table(rest)
     if encoders:
-        blocks["encoders"] = _body(_ENCODERS_HEAD) + encoders + "\n\n" + _ENCODERS_NOTE
+        sections["encoders"] = _ENCODERS_HEAD + encoders + "\n\n" + _ENCODERS_NOTE
+    if compare is not None:
+        sections["compare"] = compare_section(compare)
     for name, section in (("maze", maze_section), ("adroit", adroit_section),
                           ("robomimic", robomimic_section), ("aloha", aloha_section)):  # fmt: skip
         if groups[name]:
-            blocks[name] = _body(section(groups[name]))
-    if compare is not None:
-        blocks["compare"] = format_compare(json.loads(Path(compare).read_text()))
+            sections[name] = section(groups[name])
     for name, path, section in (("lerobot", lerobot, lerobot_section),
                                 ("bench", bench, bench_section),
                                 ("executors", executors, executors_section)):  # fmt: skip
         if path is not None:
-            blocks[name] = _body(section(path))
+            sections[name] = section(path)
+    blocks = {"results": results_table(rest), "summary": summary_table()}
+    blocks.update({name: _body(text) for name, text in sections.items()})
+    if compare is not None:  # the README's block: the table and ratios alone
+        blocks["compare"] = format_compare(json.loads(Path(compare).read_text()))
     # the benches every `make` target writes to a fixed place
     for name, path, section in BENCH_BLOCKS:
         if Path(path).exists():
@@ -775,7 +785,7 @@ def report_blocks(
         blocks["aloha-bench"] = aloha_bench_section(
             pixels if Path(pixels).exists() else None, segment
         )
-    return blocks
+    return sections, blocks
 
 
 BENCH_BLOCKS = [
@@ -805,15 +815,8 @@ def write_report(
 ) -> str:
     """Write every section to `out` (docs/results.md) and fill the generated blocks of
     the README and of `pages`; return the main table."""
-    tasks = {p: json.loads(Path(p).read_text()).get("task", "") for p in paths}
-    grouped = [p for p in paths if any(test(tasks[p]) for test in _TASK_GROUPS.values())]
-    maze = [p for p in paths if _TASK_GROUPS["maze"](tasks[p])]
-    adroit = [p for p in paths if tasks[p] == "adroit"]
-    robomimic = [p for p in paths if tasks[p] == "robomimic"]
-    aloha = [p for p in paths if tasks[p] == "aloha"]
-    blocks = report_blocks(paths, bench, compare, lerobot, executors)
-    paths = [p for p in paths if p not in grouped]
-    table = results_table(paths)
+    sections, blocks = _report(paths, bench, compare, lerobot, executors)
+    table = blocks["results"]
     if out is not None:
         text = (
             "# Results\n\n"
@@ -826,25 +829,8 @@ def write_report(
             "the evaluation workers (2 on this machine, sharing 2 cores), so it is indicative.\n\n"
             f"{table}\n"
         )
-        encoders = encoders_table(paths)
-        if encoders:
-            text += "\n" + _ENCODERS_HEAD + encoders + "\n\n" + _ENCODERS_NOTE + "\n"
-        if compare is not None:
-            text += "\n" + compare_section(compare) + "\n"
-        if maze:
-            text += "\n" + maze_section(maze) + "\n"
-        if adroit:
-            text += "\n" + adroit_section(adroit) + "\n"
-        if robomimic:
-            text += "\n" + robomimic_section(robomimic) + "\n"
-        if aloha:
-            text += "\n" + aloha_section(aloha) + "\n"
-        if lerobot is not None:
-            text += "\n" + lerobot_section(lerobot) + "\n"
-        if bench is not None:
-            text += "\n" + bench_section(bench) + "\n"
-        if executors is not None:
-            text += "\n" + executors_section(executors) + "\n"
+        for section in sections.values():
+            text += "\n" + section + "\n"
         write_text(out, text)
     for page in ([readme] if readme is not None else []) + list(pages):
         fill_blocks(page, blocks)
