@@ -203,8 +203,11 @@ class AlohaAdapter(Adapter):
             cache = self.__dict__.setdefault("_curves", {})
             key = (int(rows[0]), int(rows.size))
             if key not in cache:
-                kin = self.__dict__.setdefault("_kin", AlohaKinematics(self.task))
-                cache[key] = kin.grasp_poses(np.asarray(policy.demos_.states[rows, :N_JOINTS]))[0]
+                if getattr(self, "_kin", None) is None:  # built once, on the first demo drawn
+                    self._kin = AlohaKinematics(self.task)
+                cache[key] = self._kin.grasp_poses(
+                    np.asarray(policy.demos_.states[rows, :N_JOINTS])
+                )[0]
             P = cache[key]
         return {"left_grasp": P[:, 0], "right_grasp": P[:, 1]}
 

@@ -70,7 +70,8 @@ class MazeEpisodeEnv:
 
     def __init__(self, maze: str, perturb: bool, controller: MazeController):
         self.env = make_maze_env(maze, continuing_task=False)
-        self.cells = MazeGrid.from_env(self.env).free_cells
+        self.grid = MazeGrid.from_env(self.env)
+        self.cells = self.grid.free_cells
         self.perturb, self.controller = perturb, controller
         self.video_prefix = f"maze_{maze}_"
 
@@ -105,7 +106,7 @@ class MazeEpisodeEnv:
         ring), labelled with the demo the suffix comes from and κ's step in it."""
         import cv2
 
-        grid = MazeGrid.from_env(self.env)
+        grid = self.grid
         rows, cols = grid.walls.shape
         cell = 48
         img = np.full((rows * cell, cols * cell, 3), 255, np.uint8)
