@@ -350,23 +350,24 @@ def _edit_npz_header(path, edit):
 def test_an_edited_policy_file_is_refused(tmp_path):
     """Before: a header edited to k = 0 or actuated [1, 0] loaded, the edit reported
     or acting silently (x and y targets swapped)."""
+    import gpi
     from gpi import GPIPolicy
     from gpi.data.gpi_npz import write_gpi_npz
-    from gpi.fit import DataPolicy, fit_from_data
+    from gpi.declared import save_declared
+    from gpi.fit import fit_from_data
 
     demos = load_demos(_zarr(tmp_path / "d.zarr"))
     src = write_gpi_npz(demos, tmp_path / "d.npz")
-    pol = fit_from_data(src, action_kind="target", actuated=[0, 1])
-    pol.save(tmp_path / "p.npz")
-    DataPolicy.load(tmp_path / "p.npz")  # intact: loads
+    save_declared(tmp_path / "p.npz", fit_from_data(src, action_kind="target", actuated=[0, 1]))
+    gpi.load(tmp_path / "p.npz")  # intact: loads
     for edit in (lambda m: m["params"].update(k=50),
-                 lambda m: m["metadata"].update(actuated=[1, 0]),
-                 lambda m: m["metadata"].update(actuated=[0, 9])):  # fmt: skip
+                 lambda m: m["metadata"]["spec"]["action"].update(drives=["x2-4"]),
+                 lambda m: m["metadata"]["widths"].update({"x0-1": 9})):  # fmt: skip
         bad = tmp_path / "bad.npz"
         bad.write_bytes((tmp_path / "p.npz").read_bytes())
         _edit_npz_header(bad, edit)
         with pytest.raises(ValueError, match="edited or damaged"):
-            DataPolicy.load(bad)
+            gpi.load(bad)
     arr = tmp_path / "arr.npz"  # a flipped payload value: detected too
     with np.load(tmp_path / "p.npz") as z:
         arrays = {k: z[k].copy() for k in z.files}
@@ -376,19 +377,23 @@ def test_an_edited_policy_file_is_refused(tmp_path):
         GPIPolicy.load(arr)
 
 
-def test_dataset_metadata_that_disagrees_with_the_fit_is_refused(tmp_path):
-    """`DataPolicy.act` adds the state's actuated coordinates by the dataset metadata's
-    list: one that is not the policy's (re-saved with a valid checksum) is refused."""
+def test_a_declaration_that_disagrees_with_the_fit_is_refused(tmp_path):
+    """The adapter adds the state's driven coordinates to target actions by the
+    declaration: one whose parts put them elsewhere than the fitted demos' actuated map
+    (re-saved with a valid checksum) is refused, naming the field."""
+    import gpi
     from gpi.data.gpi_npz import write_gpi_npz
-    from gpi.fit import DataPolicy, fit_from_data
+    from gpi.declared import save_declared
+    from gpi.fit import fit_from_data
 
     demos = load_demos(_zarr(tmp_path / "d.zarr"))
-    pol = fit_from_data(write_gpi_npz(demos, tmp_path / "d.npz"), action_kind="target",
+    ctl = fit_from_data(write_gpi_npz(demos, tmp_path / "d.npz"), action_kind="target",
                         actuated=[0, 1])  # fmt: skip
-    pol.meta["actuated"] = [1, 0]
-    pol.save(tmp_path / "p.npz")
-    with pytest.raises(ValueError, match="field 'actuated'"):
-        DataPolicy.load(tmp_path / "p.npz")
+    meta = ctl.policy_.metadata_
+    meta["spec"]["state"] = meta["spec"]["state"][::-1]  # the driven part now comes second
+    save_declared(tmp_path / "p.npz", ctl)
+    with pytest.raises(ValueError, match="field 'spec'"):
+        gpi.load(tmp_path / "p.npz")
 
 
 @pytest.mark.parametrize("fmt", ["gpi-npz", "minari"])
@@ -405,7 +410,7 @@ def test_policies_fitted_on_npz_and_minari_store_real_state_keys(tmp_path, monke
 
         monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "root"))
         src = convert_demos(src, tmp_path / "tiny-v0", "minari")
-    keys = fit_from_data(src, actuated=[0, 1]).meta["state_keys"]
+    keys = fit_from_data(src, actuated=[0, 1]).adapter_.spec.state_keys
     assert keys == (["observations"] if fmt == "gpi-npz" else ["observation"]), keys
 
 
@@ -441,7 +446,7 @@ def test_keypoints_that_are_not_the_T_are_refused():
     for kp in (np.zeros((1, 16), np.float32), rng.uniform(0, 512, (1, 16)).astype(np.float32)):
         batch = {"observation.state": np.full((1, 2), 256.0, np.float32),
                  "observation.environment_state": kp}  # fmt: skip
-        with pytest.raises(ValueError, match=r"row 0 is not the T's 8 keypoints"):
+        with pytest.raises(ValueError, match=r"row 0 is not the body's 8 keypoints"):
             adapter.act(batch)
     from gpi.tasks.pusht.lerobot import tee_keypoints_local
 

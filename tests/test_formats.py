@@ -274,7 +274,9 @@ def test_minari_dataset_reads_with_the_last_observation_dropped(tmp_path, monkey
 def test_fit_data_target_actions_act_in_the_dataset_units(tmp_path):
     """Target actions: on a demo state the policy returns that demo's target (on the
     curve the attraction is zero; the progression is the demo's own offset)."""
-    from gpi.fit import DataPolicy, fit_from_data
+    import gpi
+    from gpi.declared import save_declared
+    from gpi.fit import fit_from_data
 
     rng = np.random.default_rng(1)
     eps = []
@@ -294,11 +296,13 @@ def test_fit_data_target_actions_act_in_the_dataset_units(tmp_path):
         fps=10,
     )
     pol = fit_from_data(root, action_kind="target", k=1, projection="sample")
-    assert pol.meta["actuated"] == [0, 1] and pol.meta["state_names"] == ["a", "b"]
+    assert pol.adapter_.actuated.tolist() == [0, 1]
     x = eps[1]["observation.state"][10].astype(np.float32).astype(np.float64)
     np.testing.assert_allclose(pol.act(x), eps[1]["action"][10], atol=1e-5)
-    pol.save(tmp_path / "p.npz")
-    back = DataPolicy.load(tmp_path / "p.npz")
+    # a LeRobot batch (a dict by the dataset's keys) gives the same action
+    np.testing.assert_array_equal(pol.act({"observation.state": x[None]})[0], pol.act(x))
+    save_declared(tmp_path / "p.npz", pol)
+    back = gpi.load(tmp_path / "p.npz")
     np.testing.assert_array_equal(back.act(x), pol.act(x))
 
 
@@ -308,7 +312,7 @@ def test_fit_data_needs_actuated_when_sizes_differ_and_names_do_not_match():
     with pytest.raises(ValueError, match="--actuated"):
         fit_from_data(V30, state_keys=["observation.state"])  # 3-D state, 2-D action "vx, vy"
     pol = fit_from_data(V30, actuated=[0, 1], metric="euclidean:x,y;euclidean:xy:env")
-    assert pol.policy.metric_.terms[1].role == "env" and pol.act(np.zeros(3)).shape == (2,)
+    assert pol.policy_.metric_.terms[1].role == "env" and pol.act(np.zeros(3)).shape == (2,)
 
 
 def test_cli_fit_data_serves_every_format(tmp_path, monkeypatch):

@@ -120,7 +120,8 @@ class ControllerBase:
 class Adapter:
     """The task-specific part of a GPI controller; the defaults are the identity.
 
-    `features(obs)`: env observations (B, …) → the policy's states (B, n);
+    `observe(obs)`: what the env gives (an array, or a dict of arrays by key) → a
+    batch of env states; `features(obs)`: env states (B, …) → the policy's states (B, n);
     `env_action(obs, u, runtime)`: the runtime's output u (B, m) → env actions;
     `world_point(obs_row, point)`: a demo point (n,) → the env coordinates drawn
     on videos (None: not drawn). `curves(obs_row, policy, rows)`: demo states
@@ -135,6 +136,13 @@ class Adapter:
 
     needs_query = False
     curve_coords: tuple | None = None  # state coordinates drawn as curves (see the doc)
+
+    def observe(self, obs) -> tuple[np.ndarray, bool]:
+        """Env observations → (a batch of env states (B, …) as `features` and
+        `env_action` read them, whether `obs` was one observation unbatched)."""
+        obs = np.asarray(obs, dtype=np.float64)
+        single = obs.ndim == 1
+        return (obs[None] if single else obs), single
 
     def features(self, obs: np.ndarray) -> np.ndarray:
         return np.asarray(obs, dtype=np.float64)
@@ -215,9 +223,7 @@ class GPIController(ControllerBase):
 
     def act(self, obs) -> np.ndarray:
         rt = self._runtime()
-        obs = np.asarray(obs, dtype=np.float64)
-        single = obs.ndim == 1
-        batch = obs[None] if single else obs
+        batch, single = self.adapter_.observe(obs)
         u = rt.step(self.adapter_.features(batch))
         self.queried = rt.queried
         self._last_obs = batch
@@ -228,8 +234,19 @@ class GPIController(ControllerBase):
         """What a fresh query at one observation composes (`GPIPolicy.explain` on its
         state: demos, time indices, distances, weights, flows)."""
         self._runtime()
-        x = self.adapter_.features(np.asarray(obs, dtype=np.float64)[None])[0]
-        return self.policy_.explain(x)
+        batch, single = self.adapter_.observe(obs)
+        if not single:
+            raise ValueError(f"explain: one observation, got a batch of {len(batch)}")
+        return self.policy_.explain(self.adapter_.features(batch)[0])
+
+    def resize(self, n_envs: int) -> None:
+        """Act for `n_envs` envs from now on (every env starts afresh; `reset` them)."""
+        if int(n_envs) < 1:
+            raise ValueError(f"n_envs: expected >= 1, got {n_envs}")
+        rt = self._runtime()
+        self.n_envs = int(n_envs)
+        self.queried = np.ones(self.n_envs, dtype=bool)
+        self.bind(self.policy_, self.adapter_, rt.options)
 
     def explain_last(self, env_id: int) -> dict | None:
         rt = self.runtime

@@ -1,20 +1,25 @@
-"""GPI from any dataset: `fit_from_data(path, …)` → a `DataPolicy` that acts in the
-dataset's own units, saved as one npz (no pickle).
+"""`gpi fit --data`: GPI from any dataset, through a declaration (`gpi.spec.TaskSpec`).
 
-The dataset is read through `gpi.data.load_demos` (LeRobot, the Diffusion Policy
-zarr, robomimic HDF5, Minari, npz). Its state is the named keys concatenated;
-the metric, unless given, is one Euclidean term over the whole state. Actions are
-of one of two kinds:
+`fit_from_data(path, spec=S)` fits the declared task (`gpi.declared.fit_declared`).
+Without a declaration, the command-line flags make one (`spec_from_flags`): the state
+is the named keys concatenated (the format's default key without them), split into
+parts only where the action drives some coordinates and not others; the metric is
+the `--metric` spec over that state (default: one Euclidean term over all of it), the
+frame the world's. Actions are of one of two kinds:
 
 * "delta": the action displaces the actuated state coordinates (a velocity per
   step): GPI composes it directly;
 * "target": the action is where the actuated coordinates should go (joint
   position targets, as most LeRobot arms record): GPI works on the offset
-  u = a − x[actuated] and `act` returns x[actuated] + π(x).
+  u = a − x[actuated] and acts x[actuated] + π(x).
 
 `actuated` says which state coordinate each action coordinate drives. Without it:
 every coordinate when the state and action have the same size, else the state
 coordinates whose feature names equal the action's (LeRobot lists both).
+
+Either way the result is the one GPI controller (`gpi.control.GPIController`) with
+the declaration's adapter and runtime; `gpi.declared.save_declared` writes it and
+`gpi.load` reads it back.
 """
 
 from __future__ import annotations
@@ -23,24 +28,18 @@ import os
 
 import numpy as np
 
+from gpi.control import GPIController, GPIParams
 from gpi.data import load_demos
 from gpi.data.registry import format_names
-from gpi.demos import actuated_to_list, parse_actuated, real_array
-from gpi.metrics import Euclidean, parse_metric_spec
-from gpi.policy import GPIPolicy
+from gpi.declared import fit_declared
+from gpi.demos import parse_actuated
+from gpi.spec import ACTION_KINDS, NONE, ActionDecl, Part, TaskSpec
 
-__all__ = ["ACTION_KINDS", "DataPolicy", "fit_from_data"]
-
-ACTION_KINDS = ("delta", "target")
-def _read(path, format: str, state_keys, action_key):
-    if format not in format_names():
-        raise ValueError(f"format: expected one of {format_names()}, got {format!r}")
-    return load_demos(path, format=format, state_keys=state_keys, action_key=action_key)
+__all__ = ["ACTION_KINDS", "fit_from_data", "spec_from_flags"]
 
 
 def _state_keys(demos) -> list[str]:
-    """The names of the arrays the state was read from, as the reader records them (a
-    policy file keeps them: LeRobot's plugin looks these keys up in its batch)."""
+    """The names of the arrays the state was read from, as the reader records them."""
     keys = demos.info.get("state_keys") or demos.info.get("obs_keys")
     if not keys or not all(isinstance(k, str) and k for k in keys):
         raise ValueError(f"{demos.path}: the {demos.format} reader recorded no state keys")
@@ -73,61 +72,29 @@ def _default_actuated(n: int, m: int, state_names, action_names) -> list[int]:
     )
 
 
-class DataPolicy:
-    """A GPIPolicy fitted on a dataset, with what it takes to act in its units:
-    `act(state)` for a state (n,) or a batch (B, n); `explain(state)` as GPIPolicy's."""
-
-    def __init__(self, policy: GPIPolicy, meta: dict):
-        self.policy = policy
-        self.meta = meta
-        self.action_kind = meta["action_kind"]
-
-    @property
-    def state_dim(self) -> int:
-        return int(self.meta["state_dim"])
-
-    def act(self, state) -> np.ndarray:
-        X = real_array(state, "state")
-        batch = X if X.ndim == 2 else X[None]
-        if batch.shape[1] != self.state_dim:
-            raise ValueError(
-                f"state: expected {self.state_dim} coordinates "
-                f"({self.meta['state_keys']}), got {batch.shape[1]}"
-            )
-        u = self.policy.act_batch(batch)
-        if self.action_kind == "target":
-            u = u + batch[:, np.asarray(self.meta["actuated"], np.int64)]
-        return u if X.ndim == 2 else u[0]
-
-    def explain(self, state) -> dict:
-        return self.policy.explain(np.asarray(state, np.float64))
-
-    def reset(self, seed=None, env_ids=None) -> None:
-        """Stateless: nothing to forget."""
-
-    def save(self, path: str | os.PathLike) -> None:
-        self.policy.save(path, metadata={"kind": "data", **self.meta})
-
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> DataPolicy:
-        policy = GPIPolicy.load(path)
-        meta = dict(policy.metadata_)
-        if meta.pop("kind", None) != "data" or meta.get("action_kind") not in ACTION_KINDS:
-            raise ValueError(
-                f"{path}: not a policy file of `gpi fit --data` (no dataset metadata inside)"
-            )
-        if meta.get("actuated") != actuated_to_list(policy.demos_.actuated):
-            # `act` adds the state's actuated coordinates to target actions by this list
-            raise ValueError(f"{path}: field 'actuated' {meta.get('actuated')!r} of the dataset "
-                             "metadata is not the fitted policy's "
-                             f"{actuated_to_list(policy.demos_.actuated)}")  # fmt: skip
-        return cls(policy, meta)
-
-    def to_dict(self) -> dict:
-        return {"name": "gpi", **{k: self.meta[k] for k in ("source", "format", "action_kind")}}
+def _runs(idx: np.ndarray, n: int, key_bounds: list[tuple[str, int, int]]):
+    """The state split into parts, in coordinate order: runs of driven coordinates that
+    the action takes in the same order, and the undriven stretches between them; no
+    part crosses a key. Returns [(key, first, stop, driven)], and the parts the action
+    drives, in its order."""
+    pos = {int(c): j for j, c in enumerate(idx) if c >= 0}
+    parts = []
+    for key, a, b in key_bounds:
+        c = a
+        while c < b:
+            e = c + 1
+            if c in pos:
+                while e < b and e in pos and pos[e] == pos[e - 1] + 1:
+                    e += 1
+            else:
+                while e < b and e not in pos:
+                    e += 1
+            parts.append((key, a, c, e, c in pos))
+            c = e
+    return parts
 
 
-def fit_from_data(
+def spec_from_flags(
     path: str | os.PathLike,
     *,
     format: str = "auto",
@@ -136,52 +103,87 @@ def fit_from_data(
     metric: str | None = None,
     actuated=None,
     action_kind: str = "delta",
-    **policy_params,
-) -> DataPolicy:
-    """Read the dataset at `path`, fit GPI on it; `metric`: a spec of
-    `gpi.metrics.parse_metric_spec` (None: Euclidean over the whole state);
-    `policy_params`: GPIPolicy's (k, beta, lambda1, lambda2, backend, …)."""
-
+    name: str = "custom",
+    **gpi_params,
+) -> TaskSpec:
+    """The declaration the flags of `gpi fit --data` make (see the module doc);
+    `gpi_params`: GPIParams' fields (k, beta, lambda1, lambda2, projection, backend,
+    runtime options flat) and stop_at_end."""
     if action_kind not in ACTION_KINDS:
         raise ValueError(f"action_kind: expected one of {ACTION_KINDS}, got {action_kind!r}")
-    demos = _read(path, format, state_keys, action_key)
-    states = [np.asarray(o, np.float64).reshape(len(o), -1) for o in demos.observations]
-    actions = [np.asarray(a, np.float64).reshape(len(a), -1) for a in demos.actions]
-    n, m = states[0].shape[1], actions[0].shape[1]
+    if format not in format_names():
+        raise ValueError(f"format: expected one of {format_names()}, got {format!r}")
+    demos = load_demos(path, format=format, state_keys=state_keys, action_key=action_key)
+    keys = _state_keys(demos)
+    n = int(np.asarray(demos.observations[0]).reshape(len(demos.observations[0]), -1).shape[1])
+    m = int(np.asarray(demos.actions[0]).reshape(len(demos.actions[0]), -1).shape[1])
     state_names, action_names = _names(demos, "state"), _names(demos, "action")
     if actuated is None:
         actuated = _default_actuated(n, m, state_names, action_names)
     idx = parse_actuated(actuated, n)
     if len(idx) != m:
         raise ValueError(f"actuated: {len(idx)} entries for {m} action coordinates")
-    if action_kind == "target":
-        if np.any(idx < 0):
-            raise ValueError(
-                "actuated: a target action must name the state coordinate it "
-                "sets (no 'none' entries with --action-kind target)"
-            )
-        actions = [a - s[:, idx] for s, a in zip(states, actions)]
-    spec = metric or f"euclidean:0-{n - 1}"
-    policy = GPIPolicy(
-        metric=parse_metric_spec(spec, n, state_names) if metric else Euclidean(),
-        actuated=actuated_to_list(idx),
-        **policy_params,
-    ).fit(states, actions)
-    info = demos.info
-    meta = {
-        "source": str(path),
-        "format": demos.format,
-        "state_keys": _state_keys(demos),
-        "action_key": info.get("action_key", "actions"),
-        "state_names": state_names,
-        "action_names": action_names,
-        "metric_spec": spec,
-        "action_kind": action_kind,
-        "actuated": actuated_to_list(idx),
-        "state_dim": n,
-        "action_dim": m,
-        "fps": info.get("fps"),
-        "n_episodes": demos.n_episodes,
-        "n_steps": demos.n_steps,
-    }
-    return DataPolicy(policy, meta)
+    if action_kind == "target" and np.any(idx < 0):
+        raise ValueError(
+            "actuated: a target action must name the state coordinate it sets (no 'none' "
+            "entries with --action-kind target)"
+        )
+    widths = [n] if len(keys) == 1 else []
+    for k in keys if len(keys) > 1 else ():  # each key's width, read alone
+        one = load_demos(path, format=format, state_keys=[k], action_key=action_key)
+        widths.append(int(np.asarray(one.observations[0]).reshape(len(one.observations[0]),
+                                                                  -1).shape[1]))  # fmt: skip
+    if sum(widths) != n:
+        raise ValueError(f"{path}: the state keys {keys} have {widths} coordinates, "
+                         f"{n} together")  # fmt: skip
+    bounds, at = [], 0
+    for k, w in zip(keys, widths):
+        bounds.append((k, at, at + w))
+        at += w
+    parts, part_of = [], {}
+    for key, a, c, e, driven in _runs(idx, n, bounds):
+        pname = f"x{c}" if e == c + 1 else f"x{c}-{e - 1}"
+        index = None if (c, e) == (a, a + widths[keys.index(key)]) else list(range(c - a, e - a))
+        parts.append(Part(name=pname, key=key, kind="vector", index=index,
+                          role="robot" if driven else "context"))  # fmt: skip
+        for j in range(c, e):
+            part_of[j] = pname
+    drives: list[str] = []
+    for c in idx.tolist():
+        if c < 0:
+            drives.append(NONE)
+        elif not drives or drives[-1] != part_of[c]:
+            drives.append(part_of[c])
+    stop_at_end = gpi_params.pop("stop_at_end", True)
+    params = GPIParams().replace(**gpi_params) if gpi_params else GPIParams()
+    return TaskSpec(
+        name=name,
+        state=tuple(parts),
+        action=ActionDecl(
+            key=demos.info.get("action_key") or action_key or "action",
+            kind=action_kind,
+            drives=tuple(drives),
+        ),  # fmt: skip
+        metric_spec=metric or f"euclidean:0-{n - 1}",
+        gpi=params,
+        stop_at_end=stop_at_end,
+    )
+
+
+def fit_from_data(
+    path: str | os.PathLike,
+    *,
+    spec: TaskSpec | None = None,
+    format: str = "auto",
+    episodes=None,
+    extra_data=(),
+    **flags,
+) -> GPIController:
+    """Read the dataset at `path` and fit GPI as `spec` declares (None: the declaration
+    `spec_from_flags(path, **flags)` makes). Returns the GPI controller of one env."""
+    if spec is None:
+        spec = spec_from_flags(path, format=format, **flags)
+    elif flags:
+        raise ValueError(f"fit: {sorted(flags)} are the declaration's fields; change the "
+                         "declaration (TaskSpec.replace) instead")  # fmt: skip
+    return fit_declared(path, spec, format=format, episodes=episodes, extra_data=extra_data)

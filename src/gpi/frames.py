@@ -42,6 +42,7 @@ __all__ = [
     "from_frame",
     "se3_map",
     "hold_phases",
+    "pose2d_from_keypoints",
 ]
 
 FRAMES = ("world", "object", "joints", "relative-action")
@@ -79,6 +80,41 @@ def se2_to_frame(origin: np.ndarray, theta: np.ndarray, p: np.ndarray) -> np.nda
 def se2_from_frame(origin: np.ndarray, theta: np.ndarray, p: np.ndarray) -> np.ndarray:
     """The inverse of `se2_to_frame`: R(θ)p + origin."""
     return rotate(theta, p) + np.asarray(origin, np.float64)
+
+
+def pose2d_from_keypoints(
+    keypoints: np.ndarray, reference: np.ndarray, max_rms: float | None = None
+) -> np.ndarray:
+    """(B, 3) x, y, θ (θ in [0, 2π)) of a rigid body from its keypoints (B, 2P) (or (2P,)
+    → (3,)): the rotation and translation that carry `reference` (P, 2), the keypoints
+    in the body's own frame, onto them, least squares (2-D Kabsch). `max_rms`: rows whose
+    fit leaves a larger RMS residual are refused (they are not this body's keypoints);
+    None: 5% of the reference's RMS radius."""
+    K = np.asarray(keypoints, np.float64)
+    one = K.ndim == 1
+    L = np.asarray(reference, np.float64).reshape(-1, 2)
+    if K.shape[-1] != 2 * L.shape[0]:
+        raise ValueError(f"keypoints: expected {2 * L.shape[0]} numbers per row, got {K.shape[-1]}")
+    W = K.reshape(-1, L.shape[0], 2)
+    lm, wm = L.mean(0), W.mean(1)
+    Lc, Wc = L - lm, W - wm[:, None]
+    if max_rms is None:
+        max_rms = 0.05 * float(np.sqrt(np.mean(np.sum(Lc**2, axis=1))))
+    cross = np.sum(Lc[None, :, 0] * Wc[..., 1] - Lc[None, :, 1] * Wc[..., 0], axis=1)
+    dot = np.sum(Lc[None, :, 0] * Wc[..., 0] + Lc[None, :, 1] * Wc[..., 1], axis=1)
+    theta = np.mod(np.arctan2(cross, dot), 2.0 * np.pi)
+    c, s = np.cos(theta), np.sin(theta)
+    pos = wm - np.stack([c * lm[0] - s * lm[1], s * lm[0] + c * lm[1]], axis=1)
+    fitted = np.stack([c[:, None] * L[None, :, 0] - s[:, None] * L[None, :, 1],
+                       s[:, None] * L[None, :, 0] + c[:, None] * L[None, :, 1]], -1)  # fmt: skip
+    rms = np.sqrt(np.mean(np.sum((fitted + pos[:, None] - W) ** 2, axis=-1), axis=1))
+    bad = ~(rms <= max_rms)  # NaN too
+    if bad.any():
+        b = int(np.argmax(bad))
+        raise ValueError(f"keypoints: row {b} is not the body's {L.shape[0]} keypoints (rigid "
+                         f"fit RMS {rms[b]:.3g}, at most {max_rms:.3g})")  # fmt: skip
+    out = np.concatenate([pos, theta[:, None]], axis=1)
+    return out[0] if one else out
 
 
 # -- SE(3): arms ------------------------------------------------------------------------

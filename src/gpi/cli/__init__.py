@@ -57,9 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="gpi",
         description="Geometry-aware Policy Imitation: training-free policies from demonstrations.",
     )
-    parser.add_argument(
-        "--version", action="version", version=f"gpi-imitation {gpi.__version__}"
-    )
+    parser.add_argument("--version", action="version", version=f"gpi-imitation {gpi.__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
 
     p = sub.add_parser(
@@ -123,7 +121,8 @@ def _exit_on_sigterm() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(_join_seed_values(sys.argv[1:] if argv is None else list(argv)))
+    argv_ = sys.argv[1:] if argv is None else list(argv)
+    args = parser.parse_args(evaluate.split_env_task(_join_seed_values(argv_)))
     if args.command is None:
         parser.print_help()
         return 2

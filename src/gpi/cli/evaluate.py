@@ -27,6 +27,8 @@ from gpi.cli.common import (
     seed_options,
 )
 from gpi.data.pusht import PUSHT_DEMOS
+from gpi.declared import load_declared
+from gpi.eval.gym_env import env_protocols
 from gpi.eval.harness import evaluate, format_summary, record_episodes
 from gpi.eval.protocols import resolve_seeds
 from gpi.eval.viz import RECORDING_SUFFIX, plot_recording, select_episodes
@@ -509,7 +511,79 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-TASK_PARSERS = (_parser_eval, _parser_eval_maze, _parser_eval_adroit, _parser_eval_robomimic,
+def _parser_eval_env(esub) -> None:
+    """`gpi eval env:ENV_ID` (the command line's `env:ID` reaches this parser as
+    `env --env-id ID`: `split_env_task`)"""
+    e = esub.add_parser(
+        "env",
+        help="env:ENV_ID — any Gymnasium env, with a policy file of a declared task "
+        "(`gpi fit --data D --spec S.toml`)",
+        description="`gpi eval env:ENV_ID --policy-file F`: the declaration inside F maps the "
+        "env's observations to the state and the policy's output to env actions; the "
+        "protocols are those of the task registered for the env (PushT's for "
+        "gym_pusht/PushT-v0), else --seeds.",
+    )
+    e.add_argument("--env-id", default=None, help=argparse.SUPPRESS)
+    e.add_argument("--policy-file", required=True, help="from `gpi fit --data D --spec S`")
+    e.add_argument("--protocol", default=None, help="a protocol of the env's task (its first)")
+    add_seed_arguments(e, "A:B, env seeds A..B-1", "number of episodes (with --seed)")
+    e.add_argument(
+        "--policy-seeds", type=at_least_one, default=None, help="policy seeds per env seed"
+    )
+    e.add_argument("--max-steps", type=at_least_one, default=None, help="override the step limit")
+    e.add_argument("--out", default=None, help="write results.json here")
+    e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
+    add_executor_arguments(e, "cores")
+    e.add_argument(
+        "--envs",
+        type=at_least_one,
+        default=1,
+        help="envs per worker stepped together, one batched policy call per step (default 1)",
+    )
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=_cmd_eval_env)
+
+
+def _cmd_eval_env(args: argparse.Namespace) -> int:
+    require("eval env", ("gymnasium",), "pusht")
+    check_out(args.out)
+    _, decl, _ = load_declared(args.policy_file)
+    env_id = args.env_id or decl.env.id
+    if not env_id:
+        raise ValueError("env: give env:ENV_ID (the declaration names no env.id)")
+    protocols = env_protocols(env_id, decl.env.protocols)
+    protocol, seeds, policy_seeds, max_steps = resolve_seeds(
+        protocols, args.protocol, args.seeds, args.seed, args.episodes, args.policy_seeds
+    )
+    if decl.env.max_steps is not None:
+        max_steps = decl.env.max_steps
+    spec = {"policy_file": args.policy_file, "env_id": env_id,
+            "reset": protocols[args.protocol or next(iter(protocols))].reset,
+            "protocols": decl.env.protocols}  # fmt: skip
+    run_on = executor_options(args)
+    return _evaluate_and_write(
+        "env", spec, seeds, args, run_on, n_videos=None, protocol=protocol,
+        policy_seeds=policy_seeds, envs=args.envs,
+        max_steps=max_steps if args.max_steps is None else args.max_steps,
+    )  # fmt: skip
+
+
+def split_env_task(argv: list[str]) -> list[str]:
+    """`eval env:ID …` / `viz env:ID …` → `eval env --env-id ID …` (argparse's task
+    names are fixed words; an env id is the user's)."""
+    out = list(argv)
+    for i, tok in enumerate(out[:-1]):
+        if tok in ("eval", "viz") and out[i + 1].startswith("env:"):
+            env_id = out[i + 1][len("env:") :]
+            if not env_id:
+                raise SystemExit("gpi: env: expected env:ENV_ID (e.g. env:gym_pusht/PushT-v0)")
+            out[i + 1 : i + 2] = ["env", "--env-id", env_id]
+            break
+    return out
+
+
+TASK_PARSERS = (_parser_eval_env, _parser_eval,
+                _parser_eval_maze, _parser_eval_adroit, _parser_eval_robomimic,
                 _parser_eval_aloha)  # fmt: skip
 
 

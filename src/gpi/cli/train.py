@@ -9,25 +9,30 @@ import numpy as np
 
 from gpi.baselines.diffusion import DPConfig, train_diffusion_policy
 from gpi.cli.common import (
+    GPI_OPTS,
     add_extra_demos_argument,
+    add_gpi_options,
     add_policy_options,
     at_least_one,
     check_out,
     data_path,
     extra_demos,
     extra_demos_spec,
+    parse_bool,
     pusht_config,
     require,
 )
 from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim, pusht_zarr_path
 from gpi.data.registry import format_names
 from gpi.data.robomimic import read_robomimic
+from gpi.declared import save_declared
 from gpi.encoders.aloha_action import AlohaActionConfig, train_aloha_action_encoder
 from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
 from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
 from gpi.eval.protocols import parse_seed_range
 from gpi.eval.sweep import sweep
-from gpi.fit import ACTION_KINDS, fit_from_data
+from gpi.fit import ACTION_KINDS, fit_from_data, spec_from_flags
+from gpi.spec import TaskSpec
 from gpi.tasks.aloha.policy import ALOHA_PRESETS, record_embed_weight
 from gpi.tasks.aloha.tune import ALOHA_AXES, FRAME_AXIS, aloha_sweep_task
 from gpi.tasks.pusht import (
@@ -83,13 +88,16 @@ def _parse_actuated_args(values):
 
 
 def _parser_fit_data(sub) -> argparse.ArgumentParser:
-    """`gpi fit --data PATH --out FILE` (the `gpi fit` parser)"""
+    """`gpi fit --data PATH [--spec S.toml] --out FILE` (the `gpi fit` parser)"""
     p = sub.add_parser(
         "fit",
         help="build a policy from demonstrations and save it (npz, no pickle)",
-        description="`gpi fit --data PATH --out F`: GPI on any dataset (LeRobot v3.0/v2.1, "
-        "Diffusion Policy zarr, robomimic HDF5, Minari, npz). Without --metric: one "
-        "Euclidean term over the whole state. `gpi fit pusht`: the tuned PushT policy.",
+        description="`gpi fit --data PATH --spec S.toml --out F`: GPI on any dataset "
+        "(LeRobot v3.0/v2.1, Diffusion Policy zarr, robomimic HDF5, Minari, npz) as the "
+        "declaration S says (state parts, action, frame, metric, GPI's parameters, env; "
+        "docs: Your own robot). Without --spec the flags declare it: the state keys "
+        "concatenated, --actuated, --action-kind, --metric (default one Euclidean term over "
+        "the whole state), the world frame. `gpi fit pusht`: the tuned PushT policy.",
     )
     p.add_argument(
         "--data",
@@ -97,6 +105,21 @@ def _parser_fit_data(sub) -> argparse.ArgumentParser:
         default=None,
         metavar="PATH",
         help="dataset file or folder (format detected from the files)",
+    )
+    p.add_argument(
+        "--spec",
+        dest="fit_spec",
+        default=None,
+        metavar="S.toml",
+        help="the task declaration (gpi.TaskSpec as TOML); the GPI flags below change it",
+    )
+    p.add_argument(
+        "--extra-data",
+        dest="fit_extra",
+        nargs="+",
+        default=(),
+        metavar="PATH",
+        help="more datasets of the same keys, appended after the fit (its distance unit kept)",
     )
     p.add_argument(
         "--format",
@@ -110,20 +133,20 @@ def _parser_fit_data(sub) -> argparse.ArgumentParser:
         action="append",
         default=None,
         metavar="K",
-        help="state array(s), concatenated in order (repeatable); "
+        help="without --spec: state array(s), concatenated in order (repeatable); "
         "default: the format's (LeRobot: observation.state)",
     )
     p.add_argument(
         "--action-key",
         default=None,
         metavar="K",
-        help="action array; default: the format's (LeRobot: action)",
+        help="without --spec: action array; default: the format's (LeRobot: action)",
     )
     p.add_argument(
         "--metric",
         default=None,
         metavar="SPEC",
-        help="terms 'KIND:COORDS[*W][:env]' joined by ';' (kinds: euclidean, "
+        help="without --spec: terms 'KIND:COORDS[*W][:env]' joined by ';' (kinds: euclidean, "
         "quaternion, angle, axial_angle, cosine; coords: indices, ranges a-b, or "
         "feature names); default: one Euclidean term over the whole state",
     )
@@ -132,20 +155,19 @@ def _parser_fit_data(sub) -> argparse.ArgumentParser:
         nargs="+",
         default=None,
         metavar="I",
-        help="the state coordinate each action coordinate drives ('none': none); "
-        "default: all when sizes match, else by matching feature names",
+        help="without --spec: the state coordinate each action coordinate drives ('none': "
+        "none); default: all when sizes match, else by matching feature names",
     )
     p.add_argument(
         "--action-kind",
         choices=ACTION_KINDS,
-        default="delta",
-        help="delta: actions displace the actuated state; target: they are "
-        "positions to reach (GPI acts on target − state)",
+        default=None,
+        help="without --spec: delta (default; actions displace the actuated state) or target "
+        "(positions to reach: GPI acts on target − state)",
     )
-    p.add_argument("--k", type=at_least_one, default=3, help="nearest demos composed (3)")
-    p.add_argument("--beta", type=float, default=1.0, help="softmax temperature, 1/step (1)")
-    p.add_argument("--lambda1", type=float, default=1.0, help="progression weight (1)")
-    p.add_argument("--lambda2", type=float, default=0.5, help="attraction weight (0.5)")
+    add_gpi_options(p)
+    p.add_argument("--stop-at-end", dest="stop_at_end", type=parse_bool, default=None,
+                   help="zero progression at a demo's last state (true/false)")  # fmt: skip
     p.add_argument("--out", dest="fit_out", default=None, metavar="FILE", help="policy file (.npz)")
     p.set_defaults(func=_cmd_fit_data)
     return p
@@ -155,25 +177,39 @@ def _cmd_fit_data(args: argparse.Namespace) -> int:
 
     if args.fit_data is None or args.fit_out is None:
         raise ValueError("fit: give --data PATH and --out FILE (or a task: gpi fit pusht …)")
-    check_out(args.fit_out, inputs=(args.fit_data,))
-    policy = fit_from_data(
-        args.fit_data,
-        format=args.format,
-        state_keys=args.state_keys,
-        action_key=args.action_key,
-        metric=args.metric,
-        actuated=_parse_actuated_args(args.actuated),
-        action_kind=args.action_kind,
-        k=args.k,
-        beta=args.beta,
-        lambda1=args.lambda1,
-        lambda2=args.lambda2,
-    )
-    policy.save(args.fit_out)
-    m = policy.meta
-    print(f"{m['format']}: {m['n_episodes']} episodes, {m['n_steps']} steps; state "
-          f"{m['state_keys']} ({m['state_dim']}), action {m['action_key']} ({m['action_dim']}, "
-          f"{m['action_kind']}); metric {m['metric_spec']}")  # fmt: skip
+    check_out(args.fit_out, inputs=(args.fit_data, *args.fit_extra))
+    params = {f: getattr(args, f) for _, f, _, _ in GPI_OPTS}
+    params["stop_at_end"] = args.stop_at_end
+    params = {k: v for k, v in params.items() if v is not None}
+    if args.fit_spec is not None:
+        own = [flag for flag, v in (("--state-key", args.state_keys), ("--action-key",
+               args.action_key), ("--metric", args.metric), ("--actuated", args.actuated),
+               ("--action-kind", args.action_kind)) if v is not None]  # fmt: skip
+        if own:
+            raise ValueError(f"--spec: {', '.join(own)} are the declaration's fields; "
+                             "write them in the declaration")  # fmt: skip
+        spec = TaskSpec.from_toml(args.fit_spec)
+        if params:
+            spec = spec.replace(**params)
+    else:
+        spec = spec_from_flags(
+            args.fit_data,
+            format=args.format,
+            state_keys=args.state_keys,
+            action_key=args.action_key,
+            metric=args.metric,
+            actuated=_parse_actuated_args(args.actuated),
+            action_kind=args.action_kind or "delta",
+            **params,
+        )
+    ctl = fit_from_data(args.fit_data, spec=spec, format=args.format, extra_data=args.fit_extra)
+    save_declared(args.fit_out, ctl)
+    src = ctl.policy_.metadata_["source"]
+    parts = ", ".join(f"{p.name} ({p.kind}, {p.key})" for p in spec.state)
+    print(f"{src['format']}: {src['n_episodes']} episodes, {src['n_steps']} steps"
+          + (f" (+{src['n_extra_episodes']} extra)" if src["n_extra_episodes"] else "")
+          + f"; state {parts}; action {spec.action.key} ({spec.action.kind}, drives "
+          f"{list(spec.action.drives)}); frame {spec.frame.kind}")  # fmt: skip
     print(args.fit_out)
     return 0
 

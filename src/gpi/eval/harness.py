@@ -30,8 +30,10 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from gpi.eval.episodes import episode_stream_seed
+from gpi.eval.protocols import check_demo_seed_overlap
 from gpi.eval.results import build_results
 from gpi.eval.viz import RECORDING_SUFFIX, require_rerun
+from gpi.registry import TASKS
 
 __all__ = [
     "evaluate",
@@ -44,26 +46,14 @@ __all__ = [
     "EXECUTORS",
 ]
 
-# One runner per task, registered here: "module:Class", imported in each worker.
+# One runner per task, "module:Class", imported in each worker: the registered tasks'
+# (`gpi.registry.TASKS`) and "env", any Gymnasium env through a declared policy file.
 RUNNERS = {
-    "pusht": "gpi.tasks.pusht.runner:PushTEpisodeRunner",
-    "maze": "gpi.tasks.maze.runner:MazeEpisodeRunner",
-    "adroit": "gpi.tasks.adroit.runner:AdroitEpisodeRunner",
-    "robomimic": "gpi.tasks.robomimic.runner:RobomimicEpisodeRunner",
-    "aloha": "gpi.tasks.aloha.runner:AlohaEpisodeRunner",
+    **{name: t.runner for name, t in TASKS.items()},
+    "env": "gpi.eval.gym_env:DeclaredEpisodeRunner",
 }
 
 _worker_runner = None
-
-
-def check_demo_seed_overlap(seeds: tuple[int, int], demo_seeds) -> None:
-    """Refuse evaluation seeds A:B that overlap the range the demos came from."""
-    a, b = seeds
-    if demo_seeds is not None and a < demo_seeds[1] and demo_seeds[0] < b:
-        raise ValueError(
-            f"seeds: evaluation seeds {a}:{b} overlap the seeds the demos were generated "
-            f"from ({demo_seeds[0]}:{demo_seeds[1]}); evaluate on other seeds"
-        )
 
 
 def _runner_class(task: str):

@@ -13,6 +13,7 @@ __all__ = [
     "parse_seed_range",
     "GENERATION_SEEDS",
     "check_generation_seeds",
+    "check_demo_seed_overlap",
 ]
 
 # Seeds reserved for demonstrations a policy or scripted expert generates, per task
@@ -107,3 +108,13 @@ def resolve_seeds(
             f"episodes, more than one run holds ({MAX_EPISODES:,}: a record per episode)"
         )
     return name, rng, ps, base.max_steps
+
+
+def check_demo_seed_overlap(seeds: tuple[int, int], demo_seeds) -> None:
+    """Refuse evaluation seeds A:B that overlap the range the demos came from."""
+    a, b = seeds
+    if demo_seeds is not None and a < demo_seeds[1] and demo_seeds[0] < b:
+        raise ValueError(
+            f"seeds: evaluation seeds {a}:{b} overlap the seeds the demos were generated "
+            f"from ({demo_seeds[0]}:{demo_seeds[1]}); evaluate on other seeds"
+        )

@@ -18,7 +18,8 @@ class GPIConfig(PreTrainedConfig):
 
     policy_file: a `gpi fit` policy (.npz): `gpi fit --data DATASET` (states named by
         the dataset's keys, e.g. observation.state) or `gpi fit pusht`;
-    task: "pusht" — gpi's tuned PushT policy on the embedded human demonstrations
+    task: "pusht" — gpi's default PushT policy (the human and generated demonstrations,
+        as `gpi eval pusht` runs it)
         (env obs_type environment_state_agent_pos: the block pose by a rigid fit of
         its keypoints; pixels_agent_pos: gpi's segment encoder).
     One of the two is required: an unfitted GPI has nothing to act from.
@@ -45,7 +46,7 @@ class GPIConfig(PreTrainedConfig):
             raise ValueError(
                 "policy.type=gpi acts from demonstrations: give --policy.policy_file=FILE.npz "
                 "(from `gpi fit --data DATASET` or `gpi fit pusht`) or --policy.task=pusht "
-                "(the tuned PushT policy on the embedded human demos), or --policy.path=DIR "
+                "(gpi's default PushT policy), or --policy.path=DIR "
                 "(a saved GPI policy)"
             )
 

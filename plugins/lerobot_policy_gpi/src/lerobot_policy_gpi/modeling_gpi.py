@@ -1,10 +1,11 @@
 """GPI under LeRobot's policy interface: `select_action(batch)`, `reset()`,
 `save_pretrained(dir)` / `from_pretrained(dir)` (config.json + policy.npz, no pickle).
 
-The policy is gpi's, unchanged: a `gpi fit --data` file acts on the dataset's
-state keys concatenated (its metadata names them); PushT (a `gpi fit pusht`
-file, or task "pusht") reads the agent position and the block pose from the
-keypoints or the image (`gpi.tasks.pusht.lerobot`).
+The policy is gpi's one controller, unchanged: a `gpi fit --data [--spec]` file is
+`gpi.load`'s controller, its declaration reading the state parts from the batch's
+keys (frames, runtime and all); PushT (a `gpi fit pusht` file, or task "pusht": the
+project's default policy, the human and generated demos) reads the agent position
+and the block pose from the keypoints or the image (`gpi.tasks.pusht.lerobot`).
 """
 
 from __future__ import annotations
@@ -15,32 +16,52 @@ import numpy as np
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+import gpi
+from gpi.declared import POLICY_KIND
+from gpi.io import atomic_copy
+from gpi.policy import GPIPolicy as _GPIPolicyFile
+from gpi.tasks.pusht.config import save_policy_file
+from gpi.tasks.pusht.lerobot import PushTFromLeRobot
 from lerobot_policy_gpi.configuration_gpi import GPIConfig
+from lerobot_policy_gpi.processor_gpi import make_gpi_pre_post_processors
 
 POLICY_FILE = "policy.npz"
 
 
+class _Declared:
+    """A declared task's GPI controller (`gpi.load`) on LeRobot batches: the declaration
+    reads its state parts from the batch's keys; the controller follows the batch size."""
+
+    def __init__(self, path: str):
+        self.controller = gpi.load(path)
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+    def act(self, arrays: dict) -> np.ndarray:
+        first = self.controller.adapter_.spec.state[0]
+        key = first.obs_key or first.key
+        n = len(arrays[key]) if key in arrays else 1
+        if self.controller.n_envs != n:
+            self.controller.resize(n)
+            self.controller.reset()
+        return self.controller.act(arrays)
+
+
 def _load_gpi(config: GPIConfig):
-    """('data' | 'pusht', the gpi controller) for the config."""
+    """The gpi controller for the config: a declared task's file (`gpi fit --data`), a
+    `gpi fit pusht` file, or task "pusht" (the project's default PushT policy)."""
     if config.policy_file:
-        from gpi.policy import GPIPolicy
-
-        meta = GPIPolicy.load(config.policy_file).metadata_
-        if meta.get("kind") == "data":
-            from gpi.fit import DataPolicy
-
-            return "data", DataPolicy.load(config.policy_file)
+        meta = _GPIPolicyFile.load(config.policy_file).metadata_
+        if meta.get("kind") == POLICY_KIND:
+            return _Declared(config.policy_file)
         if meta.get("task") == "pusht":
-            from gpi.tasks.pusht.lerobot import PushTFromLeRobot
-
-            return "pusht", PushTFromLeRobot(config.policy_file)
+            return PushTFromLeRobot(config.policy_file)
         raise ValueError(
             f"policy.policy_file: {config.policy_file} is neither a `gpi fit --data` "
             "nor a `gpi fit pusht` policy"
         )
-    from gpi.tasks.pusht.lerobot import PushTFromLeRobot
-
-    return "pusht", PushTFromLeRobot(None)
+    return PushTFromLeRobot(None)
 
 
 class GPIPolicy(PreTrainedPolicy):
@@ -51,7 +72,7 @@ class GPIPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config = config
-        self.kind, self.gpi = _load_gpi(config)
+        self.gpi = _load_gpi(config)
         # LeRobot moves policies with .to(device) and reads the device off a parameter
         self.register_buffer("_device_anchor", torch.zeros(1), persistent=False)
 
@@ -72,21 +93,7 @@ class GPIPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict, **kwargs) -> torch.Tensor:
-        arrays = self._numpy(batch)
-        if self.kind == "pusht":
-            action = self.gpi.act(arrays)
-        else:
-            keys = self.gpi.meta["state_keys"]
-            missing = [k for k in keys if k not in arrays]
-            if missing:
-                raise ValueError(
-                    f"batch: no {missing} (the policy's state keys {keys}); it has {sorted(arrays)}"
-                )
-            n = len(arrays[keys[0]])
-            state = np.concatenate(
-                [np.asarray(arrays[k], np.float64).reshape(n, -1) for k in keys], axis=1
-            )
-            action = self.gpi.act(state)
+        action = self.gpi.act(self._numpy(batch))
         return torch.as_tensor(
             np.asarray(action), dtype=torch.float32, device=self._device_anchor.device
         )
@@ -101,14 +108,10 @@ class GPIPolicy(PreTrainedPolicy):
         target = save_directory / POLICY_FILE
         if self.config.policy_file:
             if Path(self.config.policy_file).resolve() != target.resolve():
-                from gpi.io import atomic_copy
-
                 # a temp file beside it, then a rename: an interrupted save leaves
                 # the old policy.npz or none, never half of one
                 atomic_copy(self.config.policy_file, target)
         else:  # task pusht from the embedded demos: write the fitted policy
-            from gpi.tasks.pusht.config import save_policy_file
-
             save_policy_file(target, self.gpi.policy, self.gpi.config)
         original = self.config.policy_file
         self.config.policy_file = POLICY_FILE  # relative: the folder can move
@@ -117,8 +120,6 @@ class GPIPolicy(PreTrainedPolicy):
         finally:
             self.config.policy_file = original
         # lerobot-eval --policy.path=DIR loads the processors from the folder too
-        from lerobot_policy_gpi.processor_gpi import make_gpi_pre_post_processors
-
         for pipeline in make_gpi_pre_post_processors(self.config):
             pipeline.save_pretrained(save_directory)
 

@@ -7,7 +7,7 @@ import os
 import numpy as np
 
 from gpi.eval.episodes import run_episodes
-from gpi.eval.harness import check_demo_seed_overlap
+from gpi.eval.protocols import check_demo_seed_overlap
 from gpi.tasks.adroit.env import ADROIT_TASKS, _check_task, make_adroit_env
 from gpi.tasks.adroit.experts import ExpertController
 from gpi.tasks.adroit.generate import (

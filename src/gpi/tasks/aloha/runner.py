@@ -19,7 +19,7 @@ import gpi.encoders
 from gpi.control import ObservationWrapper
 from gpi.data.aloha import read_aloha
 from gpi.eval.episodes import run_episodes
-from gpi.eval.harness import check_demo_seed_overlap
+from gpi.eval.protocols import check_demo_seed_overlap
 from gpi.tasks.aloha.env import (
     GYM_IDS,
     HORIZON,

@@ -5,9 +5,9 @@ from __future__ import annotations
 from gpi.control import GPIController
 from gpi.policy import GPIPolicy
 from gpi.tasks.pusht.adapter import PushTAdapter
-from gpi.tasks.pusht.config import PushTConfig
+from gpi.tasks.pusht.config import PushTConfig, load_policy_file
 
-__all__ = ["PushTController"]
+__all__ = ["PushTController", "load_controller"]
 
 
 class PushTController(GPIController):
@@ -19,3 +19,10 @@ class PushTController(GPIController):
     def __init__(self, policy: GPIPolicy, config: PushTConfig, n_envs: int = 1):
         self.config = config
         super().__init__(policy, PushTAdapter(config.frame), config.gpi.runtime, n_envs)
+
+
+def load_controller(path, n_envs: int = 1) -> PushTController:
+    """The controller of a `gpi fit pusht` policy file (`gpi.load` reads them through the
+    task registry)."""
+    policy, config = load_policy_file(path)
+    return PushTController(policy, config, n_envs=n_envs)

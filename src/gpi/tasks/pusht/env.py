@@ -11,6 +11,7 @@ __all__ = [
     "ENV_ID",
     "OBS_TYPES",
     "dp_initial_state",
+    "dp_reset_options",
     "make_env",
     "pusht_renders",
     "render_states",
@@ -33,6 +34,11 @@ def dp_initial_state(seed: int) -> np.ndarray:
         ],
         dtype=np.float64,
     )
+
+
+def dp_reset_options(seed: int) -> dict:
+    """gym-pusht's reset options for Diffusion Policy's initial state of `seed`."""
+    return {"reset_to_state": dp_initial_state(seed)}
 
 
 OBS_TYPES = {"state": "state", "pixels": "pixels_agent_pos"}

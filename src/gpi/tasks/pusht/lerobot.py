@@ -20,8 +20,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from gpi.data.pusht import load_pusht_lowdim
-from gpi.tasks.pusht import PUSHT_PRESETS, build_pusht_policy
+from gpi.data.pusht import load_pusht_generated, load_pusht_lowdim
+from gpi.frames import pose2d_from_keypoints
+from gpi.tasks.pusht import PUSHT_PRESETS, add_pusht_demos, build_pusht_policy
 from gpi.tasks.pusht.config import load_policy_file
 from gpi.tasks.pusht.controller import PushTController
 from gpi.tasks.pusht.encoders import calibrate_segment_encoder
@@ -55,51 +56,32 @@ KEYPOINT_RMS_MAX = 1.0
 def block_pose_from_keypoints(
     keypoints: np.ndarray, local: np.ndarray | None = None, max_rms: float = KEYPOINT_RMS_MAX
 ) -> np.ndarray:
-    """(B, 3) block x, y, θ from (B, 16) keypoints (or (16,) → (3,)): the rotation and
-    translation that map the local keypoints onto them, least squares. Rows whose fit
+    """(B, 3) block x, y, θ from (B, 16) keypoints (or (16,) → (3,)): the rigid fit of
+    the T's own keypoints onto them (`gpi.frames.pose2d_from_keypoints`); rows whose fit
     leaves an RMS residual over `max_rms` px are refused: they are not the T's
     keypoints (all zeros, random numbers, another order), and any pose from them
     would be made up."""
-    K = np.asarray(keypoints, np.float64)
-    one = K.ndim == 1
-    W = K.reshape(-1, K.shape[-1] // 2, 2)
     L = tee_keypoints_local() if local is None else np.asarray(local, np.float64)
-    if W.shape[1] != L.shape[0]:
-        raise ValueError(f"keypoints: expected {2 * L.shape[0]} numbers per row, got {K.shape[-1]}")
-    lm, wm = L.mean(0), W.mean(1)
-    Lc, Wc = L - lm, W - wm[:, None]
-    cross = np.sum(Lc[None, :, 0] * Wc[..., 1] - Lc[None, :, 1] * Wc[..., 0], axis=1)
-    dot = np.sum(Lc[None, :, 0] * Wc[..., 0] + Lc[None, :, 1] * Wc[..., 1], axis=1)
-    # in [0, 2π), as gym-pusht's state observation reports the angle
-    theta = np.mod(np.arctan2(cross, dot), 2.0 * np.pi)
-    c, s = np.cos(theta), np.sin(theta)
-    pos = wm - np.stack([c * lm[0] - s * lm[1], s * lm[0] + c * lm[1]], axis=1)
-    fitted = np.stack([c[:, None] * L[None, :, 0] - s[:, None] * L[None, :, 1],
-                       s[:, None] * L[None, :, 0] + c[:, None] * L[None, :, 1]], -1)  # fmt: skip
-    rms = np.sqrt(np.mean(np.sum((fitted + pos[:, None] - W) ** 2, axis=-1), axis=1))
-    bad = ~(rms <= max_rms)  # NaN too
-    if bad.any():
-        b = int(np.argmax(bad))
-        raise ValueError(f"keypoints: row {b} is not the T's 8 keypoints (rigid fit RMS "
-                         f"{rms[b]:.3g} px, at most {max_rms} px)")  # fmt: skip
-    out = np.concatenate([pos, theta[:, None]], axis=1)
-    return out[0] if one else out
+    return pose2d_from_keypoints(keypoints, L, max_rms)
 
 
 class PushTFromLeRobot:
     """gpi's PushT policy on LeRobot's PushT batches: `act(batch)` with numpy arrays
     under LeRobot's keys → env target positions (B, 2).
 
-    policy_file: a `gpi fit pusht` file; None: the tuned preset on the embedded
-    human demos. The pixel path calibrates the segment encoder on first use."""
+    policy_file: a `gpi fit pusht` file; None: the project's default PushT policy, as
+    `gpi eval pusht` runs it (the generated preset on the embedded human demos and the
+    generated set shipped beside them). The pixel path calibrates the segment encoder
+    on first use."""
 
     def __init__(self, policy_file: str | None = None):
 
         if policy_file:
             self.policy, self.config = load_policy_file(policy_file)
         else:
-            self.config = PUSHT_PRESETS["tuned"]
+            self.config = PUSHT_PRESETS["generated"]
             self.policy = build_pusht_policy(self.config, *load_pusht_lowdim(None))
+            add_pusht_demos(self.policy, self.config, *load_pusht_generated())
         self._controller = None
         self._encoder = None
 

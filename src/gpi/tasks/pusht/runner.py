@@ -16,6 +16,8 @@ from gpi.data.pusht import (
     load_pusht_lowdim,
 )
 from gpi.eval.episodes import run_episodes
+from gpi.eval.gym_env import GymEpisodeEnv
+from gpi.spec import SuccessDecl
 from gpi.tasks.pusht.adapter import WORKSPACE
 from gpi.tasks.pusht.baselines import DPController, KNNController, build_knn_policy
 from gpi.tasks.pusht.config import (
@@ -34,7 +36,7 @@ from gpi.tasks.pusht.encoders import (
     load_encoder,
     shipped_checkpoint,
 )
-from gpi.tasks.pusht.env import OBS_TYPES, dp_initial_state, make_env
+from gpi.tasks.pusht.env import OBS_TYPES, dp_reset_options, make_env
 from gpi.tasks.pusht.latent import (
     DEFAULT_CHECKPOINTS,
     LatentObservationEncoder,
@@ -254,83 +256,27 @@ class PushTEpisodeRunner:
         return run_episodes(self._env, self._ctl, jobs, max_steps)
 
 
-class PushTEpisodeEnv:
-    """B gym-pusht envs stepped together (`gpi.eval.episodes.EpisodeEnv`): a gymnasium
-    `SyncVectorEnv` without autoreset, each env reset alone to its episode's seed
-    (reset rule "dp": the Diffusion Policy protocol's initial state of the seed;
-    "env": gym-pusht's own `reset(seed=s)`). Success is gym-pusht's `is_success`,
-    which ends the episode, as does truncation. `record`: the env states, actions and
-    96×96 renders before each action, returned as artifacts."""
-
-    video_prefix = "pusht_"
-    fps = 10
+class PushTEpisodeEnv(GymEpisodeEnv):
+    """B gym-pusht envs stepped together: the generic `GymEpisodeEnv` with PushT's reset
+    rule ("dp": the Diffusion Policy protocol's initial state of the seed, passed as
+    reset_to_state; "env": gym-pusht's own `reset(seed=s)`), success gym-pusht's
+    `is_success` (which ends the episode, as does truncation), `record`: the env
+    states, actions and 96×96 renders before each action (artifacts), and frames with
+    the followed demo drawn."""
 
     def __init__(self, obs: str, n_envs: int, reset_rule: str, record: tuple = ()):
-        import gymnasium as gym
-        from gymnasium.vector import AutoresetMode
-
-        self.obs, self.n_envs, self.reset_rule, self.record_keys = obs, n_envs, reset_rule, record
-        self.vec = gym.vector.SyncVectorEnv(
-            [lambda: make_env(obs)] * n_envs, autoreset_mode=AutoresetMode.DISABLED
+        self.obs = obs
+        super().__init__(
+            lambda: make_env(obs),
+            n_envs,
+            reset_options=dp_reset_options if reset_rule == "dp" else None,
+            success=SuccessDecl("info", "is_success"),
+            record=record,
+            trace=_record,
+            frame_fn=_frame,
+            fps=10,
+            video_prefix="pusht_",
         )
-        self.vec.reset(seed=0)  # every env once, so single envs can be reset alone
-        self.raw: dict = {}  # the envs' last observations, by key (state: one key)
-        self.ended = np.zeros(n_envs, dtype=bool)  # terminal: reset before the next step
-        self.last_seed = 0
-        self.traces: list = [None] * n_envs
-
-    def _keep(self, o, i=None) -> None:
-        # store the env observation o (all envs, or env i's row)
-        items = o.items() if isinstance(o, dict) else [("state", o)]
-        for k, v in items:
-            if i is None or k not in self.raw:
-                self.raw[k] = np.array(v)
-            else:
-                self.raw[k][i] = v[i]
-
-    def reset(self, i: int, seed: int) -> bool:
-        B = self.n_envs
-        options = {"reset_mask": np.arange(B) == i}
-        if self.reset_rule == "dp":
-            options["reset_to_state"] = dp_initial_state(seed)
-        o, _ = self.vec.reset(seed=[seed if j == i else None for j in range(B)], options=options)
-        self._keep(o, i)
-        self.ended[i] = False
-        self.last_seed = seed
-        self.traces[i] = {key: [] for key in self.record_keys}
-        return False
-
-    def observations(self):
-        return self.raw["state"].astype(np.float64) if self.obs == "state" else self.raw
-
-    def step(self, action, active: np.ndarray):
-        if self.record_keys:
-            for i in np.flatnonzero(active):
-                _record(self.traces[i], self.vec.envs[i].unwrapped, np.asarray(action)[i])
-        # an idle env that ended is reset first (a disabled-autoreset vector env
-        # refuses to step a finished env); unseen, it keeps stepping
-        for i in np.flatnonzero(self.ended & ~active):
-            seed = self.last_seed
-            self.reset(int(i), seed)
-        obs, r, terminated, truncated, info = self.vec.step(action)
-        success = np.asarray(info.get("is_success", terminated), dtype=bool)
-        self._keep(obs)
-        self.ended = np.asarray(terminated) | np.asarray(truncated)
-        return r, success, success | np.asarray(truncated)
-
-    def frame(self, i: int, controller, action) -> np.ndarray:
-        return _frame(self.vec.envs[i], controller, action, i)
-
-    def record(self, i: int, stats, recorded: bool) -> dict:
-        return {
-            # gym-pusht's coverage (shapely) can differ in the last bit between env
-            # instances for the same block pose; 12 decimals keep result files identical
-            "max_reward": round(float(stats.max_reward), 12),
-            "success": bool(stats.success),
-            "steps": int(stats.steps),
-            # the rows of a replay buffer: the state before each action
-            **{f"_{key}": np.array(v) for key, v in self.traces[i].items()},
-        }
 
 
 def _record(trace: dict, env, action: np.ndarray) -> None:

@@ -152,8 +152,9 @@ def _horizon_study(g: _Grid) -> Study:
     hs = (1, 2, 4, 8, 16)
     pts = [g.point(f"H={h}", h, "ours", {"horizon": h}) for h in hs]
     pts += [
-        g.variant(f"H={h},authors", h, "authors' horizon",
-                  {"horizon": h, "horizon_mode": "authors"})  # fmt: skip
+        g.variant(
+            f"H={h},authors", h, "authors' horizon", {"horizon": h, "horizon_mode": "authors"}
+        )  # fmt: skip
         for h in hs
     ]
     return Study(
@@ -179,8 +180,9 @@ def _k_frame_study(g: _Grid) -> Study:
         for k in (1, 3, 5, 10)
     ]
     pts += [
-        g.variant(f"K={k},relative-action", k, "relative-action",
-                  {"k": k, "frame": "relative-action"})  # fmt: skip
+        g.variant(
+            f"K={k},relative-action", k, "relative-action", {"k": k, "frame": "relative-action"}
+        )  # fmt: skip
         for k in (1, 3, 5, 10)
     ]
     return Study(
@@ -316,8 +318,12 @@ def _subsample_study(g: _Grid) -> Study:
         for f in (0.25, 0.5, 0.75, 1.0)
     ]
     pts += [
-        g.variant(f"subsample={f:g},authors", f, "authors' (states, once per episode)",
-                  {"subsample": f, "subsample_mode": "states-per-episode"})  # fmt: skip
+        g.variant(
+            f"subsample={f:g},authors",
+            f,
+            "authors' (states, once per episode)",
+            {"subsample": f, "subsample_mode": "states-per-episode"},
+        )  # fmt: skip
         for f in (0.25, 0.5, 0.75)
     ]
     return Study(

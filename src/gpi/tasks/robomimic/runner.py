@@ -17,8 +17,7 @@ from gpi.baselines.diffusion import DiffusionPolicy, RecedingHorizonController
 from gpi.control import ControllerBase
 from gpi.data.robomimic import read_robomimic
 from gpi.eval.episodes import run_episodes
-from gpi.eval.harness import check_demo_seed_overlap
-from gpi.eval.protocols import GENERATION_SEEDS
+from gpi.eval.protocols import GENERATION_SEEDS, check_demo_seed_overlap
 from gpi.tasks.robomimic.env import (
     HORIZON,
     OBS_KEYS,

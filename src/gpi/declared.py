@@ -1,0 +1,557 @@
+"""GPI on a declared task (`gpi.spec.TaskSpec`): fit on a dataset, save, load, act.
+
+`fit_declared(data, spec)` reads the declared state parts and the action from any
+dataset `gpi.data.load_demos` reads, builds the policy's states in the declared frame
+and fits GPI; `save_declared` writes one policy file (npz + JSON header, no pickle)
+that carries the declaration; `load(path)` returns the one GPI controller
+(`gpi.control.GPIController`) with the declaration's adapter and runtime, which acts on
+env observations (an array, or a dict of arrays by key, as Gymnasium and LeRobot
+give them), for any number of envs.
+
+The *raw state* is the declared parts concatenated in order (a pose2d part is x, y,
+θ; a pose3d part x, y, z and a wxyz quaternion, whatever order the data used). The
+policy's states are the raw state with the frame applied: in the object frame the
+robot part is replaced by its coordinates in the object's frame (SE(2) for a pose2d
+object, SE(3) for pose3d, a translation for a position). Actions become velocities
+of the driven parts in that frame (target − state, or the delta), and are mapped
+back to env actions the same way (`DeclaredAdapter.env_action`), clipped to the
+declared bounds.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from gpi.control import Adapter, GPIController
+from gpi.data import load_demos
+from gpi.demos import real_array
+from gpi.frames import (
+    from_frame,
+    pose2d_from_keypoints,
+    quat_wxyz_to_matrix,
+    rotate,
+    se2_from_frame,
+    se2_to_frame,
+    to_frame,
+)
+from gpi.metrics import (
+    Angle,
+    AxialAngle,
+    Cosine,
+    Euclidean,
+    Quaternion,
+    StateMetric,
+    Term,
+    parse_metric_spec,
+)
+from gpi.policy import GPIPolicy
+from gpi.registry import load_task_policy_file, task_of_policy_file
+from gpi.spec import NONE, SpecError, TaskSpec, TermDecl
+
+__all__ = [
+    "DeclaredAdapter",
+    "Layout",
+    "POLICY_KIND",
+    "declared_metric",
+    "fit_declared",
+    "load",
+    "load_declared",
+    "read_state",
+    "save_declared",
+]
+
+POLICY_KIND = "declared"  # the policy file's metadata "kind"
+_METRICS = {"euclidean": Euclidean, "angle": Angle, "axial_angle": AxialAngle,
+            "quaternion": Quaternion, "cosine": Cosine}  # fmt: skip
+# named reference shapes for the keypoint transform ("module:function" → (P, 2))
+REFERENCES = {"pusht-tee": "gpi.tasks.pusht.lerobot:tee_keypoints_local"}
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each part sits in the raw state: name → (start, stop); `dim`: its width."""
+
+    slices: dict
+    dim: int
+
+    @classmethod
+    def of(cls, spec: TaskSpec, widths: dict) -> Layout:
+        out, at = {}, 0
+        for p in spec.state:
+            w = int(widths[p.name])
+            out[p.name] = (at, at + w)
+            at += w
+        return cls(out, at)
+
+    def idx(self, name: str) -> np.ndarray:
+        a, b = self.slices[name]
+        return np.arange(a, b)
+
+    def widths(self) -> dict:
+        return {k: b - a for k, (a, b) in self.slices.items()}
+
+
+# -- reading parts -----------------------------------------------------------------------
+def _reference(part, values: np.ndarray | None) -> np.ndarray:
+    """The keypoints of a pose2d part in its own frame: a named shape, or the first row
+    of the data centred on its centroid (θ = 0 there)."""
+    ref = getattr(part, "reference", None)
+    if isinstance(ref, str):
+        module, name = REFERENCES[ref].split(":")
+        return np.asarray(getattr(importlib.import_module(module), name)(), np.float64)
+    if ref is not None:
+        return np.asarray(ref, np.float64).reshape(-1, 2)
+    if values is None:
+        raise SpecError(f"state.{part.name}.reference: the keypoints' own shape is needed")
+    first = np.asarray(values[0], np.float64).reshape(-1, 2)
+    return first - first.mean(0)
+
+
+def _transform(part, values: np.ndarray, reference: np.ndarray | None) -> np.ndarray:
+    if part.transform == "pose2d_from_keypoints":
+        return pose2d_from_keypoints(values, reference)
+    raise SpecError(f"state.{part.name}.transform: unknown {part.transform!r}")
+
+
+def _part_values(part, arrays: dict, where: str, key: str, index, transform: bool,
+                 reference=None) -> np.ndarray:  # fmt: skip
+    if key not in arrays:
+        raise ValueError(f"{where}: no key {key!r} for state part {part.name!r}; "
+                         f"it has {sorted(arrays)}")  # fmt: skip
+    v = real_array(arrays[key], f"{where}[{key!r}]")
+    v = v.reshape(len(v), -1) if v.ndim > 1 else v.reshape(1, -1)
+    if index is not None:
+        if max(index) >= v.shape[1]:
+            raise ValueError(f"{where}: state part {part.name!r} takes coordinates "
+                             f"{list(index)} of {key!r}, which has {v.shape[1]}")  # fmt: skip
+        v = v[:, list(index)]
+    if transform and part.transform is not None:
+        v = _transform(part, v, reference)
+    if part.kind == "pose3d":
+        if v.shape[1] != 7:
+            raise ValueError(f"{where}: pose3d part {part.name!r}: expected 7 values "
+                             f"(position, quaternion), got {v.shape[1]}")  # fmt: skip
+        if part.quat_order == "xyzw":
+            v = np.concatenate([v[:, :3], v[:, 6:7], v[:, 3:6]], axis=1)
+    if part.kind == "pose2d" and v.shape[1] != 3:
+        raise ValueError(f"{where}: pose2d part {part.name!r}: expected x, y, θ (3 values), "
+                         f"got {v.shape[1]}")  # fmt: skip
+    return v
+
+
+def read_parts(spec: TaskSpec, arrays: dict, side: str = "data",
+               references: dict | None = None) -> list[np.ndarray]:  # fmt: skip
+    """Each declared part's values (B, w) from `arrays` (key → (B, …)): the dataset's
+    keys (side "data": key, index, transform) or an env observation's (side "env": the
+    part's obs_key, else the env's obs_keys mapping of its key; obs_index and
+    obs_transform, which default to the dataset's index and transform when the
+    observation holds the same key)."""
+    cols = []
+    refs = references or {}
+    for p in spec.state:
+        if side == "data":
+            key, index, transform = p.key, p.index, p.transform
+        else:
+            key = p.obs_key or spec.env.obs_keys.get(p.key, p.key)
+            same = p.obs_key is None
+            index = p.obs_index if p.obs_index is not None or not same else p.index
+            transform = p.obs_transform if p.obs_transform is not None or not same else p.transform
+        part = _with_transform(p, transform)
+        where = "data" if side == "data" else "observation"
+        cols.append(_part_values(part, arrays, where, key, index, transform is not None,
+                                 refs.get(p.name)))  # fmt: skip
+    n = {len(c) for c in cols}
+    if len(n) != 1:
+        raise ValueError(f"{side}: the state parts have different numbers of rows {sorted(n)}")
+    return cols
+
+
+def read_state(spec: TaskSpec, arrays: dict, side: str = "data", layout: Layout | None = None,
+               references: dict | None = None) -> np.ndarray:  # fmt: skip
+    """The raw state (B, n): the parts of `read_parts` concatenated in order; with
+    `layout`, their widths checked against the fitted ones."""
+    cols = read_parts(spec, arrays, side, references)
+    if layout is not None:
+        widths = {p.name: c.shape[1] for p, c in zip(spec.state, cols)}
+        if widths != layout.widths():
+            raise ValueError(f"{side}: the state parts have widths {widths}, the policy was "
+                             f"fitted on {layout.widths()}")  # fmt: skip
+    return np.concatenate(cols, axis=1)
+
+
+def _with_transform(part, transform):
+    return part if part.transform == transform else replace(part, transform=transform)
+
+
+# -- the metric --------------------------------------------------------------------------
+def _term_coords(part, coords: str, idx: np.ndarray) -> tuple[int, ...]:
+    if coords == "all":
+        return tuple(int(i) for i in idx)
+    if coords == "position":
+        return tuple(int(i) for i in idx[: 2 if part.kind == "pose2d" else 3])
+    if coords == "angle":
+        return (int(idx[2]),)
+    return tuple(int(i) for i in idx[3:7])  # rotation
+
+
+def declared_metric(spec: TaskSpec, layout: Layout, names: list | None = None) -> StateMetric:
+    """The declaration's StateMetric over the raw state: each term weight / scale (a
+    driven part's term a "robot" term, the others "env"); `metric_spec`: the command
+    line's form, over the raw state's coordinates or feature `names`; neither: one
+    Euclidean term per part (a pose3d part's position, and its rotation by the
+    quaternion geodesic), weight 1."""
+    if spec.metric_spec is not None:
+        return parse_metric_spec(spec.metric_spec, layout.dim, names)
+    driven = set(spec.action.drives) - {NONE}
+    terms = spec.metric
+    if not terms:
+        terms = tuple(
+            TermDecl(
+                part=p.name,
+                metric="quaternion" if p.kind == "pose3d" else "euclidean",
+                coords="all",
+            )  # fmt: skip
+            for p in spec.state
+            if p.kind != "pose3d"
+        ) + tuple(
+            t
+            for p in spec.state
+            if p.kind == "pose3d"
+            for t in (
+                TermDecl(part=p.name, coords="position"),
+                TermDecl(part=p.name, metric="quaternion", coords="rotation"),
+            )  # fmt: skip
+        )
+    out = []
+    for t in terms:
+        part = spec.part(t.part)
+        idx = _term_coords(part, t.coords, layout.idx(t.part))
+        role = t.role or ("robot" if t.part in driven else "env")
+        metric = _METRICS[t.metric]()
+        if not metric.has_pull:
+            role = "env"
+        out.append(Term(t.label, idx, metric, t.weight / t.scale, role))
+    return StateMetric(out, layout.dim)
+
+
+# -- the adapter -------------------------------------------------------------------------
+class DeclaredAdapter(Adapter):
+    """The declaration as a GPI controller's adapter: env observations → raw state →
+    policy states (the frame); velocities ↔ env actions."""
+
+    def __init__(self, spec: TaskSpec, layout: Layout, references: dict | None = None):
+        self.spec, self.layout = spec, layout
+        self.references = references or {}
+        d = [n for n in spec.action.drives]
+        cols: list[int] = []
+        for name in d:
+            cols += [-1] if name == NONE else layout.idx(name).tolist()
+        self.actuated = np.asarray(cols, np.int64)  # per action coordinate (−1: none)
+        self.driven = self.actuated >= 0
+        f = spec.frame
+        self.object_frame = f.kind == "object"
+        if self.object_frame:
+            self.robot = layout.idx(f.robot)
+            obj = spec.part(f.object)
+            self.obj_kind, self.obj = obj.kind, layout.idx(f.object)
+            if obj.kind == "position" and len(self.obj) != len(self.robot):
+                raise SpecError(f"frame: robot part {f.robot!r} has {len(self.robot)} "
+                                f"coordinates, object position {f.object!r} "
+                                f"{len(self.obj)}")  # fmt: skip
+            if obj.kind == "pose2d" and len(self.robot) != 2:
+                raise SpecError(f"frame: a pose2d object frame moves a 2-D position; "
+                                f"{f.robot!r} has {len(self.robot)} coordinates")  # fmt: skip
+            if obj.kind == "pose3d" and len(self.robot) != 3:
+                raise SpecError(f"frame: a pose3d object frame moves a 3-D position; "
+                                f"{f.robot!r} has {len(self.robot)} coordinates")  # fmt: skip
+            # where the robot's coordinates sit among the action's
+            pos = {int(c): j for j, c in enumerate(self.actuated)}
+            self.robot_u = np.asarray([pos[int(c)] for c in self.robot], np.int64)
+        a = spec.action
+        self.low = None if a.low is None else np.asarray(a.low, np.float64)
+        self.high = None if a.high is None else np.asarray(a.high, np.float64)
+        for name, b in (("low", self.low), ("high", self.high)):
+            if b is not None and b.size != self.actuated.size:
+                raise SpecError(f"action.{name}: {b.size} bounds for {self.actuated.size} "
+                                "action coordinates")  # fmt: skip
+
+    # observations → raw state
+    def observe(self, obs) -> tuple[np.ndarray, bool]:
+        if isinstance(obs, dict):
+            arrays = obs
+            first = self.spec.state[0]
+            key = first.obs_key or self.spec.env.obs_keys.get(first.key, first.key)
+            single = key in arrays and np.ndim(arrays[key]) == 1
+        else:
+            arr = np.asarray(obs)
+            arrays = {self._array_key(): arr}
+            single = arr.ndim == 1
+        if single:
+            arrays = {k: np.asarray(v)[None] for k, v in arrays.items()}
+        X = read_state(self.spec, arrays, "env", self.layout, self.references)
+        return X, single
+
+    def _array_key(self) -> str:
+        env = self.spec.env
+        if env.array_key:
+            return env.array_key
+        keys = {p.obs_key or env.obs_keys.get(p.key, p.key) for p in self.spec.state}
+        if len(keys) != 1:
+            raise ValueError(f"observation: an array, but the state is read from the keys "
+                             f"{sorted(keys)}; set env.array_key or pass a dict")  # fmt: skip
+        return keys.pop()
+
+    # the frame
+    def _pose(self, X):
+        o = X[..., self.obj]
+        if self.obj_kind == "pose2d":
+            return o[..., 0:2], o[..., 2]
+        if self.obj_kind == "pose3d":
+            return o[..., 0:3], quat_wxyz_to_matrix(o[..., 3:7])
+        return o, None
+
+    def features(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float64)
+        if not self.object_frame:
+            return X.copy()
+        out = X.copy()
+        origin, rot = self._pose(X)
+        robot = X[..., self.robot]
+        if self.obj_kind == "pose2d":
+            out[..., self.robot] = se2_to_frame(origin, rot, robot)
+        else:
+            out[..., self.robot] = to_frame(origin, rot, robot)
+        return out
+
+    def _turn(self, X, v, inverse: bool) -> np.ndarray:
+        """Velocities of the robot part between the world and the object frame."""
+        if not self.object_frame or self.obj_kind == "position":
+            return v
+        _, rot = self._pose(X)
+        out = np.array(v, dtype=np.float64, copy=True)
+        r = v[..., self.robot_u]
+        if self.obj_kind == "pose2d":
+            out[..., self.robot_u] = rotate(-rot if inverse else rot, r)
+        else:
+            out[..., self.robot_u] = (to_frame if inverse else from_frame)(0.0, rot, r)
+        return out
+
+    def velocities(self, X: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Dataset actions → the policy's velocities (in the frame)."""
+        A = np.asarray(actions, np.float64)
+        if A.shape[-1] != self.actuated.size:
+            raise ValueError(f"action: {A.shape[-1]} coordinates, the declaration drives "
+                             f"{self.actuated.size} ({list(self.spec.action.drives)})")  # fmt: skip
+        u = A.copy()
+        if self.spec.action.kind == "target":
+            u[..., self.driven] = A[..., self.driven] - X[..., self.actuated[self.driven]]
+        return self._turn(X, u, inverse=True)
+
+    def env_action(self, X: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float64)
+        w = self._turn(X, np.asarray(u, np.float64), inverse=False)
+        if self.spec.action.kind == "target":
+            w = w.copy()
+            w[..., self.driven] = X[..., self.actuated[self.driven]] + w[..., self.driven]
+        if self.low is not None or self.high is not None:
+            w = np.clip(w, self.low, self.high)
+        return w
+
+    # smoothing: in world velocities (the object frame turns with the object)
+    def to_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self._turn_features(features, u, inverse=False)
+
+    def from_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self._turn_features(features, u, inverse=True)
+
+    def _turn_features(self, F, u, inverse):
+        # the object's pose is kept as it is in the features
+        return self._turn(F, u, inverse)
+
+    def world_point(self, X_row: np.ndarray, point: np.ndarray) -> np.ndarray | None:
+        """A demo point's robot position in the env's coordinates (at state X_row)."""
+        robot = self.robot if self.object_frame else self.actuated[self.driven]
+        if not 2 <= len(robot) <= 3:
+            return None
+        p = np.asarray(point, np.float64)[robot]
+        if not self.object_frame:
+            return p
+        origin, rot = self._pose(np.asarray(X_row, np.float64))
+        return (
+            se2_from_frame(origin, rot, p)
+            if self.obj_kind == "pose2d"
+            else from_frame(origin, rot, p)
+        )
+
+    def to_dict(self) -> dict:
+        return {"task": self.spec.name, "frame": self.spec.frame.to_dict()}
+
+
+# -- fit, save, load ---------------------------------------------------------------------
+def _read_dataset(path, spec: TaskSpec, format: str = "auto", episodes=None):
+    """Per episode: (arrays by key, actions) of the dataset at `path`."""
+    per_key, info = {}, None
+    default = None
+    for key in spec.state_keys:
+        demos = None
+        if default is None:  # the reader's own keys: some formats name what they read
+            default = load_demos(path, format=format, action_key=spec.action.key)
+        if _reader_keys(default) == [key]:
+            demos = default
+        if demos is None:
+            demos = load_demos(path, format=format, state_keys=[key], action_key=spec.action.key)
+        per_key[key] = [np.asarray(o, np.float64).reshape(len(o), -1) for o in demos.observations]
+        if info is None:
+            actions = [np.asarray(a, np.float64).reshape(len(a), -1) for a in demos.actions]
+            info = {"format": demos.format, "n_episodes": demos.n_episodes, "names": {},
+                    "n_steps": demos.n_steps, "fps": demos.info.get("fps")}  # fmt: skip
+        names = (demos.info.get("feature_names") or {}).get(key)
+        info["names"][key] = list(names) if names else None
+    n = len(actions)
+    if episodes is not None:
+        bad = [i for i in episodes if not 0 <= int(i) < n]
+        if bad:
+            raise ValueError(f"episodes: {bad[:5]} not in 0..{n - 1}")
+        keep = [int(i) for i in episodes]
+    else:
+        keep = list(range(n))
+    eps = [({k: per_key[k][i] for k in per_key}, actions[i]) for i in keep]
+    return eps, info
+
+
+def _reader_keys(demos) -> list | None:
+    keys = demos.info.get("state_keys") or demos.info.get("obs_keys")
+    return list(keys) if keys else None
+
+
+def _references(spec: TaskSpec, episodes) -> dict:
+    out = {}
+    for p in spec.state:
+        if p.transform is not None or p.obs_transform is not None:
+            values = None
+            if p.transform is not None and episodes:
+                arr = episodes[0][0][p.key]
+                values = arr if p.index is None else arr[:, list(p.index)]
+            out[p.name] = _reference(p, values)
+    return out
+
+
+def demo_arrays(spec: TaskSpec, episodes, references=None):
+    """(raw states, actions) per episode from the dataset's arrays."""
+    states = [read_state(spec, arrays, "data", references=references) for arrays, _ in episodes]
+    return states, [a for _, a in episodes]
+
+
+def fit_declared(
+    data,
+    spec: TaskSpec,
+    *,
+    format: str = "auto",
+    episodes=None,
+    extra_data=(),
+) -> GPIController:
+    """GPI fitted on dataset `data` as `spec` declares: the controller of one env
+    (`GPIController.resize` for more). `episodes`: only these episode indices;
+    `extra_data`: more datasets appended (`GPIPolicy.add`: the first fit's distance
+    unit kept)."""
+    eps, info = _read_dataset(data, spec, format, episodes)
+    refs = _references(spec, eps)
+    states, actions = demo_arrays(spec, eps, refs)
+    cols = read_parts(spec, eps[0][0], "data", refs)
+    widths = {p.name: c.shape[1] for p, c in zip(spec.state, cols)}
+    layout = Layout.of(spec, widths)
+    adapter = DeclaredAdapter(spec, layout, refs)
+    feats = [adapter.features(s) for s in states]
+    vels = [adapter.velocities(s, a) for s, a in zip(states, actions)]
+    policy = spec.gpi.policy(
+        declared_metric(spec, layout, _state_names(spec, info.pop("names"))),
+        [None if c < 0 else int(c) for c in adapter.actuated],
+        stop_at_end=spec.stop_at_end,
+    ).fit(feats, vels)
+    n_extra = 0
+    for extra in extra_data:
+        more, _ = _read_dataset(extra, spec, format)
+        s_more, a_more = demo_arrays(spec, more, refs)
+        policy.add([adapter.features(s) for s in s_more],
+                   [adapter.velocities(s, a) for s, a in zip(s_more, a_more)])  # fmt: skip
+        n_extra += len(more)
+    policy.metadata_ = {
+        "kind": POLICY_KIND,
+        "spec": spec.to_dict(),
+        "widths": layout.widths(),
+        "references": {k: v.tolist() for k, v in refs.items()},
+        "source": {
+            "data": str(data),
+            **info,
+            "episodes": None if episodes is None else [int(i) for i in episodes],
+            "extra_data": [str(e) for e in extra_data],
+            "n_extra_episodes": n_extra,
+        },  # fmt: skip
+    }
+    return GPIController(policy, adapter, spec.gpi.runtime)
+
+
+def _state_names(spec: TaskSpec, names: dict) -> list[str] | None:
+    """The raw state's feature names, where the dataset names every part's key."""
+    out: list[str] = []
+    for p in spec.state:
+        n = names.get(p.key)
+        if n is None or p.transform is not None:
+            return None
+        out += [n[i] for i in p.index] if p.index is not None else list(n)
+    return out
+
+
+def save_declared(path: str | os.PathLike, controller: GPIController) -> None:
+    """One policy file: the fitted demos and the declaration (npz + JSON, no pickle)."""
+    meta = getattr(controller.policy_, "metadata_", None) or {}
+    if meta.get("kind") != POLICY_KIND:
+        raise ValueError("save_declared: the controller was not fitted from a declaration")
+    controller.policy_.save(path, metadata=meta)
+
+
+def load_declared(path: str | os.PathLike) -> tuple[GPIPolicy, TaskSpec, DeclaredAdapter]:
+    policy = GPIPolicy.load(path)
+    meta = policy.metadata_
+    if meta.get("kind") != POLICY_KIND or "spec" not in meta:
+        raise ValueError(f"{path}: not a policy file of a declared task (`gpi fit --data "
+                         f"D [--spec S.toml]`); its metadata kind is "
+                         f"{meta.get('kind')!r}")  # fmt: skip
+    try:
+        spec = TaskSpec.from_dict(meta["spec"])
+        layout = Layout.of(spec, meta["widths"])
+    except (SpecError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: field 'spec': {e}") from None
+    if layout.dim != policy.demos_.state_dim:
+        raise ValueError(f"{path}: field 'widths': {layout.dim} coordinates, the demos have "
+                         f"{policy.demos_.state_dim}")  # fmt: skip
+    refs = {k: np.asarray(v, np.float64) for k, v in (meta.get("references") or {}).items()}
+    adapter = DeclaredAdapter(spec, layout, refs)
+    act = [None if c < 0 else int(c) for c in adapter.actuated]
+    fitted = [None if c < 0 else int(c) for c in policy.demos_.actuated]
+    if act != fitted:
+        raise ValueError(f"{path}: field 'spec': the declared action drives {act}, the "
+                         f"fitted demos {fitted}")  # fmt: skip
+    return policy, spec, adapter
+
+
+def load(path: str | os.PathLike, n_envs: int = 1) -> GPIController:
+    """The GPI controller a policy file declares, for `n_envs` envs: `reset(seed=…)`,
+    `act(obs)` (an array or a dict of arrays; one row per env), `explain(obs)`,
+    `step_record(i)`. Files of `gpi fit --data` (with or without --spec) and of
+    `gpi fit pusht` load."""
+    task = task_of_policy_file(GPIPolicy.load(path).metadata_)
+    if task is not None:  # a task's own file (`gpi fit pusht`)
+        return load_task_policy_file(task, path, n_envs)
+    policy, spec, adapter = load_declared(path)
+    ctl = GPIController(policy, adapter, spec.gpi.runtime, n_envs=n_envs)
+    ctl.spec = spec
+    return ctl
+
+
+def declared_spec(path: str | os.PathLike) -> TaskSpec:
+    return load_declared(path)[1]

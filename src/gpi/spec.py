@@ -1,0 +1,645 @@
+"""A task declaration (`TaskSpec`): what the task adapters know, as data a user writes.
+
+A declaration says, for one robot and dataset:
+
+* the **state**, as named parts read from the dataset's keys (or index ranges of
+  them): the robot part (a position, or joints), each object's pose (x, y, θ on the
+  plane; position + quaternion in 3-D, wxyz or xyzw), a gripper coordinate, other
+  context. A part may come from a named transform of its key's values
+  (`TRANSFORMS`: LeRobot's PushT gives the block as 8 keypoints, and
+  "pose2d_from_keypoints" is the rigid fit to a pose);
+* the **action**: what it is ("target": where the driven parts should go, joint
+  targets included; "delta": how far they move), which parts it drives, its bounds;
+* the **frame**: "world", or "object" (the robot part in the frame of the object it
+  approaches, the actions mapped back: appendix C.1);
+* the **metric**'s terms (a part or a part's position / angle / rotation, a metric
+  kind, a weight and a scale), GPI's parameters (`GPIParams`, with the runtime
+  options: horizon, suppression, noise, smoothing, subsampling) and stop_at_end;
+* the **env** (a Gymnasium id, its keyword arguments, which observation key holds
+  each dataset key, the step limit, whose protocols apply) and how an episode
+  **succeeds** (an info key, a reward threshold, or `terminated`).
+
+It is read from and written to TOML (`TaskSpec.from_toml`, `to_toml`); every field
+has a default and is checked with a message naming the field and what was given.
+`gpi fit --data D --spec S.toml` fits GPI on it and writes a policy file that
+carries it; `gpi.load(F)` returns the GPI controller it declares (`gpi.declared`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from gpi.control import GPI_NAMES, GPIParams
+from gpi.io import write_text
+from gpi.runtime import RuntimeOptions
+
+__all__ = [
+    "ACTION_KINDS",
+    "FRAME_KINDS",
+    "PART_KINDS",
+    "SUCCESS_KINDS",
+    "TRANSFORMS",
+    "ActionDecl",
+    "EnvDecl",
+    "FrameDecl",
+    "Part",
+    "SpecError",
+    "SuccessDecl",
+    "TaskSpec",
+    "TermDecl",
+    "dumps_toml",
+    "loads_toml",
+]
+
+
+class SpecError(ValueError):
+    """A declaration field that cannot be used: the message names the field and the value."""
+
+
+# the kinds of state part, and how many coordinates each has (None: any number)
+PART_KINDS = {"position": None, "pose2d": 3, "pose3d": 7, "joints": None, "gripper": None,
+              "vector": None}  # fmt: skip
+ROLES = ("robot", "object", "gripper", "context")
+_DEFAULT_ROLE = {"position": "robot", "joints": "robot", "pose2d": "object", "pose3d": "object",
+                 "gripper": "gripper", "vector": "context"}  # fmt: skip
+# named transforms: a key's values → a part's coordinates (gpi.declared implements them)
+TRANSFORMS = {"pose2d_from_keypoints": "pose2d"}
+ACTION_KINDS = ("target", "delta")
+FRAME_KINDS = ("world", "object")
+SUCCESS_KINDS = ("info", "reward", "terminated")
+METRIC_KINDS = ("euclidean", "angle", "axial_angle", "quaternion", "cosine")
+# which coordinates of a part a metric term compares
+TERM_COORDS = ("all", "position", "angle", "rotation")
+NONE = "-"  # an action coordinate that drives no state part
+
+
+def _fail(name: str, problem: str, value: Any) -> SpecError:
+    return SpecError(f"{name}: {problem}, got {value!r}")
+
+
+def _str(name: str, v: Any, allowed=None, empty: bool = False) -> str:
+    if not isinstance(v, str) or (not v and not empty):
+        raise _fail(name, "expected a non-empty string", v)
+    if allowed is not None and v not in allowed:
+        raise _fail(name, f"expected one of {tuple(allowed)}", v)
+    return v
+
+
+def _number(name: str, v: Any, positive: bool = False) -> float:
+    if isinstance(v, str) and v.strip().lower() in ("pi", "π"):
+        v = math.pi  # a scale of π radians, written as TOML allows
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise _fail(name, "expected a finite number", v)
+    if positive and not v > 0:
+        raise _fail(name, "expected a number > 0", v)
+    return float(v)
+
+
+def _ints(name: str, v: Any) -> tuple[int, ...] | None:
+    if v is None:
+        return None
+    if isinstance(v, str) and "-" in v[1:]:  # "2-4": a range, end included
+        a, b = v.split("-", 1)
+        try:
+            v = list(range(int(a), int(b) + 1))
+        except ValueError:
+            raise _fail(name, "expected a list of indices or a range 'A-B'", v) from None
+    if (
+        not isinstance(v, (list, tuple))
+        or not v
+        or any(isinstance(i, bool) or not isinstance(i, int) or i < 0 for i in v)
+    ):
+        raise _fail(name, "expected a non-empty list of indices >= 0 (or a range 'A-B')", v)
+    if len(set(v)) != len(v):
+        raise _fail(name, "repeated indices", v)
+    return tuple(int(i) for i in v)
+
+
+def _unknown(name: str, d: dict, cls) -> None:
+    known = {f.name for f in fields(cls)}
+    extra = sorted(set(d) - known)
+    if extra:
+        raise SpecError(f"{name}: unknown field(s) {extra}; known: {sorted(known)}")
+
+
+def _table(name: str, d: Any) -> dict:
+    if not isinstance(d, dict):
+        raise _fail(name, "expected a table", d)
+    return d
+
+
+@dataclass(frozen=True)
+class Part:
+    """One named part of the state: `index` coordinates of dataset key `key` (None: all
+    of it), or a `transform` of them (`reference`: the keypoints' own shape, a list of
+    points or a named shape such as "pusht-tee"; default the first data row's).
+
+    The env side: `obs_key` is the observation's key holding this part (default: the
+    env's `obs_keys` mapping of `key`, else `key`); `obs_index` / `obs_transform` how
+    it is read there (default: `index` / `transform` when the observation holds the
+    dataset's key, else all of it as it is)."""
+
+    name: str = "state"
+    key: str = "observation.state"
+    kind: str = "vector"
+    index: tuple[int, ...] | None = None
+    role: str | None = None  # default by kind (see _DEFAULT_ROLE)
+    transform: str | None = None
+    quat_order: str = "wxyz"  # pose3d: the quaternion's order in the data
+    obs_key: str | None = None
+    obs_index: tuple[int, ...] | None = None
+    obs_transform: str | None = None
+    reference: Any = None
+
+    def __post_init__(self):
+        where = f"state.{self.name}" if isinstance(self.name, str) else "state"
+        _str(f"{where}.name", self.name)
+        if self.name == NONE or "." in self.name:
+            raise _fail(f"{where}.name", f"a part name without '.' and not {NONE!r}", self.name)
+        _str(f"{where}.key", self.key)
+        _str(f"{where}.kind", self.kind, PART_KINDS)
+        object.__setattr__(self, "index", _ints(f"{where}.index", self.index))
+        role = _DEFAULT_ROLE[self.kind] if self.role is None else self.role
+        object.__setattr__(self, "role", _str(f"{where}.role", role, ROLES))
+        _str(f"{where}.quat_order", self.quat_order, ("wxyz", "xyzw"))
+        if self.obs_key is not None:
+            _str(f"{where}.obs_key", self.obs_key)
+        object.__setattr__(self, "obs_index", _ints(f"{where}.obs_index", self.obs_index))
+        for name in ("transform", "obs_transform"):
+            t = getattr(self, name)
+            if t is not None:
+                _str(f"{where}.{name}", t, TRANSFORMS)
+                if TRANSFORMS[t] != self.kind:
+                    raise _fail(f"{where}.kind", f"{name} {t!r} gives a {TRANSFORMS[t]!r} part",
+                                self.kind)  # fmt: skip
+        ref = self.reference
+        if ref is not None and not isinstance(ref, str):
+            try:
+                pts = [(float(a), float(b)) for a, b in ref]
+            except (TypeError, ValueError):
+                raise _fail(f"{where}.reference", "expected a shape name or a list of [x, y] "
+                            "points", ref) from None  # fmt: skip
+            object.__setattr__(self, "reference", tuple(pts))
+        elif isinstance(ref, str):
+            _str(f"{where}.reference", ref, ("pusht-tee",))
+        dim = PART_KINDS[self.kind]
+        if dim is not None and self.index is not None and self.transform is None:
+            if len(self.index) != dim:
+                raise _fail(f"{where}.index", f"a {self.kind} part has {dim} coordinates",
+                            list(self.index))  # fmt: skip
+        if self.kind == "position" and self.index is not None and len(self.index) not in (2, 3):
+            raise _fail(f"{where}.index", "a position has 2 or 3 coordinates", list(self.index))
+
+    @property
+    def env_key(self) -> str:
+        return self.obs_key or self.key
+
+    def to_dict(self) -> dict:
+        d = {"name": self.name, "key": self.key, "kind": self.kind, "role": self.role}
+        if self.index is not None:
+            d["index"] = list(self.index)
+        for k in ("transform", "obs_key", "obs_transform"):
+            if getattr(self, k) is not None:
+                d[k] = getattr(self, k)
+        if self.obs_index is not None:
+            d["obs_index"] = list(self.obs_index)
+        if self.reference is not None:
+            r = self.reference
+            d["reference"] = r if isinstance(r, str) else [list(x) for x in r]
+        if self.kind == "pose3d":
+            d["quat_order"] = self.quat_order
+        return d
+
+
+@dataclass(frozen=True)
+class ActionDecl:
+    """The action: dataset key `key`; `kind` "target" (where the driven parts should
+    go: positions, joint targets) or "delta" (how far they move per step); `drives`:
+    the parts whose coordinates the action's coordinates are, in order ("-": one
+    coordinate that drives no part); `low` / `high`: bounds the env action is clipped
+    to (None: unbounded)."""
+
+    key: str = "action"
+    kind: str = "target"
+    drives: tuple[str, ...] = ()
+    low: tuple[float, ...] | None = None
+    high: tuple[float, ...] | None = None
+
+    def __post_init__(self):
+        _str("action.key", self.key)
+        _str("action.kind", self.kind, ACTION_KINDS)
+        drives = (self.drives,) if isinstance(self.drives, str) else self.drives
+        if not isinstance(drives, (list, tuple)) or any(
+            not isinstance(p, str) or not p for p in drives
+        ):
+            raise _fail("action.drives", "expected a list of part names", self.drives)
+        object.__setattr__(self, "drives", tuple(drives))
+        for name in ("low", "high"):
+            v = getattr(self, name)
+            if v is not None:
+                if not isinstance(v, (list, tuple)) or not v:
+                    raise _fail(f"action.{name}", "expected a list of numbers", v)
+                object.__setattr__(self, name, tuple(_number(f"action.{name}", x) for x in v))
+        if self.low is not None and self.high is not None:
+            lo, hi = self.low, self.high
+            if len(lo) != len(hi) or any(a > b for a, b in zip(lo, hi)):
+                raise SpecError(f"action.low, action.high: expected bounds of one length "
+                                f"with low <= high, got {list(lo)} and {list(hi)}")  # fmt: skip
+
+    def to_dict(self) -> dict:
+        d: dict = {"key": self.key, "kind": self.kind, "drives": list(self.drives)}
+        for k in ("low", "high"):
+            if getattr(self, k) is not None:
+                d[k] = list(getattr(self, k))
+        return d
+
+
+@dataclass(frozen=True)
+class FrameDecl:
+    """Where the robot part is measured: "world", or "object": the `robot` part (a
+    position; default: the action's first driven part) in the frame of the `object`
+    part's pose (pose2d: SE(2); pose3d: SE(3); position: a translation frame), for the
+    distance, the progression and the attraction; the actions are mapped back with
+    the current object's pose (appendix C.1)."""
+
+    kind: str = "world"
+    object: str | None = None
+    robot: str | None = None
+
+    def __post_init__(self):
+        _str("frame.kind", self.kind, FRAME_KINDS)
+        for name in ("object", "robot"):
+            v = getattr(self, name)
+            if v is not None:
+                _str(f"frame.{name}", v)
+        if self.kind == "object" and self.object is None:
+            raise SpecError("frame.object: the object frame needs the name of the object part")
+        if self.kind == "world" and self.object is not None:
+            raise _fail("frame.object", "only with frame.kind 'object'", self.object)
+
+    def to_dict(self) -> dict:
+        return {k: v for k, v in (("kind", self.kind), ("object", self.object),
+                                  ("robot", self.robot)) if v is not None}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TermDecl:
+    """One metric term: `weight / scale · metric(x[part's coords], y[…])`. `coords`:
+    "all" the part's coordinates, or of a pose its "position", "angle" (pose2d) or
+    "rotation" (pose3d's quaternion); `role`: "robot" (shapes the attraction; default
+    for robot parts) or "env" (ranks demos only; default for the others)."""
+
+    part: str = "state"
+    metric: str = "euclidean"
+    weight: float = 1.0
+    scale: float = 1.0
+    coords: str = "all"
+    role: str | None = None
+    name: str | None = None
+
+    def __post_init__(self):
+        where = f"metric[{self.part}]"
+        _str(f"{where}.part", self.part)
+        _str(f"{where}.metric", self.metric, METRIC_KINDS)
+        object.__setattr__(self, "weight", _number(f"{where}.weight", self.weight, True))
+        object.__setattr__(self, "scale", _number(f"{where}.scale", self.scale, True))
+        _str(f"{where}.coords", self.coords, TERM_COORDS)
+        if self.role is not None:
+            _str(f"{where}.role", self.role, ("robot", "env"))
+
+    @property
+    def label(self) -> str:
+        return self.name or (self.part if self.coords == "all" else f"{self.part}.{self.coords}")
+
+    def to_dict(self) -> dict:
+        d = {"part": self.part, "metric": self.metric, "weight": self.weight,
+             "scale": self.scale, "coords": self.coords}  # fmt: skip
+        for k in ("role", "name"):
+            if getattr(self, k) is not None:
+                d[k] = getattr(self, k)
+        return d
+
+
+@dataclass(frozen=True)
+class EnvDecl:
+    """The Gymnasium env the policy acts in (`gpi eval env:ID`): `id`, `kwargs` for
+    `gymnasium.make`, `package` (imported first: it registers the id), `obs_keys`:
+    dataset key → the observation's key in a dict observation (default: the same
+    name), `array_key`: the dataset key an array observation stands for (default: the
+    state's only key), `max_steps` (None: the protocol's, else the env's limit),
+    `protocols`: the registered task whose protocols (seeds, reset rules) apply
+    (default: the task registered for this env id)."""
+
+    id: str | None = None
+    kwargs: dict = field(default_factory=dict)
+    package: str | None = None
+    obs_keys: dict = field(default_factory=dict)
+    array_key: str | None = None
+    max_steps: int | None = None
+    protocols: str | None = None
+
+    def __post_init__(self):
+        for name in ("id", "package", "array_key", "protocols"):
+            v = getattr(self, name)
+            if v is not None:
+                _str(f"env.{name}", v)
+        _table("env.kwargs", self.kwargs)
+        keys = _table("env.obs_keys", self.obs_keys)
+        for k, v in keys.items():
+            _str(f"env.obs_keys.{k}", v)
+        m = self.max_steps
+        if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
+            raise _fail("env.max_steps", "expected an integer >= 1", m)
+
+    def to_dict(self) -> dict:
+        d: dict = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is not None and v != {}:
+                d[f.name] = dict(v) if isinstance(v, dict) else v
+        return d
+
+
+@dataclass(frozen=True)
+class SuccessDecl:
+    """How an episode succeeds: "info" (`info[key]` true at some step), "reward" (the
+    step reward >= `threshold` at some step) or "terminated" (the env terminated)."""
+
+    kind: str = "info"
+    key: str = "is_success"
+    threshold: float = 1.0
+
+    def __post_init__(self):
+        _str("success.kind", self.kind, SUCCESS_KINDS)
+        _str("success.key", self.key)
+        object.__setattr__(self, "threshold", _number("success.threshold", self.threshold))
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "key": self.key, "threshold": self.threshold}
+
+
+def _params(d: Any) -> GPIParams:
+    if isinstance(d, GPIParams):
+        return d
+    d = dict(_table("gpi", d))
+    runtime = d.pop("runtime", {})
+    try:
+        rt = RuntimeOptions(**_table("gpi.runtime", runtime))
+    except TypeError as e:
+        raise SpecError(f"gpi.runtime: {e}") from None
+    except ValueError as e:
+        raise SpecError(f"gpi.runtime.{e}") from None
+    try:
+        return GPIParams().replace(**d, runtime=rt)
+    except (TypeError, ValueError) as e:
+        raise SpecError(f"gpi: {e}") from None
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A task declaration (see the module doc); `TaskSpec()` is one Euclidean part over
+    LeRobot's `observation.state`, driven by target actions, in the world frame."""
+
+    name: str = "custom"
+    state: tuple[Part, ...] = (Part(),)
+    action: ActionDecl = field(default_factory=ActionDecl)
+    frame: FrameDecl = field(default_factory=FrameDecl)
+    metric: tuple[TermDecl, ...] = ()  # empty: one Euclidean term per part, weight 1
+    # or the command line's form over the raw state (gpi.metrics.parse_metric_spec)
+    metric_spec: str | None = None
+    gpi: GPIParams = field(default_factory=GPIParams)
+    stop_at_end: bool = True
+    env: EnvDecl = field(default_factory=EnvDecl)
+    success: SuccessDecl = field(default_factory=SuccessDecl)
+
+    def __post_init__(self):
+        _str("name", self.name)
+        parts = tuple(p if isinstance(p, Part) else _part(p) for p in _list("state", self.state))
+        object.__setattr__(self, "state", parts)
+        if not parts:
+            raise SpecError("state: expected at least one part, got none")
+        names = [p.name for p in parts]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise _fail("state", "part names must be distinct", dup)
+        for name, cls in (("action", ActionDecl), ("frame", FrameDecl), ("env", EnvDecl),
+                          ("success", SuccessDecl)):  # fmt: skip
+            v = getattr(self, name)
+            if isinstance(v, dict):
+                object.__setattr__(self, name, _build(name, cls, v))
+            elif not isinstance(v, cls):
+                raise _fail(name, "expected a table", v)
+        terms = tuple(
+            t if isinstance(t, TermDecl) else _build("metric", TermDecl, _table("metric", t))
+            for t in _list("metric", self.metric)
+        )
+        object.__setattr__(self, "metric", terms)
+        if self.metric_spec is not None:
+            _str("metric_spec", self.metric_spec)
+            if terms:
+                raise SpecError("metric, metric_spec: give the terms or the spec, not both")
+        object.__setattr__(self, "gpi", _params(self.gpi))
+        if not isinstance(self.stop_at_end, bool):
+            raise _fail("stop_at_end", "expected true or false", self.stop_at_end)
+        self._check_references()
+
+    def _check_references(self) -> None:
+        by_name = {p.name: p for p in self.state}
+        drives = self.action.drives or (self.state[0].name,)
+        object.__setattr__(self, "action", _replace(self.action, drives=tuple(drives)))
+        for d in drives:
+            if d != NONE and d not in by_name:
+                raise _fail("action.drives", f"names no state part ({sorted(by_name)})", d)
+        driven = [d for d in drives if d != NONE]
+        if not driven:
+            raise _fail("action.drives", "the action drives no state part", list(drives))
+        if len(set(driven)) != len(driven):
+            raise _fail("action.drives", "a part is driven twice", list(drives))
+        for d in driven:
+            p = by_name[d]
+            if p.kind in ("pose2d", "pose3d") or p.transform is not None:
+                raise _fail("action.drives", "a driven part is a position, joints, a gripper "
+                            f"or a vector read as it is ({d} is a {p.kind} part)", d)  # fmt: skip
+        for t in self.metric:
+            if t.part not in by_name:
+                raise _fail(f"metric[{t.part}].part", f"names no state part ({sorted(by_name)})",
+                            t.part)  # fmt: skip
+            p = by_name[t.part]
+            allowed = {"pose2d": ("all", "position", "angle"),
+                       "pose3d": ("all", "position", "rotation")}.get(p.kind, ("all",))  # fmt: skip
+            if t.coords not in allowed:
+                raise _fail(f"metric[{t.part}].coords", f"a {p.kind} part offers {allowed}",
+                            t.coords)  # fmt: skip
+        f = self.frame
+        if f.kind == "object":
+            if f.object not in by_name:
+                raise _fail("frame.object", f"names no state part ({sorted(by_name)})", f.object)
+            obj = by_name[f.object]
+            if obj.kind not in ("pose2d", "pose3d", "position"):
+                raise _fail("frame.object", "the object part is a pose2d, pose3d or position",
+                            f"{f.object} ({obj.kind})")  # fmt: skip
+            robot = f.robot or driven[0]
+            if robot not in by_name:
+                raise _fail("frame.robot", f"names no state part ({sorted(by_name)})", robot)
+            if by_name[robot].kind != "position":
+                raise _fail("frame.robot", "the object frame moves a position part",
+                            f"{robot} ({by_name[robot].kind})")  # fmt: skip
+            if robot not in driven:
+                raise _fail("frame.robot", "the object frame's robot part is one the action "
+                            f"drives ({driven})", robot)  # fmt: skip
+            object.__setattr__(self, "frame", _replace(f, robot=robot))
+
+    # -- reading and writing -----------------------------------------------------------
+    @classmethod
+    def from_dict(cls, d: dict) -> TaskSpec:
+        d = dict(_table("spec", d))
+        _unknown("spec", d, cls)
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "stop_at_end": self.stop_at_end,
+            "state": [p.to_dict() for p in self.state],
+            "action": self.action.to_dict(),
+            "frame": self.frame.to_dict(),
+            "metric": [t.to_dict() for t in self.metric],
+            "metric_spec": self.metric_spec,
+            "gpi": self.gpi.to_dict(),
+            "env": self.env.to_dict(),
+            "success": self.success.to_dict(),
+        }
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> TaskSpec:
+        p = Path(path)
+        try:
+            text = p.read_text()
+        except OSError as e:
+            raise SpecError(f"{p}: cannot read the declaration ({e.strerror or e})") from None
+        try:
+            return cls.from_dict(loads_toml(text))
+        except SpecError as e:
+            raise SpecError(f"{p}: {e}") from None
+        except ValueError as e:  # tomllib's TOMLDecodeError
+            raise SpecError(f"{p}: not valid TOML ({e})") from None
+
+    def to_toml(self) -> str:
+        return dumps_toml(self.to_dict())
+
+    def save(self, path: str | Path) -> Path:
+        """Write the declaration as TOML (a temp file beside it, then a rename)."""
+        return write_text(path, self.to_toml())
+
+    def replace(self, **changes) -> TaskSpec:
+        """A copy with fields changed; GPI's and the runtime's parameters may be given
+        flat (k=1, horizon=8) as `TaskConfig.replace` takes them."""
+        flat = {k: changes.pop(k) for k in list(changes) if k in GPI_NAMES}
+        d = self.to_dict()
+        for k, v in changes.items():
+            if k not in d:
+                raise SpecError(f"spec: unknown field {k!r}")
+            d[k] = v.to_dict() if hasattr(v, "to_dict") else v
+        if flat:
+            d["gpi"] = _params(d["gpi"]).replace(**flat)
+        return TaskSpec.from_dict(d)
+
+    # -- what the declaration says about the state -------------------------------------
+    def part(self, name: str) -> Part:
+        for p in self.state:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    @property
+    def state_keys(self) -> list[str]:
+        """The dataset keys the state is read from, in order of first use."""
+        out: list[str] = []
+        for p in self.state:
+            if p.key not in out:
+                out.append(p.key)
+        return out
+
+
+def _list(name: str, v: Any) -> tuple:
+    if isinstance(v, (Part, TermDecl, dict)):
+        v = [v]
+    if not isinstance(v, (list, tuple)):
+        raise _fail(name, "expected a list of tables", v)
+    return tuple(v)
+
+
+def _build(name: str, cls, d: dict):
+    _unknown(name, d, cls)
+    try:
+        return cls(**d)
+    except TypeError as e:
+        raise SpecError(f"{name}: {e}") from None
+
+
+def _part(d: Any) -> Part:
+    d = _table("state", d)
+    return _build(f"state.{d.get('name', '?')}", Part, d)
+
+
+def _replace(obj, **changes):
+    return replace(obj, **changes)
+
+
+# -- TOML ---------------------------------------------------------------------------------
+def loads_toml(text: str) -> dict:
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+    return tomllib.loads(text)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise SpecError(f"toml: {v!r} cannot be written")
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise SpecError(f"toml: a {type(v).__name__} ({v!r}) cannot be written")
+
+
+def _key(k: str) -> str:
+    bare = k and all(c.isalnum() or c in "_-" for c in k)
+    return k if bare else _toml_value(k)
+
+
+def dumps_toml(d: dict, prefix: str = "") -> str:
+    """TOML for a dict of scalars, lists, tables and lists of tables (None: left out)."""
+    lines, tables, arrays = [], [], []
+    for k, v in d.items():
+        if v is None:
+            continue
+        if isinstance(v, dict) and v:
+            tables.append((k, v))
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            arrays.append((k, v))
+        else:
+            lines.append(f"{_key(k)} = {_toml_value(v)}")
+    out = "\n".join(lines)
+    for k, v in tables:
+        name = f"{prefix}{_key(k)}"
+        body = dumps_toml(v, f"{name}.")
+        out += f"\n\n[{name}]\n{body}" if body.strip() else ""
+    for k, items in arrays:
+        name = f"{prefix}{_key(k)}"
+        for item in items:
+            out += f"\n\n[[{name}]]\n" + dumps_toml(item, f"{name}.")
+    return out.strip("\n") + ("\n" if not prefix else "")
