@@ -43,6 +43,7 @@ nav:
   - Home: index.md
   - Install: install.md
   - Quick start: quickstart.md
+  - Your own robot: own-robot.md
   - What the policy computes: method.md
   - Why did it do that?: why.md
   - Tasks:

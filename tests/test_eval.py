@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -317,22 +318,56 @@ def test_the_loop_and_runners_use_only_declared_controller_members(scope):
 
 
 def test_no_runner_has_its_own_step_loop():
-    """Every runner's run_batch is the one loop (run_episodes) and nothing else."""
+    """Every runner is an EpisodeRunnerBase whose run_batch is the one loop
+    (run_episodes), or hands its jobs to it (super().run_batch), and nothing else."""
     import ast
     import importlib
     import inspect
     import textwrap
 
+    from gpi.eval.episodes import EpisodeRunnerBase
     from gpi.eval.harness import RUNNERS
 
     for task, where in RUNNERS.items():
         module, name = where.split(":")
         cls = getattr(importlib.import_module(module), name)
+        assert issubclass(cls, EpisodeRunnerBase), task
         fn = ast.parse(textwrap.dedent(inspect.getsource(cls.run_batch)))
         loops = [n for n in ast.walk(fn) if isinstance(n, (ast.For, ast.While))]
-        calls = {n.func.id for n in ast.walk(fn)
-                 if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}  # fmt: skip
-        assert not loops and "run_episodes" in calls, task
+        calls = {n.func.id if isinstance(n.func, ast.Name) else n.func.attr
+                 for n in ast.walk(fn) if isinstance(n, ast.Call)}  # fmt: skip
+        assert not loops and ("run_episodes" in calls or "run_batch" in calls), task
+
+
+# loops that step an env with a policy's or expert's actions outside the one episode
+# loop, each with why it is not an evaluation
+_STEP_LOOPS_ALLOWED = {
+    "gpi/eval/episodes.py": "the one episode loop",
+    "gpi/tasks/adroit/generate.py": "demonstrations from the DAPG expert (data, not results)",
+    "gpi/tasks/maze/generate.py": "D4RL's waypoint demonstrator (data, not results)",
+    "gpi/tasks/robomimic/generate.py": "demonstrations from the scripted expert (data)",
+    "gpi/bench/aloha_segment.py": "the encoder bench on scripted rollouts (no policy scored)",
+}
+
+
+def test_no_module_steps_an_env_in_its_own_episode_loop():
+    """Every module of gpi: a loop that both acts and steps an env is the one episode
+    loop, or data generation / a bench listed above with its reason (before, robomimic's
+    failure analysis replayed episodes in its own loop, seeding the policy its own way)."""
+    import ast
+
+    root = Path(__file__).resolve().parents[1] / "src"
+    found = set()
+    for f in sorted((root / "gpi").rglob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if not isinstance(node, (ast.For, ast.While)):
+                continue
+            attrs = {n.func.attr for n in ast.walk(node)
+                     if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)}  # fmt: skip
+            if "step" in attrs and attrs & {"act", "act_batch", "select_action"}:
+                found.add(f.relative_to(root).as_posix())
+    assert found <= set(_STEP_LOOPS_ALLOWED), sorted(found - set(_STEP_LOOPS_ALLOWED))
+    assert "gpi/eval/episodes.py" in found  # the scan sees the loop
 
 
 def _pusht_demos(rng):

@@ -241,3 +241,22 @@ def test_demos_write_a_minari_dataset(tmp_path, monkeypatch):
     ep = next(ds.iterate_episodes())
     np.testing.assert_allclose(ep.observations["observation"], demos.observations[0])
     assert ep.terminations[-1] and ep.rewards[-1] == 1.0
+
+
+def test_the_episode_seed_and_gpi_params_reach_the_follower():
+    """MazeController starts a follower per episode: the episode's seed (the loop's
+    `reset`) arrives at its runtime, and its λ are the GPIParams it was given (before:
+    the follower was never seeded and re-declared its own λ)."""
+    from gpi.control import GPIParams
+    from gpi.tasks.maze.policy import MazeController
+
+    params = GPIParams(k=1, lambda1=0.7, lambda2=0.3, projection="curve", backend="numpy")
+    ctl = MazeController(SuffixPlanner(batch=1).fit(_hand_made()), "gpi", params)
+    obs = np.r_[0.0, 0.1, 0.0, 0.0, 1.0, 0.9]
+    for seed in (11, 12):
+        ctl.reset(seed=[seed], env_ids=[0])
+        ctl.begin(0, obs)
+        rt = ctl.inner_.runtime
+        assert rt.policy.lambda1 == 0.7 and rt.policy.lambda2 == 0.3
+        fresh = np.random.default_rng(seed)
+        assert rt._rng[0].bit_generator.state == fresh.bit_generator.state

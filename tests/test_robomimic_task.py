@@ -257,6 +257,30 @@ def test_runner_through_the_harness(lift_file):
         evaluate("robomimic", spec, (GEN, GEN + 2), max_steps=5, progress=False)
 
 
+def test_a_watched_rerun_is_the_evaluation_episode(lift_file):
+    """The failure analysis reruns episodes through the one episode loop (the
+    evaluation's seed rule and policy streams): the same outcome and steps as the
+    harness's, and the watcher sees every step. Before, it had its own loop, and
+    seeded the policy with the env seed instead of the episode's stream."""
+    from gpi.eval.harness import evaluate
+    from gpi.tasks.robomimic.failures import rerun_watched
+    from gpi.tasks.robomimic.runner import RobomimicEpisodeRunner
+
+    spec = {"task": "lift", "policy": "gpi", "demos": str(lift_file[0]),
+            "config": {"noise_start": 0.02, "noise_end": 0.005}}  # a stochastic policy
+    r = evaluate("robomimic", spec, (300000, 300002), policy_seeds=2, max_steps=40,
+                 progress=False, workers=1)  # fmt: skip
+    seen = []
+    episodes = [(e["seed"], e["policy_seed"]) for e in r["per_episode"]]
+    again = rerun_watched(RobomimicEpisodeRunner(spec), episodes, 40,
+                          lambda env, a, t: seen.append(t), lambda env: len(seen))  # fmt: skip
+    keys = ("success", "steps", "max_reward")
+    assert [{k: e.get(k) for k in keys} for e in again] == [
+        {k: e.get(k) for k in keys} for e in r["per_episode"]
+    ]
+    assert [e["_watch"] for e in again] == list(np.cumsum([e["steps"] for e in again]))
+
+
 def test_a_recording_draws_the_demos_eef_paths_and_sums_to_the_action(lift_file, tmp_path):
     pytest.importorskip("rerun")
     from gpi.eval.harness import record_episodes

@@ -99,7 +99,7 @@ class Layout:
 def _reference(part, values: np.ndarray | None) -> np.ndarray:
     """The keypoints of a pose2d part in its own frame: a named shape, or the first row
     of the data centred on its centroid (θ = 0 there)."""
-    ref = getattr(part, "reference", None)
+    ref = part.reference
     if isinstance(ref, str):
         module, name = REFERENCES[ref].split(":")
         return np.asarray(getattr(importlib.import_module(module), name)(), np.float64)
@@ -117,8 +117,18 @@ def _transform(part, values: np.ndarray, reference: np.ndarray | None) -> np.nda
     raise SpecError(f"state.{part.name}.transform: unknown {part.transform!r}")
 
 
+# LeRobot's names of Gymnasium's observation keys (lerobot.envs.utils.preprocess_observation):
+# a declaration names either, and reads a gym env's dict and a LeRobot batch alike
+LEROBOT_KEYS = {"agent_pos": "observation.state", "environment_state":
+                "observation.environment_state", "pixels": "observation.image"}  # fmt: skip
+_GYM_KEYS = {v: k for k, v in LEROBOT_KEYS.items()}
+
+
 def _part_values(part, arrays: dict, where: str, key: str, index, transform: bool,
                  reference=None) -> np.ndarray:  # fmt: skip
+    if key not in arrays:
+        other = LEROBOT_KEYS.get(key) or _GYM_KEYS.get(key)
+        key = other if other in arrays else key
     if key not in arrays:
         raise ValueError(f"{where}: no key {key!r} for state part {part.name!r}; "
                          f"it has {sorted(arrays)}")  # fmt: skip
@@ -245,7 +255,10 @@ class DeclaredAdapter(Adapter):
 
     def __init__(self, spec: TaskSpec, layout: Layout, references: dict | None = None):
         self.spec, self.layout = spec, layout
-        self.references = references or {}
+        self.references = dict(references or {})
+        for p in spec.state:  # a declared shape (named or given) needs no data
+            if p.reference is not None and p.name not in self.references:
+                self.references[p.name] = _reference(p, None)
         d = [n for n in spec.action.drives]
         cols: list[int] = []
         for name in d:
@@ -285,6 +298,7 @@ class DeclaredAdapter(Adapter):
             arrays = obs
             first = self.spec.state[0]
             key = first.obs_key or self.spec.env.obs_keys.get(first.key, first.key)
+            key = key if key in arrays else LEROBOT_KEYS.get(key) or _GYM_KEYS.get(key, key)
             single = key in arrays and np.ndim(arrays[key]) == 1
         else:
             arr = np.asarray(obs)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from gpi.demos import DemoError, Demos, actuated_to_list, real_array
+from gpi.demos import DemoError, Demos, real_array
 from gpi.flows import (
     WEIGHTINGS,
     Exponential,
@@ -32,7 +32,6 @@ from gpi.flows import (
     demo_weights,
     schedule_params,
 )
-from gpi.io import read_npz, write_npz
 from gpi.metrics import (
     Angle,
     Euclidean,
@@ -40,14 +39,12 @@ from gpi.metrics import (
     Quaternion,
     StateMetric,
     as_state_metric,
-    metric_from_dict,
-    user_metric_names,
 )
+from gpi.policy_file import load_policy, save_policy
 from gpi.search import BACKENDS, Restriction, SearchIndex, Segments, make_index
 
 __all__ = ["GPIPolicy", "NotFittedError", "Query"]
 
-_FORMAT = "gpi-policy/1"
 _PROJECTIONS = ("sample", "curve")
 _PRECISIONS = ("float32", "float64")
 _PARAMS = (
@@ -743,84 +740,21 @@ class GPIPolicy:
         return int(sum(a.nbytes for a in arrays)) + table + self.index_.nbytes
 
     def save(self, path: str | os.PathLike, metadata: dict | None = None) -> None:
-        """Everything needed to act, as .npz arrays + a JSON header (no pickle).
+        """Everything needed to act, as .npz arrays + a JSON header (no pickle;
+        `gpi.policy_file`).
 
         `metadata` (JSON-serialisable) is stored beside it, e.g. a task adapter's
         configuration; `load` returns it as `policy.metadata_`.
         """
-        self.check_fitted()
-        user = user_metric_names(self.metric_)
-        if user:
-            raise ValueError(
-                f"save: {', '.join(user)} is not one of gpi's built-in metrics; a policy file "
-                "names its metric by kind and loads the built-in class of that name, so it "
-                "cannot hold this one (a subclass would come back as its parent)"
-            )
-        d = self.demos_
-        meta = {
-            "metadata": metadata or {},
-            "format": _FORMAT,
-            "params": self.get_config(),
-            "fitted_metric": self.metric_.to_dict(),
-            "actuated": actuated_to_list(d.actuated),
-            "derived_actions": bool(d.derived_actions),
-            "distance_unit_": self.distance_unit_,
-        }
-        arrays = {"states": d.states, "actions": d.actions, "ends": d.ends}
-        write_npz(path, arrays, meta)
+        save_policy(self, path, metadata)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> GPIPolicy:
-        """A policy saved by `save`, acting exactly as it did.
+        """A policy saved by `save`, acting exactly as it did (`gpi.policy_file`).
 
         Every field is checked (shapes, index ranges, finiteness, consistency);
         a bad one raises ValueError naming the file and the field."""
-        arrays, meta = _read_policy_file(path)
-        p = dict(meta["params"])
-        p.setdefault("precision", "float64")  # files from before the option kept float64
-        p.setdefault("check_stability", False)  # files from before the check
-        p.setdefault("stationary_tol", 0.0)  # files from before the option
-        p.setdefault("weighting", "softmax")  # files from before the option
-        unknown = sorted(set(p) - set(_PARAMS))
-        if unknown:
-            raise _field(path, "params", f"unknown parameter(s) {unknown}")
-        try:
-            p["metric"] = metric_from_dict(p["metric"]) if p.get("metric") is not None else None
-            metric = metric_from_dict(meta["fitted_metric"])
-            policy = cls(**p)
-            policy._check_params()
-        except (ValueError, TypeError, KeyError) as exc:
-            raise _field(path, "params", str(exc)) from None
-        ends = arrays["ends"].astype(np.int64)
-        starts = np.concatenate([[0], ends[:-1]])
-        demos = Demos(
-            states=arrays["states"],
-            actions=arrays["actions"],
-            starts=starts,
-            ends=ends,
-            actuated=np.array([-1 if i is None else i for i in meta["actuated"]], np.int64),
-            derived_actions=bool(meta["derived_actions"]),
-        )
-        try:
-            policy.metric_ = as_state_metric(metric, demos.state_dim)
-        except (ValueError, TypeError) as exc:
-            raise _field(path, "fitted_metric", str(exc)) from None
-        if policy.metric_.dim != demos.state_dim:
-            raise _field(path, "fitted_metric", f"built for {policy.metric_.dim}-D states, "
-                         f"the file holds {demos.state_dim}-D states")  # fmt: skip
-        gain = policy.attraction_gain
-        if gain is not None and len(gain) != demos.action_dim:
-            raise _field(path, "params", f"attraction_gain: {len(gain)} values for "
-                         f"{demos.action_dim} action coordinates")  # fmt: skip
-        try:
-            policy.demos_ = policy._checked_geometry(demos)
-            policy._index_demos()
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
-        policy.distance_unit_ = float(meta["distance_unit_"])
-        policy._tabulate_tangents()
-        policy.metadata_ = meta.get("metadata", {})
-        return policy
+        return load_policy(cls, path)
 
 
 def _geometry_key(metric: StateMetric, demos: Demos) -> tuple:
@@ -861,60 +795,3 @@ def stationary_run_ends(states, starts, ends, metric, tol: float) -> np.ndarray:
             out[j : r + 1] = r
             j = r + 1
     return out
-
-
-def _field(path, name: str, problem: str) -> ValueError:
-    return ValueError(f"{path}: field {name!r}: {problem}")
-
-
-def _read_policy_file(path) -> tuple[dict, dict]:
-    """The arrays and header of a policy file, the shape of every field checked."""
-    try:
-        arrays, meta = read_npz(path, require_checksum=True)
-    except (ValueError, UnicodeDecodeError) as exc:  # (JSONDecodeError is a ValueError)
-        raise ValueError(f"{path}: not a readable gpi policy file ({exc})") from None
-    if not isinstance(meta, dict):
-        raise _field(path, "header", f"expected a JSON object, got {type(meta).__name__}")
-    if meta.get("format") != _FORMAT:
-        raise ValueError(f"{path}: format {meta.get('format')!r}, expected {_FORMAT!r}")
-    for name in ("states", "actions", "ends"):
-        if name not in arrays:
-            raise _field(path, name, "missing")
-    S, A, ends = arrays["states"], arrays["actions"], arrays["ends"]
-    for name, arr in (("states", S), ("actions", A)):
-        if arr.ndim != 2 or 0 in arr.shape or arr.dtype.kind != "f":
-            raise _field(path, name, f"expected a non-empty 2-D float array, got {arr.dtype} "
-                         f"{arr.shape}")  # fmt: skip
-        if not np.all(np.isfinite(arr)):
-            raise _field(path, name, "contains NaN or inf")
-    if A.shape[0] != S.shape[0]:
-        raise _field(path, "actions", f"{A.shape[0]} rows for {S.shape[0]} states")
-    if ends.ndim != 1 or ends.size == 0 or ends.dtype.kind not in "iu":
-        raise _field(path, "ends", f"expected a non-empty 1-D integer array, got {ends.dtype} "
-                     f"{ends.shape}")  # fmt: skip
-    if ends[0] < 1 or np.any(np.diff(ends) < 1) or ends[-1] != S.shape[0]:
-        raise _field(path, "ends", f"expected increasing episode ends from >= 1 to {S.shape[0]}")
-    n, m = S.shape[1], A.shape[1]
-    for name, kind in (("params", dict), ("fitted_metric", dict), ("actuated", list),
-                       ("derived_actions", bool), ("distance_unit_", (int, float))):  # fmt: skip
-        v = meta.get(name)
-        if not isinstance(v, kind) or (kind is not bool and isinstance(v, bool)):
-            raise _field(path, name, f"missing or of the wrong type ({v!r})")
-    act = meta["actuated"]
-    if len(act) != m:
-        raise _field(path, "actuated", f"{len(act)} entries for {m} action coordinates")
-    bad = [i for i in act if i is not None and (type(i) is not int or not 0 <= i < n)]
-    if bad:
-        raise _field(path, "actuated", f"entries must be None or state indices in [0, {n}), "
-                     f"got {act}")  # fmt: skip
-    seen = [i for i in act if i is not None]
-    if not seen:
-        raise _field(path, "actuated", "every entry is None")
-    if len(set(seen)) != len(seen):
-        raise _field(path, "actuated", f"repeated state indices {act}")
-    unit = float(meta["distance_unit_"])
-    if not (np.isfinite(unit) and unit > 0):
-        raise _field(path, "distance_unit_", f"expected a finite number > 0, got {unit!r}")
-    if not isinstance(meta.get("metadata", {}), dict):
-        raise _field(path, "metadata", "expected a JSON object")
-    return arrays, meta

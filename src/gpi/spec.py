@@ -393,9 +393,12 @@ def _params(d: Any) -> GPIParams:
     except ValueError as e:
         raise SpecError(f"gpi.runtime.{e}") from None
     try:
-        return GPIParams().replace(**d, runtime=rt)
+        params = GPIParams().replace(**d, runtime=rt)
+        # GPI's own checks (k, β, λ, weighting, projection, backend), before any fit
+        params.policy(None, None)._check_params()
     except (TypeError, ValueError) as e:
         raise SpecError(f"gpi: {e}") from None
+    return params
 
 
 @dataclass(frozen=True)

@@ -30,10 +30,18 @@ from typing import Any, Protocol
 import numpy as np
 
 from gpi.control import Controller
+from gpi.eval.protocols import check_demo_seed_overlap
 from gpi.eval.video import write_mp4
 from gpi.eval.viz import RECORDING_SUFFIX, write_recording
 
-__all__ = ["EpisodeEnv", "EpisodeStats", "episode_stream_seed", "run_episodes"]
+__all__ = [
+    "EpisodeEnv",
+    "EpisodeRunner",
+    "EpisodeRunnerBase",
+    "EpisodeStats",
+    "episode_stream_seed",
+    "run_episodes",
+]
 
 
 def episode_stream_seed(policy_seed: int, env_seed: int) -> int:
@@ -205,3 +213,45 @@ def _row(batch, i: int, B: int):
 def _append(frames: list, frame) -> None:
     if frame is not None:
         frames.append(frame)
+
+
+class EpisodeRunner(Protocol):
+    """What the evaluation harness (`gpi.eval.harness`) asks of a task's runner, built
+    from its JSON-ready spec in each worker: `describe()` (the policy's full
+    configuration, "n_demo_states", "policy_bytes", optionally "task", "result",
+    "max_steps"), `check_seeds(seeds)` (raises before any episode runs) and
+    `run_batch(jobs, max_steps)` (the one episode loop's output for the jobs)."""
+
+    def describe(self) -> dict: ...
+
+    def check_seeds(self, seeds: tuple[int, int]) -> None: ...
+
+    def run_batch(self, jobs: list, max_steps: int) -> dict: ...
+
+
+class EpisodeRunnerBase:
+    """The one `run_batch` and `check_seeds` every runner shares: `run_batch` plays the
+    jobs on `episode_env()` with `episode_controller()` (default: the attributes `env`
+    and `controller`; built on first use where a runner overrides them) through
+    `run_episodes`; `check_seeds` refuses evaluation seeds that overlap
+    `demo_seeds()` (the range the demos were generated from; None: no such range)."""
+
+    def episode_env(self) -> EpisodeEnv:
+        return self.env
+
+    def episode_controller(self) -> Controller:
+        return self.controller
+
+    def demo_seeds(self) -> tuple[int, int] | None:
+        return None
+
+    def check_seeds(self, seeds: tuple[int, int]) -> None:
+        check_demo_seed_overlap(seeds, self.demo_seeds())
+
+    def run_batch(self, jobs: list, max_steps: int) -> dict:
+        """Play `jobs` [(env seed, policy seed, artifact path or None), …] (see
+        `run_episodes`)."""
+        return run_episodes(self.episode_env(), self.episode_controller(), jobs, max_steps)
+
+    def describe(self) -> dict:
+        raise NotImplementedError(f"{type(self).__name__}: describe the policy it runs")

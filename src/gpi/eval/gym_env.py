@@ -20,7 +20,7 @@ from collections.abc import Callable
 import numpy as np
 
 from gpi.declared import load, load_declared
-from gpi.eval.episodes import EpisodeStats, run_episodes
+from gpi.eval.episodes import EpisodeRunnerBase, EpisodeStats
 from gpi.eval.protocols import Protocol
 from gpi.registry import TASKS, task_for_env
 from gpi.spec import SuccessDecl
@@ -180,7 +180,7 @@ def env_protocols(env_id: str, name: str | None = None) -> dict:
     return task.protocols()
 
 
-class DeclaredEpisodeRunner:
+class DeclaredEpisodeRunner(EpisodeRunnerBase):
     """The harness's runner for `gpi eval env:ENV_ID` (see the module doc). spec:
     {"policy_file": F, "env_id": id or None (the declaration's), "reset": the
     protocol's reset rule, "protocols": task name or None, "envs": B}."""
@@ -214,6 +214,12 @@ class DeclaredEpisodeRunner:
         if self.task is not None:
             self.task.check_seeds(seeds)
 
+    def episode_env(self) -> GymEpisodeEnv:
+        if self._env is None:
+            self._env = GymEpisodeEnv(self.make_env, self.n_envs, self._reset_options,
+                                      self.decl.success)  # fmt: skip
+        return self._env
+
     def describe(self) -> dict:
         p = self.controller.policy_
         return {
@@ -241,7 +247,4 @@ class DeclaredEpisodeRunner:
             raise ValueError(f"max_steps: env {self.env_id} has no step limit in the "
                              "declaration (env.max_steps) or the protocol; give "
                              "--max-steps")  # fmt: skip
-        if self._env is None:
-            self._env = GymEpisodeEnv(self.make_env, self.n_envs, self._reset_options,
-                                      self.decl.success)  # fmt: skip
-        return run_episodes(self._env, self.controller, jobs, max_steps)
+        return super().run_batch(jobs, max_steps)

@@ -6,8 +6,7 @@ import os
 
 import numpy as np
 
-from gpi.eval.episodes import run_episodes
-from gpi.eval.protocols import check_demo_seed_overlap
+from gpi.eval.episodes import EpisodeRunnerBase
 from gpi.tasks.adroit.env import ADROIT_TASKS, _check_task, make_adroit_env
 from gpi.tasks.adroit.experts import ExpertController
 from gpi.tasks.adroit.generate import (
@@ -60,7 +59,7 @@ def adroit_policy(spec: dict):
     return policy, extra
 
 
-class AdroitEpisodeRunner:
+class AdroitEpisodeRunner(EpisodeRunnerBase):
     """The evaluation harness's runner for Adroit (`gpi.eval.harness.RUNNERS`).
 
     Episodes on env seeds, each run to the env's step limit (200).
@@ -79,8 +78,11 @@ class AdroitEpisodeRunner:
         self.env = AdroitEpisodeEnv(task, bool(spec.get("render")))
         self.strict = self.env.strict
 
-    def check_seeds(self, seeds: tuple[int, int]) -> None:
-        check_demo_seed_overlap(seeds, self.extra.get("demo_seeds"))
+    def demo_seeds(self):
+        return self.extra.get("demo_seeds")
+
+    def episode_controller(self):
+        return self.policy
 
     def describe(self) -> dict:
         return {
@@ -96,8 +98,6 @@ class AdroitEpisodeRunner:
             "policy_bytes": int(self.policy.nbytes),
         }
 
-    def run_batch(self, jobs: list, max_steps: int) -> dict:
-        return run_episodes(self.env, self.policy, jobs, max_steps)
 
 
 class AdroitEpisodeEnv:

@@ -18,8 +18,7 @@ import numpy as np
 import gpi.encoders
 from gpi.control import ObservationWrapper
 from gpi.data.aloha import read_aloha
-from gpi.eval.episodes import run_episodes
-from gpi.eval.protocols import check_demo_seed_overlap
+from gpi.eval.episodes import EpisodeRunnerBase
 from gpi.tasks.aloha.env import (
     GYM_IDS,
     HORIZON,
@@ -68,7 +67,7 @@ def default_encoder(task: str) -> Path:
 ENCODERS = ("segment", "action")
 
 
-class AlohaEpisodeRunner:
+class AlohaEpisodeRunner(EpisodeRunnerBase):
     """spec: {"task", "obs": "state" | "pixels", "encoder" (pixels): "segment" (the
     objects' poses from the top camera, no learned model: `AlohaSegmentEncoder`, then
     the state policy; default) or "action" (the paper's action CNN), "demos": an
@@ -132,8 +131,8 @@ class AlohaEpisodeRunner:
             return np.r_[obs["qpos"], obs["env_state"]]
         return pixel_state(self.encoder, obs["qpos"], obs["images"]["top"])
 
-    def check_seeds(self, seeds: tuple[int, int]) -> None:
-        check_demo_seed_overlap(seeds, self.extra.get("demo_seeds"))
+    def demo_seeds(self):
+        return self.extra.get("demo_seeds")
 
     def describe(self) -> dict:
         return {
@@ -153,8 +152,6 @@ class AlohaEpisodeRunner:
             + (self.encoder.nbytes if self.encoder is not None else 0),
         }
 
-    def run_batch(self, jobs: list, max_steps: int) -> dict:
-        return run_episodes(self.env, self.controller, jobs, max_steps)
 
 
 class _Observe:

@@ -159,6 +159,10 @@ class PDAdapter(Adapter):
         return {"kp": self.kp, "kd": self.kd, "lookahead": self.lookahead, "dt": self.dt}
 
 
+# GPI's parameters of the follower: one curve (the plan), its exact projection
+FOLLOW_PARAMS = GPIParams(k=1, lambda1=1.0, lambda2=0.5, projection="curve", backend="numpy")
+
+
 class SuffixFollower(GPIController):
     """Follow a planned suffix closed loop with GPI's flow, then PD to forces.
 
@@ -171,16 +175,14 @@ class SuffixFollower(GPIController):
 
     def __init__(
         self,
-        lambda1: float = 1.0,
-        lambda2: float = 0.5,
+        params: GPIParams = FOLLOW_PARAMS,
         kp: float = 12.5,
         kd: float = 1.2,
         lookahead: float = 5.0,
         dt: float = 0.01,
     ):
         super().__init__()
-        self.params = GPIParams(k=1, lambda1=float(lambda1), lambda2=float(lambda2),
-                                projection="curve", backend="numpy")  # fmt: skip
+        self.params = params
         self.adapter = PDAdapter(kp, kd, lookahead, dt)
 
     def start(self, plan_positions: np.ndarray) -> SuffixFollower:
@@ -212,16 +214,23 @@ class MazeController(ControllerBase):
     """The maze's policy under the episode loop: at an episode's first observation
     [x, y, vx, vy, goal x, goal y] (`begin`), plan the demo suffix (`SuffixPlanner`,
     timed as plan_ms) and follow it, closed loop (`SuffixFollower`, follow "gpi") or
-    by replaying the demo's recorded actions ("replay", open loop)."""
+    by replaying the demo's recorded actions ("replay", open loop). The episode's seed
+    (`reset`) reaches the follower it starts; `params`: the follower's GPI parameters."""
 
-    def __init__(self, planner: SuffixPlanner, follow: str = "gpi"):
+    def __init__(self, planner: SuffixPlanner, follow: str = "gpi",
+                 params: GPIParams = FOLLOW_PARAMS):  # fmt: skip
         if follow not in ("gpi", "replay"):
             raise ValueError(f"follow: expected 'gpi' or 'replay', got {follow!r}")
         super().__init__()
-        self.planner, self.follow = planner, follow
+        self.planner, self.follow, self.params = planner, follow, params
         self.plan_ = self.path_ = self.inner_ = None
+        self._seed = None
         self._plan_ms: list[float] = []
         self._recording = False
+
+    def reset(self, seed=None, env_ids=None) -> None:
+        """The episode's seed, for the follower `begin` starts (one env)."""
+        self._seed = seed
 
     def begin(self, env_id: int, obs) -> None:
         obs = np.asarray(obs, dtype=np.float64)
@@ -231,10 +240,12 @@ class MazeController(ControllerBase):
         self._plan_ms.append((time.perf_counter() - t) * 1e3)
         self.path_ = self.planner.suffix(self.plan_, goal)
         if self.follow == "gpi":
-            self.inner_ = SuffixFollower().start(self.path_)
+            self.inner_ = SuffixFollower(self.params).start(self.path_)
         else:
             actions = self.planner.demos_.actions[self.plan_["demo"]][self.plan_["step"] :]
             self.inner_ = ReplayController().start(actions)
+        # the loop's seed for env 0 (one int per reset env: the stream it names)
+        self.inner_.reset(seed=self._seed, env_ids=None if np.ndim(self._seed) == 0 else [0])
         self.inner_.record_steps(self._recording)
 
     def act(self, obs) -> np.ndarray:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpi.eval.episodes import run_episodes
+from gpi.eval.episodes import EpisodeRunnerBase
 from gpi.tasks.maze.env import MazeGrid, make_maze_env
 from gpi.tasks.maze.generate import load_maze_demos, maze_of
 from gpi.tasks.maze.policy import MazeController, SuffixPlanner
@@ -12,7 +12,7 @@ from gpi.tasks.maze.policy import MazeController, SuffixPlanner
 __all__ = ["MazeEpisodeEnv", "MazeEpisodeRunner", "draw_maze"]
 
 
-class MazeEpisodeRunner:
+class MazeEpisodeRunner(EpisodeRunnerBase):
     """The evaluation harness's runner for the mazes (`gpi.eval.harness.RUNNERS`).
 
     spec: {"maze", "demos": a demonstration file, "perturb", "follow"}. Start/goal
@@ -55,8 +55,6 @@ class MazeEpisodeRunner:
         steps_ok = [e["steps"] for e in per_episode if e["success"]]
         return {"steps_to_goal_mean": float(np.mean(steps_ok)) if steps_ok else None}
 
-    def run_batch(self, jobs: list, max_steps: int) -> dict:
-        return run_episodes(self.env, self.controller, jobs, max_steps)
 
 
 class MazeEpisodeEnv:

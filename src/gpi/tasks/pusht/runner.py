@@ -15,7 +15,7 @@ from gpi.data.pusht import (
     load_pusht_generated,
     load_pusht_lowdim,
 )
-from gpi.eval.episodes import run_episodes
+from gpi.eval.episodes import EpisodeRunnerBase
 from gpi.eval.gym_env import GymEpisodeEnv
 from gpi.spec import SuccessDecl
 from gpi.tasks.pusht.adapter import WORKSPACE
@@ -52,7 +52,7 @@ __all__ = ["PushTEpisodeRunner"]
 MAX_STEPS = PUSHT_PROTOCOLS["dp"].max_steps
 
 
-class PushTEpisodeRunner:
+class PushTEpisodeRunner(EpisodeRunnerBase):
     """One worker's vector env + batched controller for the evaluation harness.
 
     spec: {"config": PushTConfig dict} or {"policy_file": path}, and
@@ -160,7 +160,7 @@ class PushTEpisodeRunner:
         self.n_extra = len(extra_states)
         if kind is not None and not latent:
             self.encoder = PixelStateEncoder(load_encoder(kind, spec.get("checkpoint")))
-        self._env = None
+        self._env = self._ctl = None
 
     def describe(self) -> dict:
         d = self._describe()
@@ -245,15 +245,15 @@ class PushTEpisodeRunner:
         # the encoder is part of the policy step (timed with it)
         return ctl if self.encoder is None else ObservationWrapper(ctl, self.encoder)
 
-    def run_batch(self, jobs: list, max_steps: int) -> dict:
-        """Play `jobs` [(env seed, policy seed, video path or None), …] on the vector
-        env (`gpi.eval.episodes.run_episodes`): {"episodes": [{max_reward, success,
-        steps}, …] in job order, "call_us" (with pixels: the encoder included),
-        "per_query_us", "step_us"}."""
-        if self._env is None:
+    def episode_env(self) -> PushTEpisodeEnv:
+        if self._env is None:  # in the worker, at its first jobs
             self._env = PushTEpisodeEnv(self.obs, self.n_envs, self.reset_rule, self.record)
+        return self._env
+
+    def episode_controller(self):
+        if self._ctl is None:
             self._ctl = self._controller()
-        return run_episodes(self._env, self._ctl, jobs, max_steps)
+        return self._ctl
 
 
 class PushTEpisodeEnv(GymEpisodeEnv):

@@ -7,8 +7,9 @@ Causes, in this order: the nut never lifted 3 cm above where it settled (step 10
 arm still approaching), with whether the gripper ever closed; at the end, the nut on
 the peg's top but not down (within 2 cm of the peg's axis, above the table); the nut
 still held (within 10 cm of the eef, above the table) but not over the peg; the nut
-dropped elsewhere. The rerun is the evaluation's own (same seed rule, same policy):
-its outcome is checked against the file's.
+dropped elsewhere. The rerun is the evaluation's own: the one episode loop, the same
+seed rule and policy streams, the same policy; its outcome is checked against the
+file's.
 """
 
 from __future__ import annotations
@@ -21,12 +22,12 @@ from dataclasses import fields
 import numpy as np
 
 from gpi.control import GPI_NAMES
+from gpi.eval.episodes import run_episodes
 from gpi.io import write_json
-from gpi.tasks.robomimic.env import low_dim_obs, reset_to_seed
 from gpi.tasks.robomimic.policy import ArmConfig
 from gpi.tasks.robomimic.runner import RobomimicEpisodeRunner
 
-__all__ = ["square_failure_causes"]
+__all__ = ["WatchedEnv", "rerun_watched", "square_failure_causes"]
 
 LIFT = 0.03  # m above the settled nut: lifted
 ON_PEG = 0.02  # m from the peg's axis: over it
@@ -44,10 +45,82 @@ def _cause(lifted: bool, nut, peg, eef, z0: float) -> str:
     return "nut dropped beside the peg"
 
 
+class WatchedEnv:
+    """An `EpisodeEnv` that lets `watch(env, action, step)` see the wrapped env
+    (robomimic's, one env: its simulator `env.env`, its last observation `env.obs`)
+    after every step: the episodes are the one
+    episode loop's (`gpi.eval.episodes.run_episodes`), with the evaluation's seed rule
+    and policy streams; what `watch` returns at the end (`finish(env)`) is each
+    episode's artifact "_watch"."""
+
+    def __init__(self, inner, watch, finish):
+        self.inner, self.watch, self.finish = inner, watch, finish
+        self.n_envs, self.video_prefix, self.fps = inner.n_envs, inner.video_prefix, inner.fps
+        self._t = 0
+
+    def reset(self, i: int, seed: int) -> bool:
+        self._t = 0
+        return self.inner.reset(i, seed)
+
+    def observations(self):
+        return self.inner.observations()
+
+    def step(self, actions, active):
+        out = self.inner.step(actions, active)
+        self.watch(self.inner, np.asarray(actions)[0], self._t)
+        self._t += 1
+        return out
+
+    def frame(self, i, controller, action):
+        return self.inner.frame(i, controller, action)
+
+    def record(self, i, stats, recorded) -> dict:
+        return {**self.inner.record(i, stats, recorded), "_watch": self.finish(self.inner)}
+
+
+def rerun_watched(runner: RobomimicEpisodeRunner, episodes: list, max_steps: int, watch,
+                  finish) -> list[dict]:  # fmt: skip
+    """Play `episodes` [(seed, policy seed), …] again through the one loop, watched (see
+    `WatchedEnv`); returns their records (with "_watch")."""
+    env = WatchedEnv(runner.episode_env(), watch, finish)
+    jobs = [(int(s), int(p), None) for s, p in episodes]
+    return run_episodes(env, runner.episode_controller(), jobs, max_steps)["episodes"]
+
+
+class _SquareWatch:
+    """The nut's lift (from where it settled at step 10), whether the gripper closed."""
+
+    def __init__(self):
+        self.z0, self.lifted, self.closed, self.top = None, False, 0, 0.0
+
+    def __call__(self, episode_env, action, t: int) -> None:
+        env = episode_env.env
+        nut = env.sim.data.body_xpos[env.obj_body_id["SquareNut"]].copy()
+        if t == 10:
+            self.z0 = nut[2]
+        if self.z0 is not None:
+            self.top = max(self.top, nut[2] - self.z0)
+            self.lifted = self.lifted or nut[2] > self.z0 + LIFT
+            self.closed += int(action[-1] > 0)
+
+    def finish(self, episode_env) -> dict:
+        env = episode_env.env
+        nut = env.sim.data.body_xpos[env.obj_body_id["SquareNut"]].copy()
+        peg = env.sim.data.body_xpos[env.peg1_body_id].copy()
+        eef = np.asarray(episode_env.obs["robot0_eef_pos"], np.float64)
+        out = {"cause": _cause(self.lifted, nut, peg, eef, self.z0),
+               "gripper_closed_steps": self.closed, "max_lift_mm": 1e3 * self.top,
+               "final_peg_distance_mm": 1e3 * float(np.linalg.norm(nut[:2] - peg[:2]))}  # fmt: skip
+        self.__init__()  # the next episode
+        return out
+
+
 def square_failure_causes(results: dict, demos: str) -> dict:
     """Per failed episode of `results` (a robomimic Square results dict): its cause,
     whether the gripper ever closed, the nut's highest lift (mm) and its final
-    distance from the peg's axis (mm); counts per cause."""
+    distance from the peg's axis (mm); counts per cause. The failures are rerun
+    through the one episode loop (the evaluation's seeds and policy streams); each
+    rerun's outcome is recorded beside (`rerun_success`, `reruns_agree`)."""
     if results.get("robomimic_task") != "square":
         raise ValueError("results: not a robomimic Square results file")
     config = results["policy"]
@@ -56,35 +129,11 @@ def square_failure_causes(results: dict, demos: str) -> dict:
     keep = {k: v for k, v in config.items() if k in known and k != "gpi"}
     runner = RobomimicEpisodeRunner({"task": "square", "demos": demos,
                                      "n_demos": config.get("n_demos"), "config": keep})  # fmt: skip
-    env, policy = runner.env.env, runner.policy
-    nut_id, peg_id = env.obj_body_id["SquareNut"], env.peg1_body_id
-    rows = []
-    for e in results["per_episode"]:
-        if e["success"]:
-            continue
-        obs = reset_to_seed(env, e["seed"])
-        policy.reset(seed=e["seed"])
-        z0, lifted, closed, top, success = None, False, 0, 0.0, False
-        for t in range(results["max_steps"]):
-            a = policy.act(low_dim_obs(obs)[None])[0]
-            obs, _, _, _ = env.step(a)
-            success = success or bool(env._check_success())
-            nut = env.sim.data.body_xpos[nut_id].copy()
-            if t == 10:
-                z0 = nut[2]
-            if z0 is not None:
-                top = max(top, nut[2] - z0)
-                lifted = lifted or nut[2] > z0 + LIFT
-                closed += int(a[-1] > 0)
-        peg = env.sim.data.body_xpos[peg_id].copy()
-        rows.append({
-            "seed": e["seed"],
-            "cause": _cause(lifted, nut, peg, obs["robot0_eef_pos"], z0),
-            "gripper_closed_steps": closed,
-            "max_lift_mm": 1e3 * top,
-            "final_peg_distance_mm": 1e3 * float(np.linalg.norm(nut[:2] - peg[:2])),
-            "rerun_success": success,
-        })  # fmt: skip
+    failed = [(e["seed"], e["policy_seed"]) for e in results["per_episode"] if not e["success"]]
+    watch = _SquareWatch()
+    records = rerun_watched(runner, failed, results["max_steps"], watch, watch.finish)
+    rows = [{"seed": s, **r["_watch"], "rerun_success": bool(r["success"])}
+            for (s, _), r in zip(failed, records)]  # fmt: skip
     counts = Counter(r["cause"] for r in rows)
     never = [r for r in rows if r["cause"] == "nut never lifted"]
     return {
@@ -92,6 +141,7 @@ def square_failure_causes(results: dict, demos: str) -> dict:
         "n_failures": len(rows),
         "counts": dict(counts.most_common()),
         "never_lifted_never_closed": sum(r["gripper_closed_steps"] == 0 for r in never),
+        "reruns_agree": not any(r["rerun_success"] for r in rows),
         "episodes": rows,
     }
 

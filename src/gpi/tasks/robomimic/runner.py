@@ -16,8 +16,8 @@ import numpy as np
 from gpi.baselines.diffusion import DiffusionPolicy, RecedingHorizonController
 from gpi.control import ControllerBase
 from gpi.data.robomimic import read_robomimic
-from gpi.eval.episodes import run_episodes
-from gpi.eval.protocols import GENERATION_SEEDS, check_demo_seed_overlap
+from gpi.eval.episodes import EpisodeRunnerBase
+from gpi.eval.protocols import GENERATION_SEEDS
 from gpi.tasks.robomimic.env import (
     HORIZON,
     OBS_KEYS,
@@ -161,7 +161,7 @@ class RobomimicEpisodeEnv:
                 "first_success_step": stats.first_success_step, "steps": stats.steps}  # fmt: skip
 
 
-class RobomimicEpisodeRunner:
+class RobomimicEpisodeRunner(EpisodeRunnerBase):
     """spec: {"task", "policy": gpi | knn | expert | dp ("checkpoint", "sampler"),
     "demos": a robomimic HDF5 or None
     (the default scripted set), "n_demos", "config": ArmConfig fields changed from
@@ -194,8 +194,11 @@ class RobomimicEpisodeRunner:
                 "demo_source": (demos.info.get("gpi_generation") or {}).get("source"),
             }
 
-    def check_seeds(self, seeds: tuple[int, int]) -> None:
-        check_demo_seed_overlap(seeds, self.extra.get("demo_seeds"))
+    def demo_seeds(self):
+        return self.extra.get("demo_seeds")
+
+    def episode_controller(self):
+        return self.policy
 
     def describe(self) -> dict:
         return {
@@ -213,5 +216,3 @@ class RobomimicEpisodeRunner:
             "policy_bytes": int(self.policy.nbytes),
         }
 
-    def run_batch(self, jobs: list, max_steps: int) -> dict:
-        return run_episodes(self.env, self.policy, jobs, max_steps)

@@ -1,4 +1,7 @@
-"""Issue 14's numbered defects in the policy and the runtime: each test failed before its fix."""
+"""What the policy and the runtime do with their inputs: queries checked as `act`
+checks them, edited policy files refused, λ2 stability, float32 storage far from the
+origin, quaternions off unit, the step unit under any metric, wrapped angle tangents,
+parameters that round-trip; each test failed before its fix."""
 
 import json
 

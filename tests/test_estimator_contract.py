@@ -1,5 +1,6 @@
-"""Issue 26, sections 5 and 6: the estimator contract (repr, set_params) of GPIPolicy
-and KNNPolicy, and properties that can fail (interval coverage, set_params rebuilds)."""
+"""The estimator contract of GPIPolicy and KNNPolicy (repr shows what was given,
+`__init__` only stores, set_params rebuilds as a fresh fit would), and the coverage of
+the results' 95% intervals (Wilson, bootstrap)."""
 
 import numpy as np
 import pytest

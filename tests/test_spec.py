@@ -1,0 +1,332 @@
+"""Task declarations (gpi.spec.TaskSpec) and the declared GPI controller (gpi.declared).
+
+The PushT declaration below is written from docs/own-robot.md alone; fitted on the
+PushT zarr it must act as `gpi eval pusht --demos human` does, bit for bit."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gpi
+from gpi.declared import DeclaredAdapter, Layout, fit_declared, load_declared, save_declared
+from gpi.spec import SpecError, TaskSpec, loads_toml
+
+ROOT = Path(__file__).resolve().parents[1]
+PUSHT_ZARR = ROOT.parent / "shared" / "data" / "pusht" / "pusht_cchi_v7_replay.zarr"
+
+# as docs/own-robot.md writes it for the PushT zarr (its key "state" is agent x, y,
+# block x, y, θ), with GPI's tuned PushT parameters
+PUSHT_DECLARATION = """
+name = "pusht"
+stop_at_end = false
+
+[[state]]
+name = "agent"
+key = "state"
+kind = "position"
+index = [0, 1]
+
+[[state]]
+name = "block"
+key = "state"
+kind = "pose2d"
+index = [2, 3, 4]
+
+[action]
+kind = "target"
+drives = ["agent"]
+low = [0.0, 0.0]
+high = [512.0, 512.0]
+
+[frame]
+kind = "object"
+object = "block"
+
+[[metric]]
+part = "agent"
+scale = 512.0
+
+[[metric]]
+part = "block"
+coords = "position"
+scale = 512.0
+
+[[metric]]
+part = "block"
+coords = "angle"
+metric = "angle"
+weight = 2.0
+scale = "pi"
+
+[gpi]
+k = 3
+beta = 10.0
+lambda1 = 1.5
+lambda2 = 1.9
+
+[gpi.runtime]
+noise_scale = 512.0
+suppress_steps = 2
+
+[env]
+id = "gym_pusht/PushT-v0"
+kwargs = { obs_type = "state" }
+max_steps = 300
+"""
+
+needs_pusht_zarr = pytest.mark.skipif(not PUSHT_ZARR.exists(), reason="no ../shared PushT zarr")
+
+
+# -- the declaration: TOML, defaults, checks ----------------------------------------------
+def test_a_declaration_round_trips_through_toml(tmp_path):
+    spec = TaskSpec.from_dict(loads_toml(PUSHT_DECLARATION))
+    assert spec.frame.robot == "agent"  # defaulted: the action's driven part
+    assert spec.gpi.beta == 10.0 and spec.gpi.runtime.suppress_steps == 2
+    assert spec.metric[2].scale == np.pi
+    path = spec.save(tmp_path / "s.toml")
+    assert TaskSpec.from_toml(path) == spec
+    assert TaskSpec.from_toml(tmp_path / "s.toml").to_dict() == spec.to_dict()
+    # every field has a default
+    assert TaskSpec.from_dict({}) == TaskSpec()
+
+
+def test_the_shipped_pusht_declaration_is_the_tuned_preset():
+    from gpi.registry import task_spec
+    from gpi.tasks.pusht import PUSHT_PRESETS
+
+    spec, tuned = task_spec("pusht"), PUSHT_PRESETS["tuned"]
+    assert spec.gpi == tuned.gpi and spec.stop_at_end == tuned.stop_at_end
+    assert [t.weight for t in spec.metric] == [tuned.w_agent, tuned.w_block, tuned.w_angle]
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"name": ""}, r"name: expected a non-empty string, got ''"),
+        ({"state": [{"name": "a", "kind": "pose"}]}, r"state.a.kind: expected one of .*'pose'"),
+        ({"state": [{"name": "a", "kind": "pose2d", "index": [0, 1]}]},
+         r"state.a.index: a pose2d part has 3 coordinates, got \[0, 1\]"),
+        ({"state": [{"name": "a", "index": [0, 0]}]}, r"state.a.index: repeated indices"),
+        ({"action": {"kind": "torque"}}, r"action.kind: expected one of \('target', 'delta'\)"),
+        ({"action": {"drives": ["arm"]}}, r"action.drives: names no state part .*'arm'"),
+        ({"action": {"low": [0, 0], "high": [1]}}, r"action.low, action.high: .*\[0.0, 0.0\]"),
+        ({"frame": {"kind": "object"}}, r"frame.object: the object frame needs"),
+        ({"frame": {"kind": "object", "object": "state"}},
+         r"frame.object: the object part is a pose2d, pose3d or position"),
+        ({"metric": [{"part": "state", "weight": -1}]}, r"metric\[state\].weight: .*> 0, got -1"),
+        ({"metric": [{"part": "state", "coords": "angle"}]},
+         r"metric\[state\].coords: a vector part offers \('all',\), got 'angle'"),
+        ({"gpi": {"k": 0}}, r"gpi: k: expected an integer >= 1, got 0"),
+        ({"gpi": {"runtime": {"horizon": 0}}}, r"gpi.runtime.horizon: expected an integer"),
+        ({"gpi": {"kk": 1}}, r"gpi: .*unknown keys \['kk'\]"),
+        ({"success": {"kind": "always"}}, r"success.kind: expected one of .*'always'"),
+        ({"env": {"max_steps": 0}}, r"env.max_steps: expected an integer >= 1, got 0"),
+        ({"colour": "red"}, r"spec: unknown field\(s\) \['colour'\]"),
+        ({"stop_at_end": "yes"}, r"stop_at_end: expected true or false, got 'yes'"),
+    ],
+)  # fmt: skip
+def test_a_bad_field_is_named_with_what_was_given(change, message):
+    with pytest.raises(SpecError, match=message):
+        TaskSpec.from_dict(change)
+
+
+def test_a_bad_toml_file_is_named(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[gpi\nk = 1")
+    with pytest.raises(SpecError, match=r"bad.toml: not valid TOML"):
+        TaskSpec.from_toml(bad)
+    bad.write_text("[gpi]\nk = 0\n")
+    with pytest.raises(SpecError, match=r"bad.toml: gpi: k: expected an integer >= 1, got 0"):
+        TaskSpec.from_toml(bad)
+    with pytest.raises(SpecError, match="cannot read"):
+        TaskSpec.from_toml(tmp_path / "none.toml")
+
+
+# -- the object frame (appendix C.1) ------------------------------------------------------
+def _toy_demos(rng, n=6, T=40):
+    """Demos of a pusher approaching a box from its side, in many box poses."""
+    eps = []
+    for _ in range(n):
+        box = np.r_[rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi)]
+        start = np.array([-1.0, 0.3]) + rng.normal(0, 0.05, 2)
+        local = start + np.linspace(0, 1, T)[:, None] * (np.array([-0.2, 0.0]) - start)
+        c, s = np.cos(box[2]), np.sin(box[2])
+        world = local @ np.array([[c, s], [-s, c]]) + box[:2]
+        states = np.concatenate([world, np.repeat(box[None], T, 0)], axis=1)
+        actions = np.vstack([world[1:], world[-1:]])
+        eps.append({"s": states, "a": actions})
+    return eps
+
+
+def _toy_spec(frame: str) -> TaskSpec:
+    d = {
+        "state": [{"name": "pusher", "key": "s", "kind": "position", "index": [0, 1]},
+                  {"name": "box", "key": "s", "kind": "pose2d", "index": [2, 3, 4]}],
+        "action": {"key": "a", "kind": "target", "drives": ["pusher"]},
+        "frame": {"kind": frame, "object": "box"} if frame == "object" else {"kind": frame},
+        "metric": [{"part": "pusher"}, {"part": "box", "coords": "angle", "metric": "angle"}],
+    }  # fmt: skip
+    return TaskSpec.from_dict(d)
+
+
+def _write_npz(tmp_path, eps):
+    from gpi.data.gpi_npz import write_gpi_npz
+    from gpi.data.types import DemoSet
+
+    demos = DemoSet([e["s"] for e in eps], [e["a"] for e in eps], "gpi-npz", "toy")
+    return write_gpi_npz(demos, tmp_path / "toy.npz")
+
+
+def test_the_object_frame_moves_the_action_with_the_object(tmp_path):
+    """Moving the box and the pusher by one rigid motion moves the target by it: the
+    demos adapt to where the box is (appendix C.1). In the world frame they do not."""
+    rng = np.random.default_rng(0)
+    data = _write_npz(tmp_path, _toy_demos(rng))
+    for frame, equivariant in (("object", True), ("world", False)):
+        # the npz reader names the state "observations"
+        spec = _toy_spec(frame)
+        spec = spec.replace(state=[{**p.to_dict(), "key": "observations"} for p in spec.state],
+                            action={**spec.action.to_dict(), "key": "actions"})  # fmt: skip
+        ctl = fit_declared(data, spec)
+        x = np.r_[0.2, -0.4, 0.1, 0.2, 0.7]
+        phi, t = 1.1, np.array([0.5, -0.3])
+        R = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+        y = np.r_[R @ x[:2] + t, R @ x[2:4] + t, x[4] + phi]
+        a, b = ctl.act(x), ctl.act(y)
+        moved = np.allclose(b, R @ a + t, atol=1e-9)
+        assert moved == equivariant, (frame, a, b, R @ a + t)
+
+
+def test_the_policy_acts_toward_the_demo_it_is_on(tmp_path):
+    """On a demo state, in the object frame, the target is that demo's next state
+    (progression along it, no attraction on the curve)."""
+    rng = np.random.default_rng(1)
+    eps = _toy_demos(rng)
+    spec = _toy_spec("object")
+    spec = spec.replace(state=[{**p.to_dict(), "key": "observations"} for p in spec.state],
+                        action={**spec.action.to_dict(), "key": "actions"}, k=1,
+                        projection="sample", stop_at_end=False)  # fmt: skip
+    ctl = fit_declared(_write_npz(tmp_path, eps), spec)
+    x = eps[2]["s"][10].astype(np.float32).astype(np.float64)  # as the file stores it
+    np.testing.assert_allclose(ctl.act(x), eps[2]["a"][10], atol=1e-5)
+
+
+# -- PushT through the declaration --------------------------------------------------------
+@pytest.fixture(scope="module")
+def pusht_declared(tmp_path_factory):
+    if not PUSHT_ZARR.exists():
+        pytest.skip("no ../shared PushT zarr")
+    folder = tmp_path_factory.mktemp("decl")
+    (folder / "pusht.toml").write_text(PUSHT_DECLARATION)
+    from gpi.cli import main
+
+    out = folder / "policy.npz"
+    argv = ["fit", "--data", str(PUSHT_ZARR), "--spec", str(folder / "pusht.toml"), "--out",
+            str(out)]  # fmt: skip
+    assert main(argv) == 0
+    return out
+
+
+def test_the_declared_pusht_policy_acts_as_the_pusht_task_does(pusht_declared):
+    """The same demos, metric, parameters and frame as `gpi eval pusht --demos human`
+    (the tuned preset): the same actions, bit for bit, step after step (suppression
+    keeps state across steps)."""
+    from gpi.data.pusht import load_pusht_lowdim
+    from gpi.tasks.pusht import PUSHT_PRESETS, build_pusht_policy
+    from gpi.tasks.pusht.controller import PushTController
+
+    cfg = PUSHT_PRESETS["tuned"]
+    ref = PushTController(build_pusht_policy(cfg, *load_pusht_lowdim(None)), cfg, n_envs=2)
+    ctl = gpi.load(pusht_declared, n_envs=2)
+    assert isinstance(ctl, gpi.GPIController) and type(ctl.adapter_) is DeclaredAdapter
+    rng = np.random.default_rng(0)
+    ctl.reset(seed=[3, 4])
+    ref.reset(seed=[3, 4])
+    for _ in range(30):
+        X = np.c_[rng.uniform(50, 450, (2, 2)), rng.uniform(100, 400, (2, 2)),
+                  rng.uniform(0, 2 * np.pi, 2)]  # fmt: skip
+        np.testing.assert_array_equal(ctl.act(X), ref.act(X))
+    x = X[0]
+    assert ctl.explain(x)["weight"].tolist() == ref.explain(x)["weight"].tolist()
+
+
+def test_env_eval_of_the_declared_pusht_policy_is_the_committed_dp(pusht_declared, tmp_path):
+    """`gpi eval env:gym_pusht/PushT-v0 --policy-file F` on the dp protocol: per episode
+    what `gpi eval pusht --demos human` committed (results/pusht_state_dp.json)."""
+    pytest.importorskip("gym_pusht")
+    from gpi.cli import main
+
+    out = tmp_path / "r.json"
+    argv = ["eval", "env:gym_pusht/PushT-v0", "--policy-file", str(pusht_declared),
+            "--protocol", "dp", "--workers", "2", "--out", str(out), "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    mine = json.loads(out.read_text())
+    committed = json.loads((ROOT / "results" / "pusht_state_dp.json").read_text())
+    keys = ("seed", "policy_seed", "max_reward", "success", "steps")
+    assert mine["protocol"] == "dp" and mine["task"] == "env:gym_pusht/PushT-v0"
+    assert [{k: e[k] for k in keys} for e in mine["per_episode"]] == [
+        {k: e[k] for k in keys} for e in committed["per_episode"]
+    ]
+
+
+def test_a_lerobot_batch_reads_the_block_from_its_keypoints(pusht_declared, tmp_path):
+    """The env side of a declaration: LeRobot's PushT gives the agent alone under
+    observation.state and the block as 8 keypoints; the declared transform fits the
+    pose, and the controller acts as on gym-pusht's state."""
+    pytest.importorskip("gym_pusht")
+    import gymnasium as gym
+
+    policy, spec, adapter = load_declared(pusht_declared)
+    parts = [p.to_dict() for p in spec.state]
+    parts[0]["obs_key"] = "observation.state"
+    parts[1].update(obs_key="observation.environment_state",
+                    obs_transform="pose2d_from_keypoints", reference="pusht-tee")  # fmt: skip
+    lerobot_spec = spec.replace(state=parts)
+    ctl = gpi.GPIController(policy, DeclaredAdapter(lerobot_spec, adapter.layout))
+    ref = gpi.load(pusht_declared)
+    env = gym.make("gym_pusht/PushT-v0", obs_type="environment_state_agent_pos")
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        u = env.unwrapped
+        state = np.r_[u.agent.position, u.block.position, u.block.angle % (2 * np.pi)]
+        batch = {"observation.state": obs["agent_pos"][None].astype(np.float32),
+                 "observation.environment_state": obs["environment_state"][None]}  # fmt: skip
+        ctl.reset(seed=0)
+        ref.reset(seed=0)
+        np.testing.assert_allclose(ctl.act(batch)[0], ref.act(state), atol=1e-3)
+    env.close()
+
+
+def test_a_state_part_missing_from_the_observation_is_named(pusht_declared):
+    ctl = gpi.load(pusht_declared)
+    ctl.reset()
+    with pytest.raises(ValueError, match=r"no key 'state' for state part 'agent'"):
+        ctl.act({"pixels": np.zeros((1, 5))})
+    with pytest.raises(ValueError, match=r"takes coordinates \[2, 3, 4\] of 'state'"):
+        ctl.act(np.zeros(3))
+
+
+def test_gpi_load_refuses_a_file_without_a_declaration(tmp_path):
+    p = gpi.GPIPolicy().fit([np.cumsum(np.ones((5, 2)), 0)])
+    p.save(tmp_path / "p.npz")
+    with pytest.raises(ValueError, match="not a policy file of a declared task"):
+        gpi.load(tmp_path / "p.npz")
+
+
+def test_layout_widths():
+    spec = TaskSpec.from_dict(loads_toml(PUSHT_DECLARATION))
+    lay = Layout.of(spec, {"agent": 2, "block": 3})
+    assert lay.dim == 5 and lay.idx("block").tolist() == [2, 3, 4]
+    with pytest.raises(SpecError, match="frame: a pose2d object frame moves a 2-D position"):
+        DeclaredAdapter(spec, Layout.of(spec, {"agent": 3, "block": 3}))
+
+
+def test_save_declared_refuses_a_controller_without_a_declaration(tmp_path):
+    ctl = gpi.GPIController(gpi.GPIPolicy().fit([np.cumsum(np.ones((5, 2)), 0)]))
+    with pytest.raises(ValueError, match="not fitted from a declaration"):
+        save_declared(tmp_path / "p.npz", ctl)
+    assert not (tmp_path / "p.npz").exists()
