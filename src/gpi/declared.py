@@ -60,6 +60,8 @@ __all__ = [
     "fit_declared",
     "load",
     "load_declared",
+    "read_dataset",
+    "read_parts",
     "read_state",
     "save_declared",
 ]
@@ -251,10 +253,15 @@ def declared_metric(spec: TaskSpec, layout: Layout, names: list | None = None) -
 # -- the adapter -------------------------------------------------------------------------
 class DeclaredAdapter(Adapter):
     """The declaration as a GPI controller's adapter: env observations → raw state →
-    policy states (the frame); velocities ↔ env actions."""
+    policy states (the frame); velocities ↔ env actions. `side` "data": observations
+    are read by the dataset's keys instead of the env's (`gpi validate` replays
+    held-out demos)."""
 
-    def __init__(self, spec: TaskSpec, layout: Layout, references: dict | None = None):
-        self.spec, self.layout = spec, layout
+    def __init__(self, spec: TaskSpec, layout: Layout, references: dict | None = None,
+                 side: str = "env"):  # fmt: skip
+        if side not in ("env", "data"):
+            raise ValueError(f"side: expected 'env' or 'data', got {side!r}")
+        self.spec, self.layout, self.side = spec, layout, side
         self.references = dict(references or {})
         for p in spec.state:  # a declared shape (named or given) needs no data
             if p.reference is not None and p.name not in self.references:
@@ -298,6 +305,7 @@ class DeclaredAdapter(Adapter):
             arrays = obs
             first = self.spec.state[0]
             key = first.obs_key or self.spec.env.obs_keys.get(first.key, first.key)
+            key = first.key if self.side == "data" else key
             key = key if key in arrays else LEROBOT_KEYS.get(key) or _GYM_KEYS.get(key, key)
             single = key in arrays and np.ndim(arrays[key]) == 1
         else:
@@ -306,11 +314,17 @@ class DeclaredAdapter(Adapter):
             single = arr.ndim == 1
         if single:
             arrays = {k: np.asarray(v)[None] for k, v in arrays.items()}
-        X = read_state(self.spec, arrays, "env", self.layout, self.references)
+        X = read_state(self.spec, arrays, self.side, self.layout, self.references)
         return X, single
 
     def _array_key(self) -> str:
         env = self.spec.env
+        if self.side == "data":
+            keys = self.spec.state_keys
+            if len(keys) != 1:
+                raise ValueError(f"observation: an array, but the state is read from the keys "
+                                 f"{keys}; pass a dict")  # fmt: skip
+            return keys[0]
         if env.array_key:
             return env.array_key
         keys = {p.obs_key or env.obs_keys.get(p.key, p.key) for p in self.spec.state}
@@ -406,7 +420,7 @@ class DeclaredAdapter(Adapter):
 
 
 # -- fit, save, load ---------------------------------------------------------------------
-def _read_dataset(path, spec: TaskSpec, format: str = "auto", episodes=None):
+def read_dataset(path, spec: TaskSpec, format: str = "auto", episodes=None):
     """Per episode: (arrays by key, actions) of the dataset at `path`."""
     per_key, info = {}, None
     default = None
@@ -472,7 +486,7 @@ def fit_declared(
     (`GPIController.resize` for more). `episodes`: only these episode indices;
     `extra_data`: more datasets appended (`GPIPolicy.add`: the first fit's distance
     unit kept)."""
-    eps, info = _read_dataset(data, spec, format, episodes)
+    eps, info = read_dataset(data, spec, format, episodes)
     refs = _references(spec, eps)
     states, actions = demo_arrays(spec, eps, refs)
     cols = read_parts(spec, eps[0][0], "data", refs)
@@ -488,7 +502,7 @@ def fit_declared(
     ).fit(feats, vels)
     n_extra = 0
     for extra in extra_data:
-        more, _ = _read_dataset(extra, spec, format)
+        more, _ = read_dataset(extra, spec, format)
         s_more, a_more = demo_arrays(spec, more, refs)
         policy.add([adapter.features(s) for s in s_more],
                    [adapter.velocities(s, a) for s, a in zip(s_more, a_more)])  # fmt: skip

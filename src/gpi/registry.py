@@ -54,6 +54,13 @@ class TaskEntry:
     def reset_rules(self) -> dict:
         return {k: _resolve(v) for k, v in self.reset_rules_ref.items()}
 
+    def demo_seed_range(self) -> tuple[int, int] | None:
+        """The seeds the task's demos were recorded or generated from (never tuned on)."""
+        if self.demo_seeds_ref is None:
+            return None
+        r = _resolve(self.demo_seeds_ref)
+        return (r.start, r.stop)
+
     def check_seeds(self, seeds) -> None:
         """Refuse evaluation seeds that overlap those the task's demos came from."""
         if self.demo_seeds_ref is None:
@@ -102,6 +109,7 @@ register_task(TaskEntry(
     "pusht", "gpi.tasks.pusht.runner:PushTEpisodeRunner",
     "gpi.tasks.pusht.protocols:PUSHT_PROTOCOLS", env_ids=("gym_pusht/PushT-v0",),
     reset_rules_ref={"dp": "gpi.tasks.pusht.env:dp_reset_options"},
+    demo_seeds_ref="gpi.tasks.pusht.protocols:DEMO_SEEDS",
     spec_file="gpi.tasks.pusht/spec.toml",
     policy_file_ref="gpi.tasks.pusht.controller:load_controller", policy_file_kind="pusht",
 ))  # fmt: skip

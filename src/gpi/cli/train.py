@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -29,9 +30,11 @@ from gpi.declared import save_declared
 from gpi.encoders.aloha_action import AlohaActionConfig, train_aloha_action_encoder
 from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
 from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
+from gpi.eval.declared_tune import declared_sweep_task, tune_declared
 from gpi.eval.protocols import parse_seed_range
 from gpi.eval.sweep import sweep
 from gpi.fit import ACTION_KINDS, fit_from_data, spec_from_flags
+from gpi.io import write_json
 from gpi.spec import TaskSpec
 from gpi.tasks.aloha.policy import ALOHA_PRESETS, record_embed_weight
 from gpi.tasks.aloha.tune import ALOHA_AXES, FRAME_AXIS, aloha_sweep_task
@@ -46,6 +49,7 @@ from gpi.tasks.pusht.latent import fit_pca_encoder, latent_database
 from gpi.tasks.pusht.tune import PUSHT_PASSES, sweep_pusht
 from gpi.tasks.robomimic.env import OBS_KEYS
 from gpi.tasks.robomimic.tune import ROBOMIMIC_AXES, robomimic_sweep_task
+from gpi.validate import rank_candidates, validate_declared
 
 
 def _parser_fit(fsub) -> None:
@@ -211,6 +215,86 @@ def _cmd_fit_data(args: argparse.Namespace) -> int:
           + f"; state {parts}; action {spec.action.key} ({spec.action.kind}, drives "
           f"{list(spec.action.drives)}); frame {spec.frame.kind}")  # fmt: skip
     print(args.fit_out)
+    return 0
+
+
+def _parser_tune(sub) -> None:
+    """`gpi tune --data D --spec S --env ENV_ID --out TUNED.toml`"""
+    p = sub.add_parser(
+        "tune",
+        help="tune a declared task on its env's tune seeds (coordinate descent) → a declaration",
+        description="The sweep of `gpi sweep`, for your own task: from the declaration S, "
+        "each axis (frame, k, beta, lambda1, lambda2, each metric weight, suppression, "
+        "horizon, stop_at_end) is tried on the env's tune seeds with the others held, "
+        "the best kept (success, then average max reward). Writes the tuned declaration "
+        "and every run (OUT.sweep.json / .md).",
+    )
+    p.add_argument("--data", dest="tune_data", required=True, metavar="PATH")
+    p.add_argument("--spec", dest="tune_spec", required=True, metavar="S.toml")
+    p.add_argument("--env", dest="tune_env", default=None, metavar="ENV_ID",
+                   help="Gymnasium env id (default: the declaration's env.id)")  # fmt: skip
+    p.add_argument("--seeds", default=None, help="A:B (default: the env's tune protocol)")
+    p.add_argument("--workers", type=at_least_one, default=None, help="episodes run at once")
+    p.add_argument("--record", default=None, help="the runs' JSON (default OUT.sweep.json)")
+    p.add_argument("--out", dest="tune_out", required=True, metavar="TUNED.toml")
+    p.set_defaults(func=_cmd_tune)
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    spec = TaskSpec.from_toml(args.tune_spec)
+    env_id = args.tune_env or spec.env.id
+    if not env_id:
+        raise ValueError("tune: --env ENV_ID (the declaration names no env.id)")
+    check_out(args.tune_out, inputs=(args.tune_data, args.tune_spec))
+    seeds = parse_seed_range(args.seeds) if args.seeds else None
+    tuned = tune_declared(args.tune_data, spec, env_id, args.tune_out, args.record, seeds=seeds,
+                          workers=args.workers)  # fmt: skip
+    changes = declared_sweep_task(args.tune_data, spec, env_id, seeds).changes(tuned)
+    print(f"tuned: {json.dumps(changes)}")
+    print(args.tune_out)
+    return 0
+
+
+def _parser_validate(sub) -> None:
+    """`gpi validate --data D --spec S`"""
+    p = sub.add_parser(
+        "validate",
+        help="held-out demos' action error of a declaration, no simulator (real robots)",
+        description="Fit on all but every N-th episode, replay the held-out ones open loop "
+        "through the controller and compare its actions with the demonstrator's. With "
+        "--rank RECORD: every candidate of a `gpi tune` record scored so, and Spearman's "
+        "rho against their closed-loop success.",
+    )
+    p.add_argument("--data", dest="val_data", required=True, metavar="PATH")
+    p.add_argument("--spec", dest="val_spec", default=None, metavar="S.toml")
+    p.add_argument("--every", type=int, default=5, help="hold out one episode in N (5)")
+    p.add_argument("--rank", default=None, metavar="RECORD.json",
+                   help="a `gpi tune` record: rank its candidates")  # fmt: skip
+    p.add_argument("--out", dest="val_out", default=None, metavar="FILE.json")
+    p.set_defaults(func=_cmd_validate)
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    check_out(args.val_out, inputs=(args.val_data,))
+    if args.rank:
+        record = json.loads(Path(args.rank).read_text())
+        out = rank_candidates(args.val_data, record, every=args.every, log=print)
+        print(f"{out['n_candidates']} candidates: Spearman rho (−error vs success) "
+              f"{out['spearman_rho_success']:.2f}"
+              + (f", vs reward {out['spearman_rho_reward']:.2f}"
+                 if "spearman_rho_reward" in out else ""))  # fmt: skip
+    else:
+        if args.val_spec is None:
+            raise ValueError("validate: --spec S.toml (or --rank RECORD.json)")
+        spec = TaskSpec.from_toml(args.val_spec)
+        out = validate_declared(args.val_data, spec, every=args.every)
+        print(f"{out['split']['n_heldout']} held-out episodes ({out['n_heldout_steps']} "
+              f"steps): action error mean {out['action_error_mean']:.4g} (median "
+              f"{out['action_error_median']:.4g}), relative "
+              f"{out['relative_error']:.3f}")  # fmt: skip
+    if args.val_out:
+        write_json(args.val_out, out)
+        print(args.val_out)
     return 0
 
 
@@ -527,6 +611,8 @@ def _cmd_baseline_train(args: argparse.Namespace) -> int:
 
 
 def add_parsers(sub) -> None:
+    _parser_tune(sub)
+    _parser_validate(sub)
     p = _parser_fit_data(sub)
     fsub = p.add_subparsers(dest="task", metavar="[TASK]", required=False)
     _parser_fit(fsub)

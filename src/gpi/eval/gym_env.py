@@ -19,11 +19,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from gpi.declared import load, load_declared
+from gpi.declared import fit_declared, load, load_declared
 from gpi.eval.episodes import EpisodeRunnerBase, EpisodeStats
 from gpi.eval.protocols import Protocol
 from gpi.registry import TASKS, task_for_env
-from gpi.spec import SuccessDecl
+from gpi.spec import SuccessDecl, TaskSpec
 
 __all__ = ["GymEpisodeEnv", "DeclaredEpisodeRunner", "make_gym_env"]
 
@@ -182,7 +182,8 @@ def env_protocols(env_id: str, name: str | None = None) -> dict:
 
 class DeclaredEpisodeRunner(EpisodeRunnerBase):
     """The harness's runner for `gpi eval env:ENV_ID` (see the module doc). spec:
-    {"policy_file": F, "env_id": id or None (the declaration's), "reset": the
+    {"policy_file": F} or {"data": D, "spec": a declaration's dict} (fitted in each
+    worker: `gpi tune`), and {"env_id": id or None (the declaration's), "reset": the
     protocol's reset rule, "protocols": task name or None, "envs": B}."""
 
     def __init__(self, spec: dict):
@@ -190,14 +191,19 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
         self.n_envs = int(spec.get("envs", 1))
         if self.n_envs < 1:
             raise ValueError(f"envs: expected >= 1 environments, got {self.n_envs}")
-        if not spec.get("policy_file"):
+        if spec.get("policy_file"):
+            _, self.decl, _ = load_declared(spec["policy_file"])
+            self.controller = load(spec["policy_file"], n_envs=self.n_envs)
+        elif spec.get("data") and spec.get("spec"):
+            self.decl = TaskSpec.from_dict(spec["spec"])
+            self.controller = fit_declared(spec["data"], self.decl)
+            self.controller.resize(self.n_envs)
+        else:
             raise ValueError("env: --policy-file F (from `gpi fit --data D --spec S.toml`)")
-        _, self.decl, _ = load_declared(spec["policy_file"])
         env = self.decl.env
         self.env_id = spec.get("env_id") or env.id
         if not self.env_id:
             raise ValueError("env: the declaration names no env (env.id); give env:ENV_ID")
-        self.controller = load(spec["policy_file"], n_envs=self.n_envs)
         self.task = _task_for_env(self.env_id, spec.get("protocols", env.protocols))
         self.reset_rule = spec.get("reset", "env")
         if self.reset_rule != "env":
@@ -226,7 +232,7 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
             "task": f"env:{self.env_id}",
             "policy": {
                 "name": "gpi",
-                "policy_file": self.spec["policy_file"],
+                "policy_file": self.spec.get("policy_file"),
                 "spec": self.decl.to_dict(),
                 "params": p.get_config(),
                 "source": p.metadata_.get("source"),

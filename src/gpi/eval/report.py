@@ -309,6 +309,36 @@ def maze_section(paths: list[str | Path]) -> str:
 
 
 # The paper's Table 2 (5,000 demonstrations per task), success rates.
+def declared_section(paths: list[str | Path]) -> str:
+    """Declared tasks (`gpi eval env:ENV_ID --policy-file F`): one row per results
+    file, with the declaration's name, frame and GPI parameters."""
+    rows = [
+        "## Declared tasks (`gpi eval env:…`)",
+        "",
+        "| env | declaration | frame | demos | protocol | episodes | pc_success | "
+        "avg_max_reward | GPI | file |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for p in paths:
+        r = json.loads(Path(p).read_text())
+        pol, spec = r["policy"], r["policy"].get("spec") or {}
+        g = spec.get("gpi", {})
+        lo, hi = r["pc_success_ci95"]
+        reward = "–"
+        if r.get("avg_max_reward") is not None:
+            rl, rh = r["avg_max_reward_ci95"]
+            reward = f"{r['avg_max_reward']:.3f} [{rl:.3f}, {rh:.3f}]"
+        frame = spec.get("frame", {})
+        frame = frame.get("kind", "?") + (f" ({frame['object']})" if frame.get("object") else "")
+        params = ", ".join(f"{k}={g[k]:g}" for k in ("k", "beta", "lambda1", "lambda2") if k in g)
+        rows.append(
+            f"| {r['task'][len('env:'):]} | {spec.get('name', '?')} | {frame} | "
+            f"{pol.get('n_demos', '?')} | {r['protocol']} | {r['n_episodes']} | "
+            f"{r['pc_success']:.1f} [{lo:.1f}, {hi:.1f}] | {reward} | {params} | `{p}` |"
+        )
+    return "\n".join(rows)
+
+
 _ADROIT_PAPER = {
     "door": (1.00, 1.00),
     "pen": (0.89, 0.95),
@@ -762,7 +792,8 @@ def _report(paths, bench, compare, lerobot, executors) -> tuple[dict, dict]:
         sections["encoders"] = _ENCODERS_HEAD + encoders + "\n\n" + _ENCODERS_NOTE
     if compare is not None:
         sections["compare"] = compare_section(compare)
-    for name, section in (("maze", maze_section), ("adroit", adroit_section),
+    for name, section in (("declared", declared_section), ("maze", maze_section),
+                          ("adroit", adroit_section),
                           ("robomimic", robomimic_section), ("aloha", aloha_section)):  # fmt: skip
         if groups[name]:
             sections[name] = section(groups[name])
@@ -796,6 +827,7 @@ BENCH_BLOCKS = [
 
 
 _TASK_GROUPS = {
+    "declared": lambda t: t.startswith("env:"),
     "maze": lambda t: t.startswith("maze"),
     "adroit": lambda t: t == "adroit",
     "robomimic": lambda t: t == "robomimic",
