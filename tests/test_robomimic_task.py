@@ -434,3 +434,103 @@ def test_eval_robomimic_flags_change_the_preset_fields_they_name():
     for _, values in ROBOMIMIC_AXES:
         for v in values:
             assert set(v) <= flags, f"no flag for {sorted(set(v) - flags)}"
+
+
+_LIFT_DECLARATION = """
+name = "robomimic-lift"
+[[state]]
+name = "eef"
+key = "observations"
+index = "0-6"
+kind = "pose3d"
+quat_order = "xyzw"
+[[state]]
+name = "fingers"
+key = "observations"
+index = [7, 8]
+kind = "gripper"
+[[state]]
+name = "cube"
+key = "observations"
+index = "9-15"
+kind = "pose3d"
+quat_order = "xyzw"
+[[state]]
+name = "gripper_to_cube"
+key = "observations"
+index = "16-18"
+[action]
+key = "actions"
+kind = "delta"
+drives = ["eef", "-"]
+position_scale = 0.05
+rotation_scale = 0.5
+low = [-1.0, -1.0, -1.0, -1.0, -1.0, -1.0, -1.0]
+high = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+[[metric]]
+part = "eef"
+coords = "position"
+[[metric]]
+part = "eef"
+coords = "rotation"
+metric = "quaternion"
+weight = 0.05
+[[metric]]
+part = "fingers"
+role = "robot"
+[[metric]]
+part = "cube"
+coords = "position"
+[[metric]]
+part = "cube"
+coords = "rotation"
+metric = "quaternion"
+weight = 0.05
+[[metric]]
+part = "gripper_to_cube"
+[gpi]
+k = 3
+lambda2 = 0.1
+projection = "sample"
+[gpi.runtime]
+suppress_steps = 2
+"""
+
+_OBJECT_FRAME = {"kind": "object", "object": "cube", "robot": "eef", "rotation": False,
+                 "distance": False, "grasp_action": 6, "grasp_radius": 0.03}  # fmt: skip
+
+
+@pytest.mark.parametrize("frame", ["world", "object"])
+def test_the_declared_arm_acts_as_the_robomimic_adapter(lift_file, tmp_path, frame):
+    """An end-effector pose driven by delta-pose actions (position / 5 cm, axis-angle /
+    0.5 rad), a gripper command that follows the demos, and in the object frame the
+    hold phases (the pull onto the cube's carried position once grasped): the
+    declaration composes what `ArmGPI` does, action for action, step after step."""
+    from gpi.data import load_demos
+    from gpi.data.gpi_npz import write_gpi_npz
+    from gpi.data.types import DemoSet
+    from gpi.declared import fit_declared
+    from gpi.spec import TaskSpec, loads_toml
+    from gpi.tasks.robomimic.policy import ARM_PRESETS, ArmGPI
+
+    demos = load_demos(lift_file[0])
+    cfg = ARM_PRESETS["lift"].replace(suppress_steps=2)
+    spec = TaskSpec.from_dict(loads_toml(_LIFT_DECLARATION))
+    if frame == "object":
+        cfg = cfg.replace(attraction_frame="object")
+        spec = spec.replace(frame=_OBJECT_FRAME)
+    arm = ArmGPI("lift", cfg).fit(demos)
+    npz = write_gpi_npz(DemoSet(demos.observations, demos.actions, "gpi-npz", "lift"),
+                        tmp_path / "lift.npz")  # fmt: skip
+    ctl = fit_declared(npz, spec)
+    np.testing.assert_array_equal(ctl.policy_.demos_.states, arm.policy_.demos_.states)
+    if frame == "object":
+        np.testing.assert_array_equal(ctl.adapter_.hold_, arm.adapter_.hold_)
+        assert ctl.adapter_.hold_.any()  # the demos grasp the cube
+    rng = np.random.default_rng(0)
+    X = np.concatenate(demos.observations)
+    ctl.reset(seed=3)
+    arm.reset(seed=3)
+    for t in rng.choice(len(X), 40, replace=False):
+        x = X[t] + rng.normal(0, 0.003, X.shape[1]) * (np.arange(X.shape[1]) < 3)
+        np.testing.assert_array_equal(ctl.act(x), arm.act(x))

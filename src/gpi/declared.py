@@ -31,7 +31,9 @@ from gpi.data import load_demos
 from gpi.demos import real_array
 from gpi.frames import (
     from_frame,
+    hold_phases,
     pose2d_from_keypoints,
+    quat_log_axis_angle,
     quat_wxyz_to_matrix,
     rotate,
     se2_from_frame,
@@ -147,8 +149,6 @@ def _part_values(part, arrays: dict, where: str, key: str, index, transform: boo
         if v.shape[1] != 7:
             raise ValueError(f"{where}: pose3d part {part.name!r}: expected 7 values "
                              f"(position, quaternion), got {v.shape[1]}")  # fmt: skip
-        if part.quat_order == "xyzw":
-            v = np.concatenate([v[:, :3], v[:, 6:7], v[:, 3:6]], axis=1)
     if part.kind == "pose2d" and v.shape[1] != 3:
         raise ValueError(f"{where}: pose2d part {part.name!r}: expected x, y, θ (3 values), "
                          f"got {v.shape[1]}")  # fmt: skip
@@ -266,18 +266,39 @@ class DeclaredAdapter(Adapter):
         for p in spec.state:  # a declared shape (named or given) needs no data
             if p.reference is not None and p.name not in self.references:
                 self.references[p.name] = _reference(p, None)
-        d = [n for n in spec.action.drives]
+        # per action coordinate, the raw-state coordinate it drives (−1: none); a pose3d
+        # part under delta actions takes six: its position, then an axis-angle rotation
+        # (no state coordinate: its pull is composed here, `_pose_pulls`)
         cols: list[int] = []
-        for name in d:
-            cols += [-1] if name == NONE else layout.idx(name).tolist()
+        self.pose_parts: list[tuple] = []  # (quaternion coords, xyzw?, rotation action coords)
+        for name in spec.action.drives:
+            if name == NONE:
+                cols.append(-1)
+                continue
+            idx = layout.idx(name)
+            part = spec.part(name)
+            if part.kind == "pose3d":
+                at = len(cols)
+                self.pose_parts.append((idx[3:7], part.quat_order == "xyzw",
+                                        np.arange(at + 3, at + 6)))  # fmt: skip
+                cols += idx[:3].tolist() + [-1] * 3
+            else:
+                cols += idx.tolist()
         self.actuated = np.asarray(cols, np.int64)  # per action coordinate (−1: none)
         self.driven = self.actuated >= 0
         f = spec.frame
-        self.object_frame = f.kind == "object"
-        if self.object_frame:
-            self.robot = layout.idx(f.robot)
+        self.object_frame = f.kind == "object" and f.distance
+        # the attraction alone in the object's frame, hold phases included (robomimic's)
+        self.attraction_frame = f.kind == "object" and not f.distance
+        self.needs_query = bool(self.pose_parts) or self.attraction_frame
+        self.hold_ = None
+        if f.kind == "object":
+            robot = spec.part(f.robot)
+            self.robot = layout.idx(f.robot)[: 3 if robot.kind == "pose3d" else None]
             obj = spec.part(f.object)
             self.obj_kind, self.obj = obj.kind, layout.idx(f.object)
+            if not f.rotation and obj.kind in ("pose2d", "pose3d"):  # a translation frame
+                self.obj_kind, self.obj = "position", self.obj[: 2 if obj.kind == "pose2d" else 3]
             if obj.kind == "position" and len(self.obj) != len(self.robot):
                 raise SpecError(f"frame: robot part {f.robot!r} has {len(self.robot)} "
                                 f"coordinates, object position {f.object!r} "
@@ -291,6 +312,9 @@ class DeclaredAdapter(Adapter):
             # where the robot's coordinates sit among the action's
             pos = {int(c): j for j, c in enumerate(self.actuated)}
             self.robot_u = np.asarray([pos[int(c)] for c in self.robot], np.int64)
+            if f.grasp_action is not None and f.grasp_action >= self.actuated.size:
+                raise SpecError(f"frame.grasp_action: {f.grasp_action} is no coordinate of the "
+                                f"{self.actuated.size}-D action")  # fmt: skip
         a = spec.action
         self.low = None if a.low is None else np.asarray(a.low, np.float64)
         self.high = None if a.high is None else np.asarray(a.high, np.float64)
@@ -333,13 +357,76 @@ class DeclaredAdapter(Adapter):
                              f"{sorted(keys)}; set env.array_key or pass a dict")  # fmt: skip
         return keys.pop()
 
+    def attraction_gain(self) -> list[float] | None:
+        """GPIPolicy's attraction gain per action coordinate: a pose part's position in
+        action units (1 / position_scale; 0 where the object frame's pull is composed
+        here), nothing on rotations and undriven coordinates; None: 1 everywhere."""
+        if not self.pose_parts and not self.attraction_frame:
+            return None
+        gain = np.where(self.driven, 1.0, 0.0)
+        pose_pos = np.zeros(self.actuated.size, bool)
+        for _, _, rot in self.pose_parts:
+            pose_pos[rot - 3] = True
+        gain[pose_pos] = 1.0 / self.spec.action.position_scale
+        if self.attraction_frame:
+            gain[self.robot_u] = 0.0
+        return gain.tolist()
+
+    def prepare(self, policy: GPIPolicy) -> None:
+        """Per demo state, whether the robot holds the object (`gpi.frames.hold_phases`):
+        the grasp coordinate of the demo's command closed (> 0) with the object within
+        grasp_radius of the robot part."""
+        f = self.spec.frame
+        if not self.attraction_frame or f.grasp_action is None:
+            self.hold_ = None
+            return
+        d = policy.demos_
+        closed = policy.tangent_actions_[:, f.grasp_action] > 0.0
+        obj = self.obj[: len(self.robot)]
+        near = np.linalg.norm(d.states[:, obj] - d.states[:, self.robot], axis=1) < f.grasp_radius
+        self.hold_ = np.zeros(d.n_states)
+        for a, b in zip(d.starts.tolist(), d.ends.tolist()):
+            self.hold_[a:b] = hold_phases(closed[a:b], near[a:b])
+
+    def _pose_pulls(self, runtime, u: np.ndarray) -> np.ndarray:
+        """u with the pulls composed from the runtime's last query (the same K
+        neighbours and weights): each driven pose's rotation toward κ's orientation
+        (axis-angle / rotation_scale), and in an attraction-only object frame the
+        robot position's pull: κ's position relative to κ's object placed at this
+        object while κ approaches it, onto κ's object position while κ holds it
+        (/ position_scale)."""
+        q, X = runtime.last_query, runtime.last_input
+        a = self.spec.action
+        lam2 = self.spec.gpi.lambda2
+        action = np.array(u, dtype=np.float64, copy=True)
+        for quat, xyzw, rot_u in self.pose_parts:
+            order = quat if xyzw else quat[[1, 2, 3, 0]]  # robosuite's xyzw for the log
+            rot = quat_log_axis_angle(q.point[..., order], X[:, None, order]) / a.rotation_scale
+            action[:, rot_u] += lam2 * np.sum(q.weight[..., None] * rot, axis=1)
+        if self.attraction_frame:
+            obj = self.obj[: len(self.robot)]
+            p_k, o_k = q.point[..., self.robot], q.point[..., obj]
+            p, o = X[:, None, self.robot], X[:, None, obj]
+            pull = to_frame(o_k, None, p_k) - to_frame(o, None, p)
+            if self.hold_ is not None:
+                d = runtime.policy.demos_
+                flat = np.rint(d.starts[q.demo] + q.index).astype(np.int64)  # κ's state
+                h = self.hold_[flat][..., None]
+                pull = (1.0 - h) * pull + h * (o_k - o)
+            pull = pull / a.position_scale
+            action[:, self.robot_u] += lam2 * np.sum(q.weight[..., None] * pull, axis=1)
+        return action
+
     # the frame
     def _pose(self, X):
         o = X[..., self.obj]
         if self.obj_kind == "pose2d":
             return o[..., 0:2], o[..., 2]
         if self.obj_kind == "pose3d":
-            return o[..., 0:3], quat_wxyz_to_matrix(o[..., 3:7])
+            quat = o[..., 3:7]
+            if self.spec.part(self.spec.frame.object).quat_order == "xyzw":
+                quat = quat[..., [3, 0, 1, 2]]
+            return o[..., 0:3], quat_wxyz_to_matrix(quat)
         return o, None
 
     def features(self, X: np.ndarray) -> np.ndarray:
@@ -369,8 +456,11 @@ class DeclaredAdapter(Adapter):
         return out
 
     def velocities(self, X: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """Dataset actions → the policy's velocities (in the frame)."""
+        """Dataset actions → the policy's velocities (in the frame); clipped to the
+        action's bounds first (the env executed the clipped command)."""
         A = np.asarray(actions, np.float64)
+        if self.low is not None or self.high is not None:
+            A = np.clip(A, self.low, self.high)
         if A.shape[-1] != self.actuated.size:
             raise ValueError(f"action: {A.shape[-1]} coordinates, the declaration drives "
                              f"{self.actuated.size} ({list(self.spec.action.drives)})")  # fmt: skip
@@ -381,6 +471,8 @@ class DeclaredAdapter(Adapter):
 
     def env_action(self, X: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
         X = np.asarray(X, dtype=np.float64)
+        if self.needs_query:
+            u = self._pose_pulls(runtime, u)
         w = self._turn(X, np.asarray(u, np.float64), inverse=False)
         if self.spec.action.kind == "target":
             w = w.copy()
@@ -495,10 +587,12 @@ def fit_declared(
     adapter = DeclaredAdapter(spec, layout, refs)
     feats = [adapter.features(s) for s in states]
     vels = [adapter.velocities(s, a) for s, a in zip(states, actions)]
+    gain = adapter.attraction_gain()
     policy = spec.gpi.policy(
         declared_metric(spec, layout, _state_names(spec, info.pop("names"))),
         [None if c < 0 else int(c) for c in adapter.actuated],
         stop_at_end=spec.stop_at_end,
+        **({} if gain is None else {"attraction_gain": gain}),
     ).fit(feats, vels)
     n_extra = 0
     for extra in extra_data:
@@ -520,6 +614,7 @@ def fit_declared(
             "n_extra_episodes": n_extra,
         },  # fmt: skip
     }
+    adapter.prepare(policy)
     return GPIController(policy, adapter, spec.gpi.runtime)
 
 
@@ -559,6 +654,7 @@ def load_declared(path: str | os.PathLike) -> tuple[GPIPolicy, TaskSpec, Declare
                          f"{policy.demos_.state_dim}")  # fmt: skip
     refs = {k: np.asarray(v, np.float64) for k, v in (meta.get("references") or {}).items()}
     adapter = DeclaredAdapter(spec, layout, refs)
+    adapter.prepare(policy)
     act = [None if c < 0 else int(c) for c in adapter.actuated]
     fitted = [None if c < 0 else int(c) for c in policy.demos_.actuated]
     if act != fitted:

@@ -38,6 +38,8 @@ __all__ = [
     "yaw_of",
     "rotation_log",
     "rotation_exp",
+    "quat_log_axis_angle",
+    "quat_multiply",
     "to_frame",
     "from_frame",
     "se3_map",
@@ -183,6 +185,29 @@ def rotation_exp(w: np.ndarray) -> np.ndarray:
     s = np.where(small, 1.0, np.sin(a) / a)
     c = np.where(small, 0.5, (1.0 - np.cos(a)) / (a * a))
     return np.eye(3) + s * K + c * (K @ K)
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The Hamilton product a ⊗ b of xyzw quaternions (..., 4) (robosuite's order)."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, np.float64), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, np.float64), -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)  # fmt: skip
+
+
+def quat_log_axis_angle(q_to: np.ndarray, q_from: np.ndarray) -> np.ndarray:
+    """The world-frame axis-angle (..., 3) of the rotation from q_from to q_to
+    (xyzw): log(q_to ⊗ q_from⁻¹), the shorter way round."""
+    q_from_inv = np.asarray(q_from, np.float64) * np.array([-1.0, -1.0, -1.0, 1.0])
+    r = quat_multiply(q_to, q_from_inv)
+    v, w = r[..., :3], r[..., 3]
+    sign = np.where(w < 0, -1.0, 1.0)[..., None]  # q ≡ −q: the rotation below π
+    v, w = sign * v, np.abs(w)
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, w[..., None])
+    return np.divide(angle * v, s, out=np.zeros_like(v), where=s > 1e-12)
 
 
 def to_frame(origin: np.ndarray, R: np.ndarray | None, p: np.ndarray) -> np.ndarray:

@@ -118,6 +118,7 @@ register_task(TaskEntry("adroit", "gpi.tasks.adroit.runner:AdroitEpisodeRunner")
 register_task(TaskEntry(
     "robomimic", "gpi.tasks.robomimic.runner:RobomimicEpisodeRunner",
     "gpi.tasks.robomimic.protocols:ROBOMIMIC_PROTOCOLS",
+    env_ids=("gpi_robomimic/Lift-v0", "gpi_robomimic/Can-v0", "gpi_robomimic/Square-v0"),
 ))  # fmt: skip
 register_task(TaskEntry(
     "aloha", "gpi.tasks.aloha.runner:AlohaEpisodeRunner",

@@ -219,14 +219,22 @@ class ActionDecl:
     """The action: dataset key `key`; `kind` "target" (where the driven parts should
     go: positions, joint targets) or "delta" (how far they move per step); `drives`:
     the parts whose coordinates the action's coordinates are, in order ("-": one
-    coordinate that drives no part); `low` / `high`: bounds the env action is clipped
-    to (None: unbounded)."""
+    coordinate that drives no part, e.g. a gripper command: it follows the demos);
+    `low` / `high`: bounds the env action is clipped to (None: unbounded; the demos'
+    actions are clipped to them too: the env executed the clipped command).
+
+    A "delta" action may drive a pose3d part (an end effector): six coordinates, its
+    position change in units of `position_scale` and its rotation as an axis-angle in
+    units of `rotation_scale` (robosuite's OSC_POSE: 0.05 m and 0.5 rad); the
+    attraction is the pull onto κ's pose in those units."""
 
     key: str = "action"
     kind: str = "target"
     drives: tuple[str, ...] = ()
     low: tuple[float, ...] | None = None
     high: tuple[float, ...] | None = None
+    position_scale: float = 1.0
+    rotation_scale: float = 1.0
 
     def __post_init__(self):
         _str("action.key", self.key)
@@ -243,6 +251,8 @@ class ActionDecl:
                 if not isinstance(v, (list, tuple)) or not v:
                     raise _fail(f"action.{name}", "expected a list of numbers", v)
                 object.__setattr__(self, name, tuple(_number(f"action.{name}", x) for x in v))
+        for name in ("position_scale", "rotation_scale"):
+            object.__setattr__(self, name, _number(f"action.{name}", getattr(self, name), True))
         if self.low is not None and self.high is not None:
             lo, hi = self.low, self.high
             if len(lo) != len(hi) or any(a > b for a, b in zip(lo, hi)):
@@ -254,6 +264,9 @@ class ActionDecl:
         for k in ("low", "high"):
             if getattr(self, k) is not None:
                 d[k] = list(getattr(self, k))
+        for k in ("position_scale", "rotation_scale"):
+            if getattr(self, k) != 1.0:
+                d[k] = getattr(self, k)
         return d
 
 
@@ -263,14 +276,43 @@ class FrameDecl:
     position; default: the action's first driven part) in the frame of the `object`
     part's pose (pose2d: SE(2); pose3d: SE(3); position: a translation frame), for the
     distance, the progression and the attraction; the actions are mapped back with
-    the current object's pose (appendix C.1)."""
+    the current object's pose (appendix C.1).
+
+    `rotation` false: a translation frame at the object's position (its orientation
+    ignored). `distance` false: the distance and the progression stay in the world
+    and only the attraction is taken in the object's frame (robomimic's arm): the pull
+    is κ's robot position relative to κ's object, placed at this object, while κ
+    approaches it, and onto κ's object position while κ holds it. Holding is read
+    from the demos (`gpi.frames.hold_phases`): from the step the action coordinate
+    `grasp_action` commands a close (> 0) with the object within `grasp_radius` of
+    the robot part, until it opens."""
 
     kind: str = "world"
     object: str | None = None
     robot: str | None = None
+    rotation: bool = True
+    distance: bool = True
+    grasp_action: int | None = None
+    grasp_radius: float | None = None
 
     def __post_init__(self):
         _str("frame.kind", self.kind, FRAME_KINDS)
+        for name in ("rotation", "distance"):
+            if not isinstance(getattr(self, name), bool):
+                raise _fail(f"frame.{name}", "expected true or false", getattr(self, name))
+        g = self.grasp_action
+        if g is not None and (isinstance(g, bool) or not isinstance(g, int) or g < 0):
+            raise _fail("frame.grasp_action", "expected an action coordinate index >= 0", g)
+        if self.grasp_radius is not None:
+            object.__setattr__(self, "grasp_radius",
+                               _number("frame.grasp_radius", self.grasp_radius, True))  # fmt: skip
+        if (g is None) != (self.grasp_radius is None):
+            raise SpecError("frame.grasp_action, frame.grasp_radius: the hold switch needs "
+                            f"both, got {g!r} and {self.grasp_radius!r}")  # fmt: skip
+        if g is not None and self.distance:
+            raise SpecError("frame.grasp_action: the hold switch is for an attraction-only "
+                            "object frame (frame.distance = false); a distance measured in "
+                            "the frame of a held object is not supported yet")  # fmt: skip
         for name in ("object", "robot"):
             v = getattr(self, name)
             if v is not None:
@@ -281,8 +323,15 @@ class FrameDecl:
             raise _fail("frame.object", "only with frame.kind 'object'", self.object)
 
     def to_dict(self) -> dict:
-        return {k: v for k, v in (("kind", self.kind), ("object", self.object),
-                                  ("robot", self.robot)) if v is not None}  # fmt: skip
+        d = {k: v for k, v in (("kind", self.kind), ("object", self.object),
+                               ("robot", self.robot)) if v is not None}  # fmt: skip
+        for k, default in (("rotation", True), ("distance", True)):
+            if getattr(self, k) != default:
+                d[k] = getattr(self, k)
+        for k in ("grasp_action", "grasp_radius"):
+            if getattr(self, k) is not None:
+                d[k] = getattr(self, k)
+        return d
 
 
 @dataclass(frozen=True)
@@ -463,9 +512,11 @@ class TaskSpec:
             raise _fail("action.drives", "a part is driven twice", list(drives))
         for d in driven:
             p = by_name[d]
-            if p.kind in ("pose2d", "pose3d") or p.transform is not None:
+            pose_delta = p.kind == "pose3d" and self.action.kind == "delta"
+            if p.transform is not None or (p.kind in ("pose2d", "pose3d") and not pose_delta):
                 raise _fail("action.drives", "a driven part is a position, joints, a gripper "
-                            f"or a vector read as it is ({d} is a {p.kind} part)", d)  # fmt: skip
+                            "or a vector read as it is, or a pose3d part under delta actions "
+                            f"({d} is a {p.kind} part)", d)  # fmt: skip
         for t in self.metric:
             if t.part not in by_name:
                 raise _fail(f"metric[{t.part}].part", f"names no state part ({sorted(by_name)})",
@@ -487,9 +538,11 @@ class TaskSpec:
             robot = f.robot or driven[0]
             if robot not in by_name:
                 raise _fail("frame.robot", f"names no state part ({sorted(by_name)})", robot)
-            if by_name[robot].kind != "position":
-                raise _fail("frame.robot", "the object frame moves a position part",
-                            f"{robot} ({by_name[robot].kind})")  # fmt: skip
+            rk = by_name[robot].kind
+            if rk != "position" and not (rk == "pose3d" and not f.distance):
+                raise _fail("frame.robot", "the object frame moves a position part (or a "
+                            "pose3d part's position with frame.distance = false)",
+                            f"{robot} ({rk})")  # fmt: skip
             if robot not in driven:
                 raise _fail("frame.robot", "the object frame's robot part is one the action "
                             f"drives ({driven})", robot)  # fmt: skip

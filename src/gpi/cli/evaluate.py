@@ -559,7 +559,9 @@ def _cmd_eval_env(args: argparse.Namespace) -> int:
         max_steps = decl.env.max_steps
     spec = {"policy_file": args.policy_file, "env_id": env_id,
             "reset": protocols[args.protocol or next(iter(protocols))].reset,
-            "protocols": decl.env.protocols}  # fmt: skip
+            "protocols": decl.env.protocols,
+            # frames only for videos and recordings (robosuite renders with every step)
+            "render": bool(args.video or args.viz or getattr(args, "viz_file", None))}  # fmt: skip
     run_on = executor_options(args)
     return _evaluate_and_write(
         "env", spec, seeds, args, run_on, n_videos=None, protocol=protocol,

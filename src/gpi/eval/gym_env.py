@@ -184,7 +184,8 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
     """The harness's runner for `gpi eval env:ENV_ID` (see the module doc). spec:
     {"policy_file": F} or {"data": D, "spec": a declaration's dict} (fitted in each
     worker: `gpi tune`), and {"env_id": id or None (the declaration's), "reset": the
-    protocol's reset rule, "protocols": task name or None, "envs": B}."""
+    protocol's reset rule, "protocols": task name or None, "envs": B, "render": whether
+    frames are drawn (render_mode "rgb_array"; default true)}."""
 
     def __init__(self, spec: dict):
         self.spec = spec
@@ -206,8 +207,8 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
             raise ValueError("env: the declaration names no env (env.id); give env:ENV_ID")
         self.task = _task_for_env(self.env_id, spec.get("protocols", env.protocols))
         self.reset_rule = spec.get("reset", "env")
-        if self.reset_rule != "env":
-            rules = {} if self.task is None else self.task.reset_rules()
+        rules = {} if self.task is None else self.task.reset_rules()
+        if self.reset_rule != "env" and rules:  # a task without rules: the env's own seed rule
             if self.reset_rule not in rules:
                 raise ValueError(f"reset: {self.reset_rule!r} is no reset rule of env "
                                  f"{self.env_id} ({sorted(rules) or 'none'})")  # fmt: skip
@@ -246,7 +247,8 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
 
     def make_env(self):
         env = self.decl.env
-        return make_gym_env(self.env_id, env.package, env.kwargs)
+        return make_gym_env(self.env_id, env.package, env.kwargs,
+                            render=bool(self.spec.get("render", True)))  # fmt: skip
 
     def run_batch(self, jobs: list, max_steps: int) -> dict:
         if max_steps is None:

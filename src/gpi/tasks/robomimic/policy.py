@@ -29,7 +29,7 @@ import numpy as np
 
 from gpi.baselines.knn import KNNPolicy
 from gpi.control import Adapter, ControllerBase, GPIController, GPIParams, TaskConfig
-from gpi.frames import hold_phases, to_frame
+from gpi.frames import hold_phases, quat_log_axis_angle, quat_multiply, to_frame
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.tasks.robomimic.env import OBS_KEYS, POS_SCALE, ROT_SCALE, check_task
 
@@ -160,29 +160,6 @@ def arm_metric(task: str, cfg: ArmConfig):
         else:
             terms.append(Term(name, coords, Euclidean(), weight=w, role="env"))
     return StateMetric(terms, ROBOT_DIM + OBJECT_TERMS[task][-1][2])
-
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The Hamilton product a ⊗ b of xyzw quaternions (..., 4)."""
-    ax, ay, az, aw = np.moveaxis(np.asarray(a, np.float64), -1, 0)
-    bx, by, bz, bw = np.moveaxis(np.asarray(b, np.float64), -1, 0)
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)  # fmt: skip
-
-
-def quat_log_axis_angle(q_to: np.ndarray, q_from: np.ndarray) -> np.ndarray:
-    """The world-frame axis-angle (..., 3) of the rotation from q_from to q_to
-    (xyzw): log(q_to ⊗ q_from⁻¹), the shorter way round."""
-    q_from_inv = np.asarray(q_from, np.float64) * np.array([-1.0, -1.0, -1.0, 1.0])
-    r = quat_multiply(q_to, q_from_inv)
-    v, w = r[..., :3], r[..., 3]
-    sign = np.where(w < 0, -1.0, 1.0)[..., None]  # q ≡ −q: the rotation below π
-    v, w = sign * v, np.abs(w)
-    s = np.linalg.norm(v, axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(s, w[..., None])
-    return np.divide(angle * v, s, out=np.zeros_like(v), where=s > 1e-12)
 
 
 def fill_relative_quat(task: str, X: np.ndarray) -> np.ndarray:
