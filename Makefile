@@ -12,7 +12,7 @@ ROBOSUITE := robosuite==1.5.2
 .PHONY: wheel-check docs why install demo test generate-pusht studies results-pusht-generated bench-executors \
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
-	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check \
+	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check lerobot-check-declared tune-pusht-declared \
 	aloha-env aloha-check aloha-stages results-aloha-curve generate-aloha results-aloha generate-aloha-images train-aloha \
 	results-aloha-pixels
 
@@ -103,6 +103,21 @@ results-pusht-generated: $(STAMP) $(GENERATED)
 	$(VENV)/bin/gpi bench latency --extra-demos $(GENERATED) --no-synthetic \
 	  --backends blocks --json results/bench_latency_generated_largest.json
 	$(MAKE) report
+
+# A user's task, tuned and checked without a simulator: PushT declared as a new user would
+# (docs/sweeps/pusht_declared_start.toml: the paper's frame and metric, GPI's defaults),
+# `gpi tune` on the tune seeds (about 10 minutes), the tuned declaration on heldout, and
+# `gpi validate --rank`: how the held-out action error ranks the sweep's candidates.
+PUSHT_ZARR := ../shared/data/pusht/pusht_cchi_v7_replay.zarr
+tune-pusht-declared: $(STAMP)
+	$(VENV)/bin/gpi tune --data $(PUSHT_ZARR) --spec docs/sweeps/pusht_declared_start.toml \
+	  --env gym_pusht/PushT-v0 --workers 2 --out docs/sweeps/pusht_declared_tuned.toml
+	$(VENV)/bin/gpi fit --data $(PUSHT_ZARR) --spec docs/sweeps/pusht_declared_tuned.toml \
+	  --out out/pusht_declared_tuned.npz
+	$(VENV)/bin/gpi eval env:gym_pusht/PushT-v0 --policy-file out/pusht_declared_tuned.npz \
+	  --protocol heldout --out results/pusht_declared_tuned_heldout.json --quiet
+	$(VENV)/bin/gpi validate --data $(PUSHT_ZARR) --rank docs/sweeps/pusht_declared_tuned.sweep.json \
+	  --out results/pusht_validate_rank.json
 
 # One study (20 points x 50 episodes) on the local pool and on Ray, 1 and 2 workers.
 bench-executors: $(STAMP)
@@ -386,6 +401,31 @@ lerobot-check: $(STAMP) lerobot-env
 	  --pair state out/lerobot_eval/state/eval_info.json results/pusht_lerobot_state.json \
 	  --pair pixels out/lerobot_eval/pixels/eval_info.json results/pusht_lerobot_pixels.json \
 	  --json results/lerobot_check.json
+	$(MAKE) lerobot-check-declared
+
+# A user's path into LeRobot: the PushT zarr converted to a LeRobot dataset, fitted with
+# a declaration (src/gpi/tasks/pusht/lerobot.toml), lerobot-eval on that file beside
+# `gpi eval env:gym_pusht/PushT-v0` on the same seeds, as it is (float64) and with
+# observations and actions through float32 as LeRobot's tensors carry them.
+LR_DECL := out/lerobot_declared
+lerobot-check-declared: $(STAMP) lerobot-env
+	rm -rf $(LR_DECL) && mkdir -p $(LR_DECL)
+	$(VENV)/bin/gpi data convert ../shared/data/pusht/pusht_cchi_v7_replay.zarr $(LR_DECL)/data \
+	  --to lerobot --fps 10
+	$(VENV)/bin/gpi fit --data $(LR_DECL)/data --spec src/gpi/tasks/pusht/lerobot.toml \
+	  --out $(LR_DECL)/policy.npz
+	$(LEROBOT_VENV)/bin/lerobot-eval --policy.type=gpi --policy.policy_file=$(LR_DECL)/policy.npz \
+	  --env.type=pusht --env.obs_type=environment_state_agent_pos --eval.n_episodes=50 \
+	  --eval.batch_size=10 --seed=1000 --policy.device=cpu --output_dir=$(LR_DECL)/eval \
+	  > $(LR_DECL)/eval.log 2>&1 || { tail -20 $(LR_DECL)/eval.log; exit 1; }
+	for io in float64 float32; do \
+	  $(VENV)/bin/gpi eval env:gym_pusht/PushT-v0 --policy-file $(LR_DECL)/policy.npz \
+	    --protocol lerobot --io-dtype $$io --out $(LR_DECL)/gpi_$$io.json --quiet || exit 1; \
+	done
+	$(PY) -m gpi.bench.lerobot_check \
+	  --pair declared-float64 $(LR_DECL)/eval/eval_info.json $(LR_DECL)/gpi_float64.json \
+	  --pair declared-float32 $(LR_DECL)/eval/eval_info.json $(LR_DECL)/gpi_float32.json \
+	  --json results/lerobot_check_declared.json
 
 # The "Why did it do that?" page: one failed heldout episode of the default policy (seed
 # 200001), its Rerun recording and figure, its overlay video and three of its frames.

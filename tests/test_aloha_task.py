@@ -196,3 +196,48 @@ def test_pixel_policy_runs_through_the_harness_from_an_encoder_checkpoint(demo_d
     with pytest.raises(ValueError, match="trained on 'transfer-cube', not 'insertion'"):
         evaluate("aloha", {**spec, "task": "insertion"}, (300000, 300001), max_steps=2,
                  progress=False, workers=1)  # fmt: skip
+
+
+def test_the_declared_joint_policy_acts_as_alohas_and_runs_through_env(demo_dir, tmp_path):
+    """ALOHA's joint-frame policy as a declaration (gpi/tasks/aloha/transfer_cube_joints
+    .toml: joints and grippers driven by absolute targets, a metric term over both
+    arms, the cube's pose ranking demos, H = 100): the same actions as AlohaGPI on the
+    same demos, step after step; and `gpi eval env:gpi_aloha/TransferCube-v0` plays the
+    task's episodes (its seed rule) with the same outcomes as `gpi eval aloha`."""
+    from importlib import resources
+
+    from gpi.data.gpi_npz import write_gpi_npz
+    from gpi.declared import fit_declared, save_declared
+    from gpi.spec import TaskSpec
+    from gpi.tasks.aloha.policy import AlohaGPI, with_overrides
+    from gpi.tasks.aloha.runner import load_aloha_demos
+
+    demos, _ = load_aloha_demos("transfer-cube", demo_dir[0])
+    cfg = with_overrides("transfer-cube", {"frame": "joints"})
+    ref = AlohaGPI("transfer-cube", cfg).fit(demos)
+    with resources.as_file(resources.files("gpi.tasks.aloha") / "transfer_cube_joints.toml") as f:
+        spec = TaskSpec.from_toml(f)
+    spec = spec.replace(state=[{**p.to_dict(), "key": "observations"} for p in spec.state],
+                        action={**spec.action.to_dict(), "key": "actions"})  # fmt: skip
+    from gpi.data.types import DemoSet
+
+    npz = write_gpi_npz(DemoSet(demos.observations, demos.actions, "gpi-npz", "tc"),
+                        tmp_path / "tc.npz")  # fmt: skip
+    ctl = fit_declared(npz, spec)
+    X = np.concatenate(demos.observations)
+    ctl.reset(seed=1)
+    ref.reset(seed=1)
+    rng = np.random.default_rng(0)
+    for t in rng.choice(len(X), 30, replace=False):
+        np.testing.assert_array_equal(ctl.act(X[t]), ref.act(X[t]))
+    save_declared(tmp_path / "p.npz", ctl)
+    spec_env = {"policy_file": str(tmp_path / "p.npz"), "reset": "env", "protocols": "aloha",
+                "render": False}  # fmt: skip
+    mine = evaluate("env", spec_env, (300000, 300002), max_steps=60, progress=False, workers=1)
+    theirs = evaluate("aloha", {"task": "transfer-cube", "demos": str(demo_dir[0]),
+                                "config": {"frame": "joints"}},
+                      (300000, 300002), max_steps=60, progress=False, workers=1)  # fmt: skip
+    keys = ("seed", "success", "steps", "max_reward")
+    assert [{k: e[k] for k in keys} for e in mine["per_episode"]] == [
+        {k: e[k] for k in keys} for e in theirs["per_episode"]
+    ]

@@ -281,11 +281,13 @@ def test_a_lerobot_batch_reads_the_block_from_its_keypoints(pusht_declared, tmp_
     import gymnasium as gym
 
     policy, spec, adapter = load_declared(pusht_declared)
-    parts = [p.to_dict() for p in spec.state]
-    parts[0]["obs_key"] = "observation.state"
-    parts[1].update(obs_key="observation.environment_state",
-                    obs_transform="pose2d_from_keypoints", reference="pusht-tee")  # fmt: skip
-    lerobot_spec = spec.replace(state=parts)
+    # the env side of the shipped LeRobot declaration, over the same fitted demos
+    shipped = TaskSpec.from_toml(ROOT / "src" / "gpi" / "tasks" / "pusht" / "lerobot.toml")
+    lerobot_spec = spec.replace(state=[
+        {**p.to_dict(), **{k: v for k, v in q.to_dict().items()
+                           if k in ("obs_key", "obs_transform", "reference")}}
+        for p, q in zip(spec.state, shipped.state)
+    ])  # fmt: skip
     ctl = gpi.GPIController(policy, DeclaredAdapter(lerobot_spec, adapter.layout))
     ref = gpi.load(pusht_declared)
     env = gym.make("gym_pusht/PushT-v0", obs_type="environment_state_agent_pos")
@@ -330,3 +332,33 @@ def test_save_declared_refuses_a_controller_without_a_declaration(tmp_path):
     with pytest.raises(ValueError, match="not fitted from a declaration"):
         save_declared(tmp_path / "p.npz", ctl)
     assert not (tmp_path / "p.npz").exists()
+
+
+def test_the_pages_declaration_is_the_shipped_lerobot_one():
+    """docs/own-robot.md's example is src/gpi/tasks/pusht/lerobot.toml, field for field."""
+    page = (ROOT / "docs" / "own-robot.md").read_text()
+    block = page.split("```toml\n", 1)[1].split("```", 1)[0]
+    shipped = TaskSpec.from_toml(ROOT / "src" / "gpi" / "tasks" / "pusht" / "lerobot.toml")
+    assert TaskSpec.from_dict(loads_toml(block)) == shipped
+
+
+def test_float32_io_passes_observations_and_actions_through_float32():
+    """`--io-dtype float32` (LeRobot's tensors): what the controller sees and what the
+    env executes are float32 values; float64 leaves them as they are."""
+    pytest.importorskip("gym_pusht")
+    from gpi.eval.gym_env import GymEpisodeEnv, make_gym_env
+
+    seen = []
+    for io in ("float64", "float32"):
+        env = GymEpisodeEnv(lambda: make_gym_env("gym_pusht/PushT-v0", render=False), 1,
+                            io_dtype=io)  # fmt: skip
+        env.reset(0, 5)
+        obs = env.observations()
+        action = np.array([[100.123456789, 200.987654321]])
+        env.step(action, np.array([True]))
+        seen.append((obs, env.vec.envs[0].unwrapped.agent.position))
+    f64, f32 = seen[0][0], seen[1][0]
+    assert f32.dtype == np.float64 and np.array_equal(f32, f64.astype(np.float32))
+    with pytest.raises(ValueError, match="io_dtype"):
+        GymEpisodeEnv(lambda: make_gym_env("gym_pusht/PushT-v0", render=False), 1,
+                      io_dtype="half")  # fmt: skip

@@ -240,9 +240,11 @@ def declared_metric(spec: TaskSpec, layout: Layout, names: list | None = None) -
         )
     out = []
     for t in terms:
-        part = spec.part(t.part)
-        idx = _term_coords(part, t.coords, layout.idx(t.part))
-        role = t.role or ("robot" if t.part in driven else "env")
+        if len(t.parts) > 1:  # several parts' coordinates together
+            idx = tuple(int(i) for p in t.parts for i in layout.idx(p))
+        else:
+            idx = _term_coords(spec.part(t.part), t.coords, layout.idx(t.part))
+        role = t.role or ("robot" if set(t.parts) & driven else "env")
         metric = _METRICS[t.metric]()
         if not metric.has_pull:
             role = "env"

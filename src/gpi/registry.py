@@ -123,5 +123,5 @@ register_task(TaskEntry(
 register_task(TaskEntry(
     "aloha", "gpi.tasks.aloha.runner:AlohaEpisodeRunner",
     "gpi.tasks.aloha.protocols:ALOHA_PROTOCOLS",
-    env_ids=("gym_aloha/AlohaTransferCube-v0", "gym_aloha/AlohaInsertion-v0"),
+    env_ids=("gpi_aloha/TransferCube-v0", "gpi_aloha/Insertion-v0"),
 ))  # fmt: skip

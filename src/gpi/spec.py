@@ -338,10 +338,12 @@ class FrameDecl:
 class TermDecl:
     """One metric term: `weight / scale · metric(x[part's coords], y[…])`. `coords`:
     "all" the part's coordinates, or of a pose its "position", "angle" (pose2d) or
-    "rotation" (pose3d's quaternion); `role`: "robot" (shapes the attraction; default
-    for robot parts) or "env" (ranks demos only; default for the others)."""
+    "rotation" (pose3d's quaternion); `part` may list several parts (their coordinates
+    together, "all": one Euclidean distance over both arms' joints); `role`: "robot"
+    (shapes the attraction; default for driven parts) or "env" (ranks demos only;
+    default for the others)."""
 
-    part: str = "state"
+    part: str | tuple[str, ...] = "state"
     metric: str = "euclidean"
     weight: float = 1.0
     scale: float = 1.0
@@ -350,22 +352,39 @@ class TermDecl:
     name: str | None = None
 
     def __post_init__(self):
-        where = f"metric[{self.part}]"
-        _str(f"{where}.part", self.part)
+        if isinstance(self.part, (list, tuple)):
+            if not self.part or any(not isinstance(p, str) or not p for p in self.part):
+                raise _fail("metric.part", "expected a part name or a list of them", self.part)
+            object.__setattr__(self, "part", tuple(self.part) if len(self.part) > 1
+                               else self.part[0])  # fmt: skip
+        where = f"metric[{self.label}]"
+        if isinstance(self.part, str):
+            _str(f"{where}.part", self.part)
         _str(f"{where}.metric", self.metric, METRIC_KINDS)
         object.__setattr__(self, "weight", _number(f"{where}.weight", self.weight, True))
         object.__setattr__(self, "scale", _number(f"{where}.scale", self.scale, True))
         _str(f"{where}.coords", self.coords, TERM_COORDS)
         if self.role is not None:
             _str(f"{where}.role", self.role, ("robot", "env"))
+        if isinstance(self.part, tuple) and self.coords != "all":
+            raise _fail(f"{where}.coords", "a term over several parts takes all of them",
+                        self.coords)  # fmt: skip
+
+    @property
+    def parts(self) -> tuple[str, ...]:
+        return self.part if isinstance(self.part, tuple) else (self.part,)
 
     @property
     def label(self) -> str:
-        return self.name or (self.part if self.coords == "all" else f"{self.part}.{self.coords}")
+        if self.name:
+            return self.name
+        base = "+".join(self.parts) if isinstance(self.part, tuple) else str(self.part)
+        return base if self.coords == "all" else f"{base}.{self.coords}"
 
     def to_dict(self) -> dict:
-        d = {"part": self.part, "metric": self.metric, "weight": self.weight,
-             "scale": self.scale, "coords": self.coords}  # fmt: skip
+        part = list(self.part) if isinstance(self.part, tuple) else self.part
+        d = {"part": part, "metric": self.metric, "weight": self.weight, "scale": self.scale,
+             "coords": self.coords}  # fmt: skip
         for k in ("role", "name"):
             if getattr(self, k) is not None:
                 d[k] = getattr(self, k)
@@ -518,9 +537,12 @@ class TaskSpec:
                             "or a vector read as it is, or a pose3d part under delta actions "
                             f"({d} is a {p.kind} part)", d)  # fmt: skip
         for t in self.metric:
-            if t.part not in by_name:
-                raise _fail(f"metric[{t.part}].part", f"names no state part ({sorted(by_name)})",
-                            t.part)  # fmt: skip
+            for name in t.parts:
+                if name not in by_name:
+                    raise _fail(f"metric[{t.label}].part",
+                                f"names no state part ({sorted(by_name)})", name)  # fmt: skip
+            if len(t.parts) > 1:
+                continue
             p = by_name[t.part]
             allowed = {"pose2d": ("all", "position", "angle"),
                        "pose3d": ("all", "position", "rotation")}.get(p.kind, ("all",))  # fmt: skip

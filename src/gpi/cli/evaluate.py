@@ -540,6 +540,11 @@ def _parser_eval_env(esub) -> None:
         default=1,
         help="envs per worker stepped together, one batched policy call per step (default 1)",
     )
+    e.add_argument(
+        "--io-dtype", default="float64", choices=["float64", "float32"],
+        help="float32: observations and actions pass through float32, as LeRobot's "
+        "tensors carry them (lerobot-eval's episodes, reproduced)",
+    )  # fmt: skip
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_cmd_eval_env)
 
@@ -561,7 +566,8 @@ def _cmd_eval_env(args: argparse.Namespace) -> int:
             "reset": protocols[args.protocol or next(iter(protocols))].reset,
             "protocols": decl.env.protocols,
             # frames only for videos and recordings (robosuite renders with every step)
-            "render": bool(args.video or args.viz or getattr(args, "viz_file", None))}  # fmt: skip
+            "render": bool(args.video or args.viz or getattr(args, "viz_file", None)),
+            "io_dtype": args.io_dtype}  # fmt: skip
     run_on = executor_options(args)
     return _evaluate_and_write(
         "env", spec, seeds, args, run_on, n_videos=None, protocol=protocol,

@@ -53,7 +53,9 @@ def make_gym_env(env_id: str, package: str | None = None, kwargs: dict | None = 
 class GymEpisodeEnv:
     """B Gymnasium envs stepped together (see the module doc). `record`: keys of
     traces kept per step (`trace(trace, env, action)` appends them); `frame_fn`:
-    env i's video frame (default: its render)."""
+    env i's video frame (default: its render). `io_dtype` "float32": observations and
+    actions pass through float32 on their way, as LeRobot's tensors carry them
+    (`lerobot-eval`'s episodes, reproduced: docs/lerobot.md)."""
 
     video_prefix = "env_"
     fps = 10
@@ -69,10 +71,14 @@ class GymEpisodeEnv:
         frame_fn: Callable | None = None,
         fps: int | None = None,
         video_prefix: str | None = None,
+        io_dtype: str | None = None,
     ):
         import gymnasium as gym
         from gymnasium.vector import AutoresetMode
 
+        if io_dtype not in (None, "float64", "float32"):
+            raise ValueError(f"io_dtype: expected float64 or float32, got {io_dtype!r}")
+        self.io = None if io_dtype in (None, "float64") else np.dtype(io_dtype)
         self.n_envs = n_envs
         self.reset_options = reset_options
         self.success_rule = success or SuccessDecl()
@@ -115,8 +121,13 @@ class GymEpisodeEnv:
 
     def observations(self):
         if self.dict_obs:
-            return self.raw
+            if self.io is None:
+                return self.raw
+            return {k: v.astype(self.io) if v.dtype.kind == "f" else v
+                    for k, v in self.raw.items()}  # fmt: skip
         obs = self.raw["obs"]
+        if self.io is not None and obs.dtype.kind == "f":
+            obs = obs.astype(self.io)
         return obs.astype(np.float64) if obs.dtype.kind in "fiu" else obs
 
     def _success(self, reward, terminated, info) -> np.ndarray:
@@ -132,6 +143,8 @@ class GymEpisodeEnv:
         return np.asarray(value, bool) & mask
 
     def step(self, action, active: np.ndarray):
+        if self.io is not None:
+            action = np.asarray(action).astype(self.io).astype(np.float64)
         if self.record_keys and self._trace is not None:
             for i in np.flatnonzero(active):
                 self._trace(self.traces[i], self.vec.envs[i].unwrapped, np.asarray(action)[i])
@@ -185,7 +198,8 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
     {"policy_file": F} or {"data": D, "spec": a declaration's dict} (fitted in each
     worker: `gpi tune`), and {"env_id": id or None (the declaration's), "reset": the
     protocol's reset rule, "protocols": task name or None, "envs": B, "render": whether
-    frames are drawn (render_mode "rgb_array"; default true)}."""
+    frames are drawn (render_mode "rgb_array"; default true), "io_dtype": "float32" to
+    pass observations and actions through float32 as LeRobot does}."""
 
     def __init__(self, spec: dict):
         self.spec = spec
@@ -224,7 +238,8 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
     def episode_env(self) -> GymEpisodeEnv:
         if self._env is None:
             self._env = GymEpisodeEnv(self.make_env, self.n_envs, self._reset_options,
-                                      self.decl.success)  # fmt: skip
+                                      self.decl.success,
+                                      io_dtype=self.spec.get("io_dtype"))  # fmt: skip
         return self._env
 
     def describe(self) -> dict:
@@ -242,7 +257,8 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
             "n_demo_states": p.demos_.n_states,
             "policy_bytes": p.nbytes,
             "max_steps": self.decl.env.max_steps,
-            "result": {"env_id": self.env_id, "reset_rule": self.reset_rule},
+            "result": {"env_id": self.env_id, "reset_rule": self.reset_rule,
+                       "io_dtype": self.spec.get("io_dtype") or "float64"},
         }
 
     def make_env(self):
