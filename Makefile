@@ -466,10 +466,11 @@ REPORT_FILES := $(wildcard results/pusht_state_generated_dp.json \
     $(foreach h,100 10 1,results/aloha_$(t)_state_h$(h).json) \
     $(foreach n,10 25 100 200,results/aloha_$(t)_state_object_n$(n).json) \
     $(foreach n,10 25 50 100 200,results/aloha_$(t)_state_n$(n).json) \
-    results/aloha_$(t)_pixels_segment.json results/aloha_$(t)_pixels.json))
+    results/aloha_$(t)_pixels_segment.json results/aloha_$(t)_pixels.json) \
+  results/pusht_declared_tuned_heldout.json)
 # the pages whose tables `gpi report` generates (<!-- report:NAME … --> blocks)
 REPORT_PAGES := docs/pusht.md docs/maze.md docs/adroit.md docs/robomimic.md docs/aloha.md \
-  docs/lerobot.md docs/speed.md docs/ray.md docs/method.md
+  docs/lerobot.md docs/speed.md docs/ray.md docs/method.md docs/own-robot.md
 report: $(STAMP)
 	$(VENV)/bin/gpi report $(REPORT_FILES) --bench results/bench_latency.json \
 	  $(if $(wildcard results/compare.json),--compare results/compare.json) \

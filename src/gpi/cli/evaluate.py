@@ -126,6 +126,19 @@ def _evaluate_and_write(task, spec, seeds, args, run_on, n_videos, **kw) -> int:
     return 0
 
 
+def add_vector_run_arguments(e: argparse.ArgumentParser) -> None:
+    """--out, --video, the executor's options and --envs (a vector env per worker)."""
+    e.add_argument("--out", default=None, help="write results.json here")
+    e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
+    add_executor_arguments(e, "cores")
+    e.add_argument(
+        "--envs",
+        type=at_least_one,
+        default=1,
+        help="envs per worker stepped together, one batched policy call per step (default 1)",
+    )
+
+
 def add_viz_arguments(p: argparse.ArgumentParser) -> None:
     """`--viz DIR [--viz-episodes N]`, on every `gpi eval TASK`."""
     p.add_argument(
@@ -440,15 +453,7 @@ def _parser_eval(esub) -> None:
         "(the default with another --preset, pixels, baselines and policy files)",
     )
     add_extra_demos_argument(e)
-    e.add_argument("--out", default=None, help="write results.json here")
-    e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
-    add_executor_arguments(e, "cores")
-    e.add_argument(
-        "--envs",
-        type=at_least_one,
-        default=1,
-        help="envs per worker stepped together, one batched policy call per step (default 1)",
-    )
+    add_vector_run_arguments(e)
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     add_policy_options(e)
     e.set_defaults(func=_cmd_eval)
@@ -531,15 +536,7 @@ def _parser_eval_env(esub) -> None:
         "--policy-seeds", type=at_least_one, default=None, help="policy seeds per env seed"
     )
     e.add_argument("--max-steps", type=at_least_one, default=None, help="override the step limit")
-    e.add_argument("--out", default=None, help="write results.json here")
-    e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
-    add_executor_arguments(e, "cores")
-    e.add_argument(
-        "--envs",
-        type=at_least_one,
-        default=1,
-        help="envs per worker stepped together, one batched policy call per step (default 1)",
-    )
+    add_vector_run_arguments(e)
     e.add_argument(
         "--io-dtype", default="float64", choices=["float64", "float32"],
         help="float32: observations and actions pass through float32, as LeRobot's "

@@ -744,6 +744,54 @@ def lerobot_section(path: str | Path) -> str:
     return "\n".join(rows)
 
 
+OWN_ROBOT_FILES = {
+    "tuned": "results/pusht_declared_tuned_heldout.json",
+    "human": "results/pusht_state_heldout.json",
+    "generated": "results/pusht_state_generated_heldout.json",
+    "rank": "results/pusht_validate_rank.json",
+    "lerobot": "results/lerobot_check_declared.json",
+}
+
+
+def own_robot_section(files: dict = OWN_ROBOT_FILES) -> str:
+    """The "Your own robot" page's measurements: `gpi tune` from a new user's PushT
+    declaration on heldout beside the presets, `gpi validate --rank`'s Spearman ρ, and
+    lerobot-eval on a declared file beside `gpi eval env:` (make tune-pusht-declared,
+    make lerobot-check-declared)."""
+    r = {k: json.loads(Path(p).read_text()) for k, p in files.items() if Path(p).exists()}
+    out = []
+    if "tuned" in r:
+        out += ["| PushT heldout (500 episodes) | pc_success [95% CI] | avg_max_reward | file |",
+                "|---|---|---|---|"]  # fmt: skip
+        for key, label in (("tuned", "`gpi tune` from the new user's declaration, 206 human "
+                            "demos"), ("human", "the tuned preset, 206 human demos (`gpi eval "
+                            "pusht --demos human`)"), ("generated", "the default: human + "
+                            "generated demos (`gpi eval pusht`)")):  # fmt: skip
+            if key in r:
+                x = r[key]
+                lo, hi = x["pc_success_ci95"]
+                out.append(f"| {label} | {x['pc_success']:.1f} [{lo:.1f}, {hi:.1f}] | "
+                           f"{x['avg_max_reward']:.3f} | `{files[key]}` |")  # fmt: skip
+    if "rank" in r:
+        x = r["rank"]
+        out += ["", f"`gpi validate --rank` over the sweep's {x['n_candidates']} candidates: "
+                f"Spearman ρ between −(held-out action error) and tune-seed success "
+                f"{x['spearman_rho_success']:.2f} (p = {x['spearman_p_success']:.1g}), and "
+                f"average max reward {x.get('spearman_rho_reward', float('nan')):.2f} "
+                f"(`{files['rank']}`)."]  # fmt: skip
+    if "lerobot" in r:
+        out += ["", "| lerobot-eval beside `gpi eval env:` | episodes | lerobot-eval pc_success "
+                "| gpi eval pc_success | same outcome | max abs Δ max_reward |",
+                "|---|---|---|---|---|---|"]  # fmt: skip
+        for name, x in r["lerobot"]["rows"].items():
+            a, b = x["lerobot_eval"], x["gpi_eval"]
+            out.append(f"| {name} | {x['episodes']} | {a['pc_success']:.1f} | "
+                       f"{b['pc_success']:.1f} | {x['same_success']}/{x['episodes']} | "
+                       f"{x['max_abs_reward_diff']:.2g} |")  # fmt: skip
+        out.append(f"\nFile: `{files['lerobot']}`.")
+    return "\n".join(out)
+
+
 def fill_blocks(path: str | Path, blocks: dict[str, str]) -> list[str]:
     """Replace every generated block in the page `path` by `blocks[name]` (written to a
     temp file, then renamed); returns the names filled. A page without blocks, or with
@@ -810,6 +858,8 @@ def _report(paths, bench, compare, lerobot, executors) -> tuple[dict, dict]:
     for name, path, section in BENCH_BLOCKS:
         if Path(path).exists():
             blocks[name] = section(path)
+    if any(Path(p).exists() for p in OWN_ROBOT_FILES.values()):
+        blocks["own-robot"] = own_robot_section()
     segment = sorted(str(p) for p in Path("results").glob("aloha_*_segment_bench.json"))
     pixels = "results/aloha_pixels_bench.json"
     if segment or Path(pixels).exists():
