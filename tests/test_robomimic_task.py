@@ -420,14 +420,14 @@ def test_diffusion_policy_trains_on_the_arm_demos_and_runs_in_the_harness(lift_f
 def test_eval_robomimic_flags_change_the_preset_fields_they_name():
     """Every ArmConfig axis of the sweep can be set from `gpi eval robomimic`."""
     from gpi.cli import build_parser
-    from gpi.cli.evaluate import _demo_task_spec
+    from gpi.cli.runs import demo_task_spec
     from gpi.tasks.robomimic.tune import ROBOMIMIC_AXES
 
     args = build_parser().parse_args(
         ["eval", "robomimic", "--task", "can", "--stationary-tol", "0.2",
          "--relative-quat", "chord", "--gripper", "binary"]
     )  # fmt: skip
-    config = _demo_task_spec(args, ArmConfig)["config"]
+    config = demo_task_spec(args, ArmConfig)["config"]
     assert config == {"stationary_tol": 0.2, "relative_quat": "chord", "gripper": "binary"}
     flags = {a.dest for a in build_parser()._subparsers._group_actions[0].choices["eval"]
              ._subparsers._group_actions[0].choices["robomimic"]._actions}  # fmt: skip

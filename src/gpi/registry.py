@@ -21,6 +21,7 @@ __all__ = [
     "TaskEntry",
     "load_task_policy_file",
     "register_task",
+    "task_cli",
     "task_for_env",
     "task_of_policy_file",
     "task_spec",
@@ -45,6 +46,7 @@ class TaskEntry:
     spec_file: str | None = None  # its declaration, a file of its package
     policy_file_ref: str | None = None  # "module:fn(path, n_envs)": its own policy files
     policy_file_kind: str | None = None  # the metadata "task" of those files
+    cli_ref: str | None = None  # "module:add_eval_parser": its `gpi eval TASK` command
 
     def protocols(self) -> dict:
         if self.protocols_ref is None:
@@ -88,6 +90,11 @@ def load_task_policy_file(entry: TaskEntry, path, n_envs: int = 1):
     return _resolve(entry.policy_file_ref)(path, n_envs)
 
 
+def task_cli(entry: TaskEntry):
+    """The task's `add_eval_parser(esub)`: its `gpi eval` / `gpi viz` command."""
+    return _resolve(entry.cli_ref)
+
+
 def task_for_env(env_id: str) -> TaskEntry | None:
     for t in TASKS.values():
         if env_id in t.env_ids:
@@ -112,16 +119,21 @@ register_task(TaskEntry(
     demo_seeds_ref="gpi.tasks.pusht.protocols:DEMO_SEEDS",
     spec_file="gpi.tasks.pusht/spec.toml",
     policy_file_ref="gpi.tasks.pusht.controller:load_controller", policy_file_kind="pusht",
+    cli_ref="gpi.tasks.pusht.cli:add_eval_parser",
 ))  # fmt: skip
-register_task(TaskEntry("maze", "gpi.tasks.maze.runner:MazeEpisodeRunner"))
-register_task(TaskEntry("adroit", "gpi.tasks.adroit.runner:AdroitEpisodeRunner"))
+register_task(TaskEntry("maze", "gpi.tasks.maze.runner:MazeEpisodeRunner",
+                        cli_ref="gpi.tasks.maze.cli:add_eval_parser"))  # fmt: skip
+register_task(TaskEntry("adroit", "gpi.tasks.adroit.runner:AdroitEpisodeRunner",
+                        cli_ref="gpi.tasks.adroit.cli:add_eval_parser"))  # fmt: skip
 register_task(TaskEntry(
     "robomimic", "gpi.tasks.robomimic.runner:RobomimicEpisodeRunner",
     "gpi.tasks.robomimic.protocols:ROBOMIMIC_PROTOCOLS",
     env_ids=("gpi_robomimic/Lift-v0", "gpi_robomimic/Can-v0", "gpi_robomimic/Square-v0"),
+    cli_ref="gpi.tasks.robomimic.cli:add_eval_parser",
 ))  # fmt: skip
 register_task(TaskEntry(
     "aloha", "gpi.tasks.aloha.runner:AlohaEpisodeRunner",
     "gpi.tasks.aloha.protocols:ALOHA_PROTOCOLS",
     env_ids=("gpi_aloha/TransferCube-v0", "gpi_aloha/Insertion-v0"),
+    cli_ref="gpi.tasks.aloha.cli:add_eval_parser",
 ))  # fmt: skip
