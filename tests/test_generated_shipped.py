@@ -118,7 +118,7 @@ def test_the_robomimic_section_reads_results_whose_gpi_parameters_are_nested():
     # broke `gpi report` with a KeyError on 'k'
     from pathlib import Path
 
-    from gpi.eval.report import robomimic_section
+    from gpi.tasks.robomimic.report import robomimic_section
 
     text = robomimic_section([Path("results/robomimic_square_gpi.json")])
     assert "gpi (K=" in text and "square" in text

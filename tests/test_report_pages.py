@@ -9,15 +9,15 @@ import pytest
 
 from gpi.eval.report import (
     SUMMARY_ROWS,
-    aloha_section,
     block_markers,
     fill_blocks,
     summary_table,
 )
+from gpi.tasks.aloha.report import aloha_section
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = ["README.md", *(f"docs/{p}.md" for p in ("pusht", "maze", "adroit", "robomimic",
-         "aloha", "lerobot", "speed", "ray", "method"))]  # fmt: skip
+         "aloha", "lerobot", "speed", "ray", "method", "own-robot"))]  # fmt: skip
 
 
 def _block(text: str, name: str) -> str:

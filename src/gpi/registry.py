@@ -23,6 +23,7 @@ __all__ = [
     "register_task",
     "task_cli",
     "task_for_env",
+    "task_report",
     "task_of_policy_file",
     "task_spec",
 ]
@@ -47,6 +48,7 @@ class TaskEntry:
     policy_file_ref: str | None = None  # "module:fn(path, n_envs)": its own policy files
     policy_file_kind: str | None = None  # the metadata "task" of those files
     cli_ref: str | None = None  # "module:add_eval_parser": its `gpi eval TASK` command
+    report_ref: str | None = None  # "module:fn(paths) -> markdown": its `gpi report` section
 
     def protocols(self) -> dict:
         if self.protocols_ref is None:
@@ -95,6 +97,11 @@ def task_cli(entry: TaskEntry):
     return _resolve(entry.cli_ref)
 
 
+def task_report(entry: TaskEntry):
+    """The task's `gpi report` section: results file paths → markdown."""
+    return _resolve(entry.report_ref)
+
+
 def task_for_env(env_id: str) -> TaskEntry | None:
     for t in TASKS.values():
         if env_id in t.env_ids:
@@ -122,18 +129,22 @@ register_task(TaskEntry(
     cli_ref="gpi.tasks.pusht.cli:add_eval_parser",
 ))  # fmt: skip
 register_task(TaskEntry("maze", "gpi.tasks.maze.runner:MazeEpisodeRunner",
-                        cli_ref="gpi.tasks.maze.cli:add_eval_parser"))  # fmt: skip
+                        cli_ref="gpi.tasks.maze.cli:add_eval_parser",
+    report_ref="gpi.tasks.maze.report:maze_section"))  # fmt: skip
 register_task(TaskEntry("adroit", "gpi.tasks.adroit.runner:AdroitEpisodeRunner",
-                        cli_ref="gpi.tasks.adroit.cli:add_eval_parser"))  # fmt: skip
+                        cli_ref="gpi.tasks.adroit.cli:add_eval_parser",
+    report_ref="gpi.tasks.adroit.report:adroit_section"))  # fmt: skip
 register_task(TaskEntry(
     "robomimic", "gpi.tasks.robomimic.runner:RobomimicEpisodeRunner",
     "gpi.tasks.robomimic.protocols:ROBOMIMIC_PROTOCOLS",
     env_ids=("gpi_robomimic/Lift-v0", "gpi_robomimic/Can-v0", "gpi_robomimic/Square-v0"),
     cli_ref="gpi.tasks.robomimic.cli:add_eval_parser",
+    report_ref="gpi.tasks.robomimic.report:robomimic_section",
 ))  # fmt: skip
 register_task(TaskEntry(
     "aloha", "gpi.tasks.aloha.runner:AlohaEpisodeRunner",
     "gpi.tasks.aloha.protocols:ALOHA_PROTOCOLS",
     env_ids=("gpi_aloha/TransferCube-v0", "gpi_aloha/Insertion-v0"),
     cli_ref="gpi.tasks.aloha.cli:add_eval_parser",
+    report_ref="gpi.tasks.aloha.report:aloha_section",
 ))  # fmt: skip

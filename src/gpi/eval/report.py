@@ -7,6 +7,7 @@ import re
 from pathlib import Path
 
 from gpi.io import write_text
+from gpi.registry import TASKS, task_report
 
 __all__ = ["format_compare", "results_table", "report_blocks", "fill_blocks", "summary_table",
            "write_report", "block_markers", "README_BEGIN", "README_END"]  # fmt: skip
@@ -277,38 +278,6 @@ cosine against the agent's distance (0.1 against 1) chosen on tune seeds
 recorded, on a CPU shared with other jobs (the VAE: about 17 minutes alone)."""
 
 
-def maze_section(paths: list[str | Path]) -> str:
-    """The maze results (`gpi eval maze --out`), one row per file."""
-    rows = [
-        "## 2D maze (PointMaze): a demonstration suffix, followed by GPI",
-        "",
-        "`gpi eval maze --maze M --seeds 0:100 [--perturb]`: start/goal pairs from each "
-        "seed over free cells, the plan chosen by the paper's cost over every demo state, "
-        'followed closed loop; success is the env\'s `info["success"]` within its step '
-        "limit (Wilson 95% interval). Demonstrations: the cached default set of the D4RL-style "
-        "demonstrator (umaze 3,000 legs, medium 1,500, large 3,000; seed 0), and D4RL's size "
-        "(1M steps, `--paper-scale`) where the demo steps say so.",
-        "",
-        "| maze | follow | perturb | pairs | success % [95% CI] | steps to goal (mean) "
-        "| plan p50 (ms) | control p50 (µs/step) | demo steps | file |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for p in paths:
-        r = json.loads(Path(p).read_text())
-        lo, hi = r["pc_success_ci95"]
-        pol = r["policy"]
-        steps = r["steps_to_goal_mean"]
-        perturb = "yes" if pol["perturb"] else "no"
-        rows.append(
-            f"| {r['task'].removeprefix('maze-')} | {pol['follow']} | {perturb} "
-            f"| {r['n_episodes']} | {r['pc_success']:.1f} [{lo:.1f}, {hi:.1f}] "
-            f"| {'–' if steps is None else f'{steps:.0f}'} | {r['plan_ms']['p50']:.2f} "
-            f"| {r['latency_us']['p50']:.0f} | {pol['n_demo_states']:,} | `{p}` |"
-        )
-    return "\n".join(rows)
-
-
-# The paper's Table 2 (5,000 demonstrations per task), success rates.
 def declared_section(paths: list[str | Path]) -> str:
     """Declared tasks (`gpi eval env:ENV_ID --policy-file F`): one row per results
     file, with the declaration's name, frame and GPI parameters."""
@@ -332,189 +301,10 @@ def declared_section(paths: list[str | Path]) -> str:
         frame = frame.get("kind", "?") + (f" ({frame['object']})" if frame.get("object") else "")
         params = ", ".join(f"{k}={g[k]:g}" for k in ("k", "beta", "lambda1", "lambda2") if k in g)
         rows.append(
-            f"| {r['task'][len('env:'):]} | {spec.get('name', '?')} | {frame} | "
+            f"| {r['task'][len('env:') :]} | {spec.get('name', '?')} | {frame} | "
             f"{pol.get('n_demos', '?')} | {r['protocol']} | {r['n_episodes']} | "
             f"{r['pc_success']:.1f} [{lo:.1f}, {hi:.1f}] | {reward} | {params} | `{p}` |"
         )
-    return "\n".join(rows)
-
-
-_ADROIT_PAPER = {
-    "door": (1.00, 1.00),
-    "pen": (0.89, 0.95),
-    "hammer": (0.83, 0.88),
-    "relocate": (0.91, 0.91),
-}
-
-
-def adroit_section(paths: list[str | Path]) -> str:
-    """The Adroit results (`gpi eval adroit --out`), one row per file."""
-    rows = [
-        "## Adroit hand: GPI from expert demonstrations",
-        "",
-        "`gpi eval adroit --task T --n-demos N --seeds 1000000:1000100`: gymnasium-robotics "
-        "`AdroitHand{Door,Pen,Hammer,Relocate}-v1`, 200 steps per episode, env seeds "
-        "1000000–1000099 (the demonstrations come from env seeds 0, 1, …: no overlap). "
-        'Success: the env\'s `info["success"]` at any step (Wilson 95% interval); strict: '
-        "on more than 25 steps (20 for Pen), the original environments' rule. Demonstrations: "
-        "the shipped DAPG expert run with D4RL's sampled actions, successful episodes kept "
-        "(`gpi data generate adroit`); the N-demo sets are the first N of one generation. "
-        "Latency: one `act` call (observation in, action out), batch 1. Paper (Table 2, 5,000 "
-        "demos): DP / GPI success.",
-        "",
-        "| task | policy | demos | demo states | episodes | success % [95% CI] | strict % "
-        "| act p50 / p99 (µs) | policy MB | paper DP / GPI | file |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for p in paths:
-        r = json.loads(Path(p).read_text())
-        pol = r["policy"]
-        lo, hi = r["pc_success_ci95"]
-        lat = r["latency_us"]
-        dp, gpi = _ADROIT_PAPER[r["adroit_task"]]
-        name = pol["name"]
-        if name == "gpi":
-            name = f"gpi (K={pol['k']}, λ2={pol['lambda2']:g})"
-        rows.append(
-            f"| {r['adroit_task']} | {name} | {pol.get('n_demos', '–')}"
-            f"{' human' if 'human' in str(pol.get('demos', '')) else ''} "
-            f"| {pol.get('n_demo_states', 0):,} | {r['n_episodes']} "
-            f"| {r['pc_success']:.0f} [{lo:.0f}, {hi:.0f}] | {r['pc_success_strict']:.0f} "
-            f"| {lat['p50']:.0f} / {lat['p99']:.0f} | {r['policy_bytes'] / 1e6:.1f} "
-            f"| {dp:.2f} / {gpi:.2f} | `{p}` |"
-        )
-    return "\n".join(rows)
-
-
-# the paper's Table 2 (robomimic human demonstrations): DP / GPI success
-_ROBOMIMIC_PAPER = {"lift": (1.00, 1.00), "can": (0.94, 0.96), "square": (0.87, 0.82)}
-_ROBOMIMIC_ORDER = {"gpi": 0, "knn": 1, "dp": 2, "expert": 3}
-
-
-def robomimic_section(paths: list[str | Path]) -> str:
-    """The robomimic results (`gpi eval robomimic --out`), one row per file, by task,
-    policy and demo count."""
-    rows = [
-        "## Robomimic (robosuite 1.5): Lift, Can, Square from scripted demonstrations",
-        "",
-        "`gpi eval robomimic --task T --protocol P`: robosuite 1.5.2 (mujoco 3.9), Panda, "
-        "OSC_POSE delta commands at 20 Hz, object-state observations; horizon 400; success: "
-        "the env's `_check_success()` at any step (Wilson 95% interval). Seeds: the robomimic "
-        "protocols (heldout 200000–200199, tune 300000–300099, dp 100000–100049); object "
-        "placement by the seed rule of the protocols page. **Not a like-for-like "
-        "comparison with the paper**: our demonstrations are generated here by scripted "
-        "experts (`gpi data generate robomimic`, 300 per task, the N-demo sets their first "
-        "N); the paper's come from robomimic's human data (its Table 2 rows, DP / GPI, are "
-        "beside ours under that label). kNN: GPI's ablation (same metric, K and β, nearest "
-        "states pooled). DP: the small Diffusion Policy trained here on the same demos "
-        "with PushT's sample budget (one CPU core). Expert: the scripted expert with one "
-        "fixed style and no noise. Latency: one policy call (state in, action out), batch 1.",
-        "",
-        "| task | policy | demos | demo states | protocol | episodes | success % [95% CI] "
-        "| act p50 / p99 (µs) | policy MB | paper (human data) DP / GPI | file |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    loaded = [(p, json.loads(Path(p).read_text())) for p in paths]
-    tasks = list(_ROBOMIMIC_PAPER)
-    loaded.sort(key=lambda t: (
-        tasks.index(t[1]["robomimic_task"]), _ROBOMIMIC_ORDER.get(t[1]["policy"]["name"], 9),
-        -(t[1]["policy"].get("n_demos") or 0)))  # fmt: skip
-    for p, r in loaded:
-        pol = flat_config(r["policy"])  # GPI's parameters nested under "gpi" since 26
-        lo, hi = r["pc_success_ci95"]
-        lat = r["latency_us"]
-        dp, gpi = _ROBOMIMIC_PAPER[r["robomimic_task"]]
-        name = pol["name"]
-        if name == "gpi":
-            frame = pol.get("attraction_frame", "world")
-            name = f"gpi (K={pol['k']}, λ2={pol['lambda2']:g}, {frame})"
-        extra = []  # what differs from the first presets
-        if pol.get("relative_quat") == "off":  # the metric without the object-to-eef quaternion
-            extra.append("no rel. quat")
-        if pol.get("relative_quat") == "geodesic":
-            extra.append("rel. quat geodesic")
-        if pol.get("stationary_tol"):
-            extra.append(f"stationary {pol['stationary_tol']:g}")
-        if extra:
-            add = ", ".join(extra)
-            name = f"{name[:-1]}, {add})" if name.endswith(")") else f"{name} ({add})"
-        if name == "dp":
-            name = f"dp small ({pol['sampler']}, {pol.get('trained_epochs')} epochs)"
-        rows.append(
-            f"| {r['robomimic_task']} | {name} | {pol.get('n_demos', '–')} "
-            f"| {format(pol['n_demo_states'], ',') if pol.get('n_demo_states') else '–'} "
-            f"| {r['protocol']} | {r['n_episodes']} "
-            f"| {r['pc_success']:.1f} [{lo:.1f}, {hi:.1f}] "
-            f"| {lat['p50']:.0f} / {lat['p99']:.0f} | {r['policy_bytes'] / 1e6:.1f} "
-            f"| {dp:.2f} / {gpi:.2f} | `{p}` |"
-        )
-    return "\n".join(rows)
-
-
-# ALOHA's sub-stages (protocols.md), and ACT's Table I rates for them (its sim tasks,
-# scripted data, 50 episodes)
-_ALOHA_STAGES = {
-    "transfer-cube": ("touched", "lifted", "transferred"),
-    "insertion": ("grasped", "contact", "inserted"),
-}
-_ACT_TABLE_I = {"transfer-cube": (97, 90, 86), "insertion": (93, 90, 32)}
-
-
-def _aloha_label(r: dict) -> str:
-    pol = flat_config(r["policy"])
-    enc = (pol.get("encoder") or {}).get("kind")
-    if pol.get("obs") == "pixels" or enc:
-        what = {"segment": "pixels, segment encoder", "aloha_action": "pixels, action CNN"}
-        return what.get(enc, f"pixels ({enc})")
-    # files written before the frame option (the joint frame) or the nested runtime
-    h = (pol.get("runtime") or {}).get("horizon", pol.get("horizon"))
-    return f"state, {pol.get('frame') or 'joints'} frame, H = {h}"
-
-
-def aloha_section(paths: list[str | Path]) -> str:
-    """The ALOHA results (`gpi eval aloha --out`): per task, ACT's Table I, then one row
-    per file (by observation, frame, horizon, demo count) with the sub-stage rates."""
-    rows = [
-        "## Bimanual ALOHA in simulation (gym-aloha)",
-        "",
-        "`gpi eval aloha --task T --protocol heldout`: gym-aloha 0.1.5, 400 steps, seeds "
-        "200000–200049; success: reward 4 at any step; stages: the episode's maximum step "
-        "reward (protocols.md), each with a Wilson 95% interval. Demos: scripted, generated "
-        "on the reserved seeds from 12,000,000. ACT's Table I (its own scripted data) is "
-        "the anchor. Latency: one policy call, batch 1.",
-    ]
-    loaded = [(p, json.loads(Path(p).read_text())) for p in paths]
-    for task, stages in _ALOHA_STAGES.items():
-        mine = [(p, r) for p, r in loaded if r.get("aloha_task") == task]
-        if not mine:
-            continue
-        mine.sort(key=lambda t: (_aloha_label(t[1]), t[1]["policy"].get("n_demos") or 0))
-        rows += [
-            "",
-            f"| {task} | demos | demo states | episodes | success % [95% CI] | "
-            + " | ".join(f"{s} %" for s in stages)
-            + " | avg max reward / 4 | act p50 / p99 (µs) | file |",
-            "|---|---|---|---|---|" + "---|" * len(stages) + "---|---|---|",
-            f"| ACT, Table I | 50 | – | – | {_ACT_TABLE_I[task][-1]} | "
-            + " | ".join(str(v) for v in _ACT_TABLE_I[task])
-            + " | – | – | |",
-        ]
-        for p, r in mine:
-            pol = r["policy"]
-            lo, hi = r["pc_success_ci95"]
-            stage = " | ".join(
-                "{:.0f} [{:.0f}, {:.0f}]".format(r[f"pc_success_{s}"], *r[f"pc_success_{s}_ci95"])
-                if f"pc_success_{s}" in r else "–"
-                for s in stages
-            )  # fmt: skip
-            lat = r["latency_us"]
-            n_states = pol.get("n_demo_states")
-            rows.append(
-                f"| GPI {_aloha_label(r)} | {pol.get('n_demos') or '–'} "
-                f"| {format(n_states, ',') if n_states else '–'} | {r['n_episodes']} "
-                f"| {r['pc_success']:.1f} [{lo:.1f}, {hi:.1f}] | {stage} "
-                f"| {r['avg_max_reward']:.3f} | {lat['p50']:.0f} / {lat['p99']:.0f} | `{p}` |"
-            )
     return "\n".join(rows)
 
 
@@ -840,11 +630,11 @@ def _report(paths, bench, compare, lerobot, executors) -> tuple[dict, dict]:
         sections["encoders"] = _ENCODERS_HEAD + encoders + "\n\n" + _ENCODERS_NOTE
     if compare is not None:
         sections["compare"] = compare_section(compare)
-    for name, section in (("declared", declared_section), ("maze", maze_section),
-                          ("adroit", adroit_section),
-                          ("robomimic", robomimic_section), ("aloha", aloha_section)):  # fmt: skip
-        if groups[name]:
-            sections[name] = section(groups[name])
+    if groups["declared"]:
+        sections["declared"] = declared_section(groups["declared"])
+    for entry in TASKS.values():  # each task's section, from its package
+        if entry.report_ref and groups.get(entry.name):
+            sections[entry.name] = task_report(entry)(groups[entry.name])
     for name, path, section in (("lerobot", lerobot, lerobot_section),
                                 ("bench", bench, bench_section),
                                 ("executors", executors, executors_section)):  # fmt: skip
@@ -878,10 +668,9 @@ BENCH_BLOCKS = [
 
 _TASK_GROUPS = {
     "declared": lambda t: t.startswith("env:"),
-    "maze": lambda t: t.startswith("maze"),
-    "adroit": lambda t: t == "adroit",
-    "robomimic": lambda t: t == "robomimic",
-    "aloha": lambda t: t == "aloha",
+    # a task's results name it ("maze-umaze": its maze after a dash)
+    **{name: (lambda t, n=name: t == n or t.startswith(n + "-"))
+       for name, entry in TASKS.items() if entry.report_ref},
 }
 
 
