@@ -12,7 +12,7 @@ ROBOSUITE := robosuite==1.5.2
 .PHONY: wheel-check docs why install demo test generate-pusht studies results-pusht-generated bench-executors \
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
-	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check lerobot-check-declared tune-pusht-declared \
+	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check lerobot-check-declared tune-pusht-declared declared-check \
 	aloha-env aloha-check aloha-stages results-aloha-curve generate-aloha results-aloha generate-aloha-images train-aloha \
 	results-aloha-pixels
 
@@ -118,6 +118,37 @@ tune-pusht-declared: $(STAMP)
 	  --protocol heldout --out results/pusht_declared_tuned_heldout.json --quiet
 	$(VENV)/bin/gpi validate --data $(PUSHT_ZARR) --rank docs/sweeps/pusht_declared_tuned.sweep.json \
 	  --out results/pusht_validate_rank.json
+
+# The benchmarks through their declarations (src/gpi/tasks/*/…toml), episode by episode
+# beside the committed results of the task commands: PushT from the zarr (dp, heldout);
+# robomimic Can and ALOHA transfer-cube (joint frame, H = 100) from their demos converted
+# to LeRobot datasets (`make generate-robomimic`, `make generate-aloha` first), heldout.
+DC := out/declared_check
+declared-check: $(STAMP) aloha-env
+	rm -rf $(DC) && mkdir -p $(DC)
+	$(VENV)/bin/gpi fit --data $(PUSHT_ZARR) --spec src/gpi/tasks/pusht/spec.toml --out $(DC)/pusht.npz
+	for p in dp heldout; do \
+	  $(VENV)/bin/gpi eval env:gym_pusht/PushT-v0 --policy-file $(DC)/pusht.npz --protocol $$p \
+	    --out $(DC)/pusht_$$p.json --quiet || exit 1; \
+	done
+	$(VENV)/bin/gpi data convert $(ROBOMIMIC)/can_scripted.hdf5 $(DC)/can_lerobot --to lerobot
+	$(VENV)/bin/gpi fit --data $(DC)/can_lerobot --spec src/gpi/tasks/robomimic/can.toml \
+	  --out $(DC)/can.npz
+	$(VENV)/bin/gpi eval env:gpi_robomimic/Can-v0 --policy-file $(DC)/can.npz --protocol heldout \
+	  --out $(DC)/can_heldout.json --quiet
+	$(VENV)/bin/gpi data convert $(ALOHA)/transfer_cube_state $(DC)/tc_lerobot --to lerobot \
+	  --state-key observations/qpos --state-key observations/env_state
+	$(VENV)/bin/gpi fit --data $(DC)/tc_lerobot --spec src/gpi/tasks/aloha/transfer_cube_joints.toml \
+	  --out $(DC)/tc.npz
+	$(ALOHA_VENV)/bin/gpi eval env:gpi_aloha/TransferCube-v0 --policy-file $(DC)/tc.npz \
+	  --protocol heldout --out $(DC)/tc_heldout.json --quiet
+	$(PY) -m gpi.bench.declared_check \
+	  --pair pusht-dp $(DC)/pusht_dp.json results/pusht_state_dp.json \
+	  --pair pusht-heldout $(DC)/pusht_heldout.json results/pusht_state_heldout.json \
+	  --pair robomimic-can-heldout $(DC)/can_heldout.json results/robomimic_can_gpi.json \
+	  --pair aloha-transfer-cube-joints-heldout $(DC)/tc_heldout.json \
+	    results/aloha_transfer_cube_state_h100.json \
+	  --json results/declared_check.json
 
 # One study (20 points x 50 episodes) on the local pool and on Ray, 1 and 2 workers.
 bench-executors: $(STAMP)

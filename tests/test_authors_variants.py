@@ -170,7 +170,31 @@ def test_relative_action_frame_is_the_one_frame_option():
 
     assert "relative-action" in FRAMES
     assert PushTConfig(frame="relative-action").frame == "relative-action"
-    assert isinstance(PushTController, type) and issubclass(PushTController, GPIController)
+
+
+def test_the_episode_seed_arrives_at_the_controllers_runtime():
+    """The loop's seed for an env (one int per reset env) is the stream the runtime of
+    that env draws from: two controllers reset with it draw the same noise, another
+    seed other noise (before, the test only checked the class's type)."""
+    from gpi.eval.episodes import episode_stream_seed
+    from gpi.tasks.pusht.config import build_pusht_policy
+
+    rng = np.random.default_rng(0)
+    states = [np.c_[rng.uniform(100, 400, (30, 4)), rng.uniform(0, 6, (30, 1))] for _ in range(3)]
+    targets = [s[:, :2] + rng.normal(0, 5, (30, 2)) for s in states]
+    cfg = PUSHT_PRESETS["paper"]  # query noise: the seed matters
+    pol = build_pusht_policy(cfg, states, targets)
+    x = np.r_[200.0, 200.0, 250.0, 250.0, 1.0]
+    runs = []
+    for seed in (episode_stream_seed(0, 7), episode_stream_seed(0, 7), episode_stream_seed(1, 7)):
+        ctl = PushTController(pol, cfg, n_envs=2)
+        ctl.reset(seed=[seed], env_ids=[1])
+        fresh = np.random.default_rng(seed)
+        assert ctl.runtime._rng[1].bit_generator.state == fresh.bit_generator.state
+        runs.append(np.stack([ctl.act(np.stack([x, x]))[1] for _ in range(5)]))
+    assert isinstance(ctl, GPIController)
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert not np.array_equal(runs[0], runs[2])
 
 
 # -- the paper preset ------------------------------------------------------------------------

@@ -582,6 +582,23 @@ def own_robot_section(files: dict = OWN_ROBOT_FILES) -> str:
     return "\n".join(out)
 
 
+def declared_check_section(path: str | Path) -> str:
+    """`make declared-check`: the benchmarks through their declarations beside the
+    committed results of their task commands, episode by episode."""
+    r = json.loads(Path(path).read_text())
+    rows = ["| benchmark | seeds | episodes | declared pc_success | task command pc_success "
+            "| same outcome | identical | committed results |",
+            "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name, x in r["rows"].items():
+        a, b = x["seeds"]
+        rows.append(f"| {name} | {a}–{b - 1} | {x['episodes']} | "
+                    f"{x['declared']['pc_success']:.1f} | {x['reference']['pc_success']:.1f} | "
+                    f"{x['same_success']}/{x['episodes']} | {x['identical']}/{x['episodes']} | "
+                    f"`{x['reference_file']}` |")  # fmt: skip
+    rows.append(f"\nFile: `{path}`.")
+    return "\n".join(rows)
+
+
 def fill_blocks(path: str | Path, blocks: dict[str, str]) -> list[str]:
     """Replace every generated block in the page `path` by `blocks[name]` (written to a
     temp file, then renamed); returns the names filled. A page without blocks, or with
@@ -660,6 +677,7 @@ def _report(paths, bench, compare, lerobot, executors) -> tuple[dict, dict]:
 
 
 BENCH_BLOCKS = [
+    ("declared-check", "results/declared_check.json", declared_check_section),
     ("robomimic-bench", "results/bench_robomimic.json", robomimic_bench_section),
     ("engine", "results/bench_engine.json", engine_section),
     ("handover", "docs/figures/handover/metrics.json", handover_section),

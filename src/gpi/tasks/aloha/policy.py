@@ -234,9 +234,9 @@ class AlohaFrameAdapter(AlohaAdapter):
 
     needs_query = True
 
-    def __init__(self, task: str, obs: str, frame: str, lambda1: float, lambda2: float):
+    def __init__(self, task: str, obs: str, frame: str, params: GPIParams):
         super().__init__(task, obs)
-        self.frame, self.lambda1, self.lambda2 = frame, float(lambda1), float(lambda2)
+        self.frame, self.params = frame, params  # λ1, λ2: GPI's, not copies
         self.kin = AlohaKinematics(task)
         self.arm_object = ARM_OBJECT[task]
 
@@ -284,8 +284,9 @@ class AlohaFrameAdapter(AlohaAdapter):
             prog_w = np.einsum("kaij,kaj->kai", A, self.w_prog[flat])
             att_v = np.einsum("kaij,kaj->kai", A, self.P[flat]) + t - P
             att_w = rotation_log(A @ self.R[flat] @ np.swapaxes(R, -1, -2))
-            v = np.einsum("k,kai->ai", w, self.lambda1 * prog_v + self.lambda2 * att_v)
-            om = np.einsum("k,kai->ai", w, self.lambda1 * prog_w + self.lambda2 * att_w)
+            lam1, lam2 = self.params.lambda1, self.params.lambda2
+            v = np.einsum("k,kai->ai", w, lam1 * prog_v + lam2 * att_v)
+            om = np.einsum("k,kai->ai", w, lam1 * prog_w + lam2 * att_w)
             joints = self.kin.solve(out[b], P + v, rotation_exp(om) @ R)
             out[b, arms] = joints[arms]
         return out
@@ -329,8 +330,7 @@ class AlohaGPI(GPIController):
         if cfg.frame == "joints":
             adapter = AlohaAdapter(self.task, self.obs)
         else:
-            g = cfg.gpi
-            adapter = AlohaFrameAdapter(self.task, self.obs, cfg.frame, g.lambda1, g.lambda2)
+            adapter = AlohaFrameAdapter(self.task, self.obs, cfg.frame, cfg.gpi)
             adapter.prepare(policy)
         self.bind(policy, adapter, cfg.gpi.runtime)
         return self
