@@ -29,6 +29,7 @@ import numpy as np
 from gpi.control import Adapter, GPIController
 from gpi.data import load_demos
 from gpi.demos import real_array
+from gpi.flows import compose
 from gpi.frames import (
     from_frame,
     hold_phases,
@@ -404,7 +405,7 @@ class DeclaredAdapter(Adapter):
         for quat, xyzw, rot_u in self.pose_parts:
             order = quat if xyzw else quat[[1, 2, 3, 0]]  # robosuite's xyzw for the log
             rot = quat_log_axis_angle(q.point[..., order], X[:, None, order]) / a.rotation_scale
-            action[:, rot_u] += lam2 * np.sum(q.weight[..., None] * rot, axis=1)
+            action[:, rot_u] += lam2 * compose(q.weight, rot)
         if self.attraction_frame:
             obj = self.obj[: len(self.robot)]
             p_k, o_k = q.point[..., self.robot], q.point[..., obj]
@@ -416,7 +417,7 @@ class DeclaredAdapter(Adapter):
                 h = self.hold_[flat][..., None]
                 pull = (1.0 - h) * pull + h * (o_k - o)
             pull = pull / a.position_scale
-            action[:, self.robot_u] += lam2 * np.sum(q.weight[..., None] * pull, axis=1)
+            action[:, self.robot_u] += lam2 * compose(q.weight, pull)
         return action
 
     # the frame

@@ -32,6 +32,7 @@ __all__ = [
     "softmax_weights",
     "inverse_distance_weights",
     "demo_weights",
+    "compose",
     "WEIGHTINGS",
 ]
 
@@ -174,6 +175,18 @@ def inverse_distance_weights(distance: np.ndarray) -> np.ndarray:
     finite = np.isfinite(d)
     e = np.where(finite, 1.0 / (np.where(finite, d, 0.0) + INVERSE_DISTANCE_EPS), 0.0)
     return e / np.sum(e, axis=-1, keepdims=True)
+
+
+def compose(weight: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """Σ_k w_k · flow_k: the K demos' flows (..., K, *m) composed with their weights
+    (..., K), the one composition every part of gpi uses (the policy's action, the
+    runtime's horizon steps, the task adapters' pulls in their own frames). An
+    explicit sum over K (not einsum, whose kernels pick their summation order by
+    shape): one query gives the same bits alone or in a batch."""
+    w = np.asarray(weight, np.float64)
+    f = np.asarray(flow, np.float64)
+    k_axis = w.ndim - 1  # K, in the flows' shape
+    return np.sum(w.reshape(w.shape + (1,) * (f.ndim - w.ndim)) * f, axis=k_axis)
 
 
 def demo_weights(distance: np.ndarray, beta: float, weighting: str = "softmax") -> np.ndarray:

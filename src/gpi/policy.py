@@ -29,6 +29,7 @@ from gpi.flows import (
     Exponential,
     Schedule,
     as_schedule,
+    compose,
     demo_weights,
     schedule_params,
 )
@@ -694,9 +695,7 @@ class GPIPolicy:
             point[empty] = np.nan
             progression[empty] = 0.0
             attraction[empty] = 0.0
-        # an explicit sum over K (not einsum, whose kernels pick their summation
-        # order by shape): one query gives the same bits alone or in a batch
-        action = np.sum(weight[..., None] * (progression + attraction), axis=1)
+        action = compose(weight, progression + attraction)
         return Query(demo, index, dist, weight, point, progression, attraction, action)
 
     def flows(self, X: np.ndarray, flat: np.ndarray, dist: np.ndarray | None = None):

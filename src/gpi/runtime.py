@@ -41,6 +41,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from gpi.flows import compose
 from gpi.policy import GPIPolicy, Query
 from gpi.search import Restriction
 
@@ -478,5 +479,5 @@ class GPIRuntime:
             self.step_flat[b, : flat.size], self.step_weight[b, : w.size] = flat, w
             if self._authors_horizon:  # a followed state is not searched again
                 self._followed[b].append(int(flat[0]))
-            out[row] = np.sum(w[:, None] * (prog + attr)[0], axis=0)
+            out[row] = compose(w, (prog + attr)[0])
         return out

@@ -18,8 +18,8 @@ class GPIConfig(PreTrainedConfig):
 
     policy_file: a `gpi fit` policy (.npz): `gpi fit --data DATASET` (states named by
         the dataset's keys, e.g. observation.state) or `gpi fit pusht`;
-    task: "pusht" — gpi's default PushT policy (the human and generated demonstrations,
-        as `gpi eval pusht` runs it)
+    task: "pusht" — gpi's default PushT policy, as `gpi eval pusht` runs it (from the
+        keypoints: the human and generated demonstrations; from the image: the human ones)
         (env obs_type environment_state_agent_pos: the block pose by a rigid fit of
         its keypoints; pixels_agent_pos: gpi's segment encoder).
     One of the two is required: an unfitted GPI has nothing to act from.

@@ -4,8 +4,9 @@
 The policy is gpi's one controller, unchanged: a `gpi fit --data [--spec]` file is
 `gpi.load`'s controller, its declaration reading the state parts from the batch's
 keys (frames, runtime and all); PushT (a `gpi fit pusht` file, or task "pusht": the
-project's default policy, the human and generated demos) reads the agent position
-and the block pose from the keypoints or the image (`gpi.tasks.pusht.lerobot`).
+project's default policy for the observation, as `gpi eval pusht` runs it) reads the
+agent position and the block pose from the keypoints or the image
+(`gpi.tasks.pusht.lerobot`).
 """
 
 from __future__ import annotations
@@ -61,7 +62,8 @@ def _load_gpi(config: GPIConfig):
             f"policy.policy_file: {config.policy_file} is neither a `gpi fit --data` "
             "nor a `gpi fit pusht` policy"
         )
-    return PushTFromLeRobot(None)
+    # the default policy of the observation the env gives (keypoints or the image)
+    return PushTFromLeRobot(None, pixels="observation.image" in (config.input_features or {}))
 
 
 class GPIPolicy(PreTrainedPolicy):

@@ -38,6 +38,7 @@ import numpy as np
 
 from gpi.control import Adapter, GPIController, GPIParams, TaskConfig
 from gpi.encoders.aloha_action import AlohaActionEncoder, read_embedding_database
+from gpi.flows import compose
 from gpi.frames import (
     frame_name,
     hold_phases,
@@ -285,8 +286,8 @@ class AlohaFrameAdapter(AlohaAdapter):
             att_v = np.einsum("kaij,kaj->kai", A, self.P[flat]) + t - P
             att_w = rotation_log(A @ self.R[flat] @ np.swapaxes(R, -1, -2))
             lam1, lam2 = self.params.lambda1, self.params.lambda2
-            v = np.einsum("k,kai->ai", w, lam1 * prog_v + lam2 * att_v)
-            om = np.einsum("k,kai->ai", w, lam1 * prog_w + lam2 * att_w)
+            v = compose(w, lam1 * prog_v + lam2 * att_v)
+            om = compose(w, lam1 * prog_w + lam2 * att_w)
             joints = self.kin.solve(out[b], P + v, rotation_exp(om) @ R)
             out[b, arms] = joints[arms]
         return out

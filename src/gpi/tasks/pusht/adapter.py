@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from gpi.control import Adapter
+from gpi.flows import compose
 from gpi.frames import frame_name, rotate, se2_from_frame, se2_to_frame
 from gpi.metrics import Angle, Euclidean, StateMetric, Term
 
@@ -85,9 +86,8 @@ class PushTAdapter(Adapter):
         """Σ_k w_k (R(θ) λ1 u_k + λ2 pull_k): each demo's block-frame action turned by
         the current block angle θ, its attraction as it is (world pixels)."""
         _, prog, attr = runtime.policy.flows(state, runtime.step_flat)
-        w = runtime.step_weight[..., None]
         turned = rotate(state[:, None, 4], prog)
-        return np.sum(w * (turned + attr), axis=1)
+        return compose(runtime.step_weight, turned + attr)
 
     def world_point(self, state: np.ndarray, point: np.ndarray) -> np.ndarray:
         """A demo point's agent position (features) in world pixels, at env state `state`."""

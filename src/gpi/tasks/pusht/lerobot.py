@@ -69,15 +69,19 @@ class PushTFromLeRobot:
     """gpi's PushT policy on LeRobot's PushT batches: `act(batch)` with numpy arrays
     under LeRobot's keys → env target positions (B, 2).
 
-    policy_file: a `gpi fit pusht` file; None: the project's default PushT policy, as
-    `gpi eval pusht` runs it (the generated preset on the embedded human demos and the
-    generated set shipped beside them). The pixel path calibrates the segment encoder
-    on first use."""
+    policy_file: a `gpi fit pusht` file; None: the project's default PushT policy for
+    the observation, as `gpi eval pusht` runs it: from keypoints (`pixels` False) the
+    generated preset on the embedded human demos and the generated set shipped beside
+    them; from the image the tuned preset on the human demos (`gpi eval pusht --obs
+    pixels`'s default). The pixel path calibrates the segment encoder on first use."""
 
-    def __init__(self, policy_file: str | None = None):
+    def __init__(self, policy_file: str | None = None, pixels: bool = False):
 
         if policy_file:
             self.policy, self.config = load_policy_file(policy_file)
+        elif pixels:
+            self.config = PUSHT_PRESETS["tuned"]
+            self.policy = build_pusht_policy(self.config, *load_pusht_lowdim(None))
         else:
             self.config = PUSHT_PRESETS["generated"]
             self.policy = build_pusht_policy(self.config, *load_pusht_lowdim(None))

@@ -29,6 +29,7 @@ import numpy as np
 
 from gpi.baselines.knn import KNNPolicy
 from gpi.control import Adapter, ControllerBase, GPIController, GPIParams, TaskConfig
+from gpi.flows import compose
 from gpi.frames import hold_phases, quat_log_axis_angle, quat_multiply, to_frame
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.tasks.robomimic.env import OBS_KEYS, POS_SCALE, ROT_SCALE, check_task
@@ -224,10 +225,10 @@ class ArmAdapter(Adapter):
         rot = quat_log_axis_angle(q.point[..., 3:7], X[:, None, 3:7]) / ROT_SCALE
         action = np.array(u, dtype=np.float64, copy=True)
         lam2 = self.config.gpi.lambda2
-        action[:, 3:6] += lam2 * np.sum(q.weight[..., None] * rot, axis=1)
+        action[:, 3:6] += lam2 * compose(q.weight, rot)
         if self.config.attraction_frame == "object":
             pull = self._object_pull(policy, X, q)
-            action[:, :3] += lam2 * np.sum(q.weight[..., None] * pull, axis=1)
+            action[:, :3] += lam2 * compose(q.weight, pull)
         if self.config.gripper == "binary":
             action[:, 6] = np.where(action[:, 6] > 0.0, 1.0, -1.0)
         return np.clip(action, -1.0, 1.0)
