@@ -122,7 +122,11 @@ tune-pusht-declared: $(STAMP)
 # The benchmarks through their declarations (src/gpi/tasks/*/…toml), episode by episode
 # beside the committed results of the task commands: PushT from the zarr (dp, heldout);
 # robomimic Can and ALOHA transfer-cube (joint frame, H = 100) from their demos converted
-# to LeRobot datasets (`make generate-robomimic`, `make generate-aloha` first), heldout.
+# to LeRobot datasets (`make generate-robomimic`, `make generate-aloha` first), heldout;
+# Adroit's four tasks from their first 100 expert demos (generated and cached on first
+# use): Door beside its committed file, the others beside `gpi eval adroit` in this run
+# (their committed files differ from the task command at 1 to 3 seeds, at the parent
+# commit too: they were written by an earlier version).
 DC := out/declared_check
 declared-check: $(STAMP) aloha-env
 	rm -rf $(DC) && mkdir -p $(DC)
@@ -142,12 +146,28 @@ declared-check: $(STAMP) aloha-env
 	  --out $(DC)/tc.npz
 	$(ALOHA_VENV)/bin/gpi eval env:gpi_aloha/TransferCube-v0 --policy-file $(DC)/tc.npz \
 	  --protocol heldout --out $(DC)/tc_heldout.json --quiet
+	for tn in door:Door hammer:Hammer pen:Pen relocate:Relocate; do t=$${tn%%:*}; \
+	  $(PY) -c "from gpi.tasks.adroit.generate import default_adroit_demos, save_adroit_demos; \
+	    save_adroit_demos(default_adroit_demos('$$t', 100, progress=False), '$(DC)/$${t}_demos.npz')" \
+	    || exit 1; \
+	  $(VENV)/bin/gpi data convert $(DC)/$${t}_demos.npz $(DC)/$${t}_lerobot --to lerobot || exit 1; \
+	  $(VENV)/bin/gpi fit --data $(DC)/$${t}_lerobot --spec src/gpi/tasks/adroit/$$t.toml \
+	    --out $(DC)/$$t.npz || exit 1; \
+	  $(VENV)/bin/gpi eval env:AdroitHand$${tn#*:}-v1 --policy-file $(DC)/$$t.npz --protocol eval \
+	    --out $(DC)/$${t}_eval.json --quiet || exit 1; \
+	  $(VENV)/bin/gpi eval adroit --task $$t --demos $(DC)/$${t}_demos.npz --seeds $(ADROIT_SEEDS) \
+	    --out $(DC)/$${t}_task.json --quiet || exit 1; \
+	done
 	$(PY) -m gpi.bench.declared_check \
 	  --pair pusht-dp $(DC)/pusht_dp.json results/pusht_state_dp.json \
 	  --pair pusht-heldout $(DC)/pusht_heldout.json results/pusht_state_heldout.json \
 	  --pair robomimic-can-heldout $(DC)/can_heldout.json results/robomimic_can_gpi.json \
 	  --pair aloha-transfer-cube-joints-heldout $(DC)/tc_heldout.json \
 	    results/aloha_transfer_cube_state_h100.json \
+	  --pair adroit-door-100-demos $(DC)/door_eval.json results/adroit_door_100.json \
+	  --pair adroit-hammer-vs-task $(DC)/hammer_eval.json $(DC)/hammer_task.json \
+	  --pair adroit-pen-vs-task $(DC)/pen_eval.json $(DC)/pen_task.json \
+	  --pair adroit-relocate-vs-task $(DC)/relocate_eval.json $(DC)/relocate_task.json \
 	  --json results/declared_check.json
 
 # One study (20 points x 50 episodes) on the local pool and on Ray, 1 and 2 workers.

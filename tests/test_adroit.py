@@ -229,3 +229,45 @@ def test_suppression_moves_a_stalled_query_on_and_resets_per_episode():
     assert not np.allclose(pol.act(obs), first)  # that state is suppressed now
     pol.reset(seed=0)
     np.testing.assert_array_equal(pol.act(obs), first)
+
+
+def test_the_declared_door_acts_as_adroits_policy_and_runs_through_env(tmp_path):
+    """Adroit Door as a declaration (gpi/tasks/adroit/door.toml: normalised joint targets
+    with each actuator's half range as the action's scale, the unobserved arm slide
+    driving nothing, observations standardised on the demos, success that does not end
+    the episode): AdroitGPI's actions bit for bit, and `gpi eval env:AdroitHandDoor-v1`
+    gives `gpi eval adroit`'s episodes."""
+    from importlib import resources
+
+    from gpi.declared import fit_declared, save_declared
+    from gpi.eval.harness import evaluate
+    from gpi.spec import TaskSpec
+    from gpi.tasks.adroit import AdroitGPI
+    from gpi.tasks.adroit.generate import save_adroit_demos
+
+    demos = generate_adroit_demos("door", 4, seed=0, progress=False)
+    ref = AdroitGPI("door").fit(demos)
+    with resources.as_file(resources.files("gpi.tasks.adroit") / "door.toml") as f:
+        spec = TaskSpec.from_toml(f)
+    spec = spec.replace(state=[{**p.to_dict(), "key": "observations"} for p in spec.state],
+                        action={**spec.action.to_dict(), "key": "actions"},
+                        env={**spec.env.to_dict(), "array_key": "observations"})  # fmt: skip
+    save = tmp_path / "demos.npz"
+    save_adroit_demos(demos, save)
+    ctl = fit_declared(save, spec)
+    X = np.concatenate(demos.observations)
+    ctl.reset(seed=2)
+    ref.reset(seed=2)
+    for t in np.random.default_rng(0).choice(len(X), 25, replace=False):
+        np.testing.assert_array_equal(ctl.act(X[t]), ref.act(X[t]))
+    save_declared(tmp_path / "p.npz", ctl)
+    seeds = (1_000_000, 1_000_002)
+    mine = evaluate("env", {"policy_file": str(tmp_path / "p.npz"), "render": False}, seeds,
+                    max_steps=200, progress=False, workers=1)  # fmt: skip
+    theirs = evaluate("adroit", {"task": "door", "demos": str(save)}, seeds, max_steps=200,
+                      progress=False, workers=1)  # fmt: skip
+    keys = ("seed", "success", "steps")
+    assert [{k: e[k] for k in keys} for e in mine["per_episode"]] == [
+        {k: e[k] for k in keys} for e in theirs["per_episode"]
+    ]
+    assert all(e["steps"] == 200 for e in mine["per_episode"])  # success does not end it

@@ -193,7 +193,9 @@ def read_state(spec: TaskSpec, arrays: dict, side: str = "data", layout: Layout 
         if widths != layout.widths():
             raise ValueError(f"{side}: the state parts have widths {widths}, the policy was "
                              f"fitted on {layout.widths()}")  # fmt: skip
-    return np.concatenate(cols, axis=1)
+    # C order, as a dataset's own state array: reductions over states (the demos' mean
+    # and spread, `standardize`) sum in the same order as on that array
+    return np.ascontiguousarray(np.concatenate(cols, axis=1))
 
 
 def _with_transform(part, transform):
@@ -261,10 +263,15 @@ class DeclaredAdapter(Adapter):
     held-out demos)."""
 
     def __init__(self, spec: TaskSpec, layout: Layout, references: dict | None = None,
-                 side: str = "env"):  # fmt: skip
+                 side: str = "env", standard: tuple | None = None):  # fmt: skip
         if side not in ("env", "data"):
             raise ValueError(f"side: expected 'env' or 'data', got {side!r}")
         self.spec, self.layout, self.side = spec, layout, side
+        # (mean, scale) of the raw state on the demos (spec.standardize), else None
+        self.standard = None if standard is None else tuple(np.asarray(v, np.float64)
+                                                            for v in standard)  # fmt: skip
+        if spec.standardize and self.standard is None:
+            raise SpecError("standardize: the demos' mean and scale are needed (fit first)")
         self.references = dict(references or {})
         for p in spec.state:  # a declared shape (named or given) needs no data
             if p.reference is not None and p.name not in self.references:
@@ -364,9 +371,17 @@ class DeclaredAdapter(Adapter):
         """GPIPolicy's attraction gain per action coordinate: a pose part's position in
         action units (1 / position_scale; 0 where the object frame's pull is composed
         here), nothing on rotations and undriven coordinates; None: 1 everywhere."""
-        if not self.pose_parts and not self.attraction_frame:
+        a = self.spec.action
+        if (not self.pose_parts and not self.attraction_frame and a.scale is None
+                and self.standard is None):  # fmt: skip
             return None
+        if a.scale is not None and len(a.scale) != self.actuated.size:
+            raise SpecError(f"action.scale: {len(a.scale)} values for {self.actuated.size} "
+                            "action coordinates")  # fmt: skip
         gain = np.where(self.driven, 1.0, 0.0)
+        for j in np.flatnonzero(self.driven):  # a pull Δz on coordinate c: σ_c Δz / scale
+            numer = 1.0 if self.standard is None else float(self.standard[1][self.actuated[j]])
+            gain[j] = numer / (1.0 if a.scale is None else a.scale[j])
         pose_pos = np.zeros(self.actuated.size, bool)
         for _, _, rot in self.pose_parts:
             pose_pos[rot - 3] = True
@@ -434,6 +449,8 @@ class DeclaredAdapter(Adapter):
 
     def features(self, X: np.ndarray) -> np.ndarray:
         X = np.asarray(X, dtype=np.float64)
+        if self.standard is not None:  # the world frame (checked by the spec)
+            return (X - self.standard[0]) / self.standard[1]
         if not self.object_frame:
             return X.copy()
         out = X.copy()
@@ -501,6 +518,8 @@ class DeclaredAdapter(Adapter):
         if not 2 <= len(robot) <= 3:
             return None
         p = np.asarray(point, np.float64)[robot]
+        if self.standard is not None:
+            p = p * self.standard[1][robot] + self.standard[0][robot]
         if not self.object_frame:
             return p
         origin, rot = self._pose(np.asarray(X_row, np.float64))
@@ -587,7 +606,12 @@ def fit_declared(
     cols = read_parts(spec, eps[0][0], "data", refs)
     widths = {p.name: c.shape[1] for p, c in zip(spec.state, cols)}
     layout = Layout.of(spec, widths)
-    adapter = DeclaredAdapter(spec, layout, refs)
+    standard = None
+    if spec.standardize:  # constant coordinates (a fixed target) carry none: unscaled
+        all_states = np.concatenate(states)
+        std = all_states.std(axis=0)
+        standard = (all_states.mean(axis=0), np.where(std > 1e-6, std, 1.0))
+    adapter = DeclaredAdapter(spec, layout, refs, standard=standard)
     feats = [adapter.features(s) for s in states]
     vels = [adapter.velocities(s, a) for s, a in zip(states, actions)]
     gain = adapter.attraction_gain()
@@ -609,6 +633,7 @@ def fit_declared(
         "spec": spec.to_dict(),
         "widths": layout.widths(),
         "references": {k: v.tolist() for k, v in refs.items()},
+        "standard": None if standard is None else [v.tolist() for v in standard],
         "source": {
             "data": str(data),
             **info,
@@ -656,7 +681,10 @@ def load_declared(path: str | os.PathLike) -> tuple[GPIPolicy, TaskSpec, Declare
         raise ValueError(f"{path}: field 'widths': {layout.dim} coordinates, the demos have "
                          f"{policy.demos_.state_dim}")  # fmt: skip
     refs = {k: np.asarray(v, np.float64) for k, v in (meta.get("references") or {}).items()}
-    adapter = DeclaredAdapter(spec, layout, refs)
+    try:
+        adapter = DeclaredAdapter(spec, layout, refs, standard=meta.get("standard"))
+    except SpecError as e:
+        raise ValueError(f"{path}: field 'standard': {e}") from None
     adapter.prepare(policy)
     act = [None if c < 0 else int(c) for c in adapter.actuated]
     fitted = [None if c < 0 else int(c) for c in policy.demos_.actuated]

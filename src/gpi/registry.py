@@ -132,6 +132,9 @@ register_task(TaskEntry("maze", "gpi.tasks.maze.runner:MazeEpisodeRunner",
                         cli_ref="gpi.tasks.maze.cli:add_eval_parser",
     report_ref="gpi.tasks.maze.report:maze_section"))  # fmt: skip
 register_task(TaskEntry("adroit", "gpi.tasks.adroit.runner:AdroitEpisodeRunner",
+                        "gpi.tasks.adroit.protocols:ADROIT_PROTOCOLS",
+                        env_ids=("AdroitHandDoor-v1", "AdroitHandHammer-v1", "AdroitHandPen-v1",
+                                 "AdroitHandRelocate-v1"),
                         cli_ref="gpi.tasks.adroit.cli:add_eval_parser",
     report_ref="gpi.tasks.adroit.report:adroit_section"))  # fmt: skip
 register_task(TaskEntry(

@@ -226,7 +226,11 @@ class ActionDecl:
     A "delta" action may drive a pose3d part (an end effector): six coordinates, its
     position change in units of `position_scale` and its rotation as an axis-angle in
     units of `rotation_scale` (robosuite's OSC_POSE: 0.05 m and 0.5 rad); the
-    attraction is the pull onto κ's pose in those units."""
+    attraction is the pull onto κ's pose in those units.
+
+    `scale`: per action coordinate, the state units one action unit moves its driven
+    coordinate by (joint targets normalised to [−1, 1]: each actuator's half range);
+    the attraction is divided by it (None: 1)."""
 
     key: str = "action"
     kind: str = "target"
@@ -235,6 +239,7 @@ class ActionDecl:
     high: tuple[float, ...] | None = None
     position_scale: float = 1.0
     rotation_scale: float = 1.0
+    scale: tuple[float, ...] | None = None
 
     def __post_init__(self):
         _str("action.key", self.key)
@@ -253,6 +258,11 @@ class ActionDecl:
                 object.__setattr__(self, name, tuple(_number(f"action.{name}", x) for x in v))
         for name in ("position_scale", "rotation_scale"):
             object.__setattr__(self, name, _number(f"action.{name}", getattr(self, name), True))
+        if self.scale is not None:
+            if not isinstance(self.scale, (list, tuple)) or not self.scale:
+                raise _fail("action.scale", "expected a list of numbers > 0", self.scale)
+            scale = tuple(_number("action.scale", x, True) for x in self.scale)
+            object.__setattr__(self, "scale", scale)
         if self.low is not None and self.high is not None:
             lo, hi = self.low, self.high
             if len(lo) != len(hi) or any(a > b for a, b in zip(lo, hi)):
@@ -267,6 +277,8 @@ class ActionDecl:
         for k in ("position_scale", "rotation_scale"):
             if getattr(self, k) != 1.0:
                 d[k] = getattr(self, k)
+        if self.scale is not None:
+            d["scale"] = list(self.scale)
         return d
 
 
@@ -434,19 +446,26 @@ class EnvDecl:
 @dataclass(frozen=True)
 class SuccessDecl:
     """How an episode succeeds: "info" (`info[key]` true at some step), "reward" (the
-    step reward >= `threshold` at some step) or "terminated" (the env terminated)."""
+    step reward >= `threshold` at some step) or "terminated" (the env terminated);
+    `ends_episode` false: the episode runs on to the step limit (Adroit's)."""
 
     kind: str = "info"
     key: str = "is_success"
     threshold: float = 1.0
+    ends_episode: bool = True
 
     def __post_init__(self):
         _str("success.kind", self.kind, SUCCESS_KINDS)
         _str("success.key", self.key)
         object.__setattr__(self, "threshold", _number("success.threshold", self.threshold))
+        if not isinstance(self.ends_episode, bool):
+            raise _fail("success.ends_episode", "expected true or false", self.ends_episode)
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "key": self.key, "threshold": self.threshold}
+        d = {"kind": self.kind, "key": self.key, "threshold": self.threshold}
+        if not self.ends_episode:
+            d["ends_episode"] = False
+        return d
 
 
 def _params(d: Any) -> GPIParams:
@@ -481,6 +500,9 @@ class TaskSpec:
     metric: tuple[TermDecl, ...] = ()  # empty: one Euclidean term per part, weight 1
     # or the command line's form over the raw state (gpi.metrics.parse_metric_spec)
     metric_spec: str | None = None
+    # the policy's states standardised on the demos (mean, std; constant coordinates
+    # unscaled): coordinates of different units compared alike (Adroit's)
+    standardize: bool = False
     gpi: GPIParams = field(default_factory=GPIParams)
     stop_at_end: bool = True
     env: EnvDecl = field(default_factory=EnvDecl)
@@ -515,6 +537,12 @@ class TaskSpec:
         object.__setattr__(self, "gpi", _params(self.gpi))
         if not isinstance(self.stop_at_end, bool):
             raise _fail("stop_at_end", "expected true or false", self.stop_at_end)
+        if not isinstance(self.standardize, bool):
+            raise _fail("standardize", "expected true or false", self.standardize)
+        if self.standardize and self.frame.kind != "world":
+            raise SpecError("standardize: with the world frame only (a frame's "
+                            "coordinates standardised before it applies: not supported "
+                            "yet)")  # fmt: skip
         self._check_references()
 
     def _check_references(self) -> None:
@@ -581,6 +609,7 @@ class TaskSpec:
         return {
             "name": self.name,
             "stop_at_end": self.stop_at_end,
+            "standardize": self.standardize,
             "state": [p.to_dict() for p in self.state],
             "action": self.action.to_dict(),
             "frame": self.frame.to_dict(),

@@ -56,7 +56,7 @@ def validate_declared(
     fit, held = heldout_split(len(eps), every, offset)
     ctl = fit_declared(data, spec, format=format, episodes=fit)
     a = ctl.adapter_
-    data_side = DeclaredAdapter(spec, a.layout, a.references, "data")
+    data_side = DeclaredAdapter(spec, a.layout, a.references, "data", a.standard)
     data_side.prepare(ctl.policy_)
     replay = GPIController(ctl.policy_, data_side, spec.gpi.runtime)
     errors, scales, per_episode = [], [], []

@@ -39,11 +39,6 @@ def _parser_eval_env(esub) -> None:
     )
     e.add_argument("--max-steps", type=at_least_one, default=None, help="override the step limit")
     add_vector_run_arguments(e)
-    e.add_argument(
-        "--io-dtype", default="float64", choices=["float64", "float32"],
-        help="float32: observations and actions pass through float32, as LeRobot's "
-        "tensors carry them (lerobot-eval's episodes, reproduced)",
-    )  # fmt: skip
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_cmd_eval_env)
 

@@ -57,7 +57,8 @@ def evaluate_and_write(task, spec, seeds, args, run_on, n_videos, **kw) -> int:
 
 
 def add_vector_run_arguments(e: argparse.ArgumentParser) -> None:
-    """--out, --video, the executor's options and --envs (a vector env per worker)."""
+    """--out, --video, the executor's options, --envs (a vector env per worker) and
+    --io-dtype (observations and actions through float32, as LeRobot carries them)."""
     e.add_argument("--out", default=None, help="write results.json here")
     e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
     add_executor_arguments(e, "cores")
@@ -67,6 +68,11 @@ def add_vector_run_arguments(e: argparse.ArgumentParser) -> None:
         default=1,
         help="envs per worker stepped together, one batched policy call per step (default 1)",
     )
+    e.add_argument(
+        "--io-dtype", default="float64", choices=["float64", "float32"],
+        help="float32: observations and actions pass through float32, as LeRobot's "
+        "tensors carry them (lerobot-eval's episodes, reproduced)",
+    )  # fmt: skip
 
 
 def add_viz_arguments(p: argparse.ArgumentParser) -> None:

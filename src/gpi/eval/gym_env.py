@@ -156,7 +156,8 @@ class GymEpisodeEnv:
         success = self._success(r, terminated, info)
         self._keep(obs)
         self.ended = np.asarray(terminated) | np.asarray(truncated)
-        return r, success, self.ended | success
+        # success ends the episode unless the task runs on to its limit (Adroit's)
+        return r, success, self.ended | (success & self.success_rule.ends_episode)
 
     def frame(self, i: int, controller, action) -> np.ndarray | None:
         if self._frame_fn is not None:

@@ -586,8 +586,8 @@ def declared_check_section(path: str | Path) -> str:
     """`make declared-check`: the benchmarks through their declarations beside the
     committed results of their task commands, episode by episode."""
     r = json.loads(Path(path).read_text())
-    rows = ["| benchmark | seeds | episodes | declared pc_success | task command pc_success "
-            "| same outcome | identical | committed results |",
+    rows = ["| benchmark | seeds | episodes | declared pc_success | reference pc_success "
+            "| same outcome | identical | reference |",
             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, x in r["rows"].items():
         a, b = x["seeds"]

@@ -121,6 +121,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     spec["demos"] = args.demos
     spec["obs"] = args.obs
     spec["policy"] = args.policy
+    if args.io_dtype != "float64":  # recorded only where it is not the default
+        spec["io_dtype"] = args.io_dtype
     spec["reset"] = PUSHT_PROTOCOLS[args.protocol or "dp"].reset
     spec.update(extra_demos_spec(args))
     if args.policy == "dp":

@@ -166,6 +166,8 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
         d = self._describe()
         if self.reset_rule != "dp":  # the dp rule is every other PushT protocol's
             d["result"] = {"reset_rule": "gym-pusht's own: env.reset(seed=s), as lerobot-eval"}
+        if self.spec.get("io_dtype"):
+            d.setdefault("result", {})["io_dtype"] = self.spec["io_dtype"]
         return d
 
     def _describe(self) -> dict:
@@ -247,7 +249,8 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
 
     def episode_env(self) -> PushTEpisodeEnv:
         if self._env is None:  # in the worker, at its first jobs
-            self._env = PushTEpisodeEnv(self.obs, self.n_envs, self.reset_rule, self.record)
+            self._env = PushTEpisodeEnv(self.obs, self.n_envs, self.reset_rule, self.record,
+                                        self.spec.get("io_dtype"))  # fmt: skip
         return self._env
 
     def episode_controller(self):
@@ -264,7 +267,8 @@ class PushTEpisodeEnv(GymEpisodeEnv):
     states, actions and 96×96 renders before each action (artifacts), and frames with
     the followed demo drawn."""
 
-    def __init__(self, obs: str, n_envs: int, reset_rule: str, record: tuple = ()):
+    def __init__(self, obs: str, n_envs: int, reset_rule: str, record: tuple = (),
+                 io_dtype: str | None = None):  # fmt: skip
         self.obs = obs
         super().__init__(
             lambda: make_env(obs),
@@ -276,6 +280,7 @@ class PushTEpisodeEnv(GymEpisodeEnv):
             frame_fn=_frame,
             fps=10,
             video_prefix="pusht_",
+            io_dtype=io_dtype,
         )
 
 
