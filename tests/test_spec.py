@@ -362,3 +362,16 @@ def test_float32_io_passes_observations_and_actions_through_float32():
     with pytest.raises(ValueError, match="io_dtype"):
         GymEpisodeEnv(lambda: make_gym_env("gym_pusht/PushT-v0", render=False), 1,
                       io_dtype="half")  # fmt: skip
+
+
+def test_every_shipped_declaration_reads_and_names_a_registered_env():
+    """The benchmarks' declarations (package data: the wheel carries them) parse, and the
+    env each names is one its task registers (so `gpi eval env:` finds its protocols)."""
+    from gpi.registry import task_for_env
+
+    files = sorted((ROOT / "src" / "gpi" / "tasks").rglob("*.toml"))
+    assert len(files) >= 8
+    for f in files:
+        spec = TaskSpec.from_toml(f)
+        assert TaskSpec.from_dict(loads_toml(spec.to_toml())) == spec, f
+        assert task_for_env(spec.env.id) is not None, (f, spec.env.id)
