@@ -120,7 +120,8 @@ tune-pusht-declared: $(STAMP)
 	  --out results/pusht_validate_rank.json
 
 # The benchmarks through their declarations (src/gpi/tasks/*/…toml), episode by episode
-# beside the committed results of the task commands: PushT from the zarr (dp, heldout);
+# beside the committed results of the task commands: PushT from the zarr (dp, heldout; the
+# human demos, and the default policy with the generated set);
 # robomimic Can and ALOHA transfer-cube (joint frame, H = 100) from their demos converted
 # to LeRobot datasets (`make generate-robomimic`, `make generate-aloha` first), heldout;
 # Adroit's four tasks from their first 100 expert demos (generated and cached on first
@@ -131,9 +132,15 @@ DC := out/declared_check
 declared-check: $(STAMP) aloha-env
 	rm -rf $(DC) && mkdir -p $(DC)
 	$(VENV)/bin/gpi fit --data $(PUSHT_ZARR) --spec src/gpi/tasks/pusht/spec.toml --out $(DC)/pusht.npz
+	# the default policy: the same declaration, stop_at_end (the generated preset), with the
+	# generated demos shipped in gpi appended
+	$(VENV)/bin/gpi fit --data $(PUSHT_ZARR) --spec src/gpi/tasks/pusht/spec.toml --stop-at-end true \
+	  --extra-data src/gpi/data/pusht_generated.npz --out $(DC)/pusht_default.npz
 	for p in dp heldout; do \
 	  $(VENV)/bin/gpi eval env:gym_pusht/PushT-v0 --policy-file $(DC)/pusht.npz --protocol $$p \
 	    --out $(DC)/pusht_$$p.json --quiet || exit 1; \
+	  $(VENV)/bin/gpi eval env:gym_pusht/PushT-v0 --policy-file $(DC)/pusht_default.npz \
+	    --protocol $$p --out $(DC)/pusht_default_$$p.json --quiet || exit 1; \
 	done
 	$(VENV)/bin/gpi data convert $(ROBOMIMIC)/can_scripted.hdf5 $(DC)/can_lerobot --to lerobot
 	$(VENV)/bin/gpi fit --data $(DC)/can_lerobot --spec src/gpi/tasks/robomimic/can.toml \
@@ -161,6 +168,9 @@ declared-check: $(STAMP) aloha-env
 	$(PY) -m gpi.bench.declared_check \
 	  --pair pusht-dp $(DC)/pusht_dp.json results/pusht_state_dp.json \
 	  --pair pusht-heldout $(DC)/pusht_heldout.json results/pusht_state_heldout.json \
+	  --pair pusht-default-dp $(DC)/pusht_default_dp.json results/pusht_state_generated_dp.json \
+	  --pair pusht-default-heldout $(DC)/pusht_default_heldout.json \
+	    results/pusht_state_generated_heldout.json \
 	  --pair robomimic-can-heldout $(DC)/can_heldout.json results/robomimic_can_gpi.json \
 	  --pair aloha-transfer-cube-joints-heldout $(DC)/tc_heldout.json \
 	    results/aloha_transfer_cube_state_h100.json \

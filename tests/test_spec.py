@@ -375,3 +375,23 @@ def test_every_shipped_declaration_reads_and_names_a_registered_env():
         spec = TaskSpec.from_toml(f)
         assert TaskSpec.from_dict(loads_toml(spec.to_toml())) == spec, f
         assert task_for_env(spec.env.id) is not None, (f, spec.env.id)
+
+
+def test_key_aliases_read_a_file_that_names_the_keys_otherwise(tmp_path):
+    """The zarr's "state" / "action" are a gpi-npz file's "observations" / "actions": with
+    `key_aliases` one declaration reads both (the generated demos beside the human ones,
+    `gpi fit --extra-data`); without, the missing key is named."""
+    from gpi.data.gpi_npz import write_gpi_npz
+    from gpi.data.types import DataError, DemoSet
+    from gpi.declared import read_dataset
+
+    rng = np.random.default_rng(0)
+    eps = [np.cumsum(rng.normal(size=(12, 5)), 0) for _ in range(2)]
+    npz = write_gpi_npz(DemoSet(eps, [e[:, :2] + 1 for e in eps], "gpi-npz", "t"),
+                        tmp_path / "d.npz")  # fmt: skip
+    spec = TaskSpec.from_dict(loads_toml(PUSHT_DECLARATION))
+    with pytest.raises(DataError, match="action"):
+        read_dataset(npz, spec)
+    aliased = spec.replace(key_aliases={"state": ["observations"], "action": ["actions"]})
+    got, info = read_dataset(npz, aliased)
+    assert info["n_episodes"] == 2 and np.array_equal(got[1][0]["state"], eps[1])

@@ -28,6 +28,7 @@ import numpy as np
 
 from gpi.control import Adapter, GPIController
 from gpi.data import load_demos
+from gpi.data.types import DataError
 from gpi.demos import real_array
 from gpi.flows import compose
 from gpi.frames import (
@@ -534,18 +535,35 @@ class DeclaredAdapter(Adapter):
 
 
 # -- fit, save, load ---------------------------------------------------------------------
+def _load_keys(path, format: str, spec: TaskSpec, key: str | None):
+    """load_demos with the state key `key` (None: the reader's own) and the action key,
+    trying each name's aliases (`spec.key_aliases`) where the file has another."""
+    state_names = [None] if key is None else [key, *spec.key_aliases.get(key, ())]
+    action_names = [spec.action.key, *spec.key_aliases.get(spec.action.key, ())]
+    first = None
+    for s in state_names:
+        for a in action_names:
+            try:
+                return load_demos(path, format=format, state_keys=None if s is None else [s],
+                                  action_key=a)  # fmt: skip
+            except DataError as e:
+                first = first or e
+    raise first
+
+
 def read_dataset(path, spec: TaskSpec, format: str = "auto", episodes=None):
-    """Per episode: (arrays by key, actions) of the dataset at `path`."""
+    """Per episode: (arrays by key, actions) of the dataset at `path` (a key the file
+    names otherwise read under one of its `key_aliases`)."""
     per_key, info = {}, None
     default = None
     for key in spec.state_keys:
         demos = None
         if default is None:  # the reader's own keys: some formats name what they read
-            default = load_demos(path, format=format, action_key=spec.action.key)
-        if _reader_keys(default) == [key]:
+            default = _load_keys(path, format, spec, None)
+        if _reader_keys(default) in ([key], *([a] for a in spec.key_aliases.get(key, ()))):
             demos = default
         if demos is None:
-            demos = load_demos(path, format=format, state_keys=[key], action_key=spec.action.key)
+            demos = _load_keys(path, format, spec, key)
         per_key[key] = [np.asarray(o, np.float64).reshape(len(o), -1) for o in demos.observations]
         if info is None:
             actions = [np.asarray(a, np.float64).reshape(len(a), -1) for a in demos.actions]

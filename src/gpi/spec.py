@@ -503,6 +503,9 @@ class TaskSpec:
     # the policy's states standardised on the demos (mean, std; constant coordinates
     # unscaled): coordinates of different units compared alike (Adroit's)
     standardize: bool = False
+    # other names a dataset may give a key (the zarr's "state" is a gpi-npz file's
+    # "observations"): tried in order where the file has no array of the key's name
+    key_aliases: dict = field(default_factory=dict)
     gpi: GPIParams = field(default_factory=GPIParams)
     stop_at_end: bool = True
     env: EnvDecl = field(default_factory=EnvDecl)
@@ -539,6 +542,11 @@ class TaskSpec:
             raise _fail("stop_at_end", "expected true or false", self.stop_at_end)
         if not isinstance(self.standardize, bool):
             raise _fail("standardize", "expected true or false", self.standardize)
+        aliases = _table("key_aliases", self.key_aliases)
+        for k, v in aliases.items():
+            if not isinstance(v, (list, tuple)) or any(not isinstance(x, str) or not x for x in v):
+                raise _fail(f"key_aliases.{k}", "expected a list of key names", v)
+        object.__setattr__(self, "key_aliases", {k: tuple(v) for k, v in aliases.items()})
         if self.standardize and self.frame.kind != "world":
             raise SpecError("standardize: with the world frame only (a frame's "
                             "coordinates standardised before it applies: not supported "
@@ -610,6 +618,7 @@ class TaskSpec:
             "name": self.name,
             "stop_at_end": self.stop_at_end,
             "standardize": self.standardize,
+            "key_aliases": {k: list(v) for k, v in self.key_aliases.items()},
             "state": [p.to_dict() for p in self.state],
             "action": self.action.to_dict(),
             "frame": self.frame.to_dict(),
