@@ -117,5 +117,3 @@ def rank_candidates(data, record: dict, *, format: str = "auto", every: int = 5,
     best = max(range(len(rows)), key=lambda i: err[i])
     out["lowest_error_candidate"] = {**rows[best], "index": best}
     return out
-
-

@@ -34,10 +34,13 @@ def compare_runs(declared: dict, reference: dict) -> dict:
     if not pairs:
         raise ValueError("the two results files share no episode")
     same = sum(a["success"] == b["success"] for a, b in pairs)
+
     def same_episode(a: dict, b: dict) -> bool:  # max reward where both envs report one
         rewards = a.get("max_reward") is None or b.get("max_reward") is None
-        return a["success"] == b["success"] and a["steps"] == b["steps"] and (
-            rewards or a["max_reward"] == b["max_reward"]
+        return (
+            a["success"] == b["success"]
+            and a["steps"] == b["steps"]
+            and (rewards or a["max_reward"] == b["max_reward"])
         )
 
     identical = sum(same_episode(a, b) for a, b in pairs)
@@ -47,10 +50,14 @@ def compare_runs(declared: dict, reference: dict) -> dict:
     return {
         "episodes": n,
         "seeds": [pairs[0][0]["seed"], pairs[-1][0]["seed"] + 1],
-        "declared": {"task": declared["task"], "pc_success":
-                     100.0 * sum(a["success"] for a, _ in pairs) / n},  # fmt: skip
-        "reference": {"task": reference["task"], "pc_success":
-                      100.0 * sum(b["success"] for _, b in pairs) / n},  # fmt: skip
+        "declared": {
+            "task": declared["task"],
+            "pc_success": 100.0 * sum(a["success"] for a, _ in pairs) / n,
+        },  # fmt: skip
+        "reference": {
+            "task": reference["task"],
+            "pc_success": 100.0 * sum(b["success"] for _, b in pairs) / n,
+        },  # fmt: skip
         "same_success": same,
         "identical": identical,
         "max_abs_reward_diff": max(rewards) if rewards else None,

@@ -71,8 +71,10 @@ def default_axes(spec: TaskSpec) -> list[tuple[str, list[dict]]]:
         axes.append((f"w {t.label}", [{f"{_WEIGHT}{t.label}": w}
                                       for w in around(t.weight, (0.5, 1, 2, 4))]))  # fmt: skip
     axes += [
-        ("suppress", [{"suppress_steps": m}
-                      for m in sorted({0, 1, 2, 4, g.runtime.suppress_steps})]),  # fmt: skip
+        (
+            "suppress",
+            [{"suppress_steps": m} for m in sorted({0, 1, 2, 4, g.runtime.suppress_steps})],
+        ),  # fmt: skip
         ("horizon", [{"horizon": h} for h in sorted({1, 2, 4, g.runtime.horizon})]),
         ("stop_at_end", [{"stop_at_end": v} for v in (True, False)]),
     ]
@@ -103,8 +105,13 @@ def declared_sweep_task(data: str, base: TaskSpec, env_id: str, seeds=None) -> S
         from_dict=TaskSpec.from_dict,
         replace=spec_changes,
         to_dict=lambda s: s.to_dict(),
-        spec=lambda s: {"data": str(data), "spec": s.to_dict(), "env_id": env_id,
-                        "reset": reset, "protocols": base.env.protocols},  # fmt: skip
+        spec=lambda s: {
+            "data": str(data),
+            "spec": s.to_dict(),
+            "env_id": env_id,
+            "reset": reset,
+            "protocols": base.env.protocols,
+        },  # fmt: skip
         changes=changes,
         protocol_seeds=tuple(tune.seeds) if tune is not None else tuple(seeds),
         forbidden=forbidden,

@@ -8,6 +8,11 @@ from gpi.eval.protocols import Protocol
 __all__ = ["ADROIT_PROTOCOLS"]
 
 ADROIT_PROTOCOLS = {
-    "eval": Protocol("eval", (1_000_000, 1_000_100), max_steps=200, reset="env",
-                     note="gpi eval adroit's default seeds: 100 episodes"),  # fmt: skip
+    "eval": Protocol(
+        "eval",
+        (1_000_000, 1_000_100),
+        max_steps=200,
+        reset="env",
+        note="gpi eval adroit's default seeds: 100 episodes",
+    ),  # fmt: skip
 }

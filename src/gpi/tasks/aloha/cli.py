@@ -23,6 +23,7 @@ from gpi.tasks.aloha.protocols import ALOHA_PROTOCOLS
 
 __all__ = ["add_eval_parser"]
 
+
 def add_eval_parser(esub) -> None:
     """`gpi eval aloha`"""
     r = esub.add_parser(

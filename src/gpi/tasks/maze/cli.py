@@ -22,6 +22,7 @@ from gpi.tasks.maze import default_maze_demos, default_maze_demos_path, draw_maz
 
 __all__ = ["add_eval_parser"]
 
+
 def add_eval_parser(esub) -> None:
     """`gpi eval maze`"""
     m = esub.add_parser("maze", help="2D PointMaze: plan a demo suffix, follow it with GPI")

@@ -33,6 +33,7 @@ from gpi.tasks.pusht.protocols import DEMO_SEEDS, PUSHT_PROTOCOLS
 
 __all__ = ["add_eval_parser"]
 
+
 def add_eval_parser(esub) -> None:
     """`gpi eval pusht`"""
     e = esub.add_parser("pusht", help="PushT (gym-pusht), Diffusion Policy's initial states")

@@ -23,6 +23,7 @@ from gpi.tasks.robomimic.protocols import ROBOMIMIC_PROTOCOLS
 
 __all__ = ["add_eval_parser"]
 
+
 def add_eval_parser(esub) -> None:
     """`gpi eval robomimic`"""
     r = esub.add_parser(

@@ -66,4 +66,3 @@ class RobomimicGymEnv(gym.Env):
 for _task, _id in GYM_IDS.items():
     if _id not in gym.registry:
         gym.register(_id, entry_point=RobomimicGymEnv, kwargs={"task": _task})
-
