@@ -534,3 +534,32 @@ def test_the_declared_arm_acts_as_the_robomimic_adapter(lift_file, tmp_path, fra
     for t in rng.choice(len(X), 40, replace=False):
         x = X[t] + rng.normal(0, 0.003, X.shape[1]) * (np.arange(X.shape[1]) < 3)
         np.testing.assert_array_equal(ctl.act(x), arm.act(x))
+
+
+def test_the_shipped_lift_declaration_is_the_lift_preset(lift_file, tmp_path):
+    """gpi/tasks/robomimic/lift.toml (its dataset keys renamed to the npz's) acts as
+    ArmGPI with the `lift` preset, action for action."""
+    from importlib import resources
+
+    from gpi.data import load_demos
+    from gpi.data.gpi_npz import write_gpi_npz
+    from gpi.data.types import DemoSet
+    from gpi.declared import fit_declared
+    from gpi.spec import TaskSpec
+    from gpi.tasks.robomimic.policy import ArmGPI
+
+    demos = load_demos(lift_file[0])
+    arm = ArmGPI("lift").fit(demos)
+    with resources.as_file(resources.files("gpi.tasks.robomimic") / "lift.toml") as f:
+        spec = TaskSpec.from_toml(f)
+    spec = spec.replace(state=[{**p.to_dict(), "key": "observations"} for p in spec.state],
+                        action={**spec.action.to_dict(), "key": "actions"},
+                        env={**spec.env.to_dict(), "array_key": "observations"})  # fmt: skip
+    npz = write_gpi_npz(DemoSet(demos.observations, demos.actions, "gpi-npz", "lift"),
+                        tmp_path / "lift.npz")  # fmt: skip
+    ctl = fit_declared(npz, spec)
+    X = np.concatenate(demos.observations)
+    ctl.reset(seed=0)
+    arm.reset(seed=0)
+    for t in np.random.default_rng(1).choice(len(X), 30, replace=False):
+        np.testing.assert_array_equal(ctl.act(X[t]), arm.act(X[t]))
