@@ -395,3 +395,25 @@ def test_key_aliases_read_a_file_that_names_the_keys_otherwise(tmp_path):
     aliased = spec.replace(key_aliases={"state": ["observations"], "action": ["actions"]})
     got, info = read_dataset(npz, aliased)
     assert info["n_episodes"] == 2 and np.array_equal(got[1][0]["state"], eps[1])
+
+
+def test_gpi_load_reads_a_tasks_own_policy_file_through_the_registry(tmp_path):
+    """A `gpi fit pusht` file: `gpi.load` reads it once and the registry gives PushT's
+    controller, acting as the policy that was saved."""
+    from gpi.tasks.pusht import PUSHT_PRESETS, build_pusht_policy
+    from gpi.tasks.pusht.config import save_policy_file
+    from gpi.tasks.pusht.controller import PushTController
+
+    rng = np.random.default_rng(0)
+    states = [np.c_[rng.uniform(100, 400, (30, 4)), rng.uniform(0, 6, (30, 1))] for _ in range(3)]
+    targets = [s[:, :2] + rng.normal(0, 5, (30, 2)) for s in states]
+    cfg = PUSHT_PRESETS["tuned"]
+    pol = build_pusht_policy(cfg, states, targets)
+    save_policy_file(tmp_path / "p.npz", pol, cfg)
+    ctl = gpi.load(tmp_path / "p.npz", n_envs=1)
+    assert type(ctl) is PushTController and ctl.config == cfg
+    ref = PushTController(pol, cfg)
+    ctl.reset(seed=0)
+    ref.reset(seed=0)
+    x = np.r_[200.0, 210.0, 250.0, 240.0, 1.0]
+    np.testing.assert_array_equal(ctl.act(x), ref.act(x))

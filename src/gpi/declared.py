@@ -64,6 +64,7 @@ __all__ = [
     "fit_declared",
     "load",
     "load_declared",
+    "controller_of",
     "read_dataset",
     "read_parts",
     "read_state",
@@ -684,7 +685,14 @@ def save_declared(path: str | os.PathLike, controller: GPIController) -> None:
 
 
 def load_declared(path: str | os.PathLike) -> tuple[GPIPolicy, TaskSpec, DeclaredAdapter]:
+    """(policy, declaration, adapter) of a declared task's policy file, every field
+    checked."""
     policy = GPIPolicy.load(path)
+    return (policy, *_declared_parts(policy, path))
+
+
+def _declared_parts(policy: GPIPolicy, path) -> tuple[TaskSpec, DeclaredAdapter]:
+    """The declaration and adapter a loaded policy carries (`path`: for the errors)."""
     meta = policy.metadata_
     if meta.get("kind") != POLICY_KIND or "spec" not in meta:
         raise ValueError(f"{path}: not a policy file of a declared task (`gpi fit --data "
@@ -709,22 +717,23 @@ def load_declared(path: str | os.PathLike) -> tuple[GPIPolicy, TaskSpec, Declare
     if act != fitted:
         raise ValueError(f"{path}: field 'spec': the declared action drives {act}, the "
                          f"fitted demos {fitted}")  # fmt: skip
-    return policy, spec, adapter
+    return spec, adapter
 
 
 def load(path: str | os.PathLike, n_envs: int = 1) -> GPIController:
     """The GPI controller a policy file declares, for `n_envs` envs: `reset(seed=…)`,
     `act(obs)` (an array or a dict of arrays; one row per env), `explain(obs)`,
     `step_record(i)`. Files of `gpi fit --data` (with or without --spec) and of
-    `gpi fit pusht` load."""
-    task = task_of_policy_file(GPIPolicy.load(path).metadata_)
+    `gpi fit pusht` load; the file is read once."""
+    policy = GPIPolicy.load(path)
+    return controller_of(policy, path, n_envs)
+
+
+def controller_of(policy: GPIPolicy, path, n_envs: int = 1) -> GPIController:
+    """`load`'s controller from the file's policy, already loaded (`path`: for errors);
+    a declared task's controller has its declaration as `adapter_.spec`."""
+    task = task_of_policy_file(policy.metadata_)
     if task is not None:  # a task's own file (`gpi fit pusht`)
-        return load_task_policy_file(task, path, n_envs)
-    policy, spec, adapter = load_declared(path)
-    ctl = GPIController(policy, adapter, spec.gpi.runtime, n_envs=n_envs)
-    ctl.spec = spec
-    return ctl
-
-
-def declared_spec(path: str | os.PathLike) -> TaskSpec:
-    return load_declared(path)[1]
+        return load_task_policy_file(task, policy, path, n_envs)
+    spec, adapter = _declared_parts(policy, path)
+    return GPIController(policy, adapter, spec.gpi.runtime, n_envs=n_envs)

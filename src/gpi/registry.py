@@ -45,7 +45,7 @@ class TaskEntry:
     reset_rules_ref: dict = field(default_factory=dict)  # rule → "module:fn(seed) -> options"
     demo_seeds_ref: str | None = None  # "module:RANGE" its demos came from
     spec_file: str | None = None  # its declaration, a file of its package
-    policy_file_ref: str | None = None  # "module:fn(path, n_envs)": its own policy files
+    policy_file_ref: str | None = None  # "module:fn(policy, path, n_envs)": its own files
     policy_file_kind: str | None = None  # the metadata "task" of those files
     cli_ref: str | None = None  # "module:add_eval_parser": its `gpi eval TASK` command
     report_ref: str | None = None  # "module:fn(paths) -> markdown": its `gpi report` section
@@ -88,8 +88,9 @@ def task_of_policy_file(meta: dict) -> TaskEntry | None:
     return None
 
 
-def load_task_policy_file(entry: TaskEntry, path, n_envs: int = 1):
-    return _resolve(entry.policy_file_ref)(path, n_envs)
+def load_task_policy_file(entry: TaskEntry, policy, path, n_envs: int = 1):
+    """The controller of a task's own policy file, from its loaded `policy`."""
+    return _resolve(entry.policy_file_ref)(policy, path, n_envs)
 
 
 def task_cli(entry: TaskEntry):

@@ -19,7 +19,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from gpi.declared import fit_declared, load, load_declared
+from gpi.declared import DeclaredAdapter, fit_declared, load
 from gpi.eval.episodes import EpisodeRunnerBase, EpisodeStats
 from gpi.eval.protocols import Protocol
 from gpi.registry import TASKS, task_for_env
@@ -207,9 +207,12 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
         self.n_envs = int(spec.get("envs", 1))
         if self.n_envs < 1:
             raise ValueError(f"envs: expected >= 1 environments, got {self.n_envs}")
-        if spec.get("policy_file"):
-            _, self.decl, _ = load_declared(spec["policy_file"])
+        if spec.get("policy_file"):  # read once: the controller carries its declaration
             self.controller = load(spec["policy_file"], n_envs=self.n_envs)
+            if not isinstance(self.controller.adapter_, DeclaredAdapter):
+                raise ValueError(f"{spec['policy_file']}: not a policy file of a declared "
+                                 "task (`gpi fit --data D --spec S.toml`)")  # fmt: skip
+            self.decl = self.controller.adapter_.spec
         elif spec.get("data") and spec.get("spec"):
             self.decl = TaskSpec.from_dict(spec["spec"])
             self.controller = fit_declared(spec["data"], self.decl)

@@ -17,8 +17,7 @@ import numpy as np
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 
-import gpi
-from gpi.declared import POLICY_KIND
+from gpi.declared import POLICY_KIND, controller_of
 from gpi.io import atomic_copy
 from gpi.policy import GPIPolicy as _GPIPolicyFile
 from gpi.tasks.pusht.config import save_policy_file
@@ -30,11 +29,12 @@ POLICY_FILE = "policy.npz"
 
 
 class _Declared:
-    """A declared task's GPI controller (`gpi.load`) on LeRobot batches: the declaration
-    reads its state parts from the batch's keys; the controller follows the batch size."""
+    """A declared task's GPI controller (`gpi.declared.controller_of`) on LeRobot
+    batches: the declaration reads its state parts from the batch's keys; the
+    controller follows the batch size."""
 
-    def __init__(self, path: str):
-        self.controller = gpi.load(path)
+    def __init__(self, controller):
+        self.controller = controller
 
     def reset(self) -> None:
         self.controller.reset()
@@ -52,12 +52,13 @@ class _Declared:
 def _load_gpi(config: GPIConfig):
     """The gpi controller for the config: a declared task's file (`gpi fit --data`), a
     `gpi fit pusht` file, or task "pusht" (the project's default PushT policy)."""
-    if config.policy_file:
-        meta = _GPIPolicyFile.load(config.policy_file).metadata_
+    if config.policy_file:  # read once, then dispatched on what it holds
+        policy = _GPIPolicyFile.load(config.policy_file)
+        meta = policy.metadata_
         if meta.get("kind") == POLICY_KIND:
-            return _Declared(config.policy_file)
+            return _Declared(controller_of(policy, config.policy_file))
         if meta.get("task") == "pusht":
-            return PushTFromLeRobot(config.policy_file)
+            return PushTFromLeRobot(config.policy_file, policy=policy)
         raise ValueError(
             f"policy.policy_file: {config.policy_file} is neither a `gpi fit --data` "
             "nor a `gpi fit pusht` policy"

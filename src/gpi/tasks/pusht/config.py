@@ -24,6 +24,7 @@ __all__ = [
     "select_pusht_demos",
     "gpi_policy",
     "load_policy_file",
+    "pusht_config_of",
     "save_policy_file",
 ]
 
@@ -120,10 +121,15 @@ def gpi_policy(config: PushTConfig, metric: StateMetric) -> GPIPolicy:
 def load_policy_file(path) -> tuple[GPIPolicy, PushTConfig]:
     """A policy saved by `gpi fit pusht` (GPI policy + its PushT config)."""
     policy = GPIPolicy.load(path)
+    return policy, pusht_config_of(policy, path)
+
+
+def pusht_config_of(policy: GPIPolicy, path) -> PushTConfig:
+    """The PushT config a loaded `gpi fit pusht` policy carries (`path`: for the error)."""
     meta = policy.metadata_
     if meta.get("task") != "pusht" or "config" not in meta:
         raise ValueError(f"{path}: not a PushT policy file (no pusht config inside)")
-    return policy, PushTConfig.from_dict(meta["config"])
+    return PushTConfig.from_dict(meta["config"])
 
 
 def save_policy_file(path, policy: GPIPolicy, config: PushTConfig) -> None:

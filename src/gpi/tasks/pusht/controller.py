@@ -5,7 +5,7 @@ from __future__ import annotations
 from gpi.control import GPIController
 from gpi.policy import GPIPolicy
 from gpi.tasks.pusht.adapter import PushTAdapter
-from gpi.tasks.pusht.config import PushTConfig, load_policy_file
+from gpi.tasks.pusht.config import PushTConfig, pusht_config_of
 
 __all__ = ["PushTController", "load_controller"]
 
@@ -21,8 +21,7 @@ class PushTController(GPIController):
         super().__init__(policy, PushTAdapter(config.frame), config.gpi.runtime, n_envs)
 
 
-def load_controller(path, n_envs: int = 1) -> PushTController:
-    """The controller of a `gpi fit pusht` policy file (`gpi.load` reads them through the
-    task registry)."""
-    policy, config = load_policy_file(path)
-    return PushTController(policy, config, n_envs=n_envs)
+def load_controller(policy: GPIPolicy, path, n_envs: int = 1) -> PushTController:
+    """The controller of a loaded `gpi fit pusht` policy file (`gpi.load` reads the file
+    once and dispatches here through the task registry)."""
+    return PushTController(policy, pusht_config_of(policy, path), n_envs=n_envs)

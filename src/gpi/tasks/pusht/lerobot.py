@@ -22,8 +22,9 @@ import numpy as np
 
 from gpi.data.pusht import load_pusht_generated, load_pusht_lowdim
 from gpi.frames import pose2d_from_keypoints
+from gpi.policy import GPIPolicy
 from gpi.tasks.pusht import PUSHT_PRESETS, add_pusht_demos, build_pusht_policy
-from gpi.tasks.pusht.config import load_policy_file
+from gpi.tasks.pusht.config import load_policy_file, pusht_config_of
 from gpi.tasks.pusht.controller import PushTController
 from gpi.tasks.pusht.encoders import calibrate_segment_encoder
 
@@ -75,9 +76,12 @@ class PushTFromLeRobot:
     them; from the image the tuned preset on the human demos (`gpi eval pusht --obs
     pixels`'s default). The pixel path calibrates the segment encoder on first use."""
 
-    def __init__(self, policy_file: str | None = None, pixels: bool = False):
-
-        if policy_file:
+    def __init__(self, policy_file: str | None = None, pixels: bool = False,
+                 policy: GPIPolicy | None = None):  # fmt: skip
+        """`policy`: the file's policy, already loaded (the plugin reads it once)."""
+        if policy is not None:
+            self.policy, self.config = policy, pusht_config_of(policy, policy_file)
+        elif policy_file:
             self.policy, self.config = load_policy_file(policy_file)
         elif pixels:
             self.config = PUSHT_PRESETS["tuned"]
