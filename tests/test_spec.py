@@ -417,3 +417,17 @@ def test_gpi_load_reads_a_tasks_own_policy_file_through_the_registry(tmp_path):
     ref.reset(seed=0)
     x = np.r_[200.0, 210.0, 250.0, 240.0, 1.0]
     np.testing.assert_array_equal(ctl.act(x), ref.act(x))
+
+
+def test_n_rows_reads_the_batch_size_where_observe_reads_the_state(pusht_declared):
+    """The plugin resizes the controller by `n_rows`, which finds the first part by the
+    same key lookup as `observe` (the env's obs_keys, gym / LeRobot names): before, the
+    plugin looked for the part's obs_key or dataset key alone (here "state", absent) and
+    took this batch of 4 for one env."""
+    _, spec, adapter = load_declared(pusht_declared)
+    mapped = spec.replace(env={**spec.env.to_dict(), "obs_keys": {"state": "obs"}})
+    a = DeclaredAdapter(mapped, adapter.layout)
+    assert a.n_rows({"obs": np.zeros((4, 5))}) == 4
+    assert a.n_rows({"obs": np.zeros(5)}) == 1 and a.n_rows(np.zeros((3, 5))) == 3
+    X, single = a.observe({"obs": np.zeros((4, 5))})
+    assert X.shape == (4, 5) and not single

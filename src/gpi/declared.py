@@ -131,11 +131,23 @@ LEROBOT_KEYS = {"agent_pos": "observation.state", "environment_state":
 _GYM_KEYS = {v: k for k, v in LEROBOT_KEYS.items()}
 
 
-def _part_values(part, arrays: dict, where: str, key: str, index, transform: bool,
-                 reference=None) -> np.ndarray:  # fmt: skip
+def _present_key(arrays: dict, key: str) -> str:
+    """`key`, or its Gymnasium / LeRobot twin where `arrays` holds that one instead."""
     if key not in arrays:
         other = LEROBOT_KEYS.get(key) or _GYM_KEYS.get(key)
-        key = other if other in arrays else key
+        return other if other in arrays else key
+    return key
+
+
+def _obs_key(spec: TaskSpec, part) -> str:
+    """The env observation's key holding `part`: its obs_key, else the env's obs_keys
+    mapping of its dataset key, else that key."""
+    return part.obs_key or spec.env.obs_keys.get(part.key, part.key)
+
+
+def _part_values(part, arrays: dict, where: str, key: str, index, transform: bool,
+                 reference=None) -> np.ndarray:  # fmt: skip
+    key = _present_key(arrays, key)
     if key not in arrays:
         raise ValueError(f"{where}: no key {key!r} for state part {part.name!r}; "
                          f"it has {sorted(arrays)}")  # fmt: skip
@@ -171,7 +183,7 @@ def read_parts(spec: TaskSpec, arrays: dict, side: str = "data",
         if side == "data":
             key, index, transform = p.key, p.index, p.transform
         else:
-            key = p.obs_key or spec.env.obs_keys.get(p.key, p.key)
+            key = _obs_key(spec, p)
             same = p.obs_key is None
             index = p.obs_index if p.obs_index is not None or not same else p.index
             transform = p.obs_transform if p.obs_transform is not None or not same else p.transform
@@ -336,13 +348,23 @@ class DeclaredAdapter(Adapter):
                                 "action coordinates")  # fmt: skip
 
     # observations → raw state
+    def _first_key(self, arrays: dict) -> str:
+        """The key of the first state part in `arrays` (the dataset's or the env's)."""
+        first = self.spec.state[0]
+        key = first.key if self.side == "data" else _obs_key(self.spec, first)
+        return _present_key(arrays, key)
+
+    def n_rows(self, obs) -> int:
+        """How many envs an observation (array or dict of arrays) is for."""
+        if isinstance(obs, dict):
+            v = obs.get(self._first_key(obs))
+            return 1 if v is None or np.ndim(v) <= 1 else len(v)
+        return 1 if np.ndim(obs) <= 1 else len(obs)
+
     def observe(self, obs) -> tuple[np.ndarray, bool]:
         if isinstance(obs, dict):
             arrays = obs
-            first = self.spec.state[0]
-            key = first.obs_key or self.spec.env.obs_keys.get(first.key, first.key)
-            key = first.key if self.side == "data" else key
-            key = key if key in arrays else LEROBOT_KEYS.get(key) or _GYM_KEYS.get(key, key)
+            key = self._first_key(arrays)
             single = key in arrays and np.ndim(arrays[key]) == 1
         else:
             arr = np.asarray(obs)
@@ -363,7 +385,7 @@ class DeclaredAdapter(Adapter):
             return keys[0]
         if env.array_key:
             return env.array_key
-        keys = {p.obs_key or env.obs_keys.get(p.key, p.key) for p in self.spec.state}
+        keys = {_obs_key(self.spec, p) for p in self.spec.state}
         if len(keys) != 1:
             raise ValueError(f"observation: an array, but the state is read from the keys "
                              f"{sorted(keys)}; set env.array_key or pass a dict")  # fmt: skip
@@ -503,16 +525,13 @@ class DeclaredAdapter(Adapter):
             w = np.clip(w, self.low, self.high)
         return w
 
-    # smoothing: in world velocities (the object frame turns with the object)
+    # smoothing: in world velocities (the object frame turns with the object; the
+    # features keep the object's pose as it is)
     def to_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return self._turn_features(features, u, inverse=False)
+        return self._turn(features, u, inverse=False)
 
     def from_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return self._turn_features(features, u, inverse=True)
-
-    def _turn_features(self, F, u, inverse):
-        # the object's pose is kept as it is in the features
-        return self._turn(F, u, inverse)
+        return self._turn(features, u, inverse=True)
 
     def world_point(self, X_row: np.ndarray, point: np.ndarray) -> np.ndarray | None:
         """A demo point's robot position in the env's coordinates (at state X_row)."""

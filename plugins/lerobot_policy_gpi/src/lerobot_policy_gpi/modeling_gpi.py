@@ -40,9 +40,7 @@ class _Declared:
         self.controller.reset()
 
     def act(self, arrays: dict) -> np.ndarray:
-        first = self.controller.adapter_.spec.state[0]
-        key = first.obs_key or first.key
-        n = len(arrays[key]) if key in arrays else 1
+        n = self.controller.adapter_.n_rows(arrays)
         if self.controller.n_envs != n:
             self.controller.resize(n)
             self.controller.reset()
