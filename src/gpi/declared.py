@@ -62,6 +62,7 @@ __all__ = [
     "POLICY_KIND",
     "declared_metric",
     "fit_declared",
+    "fit_episodes",
     "load",
     "load_declared",
     "controller_of",
@@ -639,6 +640,15 @@ def fit_declared(
     `extra_data`: more datasets appended (`GPIPolicy.add`: the first fit's distance
     unit kept)."""
     eps, info = read_dataset(data, spec, format, episodes)
+    return fit_episodes(eps, info, spec, data, format=format, episodes=episodes,
+                        extra_data=extra_data)  # fmt: skip
+
+
+def fit_episodes(eps, info: dict, spec: TaskSpec, data, *, format: str = "auto",
+                 episodes=None, extra_data=()) -> GPIController:  # fmt: skip
+    """`fit_declared` on episodes `read_dataset` has read already (those of `data`,
+    `episodes` of them: the policy file records where its demos came from)."""
+    info = dict(info)
     refs = _references(spec, eps)
     states, actions = demo_arrays(spec, eps, refs)
     cols = read_parts(spec, eps[0][0], "data", refs)

@@ -67,10 +67,7 @@ class TaskEntry:
 
     def check_seeds(self, seeds) -> None:
         """Refuse evaluation seeds that overlap those the task's demos came from."""
-        if self.demo_seeds_ref is None:
-            return
-        demo = _resolve(self.demo_seeds_ref)
-        check_demo_seed_overlap(tuple(seeds), (demo.start, demo.stop))
+        check_demo_seed_overlap(tuple(seeds), self.demo_seed_range())
 
 
 TASKS: dict[str, TaskEntry] = {}

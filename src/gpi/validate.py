@@ -23,7 +23,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from gpi.control import GPIController
-from gpi.declared import DeclaredAdapter, fit_declared, read_dataset, read_parts
+from gpi.declared import DeclaredAdapter, fit_episodes, read_dataset, read_state
 from gpi.spec import TaskSpec
 
 __all__ = ["heldout_split", "rank_candidates", "validate_declared"]
@@ -52,9 +52,9 @@ def validate_declared(
     seed: int = 0,
 ) -> dict:
     """The held-out action error of `spec` on dataset `data` (see the module doc)."""
-    eps, info = read_dataset(data, spec, format)
+    eps, info = read_dataset(data, spec, format)  # read once: fit and held-out episodes
     fit, held = heldout_split(len(eps), every, offset)
-    ctl = fit_declared(data, spec, format=format, episodes=fit)
+    ctl = fit_episodes([eps[i] for i in fit], info, spec, data, format=format, episodes=fit)
     a = ctl.adapter_
     data_side = DeclaredAdapter(spec, a.layout, a.references, "data", a.standard)
     data_side.prepare(ctl.policy_)
@@ -66,7 +66,7 @@ def validate_declared(
         pred = np.stack([replay.act({k: v[t] for k, v in arrays.items()})
                          for t in range(len(actions))])  # fmt: skip
         err = np.linalg.norm(pred - actions, axis=1)
-        X = np.concatenate(read_parts(spec, arrays, "data", a.references), axis=1)
+        X = read_state(spec, arrays, "data", references=a.references)
         command = actions.copy()
         if spec.action.kind == "target":
             drv = a.driven

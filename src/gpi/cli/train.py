@@ -30,7 +30,7 @@ from gpi.declared import save_declared
 from gpi.encoders.aloha_action import AlohaActionConfig, train_aloha_action_encoder
 from gpi.encoders.pose_cnn import PoseConfig, train_pose_encoder
 from gpi.encoders.vae import VAEConfig, VAEEncoder, train_vae
-from gpi.eval.declared_tune import declared_sweep_task, tune_declared
+from gpi.eval.declared_tune import changed_fields, tune_declared
 from gpi.eval.protocols import parse_seed_range
 from gpi.eval.sweep import sweep
 from gpi.fit import ACTION_KINDS, fit_from_data, spec_from_flags
@@ -249,8 +249,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     seeds = parse_seed_range(args.seeds) if args.seeds else None
     tuned = tune_declared(args.tune_data, spec, env_id, args.tune_out, args.record, seeds=seeds,
                           workers=args.workers)  # fmt: skip
-    changes = declared_sweep_task(args.tune_data, spec, env_id, seeds).changes(tuned)
-    print(f"tuned: {json.dumps(changes)}")
+    print(f"tuned: {json.dumps(changed_fields(spec, tuned))}")
     print(args.tune_out)
     return 0
 

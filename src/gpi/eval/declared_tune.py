@@ -20,7 +20,8 @@ from gpi.eval.sweep import SweepTask, sweep
 from gpi.registry import TASKS, task_for_env
 from gpi.spec import SpecError, TaskSpec
 
-__all__ = ["declared_sweep_task", "default_axes", "spec_changes", "tune_declared"]
+__all__ = ["changed_fields", "declared_sweep_task", "default_axes", "spec_changes",
+           "tune_declared"]  # fmt: skip
 
 _WEIGHT = "weight:"  # an axis key naming a metric term's weight by its label
 
@@ -49,6 +50,14 @@ def _flat(spec: TaskSpec) -> dict:
     out = {**g, **runtime, "stop_at_end": spec.stop_at_end, "frame": spec.frame.kind}
     out.update({f"{_WEIGHT}{t.label}": t.weight for t in spec.metric})
     return out
+
+
+def changed_fields(base: TaskSpec, spec: TaskSpec) -> dict:
+    """The fields (flat, as the axes name them) where `spec` differs from `base`."""
+    base_flat = _flat(base)
+    return {k: v for k, v in _flat(spec).items()
+            if not (isinstance(v, float) and math.isclose(v, base_flat.get(k, math.nan))
+                    or v == base_flat.get(k))}  # fmt: skip
 
 
 def default_axes(spec: TaskSpec) -> list[tuple[str, list[dict]]]:
@@ -91,12 +100,6 @@ def declared_sweep_task(data: str, base: TaskSpec, env_id: str, seeds=None) -> S
     task = TASKS.get(base.env.protocols) if base.env.protocols else task_for_env(env_id)
     forbidden = (task.demo_seed_range() if task is not None else None) or (0, 0)
     reset = tune.reset if tune is not None else "env"
-    base_flat = _flat(base)
-
-    def changes(spec: TaskSpec) -> dict:
-        return {k: v for k, v in _flat(spec).items()
-                if not (isinstance(v, float) and math.isclose(v, base_flat.get(k, math.nan))
-                        or v == base_flat.get(k))}  # fmt: skip
 
     return SweepTask(
         task="env",
@@ -112,7 +115,7 @@ def declared_sweep_task(data: str, base: TaskSpec, env_id: str, seeds=None) -> S
             "reset": reset,
             "protocols": base.env.protocols,
         },  # fmt: skip
-        changes=changes,
+        changes=lambda spec: changed_fields(base, spec),
         protocol_seeds=tuple(tune.seeds) if tune is not None else tuple(seeds),
         forbidden=forbidden,
         max_steps=base.env.max_steps or (tune.max_steps if tune is not None else 300),
