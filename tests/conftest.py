@@ -45,3 +45,15 @@ class FakeClock:
     def perf_counter(self) -> float:
         self.reads += 1
         return (self.reads - 1) ** 2 * 1e-6
+
+
+def npz_keys(spec, **changes):
+    """A declaration read from gpi's episode files instead (its state keys
+    "observations", its action key "actions", and array observations standing for
+    them), with `changes` (`TaskSpec.replace`'s)."""
+    return spec.replace(
+        state=[{**p.to_dict(), "key": "observations"} for p in spec.state],
+        action={**spec.action.to_dict(), "key": "actions"},
+        env={**spec.env.to_dict(), "array_key": "observations"},
+        **changes,
+    )

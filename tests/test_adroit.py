@@ -239,6 +239,7 @@ def test_the_declared_door_acts_as_adroits_policy_and_runs_through_env(tmp_path)
     gives `gpi eval adroit`'s episodes."""
     from importlib import resources
 
+    from conftest import npz_keys
     from gpi.declared import fit_declared, save_declared
     from gpi.eval.harness import evaluate
     from gpi.spec import TaskSpec
@@ -249,9 +250,7 @@ def test_the_declared_door_acts_as_adroits_policy_and_runs_through_env(tmp_path)
     ref = AdroitGPI("door").fit(demos)
     with resources.as_file(resources.files("gpi.tasks.adroit") / "door.toml") as f:
         spec = TaskSpec.from_toml(f)
-    spec = spec.replace(state=[{**p.to_dict(), "key": "observations"} for p in spec.state],
-                        action={**spec.action.to_dict(), "key": "actions"},
-                        env={**spec.env.to_dict(), "array_key": "observations"})  # fmt: skip
+    spec = npz_keys(spec)
     save = tmp_path / "demos.npz"
     save_adroit_demos(demos, save)
     ctl = fit_declared(save, spec)

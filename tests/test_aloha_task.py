@@ -206,6 +206,7 @@ def test_the_declared_joint_policy_acts_as_alohas_and_runs_through_env(demo_dir,
     task's episodes (its seed rule) with the same outcomes as `gpi eval aloha`."""
     from importlib import resources
 
+    from conftest import npz_keys
     from gpi.data.gpi_npz import write_gpi_npz
     from gpi.declared import fit_declared, save_declared
     from gpi.spec import TaskSpec
@@ -217,8 +218,7 @@ def test_the_declared_joint_policy_acts_as_alohas_and_runs_through_env(demo_dir,
     ref = AlohaGPI("transfer-cube", cfg).fit(demos)
     with resources.as_file(resources.files("gpi.tasks.aloha") / "transfer_cube_joints.toml") as f:
         spec = TaskSpec.from_toml(f)
-    spec = spec.replace(state=[{**p.to_dict(), "key": "observations"} for p in spec.state],
-                        action={**spec.action.to_dict(), "key": "actions"})  # fmt: skip
+    spec = npz_keys(spec)
     from gpi.data.types import DemoSet
 
     npz = write_gpi_npz(DemoSet(demos.observations, demos.actions, "gpi-npz", "tc"),

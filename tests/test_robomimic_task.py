@@ -541,6 +541,7 @@ def test_the_shipped_lift_declaration_is_the_lift_preset(lift_file, tmp_path):
     ArmGPI with the `lift` preset, action for action."""
     from importlib import resources
 
+    from conftest import npz_keys
     from gpi.data import load_demos
     from gpi.data.gpi_npz import write_gpi_npz
     from gpi.data.types import DemoSet
@@ -552,9 +553,7 @@ def test_the_shipped_lift_declaration_is_the_lift_preset(lift_file, tmp_path):
     arm = ArmGPI("lift").fit(demos)
     with resources.as_file(resources.files("gpi.tasks.robomimic") / "lift.toml") as f:
         spec = TaskSpec.from_toml(f)
-    spec = spec.replace(state=[{**p.to_dict(), "key": "observations"} for p in spec.state],
-                        action={**spec.action.to_dict(), "key": "actions"},
-                        env={**spec.env.to_dict(), "array_key": "observations"})  # fmt: skip
+    spec = npz_keys(spec)
     npz = write_gpi_npz(DemoSet(demos.observations, demos.actions, "gpi-npz", "lift"),
                         tmp_path / "lift.npz")  # fmt: skip
     ctl = fit_declared(npz, spec)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import gpi
+from conftest import npz_keys
 from gpi.declared import DeclaredAdapter, Layout, fit_declared, load_declared, save_declared
 from gpi.spec import SpecError, TaskSpec, loads_toml
 
@@ -189,8 +190,7 @@ def test_the_object_frame_moves_the_action_with_the_object(tmp_path):
     for frame, equivariant in (("object", True), ("world", False)):
         # the npz reader names the state "observations"
         spec = _toy_spec(frame)
-        spec = spec.replace(state=[{**p.to_dict(), "key": "observations"} for p in spec.state],
-                            action={**spec.action.to_dict(), "key": "actions"})  # fmt: skip
+        spec = npz_keys(spec)
         ctl = fit_declared(data, spec)
         x = np.r_[0.2, -0.4, 0.1, 0.2, 0.7]
         phi, t = 1.1, np.array([0.5, -0.3])
@@ -207,9 +207,7 @@ def test_the_policy_acts_toward_the_demo_it_is_on(tmp_path):
     rng = np.random.default_rng(1)
     eps = _toy_demos(rng)
     spec = _toy_spec("object")
-    spec = spec.replace(state=[{**p.to_dict(), "key": "observations"} for p in spec.state],
-                        action={**spec.action.to_dict(), "key": "actions"}, k=1,
-                        projection="sample", stop_at_end=False)  # fmt: skip
+    spec = npz_keys(spec, k=1, projection="sample", stop_at_end=False)
     ctl = fit_declared(_write_npz(tmp_path, eps), spec)
     x = eps[2]["s"][10].astype(np.float32).astype(np.float64)  # as the file stores it
     np.testing.assert_allclose(ctl.act(x), eps[2]["a"][10], atol=1e-5)
