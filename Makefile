@@ -122,8 +122,10 @@ tune-pusht-declared: $(STAMP)
 # The benchmarks through their declarations (src/gpi/tasks/*/…toml), episode by episode
 # beside the committed results of the task commands: PushT from the zarr (dp, heldout; the
 # human demos, and the default policy with the generated set);
-# robomimic Can and ALOHA transfer-cube (joint frame, H = 100) from their demos converted
-# to LeRobot datasets (`make generate-robomimic`, `make generate-aloha` first), heldout;
+# robomimic Can (heldout) and Lift and Square (its first 20 seeds), ALOHA transfer-cube
+# (joint frame, H = 100; the preset's object frame through the MJCF kinematics) and
+# insertion (the preset), from their demos converted to LeRobot datasets (`make
+# generate-robomimic`, `make generate-aloha` first), heldout;
 # Adroit's four tasks from their first 100 expert demos (generated and cached on first
 # use): Door beside its committed file, the others beside `gpi eval adroit` in this run
 # (their committed files differ from the task command at 1 to 3 seeds, at the parent
@@ -147,12 +149,32 @@ declared-check: $(STAMP) aloha-env
 	  --out $(DC)/can.npz
 	$(VENV)/bin/gpi eval env:gpi_robomimic/Can-v0 --policy-file $(DC)/can.npz --protocol heldout \
 	  --out $(DC)/can_heldout.json --quiet
+	# Lift and Square: the first 20 heldout seeds
+	for tn in lift:Lift square:Square; do t=$${tn%%:*}; \
+	  $(VENV)/bin/gpi data convert $(ROBOMIMIC)/$${t}_scripted.hdf5 $(DC)/$${t}_lerobot --to lerobot \
+	    || exit 1; \
+	  $(VENV)/bin/gpi fit --data $(DC)/$${t}_lerobot --spec src/gpi/tasks/robomimic/$$t.toml \
+	    --out $(DC)/$$t.npz || exit 1; \
+	  $(VENV)/bin/gpi eval env:gpi_robomimic/$${tn#*:}-v0 --policy-file $(DC)/$$t.npz \
+	    --protocol heldout --seeds 200000:200020 --out $(DC)/$${t}_heldout20.json --quiet || exit 1; \
+	done
 	$(VENV)/bin/gpi data convert $(ALOHA)/transfer_cube_state $(DC)/tc_lerobot --to lerobot \
 	  --state-key observations/qpos --state-key observations/env_state
 	$(VENV)/bin/gpi fit --data $(DC)/tc_lerobot --spec src/gpi/tasks/aloha/transfer_cube_joints.toml \
 	  --out $(DC)/tc.npz
 	$(ALOHA_VENV)/bin/gpi eval env:gpi_aloha/TransferCube-v0 --policy-file $(DC)/tc.npz \
 	  --protocol heldout --out $(DC)/tc_heldout.json --quiet
+	# the preset's object frame through the MJCF model's kinematics (gym-aloha's: its venv)
+	$(ALOHA_VENV)/bin/gpi fit --data $(DC)/tc_lerobot --spec src/gpi/tasks/aloha/transfer_cube.toml \
+	  --out $(DC)/tc_object.npz
+	$(ALOHA_VENV)/bin/gpi eval env:gpi_aloha/TransferCube-v0 --policy-file $(DC)/tc_object.npz \
+	  --protocol heldout --out $(DC)/tc_object_heldout.json --quiet
+	$(VENV)/bin/gpi data convert $(ALOHA)/insertion_state $(DC)/ins_lerobot --to lerobot \
+	  --state-key observations/qpos --state-key observations/env_state
+	$(ALOHA_VENV)/bin/gpi fit --data $(DC)/ins_lerobot --spec src/gpi/tasks/aloha/insertion.toml \
+	  --out $(DC)/ins.npz
+	$(ALOHA_VENV)/bin/gpi eval env:gpi_aloha/Insertion-v0 --policy-file $(DC)/ins.npz \
+	  --protocol heldout --out $(DC)/ins_heldout.json --quiet
 	for tn in door:Door hammer:Hammer pen:Pen relocate:Relocate; do t=$${tn%%:*}; \
 	  $(PY) -c "from gpi.tasks.adroit.generate import default_adroit_demos, save_adroit_demos; \
 	    save_adroit_demos(default_adroit_demos('$$t', 100, progress=False), '$(DC)/$${t}_demos.npz')" \
@@ -172,8 +194,15 @@ declared-check: $(STAMP) aloha-env
 	  --pair pusht-default-heldout $(DC)/pusht_default_heldout.json \
 	    results/pusht_state_generated_heldout.json \
 	  --pair robomimic-can-heldout $(DC)/can_heldout.json results/robomimic_can_gpi.json \
+	  --pair robomimic-lift-heldout-20 $(DC)/lift_heldout20.json results/robomimic_lift_gpi.json \
+	  --pair robomimic-square-heldout-20 $(DC)/square_heldout20.json \
+	    results/robomimic_square_gpi.json \
 	  --pair aloha-transfer-cube-joints-heldout $(DC)/tc_heldout.json \
 	    results/aloha_transfer_cube_state_h100.json \
+	  --pair aloha-transfer-cube-object-heldout $(DC)/tc_object_heldout.json \
+	    results/aloha_transfer_cube_state.json \
+	  --pair aloha-insertion-object-heldout $(DC)/ins_heldout.json \
+	    results/aloha_insertion_state.json \
 	  --pair adroit-door-100-demos $(DC)/door_eval.json results/adroit_door_100.json \
 	  --pair adroit-hammer-vs-task $(DC)/hammer_eval.json $(DC)/hammer_task.json \
 	  --pair adroit-pen-vs-task $(DC)/pen_eval.json $(DC)/pen_task.json \

@@ -38,7 +38,7 @@ def _closing_step(commands: np.ndarray) -> int:
 def test_grasp_point_contacts_and_the_hold_switch_read_from_a_demo(demos):
     kin = AlohaKinematics("transfer-cube")
     x, a = demos.observations[0], demos.actions[0]
-    P, _ = kin.grasp_poses(x[:, :14])
+    P, _ = kin.site_poses(x[:, :14])
     t = _closing_step(a[:, 13])
     # the site between the fingertips is where the cube sits once grasped
     assert np.linalg.norm(P[t + 30, 1] - x[t + 30, 14:17]) < 0.015
@@ -56,9 +56,9 @@ def test_ik_brings_the_grasp_point_to_the_demos_target_pose(demos):
     kin = AlohaKinematics("transfer-cube")
     x, a = demos.observations[1], demos.actions[1]
     for t in (20, 100, 200, 300):
-        goal_p, goal_R = kin.grasp_poses(a[t])
+        goal_p, goal_R = kin.site_poses(a[t])
         joints = kin.solve(x[t, :14], goal_p, goal_R)
-        p, R = kin.grasp_poses(joints)
+        p, R = kin.site_poses(joints)
         assert np.abs(p - goal_p).max() < 5e-4
         assert np.abs(R - goal_R).max() < 5e-3
         assert np.all(joints[:6] >= kin.lower[0]) and np.all(joints[:6] <= kin.upper[0])

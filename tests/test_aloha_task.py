@@ -198,10 +198,14 @@ def test_pixel_policy_runs_through_the_harness_from_an_encoder_checkpoint(demo_d
                  progress=False, workers=1)  # fmt: skip
 
 
-def test_the_declared_joint_policy_acts_as_alohas_and_runs_through_env(demo_dir, tmp_path):
-    """ALOHA's joint-frame policy as a declaration (gpi/tasks/aloha/transfer_cube_joints
-    .toml: joints and grippers driven by absolute targets, a metric term over both
-    arms, the cube's pose ranking demos, H = 100): the same actions as AlohaGPI on the
+@pytest.mark.parametrize("toml, frame", [("transfer_cube_joints.toml", "joints"),
+                                         ("transfer_cube.toml", "object")])  # fmt: skip
+def test_the_declared_policy_acts_as_alohas_and_runs_through_env(demo_dir, tmp_path, toml,
+                                                                 frame):  # fmt: skip
+    """ALOHA's transfer-cube policies as declarations (gpi/tasks/aloha/*.toml: joints and
+    grippers driven by absolute targets, a metric term over both arms, the cube's pose
+    ranking demos, H = 100; transfer_cube.toml: the preset's object frame through the
+    MJCF model's kinematics, `[frame.kinematics]`): the same actions as AlohaGPI on the
     same demos, step after step; and `gpi eval env:gpi_aloha/TransferCube-v0` plays the
     task's episodes (its seed rule) with the same outcomes as `gpi eval aloha`."""
     from importlib import resources
@@ -214,9 +218,9 @@ def test_the_declared_joint_policy_acts_as_alohas_and_runs_through_env(demo_dir,
     from gpi.tasks.aloha.runner import load_aloha_demos
 
     demos, _ = load_aloha_demos("transfer-cube", demo_dir[0])
-    cfg = with_overrides("transfer-cube", {"frame": "joints"})
+    cfg = with_overrides("transfer-cube", {"frame": frame})
     ref = AlohaGPI("transfer-cube", cfg).fit(demos)
-    with resources.as_file(resources.files("gpi.tasks.aloha") / "transfer_cube_joints.toml") as f:
+    with resources.as_file(resources.files("gpi.tasks.aloha") / toml) as f:
         spec = TaskSpec.from_toml(f)
     spec = npz_keys(spec)
     from gpi.data.types import DemoSet
@@ -224,6 +228,9 @@ def test_the_declared_joint_policy_acts_as_alohas_and_runs_through_env(demo_dir,
     npz = write_gpi_npz(DemoSet(demos.observations, demos.actions, "gpi-npz", "tc"),
                         tmp_path / "tc.npz")  # fmt: skip
     ctl = fit_declared(npz, spec)
+    if frame == "object":  # the hold phases read from the demos, through the declared model
+        np.testing.assert_array_equal(ctl.adapter_.kinematic.hold, ref.adapter_.hold)
+        assert ref.adapter_.hold.any()
     X = np.concatenate(demos.observations)
     ctl.reset(seed=1)
     ref.reset(seed=1)
@@ -235,9 +242,71 @@ def test_the_declared_joint_policy_acts_as_alohas_and_runs_through_env(demo_dir,
                 "render": False}  # fmt: skip
     mine = evaluate("env", spec_env, (300000, 300002), max_steps=60, progress=False, workers=1)
     theirs = evaluate("aloha", {"task": "transfer-cube", "demos": str(demo_dir[0]),
-                                "config": {"frame": "joints"}},
+                                "config": {"frame": frame}},
                       (300000, 300002), max_steps=60, progress=False, workers=1)  # fmt: skip
     keys = ("seed", "success", "steps", "max_reward")
     assert [{k: e[k] for k in keys} for e in mine["per_episode"]] == [
         {k: e[k] for k in keys} for e in theirs["per_episode"]
     ]
+
+
+def test_a_kinematics_declaration_names_what_the_model_lacks(tmp_path):
+    """A wrong site, joint, body or model file in `[frame.kinematics]` is refused with
+    the name it could not find, when the policy is built."""
+    from importlib import resources
+
+    from gpi.declared import DeclaredAdapter, Layout
+    from gpi.spec import SpecError, TaskSpec
+
+    with resources.as_file(resources.files("gpi.tasks.aloha") / "transfer_cube.toml") as f:
+        spec = TaskSpec.from_toml(f)
+    layout = Layout.of(spec, {"left_arm": 6, "left_gripper": 1, "right_arm": 6,
+                              "right_gripper": 1, "cube": 7})  # fmt: skip
+    DeclaredAdapter(spec, layout)  # the shipped one builds
+    kin = spec.frame.kinematics.to_dict()
+
+    def with_kin(**changes):
+        frame = {**spec.frame.to_dict(), "kinematics": {**kin, **changes}}
+        return spec.replace(frame=frame)
+
+    chain = dict(kin["chain"][0])
+    for changes, match in (
+        ({"chain": [{**chain, "site": "no_site"}, kin["chain"][1]]}, "no site named 'no_site'"),
+        ({"chain": [{**chain, "joints": ["x"] * 6}, kin["chain"][1]]}, "no joint named 'x'"),
+        ({"bodies": {"cube": "nobox"}}, "no body named 'nobox'"),
+        ({"mjcf": "gym_aloha:assets/none.xml"}, "no model file"),
+        ({"mjcf": "no_such_package:a.xml"}, "package 'no_such_package' is not installed"),
+        ({"chain": [{**chain, "joints": chain["joints"][:5]}, kin["chain"][1]]},
+         "5 joint names for the part's 6 coordinates"),
+    ):
+        with pytest.raises(SpecError, match=match):
+            DeclaredAdapter(with_kin(**changes), layout)
+
+
+def test_the_insertion_declaration_acts_as_alohas_preset(tmp_path):
+    """insertion.toml (two objects; the left arm in the socket's frame, the right in
+    the peg's) gives AlohaGPI's insertion preset actions bit for bit, hold phases
+    included, on the same demos."""
+    from importlib import resources
+
+    from conftest import npz_keys
+    from gpi.data.gpi_npz import write_gpi_npz
+    from gpi.data.types import DemoSet
+    from gpi.declared import fit_declared
+    from gpi.spec import TaskSpec
+
+    out = tmp_path / "ins"
+    generate_aloha_demos("insertion", out, (GEN, GEN + 12), n_keep=4, cameras=(), progress=False)
+    demos, _ = load_aloha_demos("insertion", out)
+    with resources.as_file(resources.files("gpi.tasks.aloha") / "insertion.toml") as f:
+        spec = npz_keys(TaskSpec.from_toml(f))
+    npz = write_gpi_npz(DemoSet(demos.observations, demos.actions, "gpi-npz", "ins"),
+                        tmp_path / "ins.npz")  # fmt: skip
+    ctl, ref = fit_declared(npz, spec), AlohaGPI("insertion").fit(demos)
+    np.testing.assert_array_equal(ctl.adapter_.kinematic.hold, ref.adapter_.hold)
+    assert ref.adapter_.hold[:, 0].any() and ref.adapter_.hold[:, 1].any()
+    X = np.concatenate(demos.observations)
+    ctl.reset(seed=3)
+    ref.reset(seed=3)
+    for t in np.random.default_rng(1).choice(len(X), 30, replace=False):
+        np.testing.assert_array_equal(ctl.act(X[t]), ref.act(X[t]))

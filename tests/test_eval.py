@@ -339,6 +339,43 @@ def test_no_runner_has_its_own_step_loop():
         assert not loops and ("run_episodes" in calls or "run_batch" in calls), task
 
 
+def test_every_runner_has_a_typed_run_spec_that_refuses_unknown_fields():
+    """Each registered runner declares its run spec (a RunSpec dataclass, not a dict):
+    a misspelt field is refused before any work, naming it; a spec round-trips through
+    JSON (what workers and Ray receive), lists as tuples."""
+    import dataclasses
+    import importlib
+    import json
+
+    from gpi.eval.episodes import RunSpec
+    from gpi.eval.harness import RUNNERS, evaluate
+
+    required = {"pusht": {"config": {}}, "env": {"policy_file": "p.npz"},
+                "aloha": {"task": "transfer-cube"}, "robomimic": {"task": "lift"},
+                "adroit": {"task": "door"},
+                "maze": {"maze": "umaze", "demos": "d.npz"}}  # fmt: skip
+    for task, where in RUNNERS.items():
+        module, name = where.split(":")
+        cls = getattr(importlib.import_module(module), name)
+        assert cls.Spec is not RunSpec and issubclass(cls.Spec, RunSpec), task
+        assert dataclasses.is_dataclass(cls.Spec), task
+        with pytest.raises(ValueError, match=r"unknown field\(s\) \['demo_epsiodes'\]"):
+            cls.Spec.of({**required.get(task, {}), "demo_epsiodes": [1]})
+        spec = cls.Spec.of(required.get(task, {}))
+        assert cls.Spec.of(json.loads(json.dumps(spec.to_dict()))) == spec, task
+    with pytest.raises(ValueError, match=r"unknown field\(s\) \['confg'\] for PushTRun"):
+        evaluate("pusht", {"confg": {}}, (0, 1), progress=False)
+    from gpi.tasks.pusht.runner import PushTRun
+
+    run = PushTRun.of({"config": {}, "demo_episodes": [0, 2], "record": ["states"]})
+    assert run.demo_episodes == (0, 2) and run.to_dict()["record"] == ["states"]
+    for bad, match in (({"reset": "gym"}, r"reset: expected one of \('dp', 'env'\), got"),
+                       ({"envs": 0}, r"envs: expected >= 1 environments, got 0"),
+                       ({}, r"a config \(PushTConfig fields\) or a policy_file")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            PushTRun.of({"config": {}, **bad} if bad else bad)
+
+
 # loops that step an env with a policy's or expert's actions outside the one episode
 # loop, each with why it is not an evaluation
 _STEP_LOOPS_ALLOWED = {

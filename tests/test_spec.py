@@ -429,3 +429,54 @@ def test_n_rows_reads_the_batch_size_where_observe_reads_the_state(pusht_declare
     assert a.n_rows({"obs": np.zeros(5)}) == 1 and a.n_rows(np.zeros((3, 5))) == 3
     X, single = a.observe({"obs": np.zeros((4, 5))})
     assert X.shape == (4, 5) and not single
+
+
+def _arm_spec(**kin) -> dict:
+    """One arm (joints + gripper) and a cube, the arm in the cube's frame through a
+    model's kinematics."""
+    chain = {"part": "arm", "joints": ["j0", "j1"], "site": "tip", "object": "cube",
+             "gripper": "grip", "fingers": ["f"], "finger_closed": [0.0],
+             "finger_open": [1.0], "finger_geoms": ["g"]}  # fmt: skip
+    k = {"mjcf": "robot.xml", "bodies": {"cube": "box"}, "chain": [chain]}
+    for key, v in kin.items():
+        (chain if key in chain else k)[key] = v
+    return {"state": [{"name": "arm", "index": [0, 1], "kind": "joints"},
+                      {"name": "grip", "index": [2], "kind": "gripper"},
+                      {"name": "cube", "index": "3-9", "kind": "pose3d"}],
+            "action": {"drives": ["arm", "grip"]},
+            "frame": {"kind": "object", "kinematics": k}}  # fmt: skip
+
+
+def test_a_kinematics_declaration_round_trips_and_checks_its_fields():
+    """`[frame.kinematics]` (joints moved in the object's frame through an MJCF model)
+    reads, writes and names each wrong field; no model is opened to check them."""
+    spec = TaskSpec.from_dict(_arm_spec())
+    assert TaskSpec.from_dict(loads_toml(spec.to_toml())) == spec
+    assert spec.frame.kinematics.chain[0].site == "tip"
+    for changes, message in (
+        ({"object": "arm", "bodies": {"cube": "box", "arm": "b"}},
+         r"chain\[arm\].object: expected a pose3d part, got 'arm \(joints\)'"),
+        ({"part": "grip"}, r"chain\[grip\].part: expected a joints part"),
+        ({"gripper": "nope"}, r"chain\[arm\].gripper: names no state part"),
+        ({"bodies": {}}, r"frame.kinematics.bodies: no body for the object 'cube' \(chain 'arm'\)"),
+        ({"finger_open": [1.0, 2.0]}, r"finger_open: one value per finger joint \(1\)"),
+        ({"iterations": 0}, r"frame.kinematics.iterations: expected an integer >= 1, got 0"),
+        ({"damping": -1}, r"frame.kinematics.damping: expected a number > 0, got -1"),
+        ({"chain": []}, r"frame.kinematics.chain: expected at least one chain"),
+        ({"joints": "j0"}, r"chain\[arm\].joints: expected a list of names, got 'j0'"),
+        ({"site": 3}, r"frame.kinematics.chain.site: expected a non-empty string, got 3"),
+    ):
+        with pytest.raises(SpecError, match=message):
+            TaskSpec.from_dict(_arm_spec(**changes))
+    d = _arm_spec()
+    d["action"]["kind"] = "delta"
+    with pytest.raises(SpecError, match=r"action.kind: frame.kinematics gives joint targets"):
+        TaskSpec.from_dict(d)
+    d = _arm_spec()
+    d["frame"]["object"] = "cube"
+    with pytest.raises(SpecError, match=r"frame.object: not with frame.kinematics"):
+        TaskSpec.from_dict(d)
+    d = _arm_spec()
+    d["action"]["drives"] = ["grip"]
+    with pytest.raises(SpecError, match=r"chain\[arm\].part: the chain's joints are driven"):
+        TaskSpec.from_dict(d)

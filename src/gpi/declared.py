@@ -42,6 +42,7 @@ from gpi.frames import (
     se2_to_frame,
     to_frame,
 )
+from gpi.kinematics import Chain, KinematicFrame, MujocoChains
 from gpi.metrics import (
     Angle,
     AxialAngle,
@@ -53,6 +54,7 @@ from gpi.metrics import (
     parse_metric_spec,
 )
 from gpi.policy import GPIPolicy
+from gpi.policy_file import read_policy_metadata
 from gpi.registry import load_task_policy_file, task_of_policy_file
 from gpi.spec import NONE, SpecError, TaskSpec, TermDecl
 
@@ -65,6 +67,7 @@ __all__ = [
     "fit_episodes",
     "load",
     "load_declared",
+    "read_declaration",
     "controller_of",
     "read_dataset",
     "read_parts",
@@ -312,12 +315,15 @@ class DeclaredAdapter(Adapter):
         self.actuated = np.asarray(cols, np.int64)  # per action coordinate (−1: none)
         self.driven = self.actuated >= 0
         f = spec.frame
-        self.object_frame = f.kind == "object" and f.distance
+        # joints moved through the model's kinematics (`gpi.kinematics`; ALOHA's arms)
+        self.kinematic = None if f.kinematics is None else self._kinematic_frame(f)
+        self.object_frame = f.kind == "object" and f.distance and self.kinematic is None
         # the attraction alone in the object's frame, hold phases included (robomimic's)
-        self.attraction_frame = f.kind == "object" and not f.distance
-        self.needs_query = bool(self.pose_parts) or self.attraction_frame
+        self.attraction_frame = f.kind == "object" and not f.distance and self.kinematic is None
+        self.needs_query = (bool(self.pose_parts) or self.attraction_frame
+                            or self.kinematic is not None)  # fmt: skip
         self.hold_ = None
-        if f.kind == "object":
+        if f.kind == "object" and self.kinematic is None:
             robot = spec.part(f.robot)
             self.robot = layout.idx(f.robot)[: 3 if robot.kind == "pose3d" else None]
             obj = spec.part(f.object)
@@ -347,6 +353,36 @@ class DeclaredAdapter(Adapter):
             if b is not None and b.size != self.actuated.size:
                 raise SpecError(f"action.{name}: {b.size} bounds for {self.actuated.size} "
                                 "action coordinates")  # fmt: skip
+
+    def _kinematic_frame(self, f):
+        """The declared chains on their MJCF model, as raw-state coordinates."""
+        k, layout = f.kinematics, self.layout
+        objects = [p.name for p in self.spec.state if any(c.object == p.name for c in k.chain)]
+        chains = []
+        for c in k.chain:
+            idx = layout.idx(c.part)
+            if idx.size != len(c.joints):
+                raise SpecError(f"frame.kinematics.chain[{c.part}].joints: {len(c.joints)} "
+                                f"joint names for the part's {idx.size} coordinates")  # fmt: skip
+            grip = None
+            if c.gripper is not None:
+                g = layout.idx(c.gripper)
+                if g.size != 1:
+                    raise SpecError(f"frame.kinematics.chain[{c.part}].gripper: {c.gripper!r} "
+                                    f"has {g.size} coordinates, expected 1")  # fmt: skip
+                grip = int(g[0])
+            chains.append(Chain(c.joints, tuple(int(i) for i in idx), c.site, grip, c.fingers,
+                                c.finger_closed, c.finger_open, c.finger_geoms))  # fmt: skip
+        try:
+            kin = MujocoChains(k.mjcf, chains,
+                               [(k.bodies[o], int(layout.idx(o)[0])) for o in objects],
+                               damping=k.damping, iterations=k.iterations,
+                               rotation_length=k.rotation_length, max_step=k.max_step)  # fmt: skip
+        except ValueError as e:
+            raise SpecError(str(e)) from None
+        return KinematicFrame(kin, [objects.index(c.object) for c in k.chain], f.kind,
+                              self.spec.gpi, close_below=k.close_below,
+                              hold_radius=k.hold_radius)  # fmt: skip
 
     # observations → raw state
     def _first_key(self, arrays: dict) -> str:
@@ -420,6 +456,14 @@ class DeclaredAdapter(Adapter):
         the grasp coordinate of the demo's command closed (> 0) with the object within
         grasp_radius of the robot part."""
         f = self.spec.frame
+        if self.kinematic is not None:  # site poses and hold phases, per demo state
+            d = policy.demos_
+            X = np.asarray(d.states, np.float64)
+            cols = self.actuated[self.driven]
+            targets = X.copy()
+            targets[:, cols] = X[:, cols] + np.asarray(d.actions, np.float64)[:, self.driven]
+            self.kinematic.prepare(X, targets, d.starts, d.ends)
+            return
         if not self.attraction_frame or f.grasp_action is None:
             self.hold_ = None
             return
@@ -522,6 +566,11 @@ class DeclaredAdapter(Adapter):
         if self.spec.action.kind == "target":
             w = w.copy()
             w[..., self.driven] = X[..., self.actuated[self.driven]] + w[..., self.driven]
+        if self.kinematic is not None:  # the chains' joints from their sites' motion (IK)
+            cols = self.actuated[self.driven]
+            command = X.copy()
+            command[:, cols] = w[:, self.driven]
+            w[:, self.driven] = self.kinematic.solve(X, command, runtime)[:, cols]
         if self.low is not None or self.high is not None:
             w = np.clip(w, self.low, self.high)
         return w
@@ -720,15 +769,28 @@ def load_declared(path: str | os.PathLike) -> tuple[GPIPolicy, TaskSpec, Declare
     return (policy, *_declared_parts(policy, path))
 
 
-def _declared_parts(policy: GPIPolicy, path) -> tuple[TaskSpec, DeclaredAdapter]:
-    """The declaration and adapter a loaded policy carries (`path`: for the errors)."""
-    meta = policy.metadata_
+def read_declaration(path: str | os.PathLike) -> TaskSpec:
+    """The declaration a declared task's policy file carries, read without fitting its
+    adapter (no kinematics, no hold phases): what `gpi eval env:` needs before its run."""
+    return _declaration(read_policy_metadata(path), path)
+
+
+def _declaration(meta: dict, path) -> TaskSpec:
     if meta.get("kind") != POLICY_KIND or "spec" not in meta:
         raise ValueError(f"{path}: not a policy file of a declared task (`gpi fit --data "
                          f"D [--spec S.toml]`); its metadata kind is "
                          f"{meta.get('kind')!r}")  # fmt: skip
     try:
-        spec = TaskSpec.from_dict(meta["spec"])
+        return TaskSpec.from_dict(meta["spec"])
+    except (SpecError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: field 'spec': {e}") from None
+
+
+def _declared_parts(policy: GPIPolicy, path) -> tuple[TaskSpec, DeclaredAdapter]:
+    """The declaration and adapter a loaded policy carries (`path`: for the errors)."""
+    meta = policy.metadata_
+    spec = _declaration(meta, path)
+    try:
         layout = Layout.of(spec, meta["widths"])
     except (SpecError, KeyError, TypeError) as e:
         raise ValueError(f"{path}: field 'spec': {e}") from None

@@ -17,7 +17,7 @@ from gpi.demos import Demos, actuated_to_list
 from gpi.io import read_npz, write_npz
 from gpi.metrics import as_state_metric, metric_from_dict, user_metric_names
 
-__all__ = ["FORMAT", "load_policy", "save_policy"]
+__all__ = ["FORMAT", "load_policy", "read_policy_metadata", "save_policy"]
 
 FORMAT = "gpi-policy/1"
 
@@ -94,6 +94,16 @@ def load_policy(cls, path: str | os.PathLike):
     policy._tabulate_tangents()
     policy.metadata_ = meta.get("metadata", {})
     return policy
+
+
+def read_policy_metadata(path: str | os.PathLike) -> dict:
+    """The metadata a policy file carries (`save_policy`'s `metadata`), the file checked
+    as `load_policy` checks it, without building the policy."""
+    _, meta = _read_policy_file(path)
+    out = meta.get("metadata", {})
+    if not isinstance(out, dict):
+        raise _field(path, "metadata", f"expected a JSON object, got {type(out).__name__}")
+    return out
 
 
 def _field(path, name: str, problem: str) -> ValueError:

@@ -44,7 +44,9 @@ __all__ = [
     "TRANSFORMS",
     "ActionDecl",
     "EnvDecl",
+    "ChainDecl",
     "FrameDecl",
+    "KinematicsDecl",
     "Part",
     "SpecError",
     "SuccessDecl",
@@ -282,6 +284,124 @@ class ActionDecl:
         return d
 
 
+def _names(name: str, v: Any, empty: bool = True) -> tuple[str, ...]:
+    if isinstance(v, str) or not isinstance(v, (list, tuple)) or (not v and not empty) or any(
+        not isinstance(x, str) or not x for x in v
+    ):
+        raise _fail(name, "expected a list of names", v)
+    return tuple(v)
+
+
+@dataclass(frozen=True)
+class ChainDecl:
+    """One arm in the kinematics: the joints `part` (its coordinates are the MJCF
+    `joints`, in order), the `site` its motion moves (the grasp point), the pose3d
+    `object` part it approaches, and its `gripper` part (0 closed … 1 open) with the
+    MJCF `fingers` joints set from it (closed + g · (open − closed)) and the
+    `finger_geoms` whose contacts with the object count as touching it."""
+
+    part: str = ""
+    joints: tuple[str, ...] = ()
+    site: str = ""
+    object: str = ""
+    gripper: str | None = None
+    fingers: tuple[str, ...] = ()
+    finger_closed: tuple[float, ...] = ()
+    finger_open: tuple[float, ...] = ()
+    finger_geoms: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        for name in ("part", "site", "object"):
+            _str(f"frame.kinematics.chain.{name}", getattr(self, name))
+        where = f"frame.kinematics.chain[{self.part}]"
+        object.__setattr__(self, "joints", _names(f"{where}.joints", self.joints, False))
+        if self.gripper is not None:
+            _str(f"{where}.gripper", self.gripper)
+        for name in ("fingers", "finger_geoms"):
+            object.__setattr__(self, name, _names(f"{where}.{name}", getattr(self, name)))
+        for name in ("finger_closed", "finger_open"):
+            v = getattr(self, name)
+            if not isinstance(v, (list, tuple)):
+                raise _fail(f"{where}.{name}", "expected a list of numbers", v)
+            v = tuple(_number(f"{where}.{name}", x) for x in v)
+            if len(v) != len(self.fingers):
+                raise _fail(f"{where}.{name}", f"one value per finger joint "
+                            f"({len(self.fingers)})", list(v))  # fmt: skip
+            object.__setattr__(self, name, v)
+        if self.fingers and self.gripper is None:
+            raise _fail(f"{where}.fingers", "finger joints are set from a gripper part; "
+                        "name it (gripper)", list(self.fingers))  # fmt: skip
+
+    def to_dict(self) -> dict:
+        d: dict = {"part": self.part, "joints": list(self.joints), "site": self.site,
+                   "object": self.object}  # fmt: skip
+        if self.gripper is not None:
+            d["gripper"] = self.gripper
+        for k in ("fingers", "finger_closed", "finger_open", "finger_geoms"):
+            if getattr(self, k):
+                d[k] = list(getattr(self, k))
+        return d
+
+
+@dataclass(frozen=True)
+class KinematicsDecl:
+    """Robot parts given as joints, moved in their objects' frames through an MJCF
+    model (`gpi.kinematics`): `mjcf`, a file or "package:path/in/package"; one `chain`
+    per arm; `bodies`, the MJCF body (with a free joint) of each object part; the
+    damped-least-squares IK's `damping`, `iterations`, `rotation_length` (m per rad of
+    orientation error) and `max_step` (rad per iteration); a chain holds its object
+    from the step its gripper command falls below `close_below` with the object
+    within `hold_radius` of its site and in contact, until it opens."""
+
+    mjcf: str = ""
+    chain: tuple[ChainDecl, ...] = ()
+    bodies: dict = field(default_factory=dict)
+    damping: float = 0.01
+    iterations: int = 3
+    rotation_length: float = 0.1
+    max_step: float = 0.2
+    close_below: float = 0.5
+    hold_radius: float = 0.05
+
+    def __post_init__(self):
+        _str("frame.kinematics.mjcf", self.mjcf)
+        chains = tuple(
+            c if isinstance(c, ChainDecl)
+            else _build("frame.kinematics.chain", ChainDecl,
+                        _table("frame.kinematics.chain", c))  # fmt: skip
+            for c in _list("frame.kinematics.chain", self.chain)
+        )
+        if not chains:
+            raise SpecError("frame.kinematics.chain: expected at least one chain, got none")
+        object.__setattr__(self, "chain", chains)
+        bodies = _table("frame.kinematics.bodies", self.bodies)
+        for k, v in bodies.items():
+            _str(f"frame.kinematics.bodies.{k}", v)
+        for c in chains:
+            if c.object not in bodies:
+                raise _fail("frame.kinematics.bodies", f"no body for the object {c.object!r} "
+                            f"(chain {c.part!r})", dict(bodies))  # fmt: skip
+        object.__setattr__(self, "bodies", dict(bodies))
+        it = self.iterations
+        if isinstance(it, bool) or not isinstance(it, int) or it < 1:
+            raise _fail("frame.kinematics.iterations", "expected an integer >= 1", it)
+        for name in ("damping", "rotation_length", "max_step", "hold_radius"):
+            object.__setattr__(self, name, _number(f"frame.kinematics.{name}",
+                                                   getattr(self, name), True))  # fmt: skip
+        object.__setattr__(self, "close_below",
+                           _number("frame.kinematics.close_below", self.close_below))  # fmt: skip
+
+    def to_dict(self) -> dict:
+        d: dict = {"mjcf": self.mjcf, "bodies": dict(self.bodies)}
+        defaults = KinematicsDecl.__dataclass_fields__
+        for k in ("damping", "iterations", "rotation_length", "max_step", "close_below",
+                  "hold_radius"):  # fmt: skip
+            if getattr(self, k) != defaults[k].default:
+                d[k] = getattr(self, k)
+        d["chain"] = [c.to_dict() for c in self.chain]
+        return d
+
+
 @dataclass(frozen=True)
 class FrameDecl:
     """Where the robot part is measured: "world", or "object": the `robot` part (a
@@ -297,7 +417,12 @@ class FrameDecl:
     approaches it, and onto κ's object position while κ holds it. Holding is read
     from the demos (`gpi.frames.hold_phases`): from the step the action coordinate
     `grasp_action` commands a close (> 0) with the object within `grasp_radius` of
-    the robot part, until it opens."""
+    the robot part, until it opens.
+
+    `kinematics` (`KinematicsDecl`): the robot parts are joints, and each arm's site
+    moves in the frame of the object its chain names ("object"; "world": in world
+    coordinates), mapped to joint targets by the MJCF model's IK; `object` and `robot`
+    are then not given (ALOHA's arms)."""
 
     kind: str = "world"
     object: str | None = None
@@ -306,12 +431,23 @@ class FrameDecl:
     distance: bool = True
     grasp_action: int | None = None
     grasp_radius: float | None = None
+    kinematics: KinematicsDecl | None = None
 
     def __post_init__(self):
         _str("frame.kind", self.kind, FRAME_KINDS)
         for name in ("rotation", "distance"):
             if not isinstance(getattr(self, name), bool):
                 raise _fail(f"frame.{name}", "expected true or false", getattr(self, name))
+        if self.kinematics is not None:
+            k = self.kinematics
+            if not isinstance(k, KinematicsDecl):
+                k = _build("frame.kinematics", KinematicsDecl, _table("frame.kinematics", k))
+                object.__setattr__(self, "kinematics", k)
+            for name in ("object", "robot", "grasp_action", "grasp_radius"):
+                if getattr(self, name) is not None:
+                    raise _fail(f"frame.{name}", "not with frame.kinematics (each chain names "
+                                "its part and object)", getattr(self, name))  # fmt: skip
+            return
         g = self.grasp_action
         if g is not None and (isinstance(g, bool) or not isinstance(g, int) or g < 0):
             raise _fail("frame.grasp_action", "expected an action coordinate index >= 0", g)
@@ -343,6 +479,8 @@ class FrameDecl:
         for k in ("grasp_action", "grasp_radius"):
             if getattr(self, k) is not None:
                 d[k] = getattr(self, k)
+        if self.kinematics is not None:
+            d["kinematics"] = self.kinematics.to_dict()
         return d
 
 
@@ -586,7 +724,9 @@ class TaskSpec:
                 raise _fail(f"metric[{t.part}].coords", f"a {p.kind} part offers {allowed}",
                             t.coords)  # fmt: skip
         f = self.frame
-        if f.kind == "object":
+        if f.kinematics is not None:
+            self._check_kinematics(by_name, driven)
+        elif f.kind == "object":
             if f.object not in by_name:
                 raise _fail("frame.object", f"names no state part ({sorted(by_name)})", f.object)
             obj = by_name[f.object]
@@ -605,6 +745,41 @@ class TaskSpec:
                 raise _fail("frame.robot", "the object frame's robot part is one the action "
                             f"drives ({driven})", robot)  # fmt: skip
             object.__setattr__(self, "frame", _replace(f, robot=robot))
+
+    def _check_kinematics(self, by_name: dict, driven: list) -> None:
+        k = self.frame.kinematics
+        if self.action.kind != "target":
+            raise _fail("action.kind", "frame.kinematics gives joint targets: 'target'",
+                        self.action.kind)  # fmt: skip
+        if self.standardize:
+            raise SpecError("standardize: not with frame.kinematics (the model reads the "
+                            "joints as they are)")  # fmt: skip
+        seen = set()
+        for c in k.chain:
+            where = f"frame.kinematics.chain[{c.part}]"
+            for field_, want in (("part", ("joints",)), ("object", ("pose3d",)),
+                                 ("gripper", ("gripper",))):  # fmt: skip
+                name = getattr(c, field_)
+                if name is None:
+                    continue
+                if name not in by_name:
+                    raise _fail(f"{where}.{field_}", f"names no state part ({sorted(by_name)})",
+                                name)  # fmt: skip
+                if by_name[name].kind not in want:
+                    raise _fail(f"{where}.{field_}", f"expected a {want[0]} part",
+                                f"{name} ({by_name[name].kind})")  # fmt: skip
+            if c.part in seen:
+                raise _fail("frame.kinematics.chain", "a joints part has two chains", c.part)
+            seen.add(c.part)
+            if c.part not in driven:
+                raise _fail(f"{where}.part", f"the chain's joints are driven by the action "
+                            f"({driven})", c.part)  # fmt: skip
+            if by_name[c.object].quat_order != "wxyz":
+                raise _fail(f"{where}.object", "the kinematics read wxyz quaternions "
+                            "(quat_order)", by_name[c.object].quat_order)  # fmt: skip
+        for name in k.bodies:
+            if name not in by_name or by_name[name].kind != "pose3d":
+                raise _fail("frame.kinematics.bodies", "keys are pose3d state parts", name)
 
     # -- reading and writing -----------------------------------------------------------
     @classmethod
@@ -681,7 +856,7 @@ class TaskSpec:
 
 
 def _list(name: str, v: Any) -> tuple:
-    if isinstance(v, (Part, TermDecl, dict)):
+    if isinstance(v, (Part, TermDecl, ChainDecl, dict)):
         v = [v]
     if not isinstance(v, (list, tuple)):
         raise _fail(name, "expected a list of tables", v)

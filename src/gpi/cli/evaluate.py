@@ -9,7 +9,7 @@ import argparse
 
 from gpi.cli.common import add_seed_arguments, at_least_one, check_out, executor_options, require
 from gpi.cli.runs import add_vector_run_arguments, add_viz_arguments, evaluate_and_write
-from gpi.declared import load_declared
+from gpi.declared import read_declaration
 from gpi.eval.gym_env import env_protocols
 from gpi.eval.protocols import resolve_seeds
 from gpi.eval.viz import RECORDING_SUFFIX
@@ -46,7 +46,7 @@ def _parser_eval_env(esub) -> None:
 def _cmd_eval_env(args: argparse.Namespace) -> int:
     require("eval env", ("gymnasium",), "pusht")
     check_out(args.out)
-    _, decl, _ = load_declared(args.policy_file)
+    decl = read_declaration(args.policy_file)  # the runner builds the policy, once
     env_id = args.env_id or decl.env.id
     if not env_id:
         raise ValueError("env: give env:ENV_ID (the declaration names no env.id)")

@@ -23,9 +23,9 @@ running env queried its policy; `per_query_us`: the same per running env;
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
@@ -38,7 +38,9 @@ __all__ = [
     "EpisodeEnv",
     "EpisodeRunner",
     "EpisodeRunnerBase",
+    "RunSpec",
     "EpisodeStats",
+    "check_choice",
     "episode_stream_seed",
     "run_episodes",
 ]
@@ -217,10 +219,12 @@ def _append(frames: list, frame) -> None:
 
 class EpisodeRunner(Protocol):
     """What the evaluation harness (`gpi.eval.harness`) asks of a task's runner, built
-    from its JSON-ready spec in each worker: `describe()` (the policy's full
-    configuration, "n_demo_states", "policy_bytes", optionally "task", "result",
-    "max_steps"), `check_seeds(seeds)` (raises before any episode runs) and
+    in each worker from its run spec (`Spec`, a `RunSpec`, or its dict): `describe()`
+    (the policy's full configuration, "n_demo_states", "policy_bytes", optionally
+    "task", "result", "max_steps"), `check_seeds(seeds)` (raises before any episode runs) and
     `run_batch(jobs, max_steps)` (the one episode loop's output for the jobs)."""
+
+    Spec: ClassVar[type[RunSpec]]
 
     def describe(self) -> dict: ...
 
@@ -229,12 +233,71 @@ class EpisodeRunner(Protocol):
     def run_batch(self, jobs: list, max_steps: int) -> dict: ...
 
 
+@dataclass(frozen=True)
+class RunSpec:
+    """What a runner is built from, in each worker: one frozen dataclass per task
+    (`EpisodeRunnerBase.Spec`), JSON-ready (`to_dict`: it crosses to worker processes
+    and Ray tasks). `of(d)` reads a dict and refuses a field the task does not know;
+    lists become tuples. `envs`: the episodes one worker steps together."""
+
+    envs: int = 1
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, list):
+                object.__setattr__(self, f.name, tuple(v))
+        e = self.envs
+        if isinstance(e, bool) or not isinstance(e, int) or e < 1:
+            raise ValueError(f"envs: expected >= 1 environments, got {e!r}")
+
+    @classmethod
+    def of(cls, spec) -> RunSpec:
+        """`spec` (a dict, or a RunSpec) as this class, every field checked."""
+        if isinstance(spec, cls):
+            return spec
+        if isinstance(spec, RunSpec):
+            spec = spec.to_dict()
+        if not isinstance(spec, dict):
+            raise TypeError(f"run spec: expected a dict or a {cls.__name__}, got "
+                            f"{type(spec).__name__}")  # fmt: skip
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(spec) - known)
+        if unknown:
+            raise ValueError(f"run spec: unknown field(s) {unknown} for {cls.__name__}; "
+                             f"known: {sorted(known)}")  # fmt: skip
+        return cls(**spec)
+
+    def to_dict(self) -> dict:
+        return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
+
+    def replace(self, **changes) -> RunSpec:
+        return replace(self, **changes)
+
+
+def _plain(v):
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    return v
+
+
+def check_choice(name: str, value, allowed) -> None:
+    """A run spec's field that takes one of `allowed`."""
+    if value not in allowed:
+        raise ValueError(f"{name}: expected one of {tuple(allowed)}, got {value!r}")
+
+
 class EpisodeRunnerBase:
     """The one `run_batch` and `check_seeds` every runner shares: `run_batch` plays the
     jobs on `episode_env()` with `episode_controller()` (default: the attributes `env`
     and `controller`; built on first use where a runner overrides them) through
     `run_episodes`; `check_seeds` refuses evaluation seeds that overlap
-    `demo_seeds()` (the range the demos were generated from; None: no such range)."""
+    `demo_seeds()` (the range the demos were generated from; None: no such range).
+    `Spec`: the runner's run spec (`RunSpec`); its `__init__` takes one or a dict."""
+
+    Spec: ClassVar[type[RunSpec]] = RunSpec
 
     def episode_env(self) -> EpisodeEnv:
         return self.env

@@ -16,16 +16,17 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from gpi.declared import DeclaredAdapter, fit_declared, load
-from gpi.eval.episodes import EpisodeRunnerBase, EpisodeStats
+from gpi.eval.episodes import EpisodeRunnerBase, EpisodeStats, RunSpec, check_choice
 from gpi.eval.protocols import Protocol
 from gpi.registry import TASKS, task_for_env
 from gpi.spec import SuccessDecl, TaskSpec
 
-__all__ = ["GymEpisodeEnv", "DeclaredEpisodeRunner", "make_gym_env"]
+__all__ = ["GymEpisodeEnv", "DeclaredEpisodeRunner", "EnvRun", "make_gym_env"]
 
 
 def make_gym_env(env_id: str, package: str | None = None, kwargs: dict | None = None,
@@ -194,37 +195,57 @@ def env_protocols(env_id: str, name: str | None = None) -> dict:
     return task.protocols()
 
 
-class DeclaredEpisodeRunner(EpisodeRunnerBase):
-    """The harness's runner for `gpi eval env:ENV_ID` (see the module doc). spec:
-    {"policy_file": F} or {"data": D, "spec": a declaration's dict} (fitted in each
-    worker: `gpi tune`), and {"env_id": id or None (the declaration's), "reset": the
-    protocol's reset rule, "protocols": task name or None, "envs": B, "render": whether
-    frames are drawn (render_mode "rgb_array"; default true), "io_dtype": "float32" to
-    pass observations and actions through float32 as LeRobot does}."""
+@dataclass(frozen=True)
+class EnvRun(RunSpec):
+    """A run of `gpi eval env:ENV_ID`: `policy_file` F, or `data` D and `spec` (a
+    declaration's dict; fitted in each worker: `gpi tune`); `env_id` (None: the
+    declaration's); `reset`: the protocol's reset rule; `protocols`: a task name
+    (None: the declaration's, else the env's registered task); `render`: whether
+    frames are drawn (render_mode "rgb_array"); `io_dtype`: "float32" to pass
+    observations and actions through float32 as LeRobot does."""
 
-    def __init__(self, spec: dict):
-        self.spec = spec
-        self.n_envs = int(spec.get("envs", 1))
-        if self.n_envs < 1:
-            raise ValueError(f"envs: expected >= 1 environments, got {self.n_envs}")
-        if spec.get("policy_file"):  # read once: the controller carries its declaration
-            self.controller = load(spec["policy_file"], n_envs=self.n_envs)
+    policy_file: str | None = None
+    data: str | None = None
+    spec: dict | None = None
+    env_id: str | None = None
+    reset: str = "env"
+    protocols: str | None = None
+    render: bool = True
+    io_dtype: str | None = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.policy_file and not (self.data and self.spec):
+            raise ValueError("env: --policy-file F (from `gpi fit --data D --spec S.toml`)")
+        if self.io_dtype is not None:
+            check_choice("io_dtype", self.io_dtype, ("float32", "float64"))
+
+
+class DeclaredEpisodeRunner(EpisodeRunnerBase):
+    """The harness's runner for `gpi eval env:ENV_ID` (see the module doc), built
+    from an `EnvRun`."""
+
+    Spec = EnvRun
+
+    def __init__(self, spec: dict | EnvRun):
+        self.spec = spec = EnvRun.of(spec)
+        self.n_envs = spec.envs
+        if spec.policy_file:  # read once: the controller carries its declaration
+            self.controller = load(spec.policy_file, n_envs=self.n_envs)
             if not isinstance(self.controller.adapter_, DeclaredAdapter):
-                raise ValueError(f"{spec['policy_file']}: not a policy file of a declared "
+                raise ValueError(f"{spec.policy_file}: not a policy file of a declared "
                                  "task (`gpi fit --data D --spec S.toml`)")  # fmt: skip
             self.decl = self.controller.adapter_.spec
-        elif spec.get("data") and spec.get("spec"):
-            self.decl = TaskSpec.from_dict(spec["spec"])
-            self.controller = fit_declared(spec["data"], self.decl)
-            self.controller.resize(self.n_envs)
         else:
-            raise ValueError("env: --policy-file F (from `gpi fit --data D --spec S.toml`)")
+            self.decl = TaskSpec.from_dict(spec.spec)
+            self.controller = fit_declared(spec.data, self.decl)
+            self.controller.resize(self.n_envs)
         env = self.decl.env
-        self.env_id = spec.get("env_id") or env.id
+        self.env_id = spec.env_id or env.id
         if not self.env_id:
             raise ValueError("env: the declaration names no env (env.id); give env:ENV_ID")
-        self.task = _task_for_env(self.env_id, spec.get("protocols", env.protocols))
-        self.reset_rule = spec.get("reset", "env")
+        self.task = _task_for_env(self.env_id, spec.protocols or env.protocols)
+        self.reset_rule = spec.reset
         rules = {} if self.task is None else self.task.reset_rules()
         if self.reset_rule != "env" and rules:  # a task without rules: the env's own seed rule
             if self.reset_rule not in rules:
@@ -243,7 +264,7 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
         if self._env is None:
             self._env = GymEpisodeEnv(self.make_env, self.n_envs, self._reset_options,
                                       self.decl.success,
-                                      io_dtype=self.spec.get("io_dtype"))  # fmt: skip
+                                      io_dtype=self.spec.io_dtype)  # fmt: skip
         return self._env
 
     def describe(self) -> dict:
@@ -252,7 +273,7 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
             "task": f"env:{self.env_id}",
             "policy": {
                 "name": "gpi",
-                "policy_file": self.spec.get("policy_file"),
+                "policy_file": self.spec.policy_file,
                 "spec": self.decl.to_dict(),
                 "params": p.get_config(),
                 "source": p.metadata_.get("source"),
@@ -262,13 +283,13 @@ class DeclaredEpisodeRunner(EpisodeRunnerBase):
             "policy_bytes": p.nbytes,
             "max_steps": self.decl.env.max_steps,
             "result": {"env_id": self.env_id, "reset_rule": self.reset_rule,
-                       "io_dtype": self.spec.get("io_dtype") or "float64"},
+                       "io_dtype": self.spec.io_dtype or "float64"},
         }
 
     def make_env(self):
         env = self.decl.env
         return make_gym_env(self.env_id, env.package, env.kwargs,
-                            render=bool(self.spec.get("render", True)))  # fmt: skip
+                            render=self.spec.render)  # fmt: skip
 
     def run_batch(self, jobs: list, max_steps: int) -> dict:
         if max_steps is None:

@@ -1,9 +1,10 @@
 """The evaluation harness every task reuses: episodes in parallel, results.json.
 
-A task provides an *episode runner*, registered in `RUNNERS`: a class built
-from a JSON-ready `spec` in each worker process, with `run_batch(jobs,
-max_steps)` playing episodes [(seed, policy_seed, video_path), …] (PushT: on a
-vector env of `spec["envs"]` envs, one batched policy call per step) and
+A task provides an *episode runner*, registered in `RUNNERS`: a class built in
+each worker process from its typed run spec (`Spec`, a `gpi.eval.episodes.RunSpec`:
+given as a dict or as one, checked before any work, passed JSON-ready), with
+`run_batch(jobs, max_steps)` playing episodes [(seed, policy_seed, video_path), …]
+(PushT: on a vector env of `envs` envs, one batched policy call per step) and
 returning {"episodes": [{max_reward, success, steps, …}, …], "call_us", and
 any other timing lists ("per_query_us", "step_us", maze "plan_ms")}, and
 `describe()` returning {"policy": its full configuration, "n_demo_states",
@@ -29,7 +30,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from gpi.eval.episodes import episode_stream_seed
+from gpi.eval.episodes import RunSpec, episode_stream_seed
 from gpi.eval.protocols import check_demo_seed_overlap
 from gpi.eval.results import build_results
 from gpi.eval.viz import RECORDING_SUFFIX, require_rerun
@@ -63,6 +64,11 @@ def _runner_class(task: str):
     return getattr(importlib.import_module(module), name)
 
 
+def _spec_of(cls, spec):
+    """`spec` (a dict or a RunSpec) as the runner's own run spec, checked."""
+    return getattr(cls, "Spec", RunSpec).of(spec)
+
+
 def _init_worker(task: str, spec: dict) -> None:
     global _worker_runner
     _worker_runner = _runner_class(task)(spec)
@@ -79,7 +85,7 @@ def _run_chunk(chunk: tuple[list, int]) -> dict:
 
 def evaluate(
     task: str,
-    spec: dict,
+    spec: dict | RunSpec,
     seeds: tuple[int, int],
     policy_seeds: int = 1,
     max_steps: int | None = 300,
@@ -120,7 +126,8 @@ def evaluate(
         raise ValueError(f"envs: expected >= 1 environments per worker, got {envs}")
     cls = _runner_class(task)
     n_workers = max(1, min(workers or os.cpu_count() or 1, -(-len(jobs) // envs)))
-    spec = {**spec, "envs": envs}
+    # the task's typed run spec (every field checked here), JSON-ready for the workers
+    spec = _spec_of(cls, spec).replace(envs=envs).to_dict()
     runner = cls(spec)  # in this process: the description, and checks before any worker
     if hasattr(runner, "check_seeds"):
         runner.check_seeds(seeds)
@@ -175,7 +182,7 @@ def evaluate(
 
 def record_episodes(
     task: str,
-    spec: dict,
+    spec: dict | RunSpec,
     episodes: list[tuple[int, int]],
     out_dir: str | Path,
     max_steps: int | None = None,
@@ -186,10 +193,11 @@ def record_episodes(
     deterministic from their seeds, so each is the episode an evaluation scored.
     Returns the recordings' paths in the order of `episodes`."""
     require_rerun()  # before the runner is built
-    spec = {**spec, "envs": 1}
-    if "render" in spec:  # the tasks whose frames are rendered only on request
-        spec["render"] = True
-    runner = _runner_class(task)(spec)
+    cls = _runner_class(task)
+    spec = _spec_of(cls, spec).replace(envs=1)
+    if hasattr(spec, "render"):  # the tasks whose frames are rendered only on request
+        spec = spec.replace(render=True)
+    runner = cls(spec.to_dict())
     if max_steps is None:
         max_steps = runner.describe().get("max_steps")
     jobs = [

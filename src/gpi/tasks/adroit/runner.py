@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
-from gpi.eval.episodes import EpisodeRunnerBase
+from gpi.eval.episodes import EpisodeRunnerBase, RunSpec, check_choice
 from gpi.tasks.adroit.env import ADROIT_TASKS, _check_task, make_adroit_env
 from gpi.tasks.adroit.experts import ExpertController
 from gpi.tasks.adroit.generate import (
@@ -18,24 +19,42 @@ from gpi.tasks.adroit.generate import (
 )
 from gpi.tasks.adroit.policy import ADROIT_PRESETS, AdroitGPI
 
-__all__ = ["STRICT_SUCCESS_STEPS", "AdroitEpisodeRunner", "adroit_policy"]
+__all__ = ["STRICT_SUCCESS_STEPS", "AdroitEpisodeRunner", "AdroitRun", "adroit_policy"]
 
 # the original environments' stricter rule: success on more than this many steps
 STRICT_SUCCESS_STEPS = {"door": 25, "hammer": 25, "pen": 20, "relocate": 25}
 
 
-def adroit_policy(spec: dict):
-    """The policy a spec names, and what the results record of it: (policy, extra).
+@dataclass(frozen=True)
+class AdroitRun(RunSpec):
+    """An Adroit run: `task`; `policy` "gpi" or "expert"; `demos`: a demonstration
+    file or None (the cached default set), `n_demos`: None or N (the first N);
+    `config`: AdroitConfig fields changed from the task's preset; `render`: videos;
+    `progress`: a bar while the default set is generated (the first time)."""
 
-    spec: {"task", "policy": "gpi" | "expert", "demos": a demonstration file or
-    None (the cached default set), "n_demos": None or N (the first N), "config":
-    AdroitConfig fields changed from the task's preset, "progress": a bar while the
-    default set is generated (the first time)}."""
-    task = spec["task"]
-    if spec.get("policy", "gpi") == "expert":
+    task: str | None = None
+    policy: str = "gpi"
+    demos: str | None = None
+    n_demos: int | None = None
+    config: dict | None = None
+    render: bool = False
+    progress: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_task(self.task)
+        check_choice("policy", self.policy, ("gpi", "expert"))
+
+
+def adroit_policy(spec: dict | AdroitRun):
+    """The policy a run spec (`AdroitRun`) names, and what the results record of it:
+    (policy, extra)."""
+    spec = AdroitRun.of(spec)
+    task = spec.task
+    if spec.policy == "expert":
         return ExpertController(task), {}
     extra = {}
-    path, n = spec.get("demos"), spec.get("n_demos")
+    path, n = spec.demos, spec.n_demos
     if path is not None:
         demos = load_adroit_demos(path)
         held = adroit_task_of(demos)
@@ -46,10 +65,10 @@ def adroit_policy(spec: dict):
         extra["demos"] = str(path)
     else:
         n = n or 1000
-        demos = default_adroit_demos(task, n, progress=bool(spec.get("progress")))
+        demos = default_adroit_demos(task, n, progress=spec.progress)
         extra["demos"] = f"default: {n} expert episodes (sampled actions), env seeds from 0"
     seeds = demo_seed_range(demos)
-    config = ADROIT_PRESETS[task].replace(**(spec.get("config") or {}))
+    config = ADROIT_PRESETS[task].replace(**(spec.config or {}))
     policy = AdroitGPI(task, config).fit(demos)
     extra.update(
         n_demos=len(demos.observations),
@@ -70,12 +89,13 @@ class AdroitEpisodeRunner(EpisodeRunnerBase):
     generated from are refused (`check_seeds`).
     """
 
-    def __init__(self, spec: dict):
-        task = spec["task"]
-        _check_task(task)
-        self.task = task
+    Spec = AdroitRun
+
+    def __init__(self, spec: dict | AdroitRun):
+        spec = AdroitRun.of(spec)
+        self.task = spec.task
         self.policy, self.extra = adroit_policy(spec)
-        self.env = AdroitEpisodeEnv(task, bool(spec.get("render")))
+        self.env = AdroitEpisodeEnv(spec.task, spec.render)
         self.strict = self.env.strict
 
     def demo_seeds(self):

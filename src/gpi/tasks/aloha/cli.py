@@ -92,5 +92,6 @@ def _cmd_eval_aloha(args: argparse.Namespace) -> int:
     )
     spec = {**demo_task_spec(args, AlohaConfig), "obs": args.obs, "encoder": encoder,
             "checkpoint": args.checkpoint}  # fmt: skip
+    spec.pop("progress")  # ALOHA's demos are a folder: nothing is generated
     return evaluate_and_write("aloha", spec, seeds, args, run_on, n_videos=1,
                                max_steps=max_steps, protocol=protocol)  # fmt: skip

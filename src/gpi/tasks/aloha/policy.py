@@ -38,16 +38,9 @@ import numpy as np
 
 from gpi.control import Adapter, GPIController, GPIParams, TaskConfig
 from gpi.encoders.aloha_action import AlohaActionEncoder, read_embedding_database
-from gpi.flows import compose
-from gpi.frames import (
-    frame_name,
-    hold_phases,
-    quat_wxyz_to_matrix,
-    rotation_exp,
-    rotation_log,
-    se3_map,
-)
+from gpi.frames import frame_name
 from gpi.io import write_json
+from gpi.kinematics import KinematicFrame
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.tasks.aloha.env import check_task
 from gpi.tasks.aloha.kinematics import ARM_OBJECT, AlohaKinematics
@@ -206,7 +199,7 @@ class AlohaAdapter(Adapter):
             if key not in cache:
                 if getattr(self, "_kin", None) is None:  # built once, on the first demo drawn
                     self._kin = AlohaKinematics(self.task)
-                cache[key] = self._kin.grasp_poses(
+                cache[key] = self._kin.site_poses(
                     np.asarray(policy.demos_.states[rows, :N_JOINTS])
                 )[0]
             P = cache[key]
@@ -217,80 +210,33 @@ class AlohaAdapter(Adapter):
 
 
 class AlohaFrameAdapter(AlohaAdapter):
-    """ALOHA in the "object" (or "world") frame, through the arms' kinematics.
-
-    At fit (`prepare`), from the demos alone: each demo state's grasp-point poses G_κ
-    (forward kinematics of its joints) and G*_κ (of its joint target), its objects'
-    poses, and per arm whether it holds its object (`gpi.frames.hold_phases`: the
-    gripper command below half in contact with the object, by the env's contact
-    pairs). At each step, per arm and per composed κ (the runtime's, query or
-    follow), with M the rigid map carrying κ's object pose onto the current one
-    (the identity while κ holds it, or in the "world" frame):
-        v = λ1 · M·(G*_κ ⊖ G_κ)  +  λ2 · (M·G_κ ⊖ G),
-    the progression (the demo's own motion, in the object's frame) and the
-    attraction (toward κ's pose placed at the current object), weighted over the
-    K demos; the arm's joint targets bring G to G ⊕ v by damped least squares on
-    the site Jacobian (`AlohaKinematics.solve`). Grippers: the runtime's command,
-    as in the joint frame."""
+    """ALOHA in the "object" (or "world") frame, through the arms' kinematics: each
+    gripper's motion composed in the frame of the object its arm approaches (the
+    identity while it holds it) and mapped to the arm's joint targets by damped least
+    squares (`gpi.kinematics.KinematicFrame` on `AlohaKinematics`); the grippers take
+    the runtime's command, as in the joint frame."""
 
     needs_query = True
 
     def __init__(self, task: str, obs: str, frame: str, params: GPIParams):
         super().__init__(task, obs)
-        self.frame, self.params = frame, params  # λ1, λ2: GPI's, not copies
+        self.frame = frame
         self.kin = AlohaKinematics(task)
-        self.arm_object = ARM_OBJECT[task]
+        # λ1, λ2: GPI's, not copies
+        self.composer = KinematicFrame(self.kin, ARM_OBJECT[task], frame, params)
 
     def prepare(self, policy) -> None:
-        """The per-demo-state tables the composition reads (see the class)."""
+        """The per-demo-state tables the composition reads (`KinematicFrame.prepare`)."""
         d = policy.demos_
         X = np.asarray(d.states, np.float64)
         targets = X[:, :N_JOINTS] + np.asarray(d.actions, np.float64)
-        self.P, self.R = self.kin.grasp_poses(X[:, :N_JOINTS])
-        Pa, Ra = self.kin.grasp_poses(targets)
-        self.v_prog = Pa - self.P
-        self.w_prog = rotation_log(Ra @ np.swapaxes(self.R, -1, -2))
-        n_obj = N_OBJECTS[self.task]
-        objects = X[:, N_JOINTS : N_JOINTS + 7 * n_obj].reshape(len(X), n_obj, 7)
-        self.obj_t, self.obj_R = objects[..., :3], quat_wxyz_to_matrix(objects[..., 3:])
-        self.hold = np.zeros((len(X), 2), dtype=bool)
-        for a, b in zip(d.starts.tolist(), d.ends.tolist()):
-            for arm in range(2):
-                o = self.arm_object[arm]
-                near = np.linalg.norm(self.P[a:b, arm] - self.obj_t[a:b, o], axis=-1) < 0.05
-
-                def contact(t, a=a, arm=arm, o=o, near=near):  # the env's contact pairs
-                    return bool(near[t]) and bool(self.kin.contacts(X[a + t])[arm, o])
-
-                self.hold[a:b, arm] = hold_phases(targets[a:b, GRIPPERS[arm]] < 0.5, contact)
+        self.composer.prepare(X, targets, d.starts, d.ends)
+        self.P, self.hold = self.composer.P, self.composer.hold
 
     def env_action(self, obs: np.ndarray, u: np.ndarray, runtime) -> np.ndarray:
         X = np.asarray(obs, np.float64)
-        out = X[:, :N_JOINTS] + u  # grippers, and the IK's start: the joint-frame command
-        flat_all = np.rint(runtime.step_flat).astype(np.int64)
-        n_obj = N_OBJECTS[self.task]
-        o = list(self.arm_object)
-        arms = [i for i in range(N_JOINTS) if i not in GRIPPERS]
-        for b in range(len(X)):
-            flat, w = flat_all[b], runtime.step_weight[b]
-            P, R = self.kin.grasp_poses(X[b, :N_JOINTS])  # (2, 3), (2, 3, 3)
-            obj = X[b, N_JOINTS : N_JOINTS + 7 * n_obj].reshape(n_obj, 7)[o]
-            # (K, 2): the map from κ's object pose to the current one, per arm
-            A, t = se3_map(self.obj_t[flat][:, o], self.obj_R[flat][:, o], obj[:, :3],
-                           quat_wxyz_to_matrix(obj[:, 3:]))  # fmt: skip
-            world = self.hold[flat] | (self.frame == "world")
-            A = np.where(world[..., None, None], np.eye(3), A)
-            t = np.where(world[..., None], 0.0, t)
-            prog_v = np.einsum("kaij,kaj->kai", A, self.v_prog[flat])
-            prog_w = np.einsum("kaij,kaj->kai", A, self.w_prog[flat])
-            att_v = np.einsum("kaij,kaj->kai", A, self.P[flat]) + t - P
-            att_w = rotation_log(A @ self.R[flat] @ np.swapaxes(R, -1, -2))
-            lam1, lam2 = self.params.lambda1, self.params.lambda2
-            v = compose(w, lam1 * prog_v + lam2 * att_v)
-            om = compose(w, lam1 * prog_w + lam2 * att_w)
-            joints = self.kin.solve(out[b], P + v, rotation_exp(om) @ R)
-            out[b, arms] = joints[arms]
-        return out
+        # grippers, and the IK's start: the joint-frame command
+        return self.composer.solve(X, X[:, :N_JOINTS] + u, runtime)
 
     def to_dict(self) -> dict:
         return {**super().to_dict(), "frame": self.frame}

@@ -11,6 +11,7 @@ the CNN are timed, the rendering is not), the 14 joint targets out.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ import numpy as np
 import gpi.encoders
 from gpi.control import ObservationWrapper
 from gpi.data.aloha import read_aloha
-from gpi.eval.episodes import EpisodeRunnerBase
+from gpi.eval.episodes import EpisodeRunnerBase, RunSpec, check_choice
 from gpi.tasks.aloha.env import (
     GYM_IDS,
     HORIZON,
@@ -36,7 +37,13 @@ from gpi.tasks.aloha.policy import (
 )
 from gpi.tasks.aloha.segment import AlohaSegmentEncoder
 
-__all__ = ["AlohaEpisodeEnv", "AlohaEpisodeRunner", "default_encoder", "load_aloha_demos"]
+__all__ = [
+    "AlohaEpisodeEnv",
+    "AlohaEpisodeRunner",
+    "AlohaRun",
+    "default_encoder",
+    "load_aloha_demos",
+]
 
 STATE_KEYS = ("observations/qpos", "observations/env_state")
 
@@ -67,40 +74,58 @@ def default_encoder(task: str) -> Path:
 ENCODERS = ("segment", "action")
 
 
-class AlohaEpisodeRunner(EpisodeRunnerBase):
-    """spec: {"task", "obs": "state" | "pixels", "encoder" (pixels): "segment" (the
+@dataclass(frozen=True)
+class AlohaRun(RunSpec):
+    """An ALOHA run: `task`; `obs` "state" or "pixels", with `encoder` "segment" (the
     objects' poses from the top camera, no learned model: `AlohaSegmentEncoder`, then
-    the state policy; default) or "action" (the paper's action CNN), "demos": an
-    ALOHA episode folder (state and segment), "checkpoint": the action CNN's folder
-    (default the shipped one), "n_demos", "config": AlohaConfig fields changed from
-    the preset, "render": videos}."""
+    the state policy; default) or "action" (the paper's action CNN, its `checkpoint`
+    folder: default the shipped one); `demos`: an ALOHA episode folder (state and
+    segment), `n_demos`; `config`: AlohaConfig fields changed from the preset;
+    `render`: videos."""
 
-    def __init__(self, spec: dict):
-        task = spec["task"]
-        check_task(task)
-        obs = spec.get("obs", "state")
-        if obs not in OBS_KINDS:
-            raise ValueError(f"obs: expected one of {OBS_KINDS}, got {obs!r}")
-        if spec.get("policy", "gpi") != "gpi":
-            raise ValueError(f"policy: expected 'gpi', got {spec.get('policy')!r}")
-        kind = spec.get("encoder") or ("segment" if obs == "pixels" else None)
+    task: str | None = None
+    policy: str = "gpi"
+    obs: str = "state"
+    encoder: str | None = None
+    checkpoint: str | None = None
+    demos: str | None = None
+    n_demos: int | None = None
+    config: dict | None = None
+    render: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_task(self.task)
+        check_choice("obs", self.obs, OBS_KINDS)
+        check_choice("policy", self.policy, ("gpi",))
+
+
+class AlohaEpisodeRunner(EpisodeRunnerBase):
+    """The evaluation harness's runner for ALOHA, built from an `AlohaRun`."""
+
+    Spec = AlohaRun
+
+    def __init__(self, spec: dict | AlohaRun):
+        spec = AlohaRun.of(spec)
+        task, obs = spec.task, spec.obs
+        kind = spec.encoder or ("segment" if obs == "pixels" else None)
         if obs == "pixels" and kind not in ENCODERS:
             raise ValueError(f"encoder: expected one of {ENCODERS}, got {kind!r}")
         if obs == "state" and kind is not None:
             raise ValueError("encoder: only with obs 'pixels'")
         self.task, self.obs, self.encoder, self.segment = task, obs, None, None
-        overrides = dict(spec.get("config") or {})
+        overrides = dict(spec.config or {})
         if kind == "action":
-            if spec.get("n_demos") is not None:  # the database is the checkpoint's, whole
+            if spec.n_demos is not None:  # the database is the checkpoint's, whole
                 raise ValueError("n_demos: --obs pixels uses every demo of the encoder's "
                                  "database")  # fmt: skip
 
-            folder = Path(spec.get("checkpoint") or default_encoder(task))
+            folder = Path(spec.checkpoint or default_encoder(task))
             self.encoder, self.policy, demos = load_pixel_policy(task, folder, overrides)
             path, record = str(folder), self.encoder.record
             seeds = record.get("data", {}).get("seeds") or []
         else:  # the state policy, observing true poses or the segmented ones
-            demos, path = load_aloha_demos(task, spec.get("demos"), spec.get("n_demos"))
+            demos, path = load_aloha_demos(task, spec.demos, spec.n_demos)
             seeds = [a.get("seed") for a in demos.info["attrs"] if a.get("seed") is not None]
             config = with_overrides(task, overrides)
             self.policy = AlohaGPI(task, config, "state").fit(demos)
@@ -119,7 +144,7 @@ class AlohaEpisodeRunner(EpisodeRunnerBase):
                                          "val_loss")}  # fmt: skip
         if self.segment is not None:
             self.extra["encoder"] = {"kind": "segment", "camera": "top", "size": [240, 320]}
-        render = bool(spec.get("render"))
+        render = spec.render
         self.env = AlohaEpisodeEnv(task, obs, cameras=("top",) if render or obs == "pixels" else ())
         self.controller = ObservationWrapper(self.policy, _Observe(self))
 

@@ -151,7 +151,7 @@ class AlohaSegmentEncoder:
         grip = self._grip[env_id] or [None] * len(self.objects)
         q = [qpos[g] for g in GRIPPER_INDEX]
         if min(q) < GRIP_CLOSED or any(g is not None for g in grip):
-            P, R = self.kin.grasp_poses(qpos)  # only a closed gripper can hold or take hold
+            P, R = self.kin.site_poses(qpos)  # only a closed gripper can hold or take hold
         q_prev, self._q_prev[env_id] = self._q_prev[env_id], q
         poses = []
         for o, m in enumerate(seen):

@@ -2,20 +2,40 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from gpi.eval.episodes import EpisodeRunnerBase
+from gpi.eval.episodes import EpisodeRunnerBase, RunSpec, check_choice
 from gpi.tasks.maze.env import MazeGrid, make_maze_env
 from gpi.tasks.maze.generate import load_maze_demos, maze_of
 from gpi.tasks.maze.policy import MazeController, SuffixPlanner
 
-__all__ = ["MazeEpisodeEnv", "MazeEpisodeRunner", "draw_maze"]
+__all__ = ["MazeEpisodeEnv", "MazeEpisodeRunner", "MazeRun", "draw_maze"]
+
+
+@dataclass(frozen=True)
+class MazeRun(RunSpec):
+    """A maze run: `maze`, `demos` (a demonstration file), `perturb`, `follow`
+    ("gpi": closed loop, or "replay": the demo's recorded actions)."""
+
+    maze: str | None = None
+    demos: str | None = None
+    perturb: bool = False
+    follow: str = "gpi"
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_choice("follow", self.follow, ("gpi", "replay"))
+        if not self.maze or not self.demos:
+            raise ValueError(f"maze: a maze and a demo file are needed, got maze "
+                             f"{self.maze!r}, demos {self.demos!r}")  # fmt: skip
 
 
 class MazeEpisodeRunner(EpisodeRunnerBase):
     """The evaluation harness's runner for the mazes (`gpi.eval.harness.RUNNERS`).
 
-    spec: {"maze", "demos": a demonstration file, "perturb", "follow"}. Start/goal
+    Built from a `MazeRun`. Start/goal
     pairs from each seed (two distinct free cells; the env adds its position
     noise), a plan per pair, followed closed loop (`follow="gpi"`) or by
     replaying the demo's recorded actions (`"replay"`, open loop): `MazeController`.
@@ -26,13 +46,16 @@ class MazeEpisodeRunner(EpisodeRunnerBase):
     the demo being followed, κ on its suffix).
     """
 
-    def __init__(self, spec: dict):
-        follow = spec.get("follow", "gpi")
-        self.maze, self.perturb = spec["maze"], bool(spec.get("perturb"))
-        self.demos = load_maze_demos(spec["demos"])
+    Spec = MazeRun
+
+    def __init__(self, spec: dict | MazeRun):
+        spec = MazeRun.of(spec)
+        follow = spec.follow
+        self.maze, self.perturb = spec.maze, spec.perturb
+        self.demos = load_maze_demos(spec.demos)
         held = maze_of(self.demos)
         if held != self.maze:
-            raise ValueError(f"--demos: {spec['demos']} holds {held!r} demos, not {self.maze!r}")
+            raise ValueError(f"--demos: {spec.demos} holds {held!r} demos, not {self.maze!r}")
         self.controller = MazeController(SuffixPlanner().fit(self.demos), follow)
         self.env = MazeEpisodeEnv(self.maze, self.perturb, self.controller)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from gpi.data.pusht import (
     load_pusht_generated,
     load_pusht_lowdim,
 )
-from gpi.eval.episodes import EpisodeRunnerBase
+from gpi.eval.episodes import EpisodeRunnerBase, RunSpec, check_choice
 from gpi.eval.gym_env import GymEpisodeEnv
 from gpi.spec import SuccessDecl
 from gpi.tasks.pusht.adapter import WORKSPACE
@@ -46,82 +47,106 @@ from gpi.tasks.pusht.latent import (
 )
 from gpi.tasks.pusht.protocols import PUSHT_PROTOCOLS
 
-__all__ = ["PushTEpisodeRunner"]
+__all__ = ["PushTEpisodeRunner", "PushTRun"]
 
 # the step limit of every PushT protocol (gym-pusht's own), when the caller gives none
 MAX_STEPS = PUSHT_PROTOCOLS["dp"].max_steps
 
 
-class PushTEpisodeRunner(EpisodeRunnerBase):
-    """One worker's vector env + batched controller for the evaluation harness.
+@dataclass(frozen=True)
+class PushTRun(RunSpec):
+    """A PushT run: `config` (a PushTConfig dict) or `policy_file` (with `overrides`
+    of the fields a fit does not fix); `data`: a zarr (None: the demos embedded in
+    gpi); `demos`: "human" or "human+generated" (the generated set shipped in gpi
+    added, before any extra demos); `demo_episodes`: fit on these episodes only;
+    `extra_demos` (e.g. `gpi data generate pusht`, appended with `GPIPolicy.add`;
+    `extra_episodes`: their first N only); `record`: "states", "actions", "images"
+    (each episode's env states, actions and 96×96 renders, as artifacts); `reset`:
+    "dp" or "env" (gym-pusht's own, as lerobot-eval); `obs`: "state" or "pixels" (with
+    `encoder`, default "segment", and its `checkpoint`); `policy`: "gpi", "knn" or "dp"
+    (`checkpoint`, `sampler`); `io_dtype`: "float32" as LeRobot passes them; `preset`:
+    the preset the config came from (recorded)."""
 
-    spec: {"config": PushTConfig dict} or {"policy_file": path}, and
-    optionally {"data": zarr path} (default: the demos embedded in gpi),
-    {"demos": "human" (default) or "human+generated"} (the generated set shipped
-    in gpi added to them, before any extra demos),
-    {"demo_episodes": [i, …]} (fit on these episodes of it only),
-    {"extra_demos": [path, …]} (more demos, e.g. `gpi data generate pusht`,
-    appended with `GPIPolicy.add`; {"extra_episodes": N}: their first N
-    episodes only), {"record": ["states", "actions",
-    "images"]} (each episode's env states, actions and 96×96 renders per step,
-    returned as artifacts), {"envs": B} (episodes stepped together, default 1).
+    config: dict | None = None
+    policy_file: str | None = None
+    overrides: dict | None = None
+    data: str | None = None
+    demos: str = "human"
+    demo_episodes: tuple[int, ...] | None = None
+    extra_demos: tuple[str, ...] = ()
+    extra_episodes: int | None = None
+    record: tuple[str, ...] = ()
+    reset: str = "dp"
+    obs: str = "state"
+    encoder: str | None = None
+    policy: str = "gpi"
+    checkpoint: str | None = None
+    sampler: str = "ddim10"
+    io_dtype: str | None = None
+    preset: str | None = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_choice("reset", self.reset, ("dp", "env"))
+        check_choice("obs", self.obs, sorted(OBS_TYPES))
+        check_choice("policy", self.policy, ("gpi", "knn", "dp"))
+        check_choice("demos", self.demos, PUSHT_DEMOS)
+        if self.encoder is not None:
+            check_choice("encoder", self.encoder, ENCODERS)
+        unknown = set(self.record) - {"states", "actions", "images"}
+        if unknown:
+            raise ValueError(f"record: expected states, actions, images; got {sorted(unknown)}")
+        if self.config is None and not self.policy_file:
+            raise ValueError("pusht: a config (PushTConfig fields) or a policy_file")
+
+
+class PushTEpisodeRunner(EpisodeRunnerBase):
+    """One worker's vector env + batched controller for the evaluation harness, built
+    from a `PushTRun`.
 
     `run_batch` plays a list of episodes on a gymnasium `SyncVectorEnv` of B
-    PushT envs: each step is one `act_batch`-style call for all running
+    PushT envs (`envs`): each step is one `act_batch`-style call for all running
     envs; an env that finishes takes the next episode. Every episode's env
     and random stream depend only on its own seeds, so results do not depend
     on B (tested).
     """
 
-    def __init__(self, spec: dict):
-        self.spec = spec
-        self.n_envs = int(spec.get("envs", 1))
-        self.reset_rule = spec.get("reset", "dp")
-        if self.reset_rule not in ("dp", "env"):
-            raise ValueError(f"reset: expected 'dp' or 'env', got {self.reset_rule!r}")
-        if self.n_envs < 1:
-            raise ValueError(f"envs: expected >= 1 environments, got {self.n_envs}")
-        self.obs = spec.get("obs", "state")
-        if self.obs not in OBS_TYPES:
-            raise ValueError(f"obs: expected one of {sorted(OBS_TYPES)}, got {self.obs!r}")
-        kind = spec.get("encoder", "segment") if self.obs == "pixels" else None
-        if kind is not None and kind not in ENCODERS:
-            raise ValueError(f"encoder: expected one of {ENCODERS}, got {kind!r}")
+    Spec = PushTRun
+
+    def __init__(self, spec: dict | PushTRun):
+        self.spec = spec = PushTRun.of(spec)
+        self.n_envs = spec.envs
+        self.reset_rule = spec.reset
+        self.obs = spec.obs
+        kind = (spec.encoder or "segment") if self.obs == "pixels" else None
         latent = kind in ENCODERS and kind not in POSE_ENCODERS
-        self.kind = spec.get("policy", "gpi")  # gpi, or a baseline (gpi.tasks.pusht.baselines)
-        if self.kind not in ("gpi", "knn", "dp"):
-            raise ValueError(f"policy: expected one of ('gpi', 'knn', 'dp'), got {self.kind!r}")
-        if self.kind != "gpi" and (latent or spec.get("policy_file")):
+        self.kind = spec.policy  # gpi, or a baseline (gpi.tasks.pusht.baselines)
+        if self.kind != "gpi" and (latent or spec.policy_file):
             raise ValueError(
                 f"policy {self.kind!r}: runs on states or pose encoders, no policy file"
             )
         if self.kind == "dp" and self.obs != "state":
             raise ValueError("policy 'dp': the state-based Diffusion Policy needs obs 'state'")
-        self.record = tuple(spec.get("record") or ())
-        unknown = set(self.record) - {"states", "actions", "images"}
-        if unknown:
-            raise ValueError(f"record: expected states, actions, images; got {sorted(unknown)}")
-        extra = [str(p) for p in spec.get("extra_demos") or ()]
+        self.record = spec.record
+        extra = [str(p) for p in spec.extra_demos]
         if extra and (latent or self.kind == "dp"):
             raise ValueError("extra_demos: for GPI and kNN on states or pose encoders")
-        self.demos = spec.get("demos", "human")
-        if self.demos not in PUSHT_DEMOS:
-            raise ValueError(f"demos: expected one of {PUSHT_DEMOS}, got {self.demos!r}")
+        self.demos = spec.demos
         generated = self.demos == "human+generated"
-        if generated and (latent or self.kind == "dp" or spec.get("policy_file")):
+        if generated and (latent or self.kind == "dp" or spec.policy_file):
             raise ValueError(
                 "demos 'human+generated': for GPI and kNN fitted here on states or pose "
                 "encoders (a policy file has its demos; latent encoders and dp have images)"
             )
-        if latent and spec.get("demo_episodes") is not None:
+        if latent and spec.demo_episodes is not None:
             raise ValueError(f"demo_episodes: a latent encoder ({kind}) uses all its demos")
-        if spec.get("policy_file"):
+        if spec.policy_file:
             if latent:
                 raise ValueError(f"policy_file: a latent encoder ({kind}) builds its own policy")
-            if spec.get("demo_episodes") is not None:
+            if spec.demo_episodes is not None:
                 raise ValueError("demo_episodes: not with a policy file (its demos are fixed)")
-            self.policy, self.config = load_policy_file(spec["policy_file"])
-            overrides = dict(spec.get("overrides") or {})
+            self.policy, self.config = load_policy_file(spec.policy_file)
+            overrides = dict(spec.overrides or {})
             unknown = sorted(set(overrides) - REFIT_FREE)
             if unknown:
                 raise ValueError(f"overrides: {unknown} are fixed by the fit (refit instead)")
@@ -130,17 +155,17 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
                 fitted = {**self.config.gpi.to_dict(), "stop_at_end": self.config.stop_at_end}
                 self.policy.set_params(**{k: fitted[k] for k in POLICY_REFIT_FREE})
         else:
-            self.config = PushTConfig.from_dict(spec["config"])
-            states, targets = load_pusht_lowdim(spec.get("data"))
-            states, targets = select_pusht_demos(states, targets, spec.get("demo_episodes"))
-        extra_states, extra_targets = load_extra_pusht_demos(extra, spec.get("extra_episodes"))
+            self.config = PushTConfig.from_dict(spec.config)
+            states, targets = load_pusht_lowdim(spec.data)
+            states, targets = select_pusht_demos(states, targets, spec.demo_episodes)
+        extra_states, extra_targets = load_extra_pusht_demos(extra, spec.extra_episodes)
         if generated:
             gen_states, gen_targets = load_pusht_generated()
             extra_states, extra_targets = gen_states + extra_states, gen_targets + extra_targets
         self.encoder = None
         if latent:
-            estimator, folder = load_latent_encoder(kind, spec.get("checkpoint"))
-            latents = latent_database(estimator, folder, spec.get("data"))
+            estimator, folder = load_latent_encoder(kind, spec.checkpoint)
+            latents = latent_database(estimator, folder, spec.data)
             self.policy = build_latent_policy(self.config, latents, states, targets)
             self.encoder = LatentObservationEncoder(estimator, self.n_envs)
         elif self.kind == "knn":
@@ -148,26 +173,26 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
             self.policy = build_knn_policy(self.config, states, targets)
             self.n_demos = len(states)
         elif self.kind == "dp":
-            if not spec.get("checkpoint"):
+            if not spec.checkpoint:
                 raise ValueError("policy 'dp': --checkpoint DIR (from `gpi baseline train dp`)")
-            self.policy = DiffusionPolicy.load(spec["checkpoint"], spec.get("sampler", "ddim10"))
+            self.policy = DiffusionPolicy.load(spec.checkpoint, spec.sampler)
             self.n_demos = len(states)
         else:
-            if not spec.get("policy_file"):
+            if not spec.policy_file:
                 self.policy = build_pusht_policy(self.config, states, targets)
             if extra_states:
                 add_pusht_demos(self.policy, self.config, extra_states, extra_targets)
         self.n_extra = len(extra_states)
         if kind is not None and not latent:
-            self.encoder = PixelStateEncoder(load_encoder(kind, spec.get("checkpoint")))
+            self.encoder = PixelStateEncoder(load_encoder(kind, spec.checkpoint))
         self._env = self._ctl = None
 
     def describe(self) -> dict:
         d = self._describe()
         if self.reset_rule != "dp":  # the dp rule is every other PushT protocol's
             d["result"] = {"reset_rule": "gym-pusht's own: env.reset(seed=s), as lerobot-eval"}
-        if self.spec.get("io_dtype"):
-            d.setdefault("result", {})["io_dtype"] = self.spec["io_dtype"]
+        if self.spec.io_dtype:
+            d.setdefault("result", {})["io_dtype"] = self.spec.io_dtype
         return d
 
     def _describe(self) -> dict:
@@ -177,10 +202,8 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
             if encoder["kind"] == "segment":
                 encoder["calibration"] = "calibrate_segment_encoder(n_images=300, seed=0)"
             else:
-                encoder["checkpoint"] = self.spec.get("checkpoint") or "shipped"
-                encoder["train_seconds"] = _train_seconds(
-                    encoder["kind"], self.spec.get("checkpoint")
-                )
+                encoder["checkpoint"] = self.spec.checkpoint or "shipped"
+                encoder["train_seconds"] = _train_seconds(encoder["kind"], self.spec.checkpoint)
         if self.kind != "gpi":
             return self._describe_baseline(encoder)
         return {
@@ -188,15 +211,15 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
                 "name": "gpi",
                 "obs": self.obs,
                 "encoder": encoder,
-                "preset": self.spec.get("preset"),
+                "preset": self.spec.preset,
                 "config": self.config.to_dict(),
                 "params": self.policy.get_config(),
-                "policy_file": self.spec.get("policy_file"),
-                "data": self.spec.get("data") or "embedded",
+                "policy_file": self.spec.policy_file,
+                "data": self.spec.data or "embedded",
                 "demos": self.demos,
-                "demo_episodes": self.spec.get("demo_episodes"),
-                "extra_demos": self.spec.get("extra_demos") or [],
-                "extra_episodes": self.spec.get("extra_episodes"),
+                "demo_episodes": self.spec.to_dict()["demo_episodes"],
+                "extra_demos": list(self.spec.extra_demos),
+                "extra_episodes": self.spec.extra_episodes,
                 "n_demos": self.policy.demos_.n_episodes,
                 "n_extra_demos": self.n_extra,
             },
@@ -222,10 +245,10 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
                 "encoder": encoder,
                 "config": self.config.to_dict(),
                 "params": params,
-                "checkpoint": self.spec.get("checkpoint") if self.kind == "dp" else None,
-                "data": self.spec.get("data") or "embedded",
+                "checkpoint": self.spec.checkpoint if self.kind == "dp" else None,
+                "data": self.spec.data or "embedded",
                 "demos": self.demos,
-                "extra_demos": self.spec.get("extra_demos") or [],
+                "extra_demos": list(self.spec.extra_demos),
                 "n_demos": self.n_demos,
                 "parameters": parameters,
                 "epochs": getattr(p, "trained_epochs", None),
@@ -250,7 +273,7 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
     def episode_env(self) -> PushTEpisodeEnv:
         if self._env is None:  # in the worker, at its first jobs
             self._env = PushTEpisodeEnv(self.obs, self.n_envs, self.reset_rule, self.record,
-                                        self.spec.get("io_dtype"))  # fmt: skip
+                                        self.spec.io_dtype)  # fmt: skip
         return self._env
 
     def episode_controller(self):

@@ -9,6 +9,7 @@ expert's calls read the simulator and are timed the same way.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,7 @@ import numpy as np
 from gpi.baselines.diffusion import DiffusionPolicy, RecedingHorizonController
 from gpi.control import ControllerBase
 from gpi.data.robomimic import read_robomimic
-from gpi.eval.episodes import EpisodeRunnerBase
+from gpi.eval.episodes import EpisodeRunnerBase, RunSpec, check_choice
 from gpi.eval.protocols import GENERATION_SEEDS
 from gpi.tasks.robomimic.env import (
     HORIZON,
@@ -35,6 +36,7 @@ __all__ = [
     "POLICIES",
     "RobomimicEpisodeEnv",
     "RobomimicEpisodeRunner",
+    "RobomimicRun",
     "default_demos_path",
     "load_arm_demos",
 ]
@@ -161,30 +163,51 @@ class RobomimicEpisodeEnv:
                 "first_success_step": stats.first_success_step, "steps": stats.steps}  # fmt: skip
 
 
-class RobomimicEpisodeRunner(EpisodeRunnerBase):
-    """spec: {"task", "policy": gpi | knn | expert | dp ("checkpoint", "sampler"),
-    "demos": a robomimic HDF5 or None
-    (the default scripted set), "n_demos", "config": ArmConfig fields changed from
-    the task's preset, "render": frames for videos, "progress"}."""
+@dataclass(frozen=True)
+class RobomimicRun(RunSpec):
+    """A robomimic run: `task`; `policy` gpi | knn | expert | dp (`checkpoint`,
+    `sampler`); `demos`: a robomimic HDF5 or None (the default scripted set),
+    `n_demos`; `config`: ArmConfig fields changed from the task's preset; `render`:
+    frames for videos; `progress`: a bar while the default demos are generated."""
 
-    def __init__(self, spec: dict):
-        task = spec["task"]
-        check_task(task)
-        kind = spec.get("policy", "gpi")
-        if kind not in POLICIES:
-            raise ValueError(f"policy: expected one of {POLICIES}, got {kind!r}")
+    task: str | None = None
+    policy: str = "gpi"
+    checkpoint: str | None = None
+    sampler: str = "ddim10"
+    demos: str | None = None
+    n_demos: int | None = None
+    config: dict | None = None
+    render: bool = False
+    progress: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_task(self.task)
+        check_choice("policy", self.policy, POLICIES)
+        if self.policy == "dp" and not self.checkpoint:
+            raise ValueError("policy 'dp': --checkpoint DIR (from `gpi baseline train dp`)")
+
+
+class RobomimicEpisodeRunner(EpisodeRunnerBase):
+    """The evaluation harness's runner for robomimic, built from a `RobomimicRun`."""
+
+    Spec = RobomimicRun
+
+    def __init__(self, spec: dict | RobomimicRun):
+        spec = RobomimicRun.of(spec)
+        task, kind = spec.task, spec.policy
         self.task, self.kind = task, kind
         self.extra: dict = {}
-        self.env = RobomimicEpisodeEnv(task, kind, bool(spec.get("render")))
+        self.env = RobomimicEpisodeEnv(task, kind, spec.render)
         if kind == "expert":
             self.policy = _ExpertController(task, self.env)
         elif kind == "dp":
-            self.policy = _DPController(spec["checkpoint"], spec.get("sampler", "ddim10"))
-            self.extra = {"checkpoint": str(spec["checkpoint"])}
+            self.policy = _DPController(spec.checkpoint, spec.sampler)
+            self.extra = {"checkpoint": str(spec.checkpoint)}
         else:
-            demos, path = load_arm_demos(task, spec.get("demos"), spec.get("n_demos"),
-                                         progress=bool(spec.get("progress")))  # fmt: skip
-            config = with_overrides(task, spec.get("config"))
+            demos, path = load_arm_demos(task, spec.demos, spec.n_demos,
+                                         progress=spec.progress)  # fmt: skip
+            config = with_overrides(task, spec.config)
             self.policy = (ArmGPI if kind == "gpi" else ArmKNN)(task, config).fit(demos)
             self.extra = {
                 "demos": path,
