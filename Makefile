@@ -10,6 +10,7 @@ TORCH := torch==2.13.0
 ROBOSUITE := robosuite==1.5.2
 
 .PHONY: wheel-check docs why install demo test generate-pusht studies results-pusht-generated bench-executors \
+	study-composition \
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
 	generate-robomimic tune-robomimic dp-robomimic results-robomimic lerobot-env lerobot-check lerobot-check-declared tune-pusht-declared declared-check \
@@ -104,6 +105,22 @@ results-pusht-generated: $(STAMP) $(GENERATED)
 	  --backends blocks --json results/bench_latency_generated_largest.json
 	$(MAKE) report
 
+# The composition options (issue 40: mode-seeking, commitment, stall escape) at both
+# presets on the tune seeds (where they are chosen), then the candidates worth reporting
+# on heldout, state and pixels (the segment encoder): docs/studies.md#composition.
+SW := docs/sweeps
+study-composition: $(STAMP)
+	for d in human default; do \
+	  $(PY) -m gpi.bench.composition --demos $$d --protocol tune \
+	    --json $(SW)/pusht_composition_$${d}_tune.json || exit 1; \
+	done
+	$(PY) -m gpi.bench.composition --demos human --protocol heldout \
+	  --candidates preset,opt,commit0.2,mode,opt+commit0.2 --json $(SW)/pusht_composition_human_heldout.json
+	$(PY) -m gpi.bench.composition --demos default --protocol heldout \
+	  --candidates preset,mode,commit0.2,stall --json $(SW)/pusht_composition_default_heldout.json
+	$(PY) -m gpi.bench.composition --demos human --protocol tune --obs pixels \
+	  --candidates preset,opt+commit0.2 --json $(SW)/pusht_composition_pixels_tune.json
+
 # A user's task, tuned and checked without a simulator: PushT declared as a new user would
 # (docs/sweeps/pusht_declared_start.toml: the paper's frame and metric, GPI's defaults),
 # `gpi tune` on the tune seeds (about 10 minutes), the tuned declaration on heldout, and
@@ -134,9 +151,9 @@ DC := out/declared_check
 declared-check: $(STAMP) aloha-env
 	rm -rf $(DC) && mkdir -p $(DC)
 	$(VENV)/bin/gpi fit --data $(PUSHT_ZARR) --spec src/gpi/tasks/pusht/spec.toml --out $(DC)/pusht.npz
-	# the default policy: the same declaration, stop_at_end (the generated preset), with the
-	# generated demos shipped in gpi appended
-	$(VENV)/bin/gpi fit --data $(PUSHT_ZARR) --spec src/gpi/tasks/pusht/spec.toml --stop-at-end true \
+	# the default policy: its declaration (the generated preset), with the generated demos
+	# shipped in gpi appended
+	$(VENV)/bin/gpi fit --data $(PUSHT_ZARR) --spec src/gpi/tasks/pusht/generated.toml \
 	  --extra-data src/gpi/data/pusht_generated.npz --out $(DC)/pusht_default.npz
 	for p in dp heldout; do \
 	  $(VENV)/bin/gpi eval env:gym_pusht/PushT-v0 --policy-file $(DC)/pusht.npz --protocol $$p \

@@ -72,8 +72,11 @@ def test_short_eval_writes_a_valid_results_file(short_eval):
     assert r["task"] == "pusht" and r["protocol"] == "custom" and r["seeds"] == [100000, 100003]
     assert r["n_episodes"] == 3 and len(r["per_episode"]) == 3
     for e in r["per_episode"]:
-        assert set(e) == {"seed", "policy_seed", "max_reward", "success", "steps"}
+        # the runtime's count of dominant-demo changes between queries (issue 40)
+        assert set(e) == {"seed", "policy_seed", "max_reward", "success", "steps",
+                          "dominant_switches"}  # fmt: skip
         assert 0 <= e["max_reward"] <= 1 and 1 <= e["steps"] <= 50
+        assert 0 <= e["dominant_switches"] < e["steps"]
     assert 0 <= r["pc_success"] <= 100
     lo, hi = r["avg_max_reward_ci95"]
     assert lo <= r["avg_max_reward"] <= hi

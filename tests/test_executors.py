@@ -22,7 +22,7 @@ SEEDS = (100000, 100006)
 
 
 def _spec():
-    return {"config": PUSHT_PRESETS["tuned"].to_dict()}
+    return {"config": PUSHT_PRESETS["human"].to_dict()}  # `gpi eval pusht --demos human`'s
 
 
 @pytest.fixture(scope="module")

@@ -72,7 +72,7 @@ def test_eval_uses_human_and_generated_demos_by_default_and_says_so(tmp_path):
     assert default["policy"]["preset"] == "generated"
     assert default["latency_us"]["n_demo_states"] == n_human + 107_466
     assert default["policy"]["n_extra_demos"] == GENERATED_EPISODES
-    assert human["policy"]["demos"] == "human" and human["policy"]["preset"] == "tuned"
+    assert human["policy"]["demos"] == "human" and human["policy"]["preset"] == "human"
     assert human["latency_us"]["n_demo_states"] == n_human
     table = results_table([tmp_path / "default.json", tmp_path / "human.json"])
     assert "demos: human+generated (675 generated)" in table and "demos: human |" in table

@@ -95,13 +95,18 @@ def test_a_declaration_round_trips_through_toml(tmp_path):
     assert TaskSpec.from_dict({}) == TaskSpec()
 
 
-def test_the_shipped_pusht_declaration_is_the_tuned_preset():
+def test_the_shipped_pusht_declarations_are_the_presets():
+    """spec.toml is the human demos' default (the `human` preset), generated.toml the
+    default policy's (`generated`, fitted with the generated demos appended)."""
     from gpi.registry import task_spec
     from gpi.tasks.pusht import PUSHT_PRESETS
 
-    spec, tuned = task_spec("pusht"), PUSHT_PRESETS["tuned"]
-    assert spec.gpi == tuned.gpi and spec.stop_at_end == tuned.stop_at_end
-    assert [t.weight for t in spec.metric] == [tuned.w_agent, tuned.w_block, tuned.w_angle]
+    generated = TaskSpec.from_toml(ROOT / "src" / "gpi" / "tasks" / "pusht" / "generated.toml")
+    for spec, name in ((task_spec("pusht"), "human"), (generated, "generated")):
+        preset = PUSHT_PRESETS[name]
+        assert spec.gpi == preset.gpi and spec.stop_at_end == preset.stop_at_end, name
+        assert [t.weight for t in spec.metric] == [preset.w_agent, preset.w_block,
+                                                   preset.w_angle], name  # fmt: skip
 
 
 @pytest.mark.parametrize(

@@ -72,15 +72,16 @@ def test_recording_matches_the_runtime_record(tmp_path):
 
 
 def test_gpi_viz_records_the_episode_explain_describes(tmp_path):
-    """Without noise, suppression or horizon, each logged step is `explain` of the
+    """Without noise, suppression, commitment or horizon, each logged step is `explain` of the
     observed state: the same weights and action."""
     out = tmp_path / "one.rrd"
     args = ["viz", "pusht", "--seed", "100001", "--max-steps", str(STEPS), "--demos", "human",
-            "--suppress-steps", "0", "--out", str(out), "--quiet"]  # fmt: skip
+            "--suppress-steps", "0", "--commit-margin", "0", "--out", str(out),
+            "--quiet"]  # fmt: skip
     assert main(args) == 0
     rec = read_recording(out)
     assert rec["steps"]["/gpi/weight"] == list(range(STEPS))
-    cfg = PUSHT_PRESETS["tuned"].replace(suppress_steps=0)
+    cfg = PUSHT_PRESETS["human"].replace(suppress_steps=0, commit_margin=0.0)
     ctl = PushTEpisodeRunner({"config": cfg.to_dict(), "envs": 1})._controller()
     for t in (0, 4, STEPS - 1):
         e = ctl.explain(rec["scalars"]["/env/observation"][t])

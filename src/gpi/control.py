@@ -265,6 +265,12 @@ class GPIController(ControllerBase):
     def record_steps(self, on: bool) -> None:
         self._runtime().record = bool(on)
 
+    def episode_info(self, env_id: int) -> dict:
+        """The runtime's counts of the episode (`GPIRuntime.episode_counts`: dominant-demo
+        switches, stalls broken)."""
+        rt = self.runtime
+        return {} if rt is None else rt.episode_counts(env_id)
+
     def step_record(self, env_id: int) -> dict | None:
         """The runtime's record of env `env_id`'s last step (`StepRecord.row`: the query
         it ran, excluded states, demo, κ, distance, weight, both flows, the action in
@@ -323,12 +329,16 @@ class GPIParams:
     "sample" (its nearest state); backend: the nearest-demo search (same
     actions, other speed); stationary_tol: the command of a stretch where a demo
     stood still (`GPIPolicy`; 0: off); runtime: the execution options
-    (`RuntimeOptions`: horizon, noise, subsampling, smoothing, suppression).
+    (`RuntimeOptions`: horizon, noise, subsampling, smoothing, suppression,
+    commitment, stall escape); composition: "average" (the paper's) or "mode" (the
+    heaviest group of demos whose progressions agree, cosine >= mode_agreement).
     """
 
     k: int = 3
     beta: float = 1.0
     weighting: str = "softmax"
+    composition: str = "average"
+    mode_agreement: float = 0.5
     lambda1: float = 1.0
     lambda2: float = 0.5
     projection: str = "curve"
@@ -343,6 +353,8 @@ class GPIParams:
             k=self.k,
             beta=self.beta,
             weighting=self.weighting,
+            composition=self.composition,
+            mode_agreement=self.mode_agreement,
             lambda1=self.lambda1,
             lambda2=self.lambda2,
             metric=metric,
@@ -380,7 +392,8 @@ GPI_NAMES = frozenset(f.name for f in fields(GPIParams)) | frozenset(
 # the next call; the runtime's options are the controller's): a saved policy takes
 # these from the command line; the rest (metric and its weights, frame, projection,
 # backend, stationary runs, the demos) are fixed by the fit
-POLICY_REFIT_FREE = ("k", "beta", "lambda1", "lambda2", "weighting", "stop_at_end")  # its own
+POLICY_REFIT_FREE = ("k", "beta", "lambda1", "lambda2", "weighting", "composition",
+                     "mode_agreement", "stop_at_end")  # its own (fmt: skip)
 REFIT_FREE = frozenset(POLICY_REFIT_FREE) | frozenset(f.name for f in fields(RuntimeOptions))
 
 

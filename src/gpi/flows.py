@@ -33,6 +33,8 @@ __all__ = [
     "inverse_distance_weights",
     "demo_weights",
     "compose",
+    "mode_weights",
+    "COMPOSITIONS",
     "WEIGHTINGS",
 ]
 
@@ -42,6 +44,10 @@ __all__ = [
 # compiled kernels' (`gpi.search.kernels.compose`)
 WEIGHTINGS = {"softmax": 0, "inverse-distance": 1}
 INVERSE_DISTANCE_EPS = 1e-6  # in distance units: a query on a demo state takes it whole
+# how the weighted flows are combined: "average" Σ_K w π_i (the paper's composition),
+# or "mode" the same within the heaviest group of demos whose progressions agree
+# (`mode_weights`): demos that push different ways are not averaged
+COMPOSITIONS = ("average", "mode")
 
 
 def schedule_value(p, du):
@@ -187,6 +193,42 @@ def compose(weight: np.ndarray, flow: np.ndarray) -> np.ndarray:
     f = np.asarray(flow, np.float64)
     k_axis = w.ndim - 1  # K, in the flows' shape
     return np.sum(w.reshape(w.shape + (1,) * (f.ndim - w.ndim)) * f, axis=k_axis)
+
+
+def mode_weights(weight: np.ndarray, progression: np.ndarray, agreement: float) -> np.ndarray:
+    """Mode-seeking weights (..., K) from the K demos' weights (..., K) and their
+    progressions (..., K, m).
+
+    Two demos *agree* when the cosine between their progressions is at least
+    `agreement`; the modes are the groups of demos linked by agreement (connected
+    components). The heaviest mode (the largest sum of weights; on a tie, the one
+    holding the heaviest demo) keeps its weights, renormalised; the others get 0.
+    A demo with no progression (at its end, or standing still) pulls only: it joins
+    the chosen mode, links none and weighs in no choice. A query between two demos
+    that split follows one of them, never their average (the multimodality the paper
+    claims); demos that agree are averaged as before."""
+    w = np.asarray(weight, np.float64)
+    P = np.asarray(progression, np.float64)
+    norm = np.sqrt(np.sum(P * P, axis=-1))
+    top = np.max(norm, axis=-1, keepdims=True)
+    moving = (norm > 1e-9 * top) & (w > 0)
+    unit = P / np.where(norm > 0, norm, 1.0)[..., None]
+    cos = np.sum(unit[..., :, None, :] * unit[..., None, :, :], axis=-1)
+    link = (cos >= agreement) & moving[..., :, None] & moving[..., None, :]
+    K = w.shape[-1]
+    reach = link | np.eye(K, dtype=bool)
+    for _ in range(max(0, K - 2).bit_length() + 1):  # transitive closure by squaring
+        reach = np.any(reach[..., :, :, None] & reach[..., None, :, :], axis=-2)
+    mass = np.sum(np.where(reach & moving[..., None, :], w[..., None, :], 0.0), axis=-1)
+    mass = np.where(moving, mass, -1.0)
+    # the heaviest mode; on a tie, the one holding the heaviest demo
+    order = mass + 1e-12 * w
+    best = np.argmax(order, axis=-1)
+    chosen = np.take_along_axis(reach, best[..., None, None], axis=-2)[..., 0, :]
+    keep = (chosen & moving) | ~moving
+    keep = np.where(np.any(moving, axis=-1, keepdims=True), keep, True)
+    out = np.where(keep, w, 0.0)
+    return out / np.sum(out, axis=-1, keepdims=True)
 
 
 def demo_weights(distance: np.ndarray, beta: float, weighting: str = "softmax") -> np.ndarray:

@@ -25,12 +25,14 @@ import numpy as np
 
 from gpi.demos import DemoError, Demos, real_array
 from gpi.flows import (
+    COMPOSITIONS,
     WEIGHTINGS,
     Exponential,
     Schedule,
     as_schedule,
     compose,
     demo_weights,
+    mode_weights,
     schedule_params,
 )
 from gpi.metrics import (
@@ -51,7 +53,7 @@ _PRECISIONS = ("float32", "float64")
 _PARAMS = (
     "k", "beta", "lambda1", "lambda2", "metric", "actuated", "attraction_gain", "projection",
     "distance_unit", "stop_at_end", "stationary_tol", "backend", "precision", "check_stability",
-    "weighting",
+    "weighting", "composition", "mode_agreement",
 )  # fmt: skip
 # what the index, the demos' storage or the tangent table is built from (the rest is
 # read per call)
@@ -134,6 +136,11 @@ class GPIPolicy:
         weighting: how the K demos' flows are weighted by their distances:
             "softmax" w = softmax(−β d) (the paper's text), or "inverse-distance"
             w ∝ 1/(d + ε) (the authors' released code; β is not used).
+        composition: "average" (Σ_K w π_i, the paper's) or "mode": within the
+            heaviest group of demos whose progressions agree (cosine >=
+            `mode_agreement`), its weights renormalised (`gpi.flows.mode_weights`):
+            demos that disagree are not averaged.
+        mode_agreement: the cosine at which two demos' progressions agree.
         lambda1: progression weight: a number or a `gpi.flows.Schedule` of d.
         lambda2: attraction weight, the fraction of the gap to the curve closed per
             step (stable for 0 < λ2 < 2): a number or a Schedule of d.
@@ -193,6 +200,8 @@ class GPIPolicy:
         precision: str = "float32",
         check_stability: bool = True,
         weighting: str = "softmax",
+        composition: str = "average",
+        mode_agreement: float = 0.5,
     ):
         self.k = k
         self.beta = beta
@@ -209,6 +218,8 @@ class GPIPolicy:
         self.precision = precision
         self.check_stability = check_stability
         self.weighting = weighting
+        self.composition = composition
+        self.mode_agreement = mode_agreement
 
     # -- parameters --------------------------------------------------------------------
     def _check_params(self) -> None:
@@ -234,6 +245,18 @@ class GPIPolicy:
         if self.weighting not in WEIGHTINGS:
             raise ValueError(
                 f"weighting: expected one of {tuple(WEIGHTINGS)}, got {self.weighting!r}"
+            )
+        if self.composition not in COMPOSITIONS:
+            raise ValueError(
+                f"composition: expected one of {COMPOSITIONS}, got {self.composition!r}"
+            )
+        try:
+            agree = float(self.mode_agreement)
+        except (TypeError, ValueError):
+            agree = float("nan")
+        if not -1.0 <= agree <= 1.0:
+            raise ValueError(
+                f"mode_agreement: expected a cosine in [-1, 1], got {self.mode_agreement!r}"
             )
         if self.projection not in _PROJECTIONS:
             raise ValueError(f"projection: expected one of {_PROJECTIONS}, got {self.projection!r}")
@@ -275,9 +298,9 @@ class GPIPolicy:
 
     def set_params(self, **params) -> GPIPolicy:
         """Change parameters; on a fitted policy they take effect at once, the same way
-        on every backend: k, β, λ1, λ2, weighting and stop_at_end at the next call; the metric,
-        projection, backend, gains and distance unit rebuild the index from the
-        fitted demos. `actuated` shapes the demos' actions: refit instead.
+        on every backend: k, β, λ1, λ2, weighting, composition and stop_at_end at the
+        next call; the metric, projection, backend, gains and distance unit rebuild the
+        index from the fitted demos. `actuated` shapes the demos' actions: refit instead.
         precision="float32" rebuilds from the fitted demos too; "float64" does only
         where they are stored in float64 (`precision_`): a float32 copy is the only
         one kept, so the float64 values are gone and `fit` must be called again.
@@ -355,6 +378,8 @@ class GPIPolicy:
             "precision": self.precision,
             "check_stability": bool(self.check_stability),
             "weighting": self.weighting,
+            "composition": self.composition,
+            "mode_agreement": float(self.mode_agreement),
         }
 
     def __repr__(self) -> str:
@@ -576,7 +601,8 @@ class GPIPolicy:
 
     def _actions(self, X, name: str, ndim: int) -> np.ndarray:
         index = getattr(self, "index_", None)  # None before fit: said by _check_queries
-        if index is not None and index.composes:  # search and composition in one call
+        if index is not None and index.composes and self.composition == "average":
+            # search and composition in one call
             try:
                 rows = real_array(X, name)
             except (TypeError, ValueError):
@@ -686,6 +712,9 @@ class GPIPolicy:
             weight, point, progression, attraction, action = self.index_.compose(
                 X, demo, flat, dist, self._flows
             )
+            if self.composition == "mode":
+                weight = self.composition_weights(weight, progression)
+                action = compose(weight, progression + attraction)
             return Query(demo, index, dist, weight, point, progression, attraction, action)
         point, progression, attraction = self.flows(
             X, flat if full else np.where(empty, 0.0, flat), dist
@@ -695,8 +724,16 @@ class GPIPolicy:
             point[empty] = np.nan
             progression[empty] = 0.0
             attraction[empty] = 0.0
+        weight = self.composition_weights(weight, progression)
         action = compose(weight, progression + attraction)
         return Query(demo, index, dist, weight, point, progression, attraction, action)
+
+    def composition_weights(self, weight: np.ndarray, progression: np.ndarray) -> np.ndarray:
+        """The weights the composition uses, from the K demos' distance weights and
+        progressions: as they are ("average"), or the heaviest mode's ("mode")."""
+        if self.composition == "mode":
+            return mode_weights(weight, progression, float(self.mode_agreement))
+        return weight
 
     def flows(self, X: np.ndarray, flat: np.ndarray, dist: np.ndarray | None = None):
         """Local flows at queries X (B, n) for demo points at flat indices (B, K).

@@ -54,6 +54,8 @@ def load_policy(cls, path: str | os.PathLike):
     p.setdefault("check_stability", False)  # files from before the check
     p.setdefault("stationary_tol", 0.0)  # files from before the option
     p.setdefault("weighting", "softmax")  # files from before the option
+    p.setdefault("composition", "average")  # files from before the option
+    p.setdefault("mode_agreement", 0.5)
     unknown = sorted(set(p) - set(cls().get_params()))
     if unknown:
         raise _field(path, "params", f"unknown parameter(s) {unknown}")

@@ -15,7 +15,20 @@ together and adds, each optional and off by default:
   excluded from the search, so their next-nearest states take their place;
 * action horizon H: after a query, H − 1 more steps follow the same demos'
   flows with κ advanced one sample per step (weights kept, attraction
-  evaluated at the current observation), then the next query.
+  evaluated at the current observation), then the next query;
+* commitment (`commit_margin`, in distance units): the demo that weighed most at
+  the last query keeps its place unless another is nearer by more than the margin:
+  its distance counts `commit_margin` less in the search and the weights (a
+  hysteresis, so near-ties do not flip the dominant demo every step);
+* stall escape (`stall_steps` N > 0): when the actuated coordinates moved less than
+  `stall_ratio` of the motion the actions asked for over the last N steps, the
+  followed demo's states within `stall_window` samples of κ are left out of the
+  search for `stall_exclude_steps` steps (suppression, triggered by the stall) and
+  the next step queries, so the policy takes another demo.
+
+Per episode the runtime counts how often the dominant demo changed between
+queries (`dominant_switches`) and, with stall escape on, the stalls it broke
+(`stalls`): `episode_counts`, which the controllers add to each episode's record.
 
 Beside ours, the variants the paper's authors' released code runs, each one
 option (the studies compare them):
@@ -41,7 +54,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from gpi.flows import compose
+from gpi.flows import compose, demo_weights
 from gpi.policy import GPIPolicy, Query
 from gpi.search import Restriction
 
@@ -64,6 +77,11 @@ class RuntimeOptions:
     horizon_mode: str = "ours"  # or "authors" (see the module doc)
     noise_on: str = "actuated"  # or "state": every observed state coordinate
     subsample_mode: str = "demos-per-query"  # or "states-per-episode"
+    commit_margin: float = 0.0  # distance units: the last dominant demo's advantage
+    stall_steps: int = 0  # N: steps over which a stall is measured (0: off)
+    stall_ratio: float = 0.1  # moved < ratio · asked over N steps: a stall
+    stall_exclude_steps: int = 20  # M: steps the stalled stretch stays excluded
+    stall_window: int = 10  # samples each side of κ excluded
 
     def __post_init__(self):
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
@@ -108,6 +126,18 @@ class RuntimeOptions:
             raise ValueError(
                 f"suppress_steps: expected an integer >= 0, got {self.suppress_steps!r}"
             )
+        m = self.commit_margin
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not np.isfinite(m) or m < 0:
+            raise ValueError(f"commit_margin: expected a finite number >= 0, got {m!r}")
+        for name in ("stall_steps", "stall_exclude_steps", "stall_window"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"{name}: expected an integer >= 0, got {v!r}")
+        r = self.stall_ratio
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0.0 < r <= 1.0:
+            raise ValueError(f"stall_ratio: expected a fraction in (0, 1], got {r!r}")
+        if self.stall_steps > 0 and self.horizon_mode == "authors":
+            raise ValueError("stall_steps: stall escape with horizon_mode 'ours' only")
 
     def sigma(self, step: int) -> float:
         """Noise σ (before `noise_scale`) at policy step `step` (0-based)."""
@@ -217,6 +247,7 @@ class GPIRuntime:
         self._rec: dict | None = None  # the record being filled during a step
         self._all_envs = np.arange(n_envs)
         self._all_envs_query = np.ones(n_envs, dtype=bool)
+        self._phase_forced = np.zeros(n_envs, dtype=bool)  # a stall: query next step
         o = self.options
         plain = (
             o.horizon == 1
@@ -225,6 +256,8 @@ class GPIRuntime:
             and o.subsample is None
             and o.subsample_count is None
             and o.suppress_steps == 0
+            and o.commit_margin == 0
+            and o.stall_steps == 0
         )
         self._authors_horizon = o.horizon_mode == "authors"
         self._episode_states = o.subsample is not None and o.subsample_mode == "states-per-episode"
@@ -264,6 +297,14 @@ class GPIRuntime:
             self._plan_demo = [np.zeros(K, dtype=np.int64) for _ in range(n)]
             self._followed: list[list[int]] = [[] for _ in range(n)]  # authors' horizon
             self._state_mask = [None] * n  # states-per-episode subsampling
+            self._phase = np.zeros(n, dtype=np.int64)  # steps since the last query
+            self._dominant = np.full(n, -1, dtype=np.int64)  # the last query's top demo
+            self._switches = np.zeros(n, dtype=np.int64)
+            self._stalls = np.zeros(n, dtype=np.int64)
+            self._moved: list[deque] = [deque() for _ in range(n)]  # actuated features
+            self._asked: list[deque] = [deque() for _ in range(n)]  # |u| per step
+            self._stall_ex = [np.zeros(0, np.int64) for _ in range(n)]
+            self._stall_until = np.zeros(n, dtype=np.int64)
         d = self.policy.demos_
         for i, r in zip(ids, rngs):
             self._rng[i] = r
@@ -272,6 +313,13 @@ class GPIRuntime:
             self._memory[i] = deque(maxlen=max(1, self.options.suppress_steps))
             self._memory[i].clear()
             self._followed[i] = []
+            self._phase[i] = 0
+            self._dominant[i] = -1
+            self._switches[i] = self._stalls[i] = 0
+            self._moved[i] = deque(maxlen=self.options.stall_steps + 1)
+            self._asked[i] = deque(maxlen=max(1, self.options.stall_steps))
+            self._stall_ex[i] = np.zeros(0, np.int64)
+            self._stall_until[i] = 0
             if self._episode_states:  # drawn once, at the start of the episode
                 count = int(min(d.n_states, max(1, round(self.options.subsample * d.n_states))))
                 mask = np.zeros(d.n_states, dtype=bool)
@@ -290,6 +338,7 @@ class GPIRuntime:
             )
         opt = self.options
         envs, everyone = self._all_envs, self._all_envs_query
+        self._stateful = B == self.n_envs
         if B != self.n_envs:  # stateless: a batch of any size
             envs, everyone = np.arange(B), np.ones(B, dtype=bool)
         K = self.policy.k
@@ -311,7 +360,7 @@ class GPIRuntime:
             self.step_flat, self.step_weight = np.zeros((B, K)), np.zeros((B, K))
             u = self._query(X, envs, np.arange(B)).copy()
         else:
-            self.queried = self._t % opt.horizon == 0
+            self.queried = self._phase == 0
             query_envs = np.flatnonzero(self.queried)
             follow_envs = np.flatnonzero(~self.queried)
             u = np.zeros((self.n_envs, self.policy.demos_.action_dim))
@@ -329,7 +378,11 @@ class GPIRuntime:
             self._has_prev[:] = True
             u = c if frame is None else frame.from_common(X, c)
         if B == self.n_envs:
+            if opt.stall_steps > 0 and self.step_flat is not None:
+                self._watch_stalls(X, u)
             self._t += 1
+            self._phase = np.where(self._phase_forced, 0, (self._phase + 1) % opt.horizon)
+            self._phase_forced = np.zeros(self.n_envs, dtype=bool)
         if self._rec is not None:
             rec, self._rec = self._rec, None
             self.last_record = StepRecord(
@@ -390,12 +443,18 @@ class GPIRuntime:
         followed = 0
         if self._authors_horizon:
             followed = max((len(self._followed[b]) for b in envs), default=0)
-        if opt.suppress_steps > 0 or followed:
-            width = opt.suppress_steps * pol.k + followed
+        # a broken stall's stretch of the demo it followed, while it is left out
+        stalled = [()] * len(envs)  # a stateless batch of states keeps none
+        if opt.stall_steps > 0 and self._stateful:
+            stalled = [self._stall_ex[b] if self._t[b] < self._stall_until[b] else ()
+                       for b in envs]  # fmt: skip
+        held = max((len(s) for s in stalled), default=0)
+        if opt.suppress_steps > 0 or followed or held:
+            width = opt.suppress_steps * pol.k + followed + held
             exclude = np.full((envs.size, width), -1, dtype=np.int64)
             for row, b in enumerate(envs):
                 at = 0
-                for used in (*self._memory[b], self._followed[b]):
+                for used in (*self._memory[b], self._followed[b], stalled[row]):
                     exclude[row, at : at + len(used)] = used
                     at += len(used)
             if state_mask is not None:
@@ -416,6 +475,9 @@ class GPIRuntime:
                     if state_mask is not None:
                         state_mask[row] = True
         q = pol.query(Xq, state_mask=state_mask, demo_mask=demo_mask, exclude=exclude)
+        if opt.commit_margin > 0:
+            q = self._commit(q, Xq, envs, state_mask, demo_mask, exclude)
+        self._count_switches(q, envs)
         self.last_query, self.last_input, self.last_envs = q, Xq, envs
         self._note(rows, excluded=exclude, query=Xq)
         if self._authors_horizon:
@@ -442,6 +504,96 @@ class GPIRuntime:
             self._plan_demo[b] = q.demo[row][used]
         return q.action
 
+    def _commit(self, q: Query, Xq, envs, state_mask, demo_mask, exclude) -> Query:
+        """Commitment: per row, the last query's dominant demo p counts `commit_margin`
+        (distance units) nearer than it is: in the weights where p is among the K,
+        and, where it is not, in place of the farthest of them when p's distance less
+        the margin beats it (p's own restricted search, under the same masks)."""
+        pol, opt = self.policy, self.options
+        unit, margin = pol.distance_unit_, opt.commit_margin * pol.distance_unit_
+        fields_ = ("demo", "index", "distance", "point", "progression", "attraction")
+        cols = {f: getattr(q, f).copy() for f in fields_}
+        bonus = np.zeros(q.distance.shape)
+        changed = False
+        for row, b in enumerate(envs):
+            p = int(self._dominant[b])
+            if p < 0 or (demo_mask is not None and not demo_mask[row, p]):
+                continue
+            slot = np.flatnonzero(cols["demo"][row] == p)
+            if slot.size == 0:  # p's own nearest point, under the row's restrictions
+                only = np.zeros((1, pol.demos_.n_episodes), dtype=bool)
+                only[0, p] = True
+                sm = None if state_mask is None else state_mask[row : row + 1]
+                ex = None if exclude is None else exclude[row : row + 1]
+                one = pol.query(Xq[row : row + 1], state_mask=sm, demo_mask=only, exclude=ex)
+                live = cols["demo"][row] >= 0
+                if one.demo[0, 0] < 0 or not live.any():
+                    continue
+                worst = int(np.argmax(np.where(live, cols["distance"][row], -np.inf)))
+                if one.distance[0, 0] - margin >= cols["distance"][row, worst]:
+                    continue
+                for f in fields_:
+                    cols[f][row, worst] = getattr(one, f)[0, 0]
+                slot = np.array([worst])
+            bonus[row, slot[0]] = margin
+            changed = True
+        if not changed:
+            return q
+        d = cols["distance"]
+        live = cols["demo"] >= 0
+        weight = demo_weights(np.where(live, d - bonus, np.inf) / unit, float(pol.beta),
+                              pol.weighting)  # fmt: skip
+        weight = pol.composition_weights(weight, cols["progression"])
+        action = compose(weight, cols["progression"] + cols["attraction"])
+        return Query(weight=weight, action=action, **cols)
+
+    def _count_switches(self, q: Query, envs) -> None:
+        """The dominant demo of each queried env; a change from its last query counts
+        (not in a stateless batch of states: its rows are no envs)."""
+        if q.demo.size == 0 or not self._stateful:
+            return
+        top = q.demo[np.arange(len(envs)), np.argmax(q.weight, axis=1)]
+        for b, t in zip(envs, top.tolist()):
+            if self._dominant[b] >= 0 and t != self._dominant[b]:
+                self._switches[b] += 1
+            self._dominant[b] = t
+
+    def _watch_stalls(self, X, u) -> None:
+        """Stall escape (see the module doc): per env, the actuated features' motion
+        over the last N steps against the motion its actions asked for."""
+        opt, d = self.options, self.policy.demos_
+        cols = d.actuated[d.observed]
+        for b in range(self.n_envs):
+            self._moved[b].append(X[b, cols].copy())
+            self._asked[b].append(float(np.linalg.norm(u[b][d.observed])))
+            if len(self._moved[b]) <= opt.stall_steps:
+                continue
+            asked = sum(self._asked[b])
+            moved = float(np.linalg.norm(self._moved[b][-1] - self._moved[b][0]))
+            if not (asked > 0 and moved < opt.stall_ratio * asked):
+                continue
+            j = int(np.argmax(self.step_weight[b]))
+            kappa = int(np.rint(self.step_flat[b, j]))
+            e = int(np.searchsorted(d.starts, kappa, side="right") - 1)
+            lo = max(int(d.starts[e]), kappa - opt.stall_window)
+            hi = min(int(d.ends[e]), kappa + opt.stall_window + 1)
+            self._stall_ex[b] = np.arange(lo, hi, dtype=np.int64)
+            self._stall_until[b] = self._t[b] + 1 + opt.stall_exclude_steps
+            self._stalls[b] += 1
+            self._moved[b].clear()
+            self._asked[b].clear()
+            self._phase_forced[b] = True  # the next step searches, without that stretch
+
+    def episode_counts(self, env_id: int) -> dict:
+        """What the runtime counted in env `env_id`'s episode: `dominant_switches` (the
+        dominant demo changed between queries) and, with stall escape on, `stalls`."""
+        if self._act_only:
+            return {}
+        out = {"dominant_switches": int(self._switches[env_id])}
+        if self.options.stall_steps > 0:
+            out["stalls"] = int(self._stalls[env_id])
+        return out
+
     def _follow_nearest_state(self, X, q: Query, envs, rows) -> np.ndarray:
         """The authors' horizon at a query: the single nearest demo state (the search's
         first column), its flows alone (weight 1), its demo planned for H steps."""
@@ -467,7 +619,7 @@ class GPIRuntime:
         d = pol.demos_
         out = np.zeros((envs.size, d.action_dim))
         for row, b in enumerate(envs):
-            h = int(self._t[b] % self.options.horizon)
+            h = int(self._phase[b])  # steps since the query
             demo = self._plan_demo[b]
             flat = np.minimum(self._plan_flat[b] + h, d.ends[demo] - 1.0)
             point, prog, attr = pol.flows(X[b : b + 1], flat[None])

@@ -99,6 +99,20 @@ GPI_OPTS = [
     ("--subsample-mode", "subsample_mode", str,
      "demos-per-query (default) or states-per-episode (the authors': drawn once)"),
     ("--suppress-steps", "suppress_steps", int, "exclude pairs used in the last M queries"),
+    ("--composition", "composition", str,
+     "average (the K demos' flows weighted; default) or mode (only the heaviest group of "
+     "demos whose progressions agree)"),
+    ("--mode-agreement", "mode_agreement", float,
+     "cosine at which two demos' progressions agree (composition mode)"),
+    ("--commit-margin", "commit_margin", float,
+     "the last dominant demo counts this much nearer (demo steps; 0: off)"),
+    ("--stall-steps", "stall_steps", int,
+     "stall escape: steps over which a stall is measured (0: off)"),
+    ("--stall-ratio", "stall_ratio", float,
+     "a stall: the state moved less than this fraction of what the actions asked"),
+    ("--stall-exclude-steps", "stall_exclude_steps", int,
+     "steps a stalled stretch of the demo stays out of the search"),
+    ("--stall-window", "stall_window", int, "demo samples each side of the stall's κ left out"),
 ]  # fmt: skip
 # PushT's own fields beside them (PushTConfig)
 PUSHT_OPTS = [
@@ -129,9 +143,9 @@ def add_policy_options(p: argparse.ArgumentParser) -> None:
         "--preset",
         default=None,
         choices=sorted(PUSHT_PRESETS),
-        help="starting configuration (default: tuned, chosen by the tune sweep; with "
-        "--demos human+generated: generated; with a latent encoder: latent; paper: the "
-        "paper's own settings)",
+        help="starting configuration (default: human for GPI on the human demos, chosen on "
+        "the tune seeds; with --demos human+generated: generated; with a latent encoder: "
+        "latent; the baselines: tuned; paper: the paper's own settings)",
     )
     for flag, field, typ, help_ in PUSHT_OPTS:
         g.add_argument(flag, dest=field, type=typ, default=None, help=help_)
@@ -146,12 +160,15 @@ def pusht_config(args: argparse.Namespace):
 
 def pusht_preset(args: argparse.Namespace) -> str:
     """--preset, or its default: latent with a latent encoder, generated with the human
-    + generated demos, else tuned."""
+    + generated demos, tuned for the baselines (kNN and DP: their recorded settings),
+    else human (GPI on the human demos)."""
     if args.preset is not None:
         return args.preset
     if getattr(args, "obs", "state") == "pixels" and args.encoder in ("vae", "pca"):
         return "latent"
-    return "generated" if getattr(args, "demos", "human") == "human+generated" else "tuned"
+    if getattr(args, "demos", "human") == "human+generated":
+        return "generated"
+    return "human" if getattr(args, "policy", "gpi") == "gpi" else "tuned"
 
 
 def pusht_demos(args: argparse.Namespace) -> str:

@@ -599,6 +599,31 @@ def declared_check_section(path: str | Path) -> str:
     return "\n".join(rows)
 
 
+COMPOSITION_FILES = [
+    f"docs/sweeps/pusht_composition_{n}.json"
+    for n in ("human_tune", "human_heldout", "default_tune", "default_heldout", "pixels_tune")
+]
+
+
+def composition_section(paths) -> str:
+    """`make study-composition`: PushT's composition options at both presets, one row
+    per candidate and file (`python -m gpi.bench.composition`)."""
+    rows = ["| demos | obs | protocol | candidate | pc_success [95% CI] | avg_max_reward "
+            "| episodes < 0.5 | dominant switches | stalls |",
+            "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for path in paths:
+        r = json.loads(Path(path).read_text())
+        for name, x in r["rows"].items():
+            ci = x.get("pc_success_ci95")
+            interval = f" [{ci[0]:.1f}, {ci[1]:.1f}]" if ci else ""
+            rows.append(f"| {r['demos']} | {r.get('obs', 'state')} | {r['protocol']} | {name} | "
+                        f"{x['pc_success']:.1f}{interval} | {x['avg_max_reward']:.3f} | "
+                        f"{len(x['below_half'])} | {x['dominant_switches']:.1f} | "
+                        f"{x['stalls']:.2f} |")  # fmt: skip
+    rows.append("\nFiles: " + ", ".join(f"`{p}`" for p in paths) + ".")
+    return "\n".join(rows)
+
+
 def fill_blocks(path: str | Path, blocks: dict[str, str]) -> list[str]:
     """Replace every generated block in the page `path` by `blocks[name]` (written to a
     temp file, then renamed); returns the names filled. A page without blocks, or with
@@ -667,6 +692,9 @@ def _report(paths, bench, compare, lerobot, executors) -> tuple[dict, dict]:
             blocks[name] = section(path)
     if any(Path(p).exists() for p in OWN_ROBOT_FILES.values()):
         blocks["own-robot"] = own_robot_section()
+    composition = [p for p in COMPOSITION_FILES if Path(p).exists()]
+    if composition:
+        blocks["composition"] = composition_section(composition)
     segment = sorted(str(p) for p in Path("results").glob("aloha_*_segment_bench.json"))
     pixels = "results/aloha_pixels_bench.json"
     if segment or Path(pixels).exists():

@@ -139,7 +139,8 @@ def save_policy_file(path, policy: GPIPolicy, config: PushTConfig) -> None:
 # Presets. "default": the core defaults in the block frame. "tuned": the choice
 # of `gpi sweep pusht` on the tune seeds, copied verbatim from its record
 # (docs/sweeps/pusht_tune.json → pusht_tuned.json in gpi/tasks), read when first used.
-# "generated": tuned, for the human + generated demos. "paper": the paper's own
+# "human": the default for the human demos (`_human_preset`). "generated": tuned, for
+# the human + generated demos. "paper": the paper's own
 # settings (`_paper_preset`). "latent": pixels through a latent encoder.
 def _tuned_preset() -> PushTConfig:
     from importlib import resources
@@ -162,6 +163,20 @@ def _latent_preset() -> PushTConfig:
         stop_at_end=False,
         suppress_steps=1,
     )
+
+
+def _human_preset() -> PushTConfig:
+    """The default for the 206 human demos (`gpi eval pusht --demos human`, and from
+    pixels): `gpi tune`'s optimum from a new user's declaration
+    (docs/sweeps/pusht_declared_tuned.toml: the block frame, weights 1 / 1 / 1, K = 5,
+    β = 3, λ1 = 2, λ2 = 1, stop_at_end, suppression 4; 91% on the tune seeds) with
+    commitment to the dominant demo (`commit_margin` 0.2 demo steps: 94% on the tune
+    seeds, the best of the composition study's candidates there,
+    docs/sweeps/pusht_composition_human_tune.json; the `tuned` preset: 70%)."""
+    return _tuned_preset().replace(
+        frame="object", w_agent=1.0, w_block=1.0, w_angle=1.0, k=5, beta=3.0,
+        lambda1=2.0, lambda2=1.0, stop_at_end=True, suppress_steps=4, commit_margin=0.2,
+    )  # fmt: skip
 
 
 def _generated_preset() -> PushTConfig:
@@ -228,6 +243,7 @@ class _Presets(Mapping):
     _makers = {
         "default": PushTConfig,
         "tuned": _tuned_preset,
+        "human": _human_preset,
         "generated": _generated_preset,
         "paper": _paper_preset,
         "latent": _latent_preset,

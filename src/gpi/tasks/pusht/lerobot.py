@@ -73,7 +73,7 @@ class PushTFromLeRobot:
     policy_file: a `gpi fit pusht` file; None: the project's default PushT policy for
     the observation, as `gpi eval pusht` runs it: from keypoints (`pixels` False) the
     generated preset on the embedded human demos and the generated set shipped beside
-    them; from the image the tuned preset on the human demos (`gpi eval pusht --obs
+    them; from the image the human preset on the human demos (`gpi eval pusht --obs
     pixels`'s default). The pixel path calibrates the segment encoder on first use."""
 
     def __init__(self, policy_file: str | None = None, pixels: bool = False,
@@ -84,7 +84,7 @@ class PushTFromLeRobot:
         elif policy_file:
             self.policy, self.config = load_policy_file(policy_file)
         elif pixels:
-            self.config = PUSHT_PRESETS["tuned"]
+            self.config = PUSHT_PRESETS["human"]
             self.policy = build_pusht_policy(self.config, *load_pusht_lowdim(None))
         else:
             self.config = PUSHT_PRESETS["generated"]
