@@ -119,7 +119,9 @@ study-composition: $(STAMP)
 	$(PY) -m gpi.bench.composition --demos default --protocol heldout \
 	  --candidates preset,mode,commit0.2,stall --json $(SW)/pusht_composition_default_heldout.json
 	$(PY) -m gpi.bench.composition --demos human --protocol tune --obs pixels \
-	  --candidates preset,opt+commit0.2 --json $(SW)/pusht_composition_pixels_tune.json
+	  --candidates preset,opt+commit0.2 --json $(SW)/pusht_composition_pixels_human_tune.json
+	$(PY) -m gpi.bench.composition --demos default --protocol tune --obs pixels \
+	  --candidates preset --json $(SW)/pusht_composition_pixels_default_tune.json
 
 # A user's task, tuned and checked without a simulator: PushT declared as a new user would
 # (docs/sweeps/pusht_declared_start.toml: the paper's frame and metric, GPI's defaults),

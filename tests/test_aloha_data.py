@@ -84,3 +84,21 @@ def test_a_failed_generation_leaves_no_partial_folder(tmp_path, monkeypatch):
                              n_keep=3, cameras=(), progress=False)  # fmt: skip
     assert calls == [12_000_000, 12_000_001]
     assert list(tmp_path.iterdir()) == []  # neither `tc` nor a `.tc.*.partial` folder
+
+
+def test_an_aloha_failure_is_the_first_stage_it_never_reached():
+    from gpi.tasks.aloha.failures import aloha_failure_causes, failure_cause
+
+    assert failure_cause("transfer-cube", {"success_touched": False}) == "never touched"
+    stages = {"success_grasped": True, "success_contact": True, "success_inserted": False}
+    assert failure_cause("insertion", stages) == "contact, never inserted"
+    results = {"aloha_task": "transfer-cube", "per_episode": [
+        {"seed": 1, "success": True, "success_touched": True, "success_lifted": True,
+         "success_transferred": True},
+        {"seed": 2, "success": False, "success_touched": True, "success_lifted": True,
+         "success_transferred": False}]}  # fmt: skip
+    out = aloha_failure_causes(results)
+    assert out["n_failed"] == 1 and out["counts"] == {"lifted, never transferred": 1}
+    with pytest.raises(ValueError, match="carry no stage flags"):
+        aloha_failure_causes({"aloha_task": "insertion",
+                              "per_episode": [{"seed": 3, "success": False}]})  # fmt: skip

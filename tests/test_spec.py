@@ -257,23 +257,26 @@ def test_the_declared_pusht_policy_acts_as_the_pusht_task_does(pusht_declared):
     assert ctl.explain(x)["weight"].tolist() == ref.explain(x)["weight"].tolist()
 
 
-def test_env_eval_of_the_declared_pusht_policy_is_the_committed_dp(pusht_declared, tmp_path):
+def test_env_eval_of_the_declared_pusht_policy_is_the_task_commands_dp(pusht_declared, tmp_path):
     """`gpi eval env:gym_pusht/PushT-v0 --policy-file F` on the dp protocol: per episode
-    what `gpi eval pusht --demos human` committed (results/pusht_state_dp.json)."""
+    what `gpi eval pusht --demos human` gives with the same parameters (the declaration
+    is the `tuned` preset's, as the docs write it)."""
     pytest.importorskip("gym_pusht")
     from gpi.cli import main
 
-    out = tmp_path / "r.json"
+    out, ref = tmp_path / "r.json", tmp_path / "ref.json"
     argv = ["eval", "env:gym_pusht/PushT-v0", "--policy-file", str(pusht_declared),
             "--protocol", "dp", "--workers", "2", "--out", str(out), "--quiet"]  # fmt: skip
     assert main(argv) == 0
-    mine = json.loads(out.read_text())
-    committed = json.loads((ROOT / "results" / "pusht_state_dp.json").read_text())
+    assert main(["eval", "pusht", "--demos", "human", "--preset", "tuned", "--protocol", "dp",
+                 "--workers", "2", "--out", str(ref), "--quiet"]) == 0  # fmt: skip
+    mine, theirs = json.loads(out.read_text()), json.loads(ref.read_text())
     keys = ("seed", "policy_seed", "max_reward", "success", "steps")
     assert mine["protocol"] == "dp" and mine["task"] == "env:gym_pusht/PushT-v0"
     assert [{k: e[k] for k in keys} for e in mine["per_episode"]] == [
-        {k: e[k] for k in keys} for e in committed["per_episode"]
+        {k: e[k] for k in keys} for e in theirs["per_episode"]
     ]
+    assert theirs["pc_success"] == 70.0  # the tuned preset's committed dp row, before issue 40
 
 
 def test_a_lerobot_batch_reads_the_block_from_its_keypoints(pusht_declared, tmp_path):

@@ -72,6 +72,12 @@ def _config_summary(policy: dict) -> str:
         parts.append(f"sub={rt['subsample']:g}{once}")
     if rt.get("suppress_steps", 0):
         parts.append(f"M={rt['suppress_steps']}")
+    if cfg.get("composition", "average") != "average":
+        parts.append(f"mode≥{cfg.get('mode_agreement', 0.5):g}")
+    if rt.get("commit_margin", 0.0):
+        parts.append(f"commit={rt['commit_margin']:g}")
+    if rt.get("stall_steps", 0):
+        parts.append(f"stall={rt['stall_steps']}")
     if policy.get("encoder"):
         parts.append(f"encoder={policy['encoder'].get('kind')}")
     return " ".join(parts)
@@ -269,7 +275,7 @@ protocol); the first row is GPI on the true state.
 
 """
 
-_ENCODERS_NOTE = """The pose-based rows use the state policy's tuned preset;
+_ENCODERS_NOTE = """The pose-based rows use the state policy's preset for the human demos;
 the latent rows (vae, pca) the `latent` preset: the paper's settings for them
 (closest demo, K=1, λ1 = λ2 = 1, the pair used left out at the next step),
 absolute frame (a latent gives no block frame), and the weight of the latent's
@@ -553,10 +559,13 @@ def own_robot_section(files: dict = OWN_ROBOT_FILES) -> str:
     if "tuned" in r:
         out += ["| PushT heldout (500 episodes) | pc_success [95% CI] | avg_max_reward | file |",
                 "|---|---|---|---|"]  # fmt: skip
-        for key, label in (("tuned", "`gpi tune` from the new user's declaration, 206 human "
-                            "demos"), ("human", "the tuned preset, 206 human demos (`gpi eval "
-                            "pusht --demos human`)"), ("generated", "the default: human + "
-                            "generated demos (`gpi eval pusht`)")):  # fmt: skip
+        labels = (
+            ("tuned", "`gpi tune` from the new user's declaration, 206 human demos"),
+            ("human", "the human preset (that optimum with commitment), 206 human demos "
+                      "(`gpi eval pusht --demos human`)"),
+            ("generated", "the default: human + generated demos (`gpi eval pusht`)"),
+        )  # fmt: skip
+        for key, label in labels:
             if key in r:
                 x = r[key]
                 lo, hi = x["pc_success_ci95"]
@@ -601,7 +610,8 @@ def declared_check_section(path: str | Path) -> str:
 
 COMPOSITION_FILES = [
     f"docs/sweeps/pusht_composition_{n}.json"
-    for n in ("human_tune", "human_heldout", "default_tune", "default_heldout", "pixels_tune")
+    for n in ("human_tune", "human_heldout", "default_tune", "default_heldout",
+              "pixels_human_tune", "pixels_default_tune")
 ]
 
 
