@@ -39,6 +39,7 @@ __all__ = [
     "EpisodeRunner",
     "EpisodeRunnerBase",
     "RunSpec",
+    "DemoTaskRun",
     "EpisodeStats",
     "check_choice",
     "episode_stream_seed",
@@ -273,6 +274,21 @@ class RunSpec:
 
     def replace(self, **changes) -> RunSpec:
         return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class DemoTaskRun(RunSpec):
+    """A run of a task whose policy is fitted on its demos (`gpi.cli.runs.demo_task_spec`):
+    `task`; `policy`; `demos` (a file or folder; None: the task's default set) and
+    `n_demos` (the first N); `config`: the task config's fields changed from its
+    preset; `render`: frames for videos."""
+
+    task: str | None = None
+    policy: str = "gpi"
+    demos: str | None = None
+    n_demos: int | None = None
+    config: dict | None = None
+    render: bool = False
 
 
 def _plain(v):

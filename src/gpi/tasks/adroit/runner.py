@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpi.eval.episodes import EpisodeRunnerBase, RunSpec, check_choice
+from gpi.eval.episodes import DemoTaskRun, EpisodeRunnerBase, check_choice
 from gpi.tasks.adroit.env import ADROIT_TASKS, _check_task, make_adroit_env
 from gpi.tasks.adroit.experts import ExpertController
 from gpi.tasks.adroit.generate import (
@@ -26,18 +26,11 @@ STRICT_SUCCESS_STEPS = {"door": 25, "hammer": 25, "pen": 20, "relocate": 25}
 
 
 @dataclass(frozen=True)
-class AdroitRun(RunSpec):
-    """An Adroit run: `task`; `policy` "gpi" or "expert"; `demos`: a demonstration
-    file or None (the cached default set), `n_demos`: None or N (the first N);
-    `config`: AdroitConfig fields changed from the task's preset; `render`: videos;
-    `progress`: a bar while the default set is generated (the first time)."""
+class AdroitRun(DemoTaskRun):
+    """An Adroit run (`DemoTaskRun`): `policy` "gpi" or "expert"; `demos` None: the
+    cached default set; `config`: AdroitConfig fields; `progress`: a bar while the
+    default set is generated (the first time)."""
 
-    task: str | None = None
-    policy: str = "gpi"
-    demos: str | None = None
-    n_demos: int | None = None
-    config: dict | None = None
-    render: bool = False
     progress: bool = False
 
     def __post_init__(self):

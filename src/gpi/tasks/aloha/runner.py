@@ -19,7 +19,7 @@ import numpy as np
 import gpi.encoders
 from gpi.control import ObservationWrapper
 from gpi.data.aloha import read_aloha
-from gpi.eval.episodes import EpisodeRunnerBase, RunSpec, check_choice
+from gpi.eval.episodes import DemoTaskRun, EpisodeRunnerBase, check_choice
 from gpi.tasks.aloha.env import (
     GYM_IDS,
     HORIZON,
@@ -75,23 +75,16 @@ ENCODERS = ("segment", "action")
 
 
 @dataclass(frozen=True)
-class AlohaRun(RunSpec):
-    """An ALOHA run: `task`; `obs` "state" or "pixels", with `encoder` "segment" (the
-    objects' poses from the top camera, no learned model: `AlohaSegmentEncoder`, then
-    the state policy; default) or "action" (the paper's action CNN, its `checkpoint`
-    folder: default the shipped one); `demos`: an ALOHA episode folder (state and
-    segment), `n_demos`; `config`: AlohaConfig fields changed from the preset;
-    `render`: videos."""
+class AlohaRun(DemoTaskRun):
+    """An ALOHA run (`DemoTaskRun`; `demos`: an ALOHA episode folder, state and
+    segment): `obs` "state" or "pixels", with `encoder` "segment" (the objects' poses
+    from the top camera, no learned model: `AlohaSegmentEncoder`, then the state
+    policy; default) or "action" (the paper's action CNN, its `checkpoint` folder:
+    default the shipped one); `config`: AlohaConfig fields."""
 
-    task: str | None = None
-    policy: str = "gpi"
     obs: str = "state"
     encoder: str | None = None
     checkpoint: str | None = None
-    demos: str | None = None
-    n_demos: int | None = None
-    config: dict | None = None
-    render: bool = False
 
     def __post_init__(self):
         super().__post_init__()

@@ -17,7 +17,7 @@ import numpy as np
 from gpi.baselines.diffusion import DiffusionPolicy, RecedingHorizonController
 from gpi.control import ControllerBase
 from gpi.data.robomimic import read_robomimic
-from gpi.eval.episodes import EpisodeRunnerBase, RunSpec, check_choice
+from gpi.eval.episodes import DemoTaskRun, EpisodeRunnerBase, check_choice
 from gpi.eval.protocols import GENERATION_SEEDS
 from gpi.tasks.robomimic.env import (
     HORIZON,
@@ -164,20 +164,13 @@ class RobomimicEpisodeEnv:
 
 
 @dataclass(frozen=True)
-class RobomimicRun(RunSpec):
-    """A robomimic run: `task`; `policy` gpi | knn | expert | dp (`checkpoint`,
-    `sampler`); `demos`: a robomimic HDF5 or None (the default scripted set),
-    `n_demos`; `config`: ArmConfig fields changed from the task's preset; `render`:
-    frames for videos; `progress`: a bar while the default demos are generated."""
+class RobomimicRun(DemoTaskRun):
+    """A robomimic run (`DemoTaskRun`): `policy` gpi | knn | expert | dp (`checkpoint`,
+    `sampler`); `demos` None: the default scripted set; `config`: ArmConfig fields;
+    `progress`: a bar while the default demos are generated."""
 
-    task: str | None = None
-    policy: str = "gpi"
     checkpoint: str | None = None
     sampler: str = "ddim10"
-    demos: str | None = None
-    n_demos: int | None = None
-    config: dict | None = None
-    render: bool = False
     progress: bool = False
 
     def __post_init__(self):
