@@ -40,12 +40,17 @@ CANDIDATES = {
     "preset": {},
     "mode": MODE,
     "mode0.8": {"composition": "mode", "mode_agreement": 0.8},
+    "commit0.1": {"commit_margin": 0.1},
     "commit0.2": {"commit_margin": 0.2},
+    "commit0.5": {"commit_margin": 0.5},
     "commit1": {"commit_margin": 1.0},
+    "mode+commit0.2": {**MODE, "commit_margin": 0.2},
     "stall": STALL,
     "opt": OPT,
     "opt+mode": {**OPT, **MODE},
+    "opt+commit0.1": {**OPT, "commit_margin": 0.1},
     "opt+commit0.2": {**OPT, "commit_margin": 0.2},
+    "opt+commit0.5": {**OPT, "commit_margin": 0.5},
     "opt+stall": {**OPT, **STALL},
 }
 DEMOS = {"human": ("tuned", "human"), "default": ("generated", "human+generated")}
