@@ -270,3 +270,11 @@ def test_the_declared_door_acts_as_adroits_policy_and_runs_through_env(tmp_path)
         {k: e[k] for k in keys} for e in theirs["per_episode"]
     ]
     assert all(e["steps"] == 200 for e in mine["per_episode"])  # success does not end it
+
+
+def test_a_door_failure_is_named_by_how_far_it_got():
+    from gpi.tasks.adroit.failures import door_failure_cause
+
+    assert door_failure_cause(0.08, 0.0, 0.0) == "never reached the handle"
+    assert door_failure_cause(0.03, 0.5, 0.0) == "reached the handle, latch not turned"
+    assert door_failure_cause(0.02, 1.7, 0.4) == "latch turned, door not pulled open"

@@ -262,8 +262,8 @@ def test_a_watched_rerun_is_the_evaluation_episode(lift_file):
     evaluation's seed rule and policy streams): the same outcome and steps as the
     harness's, and the watcher sees every step. Before, it had its own loop, and
     seeded the policy with the env seed instead of the episode's stream."""
+    from gpi.eval.episodes import rerun_watched
     from gpi.eval.harness import evaluate
-    from gpi.tasks.robomimic.failures import rerun_watched
     from gpi.tasks.robomimic.runner import RobomimicEpisodeRunner
 
     spec = {"task": "lift", "policy": "gpi", "demos": str(lift_file[0]),

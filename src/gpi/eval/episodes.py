@@ -42,6 +42,8 @@ __all__ = [
     "DemoTaskRun",
     "EpisodeStats",
     "check_choice",
+    "WatchedEnv",
+    "rerun_watched",
     "episode_stream_seed",
     "run_episodes",
 ]
@@ -334,3 +336,45 @@ class EpisodeRunnerBase:
 
     def describe(self) -> dict:
         raise NotImplementedError(f"{type(self).__name__}: describe the policy it runs")
+
+
+class WatchedEnv:
+    """An `EpisodeEnv` that lets `watch(env, action, step)` see the wrapped env (one
+    env: a task's own, e.g. robomimic's simulator `env.env` and last observation
+    `env.obs`) after every step, for failure analyses: the episodes are the one
+    episode loop's (`gpi.eval.episodes.run_episodes`), with the evaluation's seed rule
+    and policy streams; what `watch` returns at the end (`finish(env)`) is each
+    episode's artifact "_watch"."""
+
+    def __init__(self, inner, watch, finish):
+        self.inner, self.watch, self.finish = inner, watch, finish
+        self.n_envs, self.video_prefix, self.fps = inner.n_envs, inner.video_prefix, inner.fps
+        self._t = 0
+
+    def reset(self, i: int, seed: int) -> bool:
+        self._t = 0
+        return self.inner.reset(i, seed)
+
+    def observations(self):
+        return self.inner.observations()
+
+    def step(self, actions, active):
+        out = self.inner.step(actions, active)
+        self.watch(self.inner, np.asarray(actions)[0], self._t)
+        self._t += 1
+        return out
+
+    def frame(self, i, controller, action):
+        return self.inner.frame(i, controller, action)
+
+    def record(self, i, stats, recorded) -> dict:
+        return {**self.inner.record(i, stats, recorded), "_watch": self.finish(self.inner)}
+
+
+def rerun_watched(runner: EpisodeRunnerBase, episodes: list, max_steps: int, watch,
+                  finish) -> list[dict]:  # fmt: skip
+    """Play `episodes` [(seed, policy seed), …] again through the one loop, watched (see
+    `WatchedEnv`); returns their records (with "_watch")."""
+    env = WatchedEnv(runner.episode_env(), watch, finish)
+    jobs = [(int(s), int(p), None) for s, p in episodes]
+    return run_episodes(env, runner.episode_controller(), jobs, max_steps)["episodes"]

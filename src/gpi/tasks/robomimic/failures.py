@@ -22,12 +22,12 @@ from dataclasses import fields
 import numpy as np
 
 from gpi.control import GPI_NAMES
-from gpi.eval.episodes import run_episodes
+from gpi.eval.episodes import rerun_watched
 from gpi.io import write_json
 from gpi.tasks.robomimic.policy import ArmConfig
 from gpi.tasks.robomimic.runner import RobomimicEpisodeRunner
 
-__all__ = ["WatchedEnv", "rerun_watched", "square_failure_causes"]
+__all__ = ["square_failure_causes"]
 
 LIFT = 0.03  # m above the settled nut: lifted
 ON_PEG = 0.02  # m from the peg's axis: over it
@@ -43,48 +43,6 @@ def _cause(lifted: bool, nut, peg, eef, z0: float) -> str:
     if np.linalg.norm(eef - nut) < HELD and up:
         return "nut held, not over the peg"
     return "nut dropped beside the peg"
-
-
-class WatchedEnv:
-    """An `EpisodeEnv` that lets `watch(env, action, step)` see the wrapped env
-    (robomimic's, one env: its simulator `env.env`, its last observation `env.obs`)
-    after every step: the episodes are the one
-    episode loop's (`gpi.eval.episodes.run_episodes`), with the evaluation's seed rule
-    and policy streams; what `watch` returns at the end (`finish(env)`) is each
-    episode's artifact "_watch"."""
-
-    def __init__(self, inner, watch, finish):
-        self.inner, self.watch, self.finish = inner, watch, finish
-        self.n_envs, self.video_prefix, self.fps = inner.n_envs, inner.video_prefix, inner.fps
-        self._t = 0
-
-    def reset(self, i: int, seed: int) -> bool:
-        self._t = 0
-        return self.inner.reset(i, seed)
-
-    def observations(self):
-        return self.inner.observations()
-
-    def step(self, actions, active):
-        out = self.inner.step(actions, active)
-        self.watch(self.inner, np.asarray(actions)[0], self._t)
-        self._t += 1
-        return out
-
-    def frame(self, i, controller, action):
-        return self.inner.frame(i, controller, action)
-
-    def record(self, i, stats, recorded) -> dict:
-        return {**self.inner.record(i, stats, recorded), "_watch": self.finish(self.inner)}
-
-
-def rerun_watched(runner: RobomimicEpisodeRunner, episodes: list, max_steps: int, watch,
-                  finish) -> list[dict]:  # fmt: skip
-    """Play `episodes` [(seed, policy seed), …] again through the one loop, watched (see
-    `WatchedEnv`); returns their records (with "_watch")."""
-    env = WatchedEnv(runner.episode_env(), watch, finish)
-    jobs = [(int(s), int(p), None) for s, p in episodes]
-    return run_episodes(env, runner.episode_controller(), jobs, max_steps)["episodes"]
 
 
 class _SquareWatch:
