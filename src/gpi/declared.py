@@ -458,11 +458,9 @@ class DeclaredAdapter(Adapter):
         f = self.spec.frame
         if self.kinematic is not None:  # site poses and hold phases, per demo state
             d = policy.demos_
-            X = np.asarray(d.states, np.float64)
-            cols = self.actuated[self.driven]
-            targets = X.copy()
-            targets[:, cols] = X[:, cols] + np.asarray(d.actions, np.float64)[:, self.driven]
-            self.kinematic.prepare(X, targets, d.starts, d.ends)
+            offsets = np.asarray(d.actions, np.float64)[:, self.driven]
+            self.kinematic.prepare(d.states, offsets, self.actuated[self.driven], d.starts,
+                                   d.ends)  # fmt: skip
             return
         if not self.attraction_frame or f.grasp_action is None:
             self.hold_ = None
@@ -568,9 +566,7 @@ class DeclaredAdapter(Adapter):
             w[..., self.driven] = X[..., self.actuated[self.driven]] + w[..., self.driven]
         if self.kinematic is not None:  # the chains' joints from their sites' motion (IK)
             cols = self.actuated[self.driven]
-            command = X.copy()
-            command[:, cols] = w[:, self.driven]
-            w[:, self.driven] = self.kinematic.solve(X, command, runtime)[:, cols]
+            w[:, self.driven] = self.kinematic.solve(X, cols, w[:, self.driven], runtime)
         if self.low is not None or self.high is not None:
             w = np.clip(w, self.low, self.high)
         return w

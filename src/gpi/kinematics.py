@@ -237,10 +237,14 @@ class KinematicFrame:
         self.chain_object = tuple(int(o) for o in chain_object)
         self.close_below, self.hold_radius = float(close_below), float(hold_radius)
 
-    def prepare(self, states: np.ndarray, targets: np.ndarray, starts, ends) -> None:
+    def prepare(self, states: np.ndarray, offsets: np.ndarray, cols, starts, ends) -> None:
         """The per-demo-state tables: site poses of the states and of their joint
-        targets, the objects' poses, and the hold phases per chain."""
+        targets (the states with `offsets`, the demos' commands less the state, added
+        at raw-state coordinates `cols`), the objects' poses, and the hold phases per
+        chain."""
         X = np.asarray(states, np.float64)
+        targets = X.copy()
+        targets[:, cols] = X[:, cols] + np.asarray(offsets, np.float64)
         self.P, self.R = self.kin.site_poses(X)
         Pa, Ra = self.kin.site_poses(targets)
         self.v_prog = Pa - self.P
@@ -262,12 +266,13 @@ class KinematicFrame:
                 closed = targets[a:b, chain.gripper] < self.close_below
                 self.hold[a:b, arm] = hold_phases(closed, contact)
 
-    def solve(self, X: np.ndarray, command: np.ndarray, runtime) -> np.ndarray:
-        """`command` (B, D: the joint-space command, raw-state coordinates) with each
-        chain's joints replaced by the IK of the composed motion of this step's demos
-        (`runtime.step_flat`, `runtime.step_weight`)."""
+    def solve(self, X: np.ndarray, cols, command: np.ndarray, runtime) -> np.ndarray:
+        """`command` (B, len(cols): the joint-space command at raw-state coordinates
+        `cols`) with each chain's joints replaced by the IK of the composed motion of
+        this step's demos (`runtime.step_flat`, `runtime.step_weight`)."""
         X = np.asarray(X, np.float64)
-        out = np.array(command, np.float64, copy=True)
+        out = X.copy()
+        out[:, cols] = command
         flat_all = np.rint(runtime.step_flat).astype(np.int64)
         o = list(self.chain_object)
         lam1, lam2 = self.params.lambda1, self.params.lambda2
@@ -287,4 +292,4 @@ class KinematicFrame:
             v = compose(w, lam1 * prog_v + lam2 * att_v)
             om = compose(w, lam1 * prog_w + lam2 * att_w)
             out[b] = self.kin.solve(out[b], P + v, rotation_exp(om) @ R)
-        return out
+        return out[:, cols]

@@ -712,28 +712,31 @@ class GPIPolicy:
             weight, point, progression, attraction, action = self.index_.compose(
                 X, demo, flat, dist, self._flows
             )
-            if self.composition == "mode":
-                weight = self.composition_weights(weight, progression)
-                action = compose(weight, progression + attraction)
+            if self.composition == "mode":  # on the kernel's weights
+                weight, action = self.composed(dist, progression, attraction, weight)
             return Query(demo, index, dist, weight, point, progression, attraction, action)
         point, progression, attraction = self.flows(
             X, flat if full else np.where(empty, 0.0, flat), dist
         )
-        weight = demo_weights(dist / self.distance_unit_, float(self.beta), self.weighting)
         if not full:
             point[empty] = np.nan
             progression[empty] = 0.0
             attraction[empty] = 0.0
-        weight = self.composition_weights(weight, progression)
-        action = compose(weight, progression + attraction)
+        weight, action = self.composed(dist, progression, attraction)
         return Query(demo, index, dist, weight, point, progression, attraction, action)
 
-    def composition_weights(self, weight: np.ndarray, progression: np.ndarray) -> np.ndarray:
-        """The weights the composition uses, from the K demos' distance weights and
-        progressions: as they are ("average"), or the heaviest mode's ("mode")."""
+    def composed(self, distance, progression, attraction,
+                 weight=None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """(weights (B, K), action (B, m)) of the K demos' flows at their distances
+        d(x | Γ) (+inf: an empty slot, weight 0): `weighting` over d in distance units
+        (or `weight`, already computed), then the composition: as they are ("average"),
+        or the heaviest mode's ("mode", `gpi.flows.mode_weights`)."""
+        if weight is None:
+            weight = demo_weights(distance / self.distance_unit_, float(self.beta),
+                                  self.weighting)  # fmt: skip
         if self.composition == "mode":
-            return mode_weights(weight, progression, float(self.mode_agreement))
-        return weight
+            weight = mode_weights(weight, progression, float(self.mode_agreement))
+        return weight, compose(weight, progression + attraction)
 
     def flows(self, X: np.ndarray, flat: np.ndarray, dist: np.ndarray | None = None):
         """Local flows at queries X (B, n) for demo points at flat indices (B, K).

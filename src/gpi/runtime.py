@@ -54,7 +54,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from gpi.flows import compose, demo_weights
+from gpi.flows import compose
 from gpi.policy import GPIPolicy, Query
 from gpi.search import Restriction
 
@@ -510,7 +510,7 @@ class GPIRuntime:
         and, where it is not, in place of the farthest of them when p's distance less
         the margin beats it (p's own restricted search, under the same masks)."""
         pol, opt = self.policy, self.options
-        unit, margin = pol.distance_unit_, opt.commit_margin * pol.distance_unit_
+        margin = opt.commit_margin * pol.distance_unit_
         fields_ = ("demo", "index", "distance", "point", "progression", "attraction")
         cols = {f: getattr(q, f).copy() for f in fields_}
         bonus = np.zeros(q.distance.shape)
@@ -539,12 +539,8 @@ class GPIRuntime:
             changed = True
         if not changed:
             return q
-        d = cols["distance"]
-        live = cols["demo"] >= 0
-        weight = demo_weights(np.where(live, d - bonus, np.inf) / unit, float(pol.beta),
-                              pol.weighting)  # fmt: skip
-        weight = pol.composition_weights(weight, cols["progression"])
-        action = compose(weight, cols["progression"] + cols["attraction"])
+        nearer = np.where(cols["demo"] >= 0, cols["distance"] - bonus, np.inf)
+        weight, action = pol.composed(nearer, cols["progression"], cols["attraction"])
         return Query(weight=weight, action=action, **cols)
 
     def _count_switches(self, q: Query, envs) -> None:

@@ -228,15 +228,13 @@ class AlohaFrameAdapter(AlohaAdapter):
     def prepare(self, policy) -> None:
         """The per-demo-state tables the composition reads (`KinematicFrame.prepare`)."""
         d = policy.demos_
-        X = np.asarray(d.states, np.float64)
-        targets = X[:, :N_JOINTS] + np.asarray(d.actions, np.float64)
-        self.composer.prepare(X, targets, d.starts, d.ends)
+        self.composer.prepare(d.states, d.actions, np.arange(N_JOINTS), d.starts, d.ends)
         self.P, self.hold = self.composer.P, self.composer.hold
 
     def env_action(self, obs: np.ndarray, u: np.ndarray, runtime) -> np.ndarray:
         X = np.asarray(obs, np.float64)
         # grippers, and the IK's start: the joint-frame command
-        return self.composer.solve(X, X[:, :N_JOINTS] + u, runtime)
+        return self.composer.solve(X, np.arange(N_JOINTS), X[:, :N_JOINTS] + u, runtime)
 
     def to_dict(self) -> dict:
         return {**super().to_dict(), "frame": self.frame}
