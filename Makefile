@@ -233,7 +233,8 @@ bench-executors: $(STAMP)
 	$(VENV)/bin/gpi bench executors --json results/bench_executors.json
 
 # PushT from pixels through the four encoders: the pose-based ones on dp and heldout,
-# the latent ones on dp (about 30 minutes).
+# the latent ones on dp, on the human demos and on the human + generated ones (about
+# 50 minutes).
 results-pusht-pixels: $(STAMP)
 	for enc in segment pose vae pca; do \
 	  for proto in dp heldout; do \
@@ -241,6 +242,13 @@ results-pusht-pixels: $(STAMP)
 	    $(VENV)/bin/gpi eval pusht --obs pixels --encoder $$enc --protocol $$proto \
 	      --out results/pusht_pixels_$${enc}_$$proto.json --quiet || exit 1; \
 	  done; \
+	done
+	# the latent encoders on the human + generated demos: the generated states drawn by
+	# gym-pusht and encoded once (cached in $$GPI_DATA_DIR/pusht_latents, 3-5 min each)
+	for enc in vae pca; do \
+	  $(VENV)/bin/gpi eval pusht --obs pixels --encoder $$enc --protocol dp \
+	    --demos human+generated --out results/pusht_pixels_$${enc}_dp_generated.json \
+	    --quiet || exit 1; \
 	done
 	$(MAKE) report
 
@@ -560,7 +568,8 @@ REPORT_FILES := $(wildcard results/pusht_state_generated_dp.json \
   results/pusht_state_paper.json results/pusht_state_paper_preset.json results/pusht_pixels_segment_dp.json \
   results/pusht_pixels_segment_heldout.json results/pusht_pixels_pose_dp.json \
   results/pusht_pixels_pose_heldout.json results/pusht_pixels_vae_dp.json \
-  results/pusht_pixels_pca_dp.json results/pusht_knn_dp.json \
+  results/pusht_pixels_pca_dp.json results/pusht_pixels_vae_dp_generated.json \
+  results/pusht_pixels_pca_dp_generated.json results/pusht_knn_dp.json \
   results/pusht_dp_small_ddim10_dp.json results/pusht_dp_small_ddpm100_dp.json \
   results/pusht_lerobot_state.json results/pusht_lerobot_pixels.json \
   results/maze_umaze.json results/maze_umaze_perturb.json results/maze_medium.json \

@@ -64,3 +64,85 @@ def test_a_missing_extra_is_named_before_any_worker_starts(monkeypatch, capsys):
     )
     assert main(["eval", "pusht", "--seeds", "0:1"]) == 2
     assert "pip install 'gpi-imitation[pusht]'" in capsys.readouterr().err
+
+
+# -- issue 41: every option either acts or is refused, in one line naming it ---------------
+needs_pusht = pytest.mark.skipif(
+    importlib.util.find_spec("gym_pusht") is None, reason="needs gym-pusht"
+)
+
+
+@needs_pusht
+@pytest.mark.parametrize(
+    "argv,match",
+    [
+        (["eval", "pusht", "--sampler", "ddpm100"], "--sampler: only with --policy dp"),
+        (["eval", "pusht", "--w-latent", "0.5"], "--w-latent: only with"),
+        (["eval", "pusht", "--checkpoint", "."], "--checkpoint: with --policy dp"),
+        (["eval", "pusht", "--viz-episodes", "2"], "--viz-episodes: only with --viz"),
+        (["eval", "pusht", "--subsample-mode", "states-per-episode"], "subsample_mode"),
+        (["viz", "pusht", "--seed", "1", "--out", "x.rrd", "--video", "v"], "--video"),
+        (["viz", "pusht", "--seed", "1", "--out", "x.rrd", "--episodes", "3"], "--episodes"),
+        (["viz", "pusht", "--seed", "1", "--out", "x.rrd", "--policy-seeds", "2"],
+         "--policy-seeds"),
+    ],
+)  # fmt: skip
+def test_options_that_would_not_act_are_refused(argv, match, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0], err
+
+
+def test_a_protocol_given_other_seeds_says_it_becomes_custom(capsys):
+    from gpi.eval.protocols import resolve_seeds
+    from gpi.tasks.pusht.protocols import PUSHT_PROTOCOLS
+
+    name = resolve_seeds(PUSHT_PROTOCOLS, "heldout", "200000:200010")[0]
+    assert name == "custom" and "recorded as protocol 'custom'" in capsys.readouterr().err
+    resolve_seeds(PUSHT_PROTOCOLS, None, "200000:200010")  # no protocol named: nothing said
+    assert capsys.readouterr().err == ""
+
+
+def test_negative_actuated_indices_are_refused(capsys, tmp_path):
+    f = tmp_path / "d.npz"
+    f.write_bytes(b"x")
+    assert main(["fit", "--data", str(f), "--actuated", "-1", "-2",
+                 "--out", str(tmp_path / "p.npz")]) == 2  # fmt: skip
+    assert "--actuated: -1 is negative" in capsys.readouterr().err
+
+
+def test_a_runtime_reset_names_each_env_once():
+    import numpy as np
+
+    from gpi import GPIPolicy, GPIRuntime
+
+    rt = GPIRuntime(GPIPolicy().fit([np.c_[np.arange(5.0), np.zeros(5)]]), n_envs=2)
+    with pytest.raises(ValueError, match="each env once"):
+        rt.reset(seed=[1, 2], env_ids=[0, 0])
+
+
+def test_a_metric_without_a_robot_term_is_refused():
+    from gpi import Euclidean, StateMetric, Term
+
+    with pytest.raises(ValueError, match="no robot term"):
+        StateMetric([Term("a", (0, 1), Euclidean(), role="env")], 2)
+
+
+@needs_pusht
+def test_a_policy_file_records_the_data_it_was_fitted_on(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    from gpi.tasks.pusht.runner import PushTEpisodeRunner
+
+    zarr = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "pusht"
+    zarr = zarr / "pusht_cchi_v7_replay.zarr"
+    if not zarr.exists():
+        pytest.skip("needs ../shared/data/pusht")
+    local = tmp_path / "mine.zarr"
+    shutil.copytree(zarr, local, ignore=shutil.ignore_patterns("img"))
+    out = tmp_path / "p.npz"
+    assert main(["fit", "pusht", "--data", str(local), "--out", str(out)]) == 0
+    runner = PushTEpisodeRunner({"policy_file": str(out)})
+    assert runner.describe()["policy"]["data"] == str(local.resolve())  # before: "embedded"

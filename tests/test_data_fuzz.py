@@ -271,3 +271,79 @@ def test_every_flipped_byte_of_a_policy_file_is_detected(tmp_path):
         np.testing.assert_array_equal(loaded.act_batch(X), ref.act_batch(X))
 
     check()
+
+
+# -- the dp-zarr reader's dtypes: the one array check (issue 41) ---------------------------
+def _dp_zarr(root: Path, state, action=None, ends=None) -> Path:
+    import zarr
+
+    from gpi.data.replay import write_replay_buffer
+
+    state = np.asarray(state)
+    n = len(state)
+    action = np.zeros((n, 2)) if action is None else np.asarray(action)
+    path = write_replay_buffer(root / "d.zarr", {"state": state, "action": action}, [n // 2, n])
+    if ends is not None:  # as another writer may store them (the writer here takes ints)
+        zarr.open_group(str(path), mode="a")["meta"].create_array(
+            "episode_ends", data=np.asarray(ends), overwrite=True
+        )
+    return path
+
+
+@pytest.mark.parametrize(
+    "state,match",
+    [
+        (np.ones((6, 5)) + 1j, "complex"),
+        (np.full((6, 5), 2**53 + 1, np.int64), "beyond 2\\*\\*53"),
+        (np.full((6, 5), "1.5"), "not real numbers"),
+    ],
+    ids=["complex", "int-beyond-2**53", "text"],
+)
+def test_the_dp_zarr_reader_refuses_what_a_float64_cannot_hold(tmp_path, state, match):
+    """Before: the imaginary part was dropped and 2**53 + 1 read as 2**53 (act [256, 0])."""
+    path = _dp_zarr(tmp_path, state)
+    with pytest.raises(DataError, match=match):
+        load_demos(path)
+
+
+def test_the_dp_zarr_reader_keeps_exact_integers_and_refuses_fractional_ends(tmp_path):
+    d = load_demos(_dp_zarr(tmp_path / "a", np.arange(30, dtype=np.int64).reshape(6, 5)))
+    assert d.observations[0].dtype == np.float64 and d.observations[1][-1, -1] == 29
+    with pytest.raises(DataError, match="episode_ends holds float64"):
+        load_demos(_dp_zarr(tmp_path / "b", np.zeros((6, 5)), ends=np.array([2.5, 6.0])))
+    d = load_demos(_dp_zarr(tmp_path / "c", np.zeros((6, 5)), ends=np.array([2.0, 6.0])))
+    assert [len(o) for o in d.observations] == [2, 4]  # whole-number floats read as counts
+
+
+@pytest.mark.parametrize(
+    "state,action,match",
+    [
+        (np.zeros((6, 4)), None, r"state of shape \(3, 4\)"),
+        (np.zeros((6, 5, 1)), None, r"state of shape \(3, 5, 1\)"),
+        (np.zeros((6, 5)), np.zeros((6, 1)), r"action of shape \(3, 1\)"),
+    ],
+    ids=["4-state-columns", "state-(N,5,1)", "1-action-column"],
+)
+def test_pusht_readers_refuse_another_layout_naming_the_file(tmp_path, state, action, match):
+    """Before: an IndexError (4 columns, (N, 5, 1)) or one action column broadcast to x
+    and y."""
+    from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim
+
+    path = _dp_zarr(tmp_path, state, action)
+    for read in (load_pusht_lowdim, lambda p: load_extra_pusht_demos([p])):
+        with pytest.raises(DataError, match=match) as info:
+            read(path)
+        assert str(path) in str(info.value)
+
+
+def test_fit_refuses_integers_a_float64_would_round():
+    """Before: GPIPolicy.fit took int64 states beyond 2**53 and act gave [0, 0]."""
+    from gpi import GPIPolicy
+
+    s = np.c_[np.arange(5) + 2**53, np.zeros(5)].astype(np.int64)
+    s[:, 0] += np.arange(5)  # distinct as integers, not as float64
+    with pytest.raises(ValueError, match="2\\*\\*53"):
+        GPIPolicy().fit([s])
+    pol = GPIPolicy().fit([np.c_[np.arange(5.0), np.zeros(5)]])
+    with pytest.raises(ValueError, match="2\\*\\*53"):
+        pol.act(np.array([2**53 + 1, 0], dtype=np.int64))

@@ -198,7 +198,7 @@ def test_outputs_are_checked_before_the_work(tmp_path, capsys):
     npz = write_gpi_npz(demos, tmp_path / "d.npz")
     before = npz.read_bytes()
     assert main(["fit", "--data", str(npz), "--out", str(npz)]) == 2
-    assert "is the input" in capsys.readouterr().err
+    assert "the same file" in capsys.readouterr().err
     assert npz.read_bytes() == before
     (tmp_path / "link").symlink_to(tmp_path / "nowhere")
     (tmp_path / "file").write_text("x")
@@ -618,3 +618,24 @@ def test_an_interrupted_copy_leaves_the_old_file(tmp_path, monkeypatch):
     monkeypatch.undo()
     atomic_copy(src, dest)
     assert dest.read_bytes() == src.read_bytes()
+
+
+@pytest.mark.parametrize("version", ["v3", "v21"])
+def test_lerobot_rows_out_of_order_are_refused(tmp_path, version):
+    """Before: rows whose frame_index runs out of order were read as they lay (a demo
+    partly played backwards)."""
+    pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    root = dict(zip(("v3", "v21"), _lerobot_copies(tmp_path)))[version]
+    f = sorted((root / "data").rglob("*.parquet"))[0]
+    import pyarrow as pa
+
+    t = pq.read_table(f)
+    fi = t.column("frame_index").to_pylist()
+    fi[1], fi[2] = fi[2], fi[1]  # the first episode's frames 1 and 2 swapped in order
+    t = t.set_column(t.column_names.index("frame_index"), "frame_index",
+                     pa.array(fi, t.schema.field("frame_index").type))  # fmt: skip
+    pq.write_table(t, f)
+    with pytest.raises(DataError, match=r"episode 0: frame_index is not 0\.\.\d+ in row order"):
+        load_demos(root)

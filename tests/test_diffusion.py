@@ -194,6 +194,7 @@ def _tiny_result():
         "seeds": [0, 1],
         "policy_seeds": 1,
         "n_episodes": 1,
+        "per_episode": [{"seed": 0, "max_reward": 0.5, "success": False}],
         "avg_max_reward": 0.5,
         "avg_max_reward_ci95": [0.5, 0.5],
         "pc_success": 0.0,

@@ -395,3 +395,45 @@ def test_convert_to_minari_and_robomimic_and_back(tmp_path, monkeypatch):
             np.testing.assert_allclose(a, b, atol=1e-6)
     with pytest.raises(ValueError, match="exists"):
         convert_demos(V30, tmp_path / "tiny.hdf5", "robomimic")
+
+
+@pytest.mark.parametrize("to", ["lerobot", "minari", "robomimic"])
+def test_conversion_keeps_float64_values_bit_for_bit(tmp_path, monkeypatch, to):
+    """Before: LeRobot's state and action and Minari's actions became float32 without
+    a word (values moved by up to 1e-8 relative)."""
+    pytest.importorskip({"lerobot": "pyarrow", "minari": "minari", "robomimic": "h5py"}[to])
+    from gpi.data.convert import convert_demos, lossless_float
+    from gpi.data.gpi_npz import write_gpi_npz
+    from gpi.data.types import DemoSet
+
+    rng = np.random.default_rng(0)
+    obs = [rng.normal(size=(6, 3)), rng.normal(size=(4, 3))]
+    act = [rng.normal(size=(6, 2)), rng.normal(size=(4, 2))]
+    src = write_gpi_npz(DemoSet(obs, act, "gpi-npz", "x"), tmp_path / "d.npz")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari_root"))
+    dest = tmp_path / ("conv.hdf5" if to == "robomimic" else "conv-v0")
+    out = convert_demos(src, dest, to)
+    back = load_demos(out, state_keys=["state"] if to == "robomimic" else None)
+    for a, b in zip(obs + act, back.observations + back.actions):
+        np.testing.assert_array_equal(a, b)
+    # a float32 source stays float32 (LeRobot's PushT layout)
+    assert lossless_float([np.float32([[0.1, 2.5]]).astype(np.float64)]) == "float32"
+    assert lossless_float([np.array([[0.1]])]) == "float64"
+
+
+def test_convert_to_gpi_npz_and_options_that_would_be_dropped(tmp_path):
+    from gpi.data.convert import convert_demos
+
+    out = convert_demos(V30, tmp_path / "tiny.npz", "gpi-npz")
+    back, src = load_demos(out), load_demos(V30)
+    assert back.format == "gpi-npz"
+    for a, b in zip(src.observations + src.actions, back.observations + back.actions):
+        np.testing.assert_array_equal(a, b)
+    for to, dest, kw, match in [
+        ("minari", "tiny-v0", {"fps": 10}, "--fps: --to minari stores no frame rate"),
+        ("robomimic", "t.hdf5", {"task": "push"}, "--task: --to robomimic stores no task"),
+        ("minari", "tiny", {}, "NAME-vN"),  # before: a TypeError inside minari
+        ("gpi-npz", "t.zarr", {}, "named .npz"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            convert_demos(V30, tmp_path / dest, to, **kw)

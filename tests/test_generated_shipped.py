@@ -85,11 +85,11 @@ def test_demos_option_is_checked(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["eval", "pusht", "--demos", "all", "--out", str(tmp_path / "x.json")])
     assert "--demos: invalid choice" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="human\\+generated"):
-        from gpi.tasks.pusht.runner import PushTEpisodeRunner
+    from gpi.tasks.pusht.runner import PushTEpisodeRunner
 
-        PushTEpisodeRunner({"config": PUSHT_PRESETS["latent"].to_dict(), "obs": "pixels",
-                            "encoder": "vae", "demos": "human+generated"})  # fmt: skip
+    with pytest.raises(ValueError, match="human\\+generated"):  # dp has its own demos
+        PushTEpisodeRunner({"config": PUSHT_PRESETS["tuned"].to_dict(), "policy": "dp",
+                            "checkpoint": str(tmp_path), "demos": "human+generated"})  # fmt: skip
 
 
 def test_at_a_demos_end_the_generated_preset_holds_where_tuned_pushes_on():

@@ -190,3 +190,29 @@ def test_the_latent_pixels_policy_runs_a_short_episode(encoder):
     assert desc["policy_bytes"] < 44e6
     with pytest.raises(ValueError, match="absolute"):
         PushTEpisodeRunner({**spec, "config": PUSHT_PRESETS["tuned"].to_dict()})
+
+
+def test_generated_states_get_the_latents_of_their_renders_once(tmp_path, monkeypatch):
+    # the generated set has states only: its latents are the encoder on the env's own
+    # drawing of each state, windows kept inside each episode, computed once
+    pytest.importorskip("torch")
+    import gpi.tasks.pusht.latent as latent
+    from gpi.data.pusht import load_pusht_generated
+
+    monkeypatch.setenv("GPI_DATA_DIR", str(tmp_path))
+    enc, folder = latent.load_latent_encoder("pca")  # window 2: crosses no episode
+    states = [s[:n] for s, n in zip(load_pusht_generated()[0][:3], (4, 1, 5))]
+    z = latent.generated_latents(enc, folder, states)
+    assert z.shape == (10, enc.dim) and z.dtype == np.float32
+    frames = render_states(np.concatenate(states))
+    w = frame_windows(10, np.array([4, 5, 10]), enc.window)
+    np.testing.assert_allclose(z, enc.embed(frames[w]), atol=1e-5)
+    assert w[4].tolist() == [4, 4] and w[5].tolist() == [5, 5]  # episodes' first frames
+
+    def no_render(*a, **k):
+        raise AssertionError("rendered again")
+
+    monkeypatch.setattr(latent, "render_states", no_render)
+    np.testing.assert_array_equal(latent.generated_latents(enc, folder, states), z)
+    with pytest.raises(AssertionError, match="rendered again"):  # another set: recomputed
+        latent.generated_latents(enc, folder, states[:2])

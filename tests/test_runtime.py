@@ -213,3 +213,24 @@ def test_default_runtime_is_the_policy_on_quaternion_states():
     X = X.astype(np.float32).astype(np.float64)
     runtime = GPIRuntime(policy, n_envs=len(X))
     np.testing.assert_array_equal(runtime.step(X), policy.query(X).action)
+
+
+def test_a_k_beyond_the_demos_composes_them_all_and_is_said_once(recwarn):
+    """Before: k=100000 sized every exclusion list by k (22.7 s per act)."""
+    with pytest.warns(UserWarning, match="more than the 6 demos"):
+        big = GPIPolicy(k=100000).fit(demos())
+    assert big.k == 100000 and big.k_ == 6  # the parameter kept, the fitted value used
+    all6 = GPIPolicy(k=6).fit(demos())
+    opts = RuntimeOptions(suppress_steps=3)
+    X0 = np.array([[1.0, 0.7]])
+    np.testing.assert_array_equal(run(GPIRuntime(big, opts), X0), run(GPIRuntime(all6, opts), X0))
+
+
+def test_suppression_memory_grows_with_the_steps_taken_not_the_option(policy):
+    """Before: suppress_steps=10**10 asked for 224 GiB before the first step."""
+    X0 = np.array([[1.0, 0.7]])
+    huge = run(GPIRuntime(policy, RuntimeOptions(suppress_steps=10**10)), X0, steps=12)
+    # within 12 steps, remembering 10**10 queries is remembering all of them
+    np.testing.assert_array_equal(
+        huge, run(GPIRuntime(policy, RuntimeOptions(suppress_steps=20)), X0, steps=12)
+    )

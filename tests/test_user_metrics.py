@@ -128,3 +128,30 @@ def test_load_never_substitutes_a_parent_class(rng, tmp_path):
         GPIPolicy.load(tmp_path / "q.npz")
     loaded = GPIPolicy.load(tmp_path / "p.npz")
     assert type(loaded.metric_.terms[0].metric) is Euclidean
+
+
+class ManhattanEuclid(Euclidean):
+    """L1 as a subclass of Euclidean: the closed form of its parent would be wrong."""
+
+    def distance(self, a, b):
+        return np.sum(np.abs(np.asarray(a) - np.asarray(b)), axis=-1)
+
+
+def test_a_subclass_that_changes_distance_is_projected_on_its_own_distance(rng):
+    """Checked against dense sampling along each polyline, not against numpy itself.
+    Before: the numpy solver took `isinstance(m, Euclidean)` and projected L1 as
+    Euclidean (explain's distance up to 0.85 above the true minimum, κ 25 steps off)."""
+    D = demos(rng, E=4, T=30, n=2)
+    pol = GPIPolicy(metric=ManhattanEuclid(), k=4, projection="curve", backend="numpy")
+    pol.fit(D)
+    s = np.linspace(0.0, 1.0, 2001)[:, None]
+    for x in rng.normal(0, 1, (25, 2)):
+        e = pol.explain(x)
+        for demo, dist, kappa in zip(e["demo"], e["distance"], e["index"]):
+            P = D[int(demo)]
+            dense = (P[:-1, None, :] + s[None] * (P[1:] - P[:-1])[:, None, :]).reshape(-1, 2)
+            dd = np.abs(dense - x).sum(axis=1)
+            assert dist <= dd.min() + 1e-6  # never above the sampled minimum (golden search)
+            assert dist >= dd.min() - 1e-3  # and not below it by more than the sampling
+            at = np.flatnonzero(dd <= dd.min() + 1e-6) / 2001.0  # κ of the minimum(s)
+            assert np.min(np.abs(at - kappa)) < 0.01 or np.isclose(dist, dd.min(), atol=1e-6)

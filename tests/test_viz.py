@@ -110,7 +110,7 @@ def test_select_episodes():
 
 def test_viz_refuses_a_non_recording_out(tmp_path, capsys):
     assert main(["viz", "pusht", "--seed", "1", "--out", str(tmp_path / "x.json")]) != 0
-    assert "FILE.rrd" in capsys.readouterr().err
+    assert "expected a .rrd file" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
 
 

@@ -82,16 +82,36 @@ def actuated_to_list(actuated: np.ndarray) -> list:
     return [None if int(i) < 0 else int(i) for i in actuated]
 
 
+# the largest integer every float64 holds exactly (2**53 + 1 would become 2**53)
+_EXACT_INT = 2**53
+
+
 def real_array(x, name: str) -> np.ndarray:
-    """x as float64, or a ValueError naming `name`: complex values are refused (the
-    cast would drop the imaginary part without a word), as are non-numbers."""
+    """x as float64, or a ValueError naming `name`: the one array check of every reader
+    and of `fit`, `add` and `act`. Refused: complex values (the cast would drop the
+    imaginary part without a word), text and other non-numbers, and integers beyond
+    2**53 (a float64 would round them: 2**53 + 1 reads as 2**53)."""
     arr = np.asarray(x)
     if arr.dtype.kind == "c":
         raise ValueError(f"{name}: complex values (gpi takes real states and actions)")
+    if arr.dtype.kind in "USV":
+        raise ValueError(f"{name}: holds {arr.dtype} values, not real numbers")
+    if arr.dtype.kind in "iu" and arr.size:
+        big = max(abs(int(arr.max())), abs(int(arr.min())))
+        if big > _EXACT_INT:
+            raise ValueError(
+                f"{name}: integers beyond 2**53 (up to {big}); a float64 would round them"
+            )
     try:
-        return arr.astype(np.float64, copy=False)
+        out = arr.astype(np.float64, copy=False)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name}: not numeric ({exc})") from None
+    if arr.dtype.kind == "O" and out.size and np.abs(out).max() > _EXACT_INT:
+        # Python ints in an object array: the same rule as an integer array
+        ints = [v for v in arr.ravel() if isinstance(v, int) and abs(v) > _EXACT_INT]
+        if ints:
+            raise ValueError(f"{name}: integers beyond 2**53; a float64 would round them")
+    return out
 
 
 def _as_episode_array(a, i: int, what: str) -> np.ndarray:

@@ -6,6 +6,7 @@ import contextlib
 import hashlib
 import json
 import os
+import stat
 import tempfile
 import zipfile
 from pathlib import Path
@@ -27,6 +28,15 @@ __all__ = [
 _META_KEY = "__meta_json__"
 
 
+def _mode_of(path: Path) -> int:
+    """The mode a replaced file keeps (a 0444 result stays read-only); a new file gets
+    0644 (mkstemp makes it private; results and datasets are meant to be read)."""
+    try:
+        return stat.S_IMODE(os.stat(path).st_mode)
+    except OSError:
+        return 0o644
+
+
 def atomic_write_bytes(path: str | os.PathLike, write) -> Path:
     """Call `write(file)` on a temp file beside `path`, then rename it into place.
 
@@ -40,7 +50,7 @@ def atomic_write_bytes(path: str | os.PathLike, write) -> Path:
             write(f)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; results are meant to be read
+        os.chmod(tmp, _mode_of(path))
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -68,7 +78,7 @@ def atomic_path(path: str | os.PathLike):
     os.close(fd)
     try:
         yield tmp
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; datasets are meant to be read
+        os.chmod(tmp, _mode_of(path))
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -324,6 +324,12 @@ class StateMetric:
                 raise ValueError(
                     f"term {t.name!r}: index {list(t.index)} out of range for a {dim}-dim state"
                 )
+        if not any(t.role == "robot" for t in terms):
+            # d_rob shapes the attraction −∇_{x'} d_rob: without a robot term it is zero
+            raise ValueError(
+                "terms: no robot term (role 'robot'); the attraction back onto the demos "
+                "comes from d_rob, so at least one term must cover the actuated coordinates"
+            )
         robot_cov: list[int] = [i for t in terms if t.role == "robot" for i in t.index]
         if len(set(robot_cov)) != len(robot_cov):
             raise ValueError("terms: robot terms may not share coordinates")

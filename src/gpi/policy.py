@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -502,6 +503,11 @@ class GPIPolicy:
             d, states=self._features.T, actions=np.ascontiguousarray(d.actions, dtype=dtype)
         )
         self.attraction_gain_ = self._gain(d)
+        # k beyond the demos composes them all (`k_`): said once here
+        if self.k > d.n_episodes and (self.k, d.n_episodes) != getattr(self, "_k_said", None):
+            self._k_said = (self.k, d.n_episodes)
+            warnings.warn(f"k: {self.k} is more than the {d.n_episodes} demos; all "
+                          f"{d.n_episodes} are composed", UserWarning, stacklevel=3)  # fmt: skip
         self.index_: SearchIndex = make_index(
             self.backend, self.metric_, d, self._features, self.projection,
             d.actuated, self.attraction_gain_,
@@ -509,6 +515,13 @@ class GPIPolicy:
         self.backend_ = self.index_.name
         self._n = d.state_dim
         self._flow_cache = None
+
+    @property
+    def k_(self) -> int:
+        """The demos composed per query: k, or every demo where k is more (no search,
+        buffer or exclusion list is sized by the k asked for: k=10**5 made each act
+        take 23 s). Follows `set_params(k=…)` after a fit."""
+        return min(int(self.k), self.demos_.n_episodes)
 
     def _gain(self, d: Demos) -> np.ndarray:
         """(m,) pull-to-action factors: the given gains, 0 where nothing is observed."""
@@ -570,10 +583,8 @@ class GPIPolicy:
     def _check_queries(self, X, name: str, ndim: int, unit: bool = True) -> np.ndarray:
         self.check_fitted()
         try:
-            X = real_array(X, name)
-        except (TypeError, ValueError) as exc:
-            if "complex" in str(exc):
-                raise
+            X = real_array(X, name)  # the one array check: it names what is wrong
+        except TypeError:
             raise ValueError(f"{name}: expected a numeric array") from None
         n = self.demos_.state_dim
         want = f"({n},)" if ndim == 1 else f"(B, {n})"
@@ -612,7 +623,7 @@ class GPIPolicy:
                     rows = self._check_queries(rows, name, ndim)
                 rows = rows if ndim == 2 else rows[None]
                 try:
-                    action = self.index_.act(rows, self.k, self._flows)
+                    action = self.index_.act(rows, self.k_, self._flows)
                 except ValueError:  # NaN or inf: said below, naming the argument
                     action = None
                 if action is not None:
@@ -695,7 +706,7 @@ class GPIPolicy:
 
     def _search(self, X, state_mask, demo_mask, exclude):
         r = Restriction.checked(X.shape[0], self.demos_, state_mask, demo_mask, exclude)
-        return self.index_.search(X, self.k, r)
+        return self.index_.search(X, self.k_, r)
 
     # -- flows -------------------------------------------------------------------------
     def _compose(self, X, demo, flat, dist) -> Query:

@@ -122,6 +122,11 @@ class RuntimeOptions:
                 "subsample_count: a number of demos, for subsample_mode 'demos-per-query'; "
                 "'states-per-episode' takes a fraction (subsample)"
             )
+        if self.subsample_mode != "demos-per-query" and c is None and (s is None or s >= 1.0):
+            raise ValueError(
+                f"subsample_mode: {self.subsample_mode!r} draws a fraction of each demo's "
+                "states; without subsample < 1 there is nothing to draw (it would be ignored)"
+            )
         if not isinstance(self.suppress_steps, int) or self.suppress_steps < 0:
             raise ValueError(
                 f"suppress_steps: expected an integer >= 0, got {self.suppress_steps!r}"
@@ -277,6 +282,8 @@ class GPIRuntime:
         ids = list(range(self.n_envs)) if env_ids is None else [int(i) for i in env_ids]
         if any(not 0 <= i < self.n_envs for i in ids):
             raise ValueError(f"env_ids: expected indices in [0, {self.n_envs}), got {ids}")
+        if len(set(ids)) != len(ids):  # two seeds for one env: the first would be lost
+            raise ValueError(f"env_ids: each env once, got {ids}")
         if seed is None or np.isscalar(seed):
             seqs = np.random.SeedSequence(seed).spawn(len(ids))
             rngs = [np.random.default_rng(s) for s in seqs]
@@ -286,7 +293,7 @@ class GPIRuntime:
                 raise ValueError(f"seed: {len(seeds)} seeds for {len(ids)} environments")
             rngs = [np.random.default_rng(int(s)) for s in seeds]
         if not hasattr(self, "_rng"):
-            n, m, K = self.n_envs, self.policy.demos_.action_dim, self.policy.k
+            n, m, K = self.n_envs, self.policy.demos_.action_dim, self.policy.k_
             self._rng = [None] * n
             self._t = np.zeros(n, dtype=np.int64)
             self._prev = np.zeros((n, m))
@@ -341,7 +348,7 @@ class GPIRuntime:
         self._stateful = B == self.n_envs
         if B != self.n_envs:  # stateless: a batch of any size
             envs, everyone = np.arange(B), np.ones(B, dtype=bool)
-        K = self.policy.k
+        K = self.policy.k_
         if self.record:
             m = self.policy.demos_.action_dim
             self._rec = {"t": self._t[envs].copy() if B == self.n_envs else np.zeros(B, int),
@@ -450,7 +457,9 @@ class GPIRuntime:
                        for b in envs]  # fmt: skip
         held = max((len(s) for s in stalled), default=0)
         if opt.suppress_steps > 0 or followed or held:
-            width = opt.suppress_steps * pol.k + followed + held
+            # as wide as what is remembered, not as suppress_steps × k may be
+            width = max(1, max(sum(map(len, (*self._memory[b], self._followed[b], stalled[row])))
+                               for row, b in enumerate(envs)))  # fmt: skip
             exclude = np.full((envs.size, width), -1, dtype=np.int64)
             for row, b in enumerate(envs):
                 at = 0

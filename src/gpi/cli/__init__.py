@@ -11,6 +11,7 @@ import warnings
 
 import gpi
 from gpi.cli import bench, data, evaluate, study, train
+from gpi.cli.paths import chosen_parsers, guard_paths, mark_commands, output_path
 from gpi.examples.handover import run_handover_example
 from gpi.examples.y2d import run_example2d
 
@@ -65,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the paper's 2D Y example: demos, energy, flow fields, rollouts (PNG + JSON)",
         description="Write the four panels of the paper's Figure 2 and metrics.json.",
     )
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, help="output folder", action=output_path("folder"))
     p.add_argument("--steps", type=int, default=120, help="rollout steps (default 120)")
     p.add_argument("--k", type=int, default=3, help="nearest demos composed (default 3)")
     p.add_argument("--beta", type=float, default=1.0, help="softmax temperature (default 1)")
@@ -81,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(timing error and phase lag against a time-indexed replay).",
     )
     p.add_argument("name", choices=["handover"], help="the example")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, help="output folder", action=output_path("folder"))
     p.add_argument("--motions", type=int, default=100, help="random hand motions (default 100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the hand motions (default 0)")
     p.set_defaults(func=_cmd_example)
@@ -91,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("version", help="print the gpi version")
     p.set_defaults(func=_cmd_version)
-    return parser
+    return mark_commands(parser)
 
 
 def _join_seed_values(argv: list[str]) -> list[str]:
@@ -106,6 +107,26 @@ def _join_seed_values(argv: list[str]) -> list[str]:
     return out
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised where the process was (a BaseException, as KeyboardInterrupt:
+    no `except Exception` of a library swallows it)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception as one line: an OSError as 'strerror: filename' (its repr names
+    errno), anything else as its message."""
+    if isinstance(exc, OSError) and not isinstance(exc, FileNotFoundError) and exc.strerror:
+        where = f": {exc.filename}" if exc.filename else ""
+        return f"{exc.strerror}{where}"
+    if isinstance(exc, FileNotFoundError) and exc.strerror and exc.filename:
+        return f"{exc.filename}: no such file or folder"
+    return " ".join(str(exc).split("\n")) or type(exc).__name__
+
+
 def _exit_on_sigterm() -> None:
     """SIGTERM leaves as SIGINT does: by an exception, so every writer's cleanup runs
     (a staged `.DEST.xxxx` folder is removed; the default handler left it behind)."""
@@ -113,7 +134,7 @@ def _exit_on_sigterm() -> None:
     import threading
 
     def stop(signum, frame):
-        raise SystemExit(128 + signum)
+        raise _Terminated(signum)
 
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, stop)
@@ -127,10 +148,18 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     _exit_on_sigterm()
+    command = chosen_parsers(parser, args)[-1].prog  # "gpi data convert"
     try:
+        guard_paths(parser, args)  # before any work: nothing overwritten, nothing mixed
         return args.func(args)
-    except (ValueError, FileNotFoundError, ConnectionError) as exc:
-        print(f"gpi {args.command}: error: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"{command}: interrupted", file=sys.stderr)
+        return 130
+    except _Terminated as exc:
+        print(f"{command}: terminated (signal {exc.signum})", file=sys.stderr)
+        return 128 + exc.signum
+    except (ValueError, OSError, ConnectionError) as exc:
+        print(f"{command}: error: {_one_line(exc)}", file=sys.stderr)
         # the one line is the message: a reader's library may leave coroutines and
         # futures whose failure Python reports as it shuts down (zarr's event loop:
         # up to 450 lines for one damaged chunk); nothing of ours is lost by muting it

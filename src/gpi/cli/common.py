@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 
+from gpi.cli.paths import input_path
 from gpi.control import REFIT_FREE
 from gpi.data.pusht import pusht_zarr_path
 from gpi.eval.harness import check_executor
@@ -211,6 +212,7 @@ def data_path(data: str | None):
 def add_extra_demos_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--extra-demos",
+        action=input_path(),
         nargs="+",
         default=None,
         metavar="FILE",
@@ -262,46 +264,6 @@ def at_least_one(text: str) -> int:
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {v}")
     return v
-
-
-def check_out(
-    path: str | None, flag: str = "--out", inputs=(), new: bool = False, folder: bool = False
-) -> None:
-    """Fail before the work, not after it, when its output cannot be written: a folder
-    where a file goes (or with `folder`, the reverse), a parent that is a file, a
-    dangling symlink, a place that cannot be written, an output that is one of the
-    `inputs` (the same file, resolved: writing it would replace the data), or with
-    `new` one that exists."""
-    import os
-    import tempfile
-    from pathlib import Path
-
-    if not path:
-        return
-    out = Path(path).expanduser()
-    for given in inputs:
-        if given and out.exists() and Path(given).expanduser().resolve() == out.resolve():
-            raise ValueError(f"{flag} {path}: is the input {given}; writing it would replace "
-                             "the data: choose another path")  # fmt: skip
-    if out.is_symlink() and not out.exists():
-        raise ValueError(f"{flag} {path}: a symlink to {os.readlink(out)}, which does not exist")
-    if new and out.exists():
-        raise ValueError(f"{flag} {path}: exists; choose a new path")
-    if out.is_dir() and not folder:
-        raise ValueError(f"{flag} {path}: is a folder; expected a file path")
-    if folder and out.exists() and not out.is_dir():
-        raise ValueError(f"{flag} {path}: is a file; expected a folder")
-    parent = out.parent
-    for p in (parent, *parent.parents):
-        if p.exists() and not p.is_dir():
-            raise ValueError(f"{flag} {path}: {p} is a file, not a folder")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=parent, prefix=".gpi-write-check-")
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        raise ValueError(f"{flag} {path}: cannot write there ({exc.strerror or exc})") from None
 
 
 def require(command: str, modules: tuple[str, ...], extra: str) -> None:

@@ -8,14 +8,14 @@ from gpi.cli.common import (
     add_executor_arguments,
     add_extra_demos_argument,
     add_policy_options,
-    check_out,
     data_path,
     executor_options,
     extra_demos_spec,
     pusht_config,
     require,
 )
-from gpi.data.convert import convert_demos
+from gpi.cli.paths import input_path, output_path
+from gpi.data.convert import TARGETS, convert_demos
 from gpi.data.pusht import download_pusht
 from gpi.data.registry import format_names
 from gpi.data.robomimic import download_robomimic
@@ -42,10 +42,14 @@ def _parser_download(dsub) -> None:
         help="robomimic: proficient-human (ph, 200 demos) or multi-human (mh, 300)",
     )
     d.add_argument(
-        "--dest", default=None, help="data folder (default: $GPI_DATA_DIR or ~/.cache/gpi)"
+        "--dest",
+        default=None,
+        help="data folder (default: $GPI_DATA_DIR or ~/.cache/gpi)",
+        action=output_path("folder"),
     )
     d.add_argument(
         "--source",
+        action=input_path(),
         default=None,
         help="pusht: URL, pusht.zip, a folder holding the .zarr, or the .zarr itself "
         "(default: Diffusion Policy's published pusht.zip); robomimic: URL or a local "
@@ -80,7 +84,7 @@ def _parser_generate_maze(gsub) -> None:
     g.add_argument("--steps", type=int, default=None, help="or: total steps (D4RL: 1000000)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--action-noise", type=float, default=0.0, help="σ of Gaussian action noise")
-    g.add_argument("--out", required=True, help="demonstration file (.npz)")
+    g.add_argument("--out", required=True, help="demonstration file (.npz)", action=output_path())
     g.add_argument(
         "--minari", default=None, help="also write a Minari dataset with this id (needs minari)"
     )
@@ -120,7 +124,9 @@ def _parser_generate_pusht(gsub) -> None:
         help=f"A:B, env seeds A..B-1, within the reserved {first}.. (protocols.md)",
     )
     g.add_argument("--policy", default="gpi", choices=["gpi", "knn", "dp"])
-    g.add_argument("--checkpoint", default=None, help="dp: the checkpoint folder")
+    g.add_argument(
+        "--checkpoint", default=None, action=input_path(), help="dp: the checkpoint folder"
+    )
     g.add_argument("--sampler", default="ddim10", choices=["ddim10", "ddpm100"])
     g.add_argument(
         "--keep-success",
@@ -129,9 +135,19 @@ def _parser_generate_pusht(gsub) -> None:
         help="keep only successful episodes, each ending at its first success (default)",
     )
     g.add_argument("--images", action="store_true", help="also the env's 96x96 render per step")
-    g.add_argument("--data", default=None, help="the policy's demos: embedded, cache, a .zarr")
+    g.add_argument(
+        "--data",
+        default=None,
+        action=input_path(aliases=("embedded", "cache")),
+        help="the policy's demos: embedded, cache, a .zarr",
+    )
     add_extra_demos_argument(g)
-    g.add_argument("--out", required=True, help="replay buffer to write (.zarr folder)")
+    g.add_argument(
+        "--out",
+        required=True,
+        help="replay buffer to write (.zarr folder)",
+        action=output_path("folder"),
+    )
     add_executor_arguments(g, "cores")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     add_policy_options(g)
@@ -147,7 +163,6 @@ def _cmd_generate_pusht(args: argparse.Namespace) -> int:
 
     seeds = parse_seed_range(args.seeds)
     run_on = executor_options(args)
-    check_out(args.out)
     spec = {
         "config": pusht_config(args).to_dict(),
         "data": data_path(args.data),
@@ -186,7 +201,7 @@ def _parser_generate_adroit(gsub) -> None:
         help="sampled (D4RL: the expert's Gaussian) or its mean",
     )
     g.add_argument("--keep-failed", action="store_true", help="keep unsuccessful episodes too")
-    g.add_argument("--out", required=True, help="demonstration file (.npz)")
+    g.add_argument("--out", required=True, help="demonstration file (.npz)", action=output_path())
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate_adroit)
 
@@ -227,7 +242,12 @@ def _parser_generate_aloha(gsub) -> None:
     g.add_argument("--keep", type=int, default=50, help="stop after this many (default 50, ACT's)")
     g.add_argument("--no-images", action="store_true",
                    help="no top-camera frames (a state-only dataset, ~100× faster)")  # fmt: skip
-    g.add_argument("--out", required=True, help="folder for episode_<i>.hdf5 (new or empty)")
+    g.add_argument(
+        "--out",
+        required=True,
+        help="folder for episode_<i>.hdf5 (new or empty)",
+        action=output_path("folder"),
+    )
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate_aloha)
 
@@ -268,7 +288,9 @@ def _parser_generate_robomimic(gsub) -> None:
         default=True,
         help="draw speed, heights, grasp offset and action noise per episode (default)",
     )
-    g.add_argument("--out", required=True, help="robomimic HDF5 file to write")
+    g.add_argument(
+        "--out", required=True, help="robomimic HDF5 file to write", action=output_path()
+    )
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate_robomimic)
 
@@ -276,7 +298,6 @@ def _parser_generate_robomimic(gsub) -> None:
 def _cmd_generate_robomimic(args: argparse.Namespace) -> int:
     require("data generate robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
 
-    check_out(args.out)
     info = generate_robomimic_demos(
         args.task,
         args.out,
@@ -297,9 +318,11 @@ def _parser_replay(dsub) -> None:
     r = dsub.add_parser(
         "replay", help="replay a robomimic file's actions from each stored states[0]"
     )
-    r.add_argument("path", help="robomimic HDF5 file")
+    r.add_argument("path", action=input_path("file"), help="robomimic HDF5 file")
     r.add_argument("--demos", type=int, default=None, help="only the first N demos")
-    r.add_argument("--json", default=None, help="also write the measurement here")
+    r.add_argument(
+        "--json", default=None, action=output_path(), help="also write the measurement here"
+    )
     r.set_defaults(func=_cmd_replay)
 
 
@@ -322,13 +345,18 @@ def _parser_convert(dsub) -> None:
     c = dsub.add_parser(
         "convert", help="write demonstrations in another format (LeRobot v3.0, Minari, robomimic)"
     )
-    c.add_argument("src", help="any dataset gpi reads (LeRobot, zarr, robomimic, Minari, npz)")
+    c.add_argument(
+        "src",
+        action=input_path(),
+        help="any dataset gpi reads (LeRobot, zarr, robomimic, Minari, npz)",
+    )
     c.add_argument(
         "dest",
+        action=output_path("new"),
         help="new folder (lerobot, minari: its name is the dataset id, "
         "e.g. pusht-human-v0) or .hdf5 file (robomimic)",
     )
-    c.add_argument("--to", required=True, choices=["lerobot", "minari", "robomimic"])
+    c.add_argument("--to", required=True, choices=list(TARGETS))
     c.add_argument(
         "--format",
         default="auto",
@@ -354,16 +382,17 @@ def _parser_convert(dsub) -> None:
     c.add_argument(
         "--fps", type=int, default=None, help="frame rate (default: the source's, else 10, PushT's)"
     )
-    c.add_argument("--task", dest="task_text", default="", help="lerobot: the episodes' task text")
+    c.add_argument(
+        "--task", dest="task_text", default=None, help="lerobot: the episodes' task text"
+    )
     c.set_defaults(func=_cmd_convert)
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
-    check_out(args.dest, flag="DEST", inputs=(args.src,), new=True, folder=args.to != "robomimic")
     out = convert_demos(
         args.src, args.dest, args.to, format=args.format, state_keys=args.state_keys,
         action_key=args.action_key, image_key=args.image_key,
-        max_episodes=args.max_episodes, fps=args.fps, task=args.task_text,
+        max_episodes=args.max_episodes, fps=args.fps, task=args.task_text or "",
     )  # fmt: skip
     print(out)
     return 0

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import argparse
 
-from gpi.cli.common import add_seed_arguments, at_least_one, check_out, executor_options, require
+from gpi.cli.common import add_seed_arguments, at_least_one, executor_options, require
+from gpi.cli.paths import PathOption, input_path, output_path
 from gpi.cli.runs import add_vector_run_arguments, add_viz_arguments, evaluate_and_write
 from gpi.declared import read_declaration
 from gpi.eval.gym_env import env_protocols
@@ -16,6 +17,10 @@ from gpi.eval.viz import RECORDING_SUFFIX
 from gpi.registry import TASKS, task_cli
 
 __all__ = ["add_parsers", "split_env_task"]
+
+# eval options `gpi viz` does not take: (flag, dest)
+VIZ_REFUSED = (("--seeds", "seeds"), ("--episodes", "episodes"),
+               ("--policy-seeds", "policy_seeds"), ("--video", "video"))  # fmt: skip
 
 
 def _parser_eval_env(esub) -> None:
@@ -31,7 +36,12 @@ def _parser_eval_env(esub) -> None:
         "gym_pusht/PushT-v0), else --seeds.",
     )
     e.add_argument("--env-id", default=None, help=argparse.SUPPRESS)
-    e.add_argument("--policy-file", required=True, help="from `gpi fit --data D --spec S`")
+    e.add_argument(
+        "--policy-file",
+        required=True,
+        action=input_path("file"),
+        help="from `gpi fit --data D --spec S`",
+    )
     e.add_argument("--protocol", default=None, help="a protocol of the env's task (its first)")
     add_seed_arguments(e, "A:B, env seeds A..B-1", "number of episodes (with --seed)")
     e.add_argument(
@@ -45,7 +55,6 @@ def _parser_eval_env(esub) -> None:
 
 def _cmd_eval_env(args: argparse.Namespace) -> int:
     require("eval env", ("gymnasium",), "pusht")
-    check_out(args.out)
     decl = read_declaration(args.policy_file)  # the runner builds the policy, once
     env_id = args.env_id or decl.env.id
     if not env_id:
@@ -104,7 +113,11 @@ def add_parsers(sub) -> None:
     for build in _task_parsers():
         build(vsub)
     for task in vsub.choices.values():
+        for action in task._actions:  # under viz, --out is the recording
+            if action.dest == "out" and isinstance(action, PathOption):
+                action.suffixes, action.help = (RECORDING_SUFFIX,), "the recording (FILE.rrd)"
         task.add_argument("--plot", default=None, metavar="FILE.png",
+                          action=output_path("file", (".png",)),
                           help="also draw the recording's weights, distances, dominant demo "
                           "and flows over the steps")  # fmt: skip
         task.set_defaults(eval_func=task.get_default("func"), func=_cmd_viz, viz=None,
@@ -113,12 +126,15 @@ def add_parsers(sub) -> None:
 
 def _cmd_viz(args: argparse.Namespace) -> int:
     """`gpi viz TASK --seed S … --out FILE.rrd`: the eval command, one episode recorded."""
-    if not args.out or not str(args.out).endswith(RECORDING_SUFFIX):
-        raise ValueError(f"--out: a recording FILE.rrd, got {args.out!r}")
+    if not args.out:
+        raise ValueError("--out FILE.rrd: where the recording goes")
     if getattr(args, "seed", None) is None:
         raise ValueError("--seed S: the episode to record")
-    check_out(args.out)
-    check_out(args.plot, "--plot")
-    args.episodes = args.episodes or 1
+    # one episode, policy seed 0: what picks or writes several has no place here
+    given = [flag for flag, dest in VIZ_REFUSED if getattr(args, dest, None) is not None]
+    if given:
+        raise ValueError(f"{', '.join(given)}: gpi viz records one episode (--seed S, "
+                         "policy seed 0) into --out; for more, gpi eval … --viz DIR")  # fmt: skip
+    args.episodes = 1
     args.viz_file, args.out = args.out, None
     return args.eval_func(args)

@@ -9,7 +9,8 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from gpi.cli.common import add_executor_arguments, at_least_one, check_out
+from gpi.cli.common import add_executor_arguments, at_least_one
+from gpi.cli.paths import output_path
 from gpi.eval.harness import evaluate, format_summary, record_episodes
 from gpi.eval.viz import plot_recording, select_episodes
 from gpi.io import atomic_copy, write_json
@@ -59,8 +60,13 @@ def evaluate_and_write(task, spec, seeds, args, run_on, n_videos, **kw) -> int:
 def add_vector_run_arguments(e: argparse.ArgumentParser) -> None:
     """--out, --video, the executor's options, --envs (a vector env per worker) and
     --io-dtype (observations and actions through float32, as LeRobot carries them)."""
-    e.add_argument("--out", default=None, help="write results.json here")
-    e.add_argument("--video", default=None, help="write one mp4 per episode into this folder")
+    e.add_argument("--out", default=None, action=output_path(), help="write results.json here")
+    e.add_argument(
+        "--video",
+        default=None,
+        action=output_path("folder"),
+        help="write one mp4 per episode into this folder",
+    )
     add_executor_arguments(e, "cores")
     e.add_argument(
         "--envs",
@@ -79,6 +85,7 @@ def add_viz_arguments(p: argparse.ArgumentParser) -> None:
     """`--viz DIR [--viz-episodes N]`, on every `gpi eval TASK`."""
     p.add_argument(
         "--viz",
+        action=output_path("folder"),
         default=None,
         metavar="DIR",
         help="after the evaluation, replay some episodes into Rerun recordings (.rrd) in DIR: "
@@ -96,6 +103,8 @@ def add_viz_arguments(p: argparse.ArgumentParser) -> None:
 def evaluate_or_record(task: str, spec: dict, seeds, args, **kw) -> dict | None:
     """`evaluate`, or under `gpi viz` one episode (the first seed, policy seed 0)
     recorded to --out instead (None returned)."""
+    if getattr(args, "viz_episodes", None) is not None and not args.viz:
+        raise ValueError("--viz-episodes: only with --viz DIR (the recordings' folder)")
     if getattr(args, "viz_file", None):
         out = Path(args.viz_file)
         with tempfile.TemporaryDirectory(dir=out.parent if out.parent.is_dir() else None) as tmp:
@@ -105,8 +114,6 @@ def evaluate_or_record(task: str, spec: dict, seeds, args, **kw) -> dict | None:
         if args.plot:
             print(plot_recording(out, args.plot))
         return None
-    if args.viz:
-        check_out(args.viz, "--viz", folder=True)
     return evaluate(task, spec, seeds, **kw)
 
 

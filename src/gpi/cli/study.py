@@ -13,6 +13,7 @@ from gpi.cli.common import (
     executor_options,
     require,
 )
+from gpi.cli.paths import input_path, output_path
 from gpi.eval.study import run_study, study_markdown
 from gpi.io import atomic_copy, write_text
 from gpi.tasks.pusht.studies import PUSHT_STUDIES, pusht_study
@@ -35,8 +36,6 @@ def _cmd_study_pusht(args: argparse.Namespace) -> int:
         generated=generated,
     )
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out}: is a file; expected a folder")
     summary = run_study(
         study, out, resume=args.resume, progress=not args.quiet, log=print, **run_on
     )
@@ -98,23 +97,36 @@ def add_parsers(sub) -> None:
         choices=["default", "tuned", "paper"],
         help="the base configuration (tuned: chosen on the tune seeds; paper: the paper's)",
     )
-    s.add_argument("--data", default=None, help="human demos: embedded, cache, or a .zarr path")
+    s.add_argument(
+        "--data",
+        default=None,
+        action=input_path(aliases=("embedded", "cache")),
+        help="human demos: embedded, cache, or a .zarr path",
+    )
     s.add_argument(
         "--generated",
+        action=input_path(),
         nargs="+",
         default=None,
         metavar="FILE[,FILE…]",
         help="demos study: generated sets (gpi data generate pusht), each one file or "
         "several joined by commas (e.g. round 1, then round1,round2: the rounds so far)",
     )
-    s.add_argument("--out", required=True, help="folder: points/*.json, summary, table, figure")
+    s.add_argument(
+        "--out",
+        required=True,
+        action=output_path("folder"),
+        help="folder: points/*.json, summary, table, figure",
+    )
     s.add_argument("--resume", action="store_true", help="skip points already in --out")
     add_executor_arguments(s, "cores")
     s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=_cmd_study_pusht)
 
     r = ssub.add_parser("report", help="study folders → one markdown page (docs/studies.md)")
-    r.add_argument("folders", nargs="+", help="folders written by `gpi study`")
+    r.add_argument(
+        "folders", nargs="+", action=input_path("folder"), help="folders written by `gpi study`"
+    )
     r.add_argument("--header", default=None, help="markdown put before the studies")
-    r.add_argument("--out", required=True, help="the markdown file")
+    r.add_argument("--out", required=True, action=output_path(), help="the markdown file")
     r.set_defaults(func=_cmd_study_report)

@@ -15,7 +15,6 @@ from gpi.cli.common import (
     add_gpi_options,
     add_policy_options,
     at_least_one,
-    check_out,
     data_path,
     extra_demos,
     extra_demos_spec,
@@ -23,6 +22,7 @@ from gpi.cli.common import (
     pusht_config,
     require,
 )
+from gpi.cli.paths import input_path, output_path
 from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim, pusht_zarr_path
 from gpi.data.registry import format_names
 from gpi.data.robomimic import read_robomimic
@@ -55,8 +55,13 @@ from gpi.validate import rank_candidates, validate_declared
 def _parser_fit(fsub) -> None:
     """`gpi fit pusht`"""
     f = fsub.add_parser("pusht", help="PushT state-based GPI policy")
-    f.add_argument("--out", required=True, help="policy file (.npz)")
-    f.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
+    f.add_argument("--out", required=True, action=output_path(), help="policy file (.npz)")
+    f.add_argument(
+        "--data",
+        default=None,
+        action=input_path(aliases=("embedded", "cache")),
+        help="embedded (default), cache, or a .zarr path",
+    )
     add_extra_demos_argument(f)
     add_policy_options(f)
     f.set_defaults(func=_cmd_fit)
@@ -70,7 +75,8 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     more_s, more_t = load_extra_pusht_demos(extra, args.extra_episodes)
     if more_s:  # appended, the human demos' fit (and distance unit) kept
         add_pusht_demos(policy, config, more_s, more_t)
-    save_policy_file(args.out, policy, config)
+    data = data_path(args.data)
+    save_policy_file(args.out, policy, config, Path(data).resolve() if data else None, extra)
     print(f"{policy.demos_.n_episodes} demos, {policy.demos_.n_states} states")
     print(args.out)
     return 0
@@ -85,9 +91,13 @@ def _parse_actuated_args(values):
             out.append(None)
             continue
         try:
-            out.append(int(v))
+            i = int(v)
         except ValueError:
             raise ValueError(f"--actuated: {v!r} is neither an index nor 'none'") from None
+        if i < 0:  # -1 reads as "none" in a policy file, and as "the last" in Python
+            raise ValueError(f"--actuated: {v} is negative; give state indices from 0, "
+                             "or 'none' for an action coordinate driving no state one")  # fmt: skip
+        out.append(i)
     return out
 
 
@@ -105,6 +115,7 @@ def _parser_fit_data(sub) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--data",
+        action=input_path(),
         dest="fit_data",
         default=None,
         metavar="PATH",
@@ -112,6 +123,7 @@ def _parser_fit_data(sub) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--spec",
+        action=input_path("file"),
         dest="fit_spec",
         default=None,
         metavar="S.toml",
@@ -119,6 +131,7 @@ def _parser_fit_data(sub) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--extra-data",
+        action=input_path(),
         dest="fit_extra",
         nargs="+",
         default=(),
@@ -172,7 +185,14 @@ def _parser_fit_data(sub) -> argparse.ArgumentParser:
     add_gpi_options(p)
     p.add_argument("--stop-at-end", dest="stop_at_end", type=parse_bool, default=None,
                    help="zero progression at a demo's last state (true/false)")  # fmt: skip
-    p.add_argument("--out", dest="fit_out", default=None, metavar="FILE", help="policy file (.npz)")
+    p.add_argument(
+        "--out",
+        dest="fit_out",
+        action=output_path(),
+        default=None,
+        metavar="FILE",
+        help="policy file (.npz)",
+    )
     p.set_defaults(func=_cmd_fit_data)
     return p
 
@@ -181,7 +201,6 @@ def _cmd_fit_data(args: argparse.Namespace) -> int:
 
     if args.fit_data is None or args.fit_out is None:
         raise ValueError("fit: give --data PATH and --out FILE (or a task: gpi fit pusht …)")
-    check_out(args.fit_out, inputs=(args.fit_data, *args.fit_extra))
     params = {f: getattr(args, f) for _, f, _, _ in GPI_OPTS}
     params["stop_at_end"] = args.stop_at_end
     params = {k: v for k, v in params.items() if v is not None}
@@ -229,14 +248,23 @@ def _parser_tune(sub) -> None:
         "the best kept (success, then average max reward). Writes the tuned declaration "
         "and every run (OUT.sweep.json / .md).",
     )
-    p.add_argument("--data", dest="tune_data", required=True, metavar="PATH")
-    p.add_argument("--spec", dest="tune_spec", required=True, metavar="S.toml")
+    p.add_argument("--data", dest="tune_data", action=input_path(), required=True, metavar="PATH")
+    p.add_argument(
+        "--spec", dest="tune_spec", action=input_path("file"), required=True, metavar="S.toml"
+    )
     p.add_argument("--env", dest="tune_env", default=None, metavar="ENV_ID",
                    help="Gymnasium env id (default: the declaration's env.id)")  # fmt: skip
     p.add_argument("--seeds", default=None, help="A:B (default: the env's tune protocol)")
     p.add_argument("--workers", type=at_least_one, default=None, help="episodes run at once")
-    p.add_argument("--record", default=None, help="the runs' JSON (default OUT.sweep.json)")
-    p.add_argument("--out", dest="tune_out", required=True, metavar="TUNED.toml")
+    p.add_argument(
+        "--record",
+        default=None,
+        action=output_path(),
+        help="the runs' JSON (default OUT.sweep.json)",
+    )
+    p.add_argument(
+        "--out", dest="tune_out", action=output_path(), required=True, metavar="TUNED.toml"
+    )
     p.set_defaults(func=_cmd_tune)
 
 
@@ -245,7 +273,6 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     env_id = args.tune_env or spec.env.id
     if not env_id:
         raise ValueError("tune: --env ENV_ID (the declaration names no env.id)")
-    check_out(args.tune_out, inputs=(args.tune_data, args.tune_spec))
     seeds = parse_seed_range(args.seeds) if args.seeds else None
     tuned = tune_declared(args.tune_data, spec, env_id, args.tune_out, args.record, seeds=seeds,
                           workers=args.workers)  # fmt: skip
@@ -264,17 +291,18 @@ def _parser_validate(sub) -> None:
         "--rank RECORD: every candidate of a `gpi tune` record scored so, and Spearman's "
         "rho against their closed-loop success.",
     )
-    p.add_argument("--data", dest="val_data", required=True, metavar="PATH")
-    p.add_argument("--spec", dest="val_spec", default=None, metavar="S.toml")
+    p.add_argument("--data", dest="val_data", action=input_path(), required=True, metavar="PATH")
+    p.add_argument(
+        "--spec", dest="val_spec", action=input_path("file"), default=None, metavar="S.toml"
+    )
     p.add_argument("--every", type=int, default=5, help="hold out one episode in N (5)")
-    p.add_argument("--rank", default=None, metavar="RECORD.json",
+    p.add_argument("--rank", default=None, action=input_path("file"), metavar="RECORD.json",
                    help="a `gpi tune` record: rank its candidates")  # fmt: skip
-    p.add_argument("--out", dest="val_out", default=None, metavar="FILE.json")
+    p.add_argument("--out", dest="val_out", action=output_path(), default=None, metavar="FILE.json")
     p.set_defaults(func=_cmd_validate)
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    check_out(args.val_out, inputs=(args.val_data,))
     if args.rank:
         record = json.loads(Path(args.rank).read_text())
         out = rank_candidates(args.val_data, record, every=args.every, log=print)
@@ -366,12 +394,14 @@ def _parser_train_encoder(tsub) -> None:
     )
     t.add_argument(
         "--backbone",
+        action=input_path(aliases=("shipped",)),
         default=None,
         help="pca: the pose checkpoint giving the backbone (default: the shipped one)",
     )
-    t.add_argument("--out", required=True, help="checkpoint folder")
+    t.add_argument("--out", required=True, help="checkpoint folder", action=output_path("folder"))
     t.add_argument(
         "--data",
+        action=input_path(),
         default=None,
         help="PushT zarr with images (default: the downloaded copy); aloha: an image dataset",
     )
@@ -454,7 +484,7 @@ def _cmd_train_encoder(args: argparse.Namespace) -> int:
 def _parser_sweep(ssub) -> None:
     """`gpi sweep pusht`"""
     s = ssub.add_parser("pusht", help="PushT sweep over frame, K, beta, lambdas, H, weights, ...")
-    s.add_argument("--out", required=True, help="sweep record (JSON)")
+    s.add_argument("--out", required=True, help="sweep record (JSON)", action=output_path())
     s.add_argument("--workers", type=at_least_one, default=None, help="parallel episodes")
     s.add_argument(
         "--passes",
@@ -510,7 +540,7 @@ def _add_config_sweep_arguments(s: argparse.ArgumentParser, tune_seeds: str) -> 
     s.add_argument(
         "--seeds", default=None, help=f"A:B within the tune seeds (default: all {tune_seeds})"
     )
-    s.add_argument("--out", required=True, help="sweep record (JSON)")
+    s.add_argument("--out", required=True, help="sweep record (JSON)", action=output_path())
     s.add_argument("--workers", type=at_least_one, default=None, help="parallel episodes")
     s.add_argument("--resume", action="store_true", help="reuse the runs already in --out")
 
@@ -521,7 +551,12 @@ def _parser_sweep_robomimic(ssub) -> None:
         "robomimic", help="robomimic sweep over the attraction frame, K/β, λ2, suppression"
     )
     s.add_argument("--task", required=True, choices=["lift", "can", "square"])
-    s.add_argument("--demos", default=None, help="robomimic HDF5 (default: the scripted set)")
+    s.add_argument(
+        "--demos",
+        default=None,
+        action=input_path(),
+        help="robomimic HDF5 (default: the scripted set)",
+    )
     _add_config_sweep_arguments(s, "300000:300100")
     s.set_defaults(func=_cmd_sweep_robomimic)
 
@@ -537,7 +572,7 @@ def _parser_sweep_aloha(ssub) -> None:
     """`gpi sweep aloha`"""
     s = ssub.add_parser("aloha", help="ALOHA (state) sweep over the horizon, K, λ2, object weight")
     s.add_argument("--task", required=True, choices=["transfer-cube", "insertion"])
-    s.add_argument("--demos", required=True, help="ALOHA episode folder")
+    s.add_argument("--demos", required=True, action=input_path(), help="ALOHA episode folder")
     s.add_argument("--axes", nargs="+", default=None,
                    choices=[name for name, _ in ALOHA_AXES + [FRAME_AXIS]],
                    help="these axes, in this order (default: all but the frame)")  # fmt: skip
@@ -569,12 +604,18 @@ def _parser_baseline_train(bsub) -> None:
         help="small (down dims 64/128/256, trains here) or paper (256/512/1024)",
     )
     t.add_argument("--epochs", type=int, default=None, help="epochs in all (default 100)")
-    t.add_argument("--out", required=True, help="checkpoint folder")
-    t.add_argument("--data", default=None, help="embedded (default), cache, or a .zarr path")
+    t.add_argument("--out", required=True, help="checkpoint folder", action=output_path("folder"))
+    t.add_argument(
+        "--data",
+        default=None,
+        action=input_path(aliases=("embedded", "cache")),
+        help="embedded (default), cache, or a .zarr path",
+    )
     t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument(
         "--robomimic", default=None, metavar="FILE",
+        action=input_path("file"),
         help="train on a robomimic HDF5 (low-dim state, 7-D actions) instead of PushT",
     )  # fmt: skip
     t.add_argument("--n-demos", type=at_least_one, default=None, help="robomimic: the first N")

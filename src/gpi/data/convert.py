@@ -3,12 +3,16 @@
 The source is read through `load_demos` (so every format gpi reads converts);
 its state becomes the target's state array and its actions the actions:
 
-* lerobot: `observation.state`, `action` (float32, names kept where the source
-  has them) and, with `image_key`, the source's frames as the video
+* lerobot: `observation.state`, `action` (float32 where every value survives it,
+  as a float32 source's do, else float64: the values are kept bit for bit; names
+  kept where the source has them) and, with `image_key`, the source's frames as the video
   `observation.image` (AV1, as LeRobot records);
-* minari: Box observations and actions; Minari stores one observation more than
+* minari: Box observations (float64) and actions (float32 or float64, by the same
+  rule); Minari stores one observation more than
   actions, and a demonstration file holds none after its last action, so the
   last observation is repeated there (said in the dataset's description);
+* gpi-npz: gpi's own episodes file (float64 arrays, `episode_ends`, a JSON header
+  with a SHA-256), what `gpi fit --data` and every task's `--demos` read;
 * robomimic: `data/demo_i` with `obs/state`, `actions`, zero rewards, `dones` at
   the end and `states` = the observations (not a simulator state: such a file
   cannot be replayed, and its env_args say so).
@@ -17,20 +21,22 @@ its state becomes the target's state array and its actions the actions:
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from gpi.data.gpi_npz import write_gpi_npz
 from gpi.data.lerobot import write_lerobot
 from gpi.data.registry import find_reader, load_demos
 from gpi.data.robomimic import write_robomimic
-from gpi.data.types import DataError
+from gpi.data.types import DataError, DemoSet
 
-__all__ = ["TARGETS", "convert_demos"]
+__all__ = ["TARGETS", "convert_demos", "lossless_float"]
 
-TARGETS = ("lerobot", "minari", "robomimic")
+TARGETS = ("lerobot", "minari", "robomimic", "gpi-npz")
 # the PushT zarr's 5-D state, as gym-pusht names it
 PUSHT_STATE_NAMES = ["agent_x", "agent_y", "block_x", "block_y", "block_angle"]
 
@@ -57,11 +63,21 @@ def convert_demos(
         raise ValueError(f"{dest}: exists; choose a new path")
     if to == "robomimic" and dest.suffix not in (".hdf5", ".h5"):
         raise ValueError(f"{dest}: a robomimic file is named .hdf5 (or .h5)")
+    if to == "gpi-npz" and dest.suffix != ".npz":
+        raise ValueError(f"{dest}: a gpi episodes file is named .npz")
     if fps is not None and not fps > 0:
         raise ValueError(f"--fps: expected a rate > 0, got {fps}")
+    # what only one target writes is refused for the others (it would be dropped)
+    if fps is not None and to not in ("lerobot",):
+        raise ValueError(f"--fps: --to {to} stores no frame rate (--to lerobot does)")
+    if task and to != "lerobot":
+        raise ValueError(f"--task: --to {to} stores no task text (--to lerobot does)")
     if image_key is not None and to != "lerobot":
         raise ValueError(f"--image-key: --to {to} writes states and actions only (frames: "
                          "--to lerobot)")  # fmt: skip
+    if to == "minari" and not re.fullmatch(r"[^/]+-v\d+", dest.name):
+        raise ValueError(f"{dest}: a Minari dataset's folder is its id, NAME-vN "
+                         "(e.g. pusht-human-v0)")  # fmt: skip
     src = Path(src)
     options = {}
     reader = find_reader(src, format)
@@ -99,6 +115,10 @@ def convert_demos(
         return _to_lerobot(dest, obs, act, images, state_names, action_names, int(rate), task)
     if to == "minari":
         return _to_minari(dest, obs, act, src.name)
+    if to == "gpi-npz":
+        info = {"source": src.name, "state_keys": demos.info.get("state_keys"),
+                "action_key": demos.info.get("action_key")}  # fmt: skip
+        return write_gpi_npz(DemoSet(obs, act, "gpi-npz", str(dest), info=info), dest)
     return _to_robomimic(dest, obs, act, src.name)
 
 
@@ -111,11 +131,23 @@ def _flat_names(names: dict, keys) -> list[str] | None:
     return out or None
 
 
+def lossless_float(arrays: list[np.ndarray]) -> str:
+    """"float32" when every value survives float32 (a float32 source), else "float64":
+    a conversion keeps the values it was given, bit for bit."""
+    for x in arrays:
+        x = np.asarray(x, np.float64)
+        if not np.array_equal(x.astype(np.float32).astype(np.float64), x):
+            return "float64"
+    return "float32"
+
+
 def _to_lerobot(dest, obs, act, images, state_names, action_names, fps, task) -> Path:
     features = {
-        "observation.state": {"dtype": "float32", "shape": [obs[0].shape[1]], "names": state_names},
-        "action": {"dtype": "float32", "shape": [act[0].shape[1]], "names": action_names},
-    }
+        "observation.state": {"dtype": lossless_float(obs), "shape": [obs[0].shape[1]],
+                              "names": state_names},
+        "action": {"dtype": lossless_float(act), "shape": [act[0].shape[1]],
+                   "names": action_names},
+    }  # fmt: skip
     episodes = [{"observation.state": o, "action": a} for o, a in zip(obs, act)]
     if images is not None:
         frames = [np.asarray(x) for x in images]
@@ -157,12 +189,13 @@ def _to_minari(dest: Path, obs, act, source: str) -> Path:
     a_lo = np.min([a.min(0) for a in act], axis=0)
     a_hi = np.max([a.max(0) for a in act], axis=0)
     obs_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs[0].shape[1],), dtype=np.float64)
-    act_space = gym.spaces.Box(a_lo.astype(np.float32), a_hi.astype(np.float32))
+    a_dtype = np.dtype(lossless_float(act))
+    act_space = gym.spaces.Box(a_lo.astype(a_dtype), a_hi.astype(a_dtype), dtype=a_dtype)
     buffers = [
         EpisodeBuffer(
             id=i,
             observations=np.concatenate([o, o[-1:]]).astype(np.float64),
-            actions=a.astype(np.float32),
+            actions=a.astype(a_dtype),
             rewards=[0.0] * len(a),
             terminations=[False] * (len(a) - 1) + [True],
             truncations=[False] * len(a),

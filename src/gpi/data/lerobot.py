@@ -201,6 +201,7 @@ def read_lerobot(
     state_keys = [state_keys] if isinstance(state_keys, str) else list(state_keys)
     _check_keys(p, feats, state_keys, action_key, image_keys)
     columns = [*dict.fromkeys([*state_keys, action_key]), "episode_index", "timestamp"]
+    columns += ["frame_index"] if "frame_index" in feats else []
     columns += [k for k in image_keys if feats[k]["dtype"] == "image"]
     eps, obs, act, stamps = [], [], [], []
     extras: dict[str, list] = {k: [] for k in image_keys}
@@ -213,6 +214,12 @@ def read_lerobot(
                    .astype(np.float64))  # fmt: skip
         ts = step_array(_column(t, "timestamp", f), f"{f}: episode {e}: column 'timestamp'")
         stamps.append(ts)
+        if "frame_index" in feats:  # rows out of order would be a demo run backwards
+            fi = step_array(_column(t, "frame_index", f), f"{f}: episode {e}: frame_index")
+            if not np.array_equal(fi.reshape(-1), np.arange(len(ts))):
+                bad = int(np.argmax(fi.reshape(-1) != np.arange(len(ts))))
+                raise DataError(f"{f}: episode {e}: frame_index is not 0..{len(ts) - 1} in "
+                                f"row order (row {bad} holds {fi.reshape(-1)[bad]:g})")  # fmt: skip
         for k in image_keys:
             if feats[k]["dtype"] == "image":
                 extras[k].append(_decode_images(t.column(k).to_pylist(), f, k))
@@ -439,10 +446,12 @@ def decode_video_at(f: Path, stamps: np.ndarray, fps: float | None, what: str = 
 
 
 # -- writing v3.0 ------------------------------------------------------------------------
-def _fixed_list(a: np.ndarray):
+def _fixed_list(a: np.ndarray, dtype: str = "float32"):
     import pyarrow as pa
 
-    a = np.ascontiguousarray(a, dtype=np.float32)
+    if dtype not in ("float32", "float64"):
+        raise ValueError(f"features: a vector feature is float32 or float64, got {dtype!r}")
+    a = np.ascontiguousarray(a, dtype=dtype)
     return pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1)), a.shape[1])
 
 
@@ -515,7 +524,7 @@ def write_lerobot(
     which must not exist; written to a temporary folder beside it, then renamed.
 
     episodes: per episode, {feature key: (T, …) array}; features: key → {"dtype":
-    "float32" | "video", "shape": [...], "names": [...] or None}."""
+    "float32" | "float64" | "video", "shape": [...], "names": [...] or None}."""
     import pyarrow.parquet  # noqa: F401  (the writers need it: fail before writing)
 
     dest = Path(dest)
@@ -530,7 +539,8 @@ def write_lerobot(
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
     try:
         all_feats = _info_features(features)
-        _write_data(tmp, episodes, vector_keys, lengths, fps)
+        dtypes = {k: features[k]["dtype"] for k in vector_keys}
+        _write_data(tmp, episodes, vector_keys, lengths, fps, dtypes)
         for k in video_keys:
             all_feats[k]["info"] = _write_video(tmp, k, episodes, fps, video_codec)
         _write_meta(tmp, episodes, features, all_feats, video_keys, lengths, fps, task, robot_type)
@@ -575,16 +585,22 @@ def _info_features(features: dict) -> dict:
     }
 
 
-def _write_data(tmp: Path, episodes: list[dict], vector_keys: list[str], lengths, fps: int):
+def _write_data(
+    tmp: Path, episodes: list[dict], vector_keys: list[str], lengths, fps: int, dtypes=None
+):
     """data/chunk-000/file-000.parquet: the `vector_keys` features and the bookkeeping
     columns, one row per frame."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    dtypes = dtypes or {}
     N = int(np.sum(lengths))
     frame, ep_idx = _bookkeeping(lengths)
     cols = {
-        k: _fixed_list(np.concatenate([_as_2d(np.asarray(ep[k])) for ep in episodes]))
+        k: _fixed_list(
+            np.concatenate([_as_2d(np.asarray(ep[k])) for ep in episodes]),
+            dtypes.get(k, "float32"),
+        )
         for k in vector_keys
     }
     cols["timestamp"] = pa.array((frame / fps).astype(np.float32))

@@ -28,6 +28,7 @@ from gpi.data.fetch import fetch_url
 from gpi.data.paths import default_data_dir
 from gpi.data.registry import load_demos
 from gpi.data.replay import ReplayBufferError, array_sha256, lowdim_sha256, read_replay_buffer
+from gpi.data.types import DataError
 from gpi.io import replace_folder
 
 __all__ = [
@@ -188,9 +189,22 @@ def load_pusht_lowdim(path: str | Path | None = None) -> tuple[list[np.ndarray],
             demos = load_demos(f, format="gpi-npz")
     else:
         demos = load_demos(path)
-    states = [o.astype(np.float64) for o in demos.observations]
-    actions = [a.astype(np.float64) for a in demos.actions]
+    where = path if path is not None else "pusht_lowdim.npz"
+    states = [_pusht_array(o, 5, where, i, "state") for i, o in enumerate(demos.observations)]
+    actions = [_pusht_array(a, 2, where, i, "action") for i, a in enumerate(demos.actions)]
     return states, actions
+
+
+def _pusht_array(x, width: int, where, episode: int, what: str) -> np.ndarray:
+    """A PushT episode's states (T, 5) or actions (T, 2), else a DataError naming the
+    file: another layout is not PushT's (one action column would be broadcast to x and
+    y, four state columns would be read past)."""
+    x = np.asarray(x)
+    if x.ndim != 2 or x.shape[1] != width:
+        names = "[agent_x, agent_y, block_x, block_y, block_angle]" if width == 5 else "[x, y]"
+        raise DataError(f"{where}: episode {episode}: {what} of shape {x.shape}; PushT's is "
+                        f"(T, {width}) {names}")  # fmt: skip
+    return x.astype(np.float64, copy=False)
 
 
 def load_pusht_generated() -> tuple[list[np.ndarray], list[np.ndarray]]:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.types import DataError, DemoSet, reads_data, split_episodes
+from gpi.data.types import DataError, DemoSet, reads_data, split_episodes, step_array
 from gpi.io import replace_folder
 
 __all__ = [
@@ -163,7 +163,12 @@ def read_replay_buffer(
     path = Path(path)
     group = _open_group(path)
     key = "meta/episode_ends"
-    ends = _read(_array(group, path, key), path, key).astype(np.int64)
+    ends = _read(_array(group, path, key), path, key)
+    if ends.dtype.kind not in "iu":  # a float end would be truncated to another episode
+        if ends.dtype.kind != "f" or not np.all(np.isfinite(ends) & (ends == np.rint(ends))):
+            raise ReplayBufferError(f"{path}: meta/episode_ends holds {ends.dtype} values; "
+                                    "expected integer step counts")  # fmt: skip
+    ends = ends.astype(np.int64)
     data = {}
     for key in keys:
         data[key] = _read(_array(group, path, f"data/{key}"), path, f"data/{key}")
@@ -279,9 +284,13 @@ def read_dp_zarr(
         buf.data[obs_key] = np.concatenate(
             [buf.data[k].reshape(len(buf.data[k]), -1) for k in state_keys], 1
         )
+    # the one array check (gpi.demos.real_array): complex, text and inexact integers
+    # are refused here, not cast
+    states = step_array(buf.data[obs_key], f"{p}: data/{obs_key}")
+    actions = step_array(buf.data[action_key], f"{p}: data/{action_key}")
     return DemoSet(
-        observations=split_episodes(buf.data[obs_key], ends),
-        actions=split_episodes(buf.data[action_key], ends),
+        observations=split_episodes(states, ends),
+        actions=split_episodes(actions, ends),
         format="dp-zarr",
         path=str(p),
         extras={k: split_episodes(buf.data[k], ends) for k in extra_keys},

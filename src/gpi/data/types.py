@@ -10,6 +10,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from gpi.demos import real_array
+
 __all__ = ["DataError", "DemoSet", "damaged", "reads_data", "split_episodes", "step_array"]
 
 
@@ -112,17 +114,17 @@ class DemoSet:
 
 def step_array(v, where: str) -> np.ndarray:
     """A per-step numeric array (T, …) as float64, or a DataError naming `where`: a
-    scalar has no steps, and strings, objects, booleans-as-text and complex numbers are
-    not numbers; integers beyond 2**53 would not survive the cast (lossy casts are
-    refused, not rounded)."""
+    scalar has no steps, and the rest is the one array check (`gpi.demos.real_array`:
+    strings, objects, complex numbers and integers beyond 2**53 are refused, not cast)."""
     a = np.asarray(v)
     if a.ndim == 0:
         raise DataError(f"{where} is a scalar, not one row per step")
     if a.dtype.kind not in "biuf":
         raise DataError(f"{where} holds {a.dtype} values, not real numbers")
-    if a.dtype.kind in "iu" and a.size and int(np.max(np.abs(a.astype(object)))) > 2**53:
-        raise DataError(f"{where}: integers beyond 2**53 (a float64 would round them)")
-    return a.astype(np.float64)
+    try:
+        return real_array(a, where)
+    except ValueError as exc:
+        raise DataError(str(exc)) from None
 
 
 def split_episodes(arr: np.ndarray, ends: np.ndarray) -> list[np.ndarray]:

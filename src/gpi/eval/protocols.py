@@ -5,6 +5,7 @@ Each task's table of protocols lives with the task (`gpi.tasks.pusht.protocols`,
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 __all__ = [
@@ -98,6 +99,10 @@ def resolve_seeds(
             raise ValueError(f"--episodes: expected >= 1, got {episodes}")
         rng = (seed, seed + episodes)
     if rng != base.seeds:
+        if protocol is not None:  # asked for by name: say what the results will be named
+            print(f"note: --protocol {protocol} with seeds {rng[0]}:{rng[1]} (its own are "
+                  f"{base.seeds[0]}:{base.seeds[1]}): its rules, recorded as protocol "
+                  "'custom'", file=sys.stderr)  # fmt: skip
         name = "custom"  # the protocol's rules, other seeds
     ps = base.policy_seeds if policy_seeds is None else policy_seeds
     if ps < 1:

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 
 from gpi.io import write_text
 from gpi.registry import TASKS, task_report
 
-__all__ = ["format_compare", "results_table", "report_blocks", "fill_blocks", "summary_table",
-           "write_report", "block_markers", "README_BEGIN", "README_END"]  # fmt: skip
+__all__ = ["check_results_file", "format_compare", "results_table", "report_blocks",
+           "fill_blocks", "summary_table", "write_report", "block_markers", "README_BEGIN",
+           "README_END"]  # fmt: skip
 
 
 def block_markers(name: str) -> tuple[str, str]:
@@ -117,6 +119,8 @@ def encoders_table(paths: list[str | Path]) -> str:
         slo, shi = r["pc_success_ci95"]
         train = enc.get("train_seconds")
         what = _ENCODER_ROWS.get(kind, "the env's state (no image)")
+        if kind in _ENCODER_ROWS and r["policy"].get("n_extra_demos"):
+            what += "; human + generated demos (drawn by gym-pusht, then encoded)"
         rows.append(
             f"| {kind} | {what} | {r['avg_max_reward']:.3f} [{lo:.3f}, {hi:.3f}] "
             f"| {r['pc_success']:.1f} [{slo:.1f}, {shi:.1f}] "
@@ -281,7 +285,17 @@ the latent rows (vae, pca) the `latent` preset: the paper's settings for them
 absolute frame (a latent gives no block frame), and the weight of the latent's
 cosine against the agent's distance (0.1 against 1) chosen on tune seeds
 300000–300029 (`docs/sweeps/pusht_latent_tune.json`). Training times are as
-recorded, on a CPU shared with other jobs (the VAE: about 17 minutes alone)."""
+recorded, on a CPU shared with other jobs (the VAE: about 17 minutes alone).
+
+The generated set holds states only. With `--demos human+generated` the latent
+encoders get it too: each generated state drawn by gym-pusht's own renderer
+(`render_states`, the bodies placed without a physics step), encoded once and
+cached (`gpi.tasks.pusht.latent.generated_latents`; 3–5 minutes the first time);
+the `latent` preset unchanged. The pose-based encoders need no images of the
+demos (they feed the state policy), so they get the generated set as the state
+policy does. The two generated rows' latency was measured with 2 workers while
+a test suite shared the 2 cores (the human-demo rows: 1 worker, alone): it is not
+comparable across those rows."""
 
 
 def declared_section(paths: list[str | Path]) -> str:
@@ -610,8 +624,14 @@ def declared_check_section(path: str | Path) -> str:
 
 COMPOSITION_FILES = [
     f"docs/sweeps/pusht_composition_{n}.json"
-    for n in ("human_tune", "human_heldout", "default_tune", "default_heldout",
-              "pixels_human_tune", "pixels_default_tune")
+    for n in (
+        "human_tune",
+        "human_heldout",
+        "default_tune",
+        "default_heldout",
+        "pixels_human_tune",
+        "pixels_default_tune",
+    )
 ]
 
 
@@ -670,10 +690,72 @@ def report_blocks(
     return _report(paths, bench, compare, lerobot, executors)[1]
 
 
+def _json_object(path, what: str) -> dict:
+    try:
+        obj = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ValueError(f"{path}: not a readable JSON file ({exc}; expected a {what})") from None
+    if not isinstance(obj, dict):
+        raise ValueError(f"{path}: a JSON {type(obj).__name__}, not a {what}")
+    return obj
+
+
+def check_results_file(path) -> dict:
+    """A results file's summary fields as `gpi eval` writes them, else a ValueError
+    naming the file and the field (a report never prints 250% or −5 episodes)."""
+    r = _json_object(path, "results file (gpi eval --out)")
+    missing = [k for k in ("task", "protocol", "seeds", "n_episodes", "per_episode",
+                           "pc_success", "avg_max_reward") if k not in r]  # fmt: skip
+    if missing:
+        raise ValueError(f"{path}: not a gpi results file (no {', '.join(missing)})")
+    n = r["n_episodes"]
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"{path}: n_episodes {n!r}; expected an integer >= 1")
+    for key, lo, hi in (("pc_success", 0.0, 100.0), ("avg_max_reward", -math.inf, math.inf)):
+        v = r[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or not lo <= v <= hi:  # fmt: skip
+            raise ValueError(f"{path}: {key} {v!r}; expected a finite number in [{lo}, {hi}]")
+    per = r.get("per_episode")
+    if per is not None and (not isinstance(per, list) or len(per) != n):
+        raise ValueError(f"{path}: {len(per) if isinstance(per, list) else per!r} per-episode "
+                         f"records for n_episodes {n}")  # fmt: skip
+    return r
+
+
+# the side files `gpi report` takes: (option, what writes them)
+_SIDE_FILES = {"bench": ("--bench", "gpi bench latency --json"),
+               "compare": ("--compare", "gpi bench compare --json"),
+               "lerobot": ("--lerobot", "make lerobot-check"),
+               "executors": ("--executors", "gpi bench executors --json")}  # fmt: skip
+
+
+def _side(name: str, path, section):
+    """`section(path)`, or a ValueError saying the file is not what the option takes."""
+    flag, writer = _SIDE_FILES[name]
+    _json_object(path, f"{writer} file")
+    try:
+        return section(path)
+    except (KeyError, TypeError, IndexError, ValueError, AttributeError) as exc:
+        raise ValueError(f"{flag} {path}: not a `{writer}` file ({type(exc).__name__}: "
+                         f"{exc})") from None  # fmt: skip
+
+
 def _report(paths, bench, compare, lerobot, executors) -> tuple[dict, dict]:
+    """`_sections`, with a results file that lacks a field a section needs said in one
+    line (a hand-edited or older file), not as a KeyError."""
+    try:
+        return _sections(paths, bench, compare, lerobot, executors)
+    except (KeyError, TypeError, IndexError, AttributeError) as exc:
+        raise ValueError(f"results: a file lacks or mangles a field the report needs "
+                         f"({type(exc).__name__}: {exc}); regenerate it with gpi eval "
+                         f"(files: {', '.join(map(str, paths))})") from None  # fmt: skip
+
+
+def _sections(paths, bench, compare, lerobot, executors) -> tuple[dict, dict]:
     """Each results file read once: the sections of docs/results.md in its order (each
     with its heading) and the pages' blocks."""
-    tasks = {p: json.loads(Path(p).read_text()).get("task", "") for p in paths}
+    tasks = {p: check_results_file(p)["task"] for p in paths}
     groups = {name: [p for p in paths if test(tasks[p])] for name, test in _TASK_GROUPS.items()}
     rest = [p for p in paths if not any(p in g for g in groups.values())]
     sections: dict[str, str] = {}
@@ -681,7 +763,7 @@ def _report(paths, bench, compare, lerobot, executors) -> tuple[dict, dict]:
     if encoders:
         sections["encoders"] = _ENCODERS_HEAD + encoders + "\n\n" + _ENCODERS_NOTE
     if compare is not None:
-        sections["compare"] = compare_section(compare)
+        sections["compare"] = _side("compare", compare, compare_section)
     if groups["declared"]:
         sections["declared"] = declared_section(groups["declared"])
     for entry in TASKS.values():  # each task's section, from its package
@@ -691,11 +773,13 @@ def _report(paths, bench, compare, lerobot, executors) -> tuple[dict, dict]:
                                 ("bench", bench, bench_section),
                                 ("executors", executors, executors_section)):  # fmt: skip
         if path is not None:
-            sections[name] = section(path)
+            sections[name] = _side(name, path, section)
     blocks = {"results": results_table(rest), "summary": summary_table()}
     blocks.update({name: _body(text) for name, text in sections.items()})
     if compare is not None:  # the README's block: the table and ratios alone
-        blocks["compare"] = format_compare(json.loads(Path(compare).read_text()))
+        blocks["compare"] = _side(
+            "compare", compare, lambda p: format_compare(json.loads(Path(p).read_text()))
+        )
     # the benches every `make` target writes to a fixed place
     for name, path, section in BENCH_BLOCKS:
         if Path(path).exists():
@@ -725,8 +809,11 @@ BENCH_BLOCKS = [
 _TASK_GROUPS = {
     "declared": lambda t: t.startswith("env:"),
     # a task's results name it ("maze-umaze": its maze after a dash)
-    **{name: (lambda t, n=name: t == n or t.startswith(n + "-"))
-       for name, entry in TASKS.items() if entry.report_ref},
+    **{
+        name: (lambda t, n=name: t == n or t.startswith(n + "-"))
+        for name, entry in TASKS.items()
+        if entry.report_ref
+    },
 }
 
 

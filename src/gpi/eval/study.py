@@ -29,6 +29,7 @@ __all__ = [
     "Study",
     "StudyPoint",
     "VERDICT_METRICS",
+    "check_study_folder",
     "run_study",
     "study_summary",
     "study_table",
@@ -136,6 +137,7 @@ def run_study(
     same point and seeds); write points/<name>.json, summary.json, table.md and
     figure.png under `out`; return the summary. `run_on`: workers/executor/address."""
     out = Path(out)
+    check_study_folder(out, study.name, resume)
     (out / "points").mkdir(parents=True, exist_ok=True)
     bar = None
     if progress:
@@ -177,6 +179,31 @@ def run_study(
     write_text(out / "table.md", study_table(summary))
     plot_study(summary, out / "figure.png")
     return summary
+
+
+def check_study_folder(out: Path, name: str, resume: bool) -> None:
+    """Refuse, before any point runs, a folder that is a file, one that holds another
+    study's points (a resume would mix two studies), and with no `resume` one that
+    holds anything (its points would be rerun and overwritten)."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ValueError(f"--out {out}: is a file; expected a folder")
+    others = set()
+    for f in sorted((out / "points").glob("*.json")):
+        try:
+            others.add(json.loads(f.read_text())["study_point"]["study"])
+        except (OSError, ValueError, KeyError, TypeError):
+            raise ValueError(
+                f"--out {out}: {f} is not a study point; choose a new folder"
+            ) from None
+    others.discard(name)
+    if others:
+        raise ValueError(f"--out {out}: holds the points of study {sorted(others)[0]!r}, not "
+                         f"{name!r}; choose a new folder")  # fmt: skip
+    if not resume and any(out.iterdir()):
+        raise ValueError(f"--out {out}: exists and is not empty; --resume continues the study "
+                         "there (points already run are kept), or choose a new folder")  # fmt: skip
 
 
 def _done(path: Path, record: dict, p: StudyPoint, canonical=None) -> dict | None:

@@ -5,13 +5,18 @@ docstring says why the cuts make golden-section search exact): closed form
 for one Euclidean term; else the segment is cut where a term stops being
 convex (an angle's antipode, a quaternion term's zero, a cosine term's
 critical point) and golden-section search runs on every piece.
+
+The closed form and the cuts are chosen by the metric's exact class
+(`compiled_kind`), as the compiled path does: a user's subclass may change
+`distance` (an L1 `class Manhattan(Euclidean)`), so it gets golden-section
+search on its own distance, with no cut it did not declare.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from gpi.metrics import Angle, Cosine, Euclidean, Quaternion, StateMetric
+from gpi.metrics import StateMetric, compiled_kind
 from gpi.search.program import MIXED_COSINE_CUTS
 
 __all__ = ["solve_segments", "cut_points"]
@@ -27,14 +32,15 @@ def cut_points(metric: StateMetric, x: np.ndarray, a: np.ndarray, b: np.ndarray)
     for t, idx in zip(metric.terms, metric._idx):
         m = t.metric
         xa, aa, bb = x[idx], a[:, idx], b[:, idx]
-        if isinstance(m, Angle):
+        kind = compiled_kind(m)  # the exact class: a subclass's distance may differ
+        if kind in ("angle", "axial_angle"):  # the antipode at half a period
             w = m.wrap(aa - bb)
             r = m.wrap(xa - aa)
             half = 0.5 * m.period
             with np.errstate(divide="ignore", invalid="ignore"):
                 k = np.where(w > 0, (half - r) / w, np.where(w < 0, (-half - r) / w, 2.0))
             cuts += list(k.T)
-        elif isinstance(m, Quaternion):
+        elif kind == "quaternion":
             dot = np.sum(aa * bb, axis=1)
             sign = np.where(dot < 0, -1.0, 1.0)
             th = np.arccos(np.minimum(np.abs(dot), 1.0))
@@ -45,7 +51,7 @@ def cut_points(metric: StateMetric, x: np.ndarray, a: np.ndarray, b: np.ndarray)
                 u = np.arctan2(-al * np.sin(th), be - al * np.cos(th))
                 u = np.where(u <= 0, u + np.pi, u)
                 cuts.append(np.where(np.sin(th) < 1e-9, lin, u / th))
-        elif isinstance(m, Cosine):
+        elif kind == "cosine":
             v = bb - aa
             al, be = aa @ xa, v @ xa
             ga, de, ep = np.sum(aa * aa, 1), np.sum(aa * v, 1), np.sum(v * v, 1)
@@ -65,7 +71,7 @@ def cut_points(metric: StateMetric, x: np.ndarray, a: np.ndarray, b: np.ndarray)
 def solve_segments(metric: StateMetric, x: np.ndarray, a: np.ndarray, b: np.ndarray):
     """argmin over s ∈ [0, 1] of d(x, interp(a, b, s)) for segments (a, b) (S, n):
     (s (S,), distance (S,))."""
-    if len(metric.terms) == 1 and isinstance(metric.terms[0].metric, Euclidean):
+    if len(metric.terms) == 1 and compiled_kind(metric.terms[0].metric) == "euclidean":
         idx = np.asarray(metric.terms[0].index)
         v = b[:, idx] - a[:, idx]
         vv = np.sum(v * v, axis=1)

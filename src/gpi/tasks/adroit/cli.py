@@ -8,11 +8,11 @@ from gpi.cli.common import (
     add_executor_arguments,
     add_gpi_options,
     add_seed_arguments,
-    check_out,
     executor_options,
     require,
     seed_options,
 )
+from gpi.cli.paths import input_path, output_path
 from gpi.cli.runs import (
     demo_task_spec,
     evaluate_and_write,
@@ -37,6 +37,7 @@ def add_eval_parser(esub) -> None:
     )
     a.add_argument(
         "--demos",
+        action=input_path(),
         default=None,
         help="demonstrations (gpi data generate adroit, or door_human_demos.npz); "
         "default: cached expert episodes, generated on first use",
@@ -58,8 +59,13 @@ def add_eval_parser(esub) -> None:
         default=None,
         help="weight of the non-joint coordinates in the metric",
     )
-    a.add_argument("--out", default=None, help="results.json")
-    a.add_argument("--video", default=None, help="folder for mp4s of the first two episodes")
+    a.add_argument("--out", default=None, action=output_path(), help="results.json")
+    a.add_argument(
+        "--video",
+        default=None,
+        action=output_path("folder"),
+        help="folder for mp4s of the first two episodes",
+    )
     add_executor_arguments(a, "1 locally, the CPUs with ray")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.set_defaults(func=_cmd_eval_adroit)
@@ -67,7 +73,6 @@ def add_eval_parser(esub) -> None:
 
 def _cmd_eval_adroit(args: argparse.Namespace) -> int:
     require("eval adroit", ("gymnasium_robotics", "mujoco"), "adroit")
-    check_out(args.out)
     run_on = executor_options(args, workers=1)  # one MuJoCo env: cheap beside the build
     seeds = seed_options(args, first=ADROIT_EVAL_SEED, episodes=100)
     spec = demo_task_spec(args, AdroitConfig)

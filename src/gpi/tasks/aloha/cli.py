@@ -9,10 +9,10 @@ from gpi.cli.common import (
     add_gpi_options,
     add_seed_arguments,
     at_least_one,
-    check_out,
     executor_options,
     require,
 )
+from gpi.cli.paths import input_path, output_path
 from gpi.cli.runs import (
     demo_task_spec,
     evaluate_and_write,
@@ -38,14 +38,14 @@ def add_eval_parser(esub) -> None:
         help="tune 300000:+50, heldout 200000:+50 (default heldout; protocols.md)",
     )  # fmt: skip
     add_seed_arguments(r, "A:B, episode seeds A..B-1", "episodes (with --seed)")
-    r.add_argument("--demos", default=None,
+    r.add_argument("--demos", default=None, action=input_path(),
                    help="state and pixels/segment: ALOHA episode folder (`gpi data generate "
                    "aloha`)")  # fmt: skip
     r.add_argument("--encoder", default=None, choices=["segment", "action"],
                    help="pixels: segment (the objects' poses from the top camera by colour, "
                    "no learned model, then the state policy; default) or action (the "
                    "paper's action CNN, --checkpoint)")  # fmt: skip
-    r.add_argument("--checkpoint", default=None,
+    r.add_argument("--checkpoint", default=None, action=input_path(aliases=("shipped",)),
                    help="pixels/action: action-CNN checkpoint with its demo database "
                    "(default: the shipped one, `gpi train encoder aloha`)")  # fmt: skip
     r.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
@@ -61,8 +61,13 @@ def add_eval_parser(esub) -> None:
     r.add_argument("--embed-weight", dest="embed_weight", type=float, default=None,
                    help="pixels: rad per unit of embedding distance (default: the encoder's "
                    "choice on its validation episodes)")  # fmt: skip
-    r.add_argument("--out", default=None, help="results.json")
-    r.add_argument("--video", default=None, help="folder for an mp4 of the first episode")
+    r.add_argument("--out", default=None, action=output_path(), help="results.json")
+    r.add_argument(
+        "--video",
+        default=None,
+        action=output_path("folder"),
+        help="folder for an mp4 of the first episode",
+    )
     add_executor_arguments(r, "1 locally, the CPUs with ray")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_eval_aloha)
@@ -71,10 +76,12 @@ def add_eval_parser(esub) -> None:
 def _cmd_eval_aloha(args: argparse.Namespace) -> int:
     require("eval aloha", ("gym_aloha", "dm_control", "h5py"), "aloha")
 
-    check_out(args.out)
     encoder = args.encoder or ("segment" if args.obs == "pixels" else None)
     if args.obs == "state" and (args.encoder or args.checkpoint):
         raise ValueError("--encoder, --checkpoint: only with --obs pixels")
+    if args.embed_weight is not None and encoder != "action":
+        raise ValueError("--embed-weight: only with --obs pixels --encoder action (the "
+                         "embedding term; states and the segment encoder have none)")  # fmt: skip
     if encoder == "action":
         require("eval aloha --obs pixels --encoder action", ("torch", "safetensors"), "vision")
         if args.demos is not None:

@@ -7,11 +7,11 @@ import argparse
 from gpi.cli.common import (
     add_executor_arguments,
     add_seed_arguments,
-    check_out,
     executor_options,
     require,
     seed_options,
 )
+from gpi.cli.paths import input_path, output_path
 from gpi.cli.runs import (
     evaluate_or_record,
     record_after,
@@ -28,15 +28,23 @@ def add_eval_parser(esub) -> None:
     m = esub.add_parser("maze", help="2D PointMaze: plan a demo suffix, follow it with GPI")
     m.add_argument("--maze", required=True, choices=["umaze", "medium", "large"])
     add_seed_arguments(m, "A:B, pair seeds A..B-1", "pairs (default 100)")
-    m.add_argument("--demos", default=None, help="from `gpi data generate maze` (default: cached)")
+    m.add_argument(
+        "--demos",
+        default=None,
+        action=input_path(),
+        help="from `gpi data generate maze` (default: cached)",
+    )
     m.add_argument("--paper-scale", action="store_true", help="default demos of 1M steps")
     m.add_argument("--perturb", action="store_true", help="kick the agent a third of the way")
     m.add_argument(
         "--follow", default="gpi", choices=["gpi", "replay"], help="closed loop or open-loop replay"
     )
-    m.add_argument("--out", default=None, help="results.json")
+    m.add_argument("--out", default=None, action=output_path(), help="results.json")
     m.add_argument(
-        "--video", default=None, help="folder for the figure and mp4s of the first four pairs"
+        "--video",
+        default=None,
+        action=output_path("folder"),
+        help="folder for the figure and mp4s of the first four pairs",
     )
     add_executor_arguments(m, "1 locally, the CPUs with ray")
     m.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -45,7 +53,6 @@ def add_eval_parser(esub) -> None:
 
 def _cmd_eval_maze(args: argparse.Namespace) -> int:
     require("eval maze", ("gymnasium_robotics", "mujoco"), "maze")
-    check_out(args.out)
     run_on = executor_options(args, workers=1)
     seeds = seed_options(args, first=0, episodes=100)
     demos = args.demos

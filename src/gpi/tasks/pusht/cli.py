@@ -10,7 +10,6 @@ from gpi.cli.common import (
     add_policy_options,
     add_seed_arguments,
     at_least_one,
-    check_out,
     data_path,
     executor_options,
     extra_demos_spec,
@@ -20,6 +19,7 @@ from gpi.cli.common import (
     pusht_preset,
     require,
 )
+from gpi.cli.paths import input_path
 from gpi.cli.runs import (
     add_vector_run_arguments,
     evaluate_or_record,
@@ -51,7 +51,12 @@ def add_eval_parser(esub) -> None:
         "or pose (learned CNN head); pixels → latent: vae or pca (frozen pose backbone, "
         "2 frames); the last three need extra vision (default segment; --obs pixels only)",
     )
-    e.add_argument("--checkpoint", default=None, help="encoder folder (default: the one shipped)")
+    e.add_argument(
+        "--checkpoint",
+        default=None,
+        action=input_path(aliases=("shipped",)),
+        help="encoder folder (default: the one shipped)",
+    )
     e.add_argument(
         "--policy",
         default="gpi",
@@ -60,7 +65,8 @@ def add_eval_parser(esub) -> None:
         "dp (Diffusion Policy checkpoint from `gpi baseline train dp`, with --checkpoint)",
     )
     e.add_argument(
-        "--sampler", default="ddim10", choices=["ddim10", "ddpm100"], help="dp: the sampler"
+        "--sampler", default=None, choices=["ddim10", "ddpm100"],
+        help="dp: the sampler (default ddim10)"
     )
     e.add_argument(
         "--protocol",
@@ -74,9 +80,15 @@ def add_eval_parser(esub) -> None:
         "--policy-seeds", type=at_least_one, default=None, help="policy seeds per env seed"
     )
     e.add_argument("--max-steps", type=at_least_one, default=None, help="override the step limit")
-    e.add_argument("--policy-file", default=None, help="evaluate a policy saved by `gpi fit`")
+    e.add_argument(
+        "--policy-file",
+        default=None,
+        action=input_path("file"),
+        help="evaluate a policy saved by `gpi fit`",
+    )
     e.add_argument(
         "--data",
+        action=input_path(aliases=("embedded", "cache")),
         default=None,
         help="demos: embedded (default), cache (downloaded copy) or a .zarr path",
     )
@@ -106,7 +118,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             require(f"eval pusht --encoder {args.encoder}", ("torch", "safetensors"), "vision")
     if args.policy == "dp":
         require("eval pusht --policy dp", ("torch", "diffusers"), "baselines")
-    check_out(args.out)
+    # an option that would not act is refused, naming what it needs
+    if args.sampler is not None and args.policy != "dp":
+        raise ValueError("--sampler: only with --policy dp (the diffusion baseline's sampler)")
+    if args.w_latent is not None and args.encoder not in ("vae", "pca"):
+        raise ValueError("--w-latent: only with --obs pixels --encoder vae|pca (a latent)")
+    if args.checkpoint is not None and args.policy != "dp" and args.obs == "state":
+        raise ValueError("--checkpoint: with --policy dp or a pixel encoder; states need none")
     run_on = executor_options(args)
     protocol, seeds, policy_seeds, max_steps = resolve_seeds(
         PUSHT_PROTOCOLS, args.protocol, args.seeds, args.seed, args.episodes, args.policy_seeds
@@ -127,7 +145,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     spec["reset"] = PUSHT_PROTOCOLS[args.protocol or "dp"].reset
     spec.update(extra_demos_spec(args))
     if args.policy == "dp":
-        spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
+        spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler or "ddim10"
     if args.obs == "pixels":
         spec["encoder"] = args.encoder
         spec["checkpoint"] = args.checkpoint

@@ -132,8 +132,16 @@ def pusht_config_of(policy: GPIPolicy, path) -> PushTConfig:
     return PushTConfig.from_dict(meta["config"])
 
 
-def save_policy_file(path, policy: GPIPolicy, config: PushTConfig) -> None:
-    policy.save(path, metadata={"task": "pusht", "config": config.to_dict()})
+def save_policy_file(
+    path, policy: GPIPolicy, config: PushTConfig, data=None, extra_demos=()
+) -> None:
+    """`policy` with its PushT config, and where its demos came from (`data`: a path,
+    None for the embedded ones; `extra_demos`), recorded in every result it gives."""
+    policy.save(path, metadata={
+        "task": "pusht", "config": config.to_dict(),
+        "data": str(data) if data is not None else "embedded",
+        "extra_demos": [str(p) for p in extra_demos],
+    })  # fmt: skip
 
 
 # Presets. "default": the core defaults in the block frame. "tuned": the choice

@@ -9,7 +9,10 @@ block frame). Metric learning stays in the encoder; policy synthesis is
 
 The demos' latents are computed once and stored beside the encoder, in
 `latents.npz` (latents, episode_ends, the encoder's sha256): a policy needs
-the encoder and those latents, not the images.
+the encoder and those latents, not the images. The generated set has states
+only: `generated_latents` draws them with gym-pusht's own renderer
+(`render_states`), encodes them once and caches the latents in the data
+folder (`default_data_dir()/pusht_latents`), keyed by the encoder and the set.
 """
 
 from __future__ import annotations
@@ -19,16 +22,19 @@ from pathlib import Path
 
 import numpy as np
 
-from gpi.data.pusht import pusht_zarr_path
+from gpi.data.paths import default_data_dir
+from gpi.data.pusht import GENERATED_SHA256, pusht_zarr_path
 from gpi.encoders.pca import FeaturePCAEncoder, file_sha256, frame_windows
 from gpi.encoders.pose_cnn import PoseEncoder
 from gpi.encoders.training import load_pusht_images
 from gpi.encoders.vae import VAEEncoder
+from gpi.io import atomic_write_bytes
 from gpi.metrics import Cosine, Euclidean, StateMetric, Term
 from gpi.policy import GPIPolicy
 from gpi.tasks.pusht.adapter import WORKSPACE, PushTAdapter
 from gpi.tasks.pusht.config import PushTConfig, gpi_policy
 from gpi.tasks.pusht.encoders import shipped_checkpoint
+from gpi.tasks.pusht.env import make_env, render_states
 from gpi.training import read_checkpoint
 
 __all__ = [
@@ -37,6 +43,7 @@ __all__ = [
     "LatentObservationEncoder",
     "build_latent_policy",
     "fit_pca_encoder",
+    "generated_latents",
     "latent_database",
     "load_latent_encoder",
     "pusht_latent_metric",
@@ -121,15 +128,19 @@ def fit_pca_encoder(
     return enc
 
 
-def _write_database(folder: Path, latents: np.ndarray, ends: np.ndarray, sha: str) -> None:
-    tmp = folder / "latents.tmp.npz"
-    np.savez(
-        tmp,
-        latents=np.asarray(latents, np.float32),
-        episode_ends=np.asarray(ends, np.int64),
-        encoder_sha256=np.array(sha),
+def _write_database(
+    folder: Path, latents: np.ndarray, ends: np.ndarray, sha: str, name: str = "latents.npz"
+) -> None:
+    # a temp file of its own, then a rename: two workers may build the same cache
+    atomic_write_bytes(
+        Path(folder) / name,
+        lambda f: np.savez(
+            f,
+            latents=np.asarray(latents, np.float32),
+            episode_ends=np.asarray(ends, np.int64),
+            encoder_sha256=np.array(sha),
+        ),
     )
-    tmp.replace(folder / "latents.npz")
 
 
 def latent_database(encoder, folder: str | Path, data=None, rebuild: bool = False) -> np.ndarray:
@@ -150,14 +161,55 @@ def latent_database(encoder, folder: str | Path, data=None, rebuild: bool = Fals
                 return latents
 
     images, _, _, ends = load_pusht_images(data or pusht_zarr_path())
-    feats = np.concatenate(
-        [encoder.frame_features(images[s : s + 512]) for s in range(0, images.shape[0], 512)]
-    )
-    windows = frame_windows(images.shape[0], ends, encoder.window)
-    latents = np.concatenate(
-        [encoder.latent(feats[w]) for w in np.array_split(windows, max(1, windows.shape[0] // 512))]
-    )
+    latents = _episode_latents(encoder, ends, lambda a, b: images[a:b])
     _write_database(folder, latents, ends, sha)
+    return latents
+
+
+def _episode_latents(encoder, ends: np.ndarray, frames, chunk: int = 4096) -> np.ndarray:
+    """Latents (N, d) of the episodes ending at `ends`, with `frames(a, b)` the images
+    of rows a..b: whole episodes at a time (a window never crosses one), about
+    `chunk` frames each, so no more than one chunk's descriptors are held."""
+    ends = np.asarray(ends, dtype=np.int64)
+    out, start, e = [], 0, 0
+    while start < (ends[-1] if ends.size else 0):
+        stop_e = max(e + 1, int(np.searchsorted(ends, start + chunk, side="right")))
+        stop = int(ends[stop_e - 1])
+        images = frames(start, stop)
+        feats = np.concatenate(
+            [encoder.frame_features(images[s : s + 512]) for s in range(0, images.shape[0], 512)]
+        )
+        windows = frame_windows(stop - start, ends[e:stop_e] - start, encoder.window)
+        out.append(encoder.latent(feats[windows]))
+        start, e = stop, stop_e
+    return np.concatenate(out).astype(np.float32)
+
+
+def generated_latents(encoder, folder: str | Path, states: list[np.ndarray]) -> np.ndarray:
+    """The generated demos' latents (N, d) float32: their `states` (from
+    `load_pusht_generated`) drawn by gym-pusht (`render_states`) and encoded,
+    cached in `default_data_dir()/pusht_latents` under the encoder's and the
+    set's fingerprints (the first time: about 1.5 ms a frame to draw and 0.7–1.4
+    to encode, 3–5 minutes for the 107,466 states on two cores)."""
+    sha = _encoder_sha256(encoder.kind, Path(folder))
+    ends = np.cumsum([s.shape[0] for s in states])
+    path = default_data_dir() / "pusht_latents" / (
+        f"{encoder.kind}_{sha[:16]}_generated_{GENERATED_SHA256[:16]}.npz"
+    )
+    if path.exists():
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["encoder_sha256"]) == sha and np.array_equal(z["episode_ends"], ends):
+                return z["latents"]
+    all_states = np.concatenate(states)
+    env = make_env("pixels")
+    try:
+        latents = _episode_latents(
+            encoder, ends, lambda a, b: render_states(all_states[a:b], env)
+        )
+    finally:
+        env.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _write_database(path.parent, latents, ends, sha, name=path.name)
     return latents
 
 

@@ -42,6 +42,7 @@ from gpi.tasks.pusht.latent import (
     DEFAULT_CHECKPOINTS,
     LatentObservationEncoder,
     build_latent_policy,
+    generated_latents,
     latent_database,
     load_latent_encoder,
 )
@@ -133,10 +134,10 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
             raise ValueError("extra_demos: for GPI and kNN on states or pose encoders")
         self.demos = spec.demos
         generated = self.demos == "human+generated"
-        if generated and (latent or self.kind == "dp" or spec.policy_file):
+        if generated and (self.kind == "dp" or spec.policy_file):
             raise ValueError(
-                "demos 'human+generated': for GPI and kNN fitted here on states or pose "
-                "encoders (a policy file has its demos; latent encoders and dp have images)"
+                "demos 'human+generated': for GPI and kNN fitted here (a policy file has "
+                "its demos; dp was trained on its own)"
             )
         if latent and spec.demo_episodes is not None:
             raise ValueError(f"demo_episodes: a latent encoder ({kind}) uses all its demos")
@@ -166,6 +167,10 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
         if latent:
             estimator, folder = load_latent_encoder(kind, spec.checkpoint)
             latents = latent_database(estimator, folder, spec.data)
+            if generated:  # drawn by the env's renderer, then encoded (cached)
+                gen_latents = generated_latents(estimator, folder, extra_states)
+                latents = np.concatenate([latents, gen_latents])
+                states, targets = states + extra_states, targets + extra_targets
             self.policy = build_latent_policy(self.config, latents, states, targets)
             self.encoder = LatentObservationEncoder(estimator, self.n_envs)
         elif self.kind == "knn":
@@ -186,6 +191,13 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
         if kind is not None and not latent:
             self.encoder = PixelStateEncoder(load_encoder(kind, spec.checkpoint))
         self._env = self._ctl = None
+
+    def _data_recorded(self) -> str:
+        """Where the demos came from: a policy file's own record (a file written before
+        it kept one says so), else --data (None: the embedded demos)."""
+        if self.spec.policy_file:
+            return self.policy.metadata_.get("data", "not recorded in the policy file")
+        return self.spec.data or "embedded"
 
     def describe(self) -> dict:
         d = self._describe()
@@ -215,7 +227,7 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
                 "config": self.config.to_dict(),
                 "params": self.policy.get_config(),
                 "policy_file": self.spec.policy_file,
-                "data": self.spec.data or "embedded",
+                "data": self._data_recorded(),
                 "demos": self.demos,
                 "demo_episodes": self.spec.to_dict()["demo_episodes"],
                 "extra_demos": list(self.spec.extra_demos),
@@ -246,7 +258,7 @@ class PushTEpisodeRunner(EpisodeRunnerBase):
                 "config": self.config.to_dict(),
                 "params": params,
                 "checkpoint": self.spec.checkpoint if self.kind == "dp" else None,
-                "data": self.spec.data or "embedded",
+                "data": self._data_recorded(),
                 "demos": self.demos,
                 "extra_demos": list(self.spec.extra_demos),
                 "n_demos": self.n_demos,

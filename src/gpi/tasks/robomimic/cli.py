@@ -9,10 +9,10 @@ from gpi.cli.common import (
     add_gpi_options,
     add_seed_arguments,
     at_least_one,
-    check_out,
     executor_options,
     require,
 )
+from gpi.cli.paths import input_path, output_path
 from gpi.cli.runs import (
     demo_task_spec,
     evaluate_and_write,
@@ -40,6 +40,7 @@ def add_eval_parser(esub) -> None:
     r.add_argument(
         "--demos",
         default=None,
+        action=input_path("file"),
         help="robomimic HDF5 (generated or downloaded); default: 300 scripted demos, "
         "generated on first use under $GPI_DATA_DIR/robomimic",
     )
@@ -52,7 +53,9 @@ def add_eval_parser(esub) -> None:
         "expert, one fixed style, no noise); dp (--checkpoint from `gpi baseline train dp "
         "--robomimic`)",
     )
-    r.add_argument("--checkpoint", default=None, help="dp: the checkpoint folder")
+    r.add_argument(
+        "--checkpoint", default=None, action=input_path(), help="dp: the checkpoint folder"
+    )
     r.add_argument(
         "--sampler", default="ddim10", choices=["ddim10", "ddpm100"], help="dp: the sampler"
     )
@@ -81,8 +84,13 @@ def add_eval_parser(esub) -> None:
         help="the object-to-eef quaternion in the metric: as a vector (chord), by the rotation "
         "geodesic (sign-blind), or left out",
     )  # fmt: skip
-    r.add_argument("--out", default=None, help="results.json")
-    r.add_argument("--video", default=None, help="folder for an mp4 of the first episode")
+    r.add_argument("--out", default=None, action=output_path(), help="results.json")
+    r.add_argument(
+        "--video",
+        default=None,
+        action=output_path("folder"),
+        help="folder for an mp4 of the first episode",
+    )
     add_executor_arguments(r, "1 locally, the CPUs with ray")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_eval_robomimic)
@@ -91,7 +99,6 @@ def add_eval_parser(esub) -> None:
 def _cmd_eval_robomimic(args: argparse.Namespace) -> int:
     require("eval robomimic", ("robosuite", "h5py", "mujoco"), "robomimic")
 
-    check_out(args.out)
     run_on = executor_options(args, workers=1)  # one MuJoCo env per worker
     protocol, seeds, _, max_steps = resolve_seeds(
         ROBOMIMIC_PROTOCOLS, args.protocol, args.seeds, args.seed, args.episodes

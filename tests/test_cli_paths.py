@@ -1,0 +1,292 @@
+"""The one output guard (gpi.cli.paths): every path option of every command is declared
+an input or an output, and the guard refuses, before any work, the paths that would
+lose or mix data; every input's bytes stay as they were."""
+
+import argparse
+import os
+import stat
+from pathlib import Path
+
+import pytest
+
+from gpi.cli import build_parser, main
+from gpi.cli.paths import PathOption
+
+# string options that are not paths (every other string option must be a PathOption:
+# a new path option without the guard fails here)
+NOT_PATHS = {
+    "seeds", "address", "frame", "weighting", "projection", "backend", "horizon_mode",
+    "noise_on", "subsample_mode", "composition", "state_key", "action_key", "image_key",
+    "task", "minari", "env_id", "protocol", "tune_env", "metric", "actuated", "header",
+    "backends", "axes", "source_format", "to", "fields", "only", "state_keys", "task_text",
+}  # fmt: skip
+
+
+def leaf_parsers(parser=None, name="gpi", chain=()):
+    parser = parser or build_parser()
+    chain = (*chain, parser)
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs or parser._defaults.get("func"):
+        yield name, chain
+    for sub in subs:
+        for n, sp in sub.choices.items():
+            yield from leaf_parsers(sp, f"{name} {n}", chain)
+
+
+def string_options(chain):
+    for p in chain:
+        for a in p._actions:
+            if isinstance(a, (argparse._HelpAction, argparse._VersionAction,
+                              argparse._SubParsersAction)):  # fmt: skip
+                continue
+            if a.nargs == 0 or a.type not in (None, str) or a.choices is not None:
+                continue
+            if a.dest == argparse.SUPPRESS:
+                continue
+            yield a
+
+
+def test_every_path_option_is_declared_to_the_guard():
+    undeclared = sorted(
+        {f"{name}: {'/'.join(a.option_strings) or a.dest}"
+         for name, chain in leaf_parsers() for a in string_options(chain)
+         if not isinstance(a, PathOption) and a.dest not in NOT_PATHS}
+    )  # fmt: skip
+    assert undeclared == []
+
+
+# -- the guard on every command: pairs of path options set to one path -----------------
+def _leaf_paths(chain):
+    return [a for a in chain[-1]._actions if isinstance(a, PathOption)]
+
+
+def _fill_required(name, chain, tmp, skip):
+    """argv for the command `name` with its required arguments filled: choices their
+    first, paths distinct files (inputs, in-place outputs) or new paths (outputs)."""
+    words = name.split()[1:]
+    positional, options = [], []
+    for a in chain[-1]._actions:
+        if a in skip or isinstance(a, (argparse._HelpAction, argparse._SubParsersAction)):
+            continue
+        if a.option_strings and not a.required:
+            continue
+        if a.choices is not None:
+            value = [str(next(iter(a.choices)))]
+        elif isinstance(a, PathOption):
+            p = tmp / f"req_{a.dest}"
+            if a.role == "input" or a.kind == "inplace":
+                p.write_text(f"input {a.dest}\n")
+            value = [("t=" if a.keyed else "") + str(p)]
+        else:
+            value = ["1"]
+        (positional if not a.option_strings else options).append((a, value))
+    argv = []
+    for a, v in options:
+        argv += [a.option_strings[0], *v]
+    return words, argv, [v for a, vs in positional for v in vs]
+
+
+def _path_pairs():
+    cases = []
+    for name, chain in leaf_parsers():
+        opts = _leaf_paths(chain)
+        for i, a in enumerate(opts):
+            for b in opts[i:]:
+                if a is b and a.nargs not in ("+", "*"):
+                    continue
+                cases.append((name, a.dest, b.dest, "same"))
+                # an output inside an input folder (other nestings only add files)
+                for outer, inner in ((a, b), (b, a)):
+                    if a is not b and outer.role == "input" and inner.role == "output":
+                        cases.append((name, outer.dest, inner.dest, "nested"))
+    return cases
+
+
+PAIRS = _path_pairs()
+
+
+def _run_pair(tmp_path, name, da, db, mode):
+    chain = dict(leaf_parsers())[name]
+    opts = {a.dest: a for a in _leaf_paths(chain)}
+    a, b = opts[da], opts[db]
+    # a name each option's format accepts, so the refusal is for being one path
+    suffix = (a.suffixes or b.suffixes or (".json",))[0]
+    if mode == "same" and "folder" in (a.kind, b.kind):
+        shared = tmp_path / "shared"
+        shared.mkdir()
+        (shared / "kept.json").write_bytes(b"the user's data\n")
+        va, vb = shared, shared
+    elif mode == "same":
+        shared = tmp_path / f"shared{suffix}"
+        shared.write_bytes(b"the user's data\n")
+        va, vb = shared, shared
+    else:  # a folder and a file inside it
+        shared = tmp_path / "shared"
+        shared.mkdir()
+        inner = shared / f"inner{b.suffixes[0] if b.suffixes else '.json'}"
+        inner.write_bytes(b"the user's data\n")
+        va, vb = shared, inner
+    words, argv, positional = _fill_required(name, chain, tmp_path, skip=(a, b))
+    for act, v in ((a, va), (b, vb)):
+        value = ("t=" if act.keyed else "") + str(v)
+        if act.option_strings:
+            argv += [act.option_strings[0], value]
+        else:
+            positional.append(value)
+    if a is b:  # one list option given the same path twice
+        argv = argv[:-2] + [argv[-2], argv[-1], argv[-1]] if a.option_strings else argv
+        positional = positional + positional[-1:] if not a.option_strings else positional
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    code = main(words + positional + argv)  # positionals first: --pages takes a list
+    after = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    return code, before, after, a, b
+
+
+@pytest.mark.parametrize("name,da,db,mode", PAIRS)
+def test_paths_that_are_one_file_or_nest_are_refused_and_nothing_changes(
+    tmp_path, capsys, name, da, db, mode
+):
+    code, before, after, a, b = _run_pair(tmp_path, name, da, db, mode)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, (name, da, db, mode, err)
+    said = ("same file", "lies inside", "is a f", "exists", "expected a")
+    assert any(w in err[0] for w in said), err
+    kinds = {a.kind, b.kind}
+    compatible = kinds <= {"folder", "any"} or not kinds & {"folder"}
+    both_suffixed = bool(a.suffixes and b.suffixes)
+    if mode == "same" and a is not b and compatible and not both_suffixed:
+        assert "same file" in err[0] or "exists" in err[0], err
+    assert after == before
+
+
+def _outputs():
+    for name, chain in leaf_parsers():
+        for a in _leaf_paths(chain):
+            if a.role == "output" and a.kind != "inplace":
+                yield name, a.dest
+
+
+@pytest.mark.parametrize("where", ["under-a-file", "read-only-fs"])
+@pytest.mark.parametrize("name,dest", list(_outputs()))
+def test_an_unwritable_output_is_one_line_before_any_work(tmp_path, capsys, name, dest, where):
+    chain = dict(leaf_parsers())[name]
+    a = {x.dest: x for x in _leaf_paths(chain)}[dest]
+    words, argv, positional = _fill_required(name, chain, tmp_path, skip=(a,))
+    (tmp_path / "file").write_text("x")
+    base = tmp_path / "file" if where == "under-a-file" else "/proc/gpi-nowhere"
+    out = f"{base}/out{a.suffixes[0] if a.suffixes else ''}"
+    value = ("t=" if a.keyed else "") + out
+    if a.option_strings:
+        argv += [a.option_strings[0], value]
+    else:
+        positional.append(value)
+    assert main(words + positional + argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert ("is a file, not a folder" in err[0]) or ("cannot write" in err[0]), err
+
+
+def test_the_same_file_spelled_another_way_is_refused(tmp_path, capsys):
+    src = tmp_path / "results.json"
+    src.write_text('{"kept": true}\n')
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "link.json").symlink_to(src)
+    os.link(src, tmp_path / "hard.json")
+    for spelled in ("link.json", "hard.json", "./results.json", "sub/../results.json"):
+        old = os.getcwd()
+        os.chdir(tmp_path)
+        try:
+            code = main(["report", str(src), "--out", spelled])
+        finally:
+            os.chdir(old)
+        assert code == 2 and "the same file" in capsys.readouterr().err, spelled
+    assert src.read_text() == '{"kept": true}\n'
+
+
+def test_issue_cases_of_data_loss_are_refused(tmp_path, capsys):
+    f = tmp_path / "d.npz"
+    f.write_bytes(b"demos")
+    rec = tmp_path / "e.rrd"
+    rec.write_bytes(b"recording")
+    folder = tmp_path / "episodes"
+    folder.mkdir()
+    (folder / "episode_0.hdf5").write_bytes(b"episode")
+    cases = [
+        ["fit", "pusht", "--data", str(f), "--out", str(f)],
+        ["eval", "pusht", "--policy-file", str(f), "--out", str(f)],
+        ["eval", "pusht", "--extra-demos", str(f), "--out", str(f)],
+        ["eval", "pusht", "--extra-demos", str(f), str(f)],  # the demos twice
+        ["eval", "aloha", "--task", "insertion", "--demos", str(folder),
+         "--out", str(folder / "episode_0.hdf5")],
+        ["report", str(f), "--out", str(f)],
+        ["viz", "pusht", "--seed", "1", "--out", str(rec), "--plot", str(rec)],
+        ["viz", "pusht", "--seed", "1", "--out", str(tmp_path / "x.rrd"),
+         "--plot", str(tmp_path / "x.jpg")],  # PNG bytes in a .jpg
+        ["eval", "pusht", "--out", str(tmp_path / "r.json"), "--viz", str(tmp_path / "r.json")],
+        ["eval", "pusht", "--out", ""],
+    ]  # fmt: skip
+    for argv in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1, (argv, err)
+    assert f.read_bytes() == b"demos" and rec.read_bytes() == b"recording"
+    assert (folder / "episode_0.hdf5").read_bytes() == b"episode"
+
+
+def test_a_replaced_output_keeps_its_mode(tmp_path):
+    from gpi.io import write_json
+
+    out = tmp_path / "r.json"
+    out.write_text("{}")
+    out.chmod(0o444)
+    write_json(out, {"a": 1})
+    assert stat.S_IMODE(out.stat().st_mode) == 0o444 and '"a": 1' in out.read_text()
+    new = write_json(tmp_path / "new.json", {})
+    assert stat.S_IMODE(new.stat().st_mode) == 0o644
+
+
+def test_a_study_folder_is_its_own_and_is_continued_only_with_resume(tmp_path):
+    import json
+
+    from gpi.eval.study import check_study_folder
+
+    out = tmp_path / "s"
+    check_study_folder(out, "k", resume=False)  # new: fine
+    (out / "points").mkdir(parents=True)
+    (out / "points" / "k1.json").write_text(json.dumps({"study_point": {"study": "k"}}))
+    with pytest.raises(ValueError, match="--resume continues"):
+        check_study_folder(out, "k", resume=False)
+    check_study_folder(out, "k", resume=True)
+    with pytest.raises(ValueError, match="holds the points of study 'k'"):
+        check_study_folder(out, "beta", resume=True)
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ValueError, match="is a file"):
+        check_study_folder(tmp_path / "f", "k", resume=True)
+
+
+def test_report_refuses_results_that_cannot_be_and_side_files_of_another_kind(tmp_path, capsys):
+    import json
+
+    good = {"task": "pusht", "protocol": "dp", "seeds": [0, 2], "n_episodes": 2,
+            "per_episode": [{}, {}], "pc_success": 50.0, "avg_max_reward": 0.5}  # fmt: skip
+    for change, match in (({"pc_success": 250}, "pc_success 250"),
+                          ({"n_episodes": -5}, "n_episodes -5"),
+                          ({"avg_max_reward": float("nan")}, "avg_max_reward nan")):  # fmt: skip
+        f = tmp_path / "r.json"
+        f.write_text(json.dumps({**good, **change}))
+        assert main(["report", str(f), "--out", str(tmp_path / "r.md")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and match in err[0], err
+    ok = tmp_path / "ok.json"
+    ok.write_text(json.dumps(good))
+    assert main(["report", str(ok), "--out", str(tmp_path / "r.md")]) == 2  # fields missing
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "lacks or mangles a field" in err[0], err
+    real = Path(__file__).resolve().parents[1] / "results" / "pusht_knn_dp.json"
+    ok.write_text(real.read_text())  # a whole results file, as gpi eval wrote it
+    side = tmp_path / "side.json"  # a results file where a bench file is expected
+    side.write_text(real.read_text())
+    for flag in ("--bench", "--compare", "--executors", "--lerobot"):
+        assert main(["report", str(ok), "--out", str(tmp_path / "r.md"), flag, str(side)]) != 0
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "not a" in err[0], (flag, err)
