@@ -81,3 +81,17 @@ def test_aloha_section_reads_stages_and_old_files(tmp_path):
     assert "| ACT, Table I |" in text
     assert "GPI state, object frame, H = 100" in text and "50 [40, 60]" in text
     assert "GPI state, joints frame, H = 10" in text  # before the frame option: joints
+
+
+def test_every_committed_results_file_passes_the_report_check():
+    """The check `gpi report` makes of each results file holds for every one the
+    Makefile reports (the maze's have no reward)."""
+    from pathlib import Path
+
+    from gpi.eval.report import check_results_file
+
+    root = Path(__file__).resolve().parents[1] / "results"
+    files = [p for p in sorted(root.glob("*.json")) if '"per_episode"' in p.read_text()]
+    assert len(files) > 50
+    for p in files:
+        check_results_file(p)

@@ -705,14 +705,16 @@ def check_results_file(path) -> dict:
     naming the file and the field (a report never prints 250% or −5 episodes)."""
     r = _json_object(path, "results file (gpi eval --out)")
     missing = [k for k in ("task", "protocol", "seeds", "n_episodes", "per_episode",
-                           "pc_success", "avg_max_reward") if k not in r]  # fmt: skip
+                           "pc_success") if k not in r]  # fmt: skip
     if missing:
         raise ValueError(f"{path}: not a gpi results file (no {', '.join(missing)})")
     n = r["n_episodes"]
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"{path}: n_episodes {n!r}; expected an integer >= 1")
     for key, lo, hi in (("pc_success", 0.0, 100.0), ("avg_max_reward", -math.inf, math.inf)):
-        v = r[key]
+        v = r.get(key)
+        if v is None and key == "avg_max_reward":
+            continue  # a task without a reward (the maze, Adroit's success) has none
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                 or not lo <= v <= hi:  # fmt: skip
             raise ValueError(f"{path}: {key} {v!r}; expected a finite number in [{lo}, {hi}]")
