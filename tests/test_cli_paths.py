@@ -290,3 +290,51 @@ def test_report_refuses_results_that_cannot_be_and_side_files_of_another_kind(tm
         assert main(["report", str(ok), "--out", str(tmp_path / "r.md"), flag, str(side)]) != 0
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "not a" in err[0], (flag, err)
+
+
+@pytest.mark.parametrize("name,dest", list(_outputs()))
+def test_an_output_of_the_other_kind_is_refused(tmp_path, capsys, name, dest):
+    """A folder where a file is written (`gpi fit pusht --out DIR`, `gpi report --out
+    DIR`) and a file where a folder is (`--video FILE`), before any work."""
+    chain = dict(leaf_parsers())[name]
+    a = {x.dest: x for x in _leaf_paths(chain)}[dest]
+    if a.kind not in ("file", "folder"):
+        pytest.skip(f"{a.kind}: no kind to contradict")
+    words, argv, positional = _fill_required(name, chain, tmp_path, skip=(a,))
+    other = tmp_path / f"other{a.suffixes[0] if a.suffixes else ''}"
+    if a.kind == "file":
+        other.mkdir()
+    else:
+        other.write_text("the user's file\n")
+    value = ("t=" if a.keyed else "") + str(other)
+    if a.option_strings:
+        argv += [a.option_strings[0], value]
+    else:
+        positional.append(value)
+    assert main(words + positional + argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and ("is a folder" in err[0] or "is a file" in err[0]), err
+    if a.kind == "folder":
+        assert other.read_text() == "the user's file\n"
+
+
+@pytest.mark.skipif(
+    __import__("importlib").util.find_spec("gym_pusht") is None, reason="needs gym-pusht"
+)
+def test_sigterm_during_an_evaluation_is_one_line_and_exit_143(tmp_path):
+    """Before: SIGTERM inside the search kernels ended in a traceback."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "gpi.cli", "eval", "pusht", "--seed",
+                             "100000", "--episodes", "5000", "--workers", "1", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    time.sleep(8)  # the policy fitted, episodes running
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    lines = err.decode().strip().splitlines()
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert lines == ["gpi eval pusht: terminated (signal 15)"], lines
