@@ -25,6 +25,8 @@ $(STAMP): pyproject.toml Makefile
 	# robosuite without its declared dependencies (mink==0.0.5 pins numpy 1.x; gpi uses
 	# neither mink nor the teleoperation devices); what it imports is in the robomimic extra
 	$(PY) -m pip install --quiet --no-deps $(ROBOSUITE)
+	# the search kernels compiled once here, not during the first policy's act
+	$(VENV)/bin/gpi warmup --quiet
 	touch $(STAMP)
 
 install: $(STAMP)

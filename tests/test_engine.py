@@ -377,3 +377,37 @@ def test_a_solve_stopped_at_a_limit_changes_no_answer_at_or_below_it(rng, name):
                     assert got[0] > limit
                     stopped += got[0] == np.inf
     assert stopped >= 1.5 * len(X) * len(valid)  # most of the limits at or below half
+
+
+def test_auto_never_waits_for_a_compile(monkeypatch):
+    """Issue 42: on a machine whose numba cache lacks the kernels, "auto" fits on the
+    numpy path at once (the same answers) and starts the compile in the background;
+    with the kernels cached it takes them."""
+    import numpy as np
+
+    import gpi.search.program as program
+    from gpi import GPIPolicy
+
+    started = []
+    monkeypatch.setattr(program, "kernels_cached", lambda: False)
+    monkeypatch.setattr(program, "compile_in_background", lambda: started.append(1) or True)
+    monkeypatch.setenv("GPI_QUIET", "1")
+    rng = np.random.default_rng(0)
+    D = [np.cumsum(rng.normal(0, 0.1, (30, 2)), 0) for _ in range(4)]
+    cold = GPIPolicy(backend="auto").fit(D)
+    assert cold.backend_ == "numpy" and started == [1]
+    monkeypatch.setattr(program, "kernels_cached", lambda: True)
+    warm = GPIPolicy(backend="auto").fit(D)
+    assert warm.backend_ == "blocks"
+    X = rng.normal(0, 1, (20, 2))
+    # the same answers to rounding (the fused compiled composition sums in its own order)
+    np.testing.assert_allclose(cold.act_batch(X), warm.act_batch(X), rtol=1e-12, atol=1e-15)
+
+
+def test_warmup_compiles_what_a_policy_uses_and_says_so(capsys):
+    from gpi.cli import main
+    from gpi.search.warmup import kernels_cached
+
+    assert main(["warmup", "--quiet"]) == 0
+    assert "search kernels ready" in capsys.readouterr().out
+    assert kernels_cached()

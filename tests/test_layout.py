@@ -158,7 +158,7 @@ def test_each_tasks_protocols_live_with_the_task():
 
 # function-level gpi imports that stay there: gpi.search.kernels imports numba (an
 # optional package) at its top, so the search imports it where it is used
-_OPTIONAL_GPI = {("gpi.search.base", "gpi.search")}
+_OPTIONAL_GPI = {("gpi.search.base", "gpi.search"), ("gpi.search.warmup", "gpi.search")}
 
 
 def test_gpi_modules_import_each_other_at_the_top():

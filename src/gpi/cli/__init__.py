@@ -14,6 +14,7 @@ from gpi.cli import bench, data, evaluate, study, train
 from gpi.cli.paths import chosen_parsers, guard_paths, mark_commands, output_path
 from gpi.examples.handover import run_handover_example
 from gpi.examples.y2d import run_example2d
+from gpi.warmup import compile_kernels
 
 __all__ = ["build_parser", "main"]
 
@@ -44,6 +45,12 @@ def _cmd_example(args: argparse.Namespace) -> int:
               f"p90 {r['timing_error_s_p90']:.2f}), mean |phase lag| "
               f"{r['mean_abs_phase_lag_s']:.2f} s")  # fmt: skip
     print(args.out)
+    return 0
+
+
+def _cmd_warmup(args: argparse.Namespace) -> int:
+    seconds = compile_kernels(progress=not args.quiet)
+    print(f"search kernels ready ({seconds:.1f} s; cached by numba for this machine)")
     return 0
 
 
@@ -89,6 +96,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     for group in (data, evaluate, study, train, bench):
         group.add_parsers(sub)
+
+    p = sub.add_parser(
+        "warmup",
+        help="compile the search kernels now (once per machine; `make install` runs it)",
+        description="Compile every search-kernel specialisation a policy uses, with a "
+        "progress bar. Without it the first policy on a machine answers on the numpy "
+        "path while the kernels compile in the background.",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_warmup)
 
     p = sub.add_parser("version", help="print the gpi version")
     p.set_defaults(func=_cmd_version)

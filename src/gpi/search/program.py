@@ -8,6 +8,7 @@ import sys
 import numpy as np
 
 from gpi.metrics import StateMetric, compiled_kind, user_metric_names
+from gpi.search.warmup import compile_in_background, kernels_cached
 
 __all__ = ["BACKENDS", "MetricProgram", "numba_available", "resolve_backend", "EUCLID", "ANGLE",
            "QUAT", "COSINE", "SLACK", "MIXED_COSINE_CUTS"]  # fmt: skip
@@ -34,6 +35,7 @@ KERNEL_KINDS = {"euclidean": EUCLID, "angle": ANGLE, "axial_angle": ANGLE, "quat
                 "cosine": COSINE}  # fmt: skip
 _BOXED = ("euclidean", "angle", "axial_angle", "quaternion")
 _announced: set[tuple[str, ...]] = set()
+_announced_compile: list[bool] = []
 
 
 def numba_available() -> bool:
@@ -52,7 +54,9 @@ def has_box_bounds(metric: StateMetric) -> bool:
 
 def resolve_backend(name: str, metric: StateMetric | None = None) -> str:
     """'auto' → 'blocks' with numba when the metric has box bounds (Euclidean, angle
-    and quaternion terms), else 'brute' with numba, else 'numpy'; unknown names raise."""
+    and quaternion terms), else 'brute' with numba, else 'numpy'; 'numpy' too while
+    numba's cache lacks the kernels on this machine (they then compile in the
+    background: `gpi.search.warmup`); unknown names raise."""
     if name not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {name!r}")
     user = user_metric_names(metric) if metric is not None else []
@@ -72,6 +76,16 @@ def resolve_backend(name: str, metric: StateMetric | None = None) -> str:
         )
     if name == "auto":
         if not numba_available():
+            return "numpy"
+        if not kernels_cached():
+            # never a blocking compile: numpy answers now (the same, to rounding), the kernels
+            # compile once in the background for the policies fitted after
+            compile_in_background()
+            if not _announced_compile and not os.environ.get("GPI_QUIET"):
+                _announced_compile.append(True)
+                print("gpi: the compiled search is not built on this machine yet: the numpy "
+                      "path answers meanwhile, the kernels compile in the background "
+                      "(`gpi warmup` waits for them)", file=sys.stderr)  # fmt: skip
             return "numpy"
         if metric is not None and has_box_bounds(metric):
             return "blocks"
