@@ -85,6 +85,14 @@ needs_pusht = pytest.mark.skipif(
         (["viz", "pusht", "--seed", "1", "--out", "x.rrd", "--episodes", "3"], "--episodes"),
         (["viz", "pusht", "--seed", "1", "--out", "x.rrd", "--policy-seeds", "2"],
          "--policy-seeds"),
+        (["viz", "pusht", "--seed", "1", "--out", "x.rrd", "--envs", "4"], "--envs"),
+        (["eval", "pusht", "--mode-agreement", "0.9"], "acts only with --composition mode"),
+        (["eval", "pusht", "--policy", "knn", "--lambda1", "7"],
+         "--lambda1: --policy knn does not read it"),
+        (["eval", "pusht", "--stall-ratio", "0.5"], "acts only with --stall-steps > 0"),
+        (["eval", "pusht", "--horizon-mode", "authors"], "acts only with --horizon > 1"),
+        (["data", "generate", "pusht", "--seeds", "10000000:10000001", "--out", "o.zarr",
+          "--sampler", "ddpm100"], "--sampler, --checkpoint: only with --policy dp"),
     ],
 )  # fmt: skip
 def test_options_that_would_not_act_are_refused(argv, match, capsys, tmp_path, monkeypatch):

@@ -7,6 +7,7 @@ import os
 import stat
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gpi.cli import build_parser, main
@@ -111,7 +112,8 @@ def _run_pair(tmp_path, name, da, db, mode):
     a, b = opts[da], opts[db]
     # a name each option's format accepts, so the refusal is for being one path
     suffix = (a.suffixes or b.suffixes or (".json",))[0]
-    if mode == "same" and "folder" in (a.kind, b.kind):
+    folderish = {"folder", "replaced"}
+    if mode == "same" and folderish & {a.kind, b.kind}:
         shared = tmp_path / "shared"
         shared.mkdir()
         (shared / "kept.json").write_bytes(b"the user's data\n")
@@ -152,7 +154,7 @@ def test_paths_that_are_one_file_or_nest_are_refused_and_nothing_changes(
     said = ("same file", "lies inside", "is a f", "exists", "expected a")
     assert any(w in err[0] for w in said), err
     kinds = {a.kind, b.kind}
-    compatible = kinds <= {"folder", "any"} or not kinds & {"folder"}
+    compatible = kinds <= {"folder", "replaced", "any"} or not kinds & {"folder", "replaced"}
     both_suffixed = bool(a.suffixes and b.suffixes)
     if mode == "same" and a is not b and compatible and not both_suffixed:
         assert "same file" in err[0] or "exists" in err[0], err
@@ -298,12 +300,12 @@ def test_an_output_of_the_other_kind_is_refused(tmp_path, capsys, name, dest):
     DIR`) and a file where a folder is (`--video FILE`), before any work."""
     chain = dict(leaf_parsers())[name]
     a = {x.dest: x for x in _leaf_paths(chain)}[dest]
-    if a.kind not in ("file", "folder"):
+    if a.kind not in ("file", "folder", "replaced"):
         pytest.skip(f"{a.kind}: no kind to contradict")
     words, argv, positional = _fill_required(name, chain, tmp_path, skip=(a,))
     other = tmp_path / f"other{a.suffixes[0] if a.suffixes else ''}"
     if a.kind == "file":
-        other.mkdir()
+        other.mkdir()  # a folder where a file is written
     else:
         other.write_text("the user's file\n")
     value = ("t=" if a.keyed else "") + str(other)
@@ -314,7 +316,7 @@ def test_an_output_of_the_other_kind_is_refused(tmp_path, capsys, name, dest):
     assert main(words + positional + argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and ("is a folder" in err[0] or "is a file" in err[0]), err
-    if a.kind == "folder":
+    if a.kind != "file":
         assert other.read_text() == "the user's file\n"
 
 
@@ -322,19 +324,110 @@ def test_an_output_of_the_other_kind_is_refused(tmp_path, capsys, name, dest):
     __import__("importlib").util.find_spec("gym_pusht") is None, reason="needs gym-pusht"
 )
 def test_sigterm_during_an_evaluation_is_one_line_and_exit_143(tmp_path):
-    """Before: SIGTERM inside the search kernels ended in a traceback."""
+    """Before: SIGTERM inside the search kernels ended in a traceback (and, sent to the
+    process group, one per worker and one from the pool's thread)."""
     import signal
     import subprocess
     import sys
     import time
 
     proc = subprocess.Popen([sys.executable, "-m", "gpi.cli", "eval", "pusht", "--seed",
-                             "100000", "--episodes", "5000", "--workers", "1", "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
-    time.sleep(8)  # the policy fitted, episodes running
+                             "100000", "--episodes", "5000", "--workers", "2", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)  # fmt: skip
+    time.sleep(10)  # the policy fitted, the workers' episodes running
     assert proc.poll() is None
-    proc.send_signal(signal.SIGTERM)
+    os.killpg(proc.pid, signal.SIGTERM)  # the whole group, as systemd or slurm do
     _, err = proc.communicate(timeout=60)
     lines = err.decode().strip().splitlines()
     assert proc.returncode == 128 + signal.SIGTERM
     assert lines == ["gpi eval pusht: terminated (signal 15)"], lines
+
+
+def test_a_folder_replaced_whole_keeps_what_lies_inside_it(tmp_path, capsys):
+    """Before: `gpi data generate pusht --out DIR` deleted DIR with the input inside."""
+    from gpi.data.replay import write_replay_buffer
+
+    own = tmp_path / "mine"
+    own.mkdir()
+    (own / "notes.txt").write_text("mine")
+    data = own / "d.zarr"
+    data.mkdir()
+    assert main(["data", "generate", "pusht", "--seeds", "10000000:10000001",
+                 "--data", str(data), "--out", str(own)]) == 2  # fmt: skip
+    assert "replaced whole" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="not a replay buffer"):
+        write_replay_buffer(own, {"state": np.zeros((2, 5))}, [2])
+    assert (own / "notes.txt").read_text() == "mine" and data.is_dir()
+
+
+def test_the_cache_word_is_the_path_it_stands_for(tmp_path, capsys, monkeypatch):
+    """Before: `--data cache --out <the cached zarr>` replaced the downloaded demos."""
+    from gpi.data.pusht import pusht_zarr_path
+    from gpi.data.replay import write_replay_buffer
+
+    monkeypatch.setenv("GPI_DATA_DIR", str(tmp_path))
+    cached = tmp_path / "pusht" / "pusht_cchi_v7_replay.zarr"
+    write_replay_buffer(cached, {"state": np.zeros((2, 5)), "action": np.zeros((2, 2))}, [2])
+    assert pusht_zarr_path() == cached
+    assert main(["data", "generate", "pusht", "--seeds", "10000000:10000001",
+                 "--data", "cache", "--out", str(cached)]) == 2  # fmt: skip
+    assert "the same file" in capsys.readouterr().err
+
+
+def test_a_commands_options_before_its_subcommand_are_refused(tmp_path, capsys):
+    """Before: `gpi fit --k 2 --beta 9 pusht` saved k=5, beta=3."""
+    assert main(["fit", "--k", "2", "pusht", "--out", str(tmp_path / "p.npz")]) == 2
+    assert "--k: gpi fit's option, given before `pusht`" in capsys.readouterr().err
+    assert not (tmp_path / "p.npz").exists()
+
+
+def test_study_report_refuses_what_it_cannot_place_before_writing(tmp_path, capsys):
+    import json
+
+    for a in ("a", "b"):
+        f = tmp_path / a / "tuned" / "horizon"
+        f.mkdir(parents=True)
+        (f / "summary.json").write_text(json.dumps({"study": "horizon", "points": []}))
+        (f / "figure.png").write_bytes(b"png " + a.encode())
+    out = tmp_path / "doc" / "studies.md"
+    assert main(["study", "report", str(tmp_path / "a/tuned/horizon"),
+                 str(tmp_path / "b/tuned/horizon"), "--out", str(out)]) == 2  # fmt: skip
+    assert "as another folder's" in capsys.readouterr().err
+    (tmp_path / "b/tuned/horizon/summary.json").write_text("[1, 2]")
+    assert main(["study", "report", str(tmp_path / "b/tuned/horizon"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a study summary" in err[0]
+    assert not (tmp_path / "doc").exists()  # nothing written
+
+
+@pytest.mark.parametrize("record", ["[1]", "{}", '{"runs": 5}'])
+def test_validate_rank_refuses_what_is_not_a_tune_record(tmp_path, capsys, record):
+    from gpi.validate import rank_candidates
+
+    with pytest.raises(ValueError, match="not a `gpi tune` record"):
+        rank_candidates(tmp_path, __import__("json").loads(record))
+
+
+def test_report_refuses_summaries_that_contradict_their_episodes(tmp_path, capsys):
+    import json
+
+    real = json.loads((Path(__file__).resolve().parents[1] / "results" /
+                       "pusht_knn_dp.json").read_text())  # fmt: skip
+    for change, match in (({"pc_success": 100.0}, "of its episodes succeed"),
+                          ({"avg_max_reward": 0.1}, "episodes' mean"),
+                          ({"seeds": "abc"}, "seeds 'abc'"),
+                          ({"per_episode": None}, "per_episode is not")):  # fmt: skip
+        f = tmp_path / "r.json"
+        f.write_text(json.dumps({**real, **change}))
+        assert main(["report", str(f), "--out", str(tmp_path / "r.md")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and match in err[0], err
+
+
+def test_a_fresh_training_refuses_a_folder_holding_a_checkpoint(tmp_path):
+    from gpi.training import start_record
+
+    (tmp_path / "config.json").write_text("{}")
+    with pytest.raises(ValueError, match="holds a checkpoint; --resume continues it"):
+        start_record(tmp_path, "dp", None, dict, resume=False)

@@ -639,3 +639,32 @@ def test_lerobot_rows_out_of_order_are_refused(tmp_path, version):
     pq.write_table(t, f)
     with pytest.raises(DataError, match=r"episode 0: frame_index is not 0\.\.\d+ in row order"):
         load_demos(root)
+
+
+def test_lerobot_timestamps_that_do_not_increase_are_refused(tmp_path):
+    """Before: rows reversed with frame_index rewritten 0..T-1 (or absent) were read,
+    and their timestamps picked the video frames backwards."""
+    pa = pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    v3, _ = _lerobot_copies(tmp_path)
+    f = sorted((v3 / "data").rglob("*.parquet"))[0]
+    t = pq.read_table(f)
+    ts = t.column("timestamp").to_pylist()
+    ts[1], ts[2] = ts[2], ts[1]
+    t = t.set_column(t.column_names.index("timestamp"), "timestamp",
+                     pa.array(ts, t.schema.field("timestamp").type))  # fmt: skip
+    pq.write_table(t, f)
+    with pytest.raises(DataError, match="episode 0: timestamp does not increase at row 2"):
+        load_demos(v3)
+
+
+def test_an_output_that_is_a_symlink_is_written_through(tmp_path):
+    from gpi.io import write_json
+
+    target = tmp_path / "real.json"
+    target.write_text("{}")
+    link = tmp_path / "link.json"
+    link.symlink_to(target)
+    write_json(link, {"a": 1})
+    assert link.is_symlink() and '"a": 1' in target.read_text()

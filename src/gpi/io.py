@@ -40,9 +40,10 @@ def _mode_of(path: Path) -> int:
 def atomic_write_bytes(path: str | os.PathLike, write) -> Path:
     """Call `write(file)` on a temp file beside `path`, then rename it into place.
 
-    An interruption leaves either the old file or none, never half of a new one.
+    An interruption leaves either the old file or none, never half of a new one. A
+    symlink is written through (its target replaced, the link kept).
     """
-    path = Path(path)
+    path = Path(os.path.realpath(path)) if Path(path).is_symlink() else Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:

@@ -89,6 +89,11 @@ def start_record(out: Path, kind: str, config, config_type, resume: bool):
         if config is not None:
             saved = config_type(**{**asdict(saved), "epochs": config.epochs})
         return saved, meta
+    out = Path(out)
+    if (out / "config.json").exists() or (out / "model.safetensors").exists():
+        # a fresh training would overwrite a checkpoint someone trained for minutes
+        raise ValueError(f"--out {out}: holds a checkpoint; --resume continues it, or "
+                         "choose a new folder")  # fmt: skip
     config = config or config_type()
     return config, {"kind": kind, "config": config.to_dict(), "epoch": 0, "history": []}
 

@@ -94,8 +94,15 @@ def rank_candidates(data, record: dict, *, format: str = "auto", every: int = 5,
     Spearman's ρ between −error and the candidates' closed-loop success (and average
     max reward where the env has one): how well the simulator-free number ranks the
     candidates the simulator ranked."""
+    runs = record.get("runs") if isinstance(record, dict) else None
+    if not isinstance(runs, list) or not all(
+        isinstance(r, dict) and {"config", "axis", "pc_success", "avg_max_reward"} <= set(r)
+        for r in runs
+    ):
+        raise ValueError("--rank: not a `gpi tune` record (expected {\"runs\": [{config, "
+                         "axis, pc_success, avg_max_reward}, …]})")  # fmt: skip
     rows = []
-    for r in record["runs"]:
+    for r in runs:
         spec = TaskSpec.from_dict(r["config"])
         v = validate_declared(data, spec, format=format, every=every)
         rows.append({"axis": r["axis"], "changes": r.get("changes", {}),

@@ -11,7 +11,13 @@ import warnings
 
 import gpi
 from gpi.cli import bench, data, evaluate, study, train
-from gpi.cli.paths import chosen_parsers, guard_paths, mark_commands, output_path
+from gpi.cli.paths import (
+    check_parent_options,
+    chosen_parsers,
+    guard_paths,
+    mark_commands,
+    output_path,
+)
 from gpi.examples.handover import run_handover_example
 from gpi.examples.y2d import run_example2d
 from gpi.warmup import compile_kernels
@@ -167,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     _exit_on_sigterm()
     command = chosen_parsers(parser, args)[-1].prog  # "gpi data convert"
     try:
+        check_parent_options(chosen_parsers(parser, args), argv_)
         guard_paths(parser, args)  # before any work: nothing overwritten, nothing mixed
         return args.func(args)
     except KeyboardInterrupt:

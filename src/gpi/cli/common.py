@@ -153,10 +153,34 @@ def add_policy_options(p: argparse.ArgumentParser) -> None:
     add_gpi_options(p)
 
 
+# GPI flags that act only beside another setting: (field, what it needs, the test on
+# the resolved configuration's flat fields)
+_NEEDS = [
+    ("mode_agreement", "--composition mode", lambda f: f["composition"] == "mode"),
+    *[(name, "--stall-steps > 0", lambda f: f["stall_steps"] > 0)
+      for name in ("stall_ratio", "stall_exclude_steps", "stall_window")],
+    ("horizon_mode", "--horizon > 1", lambda f: f["horizon"] > 1),
+    *[(name, "--noise-start > 0", lambda f: f["noise_start"] > 0)
+      for name in ("noise_end", "noise_steps", "noise_on")],
+]  # fmt: skip
+
+
+def refuse_inert_flags(given: dict, flat: dict) -> None:
+    """A ValueError for a GPI flag given where the resolved configuration (`flat`, a
+    task config's `flat()`) would not use it, naming what it needs."""
+    flag = {field: f for f, field, _, _ in GPI_OPTS}
+    for field, needs, acts in _NEEDS:
+        if given.get(field) is not None and not acts(flat):
+            raise ValueError(f"{flag[field]}: acts only with {needs} (the configuration "
+                             "would ignore it)")  # fmt: skip
+
+
 def pusht_config(args: argparse.Namespace):
     changes = {field: getattr(args, field) for _, field, _, _ in POLICY_OPTS}
     changes = {k: v for k, v in changes.items() if v is not None}
-    return PUSHT_PRESETS[pusht_preset(args)].replace(**changes)
+    config = PUSHT_PRESETS[pusht_preset(args)].replace(**changes)
+    refuse_inert_flags(changes, config.flat())
+    return config
 
 
 def pusht_preset(args: argparse.Namespace) -> str:

@@ -14,7 +14,7 @@ from gpi.cli.common import (
     pusht_config,
     require,
 )
-from gpi.cli.paths import input_path, output_path
+from gpi.cli.paths import PUSHT_DATA_ALIASES, input_path, output_path
 from gpi.data.convert import TARGETS, convert_demos
 from gpi.data.pusht import download_pusht
 from gpi.data.registry import format_names
@@ -127,7 +127,8 @@ def _parser_generate_pusht(gsub) -> None:
     g.add_argument(
         "--checkpoint", default=None, action=input_path(), help="dp: the checkpoint folder"
     )
-    g.add_argument("--sampler", default="ddim10", choices=["ddim10", "ddpm100"])
+    g.add_argument("--sampler", default=None, choices=["ddim10", "ddpm100"],
+                   help="dp: the sampler (default ddim10)")  # fmt: skip
     g.add_argument(
         "--keep-success",
         action=argparse.BooleanOptionalAction,
@@ -138,15 +139,15 @@ def _parser_generate_pusht(gsub) -> None:
     g.add_argument(
         "--data",
         default=None,
-        action=input_path(aliases=("embedded", "cache")),
+        action=input_path(aliases=PUSHT_DATA_ALIASES),
         help="the policy's demos: embedded, cache, a .zarr",
     )
     add_extra_demos_argument(g)
     g.add_argument(
         "--out",
         required=True,
-        help="replay buffer to write (.zarr folder)",
-        action=output_path("folder"),
+        help="replay buffer to write (.zarr folder; an existing one is replaced whole)",
+        action=output_path("replaced"),
     )
     add_executor_arguments(g, "cores")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -161,6 +162,8 @@ def _cmd_generate_pusht(args: argparse.Namespace) -> int:
         if not args.checkpoint:
             raise ValueError("--policy dp: --checkpoint DIR (from `gpi baseline train dp`)")
 
+    if args.policy != "dp" and (args.sampler is not None or args.checkpoint is not None):
+        raise ValueError("--sampler, --checkpoint: only with --policy dp")
     seeds = parse_seed_range(args.seeds)
     run_on = executor_options(args)
     spec = {
@@ -170,7 +173,7 @@ def _cmd_generate_pusht(args: argparse.Namespace) -> int:
         **extra_demos_spec(args),
     }
     if args.policy == "dp":
-        spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler
+        spec["checkpoint"], spec["sampler"] = args.checkpoint, args.sampler or "ddim10"
     info = generate_pusht_demos(
         args.out,
         spec,
@@ -246,7 +249,7 @@ def _parser_generate_aloha(gsub) -> None:
         "--out",
         required=True,
         help="folder for episode_<i>.hdf5 (new or empty)",
-        action=output_path("folder"),
+        action=output_path("replaced"),
     )
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate_aloha)

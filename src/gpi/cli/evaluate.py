@@ -20,7 +20,8 @@ __all__ = ["add_parsers", "split_env_task"]
 
 # eval options `gpi viz` does not take: (flag, dest)
 VIZ_REFUSED = (("--seeds", "seeds"), ("--episodes", "episodes"),
-               ("--policy-seeds", "policy_seeds"), ("--video", "video"))  # fmt: skip
+               ("--policy-seeds", "policy_seeds"), ("--video", "video"),
+               ("--workers", "workers"), ("--address", "address"))  # fmt: skip
 
 
 def _parser_eval_env(esub) -> None:
@@ -132,6 +133,8 @@ def _cmd_viz(args: argparse.Namespace) -> int:
         raise ValueError("--seed S: the episode to record")
     # one episode, policy seed 0: what picks or writes several has no place here
     given = [flag for flag, dest in VIZ_REFUSED if getattr(args, dest, None) is not None]
+    given += [f for f, dest, default in (("--envs", "envs", 1), ("--executor", "executor",
+              "local")) if getattr(args, dest, default) != default]  # fmt: skip
     if given:
         raise ValueError(f"{', '.join(given)}: gpi viz records one episode (--seed S, "
                          "policy seed 0) into --out; for more, gpi eval … --viz DIR")  # fmt: skip

@@ -23,8 +23,12 @@ import os
 import tempfile
 from pathlib import Path
 
+from gpi.data.pusht import pusht_zarr_path
+
 __all__ = [
+    "PUSHT_DATA_ALIASES",
     "PathOption",
+    "check_parent_options",
     "chosen_parsers",
     "guard_paths",
     "input_path",
@@ -33,10 +37,11 @@ __all__ = [
     "path_options",
 ]
 
-# what an output is: "file", "folder" (made or written into), "new" (must not exist:
-# a file or a folder, as the command's format decides), "inplace" (an existing file
-# the command rewrites: read and written)
-_KINDS = ("file", "folder", "new", "inplace", "any")
+# what an output is: "file", "folder" (made or written into), "replaced" (a folder the
+# command replaces whole: nothing may lie inside it), "new" (must not exist: a file
+# or a folder, as the command's format decides), "inplace" (an existing file the
+# command rewrites: read and written)
+_KINDS = ("file", "folder", "replaced", "new", "inplace", "any")
 
 
 class PathOption(argparse._StoreAction):
@@ -50,14 +55,22 @@ class PathOption(argparse._StoreAction):
             raise ValueError(f"PathOption: role {role!r}, kind {kind!r}")
         super().__init__(option_strings, dest, **kw)
         self.role, self.kind = role, kind
-        self.suffixes, self.aliases = tuple(suffixes), tuple(aliases)
+        self.suffixes = tuple(suffixes)
+        # words that are not paths: to the path they stand for (a callable), or None
+        self.aliases = dict(aliases) if isinstance(aliases, dict) else dict.fromkeys(aliases)
         self.keyed = keyed  # values are NAME=PATH
 
 
-def input_path(kind: str = "any", aliases: tuple[str, ...] = (), keyed: bool = False):
+def input_path(kind: str = "any", aliases=(), keyed: bool = False):
     """`add_argument(..., action=input_path())`: a file or folder the command reads
-    (`keyed`: given as NAME=PATH)."""
+    (`keyed`: given as NAME=PATH; `aliases`: words that are not paths, a tuple, or a
+    dict to a callable giving the path the word stands for, None for none)."""
     return functools.partial(PathOption, role="input", kind=kind, aliases=aliases, keyed=keyed)
+
+
+# PushT's --data words: the demos shipped in gpi (no path a command could write), and
+# the downloaded copy (a path, compared with the outputs as any other)
+PUSHT_DATA_ALIASES = {"embedded": None, "cache": pusht_zarr_path}
 
 
 def output_path(kind: str = "file", suffixes: tuple[str, ...] = ()):
@@ -97,6 +110,27 @@ def chosen_parsers(parser: argparse.ArgumentParser, args: argparse.Namespace):
     return path_to(parser) or [parser]
 
 
+def check_parent_options(parsers, argv: list[str]) -> None:
+    """Refuse options of a command given before its subcommand (`gpi fit --k 2 pusht`):
+    the subcommand parses its own, so the parent's would be dropped without a word."""
+    words = [p.prog.split()[-1] for p in parsers[1:]]
+    at = 0
+    for i, parent in enumerate(parsers[1:-1], start=1):
+        try:
+            start = argv.index(words[i - 1], at)
+            stop = argv.index(words[i], start + 1)
+        except ValueError:
+            return
+        own = {s for a in parent._actions if a.option_strings and a.dest != "help"
+               for s in a.option_strings}  # fmt: skip
+        given = [t.split("=")[0] for t in argv[start + 1 : stop] if t.split("=")[0] in own]
+        if given:
+            raise ValueError(f"{', '.join(given)}: {parent.prog}'s option, given before "
+                             f"`{words[i]}`, which does not read it; put the options of "
+                             f"{parsers[i + 1].prog} after `{words[i]}`")  # fmt: skip
+        at = stop
+
+
 def path_options(parsers) -> list[PathOption]:
     return [a for p in parsers for a in p._actions if isinstance(a, PathOption)]
 
@@ -127,11 +161,11 @@ def _check_output(flag: str, raw: str, out: Path, a: PathOption) -> None:
                          f"written in that format), got {out.suffix or 'no suffix'}")  # fmt: skip
     if a.kind == "new" and out.exists():
         raise ValueError(f"{flag} {raw}: exists; choose a new path")
-    if a.kind in ("file", "inplace") and out.is_dir():
+    if a.kind in ("file", "inplace") and (out.is_dir() or raw.endswith(("/", os.sep))):
         raise ValueError(f"{flag} {raw}: is a folder; expected a file path")
     if a.kind == "inplace" and not out.is_file():
         raise ValueError(f"{flag} {raw}: no such file (its generated blocks are filled in place)")
-    if a.kind == "folder" and out.exists() and not out.is_dir():
+    if a.kind in ("folder", "replaced") and out.exists() and not out.is_dir():
         raise ValueError(f"{flag} {raw}: is a file; expected a folder")
     for p in out.parents:
         if p.exists():
@@ -159,8 +193,16 @@ def guard_paths(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         for raw in value if isinstance(value, list) else [value]:
             if a.keyed and raw is not None and "=" in str(raw):
                 raw = str(raw).split("=", 1)[1]
-            if raw is None or (a.role == "input" and raw in a.aliases):
+            if raw is None:
                 continue
+            if a.role == "input" and raw in a.aliases:
+                resolve = a.aliases[raw]  # the path a word stands for ("cache"), or none
+                try:
+                    raw = str(resolve()) if resolve is not None else None
+                except (OSError, ValueError):  # nothing there yet: nothing to overwrite
+                    raw = None
+                if raw is None:
+                    continue
             if str(raw).strip() == "":
                 raise ValueError(f"{_flag(a)}: an empty path")
             if a.role == "input" and "://" in str(raw):
@@ -187,3 +229,6 @@ def guard_paths(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
                 if out.role == "output" and inp.role == "input" and _inside(p_out, p_in):
                     raise ValueError(f"{f_out} {r_out}: lies inside the input {f_in} {r_in}; "
                                      "write outputs outside the data they come from")  # fmt: skip
+                if out.kind == "replaced" and inp.role == "input" and _inside(p_in, p_out):
+                    raise ValueError(f"{f_in} {r_in}: lies inside {f_out} {r_out}, which is "
+                                     "replaced whole; keep the input elsewhere")  # fmt: skip

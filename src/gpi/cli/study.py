@@ -13,7 +13,7 @@ from gpi.cli.common import (
     executor_options,
     require,
 )
-from gpi.cli.paths import input_path, output_path
+from gpi.cli.paths import PUSHT_DATA_ALIASES, input_path, output_path
 from gpi.eval.study import run_study, study_markdown
 from gpi.io import atomic_copy, write_text
 from gpi.tasks.pusht.studies import PUSHT_STUDIES, pusht_study
@@ -25,9 +25,12 @@ def _cmd_study_pusht(args: argparse.Namespace) -> int:
 
     run_on = executor_options(args)
     generated = [[str(Path(p).resolve()) for p in g.split(",")] for g in args.generated or ()]
-    for p in (p for g in generated for p in g):
-        if not Path(p).exists():
-            raise FileNotFoundError(f"--generated {p}: no such file or folder")
+    for g in generated:
+        for p in g:
+            if not Path(p).exists():
+                raise FileNotFoundError(f"--generated {p}: no such file or folder")
+        if len(set(g)) != len(g):  # one set given twice would count its demos twice
+            raise ValueError(f"--generated {','.join(g)}: the same file, given twice")
     study = pusht_study(
         args.study,
         episodes=args.episodes,
@@ -53,11 +56,25 @@ def _cmd_study_report(args: argparse.Namespace) -> int:
         path = Path(folder) / "summary.json"
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no study summary (run `gpi study` first)")
-        summary = json.loads(path.read_text())
+        try:
+            summary = json.loads(path.read_text())
+        except ValueError as exc:
+            raise ValueError(f"{path}: not JSON ({exc})") from None
+        if not isinstance(summary, dict) or not {"study", "points"} <= set(summary):
+            raise ValueError(f"{path}: not a study summary (no study, points); rerun gpi study")
         # the figures go beside the page (a documentation site serves only its folder)
         name = f"figures/studies/{Path(folder).parent.name}_{Path(folder).name}.png"
+        if any(name == n for _, n in pairs):  # a/tuned/horizon and b/tuned/horizon
+            raise ValueError(f"{folder}: its figure would be {name}, as another folder's "
+                             "(the page names figures by the last two folder names)")  # fmt: skip
         copies.append((Path(folder) / "figure.png", doc.parent / name))
         pairs.append((summary, name))
+    try:
+        body = study_markdown(pairs, header="")
+    except (KeyError, TypeError, IndexError, ValueError) as exc:
+        raise ValueError(f"a study summary lacks what the page needs ({type(exc).__name__}: "
+                         f"{exc}); rerun gpi study") from None  # fmt: skip
+    del body  # checked before anything is written
     for src, dest in copies:
         dest.parent.mkdir(parents=True, exist_ok=True)
         atomic_copy(src, dest)
@@ -100,7 +117,7 @@ def add_parsers(sub) -> None:
     s.add_argument(
         "--data",
         default=None,
-        action=input_path(aliases=("embedded", "cache")),
+        action=input_path(aliases=PUSHT_DATA_ALIASES),
         help="human demos: embedded, cache, or a .zarr path",
     )
     s.add_argument(

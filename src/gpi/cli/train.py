@@ -22,7 +22,7 @@ from gpi.cli.common import (
     pusht_config,
     require,
 )
-from gpi.cli.paths import input_path, output_path
+from gpi.cli.paths import PUSHT_DATA_ALIASES, input_path, output_path
 from gpi.data.pusht import load_extra_pusht_demos, load_pusht_lowdim, pusht_zarr_path
 from gpi.data.registry import format_names
 from gpi.data.robomimic import read_robomimic
@@ -59,7 +59,7 @@ def _parser_fit(fsub) -> None:
     f.add_argument(
         "--data",
         default=None,
-        action=input_path(aliases=("embedded", "cache")),
+        action=input_path(aliases=PUSHT_DATA_ALIASES),
         help="embedded (default), cache, or a .zarr path",
     )
     add_extra_demos_argument(f)
@@ -608,7 +608,7 @@ def _parser_baseline_train(bsub) -> None:
     t.add_argument(
         "--data",
         default=None,
-        action=input_path(aliases=("embedded", "cache")),
+        action=input_path(aliases=PUSHT_DATA_ALIASES),
         help="embedded (default), cache, or a .zarr path",
     )
     t.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")

@@ -214,6 +214,10 @@ def read_lerobot(
                    .astype(np.float64))  # fmt: skip
         ts = step_array(_column(t, "timestamp", f), f"{f}: episode {e}: column 'timestamp'")
         stamps.append(ts)
+        if ts.size > 1 and np.any(np.diff(ts.reshape(-1)) <= 0):  # they pick video frames
+            bad = int(np.argmax(np.diff(ts.reshape(-1)) <= 0)) + 1
+            raise DataError(f"{f}: episode {e}: timestamp does not increase at row {bad} "
+                            "(rows out of order?)")  # fmt: skip
         if "frame_index" in feats:  # rows out of order would be a demo run backwards
             fi = step_array(_column(t, "frame_index", f), f"{f}: episode {e}: frame_index")
             if not np.array_equal(fi.reshape(-1), np.arange(len(ts))):

@@ -209,12 +209,19 @@ def write_replay_buffer(
     `meta/episode_ends`, and `attrs` (JSON: provenance) on the root group.
 
     Written into a temp folder beside `path`, read back and checked, then renamed
-    into place; an existing `path` is replaced only once the new one is complete.
+    into place; an existing `path` is replaced only once the new one is complete,
+    and only when it is a replay buffer (anything else there is refused).
     """
     import numcodecs
     import zarr
 
     path = Path(path)
+    if (path.exists() or path.is_symlink()) and not is_dp_zarr(path):
+        # the folder is replaced whole: only a replay buffer may be (a folder holding
+        # the user's files, or their input data, would be deleted)
+        if not path.is_dir() or any(path.iterdir()):
+            raise ValueError(f"{path}: exists and is not a replay buffer (it would be "
+                             "replaced whole); choose a new path")  # fmt: skip
     ends = np.asarray(episode_ends, dtype=np.int64)
     if ends.ndim != 1 or ends.size == 0 or np.any(np.diff(np.r_[0, ends]) <= 0):
         raise ReplayBufferError(f"{path}: episode_ends must be increasing positive ends")

@@ -26,8 +26,10 @@ import functools
 import importlib
 import json
 import os
+import signal
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import InvalidStateError, ProcessPoolExecutor
 from pathlib import Path
 
 from gpi.eval.episodes import RunSpec, episode_stream_seed
@@ -71,6 +73,10 @@ def _spec_of(cls, spec):
 
 def _init_worker(task: str, spec: dict) -> None:
     global _worker_runner
+    # a signal to the whole group (Ctrl-C, systemd, slurm) is the parent's to report:
+    # a worker ends quietly on SIGTERM and leaves SIGINT to the parent
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _worker_runner = _runner_class(task)(spec)
 
 
@@ -223,11 +229,23 @@ def _in_process(task, spec, chunks, n_workers, bar, runner):
 def _process_pool(task, spec, chunks, n_workers, bar, runner):
     """Executor: a local process pool, one runner per worker built from the spec."""
     parts = []
-    with ProcessPoolExecutor(n_workers, initializer=_init_worker, initargs=(task, spec)) as ex:
+    ex = ProcessPoolExecutor(n_workers, initializer=_init_worker, initargs=(task, spec))
+    try:
         for part in ex.map(_run_chunk, chunks, chunksize=1):
             parts.append(part)
             if bar is not None:
                 bar.update(len(part["episodes"]))
+    except BaseException:
+        # interrupted or failed: stop the workers now rather than wait for their chunks;
+        # the pool's own thread then trips on the futures map() cancelled (CPython's
+        # InvalidStateError, a traceback with nothing to say): it is muted
+        hook = threading.excepthook
+        threading.excepthook = lambda a: None if a.exc_type is InvalidStateError else hook(a)
+        for proc in list((getattr(ex, "_processes", None) or {}).values()):
+            proc.terminate()
+        ex.shutdown(wait=False)  # (cancel_futures races the pool thread: a traceback)
+        raise
+    ex.shutdown()
     return parts
 
 

@@ -718,10 +718,25 @@ def check_results_file(path) -> dict:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                 or not lo <= v <= hi:  # fmt: skip
             raise ValueError(f"{path}: {key} {v!r}; expected a finite number in [{lo}, {hi}]")
-    per = r.get("per_episode")
-    if per is not None and (not isinstance(per, list) or len(per) != n):
-        raise ValueError(f"{path}: {len(per) if isinstance(per, list) else per!r} per-episode "
-                         f"records for n_episodes {n}")  # fmt: skip
+    per = r["per_episode"]
+    if not isinstance(per, list) or len(per) != n or not all(isinstance(e, dict) for e in per):
+        raise ValueError(f"{path}: per_episode is not {n} episode records (n_episodes)")
+    seeds = r["seeds"]
+    if (not isinstance(seeds, list) or len(seeds) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) for v in seeds)
+            or seeds[0] >= seeds[1]):  # fmt: skip
+        raise ValueError(f"{path}: seeds {seeds!r}; expected [first, end) integers")
+    # the summary is the episodes' own: a hand-edited number would contradict them
+    if all("success" in e for e in per):
+        rate = 100.0 * sum(bool(e["success"]) for e in per) / n
+        if abs(rate - r["pc_success"]) > 1e-6:
+            raise ValueError(f"{path}: pc_success {r['pc_success']} but {rate:g}% of its "
+                             "episodes succeed")  # fmt: skip
+    if r.get("avg_max_reward") is not None and all("max_reward" in e for e in per):
+        mean = sum(float(e["max_reward"]) for e in per) / n
+        if abs(mean - r["avg_max_reward"]) > 1e-6 * max(1.0, abs(mean)):
+            raise ValueError(f"{path}: avg_max_reward {r['avg_max_reward']} but its "
+                             f"episodes' mean is {mean:g}")  # fmt: skip
     return r
 
 

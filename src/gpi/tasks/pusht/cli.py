@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from gpi.cli.common import (
+    POLICY_OPTS,
     add_extra_demos_argument,
     add_policy_options,
     add_seed_arguments,
@@ -19,7 +20,7 @@ from gpi.cli.common import (
     pusht_preset,
     require,
 )
-from gpi.cli.paths import input_path
+from gpi.cli.paths import PUSHT_DATA_ALIASES, input_path
 from gpi.cli.runs import (
     add_vector_run_arguments,
     evaluate_or_record,
@@ -88,7 +89,7 @@ def add_eval_parser(esub) -> None:
     )
     e.add_argument(
         "--data",
-        action=input_path(aliases=("embedded", "cache")),
+        action=input_path(aliases=PUSHT_DATA_ALIASES),
         default=None,
         help="demos: embedded (default), cache (downloaded copy) or a .zarr path",
     )
@@ -119,6 +120,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.policy == "dp":
         require("eval pusht --policy dp", ("torch", "diffusers"), "baselines")
     # an option that would not act is refused, naming what it needs
+    reads = {"knn": {"k", "beta", "frame", "w_agent", "w_block", "w_angle"}, "dp": set()}
+    if args.policy in reads:  # the baselines read a few of GPI's fields, or none
+        unread = [flag for flag, field, _, _ in POLICY_OPTS
+                  if getattr(args, field, None) is not None and field not in reads[args.policy]]
+        if unread:
+            raise ValueError(f"{', '.join(unread)}: --policy {args.policy} does not read "
+                             f"{'it' if len(unread) == 1 else 'them'}")  # fmt: skip
     if args.sampler is not None and args.policy != "dp":
         raise ValueError("--sampler: only with --policy dp (the diffusion baseline's sampler)")
     if args.w_latent is not None and args.encoder not in ("vae", "pca"):
