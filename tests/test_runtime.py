@@ -98,6 +98,24 @@ def test_suppression_excludes_recent_pairs(policy):
     assert np.array_equal(plain.last_query.index, first)
 
 
+@pytest.mark.parametrize("M", [1, 3, 20])
+def test_suppression_excludes_exactly_the_last_m_queries_states(policy, M):
+    """The memory keeps the states of the last M queries, oldest forgotten first, as it
+    grows (the memory starts small) and once it is full."""
+    rt = GPIRuntime(policy, RuntimeOptions(suppress_steps=M), record=True)
+    rt.reset(seed=0)
+    x = np.array([1.0, 0.65])
+    used = []
+    for t in range(M + 12):
+        rt.step(x + 0.01 * np.sin(t))
+        q = rt.last_query
+        want = set().union(*used[max(0, t - M) :]) if t else set()
+        assert set(rt.last_record.excluded[0].tolist()) == want, t
+        flat = np.rint(q.index[0] + policy.demos_.starts[q.demo[0]]).astype(int)
+        assert not set(flat.tolist()) & want
+        used.append(set(flat.tolist()))
+
+
 def test_subsampling_masks_demos(policy):
     rt = GPIRuntime(policy, RuntimeOptions(subsample_count=2))
     seen = set()

@@ -67,7 +67,7 @@ def rotate(theta: np.ndarray, v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     c, s = np.cos(theta), np.sin(theta)
     x, y = v[..., 0], v[..., 1]
-    out = np.empty(np.broadcast_shapes(np.shape(x), np.shape(c)) + (2,))
+    out = np.empty(np.broadcast(x, c).shape + (2,))  # (np.broadcast_shapes costs 4 µs)
     out[..., 0] = c * x - s * y
     out[..., 1] = s * x + c * y
     return out

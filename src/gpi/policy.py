@@ -685,7 +685,12 @@ class GPIPolicy:
 
     def _query(self, X, state_mask=None, demo_mask=None, exclude=None) -> Query:
         """`query` on queries already checked."""
-        return self._compose(X, *self._search(X, state_mask, demo_mask, exclude))
+        if not self.index_.composes:
+            return self._compose(X, *self._search(X, state_mask, demo_mask, exclude))
+        r = Restriction.checked(X.shape[0], self.demos_, state_mask, demo_mask, exclude)
+        # the search and its composition in one compiled call
+        demo, flat, dist, composed = self.index_.query(X, self.k_, r, self._flows)
+        return self._compose(X, demo, flat, dist, composed)
 
     def search(
         self,
@@ -709,7 +714,9 @@ class GPIPolicy:
         return self.index_.search(X, self.k_, r)
 
     # -- flows -------------------------------------------------------------------------
-    def _compose(self, X, demo, flat, dist) -> Query:
+    def _compose(self, X, demo, flat, dist, composed=None) -> Query:
+        """The Query of a search's answer; `composed`: the compiled composition of it
+        (`SearchIndex.query`), else computed here."""
         d = self.demos_
         full = demo.size == 0 or demo.min() >= 0
         # slots past a row's count (fewer demos allowed than k) hold demo −1
@@ -720,9 +727,9 @@ class GPIPolicy:
             else np.where(empty, np.nan, flat - d.starts[np.maximum(demo, 0)])
         )
         if self.index_.composes:  # compiled twin of the lines below
-            weight, point, progression, attraction, action = self.index_.compose(
-                X, demo, flat, dist, self._flows
-            )
+            if composed is None:
+                composed = self.index_.compose(X, demo, flat, dist, self._flows)
+            weight, point, progression, attraction, action = composed
             if self.composition == "mode":  # on the kernel's weights
                 weight, action = self.composed(dist, progression, attraction, weight)
             return Query(demo, index, dist, weight, point, progression, attraction, action)

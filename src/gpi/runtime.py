@@ -267,6 +267,15 @@ class GPIRuntime:
         self._authors_horizon = o.horizon_mode == "authors"
         self._episode_states = o.subsample is not None and o.subsample_mode == "states-per-episode"
         self._act_only = not keep_query and plain
+        d = policy.demos_
+        # the query noise's scale per coordinate it goes on, and those coordinates
+        self._noise_scale = None
+        if o.noise_start > 0:
+            self._noise_scale = np.broadcast_to(
+                np.asarray(o.noise_scale, float),
+                (d.state_dim,) if o.noise_on == "state" else d.actuated.shape,
+            )
+        self._noised = d.actuated[d.observed]
         # options that keep nothing per env: any number of rows may be stepped at once
         self._any_batch = any_batch and plain and o.smoothing == 1.0
         self.reset()
@@ -298,7 +307,12 @@ class GPIRuntime:
             self._t = np.zeros(n, dtype=np.int64)
             self._prev = np.zeros((n, m))
             self._has_prev = np.zeros(n, dtype=bool)
-            self._memory = [deque() for _ in range(n)]
+            # suppression's memory: per env the flat states of its last M queries (−1:
+            # an empty slot), oldest first, and how many of them are filled; it grows
+            # with the queries taken, up to M
+            self._memory = np.full((n, min(max(1, self.options.suppress_steps), 8), K), -1,
+                                   np.int64)  # fmt: skip
+            self._remembered = np.zeros(n, dtype=np.int64)
             self._plan_flat = [np.zeros(K) for _ in range(n)]
             self._plan_weight = [np.zeros(K) for _ in range(n)]
             self._plan_demo = [np.zeros(K, dtype=np.int64) for _ in range(n)]
@@ -317,8 +331,8 @@ class GPIRuntime:
             self._rng[i] = r
             self._t[i] = 0
             self._has_prev[i] = False
-            self._memory[i] = deque(maxlen=max(1, self.options.suppress_steps))
-            self._memory[i].clear()
+            self._memory[i] = -1
+            self._remembered[i] = 0
             self._followed[i] = []
             self._phase[i] = 0
             self._dominant[i] = -1
@@ -422,16 +436,14 @@ class GPIRuntime:
         """The search for envs `envs` (their rows `rows` of this step)."""
         opt, pol = self.options, self.policy
         d = pol.demos_
-        Xq = X[envs].copy()
+        Xq = X[envs]  # a copy (fancy indexing): the noise goes on it
         for row, b in enumerate(envs if opt.noise_start > 0 else ()):
             sigma = opt.sigma(int(self._t[b] // opt.horizon))
             if sigma > 0 and opt.noise_on == "state":  # every state coordinate
-                scale = np.broadcast_to(np.asarray(opt.noise_scale, float), (d.state_dim,))
-                Xq[row] += self._rng[b].normal(0.0, 1.0, d.state_dim) * sigma * scale
+                Xq[row] += self._rng[b].normal(0.0, 1.0, d.state_dim) * sigma * self._noise_scale
             elif sigma > 0:
-                scale = np.broadcast_to(np.asarray(opt.noise_scale, float), d.actuated.shape)
-                noise = self._rng[b].normal(0.0, 1.0, d.actuated.size) * sigma * scale
-                Xq[row, d.actuated[d.observed]] += noise[d.observed]
+                noise = self._rng[b].normal(0.0, 1.0, d.actuated.size) * sigma * self._noise_scale
+                Xq[row, self._noised] += noise[d.observed]
         # subsampling keeps a random subset of demos, suppression leaves out the
         # states used in the last M queries: both as compact lists the search
         # takes as they are (no (B, N) mask per query)
@@ -445,25 +457,26 @@ class GPIRuntime:
             demo_mask = np.zeros((envs.size, E), dtype=bool)
             for row, b in enumerate(envs):
                 demo_mask[row, self._rng[b].choice(E, size=count, replace=False)] = True
-        # the authors' horizon: the states followed so far this episode (a stateless
-        # batch of any size keeps none)
-        followed = 0
-        if self._authors_horizon:
-            followed = max((len(self._followed[b]) for b in envs), default=0)
-        # a broken stall's stretch of the demo it followed, while it is left out
-        stalled = [()] * len(envs)  # a stateless batch of states keeps none
+        # the authors' horizon: the states followed so far this episode; a broken
+        # stall's stretch of the demo it followed, while it is left out (a stateless
+        # batch of any size keeps neither)
+        stalled = [()] * len(envs)
         if opt.stall_steps > 0 and self._stateful:
             stalled = [self._stall_ex[b] if self._t[b] < self._stall_until[b] else ()
                        for b in envs]  # fmt: skip
-        held = max((len(s) for s in stalled), default=0)
-        if opt.suppress_steps > 0 or followed or held:
-            # as wide as what is remembered, not as suppress_steps × k may be
-            width = max(1, max(sum(map(len, (*self._memory[b], self._followed[b], stalled[row])))
-                               for row, b in enumerate(envs)))  # fmt: skip
+        others = 0
+        if self._authors_horizon or opt.stall_steps > 0:
+            others = max(len(self._followed[b]) + len(stalled[row]) for row, b in enumerate(envs))
+        # the memory's filled queries, as wide as the most any of these envs remembers
+        held_queries = int(self._remembered[envs].max()) if opt.suppress_steps > 0 else 0
+        if held_queries or others:
+            remembered = held_queries * self._memory.shape[2]
+            width = max(1, remembered + others)
             exclude = np.full((envs.size, width), -1, dtype=np.int64)
-            for row, b in enumerate(envs):
-                at = 0
-                for used in (*self._memory[b], self._followed[b], stalled[row]):
+            exclude[:, :remembered] = self._memory[envs, :held_queries].reshape(envs.size, -1)
+            for row, b in enumerate(envs if others else ()):
+                at = remembered
+                for used in (self._followed[b], stalled[row]):
                     exclude[row, at : at + len(used)] = used
                     at += len(used)
             if state_mask is not None:
@@ -488,30 +501,51 @@ class GPIRuntime:
             q = self._commit(q, Xq, envs, state_mask, demo_mask, exclude)
         self._count_switches(q, envs)
         self.last_query, self.last_input, self.last_envs = q, Xq, envs
-        self._note(rows, excluded=exclude, query=Xq)
+        if self._rec is not None:
+            self._note(rows, excluded=exclude, query=Xq)
         if self._authors_horizon:
             return self._follow_nearest_state(X, q, envs, rows)
         full = q.demo.size == 0 or q.demo.min() >= 0  # every row composed k demos
         flats = q.index + d.starts[q.demo if full else np.maximum(q.demo, 0)]
         cols = q.demo.shape[1]  # fewer than k where fewer demos are visible
-        self.step_flat[rows, :cols] = np.where(q.demo >= 0, flats, 0.0)
-        self.step_weight[rows, :cols] = np.where(q.demo >= 0, q.weight, 0.0)
-        self._note(rows, demo=q.demo, index=q.index, distance=q.distance, weight=q.weight,
-                   progression=q.progression, attraction=q.attraction)  # fmt: skip
-        nearest = None
-        if opt.suppress_steps > 0:
-            nearest = np.rint(flats if full else np.where(q.demo >= 0, flats, 0.0)).astype(np.int64)
-        if opt.horizon == 1 and nearest is None:
-            return q.action  # no plan to follow, nothing to remember
+        self.step_flat[rows, :cols] = flats if full else np.where(q.demo >= 0, flats, 0.0)
+        self.step_weight[rows, :cols] = q.weight if full else np.where(q.demo >= 0, q.weight, 0.0)
+        if self._rec is not None:
+            self._note(rows, demo=q.demo, index=q.index, distance=q.distance, weight=q.weight,
+                       progression=q.progression, attraction=q.attraction)  # fmt: skip
+        if opt.suppress_steps > 0:  # remembered: each composed demo's nearest state
+            nearest = np.rint(flats).astype(np.int64) if full else np.where(
+                q.demo >= 0, np.rint(flats), -1).astype(np.int64)  # fmt: skip
+            self._remember(envs, nearest)
+        if opt.horizon == 1:
+            return q.action  # no plan to follow
         for row, b in enumerate(envs):
             # a row may compose fewer than k demos (restrictions): keep its filled slots
             used = slice(None) if full else q.demo[row] >= 0
-            if nearest is not None:
-                self._memory[b].append(nearest[row][used])
             self._plan_flat[b] = flats[row][used]
             self._plan_weight[b] = q.weight[row][used]
             self._plan_demo[b] = q.demo[row][used]
         return q.action
+
+    def _remember(self, envs, nearest) -> None:
+        """Suppression's memory: `nearest` (B, ≤ K) flat states (−1: none) as each env's
+        newest query; a full memory forgets its oldest."""
+        count = self._remembered[envs]
+        M = self.options.suppress_steps
+        if count.max() == self._memory.shape[1] < M:  # room for twice as many, up to M
+            n, cap, K = self._memory.shape
+            grown = np.full((n, min(M, 2 * cap), K), -1, np.int64)
+            grown[:, :cap] = self._memory
+            self._memory = grown
+        mem = self._memory
+        M = mem.shape[1]
+        full = envs[count == M]
+        if full.size:
+            mem[full, :-1] = mem[full, 1:]
+        at = np.minimum(count, M - 1)
+        mem[envs, at] = -1
+        mem[envs, at, : nearest.shape[1]] = nearest
+        self._remembered[envs] = np.minimum(count + 1, M)
 
     def _commit(self, q: Query, Xq, envs, state_mask, demo_mask, exclude) -> Query:
         """Commitment: per row, the last query's dominant demo p counts `commit_margin`
@@ -558,10 +592,9 @@ class GPIRuntime:
         if q.demo.size == 0 or not self._stateful:
             return
         top = q.demo[np.arange(len(envs)), np.argmax(q.weight, axis=1)]
-        for b, t in zip(envs, top.tolist()):
-            if self._dominant[b] >= 0 and t != self._dominant[b]:
-                self._switches[b] += 1
-            self._dominant[b] = t
+        last = self._dominant[envs]
+        self._switches[envs] += (last >= 0) & (top != last)
+        self._dominant[envs] = top
 
     def _watch_stalls(self, X, u) -> None:
         """Stall escape (see the module doc): per env, the actuated features' motion

@@ -140,6 +140,15 @@ class SearchIndex:
     def _search(self, X, K, restriction):
         raise NotImplementedError
 
+    def query(self, X: np.ndarray, k: int, restriction: Restriction | None, flows):
+        """The search and, where `composes`, the composition of its flows: (demo, flat,
+        distance, composed) with composed = `compose`'s tuple, or None (the caller
+        composes). Backends with a compiled search do both in one call."""
+        demo, flat, dist = self.search(X, k, restriction)
+        if not self.composes:
+            return demo, flat, dist, None
+        return demo, flat, dist, self.compose(X, demo, flat, dist, flows)
+
     def act(self, X: np.ndarray, k: int, flows) -> np.ndarray | None:
         """Search and composition in one compiled call, for unrestricted queries, where
         the backend has one; None otherwise (the caller searches, then composes)."""
@@ -193,12 +202,13 @@ class CompiledIndex:
         return out
 
 
-def finish(demo: np.ndarray, flat: np.ndarray, dist: np.ndarray):
-    """Check every row found a demo; drop trailing columns that no row fills."""
+def finish(demo: np.ndarray, flat: np.ndarray, dist: np.ndarray, *more: np.ndarray):
+    """Check every row found a demo; drop trailing columns that no row fills (of `more`
+    too: arrays (B, K, ...) beside the search's answer, e.g. its composed flows)."""
     if demo.shape[0] == 1 and demo.shape[1] and demo[0, -1] >= 0:  # one query, all filled
-        return demo, flat, dist
+        return (demo, flat, dist, *more)
     if demo.size == 0 or demo[:, -1].min() >= 0:  # every slot filled (the usual case)
-        return demo, flat, dist
+        return (demo, flat, dist, *more)
     filled = demo >= 0
     if demo.shape[1] and not np.all(filled[:, 0]):
         b = int(np.flatnonzero(~filled[:, 0])[0])
@@ -208,9 +218,10 @@ def finish(demo: np.ndarray, flat: np.ndarray, dist: np.ndarray):
             "demo state"
         )
     width = int(filled.sum(axis=1).max()) if demo.size else demo.shape[1]
+    out = (demo, flat, dist, *more)
     if width < demo.shape[1]:
-        demo, flat, dist = demo[:, :width], flat[:, :width], dist[:, :width]
-    return demo, flat, dist
+        out = tuple(a[:, :width] for a in out)
+    return out
 
 
 def padded(rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]], K: int):

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gpi.search.base import CompiledIndex, SearchIndex
+from gpi.search.base import CompiledIndex, SearchIndex, finish
 from gpi.search.program import ANGLE, QUAT, MetricProgram
 
 __all__ = ["BlockIndex", "BlocksIndex"]
@@ -108,40 +108,52 @@ class BlocksIndex(CompiledIndex, SearchIndex):
     def nbytes(self) -> int:
         return self.tree.nbytes + self.block_length.nbytes
 
-    def _search(self, X, K, restriction):
-        X = np.ascontiguousarray(X, dtype=np.float64)
+    @staticmethod
+    def _restriction_arrays(restriction):
+        """The restriction as the kernels take it, and whether it restricts nothing."""
         r = restriction
         if r is None:
-            smask = dmask = _NO_MASK
-            excl = _NO_EXCLUDE
-        else:
-            smask = _NO_MASK if r.state_mask is None else r.state_mask
-            dmask = _NO_MASK if r.demo_mask is None else r.demo_mask
-            excl = _NO_EXCLUDE if r.exclude is None else r.exclude
+            return _NO_MASK, _NO_MASK, _NO_EXCLUDE, True
+        smask = _NO_MASK if r.state_mask is None else r.state_mask
+        dmask = _NO_MASK if r.demo_mask is None else r.demo_mask
+        excl = _NO_EXCLUDE if r.exclude is None else r.exclude
+        return smask, dmask, excl, smask is _NO_MASK and dmask is _NO_MASK and excl is _NO_EXCLUDE
+
+    def _search(self, X, K, restriction):
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        smask, dmask, excl, free = self._restriction_arrays(restriction)
         # restricted rows start from no neighbour's bound (the kernel chains only
         # unrestricted batches): no order to compute for them
-        free = smask is _NO_MASK and dmask is _NO_MASK and excl is _NO_EXCLUDE
         order = batch_order(X) if free else _NO_ORDER
         demo, flat, dist, _ = self.kernels.block_rows(X, *self._args, smask, dmask, excl, K,
                                                       self.curve, *self.program,
                                                       self.n_cuts, order, _NO_TAU)  # fmt: skip
         return demo, flat, dist
 
+    def _fused(self, X, K, restriction, flows):
+        """The kernels' search and composition in one call (`kernels.act`)."""
+        smask, dmask, excl, free = self._restriction_arrays(restriction)
+        return self.kernels.act(X, *self._args, smask, dmask, excl, K, self.curve, *flows,
+                                *self.program, self.n_cuts, self.composition,
+                                batch_order(X) if free else _NO_ORDER)  # fmt: skip
+
+    def query(self, X, k, restriction, flows):
+        if self.composition is None or flows is None:
+            return super().query(X, k, restriction, flows)
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        K = int(min(k, self.demos.n_episodes))
+        action, status, *out = self._fused(X, K, restriction, flows)
+        if status == 2:
+            raise ValueError("X: contains NaN or inf")
+        demo, flat, dist, weight, point, prog, attr = finish(*out)
+        return demo, flat, dist, (weight, point, prog, attr, action)
+
     def act(self, X, k, flows):
         if self.composition is None or flows is None:
             return None
         K = int(min(k, self.demos.n_episodes))
-        action, status = self.kernels.act(
-            np.ascontiguousarray(X, dtype=np.float64),
-            *self._args,
-            K,
-            self.curve,
-            *flows,
-            *self.program,
-            self.n_cuts,
-            self.composition,
-            batch_order(X),
-        )
+        action, status, *_ = self._fused(np.ascontiguousarray(X, dtype=np.float64), K, None,
+                                         flows)  # fmt: skip
         if status == 2:
             raise ValueError("X: contains NaN or inf")
         return action if status == 0 else None

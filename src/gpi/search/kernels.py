@@ -1194,32 +1194,38 @@ def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, weighting
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def act(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, K, curve, A, stop_at_end,
-        unit, beta, weighting, l1, l2, PI, PF, n_cuts, C, order):  # fmt: skip
-    """`act` for unrestricted queries: status 0 done, 1 some row found fewer than K
-    demos (the caller goes the general way), 2 X holds NaN or inf."""
+def act(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, smask, dmask, excl, K, curve,
+        A, stop_at_end, unit, beta, weighting, l1, l2, PI, PF, n_cuts, C, order):  # fmt: skip
+    """The search and the composition of its flows in one call (masks as `search`).
+
+    Returns (action, status, demo, flat, dist, weight, point, progression,
+    attraction): status 0 every row found K demos, 1 some row found fewer (its
+    empty slots compose nothing; the act-only caller goes the general way), 2 X
+    holds NaN or inf (nothing else computed)."""
     B, n = X.shape
     m = A.shape[1]
     action = np.empty((B, m))
-    for b in range(B):
-        for c in range(n):
-            if not np.isfinite(X[b, c]):
-                return action, 2
     demo = np.empty((B, K), np.int64)
     flat = np.empty((B, K))
     dist_ = np.empty((B, K))
-    none = np.zeros((0, 0), np.bool_)
-    no_excl = np.zeros((0, 0), np.int64)
-    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, none, none,
-                   no_excl, K, curve, demo, flat, dist_, PI, PF, n_cuts, order,
+    weight = np.empty((B, K))
+    point = np.empty((B, K, n))
+    prog = np.empty((B, K, m))
+    attr = np.empty((B, K, m))
+    for b in range(B):
+        for c in range(n):
+            if not np.isfinite(X[b, c]):
+                return action, 2, demo, flat, dist_, weight, point, prog, attr
+    found = search(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, smask, dmask,
+                   excl, K, curve, demo, flat, dist_, PI, PF, n_cuts, order,
                    np.empty(0))  # fmt: skip
+    status = 0
     for b in range(B):
         if found[b] < K:
-            return action, 1
+            status = 1
     compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, weighting, l1, l2,
-            np.empty((B, K)), np.empty((B, K, n)), np.empty((B, K, m)),
-            np.empty((B, K, m)), action, C)  # fmt: skip
-    return action, 0
+            weight, point, prog, attr, action, C)  # fmt: skip
+    return action, status, demo, flat, dist_, weight, point, prog, attr
 
 
 _announced = False
