@@ -558,9 +558,15 @@ why: $(STAMP)
 	  f = [x.to_ndarray(format='rgb24') for x in av.open('$(WHY)/pusht_seed200001_policy0_fail.mp4').decode(video=0)]; \
 	  iio.imwrite('docs/figures/why_pusht_seed200001_frames.png', np.concatenate([f[i] for i in (40, 130, 200)], axis=1))"
 
-# Latency and memory per search backend (about 1 minute).
+# Latency and memory per search backend (about 1 minute), then the engine's benchmark
+# (first act, compile, steady state, runtime step, numpy pass, cKDTree; about 15 minutes)
+# beside the source tree of BENCH_BASE (default: the parent commit), one run.
+BENCH_BASE ?= HEAD^
 bench: $(STAMP)
 	$(VENV)/bin/gpi bench latency --json results/bench_latency.json --calls 100
+	rm -rf out/bench-base && mkdir -p out/bench-base
+	git archive $(BENCH_BASE) src | tar -x -C out/bench-base
+	$(VENV)/bin/gpi bench engine --src out/bench-base/src --json results/bench_engine.json
 	$(MAKE) report
 
 # Every results file there is, in this order (a missing one is left out).

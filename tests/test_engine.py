@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 
 from gpi import Angle, Euclidean, GPIPolicy, Quaternion, StateMetric, Term
+from gpi.bench.engine import _naive_pass
+from gpi.eval.report import engine_section
 from gpi.search import numba_available
 
 EXACT = ["numpy", "tree"] + (["brute", "blocks"] if numba_available() else [])
@@ -411,3 +413,46 @@ def test_warmup_compiles_what_a_policy_uses_and_says_so(capsys):
     assert main(["warmup", "--quiet"]) == 0
     assert "search kernels ready" in capsys.readouterr().out
     assert kernels_cached()
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba")
+def test_the_fused_query_gives_the_bits_of_search_then_compose(rng):
+    """`kernels.act` searches and composes in one call (the runtime's step); the same
+    bits as the search and the composition called one after the other, restricted rows
+    that find fewer than K demos included."""
+    metric, demos, X = ragged_setup(rng)
+    policy = GPIPolicy(k=3, metric=metric, actuated=[0, 1], backend="blocks").fit(demos)
+    B, E = len(X), len(demos)
+    demo_mask = np.ones((B, E), bool)
+    demo_mask[0, 1:] = False
+    exclude = np.full((B, 3), -1, np.int64)
+    exclude[3] = [0, 1, 2]
+    fused = policy.query(X, demo_mask=demo_mask, exclude=exclude)
+    demo, flat, dist = policy.search(X, demo_mask=demo_mask, exclude=exclude)
+    parts = policy.index_.compose(X, demo, flat, dist, policy._flows)
+    for got, want in zip((fused.demo, fused.distance, fused.weight, fused.point,
+                          fused.progression, fused.attraction, fused.action),
+                         (demo, dist, *parts)):  # fmt: skip
+        np.testing.assert_array_equal(got, want)
+
+
+def test_the_benchmarks_numpy_pass_finds_the_searchs_demos(rng):
+    """The engine benchmark's reference (`act_over_naive`): one numpy pass over the
+    states gives the k nearest demos the search gives (projection "sample")."""
+    metric, demos, X = ragged_setup(rng)
+    policy = GPIPolicy(k=3, metric=metric, actuated=[0, 1], projection="sample",
+                       backend="numpy").fit(demos)  # fmt: skip
+    run = _naive_pass(policy)
+    for x in X:
+        assert set(run(x).tolist()) == set(policy.search(x[None])[0][0].tolist())
+
+
+def test_the_engine_table_shows_the_step_and_the_reference_ratios(tmp_path):
+    row = {"code": "installed", "commit": "abc1234", "act_us": 30.0, "step_us": 45.0,
+           "step_over_act": 1.5, "act_over_naive": 61.0, "kdtree_call_us": 20.0}  # fmt: skip
+    path = tmp_path / "bench_engine.json"
+    path.write_text(json.dumps({"rows": [row], "threads": 1, "cpu_count": 2}))
+    table = engine_section(path)
+    assert "| runtime step ÷ `act` | 1.50× |" in table
+    assert "61×" in table and "20.0 µs" in table
+    assert "| search p50 | – |" in table  # a figure an older tree did not measure

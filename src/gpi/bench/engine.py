@@ -18,7 +18,17 @@ projection, no restriction, one thread:
 * `act_1m_us`: p50 of single calls on a million demo states (the PushT demos
   and 38 copies of them, each shifted by a few pixels: 1,000,350 states);
 * `kdtree_us_per_query`: scipy's cKDTree answering a plain 1024-point 3-NN batch
-  on the same features (a scale, not a like-for-like search).
+  on the same features (a scale, not a like-for-like search); `kdtree_call_us`: one
+  point per call, from Python;
+* `first_fit_act_ever_auto_s`: fit and first `act` on an empty cache with backend
+  "auto" (the numpy path answers while the kernels compile in the background);
+* `naive_us`, `naive_1m_us`: one numpy pass (the metric's distance to every demo
+  state, each demo's nearest, the k best) at 25,650 and 1,000,350 states, and
+  `act_over_naive*` the ratio to `act`;
+* `step_us`: p50 of the runtime step a user's env loop calls (PushT's controller:
+  adapter, the preset's runtime options, the policy), `step_over_act` its ratio to
+  `act`; `*_generated`: the same with the shipped generated demos added (133,116
+  states).
 
 `gpi bench engine [--src DIR ...]` measures the installed code, or each source
 tree given (e.g. a checkout of an older commit), in one run, side by side.
@@ -35,7 +45,10 @@ import time
 
 import numpy as np
 
-from gpi.tasks.pusht import PushTAdapter, build_pusht_policy
+import gpi.data
+from gpi.data.pusht import load_extra_pusht_demos
+from gpi.search.warmup import stop_background_compile
+from gpi.tasks.pusht import PushTAdapter, PushTController, add_pusht_demos, build_pusht_policy
 from gpi.tasks.pusht.adapter import pusht_metric
 
 __all__ = ["measure_here", "run_engine_bench", "format_engine_rows", "timeit_us"]
@@ -44,7 +57,7 @@ _SETUP = """
 import os, time, numpy as np
 from gpi.data.pusht import load_pusht_lowdim
 from gpi.tasks.pusht import PUSHT_PRESETS, PushTAdapter, build_pusht_policy
-cfg = PUSHT_PRESETS["tuned"].replace(backend="blocks")
+cfg = PUSHT_PRESETS["tuned"].replace(backend=os.environ.get("GPI_BENCH_BACKEND", "blocks"))
 if os.environ.get("GPI_BENCH_W_ANGLE"):  # another metric: the angle term's weight changed
     cfg = cfg.replace(w_angle=float(os.environ["GPI_BENCH_W_ANGLE"]))
 states, targets = load_pusht_lowdim()
@@ -90,9 +103,9 @@ def _commit(path: str) -> str | None:
 
 
 def _first_act_seconds(
-    src: str | None, cache_dir: str, w_angle: float | None = None
+    src: str | None, cache_dir: str, w_angle: float | None = None, backend: str = "blocks"
 ) -> tuple[float, float]:
-    env = dict(os.environ)
+    env = dict(os.environ, GPI_BENCH_BACKEND=backend)
     if w_angle is not None:
         env["GPI_BENCH_W_ANGLE"] = repr(w_angle)
     env["NUMBA_CACHE_DIR"] = cache_dir
@@ -100,9 +113,13 @@ def _first_act_seconds(
     env["NUMBA_NUM_THREADS"] = "1"
     if src is not None:
         env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
-    out = subprocess.run(
-        [sys.executable, "-c", _FIRST], env=env, capture_output=True, text=True, check=True
-    ).stdout
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", _FIRST], env=env, capture_output=True, text=True, check=True
+        ).stdout
+    finally:
+        if backend == "auto":  # what the first act started, stopped before the next row
+            stop_background_compile()
     first = next(line.split() for line in out.splitlines() if line.startswith("FIRST"))
     return float(first[1]), float(first[2])  # (the first act, the fit before it)
 
@@ -137,16 +154,69 @@ def measure_here(calls: int = 2000) -> dict:
     batch = p50(policy.act_batch, [(X,)] * 20) / len(X)
     tree = cKDTree(policy.demos_.states.astype(np.float64))
     kd = p50(lambda q: tree.query(q, 3, workers=1), [(X,)] * 20) / len(X)
+    kd_call = p50(lambda q: tree.query(q, 3, workers=1), [(f,) for f in feats])
+    naive = p50(_naive_pass(policy), [(f,) for f in feats[: calls // 4]])
+    # the runtime step: the task's controller (adapter, runtime options, the policy)
+    step = p50(_stepper(policy, cfg), [(o,) for o in obs])
+    more = _with_generated(scope)
+    more_feats = feats[: calls // 2]
+    step_133k = p50(_stepper(more, cfg), [(o,) for o in obs[: calls // 2]])
+    act_133k = p50(more.act, [(f,) for f in more_feats])
     big = _million_state_policy(scope, rng)
     act_1m = p50(big.act, [(f,) for f in feats[: calls // 4]])
+    naive_1m = p50(_naive_pass(big), [(f,) for f in feats[:20]])
     return {
         "act_us": act,
         "search_us": search,
         "batch1024_us_per_query": batch,
         "kdtree_us_per_query": kd,
+        "kdtree_call_us": kd_call,
+        "naive_us": naive,
+        "act_over_naive": naive / act,
+        "step_us": step,
+        "step_over_act": step / act,
+        "n_states_generated": int(more.demos_.n_states),
+        "act_generated_us": act_133k,
+        "step_generated_us": step_133k,
+        "step_over_act_generated": step_133k / act_133k,
         "act_1m_us": act_1m,
+        "naive_1m_us": naive_1m,
+        "act_over_naive_1m": naive_1m / act_1m,
         "first_act_after_new_weights_ms": reweighted_ms,
     }
+
+
+def _naive_pass(policy):
+    """One numpy pass: the metric's distance from the query to every demo state, then
+    each demo's nearest and the k best (what a first implementation would write)."""
+    S = np.asarray(policy.demos_.states, np.float64)
+    episode = np.repeat(np.arange(policy.demos_.n_episodes), policy.demos_.lengths)
+    metric, k = policy.metric_, policy.k_
+
+    def run(x):
+        d = metric.distance(x[None, :], S)
+        per_demo = np.full(policy.demos_.n_episodes, np.inf)
+        np.minimum.at(per_demo, episode, d)
+        return np.argpartition(per_demo, k - 1)[:k]
+
+    return run
+
+
+def _stepper(policy, cfg):
+    """PushT's controller on `policy` (the runtime step a user's env loop calls)."""
+    ctl = PushTController(policy, cfg)
+    ctl.reset(seed=0)
+    return ctl.act
+
+
+def _with_generated(scope: dict):
+    """The preset's policy on the human demos and the shipped generated ones (133,116
+    states), added as `--extra-demos` does."""
+    shipped = os.path.join(os.path.dirname(gpi.data.__file__), "pusht_generated.npz")
+    policy = build_pusht_policy(scope["cfg"], scope["states"], scope["targets"])
+    extra_s, extra_t = load_extra_pusht_demos([shipped])
+    add_pusht_demos(policy, scope["cfg"], extra_s, extra_t)
+    return policy
 
 
 def _million_state_policy(scope: dict, rng):
@@ -184,19 +254,25 @@ def run_engine_bench(sources: list[str | None], rounds: int = 3, log=print) -> d
     taking turns, so that a slow spell of a shared machine falls on all of them."""
     firsts = {}
     for src in sources:
+        with tempfile.TemporaryDirectory() as cache:  # "auto": numpy until compiled
+            try:
+                auto_act, auto_fit = _first_act_seconds(src, cache, backend="auto")
+                auto = auto_act + auto_fit
+            except subprocess.CalledProcessError:  # a tree without "auto"
+                auto = None
         with tempfile.TemporaryDirectory() as cache:
             first_ever, fit_ever = _first_act_seconds(src, cache)
             warm = [_first_act_seconds(src, cache) for _ in range(3)]
             # later metrics (other weights) in fresh processes on the same warm cache
             later = [_first_act_seconds(src, cache, w) for w in (0.3, 0.7, 1.9)]
-        firsts[src] = (first_ever, fit_ever, warm, later)
+        firsts[src] = (first_ever, fit_ever, warm, later, auto)
     runs = {src: [] for src in sources}
     for _ in range(rounds):
         for src in sources:
             runs[src].append(_steady(src))
     rows = []
     for src in sources:
-        first_ever, fit_ever, warm, later = firsts[src]
+        first_ever, fit_ever, warm, later, auto = firsts[src]
         keys = runs[src][0].keys()
         row = {
             "code": src or "installed",
@@ -205,6 +281,8 @@ def run_engine_bench(sources: list[str | None], rounds: int = 3, log=print) -> d
             "first_act_s": float(np.median([a for a, _ in warm])),
             # fit + first act: where compiling moved into fit (an index's own kernels)
             "first_fit_act_ever_s": first_ever + fit_ever,
+            # the same with backend "auto": the numpy path while the kernels compile
+            "first_fit_act_ever_auto_s": auto,
             "first_fit_act_s": float(np.median([a + f for a, f in warm])),
             # fit returning to the first act returning, a metric the cache has not seen
             "later_metric_first_act_s": float(np.max([a for a, _ in later])),

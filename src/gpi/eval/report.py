@@ -418,6 +418,8 @@ def aloha_bench_section(pixels: str | Path | None, segment: list[str | Path]) ->
 
 _ENGINE_ROWS = [
     ("fit + first `act`, empty cache (compiles)", "first_fit_act_ever_s", "{:.1f} s"),
+    ("the same, backend \"auto\" (numpy while it compiles)", "first_fit_act_ever_auto_s",
+     "{:.2f} s"),
     ("first `act` after `fit`, warm cache", "first_act_s", "{:.2f} s"),
     ("the same for a metric the cache has not seen", "later_metric_first_act_s", "{:.2f} s"),
     ("first `act` after `set_params` gave new weights", "first_act_after_new_weights_ms",
@@ -426,8 +428,16 @@ _ENGINE_ROWS = [
     ("search p50", "search_us", "{:.1f} µs"),
     ("`act_batch` of 1024, per query", "batch1024_us_per_query", "{:.1f} µs"),
     ("`act` on 1,000,350 states", "act_1m_us", "{:.1f} µs"),
+    ("`act` on 25,650 states, one numpy pass over them ÷ `act`", "act_over_naive", "{:.0f}×"),
+    ("the same on 1,000,350 states", "act_over_naive_1m", "{:.0f}×"),
+    ("runtime step p50 (PushT controller, tuned preset)", "step_us", "{:.1f} µs"),
+    ("runtime step ÷ `act`", "step_over_act", "{:.2f}×"),
+    ("runtime step ÷ `act`, 133,116 states (human + generated)", "step_over_act_generated",
+     "{:.2f}×"),
     ("scipy cKDTree, 1024 3-NN, per query (the same code in every tree)",
      "kdtree_us_per_query", "{:.1f} µs"),
+    ("scipy cKDTree, one query call (the same code in every tree)", "kdtree_call_us",
+     "{:.1f} µs"),
 ]  # fmt: skip
 
 

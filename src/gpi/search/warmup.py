@@ -18,12 +18,13 @@ compiled, and numpy only while they are not.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["compile_in_background", "kernels_cached", "release_lock"]
+__all__ = ["compile_in_background", "kernels_cached", "release_lock", "stop_background_compile"]
 
 # the kernels every compiled index calls (their cache index files say "compiled")
 _ENTRY_POINTS = ("search", "block_rows", "nearest", "rows", "compose", "act")
@@ -89,5 +90,21 @@ def release_lock() -> None:
     try:
         if _LOCK.read_text().strip() == str(os.getpid()):
             _LOCK.unlink()
+    except OSError:
+        pass
+
+
+def stop_background_compile() -> None:
+    """End a running background compile (its whole process group) and its lock (the
+    benchmark measures the first act on an empty cache, then stops what that started)."""
+    if not _running():
+        return
+    try:
+        pid = int(_LOCK.read_text().strip())
+        os.killpg(pid, signal.SIGTERM)
+    except (OSError, ValueError, ProcessLookupError):
+        pass
+    try:
+        _LOCK.unlink()
     except OSError:
         pass
