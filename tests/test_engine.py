@@ -17,6 +17,8 @@ from gpi import Angle, Euclidean, GPIPolicy, Quaternion, StateMetric, Term
 from gpi.bench.engine import _naive_pass
 from gpi.eval.report import engine_section
 from gpi.search import numba_available
+from gpi.search import warmup as kernel_warmup
+from gpi.warmup import compile_kernels
 
 EXACT = ["numpy", "tree"] + (["brute", "blocks"] if numba_available() else [])
 try:
@@ -391,14 +393,16 @@ def test_auto_never_waits_for_a_compile(monkeypatch):
     from gpi import GPIPolicy
 
     started = []
-    monkeypatch.setattr(program, "kernels_cached", lambda: False)
-    monkeypatch.setattr(program, "compile_in_background", lambda: started.append(1) or True)
+    monkeypatch.setattr(program, "kernels_cached", lambda kernel_set: False)
+    monkeypatch.setattr(program, "compile_in_background",
+                        lambda kernel_set: started.append(kernel_set) or True)  # fmt: skip
     monkeypatch.setenv("GPI_QUIET", "1")
     rng = np.random.default_rng(0)
     D = [np.cumsum(rng.normal(0, 0.1, (30, 2)), 0) for _ in range(4)]
     cold = GPIPolicy(backend="auto").fit(D)
-    assert cold.backend_ == "numpy" and started == [1]
-    monkeypatch.setattr(program, "kernels_cached", lambda: True)
+    # what the policy would use: blocks on its float32 states
+    assert cold.backend_ == "numpy" and started == ["blocks/float32"]
+    monkeypatch.setattr(program, "kernels_cached", lambda kernel_set: True)
     warm = GPIPolicy(backend="auto").fit(D)
     assert warm.backend_ == "blocks"
     X = rng.normal(0, 1, (20, 2))
@@ -456,3 +460,21 @@ def test_the_engine_table_shows_the_step_and_the_reference_ratios(tmp_path):
     assert "| runtime step ÷ `act` | 1.50× |" in table
     assert "61×" in table and "20.0 µs" in table
     assert "| search p50 | – |" in table  # a figure an older tree did not measure
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba")
+def test_a_kernel_set_counts_as_compiled_only_when_marked_from_the_present_source(
+    tmp_path, monkeypatch
+):
+    """Issue 42: "auto" waits for the set a policy uses, not for every set; a set counts
+    as compiled once `gpi warmup` marked it, from the source numba compiled."""
+    compile_kernels(progress=False)  # the default set (from the cache: seconds)
+    assert kernel_warmup.kernels_cached("blocks/float32")
+    monkeypatch.setattr(kernel_warmup, "_cache_dir_and_stamp", lambda: (str(tmp_path), "10 20"))
+    assert not kernel_warmup.kernels_cached("blocks/float32")  # never marked there
+    kernel_warmup.mark_compiled("blocks/float32")
+    assert kernel_warmup.kernels_cached("blocks/float32")
+    assert not kernel_warmup.kernels_cached("blocks/float64")  # another set
+    monkeypatch.setattr(kernel_warmup, "_cache_dir_and_stamp", lambda: (str(tmp_path), "11 20"))
+    assert not kernel_warmup.kernels_cached("blocks/float32")  # the source changed since
+    assert kernel_warmup.kernel_set_of("brute", np.dtype("float64")) == "brute/float64"

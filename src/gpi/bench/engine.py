@@ -47,7 +47,7 @@ import numpy as np
 
 import gpi.data
 from gpi.data.pusht import load_extra_pusht_demos
-from gpi.search.warmup import stop_background_compile
+from gpi.search import warmup as kernel_warmup  # (runpy runs this file in older trees too)
 from gpi.tasks.pusht import PushTAdapter, PushTController, add_pusht_demos, build_pusht_policy
 from gpi.tasks.pusht.adapter import pusht_metric
 
@@ -119,7 +119,7 @@ def _first_act_seconds(
         ).stdout
     finally:
         if backend == "auto":  # what the first act started, stopped before the next row
-            stop_background_compile()
+            kernel_warmup.stop_background_compile()
     first = next(line.split() for line in out.splitlines() if line.startswith("FIRST"))
     return float(first[1]), float(first[2])  # (the first act, the fit before it)
 

@@ -20,6 +20,7 @@ from gpi.cli.paths import (
 )
 from gpi.examples.handover import run_handover_example
 from gpi.examples.y2d import run_example2d
+from gpi.search.warmup import DEFAULT_SET, KERNEL_SETS
 from gpi.warmup import compile_kernels
 
 __all__ = ["build_parser", "main"]
@@ -55,7 +56,8 @@ def _cmd_example(args: argparse.Namespace) -> int:
 
 
 def _cmd_warmup(args: argparse.Namespace) -> int:
-    seconds = compile_kernels(progress=not args.quiet)
+    sets = KERNEL_SETS if args.all else tuple(args.set or (DEFAULT_SET,))
+    seconds = compile_kernels(progress=not args.quiet, kernel_sets=sets)
     print(f"search kernels ready ({seconds:.1f} s; cached by numba for this machine)")
     return 0
 
@@ -106,11 +108,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "warmup",
         help="compile the search kernels now (once per machine; `make install` runs it)",
-        description="Compile every search-kernel specialisation a policy uses, with a "
-        "progress bar. Without it the first policy on a machine answers on the numpy "
-        "path while the kernels compile in the background.",
+        description="Compile the search kernels a policy uses, with a progress bar (by "
+        "default the set the default policy uses: blocks on float32 demo states). Without "
+        "it the first policy on a machine answers on the numpy path while the kernels it "
+        "would use compile in the background.",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--set", action="append", choices=KERNEL_SETS, default=None,
+                   help=f"a kernel set, BACKEND/PRECISION (repeatable; default {DEFAULT_SET})")
+    p.add_argument("--all", action="store_true", help="every kernel set")  # fmt: skip
     p.set_defaults(func=_cmd_warmup)
 
     p = sub.add_parser("version", help="print the gpi version")

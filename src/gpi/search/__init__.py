@@ -74,7 +74,7 @@ def make_index(
 
     `actuated` and `gain` let the compiled backends compose the flows beside the
     search (`SearchIndex.compose`)."""
-    name = resolve_backend(backend, metric)
+    name = resolve_backend(backend, metric, F.dtype)
     cls = INDEXES[name]
     if name in ("brute", "blocks"):
         program = MetricProgram(metric)

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 
 from gpi.metrics import StateMetric, compiled_kind, user_metric_names
-from gpi.search.warmup import compile_in_background, kernels_cached
+from gpi.search.warmup import compile_in_background, kernel_set_of, kernels_cached
 
 __all__ = ["BACKENDS", "MetricProgram", "numba_available", "resolve_backend", "EUCLID", "ANGLE",
            "QUAT", "COSINE", "SLACK", "MIXED_COSINE_CUTS"]  # fmt: skip
@@ -52,7 +52,7 @@ def has_box_bounds(metric: StateMetric) -> bool:
     return all(compiled_kind(t.metric) in _BOXED for t in metric.terms)
 
 
-def resolve_backend(name: str, metric: StateMetric | None = None) -> str:
+def resolve_backend(name: str, metric: StateMetric | None = None, dtype=None) -> str:
     """'auto' → 'blocks' with numba when the metric has box bounds (Euclidean, angle
     and quaternion terms), else 'brute' with numba, else 'numpy'; 'numpy' too while
     numba's cache lacks the kernels on this machine (they then compile in the
@@ -77,19 +77,20 @@ def resolve_backend(name: str, metric: StateMetric | None = None) -> str:
     if name == "auto":
         if not numba_available():
             return "numpy"
-        if not kernels_cached():
-            # never a blocking compile: numpy answers now (the same, to rounding), the kernels
-            # compile once in the background for the policies fitted after
-            compile_in_background()
+        compiled = "blocks" if metric is not None and has_box_bounds(metric) else "brute"
+        kernel_set = kernel_set_of(compiled, dtype if dtype is not None else "float32")
+        if not kernels_cached(kernel_set):
+            # never a blocking compile: numpy answers now (the same, to rounding), the
+            # kernels this policy would use compile once in the background for the
+            # policies fitted after
+            compile_in_background(kernel_set)
             if not _announced_compile and not os.environ.get("GPI_QUIET"):
                 _announced_compile.append(True)
                 print("gpi: the compiled search is not built on this machine yet: the numpy "
                       "path answers meanwhile, the kernels compile in the background "
                       "(`gpi warmup` waits for them)", file=sys.stderr)  # fmt: skip
             return "numpy"
-        if metric is not None and has_box_bounds(metric):
-            return "blocks"
-        return "brute"
+        return compiled
     if name in ("brute", "blocks") and not numba_available():
         raise ValueError(f"backend: {name!r} needs numba; pip install 'gpi-imitation[fast]'")
     if name == "blocks" and metric is not None and not has_box_bounds(metric):

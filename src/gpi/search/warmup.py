@@ -24,29 +24,89 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["compile_in_background", "kernels_cached", "release_lock", "stop_background_compile"]
+from gpi.io import atomic_write_bytes
 
-# the kernels every compiled index calls (their cache index files say "compiled")
-_ENTRY_POINTS = ("search", "block_rows", "nearest", "rows", "compose", "act")
+__all__ = [
+    "DEFAULT_SET",
+    "KERNEL_SETS",
+    "compile_in_background",
+    "kernels_cached",
+    "kernel_set_of",
+    "mark_compiled",
+    "release_lock",
+    "stop_background_compile",
+]
+
+# the kernels each compiled backend calls (their cache index files say "compiled")
+_ENTRY_POINTS = {
+    "blocks": ("search", "block_rows", "block_lengths", "act", "compose"),
+    "brute": ("nearest", "rows", "compose"),
+}
+# a set: what one backend compiles for one storage precision of the demo states (the
+# kernels' one float type per signature); the default policy uses the first
+KERNEL_SETS = ("blocks/float32", "blocks/float64", "brute/float32", "brute/float64")
+DEFAULT_SET = KERNEL_SETS[0]
 _UID = os.getuid() if hasattr(os, "getuid") else 0
 _LOCK = Path(tempfile.gettempdir()) / f"gpi-warmup-{_UID}.lock"
-_started = False
+_started: set = set()
 
 
-def kernels_cached() -> bool:
-    """Whether numba's cache holds machine code for every entry point (best effort:
-    numba's private cache attributes; False where they are not found)."""
+def kernel_set_of(backend: str, dtype) -> str:
+    """The kernel set a compiled backend uses on demo states of `dtype`."""
+    return f"{backend}/{'float64' if str(dtype) == 'float64' else 'float32'}"
+
+
+def _cache_dir_and_stamp():
+    """numba's cache folder for the kernels and the stamp of their source (what numba
+    itself checks: each file's modification time and size); None where not found."""
     from gpi.search import kernels  # numba: an optional dependency
 
-    for name in _ENTRY_POINTS:
-        fn = getattr(kernels, name, None)
+    try:  # numba's cache index of a kernel (a private attribute: best effort)
+        index = kernels.search._cache._cache_file._index_path
+    except AttributeError:
+        return None
+    stats = [os.stat(f) for f in kernels.source_files()]
+    return os.path.dirname(index), " ".join(f"{st.st_mtime_ns}:{st.st_size}" for st in stats)
+
+
+def _marker(folder: str, kernel_set: str) -> Path:
+    return Path(folder) / f"gpi-{kernel_set.replace('/', '-')}.compiled"
+
+
+def kernels_cached(kernel_set: str = DEFAULT_SET) -> bool:
+    """Whether numba's cache holds machine code for `kernel_set` (`KERNEL_SETS`): its
+    entry points' cache index files exist and `gpi warmup` marked the set compiled from
+    the present source (best effort: numba's private cache attributes; False where they
+    are not found)."""
+    from gpi.search import kernels  # numba: an optional dependency
+
+    found = _cache_dir_and_stamp()
+    if found is None:
+        return False
+    folder, stamp = found
+    for name in _ENTRY_POINTS[kernel_set.split("/")[0]]:
         try:
-            index = fn._cache._cache_file._index_path
+            index = getattr(kernels, name)._cache._cache_file._index_path
         except AttributeError:
             return False
         if not os.path.exists(index):
             return False
-    return True
+    try:
+        return _marker(folder, kernel_set).read_text() == stamp
+    except OSError:
+        return False
+
+
+def mark_compiled(kernel_set: str) -> None:
+    """Record that `kernel_set` is compiled from the present source (after a warmup)."""
+    found = _cache_dir_and_stamp()
+    if found is None:
+        return
+    folder, stamp = found
+    try:
+        atomic_write_bytes(_marker(folder, kernel_set), lambda f: f.write(stamp.encode()))
+    except OSError:  # a read-only cache: the next process checks again
+        pass
 
 
 def _running() -> bool:
@@ -62,16 +122,15 @@ def _running() -> bool:
     return True
 
 
-def compile_in_background() -> bool:
-    """Start `python -m gpi.warmup` detached, once (a lock file names it while
-    it runs); True when a compile is now running."""
-    global _started
-    if _started or _running():
+def compile_in_background(kernel_set: str = DEFAULT_SET) -> bool:
+    """Start `python -m gpi.warmup --set SET` detached, once per set (a lock file names
+    it while it runs; one compile at a time); True when a compile is now running."""
+    if kernel_set in _started or _running():
         return True
-    _started = True
+    _started.add(kernel_set)
     env = {**os.environ, "GPI_QUIET": "1", "GPI_WARMUP_CHILD": "1"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "gpi.warmup", "--quiet"],
+        [sys.executable, "-m", "gpi.warmup", "--quiet", "--set", kernel_set],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

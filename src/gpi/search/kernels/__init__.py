@@ -1,0 +1,82 @@
+"""The compiled kernels: ordinary numba functions of the metric given as arrays.
+
+A metric reaches the kernels as `MetricProgram.arrays` (P): term t has kind
+`PI[TKIND, t]` (Euclidean, angle, quaternion, cosine), weight, period (angles)
+and coordinates `idx[PI[TPTR, t]:PI[TPTR, t + 1]]`; the same facts per coordinate slot
+let metrics of Euclidean and angle terms (most of them) run as one flat loop
+over their coordinates, which has fewer branches and dependent loads than a
+loop over terms. Every function loops over the metric's arrays, so one
+compilation serves every metric, weight vector and gain (numba caches the
+machine code on disk, `cache=True`, beside this module or in
+`NUMBA_CACHE_DIR`); nothing is generated or imported at run time.
+
+Sums run in the order numpy's reference adds a handful of terms (the first
+term, then the others one by one), so the compiled backends return the same
+bits as the numpy reference.
+
+What is where, one module per concern: `distance` (from a query to a state,
+`dist`; between consecutive states, `seglen`; to a point on a segment,
+`segdist`); `curve` (the curve projection's solver, `solve`); `exhaustive` (the
+"brute" search: `nearest`, `rows`); `bounds` (the box bounds `bound`,
+`segbound`); `blocks` (the branch and bound: `search`, `block_rows`); `compose`
+(the composition of the flows, `compose`, and the search and composition in one
+call, `act`).
+
+The solver. Along a segment, d(x, p(s)) is convex in s for sums of weighted
+norms of affine functions, which is what Euclidean terms are. An angle
+coordinate's wrapped difference is affine in s except where the query's
+antipode passes (the difference jumps from +P/2 to −P/2, a local maximum of
+the distance); a quaternion term 2·arccos|⟨q, slerp(s)⟩| is convex in s
+except where ⟨q, slerp(s)⟩ = 0 (a maximum, π). So the segment is cut at
+those points and golden-section search runs on each piece, where the sum is
+convex: the minimum found is the exact one (to the bracket, 4e-9 of the
+piece). A cosine term is unimodal alone (one critical point of ⟨x, p(s)⟩/|p(s)|,
+in closed form, is cut at), but not convex: beside other terms each piece is
+also cut in 8, and the answer is the best local minimum found (not a proof).
+The curve phase filters a visited block's segments by (D_j + D_j+1 − L)/2 with
+L the block's longest segment, then with the segment's own length. The branch
+and bound gives each solve a limit (no answer above it can change
+the K best); on a convex piece the search stops as soon as the chords through
+its measured points prove the piece's minimum lies above the limit.
+
+The query of row b is read as `XT[:, b]` (XT = X.T, feature-major as the demo
+states F (n, N)), so one distance function serves a query and a demo state.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from gpi.search.kernels.blocks import block_lengths, block_rows, search
+from gpi.search.kernels.compose import act, compose
+from gpi.search.kernels.curve import _PREP, solve
+from gpi.search.kernels.exhaustive import nearest, rows
+
+__all__ = ["nearest", "rows", "search", "block_rows", "block_lengths", "compose", "act", "solve",
+           "announce_compilation", "source_files", "_PREP"]  # fmt: skip
+
+
+def source_files() -> list[str]:
+    """The kernels' source files (what numba's cache is stamped with)."""
+    here = os.path.dirname(__file__)
+    return sorted(os.path.join(here, f) for f in os.listdir(here) if f.endswith(".py"))
+
+
+_announced = False
+
+
+def announce_compilation() -> None:
+    """One line on stderr when numba has no cached machine code for these kernels yet
+    (the first use on a machine compiles them once, for every metric)."""
+    global _announced
+    if _announced or os.environ.get("GPI_QUIET"):
+        return
+    _announced = True
+    try:  # numba's cache index of the largest kernel (a private attribute: best effort)
+        index = search._cache._cache_file._index_path
+    except AttributeError:
+        return
+    if not os.path.exists(index):
+        print("gpi: compiling the search kernels (once per machine, for every metric; "
+              f"cached by numba in {os.path.dirname(index)})", file=sys.stderr)  # fmt: skip
