@@ -421,7 +421,7 @@ def test_warmup_compiles_what_a_policy_uses_and_says_so(capsys):
 
 @pytest.mark.skipif(not numba_available(), reason="numba")
 def test_the_fused_query_gives_the_bits_of_search_then_compose(rng):
-    """`kernels.act` searches and composes in one call (the runtime's step); the same
+    """`kernels.query` searches and composes in one call (the runtime's step); the same
     bits as the search and the composition called one after the other, restricted rows
     that find fewer than K demos included."""
     metric, demos, X = ragged_setup(rng)
@@ -478,3 +478,25 @@ def test_a_kernel_set_counts_as_compiled_only_when_marked_from_the_present_sourc
     monkeypatch.setattr(kernel_warmup, "_cache_dir_and_stamp", lambda: (str(tmp_path), "11 20"))
     assert not kernel_warmup.kernels_cached("blocks/float32")  # the source changed since
     assert kernel_warmup.kernel_set_of("brute", np.dtype("float64")) == "brute/float64"
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba")
+def test_a_change_to_any_kernel_source_drops_the_cached_kernels(tmp_path, monkeypatch):
+    """numba checks a cached kernel against its own file only, while the kernels inline
+    functions of their sibling modules: an edit to distance.py left blocks.search's stale
+    machine code in use. The package's stamp of every source drops the cache entries."""
+    from gpi.search import kernels
+
+    monkeypatch.setattr(kernels.search._cache, "_cache_path", str(tmp_path))
+    stale = [tmp_path / "blocks.search-110.py311.nbi", tmp_path / "distance.x-1.py311.1.nbc"]
+    other = tmp_path / "somebody_else.f-3.py311.nbi"
+    for f in (*stale, other):
+        f.write_text("x")
+    (tmp_path / "gpi-kernel-sources.stamp").write_text("an older source")
+    kernels._drop_stale_cache()
+    assert not any(f.exists() for f in stale) and other.exists()
+    assert (tmp_path / "gpi-kernel-sources.stamp").read_text() == kernels._sources_stamp()
+    fresh = tmp_path / "blocks.search-110.py311.nbi"
+    fresh.write_text("x")  # written by numba from the present sources: kept
+    kernels._drop_stale_cache()
+    assert fresh.exists()

@@ -402,8 +402,9 @@ class GPIRuntime:
             if opt.stall_steps > 0 and self.step_flat is not None:
                 self._watch_stalls(X, u)
             self._t += 1
-            self._phase = np.where(self._phase_forced, 0, (self._phase + 1) % opt.horizon)
-            self._phase_forced = np.zeros(self.n_envs, dtype=bool)
+            if opt.horizon > 1 or opt.stall_steps > 0:  # (else every step queries)
+                self._phase = np.where(self._phase_forced, 0, (self._phase + 1) % opt.horizon)
+                self._phase_forced[:] = False
         if self._rec is not None:
             rec, self._rec = self._rec, None
             self.last_record = StepRecord(

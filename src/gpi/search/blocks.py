@@ -130,19 +130,17 @@ class BlocksIndex(CompiledIndex, SearchIndex):
                                                       self.n_cuts, order, _NO_TAU)  # fmt: skip
         return demo, flat, dist
 
-    def _fused(self, X, K, restriction, flows):
-        """The kernels' search and composition in one call (`kernels.act`)."""
-        smask, dmask, excl, free = self._restriction_arrays(restriction)
-        return self.kernels.act(X, *self._args, smask, dmask, excl, K, self.curve, *flows,
-                                *self.program, self.n_cuts, self.composition,
-                                batch_order(X) if free else _NO_ORDER)  # fmt: skip
-
     def query(self, X, k, restriction, flows):
         if self.composition is None or flows is None:
             return super().query(X, k, restriction, flows)
         X = np.ascontiguousarray(X, dtype=np.float64)
         K = int(min(k, self.demos.n_episodes))
-        action, status, *out = self._fused(X, K, restriction, flows)
+        smask, dmask, excl, free = self._restriction_arrays(restriction)
+        # the search and its composition in one compiled call
+        order = batch_order(X) if free else _NO_ORDER
+        action, status, *out = self.kernels.query(X, *self._args, smask, dmask, excl, K,
+                                                  self.curve, *flows, *self.program,
+                                                  self.n_cuts, self.composition, order)  # fmt: skip
         if status == 2:
             raise ValueError("X: contains NaN or inf")
         demo, flat, dist, weight, point, prog, attr = finish(*out)
@@ -152,8 +150,9 @@ class BlocksIndex(CompiledIndex, SearchIndex):
         if self.composition is None or flows is None:
             return None
         K = int(min(k, self.demos.n_episodes))
-        action, status, *_ = self._fused(np.ascontiguousarray(X, dtype=np.float64), K, None,
-                                         flows)  # fmt: skip
+        action, status = self.kernels.act(np.ascontiguousarray(X, dtype=np.float64), *self._args,
+                                          K, self.curve, *flows, *self.program, self.n_cuts,
+                                          self.composition, batch_order(X))  # fmt: skip
         if status == 2:
             raise ValueError("X: contains NaN or inf")
         return action if status == 0 else None

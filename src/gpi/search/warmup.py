@@ -39,7 +39,7 @@ __all__ = [
 
 # the kernels each compiled backend calls (their cache index files say "compiled")
 _ENTRY_POINTS = {
-    "blocks": ("search", "block_rows", "block_lengths", "act", "compose"),
+    "blocks": ("search", "block_rows", "block_lengths", "act", "query", "compose"),
     "brute": ("nearest", "rows", "compose"),
 }
 # a set: what one backend compiles for one storage precision of the demo states (the
@@ -65,8 +65,7 @@ def _cache_dir_and_stamp():
         index = kernels.search._cache._cache_file._index_path
     except AttributeError:
         return None
-    stats = [os.stat(f) for f in kernels.source_files()]
-    return os.path.dirname(index), " ".join(f"{st.st_mtime_ns}:{st.st_size}" for st in stats)
+    return os.path.dirname(index), kernels._sources_stamp()
 
 
 def _marker(folder: str, kernel_set: str) -> Path:

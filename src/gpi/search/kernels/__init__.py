@@ -20,7 +20,7 @@ What is where, one module per concern: `distance` (from a query to a state,
 "brute" search: `nearest`, `rows`); `bounds` (the box bounds `bound`,
 `segbound`); `blocks` (the branch and bound: `search`, `block_rows`); `compose`
 (the composition of the flows, `compose`, and the search and composition in one
-call, `act`).
+call, `query`, and its action alone, `act`).
 
 The solver. Along a segment, d(x, p(s)) is convex in s for sums of weighted
 norms of affine functions, which is what Euclidean terms are. An angle
@@ -48,12 +48,14 @@ from __future__ import annotations
 import os
 import sys
 
+from gpi.io import atomic_write_bytes
 from gpi.search.kernels.blocks import block_lengths, block_rows, search
-from gpi.search.kernels.compose import act, compose
+from gpi.search.kernels.compose import act, compose, query
 from gpi.search.kernels.curve import _PREP, solve
 from gpi.search.kernels.exhaustive import nearest, rows
 
-__all__ = ["nearest", "rows", "search", "block_rows", "block_lengths", "compose", "act", "solve",
+__all__ = ["nearest", "rows", "search", "block_rows", "block_lengths", "compose", "act", "query",
+           "solve",
            "announce_compilation", "source_files", "_PREP"]  # fmt: skip
 
 
@@ -63,6 +65,47 @@ def source_files() -> list[str]:
     return sorted(os.path.join(here, f) for f in os.listdir(here) if f.endswith(".py"))
 
 
+def _sources_stamp() -> str:
+    """Every kernel source's modification time and size (numba's own test, per file)."""
+    stats = [os.stat(f) for f in source_files()]
+    return " ".join(f"{st.st_mtime_ns}:{st.st_size}" for st in stats)
+
+
+def _drop_stale_cache() -> None:
+    """numba checks a cached kernel against its own file only, but the kernels inline
+    functions of the other modules here: when any of these files changed since the
+    cache was written, its entries are removed (numba compiles them afresh)."""
+    try:  # numba's cache folder for this package (a private attribute: best effort)
+        folder = search._cache._cache_path
+    except AttributeError:
+        return
+    stamp_file = os.path.join(folder, "gpi-kernel-sources.stamp")
+    stamp = _sources_stamp()
+    try:
+        with open(stamp_file) as f:
+            if f.read() == stamp:
+                return
+    except OSError:
+        pass
+    modules = tuple(os.path.basename(f)[:-3] + "." for f in source_files())
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        names = []
+    for name in names:
+        if name.startswith(modules) and name.endswith((".nbi", ".nbc")):
+            try:
+                os.unlink(os.path.join(folder, name))
+            except OSError:
+                pass
+    try:
+        os.makedirs(folder, exist_ok=True)
+        atomic_write_bytes(stamp_file, lambda f: f.write(stamp.encode()))
+    except OSError:  # a read-only cache: numba then keeps its own per-file checks
+        pass
+
+
+_drop_stale_cache()
 _announced = False
 
 

@@ -73,9 +73,7 @@ def bound(XT, b, NB, i, PI, PF):
     return bound_terms(XT, b, NB, i, PI, PF)
 
 
-# not inlined: the rarer metrics (quaternion, cosine terms) pay a call, and the kernels
-# that call it at several places compile it once
-@njit(cache=True, error_model="numpy")
+@njit(inline="always", cache=True, error_model="numpy")
 def bound_terms(XT, b, NB, i, PI, PF):
     """`bound` term by term (quaternion terms)."""
     nt = PI[HEAD, 1]

@@ -11,7 +11,7 @@ from gpi.search.kernels.blocks import search
 from gpi.search.kernels.distance import slerp_weights, wrap
 from gpi.search.program import ANGLE, PULL_ANGLE, PULL_EUCLID, PULL_QUAT, QUAT
 
-__all__ = ["act", "compose", "schedule"]
+__all__ = ["act", "compose", "query", "schedule"]
 
 
 # λ(du): the schedules' one definition (`gpi.flows.schedule_value`), compiled
@@ -142,8 +142,22 @@ def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, weighting
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
-def act(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, smask, dmask, excl, K, curve,
-        A, stop_at_end, unit, beta, weighting, l1, l2, PI, PF, n_cuts, C, order):  # fmt: skip
+def act(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, K, curve, A, stop_at_end,
+        unit, beta, weighting, l1, l2, PI, PF, n_cuts, C, order):  # fmt: skip
+    """`query` for unrestricted rows, the action alone: (action, status); what else
+    `query` computes stays inside (boxing its arrays would cost more than the rest of a
+    single query's Python)."""
+    none = np.zeros((0, 0), np.bool_)
+    out = query(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, none, none,
+                np.zeros((0, 0), np.int64), K, curve, A, stop_at_end, unit, beta, weighting,
+                l1, l2, PI, PF, n_cuts, C, order)  # fmt: skip
+    return out[0], out[1]
+
+
+@njit(nogil=True, cache=True, error_model="numpy")
+def query(X, F, bstart, bdemo, NB, child, starts, ends, block, blen, smask, dmask, excl, K,
+          curve, A, stop_at_end, unit, beta, weighting, l1, l2, PI, PF, n_cuts, C,
+          order):  # fmt: skip
     """The search and the composition of its flows in one call (masks as `search`).
 
     Returns (action, status, demo, flat, dist, weight, point, progression,

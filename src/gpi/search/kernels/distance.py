@@ -63,9 +63,7 @@ def between(U, u, V, v, PI, PF):
     return between_terms(U, u, V, v, PI, PF)
 
 
-# not inlined: the rarer metrics (quaternion, cosine terms) pay a call, and the kernels
-# that call it at several places compile it once
-@njit(cache=True, error_model="numpy")
+@njit(inline="always", cache=True, error_model="numpy")
 def between_terms(U, u, V, v, PI, PF):
     """`between` term by term, for metrics with quaternion or cosine terms."""
     nt = PI[HEAD, 1]
