@@ -500,3 +500,31 @@ def test_a_change_to_any_kernel_source_drops_the_cached_kernels(tmp_path, monkey
     fresh.write_text("x")  # written by numba from the present sources: kept
     kernels._drop_stale_cache()
     assert fresh.exists()
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba")
+def test_a_batch_on_several_threads_gives_the_same_bits(rng):
+    """Issue 42 item 3: n_jobs cuts a batch (in locality order) across threads; each
+    row's answer is the same, restricted rows and rows that find fewer than K demos
+    included."""
+    metric, demos, X0 = ragged_setup(rng)
+    X = np.concatenate([X0 + rng.normal(0, 0.05, X0.shape) for _ in range(30)])  # 300 rows
+    one = GPIPolicy(k=3, metric=metric, actuated=[0, 1], backend="blocks").fit(demos)
+    many = GPIPolicy(k=3, metric=metric, actuated=[0, 1], backend="blocks", n_jobs=3).fit(demos)
+    np.testing.assert_array_equal(many.act_batch(X), one.act_batch(X))
+    B, E = len(X), len(demos)
+    demo_mask = np.ones((B, E), bool)
+    demo_mask[::7, 1:] = False  # some rows: one demo
+    exclude = np.full((B, 2), -1, np.int64)
+    exclude[::5] = [0, 1]
+    a = one.query(X, demo_mask=demo_mask, exclude=exclude)
+    b = many.query(X, demo_mask=demo_mask, exclude=exclude)
+    for f in ("demo", "index", "distance", "weight", "point", "progression", "attraction",
+              "action"):  # fmt: skip
+        np.testing.assert_array_equal(getattr(b, f), getattr(a, f))
+
+
+@pytest.mark.parametrize("bad", [0, -2, 1.5, True, "2"])
+def test_n_jobs_must_be_a_count_of_threads(bad):
+    with pytest.raises(ValueError, match="n_jobs"):
+        GPIPolicy(n_jobs=bad).fit([np.zeros((3, 2)), np.ones((3, 2))])

@@ -54,7 +54,7 @@ _PRECISIONS = ("float32", "float64")
 _PARAMS = (
     "k", "beta", "lambda1", "lambda2", "metric", "actuated", "attraction_gain", "projection",
     "distance_unit", "stop_at_end", "stationary_tol", "backend", "precision", "check_stability",
-    "weighting", "composition", "mode_agreement",
+    "weighting", "composition", "mode_agreement", "n_jobs",
 )  # fmt: skip
 # what the index, the demos' storage or the tangent table is built from (the rest is
 # read per call)
@@ -179,6 +179,9 @@ class GPIPolicy:
         precision: "float32" (default) or "float64": how the one copy of the demo
             states and actions is stored (feature-major). Queries and all
             arithmetic are float64 either way; float32 halves the memory.
+        n_jobs: threads a batch of queries is searched on (the compiled "blocks"
+            backend; -1: every core); the same answers for any number. 1 (default)
+            where worker processes already share the cores.
 
     Fitted attributes end in `_`: `demos_`, `metric_`, `distance_unit_`.
     """
@@ -203,6 +206,7 @@ class GPIPolicy:
         weighting: str = "softmax",
         composition: str = "average",
         mode_agreement: float = 0.5,
+        n_jobs: int = 1,
     ):
         self.k = k
         self.beta = beta
@@ -221,6 +225,7 @@ class GPIPolicy:
         self.weighting = weighting
         self.composition = composition
         self.mode_agreement = mode_agreement
+        self.n_jobs = n_jobs
 
     # -- parameters --------------------------------------------------------------------
     def _check_params(self) -> None:
@@ -282,6 +287,9 @@ class GPIPolicy:
             raise ValueError(f"backend: expected one of {BACKENDS}, got {self.backend!r}")
         if self.precision not in _PRECISIONS:
             raise ValueError(f"precision: expected one of {_PRECISIONS}, got {self.precision!r}")
+        j = self.n_jobs
+        if isinstance(j, bool) or not isinstance(j, (int, np.integer)) or not (j >= 1 or j == -1):
+            raise ValueError(f"n_jobs: expected an integer >= 1, or -1 (every core), got {j!r}")
         if self.metric is not None and not isinstance(self.metric, (Metric, StateMetric)):
             raise ValueError(f"metric: expected a gpi Metric or StateMetric, got {self.metric!r}")
         if self.attraction_gain is not None:
@@ -381,6 +389,7 @@ class GPIPolicy:
             "weighting": self.weighting,
             "composition": self.composition,
             "mode_agreement": float(self.mode_agreement),
+            "n_jobs": int(self.n_jobs),
         }
 
     def __repr__(self) -> str:
@@ -623,13 +632,18 @@ class GPIPolicy:
                     rows = self._check_queries(rows, name, ndim)
                 rows = rows if ndim == 2 else rows[None]
                 try:
-                    action = self.index_.act(rows, self.k_, self._flows)
+                    action = self.index_.act(rows, self.k_, self._flows, self._threads)
                 except ValueError:  # NaN or inf: said below, naming the argument
                     action = None
                 if action is not None:
                     return action
         X = self._check_queries(X, name, ndim)
         return self._query(X if ndim == 2 else X[None]).action
+
+    @property
+    def _threads(self) -> int:
+        """`n_jobs` as a number of threads (-1: every core)."""
+        return (os.cpu_count() or 1) if self.n_jobs == -1 else int(self.n_jobs)
 
     @property
     def _flows(self) -> tuple:
@@ -689,7 +703,8 @@ class GPIPolicy:
             return self._compose(X, *self._search(X, state_mask, demo_mask, exclude))
         r = Restriction.checked(X.shape[0], self.demos_, state_mask, demo_mask, exclude)
         # the search and its composition in one compiled call
-        demo, flat, dist, composed = self.index_.query(X, self.k_, r, self._flows)
+        demo, flat, dist, composed = self.index_.query(X, self.k_, r, self._flows,
+                                                       self._threads)  # fmt: skip
         return self._compose(X, demo, flat, dist, composed)
 
     def search(

@@ -17,6 +17,8 @@ projection, no restriction, one thread:
   fitted policy new metric weights;
 * `act_1m_us`: p50 of single calls on a million demo states (the PushT demos
   and 38 copies of them, each shifted by a few pixels: 1,000,350 states);
+* `batch1024_cores_us_per_query`: the same batch with `n_jobs=-1` (threads over
+  every core: 2 here);
 * `kdtree_us_per_query`: scipy's cKDTree answering a plain 1024-point 3-NN batch
   on the same features (a scale, not a like-for-like search); `kdtree_call_us`: one
   point per call, from Python;
@@ -152,6 +154,12 @@ def measure_here(calls: int = 2000) -> dict:
     search = p50(policy.search, [(f[None],) for f in feats])
     X = np.ascontiguousarray(feats[:1024])
     batch = p50(policy.act_batch, [(X,)] * 20) / len(X)
+    try:  # the batch on every core (n_jobs; an older tree has no such parameter)
+        policy.set_params(n_jobs=-1)
+        batch_cores = p50(policy.act_batch, [(X,)] * 20) / len(X)
+        policy.set_params(n_jobs=1)
+    except ValueError:
+        batch_cores = None
     tree = cKDTree(policy.demos_.states.astype(np.float64))
     kd = p50(lambda q: tree.query(q, 3, workers=1), [(X,)] * 20) / len(X)
     kd_call = p50(lambda q: tree.query(q, 3, workers=1), [(f,) for f in feats])
@@ -169,6 +177,7 @@ def measure_here(calls: int = 2000) -> dict:
         "act_us": act,
         "search_us": search,
         "batch1024_us_per_query": batch,
+        "batch1024_cores_us_per_query": batch_cores,
         "kdtree_us_per_query": kd,
         "kdtree_call_us": kd_call,
         "naive_us": naive,

@@ -427,6 +427,7 @@ _ENGINE_ROWS = [
     ("`act` p50", "act_us", "{:.1f} µs"),
     ("search p50", "search_us", "{:.1f} µs"),
     ("`act_batch` of 1024, per query", "batch1024_us_per_query", "{:.1f} µs"),
+    ("the same on every core (`n_jobs=-1`)", "batch1024_cores_us_per_query", "{:.1f} µs"),
     ("`act` on 1,000,350 states", "act_1m_us", "{:.1f} µs"),
     ("`act` on 25,650 states, one numpy pass over them ÷ `act`", "act_over_naive", "{:.0f}×"),
     ("the same on 1,000,350 states", "act_over_naive_1m", "{:.0f}×"),

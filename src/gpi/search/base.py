@@ -140,16 +140,18 @@ class SearchIndex:
     def _search(self, X, K, restriction):
         raise NotImplementedError
 
-    def query(self, X: np.ndarray, k: int, restriction: Restriction | None, flows):
+    def query(self, X: np.ndarray, k: int, restriction: Restriction | None, flows,
+              threads: int = 1):  # fmt: skip
         """The search and, where `composes`, the composition of its flows: (demo, flat,
         distance, composed) with composed = `compose`'s tuple, or None (the caller
-        composes). Backends with a compiled search do both in one call."""
+        composes). Backends with a compiled search do both in one call, a batch on up
+        to `threads` threads."""
         demo, flat, dist = self.search(X, k, restriction)
         if not self.composes:
             return demo, flat, dist, None
         return demo, flat, dist, self.compose(X, demo, flat, dist, flows)
 
-    def act(self, X: np.ndarray, k: int, flows) -> np.ndarray | None:
+    def act(self, X: np.ndarray, k: int, flows, threads: int = 1) -> np.ndarray | None:
         """Search and composition in one compiled call, for unrestricted queries, where
         the backend has one; None otherwise (the caller searches, then composes)."""
         return None

@@ -30,6 +30,8 @@ states (tighter boxes, more of them). Either way the results are the same.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from gpi.search.base import CompiledIndex, SearchIndex, finish
@@ -130,32 +132,85 @@ class BlocksIndex(CompiledIndex, SearchIndex):
                                                       self.n_cuts, order, _NO_TAU)  # fmt: skip
         return demo, flat, dist
 
-    def query(self, X, k, restriction, flows):
+    def query(self, X, k, restriction, flows, threads=1):
         if self.composition is None or flows is None:
-            return super().query(X, k, restriction, flows)
+            return super().query(X, k, restriction, flows, threads)
         X = np.ascontiguousarray(X, dtype=np.float64)
         K = int(min(k, self.demos.n_episodes))
         smask, dmask, excl, free = self._restriction_arrays(restriction)
-        # the search and its composition in one compiled call
-        order = batch_order(X) if free else _NO_ORDER
-        action, status, *out = self.kernels.query(X, *self._args, smask, dmask, excl, K,
-                                                  self.curve, *flows, *self.program,
-                                                  self.n_cuts, self.composition, order)  # fmt: skip
+
+        def run(rows, order):  # the search and its composition in one compiled call
+            if rows is None:
+                return self.kernels.query(X, *self._args, smask, dmask, excl, K, self.curve,
+                                          *flows, *self.program, self.n_cuts,
+                                          self.composition, order)  # fmt: skip
+            return self.kernels.query(X[rows], *self._args, _rows_of(smask, rows),
+                                      _rows_of(dmask, rows), _rows_of(excl, rows), K,
+                                      self.curve, *flows, *self.program, self.n_cuts,
+                                      self.composition, order)  # fmt: skip
+
+        action, status, *out = _in_chunks(run, X, free, threads)
         if status == 2:
             raise ValueError("X: contains NaN or inf")
         demo, flat, dist, weight, point, prog, attr = finish(*out)
         return demo, flat, dist, (weight, point, prog, attr, action)
 
-    def act(self, X, k, flows):
+    def act(self, X, k, flows, threads=1):
         if self.composition is None or flows is None:
             return None
+        X = np.ascontiguousarray(X, dtype=np.float64)
         K = int(min(k, self.demos.n_episodes))
-        action, status = self.kernels.act(np.ascontiguousarray(X, dtype=np.float64), *self._args,
-                                          K, self.curve, *flows, *self.program, self.n_cuts,
-                                          self.composition, batch_order(X))  # fmt: skip
+
+        def run(rows, order):
+            return self.kernels.act(X if rows is None else X[rows], *self._args, K,
+                                    self.curve, *flows, *self.program, self.n_cuts,
+                                    self.composition, order)  # fmt: skip
+
+        action, status = _in_chunks(run, X, True, threads)
         if status == 2:
             raise ValueError("X: contains NaN or inf")
         return action if status == 0 else None
+
+
+# rows per thread below which a batch runs on one (a thread's start costs ~50 µs)
+_ROWS_PER_THREAD = 64
+_pools: dict[int, ThreadPoolExecutor] = {}
+
+
+def _rows_of(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Rows `rows` of a per-row restriction array (the empty "none" as it is)."""
+    return a if a.shape[0] == 0 else a[rows]
+
+
+def _in_chunks(run, X: np.ndarray, free: bool, threads: int) -> tuple:
+    """`run(rows, order)` (a compiled call returning (B, …) arrays and a status) over
+    the rows of X, on up to `threads` threads: unrestricted rows in locality order
+    (`batch_order`), cut into contiguous runs of it, so each thread's rows still
+    chain their bounds; every row's answer is the same for any cut (a bound at or
+    above the true one changes nothing returned). The kernels release the GIL."""
+    B = X.shape[0]
+    n = min(int(threads), B // _ROWS_PER_THREAD)
+    if n <= 1:
+        return run(None, batch_order(X) if free else _NO_ORDER)
+    order = batch_order(X) if free else _NO_ORDER
+    rows = order if order.size else np.arange(B)
+    parts = np.array_split(rows, n)
+    pool = _pools.get(n)
+    if pool is None:
+        pool = _pools[n] = ThreadPoolExecutor(n, thread_name_prefix="gpi-search")
+    results = list(pool.map(lambda r: run(r, _NO_ORDER), parts))
+    status = max(int(res[1]) for res in results)
+    outs = []
+    for i in range(len(results[0])):
+        if i == 1:
+            outs.append(status)
+            continue
+        first = results[0][i]
+        whole = np.empty((B,) + first.shape[1:], first.dtype)
+        for r, res in zip(parts, results):
+            whole[r] = res[i]
+        outs.append(whole)
+    return tuple(outs)
 
 
 _NO_MASK = np.zeros((0, 0), bool)  # "no restriction", as the compiled kernels take it
