@@ -256,6 +256,13 @@ def _steady(src: str | None) -> dict:
     return json.loads(next(x[4:] for x in out.splitlines() if x.startswith("ROW ")))
 
 
+def _median(values) -> float | None:
+    """The median of the figures a tree measured (None where it measures none: a
+    figure an older tree cannot take)."""
+    got = [float(v) for v in values if v is not None]
+    return float(np.median(got)) if got else None
+
+
 def run_engine_bench(sources: list[str | None], rounds: int = 3, log=print) -> dict:
     """One row per source tree (None: the installed code): first act, steady state.
 
@@ -295,7 +302,7 @@ def run_engine_bench(sources: list[str | None], rounds: int = 3, log=print) -> d
             "first_fit_act_s": float(np.median([a + f for a, f in warm])),
             # fit returning to the first act returning, a metric the cache has not seen
             "later_metric_first_act_s": float(np.max([a for a, _ in later])),
-            **{k: float(np.median([r[k] for r in runs[src]])) for k in keys},
+            **{k: _median(r[k] for r in runs[src]) for k in keys},
             "rounds": rounds,
         }
         rows.append(row)
