@@ -528,3 +528,12 @@ def test_a_batch_on_several_threads_gives_the_same_bits(rng):
 def test_n_jobs_must_be_a_count_of_threads(bad):
     with pytest.raises(ValueError, match="n_jobs"):
         GPIPolicy(n_jobs=bad).fit([np.zeros((3, 2)), np.ones((3, 2))])
+
+
+def test_the_engine_bench_keeps_a_row_for_a_tree_without_a_figure():
+    """Before: an older tree without n_jobs gave None for the batch on every core and
+    the median over its rounds failed the whole benchmark."""
+    from gpi.bench.engine import _median
+
+    assert _median([None, None, None]) is None
+    assert _median([3.0, None, 1.0]) == 2.0
