@@ -308,8 +308,8 @@ class GPIRuntime:
             self._prev = np.zeros((n, m))
             self._has_prev = np.zeros(n, dtype=bool)
             # suppression's memory: per env the flat states of its last M queries (−1:
-            # an empty slot), oldest first, and how many of them are filled; it grows
-            # with the queries taken, up to M
+            # an empty slot), a ring, and how many queries it has taken; it grows with
+            # the queries taken, up to M
             self._memory = np.full((n, min(max(1, self.options.suppress_steps), 8), K), -1,
                                    np.int64)  # fmt: skip
             self._remembered = np.zeros(n, dtype=np.int64)
@@ -469,12 +469,18 @@ class GPIRuntime:
         if self._authors_horizon or opt.stall_steps > 0:
             others = max(len(self._followed[b]) + len(stalled[row]) for row, b in enumerate(envs))
         # the memory's filled queries, as wide as the most any of these envs remembers
-        held_queries = int(self._remembered[envs].max()) if opt.suppress_steps > 0 else 0
+        held_queries = 0
+        if opt.suppress_steps > 0:
+            held_queries = min(int(self._remembered[envs].max()), self._memory.shape[1])
         if held_queries or others:
             remembered = held_queries * self._memory.shape[2]
             width = max(1, remembered + others)
-            exclude = np.full((envs.size, width), -1, dtype=np.int64)
-            exclude[:, :remembered] = self._memory[envs, :held_queries].reshape(envs.size, -1)
+            held = self._memory[envs, :held_queries].reshape(envs.size, -1)  # a copy
+            if others:
+                exclude = np.full((envs.size, width), -1, dtype=np.int64)
+                exclude[:, :remembered] = held
+            else:
+                exclude = held
             for row, b in enumerate(envs if others else ()):
                 at = remembered
                 for used in (self._followed[b], stalled[row]):
@@ -530,23 +536,20 @@ class GPIRuntime:
 
     def _remember(self, envs, nearest) -> None:
         """Suppression's memory: `nearest` (B, ≤ K) flat states (−1: none) as each env's
-        newest query; a full memory forgets its oldest."""
-        count = self._remembered[envs]
-        M = self.options.suppress_steps
-        if count.max() == self._memory.shape[1] < M:  # room for twice as many, up to M
-            n, cap, K = self._memory.shape
-            grown = np.full((n, min(M, 2 * cap), K), -1, np.int64)
-            grown[:, :cap] = self._memory
-            self._memory = grown
-        mem = self._memory
-        M = mem.shape[1]
-        full = envs[count == M]
-        if full.size:
-            mem[full, :-1] = mem[full, 1:]
-        at = np.minimum(count, M - 1)
-        mem[envs, at] = -1
-        mem[envs, at, : nearest.shape[1]] = nearest
-        self._remembered[envs] = np.minimum(count + 1, M)
+        newest query, in its ring of the last M (the oldest overwritten); the ring
+        grows with the queries taken, up to M."""
+        taken = self._remembered[envs]
+        cap = self._memory.shape[1]
+        if cap < self.options.suppress_steps and taken.max() >= cap:  # twice as many
+            n, _, K = self._memory.shape
+            grown = np.full((n, min(self.options.suppress_steps, 2 * cap), K), -1, np.int64)
+            grown[:, :cap] = self._memory  # not wrapped yet: it grows before it fills
+            self._memory, cap = grown, grown.shape[1]
+        at = taken % cap
+        if nearest.shape[1] < self._memory.shape[2]:
+            self._memory[envs, at] = -1
+        self._memory[envs, at, : nearest.shape[1]] = nearest
+        self._remembered[envs] = taken + 1
 
     def _commit(self, q: Query, Xq, envs, state_mask, demo_mask, exclude) -> Query:
         """Commitment: per row, the last query's dominant demo p counts `commit_margin`
@@ -592,7 +595,8 @@ class GPIRuntime:
         (not in a stateless batch of states: its rows are no envs)."""
         if q.demo.size == 0 or not self._stateful:
             return
-        top = q.demo[np.arange(len(envs)), np.argmax(q.weight, axis=1)]
+        rows = self._all_envs if len(envs) == self.n_envs else np.arange(len(envs))
+        top = q.demo[rows, q.weight.argmax(1)]
         last = self._dominant[envs]
         self._switches[envs] += (last >= 0) & (top != last)
         self._dominant[envs] = top
