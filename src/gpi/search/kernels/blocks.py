@@ -107,6 +107,169 @@ def push(topd, tope, ntop, K, e, d):
     return ntop
 
 
+@njit(inline="always", cache=True, error_model="numpy")
+def _nearest_states(XT, b, F, bstart, bdemo, NB, child, ends, block, smask, dmask, excl,
+                    use_s, use_d, n_ex, K, PI, PF, tau, vd, vj, touched, topd, tope,
+                    stack_d, stack_i, seen_i, seen_d, sdist):  # fmt: skip
+    """Phase 1 for row b: per-demo nearest states, best first. The pending node of
+    least bound comes off a binary heap and is followed down to a leaf, the nearer
+    child first, the farther one going onto the heap; every node whose bound exceeds
+    τ is skipped, and once the least pending bound does, the search is done. (Depth
+    first opened about 3.5× the leaves on dense data: τ fell late.) Which leaves are
+    visited changes nothing that is returned: every block whose bound is within the
+    final τ is visited either way. Fills vd/vj (and `touched`), the K best in
+    topd/tope, the visited blocks in seen_i/seen_d and their states' distances in
+    sdist; returns (demos touched, K best found, blocks seen, τ)."""
+    nt = 0
+    ntop = 0
+    n_seen = 0
+    stack_d[0] = bound(XT, b, NB, 0, PI, PF)
+    stack_i[0] = 0
+    hs = 1
+    while hs > 0:
+        lb = stack_d[0]
+        node = stack_i[0]
+        if lb * _KEEP > tau:
+            break
+        hs = heap_pop(stack_d, stack_i, hs)
+        while child[node] >= 0:  # descend, leaving the farther child for later
+            c0 = child[node]
+            l0 = bound(XT, b, NB, c0, PI, PF)
+            l1 = bound(XT, b, NB, c0 + 1, PI, PF)
+            if l1 < l0:
+                c0, l0, l1 = c0 + 1, l1, l0
+                c1 = c0 - 1
+            else:
+                c1 = c0 + 1
+            if l1 * _KEEP <= tau:
+                hs = heap_push(stack_d, stack_i, hs, l1, c1)
+            if l0 * _KEEP > tau:
+                node = -1
+                break
+            node = c0
+            lb = l0
+        if node < 0:
+            continue
+        i = -1 - child[node]
+        e = bdemo[i]
+        if use_d and not dmask[b, e]:
+            continue
+        bs = bstart[i]
+        be = min(bs + block, ends[e])
+        seen_i[n_seen] = i
+        seen_d[n_seen] = lb
+        n_seen += 1
+        ex = False
+        for r in range(n_ex):
+            if excl[b, r] >= bs and excl[b, r] < be:
+                ex = True
+        for j in range(bs, be):
+            if use_s and not smask[b, j]:
+                continue
+            if ex:
+                skip = False
+                for r in range(n_ex):
+                    if excl[b, r] == j:
+                        skip = True
+                if skip:
+                    continue
+            d = dist(XT, b, F, j, PI, PF)
+            sdist[(n_seen - 1) * block + (j - bs)] = d
+            if d < vd[e] or (d == vd[e] and j < vj[e]):
+                if vj[e] < 0:
+                    touched[nt] = e
+                    nt += 1
+                vd[e] = d
+                vj[e] = j
+                ntop = push(topd, tope, ntop, K, e, d)
+                if ntop == K:
+                    tau = min(tau, topd[K - 1])
+    return nt, ntop, n_seen, tau
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _curve_candidates(XT, b, F, bstart, bdemo, ends, block, blen, smask, excl, use_s, n_ex,
+                      PI, PF, tau, vd, seen_i, seen_d, n_seen, sdist, cand_j, cand_b):  # fmt: skip
+    """Phase 2's candidates for row b: the segments of the visited blocks whose bound
+    can beat their demo's nearest state and the K-th best (as the exhaustive
+    refinement), in order of bound; returns (count, cand_j, cand_b) (the buffers
+    grow as needed)."""
+    nc = 0
+    for r0 in range(n_seen):
+        if seen_d[r0] * _KEEP > tau:
+            continue
+        i = seen_i[r0]
+        e = bdemo[i]
+        bs = bstart[i]
+        be = min(bs + block, ends[e])
+        for j in range(bs, min(bs + block, ends[e] - 1)):
+            ok = True
+            if use_s and not (smask[b, j] and smask[b, j + 1]):
+                ok = False
+            for r in range(n_ex):
+                if excl[b, r] == j or excl[b, r] == j + 1:
+                    ok = False
+            if not ok:
+                continue
+            dj = sdist[r0 * block + (j - bs)]
+            if j + 1 < be:
+                dj1 = sdist[r0 * block + (j + 1 - bs)]
+            else:  # the next block's first state
+                dj1 = dist(XT, b, F, j + 1, PI, PF)
+            # the block's longest segment first (no length to measure), then
+            # this one's: the first is at most the second, bit for bit
+            bnd = 0.5 * (dj + dj1 - blen[i])
+            if not (bnd < vd[e] and bnd <= tau):
+                continue
+            bnd = 0.5 * (dj + dj1 - seglen(F, j, PI, PF))
+            if not (bnd < vd[e] and bnd <= tau):
+                continue
+            box = segbound(XT, b, F, j, PI, PF)  # the segment's own box: tighter when long
+            if not (box * _KEEP < vd[e] and box * _KEEP <= tau):
+                continue
+            if nc == cand_j.size:
+                cand_j = np.concatenate((cand_j, np.empty(nc, np.int64)))
+                cand_b = np.concatenate((cand_b, np.empty(nc)))
+            # insertion by bound (a handful of candidates)
+            key = max(bnd, box) * _KEEP
+            pos = nc
+            while pos > 0 and cand_b[pos - 1] > key:
+                cand_b[pos] = cand_b[pos - 1]
+                cand_j[pos] = cand_j[pos - 1]
+                pos -= 1
+            cand_b[pos] = key
+            cand_j[pos] = j
+            nc += 1
+    return nc, cand_j, cand_b
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _solve_candidates(XT, b, F, starts, K, PI, PF, nc, cand_j, cand_b, ntop, topd, tope, vd,
+                      cd, ci, cuts, prep):  # fmt: skip
+    """Phase 2's solves for row b: the candidates nearest bound first, until the bound
+    exceeds the K-th best distance on the curves so far (no later segment can enter
+    the K best or move them); updates cd/ci (each demo's best on its curve)."""
+    nk = ntop  # topd/tope hold the K best per-demo nearest states
+    for r in range(nc):
+        if nk == K and cand_b[r] > topd[K - 1]:
+            break
+        j = cand_j[r]
+        e = bdemo_of(j, starts)
+        # an answer above both demo e's best and (K found) the K-th best
+        # changes no output: the solve may stop once it proves that
+        limit = cd[e]
+        if nk == K:
+            limit = min(limit, topd[K - 1])
+        best, best_s = solve(XT, b, F, j, PI, PF, cuts, prep, limit)
+        # strictly better, or an equal segment earlier in the demo
+        # (the exhaustive pass visits segments in order)
+        if best < cd[e] or (best == cd[e] and cd[e] < vd[e] and j + best_s < ci[e]):
+            if best < cd[e]:
+                nk = push(topd, tope, nk, K, e, best)
+            cd[e] = best
+            ci[e] = j + best_s
+
+
 @njit(nogil=True, cache=True, error_model="numpy")
 def search(X, F, bstart, bdemo, NB, child, starts, ends, block, blen,
            smask, dmask, excl, K, curve, out_demo, out_flat, out_dist, PI, PF, n_cuts,
@@ -120,7 +283,10 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block, blen,
     the previous row's answer gives: the K-th largest distance from this row to the
     states nearest that row's κ, each a state of a distinct demo). A bound at or
     above the true one changes nothing that is returned: every block whose box
-    bound is within the final τ is visited either way (see phase 1)."""
+    bound is within the final τ is visited either way (`_nearest_states`).
+
+    Per row: 1. the per-demo nearest states (`_nearest_states`); 2. the curve
+    projection (`_curve_candidates`, `_solve_candidates`); 3. the K best demos."""
     XT = X.T
     B = X.shape[0]
     E = starts.size
@@ -150,9 +316,6 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block, blen,
     prev = -1
     for bi in range(B):
         b = order[bi] if order.size > 0 else bi
-        nt = 0
-        ntop = 0
-        n_seen = 0
         tau = np.inf
         if tau0.size > 0:
             tau = tau0[b]
@@ -164,150 +327,24 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block, blen,
                 j = np.int64(np.rint(out_flat[prev, k]))
                 tau = max(tau, dist(XT, b, F, j, PI, PF))
         prev = b
-        # 1. per-demo nearest states: best first. The pending node of least bound
-        # comes off a binary heap and is followed down to a leaf, the nearer child
-        # first, the farther one going onto the heap; every node whose bound
-        # exceeds τ is skipped, and once the least pending bound does, the search
-        # is done. (Depth first opened about 3.5× the leaves on dense data: τ fell
-        # late.) Which leaves are visited changes nothing that is returned: every
-        # block whose bound is within the final τ is visited either way.
-        stack_d[0] = bound(XT, b, NB, 0, PI, PF)
-        stack_i[0] = 0
-        hs = 1
-        while hs > 0:
-            lb = stack_d[0]
-            node = stack_i[0]
-            if lb * _KEEP > tau:
-                break
-            hs = heap_pop(stack_d, stack_i, hs)
-            while child[node] >= 0:  # descend, leaving the farther child for later
-                c0 = child[node]
-                l0 = bound(XT, b, NB, c0, PI, PF)
-                l1 = bound(XT, b, NB, c0 + 1, PI, PF)
-                if l1 < l0:
-                    c0, l0, l1 = c0 + 1, l1, l0
-                    c1 = c0 - 1
-                else:
-                    c1 = c0 + 1
-                if l1 * _KEEP <= tau:
-                    hs = heap_push(stack_d, stack_i, hs, l1, c1)
-                if l0 * _KEEP > tau:
-                    node = -1
-                    break
-                node = c0
-                lb = l0
-            if node < 0:
-                continue
-            i = -1 - child[node]
-            e = bdemo[i]
-            if use_d and not dmask[b, e]:
-                continue
-            bs = bstart[i]
-            be = min(bs + block, ends[e])
-            seen_i[n_seen] = i
-            seen_d[n_seen] = lb
-            n_seen += 1
-            ex = False
-            for r in range(n_ex):
-                if excl[b, r] >= bs and excl[b, r] < be:
-                    ex = True
-            for j in range(bs, be):
-                if use_s and not smask[b, j]:
-                    continue
-                if ex:
-                    skip = False
-                    for r in range(n_ex):
-                        if excl[b, r] == j:
-                            skip = True
-                    if skip:
-                        continue
-                d = dist(XT, b, F, j, PI, PF)
-                sdist[(n_seen - 1) * block + (j - bs)] = d
-                if d < vd[e] or (d == vd[e] and j < vj[e]):
-                    if vj[e] < 0:
-                        touched[nt] = e
-                        nt += 1
-                    vd[e] = d
-                    vj[e] = j
-                    ntop = push(topd, tope, ntop, K, e, d)
-                    if ntop == K:
-                        tau = min(tau, topd[K - 1])
+        # 1. per-demo nearest states
+        nt, ntop, n_seen, tau = _nearest_states(
+            XT, b, F, bstart, bdemo, NB, child, ends, block, smask, dmask, excl, use_s, use_d,
+            n_ex, K, PI, PF, tau, vd, vj, touched, topd, tope, stack_d, stack_i, seen_i,
+            seen_d, sdist)  # fmt: skip
         found[b] = ntop
         for r in range(nt):
             e = touched[r]
             cd[e] = vd[e]
             ci[e] = vj[e]
-        # 2. the curve projection: segments whose bound can beat their demo's
-        # nearest state and the K-th best (as the exhaustive refinement), in the
-        # blocks visited (every block whose bound is below τ was); then solved
-        # nearest bound first, until the bound exceeds the K-th best distance on
-        # the curves so far (no later segment can enter the K best or move them)
+        # 2. the curve projection, in the blocks visited (every block whose bound is
+        # below τ was)
         if curve:
-            nc = 0
-            for r0 in range(n_seen):
-                if seen_d[r0] * _KEEP > tau:
-                    continue
-                i = seen_i[r0]
-                e = bdemo[i]
-                bs = bstart[i]
-                be = min(bs + block, ends[e])
-                for j in range(bs, min(bs + block, ends[e] - 1)):
-                    ok = True
-                    if use_s and not (smask[b, j] and smask[b, j + 1]):
-                        ok = False
-                    for r in range(n_ex):
-                        if excl[b, r] == j or excl[b, r] == j + 1:
-                            ok = False
-                    if not ok:
-                        continue
-                    dj = sdist[r0 * block + (j - bs)]
-                    if j + 1 < be:
-                        dj1 = sdist[r0 * block + (j + 1 - bs)]
-                    else:  # the next block's first state
-                        dj1 = dist(XT, b, F, j + 1, PI, PF)
-                    # the block's longest segment first (no length to measure), then
-                    # this one's: the first is at most the second, bit for bit
-                    bnd = 0.5 * (dj + dj1 - blen[i])
-                    if not (bnd < vd[e] and bnd <= tau):
-                        continue
-                    bnd = 0.5 * (dj + dj1 - seglen(F, j, PI, PF))
-                    if not (bnd < vd[e] and bnd <= tau):
-                        continue
-                    box = segbound(XT, b, F, j, PI, PF)  # the segment's own box: tighter when long
-                    if not (box * _KEEP < vd[e] and box * _KEEP <= tau):
-                        continue
-                    if nc == cand_j.size:
-                        cand_j = np.concatenate((cand_j, np.empty(nc, np.int64)))
-                        cand_b = np.concatenate((cand_b, np.empty(nc)))
-                    # insertion by bound (a handful of candidates)
-                    key = max(bnd, box) * _KEEP
-                    pos = nc
-                    while pos > 0 and cand_b[pos - 1] > key:
-                        cand_b[pos] = cand_b[pos - 1]
-                        cand_j[pos] = cand_j[pos - 1]
-                        pos -= 1
-                    cand_b[pos] = key
-                    cand_j[pos] = j
-                    nc += 1
-            nk = ntop  # topd/tope hold the K best per-demo nearest states
-            for r in range(nc):
-                if nk == K and cand_b[r] > topd[K - 1]:
-                    break
-                j = cand_j[r]
-                e = bdemo_of(j, starts)
-                # an answer above both demo e's best and (K found) the K-th best
-                # changes no output: the solve may stop once it proves that
-                limit = cd[e]
-                if nk == K:
-                    limit = min(limit, topd[K - 1])
-                best, best_s = solve(XT, b, F, j, PI, PF, cuts, prep, limit)
-                # strictly better, or an equal segment earlier in the demo
-                # (the exhaustive pass visits segments in order)
-                if best < cd[e] or (best == cd[e] and cd[e] < vd[e] and j + best_s < ci[e]):
-                    if best < cd[e]:
-                        nk = push(topd, tope, nk, K, e, best)
-                    cd[e] = best
-                    ci[e] = j + best_s
+            nc, cand_j, cand_b = _curve_candidates(
+                XT, b, F, bstart, bdemo, ends, block, blen, smask, excl, use_s, n_ex, PI, PF,
+                tau, vd, seen_i, seen_d, n_seen, sdist, cand_j, cand_b)  # fmt: skip
+            _solve_candidates(XT, b, F, starts, K, PI, PF, nc, cand_j, cand_b, ntop, topd,
+                              tope, vd, cd, ci, cuts, prep)  # fmt: skip
         # 3. the K best demos (ties to the lower demo index)
         ntop = 0
         for r in range(nt):
