@@ -18,6 +18,110 @@ __all__ = ["act", "compose", "query", "schedule"]
 schedule = njit(inline="always", cache=True, error_model="numpy")(schedule_value)
 
 
+@njit(inline="always", cache=True, error_model="numpy")
+def _weights(dist_, b, K, unit, beta, weighting, weight):
+    """Row b's weights over its K slots: softmax(−β d/unit) (or inverse distance);
+    +inf distances (and empty slots) get weight 0."""
+    shift = np.inf
+    for k in range(K):
+        du = dist_[b, k] / unit
+        if np.isfinite(du) and du < shift:
+            shift = du
+    if not np.isfinite(shift):
+        shift = 0.0
+    total = 0.0
+    for k in range(K):
+        du = dist_[b, k] / unit
+        if not np.isfinite(du):
+            w = 0.0
+        elif weighting == 1:
+            w = 1.0 / (du + INVERSE_DISTANCE_EPS)
+        else:
+            w = np.exp(-beta * (du - shift))
+        weight[b, k] = w
+        total += w
+    for k in range(K):
+        weight[b, k] = weight[b, k] / total
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _slot_flows(X, b, k, demo, flat, dist_, F, A, ends, stop_at_end, unit, l1, l2, weight,
+                point, prog, attr, C, wa, wb, qs, qr, qm, qg, qc, qv, pull):  # fmt: skip
+    """Slot k of row b: the demo's point, its progression λ1·u and attraction λ2·pull
+    (an empty slot: weight 0, no flows)."""
+    ckind, cperiod, cterm, qptr, qidx, pkind, pcoord, pperiod, gain, qpulled = C
+    N = F.shape[1]
+    n = F.shape[0]
+    m = A.shape[1]
+    nq = qptr.size - 1
+    if demo[b, k] < 0:
+        weight[b, k] = 0.0
+        for c in range(point.shape[2]):
+            point[b, k, c] = np.nan
+        for c in range(m):
+            prog[b, k, c] = 0.0
+            attr[b, k, c] = 0.0
+        return
+    fl = flat[b, k]
+    j0 = int(np.floor(fl))
+    s = fl - j0
+    j1 = min(j0 + 1, N - 1) if s > 0 else j0
+    e = demo[b, k]
+    # the demo's tangent is zero at its last state when it stops there
+    t0 = 0.0 if stop_at_end and j0 == ends[e] - 1 else 1.0
+    t1 = 0.0 if stop_at_end and j1 == ends[e] - 1 else 1.0
+    for q in range(nq):  # quaternion terms: slerp with sign alignment
+        wa[q], wb[q], qs[q] = slerp_weights(F, j0, j1, qptr[q], qptr[q + 1], qidx, 0, s)
+    for f in range(n):
+        a = np.float64(F[f, j0])
+        z = np.float64(F[f, j1])
+        if ckind[f] == QUAT:
+            q = cterm[f]
+            p = wa[q] * a + wb[q] * (qs[q] * z)
+        elif ckind[f] == ANGLE:
+            p = a - s * wrap(a - z, cperiod[f])
+        else:
+            p = a + s * (z - a)
+        point[b, k, f] = p
+    # quaternion terms an action drives: the log map from x toward p
+    for q in range(nq):
+        if not qpulled[q]:
+            continue
+        c0, c1 = qptr[q], qptr[q + 1]
+        dot = 0.0
+        for c in range(c0, c1):
+            f = qidx[0, c]
+            dot = X[b, f] * point[b, k, f] if c == c0 else dot + X[b, f] * point[b, k, f]
+        qg[q] = -1.0 if dot < 0 else 1.0
+        qc[q] = min(abs(dot), 1.0)
+        acc = 0.0
+        for c in range(c0, c1):
+            f = qidx[0, c]
+            qv[f] = qg[q] * point[b, k, f] - qc[q] * X[b, f]
+            acc = qv[f] ** 2 if c == c0 else acc + qv[f] ** 2
+        qm[q] = np.sqrt(acc)
+        qr[q] = np.arccos(qc[q])
+    du = dist_[b, k] / unit
+    lam1 = schedule(l1, du)
+    lam2 = schedule(l2, du)
+    for i in range(m):
+        f = pcoord[i]
+        kind = pkind[i]
+        g = gain[i]  # pull in state units -> action units
+        if kind == PULL_QUAT:
+            q = cterm[f]
+            pull[i] = (qr[q] * qv[f] / qm[q] if qm[q] > 1e-12 else 0.0) * g
+        elif kind == PULL_EUCLID:
+            pull[i] = g * (point[b, k, f] - X[b, f])
+        elif kind == PULL_ANGLE:
+            pull[i] = -g * wrap(X[b, f] - point[b, k, f], pperiod[i])
+        else:
+            pull[i] = 0.0
+    for i in range(m):
+        prog[b, k, i] = lam1 * ((1.0 - s) * t0 * A[j0, i] + s * t1 * A[j1, i])
+        attr[b, k, i] = lam2 * pull[i]
+
+
 @njit(nogil=True, cache=True, error_model="numpy")
 def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, weighting, l1, l2,
             weight, point, prog, attr, action, C):  # fmt: skip
@@ -29,10 +133,10 @@ def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, weighting
     coordinates, zero elsewhere and where an action coordinate drives no observed
     one. Slots with demo −1 (fewer demos allowed than K) get weight 0 and zero
     flows. `weighting`: 0 softmax(−β d/unit), 1 inverse distance ∝ 1/(d/unit + ε)
-    (`gpi.flows.WEIGHTINGS`). C is `MetricProgram.compose_arrays`."""
-    ckind, cperiod, cterm, qptr, qidx, pkind, pcoord, pperiod, gain, qpulled = C
+    (`gpi.flows.WEIGHTINGS`). C is `MetricProgram.compose_arrays`. Per row: the
+    weights (`_weights`), each slot's flows (`_slot_flows`), their weighted sum."""
+    qptr = C[3]
     B, K = demo.shape
-    N = F.shape[1]
     n = F.shape[0]
     m = A.shape[1]
     nq = qptr.size - 1
@@ -46,94 +150,11 @@ def compose(X, demo, flat, dist_, F, A, ends, stop_at_end, unit, beta, weighting
     qv = np.empty(n)
     pull = np.empty(m)
     for b in range(B):
-        # w = softmax(−β d/unit); +inf distances (and empty slots) get weight 0
-        shift = np.inf
+        _weights(dist_, b, K, unit, beta, weighting, weight)
         for k in range(K):
-            du = dist_[b, k] / unit
-            if np.isfinite(du) and du < shift:
-                shift = du
-        if not np.isfinite(shift):
-            shift = 0.0
-        total = 0.0
-        for k in range(K):
-            du = dist_[b, k] / unit
-            if not np.isfinite(du):
-                w = 0.0
-            elif weighting == 1:
-                w = 1.0 / (du + INVERSE_DISTANCE_EPS)
-            else:
-                w = np.exp(-beta * (du - shift))
-            weight[b, k] = w
-            total += w
-        for k in range(K):
-            weight[b, k] = weight[b, k] / total
-        for k in range(K):
-            if demo[b, k] < 0:
-                weight[b, k] = 0.0
-                for c in range(point.shape[2]):
-                    point[b, k, c] = np.nan
-                for c in range(m):
-                    prog[b, k, c] = 0.0
-                    attr[b, k, c] = 0.0
-                continue
-            fl = flat[b, k]
-            j0 = int(np.floor(fl))
-            s = fl - j0
-            j1 = min(j0 + 1, N - 1) if s > 0 else j0
-            e = demo[b, k]
-            # the demo's tangent is zero at its last state when it stops there
-            t0 = 0.0 if stop_at_end and j0 == ends[e] - 1 else 1.0
-            t1 = 0.0 if stop_at_end and j1 == ends[e] - 1 else 1.0
-            for q in range(nq):  # quaternion terms: slerp with sign alignment
-                wa[q], wb[q], qs[q] = slerp_weights(F, j0, j1, qptr[q], qptr[q + 1], qidx, 0, s)
-            for f in range(n):
-                a = np.float64(F[f, j0])
-                z = np.float64(F[f, j1])
-                if ckind[f] == QUAT:
-                    q = cterm[f]
-                    p = wa[q] * a + wb[q] * (qs[q] * z)
-                elif ckind[f] == ANGLE:
-                    p = a - s * wrap(a - z, cperiod[f])
-                else:
-                    p = a + s * (z - a)
-                point[b, k, f] = p
-            # quaternion terms an action drives: the log map from x toward p
-            for q in range(nq):
-                if not qpulled[q]:
-                    continue
-                c0, c1 = qptr[q], qptr[q + 1]
-                dot = 0.0
-                for c in range(c0, c1):
-                    f = qidx[0, c]
-                    dot = X[b, f] * point[b, k, f] if c == c0 else dot + X[b, f] * point[b, k, f]
-                qg[q] = -1.0 if dot < 0 else 1.0
-                qc[q] = min(abs(dot), 1.0)
-                acc = 0.0
-                for c in range(c0, c1):
-                    f = qidx[0, c]
-                    qv[f] = qg[q] * point[b, k, f] - qc[q] * X[b, f]
-                    acc = qv[f] ** 2 if c == c0 else acc + qv[f] ** 2
-                qm[q] = np.sqrt(acc)
-                qr[q] = np.arccos(qc[q])
-            du = dist_[b, k] / unit
-            lam1 = schedule(l1, du)
-            lam2 = schedule(l2, du)
-            for i in range(m):
-                f = pcoord[i]
-                kind = pkind[i]
-                g = gain[i]  # pull in state units -> action units
-                if kind == PULL_QUAT:
-                    q = cterm[f]
-                    pull[i] = (qr[q] * qv[f] / qm[q] if qm[q] > 1e-12 else 0.0) * g
-                elif kind == PULL_EUCLID:
-                    pull[i] = g * (point[b, k, f] - X[b, f])
-                elif kind == PULL_ANGLE:
-                    pull[i] = -g * wrap(X[b, f] - point[b, k, f], pperiod[i])
-                else:
-                    pull[i] = 0.0
-            for i in range(m):
-                prog[b, k, i] = lam1 * ((1.0 - s) * t0 * A[j0, i] + s * t1 * A[j1, i])
-                attr[b, k, i] = lam2 * pull[i]
+            _slot_flows(X, b, k, demo, flat, dist_, F, A, ends, stop_at_end, unit, l1, l2,
+                        weight, point, prog, attr, C, wa, wb, qs, qr, qm, qg, qc, qv,
+                        pull)  # fmt: skip
         for i in range(m):
             acc = 0.0
             for k in range(K):
