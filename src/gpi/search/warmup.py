@@ -1,13 +1,17 @@
 """The compiled kernels' one-time compile, out of the user's way.
 
-numba compiles the search kernels the first time a machine uses them (about 45 s
-on two cores) and caches the machine code on disk. `backend="auto"` never waits
-for it: while the kernels are not in the cache, a policy is fitted on the numpy
-path (the same answers to rounding: the fused compiled composition sums in its
-own order, 1e-16 relative; 10–20× slower per act) and the compile runs once in a background process
-(`compile_in_background`, which runs `python -m gpi.warmup`); policies fitted
-after it finishes take the compiled kernels. `gpi warmup` (run by `make install`)
-compiles in the foreground with a progress bar (`gpi.warmup.compile_kernels`).
+numba compiles the search kernels the first time a machine uses them (40–70 s
+per kernel set on two cores) and caches the machine code on disk. A kernel set
+is what one backend compiles for one precision of the demo states
+(`KERNEL_SETS`; the default policy uses "blocks/float32"). `backend="auto"` never
+waits for it: while the set a policy would use is not in the cache, the policy is
+fitted on the numpy path (the same answers to rounding: the fused compiled
+composition sums in its own order, 1e-16 relative; 10–20× slower per act) and
+that set compiles once in a background process (`compile_in_background`, which
+runs `python -m gpi.warmup --set SET`); policies fitted after it finishes take
+the compiled kernels. `gpi warmup` (run by `make install`) compiles in the
+foreground with a progress bar (`gpi.warmup.compile_kernels`), the default set
+unless told others; each set is marked compiled from the present sources.
 
 Measured (this 2-core machine): the numpy path costs 0.15–0.6 ms per act at
 250–25,750 states against 0.012–0.11 ms compiled, so there is no demo-set size
