@@ -467,15 +467,23 @@ def test_a_kernel_set_counts_as_compiled_only_when_marked_from_the_present_sourc
     tmp_path, monkeypatch
 ):
     """Issue 42: "auto" waits for the set a policy uses, not for every set; a set counts
-    as compiled once `gpi warmup` marked it, from the source numba compiled."""
+    as compiled once `gpi warmup` marked it, from the source numba compiled (a change
+    to any kernel source drops the marks with the cache, at the package's import)."""
+    from gpi.search import kernels
+
     compile_kernels(progress=False)  # the default set (from the cache: seconds)
     assert kernel_warmup.kernels_cached("blocks/float32")
-    monkeypatch.setattr(kernel_warmup, "_cache_dir_and_stamp", lambda: (str(tmp_path), "10 20"))
+    monkeypatch.setattr(kernels, "cache_folder", lambda: str(tmp_path))
+    monkeypatch.setattr(kernels, "_sources_stamp", lambda: "10 20")
+    kernels._drop_stale_cache()
     assert not kernel_warmup.kernels_cached("blocks/float32")  # never marked there
     kernel_warmup.mark_compiled("blocks/float32")
     assert kernel_warmup.kernels_cached("blocks/float32")
     assert not kernel_warmup.kernels_cached("blocks/float64")  # another set
-    monkeypatch.setattr(kernel_warmup, "_cache_dir_and_stamp", lambda: (str(tmp_path), "11 20"))
+    kernels._drop_stale_cache()  # the same sources: the mark stays
+    assert kernel_warmup.kernels_cached("blocks/float32")
+    monkeypatch.setattr(kernels, "_sources_stamp", lambda: "11 20")
+    kernels._drop_stale_cache()  # the next import, after a source changed
     assert not kernel_warmup.kernels_cached("blocks/float32")  # the source changed since
     assert kernel_warmup.kernel_set_of("brute", np.dtype("float64")) == "brute/float64"
 
@@ -487,7 +495,7 @@ def test_a_change_to_any_kernel_source_drops_the_cached_kernels(tmp_path, monkey
     machine code in use. The package's stamp of every source drops the cache entries."""
     from gpi.search import kernels
 
-    monkeypatch.setattr(kernels.search._cache, "_cache_path", str(tmp_path))
+    monkeypatch.setattr(kernels, "cache_folder", lambda: str(tmp_path))
     stale = [tmp_path / "blocks.search-110.py311.nbi", tmp_path / "distance.x-1.py311.1.nbc"]
     other = tmp_path / "somebody_else.f-3.py311.nbi"
     for f in (*stale, other):

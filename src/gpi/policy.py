@@ -179,9 +179,10 @@ class GPIPolicy:
         precision: "float32" (default) or "float64": how the one copy of the demo
             states and actions is stored (feature-major). Queries and all
             arithmetic are float64 either way; float32 halves the memory.
-        n_jobs: threads a batch of queries is searched on (the compiled "blocks"
-            backend; -1: every core); the same answers for any number. 1 (default)
-            where worker processes already share the cores.
+        n_jobs: threads `act_batch` and `query` search a batch on (the compiled
+            "blocks" backend; -1: every core; `search` alone runs on one); the same
+            answers for any number. 1 (default) where worker processes already share
+            the cores.
 
     Fitted attributes end in `_`: `demos_`, `metric_`, `distance_unit_`.
     """

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from gpi.cli.paths import input_path
+from gpi.cli.paths import input_path, output_path
 from gpi.control import REFIT_FREE
 from gpi.data.pusht import pusht_zarr_path
 from gpi.eval.harness import check_executor
@@ -52,6 +52,15 @@ def add_executor_arguments(p: argparse.ArgumentParser, workers_default: str) -> 
         default=None,
         help="ray: join the running cluster at this address (e.g. 10.0.0.1:6379, or auto)",
     )
+
+
+def add_run_outputs(p: argparse.ArgumentParser, video: str) -> None:
+    """An evaluation command's outputs and how it runs: --out (results.json), --video
+    (a folder: `video` says what goes in it), the executor options and --quiet."""
+    p.add_argument("--out", default=None, action=output_path(), help="results.json")
+    p.add_argument("--video", default=None, action=output_path("folder"), help=video)
+    add_executor_arguments(p, "1 locally, the CPUs with ray")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def executor_options(args: argparse.Namespace, workers: int | None = None) -> dict:

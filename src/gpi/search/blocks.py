@@ -140,11 +140,7 @@ class BlocksIndex(CompiledIndex, SearchIndex):
         smask, dmask, excl, free = self._restriction_arrays(restriction)
 
         def run(rows, order):  # the search and its composition in one compiled call
-            if rows is None:
-                return self.kernels.query(X, *self._args, smask, dmask, excl, K, self.curve,
-                                          *flows, *self.program, self.n_cuts,
-                                          self.composition, order)  # fmt: skip
-            return self.kernels.query(X[rows], *self._args, _rows_of(smask, rows),
+            return self.kernels.query(_rows_of(X, rows), *self._args, _rows_of(smask, rows),
                                       _rows_of(dmask, rows), _rows_of(excl, rows), K,
                                       self.curve, *flows, *self.program, self.n_cuts,
                                       self.composition, order)  # fmt: skip
@@ -162,7 +158,7 @@ class BlocksIndex(CompiledIndex, SearchIndex):
         K = int(min(k, self.demos.n_episodes))
 
         def run(rows, order):
-            return self.kernels.act(X if rows is None else X[rows], *self._args, K,
+            return self.kernels.act(_rows_of(X, rows), *self._args, K,
                                     self.curve, *flows, *self.program, self.n_cuts,
                                     self.composition, order)  # fmt: skip
 
@@ -177,9 +173,10 @@ _ROWS_PER_THREAD = 64
 _pools: dict[int, ThreadPoolExecutor] = {}
 
 
-def _rows_of(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Rows `rows` of a per-row restriction array (the empty "none" as it is)."""
-    return a if a.shape[0] == 0 else a[rows]
+def _rows_of(a: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
+    """Rows `rows` of a per-row array (all of them for None; an empty "none"
+    restriction as it is)."""
+    return a if rows is None or a.shape[0] == 0 else a[rows]
 
 
 def _in_chunks(run, X: np.ndarray, free: bool, threads: int) -> tuple:
@@ -190,9 +187,9 @@ def _in_chunks(run, X: np.ndarray, free: bool, threads: int) -> tuple:
     above the true one changes nothing returned). The kernels release the GIL."""
     B = X.shape[0]
     n = min(int(threads), B // _ROWS_PER_THREAD)
-    if n <= 1:
-        return run(None, batch_order(X) if free else _NO_ORDER)
     order = batch_order(X) if free else _NO_ORDER
+    if n <= 1:
+        return run(None, order)
     rows = order if order.size else np.arange(B)
     parts = np.array_split(rows, n)
     pool = _pools.get(n)

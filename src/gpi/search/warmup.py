@@ -60,33 +60,26 @@ def kernel_set_of(backend: str, dtype) -> str:
     return f"{backend}/{'float64' if str(dtype) == 'float64' else 'float32'}"
 
 
-def _cache_dir_and_stamp():
-    """numba's cache folder for the kernels and the stamp of their source (what numba
-    itself checks: each file's modification time and size); None where not found."""
+def _marker(kernel_set: str) -> Path | None:
+    """Where `gpi warmup` marks `kernel_set` compiled: numba's cache folder for the
+    kernels, whose entries and marks the kernel package drops when any of its sources
+    changed (`gpi.search.kernels`); None where the folder is not found."""
     from gpi.search import kernels  # numba: an optional dependency
 
-    try:  # numba's cache index of a kernel (a private attribute: best effort)
-        index = kernels.search._cache._cache_file._index_path
-    except AttributeError:
-        return None
-    return os.path.dirname(index), kernels._sources_stamp()
-
-
-def _marker(folder: str, kernel_set: str) -> Path:
-    return Path(folder) / f"gpi-{kernel_set.replace('/', '-')}.compiled"
+    folder = kernels.cache_folder()
+    return None if folder is None else Path(folder) / f"gpi-{kernel_set.replace('/', '-')}.compiled"
 
 
 def kernels_cached(kernel_set: str = DEFAULT_SET) -> bool:
     """Whether numba's cache holds machine code for `kernel_set` (`KERNEL_SETS`): its
-    entry points' cache index files exist and `gpi warmup` marked the set compiled from
-    the present source (best effort: numba's private cache attributes; False where they
-    are not found)."""
+    entry points' cache index files exist and `gpi warmup` marked the set compiled since
+    the kernels' sources last changed (best effort: numba's private cache attributes;
+    False where they are not found)."""
     from gpi.search import kernels  # numba: an optional dependency
 
-    found = _cache_dir_and_stamp()
-    if found is None:
+    marker = _marker(kernel_set)
+    if marker is None:
         return False
-    folder, stamp = found
     for name in _ENTRY_POINTS[kernel_set.split("/")[0]]:
         try:
             index = getattr(kernels, name)._cache._cache_file._index_path
@@ -94,20 +87,16 @@ def kernels_cached(kernel_set: str = DEFAULT_SET) -> bool:
             return False
         if not os.path.exists(index):
             return False
-    try:
-        return _marker(folder, kernel_set).read_text() == stamp
-    except OSError:
-        return False
+    return marker.exists()
 
 
 def mark_compiled(kernel_set: str) -> None:
-    """Record that `kernel_set` is compiled from the present source (after a warmup)."""
-    found = _cache_dir_and_stamp()
-    if found is None:
+    """Record that `kernel_set` is compiled (after a warmup)."""
+    marker = _marker(kernel_set)
+    if marker is None:
         return
-    folder, stamp = found
     try:
-        atomic_write_bytes(_marker(folder, kernel_set), lambda f: f.write(stamp.encode()))
+        atomic_write_bytes(marker, lambda f: f.write(b"compiled\n"))
     except OSError:  # a read-only cache: the next process checks again
         pass
 

@@ -56,7 +56,7 @@ from gpi.search.kernels.exhaustive import nearest, rows
 
 __all__ = ["nearest", "rows", "search", "block_rows", "block_lengths", "compose", "act", "query",
            "solve",
-           "announce_compilation", "source_files", "_PREP"]  # fmt: skip
+           "announce_compilation", "cache_folder", "source_files", "_PREP"]  # fmt: skip
 
 
 def source_files() -> list[str]:
@@ -71,13 +71,22 @@ def _sources_stamp() -> str:
     return " ".join(f"{st.st_mtime_ns}:{st.st_size}" for st in stats)
 
 
+def cache_folder() -> str | None:
+    """numba's cache folder for these kernels (a private attribute: best effort; None
+    where it is not found)."""
+    try:
+        return search._cache._cache_path
+    except AttributeError:
+        return None
+
+
 def _drop_stale_cache() -> None:
     """numba checks a cached kernel against its own file only, but the kernels inline
     functions of the other modules here: when any of these files changed since the
-    cache was written, its entries are removed (numba compiles them afresh)."""
-    try:  # numba's cache folder for this package (a private attribute: best effort)
-        folder = search._cache._cache_path
-    except AttributeError:
+    cache was written, its entries are removed (numba compiles them afresh), and so are
+    `gpi warmup`'s marks of compiled kernel sets (`gpi.search.warmup`)."""
+    folder = cache_folder()
+    if folder is None:
         return
     stamp_file = os.path.join(folder, "gpi-kernel-sources.stamp")
     stamp = _sources_stamp()
@@ -93,7 +102,8 @@ def _drop_stale_cache() -> None:
     except OSError:
         names = []
     for name in names:
-        if name.startswith(modules) and name.endswith((".nbi", ".nbc")):
+        compiled = name.startswith(modules) and name.endswith((".nbi", ".nbc"))
+        if compiled or (name.startswith("gpi-") and name.endswith(".compiled")):
             try:
                 os.unlink(os.path.join(folder, name))
             except OSError:
@@ -116,10 +126,11 @@ def announce_compilation() -> None:
     if _announced or os.environ.get("GPI_QUIET"):
         return
     _announced = True
+    folder = cache_folder()
     try:  # numba's cache index of the largest kernel (a private attribute: best effort)
         index = search._cache._cache_file._index_path
     except AttributeError:
         return
     if not os.path.exists(index):
         print("gpi: compiling the search kernels (once per machine, for every metric; "
-              f"cached by numba in {os.path.dirname(index)})", file=sys.stderr)  # fmt: skip
+              f"cached by numba in {folder})", file=sys.stderr)  # fmt: skip

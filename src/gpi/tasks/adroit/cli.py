@@ -5,14 +5,14 @@ from __future__ import annotations
 import argparse
 
 from gpi.cli.common import (
-    add_executor_arguments,
     add_gpi_options,
+    add_run_outputs,
     add_seed_arguments,
     executor_options,
     require,
     seed_options,
 )
-from gpi.cli.paths import input_path, output_path
+from gpi.cli.paths import input_path
 from gpi.cli.runs import (
     demo_task_spec,
     evaluate_and_write,
@@ -59,15 +59,7 @@ def add_eval_parser(esub) -> None:
         default=None,
         help="weight of the non-joint coordinates in the metric",
     )
-    a.add_argument("--out", default=None, action=output_path(), help="results.json")
-    a.add_argument(
-        "--video",
-        default=None,
-        action=output_path("folder"),
-        help="folder for mp4s of the first two episodes",
-    )
-    add_executor_arguments(a, "1 locally, the CPUs with ray")
-    a.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_run_outputs(a, "folder for mp4s of the first two episodes")
     a.set_defaults(func=_cmd_eval_adroit)
 
 

@@ -5,14 +5,14 @@ from __future__ import annotations
 import argparse
 
 from gpi.cli.common import (
-    add_executor_arguments,
     add_gpi_options,
+    add_run_outputs,
     add_seed_arguments,
     at_least_one,
     executor_options,
     require,
 )
-from gpi.cli.paths import input_path, output_path
+from gpi.cli.paths import input_path
 from gpi.cli.runs import (
     demo_task_spec,
     evaluate_and_write,
@@ -61,15 +61,7 @@ def add_eval_parser(esub) -> None:
     r.add_argument("--embed-weight", dest="embed_weight", type=float, default=None,
                    help="pixels: rad per unit of embedding distance (default: the encoder's "
                    "choice on its validation episodes)")  # fmt: skip
-    r.add_argument("--out", default=None, action=output_path(), help="results.json")
-    r.add_argument(
-        "--video",
-        default=None,
-        action=output_path("folder"),
-        help="folder for an mp4 of the first episode",
-    )
-    add_executor_arguments(r, "1 locally, the CPUs with ray")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_run_outputs(r, "folder for an mp4 of the first episode")
     r.set_defaults(func=_cmd_eval_aloha)
 
 

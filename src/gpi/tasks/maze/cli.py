@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 
 from gpi.cli.common import (
-    add_executor_arguments,
+    add_run_outputs,
     add_seed_arguments,
     executor_options,
     require,
     seed_options,
 )
-from gpi.cli.paths import input_path, output_path
+from gpi.cli.paths import input_path
 from gpi.cli.runs import (
     evaluate_or_record,
     record_after,
@@ -39,15 +39,7 @@ def add_eval_parser(esub) -> None:
     m.add_argument(
         "--follow", default="gpi", choices=["gpi", "replay"], help="closed loop or open-loop replay"
     )
-    m.add_argument("--out", default=None, action=output_path(), help="results.json")
-    m.add_argument(
-        "--video",
-        default=None,
-        action=output_path("folder"),
-        help="folder for the figure and mp4s of the first four pairs",
-    )
-    add_executor_arguments(m, "1 locally, the CPUs with ray")
-    m.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_run_outputs(m, "folder for the figure and mp4s of the first four pairs")
     m.set_defaults(func=_cmd_eval_maze)
 
 

@@ -5,14 +5,14 @@ from __future__ import annotations
 import argparse
 
 from gpi.cli.common import (
-    add_executor_arguments,
     add_gpi_options,
+    add_run_outputs,
     add_seed_arguments,
     at_least_one,
     executor_options,
     require,
 )
-from gpi.cli.paths import input_path, output_path
+from gpi.cli.paths import input_path
 from gpi.cli.runs import (
     demo_task_spec,
     evaluate_and_write,
@@ -84,15 +84,7 @@ def add_eval_parser(esub) -> None:
         help="the object-to-eef quaternion in the metric: as a vector (chord), by the rotation "
         "geodesic (sign-blind), or left out",
     )  # fmt: skip
-    r.add_argument("--out", default=None, action=output_path(), help="results.json")
-    r.add_argument(
-        "--video",
-        default=None,
-        action=output_path("folder"),
-        help="folder for an mp4 of the first episode",
-    )
-    add_executor_arguments(r, "1 locally, the CPUs with ray")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_run_outputs(r, "folder for an mp4 of the first episode")
     r.set_defaults(func=_cmd_eval_robomimic)
 
 
