@@ -147,10 +147,16 @@ class Adapter:
     def features(self, obs: np.ndarray) -> np.ndarray:
         return np.asarray(obs, dtype=np.float64)
 
+    @property
+    def draws_world_points(self) -> bool:
+        """Whether `world_point` gives points (videos draw them; the runtime then keeps
+        each query's neighbours)."""
+        return type(self).world_point is not Adapter.world_point
+
     def curves(self, obs_row: np.ndarray, policy: GPIPolicy, rows: np.ndarray) -> dict:
         states = np.asarray(policy.demos_.states[rows], np.float64)
         out = {}
-        if type(self).world_point is not Adapter.world_point:
+        if self.draws_world_points:
             out["world"] = np.stack([self.world_point(obs_row, x) for x in states])
         coords = self.curve_coords
         if coords is None:
@@ -202,7 +208,7 @@ class GPIController(ControllerBase):
             options,
             n_envs=self.n_envs,
             action_frame=smooth_frame,
-            keep_query=adapter.needs_query or type(adapter).world_point is not Adapter.world_point,
+            keep_query=adapter.needs_query or adapter.draws_world_points,
             any_batch=True,  # a batch of states, where the options keep nothing per env
             record=recording,
         )
@@ -392,8 +398,16 @@ GPI_NAMES = frozenset(f.name for f in fields(GPIParams)) | frozenset(
 # the next call; the runtime's options are the controller's): a saved policy takes
 # these from the command line; the rest (metric and its weights, frame, projection,
 # backend, stationary runs, the demos) are fixed by the fit
-POLICY_REFIT_FREE = ("k", "beta", "lambda1", "lambda2", "weighting", "composition",
-                     "mode_agreement", "stop_at_end")  # its own (fmt: skip)
+POLICY_REFIT_FREE = (
+    "k",
+    "beta",
+    "lambda1",
+    "lambda2",
+    "weighting",
+    "composition",
+    "mode_agreement",
+    "stop_at_end",
+)  # its own (fmt: skip)
 REFIT_FREE = frozenset(POLICY_REFIT_FREE) | frozenset(f.name for f in fields(RuntimeOptions))
 
 

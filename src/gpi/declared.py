@@ -67,6 +67,8 @@ __all__ = [
     "fit_episodes",
     "load",
     "load_declared",
+    "chain_objects",
+    "mujoco_chain_arguments",
     "read_declaration",
     "controller_of",
     "read_dataset",
@@ -216,6 +218,52 @@ def read_state(spec: TaskSpec, arrays: dict, side: str = "data", layout: Layout 
     return np.ascontiguousarray(np.concatenate(cols, axis=1))
 
 
+def _slice_of(idx: np.ndarray):
+    """`idx` as a slice where its coordinates are contiguous and increasing, else as
+    it is."""
+    idx = np.asarray(idx, np.intp)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
+
+def _is_slice(idx, start: int, stop: int) -> bool:
+    return isinstance(idx, slice) and idx == slice(start, stop)
+
+
+def chain_objects(spec: TaskSpec) -> list[str]:
+    """The objects `spec.frame.kinematics`' chains approach, in state order."""
+    k = spec.frame.kinematics
+    return [p.name for p in spec.state if any(c.object == p.name for c in k.chain)]
+
+
+def mujoco_chain_arguments(spec: TaskSpec, layout: Layout) -> dict:
+    """`gpi.kinematics.MujocoChains`' arguments for the chains `spec.frame.kinematics`
+    declares, as coordinates of the raw state `layout`."""
+    k = spec.frame.kinematics
+    if k is None:
+        raise SpecError("frame.kinematics: the declaration has none")
+    chains = []
+    for c in k.chain:
+        idx = layout.idx(c.part)
+        if idx.size != len(c.joints):
+            raise SpecError(f"frame.kinematics.chain[{c.part}].joints: {len(c.joints)} "
+                            f"joint names for the part's {idx.size} coordinates")  # fmt: skip
+        grip = None
+        if c.gripper is not None:
+            g = layout.idx(c.gripper)
+            if g.size != 1:
+                raise SpecError(f"frame.kinematics.chain[{c.part}].gripper: {c.gripper!r} "
+                                f"has {g.size} coordinates, expected 1")  # fmt: skip
+            grip = int(g[0])
+        chains.append(Chain(c.joints, tuple(int(i) for i in idx), c.site, grip, c.fingers,
+                            c.finger_closed, c.finger_open, c.finger_geoms))  # fmt: skip
+    objects = [(k.bodies[o], int(layout.idx(o)[0])) for o in chain_objects(spec)]
+    return {"mjcf": k.mjcf, "chains": chains, "objects": objects, "damping": k.damping,
+            "iterations": k.iterations, "rotation_length": k.rotation_length,
+            "max_step": k.max_step}  # fmt: skip
+
+
 def _with_transform(part, transform):
     return part if part.transform == transform else replace(part, transform=transform)
 
@@ -320,8 +368,10 @@ class DeclaredAdapter(Adapter):
         self.object_frame = f.kind == "object" and f.distance and self.kinematic is None
         # the attraction alone in the object's frame, hold phases included (robomimic's)
         self.attraction_frame = f.kind == "object" and not f.distance and self.kinematic is None
-        self.needs_query = (bool(self.pose_parts) or self.attraction_frame
-                            or self.kinematic is not None)  # fmt: skip
+        # env_action composes pulls from the runtime's last query
+        self._composes_pulls = (bool(self.pose_parts) or self.attraction_frame
+                                or self.kinematic is not None)  # fmt: skip
+        self.needs_query = self._composes_pulls
         self.hold_ = None
         if f.kind == "object" and self.kinematic is None:
             robot = spec.part(f.robot)
@@ -353,33 +403,49 @@ class DeclaredAdapter(Adapter):
             if b is not None and b.size != self.actuated.size:
                 raise SpecError(f"action.{name}: {b.size} bounds for {self.actuated.size} "
                                 "action coordinates")  # fmt: skip
+        self._fast_paths()
+
+    def _fast_paths(self) -> None:
+        """What every step indexes, as slices where the coordinates are contiguous (a
+        slice reads faster than a list of indices: the same values), and the columns of
+        an array observation that give the raw state where one array holds every part
+        untransformed (`observe` then takes them in one gather)."""
+        m = self.actuated.size
+        self._driven_at = _slice_of(np.flatnonzero(self.driven))
+        self._driven_cols = _slice_of(self.actuated[self.driven])
+        self._all_driven = _is_slice(self._driven_at, 0, m)  # the action is the driven parts'
+        if self.object_frame:
+            self._robot_s, self._robot_u_s = _slice_of(self.robot), _slice_of(self.robot_u)
+            self._obj_s = _slice_of(self.obj)
+            self._robot_is_action = _is_slice(self._robot_u_s, 0, m)
+        self._gather = None
+        if self.side != "env":
+            return
+        try:
+            key = self._array_key()
+        except ValueError:
+            return
+        cols: list[int] = []
+        for p in self.spec.state:
+            same = p.obs_key is None
+            index = p.obs_index if p.obs_index is not None or not same else p.index
+            transform = (p.obs_transform if p.obs_transform is not None or not same
+                         else p.transform)  # fmt: skip
+            if (_obs_key(self.spec, p) != key or transform is not None or index is None
+                    or len(index) != len(self.layout.idx(p.name))):  # fmt: skip
+                return
+            cols += list(index)
+        self._gather = np.asarray(cols, np.intp)
+        self._gather_min_width = int(self._gather.max()) + 1
 
     def _kinematic_frame(self, f):
         """The declared chains on their MJCF model, as raw-state coordinates."""
-        k, layout = f.kinematics, self.layout
-        objects = [p.name for p in self.spec.state if any(c.object == p.name for c in k.chain)]
-        chains = []
-        for c in k.chain:
-            idx = layout.idx(c.part)
-            if idx.size != len(c.joints):
-                raise SpecError(f"frame.kinematics.chain[{c.part}].joints: {len(c.joints)} "
-                                f"joint names for the part's {idx.size} coordinates")  # fmt: skip
-            grip = None
-            if c.gripper is not None:
-                g = layout.idx(c.gripper)
-                if g.size != 1:
-                    raise SpecError(f"frame.kinematics.chain[{c.part}].gripper: {c.gripper!r} "
-                                    f"has {g.size} coordinates, expected 1")  # fmt: skip
-                grip = int(g[0])
-            chains.append(Chain(c.joints, tuple(int(i) for i in idx), c.site, grip, c.fingers,
-                                c.finger_closed, c.finger_open, c.finger_geoms))  # fmt: skip
+        k = f.kinematics
         try:
-            kin = MujocoChains(k.mjcf, chains,
-                               [(k.bodies[o], int(layout.idx(o)[0])) for o in objects],
-                               damping=k.damping, iterations=k.iterations,
-                               rotation_length=k.rotation_length, max_step=k.max_step)  # fmt: skip
+            kin = MujocoChains(**mujoco_chain_arguments(self.spec, self.layout))
         except ValueError as e:
             raise SpecError(str(e)) from None
+        objects = chain_objects(self.spec)
         return KinematicFrame(kin, [objects.index(c.object) for c in k.chain], f.kind,
                               self.spec.gpi, close_below=k.close_below,
                               hold_radius=k.hold_radius)  # fmt: skip
@@ -399,6 +465,12 @@ class DeclaredAdapter(Adapter):
         return 1 if np.ndim(obs) <= 1 else len(obs)
 
     def observe(self, obs) -> tuple[np.ndarray, bool]:
+        if (self._gather is not None and isinstance(obs, np.ndarray) and obs.dtype.kind == "f"
+                and obs.ndim in (1, 2) and obs.shape[-1] >= self._gather_min_width):  # fmt: skip
+            # every part's columns of the one array: read_state's values, in one gather
+            single = obs.ndim == 1
+            X = (obs[None] if single else obs)[:, self._gather]
+            return X.astype(np.float64, copy=False), single
         if isinstance(obs, dict):
             arrays = obs
             key = self._first_key(arrays)
@@ -474,13 +546,17 @@ class DeclaredAdapter(Adapter):
             self.hold_[a:b] = hold_phases(closed[a:b], near[a:b])
 
     def _pose_pulls(self, runtime, u: np.ndarray) -> np.ndarray:
-        """u with the pulls composed from the runtime's last query (the same K
-        neighbours and weights): each driven pose's rotation toward κ's orientation
-        (axis-angle / rotation_scale), and in an attraction-only object frame the
-        robot position's pull: κ's position relative to κ's object placed at this
-        object while κ approaches it, onto κ's object position while κ holds it
-        (/ position_scale)."""
-        q, X = runtime.last_query, runtime.last_input
+        """u with the pulls composed from the runtime's last query (`compose_pulls`)."""
+        return self.compose_pulls(runtime.last_input, u, runtime.last_query,
+                                  runtime.policy.demos_)  # fmt: skip
+
+    def compose_pulls(self, X: np.ndarray, u: np.ndarray, q, demos) -> np.ndarray:
+        """u (B, m) with the pulls composed from query `q` at states X (the same K
+        neighbours and weights; `demos`: the policy's): each driven pose's rotation
+        toward κ's orientation (axis-angle / rotation_scale), and in an
+        attraction-only object frame the robot position's pull: κ's position relative
+        to κ's object placed at this object while κ approaches it, onto κ's object
+        position while κ holds it (/ position_scale)."""
         a = self.spec.action
         lam2 = self.spec.gpi.lambda2
         action = np.array(u, dtype=np.float64, copy=True)
@@ -494,8 +570,7 @@ class DeclaredAdapter(Adapter):
             p, o = X[:, None, self.robot], X[:, None, obj]
             pull = to_frame(o_k, None, p_k) - to_frame(o, None, p)
             if self.hold_ is not None:
-                d = runtime.policy.demos_
-                flat = np.rint(d.starts[q.demo] + q.index).astype(np.int64)  # κ's state
+                flat = np.rint(demos.starts[q.demo] + q.index).astype(np.int64)  # κ's state
                 h = self.hold_[flat][..., None]
                 pull = (1.0 - h) * pull + h * (o_k - o)
             pull = pull / a.position_scale
@@ -504,7 +579,7 @@ class DeclaredAdapter(Adapter):
 
     # the frame
     def _pose(self, X):
-        o = X[..., self.obj]
+        o = X[..., self._obj_s]
         if self.obj_kind == "pose2d":
             return o[..., 0:2], o[..., 2]
         if self.obj_kind == "pose3d":
@@ -522,11 +597,11 @@ class DeclaredAdapter(Adapter):
             return X.copy()
         out = X.copy()
         origin, rot = self._pose(X)
-        robot = X[..., self.robot]
+        robot = X[..., self._robot_s]
         if self.obj_kind == "pose2d":
-            out[..., self.robot] = se2_to_frame(origin, rot, robot)
+            out[..., self._robot_s] = se2_to_frame(origin, rot, robot)
         else:
-            out[..., self.robot] = to_frame(origin, rot, robot)
+            out[..., self._robot_s] = to_frame(origin, rot, robot)
         return out
 
     def _turn(self, X, v, inverse: bool) -> np.ndarray:
@@ -534,12 +609,14 @@ class DeclaredAdapter(Adapter):
         if not self.object_frame or self.obj_kind == "position":
             return v
         _, rot = self._pose(X)
+        if self._robot_is_action and self.obj_kind == "pose2d":  # the whole action turns
+            return rotate(-rot if inverse else rot, v)
         out = np.array(v, dtype=np.float64, copy=True)
-        r = v[..., self.robot_u]
+        r = v[..., self._robot_u_s]
         if self.obj_kind == "pose2d":
-            out[..., self.robot_u] = rotate(-rot if inverse else rot, r)
+            out[..., self._robot_u_s] = rotate(-rot if inverse else rot, r)
         else:
-            out[..., self.robot_u] = (to_frame if inverse else from_frame)(0.0, rot, r)
+            out[..., self._robot_u_s] = (to_frame if inverse else from_frame)(0.0, rot, r)
         return out
 
     def velocities(self, X: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -558,15 +635,23 @@ class DeclaredAdapter(Adapter):
 
     def env_action(self, X: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
         X = np.asarray(X, dtype=np.float64)
-        if self.needs_query:
+        if self._composes_pulls:
             u = self._pose_pulls(runtime, u)
-        w = self._turn(X, np.asarray(u, np.float64), inverse=False)
+        u = np.asarray(u, np.float64)
+        w = self._turn(X, u, inverse=False)
         if self.spec.action.kind == "target":
-            w = w.copy()
-            w[..., self.driven] = X[..., self.actuated[self.driven]] + w[..., self.driven]
+            if self._all_driven:
+                w = X[..., self._driven_cols] + w
+            else:
+                if w is u:  # not turned: u is the runtime's
+                    w = w.copy()
+                at = self._driven_at
+                w[..., at] = X[..., self._driven_cols] + w[..., at]
         if self.kinematic is not None:  # the chains' joints from their sites' motion (IK)
             cols = self.actuated[self.driven]
             w[:, self.driven] = self.kinematic.solve(X, cols, w[:, self.driven], runtime)
+        if self.low is not None and self.high is not None:
+            return np.minimum(np.maximum(w, self.low), self.high)  # np.clip's values, faster
         if self.low is not None or self.high is not None:
             w = np.clip(w, self.low, self.high)
         return w
@@ -579,9 +664,17 @@ class DeclaredAdapter(Adapter):
     def from_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
         return self._turn(features, u, inverse=True)
 
+    @property
+    def draws_world_points(self) -> bool:
+        """A robot part of 2 or 3 coordinates: its points are drawn."""
+        return 2 <= len(self._drawn_robot()) <= 3
+
+    def _drawn_robot(self) -> np.ndarray:
+        return self.robot if self.object_frame else self.actuated[self.driven]
+
     def world_point(self, X_row: np.ndarray, point: np.ndarray) -> np.ndarray | None:
         """A demo point's robot position in the env's coordinates (at state X_row)."""
-        robot = self.robot if self.object_frame else self.actuated[self.driven]
+        robot = self._drawn_robot()
         if not 2 <= len(robot) <= 3:
             return None
         p = np.asarray(point, np.float64)[robot]

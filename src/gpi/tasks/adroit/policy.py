@@ -3,18 +3,29 @@ per-task presets, and `AdroitGPI` (fit on demonstrations, act on observations)."
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+from importlib import resources
 
 import numpy as np
 
-from gpi.control import Adapter, GPIController, GPIParams, TaskConfig
+from gpi.control import GPIController, GPIParams, TaskConfig
 from gpi.data.types import DemoSet
+from gpi.declared import DeclaredAdapter, Layout
 from gpi.metrics import Euclidean, StateMetric, Term
 from gpi.policy import GPIPolicy
+from gpi.spec import TaskSpec
 from gpi.tasks.adroit.env import _check_task, action_ranges
 from gpi.tasks.adroit.generate import adroit_task_of
 
-__all__ = ["ADROIT_JOINTS", "ADROIT_PRESETS", "AdroitAdapter", "AdroitConfig", "AdroitGPI"]
+__all__ = [
+    "ADROIT_JOINTS",
+    "ADROIT_PRESETS",
+    "AdroitConfig",
+    "AdroitGPI",
+    "adroit_adapter",
+    "adroit_declaration",
+]
 
 # The observation coordinate of each actuator's joint, actuator by actuator, read off the
 # envs' `_get_obs` (gymnasium-robotics 1.4, adroit_*.py) and the models' actuator → joint
@@ -70,26 +81,26 @@ ADROIT_PRESETS: dict[str, AdroitConfig] = {
 }
 
 
-class AdroitAdapter(Adapter):
-    """Observations standardised on the demos (mean, scale) in; actions clipped to
-    the env's [−1, 1] out."""
+@functools.cache
+def adroit_declaration(task: str) -> TaskSpec:
+    """The task's declaration (`<task>.toml` of this package), read once."""
+    _check_task(task)
+    with resources.as_file(resources.files("gpi.tasks.adroit").joinpath(f"{task}.toml")) as f:
+        return TaskSpec.from_toml(f)
 
-    def __init__(self, task: str, mean: np.ndarray, scale: np.ndarray):
-        self.task, self.mean, self.scale = task, mean, scale
 
-    def features(self, obs: np.ndarray) -> np.ndarray:
-        return (np.asarray(obs, dtype=np.float64) - self.mean) / self.scale
-
-    def env_action(self, obs: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
-        return np.clip(u, -1.0, 1.0)
-
-    def to_dict(self) -> dict:
-        return {"adroit_task": self.task}
+def adroit_adapter(task: str, mean: np.ndarray, scale: np.ndarray) -> DeclaredAdapter:
+    """The task's declaration as the controller's adapter: observations standardised on
+    the demos (mean, scale) in, actions clipped to the env's [−1, 1] out."""
+    spec = adroit_declaration(task)
+    layout = Layout.of(spec, {p.name: len(p.index) for p in spec.state})
+    return DeclaredAdapter(spec, layout, standard=(mean, scale))
 
 
 class AdroitGPI(GPIController):
     """GPI for one Adroit task: `fit(demos)` (a DemoSet of the task's episodes), then
-    `act(obs)` → action in [−1, 1] (GPI's controller with `AdroitAdapter`)."""
+    `act(obs)` → action in [−1, 1] (GPI's controller with the task's declaration as its
+    adapter, `adroit_adapter`)."""
 
     def __init__(self, task: str, config: AdroitConfig | None = None):
         super().__init__()
@@ -143,7 +154,7 @@ class AdroitGPI(GPIController):
         return self
 
     def _bind(self) -> None:
-        adapter = AdroitAdapter(self.task, self.mean_, self.scale_)
+        adapter = adroit_adapter(self.task, self.mean_, self.scale_)
         self.bind(self.policy_, adapter, self.config.gpi.runtime)
 
     def standardise(self, obs: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ environment terms: they rank demos, attraction never acts on them.
 
 Frames (`AlohaConfig.frame`, `gpi.frames`): "object" (the presets) composes each
 gripper's motion in the frame of the object its arm approaches and maps it to
-joint targets through the env's own kinematics (`AlohaFrameAdapter`); "world" the
+joint targets through the env's own kinematics (`AlohaAdapter`); "world" the
 same in world coordinates; "joints" is GPI on the joint targets, below.
 
 The env takes absolute joint targets. GPI's velocity form on the joints: the
@@ -36,14 +36,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gpi.control import Adapter, GPIController, GPIParams, TaskConfig
+from gpi.control import GPIController, GPIParams, TaskConfig
+from gpi.declared import DeclaredAdapter
 from gpi.encoders.aloha_action import AlohaActionEncoder, read_embedding_database
 from gpi.frames import frame_name
 from gpi.io import write_json
-from gpi.kinematics import KinematicFrame
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
+from gpi.tasks.aloha.declaration import aloha_declaration, declared_layout
 from gpi.tasks.aloha.env import check_task
-from gpi.tasks.aloha.kinematics import ARM_OBJECT, AlohaKinematics
+from gpi.tasks.aloha.kinematics import AlohaKinematics
 from gpi.training import read_checkpoint
 
 __all__ = [
@@ -93,7 +94,7 @@ class AlohaConfig(TaskConfig):
     object_rot_weight: float = 0.1  # rad per rad of object rotation
     embed_weight: float = 1.0  # pixels: rad per unit of embedding distance (rad, like joints)
     # "object": the grippers' motion composed in the approached object's frame and
-    # mapped to joints by IK (`AlohaFrameAdapter`); "world": the same in world
+    # mapped to joints by IK (`AlohaAdapter`); "world": the same in world
     # coordinates; "joints": GPI on the joint targets themselves (`AlohaAdapter`; the
     # class default, the policy the joint sweeps tuned; the state presets use "object")
     frame: str = "joints"
@@ -178,20 +179,33 @@ def aloha_metric(task: str, cfg: AlohaConfig, obs: str = "state"):
     return StateMetric(terms, dim)
 
 
-class AlohaAdapter(Adapter):
-    """ALOHA's part of GPI's controller in the "joints" frame: the state as it is; the
-    env command is the joints plus the runtime's offset, q + u (absolute joint targets)."""
+class AlohaAdapter(DeclaredAdapter):
+    """ALOHA's part of GPI's controller: the task's declaration (`aloha_declaration`)
+    acting in `frame`. "joints": the state as it is, the env command the joints plus
+    the runtime's offset, q + u (absolute joint targets); "object" (or "world"): each
+    gripper's motion composed in the frame of the object its arm approaches (the
+    identity while it holds it) and mapped to the arm's joint targets by damped least
+    squares (`gpi.kinematics.KinematicFrame` on the declared chains), the grippers
+    taking the runtime's command, as in the joint frame."""
 
-    def __init__(self, task: str, obs: str):
-        self.task, self.obs = task, obs
+    def __init__(self, task: str, obs: str = "state", frame: str = "joints",
+                 params: GPIParams | None = None):  # fmt: skip
+        spec = aloha_declaration(task, obs, frame, params)
+        super().__init__(spec, declared_layout(spec))
+        self.task, self.obs, self.frame = task, obs, frame
+        self.P = self.hold = None
 
-    def env_action(self, obs: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
-        return np.asarray(obs, np.float64)[:, :N_JOINTS] + u
+    def prepare(self, policy) -> None:
+        """The per-demo-state tables the composition reads (`KinematicFrame.prepare`):
+        grasp points `P` and hold phases `hold`."""
+        super().prepare(policy)
+        if self.kinematic is not None:
+            self.P, self.hold = self.kinematic.P, self.kinematic.hold
 
     def curves(self, obs_row: np.ndarray, policy, rows: np.ndarray) -> dict:
         """The demo's two grasp points (forward kinematics of its joints), in the world;
-        per demo, computed once (the frame adapter has them from `prepare`)."""
-        if getattr(self, "P", None) is not None:
+        per demo, computed once (the object and world frames have them from `prepare`)."""
+        if self.P is not None:
             P = self.P[rows]
         else:
             cache = self.__dict__.setdefault("_curves", {})
@@ -206,38 +220,8 @@ class AlohaAdapter(Adapter):
         return {"left_grasp": P[:, 0], "right_grasp": P[:, 1]}
 
     def to_dict(self) -> dict:
-        return {"aloha_task": self.task, "obs": self.obs}
-
-
-class AlohaFrameAdapter(AlohaAdapter):
-    """ALOHA in the "object" (or "world") frame, through the arms' kinematics: each
-    gripper's motion composed in the frame of the object its arm approaches (the
-    identity while it holds it) and mapped to the arm's joint targets by damped least
-    squares (`gpi.kinematics.KinematicFrame` on `AlohaKinematics`); the grippers take
-    the runtime's command, as in the joint frame."""
-
-    needs_query = True
-
-    def __init__(self, task: str, obs: str, frame: str, params: GPIParams):
-        super().__init__(task, obs)
-        self.frame = frame
-        self.kin = AlohaKinematics(task)
-        # λ1, λ2: GPI's, not copies
-        self.composer = KinematicFrame(self.kin, ARM_OBJECT[task], frame, params)
-
-    def prepare(self, policy) -> None:
-        """The per-demo-state tables the composition reads (`KinematicFrame.prepare`)."""
-        d = policy.demos_
-        self.composer.prepare(d.states, d.actions, np.arange(N_JOINTS), d.starts, d.ends)
-        self.P, self.hold = self.composer.P, self.composer.hold
-
-    def env_action(self, obs: np.ndarray, u: np.ndarray, runtime) -> np.ndarray:
-        X = np.asarray(obs, np.float64)
-        # grippers, and the IK's start: the joint-frame command
-        return self.composer.solve(X, np.arange(N_JOINTS), X[:, :N_JOINTS] + u, runtime)
-
-    def to_dict(self) -> dict:
-        return {**super().to_dict(), "frame": self.frame}
+        out = {"aloha_task": self.task, "obs": self.obs}
+        return out if self.frame == "joints" else {**out, "frame": self.frame}
 
 
 class AlohaGPI(GPIController):
@@ -272,11 +256,8 @@ class AlohaGPI(GPIController):
         metric = aloha_metric(self.task, cfg, self.obs)
         policy = cfg.gpi.policy(metric, list(range(N_JOINTS))).fit(states, offsets)
         self.n_demos_ = len(states)
-        if cfg.frame == "joints":
-            adapter = AlohaAdapter(self.task, self.obs)
-        else:
-            adapter = AlohaFrameAdapter(self.task, self.obs, cfg.frame, cfg.gpi)
-            adapter.prepare(policy)
+        adapter = AlohaAdapter(self.task, self.obs, cfg.frame, cfg.gpi)
+        adapter.prepare(policy)
         self.bind(policy, adapter, cfg.gpi.runtime)
         return self
 

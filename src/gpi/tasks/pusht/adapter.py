@@ -1,18 +1,24 @@
 """PushT features, frames and action units between gym-pusht and the core (see the package doc).
 
-The block frame is `gpi.frames`' SE(2) object frame: the pusher approaches the block
+The adapter is PushT's declaration (spec.toml) acting: the block frame is the declared
+SE(2) object frame (`gpi.declared.DeclaredAdapter`): the pusher approaches the block
 for the whole demo (it never grasps), so every demo state is in the block's frame."""
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+from importlib import resources
+
 import numpy as np
 
-from gpi.control import Adapter
+from gpi.declared import DeclaredAdapter, Layout
 from gpi.flows import compose
 from gpi.frames import frame_name, rotate, se2_from_frame, se2_to_frame
 from gpi.metrics import Angle, Euclidean, StateMetric, Term
+from gpi.spec import FrameDecl, Part, TaskSpec
 
-__all__ = ["WORKSPACE", "FRAMES", "rotate", "pusht_metric", "PushTAdapter"]
+__all__ = ["WORKSPACE", "FRAMES", "rotate", "pusht_metric", "pusht_declaration", "PushTAdapter"]
 
 WORKSPACE = 512.0
 # "object": the agent in the block frame (appendix C.1's relative frame); "world": the
@@ -35,39 +41,68 @@ def pusht_metric(w_agent: float = 1.0, w_block: float = 1.0, w_angle: float = 1.
     )
 
 
-class PushTAdapter(Adapter):
-    """Converts env states and actions to GPI features and velocities, and back."""
+@functools.cache
+def _declaration() -> TaskSpec:
+    """The package's PushT declaration (spec.toml), read once."""
+    with resources.as_file(resources.files("gpi.tasks.pusht").joinpath("spec.toml")) as f:
+        return TaskSpec.from_toml(f)
 
-    def __init__(self, frame: str = "object"):
+
+def pusht_declaration(frame: str = "object", state_dim: int = 5) -> TaskSpec:
+    """PushT's declaration in `frame` (one of FRAMES; relative-action reads the world
+    state), for states [agent(2), block(3)] or, `state_dim` ≠ 5, [agent(2), a latent
+    of state_dim − 2] (the pixel policies': no block pose, so the world frame)."""
+    frame = frame_name(frame, FRAMES)
+    spec = _declaration()
+    changes = {}
+    if frame != "object":
+        changes["frame"] = FrameDecl(kind="world")
+    if state_dim != 5:
+        if frame == "object":
+            raise ValueError(f"frame: states of {state_dim} coordinates hold no block pose "
+                             "(a latent policy's); expected 'world'")  # fmt: skip
+        agent = spec.part("agent")
+        latent = Part(name="latent", key=agent.key, kind="vector",
+                      index=tuple(range(2, int(state_dim))))  # fmt: skip
+        changes["state"] = (agent, latent)
+        changes["metric"] = ()
+    return dataclasses.replace(spec, **changes) if changes else spec
+
+
+class PushTAdapter(DeclaredAdapter):
+    """PushT's declaration (`pusht_declaration`) as a controller's adapter: env states
+    (B, 5) → the policy's states in the block frame ("object") or as they are
+    ("world", "relative-action"); velocities → target positions in [0, 512]. The
+    relative-action frame composes its own flows (the authors' variant, see FRAMES)."""
+
+    def __init__(self, frame: str = "object", state_dim: int = 5):
         self.frame = frame_name(frame, FRAMES)
+        spec = pusht_declaration(self.frame, state_dim)
+        widths = ({"agent": 2, "block": 3} if state_dim == 5
+                  else {"agent": 2, "latent": int(state_dim) - 2})  # fmt: skip
+        super().__init__(spec, Layout.of(spec, widths))
         # relative-action composes its own flows (progression and attraction live in
         # different frames), from the runtime's κ of the step
         self.needs_query = self.frame == "relative-action"
-
-    def features(self, state: np.ndarray) -> np.ndarray:
-        """Env states (..., 5) → GPI features (..., 5)."""
-        state = np.asarray(state, dtype=np.float64)
-        if self.frame in ("world", "relative-action"):
-            return state.copy()
-        out = state.copy()
-        out[..., 0:2] = se2_to_frame(state[..., 2:4], state[..., 4], state[..., 0:2])
-        return out
 
     def velocity_from_env(self, state: np.ndarray, target: np.ndarray) -> np.ndarray:
         """Env target positions → GPI velocities: in the block frame (object and
         relative-action) or the world's."""
         state = np.asarray(state, dtype=np.float64)
+        # not clipped to the workspace first (as `velocities` does a dataset's): a
+        # scene moved rigidly keeps its demos' displacements (tests/test_pusht_adapter)
         u = np.asarray(target, dtype=np.float64) - state[..., 0:2]
-        return u if self.frame == "world" else rotate(-state[..., 4], u)
+        if self.frame == "relative-action":
+            return rotate(-state[..., 4], u)
+        return self._turn(state, u, inverse=True)
 
     def velocity_to_world(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
         """A GPI velocity (feature frame) → a world displacement (only rotates; the
         relative-action frame composes world displacements already)."""
-        u = np.asarray(u, dtype=np.float64)
-        return u if self.frame != "object" else rotate(np.asarray(state)[..., 4], u)
+        return self.to_common(np.asarray(state, dtype=np.float64), np.asarray(u, np.float64))
 
     def position_to_world(self, state: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """An agent position in features → world pixels: R(θ)p̃ + p_b (relative)."""
+        """An agent position in features → world pixels: R(θ)p̃ + p_b (object frame)."""
         p = np.asarray(p, dtype=np.float64)
         if self.frame != "object":
             return p
@@ -76,11 +111,9 @@ class PushTAdapter(Adapter):
 
     def env_action(self, state: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
         """Target position for the env: agent position + world displacement, in [0, 512]."""
-        state = np.asarray(state, dtype=np.float64)
         if self.frame == "relative-action":
-            u = self._relative_action(state, runtime)
-        target = state[..., 0:2] + self.velocity_to_world(state, u)
-        return np.minimum(np.maximum(target, 0.0), WORKSPACE)  # np.clip's bits, 3 µs less
+            u = self._relative_action(np.asarray(state, dtype=np.float64), runtime)
+        return super().env_action(state, u, runtime)
 
     def _relative_action(self, state: np.ndarray, runtime) -> np.ndarray:
         """Σ_k w_k (R(θ) λ1 u_k + λ2 pull_k): each demo's block-frame action turned by
@@ -88,10 +121,6 @@ class PushTAdapter(Adapter):
         _, prog, attr = runtime.policy.flows(state, runtime.step_flat)
         turned = rotate(state[:, None, 4], prog)
         return compose(runtime.step_weight, turned + attr)
-
-    def world_point(self, state: np.ndarray, point: np.ndarray) -> np.ndarray:
-        """A demo point's agent position (features) in world pixels, at env state `state`."""
-        return self.position_to_world(state, point[0:2])
 
     def curves(self, state: np.ndarray, policy, rows: np.ndarray) -> dict:
         """Demo states' agent paths in the world (in the object frame: carried to the
@@ -103,15 +132,6 @@ class PushTAdapter(Adapter):
 
     def to_dict(self) -> dict:
         return {"frame": self.frame}
-
-    # the runtime's action frame (smoothing): world displacements. Features keep the
-    # block angle at index 4, so they rotate as the env state does.
-    def to_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return self.velocity_to_world(features, u)
-
-    def from_common(self, features: np.ndarray, u: np.ndarray) -> np.ndarray:
-        u = np.asarray(u, dtype=np.float64)
-        return u if self.frame != "object" else rotate(-np.asarray(features)[..., 4], u)
 
     def demos(self, states: list[np.ndarray], targets: list[np.ndarray]):
         """Demo episodes (states, env actions) → (features, velocities) per episode."""

@@ -18,7 +18,8 @@ class PushTController(GPIController):
 
     def __init__(self, policy: GPIPolicy, config: PushTConfig, n_envs: int = 1):
         self.config = config
-        super().__init__(policy, PushTAdapter(config.frame), config.gpi.runtime, n_envs)
+        adapter = PushTAdapter(config.frame, policy.demos_.state_dim)
+        super().__init__(policy, adapter, config.gpi.runtime, n_envs)
 
 
 def load_controller(policy: GPIPolicy, path, n_envs: int = 1) -> PushTController:

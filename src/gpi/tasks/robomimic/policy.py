@@ -23,19 +23,24 @@ followed). Clipped to the action bounds [−1, 1].
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from dataclasses import dataclass, field
+from importlib import resources
 
 import numpy as np
 
 from gpi.baselines.knn import KNNPolicy
-from gpi.control import Adapter, ControllerBase, GPIController, GPIParams, TaskConfig
-from gpi.flows import compose
-from gpi.frames import hold_phases, quat_log_axis_angle, quat_multiply, to_frame
+from gpi.control import ControllerBase, GPIController, GPIParams, TaskConfig
+from gpi.declared import DeclaredAdapter, Layout
+from gpi.frames import quat_log_axis_angle, quat_multiply
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
+from gpi.spec import FrameDecl, TaskSpec
 from gpi.tasks.robomimic.env import OBS_KEYS, POS_SCALE, ROT_SCALE, check_task
 
 __all__ = [
     "ArmAdapter",
+    "arm_declaration",
     "ArmConfig",
     "ARM_PRESETS",
     "OBJECT_TERMS",
@@ -200,18 +205,46 @@ def _query_states(task: str, cfg: ArmConfig, x: np.ndarray) -> np.ndarray:
     return fill_relative_quat(task, X) if cfg.relative_quat == "geodesic" else X
 
 
-class ArmAdapter(Adapter):
-    """The arm's part of GPI's controller: states as the policy compares them in
-    (`_query_states`); out, the runtime's action plus the attractions composed from
-    the same neighbours (the runtime's last query): rotation toward each κ's eef
-    orientation, and in the "object" frame the position pull (`ArmGPI`); the
-    gripper blended or binary; clipped to [−1, 1]."""
+# each task's object part in its declaration (<task>.toml): the object frame's object
+_OBJECT_PART = {"lift": "cube", "can": "can", "square": "nut"}
 
-    needs_query = True
+
+@functools.cache
+def _shipped_declaration(task: str) -> TaskSpec:
+    with resources.as_file(resources.files("gpi.tasks.robomimic").joinpath(f"{task}.toml")) as f:
+        return TaskSpec.from_toml(f)
+
+
+def arm_declaration(task: str, config: ArmConfig) -> TaskSpec:
+    """The task's declaration (`<task>.toml`) with `config`'s attraction frame and GPI
+    parameters: the eef pose driven by delta-pose actions (rotation pulled toward each
+    κ's orientation), and in the "object" frame the pull in a translation frame at
+    the object, onto its carried position once held."""
+    check_task(task)
+    if config.attraction_frame == "world":
+        frame = FrameDecl(kind="world")
+    else:
+        frame = FrameDecl(kind="object", object=_OBJECT_PART[task], robot="eef",
+                          rotation=False, distance=False, grasp_action=6,
+                          grasp_radius=GRASP_RADIUS[task])  # fmt: skip
+    return dataclasses.replace(_shipped_declaration(task), frame=frame, gpi=config.gpi)
+
+
+class ArmAdapter(DeclaredAdapter):
+    """The arm's part of GPI's controller: the task's declaration (`arm_declaration`)
+    acting, with what it does not declare: states as the policy compares them
+    (`_query_states`: the geodesic relative quaternion), and the binary gripper.
+    Out, the runtime's action plus the pulls composed from the same neighbours (the
+    runtime's last query): rotation toward each κ's eef orientation, and in the
+    "object" frame the position pull (`ArmGPI`); clipped to [−1, 1]."""
+
     curve_coords = (0, 1, 2)  # recordings draw the demos' eef paths
 
     def __init__(self, task: str, config: ArmConfig):
+        spec = arm_declaration(task, config)
+        super().__init__(spec, Layout.of(spec, {p.name: len(p.index) for p in spec.state}))
         self.task, self.config = task, config
+        self.needs_query = True
 
     def features(self, obs: np.ndarray) -> np.ndarray:
         return _query_states(self.task, self.config, obs)
@@ -221,42 +254,10 @@ class ArmAdapter(Adapter):
 
     def compose(self, policy, X: np.ndarray, u: np.ndarray, q) -> np.ndarray:
         """The env action at queries X (B, n) from the policy's u and its query q."""
-        # rotation attraction toward each κ's eef orientation, in action units
-        rot = quat_log_axis_angle(q.point[..., 3:7], X[:, None, 3:7]) / ROT_SCALE
-        action = np.array(u, dtype=np.float64, copy=True)
-        lam2 = self.config.gpi.lambda2
-        action[:, 3:6] += lam2 * compose(q.weight, rot)
-        if self.config.attraction_frame == "object":
-            pull = self._object_pull(policy, X, q)
-            action[:, :3] += lam2 * compose(q.weight, pull)
+        action = self.compose_pulls(X, u, q, policy.demos_)
         if self.config.gripper == "binary":
             action[:, 6] = np.where(action[:, 6] > 0.0, 1.0, -1.0)
         return np.clip(action, -1.0, 1.0)
-
-    def prepare(self, policy) -> None:
-        """Per demo state, whether the arm holds the object (`gpi.frames.hold_phases`):
-        κ's gripper command (the progression's, +1 closes) closed while the object is
-        within `GRASP_RADIUS` of the eef, the task's grasp test read from the state."""
-        d = policy.demos_
-        closed = policy.tangent_actions_[:, 6] > 0.0
-        o = ROBOT_DIM + np.arange(OBJECT_POS[self.task].start, OBJECT_POS[self.task].stop)
-        near = np.linalg.norm(d.states[:, o] - d.states[:, :3], axis=1) < GRASP_RADIUS[self.task]
-        self.hold_ = np.zeros(d.n_states)
-        for a, b in zip(d.starts.tolist(), d.ends.tolist()):
-            self.hold_[a:b] = hold_phases(closed[a:b], near[a:b])
-
-    def _object_pull(self, policy, X: np.ndarray, q) -> np.ndarray:
-        """(B, K, 3) the "object"-frame position pull in action units (`ArmGPI`): the
-        eef in a translation frame at the object (`gpi.frames.to_frame`) while κ
-        approaches it, the object's own position while κ holds it."""
-        d = policy.demos_
-        o = ROBOT_DIM + np.arange(OBJECT_POS[self.task].start, OBJECT_POS[self.task].stop)
-        flat = np.rint(d.starts[q.demo] + q.index).astype(np.int64)  # κ's state (sample)
-        h = self.hold_[flat][..., None]
-        p_k, o_k = q.point[..., :3], q.point[..., o]
-        p, obj = X[:, None, :3], X[:, None, o]
-        approach = to_frame(o_k, None, p_k) - to_frame(obj, None, p)
-        return ((1.0 - h) * approach + h * (o_k - obj)) / POS_SCALE
 
     def to_dict(self) -> dict:
         return {"robomimic_task": self.task}
@@ -302,8 +303,7 @@ class ArmGPI(GPIController):
         ).fit(states, actions)
         self.n_demos_ = len(states)
         adapter = ArmAdapter(self.task, cfg)
-        if cfg.attraction_frame == "object":
-            adapter.prepare(policy)
+        adapter.prepare(policy)  # the hold phases of the object frame
         self.bind(policy, adapter, cfg.gpi.runtime)
         return self
 
