@@ -117,7 +117,8 @@ def test_the_shipped_pusht_declarations_are_the_presets():
         ({"state": [{"name": "a", "kind": "pose2d", "index": [0, 1]}]},
          r"state.a.index: a pose2d part has 3 coordinates, got \[0, 1\]"),
         ({"state": [{"name": "a", "index": [0, 0]}]}, r"state.a.index: repeated indices"),
-        ({"action": {"kind": "torque"}}, r"action.kind: expected one of \('target', 'delta'\)"),
+        ({"action": {"kind": "torque"}},
+         r"action.kind: expected one of \('target', 'delta', 'force'\)"),
         ({"action": {"drives": ["arm"]}}, r"action.drives: names no state part .*'arm'"),
         ({"action": {"low": [0, 0], "high": [1]}}, r"action.low, action.high: .*\[0.0, 0.0\]"),
         ({"frame": {"kind": "object"}}, r"frame.object: the object frame needs"),
@@ -488,3 +489,90 @@ def test_a_kinematics_declaration_round_trips_and_checks_its_fields():
     d["action"]["drives"] = ["grip"]
     with pytest.raises(SpecError, match=r"chain\[arm\].part: the chain's joints are driven"):
         TaskSpec.from_dict(d)
+
+
+# -- force actions: a part the action reads outside the policy's states --------------
+_FORCE = {
+    "state": [{"name": "p", "kind": "position", "index": [0, 1]},
+              {"name": "v", "index": [2, 3], "policy": False}],
+    "action": {"kind": "force", "drives": ["p"], "low": [-1, -1], "high": [1, 1],
+               "tracking": {"velocity": "v", "kp": 2.0, "kd": 0.5, "lookahead": 3.0,
+                            "dt": 0.1}},
+    "metric": [{"part": "p"}],
+}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"state": [_FORCE["state"][1], _FORCE["state"][0]]},
+         r"state: the first part is in the policy's states"),
+        ({"state": [*_FORCE["state"], {"name": "w", "index": [4]}]},
+         r"state.w.policy: parts outside the policy's states .* come after"),
+        ({"metric": [{"part": "v"}]}, r"metric\[v\].part: a part outside the policy's states"),
+        ({"action": {**_FORCE["action"], "tracking": None}},
+         r"action.tracking: a force action needs its tracking"),
+        ({"action": {**_FORCE["action"], "kind": "target"}},
+         r"action.tracking: a force action needs its tracking \(and only it\)"),
+        ({"action": {**_FORCE["action"], "tracking": {"velocity": "p"}}},
+         r"state.p.policy: the tracked velocity is read for the action alone"),
+        ({"action": {**_FORCE["action"], "tracking": {"velocity": "v", "dt": 0}}},
+         r"action.tracking.dt: expected a number > 0, got 0"),
+        ({"action": {**_FORCE["action"], "kind": "delta", "tracking": None}},
+         r"state.v.policy: only a force action's tracking reads parts outside"),
+    ],
+)  # fmt: skip
+def test_a_force_declaration_names_what_it_cannot_use(change, message):
+    with pytest.raises(SpecError, match=message):
+        TaskSpec.from_dict({**_FORCE, **change})
+
+
+def test_a_force_action_tracks_the_displacement_on_the_observed_velocity(tmp_path, rng):
+    """Fitted on demos of states [p, v] and force actions: the policy's states are the
+    positions alone, its velocities the demos' own steps (forces give none); at an
+    observation the action is clip(kp·lookahead·u + kd·(u/dt − v), low, high), u the
+    GPI displacement at the position, v the observed velocity."""
+    from gpi.data.gpi_npz import write_gpi_npz
+    from gpi.data.types import DemoSet
+
+    spec = TaskSpec.from_dict({**_FORCE, "state": [
+        {**p, "key": "observations"} for p in _FORCE["state"]],
+        "action": {**_FORCE["action"], "key": "actions"}})  # fmt: skip
+    t = np.linspace(0, 1, 40)[:, None]
+    legs = [np.c_[t * [1.0, 0.5] + o, np.full((40, 2), 0.3)] for o in ([0, 0], [0, 0.4])]
+    forces = [rng.uniform(-1, 1, (40, 2)) for _ in legs]
+    path = write_gpi_npz(DemoSet(legs, forces, "gpi-npz", "legs"), tmp_path / "legs.npz")
+    ctl = fit_declared(path, spec)
+    d = ctl.policy_.demos_
+    assert d.state_dim == 2
+    np.testing.assert_allclose(d.states[:40], legs[0][:, :2], rtol=1e-6)  # float32 kept
+    np.testing.assert_allclose(ctl.policy_.tangent_actions_[:39], np.diff(legs[0][:, :2], axis=0),
+                               rtol=1e-5)  # fmt: skip
+    obs = np.array([0.5, 0.3, 0.2, -0.4])
+    u = ctl.policy_.act(obs[:2])
+    tr = spec.action.tracking
+    expected = np.clip(tr.kp * tr.lookahead * u + tr.kd * (u / tr.dt - obs[2:]), -1, 1)
+    np.testing.assert_array_equal(ctl.act(obs), expected)
+    save_declared(tmp_path / "p.npz", ctl)
+    np.testing.assert_array_equal(gpi.load(tmp_path / "p.npz").act(obs), expected)
+
+
+def test_the_maze_follower_is_the_maze_declaration_on_its_plan(rng):
+    """SuffixFollower fits the maze's declaration (spec.toml) on the planned path: K = 1,
+    the exact curve projection, λ1 = 1, λ2 = 0.5, forces tracking the displacement
+    with kp = 12.5, kd = 1.2 over a look-ahead of 5 steps of 0.01 s (as the follower
+    did before it was declared)."""
+    from gpi.tasks.maze import SuffixFollower
+    from gpi.tasks.maze.policy import maze_declaration
+
+    spec = maze_declaration()
+    assert (spec.gpi.k, spec.gpi.lambda1, spec.gpi.lambda2, spec.gpi.projection) == (
+        1, 1.0, 0.5, "curve")
+    P = np.cumsum(rng.normal(0, 0.05, (120, 2)), axis=0)
+    f = SuffixFollower().start(P)
+    assert f.policy_.demos_.n_episodes == 1 and f.policy_.demos_.state_dim == 2
+    for x in P[rng.integers(0, 120, 10)] + rng.normal(0, 0.1, (10, 2)):
+        v = rng.normal(0, 0.5, 2)
+        u = f.policy_.act(x)
+        a = f.act(np.r_[x, v])
+        np.testing.assert_array_equal(a, np.clip(12.5 * 5.0 * u + 1.2 * (u / 0.01 - v), -1, 1))

@@ -71,6 +71,7 @@ __all__ = [
     "mujoco_chain_arguments",
     "read_declaration",
     "controller_of",
+    "declared_policy",
     "read_dataset",
     "read_parts",
     "read_state",
@@ -86,19 +87,27 @@ REFERENCES = {"pusht-tee": "gpi.tasks.pusht.lerobot:tee_keypoints_local"}
 
 @dataclass(frozen=True)
 class Layout:
-    """Where each part sits in the raw state: name → (start, stop); `dim`: its width."""
+    """Where each part sits in the raw state: name → (start, stop); `dim`: its width;
+    `policy_dim`: the width of the policy's states, the raw state's first coordinates
+    (the parts outside them, `Part.policy` false, come last)."""
 
     slices: dict
     dim: int
+    policy_dim: int = -1
+
+    def __post_init__(self):
+        if self.policy_dim < 0:
+            object.__setattr__(self, "policy_dim", self.dim)
 
     @classmethod
     def of(cls, spec: TaskSpec, widths: dict) -> Layout:
-        out, at = {}, 0
+        out, at, policy = {}, 0, 0
         for p in spec.state:
             w = int(widths[p.name])
             out[p.name] = (at, at + w)
             at += w
-        return cls(out, at)
+            policy += w if p.policy else 0
+        return cls(out, at, policy)
 
     def idx(self, name: str) -> np.ndarray:
         a, b = self.slices[name]
@@ -286,7 +295,7 @@ def declared_metric(spec: TaskSpec, layout: Layout, names: list | None = None) -
     Euclidean term per part (a pose3d part's position, and its rotation by the
     quaternion geodesic), weight 1."""
     if spec.metric_spec is not None:
-        return parse_metric_spec(spec.metric_spec, layout.dim, names)
+        return parse_metric_spec(spec.metric_spec, layout.policy_dim, names)
     driven = set(spec.action.drives) - {NONE}
     terms = spec.metric
     if not terms:
@@ -297,7 +306,7 @@ def declared_metric(spec: TaskSpec, layout: Layout, names: list | None = None) -
                 coords="all",
             )  # fmt: skip
             for p in spec.state
-            if p.kind != "pose3d"
+            if p.kind != "pose3d" and p.policy
         ) + tuple(
             t
             for p in spec.state
@@ -318,7 +327,7 @@ def declared_metric(spec: TaskSpec, layout: Layout, names: list | None = None) -
         if not metric.has_pull:
             role = "env"
         out.append(Term(t.label, idx, metric, t.weight / t.scale, role))
-    return StateMetric(out, layout.dim)
+    return StateMetric(out, layout.policy_dim)
 
 
 # -- the adapter -------------------------------------------------------------------------
@@ -403,6 +412,17 @@ class DeclaredAdapter(Adapter):
             if b is not None and b.size != self.actuated.size:
                 raise SpecError(f"action.{name}: {b.size} bounds for {self.actuated.size} "
                                 "action coordinates")  # fmt: skip
+        # the policy's states: the raw state's first coordinates (None: all of it)
+        self._policy = None if layout.policy_dim == layout.dim else slice(0, layout.policy_dim)
+        self.tracking = a.tracking
+        if a.tracking is not None:
+            self.velocity = layout.idx(a.tracking.velocity)
+            if (len(a.drives) != 1 or a.drives[0] == NONE
+                    or self.velocity.size != self.actuated.size):  # fmt: skip
+                raise SpecError(f"action.tracking.velocity: a force action drives one part "
+                                f"and tracks its velocity, of as many coordinates; it drives "
+                                f"{list(a.drives)} ({self.actuated.size}), the velocity "
+                                f"{a.tracking.velocity!r} has {self.velocity.size}")  # fmt: skip
         self._fast_paths()
 
     def _fast_paths(self) -> None:
@@ -591,8 +611,10 @@ class DeclaredAdapter(Adapter):
 
     def features(self, X: np.ndarray) -> np.ndarray:
         X = np.asarray(X, dtype=np.float64)
+        if self._policy is not None:  # the parts outside the policy's states left out
+            X = X[..., self._policy]
         if self.standard is not None:  # the world frame (checked by the spec)
-            return (X - self.standard[0]) / self.standard[1]
+            return (X - self.standard[0][: X.shape[-1]]) / self.standard[1][: X.shape[-1]]
         if not self.object_frame:
             return X.copy()
         out = X.copy()
@@ -619,9 +641,19 @@ class DeclaredAdapter(Adapter):
             out[..., self._robot_u_s] = (to_frame if inverse else from_frame)(0.0, rot, r)
         return out
 
-    def velocities(self, X: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    def demo_velocities(self, states: list, actions: list) -> list | None:
+        """Per demo, its velocities from its actions (`velocities`); None where the
+        actions give none (forces: `GPIPolicy.fit` then takes each demo's own steps)."""
+        if self.tracking is not None:
+            return None
+        return [self.velocities(s, a) for s, a in zip(states, actions)]
+
+    def velocities(self, X: np.ndarray, actions: np.ndarray) -> np.ndarray | None:
         """Dataset actions → the policy's velocities (in the frame); clipped to the
-        action's bounds first (the env executed the clipped command)."""
+        action's bounds first (the env executed the clipped command). Forces give
+        none (None: the demo's own steps are its velocities)."""
+        if self.tracking is not None:
+            return None
         A = np.asarray(actions, np.float64)
         if self.low is not None or self.high is not None:
             A = np.clip(A, self.low, self.high)
@@ -650,6 +682,9 @@ class DeclaredAdapter(Adapter):
         if self.kinematic is not None:  # the chains' joints from their sites' motion (IK)
             cols = self.actuated[self.driven]
             w[:, self.driven] = self.kinematic.solve(X, cols, w[:, self.driven], runtime)
+        if self.tracking is not None:  # forces that track the displacement (TrackingDecl)
+            t = self.tracking
+            w = t.kp * t.lookahead * w + t.kd * (w / t.dt - X[..., self.velocity])
         if self.low is not None and self.high is not None:
             return np.minimum(np.maximum(w, self.low), self.high)  # np.clip's values, faster
         if self.low is not None or self.high is not None:
@@ -798,21 +833,15 @@ def fit_episodes(eps, info: dict, spec: TaskSpec, data, *, format: str = "auto",
         std = all_states.std(axis=0)
         standard = (all_states.mean(axis=0), np.where(std > 1e-6, std, 1.0))
     adapter = DeclaredAdapter(spec, layout, refs, standard=standard)
-    feats = [adapter.features(s) for s in states]
-    vels = [adapter.velocities(s, a) for s, a in zip(states, actions)]
-    gain = adapter.attraction_gain()
-    policy = spec.gpi.policy(
-        declared_metric(spec, layout, _state_names(spec, info.pop("names"))),
-        [None if c < 0 else int(c) for c in adapter.actuated],
-        stop_at_end=spec.stop_at_end,
-        **({} if gain is None else {"attraction_gain": gain}),
-    ).fit(feats, vels)
+    names = _state_names(spec, info.pop("names"))
+    policy = declared_policy(spec, layout, adapter, names).fit(
+        [adapter.features(s) for s in states], adapter.demo_velocities(states, actions))
     n_extra = 0
     for extra in extra_data:
         more, _ = read_dataset(extra, spec, format)
         s_more, a_more = demo_arrays(spec, more, refs)
         policy.add([adapter.features(s) for s in s_more],
-                   [adapter.velocities(s, a) for s, a in zip(s_more, a_more)])  # fmt: skip
+                   adapter.demo_velocities(s_more, a_more))  # fmt: skip
         n_extra += len(more)
     policy.metadata_ = {
         "kind": POLICY_KIND,
@@ -830,6 +859,20 @@ def fit_episodes(eps, info: dict, spec: TaskSpec, data, *, format: str = "auto",
     }
     adapter.prepare(policy)
     return GPIController(policy, adapter, spec.gpi.runtime)
+
+
+def declared_policy(spec: TaskSpec, layout: Layout, adapter: DeclaredAdapter,
+                    names: list | None = None) -> GPIPolicy:  # fmt: skip
+    """The declaration's GPI policy, unfitted: its metric over the policy's states, the
+    driven coordinates actuated, its parameters (`fit` it on `adapter.features` of the
+    demos, or on curves given in the policy's states: a planner's path)."""
+    gain = adapter.attraction_gain()
+    return spec.gpi.policy(
+        declared_metric(spec, layout, names),
+        [None if c < 0 else int(c) for c in adapter.actuated],
+        stop_at_end=spec.stop_at_end,
+        **({} if gain is None else {"attraction_gain": gain}),
+    )
 
 
 def _state_names(spec: TaskSpec, names: dict) -> list[str] | None:
@@ -883,8 +926,8 @@ def _declared_parts(policy: GPIPolicy, path) -> tuple[TaskSpec, DeclaredAdapter]
         layout = Layout.of(spec, meta["widths"])
     except (SpecError, KeyError, TypeError) as e:
         raise ValueError(f"{path}: field 'spec': {e}") from None
-    if layout.dim != policy.demos_.state_dim:
-        raise ValueError(f"{path}: field 'widths': {layout.dim} coordinates, the demos have "
+    if layout.policy_dim != policy.demos_.state_dim:
+        raise ValueError(f"{path}: field 'widths': {layout.policy_dim} coordinates, the demos have "
                          f"{policy.demos_.state_dim}")  # fmt: skip
     refs = {k: np.asarray(v, np.float64) for k, v in (meta.get("references") or {}).items()}
     try:

@@ -127,6 +127,9 @@ register_task(TaskEntry(
     cli_ref="gpi.tasks.pusht.cli:add_eval_parser",
 ))  # fmt: skip
 register_task(TaskEntry("maze", "gpi.tasks.maze.runner:MazeEpisodeRunner",
+                        env_ids=("PointMaze_UMaze-v3", "PointMaze_Medium-v3",
+                                 "PointMaze_Large-v3"),
+                        spec_file="gpi.tasks.maze/spec.toml",
                         cli_ref="gpi.tasks.maze.cli:add_eval_parser",
     report_ref="gpi.tasks.maze.report:maze_section"))  # fmt: skip
 register_task(TaskEntry("adroit", "gpi.tasks.adroit.runner:AdroitEpisodeRunner",

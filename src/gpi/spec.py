@@ -50,6 +50,7 @@ __all__ = [
     "Part",
     "SpecError",
     "SuccessDecl",
+    "TrackingDecl",
     "TaskSpec",
     "TermDecl",
     "dumps_toml",
@@ -69,7 +70,7 @@ _DEFAULT_ROLE = {"position": "robot", "joints": "robot", "pose2d": "object", "po
                  "gripper": "gripper", "vector": "context"}  # fmt: skip
 # named transforms: a key's values → a part's coordinates (gpi.declared implements them)
 TRANSFORMS = {"pose2d_from_keypoints": "pose2d"}
-ACTION_KINDS = ("target", "delta")
+ACTION_KINDS = ("target", "delta", "force")
 FRAME_KINDS = ("world", "object")
 SUCCESS_KINDS = ("info", "reward", "terminated")
 METRIC_KINDS = ("euclidean", "angle", "axial_angle", "quaternion", "cosine")
@@ -142,7 +143,11 @@ class Part:
     The env side: `obs_key` is the observation's key holding this part (default: the
     env's `obs_keys` mapping of `key`, else `key`); `obs_index` / `obs_transform` how
     it is read there (default: `index` / `transform` when the observation holds the
-    dataset's key, else all of it as it is)."""
+    dataset's key, else all of it as it is).
+
+    `policy` false: the part is read from each observation for the action's own use
+    (a force action's velocity feedback, `TrackingDecl`) and is not in the policy's
+    states; such parts come after the others."""
 
     name: str = "state"
     key: str = "observation.state"
@@ -155,9 +160,12 @@ class Part:
     obs_index: tuple[int, ...] | None = None
     obs_transform: str | None = None
     reference: Any = None
+    policy: bool = True
 
     def __post_init__(self):
         where = f"state.{self.name}" if isinstance(self.name, str) else "state"
+        if not isinstance(self.policy, bool):
+            raise _fail(f"{where}.policy", "expected true or false", self.policy)
         _str(f"{where}.name", self.name)
         if self.name == NONE or "." in self.name:
             raise _fail(f"{where}.name", f"a part name without '.' and not {NONE!r}", self.name)
@@ -213,7 +221,33 @@ class Part:
             d["reference"] = r if isinstance(r, str) else [list(x) for x in r]
         if self.kind == "pose3d":
             d["quat_order"] = self.quat_order
+        if not self.policy:
+            d["policy"] = False
         return d
+
+
+@dataclass(frozen=True)
+class TrackingDecl:
+    """How a force action tracks GPI's displacement u per step (the maze's point mass):
+    a = kp·lookahead·u + kd·(u/dt − v), v the `velocity` part (read from each
+    observation, not in the policy's states), then clipped to the action's bounds."""
+
+    velocity: str = ""
+    kp: float = 1.0
+    kd: float = 0.0
+    lookahead: float = 1.0
+    dt: float = 1.0
+
+    def __post_init__(self):
+        _str("action.tracking.velocity", self.velocity)
+        for name in ("kp", "lookahead", "dt"):
+            object.__setattr__(self, name, _number(f"action.tracking.{name}",
+                                                   getattr(self, name), True))  # fmt: skip
+        object.__setattr__(self, "kd", _number("action.tracking.kd", self.kd))
+
+    def to_dict(self) -> dict:
+        return {"velocity": self.velocity, "kp": self.kp, "kd": self.kd,
+                "lookahead": self.lookahead, "dt": self.dt}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -232,7 +266,11 @@ class ActionDecl:
 
     `scale`: per action coordinate, the state units one action unit moves its driven
     coordinate by (joint targets normalised to [−1, 1]: each actuator's half range);
-    the attraction is divided by it (None: 1)."""
+    the attraction is divided by it (None: 1).
+
+    A "force" action (the env takes forces, not positions) drives one part's
+    coordinates through `tracking` (`TrackingDecl`); the demos' velocities are their
+    curves' steps (their forces do not give them)."""
 
     key: str = "action"
     kind: str = "target"
@@ -242,10 +280,18 @@ class ActionDecl:
     position_scale: float = 1.0
     rotation_scale: float = 1.0
     scale: tuple[float, ...] | None = None
+    tracking: TrackingDecl | None = None
 
     def __post_init__(self):
         _str("action.key", self.key)
         _str("action.kind", self.kind, ACTION_KINDS)
+        t = self.tracking
+        if t is not None and not isinstance(t, TrackingDecl):
+            t = _build("action.tracking", TrackingDecl, _table("action.tracking", t))
+            object.__setattr__(self, "tracking", t)
+        if (self.kind == "force") != (t is not None):
+            raise _fail("action.tracking", "a force action needs its tracking (and only "
+                        "it)", None if t is None else t.to_dict())  # fmt: skip
         drives = (self.drives,) if isinstance(self.drives, str) else self.drives
         if not isinstance(drives, (list, tuple)) or any(
             not isinstance(p, str) or not p for p in drives
@@ -281,6 +327,8 @@ class ActionDecl:
                 d[k] = getattr(self, k)
         if self.scale is not None:
             d["scale"] = list(self.scale)
+        if self.tracking is not None:
+            d["tracking"] = self.tracking.to_dict()
         return d
 
 
@@ -693,6 +741,7 @@ class TaskSpec:
 
     def _check_references(self) -> None:
         by_name = {p.name: p for p in self.state}
+        self._check_policy_parts(by_name)
         drives = self.action.drives or (self.state[0].name,)
         object.__setattr__(self, "action", _replace(self.action, drives=tuple(drives)))
         for d in drives:
@@ -745,6 +794,40 @@ class TaskSpec:
                 raise _fail("frame.robot", "the object frame's robot part is one the action "
                             f"drives ({driven})", robot)  # fmt: skip
             object.__setattr__(self, "frame", _replace(f, robot=robot))
+
+    def _check_policy_parts(self, by_name: dict) -> None:
+        """Parts outside the policy's states come last, and only the action reads them."""
+        outside = [p.name for p in self.state if not p.policy]
+        if outside and not self.state[0].policy:
+            raise _fail("state", "the first part is in the policy's states", outside[0])
+        first = next((i for i, p in enumerate(self.state) if not p.policy), len(self.state))
+        late = [p.name for p in self.state[first:] if p.policy]
+        if late:
+            raise _fail(f"state.{late[0]}.policy", "parts outside the policy's states "
+                        "(policy = false) come after every other part", True)  # fmt: skip
+        for t in self.metric:
+            for name in t.parts:
+                if name in outside:
+                    raise _fail(f"metric[{t.label}].part", "a part outside the policy's states "
+                                "(policy = false) is in no metric term", name)  # fmt: skip
+        for name in (self.frame.object, self.frame.robot, *self.action.drives):
+            if name in outside:
+                raise _fail(f"state.{name}.policy", "the frame's and the action's parts are "
+                            "in the policy's states", False)  # fmt: skip
+        t = self.action.tracking
+        if t is not None:
+            if t.velocity not in by_name:
+                raise _fail("action.tracking.velocity",
+                            f"names no state part ({sorted(by_name)})", t.velocity)  # fmt: skip
+            if by_name[t.velocity].policy:
+                raise _fail(f"state.{t.velocity}.policy", "the tracked velocity is read for "
+                            "the action alone: policy = false", True)  # fmt: skip
+            if self.frame.kind != "world":
+                raise _fail("frame.kind", "a force action tracks in the world frame",
+                            self.frame.kind)  # fmt: skip
+        elif outside:
+            raise _fail(f"state.{outside[0]}.policy", "only a force action's tracking reads "
+                        "parts outside the policy's states", False)  # fmt: skip
 
     def _check_kinematics(self, by_name: dict, driven: list) -> None:
         k = self.frame.kinematics

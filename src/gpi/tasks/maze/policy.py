@@ -4,21 +4,26 @@ and the controllers that follow its plan, closed loop (`SuffixFollower`) or open
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import time
 from dataclasses import dataclass
+from importlib import resources
 
 import numpy as np
 
-from gpi.control import Adapter, ControllerBase, GPIController, GPIParams
+from gpi.control import ControllerBase, GPIController, GPIParams
 from gpi.data.types import DemoSet
+from gpi.declared import DeclaredAdapter, Layout, declared_policy
+from gpi.spec import TaskSpec
 
 __all__ = [
     "MazeController",
-    "PDAdapter",
     "ReplayController",
     "SuffixFollower",
     "SuffixPlanner",
     "SuffixWeights",
+    "maze_declaration",
 ]
 
 
@@ -135,61 +140,38 @@ class SuffixPlanner:
         return np.vstack([s, tail])
 
 
-class PDAdapter(Adapter):
-    """The point mass takes forces: GPI's displacement u per step at the position,
-    tracked by a PD law on a look-ahead target, a = clip(kp·lookahead·u + kd·(u/dt − v),
-    −1, 1). Observations [x, y, vx, vy, …]."""
-
-    def __init__(self, kp: float, kd: float, lookahead: float, dt: float):
-        self.kp, self.kd, self.lookahead, self.dt = (
-            float(kp),
-            float(kd),
-            float(lookahead),
-            float(dt),
-        )
-
-    def features(self, obs: np.ndarray) -> np.ndarray:
-        return np.asarray(obs, dtype=np.float64)[:, :2]
-
-    def env_action(self, obs: np.ndarray, u: np.ndarray, runtime=None) -> np.ndarray:
-        a = self.kp * self.lookahead * u + self.kd * (u / self.dt - obs[:, 2:4])
-        return np.clip(a, -1.0, 1.0)
-
-    def to_dict(self) -> dict:
-        return {"kp": self.kp, "kd": self.kd, "lookahead": self.lookahead, "dt": self.dt}
-
-
-# GPI's parameters of the follower: one curve (the plan), its exact projection
-FOLLOW_PARAMS = GPIParams(k=1, lambda1=1.0, lambda2=0.5, projection="curve", backend="numpy")
+@functools.cache
+def maze_declaration() -> TaskSpec:
+    """The follower's declaration (this package's spec.toml), read once."""
+    with resources.as_file(resources.files("gpi.tasks.maze").joinpath("spec.toml")) as f:
+        return TaskSpec.from_toml(f)
 
 
 class SuffixFollower(GPIController):
-    """Follow a planned suffix closed loop with GPI's flow, then PD to forces.
+    """Follow a planned suffix closed loop with GPI's flow: the maze's declaration
+    (`maze_declaration`) fitted on one curve, the plan.
 
-    The plan (positions (T, 2)) is one demonstration curve for `GPIPolicy`
-    (K = 1, exact curve projection): at a position x the flow gives the
-    displacement u = λ1·(tangent at the nearest point κ) + λ2·(x_κ − x) per step;
-    a push off the path is pulled back by the attraction term (`PDAdapter`
-    turns u into forces).
-    """
+    The plan (positions (T, 2)) is one demonstration curve (K = 1, exact curve
+    projection): at a position x the flow gives the displacement
+    u = λ1·(tangent at the nearest point κ) + λ2·(x_κ − x) per step; a push off the path
+    is pulled back by the attraction term; the declared force action tracks u with a
+    PD law on the observed velocity. `params`: GPI's parameters (None: the
+    declaration's)."""
 
-    def __init__(
-        self,
-        params: GPIParams = FOLLOW_PARAMS,
-        kp: float = 12.5,
-        kd: float = 1.2,
-        lookahead: float = 5.0,
-        dt: float = 0.01,
-    ):
+    def __init__(self, params: GPIParams | None = None):
         super().__init__()
-        self.params = params
-        self.adapter = PDAdapter(kp, kd, lookahead, dt)
+        spec = maze_declaration()
+        self.spec = spec if params is None else dataclasses.replace(spec, gpi=params)
+        self.params = self.spec.gpi
+        self.layout = Layout.of(self.spec, {"agent": 2, "velocity": 2})
+        self.adapter = DeclaredAdapter(self.spec, self.layout)
 
     def start(self, plan_positions: np.ndarray) -> SuffixFollower:
         P = np.asarray(plan_positions, dtype=np.float64)
         if P.ndim != 2 or P.shape[1] != 2 or len(P) < 2:
             raise ValueError(f"plan: expected (T >= 2, 2) positions, got {P.shape}")
-        self.bind(self.params.policy(None, None).fit([P]), self.adapter, self.params.runtime)
+        policy = declared_policy(self.spec, self.layout, self.adapter).fit([P])
+        self.bind(policy, self.adapter, self.params.runtime)
         return self
 
 
@@ -215,10 +197,11 @@ class MazeController(ControllerBase):
     [x, y, vx, vy, goal x, goal y] (`begin`), plan the demo suffix (`SuffixPlanner`,
     timed as plan_ms) and follow it, closed loop (`SuffixFollower`, follow "gpi") or
     by replaying the demo's recorded actions ("replay", open loop). The episode's seed
-    (`reset`) reaches the follower it starts; `params`: the follower's GPI parameters."""
+    (`reset`) reaches the follower it starts; `params`: the follower's GPI parameters
+    (None: the maze declaration's)."""
 
     def __init__(self, planner: SuffixPlanner, follow: str = "gpi",
-                 params: GPIParams = FOLLOW_PARAMS):  # fmt: skip
+                 params: GPIParams | None = None):  # fmt: skip
         if follow not in ("gpi", "replay"):
             raise ValueError(f"follow: expected 'gpi' or 'replay', got {follow!r}")
         super().__init__()
