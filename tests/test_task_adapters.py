@@ -138,3 +138,55 @@ def test_the_arm_adapter_is_the_tasks_declaration_in_the_configs_frame(task, fra
         assert spec.frame == FrameDecl(kind="world") and not ad.attraction_frame
     else:
         assert ad.attraction_frame and spec.frame.grasp_action == 6
+
+
+def test_the_task_presets_are_read_from_their_declarations():
+    """Each task's preset is what its shipped declaration says (one source): the
+    values the tune sweeps chose (docs/sweeps), read back through each task's
+    config_of_declaration."""
+    from gpi.tasks.aloha.policy import ALOHA_PRESETS
+    from gpi.tasks.pusht import PUSHT_PRESETS
+
+    human, generated = PUSHT_PRESETS["human"], PUSHT_PRESETS["generated"]
+    assert (human.gpi.k, human.gpi.beta, human.gpi.runtime.commit_margin) == (5, 3.0, 0.2)
+    assert (generated.gpi.k, generated.gpi.beta, generated.stop_at_end) == (3, 10.0, True)
+    from gpi.tasks.adroit.policy import ADROIT_PRESETS
+
+    assert (ADROIT_PRESETS["door"].gpi.k, ADROIT_PRESETS["door"].gpi.beta) == (5, 0.3)
+    assert ADROIT_PRESETS["pen"].gpi.k == 1
+    can, square = ARM_PRESETS["can"], ARM_PRESETS["square"]
+    assert (can.attraction_frame, can.relative_quat, can.gpi.stationary_tol) == (
+        "object",
+        "off",
+        0.2,
+    )
+    assert (square.attraction_frame, square.relative_quat, square.gpi.k) == ("object", "chord", 1)
+    assert ARM_PRESETS["lift"].attraction_frame == "world"
+    tc, ins = ALOHA_PRESETS["transfer-cube"], ALOHA_PRESETS["insertion"]
+    assert (tc.frame, tc.object_weight, tc.gpi.k, tc.gpi.runtime.horizon) == (
+        "object",
+        30.0,
+        2,
+        100,
+    )
+    assert (ins.object_weight, ins.gpi.lambda2, ins.gpi.k) == (3.0, 0.5, 3)
+
+
+def test_a_declaration_that_is_not_the_tasks_is_refused_as_its_preset():
+    """A term the task's metric has no place for is named, not dropped."""
+    from gpi.tasks.adroit.policy import adroit_config_of_declaration
+    from gpi.tasks.pusht.config import pusht_config_of_declaration
+    from gpi.tasks.robomimic.policy import arm_config_of_declaration
+
+    spec = task_spec("pusht")
+    with pytest.raises(ValueError, match="a PushT declaration weighs"):
+        pusht_config_of_declaration(spec.replace(metric=[t.to_dict() for t in spec.metric[:2]]))
+    door = adroit_declaration("door")
+    with pytest.raises(ValueError, match="an Adroit declaration weighs the hand"):
+        adroit_config_of_declaration(door.replace(metric=[{"part": "hand", "weight": 2.0},
+                                                          {"part": "door"}]))  # fmt: skip
+    lift = arm_declaration("lift", ARM_PRESETS["lift"])
+    with pytest.raises(ValueError, match="the eef position's term weighs 1"):
+        arm_config_of_declaration("lift", lift.replace(metric=[
+            {**t.to_dict(), "weight": 2.0} if i == 0 else t.to_dict()
+            for i, t in enumerate(lift.metric)]))  # fmt: skip

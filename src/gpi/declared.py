@@ -68,6 +68,7 @@ __all__ = [
     "load",
     "load_declared",
     "chain_objects",
+    "term_coords",
     "mujoco_chain_arguments",
     "read_declaration",
     "controller_of",
@@ -278,7 +279,7 @@ def _with_transform(part, transform):
 
 
 # -- the metric --------------------------------------------------------------------------
-def _term_coords(part, coords: str, idx: np.ndarray) -> tuple[int, ...]:
+def term_coords(part, coords: str, idx: np.ndarray) -> tuple[int, ...]:
     if coords == "all":
         return tuple(int(i) for i in idx)
     if coords == "position":
@@ -321,7 +322,7 @@ def declared_metric(spec: TaskSpec, layout: Layout, names: list | None = None) -
         if len(t.parts) > 1:  # several parts' coordinates together
             idx = tuple(int(i) for p in t.parts for i in layout.idx(p))
         else:
-            idx = _term_coords(spec.part(t.part), t.coords, layout.idx(t.part))
+            idx = term_coords(spec.part(t.part), t.coords, layout.idx(t.part))
         role = t.role or ("robot" if set(t.parts) & driven else "env")
         metric = _METRICS[t.metric]()
         if not metric.has_pull:

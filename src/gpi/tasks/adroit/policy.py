@@ -24,6 +24,7 @@ __all__ = [
     "AdroitConfig",
     "AdroitGPI",
     "adroit_adapter",
+    "adroit_config_of_declaration",
     "adroit_declaration",
 ]
 
@@ -67,26 +68,32 @@ class AdroitConfig(TaskConfig):
     gpi: GPIParams = field(default_factory=_adroit_gpi)
 
 
-# Per-task settings, chosen on tune seeds 2000000+ with 1,000 demos (never on
-# evaluation seeds); docs/sweeps/adroit_tune.md lists what was tried. Hammer and
-# Pen: the defaults (K = 1 reached 100 / 96%; K = 5 lost Pen episodes, 90%).
-# Relocate: K = 1 reached 70–80%, K = 5 with a soft β = 0.3 and λ2 = 0.2 reached
-# 100%. Door: the same K = 5 setting, 0 failures in 550 tune episodes against 3
-# for K = 1.
-ADROIT_PRESETS: dict[str, AdroitConfig] = {
-    "door": AdroitConfig().replace(k=5, beta=0.3, lambda2=0.2),
-    "hammer": AdroitConfig(),
-    "pen": AdroitConfig(),
-    "relocate": AdroitConfig().replace(k=5, beta=0.3, lambda2=0.2),
-}
-
-
 @functools.cache
 def adroit_declaration(task: str) -> TaskSpec:
     """The task's declaration (`<task>.toml` of this package), read once."""
     _check_task(task)
     with resources.as_file(resources.files("gpi.tasks.adroit").joinpath(f"{task}.toml")) as f:
         return TaskSpec.from_toml(f)
+
+
+def adroit_config_of_declaration(spec: TaskSpec) -> AdroitConfig:
+    """The Adroit config a task's declaration says: GPI's parameters and the weight of
+    its second metric term (the object's, against the hand's joints)."""
+    if len(spec.metric) != 2 or spec.metric[0].weight != 1.0:
+        raise ValueError(f"{spec.name}: an Adroit declaration weighs the hand (1) and "
+                         f"the object, got {[t.to_dict() for t in spec.metric]}")  # fmt: skip
+    return AdroitConfig(object_weight=spec.metric[1].weight, gpi=spec.gpi)
+
+
+# Per-task settings, as each task's declaration holds them: chosen on tune seeds
+# 2000000+ with 1,000 demos (never on evaluation seeds); docs/sweeps/adroit_tune.md
+# lists what was tried. Hammer and Pen: the defaults (K = 1 reached 100 / 96%; K = 5
+# lost Pen episodes, 90%). Relocate: K = 1 reached 70–80%, K = 5 with a soft β = 0.3
+# and λ2 = 0.2 reached 100%. Door: the same K = 5 setting, 0 failures in 550 tune
+# episodes against 3 for K = 1.
+ADROIT_PRESETS: dict[str, AdroitConfig] = {
+    task: adroit_config_of_declaration(adroit_declaration(task)) for task in ADROIT_JOINTS
+}
 
 
 def adroit_adapter(task: str, mean: np.ndarray, scale: np.ndarray) -> DeclaredAdapter:

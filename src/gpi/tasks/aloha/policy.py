@@ -42,6 +42,7 @@ from gpi.encoders.aloha_action import AlohaActionEncoder, read_embedding_databas
 from gpi.frames import frame_name
 from gpi.io import write_json
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
+from gpi.spec import TaskSpec
 from gpi.tasks.aloha.declaration import aloha_declaration, declared_layout
 from gpi.tasks.aloha.env import check_task
 from gpi.tasks.aloha.kinematics import AlohaKinematics
@@ -54,6 +55,7 @@ __all__ = [
     "AlohaAdapter",
     "AlohaConfig",
     "AlohaGPI",
+    "aloha_config_of_declaration",
     "aloha_metric",
     "load_pixel_policy",
     "pixel_state",
@@ -116,13 +118,35 @@ class AlohaConfig(TaskConfig):
 # frame; at those settings the object frame then scored 100% against 88%
 # (transfer-cube) and 94% against 66% (insertion) on the same tune seeds
 # (docs/sweeps/aloha_<task>_frame_tune.md): the presets use it
+def aloha_config_of_declaration(spec: TaskSpec) -> AlohaConfig:
+    """The ALOHA config a task's declaration says (`transfer_cube.toml`,
+    `insertion.toml`): its frame ("joints" without kinematics), the grippers' and the
+    objects' weights against the arms' joints, GPI's parameters."""
+    weights: dict[str, set] = {"arms": set(), "grippers": set(), "position": set(),
+                               "rotation": set()}  # fmt: skip
+    for t in spec.metric:
+        if len(t.parts) > 1:
+            kind = "grippers" if all(spec.part(p).kind == "gripper" for p in t.parts) else "arms"
+        else:
+            kind = t.coords
+        if kind not in weights:
+            raise ValueError(f"{spec.name}: metric[{t.label}]: an ALOHA declaration weighs "
+                             "the arms, the grippers and each object's position and "
+                             "rotation")  # fmt: skip
+        weights[kind].add(t.weight)
+    if weights["arms"] != {1.0} or any(len(w) != 1 for w in weights.values()):
+        raise ValueError(f"{spec.name}: an ALOHA declaration weighs the arms by 1 and "
+                         f"every object alike, got {weights}")  # fmt: skip
+    frame = "joints" if spec.frame.kinematics is None else spec.frame.kind
+    (grip,), (pos,), (rot,) = weights["grippers"], weights["position"], weights["rotation"]
+    return AlohaConfig(grip_weight=grip, object_weight=pos, object_rot_weight=rot,
+                       frame=frame, gpi=spec.gpi)  # fmt: skip
+
+
+# the declarations' (transfer_cube.toml, insertion.toml), as chosen above
 ALOHA_PRESETS: dict[str, AlohaConfig] = {
-    "transfer-cube": AlohaConfig(frame="object").replace(
-        horizon=100, object_weight=30.0, k=2, beta=0.1
-    ),
-    "insertion": AlohaConfig(frame="object").replace(
-        horizon=100, lambda2=0.5, object_weight=3.0, k=3, beta=0.1
-    ),
+    task: aloha_config_of_declaration(aloha_declaration(task))
+    for task in ("transfer-cube", "insertion")
 }
 
 

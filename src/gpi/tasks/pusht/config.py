@@ -6,6 +6,7 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from importlib import resources
 
 import numpy as np
 
@@ -14,6 +15,7 @@ from gpi.frames import frame_name
 from gpi.metrics import StateMetric
 from gpi.policy import GPIPolicy
 from gpi.runtime import RuntimeOptions
+from gpi.spec import TaskSpec
 from gpi.tasks.pusht.adapter import FRAMES, WORKSPACE, PushTAdapter, pusht_metric
 
 __all__ = [
@@ -25,6 +27,7 @@ __all__ = [
     "gpi_policy",
     "load_policy_file",
     "pusht_config_of",
+    "pusht_config_of_declaration",
     "save_policy_file",
 ]
 
@@ -151,8 +154,6 @@ def save_policy_file(
 # the human + generated demos. "paper": the paper's own
 # settings (`_paper_preset`). "latent": pixels through a latent encoder.
 def _tuned_preset() -> PushTConfig:
-    from importlib import resources
-
     text = resources.files("gpi.tasks").joinpath("pusht_tuned.json").read_text()
     return PushTConfig.from_dict(json.loads(text)["chosen"])
 
@@ -173,28 +174,47 @@ def _latent_preset() -> PushTConfig:
     )
 
 
+def pusht_config_of_declaration(spec: TaskSpec) -> PushTConfig:
+    """The PushT config a PushT declaration says: its frame, the metric's weights on
+    the agent, the block's position and its angle, GPI's parameters and stop_at_end."""
+    weights = {}
+    for t in spec.metric:
+        key = t.part if t.part == "agent" else f"{t.part}.{t.coords}"
+        weights[key] = t.weight
+    known = {"agent", "block.position", "block.angle"}
+    if set(weights) != known:
+        raise ValueError(f"{spec.name}: a PushT declaration weighs {sorted(known)}, got "
+                         f"{sorted(weights)}")  # fmt: skip
+    return PushTConfig(frame=spec.frame.kind, w_agent=weights["agent"],
+                       w_block=weights["block.position"], w_angle=weights["block.angle"],
+                       stop_at_end=spec.stop_at_end, gpi=spec.gpi)  # fmt: skip
+
+
+def _declared_preset(file: str) -> PushTConfig:
+    with resources.as_file(resources.files("gpi.tasks.pusht").joinpath(file)) as f:
+        return pusht_config_of_declaration(TaskSpec.from_toml(f))
+
+
 def _human_preset() -> PushTConfig:
     """The default for the 206 human demos (`gpi eval pusht --demos human`, and from
-    pixels): `gpi tune`'s optimum from a new user's declaration
-    (docs/sweeps/pusht_declared_tuned.toml: the block frame, weights 1 / 1 / 1, K = 5,
-    β = 3, λ1 = 2, λ2 = 1, stop_at_end, suppression 4; 91% on the tune seeds) with
-    commitment to the dominant demo (`commit_margin` 0.2 demo steps: 94% on the tune
-    seeds, the best of the composition study's candidates there,
+    pixels), as spec.toml declares it: `gpi tune`'s optimum from a new user's
+    declaration (docs/sweeps/pusht_declared_tuned.toml: the block frame, weights
+    1 / 1 / 1, K = 5, β = 3, λ1 = 2, λ2 = 1, stop_at_end, suppression 4; 91% on the
+    tune seeds) with commitment to the dominant demo (`commit_margin` 0.2 demo steps:
+    94% on the tune seeds, the best of the composition study's candidates there,
     docs/sweeps/pusht_composition_human_tune.json; the `tuned` preset: 70%)."""
-    return _tuned_preset().replace(
-        frame="object", w_agent=1.0, w_block=1.0, w_angle=1.0, k=5, beta=3.0,
-        lambda1=2.0, lambda2=1.0, stop_at_end=True, suppress_steps=4, commit_margin=0.2,
-    )  # fmt: skip
+    return _declared_preset("spec.toml")
 
 
 def _generated_preset() -> PushTConfig:
-    """The tuned preset for the human + generated demos (`--demos human+generated`):
-    progression stops at a demo's last state. Every demo ends at success, mid-push,
-    and with 881 of them a query near the goal is often nearest to a demo's end: the
-    tuned preset (chosen on the 206 human demos) replays the last push there, which
-    carries the block past the goal, and the pusher circles it. Chosen on the tune
-    seeds among one-field changes (docs/sweeps/pusht_generated_candidates.json)."""
-    return _tuned_preset().replace(stop_at_end=True)
+    """The preset for the human + generated demos (`--demos human+generated`), as
+    generated.toml declares it: the tuned preset with progression stopped at a
+    demo's last state. Every demo ends at success, mid-push, and with 881 of them a
+    query near the goal is often nearest to a demo's end: the tuned preset (chosen on
+    the 206 human demos) replays the last push there, which carries the block past
+    the goal, and the pusher circles it. Chosen on the tune seeds among one-field
+    changes (docs/sweeps/pusht_generated_candidates.json)."""
+    return _declared_preset("generated.toml")
 
 
 # the authors' decay ×0.995 per step is the geometric annealing 0.1 → 0.001 over

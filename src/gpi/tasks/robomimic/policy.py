@@ -32,7 +32,7 @@ import numpy as np
 
 from gpi.baselines.knn import KNNPolicy
 from gpi.control import ControllerBase, GPIController, GPIParams, TaskConfig
-from gpi.declared import DeclaredAdapter, Layout
+from gpi.declared import DeclaredAdapter, Layout, term_coords
 from gpi.frames import quat_log_axis_angle, quat_multiply
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.spec import FrameDecl, TaskSpec
@@ -40,6 +40,7 @@ from gpi.tasks.robomimic.env import OBS_KEYS, POS_SCALE, ROT_SCALE, check_task
 
 __all__ = [
     "ArmAdapter",
+    "arm_config_of_declaration",
     "arm_declaration",
     "ArmConfig",
     "ARM_PRESETS",
@@ -136,11 +137,6 @@ class ArmConfig(TaskConfig):
 # one episode, kept by the sweep's rule (the higher score). Square
 # (first 30): the object frame 90% against 77%, then K = 1 93%; no later axis beat it
 # (λ2 0 / 0.3: 70 / 83%, suppression 87%, rotation weight 0.2 90%, binary gripper tied).
-ARM_PRESETS: dict[str, ArmConfig] = {
-    "lift": ArmConfig(),
-    "can": ArmConfig().replace(attraction_frame="object", relative_quat="off", stationary_tol=0.2),
-    "square": ArmConfig().replace(attraction_frame="object", k=1),
-}
 
 
 def arm_metric(task: str, cfg: ArmConfig):
@@ -215,6 +211,53 @@ def _shipped_declaration(task: str) -> TaskSpec:
         return TaskSpec.from_toml(f)
 
 
+def arm_config_of_declaration(task: str, spec: TaskSpec) -> ArmConfig:
+    """The arm config a task's declaration says (`<task>.toml`): each metric term read
+    by the state coordinates it compares (`arm_metric`'s terms: the eef position and
+    rotation, the fingers, the object-state's parts), its attraction frame and GPI's
+    parameters. The object-to-eef quaternion compared as a vector is "chord" (its
+    weight twice the object's rotation weight), left out "off"."""
+    check_task(task)
+    layout = Layout.of(spec, {p.name: len(p.index) for p in spec.state})
+    by_coords: dict[tuple, tuple] = {}  # coords → (metric, weight)
+    for t in spec.metric:
+        idx = term_coords(spec.part(t.part), t.coords, layout.idx(t.part))
+        by_coords[tuple(idx)] = (t.metric, t.weight)
+
+    def weight(coords, metric: str) -> float | None:
+        got = by_coords.pop(tuple(coords), None)
+        if got is not None and got[0] != metric:
+            raise ValueError(f"{spec.name}: the term on coordinates {list(coords)} is "
+                             f"{got[0]}; `arm_metric` compares them by {metric}")  # fmt: skip
+        return None if got is None else got[1]
+
+    if weight((0, 1, 2), "euclidean") != 1.0:
+        raise ValueError(f"{spec.name}: the eef position's term weighs 1 (metres)")
+    fields = {"rot_weight": weight((3, 4, 5, 6), "quaternion"),
+              "grip_weight": weight((7, 8), "euclidean")}  # fmt: skip
+    pos, rot, rel = set(), set(), None
+    for _, a, b, kind in OBJECT_TERMS[task]:
+        coords = tuple(range(ROBOT_DIM + a, ROBOT_DIM + b))
+        if kind == "pos":
+            pos.add(weight(coords, "euclidean"))
+        elif kind == "quat":
+            rot.add(weight(coords, "quaternion"))
+        else:
+            rel = weight(coords, "euclidean")
+    if len(pos) != 1 or len(rot) != 1 or None in pos | rot or by_coords or None in fields.values():
+        raise ValueError(f"{spec.name}: not {task}'s terms (`arm_metric`): left "
+                         f"{sorted(by_coords)}, object weights {pos} and {rot}")  # fmt: skip
+    (w,), (wr,) = pos, rot
+    if rel is not None and rel != 2.0 * wr:
+        raise ValueError(f"{spec.name}: the object-to-eef quaternion compared as a vector "
+                         f"weighs twice the object's rotation ({2.0 * wr}), got {rel}")  # fmt: skip
+    frame = "world" if spec.frame.kind == "world" else "object"
+    has_rel = any(kind == "relquat" for *_, kind in OBJECT_TERMS[task])
+    relative = "off" if has_rel and rel is None else "chord"  # lift has none: the default
+    return ArmConfig(**fields, object_weight=w, object_rot_weight=wr / w,
+                     attraction_frame=frame, relative_quat=relative, gpi=spec.gpi)  # fmt: skip
+
+
 def arm_declaration(task: str, config: ArmConfig) -> TaskSpec:
     """The task's declaration (`<task>.toml`) with `config`'s attraction frame and GPI
     parameters: the eef pose driven by delta-pose actions (rotation pulled toward each
@@ -228,6 +271,12 @@ def arm_declaration(task: str, config: ArmConfig) -> TaskSpec:
                           rotation=False, distance=False, grasp_action=6,
                           grasp_radius=GRASP_RADIUS[task])  # fmt: skip
     return dataclasses.replace(_shipped_declaration(task), frame=frame, gpi=config.gpi)
+
+
+# Per-task settings (chosen as said above), as each task's declaration holds them
+ARM_PRESETS: dict[str, ArmConfig] = {
+    t: arm_config_of_declaration(t, _shipped_declaration(t)) for t in ("lift", "can", "square")
+}
 
 
 class ArmAdapter(DeclaredAdapter):
