@@ -278,3 +278,26 @@ def test_a_door_failure_is_named_by_how_far_it_got():
     assert door_failure_cause(0.08, 0.0, 0.0) == "never reached the handle"
     assert door_failure_cause(0.03, 0.5, 0.0) == "reached the handle, latch not turned"
     assert door_failure_cause(0.02, 1.7, 0.4) == "latch turned, door not pulled open"
+
+
+def test_a_failure_rerun_rebuilds_the_recorded_gpi_parameters(monkeypatch):
+    """The failure analyses rerun a results file's policy: its nested `gpi` record (β,
+    the runtime's horizon) is part of it. They dropped it and reran the preset, so a
+    file evaluated with other parameters was analysed with the wrong policy."""
+    import gpi.tasks.adroit.failures as failures
+    from gpi.tasks.adroit.policy import ADROIT_PRESETS, AdroitConfig
+
+    cfg = ADROIT_PRESETS["door"].replace(beta=3.0, horizon=20)
+    policy = {"name": "gpi", "adroit_task": "door", **cfg.to_dict(), "n_demos": 25,
+              "demos": "../shared/data/adroit/door_human_demos.npz"}  # fmt: skip
+    assert AdroitConfig.from_dict(AdroitConfig.recorded(policy)) == cfg
+    seen = {}
+
+    class Runner:
+        def __init__(self, spec):
+            seen["config"] = ADROIT_PRESETS["door"].replace(**spec["config"])
+
+    monkeypatch.setattr(failures, "AdroitEpisodeRunner", Runner)
+    monkeypatch.setattr(failures, "rerun_watched", lambda *a, **k: [])
+    failures.door_failure_causes({"adroit_task": "door", "policy": policy, "per_episode": []})
+    assert seen["config"].gpi == cfg.gpi

@@ -437,6 +437,14 @@ class TaskConfig:
     def from_dict(cls, d: dict) -> Any:
         return cls().replace(**dict(d))
 
+    @classmethod
+    def recorded(cls, policy: dict) -> dict:
+        """The fields of a results file's policy record that this config takes (its
+        own, the nested `gpi`, GPI's flat names in older files): the overrides that
+        rebuild the recorded policy on the task's preset (`replace`)."""
+        known = {f.name for f in fields(cls)} | GPI_NAMES
+        return {k: v for k, v in policy.items() if k in known}
+
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "gpi"}
         d["gpi"] = self.gpi.to_dict()

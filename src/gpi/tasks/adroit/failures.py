@@ -15,11 +15,9 @@ from __future__ import annotations
 import argparse
 import json
 from collections import Counter
-from dataclasses import fields
 
 import numpy as np
 
-from gpi.control import GPI_NAMES
 from gpi.eval.episodes import rerun_watched
 from gpi.io import write_json
 from gpi.tasks.adroit.policy import AdroitConfig
@@ -68,8 +66,7 @@ def door_failure_causes(results: dict, demos: str | None = None) -> dict:
     if results.get("adroit_task") != "door" or results["policy"].get("name") != "gpi":
         raise ValueError("results: not an Adroit Door results file of GPI")
     policy = results["policy"]
-    known = {f.name for f in fields(AdroitConfig)} | GPI_NAMES
-    config = {k: v for k, v in policy.items() if k in known and k != "gpi"}
+    config = AdroitConfig.recorded(policy)
     path = demos or policy.get("demos")
     if path is not None and str(path).startswith("default"):
         path = None

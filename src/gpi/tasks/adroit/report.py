@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from gpi.eval.report import flat_config
+
 __all__ = ["adroit_section"]
 
 
@@ -43,8 +45,11 @@ def adroit_section(paths: list[str | Path]) -> str:
         lat = r["latency_us"]
         dp, gpi = _ADROIT_PAPER[r["adroit_task"]]
         name = pol["name"]
-        if name == "gpi":
-            name = f"gpi (K={pol['k']}, λ2={pol['lambda2']:g})"
+        if name == "gpi":  # the record flat (older files) or nested (`gpi`)
+            cfg = flat_config(pol)
+            h = (cfg.get("runtime") or {}).get("horizon", cfg.get("horizon", 1))
+            extra = "" if h == 1 else f", β={cfg['beta']:g}, H={h}"
+            name = f"gpi (K={cfg['k']}, λ2={cfg['lambda2']:g}{extra})"
         rows.append(
             f"| {r['adroit_task']} | {name} | {pol.get('n_demos', '–')}"
             f"{' human' if 'human' in str(pol.get('demos', '')) else ''} "

@@ -17,11 +17,9 @@ from __future__ import annotations
 import argparse
 import json
 from collections import Counter
-from dataclasses import fields
 
 import numpy as np
 
-from gpi.control import GPI_NAMES
 from gpi.eval.episodes import rerun_watched
 from gpi.io import write_json
 from gpi.tasks.robomimic.policy import ArmConfig
@@ -82,9 +80,7 @@ def square_failure_causes(results: dict, demos: str) -> dict:
     if results.get("robomimic_task") != "square":
         raise ValueError("results: not a robomimic Square results file")
     config = results["policy"]
-    # the recorded configuration, field by field (the fields ArmConfig and GPI know)
-    known = {f.name for f in fields(ArmConfig)} | GPI_NAMES
-    keep = {k: v for k, v in config.items() if k in known and k != "gpi"}
+    keep = ArmConfig.recorded(config)  # the recorded configuration, GPI's included
     runner = RobomimicEpisodeRunner({"task": "square", "demos": demos,
                                      "n_demos": config.get("n_demos"), "config": keep})  # fmt: skip
     failed = [(e["seed"], e["policy_seed"]) for e in results["per_episode"] if not e["success"]]
