@@ -553,10 +553,12 @@ lerobot-check-declared: $(STAMP) lerobot-env
 # The "Why did it do that?" page: one failed heldout episode of the default policy (seed
 # 200001), its Rerun recording and figure, its overlay video and three of its frames.
 WHY := out/why
+# seed 200001 under the default as it was before stationary_tol 0.5 (docs/why.md)
 why: $(STAMP)
-	$(VENV)/bin/gpi viz pusht --seed 200001 --out $(WHY)/seed200001.rrd \
+	$(VENV)/bin/gpi viz pusht --seed 200001 --stationary-tol 0 --out $(WHY)/seed200001.rrd \
 	  --plot docs/figures/why_pusht_seed200001.png --quiet
-	$(VENV)/bin/gpi eval pusht --seed 200001 --episodes 1 --workers 1 --video $(WHY) --quiet
+	$(VENV)/bin/gpi eval pusht --seed 200001 --episodes 1 --workers 1 --stationary-tol 0 \
+	  --video $(WHY) --quiet
 	cp $(WHY)/pusht_seed200001_policy0_fail.mp4 docs/figures/why_pusht_seed200001_fail.mp4
 	$(PY) -c "import av, numpy as np, imageio.v3 as iio; \
 	  f = [x.to_ndarray(format='rgb24') for x in av.open('$(WHY)/pusht_seed200001_policy0_fail.mp4').decode(video=0)]; \

@@ -50,9 +50,13 @@ def test_a_damaged_shipped_set_is_refused(monkeypatch):
 
 
 def test_the_generated_preset_is_tuned_with_progression_stopped_at_a_demos_end():
+    """The tuned preset with two fields the tune seeds chose for the human + generated
+    demos: progression stopped at a demo's end, and a demo's still stretches held at
+    their last command (`stationary_tol` 0.5 demo steps)."""
     tuned, gen = PUSHT_PRESETS["tuned"], PUSHT_PRESETS["generated"]
     assert tuned.stop_at_end is False and gen.stop_at_end is True
-    assert gen.replace(stop_at_end=False) == tuned
+    assert tuned.gpi.stationary_tol == 0.0 and gen.gpi.stationary_tol == 0.5
+    assert gen.replace(stop_at_end=False, stationary_tol=0.0) == tuned
 
 
 def _eval(tmp_path, name, *args):

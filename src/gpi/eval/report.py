@@ -78,6 +78,8 @@ def _config_summary(policy: dict) -> str:
         parts.append(f"mode≥{cfg.get('mode_agreement', 0.5):g}")
     if rt.get("commit_margin", 0.0):
         parts.append(f"commit={rt['commit_margin']:g}")
+    if cfg.get("stationary_tol", 0.0):
+        parts.append(f"stationary={cfg['stationary_tol']:g}")
     if rt.get("stall_steps", 0):
         parts.append(f"stall={rt['stall_steps']}")
     if policy.get("encoder"):

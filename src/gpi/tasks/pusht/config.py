@@ -213,7 +213,9 @@ def _generated_preset() -> PushTConfig:
     query near the goal is often nearest to a demo's end: the tuned preset (chosen on
     the 206 human demos) replays the last push there, which carries the block past
     the goal, and the pusher circles it. Chosen on the tune seeds among one-field
-    changes (docs/sweeps/pusht_generated_candidates.json)."""
+    changes (docs/sweeps/pusht_generated_candidates.json); then, among them again,
+    `stationary_tol` 0.5: a demo's still stretches give their last command (98%
+    against 94% on the tune seeds, docs/sweeps/pusht_generated_onefield.json)."""
     return _declared_preset("generated.toml")
 
 
