@@ -115,7 +115,7 @@ def test_a_recording_draws_no_world_curve_where_no_point_is_drawn(rng):
 
     spec = adroit_declaration("pen")
     n = sum(len(p.index) for p in spec.state)
-    layout = Layout.of(spec, {p.name: len(p.index) for p in spec.state})
+    layout = Layout.indexed(spec)
     ad = DeclaredAdapter(spec, layout, standard=(np.zeros(n), np.ones(n)))
     m = len(spec.action.low)
     policy = GPIPolicy(k=1, actuated=list(range(m))).fit(

@@ -398,16 +398,8 @@ GPI_NAMES = frozenset(f.name for f in fields(GPIParams)) | frozenset(
 # the next call; the runtime's options are the controller's): a saved policy takes
 # these from the command line; the rest (metric and its weights, frame, projection,
 # backend, stationary runs, the demos) are fixed by the fit
-POLICY_REFIT_FREE = (
-    "k",
-    "beta",
-    "lambda1",
-    "lambda2",
-    "weighting",
-    "composition",
-    "mode_agreement",
-    "stop_at_end",
-)  # its own (fmt: skip)
+POLICY_REFIT_FREE = ("k", "beta", "lambda1", "lambda2", "weighting", "composition",
+                     "mode_agreement", "stop_at_end")  # its own (fmt: skip)
 REFIT_FREE = frozenset(POLICY_REFIT_FREE) | frozenset(f.name for f in fields(RuntimeOptions))
 
 

@@ -110,6 +110,16 @@ class Layout:
             policy += w if p.policy else 0
         return cls(out, at, policy)
 
+    @classmethod
+    def indexed(cls, spec: TaskSpec) -> Layout:
+        """The layout of a declaration whose every part names its coordinates
+        (`index`): the shipped tasks' (their widths known before any data)."""
+        missing = [p.name for p in spec.state if p.index is None]
+        if missing:
+            raise SpecError(f"state.{missing[0]}.index: needed to lay out the state "
+                            "without data")  # fmt: skip
+        return cls.of(spec, {p.name: len(p.index) for p in spec.state})
+
     def idx(self, name: str) -> np.ndarray:
         a, b = self.slices[name]
         return np.arange(a, b)
@@ -415,6 +425,8 @@ class DeclaredAdapter(Adapter):
                                 "action coordinates")  # fmt: skip
         # the policy's states: the raw state's first coordinates (None: all of it)
         self._policy = None if layout.policy_dim == layout.dim else slice(0, layout.policy_dim)
+        if self.standard is not None:  # of the policy's coordinates (the demos' raw states')
+            self._policy_standard = tuple(v[: layout.policy_dim] for v in self.standard)
         self.tracking = a.tracking
         if a.tracking is not None:
             self.velocity = layout.idx(a.tracking.velocity)
@@ -615,7 +627,7 @@ class DeclaredAdapter(Adapter):
         if self._policy is not None:  # the parts outside the policy's states left out
             X = X[..., self._policy]
         if self.standard is not None:  # the world frame (checked by the spec)
-            return (X - self.standard[0][: X.shape[-1]]) / self.standard[1][: X.shape[-1]]
+            return (X - self._policy_standard[0]) / self._policy_standard[1]
         if not self.object_frame:
             return X.copy()
         out = X.copy()
@@ -649,12 +661,13 @@ class DeclaredAdapter(Adapter):
             return None
         return [self.velocities(s, a) for s, a in zip(states, actions)]
 
-    def velocities(self, X: np.ndarray, actions: np.ndarray) -> np.ndarray | None:
+    def velocities(self, X: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Dataset actions → the policy's velocities (in the frame); clipped to the
         action's bounds first (the env executed the clipped command). Forces give
-        none (None: the demo's own steps are its velocities)."""
+        none (`demo_velocities`)."""
         if self.tracking is not None:
-            return None
+            raise ValueError("velocities: a force action gives no velocities; the demos' "
+                             "own steps are (demo_velocities)")  # fmt: skip
         A = np.asarray(actions, np.float64)
         if self.low is not None or self.high is not None:
             A = np.clip(A, self.low, self.high)

@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass, field
-from importlib import resources
 
 from gpi.eval.protocols import Protocol, check_demo_seed_overlap
-from gpi.spec import TaskSpec
+from gpi.spec import shipped_declaration
 
 __all__ = [
     "TASKS",
@@ -113,8 +112,7 @@ def task_spec(name: str):
     if entry.spec_file is None:
         raise ValueError(f"task {name}: ships no declaration")
     package, _, file = entry.spec_file.rpartition("/")
-    with resources.as_file(resources.files(package).joinpath(file)) as f:
-        return TaskSpec.from_toml(f)
+    return shipped_declaration(package, file)
 
 
 register_task(TaskEntry(

@@ -27,8 +27,10 @@ carries it; `gpi.load(F)` returns the GPI controller it declares (`gpi.declared`
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, fields, replace
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +57,7 @@ __all__ = [
     "TermDecl",
     "dumps_toml",
     "loads_toml",
+    "shipped_declaration",
 ]
 
 
@@ -936,6 +939,14 @@ class TaskSpec:
             if p.key not in out:
                 out.append(p.key)
         return out
+
+
+@functools.cache
+def shipped_declaration(package: str, file: str) -> TaskSpec:
+    """The declaration `file` that package `package` ships (its TOML as package data),
+    read once: a TaskSpec is immutable."""
+    with resources.as_file(resources.files(package).joinpath(file)) as f:
+        return TaskSpec.from_toml(f)
 
 
 def _list(name: str, v: Any) -> tuple:

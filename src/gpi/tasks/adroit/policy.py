@@ -3,9 +3,7 @@ per-task presets, and `AdroitGPI` (fit on demonstrations, act on observations)."
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
-from importlib import resources
 
 import numpy as np
 
@@ -14,7 +12,7 @@ from gpi.data.types import DemoSet
 from gpi.declared import DeclaredAdapter, Layout
 from gpi.metrics import Euclidean, StateMetric, Term
 from gpi.policy import GPIPolicy
-from gpi.spec import TaskSpec
+from gpi.spec import TaskSpec, shipped_declaration
 from gpi.tasks.adroit.env import _check_task, action_ranges
 from gpi.tasks.adroit.generate import adroit_task_of
 
@@ -68,12 +66,10 @@ class AdroitConfig(TaskConfig):
     gpi: GPIParams = field(default_factory=_adroit_gpi)
 
 
-@functools.cache
 def adroit_declaration(task: str) -> TaskSpec:
     """The task's declaration (`<task>.toml` of this package), read once."""
     _check_task(task)
-    with resources.as_file(resources.files("gpi.tasks.adroit").joinpath(f"{task}.toml")) as f:
-        return TaskSpec.from_toml(f)
+    return shipped_declaration("gpi.tasks.adroit", f"{task}.toml")
 
 
 def adroit_config_of_declaration(spec: TaskSpec) -> AdroitConfig:
@@ -100,8 +96,7 @@ def adroit_adapter(task: str, mean: np.ndarray, scale: np.ndarray) -> DeclaredAd
     """The task's declaration as the controller's adapter: observations standardised on
     the demos (mean, scale) in, actions clipped to the env's [−1, 1] out."""
     spec = adroit_declaration(task)
-    layout = Layout.of(spec, {p.name: len(p.index) for p in spec.state})
-    return DeclaredAdapter(spec, layout, standard=(mean, scale))
+    return DeclaredAdapter(spec, Layout.indexed(spec), standard=(mean, scale))
 
 
 class AdroitGPI(GPIController):

@@ -8,26 +8,20 @@ adapter both build from them."""
 from __future__ import annotations
 
 import dataclasses
-import functools
-from importlib import resources
 
 from gpi.control import GPIParams
-from gpi.declared import Layout
-from gpi.spec import FrameDecl, Part, TaskSpec
+from gpi.spec import FrameDecl, Part, TaskSpec, shipped_declaration
 from gpi.tasks.aloha.env import check_task
 
-__all__ = ["ALOHA_DECLARATIONS", "aloha_declaration", "declared_layout"]
+__all__ = ["ALOHA_DECLARATIONS", "aloha_declaration"]
 
 ALOHA_DECLARATIONS = {"transfer-cube": "transfer_cube.toml", "insertion": "insertion.toml"}
 N_EMBED = 14  # the pixel policy's embedding (the action CNN's predicted action)
 
 
-@functools.cache
 def _shipped(task: str) -> TaskSpec:
     check_task(task)
-    name = ALOHA_DECLARATIONS[task]
-    with resources.as_file(resources.files("gpi.tasks.aloha").joinpath(name)) as f:
-        return TaskSpec.from_toml(f)
+    return shipped_declaration("gpi.tasks.aloha", ALOHA_DECLARATIONS[task])
 
 
 def aloha_declaration(task: str, obs: str = "state", frame: str = "object",
@@ -55,7 +49,3 @@ def aloha_declaration(task: str, obs: str = "state", frame: str = "object",
         changes["gpi"] = params
     return dataclasses.replace(spec, **changes) if changes else spec
 
-
-def declared_layout(spec: TaskSpec) -> Layout:
-    """The raw state's layout of an ALOHA declaration (every part indexes its columns)."""
-    return Layout.of(spec, {p.name: len(p.index) for p in spec.state})

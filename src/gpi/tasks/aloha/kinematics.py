@@ -12,9 +12,9 @@ poses follow the joints in the policy's state [qpos (14), env_state (7 per objec
 
 from __future__ import annotations
 
-from gpi.declared import mujoco_chain_arguments
+from gpi.declared import Layout, mujoco_chain_arguments
 from gpi.kinematics import MujocoChains
-from gpi.tasks.aloha.declaration import aloha_declaration, declared_layout
+from gpi.tasks.aloha.declaration import aloha_declaration
 
 __all__ = ["AlohaKinematics", "GRIPPER_INDEX"]
 
@@ -28,5 +28,5 @@ class AlohaKinematics(MujocoChains):
     def __init__(self, task: str, damping: float = 0.01, iterations: int = 3):
         self.task = task
         spec = aloha_declaration(task)
-        args = mujoco_chain_arguments(spec, declared_layout(spec))
+        args = mujoco_chain_arguments(spec, Layout.indexed(spec))
         super().__init__(**{**args, "damping": damping, "iterations": iterations})

@@ -37,13 +37,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gpi.control import GPIController, GPIParams, TaskConfig
-from gpi.declared import DeclaredAdapter
+from gpi.declared import DeclaredAdapter, Layout
 from gpi.encoders.aloha_action import AlohaActionEncoder, read_embedding_database
 from gpi.frames import frame_name
 from gpi.io import write_json
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.spec import TaskSpec
-from gpi.tasks.aloha.declaration import aloha_declaration, declared_layout
+from gpi.tasks.aloha.declaration import aloha_declaration
 from gpi.tasks.aloha.env import check_task
 from gpi.tasks.aloha.kinematics import AlohaKinematics
 from gpi.training import read_checkpoint
@@ -215,7 +215,7 @@ class AlohaAdapter(DeclaredAdapter):
     def __init__(self, task: str, obs: str = "state", frame: str = "joints",
                  params: GPIParams | None = None):  # fmt: skip
         spec = aloha_declaration(task, obs, frame, params)
-        super().__init__(spec, declared_layout(spec))
+        super().__init__(spec, Layout.indexed(spec))
         self.task, self.obs, self.frame = task, obs, frame
         self.P = self.hold = None
 

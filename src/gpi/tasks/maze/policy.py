@@ -5,17 +5,15 @@ and the controllers that follow its plan, closed loop (`SuffixFollower`) or open
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 from dataclasses import dataclass
-from importlib import resources
 
 import numpy as np
 
 from gpi.control import ControllerBase, GPIController, GPIParams
 from gpi.data.types import DemoSet
 from gpi.declared import DeclaredAdapter, Layout, declared_policy
-from gpi.spec import TaskSpec
+from gpi.spec import TaskSpec, shipped_declaration
 
 __all__ = [
     "MazeController",
@@ -140,11 +138,9 @@ class SuffixPlanner:
         return np.vstack([s, tail])
 
 
-@functools.cache
 def maze_declaration() -> TaskSpec:
     """The follower's declaration (this package's spec.toml), read once."""
-    with resources.as_file(resources.files("gpi.tasks.maze").joinpath("spec.toml")) as f:
-        return TaskSpec.from_toml(f)
+    return shipped_declaration("gpi.tasks.maze", "spec.toml")
 
 
 class SuffixFollower(GPIController):
@@ -163,7 +159,7 @@ class SuffixFollower(GPIController):
         spec = maze_declaration()
         self.spec = spec if params is None else dataclasses.replace(spec, gpi=params)
         self.params = self.spec.gpi
-        self.layout = Layout.of(self.spec, {"agent": 2, "velocity": 2})
+        self.layout = Layout.indexed(self.spec)
         self.adapter = DeclaredAdapter(self.spec, self.layout)
 
     def start(self, plan_positions: np.ndarray) -> SuffixFollower:

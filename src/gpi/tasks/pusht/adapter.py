@@ -7,8 +7,6 @@ for the whole demo (it never grasps), so every demo state is in the block's fram
 from __future__ import annotations
 
 import dataclasses
-import functools
-from importlib import resources
 
 import numpy as np
 
@@ -16,7 +14,7 @@ from gpi.declared import DeclaredAdapter, Layout
 from gpi.flows import compose
 from gpi.frames import frame_name, rotate, se2_from_frame, se2_to_frame
 from gpi.metrics import Angle, Euclidean, StateMetric, Term
-from gpi.spec import FrameDecl, Part, TaskSpec
+from gpi.spec import FrameDecl, Part, TaskSpec, shipped_declaration
 
 __all__ = ["WORKSPACE", "FRAMES", "rotate", "pusht_metric", "pusht_declaration", "PushTAdapter"]
 
@@ -41,19 +39,12 @@ def pusht_metric(w_agent: float = 1.0, w_block: float = 1.0, w_angle: float = 1.
     )
 
 
-@functools.cache
-def _declaration() -> TaskSpec:
-    """The package's PushT declaration (spec.toml), read once."""
-    with resources.as_file(resources.files("gpi.tasks.pusht").joinpath("spec.toml")) as f:
-        return TaskSpec.from_toml(f)
-
-
 def pusht_declaration(frame: str = "object", state_dim: int = 5) -> TaskSpec:
     """PushT's declaration in `frame` (one of FRAMES; relative-action reads the world
     state), for states [agent(2), block(3)] or, `state_dim` ≠ 5, [agent(2), a latent
     of state_dim − 2] (the pixel policies': no block pose, so the world frame)."""
     frame = frame_name(frame, FRAMES)
-    spec = _declaration()
+    spec = shipped_declaration("gpi.tasks.pusht", "spec.toml")
     changes = {}
     if frame != "object":
         changes["frame"] = FrameDecl(kind="world")
@@ -78,9 +69,7 @@ class PushTAdapter(DeclaredAdapter):
     def __init__(self, frame: str = "object", state_dim: int = 5):
         self.frame = frame_name(frame, FRAMES)
         spec = pusht_declaration(self.frame, state_dim)
-        widths = ({"agent": 2, "block": 3} if state_dim == 5
-                  else {"agent": 2, "latent": int(state_dim) - 2})  # fmt: skip
-        super().__init__(spec, Layout.of(spec, widths))
+        super().__init__(spec, Layout.indexed(spec))
         # relative-action composes its own flows (progression and attraction live in
         # different frames), from the runtime's κ of the step
         self.needs_query = self.frame == "relative-action"

@@ -15,7 +15,7 @@ from gpi.frames import frame_name
 from gpi.metrics import StateMetric
 from gpi.policy import GPIPolicy
 from gpi.runtime import RuntimeOptions
-from gpi.spec import TaskSpec
+from gpi.spec import TaskSpec, shipped_declaration
 from gpi.tasks.pusht.adapter import FRAMES, WORKSPACE, PushTAdapter, pusht_metric
 
 __all__ = [
@@ -191,8 +191,7 @@ def pusht_config_of_declaration(spec: TaskSpec) -> PushTConfig:
 
 
 def _declared_preset(file: str) -> PushTConfig:
-    with resources.as_file(resources.files("gpi.tasks.pusht").joinpath(file)) as f:
-        return pusht_config_of_declaration(TaskSpec.from_toml(f))
+    return pusht_config_of_declaration(shipped_declaration("gpi.tasks.pusht", file))
 
 
 def _human_preset() -> PushTConfig:

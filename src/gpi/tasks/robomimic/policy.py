@@ -24,9 +24,7 @@ followed). Clipped to the action bounds [−1, 1].
 from __future__ import annotations
 
 import dataclasses
-import functools
 from dataclasses import dataclass, field
-from importlib import resources
 
 import numpy as np
 
@@ -35,7 +33,7 @@ from gpi.control import ControllerBase, GPIController, GPIParams, TaskConfig
 from gpi.declared import DeclaredAdapter, Layout, term_coords
 from gpi.frames import quat_log_axis_angle, quat_multiply
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
-from gpi.spec import FrameDecl, TaskSpec
+from gpi.spec import FrameDecl, TaskSpec, shipped_declaration
 from gpi.tasks.robomimic.env import OBS_KEYS, POS_SCALE, ROT_SCALE, check_task
 
 __all__ = [
@@ -205,10 +203,8 @@ def _query_states(task: str, cfg: ArmConfig, x: np.ndarray) -> np.ndarray:
 _OBJECT_PART = {"lift": "cube", "can": "can", "square": "nut"}
 
 
-@functools.cache
 def _shipped_declaration(task: str) -> TaskSpec:
-    with resources.as_file(resources.files("gpi.tasks.robomimic").joinpath(f"{task}.toml")) as f:
-        return TaskSpec.from_toml(f)
+    return shipped_declaration("gpi.tasks.robomimic", f"{task}.toml")
 
 
 def arm_config_of_declaration(task: str, spec: TaskSpec) -> ArmConfig:
@@ -218,7 +214,7 @@ def arm_config_of_declaration(task: str, spec: TaskSpec) -> ArmConfig:
     parameters. The object-to-eef quaternion compared as a vector is "chord" (its
     weight twice the object's rotation weight), left out "off"."""
     check_task(task)
-    layout = Layout.of(spec, {p.name: len(p.index) for p in spec.state})
+    layout = Layout.indexed(spec)
     by_coords: dict[tuple, tuple] = {}  # coords → (metric, weight)
     for t in spec.metric:
         idx = term_coords(spec.part(t.part), t.coords, layout.idx(t.part))
@@ -291,7 +287,7 @@ class ArmAdapter(DeclaredAdapter):
 
     def __init__(self, task: str, config: ArmConfig):
         spec = arm_declaration(task, config)
-        super().__init__(spec, Layout.of(spec, {p.name: len(p.index) for p in spec.state}))
+        super().__init__(spec, Layout.indexed(spec))
         self.task, self.config = task, config
         self.needs_query = True
 
