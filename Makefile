@@ -9,7 +9,7 @@ EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit,ray,robomimic,formats,viz,
 TORCH := torch==2.13.0
 ROBOSUITE := robosuite==1.5.2
 
-.PHONY: wheel-check docs why install demo test generate-pusht studies results-pusht-generated bench-executors \
+.PHONY: wheel-check docs why install demo test generate-pusht ship-pusht-generated studies results-pusht-generated bench-executors \
 	study-composition \
 	results-pusht results-pusht-pixels pose-encoder vae-encoder pca-encoder \
 	dp-baseline results-baselines compare results-maze results-adroit bench report clean \
@@ -55,13 +55,27 @@ results-pusht: $(STAMP)
 G := out/generated
 GENERATED := $(G)/round1.zarr $(G)/round2.zarr $(G)/round1b.zarr
 $(G)/round1.zarr: | $(STAMP)
-	$(VENV)/bin/gpi data generate pusht --seeds 10000000:10001000 --out $@ --quiet
+	$(VENV)/bin/gpi data generate pusht --preset tuned --seeds 10000000:10001000 --out $@ --quiet
 $(G)/round2.zarr: $(G)/round1.zarr
-	$(VENV)/bin/gpi data generate pusht --seeds 10001000:10002000 \
+	$(VENV)/bin/gpi data generate pusht --preset tuned --seeds 10001000:10002000 \
 	  --extra-demos $(G)/round1.zarr --out $@ --quiet
 $(G)/round1b.zarr: | $(STAMP)
-	$(VENV)/bin/gpi data generate pusht --seeds 10002000:10003000 --out $@ --quiet
+	$(VENV)/bin/gpi data generate pusht --preset tuned --seeds 10002000:10003000 --out $@ --quiet
 generate-pusht: $(GENERATED)
+# The set gpi ships (gpi/data/pusht_generated.npz, the default --demos human+generated):
+# round 1 with every episode that took more than 60 steps from first coming near the
+# goal (reward >= 0.9) to success cut after that state (docs/pusht.md: chosen on the
+# tune and study seeds). The same seeds and policy as round 1, so the same episodes.
+SHIPPED_GENERATED := $(G)/round1_near60.zarr
+$(SHIPPED_GENERATED): | $(STAMP)
+	$(VENV)/bin/gpi data generate pusht --preset tuned --seeds 10000000:10001000 \
+	  --near-goal-steps 60 --out $@ --quiet
+SHIPPED_SOURCE := gpi data generate pusht --preset tuned --seeds 10000000:10001000 \
+  --near-goal-steps 60 (round 1: from the 206 human demos, tuned preset; the episodes that \
+  circled near the goal cut there)
+ship-pusht-generated: $(SHIPPED_GENERATED)
+	$(PY) -c "from gpi.tasks.pusht.generate import write_shipped_generated as w; \
+	  print(w('$<', 'src/gpi/data/pusht_generated.npz', '$(SHIPPED_SOURCE)'))"
 # the demos study's generated sets: round 1; rounds 1 and 2; round 1 with round 1b
 GENERATED_SETS := $(G)/round1.zarr $(G)/round1.zarr,$(G)/round2.zarr \
   $(G)/round1.zarr,$(G)/round1b.zarr
@@ -87,11 +101,13 @@ studies: $(STAMP) $(GENERATED)
 	  --header docs/studies_intro.md --out docs/studies.md
 
 # GPI with the generated demonstrations, the default of `gpi eval pusht` (--demos
-# human+generated: the set shipped in gpi, round 1, chosen by the demos study on the
-# study seeds; the `generated` preset, chosen on the tune seeds among the changes in
-# docs/sweeps/pusht_generated_candidates.md); on tune, dp and heldout, beside the
+# human+generated: the set shipped in gpi, round 1 chosen by the demos study on the
+# study seeds, cut near the goal (ship-pusht-generated); the `generated` preset, chosen
+# on the tune seeds among the changes in docs/sweeps/pusht_generated_candidates.md and
+# docs/sweeps/pusht_generated_onefield.json); on tune, dp and heldout, beside the
 # human-only heldout row in the same run; its failures sorted by cause; the state act
-# latency at that size, at the human set's, and at the largest set (rounds 1 and 2).
+# latency at round 1's size (uncut), at the human set's, and at the largest set (rounds
+# 1 and 2).
 results-pusht-generated: $(STAMP) $(GENERATED)
 	$(VENV)/bin/gpi eval pusht --protocol tune --out results/pusht_state_generated_tune.json --quiet
 	$(VENV)/bin/gpi eval pusht --protocol dp --out results/pusht_state_generated_dp.json --quiet
@@ -553,11 +569,14 @@ lerobot-check-declared: $(STAMP) lerobot-env
 # The "Why did it do that?" page: one failed heldout episode of the default policy (seed
 # 200001), its Rerun recording and figure, its overlay video and three of its frames.
 WHY := out/why
-# seed 200001 under the default as it was before stationary_tol 0.5 (docs/why.md)
-why: $(STAMP)
-	$(VENV)/bin/gpi viz pusht --seed 200001 --stationary-tol 0 --out $(WHY)/seed200001.rrd \
+# seed 200001 under the default as it was before stationary_tol 0.5 and the near-goal cut
+# of the generated demos (docs/why.md)
+FORMER_DEFAULT := --demos human --preset generated --extra-demos $(G)/round1.zarr \
+  --stationary-tol 0
+why: $(STAMP) $(G)/round1.zarr
+	$(VENV)/bin/gpi viz pusht --seed 200001 $(FORMER_DEFAULT) --out $(WHY)/seed200001.rrd \
 	  --plot docs/figures/why_pusht_seed200001.png --quiet
-	$(VENV)/bin/gpi eval pusht --seed 200001 --episodes 1 --workers 1 --stationary-tol 0 \
+	$(VENV)/bin/gpi eval pusht --seed 200001 --episodes 1 --workers 1 $(FORMER_DEFAULT) \
 	  --video $(WHY) --quiet
 	cp $(WHY)/pusht_seed200001_policy0_fail.mp4 docs/figures/why_pusht_seed200001_fail.mp4
 	$(PY) -c "import av, numpy as np, imageio.v3 as iio; \

@@ -17,7 +17,8 @@ from gpi.data.replay import (
     write_replay_buffer,
 )
 from gpi.tasks.pusht import PUSHT_PRESETS, build_pusht_policy, load_policy_file
-from gpi.tasks.pusht.env import dp_initial_state, make_env, render_states
+from gpi.tasks.pusht.env import dp_initial_state, make_env, pusht_coverage, render_states
+from gpi.tasks.pusht.generate import NEAR_GOAL_REWARD, near_goal_cut
 from gpi.tasks.pusht.runner import PushTEpisodeRunner
 
 FIRST = 10_000_000
@@ -27,7 +28,7 @@ FIRST = 10_000_000
 def generated(tmp_path_factory):
     out = tmp_path_factory.mktemp("gen") / "gen.zarr"
     args = ["data", "generate", "pusht", "--seeds", f"{FIRST}:{FIRST + 3}", "--images",
-            "--out", str(out), "--quiet", "--workers", "1"]  # fmt: skip
+            "--preset", "tuned", "--out", str(out), "--quiet", "--workers", "1"]  # fmt: skip
     assert main(args) == 0
     return out
 
@@ -142,3 +143,75 @@ def test_eval_takes_extra_demos_and_generation_can_keep_failures(generated, tmp_
     assert (
         info["episodes_kept"] == info["episodes_run"] == read_replay_buffer(every).n_episodes == 2
     )
+
+
+def test_the_recorded_preset_is_the_one_the_policy_ran(tmp_path):
+    """Without --preset, the policy is the human-demo default (`human`), and the file
+    says so (it said `tuned`, the preset round 1 was generated with)."""
+    out = tmp_path / "g.zarr"
+    args = ["data", "generate", "pusht", "--seeds", f"{FIRST + 20}:{FIRST + 21}",
+            "--no-keep-success", "--out", str(out), "--quiet", "--workers", "1"]  # fmt: skip
+    assert main(args) == 0
+    info = replay_buffer_attrs(out)["gpi"]
+    assert info["preset"] == "human"
+    assert info["policy"]["config"] == PUSHT_PRESETS["human"].to_dict()
+
+
+def test_coverage_is_the_envs_own_at_the_states():
+    goal = np.array([100.0, 100.0, 256.0, 256.0, np.pi / 4])  # the block on the goal
+    far = np.array([100.0, 100.0, 120.0, 400.0, 0.0])
+    c = pusht_coverage(np.stack([goal, far]))
+    assert c[0] > 0.99 and c[1] == 0.0
+    env = make_env("state")
+    env.reset(seed=0, options={"reset_to_state": [450.0, 450.0, 250.0, 260.0, 0.7]})
+    _, _, _, _, info = env.step(np.array([450.0, 450.0]))  # the agent stays off the block
+    state = np.r_[450.0, 450.0, info["block_pose"]]
+    assert pusht_coverage(state)[0] == pytest.approx(info["coverage"], abs=1e-9)
+    env.close()
+
+
+def test_an_episode_that_wanders_near_the_goal_is_cut_after_its_first_near_state():
+    far = np.tile([100.0, 100.0, 120.0, 400.0, 0.0], (5, 1))
+    near = np.tile([100.0, 100.0, 256.0, 256.0, np.pi / 4], (10, 1))
+    episode = np.concatenate([far, near])
+    assert pusht_coverage(near[:1])[0] / 0.95 >= NEAR_GOAL_REWARD
+    assert near_goal_cut(episode, 3) == 6  # the 5 far states and the first near one
+    assert near_goal_cut(episode, 10) is None  # 10 steps near the goal: within
+    assert near_goal_cut(far, 0) is None  # never near
+
+
+def test_generation_cuts_the_wandering_and_keeps_the_approach(generated, tmp_path):
+    out = tmp_path / "cut.zarr"
+    args = ["data", "generate", "pusht", "--seeds", f"{FIRST}:{FIRST + 3}", "--images",
+            "--preset", "tuned", "--near-goal-steps", "0", "--out", str(out), "--quiet",
+            "--workers", "1"]  # fmt: skip
+    assert main(args) == 0
+    full = read_replay_buffer(generated, keys=("state", "action", "img"))
+    cut = read_replay_buffer(out, keys=("state", "action", "img"))
+    info = replay_buffer_attrs(out)["gpi"]
+    assert info["near_goal_steps"] == 0 and info["near_goal_reward"] == NEAR_GOAL_REWARD
+    assert info["episode_seeds"] == replay_buffer_attrs(generated)["gpi"]["episode_seeds"]
+    assert info["episode_seeds_cut"]  # these episodes came near the goal before success
+    for seed, s, a, img, s0, a0, img0 in zip(
+        info["episode_seeds"], cut.episodes("state"), cut.episodes("action"),
+        cut.episodes("img"), full.episodes("state"), full.episodes("action"),
+        full.episodes("img"),
+    ):  # fmt: skip
+        n = len(s)
+        np.testing.assert_array_equal(s, s0[:n])  # a prefix: the approach is kept
+        np.testing.assert_array_equal(a, a0[:n])
+        np.testing.assert_array_equal(img, img0[:n])
+        reward = pusht_coverage(s) / 0.95
+        if seed in info["episode_seeds_cut"]:  # ends at its first state near the goal
+            assert n < len(s0) and reward[-1] >= NEAR_GOAL_REWARD
+            assert np.all(reward[:-1] < NEAR_GOAL_REWARD)
+        else:
+            assert n == len(s0)
+
+
+def test_a_negative_near_goal_count_is_refused(tmp_path, capsys):
+    args = ["data", "generate", "pusht", "--seeds", f"{FIRST}:{FIRST + 1}",
+            "--near-goal-steps", "-1", "--out", str(tmp_path / "y.zarr"), "--quiet"]  # fmt: skip
+    assert main(args) == 2
+    assert "near_goal_steps" in capsys.readouterr().err
+    assert not (tmp_path / "y.zarr").exists()

@@ -21,7 +21,7 @@ def test_the_shipped_set_is_gpis_own_output_on_reserved_seeds():
     from gpi.data import load_demos
 
     states, actions = load_pusht_generated()
-    assert len(states) == GENERATED_EPISODES and sum(map(len, states)) == 107_466
+    assert len(states) == GENERATED_EPISODES and sum(map(len, states)) == 65_186
     assert GENERATED_SEEDS[0] >= 10_000_000  # protocols.md: never an evaluation seed
     for s, a in zip(states, actions):
         assert s.shape[1] == 5 and a.shape == (len(s), 2)
@@ -30,6 +30,9 @@ def test_the_shipped_set_is_gpis_own_output_on_reserved_seeds():
         info = load_demos(f).info
     assert info["gpi"]["generator"] == "gpi data generate pusht"
     assert "10000000:10001000" in info["source"]
+    # round 1 (the tuned preset on the human demos), its circling near the goal cut
+    assert info["gpi"]["preset"] == "tuned" and info["gpi"]["near_goal_steps"] == 60
+    assert len(info["gpi"]["episode_seeds_cut"]) == 338
     size = (resources.files("gpi.data") / "pusht_generated.npz").stat().st_size
     assert size < 5e6  # a few MB
 
@@ -74,7 +77,7 @@ def test_eval_uses_human_and_generated_demos_by_default_and_says_so(tmp_path):
     n_human = sum(map(len, load_pusht_lowdim()[0]))
     assert default["policy"]["demos"] == "human+generated"
     assert default["policy"]["preset"] == "generated"
-    assert default["latency_us"]["n_demo_states"] == n_human + 107_466
+    assert default["latency_us"]["n_demo_states"] == n_human + 65_186
     assert default["policy"]["n_extra_demos"] == GENERATED_EPISODES
     assert human["policy"]["demos"] == "human" and human["policy"]["preset"] == "human"
     assert human["latency_us"]["n_demo_states"] == n_human

@@ -12,6 +12,7 @@ from gpi.cli.common import (
     executor_options,
     extra_demos_spec,
     pusht_config,
+    pusht_preset,
     require,
 )
 from gpi.cli.paths import PUSHT_DATA_ALIASES, input_path, output_path
@@ -137,6 +138,15 @@ def _parser_generate_pusht(gsub) -> None:
     )
     g.add_argument("--images", action="store_true", help="also the env's 96x96 render per step")
     g.add_argument(
+        "--near-goal-steps",
+        type=int,
+        default=None,
+        metavar="N",
+        help="cut an episode that took more than N steps from its first state near the goal "
+        "(reward >= 0.9) to success after that state, so no demo shows the block circled "
+        "near the goal (default: keep every step)",
+    )
+    g.add_argument(
         "--data",
         default=None,
         action=input_path(aliases=PUSHT_DATA_ALIASES),
@@ -181,12 +191,16 @@ def _cmd_generate_pusht(args: argparse.Namespace) -> int:
         keep_success=args.keep_success,
         images=args.images,
         progress=not args.quiet,
-        preset=args.preset or "tuned",
+        preset=pusht_preset(args),
+        near_goal_steps=args.near_goal_steps,
         **run_on,
     )
+    cut = ""
+    if args.near_goal_steps is not None:
+        cut = f", {len(info['episode_seeds_cut'])} cut near the goal"
     print(
         f"{info['episodes_kept']} episodes kept of {info['episodes_run']} run "
-        f"({info['episodes_successful']} successful): {args.out}"
+        f"({info['episodes_successful']} successful{cut}): {args.out}"
     )
     return 0
 

@@ -10,8 +10,10 @@ unless images are wanted.
 Beside them ships one set of demonstrations GPI generated for itself
 (`pusht_generated.npz`, `load_pusht_generated`): its successful rollouts from
 the human demos on the reserved seeds 10,000,000 … 10,000,999 (`gpi data
-generate pusht`, round 1; 675 episodes), which `gpi eval pusht` adds to the
-human demos by default (`--demos human+generated`).
+generate pusht`, round 1; 675 episodes, those that circled the block near the
+goal for more than 60 steps cut where they first came near: `make
+ship-pusht-generated`), which `gpi eval pusht` adds to the human demos by
+default (`--demos human+generated`).
 """
 
 from __future__ import annotations
@@ -60,8 +62,8 @@ PUSHT_DEMOS = ("human+generated", "human")
 GENERATED_FILE = "pusht_generated.npz"
 GENERATED_SEEDS = (10_000_000, 10_001_000)  # protocols.md's reserved generation seeds
 GENERATED_EPISODES = 675
-# its content (lowdim_sha256), the same as round 1's replay buffer as generated
-GENERATED_SHA256 = "f0b672caf6e6f4b7c3888717fe459fb78aab485551525a35893e3ce82a69c1d4"
+# its content (lowdim_sha256), the same as `make ship-pusht-generated`'s replay buffer
+GENERATED_SHA256 = "0779610e38ea8faf854e9660306fbd41eb63b9c51e517306836128999e1a71b6"
 
 
 class PushTDataMissing(FileNotFoundError):
@@ -210,7 +212,8 @@ def _pusht_array(x, width: int, where, episode: int, what: str) -> np.ndarray:
 def load_pusht_generated() -> tuple[list[np.ndarray], list[np.ndarray]]:
     """(states, actions) per episode of the generated set shipped in the package: GPI's
     successful rollouts (tuned preset, the 206 human demos) on the reserved seeds
-    `GENERATED_SEEDS`; the file's header records the generating policy."""
+    `GENERATED_SEEDS`, cut near the goal (`near_goal_steps` 60); the file's header
+    records the generating policy and the cut."""
     with resources.as_file(resources.files("gpi.data").joinpath(GENERATED_FILE)) as f:
         states, actions = load_pusht_lowdim(f)
     sha = lowdim_sha256(np.concatenate(states), np.concatenate(actions))

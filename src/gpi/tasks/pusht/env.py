@@ -15,6 +15,7 @@ __all__ = [
     "make_env",
     "pusht_renders",
     "render_states",
+    "pusht_coverage",
     "frame_check",
 ]
 
@@ -71,11 +72,20 @@ def pusht_renders(n_images: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]
     return np.array(images), np.array(poses, dtype=np.float64)
 
 
+def _place(u, s) -> None:
+    """Put env `u`'s bodies at state s (agent x, y, block x, y, angle) without a physics
+    step (`reset_to_state` steps it, and the block moves when the agent overlaps it)."""
+    u.agent.position = (float(s[0]), float(s[1]))
+    u.block.angle = float(s[4])
+    u.block.position = (float(s[2]), float(s[3]))
+    for shape in u.space.shapes:  # pymunk draws and intersects from cached vertices
+        shape.cache_bb()
+
+
 def render_states(states: np.ndarray, env=None) -> np.ndarray:
     """gym-pusht's 96×96 pixel observations of env states (n, 5), drawn exactly at
-    those states: the bodies are placed and drawn without a physics step
-    (`reset_to_state` steps the physics, and the block moves when the agent
-    overlaps it). The demos' `img` frames are these renders (`frame_check`)."""
+    those states (`_place`). The demos' `img` frames are these renders
+    (`frame_check`)."""
     states = np.asarray(states, dtype=np.float64).reshape(-1, 5)
     own = env is None
     env = make_env("pixels") if own else env
@@ -83,15 +93,29 @@ def render_states(states: np.ndarray, env=None) -> np.ndarray:
     u = env.unwrapped
     images = np.empty((states.shape[0], 96, 96, 3), dtype=np.uint8)
     for n, s in enumerate(states):
-        u.agent.position = (float(s[0]), float(s[1]))
-        u.block.angle = float(s[4])
-        u.block.position = (float(s[2]), float(s[3]))
-        for shape in u.space.shapes:  # pymunk draws from cached world vertices
-            shape.cache_bb()
+        _place(u, s)
         images[n] = u.get_obs()["pixels"]
     if own:
         env.close()
     return images
+
+
+def pusht_coverage(states: np.ndarray, env=None) -> np.ndarray:
+    """gym-pusht's own coverage of the goal by the block (`_get_coverage`; its reward is
+    this over 0.95, clipped to 1) at env states (n, 5), the bodies placed at each state
+    (`_place`)."""
+    states = np.asarray(states, dtype=np.float64).reshape(-1, 5)
+    own = env is None
+    env = make_env("state") if own else env
+    env.reset(seed=0)
+    u = env.unwrapped
+    coverage = np.empty(states.shape[0])
+    for n, s in enumerate(states):
+        _place(u, s)
+        coverage[n] = u._get_coverage()
+    if own:
+        env.close()
+    return coverage
 
 
 def frame_check(data=None, n_frames: int = 300, seed: int = 0) -> dict:

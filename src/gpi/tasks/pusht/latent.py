@@ -190,7 +190,7 @@ def generated_latents(encoder, folder: str | Path, states: list[np.ndarray]) -> 
     `load_pusht_generated`) drawn by gym-pusht (`render_states`) and encoded,
     cached in `default_data_dir()/pusht_latents` under the encoder's and the
     set's fingerprints (the first time: about 1.5 ms a frame to draw and 0.7–1.4
-    to encode, 3–5 minutes for the 107,466 states on two cores)."""
+    to encode, 2–3 minutes for the 65,186 states on two cores)."""
     sha = _encoder_sha256(encoder.kind, Path(folder))
     ends = np.cumsum([s.shape[0] for s in states])
     path = default_data_dir() / "pusht_latents" / (
