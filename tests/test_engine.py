@@ -410,6 +410,69 @@ def test_auto_never_waits_for_a_compile(monkeypatch):
     np.testing.assert_allclose(cold.act_batch(X), warm.act_batch(X), rtol=1e-12, atol=1e-15)
 
 
+def test_an_evaluation_waits_for_the_compiled_kernels(monkeypatch):
+    """Issue 42: an evaluation's answers are the compiled kernels' on every machine.
+    Under `evaluate` (GPI_AUTO_WAITS), "auto" waits for the kernels' one compile on a
+    machine whose cache lacks them, where a plain fit answers on the numpy path at
+    once; the numpy path is not bit for bit the compiled one, and on PushT's default
+    policy one dp episode of 50 ended otherwise on it."""
+    import numpy as np
+
+    import gpi.search.program as program
+    import gpi.search.warmup as kernel_warmup
+    from gpi import GPIPolicy
+
+    cached = {"blocks/float32": False}
+    started = []
+
+    def compile_now(kernel_set):  # the background compile, done at once here
+        started.append(kernel_set)
+        cached[kernel_set] = True
+        return True
+
+    monkeypatch.setattr(kernel_warmup, "kernels_cached", lambda s: cached.get(s, False))
+    monkeypatch.setattr(kernel_warmup, "compile_in_background", compile_now)
+    monkeypatch.setattr(kernel_warmup, "_running", lambda: False)
+    monkeypatch.setattr(program, "kernels_cached", lambda s: cached.get(s, False))
+    monkeypatch.setattr(program, "compile_in_background", lambda s: True)
+    monkeypatch.setenv("GPI_QUIET", "1")
+    rng = np.random.default_rng(0)
+    D = [np.cumsum(rng.normal(0, 0.1, (30, 2)), 0) for _ in range(4)]
+    assert GPIPolicy(backend="auto").fit(D).backend_ == "numpy"  # no wait outside
+    monkeypatch.setenv(program.AUTO_WAITS_ENV, "1")
+    assert GPIPolicy(backend="auto").fit(D).backend_ == "blocks"
+    assert started == ["blocks/float32"]
+    # a compile that ends without its kernels is an error that names the set
+    cached["blocks/float32"] = False
+    started.clear()
+    monkeypatch.setattr(kernel_warmup, "compile_in_background",
+                        lambda s: started.append(s) or True)  # fmt: skip
+    with pytest.raises(RuntimeError, match="blocks/float32.*gpi warmup --set"):
+        GPIPolicy(backend="auto").fit(D)
+
+
+def test_evaluate_sets_the_wait_for_its_fits_and_restores_it(monkeypatch, tmp_path):
+    import os
+
+    import gpi.search.program as program
+    from gpi.eval import harness
+
+    seen = []
+    real = harness._runner_class
+
+    def spy(task):
+        seen.append(os.environ.get(program.AUTO_WAITS_ENV))
+        return real(task)
+
+    monkeypatch.delenv(program.AUTO_WAITS_ENV, raising=False)
+    monkeypatch.setattr(harness, "_runner_class", spy)
+    from gpi.tasks.pusht import PUSHT_PRESETS
+
+    spec = {"config": PUSHT_PRESETS["tuned"].to_dict(), "demo_episodes": [0, 1, 2]}
+    harness.evaluate("pusht", spec, (100000, 100001), workers=1, progress=False, max_steps=3)
+    assert seen == ["1"] and program.AUTO_WAITS_ENV not in os.environ
+
+
 def test_warmup_compiles_what_a_policy_uses_and_says_so(capsys):
     from gpi.cli import main
     from gpi.search.warmup import kernels_cached

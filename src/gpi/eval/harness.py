@@ -37,6 +37,7 @@ from gpi.eval.protocols import check_demo_seed_overlap
 from gpi.eval.results import build_results
 from gpi.eval.viz import RECORDING_SUFFIX, require_rerun
 from gpi.registry import TASKS
+from gpi.search.program import AUTO_WAITS_ENV
 
 __all__ = [
     "evaluate",
@@ -89,6 +90,27 @@ def _run_chunk(chunk: tuple[list, int]) -> dict:
     return out
 
 
+def _compiled_answers(run):
+    """`run` with "auto" waiting for the compiled kernels (`AUTO_WAITS_ENV`, inherited by
+    its worker processes): an evaluation's episodes are the same on every machine,
+    whether or not numba's cache held the kernels before it started."""
+
+    @functools.wraps(run)
+    def wrapped(*args, **kwargs):
+        before = os.environ.get(AUTO_WAITS_ENV)
+        os.environ[AUTO_WAITS_ENV] = "1"
+        try:
+            return run(*args, **kwargs)
+        finally:
+            if before is None:
+                os.environ.pop(AUTO_WAITS_ENV, None)
+            else:
+                os.environ[AUTO_WAITS_ENV] = before
+
+    return wrapped
+
+
+@_compiled_answers
 def evaluate(
     task: str,
     spec: dict | RunSpec,
@@ -186,6 +208,7 @@ def evaluate(
     )
 
 
+@_compiled_answers
 def record_episodes(
     task: str,
     spec: dict | RunSpec,

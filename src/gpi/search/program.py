@@ -8,7 +8,12 @@ import sys
 import numpy as np
 
 from gpi.metrics import StateMetric, compiled_kind, user_metric_names
-from gpi.search.warmup import compile_in_background, kernel_set_of, kernels_cached
+from gpi.search.warmup import (
+    compile_in_background,
+    kernel_set_of,
+    kernels_cached,
+    wait_for_kernels,
+)
 
 __all__ = ["BACKENDS", "MetricProgram", "numba_available", "resolve_backend", "EUCLID", "ANGLE",
            "QUAT", "COSINE", "SLACK", "MIXED_COSINE_CUTS"]  # fmt: skip
@@ -52,11 +57,17 @@ def has_box_bounds(metric: StateMetric) -> bool:
     return all(compiled_kind(t.metric) in _BOXED for t in metric.terms)
 
 
+# set by `gpi.eval.harness.evaluate` for its fits and workers: "auto" then waits for the
+# compiled kernels instead of answering on the numpy path while they compile
+AUTO_WAITS_ENV = "GPI_AUTO_WAITS"
+
+
 def resolve_backend(name: str, metric: StateMetric | None = None, dtype=None) -> str:
     """'auto' → 'blocks' with numba when the metric has box bounds (Euclidean, angle
     and quaternion terms), else 'brute' with numba, else 'numpy'; 'numpy' too while
     numba's cache lacks the kernels on this machine (they then compile in the
-    background: `gpi.search.warmup`); unknown names raise."""
+    background: `gpi.search.warmup`), except under an evaluation (`AUTO_WAITS_ENV`),
+    which waits for them; unknown names raise."""
     if name not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {name!r}")
     user = user_metric_names(metric) if metric is not None else []
@@ -79,6 +90,11 @@ def resolve_backend(name: str, metric: StateMetric | None = None, dtype=None) ->
             return "numpy"
         compiled = "blocks" if metric is not None and has_box_bounds(metric) else "brute"
         kernel_set = kernel_set_of(compiled, dtype if dtype is not None else "float32")
+        if not kernels_cached(kernel_set) and os.environ.get(AUTO_WAITS_ENV) == "1":
+            # an evaluation: its answers are the compiled kernels' on every machine (the
+            # numpy path's rounding differs, and a closed loop can end otherwise on it)
+            wait_for_kernels(kernel_set)
+            return compiled
         if not kernels_cached(kernel_set):
             # never a blocking compile: numpy answers now (the same, to rounding), the
             # kernels this policy would use compile once in the background for the

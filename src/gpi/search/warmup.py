@@ -3,9 +3,10 @@
 numba compiles the search kernels the first time a machine uses them (40–70 s
 per kernel set on two cores) and caches the machine code on disk. A kernel set
 is what one backend compiles for one precision of the demo states
-(`KERNEL_SETS`; the default policy uses "blocks/float32"). `backend="auto"` never
-waits for it: while the set a policy would use is not in the cache, the policy is
-fitted on the numpy path (the same answers to rounding: the fused compiled
+(`KERNEL_SETS`; the default policy uses "blocks/float32"). `backend="auto"` does not
+wait for it (except under an evaluation, `wait_for_kernels`: its episodes are then
+the compiled kernels' on every machine): while the set a policy would use is not in
+the cache, the policy is fitted on the numpy path (the same answers to rounding: the fused compiled
 composition sums in its own order, 1e-16 relative; 10–20× slower per act) and
 that set compiles once in a background process (`compile_in_background`, which
 runs `python -m gpi.warmup --set SET`); policies fitted after it finishes take
@@ -26,6 +27,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from gpi.io import atomic_write_bytes
@@ -39,6 +41,7 @@ __all__ = [
     "mark_compiled",
     "release_lock",
     "stop_background_compile",
+    "wait_for_kernels",
 ]
 
 # the kernels each compiled backend calls (their cache index files say "compiled")
@@ -134,6 +137,29 @@ def compile_in_background(kernel_set: str = DEFAULT_SET) -> bool:
     except OSError:
         pass
     return True
+
+
+def wait_for_kernels(kernel_set: str = DEFAULT_SET, poll: float = 0.5) -> None:
+    """Block until `kernel_set` is compiled: its background compile started (after any
+    other set's that is running: one at a time) and waited for. Raises RuntimeError,
+    naming the set, when that compile ends without marking it compiled."""
+    if kernels_cached(kernel_set):
+        return
+    if not os.environ.get("GPI_QUIET"):
+        print(f"gpi: compiling the search kernels ({kernel_set}) once on this machine, about "
+              "a minute; an evaluation waits for them, so that its answers are the compiled "
+              "kernels' (`gpi warmup` compiles them ahead)", file=sys.stderr)  # fmt: skip
+    ours = False
+    while not kernels_cached(kernel_set):
+        if not _running():
+            if ours:
+                raise RuntimeError(
+                    f"the background compile of {kernel_set} ended without its kernels; "
+                    f"run `gpi warmup --set {kernel_set}` to see why"
+                )
+            compile_in_background(kernel_set)
+            ours = True
+        time.sleep(poll)
 
 
 def release_lock() -> None:
