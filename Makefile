@@ -327,10 +327,11 @@ results-adroit: $(STAMP)
 	  $(VENV)/bin/gpi eval adroit --task door --n-demos $$n --k 1 --beta 1 --lambda2 0.5 \
 	    --seeds $(ADROIT_SEEDS) --out results/adroit_door_k1_$$n.json --quiet || exit 1; \
 	done
-	# the 25 human demos: Door's preset with H = 20 and β = 3, chosen on the tune seeds
-	# with those demos (docs/adroit.md)
+	# the 25 human demos: Door's preset with H = 18, a plan rate of 1.5 and β = 3, chosen
+	# on the tune seeds with those demos (docs/adroit.md)
 	$(VENV)/bin/gpi eval adroit --task door --demos ../shared/data/adroit/door_human_demos.npz \
-	  --horizon 20 --beta 3 --seeds $(ADROIT_SEEDS) --out results/adroit_door_human.json --quiet
+	  --horizon 18 --plan-rate 1.5 --beta 3 --seeds $(ADROIT_SEEDS) \
+	  --out results/adroit_door_human.json --quiet
 	$(PY) -m gpi.tasks.adroit.failures results/adroit_door_human.json \
 	  --out results/adroit_door_human_failures.json
 	$(VENV)/bin/gpi eval adroit --task door --seeds 1000000:1000002 --video docs/figures --quiet

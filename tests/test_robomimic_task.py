@@ -24,6 +24,7 @@ from gpi.tasks.robomimic.env import (  # noqa: E402
     reset_to_seed,
 )
 from gpi.tasks.robomimic.policy import (  # noqa: E402
+    ARM_PRESETS,
     ArmConfig,
     ArmGPI,
     ArmKNN,
@@ -427,7 +428,7 @@ def test_eval_robomimic_flags_change_the_preset_fields_they_name():
         ["eval", "robomimic", "--task", "can", "--stationary-tol", "0.2",
          "--relative-quat", "chord", "--gripper", "binary"]
     )  # fmt: skip
-    config = demo_task_spec(args, ArmConfig)["config"]
+    config = demo_task_spec(args, ARM_PRESETS)["config"]
     assert config == {"stationary_tol": 0.2, "relative_quat": "chord", "gripper": "binary"}
     flags = {a.dest for a in build_parser()._subparsers._group_actions[0].choices["eval"]
              ._subparsers._group_actions[0].choices["robomimic"]._actions}  # fmt: skip

@@ -154,6 +154,44 @@ def test_horizon_follows_the_chosen_demos_without_searching():
     assert rt.last_query is not q  # step H searches again
 
 
+def test_a_plan_rate_plays_the_followed_demos_faster():
+    """`plan_rate` r: along a plan, κ advances r demo samples per step (fractional:
+    between samples), clipped at each demo's end; r = 1 is the plain horizon."""
+    demos = y_demos() + [d + [0.1, 0.0] for d in y_demos()]
+    p = GPIPolicy(k=3, beta=2.0).fit(demos)
+    H, rate = 6, 1.5
+    rt = GPIRuntime(p, RuntimeOptions(horizon=H, plan_rate=rate))
+    plain = GPIRuntime(p, RuntimeOptions(horizon=H))
+    x = p.demos_.episode(1)[0][3] + [0.05, 0.0]
+    for r in (rt, plain):
+        r.reset(seed=0)
+        r.step(x)
+    q = rt.last_query
+    flat0 = q.index[0] + p.demos_.starts[q.demo[0]]
+    ends = p.demos_.ends[q.demo[0]] - 1.0
+    y = x + [0.02, -0.01]
+    for h in range(1, H):
+        u, u_plain = rt.step(y), plain.step(y)
+        _, prog, attr = p.flows(y[None], np.minimum(flat0 + rate * h, ends)[None])
+        assert np.allclose(u, np.sum(q.weight[0][:, None] * (prog + attr)[0], axis=0))
+        _, prog, attr = p.flows(y[None], np.minimum(flat0 + h, ends)[None])
+        assert np.allclose(u_plain, np.sum(q.weight[0][:, None] * (prog + attr)[0], axis=0))
+    for bad in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="plan_rate"):
+            RuntimeOptions(horizon=H, plan_rate=bad)
+    with pytest.raises(ValueError, match="plan_rate.*ours"):
+        RuntimeOptions(horizon=H, plan_rate=2.0, horizon_mode="authors")
+
+
+def test_the_plan_rate_flag_needs_a_horizon(tmp_path, capsys):
+    from gpi.cli import main
+
+    args = ["eval", "adroit", "--task", "door", "--plan-rate", "2", "--seeds", "1000000:1000001",
+            "--out", str(tmp_path / "x.json")]  # fmt: skip
+    assert main(args) == 2
+    assert "--plan-rate: acts only with --horizon > 1" in capsys.readouterr().err
+
+
 def test_noise_is_annealed_geometrically():
     o = RuntimeOptions(noise_start=0.1, noise_end=0.001, noise_steps=100)
     assert o.sigma(0) == pytest.approx(0.1)

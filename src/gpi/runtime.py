@@ -82,6 +82,7 @@ class RuntimeOptions:
     stall_ratio: float = 0.1  # moved < ratio · asked over N steps: a stall
     stall_exclude_steps: int = 20  # M: steps the stalled stretch stays excluded
     stall_window: int = 10  # samples each side of κ excluded
+    plan_rate: float = 1.0  # demo samples κ advances per step along a plan (H > 1)
 
     def __post_init__(self):
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
@@ -141,6 +142,11 @@ class RuntimeOptions:
         r = self.stall_ratio
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0.0 < r <= 1.0:
             raise ValueError(f"stall_ratio: expected a fraction in (0, 1], got {r!r}")
+        p = self.plan_rate
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not np.isfinite(p) or p <= 0:
+            raise ValueError(f"plan_rate: expected a finite number > 0, got {p!r}")
+        if p != 1.0 and self.horizon_mode == "authors":
+            raise ValueError("plan_rate: with horizon_mode 'ours' (the authors' follows states)")
         if self.stall_steps > 0 and self.horizon_mode == "authors":
             raise ValueError("stall_steps: stall escape with horizon_mode 'ours' only")
 
@@ -657,14 +663,18 @@ class GPIRuntime:
         return (prog + attr)[:, 0]
 
     def _follow(self, X, envs) -> np.ndarray:
-        """Advance κ by one sample per step along the planned demos (no new search)."""
+        """Advance κ by `plan_rate` samples per step (one by default) along the planned
+        demos (no new search): a rate above 1 plays the demos faster than they were
+        recorded, as when a demonstrator was slower than the env's step limit allows."""
         pol = self.policy
         d = pol.demos_
+        rate = float(self.options.plan_rate)
         out = np.zeros((envs.size, d.action_dim))
         for row, b in enumerate(envs):
             h = int(self._phase[b])  # steps since the query
             demo = self._plan_demo[b]
-            flat = np.minimum(self._plan_flat[b] + h, d.ends[demo] - 1.0)
+            ahead = h if rate == 1.0 else h * rate
+            flat = np.minimum(self._plan_flat[b] + ahead, d.ends[demo] - 1.0)
             point, prog, attr = pol.flows(X[b : b + 1], flat[None])
             w = self._plan_weight[b]
             if self._rec is not None:

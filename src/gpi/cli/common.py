@@ -123,6 +123,9 @@ GPI_OPTS = [
     ("--stall-exclude-steps", "stall_exclude_steps", int,
      "steps a stalled stretch of the demo stays out of the search"),
     ("--stall-window", "stall_window", int, "demo samples each side of the stall's κ left out"),
+    ("--plan-rate", "plan_rate", float,
+     "demo samples κ advances per step while following a plan (--horizon > 1; 1: the "
+     "demos' own pace)"),
 ]  # fmt: skip
 # PushT's own fields beside them (PushTConfig)
 PUSHT_OPTS = [
@@ -169,6 +172,7 @@ _NEEDS = [
     *[(name, "--stall-steps > 0", lambda f: f["stall_steps"] > 0)
       for name in ("stall_ratio", "stall_exclude_steps", "stall_window")],
     ("horizon_mode", "--horizon > 1", lambda f: f["horizon"] > 1),
+    ("plan_rate", "--horizon > 1", lambda f: f["horizon"] > 1),
     *[(name, "--noise-start > 0", lambda f: f["noise_start"] > 0)
       for name in ("noise_end", "noise_steps", "noise_on")],
 ]  # fmt: skip

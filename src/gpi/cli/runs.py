@@ -9,7 +9,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from gpi.cli.common import add_executor_arguments, at_least_one
+from gpi.cli.common import add_executor_arguments, at_least_one, refuse_inert_flags
 from gpi.cli.paths import output_path
 from gpi.eval.harness import evaluate, format_summary, record_episodes
 from gpi.eval.viz import plot_recording, select_episodes
@@ -25,16 +25,20 @@ __all__ = [
 ]
 
 
-def demo_task_spec(args: argparse.Namespace, config_cls) -> dict:
-    """The runner spec of a task whose policy is fitted on demos (Adroit, robomimic):
-    the config fields given on the command line change the task's preset."""
-    fields = {k: getattr(args, k, None) for k in config_cls().flat()}
+def demo_task_spec(args: argparse.Namespace, presets: dict) -> dict:
+    """The runner spec of a task whose policy is fitted on demos (Adroit, robomimic,
+    ALOHA): the config fields given on the command line change the task's preset
+    (`presets[args.task]`); a flag that preset would ignore is refused, named."""
+    preset = presets[args.task]
+    fields = {k: getattr(args, k, None) for k in preset.flat()}
+    given = {k: v for k, v in fields.items() if v is not None}
+    refuse_inert_flags(given, preset.replace(**given).flat())
     return {
         "task": args.task,
         "policy": args.policy,
         "demos": args.demos,
         "n_demos": args.n_demos,
-        "config": {k: v for k, v in fields.items() if v is not None},
+        "config": given,
         "render": args.video is not None,
         "progress": not args.quiet,  # while the default demos are generated (once)
     }

@@ -64,6 +64,8 @@ def _config_summary(policy: dict) -> str:
         parts[2] = cfg["weighting"]  # β is not used
     if rt.get("horizon_mode", "ours") != "ours":
         parts[7] += f" ({rt['horizon_mode']})"
+    if rt.get("plan_rate", 1.0) != 1.0:
+        parts[7] += f"×{rt['plan_rate']:g}"
     if rt.get("smoothing", 1.0) != 1.0:
         parts.append(f"α={rt['smoothing']:g}")
     if rt.get("noise_start", 0.0) > 0:

@@ -17,7 +17,7 @@ from gpi.cli.runs import (
     demo_task_spec,
     evaluate_and_write,
 )
-from gpi.tasks.adroit import AdroitConfig
+from gpi.tasks.adroit import ADROIT_PRESETS
 
 __all__ = ["add_eval_parser"]
 
@@ -67,5 +67,5 @@ def _cmd_eval_adroit(args: argparse.Namespace) -> int:
     require("eval adroit", ("gymnasium_robotics", "mujoco"), "adroit")
     run_on = executor_options(args, workers=1)  # one MuJoCo env: cheap beside the build
     seeds = seed_options(args, first=ADROIT_EVAL_SEED, episodes=100)
-    spec = demo_task_spec(args, AdroitConfig)
+    spec = demo_task_spec(args, ADROIT_PRESETS)
     return evaluate_and_write("adroit", spec, seeds, args, run_on, max_steps=200, n_videos=2)

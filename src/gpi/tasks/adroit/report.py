@@ -47,8 +47,10 @@ def adroit_section(paths: list[str | Path]) -> str:
         name = pol["name"]
         if name == "gpi":  # the record flat (older files) or nested (`gpi`)
             cfg = flat_config(pol)
-            h = (cfg.get("runtime") or {}).get("horizon", cfg.get("horizon", 1))
+            rt = cfg.get("runtime") or cfg
+            h, rate = rt.get("horizon", 1), rt.get("plan_rate", 1.0)
             extra = "" if h == 1 else f", β={cfg['beta']:g}, H={h}"
+            extra += "" if rate == 1.0 else f" ×{rate:g}"
             name = f"gpi (K={cfg['k']}, λ2={cfg['lambda2']:g}{extra})"
         rows.append(
             f"| {r['adroit_task']} | {name} | {pol.get('n_demos', '–')}"

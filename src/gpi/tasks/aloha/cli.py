@@ -18,7 +18,7 @@ from gpi.cli.runs import (
     evaluate_and_write,
 )
 from gpi.eval.protocols import resolve_seeds
-from gpi.tasks.aloha.policy import ALOHA_FRAMES, AlohaConfig
+from gpi.tasks.aloha.policy import ALOHA_FRAMES, ALOHA_PRESETS
 from gpi.tasks.aloha.protocols import ALOHA_PROTOCOLS
 
 __all__ = ["add_eval_parser"]
@@ -89,7 +89,7 @@ def _cmd_eval_aloha(args: argparse.Namespace) -> int:
     protocol, seeds, _, max_steps = resolve_seeds(
         ALOHA_PROTOCOLS, args.protocol, args.seeds, args.seed, args.episodes
     )
-    spec = {**demo_task_spec(args, AlohaConfig), "obs": args.obs, "encoder": encoder,
+    spec = {**demo_task_spec(args, ALOHA_PRESETS), "obs": args.obs, "encoder": encoder,
             "checkpoint": args.checkpoint}  # fmt: skip
     spec.pop("progress")  # ALOHA's demos are a folder: nothing is generated
     return evaluate_and_write("aloha", spec, seeds, args, run_on, n_videos=1,

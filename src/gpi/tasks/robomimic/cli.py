@@ -18,7 +18,7 @@ from gpi.cli.runs import (
     evaluate_and_write,
 )
 from gpi.eval.protocols import resolve_seeds
-from gpi.tasks.robomimic.policy import ArmConfig
+from gpi.tasks.robomimic.policy import ARM_PRESETS
 from gpi.tasks.robomimic.protocols import ROBOMIMIC_PROTOCOLS
 
 __all__ = ["add_eval_parser"]
@@ -95,7 +95,7 @@ def _cmd_eval_robomimic(args: argparse.Namespace) -> int:
     protocol, seeds, _, max_steps = resolve_seeds(
         ROBOMIMIC_PROTOCOLS, args.protocol, args.seeds, args.seed, args.episodes
     )
-    spec = demo_task_spec(args, ArmConfig)
+    spec = demo_task_spec(args, ARM_PRESETS)
     if args.policy == "dp":
         require("eval robomimic --policy dp", ("torch", "diffusers"), "baselines")
         if not args.checkpoint:
