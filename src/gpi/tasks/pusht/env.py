@@ -82,22 +82,28 @@ def _place(u, s) -> None:
         shape.cache_bb()
 
 
+def _at_states(states: np.ndarray, env, obs: str, read, out: np.ndarray) -> np.ndarray:
+    """`out[n] = read(env)` with the env's bodies at each of the states (n, 5) (`_place`);
+    `env` None: a gym-pusht env of observation type `obs`, made and closed here."""
+    own = env is None
+    env = make_env(obs) if own else env
+    env.reset(seed=0)
+    u = env.unwrapped
+    for n, s in enumerate(states):
+        _place(u, s)
+        out[n] = read(u)
+    if own:
+        env.close()
+    return out
+
+
 def render_states(states: np.ndarray, env=None) -> np.ndarray:
     """gym-pusht's 96×96 pixel observations of env states (n, 5), drawn exactly at
     those states (`_place`). The demos' `img` frames are these renders
     (`frame_check`)."""
     states = np.asarray(states, dtype=np.float64).reshape(-1, 5)
-    own = env is None
-    env = make_env("pixels") if own else env
-    env.reset(seed=0)
-    u = env.unwrapped
     images = np.empty((states.shape[0], 96, 96, 3), dtype=np.uint8)
-    for n, s in enumerate(states):
-        _place(u, s)
-        images[n] = u.get_obs()["pixels"]
-    if own:
-        env.close()
-    return images
+    return _at_states(states, env, "pixels", lambda u: u.get_obs()["pixels"], images)
 
 
 def pusht_coverage(states: np.ndarray, env=None) -> np.ndarray:
@@ -105,17 +111,8 @@ def pusht_coverage(states: np.ndarray, env=None) -> np.ndarray:
     this over 0.95, clipped to 1) at env states (n, 5), the bodies placed at each state
     (`_place`)."""
     states = np.asarray(states, dtype=np.float64).reshape(-1, 5)
-    own = env is None
-    env = make_env("state") if own else env
-    env.reset(seed=0)
-    u = env.unwrapped
     coverage = np.empty(states.shape[0])
-    for n, s in enumerate(states):
-        _place(u, s)
-        coverage[n] = u._get_coverage()
-    if own:
-        env.close()
-    return coverage
+    return _at_states(states, env, "state", lambda u: u._get_coverage(), coverage)
 
 
 def frame_check(data=None, n_frames: int = 300, seed: int = 0) -> dict:
