@@ -81,3 +81,25 @@ def test_save_pretrained_and_from_pretrained_act_the_same(tmp_path):
     policy.reset()
     back.reset()
     torch.testing.assert_close(policy.select_action(batch), back.select_action(batch))
+
+
+def test_the_policy_is_built_on_the_compiled_kernels_as_gpi_eval_is(monkeypatch):
+    """lerobot-eval scores the plugin: its policy is fitted inside `compiled_answers`,
+    so "auto" waits for the kernels' one compile rather than answering on the numpy
+    path (whose rounding can end an episode otherwise), and the setting is restored."""
+    import os
+
+    import lerobot_policy_gpi.modeling_gpi as modeling
+    from gpi.search.program import AUTO_WAITS_ENV
+
+    seen = []
+    real = modeling._load_gpi
+
+    def spy(config):
+        seen.append(os.environ.get(AUTO_WAITS_ENV))
+        return real(config)
+
+    monkeypatch.delenv(AUTO_WAITS_ENV, raising=False)
+    monkeypatch.setattr(modeling, "_load_gpi", spy)
+    get_policy_class("gpi")(PreTrainedConfig.get_choice_class("gpi")(task="pusht"))
+    assert seen == ["1"] and AUTO_WAITS_ENV not in os.environ

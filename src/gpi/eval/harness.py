@@ -37,7 +37,7 @@ from gpi.eval.protocols import check_demo_seed_overlap
 from gpi.eval.results import build_results
 from gpi.eval.viz import RECORDING_SUFFIX, require_rerun
 from gpi.registry import TASKS
-from gpi.search.program import AUTO_WAITS_ENV
+from gpi.search.program import compiled_answers
 
 __all__ = [
     "evaluate",
@@ -91,21 +91,13 @@ def _run_chunk(chunk: tuple[list, int]) -> dict:
 
 
 def _compiled_answers(run):
-    """`run` with "auto" waiting for the compiled kernels (`AUTO_WAITS_ENV`, inherited by
-    its worker processes): an evaluation's episodes are the same on every machine,
-    whether or not numba's cache held the kernels before it started."""
+    """`run` inside `compiled_answers`: an evaluation's episodes are the compiled
+    kernels' on every machine."""
 
     @functools.wraps(run)
     def wrapped(*args, **kwargs):
-        before = os.environ.get(AUTO_WAITS_ENV)
-        os.environ[AUTO_WAITS_ENV] = "1"
-        try:
+        with compiled_answers():
             return run(*args, **kwargs)
-        finally:
-            if before is None:
-                os.environ.pop(AUTO_WAITS_ENV, None)
-            else:
-                os.environ[AUTO_WAITS_ENV] = before
 
     return wrapped
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 
@@ -57,9 +58,25 @@ def has_box_bounds(metric: StateMetric) -> bool:
     return all(compiled_kind(t.metric) in _BOXED for t in metric.terms)
 
 
-# set by `gpi.eval.harness.evaluate` for its fits and workers: "auto" then waits for the
-# compiled kernels instead of answering on the numpy path while they compile
+# set by `compiled_answers` (evaluations) for their fits and workers: "auto" then waits
+# for the compiled kernels instead of answering on the numpy path while they compile
 AUTO_WAITS_ENV = "GPI_AUTO_WAITS"
+
+
+@contextlib.contextmanager
+def compiled_answers():
+    """Within it, "auto" waits for the compiled kernels (`AUTO_WAITS_ENV`, inherited by
+    the processes started inside): an evaluation's episodes are then the same on every
+    machine, whether or not numba's cache held the kernels before it started."""
+    before = os.environ.get(AUTO_WAITS_ENV)
+    os.environ[AUTO_WAITS_ENV] = "1"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(AUTO_WAITS_ENV, None)
+        else:
+            os.environ[AUTO_WAITS_ENV] = before
 
 
 def resolve_backend(name: str, metric: StateMetric | None = None, dtype=None) -> str:

@@ -20,6 +20,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from gpi.declared import POLICY_KIND, controller_of
 from gpi.io import atomic_copy
 from gpi.policy import GPIPolicy as _GPIPolicyFile
+from gpi.search.program import compiled_answers
 from gpi.tasks.pusht.config import save_policy_file
 from gpi.tasks.pusht.lerobot import PushTFromLeRobot
 from lerobot_policy_gpi.configuration_gpi import GPIConfig
@@ -73,7 +74,9 @@ class GPIPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config = config
-        self.gpi = _load_gpi(config)
+        # lerobot-eval scores it: built on the compiled kernels, as `gpi eval` is
+        with compiled_answers():
+            self.gpi = _load_gpi(config)
         # LeRobot moves policies with .to(device) and reads the device off a parameter
         self.register_buffer("_device_anchor", torch.zeros(1), persistent=False)
 
