@@ -442,13 +442,14 @@ def test_an_evaluation_waits_for_the_compiled_kernels(monkeypatch):
     monkeypatch.setenv(program.AUTO_WAITS_ENV, "1")
     assert GPIPolicy(backend="auto").fit(D).backend_ == "blocks"
     assert started == ["blocks/float32"]
-    # a compile that ends without its kernels is an error that names the set
+    # a compile that ends without marking its kernels (a cache it cannot write): the
+    # kernels compile in this process at their first call, still not on numpy
     cached["blocks/float32"] = False
     started.clear()
     monkeypatch.setattr(kernel_warmup, "compile_in_background",
                         lambda s: started.append(s) or True)  # fmt: skip
-    with pytest.raises(RuntimeError, match="blocks/float32.*gpi warmup --set"):
-        GPIPolicy(backend="auto").fit(D)
+    assert GPIPolicy(backend="auto").fit(D).backend_ == "blocks"
+    assert started == ["blocks/float32"]
 
 
 def test_evaluate_sets_the_wait_for_its_fits_and_restores_it(monkeypatch, tmp_path):

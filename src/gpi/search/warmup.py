@@ -141,8 +141,10 @@ def compile_in_background(kernel_set: str = DEFAULT_SET) -> bool:
 
 def wait_for_kernels(kernel_set: str = DEFAULT_SET, poll: float = 0.5) -> None:
     """Block until `kernel_set` is compiled: its background compile started (after any
-    other set's that is running: one at a time) and waited for. Raises RuntimeError,
-    naming the set, when that compile ends without marking it compiled."""
+    other set's that is running: one at a time) and waited for. Where that compile ends
+    without marking the set (a cache it cannot write, or a failure), the caller's own
+    process compiles the kernels at their first call instead (numba's in-process
+    compile: the same machine code, and any error raised there, in the open)."""
     if kernels_cached(kernel_set):
         return
     if not os.environ.get("GPI_QUIET"):
@@ -153,10 +155,12 @@ def wait_for_kernels(kernel_set: str = DEFAULT_SET, poll: float = 0.5) -> None:
     while not kernels_cached(kernel_set):
         if not _running():
             if ours:
-                raise RuntimeError(
-                    f"the background compile of {kernel_set} ended without its kernels; "
-                    f"run `gpi warmup --set {kernel_set}` to see why"
-                )
+                if not os.environ.get("GPI_QUIET"):
+                    print(f"gpi: the background compile of {kernel_set} ended without "
+                          "marking its kernels; they compile in this process instead "
+                          f"(`gpi warmup --set {kernel_set}` shows why)",
+                          file=sys.stderr)  # fmt: skip
+                return
             compile_in_background(kernel_set)
             ours = True
         time.sleep(poll)
