@@ -14,6 +14,16 @@ Sums run in the order numpy's reference adds a handful of terms (the first
 term, then the others one by one), so the compiled backends return the same
 bits as the numpy reference.
 
+Inlining. The helpers of the inner loops (a distance or a bound per state or
+segment: `dist`, `between`, `bound`, their term loops, `wrap`) are inlined by
+numba at each call site (`inline="always"`), which the leaf loop's speed needs.
+The helpers called a few times per query (the search's phases, the curve solver's
+golden section and its table, the heap, the flows of a slot, segment distances)
+are ordinary calls: numba types an inlined helper again at every site, so inlining
+them cost compile time (the default set: 54.7 s against 34.4 s for `gpi warmup`,
+one run each on an empty cache) and no measurable time per query (the same
+answers: LLVM keeps IEEE arithmetic either way).
+
 What is where, one module per concern: `distance` (from a query to a state,
 `dist`; between consecutive states, `seglen`; to a point on a segment,
 `segdist`); `curve` (the curve projection's solver, `solve`); `exhaustive` (the

@@ -26,7 +26,7 @@ def block_lengths(F, bstart, bdemo, ends, block, PI, PF):
     return out
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def bdemo_of(j, starts):
     """The demo holding flat state j (binary search in the demo starts)."""
     lo = 0
@@ -40,7 +40,7 @@ def bdemo_of(j, starts):
     return lo
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def heap_push(hd, hi, hs, d, i):
     """A binary min-heap of (bound, node) in hd/hi[:hs]: add one, sifted up."""
     pos = hs
@@ -56,7 +56,7 @@ def heap_push(hd, hi, hs, d, i):
     return hs + 1
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def heap_pop(hd, hi, hs):
     """Drop the root (least bound): the last entry to the root, sifted down."""
     hs -= 1
@@ -81,7 +81,7 @@ def heap_pop(hd, hi, hs):
     return hs
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def push(topd, tope, ntop, K, e, d):
     """Keep the K best (distance, demo) pairs sorted; demo e's distance became d."""
     pos = -1
@@ -107,7 +107,7 @@ def push(topd, tope, ntop, K, e, d):
     return ntop
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _nearest_states(XT, b, F, bstart, bdemo, NB, child, ends, block, smask, dmask, excl,
                     use_s, use_d, n_ex, K, PI, PF, tau, vd, vj, touched, topd, tope,
                     stack_d, stack_i, seen_i, seen_d, sdist):  # fmt: skip
@@ -187,7 +187,7 @@ def _nearest_states(XT, b, F, bstart, bdemo, NB, child, ends, block, smask, dmas
     return nt, ntop, n_seen, tau
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _curve_candidates(XT, b, F, bstart, bdemo, ends, block, blen, smask, excl, use_s, n_ex,
                       PI, PF, tau, vd, seen_i, seen_d, n_seen, sdist, cand_j, cand_b):  # fmt: skip
     """Phase 2's candidates for row b: the segments of the visited blocks whose bound
@@ -243,7 +243,7 @@ def _curve_candidates(XT, b, F, bstart, bdemo, ends, block, blen, smask, excl, u
     return nc, cand_j, cand_b
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _solve_candidates(XT, b, F, starts, K, PI, PF, nc, cand_j, cand_b, ntop, topd, tope, vd,
                       cd, ci, cuts, prep):  # fmt: skip
     """Phase 2's solves for row b: the candidates nearest bound first, until the bound

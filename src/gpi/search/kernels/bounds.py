@@ -110,7 +110,7 @@ def bound_terms(XT, b, NB, i, PI, PF):
     return total
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def segbound(XT, b, F, j, PI, PF):
     """The same bound over segment j's own box (its two ends, angles unwrapped); a
     quaternion term counts 0 (a valid bound: the node boxes bound the arcs)."""

@@ -18,7 +18,7 @@ __all__ = ["act", "compose", "query", "schedule"]
 schedule = njit(inline="always", cache=True, error_model="numpy")(schedule_value)
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _weights(dist_, b, K, unit, beta, weighting, weight):
     """Row b's weights over its K slots: softmax(−β d/unit) (or inverse distance);
     +inf distances (and empty slots) get weight 0."""
@@ -44,7 +44,7 @@ def _weights(dist_, b, K, unit, beta, weighting, weight):
         weight[b, k] = weight[b, k] / total
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _slot_flows(X, b, k, demo, flat, dist_, F, A, ends, stop_at_end, unit, l1, l2, weight,
                 point, prog, attr, C, wa, wb, qs, qr, qm, qg, qc, qv, pull):  # fmt: skip
     """Slot k of row b: the demo's point, its progression λ1·u and attraction λ2·pull

@@ -32,7 +32,7 @@ _ABOVE_MARGIN = 1e-9  # relative: how far above a limit a chord bound must be (`
 _PREP = 6  # values per coordinate slot in `prepare`'s table
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def prepare(XT, b, F, j, PI, PF, prep):
     """For metrics of Euclidean and angle terms: per coordinate slot the query's value x,
     the segment's start a and step (b − a, or wrap(a − b) on angles), the period (0 for
@@ -58,7 +58,7 @@ def prepare(XT, b, F, j, PI, PF, prep):
     return True
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def segval(prep, n, s):
     """segdist from `prepare`'s table of n slots: e = x − (a + s·(b − a)) (wrap(x − (a −
     s·w)) on angles), summed as segdist sums them."""
@@ -81,7 +81,7 @@ def segval(prep, n, s):
     return total
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _golden(XT, b, F, j, a, z, PI, PF, prep, prepared, limit):
     """Golden-section search of s in [a, z] (d convex there), then the better of it and
     the two ends: (distance, s). Inlined into `golden_table` and `golden_direct` with
@@ -168,7 +168,7 @@ def _golden(XT, b, F, j, a, z, PI, PF, prep, prepared, limit):
     return np.inf, 0.0  # not reached (step 44 returns); numba types every path
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _above(lo, c, f, hi, flo, fc, ff, fhi, limit):
     """True when d, convex on [lo, hi] and measured at lo < c < f < hi, provably
     exceeds `limit` everywhere the minimum can be.
@@ -202,7 +202,7 @@ def golden_direct(XT, b, F, j, a, z, PI, PF, prep, limit):
     return _golden(XT, b, F, j, a, z, PI, PF, prep, False, limit)
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def golden(XT, b, F, j, a, z, PI, PF, prep, prepared, limit):
     if prepared:
         return golden_table(XT, b, F, j, a, z, PI, PF, prep, limit)

@@ -105,13 +105,13 @@ def dist(XT, b, F, j, PI, PF):
     return between(XT, b, F, j, PI, PF)
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def seglen(F, j, PI, PF):
     """Demo state j to state j + 1."""
     return between(F, j, F, j + 1, PI, PF)
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def slerp_weights(F, j0, j1, c0, c1, coords, row, s):
     """(wa, wb, sign of b) of the slerp from state j0 to j1 at s over the coordinates
     coords[row, c0:c1], as Quaternion.interpolate (b sign-aligned; linear where the arc
@@ -129,7 +129,7 @@ def slerp_weights(F, j0, j1, c0, c1, coords, row, s):
     return np.sin((1.0 - s) * qh) / qn, np.sin(s * qh) / qn, qs
 
 
-@njit(inline="always", cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def segdist(XT, b, F, j, s, PI, PF):
     """Query b to the point at fraction s of segment (j, j + 1), along each term's geodesic."""
     nt = PI[HEAD, 1]
