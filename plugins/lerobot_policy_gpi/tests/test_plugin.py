@@ -90,6 +90,7 @@ def test_the_policy_is_built_on_the_compiled_kernels_as_gpi_eval_is(monkeypatch)
     import os
 
     import lerobot_policy_gpi.modeling_gpi as modeling
+
     from gpi.search.program import AUTO_WAITS_ENV
 
     seen = []
