@@ -150,6 +150,24 @@ def test_failures_are_sorted_by_cause_from_a_rerun_that_agrees(tmp_path):
         pusht_failure_causes({"task": "maze", "policy": {}})
 
 
+def test_failures_of_the_lerobot_protocol_rerun_with_its_own_reset(tmp_path):
+    """A results file of `--protocol lerobot` (gym-pusht's own reset) records its reset
+    rule at its top level; the failure analysis read it from a nested key, reran the
+    episodes under Diffusion Policy's reset, and sorted other episodes (reruns
+    disagreed)."""
+    from gpi.tasks.pusht.failures import pusht_failure_causes
+
+    out = tmp_path / "r.json"
+    args = ["eval", "pusht", "--demos", "human", "--protocol", "lerobot", "--seeds",
+            "1000:1002", "--max-steps", "20", "--workers", "1", "--quiet",
+            "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    results = json.loads(out.read_text())
+    assert results["reset_rule"].startswith("gym-pusht's own")
+    causes = pusht_failure_causes(results)
+    assert causes["n_failures"] == 2 and causes["reruns_agree"]
+
+
 def test_videos_draw_the_demo_that_weighed_most_around_kappa():
     from gpi.tasks.pusht import PushTAdapter
     from gpi.tasks.pusht.config import build_pusht_policy
