@@ -215,3 +215,20 @@ def test_a_negative_near_goal_count_is_refused(tmp_path, capsys):
     assert main(args) == 2
     assert "near_goal_steps" in capsys.readouterr().err
     assert not (tmp_path / "y.zarr").exists()
+
+
+def test_a_generated_buffer_ships_as_the_episodes_file_the_reader_checks(generated, tmp_path):
+    from gpi.data.replay import lowdim_sha256
+    from gpi.tasks.pusht.generate import write_shipped_generated
+
+    out = tmp_path / "shipped.npz"
+    sha = write_shipped_generated(generated, out, "gpi data generate pusht --seeds X")
+    states, actions = load_pusht_lowdim(out)
+    s0, a0 = load_pusht_lowdim(generated)
+    assert all(np.array_equal(x, y) for x, y in zip(states, s0))
+    assert all(np.array_equal(x, y) for x, y in zip(actions, a0))
+    assert sha == lowdim_sha256(np.concatenate(states), np.concatenate(actions))
+    info = load_demos(out).info
+    assert info["source"] == "gpi data generate pusht --seeds X"
+    assert info["gpi"] == replay_buffer_attrs(generated)["gpi"] and "MIT" in info["license"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["shipped.npz"]  # no temp left
