@@ -148,9 +148,9 @@ def wait_for_kernels(kernel_set: str = DEFAULT_SET, poll: float = 0.5) -> None:
     if kernels_cached(kernel_set):
         return
     if not os.environ.get("GPI_QUIET"):
-        print(f"gpi: compiling the search kernels ({kernel_set}) once on this machine, about "
-              "a minute; an evaluation waits for them, so that its answers are the compiled "
-              "kernels' (`gpi warmup` compiles them ahead)", file=sys.stderr)  # fmt: skip
+        print(f"gpi: compiling the search kernels ({kernel_set}) once on this machine (about "
+              "half a minute); an evaluation waits for them, so that its answers are the "
+              "compiled kernels' (`gpi warmup` compiles them ahead)", file=sys.stderr)  # fmt: skip
     ours = False
     while not kernels_cached(kernel_set):
         if not _running():
