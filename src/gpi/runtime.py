@@ -673,8 +673,7 @@ class GPIRuntime:
         for row, b in enumerate(envs):
             h = int(self._phase[b])  # steps since the query
             demo = self._plan_demo[b]
-            ahead = h if rate == 1.0 else h * rate
-            flat = np.minimum(self._plan_flat[b] + ahead, d.ends[demo] - 1.0)
+            flat = np.minimum(self._plan_flat[b] + h * rate, d.ends[demo] - 1.0)
             point, prog, attr = pol.flows(X[b : b + 1], flat[None])
             w = self._plan_weight[b]
             if self._rec is not None:

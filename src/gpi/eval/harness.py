@@ -90,19 +90,8 @@ def _run_chunk(chunk: tuple[list, int]) -> dict:
     return out
 
 
-def _compiled_answers(run):
-    """`run` inside `compiled_answers`: an evaluation's episodes are the compiled
-    kernels' on every machine."""
-
-    @functools.wraps(run)
-    def wrapped(*args, **kwargs):
-        with compiled_answers():
-            return run(*args, **kwargs)
-
-    return wrapped
-
-
-@_compiled_answers
+# an evaluation's episodes are the compiled kernels' on every machine
+@compiled_answers()
 def evaluate(
     task: str,
     spec: dict | RunSpec,
@@ -200,7 +189,7 @@ def evaluate(
     )
 
 
-@_compiled_answers
+@compiled_answers()
 def record_episodes(
     task: str,
     spec: dict | RunSpec,

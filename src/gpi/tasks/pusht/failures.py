@@ -48,14 +48,13 @@ def pusht_failure_causes(results: dict) -> dict:
     gpi_on_states = policy.get("name") == "gpi" and policy.get("obs") == "state"
     if results.get("task") != "pusht" or not gpi_on_states:
         raise ValueError("results: not a PushT results file of GPI on states")
-    # what the runner's description recorded beside the policy (a results file holds it
-    # at its top level): gym-pusht's own reset (the lerobot protocol), the I/O dtype
-    recorded = {**(results.get("result") or {}), **results}
+    # what the runner recorded beside the policy, at the results' top level
+    # (`build_results`): gym-pusht's own reset (the lerobot protocol), the I/O dtype
     spec = {"config": policy["config"], "data": None if policy.get("data") == "embedded"
             else policy.get("data"), "record": ["states"],
-            "reset": "env" if recorded.get("reset_rule") else "dp"}  # fmt: skip
-    if recorded.get("io_dtype"):
-        spec["io_dtype"] = recorded["io_dtype"]
+            "reset": "env" if results.get("reset_rule") else "dp"}  # fmt: skip
+    if results.get("io_dtype"):
+        spec["io_dtype"] = results["io_dtype"]
     for key in ("demos", "demo_episodes", "extra_episodes"):
         if policy.get(key) is not None:
             spec[key] = policy[key]

@@ -28,7 +28,7 @@ from gpi.data.types import DemoSet
 from gpi.eval.harness import evaluate
 from gpi.eval.protocols import check_generation_seeds
 from gpi.eval.results import versions
-from gpi.tasks.pusht.env import pusht_coverage
+from gpi.tasks.pusht.env import make_env, pusht_coverage
 
 __all__ = [
     "generate_pusht_demos",
@@ -161,13 +161,14 @@ def generate_pusht_demos(
     return provenance
 
 
-def near_goal_cut(states: np.ndarray, max_steps: int) -> int | None:
+def near_goal_cut(states: np.ndarray, max_steps: int, env=None) -> int | None:
     """Where to end a successful episode whose states (T, 5) spent more than `max_steps`
     steps between its first state near the goal (reward ≥ `NEAR_GOAL_REWARD`, from the
     states as written, float32) and its success (the step after its last state): the
     length up to and with that state; None when it finished within them, or first
-    came near at its last state, or never."""
-    reward = pusht_coverage(np.asarray(states, dtype=np.float32)) / 0.95
+    came near at its last state, or never. `env`: a gym-pusht env to place the states
+    in (None: one made here)."""
+    reward = pusht_coverage(np.asarray(states, dtype=np.float32), env) / 0.95
     near = np.flatnonzero(reward >= NEAR_GOAL_REWARD)
     # the step after the last state is the success
     if near.size == 0 or len(states) - near[0] <= max_steps or near[0] + 1 == len(states):
@@ -179,14 +180,16 @@ def _cut_near_goal(kept: list[dict], max_steps: int) -> tuple[list[dict], list[i
     """The episodes with `near_goal_cut` applied (one left with fewer than 2 states is
     dropped: a curve needs two), and the seeds of those cut."""
     out, cut = [], []
+    env = make_env("state")  # one env places every episode's states
     for e in kept:
-        n = near_goal_cut(e["_states"], max_steps)
+        n = near_goal_cut(e["_states"], max_steps, env)
         if n is None:
             out.append(e)
             continue
         cut.append(int(e["seed"]))
         if n >= 2:
             out.append({**e, **{k: e[k][:n] for k in ("_states", "_actions", "_images") if k in e}})
+    env.close()
     return out, cut
 
 
