@@ -1,4 +1,5 @@
 import json
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -576,3 +577,25 @@ def test_every_controller_the_runners_play_resets_and_acts(runner, name, monkeyp
     d = ctl.to_dict()
     assert isinstance(d.get("name"), str) and json.loads(json.dumps(d)) == d, name
     assert isinstance(ctl.episode_info(0), dict) and isinstance(ctl.timings(), dict), name
+
+
+def test_an_interrupted_pool_ends_its_thread_before_it_returns():
+    """Before: the pool's thread was left to close its wake-up pipe while Python exited;
+    CPython's exit hook wrote to it in the race (EBADF: a traceback under `gpi eval`'s
+    one-line SIGTERM report, CI stop 47)."""
+    from concurrent.futures.process import _ExecutorManagerThread
+
+    from gpi.eval.harness import _process_pool
+
+    spec = {"config": PushTConfig().replace(projection="sample").to_dict()}
+    jobs = [(300000 + i, 0, None) for i in range(8)]
+    chunks = [(jobs[i : i + 2], 30) for i in range(0, len(jobs), 2)]
+
+    class Interrupting:
+        def update(self, n):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        _process_pool("pusht", spec, chunks, 2, Interrupting(), None)
+    left = [t for t in threading.enumerate() if isinstance(t, _ExecutorManagerThread)]
+    assert not any(t.is_alive() for t in left)

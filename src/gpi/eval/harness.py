@@ -247,7 +247,14 @@ def _process_pool(task, spec, chunks, n_workers, bar, runner):
         threading.excepthook = lambda a: None if a.exc_type is InvalidStateError else hook(a)
         for proc in list((getattr(ex, "_processes", None) or {}).values()):
             proc.terminate()
+        # the pool's thread, seeing its workers gone, closes its wake-up pipe; CPython's
+        # exit hook writes to that pipe unlocked, and in the race it is closed between
+        # the check and the write (EBADF, a traceback as Python exits): the thread ends
+        # first (shutdown forgets it: taken before)
+        manager = getattr(ex, "_executor_manager_thread", None)
         ex.shutdown(wait=False)  # (cancel_futures races the pool thread: a traceback)
+        if manager is not None:
+            manager.join(timeout=30)
         raise
     ex.shutdown()
     return parts
