@@ -22,7 +22,11 @@ golden section and its table, the heap, the flows of a slot, segment distances)
 are ordinary calls: numba types an inlined helper again at every site, so inlining
 them cost compile time (the default set: 54.7 s against 34.4 s for `gpi warmup`,
 one run each on an empty cache) and no measurable time per query (the same
-answers: LLVM keeps IEEE arithmetic either way).
+answers: LLVM keeps IEEE arithmetic either way). For the same reason an inlined
+helper has one call site per function where a loop allows it (the two children's
+bounds in one loop), a site off the leaf loops calls `dist_call` rather than
+inlining `dist`, and counters passed to a helper are typed (`np.int64(0)`: a
+literal argument compiles the helper once more): 30.3 s against 40.4 s.
 
 What is where, one module per concern: `distance` (from a query to a state,
 `dist`; between consecutive states, `seglen`; to a point on a segment,

@@ -7,7 +7,7 @@ from numba import njit
 
 from gpi.search.kernels.bounds import _KEEP, bound, segbound
 from gpi.search.kernels.curve import _PREP, solve
-from gpi.search.kernels.distance import dist, seglen
+from gpi.search.kernels.distance import dist, dist_call, seglen
 from gpi.search.program import HEAD
 
 __all__ = ["bdemo_of", "block_lengths", "block_rows", "heap_pop", "heap_push", "push", "search"]
@@ -121,11 +121,14 @@ def _nearest_states(XT, b, F, bstart, bdemo, NB, child, ends, block, smask, dmas
     topd/tope, the visited blocks in seen_i/seen_d and their states' distances in
     sdist; returns (demos touched, K best found, blocks seen, τ)."""
     nt = 0
-    ntop = 0
+    ntop = np.int64(0)  # typed, not Literal[int](0): one compile of push
     n_seen = 0
-    stack_d[0] = bound(XT, b, NB, 0, PI, PF)
+    # one call site of the inlined bound (numba types an inlined helper again at each
+    # site: compile time), the children's; the root starts at 0, a bound of any node
+    stack_d[0] = 0.0
     stack_i[0] = 0
-    hs = 1
+    hs = np.int64(1)
+    l0 = l1 = 0.0
     while hs > 0:
         lb = stack_d[0]
         node = stack_i[0]
@@ -134,8 +137,12 @@ def _nearest_states(XT, b, F, bstart, bdemo, NB, child, ends, block, smask, dmas
         hs = heap_pop(stack_d, stack_i, hs)
         while child[node] >= 0:  # descend, leaving the farther child for later
             c0 = child[node]
-            l0 = bound(XT, b, NB, c0, PI, PF)
-            l1 = bound(XT, b, NB, c0 + 1, PI, PF)
+            for t in range(2):
+                lt = bound(XT, b, NB, c0 + t, PI, PF)
+                if t == 0:
+                    l0 = lt
+                else:
+                    l1 = lt
             if l1 < l0:
                 c0, l0, l1 = c0 + 1, l1, l0
                 c1 = c0 - 1
@@ -151,7 +158,7 @@ def _nearest_states(XT, b, F, bstart, bdemo, NB, child, ends, block, smask, dmas
         if node < 0:
             continue
         i = -1 - child[node]
-        e = bdemo[i]
+        e = np.int64(bdemo[i])  # as the other sites' demos (one push)
         if use_d and not dmask[b, e]:
             continue
         bs = bstart[i]
@@ -215,7 +222,7 @@ def _curve_candidates(XT, b, F, bstart, bdemo, ends, block, blen, smask, excl, u
             if j + 1 < be:
                 dj1 = sdist[r0 * block + (j + 1 - bs)]
             else:  # the next block's first state
-                dj1 = dist(XT, b, F, j + 1, PI, PF)
+                dj1 = dist_call(XT, b, F, j + 1, PI, PF)
             # the block's longest segment first (no length to measure), then
             # this one's: the first is at most the second, bit for bit
             bnd = 0.5 * (dj + dj1 - blen[i])
@@ -325,7 +332,7 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block, blen,
             tau = 0.0
             for k in range(K):
                 j = np.int64(np.rint(out_flat[prev, k]))
-                tau = max(tau, dist(XT, b, F, j, PI, PF))
+                tau = max(tau, dist_call(XT, b, F, j, PI, PF))
         prev = b
         # 1. per-demo nearest states
         nt, ntop, n_seen, tau = _nearest_states(
@@ -346,7 +353,7 @@ def search(X, F, bstart, bdemo, NB, child, starts, ends, block, blen,
             _solve_candidates(XT, b, F, starts, K, PI, PF, nc, cand_j, cand_b, ntop, topd,
                               tope, vd, cd, ci, cuts, prep)  # fmt: skip
         # 3. the K best demos (ties to the lower demo index)
-        ntop = 0
+        ntop = np.int64(0)  # typed, not Literal[int](0): one compile of push
         for r in range(nt):
             e = touched[r]
             ntop = push(topd, tope, ntop, K, e, cd[e])

@@ -106,6 +106,13 @@ def dist(XT, b, F, j, PI, PF):
 
 
 @njit(cache=True, error_model="numpy")
+def dist_call(XT, b, F, j, PI, PF):
+    """`dist` as an ordinary call, for the sites off the leaf loops (a few per query
+    or per visited block): typed once, not again at each site."""
+    return between(XT, b, F, j, PI, PF)
+
+
+@njit(cache=True, error_model="numpy")
 def seglen(F, j, PI, PF):
     """Demo state j to state j + 1."""
     return between(F, j, F, j + 1, PI, PF)
