@@ -606,10 +606,16 @@ class GPIPolicy:
             finite = bool(np.isfinite(X.sum())) or bool(np.all(np.isfinite(X)))
         if not finite:
             raise ValueError(f"{name}: contains NaN or inf")
-        if self._quaternions and unit:
-            X = X.copy()  # normalised here, the caller's array untouched
-            for idx in self._quaternions:
-                X[..., idx] = _unit_quaternions(X[..., idx], name)
+        return self._unit_queries(X, name) if unit else X
+
+    def _unit_queries(self, X: np.ndarray, name: str = "X") -> np.ndarray:
+        """X with its quaternion coordinates normalised (a copy; X itself when the metric
+        has none): what a query takes, for X already checked (`validate_queries`)."""
+        if not self._quaternions:
+            return X
+        X = X.copy()  # normalised here, the caller's array untouched
+        for idx in self._quaternions:
+            X[..., idx] = _unit_quaternions(X[..., idx], name)
         return X
 
     def act(self, x) -> np.ndarray:
@@ -700,9 +706,14 @@ class GPIPolicy:
 
     def _query(self, X, state_mask=None, demo_mask=None, exclude=None) -> Query:
         """`query` on queries already checked."""
-        if not self.index_.composes:
-            return self._compose(X, *self._search(X, state_mask, demo_mask, exclude))
         r = Restriction.checked(X.shape[0], self.demos_, state_mask, demo_mask, exclude)
+        return self._query_within(X, r)
+
+    def _query_within(self, X, r: Restriction | None) -> Query:
+        """`query` on queries already checked, under a restriction already checked (None:
+        every state; the runtime's, which builds its own, skips a second check)."""
+        if not self.index_.composes:
+            return self._compose(X, *self.index_.search(X, self.k_, r))
         # the search and its composition in one compiled call
         demo, flat, dist, composed = self.index_.query(X, self.k_, r, self._flows,
                                                        self._threads)  # fmt: skip

@@ -509,7 +509,11 @@ class GPIRuntime:
                         demo_mask[row] = True
                     if state_mask is not None:
                         state_mask[row] = True
-        q = pol.query(Xq, state_mask=state_mask, demo_mask=demo_mask, exclude=exclude)
+        # X was checked by `step`, and the restriction is built here, valid by construction:
+        # neither is checked again (`query` would do both)
+        restricted = state_mask is not None or demo_mask is not None or exclude is not None
+        r = Restriction(state_mask, demo_mask, exclude) if restricted else None
+        q = pol._query_within(pol._unit_queries(Xq, "obs"), r)
         if opt.commit_margin > 0:
             q = self._commit(q, Xq, envs, state_mask, demo_mask, exclude)
         self._count_switches(q, envs)
