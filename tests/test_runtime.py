@@ -43,9 +43,16 @@ def test_same_seed_same_actions_and_other_seed_other_actions(policy):
     assert not np.allclose(a, run(rt, [1.0, 0.7], seed=8))
 
 
-def test_envs_are_independent_of_batch_size(policy):
+# an action horizon: the envs follow their plans together (one batched computation of
+# the flows), each as it would alone
+PLANNED = RuntimeOptions(noise_start=0.1, noise_end=0.001, noise_steps=10, horizon=4,
+                         plan_rate=1.5)  # fmt: skip
+
+
+@pytest.mark.parametrize("options", [STOCHASTIC, PLANNED], ids=["stochastic", "horizon"])
+def test_envs_are_independent_of_batch_size(policy, options):
     X0 = np.array([[1.0, 0.7], [0.5, 0.2], [2.0, 1.5]])
-    batched = GPIRuntime(policy, STOCHASTIC, n_envs=3)
+    batched = GPIRuntime(policy, options, n_envs=3)
     batched.reset(seed=[11, 12, 13])
     X, acts = X0.copy(), []
     for _ in range(10):
@@ -54,7 +61,7 @@ def test_envs_are_independent_of_batch_size(policy):
         X = X + u
     acts = np.array(acts)
     for b in range(3):
-        single = GPIRuntime(policy, STOCHASTIC, n_envs=1)
+        single = GPIRuntime(policy, options, n_envs=1)
         single.reset(seed=[11 + b])
         X1, got = X0[b : b + 1].copy(), []
         for _ in range(10):

@@ -319,9 +319,12 @@ class GPIRuntime:
             self._memory = np.full((n, min(max(1, self.options.suppress_steps), 8), K), -1,
                                    np.int64)  # fmt: skip
             self._remembered = np.zeros(n, dtype=np.int64)
-            self._plan_flat = [np.zeros(K) for _ in range(n)]
-            self._plan_weight = [np.zeros(K) for _ in range(n)]
-            self._plan_demo = [np.zeros(K, dtype=np.int64) for _ in range(n)]
+            # each env's plan (the demos its last query composed, an action horizon
+            # follows): κ's flat index, weight and demo per slot; demo −1 and weight 0
+            # in the slots past what it composed
+            self._plan_flat = np.zeros((n, K))
+            self._plan_weight = np.zeros((n, K))
+            self._plan_demo = np.full((n, K), -1, dtype=np.int64)
             self._followed: list[list[int]] = [[] for _ in range(n)]  # authors' horizon
             self._state_mask = [None] * n  # states-per-episode subsampling
             self._phase = np.zeros(n, dtype=np.int64)  # steps since the last query
@@ -536,13 +539,20 @@ class GPIRuntime:
             self._remember(envs, nearest)
         if opt.horizon == 1:
             return q.action  # no plan to follow
-        for row, b in enumerate(envs):
-            # a row may compose fewer than k demos (restrictions): keep its filled slots
-            used = slice(None) if full else q.demo[row] >= 0
-            self._plan_flat[b] = flats[row][used]
-            self._plan_weight[b] = q.weight[row][used]
-            self._plan_demo[b] = q.demo[row][used]
+        # a row may compose fewer than k demos (restrictions): its other slots are empty
+        self._plan(envs, q.demo, flats if full else np.where(q.demo >= 0, flats, 0.0),
+                   q.weight if full else np.where(q.demo >= 0, q.weight, 0.0))  # fmt: skip
         return q.action
+
+    def _plan(self, envs, demo, flat, weight) -> None:
+        """The plans of envs `envs`: (B, ≤ K) demos (−1: an empty slot), κ and weights."""
+        cols = demo.shape[1]
+        self._plan_demo[envs] = -1
+        self._plan_flat[envs] = 0.0
+        self._plan_weight[envs] = 0.0
+        self._plan_demo[envs, :cols] = demo
+        self._plan_flat[envs, :cols] = flat
+        self._plan_weight[envs, :cols] = weight
 
     def _remember(self, envs, nearest) -> None:
         """Suppression's memory: `nearest` (B, ≤ K) flat states (−1: none) as each env's
@@ -659,33 +669,36 @@ class GPIRuntime:
         self.step_flat[rows] = 0.0
         self.step_weight[rows] = 0.0
         self.step_flat[rows, 0], self.step_weight[rows, 0] = flat, 1.0
+        self._plan(envs, q.demo[:, :1], flat[:, None], np.ones((envs.size, 1)))
         for row, b in enumerate(envs):
-            self._plan_flat[b] = flat[row : row + 1]
-            self._plan_weight[b] = np.ones(1)
-            self._plan_demo[b] = q.demo[row, :1]
             self._followed[b].append(int(flat[row]))
         return (prog + attr)[:, 0]
 
     def _follow(self, X, envs) -> np.ndarray:
         """Advance κ by `plan_rate` samples per step (one by default) along the planned
         demos (no new search): a rate above 1 plays the demos faster than they were
-        recorded, as when a demonstrator was slower than the env's step limit allows."""
+        recorded, as when a demonstrator was slower than the env's step limit allows.
+        Every following env at once (its empty slots weigh 0)."""
         pol = self.policy
         d = pol.demos_
         rate = float(self.options.plan_rate)
-        out = np.zeros((envs.size, d.action_dim))
-        for row, b in enumerate(envs):
-            h = int(self._phase[b])  # steps since the query
-            demo = self._plan_demo[b]
-            flat = np.minimum(self._plan_flat[b] + h * rate, d.ends[demo] - 1.0)
-            point, prog, attr = pol.flows(X[b : b + 1], flat[None])
-            w = self._plan_weight[b]
-            if self._rec is not None:
-                dist = pol.metric_.distance(X[b : b + 1, None, :], point)
-                self._note(b, demo=demo[None], index=(flat - d.starts[demo])[None], distance=dist,
-                           weight=w[None], progression=prog, attraction=attr)  # fmt: skip
-            self.step_flat[b, : flat.size], self.step_weight[b, : w.size] = flat, w
-            if self._authors_horizon:  # a followed state is not searched again
-                self._followed[b].append(int(flat[0]))
-            out[row] = compose(w, (prog + attr)[0])
-        return out
+        demo = self._plan_demo[envs]
+        used = demo >= 0
+        on = np.maximum(demo, 0)  # an empty slot reads demo 0, weighted 0
+        h = self._phase[envs].astype(np.float64)[:, None]  # steps since the query
+        flat = np.minimum(self._plan_flat[envs] + h * rate, d.ends[on] - 1.0)
+        flat = np.where(used, flat, 0.0)
+        Xf = X[envs]
+        point, prog, attr = pol.flows(Xf, flat)
+        w = self._plan_weight[envs]
+        if self._rec is not None:
+            dist = pol.metric_.distance(Xf[:, None, :], point)
+            self._note(envs, demo=demo, index=np.where(used, flat - d.starts[on], np.nan),
+                       distance=np.where(used, dist, np.nan), weight=w,
+                       progression=np.where(used[..., None], prog, 0.0),
+                       attraction=np.where(used[..., None], attr, 0.0))  # fmt: skip
+        self.step_flat[envs], self.step_weight[envs] = flat, w
+        if self._authors_horizon:  # a followed state is not searched again
+            for row, b in enumerate(envs):
+                self._followed[b].append(int(flat[row, 0]))
+        return compose(w, prog + attr)
