@@ -592,6 +592,7 @@ bench: $(STAMP)
 	$(VENV)/bin/gpi bench latency --json results/bench_latency.json --calls 100
 	rm -rf out/bench-base && mkdir -p out/bench-base
 	git archive $(BENCH_BASE) src | tar -x -C out/bench-base
+	git rev-parse --short $(BENCH_BASE) > out/bench-base/COMMIT
 	$(VENV)/bin/gpi bench engine --src out/bench-base/src --json results/bench_engine.json
 	$(MAKE) report
 

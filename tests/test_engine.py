@@ -609,3 +609,29 @@ def test_the_engine_bench_keeps_a_row_for_a_tree_without_a_figure():
 
     assert _median([None, None, None]) is None
     assert _median([3.0, None, 1.0]) == 2.0
+
+
+def test_the_bench_names_the_commit_of_an_exported_tree(tmp_path):
+    """Before: `make bench` exported the base tree into out/bench-base (inside the
+    checkout) and the table named the checkout's HEAD as its commit."""
+    from gpi.bench.engine import _commit
+
+    def git(*args):
+        return subprocess.run(["git", "-C", str(tmp_path), *args], capture_output=True,
+                              text=True, check=True).stdout.strip()  # fmt: skip
+
+    try:
+        git("init", "-q")
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("needs git")
+    (tmp_path / "src").mkdir()
+    (tmp_path / "src" / "a.py").write_text("x = 1\n")
+    git("add", "src")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "tree")
+    assert _commit(str(tmp_path / "src")) == git("rev-parse", "--short", "HEAD")
+    export = tmp_path / "out" / "bench-base"
+    (export / "src").mkdir(parents=True)
+    (export / "src" / "a.py").write_text("x = 0\n")
+    assert _commit(str(export / "src")) is None  # untracked: not at the checkout's HEAD
+    (export / "COMMIT").write_text("abc1234\n")
+    assert _commit(str(export / "src")) == "abc1234"

@@ -94,8 +94,19 @@ def timeit_us(fn, calls: list, warmup: int = 5) -> dict:
 
 
 def _commit(path: str) -> str | None:
-    """The git commit a source tree is at (None outside a checkout)."""
+    """The git commit a source tree is at: the one a `COMMIT` file in it or beside it
+    names (an export: `make bench` writes it beside its `git archive` of the base),
+    else its checkout's HEAD where the checkout tracks the tree (an untracked copy
+    inside a checkout, as `out/bench-base/src`, is not at that HEAD); None otherwise."""
+    for named in (os.path.join(path, "COMMIT"), os.path.join(os.path.dirname(path), "COMMIT")):
+        if os.path.isfile(named):
+            with open(named) as f:
+                return f.read().strip() or None
     try:
+        tracked = subprocess.run(["git", "-C", path, "ls-files", "--", "."],
+                                 capture_output=True, text=True).stdout.strip()  # fmt: skip
+        if not tracked:
+            return None
         out = subprocess.run(
             ["git", "-C", path, "rev-parse", "--short", "HEAD"], capture_output=True, text=True
         )
