@@ -524,6 +524,11 @@ def test_the_engine_table_shows_the_step_and_the_reference_ratios(tmp_path):
     assert "| runtime step ÷ `act` | 1.50× |" in table
     assert "61×" in table and "20.0 µs" in table
     assert "| search p50 | – |" in table  # a figure an older tree did not measure
+    # before: the generated set's size was written into the label (133,116 after it shrank)
+    assert "runtime step ÷ `act`, the states (human + generated)" in table
+    row["n_states_generated"] = 90836.0
+    path.write_text(json.dumps({"rows": [row], "threads": 1, "cpu_count": 2}))
+    assert "runtime step ÷ `act`, 90,836 states (human + generated)" in engine_section(path)
 
 
 @pytest.mark.skipif(not numba_available(), reason="numba")

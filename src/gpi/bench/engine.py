@@ -29,7 +29,7 @@ projection, no restriction, one thread:
   `act_over_naive*` the ratio to `act`;
 * `step_us`: p50 of the runtime step a user's env loop calls (PushT's controller:
   adapter, the preset's runtime options, the policy), `step_over_act` its ratio to
-  `act`; `*_generated`: the same with the shipped generated demos added (133,116
+  `act`; `*_generated`: the same with the shipped generated demos added (90,836
   states).
 
 `gpi bench engine [--src DIR ...]` measures the installed code, or each source
@@ -230,7 +230,7 @@ def _stepper(policy, cfg):
 
 
 def _with_generated(scope: dict):
-    """The preset's policy on the human demos and the shipped generated ones (133,116
+    """The preset's policy on the human demos and the shipped generated ones (90,836
     states), added as `--extra-demos` does."""
     shipped = os.path.join(os.path.dirname(gpi.data.__file__), "pusht_generated.npz")
     policy = build_pusht_policy(scope["cfg"], scope["states"], scope["targets"])

@@ -437,7 +437,7 @@ _ENGINE_ROWS = [
     ("the same on 1,000,350 states", "act_over_naive_1m", "{:.0f}×"),
     ("runtime step p50 (PushT controller, tuned preset)", "step_us", "{:.1f} µs"),
     ("runtime step ÷ `act`", "step_over_act", "{:.2f}×"),
-    ("runtime step ÷ `act`, 133,116 states (human + generated)", "step_over_act_generated",
+    ("runtime step ÷ `act`, {generated} states (human + generated)", "step_over_act_generated",
      "{:.2f}×"),
     ("scipy cKDTree, 1024 3-NN, per query (the same code in every tree)",
      "kdtree_us_per_query", "{:.1f} µs"),
@@ -453,9 +453,12 @@ def engine_section(path: str | Path) -> str:
     head = " | ".join(f"{t['commit']} ({'this tree' if t['code'] == 'installed' else t['code']})"
                       for t in trees)  # fmt: skip
     rows = [f"| | {head} |", "|---|" + "---|" * len(trees)]
+    # the shipped generated set's size, as each tree's run measured it
+    sizes = sorted({int(t["n_states_generated"]) for t in trees if t.get("n_states_generated")})
+    generated = " / ".join(f"{n:,}" for n in sizes) or "the"  # (an older file: no size)
     for label, key, fmt in _ENGINE_ROWS:
         cells = " | ".join("–" if t.get(key) is None else fmt.format(t[key]) for t in trees)
-        rows.append(f"| {label} | {cells} |")
+        rows.append(f"| {label.replace('{generated}', generated)} | {cells} |")
     rows.append(f"\nFile: `{path}` ({r.get('threads')} thread, {r.get('cpu_count')} cores).")
     return "\n".join(rows)
 
