@@ -224,6 +224,14 @@ declared-check: $(STAMP) aloha-env
 	  $(VENV)/bin/gpi eval adroit --task $$t --demos $(DC)/$${t}_demos.npz --seeds $(ADROIT_SEEDS) \
 	    --out $(DC)/$${t}_task.json --quiet || exit 1; \
 	done
+	# Door from the 25 human demos, the user's path: a LeRobot dataset, Door's declaration
+	# with the task row's flags, the env's own loop (docs/adroit.md)
+	$(VENV)/bin/gpi data convert ../shared/data/adroit/door_human_demos.npz \
+	  $(DC)/door_human_lerobot --to lerobot
+	$(VENV)/bin/gpi fit --data $(DC)/door_human_lerobot --spec src/gpi/tasks/adroit/door.toml \
+	  --horizon 18 --plan-rate 1.5 --beta 3 --out $(DC)/door_human.npz
+	$(VENV)/bin/gpi eval env:AdroitHandDoor-v1 --policy-file $(DC)/door_human.npz \
+	  --protocol eval --out $(DC)/door_human_eval.json --quiet
 	$(PY) -m gpi.bench.declared_check \
 	  --pair pusht-dp $(DC)/pusht_dp.json results/pusht_state_dp.json \
 	  --pair pusht-heldout $(DC)/pusht_heldout.json results/pusht_state_heldout.json \
@@ -241,6 +249,7 @@ declared-check: $(STAMP) aloha-env
 	  --pair aloha-insertion-object-heldout $(DC)/ins_heldout.json \
 	    results/aloha_insertion_state.json \
 	  --pair adroit-door-100-demos $(DC)/door_eval.json results/adroit_door_100.json \
+	  --pair adroit-door-human-demos $(DC)/door_human_eval.json results/adroit_door_human.json \
 	  --pair adroit-hammer-vs-task $(DC)/hammer_eval.json $(DC)/hammer_task.json \
 	  --pair adroit-pen-vs-task $(DC)/pen_eval.json $(DC)/pen_task.json \
 	  --pair adroit-relocate-vs-task $(DC)/relocate_eval.json $(DC)/relocate_task.json \
