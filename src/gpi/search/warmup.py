@@ -1,7 +1,7 @@
 """The compiled kernels' one-time compile, out of the user's way.
 
 numba compiles the search kernels the first time a machine uses them (the default
-set about 35 s on two cores) and caches the machine code on disk. A kernel set
+set about 30 s on two cores) and caches the machine code on disk. A kernel set
 is what one backend compiles for one precision of the demo states
 (`KERNEL_SETS`; the default policy uses "blocks/float32"). `backend="auto"` does not
 wait for it (except under an evaluation, `wait_for_kernels`: its episodes are then
