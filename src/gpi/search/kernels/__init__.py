@@ -25,8 +25,10 @@ one run each on an empty cache) and no measurable time per query (the same
 answers: LLVM keeps IEEE arithmetic either way). For the same reason an inlined
 helper has one call site per function where a loop allows it (the two children's
 bounds in one loop), a site off the leaf loops calls `dist_call` rather than
-inlining `dist`, and counters passed to a helper are typed (`np.int64(0)`: a
-literal argument compiles the helper once more): 30.3 s against 40.4 s.
+inlining `dist`, the term loop of `bound_terms` reaches the gap from one site (a
+term of one coordinate too), and counters passed to a helper are typed
+(`np.int64(0)`: a literal argument compiles the helper once more): 30.3 s against
+40.4 s, then 26–27 s against 31–32 s for the fit and first act (the gap's site).
 
 What is where, one module per concern: `distance` (from a query to a state,
 `dist`; between consecutive states, `seglen`; to a point on a segment,

@@ -94,18 +94,15 @@ def bound_terms(XT, b, NB, i, PI, PF):
                 qa += max(u, v)
                 qb += min(u, v)
             d = PF[TW, t] * (2.0 * np.arccos(min(max(qa, -qb, 0.0), 1.0)))
-        elif c1 - c0 == 1:  # one coordinate needs no root (the gap is >= 0)
-            f = PI[IDX, c0]
-            d = PF[TW, t] * _gap(XT[f, b], np.float64(NB[i, f]), np.float64(NB[i, h + f]),
-                                  kind, PF[TPER, t], PF[CINV, c0])  # fmt: skip
-        else:
+        else:  # one call site of the inlined gap (compile time)
+            single = c1 - c0 == 1  # one coordinate needs no root (the gap is >= 0)
             acc = 0.0
             for c in range(c0, c1):
                 f = PI[IDX, c]
                 g = _gap(XT[f, b], np.float64(NB[i, f]), np.float64(NB[i, h + f]), kind,
                          PF[TPER, t], PF[CINV, c])  # fmt: skip
-                acc = g * g if c == c0 else acc + g * g
-            d = PF[TW, t] * np.sqrt(acc)
+                acc = g if single else (g * g if c == c0 else acc + g * g)
+            d = PF[TW, t] * (acc if single else np.sqrt(acc))
         total = d if t == 0 else total + d
     return total
 
