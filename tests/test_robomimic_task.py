@@ -271,10 +271,19 @@ def test_a_watched_rerun_is_the_evaluation_episode(lift_file):
             "config": {"noise_start": 0.02, "noise_end": 0.005}}  # a stochastic policy
     r = evaluate("robomimic", spec, (300000, 300002), policy_seeds=2, max_steps=40,
                  progress=False, workers=1)  # fmt: skip
-    seen = []
+    seen, actions = [], []
     episodes = [(e["seed"], e["policy_seed"]) for e in r["per_episode"]]
-    again = rerun_watched(RobomimicEpisodeRunner(spec), episodes, 40,
-                          lambda env, a, t: seen.append(t), lambda env: len(seen))  # fmt: skip
+
+    def watch(env, a, t):
+        seen.append(t)
+        actions.append(np.shape(a))
+
+    again = rerun_watched(RobomimicEpisodeRunner(spec), episodes, 40, watch,
+                          lambda env: len(seen))  # fmt: skip
+    # the watcher gets the env's action (7,); before, a single env's action (the
+    # controller answers one observation with one action) reached it as a scalar, and
+    # the Square analysis failed on it
+    assert set(actions) == {(7,)}
     keys = ("success", "steps", "max_reward")
     assert [{k: e.get(k) for k in keys} for e in again] == [
         {k: e.get(k) for k in keys} for e in r["per_episode"]

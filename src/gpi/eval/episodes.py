@@ -360,7 +360,9 @@ class WatchedEnv:
 
     def step(self, actions, active):
         out = self.inner.step(actions, active)
-        self.watch(self.inner, np.asarray(actions)[0], self._t)
+        # one env: its action, whether the controller answered a batch of one or the
+        # observation alone
+        self.watch(self.inner, np.atleast_2d(actions)[0], self._t)
         self._t += 1
         return out
 
