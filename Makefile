@@ -406,6 +406,9 @@ results-robomimic: $(STAMP)
 	  $(VENV)/bin/gpi eval robomimic --task $$t --demos $$d --seeds 200000:200001 \
 	    --video docs/figures --quiet || exit 1; \
 	done
+	# Square's default is 600 demos (chosen on the tune seeds): its 300-demo point
+	$(VENV)/bin/gpi eval robomimic --task square --demos $(ROBOMIMIC)/square_scripted.hdf5 \
+	  --n-demos 300 --protocol heldout --out results/robomimic_square_gpi_300.json --quiet
 	# Can's data curve (100 / 50 above) was run before its preset took stationary_tol 0.2:
 	# its 300-demo point at that setting
 	$(VENV)/bin/gpi eval robomimic --task can --demos $(ROBOMIMIC)/can_scripted.hdf5 \
@@ -624,6 +627,7 @@ REPORT_FILES := $(wildcard results/pusht_state_generated_dp.json \
   results/adroit_door_k1_100.json results/adroit_door_human.json \
   $(foreach t,lift can square,$(foreach n,gpi gpi_100 gpi_50 knn dp expert,results/robomimic_$(t)_$(n).json)) \
   results/robomimic_can_gpi_stationary0.json results/robomimic_square_dp_dp.json \
+  results/robomimic_square_gpi_300.json \
   $(foreach t,transfer_cube insertion,results/aloha_$(t)_state.json \
     $(foreach h,100 10 1,results/aloha_$(t)_state_h$(h).json) \
     $(foreach n,10 25 100 200,results/aloha_$(t)_state_object_n$(n).json) \

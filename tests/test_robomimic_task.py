@@ -572,3 +572,27 @@ def test_the_shipped_lift_declaration_is_the_lift_preset(lift_file, tmp_path):
     arm.reset(seed=0)
     for t in np.random.default_rng(1).choice(len(X), 30, replace=False):
         np.testing.assert_array_equal(ctl.act(X[t]), arm.act(X[t]))
+
+
+def test_generation_keeps_the_tasks_default_count(monkeypatch, tmp_path):
+    """Square's default set is 600 demos (chosen on the tune seeds, docs/robomimic.md),
+    the others' 300: `gpi data generate robomimic` without --keep keeps the task's count,
+    as the default policy's first-use generation does."""
+    import gpi.cli.data as data_cli
+    from gpi.cli import main
+    from gpi.tasks.robomimic.generate import DEFAULT_DEMOS
+    from gpi.tasks.robomimic.runner import default_demos_path
+
+    kept = {}
+
+    def fake(task, out, seeds, n_keep=None, styles=True, progress=False):
+        kept[task] = n_keep
+        return {"episodes_kept": n_keep, "episodes_run": n_keep, "expert_success": 1.0}
+
+    monkeypatch.setattr(data_cli, "generate_robomimic_demos", fake)
+    for task in ("lift", "square"):
+        out = tmp_path / f"{task}.hdf5"
+        assert main(["data", "generate", "robomimic", "--task", task, "--out", str(out),
+                     "--quiet"]) == 0  # fmt: skip
+    assert kept == {"lift": 300, "square": 600} == {t: DEFAULT_DEMOS[t] for t in kept}
+    assert default_demos_path("square").name == "square_scripted_600.hdf5"

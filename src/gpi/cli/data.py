@@ -26,7 +26,11 @@ from gpi.tasks.adroit import generate_adroit_demos, save_adroit_demos
 from gpi.tasks.aloha.generate import generate_aloha_demos
 from gpi.tasks.maze import generate_maze_demos, maze_demos_to_minari, save_maze_demos
 from gpi.tasks.pusht.generate import generate_pusht_demos
-from gpi.tasks.robomimic.generate import generate_robomimic_demos, replay_robomimic
+from gpi.tasks.robomimic.generate import (
+    DEFAULT_DEMOS,
+    generate_robomimic_demos,
+    replay_robomimic,
+)
 
 
 def _parser_download(dsub) -> None:
@@ -297,8 +301,10 @@ def _parser_generate_robomimic(gsub) -> None:
         help=f"A:B, episode seeds, within the reserved {first}.. (protocols.md)",
     )
     g.add_argument(
-        "--keep", type=int, default=300, help="stop after this many successes (default 300)"
-    )
+        "--keep", type=int, default=None,
+        help="stop after this many successes (default: the task's, "
+        + ", ".join(f"{t} {n}" for t, n in DEFAULT_DEMOS.items()) + ")",
+    )  # fmt: skip
     g.add_argument(
         "--styles",
         action=argparse.BooleanOptionalAction,
@@ -319,7 +325,7 @@ def _cmd_generate_robomimic(args: argparse.Namespace) -> int:
         args.task,
         args.out,
         parse_seed_range(args.seeds),
-        n_keep=args.keep,
+        n_keep=DEFAULT_DEMOS[args.task] if args.keep is None else args.keep,
         styles=args.styles,
         progress=not args.quiet,
     )

@@ -28,7 +28,13 @@ from gpi.tasks.robomimic.env import (
 )
 from gpi.tasks.robomimic.experts import ExpertStyle, ScriptedExpert
 
-__all__ = ["STORED_OBS", "record_episode", "generate_robomimic_demos", "replay_robomimic"]
+__all__ = ["DEFAULT_DEMOS", "STORED_OBS", "record_episode", "generate_robomimic_demos",
+           "replay_robomimic"]
+
+# the scripted demos a task's default policy is fitted on, per task: Square's count was
+# chosen on the tune seeds (docs/robomimic.md: 300 → 600 demos, 89 → 91 of 100 tune
+# episodes; heldout 85.0 → see the page)
+DEFAULT_DEMOS = {"lift": 300, "can": 300, "square": 600}
 
 # the low-dim keys robomimic's files hold ("object" is robosuite's object-state)
 STORED_OBS = (

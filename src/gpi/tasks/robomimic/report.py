@@ -28,10 +28,11 @@ def robomimic_section(paths: list[str | Path]) -> str:
         "protocols (heldout 200000–200199, tune 300000–300099, dp 100000–100049); object "
         "placement by the seed rule of the protocols page. **Not a like-for-like "
         "comparison with the paper**: our demonstrations are generated here by scripted "
-        "experts (`gpi data generate robomimic`, 300 per task, the N-demo sets their first "
-        "N); the paper's come from robomimic's human data (its Table 2 rows, DP / GPI, are "
-        "beside ours under that label). kNN: GPI's ablation (same metric, K and β, nearest "
-        "states pooled). DP: the small Diffusion Policy trained here on the same demos "
+        "experts (`gpi data generate robomimic`, 300 per task and 600 for Square, the "
+        "N-demo sets their first N); the paper's come from robomimic's human data (its "
+        "Table 2 rows, DP / GPI, are beside ours under that label). kNN: GPI's ablation "
+        "(same metric, K and β, nearest states pooled). DP: the small Diffusion Policy "
+        "trained here on the same demos (Square's on its first 300) "
         "with PushT's sample budget (one CPU core). Expert: the scripted expert with one "
         "fixed style and no noise. Latency: one policy call (state in, action out), batch 1.",
         "",

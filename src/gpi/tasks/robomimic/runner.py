@@ -29,7 +29,7 @@ from gpi.tasks.robomimic.env import (
     reset_to_seed,
 )
 from gpi.tasks.robomimic.experts import ScriptedExpert
-from gpi.tasks.robomimic.generate import generate_robomimic_demos
+from gpi.tasks.robomimic.generate import DEFAULT_DEMOS, generate_robomimic_demos
 from gpi.tasks.robomimic.policy import ArmGPI, ArmKNN, with_overrides
 
 __all__ = [
@@ -42,25 +42,25 @@ __all__ = [
 ]
 
 POLICIES = ("gpi", "knn", "expert", "dp")
-DEFAULT_DEMOS = 300
 
 
 def default_demos_path(task: str) -> Path:
     """Where the default scripted demos live: $GPI_DATA_DIR (or ~/.cache/gpi)/robomimic."""
     root = Path(os.environ.get("GPI_DATA_DIR") or Path.home() / ".cache" / "gpi")
-    return root / "robomimic" / f"{task}_scripted_{DEFAULT_DEMOS}.hdf5"
+    return root / "robomimic" / f"{task}_scripted_{DEFAULT_DEMOS[task]}.hdf5"
 
 
 def load_arm_demos(task: str, path=None, n_demos: int | None = None, progress: bool = False):
-    """(DemoSet, description): `path`, or the default 300 scripted demos (generated
-    on first use, `gpi data generate robomimic`), cut to the first `n_demos`."""
+    """(DemoSet, description): `path`, or the task's default scripted demos
+    (`DEFAULT_DEMOS`, generated on first use as `gpi data generate robomimic` does), cut
+    to the first `n_demos`."""
 
     if path is None:
         path = default_demos_path(task)
         if not path.exists():
-            first = GENERATION_SEEDS["robomimic"].start
-            generate_robomimic_demos(task, path, (first, first + 4 * DEFAULT_DEMOS),
-                                     n_keep=DEFAULT_DEMOS, progress=progress)  # fmt: skip
+            first, n = GENERATION_SEEDS["robomimic"].start, DEFAULT_DEMOS[task]
+            generate_robomimic_demos(task, path, (first, first + 4 * n), n_keep=n,
+                                     progress=progress)  # fmt: skip
     demos = read_robomimic(path, obs_keys=OBS_KEYS)
     name = demos.info["env_args"].get("env_name")
     if name != ROBOMIMIC_ENVS[task]:
