@@ -32,8 +32,8 @@ __all__ = ["DEFAULT_DEMOS", "STORED_OBS", "record_episode", "generate_robomimic_
            "replay_robomimic"]
 
 # the scripted demos a task's default policy is fitted on, per task: Square's count was
-# chosen on the tune seeds (docs/robomimic.md: 300 → 600 demos, 89 → 91 of 100 tune
-# episodes; heldout 85.0 → see the page)
+# chosen on the tune seeds (docs/robomimic.md: 300 / 600 / 1,000 demos, 89 / 91 / 85 of
+# 100 tune episodes; heldout 85.0 → 88.5% at 600)
 DEFAULT_DEMOS = {"lift": 300, "can": 300, "square": 600}
 
 # the low-dim keys robomimic's files hold ("object" is robosuite's object-state)
