@@ -18,6 +18,7 @@ from gpi.data.robomimic import read_robomimic  # noqa: E402
 from gpi.tasks.robomimic.env import (  # noqa: E402
     OBS_KEYS,
     POS_SCALE,
+    ROT_SCALE,
     env_args,
     low_dim_obs,
     make_robomimic_env,
@@ -343,6 +344,74 @@ def test_object_frame_pull_re_anchors_the_demo_pose_at_this_object(lift_file):
                                atol=1e-4)  # fmt: skip
     with pytest.raises(ValueError, match="attraction_frame"):
         ArmConfig().replace(attraction_frame="tool")
+
+
+def _turned_about_the_object(x: np.ndarray, yaw: float) -> np.ndarray:
+    """Lift state x with the cube turned by `yaw` about world z at its centre and the
+    eef carried with it (position about the cube's centre, orientation turned)."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_euler("z", yaw)
+    y = x.astype(np.float64).copy()
+    o = y[9:12]
+    y[0:3] = o + R.apply(y[0:3] - o)
+    y[3:7] = (R * Rotation.from_quat(y[3:7])).as_quat()  # xyzw, as robosuite
+    y[12:16] = (R * Rotation.from_quat(y[12:16])).as_quat()
+    return y
+
+
+@pytest.mark.parametrize("frame", ["object", "object_pose"])
+def test_object_pose_frame_turns_the_demo_pose_with_the_object(lift_file, frame):
+    """Frame "object_pose" (the paper's relative frame, appendix C.1, with the object's
+    rotation): where this scene is κ's scene turned about the object, the eef at κ's
+    pose relative to its object has nothing to correct; the translation-only frame
+    "object" still pulls toward κ's world orientation and offset."""
+    import dataclasses
+
+    pol, d = _fitted(lift_file, k=1, lambda1=0.0, lambda2=1.0, attraction_frame=frame)
+    kappa = d.observations[0][3].astype(np.float64)  # gripper open: the approach
+    X = _turned_about_the_object(kappa, 0.4)[None]
+    q = pol.policy_.query(pol.adapter_.features(X))
+    q = dataclasses.replace(q, demo=np.zeros((1, 1), np.int64), index=np.full((1, 1), 3.0),
+                            point=kappa[None, None])  # fmt: skip
+    pull = pol.adapter_.compose(pol.policy_, X, np.zeros((1, 7)), q)[0, :6]
+    if frame == "object_pose":
+        np.testing.assert_allclose(pull, 0.0, atol=1e-9)
+    else:
+        assert np.abs(pull[3:6]).max() > 0.1  # 0.4 rad back toward κ's world orientation
+    # holding (κ's cube grasped): the turn that brings this cube to κ's orientation
+    held = int(np.flatnonzero(pol.adapter_.hold_)[0])
+    start = int(pol.policy_.demos_.starts[0])
+    assert held < int(pol.policy_.demos_.ends[0])
+    kappa = pol.policy_.demos_.states[held].astype(np.float64)
+    X = _turned_about_the_object(kappa, 0.4)[None]
+    q = dataclasses.replace(q, index=np.full((1, 1), float(held - start)),
+                            point=kappa[None, None])  # fmt: skip
+    rot = pol.adapter_.compose(pol.policy_, X, np.zeros((1, 7)), q)[0, 3:6]
+    # (the eef turned with the cube: κ's world orientation asks for the same turn)
+    np.testing.assert_allclose(rot, [0.0, 0.0, -0.4 / ROT_SCALE], atol=1e-6)
+
+
+def test_the_rotation_pull_has_its_own_gain(lift_file):
+    """lambda2_rotation scales the pull toward κ's orientation alone: the position pull
+    keeps λ2 (unset, the rotation takes λ2 too); bad values are refused by name."""
+    from scipy.spatial.transform import Rotation
+
+    from gpi.control import GPIParams
+
+    x = np.asarray(read_robomimic(lift_file[0], obs_keys=OBS_KEYS).observations[0][10], float)
+    x[:3] += [0.01, -0.01, 0.005]
+    x[3:7] = (Rotation.from_euler("z", 0.2) * Rotation.from_quat(x[3:7])).as_quat()
+    one, _ = _fitted(lift_file, k=1, lambda1=0.0, lambda2=0.1)
+    three, _ = _fitted(lift_file, k=1, lambda1=0.0, lambda2=0.1, lambda2_rotation=0.3)
+    a1, a3 = one.explain(x), three.explain(x)
+    assert np.abs(a1["action"][3:6]).max() > 0.01  # a rotation to correct
+    np.testing.assert_allclose(a3["action"][3:6], 3.0 * a1["action"][3:6], rtol=1e-9)
+    np.testing.assert_array_equal(a3["action"][:3], a1["action"][:3])
+    np.testing.assert_allclose(a3["rotation_attraction"], 3.0 * a1["rotation_attraction"])
+    assert GPIParams(lambda2=0.2).rotation_gain == 0.2
+    with pytest.raises(ValueError, match="lambda2_rotation"):
+        GPIParams(lambda2_rotation=-1.0)
 
 
 def test_suppression_needs_one_env_and_clears_on_reset(lift_file):

@@ -15,7 +15,12 @@ from gpi.spec import FrameDecl
 from gpi.tasks.adroit.policy import adroit_adapter, adroit_declaration
 from gpi.tasks.pusht import PushTAdapter
 from gpi.tasks.pusht.adapter import pusht_declaration
-from gpi.tasks.robomimic.policy import ARM_PRESETS, ArmAdapter, arm_declaration
+from gpi.tasks.robomimic.policy import (
+    ARM_PRESETS,
+    ArmAdapter,
+    arm_config_of_declaration,
+    arm_declaration,
+)
 
 PUSHT_WIDTHS = {"agent": 2, "block": 3}
 
@@ -125,7 +130,7 @@ def test_a_recording_draws_no_world_curve_where_no_point_is_drawn(rng):
 
 
 @pytest.mark.parametrize("task", ["lift", "can", "square"])
-@pytest.mark.parametrize("frame", ["world", "object"])
+@pytest.mark.parametrize("frame", ["world", "object", "object_pose"])
 def test_the_arm_adapter_is_the_tasks_declaration_in_the_configs_frame(task, frame):
     """robomimic's adapter declares the task's .toml with the config's attraction frame
     and GPI parameters (λ2 is the config's, not the file's)."""
@@ -138,6 +143,8 @@ def test_the_arm_adapter_is_the_tasks_declaration_in_the_configs_frame(task, fra
         assert spec.frame == FrameDecl(kind="world") and not ad.attraction_frame
     else:
         assert ad.attraction_frame and spec.frame.grasp_action == 6
+        assert spec.frame.rotation == (frame == "object_pose")
+        assert arm_config_of_declaration(task, spec).attraction_frame == frame
 
 
 def test_the_task_presets_are_read_from_their_declarations():
@@ -160,7 +167,12 @@ def test_the_task_presets_are_read_from_their_declarations():
         "off",
         0.2,
     )
-    assert (square.attraction_frame, square.relative_quat, square.gpi.k) == ("object", "chord", 1)
+    assert (square.attraction_frame, square.relative_quat, square.gpi.k) == (
+        "object_pose",
+        "chord",
+        1,
+    )
+    assert (square.gpi.lambda2_rotation, square.gpi.runtime.stall_steps) == (0.5, 5)
     assert ARM_PRESETS["lift"].attraction_frame == "world"
     tc, ins = ALOHA_PRESETS["transfer-cube"], ALOHA_PRESETS["insertion"]
     assert (tc.frame, tc.object_weight, tc.gpi.k, tc.gpi.runtime.horizon) == (

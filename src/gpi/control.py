@@ -337,7 +337,11 @@ class GPIParams:
     stood still (`GPIPolicy`; 0: off); runtime: the execution options
     (`RuntimeOptions`: horizon, noise, subsampling, smoothing, suppression,
     commitment, stall escape); composition: "average" (the paper's) or "mode" (the
-    heaviest group of demos whose progressions agree, cosine >= mode_agreement).
+    heaviest group of demos whose progressions agree, cosine >= mode_agreement);
+    lambda2_rotation: the attraction gain on a driven pose's rotation, the pull
+    toward κ's orientation that the adapter composes (None: lambda2). A controller
+    that tracks small rotation commands slowly (robosuite's OSC) is pulled onto the
+    demos' orientation by the one λ2 much more slowly than onto their position.
     """
 
     k: int = 3
@@ -350,7 +354,19 @@ class GPIParams:
     projection: str = "curve"
     backend: str = "auto"
     stationary_tol: float = 0.0
+    lambda2_rotation: float | None = None
     runtime: RuntimeOptions = field(default_factory=RuntimeOptions)
+
+    def __post_init__(self):
+        r = self.lambda2_rotation
+        if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float))
+                              or not np.isfinite(r) or r < 0):  # fmt: skip
+            raise ValueError(f"lambda2_rotation: expected a number >= 0 or None, got {r!r}")
+
+    @property
+    def rotation_gain(self) -> float:
+        """The attraction gain on rotations: lambda2_rotation, or λ2 where unset."""
+        return self.lambda2 if self.lambda2_rotation is None else float(self.lambda2_rotation)
 
     def policy(self, metric, actuated, **fixed) -> GPIPolicy:
         """The unfitted `GPIPolicy` of these parameters over `metric`; `fixed`: what

@@ -36,6 +36,7 @@ from gpi.frames import (
     hold_phases,
     pose2d_from_keypoints,
     quat_log_axis_angle,
+    quat_multiply,
     quat_wxyz_to_matrix,
     rotate,
     se2_from_frame,
@@ -367,6 +368,7 @@ class DeclaredAdapter(Adapter):
         # (no state coordinate: its pull is composed here, `_pose_pulls`)
         cols: list[int] = []
         self.pose_parts: list[tuple] = []  # (quaternion coords, xyzw?, rotation action coords)
+        pose_names: list[str] = []
         for name in spec.action.drives:
             if name == NONE:
                 cols.append(-1)
@@ -377,6 +379,7 @@ class DeclaredAdapter(Adapter):
                 at = len(cols)
                 self.pose_parts.append((idx[3:7], part.quat_order == "xyzw",
                                         np.arange(at + 3, at + 6)))  # fmt: skip
+                pose_names.append(name)
                 cols += idx[:3].tolist() + [-1] * 3
             else:
                 cols += idx.tolist()
@@ -413,6 +416,12 @@ class DeclaredAdapter(Adapter):
             # where the robot's coordinates sit among the action's
             pos = {int(c): j for j, c in enumerate(self.actuated)}
             self.robot_u = np.asarray([pos[int(c)] for c in self.robot], np.int64)
+            # an attraction-only frame at a pose3d object with its rotation: κ's robot
+            # pose relative to κ's object's pose, turned onto this object's
+            self._turned_pose = None
+            if self.attraction_frame and self.obj_kind == "pose3d":
+                self._turned_pose = pose_names.index(f.robot) if f.robot in pose_names else -1
+                self._obj_quat_xyzw = obj.quat_order == "xyzw"
             if f.grasp_action is not None and f.grasp_action >= self.actuated.size:
                 raise SpecError(f"frame.grasp_action: {f.grasp_action} is no coordinate of the "
                                 f"{self.actuated.size}-D action")  # fmt: skip
@@ -585,30 +594,58 @@ class DeclaredAdapter(Adapter):
 
     def compose_pulls(self, X: np.ndarray, u: np.ndarray, q, demos) -> np.ndarray:
         """u (B, m) with the pulls composed from query `q` at states X (the same K
-        neighbours and weights; `demos`: the policy's): each driven pose's rotation
-        toward κ's orientation (axis-angle / rotation_scale), and in an
-        attraction-only object frame the robot position's pull: κ's position relative
-        to κ's object placed at this object while κ approaches it, onto κ's object
-        position while κ holds it (/ position_scale)."""
-        a = self.spec.action
-        lam2 = self.spec.gpi.lambda2
+        neighbours and weights; `demos`: the policy's): `neighbour_pulls`, each
+        weighted by the neighbours' weights and its gain."""
         action = np.array(u, dtype=np.float64, copy=True)
-        for quat, xyzw, rot_u in self.pose_parts:
+        for cols, gain, pull in self.neighbour_pulls(X, q, demos):
+            action[:, cols] += gain * compose(q.weight, pull)
+        return action
+
+    def neighbour_pulls(self, X: np.ndarray, q, demos) -> list[tuple]:
+        """Per pull, (its action coordinates, its gain, (B, K, c) per neighbour in the
+        action's units): each driven pose's rotation toward κ's orientation
+        (axis-angle / rotation_scale; gain λ2's on rotations), and in an
+        attraction-only object frame the robot position's pull (/ position_scale;
+        gain λ2): κ's position relative to κ's object placed at this object while κ
+        approaches it, onto κ's object position while κ holds it. With the object's
+        rotation (frame.rotation, a pose3d object), κ's pose relative to κ's object's
+        pose is turned onto this object's, and holding, the rotation pull is the turn
+        that brings this object to κ's object's orientation."""
+        a, g = self.spec.action, self.spec.gpi
+        out = []
+        h = None  # per neighbour, whether κ holds the object (1) or approaches it (0)
+        if self.attraction_frame and self.hold_ is not None:
+            flat = np.rint(demos.starts[q.demo] + q.index).astype(np.int64)  # κ's state
+            h = self.hold_[flat][..., None]
+        turned = self.attraction_frame and self._turned_pose is not None
+        if turned:  # the rotation carrying κ's object onto this one, q_o ⊗ q_oκ⁻¹ (xyzw)
+            quat = self.obj[3:7] if self._obj_quat_xyzw else self.obj[[4, 5, 6, 3]]
+            q_ok = q.point[..., quat]
+            q_o = np.broadcast_to(X[:, None, quat], q_ok.shape)
+            rel = quat_multiply(q_o, q_ok * np.array([-1.0, -1.0, -1.0, 1.0]))
+        for j, (quat, xyzw, rot_u) in enumerate(self.pose_parts):
             order = quat if xyzw else quat[[1, 2, 3, 0]]  # robosuite's xyzw for the log
-            rot = quat_log_axis_angle(q.point[..., order], X[:, None, order]) / a.rotation_scale
-            action[:, rot_u] += lam2 * compose(q.weight, rot)
+            target = q.point[..., order]
+            if turned and j == self._turned_pose:
+                rot = quat_log_axis_angle(quat_multiply(rel, target), X[:, None, order])
+                if h is not None:
+                    rot = (1.0 - h) * rot + h * quat_log_axis_angle(q_ok, q_o)
+            else:
+                rot = quat_log_axis_angle(target, X[:, None, order])
+            out.append((rot_u, g.rotation_gain, rot / a.rotation_scale))
         if self.attraction_frame:
             obj = self.obj[: len(self.robot)]
             p_k, o_k = q.point[..., self.robot], q.point[..., obj]
             p, o = X[:, None, self.robot], X[:, None, obj]
-            pull = to_frame(o_k, None, p_k) - to_frame(o, None, p)
-            if self.hold_ is not None:
-                flat = np.rint(demos.starts[q.demo] + q.index).astype(np.int64)  # κ's state
-                h = self.hold_[flat][..., None]
+            offset = p_k - o_k  # κ's robot position relative to κ's object
+            if turned:
+                R = quat_wxyz_to_matrix(rel[..., [3, 0, 1, 2]])
+                offset = np.einsum("...ij,...j->...i", R, offset)
+            pull = offset - (p - o)
+            if h is not None:
                 pull = (1.0 - h) * pull + h * (o_k - o)
-            pull = pull / a.position_scale
-            action[:, self.robot_u] += lam2 * compose(q.weight, pull)
-        return action
+            out.append((self.robot_u, g.lambda2, pull / a.position_scale))
+        return out
 
     # the frame
     def _pose(self, X):

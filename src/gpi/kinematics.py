@@ -275,7 +275,7 @@ class KinematicFrame:
         out[:, cols] = command
         flat_all = np.rint(runtime.step_flat).astype(np.int64)
         o = list(self.chain_object)
-        lam1, lam2 = self.params.lambda1, self.params.lambda2
+        lam1, lam2, lam2_rot = self.params.lambda1, self.params.lambda2, self.params.rotation_gain
         for b in range(len(X)):
             flat, w = flat_all[b], runtime.step_weight[b]
             P, R = self.kin.site_poses(X[b])  # (n, 3), (n, 3, 3)
@@ -290,6 +290,6 @@ class KinematicFrame:
             att_v = np.einsum("kaij,kaj->kai", A, self.P[flat]) + t - P
             att_w = rotation_log(A @ self.R[flat] @ np.swapaxes(R, -1, -2))
             v = compose(w, lam1 * prog_v + lam2 * att_v)
-            om = compose(w, lam1 * prog_w + lam2 * att_w)
+            om = compose(w, lam1 * prog_w + lam2_rot * att_w)
             out[b] = self.kin.solve(out[b], P + v, rotation_exp(om) @ R)
         return out[:, cols]

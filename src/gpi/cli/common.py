@@ -92,6 +92,8 @@ GPI_OPTS = [
      "softmax (the paper's text; default) or inverse-distance (the authors' code)"),
     ("--lambda1", "lambda1", float, "progression weight"),
     ("--lambda2", "lambda2", float, "attraction weight (fraction of the gap per step)"),
+    ("--lambda2-rotation", "lambda2_rotation", float,
+     "attraction weight on a driven pose's rotation (default: --lambda2)"),
     ("--projection", "projection", str, "curve (exact polyline projection) or sample"),
     ("--backend", "backend", str, "search: auto, numpy, brute, blocks (numba), tree, ann"),
     ("--stationary-tol", "stationary_tol", float,

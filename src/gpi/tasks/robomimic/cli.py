@@ -18,6 +18,7 @@ from gpi.cli.runs import (
     evaluate_and_write,
 )
 from gpi.eval.protocols import resolve_seeds
+from gpi.tasks.robomimic.generate import DEFAULT_DEMOS
 from gpi.tasks.robomimic.policy import ARM_PRESETS
 from gpi.tasks.robomimic.protocols import ROBOMIMIC_PROTOCOLS
 
@@ -41,8 +42,9 @@ def add_eval_parser(esub) -> None:
         "--demos",
         default=None,
         action=input_path("file"),
-        help="robomimic HDF5 (generated or downloaded); default: 300 scripted demos, "
-        "generated on first use under $GPI_DATA_DIR/robomimic",
+        help="robomimic HDF5 (generated or downloaded); default: the task's scripted demos ("
+        + ", ".join(f"{t} {n}" for t, n in DEFAULT_DEMOS.items())
+        + "), generated on first use under $GPI_DATA_DIR/robomimic",
     )
     r.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
     r.add_argument(
@@ -70,9 +72,11 @@ def add_eval_parser(esub) -> None:
     )  # fmt: skip
     r.add_argument(
         "--frame", "--attraction-frame", dest="attraction_frame", default=None,
-        choices=["world", "object"],
-        help="position pull toward κ's eef (world), or κ's pose relative to the object "
-        "while κ approaches it, the object itself once held (object; gpi.frames)",
+        choices=["world", "object", "object_pose"],
+        help="position pull toward κ's eef (world), or κ's position relative to the object "
+        "while κ approaches it, the object itself once held (object; gpi.frames); "
+        "object_pose: κ's eef pose relative to the object's pose (the rotation included), "
+        "turned onto this object, and once held the object turned to κ's object's orientation",
     )  # fmt: skip
     r.add_argument(
         "--gripper", default=None, choices=["blend", "binary"],

@@ -34,7 +34,7 @@ from gpi.declared import DeclaredAdapter, Layout, term_coords
 from gpi.frames import quat_log_axis_angle, quat_multiply
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.spec import FrameDecl, TaskSpec, shipped_declaration
-from gpi.tasks.robomimic.env import OBS_KEYS, POS_SCALE, ROT_SCALE, check_task
+from gpi.tasks.robomimic.env import OBS_KEYS, POS_SCALE, check_task
 
 __all__ = [
     "ArmAdapter",
@@ -63,7 +63,7 @@ OBJECT_TERMS = {
 # first observation (not a rotation) and with either sign (q ≡ −q); see
 # `ArmConfig.relative_quat` for how it is compared
 ROBOT_DIM = 9  # eef position 3, eef quaternion 4, fingers 2
-ATTRACTION_FRAMES = ("world", "object")
+ATTRACTION_FRAMES = ("world", "object", "object_pose")
 GRIPPER_MODES = ("blend", "binary")
 RELATIVE_QUAT_MODES = ("chord", "geodesic", "off")
 # the object's world position within object-state
@@ -95,7 +95,9 @@ class ArmConfig(TaskConfig):
     object_rot_weight: float = 0.05  # metres per radian of object rotation
     # where the position attraction anchors κ's pose: "world" (κ's eef position), or
     # "object" (κ's eef position relative to κ's object, placed at this object, while
-    # κ's gripper is open; κ's object position while κ holds it: see `ArmGPI`)
+    # κ's gripper is open; κ's object position while κ holds it: see `ArmGPI`), or
+    # "object_pose" (the object's rotation too: κ's eef pose relative to κ's object's
+    # pose, turned onto this object's; holding, the turn to κ's object's orientation)
     attraction_frame: str = "world"
     # the gripper command: "blend" — the weighted mean of the neighbours' (a fraction
     # half-closes the fingers); "binary" — its sign, as every demo command is ±1
@@ -247,7 +249,8 @@ def arm_config_of_declaration(task: str, spec: TaskSpec) -> ArmConfig:
     if rel is not None and rel != 2.0 * wr:
         raise ValueError(f"{spec.name}: the object-to-eef quaternion compared as a vector "
                          f"weighs twice the object's rotation ({2.0 * wr}), got {rel}")  # fmt: skip
-    frame = "world" if spec.frame.kind == "world" else "object"
+    frame = ("world" if spec.frame.kind == "world"
+             else "object_pose" if spec.frame.rotation else "object")  # fmt: skip
     has_rel = any(kind == "relquat" for *_, kind in OBJECT_TERMS[task])
     relative = "off" if has_rel and rel is None else "chord"  # lift has none: the default
     return ArmConfig(**fields, object_weight=w, object_rot_weight=wr / w,
@@ -264,7 +267,8 @@ def arm_declaration(task: str, config: ArmConfig) -> TaskSpec:
         frame = FrameDecl(kind="world")
     else:
         frame = FrameDecl(kind="object", object=_OBJECT_PART[task], robot="eef",
-                          rotation=False, distance=False, grasp_action=6,
+                          rotation=config.attraction_frame == "object_pose",
+                          distance=False, grasp_action=6,
                           grasp_radius=GRASP_RADIUS[task])  # fmt: skip
     return dataclasses.replace(_shipped_declaration(task), frame=frame, gpi=config.gpi)
 
@@ -358,9 +362,8 @@ class ArmGPI(GPIController):
         X = self.adapter_.features(np.asarray(x, np.float64)[None])
         q = self.policy_.query(X)
         out = {name: getattr(q, name)[0] for name in q.__dataclass_fields__}
-        out["rotation_attraction"] = self.config.gpi.lambda2 * (
-            quat_log_axis_angle(q.point[0, :, 3:7], X[:, 3:7]) / ROT_SCALE
-        )
+        pulls = self.adapter_.neighbour_pulls(X, q, self.policy_.demos_)
+        out["rotation_attraction"] = pulls[0][1] * pulls[0][2][0]  # (K, 3), the eef's
         out["action"] = self.adapter_.compose(self.policy_, X, q.action, q)[0]
         return out
 

@@ -63,6 +63,10 @@ def robomimic_section(paths: list[str | Path]) -> str:
             extra.append("rel. quat geodesic")
         if pol.get("stationary_tol"):
             extra.append(f"stationary {pol['stationary_tol']:g}")
+        if pol.get("lambda2_rotation") is not None:
+            extra.append(f"λ2 rot. {pol['lambda2_rotation']:g}")
+        if pol.get("runtime", {}).get("stall_steps"):
+            extra.append(f"stall escape {pol['runtime']['stall_steps']}")
         if extra:
             add = ", ".join(extra)
             name = f"{name[:-1]}, {add})" if name.endswith(")") else f"{name} ({add})"

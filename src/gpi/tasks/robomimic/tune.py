@@ -3,7 +3,8 @@
 Axes, in order: the attraction's frame, K and β, λ2, the suppression, the rotation
 weight in the metric, the gripper command (blended or its sign), the stationary
 runs' leaving command (`stationary_tol`), the object-to-eef quaternion (chord,
-geodesic or left out). Every run is kept
+geodesic or left out), the rotation's attraction gain (`lambda2_rotation`), the stall
+escape (`stall_steps`). Every run is kept
 (docs/sweeps/robomimic_<task>_tune.md).
 """
 
@@ -18,7 +19,7 @@ from gpi.tasks.robomimic.protocols import ROBOMIMIC_PROTOCOLS
 __all__ = ["ROBOMIMIC_AXES", "robomimic_sweep_task"]
 
 ROBOMIMIC_AXES: list[tuple[str, list[dict]]] = [
-    ("attraction_frame", [{"attraction_frame": "world"}, {"attraction_frame": "object"}]),
+    ("attraction_frame", [{"attraction_frame": v} for v in ("world", "object", "object_pose")]),
     ("k,beta", [{"k": 3, "beta": 1.0}, {"k": 1}, {"k": 5, "beta": 1.0}, {"k": 3, "beta": 3.0}]),
     ("lambda2", [{"lambda2": v} for v in (0.1, 0.0, 0.3)]),
     ("suppress_steps", [{"suppress_steps": v} for v in (0, 3)]),
@@ -26,6 +27,8 @@ ROBOMIMIC_AXES: list[tuple[str, list[dict]]] = [
     ("gripper", [{"gripper": v} for v in ("blend", "binary")]),
     ("stationary_tol", [{"stationary_tol": v} for v in (0.0, 0.5, 1.0)]),
     ("relative_quat", [{"relative_quat": v} for v in ("chord", "geodesic", "off")]),
+    ("lambda2_rotation", [{"lambda2_rotation": v} for v in (None, 0.3, 0.5, 1.0)]),
+    ("stall_steps", [{"stall_steps": v} for v in (0, 5, 10)]),
 ]
 
 
