@@ -95,6 +95,19 @@ def test_a_declaration_round_trips_through_toml(tmp_path):
     assert TaskSpec.from_dict({}) == TaskSpec()
 
 
+def test_the_rotation_gain_round_trips_and_is_checked(tmp_path):
+    """[gpi] lambda2_rotation is written only where set, read back equal, and a bad
+    value is refused by name."""
+    spec = TaskSpec.from_dict(loads_toml(PUSHT_DECLARATION))
+    assert spec.gpi.lambda2_rotation is None and "lambda2_rotation" not in spec.to_toml()
+    turned = spec.replace(lambda2_rotation=0.5)
+    assert TaskSpec.from_toml(turned.save(tmp_path / "s.toml")).gpi.lambda2_rotation == 0.5
+    bad = tmp_path / "bad.toml"
+    bad.write_text(turned.to_toml().replace("lambda2_rotation = 0.5", "lambda2_rotation = -0.5"))
+    with pytest.raises(SpecError, match="lambda2_rotation"):
+        TaskSpec.from_toml(bad)
+
+
 def test_the_shipped_pusht_declarations_are_the_presets():
     """spec.toml is the human demos' default (the `human` preset), generated.toml the
     default policy's (`generated`, fitted with the generated demos appended)."""

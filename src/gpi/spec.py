@@ -465,7 +465,10 @@ class FrameDecl:
     ignored). `distance` false: the distance and the progression stay in the world
     and only the attraction is taken in the object's frame (robomimic's arm): the pull
     is κ's robot position relative to κ's object, placed at this object, while κ
-    approaches it, and onto κ's object position while κ holds it. Holding is read
+    approaches it, and onto κ's object position while κ holds it; with `rotation` (a
+    pose3d object), κ's robot pose relative to κ's object's pose is turned onto this
+    object's (position and orientation), and while held the orientation is pulled by
+    the turn that brings this object to κ's object's orientation. Holding is read
     from the demos (`gpi.frames.hold_phases`): from the step the action coordinate
     `grasp_action` commands a close (> 0) with the object within `grasp_radius` of
     the robot part, until it opens.
