@@ -496,6 +496,20 @@ def test_diffusion_policy_trains_on_the_arm_demos_and_runs_in_the_harness(lift_f
     assert r["per_episode"][0]["steps"] == 10  # untrained: no success in 10 steps
 
 
+def test_the_demos_flag_names_each_tasks_default_count():
+    """`--demos`' help says how many scripted demos each task's default file holds
+    (Square's 600, not the 300 it said before)."""
+    from gpi.cli import build_parser
+    from gpi.tasks.robomimic.generate import DEFAULT_DEMOS
+
+    rm = (build_parser()._subparsers._group_actions[0].choices["eval"]
+          ._subparsers._group_actions[0].choices["robomimic"])  # fmt: skip
+    (demos,) = [a for a in rm._actions if a.dest == "demos"]
+    for task, n in DEFAULT_DEMOS.items():
+        assert f"{task} {n}" in demos.help
+    assert "default: 300 scripted" not in demos.help
+
+
 def test_eval_robomimic_flags_change_the_preset_fields_they_name():
     """Every ArmConfig axis of the sweep can be set from `gpi eval robomimic`."""
     from gpi.cli import build_parser
