@@ -28,6 +28,7 @@ from gpi.tasks.maze import generate_maze_demos, maze_demos_to_minari, save_maze_
 from gpi.tasks.pusht.generate import generate_pusht_demos
 from gpi.tasks.robomimic.generate import (
     DEFAULT_DEMOS,
+    default_demos_text,
     generate_robomimic_demos,
     replay_robomimic,
 )
@@ -302,8 +303,7 @@ def _parser_generate_robomimic(gsub) -> None:
     )
     g.add_argument(
         "--keep", type=int, default=None,
-        help="stop after this many successes (default: the task's, "
-        + ", ".join(f"{t} {n}" for t, n in DEFAULT_DEMOS.items()) + ")",
+        help=f"stop after this many successes (default: the task's, {default_demos_text()})",
     )  # fmt: skip
     g.add_argument(
         "--styles",

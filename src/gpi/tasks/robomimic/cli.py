@@ -18,8 +18,8 @@ from gpi.cli.runs import (
     evaluate_and_write,
 )
 from gpi.eval.protocols import resolve_seeds
-from gpi.tasks.robomimic.generate import DEFAULT_DEMOS
-from gpi.tasks.robomimic.policy import ARM_PRESETS
+from gpi.tasks.robomimic.generate import default_demos_text
+from gpi.tasks.robomimic.policy import ARM_PRESETS, ATTRACTION_FRAMES
 from gpi.tasks.robomimic.protocols import ROBOMIMIC_PROTOCOLS
 
 __all__ = ["add_eval_parser"]
@@ -42,9 +42,8 @@ def add_eval_parser(esub) -> None:
         "--demos",
         default=None,
         action=input_path("file"),
-        help="robomimic HDF5 (generated or downloaded); default: the task's scripted demos ("
-        + ", ".join(f"{t} {n}" for t, n in DEFAULT_DEMOS.items())
-        + "), generated on first use under $GPI_DATA_DIR/robomimic",
+        help=f"robomimic HDF5 (generated or downloaded); default: the task's scripted demos "
+        f"({default_demos_text()}), generated on first use under $GPI_DATA_DIR/robomimic",
     )
     r.add_argument("--n-demos", type=at_least_one, default=None, help="only the first N demos")
     r.add_argument(
@@ -72,7 +71,7 @@ def add_eval_parser(esub) -> None:
     )  # fmt: skip
     r.add_argument(
         "--frame", "--attraction-frame", dest="attraction_frame", default=None,
-        choices=["world", "object", "object_pose"],
+        choices=list(ATTRACTION_FRAMES),
         help="position pull toward κ's eef (world), or κ's position relative to the object "
         "while κ approaches it, the object itself once held (object; gpi.frames); "
         "object_pose: κ's eef pose relative to the object's pose (the rotation included), "

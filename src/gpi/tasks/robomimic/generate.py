@@ -28,13 +28,18 @@ from gpi.tasks.robomimic.env import (
 )
 from gpi.tasks.robomimic.experts import ExpertStyle, ScriptedExpert
 
-__all__ = ["DEFAULT_DEMOS", "STORED_OBS", "record_episode", "generate_robomimic_demos",
-           "replay_robomimic"]
+__all__ = ["DEFAULT_DEMOS", "STORED_OBS", "default_demos_text", "record_episode",
+           "generate_robomimic_demos", "replay_robomimic"]
 
 # the scripted demos a task's default policy is fitted on, per task: Square's count was
 # chosen on the tune seeds (docs/robomimic.md: 300 / 600 / 1,000 demos, 89 / 91 / 85 of
 # 100 tune episodes; heldout 85.0 → 88.5% at 600)
 DEFAULT_DEMOS = {"lift": 300, "can": 300, "square": 600}
+
+
+def default_demos_text() -> str:
+    """`DEFAULT_DEMOS` as help and report text name it: "lift 300, can 300, square 600"."""
+    return ", ".join(f"{t} {n}" for t, n in DEFAULT_DEMOS.items())
 
 # the low-dim keys robomimic's files hold ("object" is robosuite's object-state)
 STORED_OBS = (

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from gpi.eval.report import flat_config
-from gpi.tasks.robomimic.generate import DEFAULT_DEMOS
+from gpi.tasks.robomimic.generate import default_demos_text
 
 __all__ = ["robomimic_section"]
 
@@ -29,9 +29,8 @@ def robomimic_section(paths: list[str | Path]) -> str:
         "protocols (heldout 200000–200199, tune 300000–300099, dp 100000–100049); object "
         "placement by the seed rule of the protocols page. **Not a like-for-like "
         "comparison with the paper**: our demonstrations are generated here by scripted "
-        "experts (`gpi data generate robomimic`, per task "
-        + ", ".join(f"{t} {n}" for t, n in DEFAULT_DEMOS.items())
-        + ", the N-demo sets their first N); the paper's come from robomimic's human data (its "
+        f"experts (`gpi data generate robomimic`, per task {default_demos_text()}"
+        ", the N-demo sets their first N); the paper's come from robomimic's human data (its "
         "Table 2 rows, DP / GPI, are beside ours under that label). kNN: GPI's ablation "
         "(same metric, K and β, nearest states pooled). DP: the small Diffusion Policy "
         "trained here on the same demos (Square's on its first 300) "

@@ -13,13 +13,13 @@ from __future__ import annotations
 from gpi.eval.protocols import GENERATION_SEEDS
 from gpi.eval.sweep import SweepTask, dataclass_sweep_task
 from gpi.tasks.robomimic.env import HORIZON
-from gpi.tasks.robomimic.policy import ArmConfig
+from gpi.tasks.robomimic.policy import ATTRACTION_FRAMES, ArmConfig
 from gpi.tasks.robomimic.protocols import ROBOMIMIC_PROTOCOLS
 
 __all__ = ["ROBOMIMIC_AXES", "robomimic_sweep_task"]
 
 ROBOMIMIC_AXES: list[tuple[str, list[dict]]] = [
-    ("attraction_frame", [{"attraction_frame": v} for v in ("world", "object", "object_pose")]),
+    ("attraction_frame", [{"attraction_frame": v} for v in ATTRACTION_FRAMES]),
     ("k,beta", [{"k": 3, "beta": 1.0}, {"k": 1}, {"k": 5, "beta": 1.0}, {"k": 3, "beta": 3.0}]),
     ("lambda2", [{"lambda2": v} for v in (0.1, 0.0, 0.3)]),
     ("suppress_steps", [{"suppress_steps": v} for v in (0, 3)]),
