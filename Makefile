@@ -8,6 +8,8 @@ EXTRAS := dev,pusht,fast,vision,baselines,maze,adroit,ray,robomimic,formats,viz,
 # torch first, pinned: its local CPU build (a looser pin pulls a multi-GB CUDA build)
 TORCH := torch==2.13.0
 ROBOSUITE := robosuite==1.5.2
+# pytest-xdist's workers for `make test` and `make aloha-check` (0: one process)
+TEST_WORKERS ?= auto
 
 .PHONY: wheel-check docs why install demo test generate-pusht ship-pusht-generated studies results-pusht-generated bench-executors \
 	study-composition \
@@ -452,7 +454,7 @@ aloha-env: $(ALOHA_VENV)/.installed
 
 # the ALOHA tests, in the ALOHA environment (the main venv skips them)
 aloha-check: aloha-env
-	$(ALOHA_VENV)/bin/python -m pytest -q -p no:cacheprovider tests/test_aloha_task.py \
+	$(ALOHA_VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) -p no:cacheprovider tests/test_aloha_task.py \
 	  tests/test_aloha_data.py tests/test_aloha_frames.py tests/test_aloha_segment.py
 
 ALOHA := out/aloha
@@ -648,8 +650,11 @@ report: $(STAMP)
 docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet --site-dir site
 
-test: $(STAMP) aloha-env
-	$(PY) -m pytest -q
+# The suite: the two environments built side by side, then the main suite, the ALOHA
+# suite and the docs, each suite on every core (TEST_WORKERS, above).
+test:
+	$(MAKE) -j2 install aloha-env
+	$(PY) -m pytest -q -n $(TEST_WORKERS)
 	$(MAKE) aloha-check
 	$(MAKE) docs
 

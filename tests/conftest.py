@@ -1,14 +1,10 @@
-import os
-import tempfile
-
 import numpy as np
 import pytest
 
-# numba caches the compiled kernels in a temp folder (the tests write nothing outside
-# temp dirs), kept between runs: they compile once per machine, for every metric
-os.environ.setdefault(
-    "NUMBA_CACHE_DIR", os.path.join(tempfile.gettempdir(), f"gpi-numba-cache-{os.getuid()}")
-)
+# numba's cache of the compiled kernels is its default one, beside the kernels'
+# sources: what `make install`'s `gpi warmup` compiled serves the tests too (the
+# kernels compile once per machine, for every metric; a temp folder here made a fresh
+# clone's tests compile them again). NUMBA_CACHE_DIR, where set, still wins.
 
 
 @pytest.fixture

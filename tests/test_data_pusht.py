@@ -13,9 +13,23 @@ from gpi.data.pusht import (
     download_pusht,
     load_pusht_lowdim,
     pusht_zarr_path,
-    verify_pusht,
 )
 from gpi.data.replay import ReplayBufferError, lowdim_sha256, read_replay_buffer
+
+
+def same_files(a, b) -> bool:
+    """Whether folders a and b hold the same files, byte for byte (a download's copy is
+    its source's bytes; cheaper than `verify_pusht`, which decompresses every image)."""
+    fa = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
+    fb = sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file())
+    return fa == fb and all((a / f).read_bytes() == (b / f).read_bytes() for f in fa)
+
+
+def good_copy(dest, shared_zarr):
+    """What an earlier successful `download_pusht(dest=dest)` left: the verified copy."""
+    final = dest / "pusht" / "pusht_cchi_v7_replay.zarr"
+    shutil.copytree(shared_zarr, final)
+    return final
 
 
 def small_store(path, n=10, ends=(4, 10), action_len=None, drop=None):
@@ -100,7 +114,7 @@ def test_download_from_a_local_source(tmp_path, shared_zarr, form, capsys):
     assert main(["data", "download", "pusht", "--dest", str(dest), "--source", str(source)]) == 0
     final = dest / "pusht" / "pusht_cchi_v7_replay.zarr"
     assert capsys.readouterr().out.strip().splitlines()[-1] == str(final)
-    verify_pusht(final)
+    assert same_files(final, shared_zarr)  # verified by the download: the source's bytes
     assert sorted(p.name for p in (dest / "pusht").iterdir()) == ["pusht_cchi_v7_replay.zarr"]
 
 
@@ -119,11 +133,11 @@ def test_download_rejects_a_corrupted_source_and_writes_nothing(tmp_path, shared
 
 def test_download_keeps_a_good_copy_when_the_new_one_is_bad(tmp_path, shared_zarr):
     dest = tmp_path / "data"
-    final = download_pusht(dest=dest, source=str(shared_zarr), quiet=True)
+    final = good_copy(dest, shared_zarr)
     small = small_store(tmp_path / "small.zarr")
     with pytest.raises(ReplayBufferError, match="2 episodes, expected 206"):
         download_pusht(dest=dest, source=str(small), quiet=True)
-    verify_pusht(final)
+    assert same_files(final, shared_zarr)
 
 
 def test_download_failure_names_the_alternative(tmp_path):
@@ -165,13 +179,13 @@ def _damaged_copy(tmp_path, shared_zarr, how):
 
 def test_download_checks_every_array_and_keeps_the_good_copy(tmp_path, shared_zarr):
     dest = tmp_path / "data"
-    final = download_pusht(dest=dest, source=str(shared_zarr), quiet=True)
+    final = good_copy(dest, shared_zarr)
     for how in ("truncated", "missing", "corrupted"):
         bad = _damaged_copy(tmp_path, shared_zarr, how)
         with pytest.raises(ReplayBufferError, match="data/img"):
             download_pusht(dest=dest, source=str(bad), quiet=True)
         assert sorted(p.name for p in (dest / "pusht").iterdir()) == [final.name]
-    verify_pusht(final)  # the good copy is untouched
+    assert same_files(final, shared_zarr)  # the good copy is untouched
 
 
 @pytest.mark.parametrize("how", ["truncated", "missing"])
@@ -185,7 +199,7 @@ def test_a_failed_final_rename_puts_the_previous_copy_back(tmp_path, shared_zarr
     import os
 
     dest = tmp_path / "data"
-    final = download_pusht(dest=dest, source=str(shared_zarr), quiet=True)
+    final = good_copy(dest, shared_zarr)
     real = os.replace
 
     def failing(src, dst):
@@ -197,4 +211,4 @@ def test_a_failed_final_rename_puts_the_previous_copy_back(tmp_path, shared_zarr
     with pytest.raises(OSError, match="disk full"):
         download_pusht(dest=dest, source=str(shared_zarr), quiet=True)
     monkeypatch.setattr(os, "replace", real)
-    verify_pusht(final)
+    assert same_files(final, shared_zarr)
