@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from gpi import Angle, Euclidean, GPIPolicy, Quaternion, StateMetric, Term
-from gpi.bench.engine import _naive_pass
+from gpi.bench.engine import _adapter_pass, _naive_pass
 from gpi.eval.report import engine_section
 from gpi.search import numba_available
 from gpi.search import warmup as kernel_warmup
@@ -515,13 +515,33 @@ def test_the_benchmarks_numpy_pass_finds_the_searchs_demos(rng):
         assert set(run(x).tolist()) == set(policy.search(x[None])[0][0].tolist())
 
 
+def test_the_benchmarks_adapter_pass_is_the_controllers_work_around_the_runtime():
+    """`adapter_us` (the step's least cost beside `act`) times what PushT's controller
+    does around the runtime: from the runtime's velocity, the same env target."""
+    from gpi.data.pusht import load_pusht_lowdim
+    from gpi.tasks.pusht import PUSHT_PRESETS, PushTController, build_pusht_policy
+
+    cfg = PUSHT_PRESETS["tuned"].replace(backend="numpy")
+    states, targets = load_pusht_lowdim()
+    ctl = PushTController(build_pusht_policy(cfg, states[:5], targets[:5]), cfg)
+    ctl.reset(seed=0)
+    run = _adapter_pass(cfg)
+    for obs in states[7][::20]:
+        target = ctl.act(obs)
+        u = ctl.runtime.last_query.action  # the runtime's step (no smoothing here)
+        assert np.array_equal(run(obs, u)[0], target)
+
+
 def test_the_engine_table_shows_the_step_and_the_reference_ratios(tmp_path):
     row = {"code": "installed", "commit": "abc1234", "act_us": 30.0, "step_us": 45.0,
-           "step_over_act": 1.5, "act_over_naive": 61.0, "kdtree_call_us": 20.0}  # fmt: skip
+           "step_over_act": 1.5, "act_over_naive": 61.0, "kdtree_call_us": 20.0,
+           "adapter_us": 12.0, "least_step_over_act": 1.4}  # fmt: skip
     path = tmp_path / "bench_engine.json"
     path.write_text(json.dumps({"rows": [row], "threads": 1, "cpu_count": 2}))
     table = engine_section(path)
     assert "| runtime step ÷ `act` | 1.50× |" in table
+    assert "(the adapter and `act`, the runtime free) | 1.40× |" in table
+    assert "(observation, block frame and back) | 12.0 µs |" in table
     assert "61×" in table and "20.0 µs" in table
     assert "| search p50 | – |" in table  # a figure an older tree did not measure
     # before: the generated set's size was written into the label (133,116 after it shrank)

@@ -30,7 +30,11 @@ projection, no restriction, one thread:
 * `step_us`: p50 of the runtime step a user's env loop calls (PushT's controller:
   adapter, the preset's runtime options, the policy), `step_over_act` its ratio to
   `act`; `*_generated`: the same with the shipped generated demos added (90,836
-  states).
+  states);
+* `adapter_us`: p50 of what PushT's controller does around the runtime (the
+  observation read, the block frame and back to an env target), and
+  `least_step_over_act` = (`adapter_us` + `act_us`) / `act_us`: the ratio a step
+  could reach with the runtime's own work free.
 
 `gpi bench engine [--src DIR ...]` measures the installed code, or each source
 tree given (e.g. a checkout of an older commit), in one run, side by side.
@@ -177,6 +181,9 @@ def measure_here(calls: int = 2000) -> dict:
     naive = p50(_naive_pass(policy), [(f,) for f in feats[: calls // 4]])
     # the runtime step: the task's controller (adapter, runtime options, the policy)
     step = p50(_stepper(policy, cfg), [(o,) for o in obs])
+    # what the controller does around the runtime (the observation read, the block
+    # frame and back): with `act` it bounds the step from below, the runtime free
+    adapter = p50(_adapter_pass(cfg), [(o, f[None, 0:2]) for o, f in zip(obs, feats)])
     more = _with_generated(scope)
     more_feats = feats[: calls // 2]
     step_133k = p50(_stepper(more, cfg), [(o,) for o in obs[: calls // 2]])
@@ -195,6 +202,8 @@ def measure_here(calls: int = 2000) -> dict:
         "act_over_naive": naive / act,
         "step_us": step,
         "step_over_act": step / act,
+        "adapter_us": adapter,
+        "least_step_over_act": (adapter + act) / act,
         "n_states_generated": int(more.demos_.n_states),
         "act_generated_us": act_133k,
         "step_generated_us": step_133k,
@@ -218,6 +227,19 @@ def _naive_pass(policy):
         per_demo = np.full(policy.demos_.n_episodes, np.inf)
         np.minimum.at(per_demo, episode, d)
         return np.argpartition(per_demo, k - 1)[:k]
+
+    return run
+
+
+def _adapter_pass(cfg):
+    """PushT's adapter around one step, the runtime left out: the observation read,
+    its features (the block frame) and a displacement back to an env target."""
+    adapter = PushTAdapter(cfg.frame)
+
+    def run(obs, u):
+        batch, _ = adapter.observe(obs)
+        adapter.features(batch)
+        return adapter.env_action(batch, u)
 
     return run
 
