@@ -297,3 +297,27 @@ def test_suppression_memory_grows_with_the_steps_taken_not_the_option(policy):
     np.testing.assert_array_equal(
         huge, run(GPIRuntime(policy, RuntimeOptions(suppress_steps=20)), X0, steps=12)
     )
+
+
+@pytest.mark.parametrize("M", [0, 2, 12])  # 12: the memory grows past its first size
+def test_the_short_way_of_a_step_gives_the_general_ways_answers(policy, M):
+    """Every env searching every step, under suppression at most, takes `_query`'s short
+    way; a recording runtime takes the general one. Both give the same actions, κ and
+    weights at every step, the same memory of suppressed states and the same counts."""
+    opts = RuntimeOptions(suppress_steps=M)
+    short, general = GPIRuntime(policy, opts, n_envs=2), GPIRuntime(policy, opts, n_envs=2,
+                                                                    record=True)  # fmt: skip
+    assert short._lean and general.record
+    for rt in (short, general):
+        rt.reset(seed=0)
+    X = np.array([[0.2, 0.5], [1.5, 1.2]])
+    for _ in range(30):
+        u = short.step(X)
+        np.testing.assert_array_equal(u, general.step(X))
+        np.testing.assert_array_equal(short.step_flat, general.step_flat)
+        np.testing.assert_array_equal(short.step_weight, general.step_weight)
+        X = X + u
+    np.testing.assert_array_equal(short._memory, general._memory)
+    np.testing.assert_array_equal(short._remembered, general._remembered)
+    assert [short.episode_counts(b) for b in range(2)] == [
+        general.episode_counts(b) for b in range(2)]

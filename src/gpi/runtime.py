@@ -271,6 +271,17 @@ class GPIRuntime:
             and o.stall_steps == 0
         )
         self._authors_horizon = o.horizon_mode == "authors"
+        # every env searches every step under suppression at most: `_query`'s short way
+        # (no noise, subsets, stalls, commitment or record to assemble)
+        self._lean = (
+            o.horizon == 1
+            and o.horizon_mode == "ours"
+            and o.noise_start == 0
+            and o.subsample is None
+            and o.subsample_count is None
+            and o.commit_margin == 0
+            and o.stall_steps == 0
+        )
         self._episode_states = o.subsample is not None and o.subsample_mode == "states-per-episode"
         self._act_only = not keep_query and plain
         d = policy.demos_
@@ -388,7 +399,7 @@ class GPIRuntime:
         elif opt.horizon == 1 and not self._authors_horizon:  # every env searches every step
             self.queried = everyone
             self.step_flat, self.step_weight = np.zeros((B, K)), np.zeros((B, K))
-            u = self._query(X, envs, np.arange(B)).copy()
+            u = self._query(X, envs, envs if B == self.n_envs else np.arange(B)).copy()
         else:
             self.queried = self._phase == 0
             query_envs = np.flatnonzero(self.queried)
@@ -446,6 +457,18 @@ class GPIRuntime:
         """The search for envs `envs` (their rows `rows` of this step)."""
         opt, pol = self.options, self.policy
         d = pol.demos_
+        if self._lean and envs is self._all_envs and self._rec is None:
+            # every env at once, suppression at most: the remembered states as they are
+            exclude = None
+            if opt.suppress_steps > 0:
+                held = min(int(self._remembered.max()), self._memory.shape[1])
+                if held:
+                    exclude = self._memory[:, :held].reshape(self.n_envs, -1)
+            if exclude is None or d.n_states > exclude.shape[1]:  # (else: below)
+                Xq = X.copy()  # kept as `last_input`: not the caller's array
+                r = None if exclude is None else Restriction(None, None, exclude)
+                q = pol._query_within(pol._unit_queries(Xq, "obs"), r)
+                return self._answer(q, X, Xq, envs, rows, exclude)
         Xq = X[envs]  # a copy (fancy indexing): the noise goes on it
         for row, b in enumerate(envs if opt.noise_start > 0 else ()):
             sigma = opt.sigma(int(self._t[b] // opt.horizon))
@@ -519,6 +542,12 @@ class GPIRuntime:
         q = pol._query_within(pol._unit_queries(Xq, "obs"), r)
         if opt.commit_margin > 0:
             q = self._commit(q, Xq, envs, state_mask, demo_mask, exclude)
+        return self._answer(q, X, Xq, envs, rows, exclude)
+
+    def _answer(self, q: Query, X, Xq, envs, rows, exclude) -> np.ndarray:
+        """A search's answer taken in: the dominant demo, κ and weights of the step,
+        suppression's memory, the plan; the action."""
+        opt, d = self.options, self.policy.demos_
         self._count_switches(q, envs)
         self.last_query, self.last_input, self.last_envs = q, Xq, envs
         if self._rec is not None:
@@ -528,8 +557,12 @@ class GPIRuntime:
         full = q.demo.size == 0 or q.demo.min() >= 0  # every row composed k demos
         flats = q.index + d.starts[q.demo if full else np.maximum(q.demo, 0)]
         cols = q.demo.shape[1]  # fewer than k where fewer demos are visible
-        self.step_flat[rows, :cols] = flats if full else np.where(q.demo >= 0, flats, 0.0)
-        self.step_weight[rows, :cols] = q.weight if full else np.where(q.demo >= 0, q.weight, 0.0)
+        if full and rows is self._all_envs and cols == self.step_flat.shape[1]:
+            self.step_flat, self.step_weight = flats, q.weight  # every row, every slot
+        else:
+            self.step_flat[rows, :cols] = flats if full else np.where(q.demo >= 0, flats, 0.0)
+            self.step_weight[rows, :cols] = (q.weight if full
+                                             else np.where(q.demo >= 0, q.weight, 0.0))  # fmt: skip
         if self._rec is not None:
             self._note(rows, demo=q.demo, index=q.index, distance=q.distance, weight=q.weight,
                        progression=q.progression, attraction=q.attraction)  # fmt: skip
@@ -569,7 +602,10 @@ class GPIRuntime:
         if nearest.shape[1] < self._memory.shape[2]:
             self._memory[envs, at] = -1
         self._memory[envs, at, : nearest.shape[1]] = nearest
-        self._remembered[envs] = taken + 1
+        if envs is self._all_envs:
+            self._remembered += 1
+        else:
+            self._remembered[envs] = taken + 1
 
     def _commit(self, q: Query, Xq, envs, state_mask, demo_mask, exclude) -> Query:
         """Commitment: per row, the last query's dominant demo p counts `commit_margin`
@@ -617,6 +653,10 @@ class GPIRuntime:
             return
         rows = self._all_envs if len(envs) == self.n_envs else np.arange(len(envs))
         top = q.demo[rows, q.weight.argmax(1)]
+        if envs is self._all_envs:  # every env: whole arrays, no gathers
+            self._switches += (self._dominant >= 0) & (top != self._dominant)
+            self._dominant = top
+            return
         last = self._dominant[envs]
         self._switches[envs] += (last >= 0) & (top != last)
         self._dominant[envs] = top
