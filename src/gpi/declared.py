@@ -35,6 +35,7 @@ from gpi.frames import (
     from_frame,
     hold_phases,
     pose2d_from_keypoints,
+    quat_conjugate,
     quat_log_axis_angle,
     quat_multiply,
     quat_wxyz_to_matrix,
@@ -622,7 +623,7 @@ class DeclaredAdapter(Adapter):
             quat = self.obj[3:7] if self._obj_quat_xyzw else self.obj[[4, 5, 6, 3]]
             q_ok = q.point[..., quat]
             q_o = np.broadcast_to(X[:, None, quat], q_ok.shape)
-            rel = quat_multiply(q_o, q_ok * np.array([-1.0, -1.0, -1.0, 1.0]))
+            rel = quat_multiply(q_o, quat_conjugate(q_ok))
         for j, (quat, xyzw, rot_u) in enumerate(self.pose_parts):
             order = quat if xyzw else quat[[1, 2, 3, 0]]  # robosuite's xyzw for the log
             target = q.point[..., order]

@@ -38,6 +38,7 @@ __all__ = [
     "yaw_of",
     "rotation_log",
     "rotation_exp",
+    "quat_conjugate",
     "quat_log_axis_angle",
     "quat_multiply",
     "to_frame",
@@ -197,11 +198,15 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      aw * bw - ax * bx - ay * by - az * bz], axis=-1)  # fmt: skip
 
 
+def quat_conjugate(q: np.ndarray) -> np.ndarray:
+    """The conjugate of xyzw quaternions (..., 4): the inverse of a unit one."""
+    return np.asarray(q, np.float64) * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
 def quat_log_axis_angle(q_to: np.ndarray, q_from: np.ndarray) -> np.ndarray:
     """The world-frame axis-angle (..., 3) of the rotation from q_from to q_to
     (xyzw): log(q_to ⊗ q_from⁻¹), the shorter way round."""
-    q_from_inv = np.asarray(q_from, np.float64) * np.array([-1.0, -1.0, -1.0, 1.0])
-    r = quat_multiply(q_to, q_from_inv)
+    r = quat_multiply(q_to, quat_conjugate(q_from))
     v, w = r[..., :3], r[..., 3]
     sign = np.where(w < 0, -1.0, 1.0)[..., None]  # q ≡ −q: the rotation below π
     v, w = sign * v, np.abs(w)

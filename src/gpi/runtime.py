@@ -260,17 +260,6 @@ class GPIRuntime:
         self._all_envs_query = np.ones(n_envs, dtype=bool)
         self._phase_forced = np.zeros(n_envs, dtype=bool)  # a stall: query next step
         o = self.options
-        plain = (
-            o.horizon == 1
-            and o.horizon_mode == "ours"
-            and o.noise_start == 0
-            and o.subsample is None
-            and o.subsample_count is None
-            and o.suppress_steps == 0
-            and o.commit_margin == 0
-            and o.stall_steps == 0
-        )
-        self._authors_horizon = o.horizon_mode == "authors"
         # every env searches every step under suppression at most: `_query`'s short way
         # (no noise, subsets, stalls, commitment or record to assemble)
         self._lean = (
@@ -282,6 +271,8 @@ class GPIRuntime:
             and o.commit_margin == 0
             and o.stall_steps == 0
         )
+        plain = self._lean and o.suppress_steps == 0
+        self._authors_horizon = o.horizon_mode == "authors"
         self._episode_states = o.subsample is not None and o.subsample_mode == "states-per-episode"
         self._act_only = not keep_query and plain
         d = policy.demos_
@@ -459,11 +450,7 @@ class GPIRuntime:
         d = pol.demos_
         if self._lean and envs is self._all_envs and self._rec is None:
             # every env at once, suppression at most: the remembered states as they are
-            exclude = None
-            if opt.suppress_steps > 0:
-                held = min(int(self._remembered.max()), self._memory.shape[1])
-                if held:
-                    exclude = self._memory[:, :held].reshape(self.n_envs, -1)
+            exclude = self._held(envs)
             if exclude is None or d.n_states > exclude.shape[1]:  # (else: below)
                 Xq = X.copy()  # kept as `last_input`: not the caller's array
                 r = None if exclude is None else Restriction(None, None, exclude)
@@ -500,17 +487,14 @@ class GPIRuntime:
         others = 0
         if self._authors_horizon or opt.stall_steps > 0:
             others = max(len(self._followed[b]) + len(stalled[row]) for row, b in enumerate(envs))
-        # the memory's filled queries, as wide as the most any of these envs remembers
-        held_queries = 0
-        if opt.suppress_steps > 0:
-            held_queries = min(int(self._remembered[envs].max()), self._memory.shape[1])
-        if held_queries or others:
-            remembered = held_queries * self._memory.shape[2]
+        held = self._held(envs)
+        remembered = 0 if held is None else held.shape[1]
+        if remembered or others:
             width = max(1, remembered + others)
-            held = self._memory[envs, :held_queries].reshape(envs.size, -1)  # a copy
             if others:
                 exclude = np.full((envs.size, width), -1, dtype=np.int64)
-                exclude[:, :remembered] = held
+                if remembered:
+                    exclude[:, :remembered] = held
             else:
                 exclude = held
             for row, b in enumerate(envs if others else ()):
@@ -577,6 +561,21 @@ class GPIRuntime:
                    q.weight if full else np.where(q.demo >= 0, q.weight, 0.0))  # fmt: skip
         return q.action
 
+    def _at(self, envs):
+        """Where envs `envs` sit in the per-env arrays: every env as a slice (views, no
+        gathers), else their indices."""
+        return slice(None) if envs is self._all_envs else envs
+
+    def _held(self, envs) -> np.ndarray | None:
+        """Suppression's memory of envs `envs`: the flat states of their filled queries
+        (B, held·K), as wide as the most any of them remembers (−1: none), a copy; None
+        where it holds nothing."""
+        if self.options.suppress_steps == 0:
+            return None
+        at = self._at(envs)
+        held = min(int(self._remembered[at].max()), self._memory.shape[1])
+        return self._memory[at, :held].reshape(len(envs), -1).copy() if held else None
+
     def _plan(self, envs, demo, flat, weight) -> None:
         """The plans of envs `envs`: (B, ≤ K) demos (−1: an empty slot), κ and weights."""
         cols = demo.shape[1]
@@ -591,7 +590,7 @@ class GPIRuntime:
         """Suppression's memory: `nearest` (B, ≤ K) flat states (−1: none) as each env's
         newest query, in its ring of the last M (the oldest overwritten); the ring
         grows with the queries taken, up to M."""
-        taken = self._remembered[envs]
+        taken = self._remembered[self._at(envs)]
         cap = self._memory.shape[1]
         if cap < self.options.suppress_steps and taken.max() >= cap:  # twice as many
             n, _, K = self._memory.shape
@@ -602,10 +601,7 @@ class GPIRuntime:
         if nearest.shape[1] < self._memory.shape[2]:
             self._memory[envs, at] = -1
         self._memory[envs, at, : nearest.shape[1]] = nearest
-        if envs is self._all_envs:
-            self._remembered += 1
-        else:
-            self._remembered[envs] = taken + 1
+        self._remembered[self._at(envs)] = taken + 1
 
     def _commit(self, q: Query, Xq, envs, state_mask, demo_mask, exclude) -> Query:
         """Commitment: per row, the last query's dominant demo p counts `commit_margin`
@@ -653,13 +649,10 @@ class GPIRuntime:
             return
         rows = self._all_envs if len(envs) == self.n_envs else np.arange(len(envs))
         top = q.demo[rows, q.weight.argmax(1)]
-        if envs is self._all_envs:  # every env: whole arrays, no gathers
-            self._switches += (self._dominant >= 0) & (top != self._dominant)
-            self._dominant = top
-            return
-        last = self._dominant[envs]
-        self._switches[envs] += (last >= 0) & (top != last)
-        self._dominant[envs] = top
+        at = self._at(envs)
+        last = self._dominant[at]
+        self._switches[at] += (last >= 0) & (top != last)
+        self._dominant[at] = top
 
     def _watch_stalls(self, X, u) -> None:
         """Stall escape (see the module doc): per env, the actuated features' motion

@@ -31,7 +31,7 @@ import numpy as np
 from gpi.baselines.knn import KNNPolicy
 from gpi.control import ControllerBase, GPIController, GPIParams, TaskConfig
 from gpi.declared import DeclaredAdapter, Layout, term_coords
-from gpi.frames import quat_log_axis_angle, quat_multiply
+from gpi.frames import quat_conjugate, quat_log_axis_angle, quat_multiply
 from gpi.metrics import Euclidean, Quaternion, StateMetric, Term
 from gpi.spec import FrameDecl, TaskSpec, shipped_declaration
 from gpi.tasks.robomimic.env import OBS_KEYS, POS_SCALE, check_task
@@ -179,8 +179,7 @@ def fill_relative_quat(task: str, X: np.ndarray) -> np.ndarray:
         return X
     obj = [a for _, a, _, kind in OBJECT_TERMS[task] if kind == "quat"][0] + ROBOT_DIM
     X = X.copy()
-    eef_inv = X[zero][:, 3:7] * np.array([-1.0, -1.0, -1.0, 1.0])
-    X[zero, r] = quat_multiply(eef_inv, X[zero][:, obj : obj + 4])
+    X[zero, r] = quat_multiply(quat_conjugate(X[zero][:, 3:7]), X[zero][:, obj : obj + 4])
     return X
 
 
